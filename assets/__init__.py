@@ -1,0 +1,1 @@
+"""Bundled robots, systems and pretrained models."""

@@ -1,0 +1,1 @@
+"""Warp kernels of warp_etaik (installed as ``warp_etaik.kernels``)."""

@@ -1,0 +1,185 @@
+"""Sphere-based self- and world-collision: signed distances, smooth hinge cost and gradient.
+
+Every body carries spheres; the checked pairs (self) and sphere-obstacle pairs
+(world) are precomputed on the host. A pair's signed distance is
+``d = |c_i - c_j| - r_i - r_j`` (self) or ``sdf_obstacle(c_i) - r_i`` (world);
+negative means penetration. The cost of a pair is ``hinge(margin - d)`` where
+``hinge(x) = 0`` for x <= 0, ``x^2 / (2 beta)`` below ``beta`` and ``x - beta / 2``
+above: smooth, with a bounded slope of 1.
+"""
+
+import warp as wp
+
+from .fk import Chain
+
+OBSTACLE_SPHERE = wp.constant(0)
+OBSTACLE_BOX = wp.constant(1)
+OBSTACLE_CAPSULE = wp.constant(2)
+
+
+@wp.struct
+class Spheres:
+    """Collision spheres and the pairs to check.
+
+    Attributes:
+        body: (S,) body of each sphere.
+        center: (S,) centre in the body frame [m].
+        radius: (S,) radius [m].
+        pairs: (N,) sphere index pairs for self-collision.
+        world: (M,) (sphere, obstacle) pairs.
+        obs_type: (O,) 0 sphere, 1 box, 2 capsule.
+        obs_xform: (O,) obstacle pose in world.
+        obs_size: (O,) sphere (r, 0, 0); box half extents; capsule (r, half length, 0), axis z.
+    """
+
+    body: wp.array(dtype=wp.int32)
+    center: wp.array(dtype=wp.vec3)
+    radius: wp.array(dtype=wp.float32)
+    pairs: wp.array(dtype=wp.vec2i)
+    world: wp.array(dtype=wp.vec2i)
+    obs_type: wp.array(dtype=wp.int32)
+    obs_xform: wp.array(dtype=wp.transform)
+    obs_size: wp.array(dtype=wp.vec3)
+
+
+@wp.func
+def obstacle_sdf(kind: int, xform: wp.transform, size: wp.vec3, p_world: wp.vec3):
+    """Signed distance of a world point to an obstacle and its world-frame gradient."""
+    p = wp.transform_point(wp.transform_inverse(xform), p_world)
+    d = float(0.0)
+    g = wp.vec3(0.0, 0.0, 1.0)
+    if kind == OBSTACLE_SPHERE:
+        n = wp.length(p)
+        d = n - size[0]
+        if n > 1.0e-9:
+            g = p / n
+    elif kind == OBSTACLE_CAPSULE:
+        z = wp.clamp(p[2], -size[1], size[1])
+        v = p - wp.vec3(0.0, 0.0, z)
+        n = wp.length(v)
+        d = n - size[0]
+        if n > 1.0e-9:
+            g = v / n
+    else:
+        q = wp.vec3(wp.abs(p[0]) - size[0], wp.abs(p[1]) - size[1], wp.abs(p[2]) - size[2])
+        qmax = wp.max(q[0], wp.max(q[1], q[2]))
+        if qmax > 0.0:
+            o = wp.vec3(wp.max(q[0], 0.0), wp.max(q[1], 0.0), wp.max(q[2], 0.0))
+            d = wp.length(o)
+            g = wp.cw_mul(o / d, wp.vec3(wp.sign(p[0]), wp.sign(p[1]), wp.sign(p[2])))
+        else:
+            d = qmax
+            if q[0] >= q[1] and q[0] >= q[2]:
+                g = wp.vec3(wp.sign(p[0]), 0.0, 0.0)
+            elif q[1] >= q[2]:
+                g = wp.vec3(0.0, wp.sign(p[1]), 0.0)
+            else:
+                g = wp.vec3(0.0, 0.0, wp.sign(p[2]))
+    return d, wp.transform_vector(xform, g)
+
+
+@wp.func
+def hinge(x: float, beta: float):
+    """Smooth hinge value and slope."""
+    if x <= 0.0:
+        return 0.0, 0.0
+    if x < beta:
+        return 0.5 * x * x / beta, x / beta
+    return x - 0.5 * beta, 1.0
+
+
+@wp.func
+def sphere_world_centers(
+    sph: Spheres,
+    X: wp.array2d(dtype=wp.transform),
+    row: int,
+    # outputs
+    C: wp.array2d(dtype=wp.vec3),  # (R, S)
+):
+    for s in range(sph.body.shape[0]):
+        C[row, s] = wp.transform_point(X[row, sph.body[s]], sph.center[s])
+
+
+@wp.func
+def collision_row(
+    sph: Spheres,
+    C: wp.array2d(dtype=wp.vec3),
+    row: int,
+    margin: float,
+    beta: float,
+    with_grad: int,
+    # outputs
+    G: wp.array2d(dtype=wp.vec3),  # (R, S) cost gradient w.r.t. sphere centres
+):
+    """Sum of hinge costs over all pairs and the smallest signed distance of the row."""
+    cost = float(0.0)
+    dmin = float(1.0e9)
+    if with_grad != 0:
+        for s in range(sph.body.shape[0]):
+            G[row, s] = wp.vec3(0.0)
+    for k in range(sph.pairs.shape[0]):
+        i = sph.pairs[k][0]
+        j = sph.pairs[k][1]
+        dv = C[row, i] - C[row, j]
+        n = wp.length(dv)
+        d = n - sph.radius[i] - sph.radius[j]
+        dmin = wp.min(dmin, d)
+        h, slope = hinge(margin - d, beta)
+        if h > 0.0:
+            cost += h
+            if with_grad != 0 and n > 1.0e-9:
+                u = dv / n
+                G[row, i] = G[row, i] - slope * u
+                G[row, j] = G[row, j] + slope * u
+    for k in range(sph.world.shape[0]):
+        i = sph.world[k][0]
+        o = sph.world[k][1]
+        sd, g = obstacle_sdf(sph.obs_type[o], sph.obs_xform[o], sph.obs_size[o], C[row, i])
+        d = sd - sph.radius[i]
+        dmin = wp.min(dmin, d)
+        h, slope = hinge(margin - d, beta)
+        if h > 0.0:
+            cost += h
+            if with_grad != 0:
+                G[row, i] = G[row, i] - slope * g
+    return cost, dmin
+
+
+@wp.func
+def backprop_sphere_grad(
+    chain: Chain,
+    sph: Spheres,
+    X: wp.array2d(dtype=wp.transform),
+    C: wp.array2d(dtype=wp.vec3),
+    G: wp.array2d(dtype=wp.vec3),
+    row: int,
+    scale: float,
+    # outputs (scratch F, M; accumulate into grad)
+    F: wp.array2d(dtype=wp.vec3),  # (R, L) subtree force sums
+    M: wp.array2d(dtype=wp.vec3),  # (R, L) subtree moment sums about the world origin
+    grad: wp.array2d(dtype=wp.float32),  # (R, dof)
+):
+    """grad_j += scale * a_j . (sum_s (c_s - o_j) x g_s) over spheres below joint j (one tree pass)."""
+    for b in range(chain.num_bodies):
+        F[row, b] = wp.vec3(0.0)
+        M[row, b] = wp.vec3(0.0)
+    for s in range(sph.body.shape[0]):
+        b = sph.body[s]
+        g = G[row, s]
+        F[row, b] = F[row, b] + g
+        M[row, b] = M[row, b] + wp.cross(C[row, s], g)
+    for bb in range(chain.num_bodies):
+        b = chain.num_bodies - 1 - bb
+        p = chain.parent[b]
+        if p >= 0:
+            F[row, p] = F[row, p] + F[row, b]
+            M[row, p] = M[row, p] + M[row, b]
+    for j in range(chain.dof_body.shape[0]):
+        b = chain.dof_body[j]
+        xb = X[row, b]
+        a = wp.transform_vector(xb, chain.axis[b])
+        val = wp.dot(a, F[row, b])
+        if chain.jtype[b] == 1:
+            o = wp.transform_get_translation(xb)
+            val = wp.dot(a, M[row, b] - wp.cross(o, F[row, b]))
+        grad[row, j] = grad[row, j] + scale * val

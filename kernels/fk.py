@@ -1,0 +1,84 @@
+"""Forward kinematics of every body of a dual-arm system, batched over rows."""
+
+import warp as wp
+
+
+@wp.struct
+class Chain:
+    """The combined body tree of both arms (topological order, parents first).
+
+    Attributes:
+        parent: (L,) parent body, -1 for a base (its origin is the base pose in world).
+        origin: (L,) body frame in the parent frame at q = 0.
+        jtype: (L,) 0 fixed, 1 revolute, 2 prismatic.
+        axis: (L,) joint axis in the body frame.
+        dof: (L,) actuated joint index into q, or -1.
+        q0: (L,) value of a frozen movable joint (where dof == -1).
+        dof_body: (dof,) body whose joint is actuated joint i.
+        ref_tcp, tool_tcp: body indices of the two TCPs.
+        num_ref_dof: reference joints come first in q.
+    """
+
+    parent: wp.array(dtype=wp.int32)
+    origin: wp.array(dtype=wp.transform)
+    jtype: wp.array(dtype=wp.int32)
+    axis: wp.array(dtype=wp.vec3)
+    dof: wp.array(dtype=wp.int32)
+    q0: wp.array(dtype=wp.float32)
+    dof_body: wp.array(dtype=wp.int32)
+    num_bodies: wp.int32
+    ref_tcp: wp.int32
+    tool_tcp: wp.int32
+    num_ref_dof: wp.int32
+
+
+@wp.func
+def fk_row(
+    chain: Chain,
+    q: wp.array2d(dtype=wp.float32),  # (R, dof)
+    row: int,
+    # outputs
+    X: wp.array2d(dtype=wp.transform),  # (R, L) world transforms
+):
+    for b in range(chain.num_bodies):
+        local = chain.origin[b]
+        jt = chain.jtype[b]
+        if jt != 0:
+            d = chain.dof[b]
+            v = chain.q0[b]
+            if d >= 0:
+                v = q[row, d]
+            a = chain.axis[b]
+            if jt == 1:
+                local = local * wp.transform(wp.vec3(0.0), wp.quat_from_axis_angle(a, v))
+            else:
+                local = local * wp.transform(a * v, wp.quat_identity())
+        p = chain.parent[b]
+        if p >= 0:
+            local = X[row, p] * local
+        X[row, b] = local
+
+
+@wp.func
+def joint_motion_world(chain: Chain, X: wp.array2d(dtype=wp.transform), row: int, j: int, point: wp.vec3):
+    """Linear velocity of world ``point`` and angular velocity per unit speed of actuated joint j.
+
+    The point is assumed to move with joint j (a descendant). Returns (v, w) in world frame.
+    """
+    b = chain.dof_body[j]
+    xb = X[row, b]
+    a = wp.transform_vector(xb, chain.axis[b])
+    if chain.jtype[b] == 2:
+        return a, wp.vec3(0.0)
+    return wp.cross(a, point - wp.transform_get_translation(xb)), a
+
+
+@wp.kernel
+def fk_kernel(
+    chain: Chain,
+    q: wp.array2d(dtype=wp.float32),  # (R, dof)
+    # outputs
+    X: wp.array2d(dtype=wp.transform),  # (R, L)
+):
+    row = wp.tid()
+    fk_row(chain, q, row, X)

@@ -1,0 +1,151 @@
+"""L-BFGS for every row at once: two-loop direction, parallel line-search points, acceptance.
+
+History is a per-row ring buffer of ``m`` (s, y) pairs; a pair with non-positive
+curvature ``s . y`` is skipped. The line search evaluates ``K`` step scales in one
+batched cost evaluation and takes the lowest-cost trial that satisfies Armijo's
+condition; if none does, the row keeps its point and drops its history.
+"""
+
+import warp as wp
+
+
+@wp.kernel
+def lbfgs_direction_kernel(
+    grad: wp.array2d(dtype=wp.float32),  # (R, dof)
+    s_hist: wp.array3d(dtype=wp.float32),  # (R, m, dof)
+    y_hist: wp.array3d(dtype=wp.float32),  # (R, m, dof)
+    rho: wp.array2d(dtype=wp.float32),  # (R, m)
+    count: wp.array(dtype=wp.int32),  # (R,)
+    head: wp.array(dtype=wp.int32),  # (R,) slot of the newest pair
+    max_step: float,
+    # outputs
+    alpha: wp.array2d(dtype=wp.float32),  # (R, m) scratch
+    d: wp.array2d(dtype=wp.float32),  # (R, dof)
+):
+    row = wp.tid()
+    ndof = grad.shape[1]
+    m = rho.shape[1]
+    n = count[row]
+    for j in range(ndof):
+        d[row, j] = grad[row, j]
+    for k in range(n):
+        i = (head[row] - k + m) % m
+        a = float(0.0)
+        for j in range(ndof):
+            a += s_hist[row, i, j] * d[row, j]
+        a *= rho[row, i]
+        alpha[row, i] = a
+        for j in range(ndof):
+            d[row, j] = d[row, j] - a * y_hist[row, i, j]
+    gamma = float(1.0)
+    if n > 0:
+        i = head[row]
+        sy = float(0.0)
+        yy = float(0.0)
+        for j in range(ndof):
+            sy += s_hist[row, i, j] * y_hist[row, i, j]
+            yy += y_hist[row, i, j] * y_hist[row, i, j]
+        gamma = sy / wp.max(yy, 1.0e-20)
+    else:
+        gn = float(0.0)
+        for j in range(ndof):
+            gn += grad[row, j] * grad[row, j]
+        gamma = 0.1 / wp.max(wp.sqrt(gn), 1.0e-12)
+    for j in range(ndof):
+        d[row, j] = d[row, j] * gamma
+    for kk in range(n):
+        k = n - 1 - kk
+        i = (head[row] - k + m) % m
+        b = float(0.0)
+        for j in range(ndof):
+            b += y_hist[row, i, j] * d[row, j]
+        b *= rho[row, i]
+        for j in range(ndof):
+            d[row, j] = d[row, j] + s_hist[row, i, j] * (alpha[row, i] - b)
+    dg = float(0.0)
+    dmax = float(0.0)
+    for j in range(ndof):
+        d[row, j] = -d[row, j]
+        dg += d[row, j] * grad[row, j]
+    if dg >= 0.0:
+        gn = float(0.0)
+        for j in range(ndof):
+            gn += grad[row, j] * grad[row, j]
+        sc = 0.1 / wp.max(wp.sqrt(gn), 1.0e-12)
+        for j in range(ndof):
+            d[row, j] = -sc * grad[row, j]
+    for j in range(ndof):
+        dmax = wp.max(dmax, wp.abs(d[row, j]))
+    if dmax > max_step:
+        sc = max_step / dmax
+        for j in range(ndof):
+            d[row, j] = d[row, j] * sc
+
+
+@wp.kernel
+def line_search_points_kernel(
+    q: wp.array2d(dtype=wp.float32),  # (R, dof)
+    d: wp.array2d(dtype=wp.float32),  # (R, dof)
+    scales: wp.array(dtype=wp.float32),  # (K,)
+    lower: wp.array(dtype=wp.float32),  # (dof,)
+    upper: wp.array(dtype=wp.float32),  # (dof,)
+    # outputs
+    q_trial: wp.array2d(dtype=wp.float32),  # (R * K, dof), trial t = row * K + k
+):
+    t, j = wp.tid()
+    k_count = scales.shape[0]
+    row = t / k_count
+    k = t - row * k_count
+    q_trial[t, j] = wp.clamp(q[row, j] + scales[k] * d[row, j], lower[j], upper[j])
+
+
+@wp.kernel
+def line_search_accept_kernel(
+    q_trial: wp.array2d(dtype=wp.float32),  # (R * K, dof)
+    cost_trial: wp.array(dtype=wp.float32),  # (R * K,)
+    grad_trial: wp.array2d(dtype=wp.float32),  # (R * K, dof)
+    c1: float,
+    # outputs
+    q: wp.array2d(dtype=wp.float32),  # (R, dof)
+    cost: wp.array(dtype=wp.float32),  # (R,)
+    grad: wp.array2d(dtype=wp.float32),  # (R, dof)
+    s_hist: wp.array3d(dtype=wp.float32),  # (R, m, dof)
+    y_hist: wp.array3d(dtype=wp.float32),  # (R, m, dof)
+    rho: wp.array2d(dtype=wp.float32),  # (R, m)
+    count: wp.array(dtype=wp.int32),  # (R,)
+    head: wp.array(dtype=wp.int32),  # (R,)
+):
+    row = wp.tid()
+    ndof = q.shape[1]
+    k_count = cost_trial.shape[0] / q.shape[0]
+    m = rho.shape[1]
+    c0 = cost[row]
+    best = int(-1)
+    best_c = c0
+    for k in range(k_count):
+        t = row * k_count + k
+        dec = float(0.0)
+        for j in range(ndof):
+            dec += grad[row, j] * (q_trial[t, j] - q[row, j])
+        ct = cost_trial[t]
+        if ct <= c0 + c1 * dec and ct < best_c:
+            best = t
+            best_c = ct
+    if best < 0:
+        count[row] = 0
+        return
+    sy = float(0.0)
+    for j in range(ndof):
+        sy += (q_trial[best, j] - q[row, j]) * (grad_trial[best, j] - grad[row, j])
+    if sy > 1.0e-10:
+        h = (head[row] + 1) % m
+        for j in range(ndof):
+            s_hist[row, h, j] = q_trial[best, j] - q[row, j]
+            y_hist[row, h, j] = grad_trial[best, j] - grad[row, j]
+        rho[row, h] = 1.0 / sy
+        head[row] = h
+        count[row] = wp.min(count[row] + 1, m)
+    for j in range(ndof):
+        q[row, j] = q_trial[best, j]
+        grad[row, j] = grad_trial[best, j]
+    cost[row] = best_c

@@ -1,0 +1,128 @@
+"""Pose polish (minimum-time-weighted Gauss-Newton on the pose residual) and seed selection."""
+
+import warp as wp
+
+from .fk import Chain, fk_row
+from .pose import MODE_RELATIVE, joint_pose_derivative, right_jacobian_inv, row_residual
+
+SELECT_POSE = wp.constant(0)
+SELECT_COST = wp.constant(1)
+SELECT_TIME = wp.constant(2)
+
+
+@wp.func
+def solve6(a: wp.spatial_matrix, b: wp.spatial_vector) -> wp.spatial_vector:
+    """Solve a (6, 6) symmetric positive-definite system by Gaussian elimination."""
+    for c in range(6):
+        piv = a[c, c]
+        for r in range(c + 1, 6):
+            f = a[r, c] / piv
+            for k in range(c, 6):
+                a[r, k] = a[r, k] - f * a[c, k]
+            b[r] = b[r] - f * b[c]
+    x = wp.spatial_vector()
+    for cc in range(6):
+        c = 5 - cc
+        s = b[c]
+        for k in range(c + 1, 6):
+            s -= a[c, k] * x[k]
+        x[c] = s / a[c, c]
+    return x
+
+
+@wp.kernel
+def polish_kernel(
+    chain: Chain,
+    target: wp.array2d(dtype=wp.transform),  # (P, 2)
+    lower: wp.array(dtype=wp.float32),  # (dof,)
+    upper: wp.array(dtype=wp.float32),  # (dof,)
+    metric: wp.array(dtype=wp.float32),  # (dof,) joint weights of the minimum-norm step (v_max^2)
+    rows_per_problem: int,
+    mode: int,
+    iterations: int,
+    damping: float,
+    max_step: float,
+    # outputs
+    X: wp.array2d(dtype=wp.transform),  # (R, L) scratch
+    q: wp.array2d(dtype=wp.float32),  # (R, dof), updated in place
+):
+    """A few steps dq = -W J^T (J W J^T + damping I)^-1 r, W = diag(metric): the smallest weighted move."""
+    row = wp.tid()
+    problem = row / rows_per_problem
+    ndof = q.shape[1]
+    narm = 1
+    if mode != MODE_RELATIVE:
+        narm = 2
+    for it in range(iterations):
+        fk_row(chain, q, row, X)
+        e_p, phi, e_pb, phi_b = row_residual(chain, X, row, target, problem, mode)
+        for arm in range(narm):
+            ep = e_p
+            ph = phi
+            j0 = 0
+            j1 = ndof
+            if mode != MODE_RELATIVE:
+                if arm == 0:
+                    j1 = chain.num_ref_dof
+                else:
+                    ep = e_pb
+                    ph = phi_b
+                    j0 = chain.num_ref_dof
+            jinv = right_jacobian_inv(ph)
+            a = wp.spatial_matrix()
+            for j in range(j0, j1):
+                dp, dw = joint_pose_derivative(chain, X, row, j, mode)
+                col = wp.spatial_vector(dp, jinv * dw)
+                a += metric[j] * wp.outer(col, col)
+            for k in range(6):
+                a[k, k] = a[k, k] + damping
+            y = solve6(a, wp.spatial_vector(ep, ph))
+            for j in range(j0, j1):
+                dp, dw = joint_pose_derivative(chain, X, row, j, mode)
+                col = wp.spatial_vector(dp, jinv * dw)
+                step = wp.clamp(-metric[j] * wp.dot(col, y), -max_step, max_step)
+                q[row, j] = wp.clamp(q[row, j] + step, lower[j], upper[j])
+
+
+@wp.kernel
+def select_kernel(
+    pos_err: wp.array(dtype=wp.float32),  # (R,)
+    rot_err: wp.array(dtype=wp.float32),  # (R,)
+    min_dist: wp.array(dtype=wp.float32),  # (R,)
+    cost: wp.array(dtype=wp.float32),  # (R,)
+    time_value: wp.array(dtype=wp.float32),  # (R,)
+    rows_per_problem: int,
+    pos_tol: float,
+    rot_tol: float,
+    select: int,
+    # outputs
+    success: wp.array(dtype=wp.int32),  # (R,)
+    metric: wp.array(dtype=wp.float32),  # (R,)
+    best: wp.array(dtype=wp.int32),  # (P,)
+):
+    """Per problem: the seed with the smallest metric.
+
+    Failed seeds get an offset of 1e6 (the paper's offset) plus their pose error and penetration, so a
+    problem without a successful seed returns its closest attempt.
+    """
+    p = wp.tid()
+    bi = int(p * rows_per_problem)
+    bm = float(1.0e30)
+    for s in range(rows_per_problem):
+        r = p * rows_per_problem + s
+        ok = int(0)
+        if pos_err[r] <= pos_tol and rot_err[r] <= rot_tol and min_dist[r] >= 0.0:
+            ok = 1
+        m = pos_err[r] / pos_tol + rot_err[r] / rot_tol
+        if select == SELECT_COST:
+            m = cost[r]
+        elif select == SELECT_TIME:
+            m = time_value[r]
+        if ok == 0:
+            m = 1.0e6 + pos_err[r] / pos_tol + rot_err[r] / rot_tol + 1000.0 * wp.max(-min_dist[r], 0.0)
+        success[r] = ok
+        metric[r] = m
+        if m < bm:
+            bm = m
+            bi = r
+    best[p] = bi

@@ -1,0 +1,402 @@
+"""Solver: parallel multi-seed, multi-objective relative-pose IK (the ETA-IK method) on Warp.
+
+Every problem gets ``num_seeds`` seeds (collision-free Halton samples over the joint
+limits, plus the start configuration); all rows (problems x seeds) are optimised at
+once: a few MPPI iterations, then L-BFGS with a parallel line search, then a short
+minimum-weighted-norm Gauss-Newton polish of the pose. The best seed of each problem
+is selected by pose error, total cost or time term. Each iteration is a fixed
+sequence of kernel launches on preallocated buffers with no host synchronisation.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from .costs import Weights, params_from_weights
+from .system import DualArmSystem
+from .time_terms import TimeTerm, make_time_term
+
+__all__ = ["Solver", "SolveResult"]
+
+_SELECT = {"pose": 0, "cost": 1, "time": 2}
+
+
+@dataclass
+class SolveResult:
+    """Result of :meth:`Solver.solve` for P problems.
+
+    Attributes:
+        q: (P, dof) selected configuration per problem [rad].
+        success: (P,) within tolerances, within limits and collision-free.
+        position_error: (P,) [m]; rotation_error: (P,) [rad]; min_distance: (P,) [m].
+        cost: (P,) total cost of the selected seed.
+        terms: per-term values of the selected seed, each (P,): ``position``,
+            ``orientation``, ``limits``, ``collision`` (weighted) and ``time`` (the raw
+            time-term value in its own unit, e.g. seconds).
+        seed_index: (P,) which seed won.
+        solutions: (P, k, dof) the best ``k`` distinct solutions (``top_k``), best first;
+            ``solutions_success`` (P, k) and ``solutions_metric`` (P, k) beside them
+            (rows past the distinct solutions found repeat the best one, with success False).
+        compute_time: wall-clock seconds of the solve (synchronised).
+    """
+
+    q: np.ndarray
+    success: np.ndarray
+    position_error: np.ndarray
+    rotation_error: np.ndarray
+    min_distance: np.ndarray
+    cost: np.ndarray
+    terms: dict
+    seed_index: np.ndarray
+    solutions: np.ndarray | None = None
+    solutions_success: np.ndarray | None = None
+    solutions_metric: np.ndarray | None = None
+    compute_time: float = 0.0
+    info: dict = field(default_factory=dict)
+
+
+class _EvalBuffers:
+    """Scratch and outputs of one batched cost evaluation over ``rows`` rows."""
+
+    def __init__(self, rows: int, system: DualArmSystem, device, with_grad: bool):
+        L, S, dof = len(system._body_parent), max(system.num_spheres, 1), system.dof
+        g = rows if with_grad else 1
+        self.rows = rows
+        self.X = wp.empty((rows, L), dtype=wp.transform, device=device)
+        self.C = wp.empty((rows, S), dtype=wp.vec3, device=device)
+        self.G = wp.empty((g, S), dtype=wp.vec3, device=device)
+        self.F = wp.empty((g, L), dtype=wp.vec3, device=device)
+        self.M = wp.empty((g, L), dtype=wp.vec3, device=device)
+        self.cost = wp.zeros(rows, dtype=wp.float32, device=device)
+        self.grad = wp.zeros((rows, dof), dtype=wp.float32, device=device)
+        self.terms = wp.zeros((rows, 4), dtype=wp.float32, device=device)
+        self.pos_err = wp.zeros(rows, dtype=wp.float32, device=device)
+        self.rot_err = wp.zeros(rows, dtype=wp.float32, device=device)
+        self.min_dist = wp.zeros(rows, dtype=wp.float32, device=device)
+        self.time_value = wp.zeros(rows, dtype=wp.float32, device=device)
+        self.time_grad = wp.zeros((rows, dof), dtype=wp.float32, device=device)
+
+
+class _Buffers:
+    """All device buffers of a solve with P problems x S seeds."""
+
+    def __init__(self, solver: Solver, problems: int):
+        dev, sysm, dof = solver.device, solver.system, solver.system.dof
+        R = problems * solver.num_seeds
+        K, N, m = len(solver.line_search_scales), solver.mppi_particles, solver.history
+        self.problems, self.rows = problems, R
+        self.target = wp.zeros((problems, 2), dtype=wp.transform, device=dev)
+        self.q_start = wp.zeros((problems, dof), dtype=wp.float32, device=dev)
+        self.q = wp.zeros((R, dof), dtype=wp.float32, device=dev)
+        self.main = _EvalBuffers(R, sysm, dev, True)
+        self.trial_q = wp.zeros((R * K, dof), dtype=wp.float32, device=dev)
+        self.trial = _EvalBuffers(R * K, sysm, dev, True)
+        self.d = wp.zeros((R, dof), dtype=wp.float32, device=dev)
+        self.alpha = wp.zeros((R, m), dtype=wp.float32, device=dev)
+        self.s_hist = wp.zeros((R, m, dof), dtype=wp.float32, device=dev)
+        self.y_hist = wp.zeros((R, m, dof), dtype=wp.float32, device=dev)
+        self.rho = wp.zeros((R, m), dtype=wp.float32, device=dev)
+        self.count = wp.zeros(R, dtype=wp.int32, device=dev)
+        self.head = wp.zeros(R, dtype=wp.int32, device=dev)
+        if solver.mppi_iters > 0:
+            self.particles = wp.zeros((R * N, dof), dtype=wp.float32, device=dev)
+            self.part = _EvalBuffers(R * N, sysm, dev, False)
+            self.sigma = wp.zeros((R, dof), dtype=wp.float32, device=dev)
+            self.best_q = wp.zeros((R, dof), dtype=wp.float32, device=dev)
+            self.best_cost = wp.zeros(R, dtype=wp.float32, device=dev)
+        self.success = wp.zeros(R, dtype=wp.int32, device=dev)
+        self.metric = wp.zeros(R, dtype=wp.float32, device=dev)
+        self.best = wp.zeros(problems, dtype=wp.int32, device=dev)
+
+
+class Solver:
+    """Execution-time-aware multi-seed IK for a :class:`DualArmSystem`.
+
+    Args:
+        system: The dual-arm system.
+        objective: Time term: ``"distance"`` (velocity-normalised joint distance to the
+            start), ``"closed_form"`` (smoothed exact straight-line time), ``"mlp"``
+            (learned model, needs ``time_model``), ``"none"``, or a :class:`TimeTerm`.
+        time_model: A :class:`~warp_etaik.TimeModel` for ``objective="mlp"``.
+        num_seeds: Seeds per problem.
+        mppi_iters: MPPI iterations (0 disables the stage).
+        lbfgs_iters: L-BFGS iterations (fixed count).
+        weights: :class:`~warp_etaik.costs.Weights`; ``weights.time`` scales the time term.
+        position_tolerance: Success threshold [m].
+        rotation_tolerance: Success threshold [rad].
+        device: Warp device (``"cpu"``, ``"cuda:0"``); default: Warp's default device.
+        seed: Seed of the Halton sequence and the MPPI noise (same seed, same answer).
+        include_start: Use the start configuration as seed 0 of every problem.
+        mppi_particles: Particles per seed and MPPI iteration (particle 0 is the mean).
+        mppi_sigma: Initial MPPI standard deviation as a fraction of each joint range.
+        line_search_scales: Step scales tried in parallel by the line search.
+        history: L-BFGS memory.
+        max_step: Largest joint step of one L-BFGS iteration [rad].
+        polish_iters: Gauss-Newton pose-polish iterations at the end (0 disables).
+    """
+
+    def __init__(
+        self,
+        system: DualArmSystem,
+        *,
+        objective: str | TimeTerm = "distance",
+        time_model=None,
+        num_seeds: int = 64,
+        mppi_iters: int = 4,
+        lbfgs_iters: int = 60,
+        weights: Weights | None = None,
+        position_tolerance: float = 1e-3,
+        rotation_tolerance: float = 1e-2,
+        device=None,
+        seed: int = 0,
+        include_start: bool = True,
+        mppi_particles: int = 16,
+        mppi_sigma: float = 0.05,
+        line_search_scales=(0.05, 0.2, 0.5, 1.0),
+        history: int = 6,
+        max_step: float = 0.3,
+        polish_iters: int = 4,
+    ):
+        if not isinstance(system, DualArmSystem):
+            raise TypeError(f"system must be a DualArmSystem, got {type(system).__name__}")
+        for name, v, lo in (("num_seeds", num_seeds, 1), ("mppi_iters", mppi_iters, 0), ("lbfgs_iters", lbfgs_iters, 0),
+                            ("mppi_particles", mppi_particles, 2), ("history", history, 1)):
+            if int(v) != v or v < lo:
+                raise ValueError(f"{name} must be an integer >= {lo}, got {v}")
+        if not (position_tolerance > 0 and rotation_tolerance > 0):
+            raise ValueError("tolerances must be positive")
+        self.system = system
+        self.device = wp.get_device(device)
+        self.objective = objective if isinstance(objective, str) else getattr(objective, "name", "custom")
+        self.time_term = make_time_term(objective, time_model)
+        if self.time_term is not None:
+            self.time_term.prepare(system, self.device)
+        self.num_seeds = int(num_seeds)
+        self.mppi_iters, self.lbfgs_iters = int(mppi_iters), int(lbfgs_iters)
+        self.weights = weights or Weights()
+        self.position_tolerance, self.rotation_tolerance = float(position_tolerance), float(rotation_tolerance)
+        self.seed = int(seed)
+        self.include_start = bool(include_start)
+        self.mppi_particles, self.mppi_sigma = int(mppi_particles), float(mppi_sigma)
+        self.line_search_scales = tuple(float(s) for s in line_search_scales)
+        self.history, self.max_step, self.polish_iters = int(history), float(max_step), int(polish_iters)
+        self._scales = wp.array(np.array(self.line_search_scales, dtype=np.float32), dtype=wp.float32,
+                                device=self.device)
+        self._metric = wp.array((system.velocity_limits ** 2).astype(np.float32), dtype=wp.float32,
+                                device=self.device)
+        self._buffers: dict[int, _Buffers] = {}
+        self._seeds: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ seeds
+    def seeds(self) -> np.ndarray:
+        """(num_seeds, dof) collision-free scrambled-Halton samples within the limits (deterministic)."""
+        if self._seeds is None:
+            from scipy.stats import qmc
+
+            sysm, n = self.system, self.num_seeds
+            sampler = qmc.Halton(d=sysm.dof, scramble=True, seed=self.seed)
+            got = []
+            total = 0
+            for _ in range(50):
+                cand = qmc.scale(sampler.random(max(2 * n, 64)), sysm.lower, sysm.upper)
+                free = cand[sysm.min_distance(cand, device=self.device) >= 0.0]
+                got.append(free)
+                total += len(free)
+                if total >= n:
+                    break
+            if total < n:
+                raise RuntimeError(f"only {total} of {n} Halton seeds are collision-free for {sysm.name!r}")
+            self._seeds = np.concatenate(got)[:n]
+        return self._seeds
+
+    # ------------------------------------------------------------------ evaluation
+    def _evaluate(self, q: wp.array, ev: _EvalBuffers, bufs: _Buffers, rows_per_problem: int, with_grad: bool,
+                  params):
+        from .kernels import cost as kcost
+
+        chain, sph, lower, upper = self.system.device_tables(self.device)
+        wg = int(with_grad)
+        wp.launch(kcost.evaluate_kernel, dim=ev.rows,
+                  inputs=[chain, sph, params, q, bufs.target, lower, upper, rows_per_problem, wg],
+                  outputs=[ev.X, ev.C, ev.G, ev.F, ev.M, ev.cost, ev.grad, ev.terms, ev.pos_err, ev.rot_err,
+                           ev.min_dist], device=self.device)
+        if self.time_term is not None:
+            self.time_term(q, bufs.q_start, rows_per_problem, with_grad, ev.time_value, ev.time_grad)
+            wp.launch(kcost.add_scaled_kernel, dim=ev.rows,
+                      inputs=[ev.time_value, ev.time_grad, float(self.weights.time), wg],
+                      outputs=[ev.cost, ev.grad], device=self.device)
+
+    # ------------------------------------------------------------------ stages
+    def _mppi(self, bufs: _Buffers, params):
+        from .kernels import mppi as kmppi
+
+        _, _, lower, upper = self.system.device_tables(self.device)
+        S, N, R, dof = self.num_seeds, self.mppi_particles, bufs.rows, self.system.dof
+        rng = (self.system.upper - self.system.lower).astype(np.float32)
+        sigma0 = np.tile(self.mppi_sigma * rng, (R, 1))
+        bufs.sigma.assign(sigma0)
+        bufs.best_cost.fill_(1.0e30)
+        wp.copy(bufs.best_q, bufs.q)
+        mean = bufs.q
+        for it in range(self.mppi_iters):
+            wp.launch(kmppi.mppi_sample_kernel, dim=(R * N, dof),
+                      inputs=[mean, bufs.sigma, lower, upper, N, self.seed * 7919 + it], outputs=[bufs.particles],
+                      device=self.device)
+            self._evaluate(bufs.particles, bufs.part, bufs, S * N, False, params)
+            wp.launch(kmppi.mppi_update_kernel, dim=R,
+                      inputs=[bufs.particles, bufs.part.cost, N, 0.2, 1e-3, 1.0],
+                      outputs=[mean, bufs.sigma, bufs.best_q, bufs.best_cost], device=self.device)
+        wp.copy(bufs.q, bufs.best_q)
+
+    def _lbfgs(self, bufs: _Buffers, params):
+        from .kernels import lbfgs as klbfgs
+
+        _, _, lower, upper = self.system.device_tables(self.device)
+        S, K, R, dof = self.num_seeds, len(self.line_search_scales), bufs.rows, self.system.dof
+        bufs.count.zero_()
+        bufs.head.zero_()
+        self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
+        for _ in range(self.lbfgs_iters):
+            wp.launch(klbfgs.lbfgs_direction_kernel, dim=R,
+                      inputs=[bufs.main.grad, bufs.s_hist, bufs.y_hist, bufs.rho, bufs.count, bufs.head,
+                              self.max_step], outputs=[bufs.alpha, bufs.d], device=self.device)
+            wp.launch(klbfgs.line_search_points_kernel, dim=(R * K, dof),
+                      inputs=[bufs.q, bufs.d, self._scales, lower, upper], outputs=[bufs.trial_q],
+                      device=self.device)
+            self._evaluate(bufs.trial_q, bufs.trial, bufs, S * K, True, params)
+            wp.launch(klbfgs.line_search_accept_kernel, dim=R,
+                      inputs=[bufs.trial_q, bufs.trial.cost, bufs.trial.grad, 1e-4],
+                      outputs=[bufs.q, bufs.main.cost, bufs.main.grad, bufs.s_hist, bufs.y_hist, bufs.rho,
+                               bufs.count, bufs.head], device=self.device)
+
+    def _polish(self, bufs: _Buffers, mode: int):
+        from .kernels import select as ksel
+
+        if self.polish_iters <= 0:
+            return
+        chain, _, lower, upper = self.system.device_tables(self.device)
+        wp.launch(ksel.polish_kernel, dim=bufs.rows,
+                  inputs=[chain, bufs.target, lower, upper, self._metric, self.num_seeds, mode, self.polish_iters,
+                          1e-6, 0.2], outputs=[bufs.main.X, bufs.q], device=self.device)
+
+    # ------------------------------------------------------------------ public
+    def solve(self, target, q_start, *, select: str = "time", absolute: bool = False, top_k: int = 1,
+              allow_start_in_collision: bool = False, distinct_threshold: float = 0.1) -> SolveResult:
+        """Solve P problems at once.
+
+        Args:
+            target: (P, 7) relative poses [x, y, z, qx, qy, qz, qw] of the tool TCP in the
+                reference TCP frame; with ``absolute=True``, (P, 2, 7) world TCP poses of
+                (reference, tool).
+            q_start: (P, dof) current configurations (reference joints first) [rad].
+            select: ``"time"`` (smallest time term among successful seeds), ``"cost"``
+                (smallest total cost) or ``"pose"`` (smallest pose error).
+            absolute: Absolute mode (the paper's ablation rows A and B).
+            top_k: Also return the best ``top_k`` distinct solutions per problem.
+            allow_start_in_collision: Warn instead of raising when a start collides.
+            distinct_threshold: Two solutions are distinct when their joint vectors differ
+                by more than this [rad, max norm].
+
+        Raises:
+            ValueError: bad shapes, NaN, non-unit quaternions, a start outside the limits
+                or (unless allowed) in collision, an unknown ``select``.
+        """
+        t0 = time.perf_counter()
+        sysm = self.system
+        if select not in _SELECT:
+            raise ValueError(f"select must be one of {sorted(_SELECT)}, got {select!r}")
+        if select == "time" and self.time_term is None:
+            select = "pose"
+        qs = sysm.check_q(q_start, name="q_start")
+        tgt = sysm.check_target(target, None, absolute=absolute)
+        P = qs.shape[0]
+        if tgt.shape[0] == 1 and P > 1:
+            tgt = np.repeat(tgt, P, axis=0)
+        if tgt.shape[0] != P:
+            raise ValueError(f"target has {tgt.shape[0]} problems but q_start has {P}")
+        out = ~sysm.within_limits(qs, tol=1e-5)
+        if np.any(out):
+            i = int(np.nonzero(out)[0][0])
+            bad = np.nonzero((qs[i] < sysm.lower - 1e-5) | (qs[i] > sysm.upper + 1e-5))[0]
+            raise ValueError(f"q_start row {i} is outside the joint limits at joints "
+                             f"{[sysm.joint_names[j] for j in bad]}")
+        md0 = sysm.min_distance(qs, device=self.device)
+        if np.any(md0 < 0):
+            msg = (f"q_start rows {np.nonzero(md0 < 0)[0][:10].tolist()} are in collision "
+                   f"(min distance {md0.min():.4f} m)")
+            if not allow_start_in_collision:
+                raise ValueError(msg + "; pass allow_start_in_collision=True to solve anyway")
+            warnings.warn(msg + "; solving anyway", stacklevel=2)
+        top_k = int(top_k)
+        if top_k < 1:
+            raise ValueError(f"top_k must be >= 1, got {top_k}")
+
+        bufs = self._buffers.get(P)
+        if bufs is None:
+            bufs = self._buffers[P] = _Buffers(self, P)
+        S = self.num_seeds
+        seeds = np.tile(self.seeds(), (P, 1, 1))
+        if self.include_start:
+            seeds[:, 0] = qs
+        bufs.q.assign(seeds.reshape(P * S, -1).astype(np.float32))
+        bufs.target.assign(tgt)
+        bufs.q_start.assign(qs.astype(np.float32))
+        mode = int(absolute)
+        if self.mppi_iters > 0:
+            self._mppi(bufs, params_from_weights(self.weights, mode=mode, limit_activation=0.05))
+        params = params_from_weights(self.weights, mode=mode)
+        self._lbfgs(bufs, params)
+        self._polish(bufs, mode)
+        self._evaluate(bufs.q, bufs.main, bufs, S, False, params)
+        from .kernels import select as ksel
+
+        ev = bufs.main
+        wp.launch(ksel.select_kernel, dim=P,
+                  inputs=[ev.pos_err, ev.rot_err, ev.min_dist, ev.cost, ev.time_value, S,
+                          self.position_tolerance, self.rotation_tolerance, _SELECT[select]],
+                  outputs=[bufs.success, bufs.metric, bufs.best], device=self.device)
+        res = self._collect(bufs, P, top_k, distinct_threshold)
+        wp.synchronize_device(self.device)
+        res.compute_time = time.perf_counter() - t0
+        res.info = dict(num_seeds=S, problems=P, objective=self.objective, select=select, absolute=absolute,
+                        device=str(self.device))
+        return res
+
+    def _collect(self, bufs: _Buffers, P: int, top_k: int, thresh: float) -> SolveResult:
+        S, ev = self.num_seeds, bufs.main
+        best = bufs.best.numpy().astype(np.int64)
+        f = lambda a: a.numpy()[best].astype(np.float64)  # noqa: E731
+        q_all = bufs.q.numpy()
+        terms_all = ev.terms.numpy()[best].astype(np.float64)
+        terms = dict(position=terms_all[:, 0], orientation=terms_all[:, 1], limits=terms_all[:, 2],
+                     collision=terms_all[:, 3],
+                     time=f(ev.time_value) if self.time_term is not None else np.zeros(P))
+        res = SolveResult(q=q_all[best].astype(np.float64), success=bufs.success.numpy()[best].astype(bool),
+                          position_error=f(ev.pos_err), rotation_error=f(ev.rot_err), min_distance=f(ev.min_dist),
+                          cost=f(ev.cost), terms=terms, seed_index=best - np.arange(P) * S)
+        if top_k > 1:
+            metric = bufs.metric.numpy().reshape(P, S)
+            succ = bufs.success.numpy().reshape(P, S).astype(bool)
+            qq = q_all.reshape(P, S, -1)
+            sols = np.empty((P, top_k, qq.shape[2]))
+            ssucc = np.zeros((P, top_k), dtype=bool)
+            smet = np.full((P, top_k), np.inf)
+            for p in range(P):
+                chosen = []
+                for i in np.argsort(metric[p], kind="stable"):
+                    if all(np.max(np.abs(qq[p, i] - qq[p, c])) > thresh for c in chosen):
+                        chosen.append(i)
+                        if len(chosen) == top_k:
+                            break
+                for k in range(top_k):
+                    i = chosen[k] if k < len(chosen) else chosen[0]
+                    sols[p, k] = qq[p, i]
+                    ssucc[p, k] = succ[p, i] and k < len(chosen)
+                    smet[p, k] = metric[p, i]
+            res.solutions, res.solutions_success, res.solutions_metric = sols, ssucc, smet
+        return res

@@ -1,0 +1,592 @@
+"""DualArmSystem: two arms, their bases, attachments and world obstacles.
+
+Joint vectors are ordered reference-robot joints first, then tool-robot joints.
+The *relative pose* is the tool TCP in the reference TCP frame,
+``inv(T_ref) * T_tool``, as ``[x, y, z, qx, qy, qz, qw]``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tomllib
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from .obstacles import Obstacle, obstacle_from_dict
+from .robot import RobotModel, assets_dir
+from .transforms import validate_poses
+from .urdf import rpy_to_matrix
+
+__all__ = ["Attachment", "DualArmSystem", "load_system", "bundled_system_names", "as_numpy"]
+
+
+@dataclass(frozen=True)
+class Attachment:
+    """Collision spheres rigidly attached to a body of one arm (a sensor, a held object...).
+
+    Attributes:
+        name: Attachment name.
+        arm: ``"reference"`` or ``"tool"``.
+        link: Body it is fixed to (a link name, or ``"tcp"``).
+        spheres: (n, 4) [x, y, z, r] in that body's frame [m].
+        ignore: Link names of the same arm it is never checked against (its own body
+            and that body's parent are always ignored).
+        ignore_arm: Skip the whole own arm (for a volume that encloses the gripper).
+        kind, size, offset: the primitive it was made from (for simulation and display).
+    """
+
+    name: str
+    arm: str
+    link: str
+    spheres: np.ndarray
+    ignore: tuple[str, ...] = ()
+    ignore_arm: bool = False
+    kind: str = "spheres"
+    size: tuple = ()
+    offset: tuple = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+
+
+def bundled_system_names() -> list[str]:
+    root = os.path.join(assets_dir(), "systems")
+    return sorted(f[:-5] for f in os.listdir(root) if f.endswith(".toml"))
+
+
+def as_numpy(x, *, name: str = "array") -> np.ndarray:
+    """numpy / Warp / torch array -> float64 numpy (copies device memory to the host)."""
+    if isinstance(x, wp.array):
+        return x.numpy().astype(np.float64)
+    mod = type(x).__module__
+    if mod.startswith("torch"):
+        return x.detach().cpu().double().numpy()
+    try:
+        return np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{name}: cannot convert {type(x).__name__} to a float array: {e}") from None
+
+
+@dataclass(eq=False)
+class DualArmSystem:
+    """A reference robot (holds the object) and a tool robot (holds the sensor).
+
+    Attributes:
+        name: System name.
+        reference, tool: The two arms.
+        obstacles: World obstacles.
+        attachments: Spheres fixed to bodies of either arm.
+        collision_margin: Clearance [m] the optimiser's collision cost keeps.
+    """
+
+    name: str
+    reference: RobotModel
+    tool: RobotModel
+    obstacles: list[Obstacle] = field(default_factory=list)
+    attachments: list[Attachment] = field(default_factory=list)
+    collision_margin: float = 0.01
+    source: str | None = None
+
+    def __post_init__(self):
+        self._device_tables = {}
+        self._build_tables()
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_urdf(
+        cls,
+        reference_urdf: str,
+        tool_urdf: str,
+        *,
+        reference_tcp: str,
+        tool_tcp: str,
+        reference_base=None,
+        tool_base=None,
+        reference_tcp_offset=None,
+        tool_tcp_offset=None,
+        reference_limits: dict | None = None,
+        tool_limits: dict | None = None,
+        obstacles=(),
+        attachments=(),
+        package_map: dict[str, str] | None = None,
+        name: str = "custom",
+    ) -> DualArmSystem:
+        """Any two URDFs with base poses and TCP links.
+
+        Args:
+            reference_urdf, tool_urdf: URDF files.
+            reference_tcp, tool_tcp: TCP link names.
+            reference_base, tool_base: (7,) world base poses.
+            reference_tcp_offset, tool_tcp_offset: (7,) TCP in the TCP link frame.
+            reference_limits, tool_limits: ``{"velocity": [...], "acceleration": [...],
+                "jerk": [...]}``; acceleration is required, velocity defaults to the URDF's.
+            obstacles: World obstacles.
+            attachments: Attachments.
+            package_map: ``{package: folder}`` for ``package://`` URIs.
+        """
+        ref = RobotModel.from_urdf(reference_urdf, tcp_link=reference_tcp, base_pose=reference_base,
+                                   tcp_offset=reference_tcp_offset, package_map=package_map,
+                                   **(reference_limits or {}))
+        tool = RobotModel.from_urdf(tool_urdf, tcp_link=tool_tcp, base_pose=tool_base,
+                                    tcp_offset=tool_tcp_offset, package_map=package_map, **(tool_limits or {}))
+        return cls(name=name, reference=ref, tool=tool, obstacles=list(obstacles), attachments=list(attachments))
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def dof(self) -> int:
+        return self.reference.dof + self.tool.dof
+
+    @property
+    def joint_names(self) -> list[str]:
+        return [f"reference/{n}" for n in self.reference.joint_names] + [f"tool/{n}" for n in self.tool.joint_names]
+
+    @property
+    def lower(self) -> np.ndarray:
+        return np.concatenate([self.reference.lower, self.tool.lower])
+
+    @property
+    def upper(self) -> np.ndarray:
+        return np.concatenate([self.reference.upper, self.tool.upper])
+
+    @property
+    def velocity_limits(self) -> np.ndarray:
+        return np.concatenate([self.reference.velocity, self.tool.velocity])
+
+    @property
+    def acceleration_limits(self) -> np.ndarray:
+        return np.concatenate([self.reference.acceleration, self.tool.acceleration])
+
+    @property
+    def jerk_limits(self) -> np.ndarray:
+        return np.concatenate([self.reference.jerk, self.tool.jerk])
+
+    @property
+    def body_names(self) -> list[str]:
+        return [f"reference/{n}" for n in self.reference.body_names] + [f"tool/{n}" for n in self.tool.body_names]
+
+    @property
+    def num_spheres(self) -> int:
+        return len(self._sphere_radius)
+
+    def fingerprint(self) -> dict:
+        """Identifies kinematics, limits, bases and collision model (for datasets and checkpoints)."""
+        h = hashlib.sha256()
+        h.update(json.dumps([self.reference.fingerprint(), self.tool.fingerprint()], sort_keys=True).encode())
+        for o in self.obstacles:
+            h.update(repr((type(o).__name__, o.pose, o.kernel_size())).encode())
+        h.update(np.round(self._sphere_center, 6).tobytes())
+        h.update(np.round(self._sphere_radius, 6).tobytes())
+        return {
+            "name": self.name,
+            "dof": self.dof,
+            "reference": self.reference.fingerprint(),
+            "tool": self.tool.fingerprint(),
+            "hash": h.hexdigest()[:16],
+        }
+
+    # ------------------------------------------------------------------ tables
+    def _build_tables(self):
+        ra, rb = self.reference, self.tool
+        la = len(ra.body_names)
+        self._body_parent = np.concatenate([ra.body_parent, np.where(rb.body_parent >= 0, rb.body_parent + la, -1)])
+        self._body_origin = np.concatenate([ra.body_origin, rb.body_origin])
+        self._body_type = np.concatenate([ra.body_type, rb.body_type])
+        self._body_axis = np.concatenate([ra.body_axis, rb.body_axis])
+        self._body_dof = np.concatenate([ra.body_dof, np.where(rb.body_dof >= 0, rb.body_dof + ra.dof, -1)])
+        self._body_q0 = np.concatenate([ra.body_q0, rb.body_q0])
+        self._dof_body = np.zeros(self.dof, dtype=np.int32)
+        for b, d in enumerate(self._body_dof):
+            if d >= 0:
+                self._dof_body[d] = b
+        movable = np.zeros(len(self._body_parent), dtype=bool)
+        for b, p in enumerate(self._body_parent):
+            movable[b] = self._body_dof[b] >= 0 or (p >= 0 and movable[p])
+        self._body_arm = np.array([0] * la + [1] * len(rb.body_names))
+
+        centers = [ra.spheres[:, :3], rb.spheres[:, :3]]
+        radii = [ra.spheres[:, 3], rb.spheres[:, 3]]
+        bodies = [ra.sphere_body, rb.sphere_body + la]
+        owner = [np.full(len(ra.spheres), -1), np.full(len(rb.spheres), -1)]
+        for k, att in enumerate(self.attachments):
+            robot, off = (ra, 0) if att.arm == "reference" else (rb, la)
+            if att.arm not in ("reference", "tool"):
+                raise ValueError(f"attachment {att.name!r}: arm must be 'reference' or 'tool', got {att.arm!r}")
+            s = np.asarray(att.spheres, dtype=np.float64).reshape(-1, 4)
+            centers.append(s[:, :3])
+            radii.append(s[:, 3])
+            bodies.append(np.full(len(s), robot.body_index(att.link) + off))
+            owner.append(np.full(len(s), k))
+        self._sphere_center = np.concatenate(centers)
+        self._sphere_radius = np.concatenate(radii)
+        self._sphere_body = np.concatenate(bodies).astype(np.int32)
+        self._sphere_owner = np.concatenate(owner).astype(np.int32)
+        self._body_movable = movable
+        self._pairs = self._self_pairs()
+        mov = np.nonzero(movable[self._sphere_body])[0]
+        self._world_pairs = np.array([(s, o) for s in mov for o in range(len(self.obstacles))],
+                                     dtype=np.int32).reshape(-1, 2)
+
+    def _ignored_bodies(self) -> set:
+        """Global body-index pairs (i < j) that are never checked."""
+        la = len(self.reference.body_names)
+        out = set(self.reference.ignore_pairs) | {(a + la, b + la) for a, b in self.tool.ignore_pairs}
+        return out
+
+    def _self_pairs(self) -> np.ndarray:
+        ign = self._ignored_bodies()
+        body, owner, arm = self._sphere_body, self._sphere_owner, self._body_arm
+        parent, movable = self._body_parent, self._body_movable
+        att_ignore = []
+        for att in self.attachments:
+            robot, off = (self.reference, 0) if att.arm == "reference" else (self.tool, len(self.reference.body_names))
+            own = robot.body_index(att.link) + off
+            names = {own, parent[own]} | {robot.body_index(n) + off for n in att.ignore}
+            names |= {b for b in range(len(parent)) if parent[b] == own}
+            att_ignore.append((names, arm[own] if att.ignore_arm else -1))
+        pairs = []
+        n = len(body)
+        for i in range(n):
+            for j in range(i + 1, n):
+                bi, bj = body[i], body[j]
+                if bi == bj or not (movable[bi] or movable[bj]):
+                    continue
+                if (min(bi, bj), max(bi, bj)) in ign:
+                    continue
+                skip = False
+                for s, t in ((i, j), (j, i)):
+                    if owner[s] >= 0:
+                        names, skip_arm = att_ignore[owner[s]]
+                        if body[t] in names or arm[body[t]] == skip_arm:
+                            skip = True
+                if owner[i] >= 0 and owner[i] == owner[j]:
+                    skip = True
+                if not skip:
+                    pairs.append((i, j))
+        return np.array(pairs, dtype=np.int32).reshape(-1, 2)
+
+    def device_tables(self, device=None):
+        """(Chain, Spheres, lower, upper) on ``device``, uploaded once and cached."""
+        from .kernels.collision import Spheres
+        from .kernels.fk import Chain
+
+        dev = wp.get_device(device)
+        key = str(dev)
+        if key in self._device_tables:
+            return self._device_tables[key]
+        from .transforms import matrix_to_pose
+
+        chain = Chain()
+        chain.parent = wp.array(self._body_parent.astype(np.int32), dtype=wp.int32, device=dev)
+        poses = matrix_to_pose(self._body_origin).astype(np.float32)
+        chain.origin = wp.array(poses, dtype=wp.transform, device=dev)
+        chain.jtype = wp.array(self._body_type.astype(np.int32), dtype=wp.int32, device=dev)
+        chain.axis = wp.array(self._body_axis.astype(np.float32), dtype=wp.vec3, device=dev)
+        chain.dof = wp.array(self._body_dof.astype(np.int32), dtype=wp.int32, device=dev)
+        chain.q0 = wp.array(self._body_q0.astype(np.float32), dtype=wp.float32, device=dev)
+        chain.dof_body = wp.array(self._dof_body, dtype=wp.int32, device=dev)
+        chain.num_bodies = len(self._body_parent)
+        chain.ref_tcp = self.reference.tcp_body
+        chain.tool_tcp = len(self.reference.body_names) + self.tool.tcp_body
+        chain.num_ref_dof = self.reference.dof
+
+        sph = Spheres()
+        sph.body = wp.array(self._sphere_body, dtype=wp.int32, device=dev)
+        sph.center = wp.array(self._sphere_center.astype(np.float32), dtype=wp.vec3, device=dev)
+        sph.radius = wp.array(self._sphere_radius.astype(np.float32), dtype=wp.float32, device=dev)
+        sph.pairs = wp.array(self._pairs, dtype=wp.vec2i, device=dev)
+        sph.world = wp.array(self._world_pairs, dtype=wp.vec2i, device=dev)
+        obs = self.obstacles
+        sph.obs_type = wp.array(np.array([o.kind_id for o in obs], dtype=np.int32), dtype=wp.int32, device=dev)
+        sph.obs_xform = wp.array(np.array([o.pose for o in obs], dtype=np.float32).reshape(-1, 7),
+                                 dtype=wp.transform, device=dev)
+        sph.obs_size = wp.array(np.array([o.kernel_size() for o in obs], dtype=np.float32).reshape(-1, 3),
+                                dtype=wp.vec3, device=dev)
+        lower = wp.array(self.lower.astype(np.float32), dtype=wp.float32, device=dev)
+        upper = wp.array(self.upper.astype(np.float32), dtype=wp.float32, device=dev)
+        self._device_tables[key] = (chain, sph, lower, upper)
+        return self._device_tables[key]
+
+    # ------------------------------------------------------------------ input checks
+    def check_q(self, q, *, name: str = "q") -> np.ndarray:
+        """Validate a (B, dof) or (dof,) joint array; returns (B, dof) float64."""
+        a = as_numpy(q, name=name)
+        if a.ndim == 1:
+            a = a[None]
+        if a.ndim != 2 or a.shape[1] != self.dof:
+            raise ValueError(
+                f"{name}: expected shape (B, {self.dof}) for system {self.name!r} "
+                f"({self.reference.dof} reference + {self.tool.dof} tool joints), got {tuple(np.shape(q))}"
+            )
+        if not np.all(np.isfinite(a)):
+            rows = np.unique(np.nonzero(~np.isfinite(a))[0])
+            raise ValueError(f"{name}: NaN or inf in rows {rows[:10].tolist()}")
+        return a
+
+    def within_limits(self, q, *, tol: float = 1e-6) -> np.ndarray:
+        """(B,) True where every joint is within its position limits."""
+        a = self.check_q(q)
+        return np.all((a >= self.lower - tol) & (a <= self.upper + tol), axis=1)
+
+    # ------------------------------------------------------------------ kinematics
+    def _run_fk(self, q, device):
+        from .kernels import fk as kfk
+
+        a = self.check_q(q)
+        chain, _, _, _ = self.device_tables(device)
+        dev = wp.get_device(device)
+        qd = wp.array(a.astype(np.float32), dtype=wp.float32, device=dev)
+        X = wp.empty((a.shape[0], len(self._body_parent)), dtype=wp.transform, device=dev)
+        wp.launch(kfk.fk_kernel, dim=a.shape[0], inputs=[chain, qd], outputs=[X], device=dev)
+        return X
+
+    def link_poses(self, q, *, device=None) -> np.ndarray:
+        """World poses of every body (see ``body_names``): (B, dof) -> (B, L, 7)."""
+        return self._run_fk(q, device).numpy().astype(np.float64)
+
+    def fk(self, q, *, device=None) -> tuple[np.ndarray, np.ndarray]:
+        """World TCP poses of the reference and the tool robot, each (B, 7) [x, y, z, qx, qy, qz, qw]."""
+        x = self.link_poses(q, device=device)
+        ref = x[:, self.reference.tcp_body]
+        tool = x[:, len(self.reference.body_names) + self.tool.tcp_body]
+        return _canon(ref), _canon(tool)
+
+    def relative_pose(self, q, *, device=None) -> np.ndarray:
+        """Tool TCP in the reference TCP frame, (B, dof) -> (B, 7)."""
+        from .transforms import matrix_to_pose, pose_to_matrix
+
+        ref, tool = self.fk(q, device=device)
+        return matrix_to_pose(np.linalg.inv(pose_to_matrix(ref)) @ pose_to_matrix(tool))
+
+    def residual(self, q, target, *, absolute: bool = False, device=None) -> tuple[np.ndarray, np.ndarray]:
+        """Pose residual and its analytic Jacobian.
+
+        Args:
+            q: (B, dof) joints.
+            target: relative mode: (B, 7) tool-in-reference poses; absolute mode:
+                (B, 2, 7) world TCP poses of (reference, tool).
+            absolute: use the absolute (per-arm world pose) residual.
+
+        Returns:
+            ``(r, J)``: (B, 6) or (B, 12) residual [m, rad] and (B, 6|12, dof) Jacobian.
+            Rows: position error (x - target) then rotation vector log(target^-1 x).
+        """
+        from .kernels import pose as kpose
+
+        a = self.check_q(q)
+        tgt = self.check_target(target, a.shape[0], absolute=absolute)
+        dev = wp.get_device(device)
+        chain, _, _, _ = self.device_tables(dev)
+        X = self._run_fk(a, dev)
+        m = 12 if absolute else 6
+        r = wp.zeros((a.shape[0], m), dtype=wp.float32, device=dev)
+        jac = wp.zeros((a.shape[0], m, self.dof), dtype=wp.float32, device=dev)
+        wp.launch(kpose.residual_jacobian_kernel, dim=a.shape[0],
+                  inputs=[chain, X, wp.array(tgt, dtype=wp.transform, device=dev), 1, int(absolute)],
+                  outputs=[r, jac], device=dev)
+        return r.numpy().astype(np.float64), jac.numpy().astype(np.float64)
+
+    def check_target(self, target, batch: int | None = None, *, absolute: bool = False) -> np.ndarray:
+        """Validate relative (B, 7) or absolute (B, 2, 7) targets; returns (B, 2, 7) float32."""
+        t = as_numpy(target, name="target")
+        if absolute:
+            if t.ndim == 2 and t.shape == (2, 7):
+                t = t[None]
+            if t.ndim != 3 or t.shape[1:] != (2, 7):
+                raise ValueError(f"target: absolute targets must be (B, 2, 7) (reference, tool), got {t.shape}")
+            a = validate_poses(t[:, 0], name="target[:, 0] (reference)")
+            b = validate_poses(t[:, 1], name="target[:, 1] (tool)")
+            out = np.stack([a, b], axis=1)
+        else:
+            p = validate_poses(t, name="target")
+            out = np.stack([p, p], axis=1)
+        if batch is not None and out.shape[0] not in (1, batch):
+            raise ValueError(f"target: {out.shape[0]} targets for {batch} configurations")
+        if batch is not None and out.shape[0] == 1 and batch > 1:
+            out = np.repeat(out, batch, axis=0)
+        return out.astype(np.float32)
+
+    def min_distance(self, q, *, device=None) -> np.ndarray:
+        """(B,) smallest signed clearance [m] over all checked sphere pairs, self and world."""
+        return self.collision_cost(q, device=device)[1]
+
+    def collision_cost(self, q, *, margin: float | None = None, beta: float = 0.01, device=None):
+        """Collision cost (unweighted), min distance and joint gradient of the cost: (B,), (B,), (B, dof)."""
+        a = self.check_q(q)
+        out = self.evaluate(a, np.tile([0, 0, 0, 0, 0, 0, 1.0], (a.shape[0], 1)),
+                            params=dict(w_position=0.0, w_orientation=0.0, w_limits=0.0, w_collision=1.0,
+                                        margin=self.collision_margin if margin is None else margin, beta=beta),
+                            device=device)
+        return out["terms"][:, 3], out["min_distance"], out["grad"]
+
+    def evaluate(self, q, target, *, params: dict | None = None, absolute: bool = False, device=None) -> dict:
+        """One call of the fused IK cost kernel (pose, limits, collision) on host arrays.
+
+        Returns a dict of numpy arrays: ``cost (B,)``, ``grad (B, dof)``, ``terms (B, 4)``
+        (position, orientation, limits, collision), ``position_error``, ``rotation_error``,
+        ``min_distance`` (B,).
+        """
+        from .costs import make_cost_params
+        from .kernels import cost as kcost
+
+        a = self.check_q(q)
+        tgt = self.check_target(target, a.shape[0], absolute=absolute)
+        dev = wp.get_device(device)
+        chain, sph, lower, upper = self.device_tables(dev)
+        b = a.shape[0]
+        L, S = len(self._body_parent), self.num_spheres
+        bufs = [wp.empty((b, L), dtype=wp.transform, device=dev), wp.empty((b, S), dtype=wp.vec3, device=dev),
+                wp.empty((b, S), dtype=wp.vec3, device=dev), wp.empty((b, L), dtype=wp.vec3, device=dev),
+                wp.empty((b, L), dtype=wp.vec3, device=dev)]
+        cost = wp.empty(b, dtype=wp.float32, device=dev)
+        grad = wp.zeros((b, self.dof), dtype=wp.float32, device=dev)
+        terms = wp.empty((b, 4), dtype=wp.float32, device=dev)
+        pe, re, md = (wp.empty(b, dtype=wp.float32, device=dev) for _ in range(3))
+        p = make_cost_params(**(params or {}), mode=int(absolute))
+        wp.launch(kcost.evaluate_kernel, dim=b,
+                  inputs=[chain, sph, p, wp.array(a.astype(np.float32), dtype=wp.float32, device=dev),
+                          wp.array(tgt, dtype=wp.transform, device=dev), lower, upper, 1, 1],
+                  outputs=[*bufs, cost, grad, terms, pe, re, md], device=dev)
+        f = lambda x: x.numpy().astype(np.float64)  # noqa: E731
+        return dict(cost=f(cost), grad=f(grad), terms=f(terms), position_error=f(pe), rotation_error=f(re),
+                    min_distance=f(md))
+
+    def sample_configurations(self, n: int, *, seed: int = 0, collision_free: bool = True,
+                              clearance: float = 0.0, max_tries: int = 200) -> np.ndarray:
+        """(n, dof) uniform random configurations within limits, collision-free by rejection."""
+        rng = np.random.default_rng(seed)
+        out = []
+        got = 0
+        for _ in range(max_tries):
+            cand = rng.uniform(self.lower, self.upper, size=(max(2 * (n - got), 64), self.dof))
+            if collision_free:
+                cand = cand[self.min_distance(cand) >= clearance]
+            out.append(cand)
+            got += len(cand)
+            if got >= n:
+                return np.concatenate(out)[:n]
+        raise RuntimeError(f"system {self.name!r}: found only {got} of {n} collision-free samples")
+
+
+def _canon(pose: np.ndarray) -> np.ndarray:
+    p = pose.copy()
+    p[:, 3:] /= np.linalg.norm(p[:, 3:], axis=1, keepdims=True)
+    p[p[:, 6] < 0, 3:] *= -1.0
+    return p
+
+
+# ---------------------------------------------------------------------- system files
+def _pose_from_table(t: dict, prefix: str, where: str) -> np.ndarray:
+    """``<prefix>_pose`` (7 numbers) or ``<prefix>_xyz`` + ``<prefix>_rpy`` [rad] -> (7,)."""
+    from .transforms import matrix_to_quat
+
+    if f"{prefix}_pose" in t:
+        return validate_poses(t[f"{prefix}_pose"], name=f"{where}: {prefix}_pose")[0]
+    xyz = np.asarray(t.get(f"{prefix}_xyz", [0.0, 0.0, 0.0]), dtype=np.float64)
+    rpy = np.asarray(t.get(f"{prefix}_rpy", [0.0, 0.0, 0.0]), dtype=np.float64)
+    if xyz.shape != (3,) or rpy.shape != (3,):
+        raise ValueError(f"{where}: {prefix}_xyz and {prefix}_rpy need 3 numbers each")
+    return np.concatenate([xyz, matrix_to_quat(rpy_to_matrix(rpy))])
+
+
+def _robot_from_table(t: dict, where: str, folder: str) -> RobotModel:
+    base = _pose_from_table(t, "base", where)
+    tcp = _pose_from_table(t, "tcp_offset", where)
+    if "robot" in t:
+        robot = RobotModel.from_bundled(t["robot"], base_pose=base, tcp_offset=tcp)
+        if "tcp_link" in t and t["tcp_link"] != robot.tcp_link:
+            folder_ = os.path.join(assets_dir(), "robots", t["robot"])
+            with open(os.path.join(folder_, f"{t['robot']}.json")) as f:
+                data = json.load(f)
+            robot = RobotModel.from_urdf(os.path.join(folder_, data["urdf"]), tcp_link=t["tcp_link"],
+                                         base_link=data.get("base_link"), name=data.get("name"), base_pose=base,
+                                         tcp_offset=tcp, velocity=data["velocity"],
+                                         acceleration=data["acceleration"], jerk=data.get("jerk"),
+                                         spheres=data["spheres"], ignore_pairs=data["ignore_pairs"])
+        return robot
+    if "urdf" in t:
+        urdf = t["urdf"] if os.path.isabs(t["urdf"]) else os.path.join(folder, t["urdf"])
+        return RobotModel.from_urdf(urdf, tcp_link=t["tcp_link"], base_pose=base, tcp_offset=tcp,
+                                    velocity=t.get("velocity"), acceleration=t.get("acceleration"),
+                                    jerk=t.get("jerk"), package_map=t.get("package_map"))
+    raise ValueError(f"{where}: needs 'robot' (a bundled robot) or 'urdf'")
+
+
+def _attachment_from_table(t: dict, where: str) -> Attachment:
+    from .spheres import fit_spheres, geometry_to_mesh
+    from .transforms import pose_to_matrix
+    from .urdf import UrdfGeometry
+
+    kind = t.get("type")
+    off = _pose_from_table(t, "offset", where)
+    if kind == "sphere":
+        r = float(t["radius"])
+        spheres = np.array([[*off[:3], r]])
+        size = (r,)
+    elif kind in ("box", "capsule", "cylinder"):
+        size = tuple(float(v) for v in (t["size"] if kind == "box" else (t["radius"], t["length"])))
+        geom = UrdfGeometry(kind, size, pose_to_matrix(off))
+        spheres = fit_spheres(geometry_to_mesh(geom), max_spheres=int(t.get("max_spheres", 8)))
+    else:
+        raise ValueError(f"{where}: attachment type must be sphere, box, capsule or cylinder, got {kind!r}")
+    return Attachment(name=t.get("name", kind), arm=t["arm"], link=t.get("link", "tcp"), spheres=spheres,
+                      ignore=tuple(t.get("ignore", ())), ignore_arm=bool(t.get("ignore_arm", False)),
+                      kind=kind, size=size, offset=tuple(off))
+
+
+def load_system(name_or_path: str, *, enable: tuple[str, ...] = (), disable: tuple[str, ...] = ()) -> DualArmSystem:
+    """Load a bundled system (``dual_franka``, ``ur5_iiwa``) or a system TOML file.
+
+    Args:
+        name_or_path: A bundled name or a path to a ``.toml`` system file.
+        enable: Names of optional obstacles/attachments to switch on (e.g. ``"viewpoint_sphere"``).
+        disable: Names of default obstacles/attachments to switch off.
+
+    Raises:
+        ValueError: unknown name, malformed file, unknown option names.
+    """
+    if os.path.isfile(name_or_path):
+        path = name_or_path
+    else:
+        names = bundled_system_names()
+        if name_or_path not in names:
+            raise ValueError(f"unknown system {name_or_path!r}: not a file and not a bundled system {names}")
+        path = os.path.join(assets_dir(), "systems", f"{name_or_path}.toml")
+    with open(path, "rb") as f:
+        try:
+            data = tomllib.load(f)
+        except tomllib.TOMLDecodeError as e:
+            raise ValueError(f"{path}: malformed TOML: {e}") from None
+    folder = os.path.dirname(os.path.abspath(path))
+    for key in ("reference", "tool"):
+        if key not in data:
+            raise ValueError(f"{path}: missing [{key}] table")
+    ref = _robot_from_table(data["reference"], f"{path} [reference]", folder)
+    tool = _robot_from_table(data["tool"], f"{path} [tool]", folder)
+    known = {t.get("name") for t in data.get("obstacles", []) + data.get("attachments", [])}
+    unknown = (set(enable) | set(disable)) - known
+    if unknown:
+        raise ValueError(f"system {data.get('name', path)!r}: unknown option(s) {sorted(unknown)}; "
+                         f"obstacles/attachments are {sorted(n for n in known if n)}")
+
+    def active(t):
+        n = t.get("name")
+        return n not in disable and (not t.get("optional", False) or n in enable)
+
+    obstacles = [obstacle_from_dict(t, _obstacle_pose(t, path)) for t in data.get("obstacles", []) if active(t)]
+    attachments = [_attachment_from_table(t, f"{path} attachment {t.get('name')!r}")
+                   for t in data.get("attachments", []) if active(t)]
+    return DualArmSystem(name=data.get("name", os.path.splitext(os.path.basename(path))[0]), reference=ref,
+                         tool=tool, obstacles=obstacles, attachments=attachments,
+                         collision_margin=float(data.get("collision_margin", 0.01)), source=path)
+
+
+def _obstacle_pose(t: dict, path: str) -> np.ndarray:
+    from .transforms import matrix_to_quat
+
+    if "pose" in t:
+        return validate_poses(t["pose"], name=f"{path}: obstacle {t.get('name')!r} pose")[0]
+    xyz = np.asarray(t.get("xyz", [0.0, 0.0, 0.0]), dtype=np.float64)
+    rpy = np.asarray(t.get("rpy", [0.0, 0.0, 0.0]), dtype=np.float64)
+    return np.concatenate([xyz, matrix_to_quat(rpy_to_matrix(rpy))])
+

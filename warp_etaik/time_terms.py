@@ -1,0 +1,90 @@
+"""Pluggable execution-time terms of the IK objective.
+
+A time term maps candidate goals ``q (R, dof)`` and the problems' starts
+``q_start (P, dof)`` (row r belongs to problem ``r // rows_per_problem``) to a value
+``(R,)`` and, when asked, its gradient ``(R, dof)`` with respect to ``q``, writing
+into device arrays with no host round trip. Three are built in:
+
+- ``TimeTermDistance``: the paper's velocity-normalised joint distance
+  ``sum_k (q_k - q0_k)^2 / v_k^2`` [s^2];
+- ``TimeTermClosedForm``: the synchronised-trapezoid execution time [s] with a
+  smooth maximum, so that its gradient is useful;
+- ``TimeTermMLP``: a learned :class:`~warp_etaik.TimeModel` run in torch on the
+  same device memory (zero-copy).
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+__all__ = ["TimeTerm", "TimeTermDistance", "TimeTermClosedForm", "make_time_term"]
+
+
+class TimeTerm:
+    """Interface of a time term (subclass it to plug in your own)."""
+
+    name = "base"
+    #: unit of the value, for reports
+    unit = ""
+
+    def prepare(self, system, device) -> None:
+        """Called once per solver: upload what the term needs."""
+
+    def __call__(self, q: wp.array, q_start: wp.array, rows_per_problem: int, with_grad: bool,
+                 value: wp.array, grad: wp.array) -> None:
+        """Write value (R,) and, if ``with_grad``, grad (R, dof) for candidate rows ``q``."""
+        raise NotImplementedError
+
+
+class _KernelTimeTerm(TimeTerm):
+    kernel_term = "time"
+
+    def __init__(self, **options):
+        self.options = options
+
+    def prepare(self, system, device) -> None:
+        import numpy as np
+
+        self._vmax = wp.array(system.velocity_limits.astype(np.float32), dtype=wp.float32, device=device)
+        self._amax = wp.array(system.acceleration_limits.astype(np.float32), dtype=wp.float32, device=device)
+
+    def __call__(self, q, q_start, rows_per_problem, with_grad, value, grad):
+        from .kernels.time import launch_cost_term
+
+        launch_cost_term(q, q_start, self._vmax, self._amax, value, grad, term=self.kernel_term,
+                         seeds_per_problem=rows_per_problem, weight=1.0, accumulate=False, **self.options)
+
+
+class TimeTermDistance(_KernelTimeTerm):
+    """Velocity-normalised squared joint distance to the start [s^2] (the paper's surrogate)."""
+
+    name = "distance"
+    unit = "s^2"
+    kernel_term = "distance"
+
+
+class TimeTermClosedForm(_KernelTimeTerm):
+    """Smoothed exact straight-line execution time [s] (synchronised trapezoid)."""
+
+    name = "closed_form"
+    unit = "s"
+    kernel_term = "time"
+
+
+def make_time_term(objective, time_model=None) -> TimeTerm | None:
+    """Time term for an ``objective`` name (``"distance"``, ``"closed_form"``, ``"mlp"``, ``"none"``) or instance."""
+    if isinstance(objective, TimeTerm):
+        return objective
+    if objective in (None, "none", "pose"):
+        return None
+    if objective == "distance":
+        return TimeTermDistance()
+    if objective == "closed_form":
+        return TimeTermClosedForm()
+    if objective == "mlp":
+        if time_model is None:
+            raise ValueError("objective='mlp' needs time_model=TimeModel.load(...) (or a bundled model name)")
+        from .time_model import TimeTermMLP
+
+        return TimeTermMLP(time_model)
+    raise ValueError(f"unknown objective {objective!r}: use 'distance', 'closed_form', 'mlp' or a TimeTerm")
