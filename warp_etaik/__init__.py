@@ -1,4 +1,36 @@
-"""warp_etaik: execution-time-aware inverse kinematics for dual-arm robots on NVIDIA Warp."""
+"""warp_etaik: execution-time-aware inverse kinematics for dual-arm robots on NVIDIA Warp.
+
+Poses are ``[x, y, z, qx, qy, qz, qw]``; joint vectors are reference-robot joints
+first, then tool-robot joints; SI units throughout.
+"""
+
+from .costs import CostJointLimits, CostPose, CostSphereCollision, Weights
+from .obstacles import ObstacleBox, ObstacleCapsule, ObstacleSphere
+from .robot import RobotModel
+from .solver import SolveResult, Solver
+from .system import Attachment, DualArmSystem, bundled_system_names, load_system
+from .time_terms import TimeTerm, TimeTermClosedForm, TimeTermDistance
+from .urdf import UrdfError
 
 __version__ = "0.1.0"
-__all__ = []
+
+__all__ = [
+    "Attachment",
+    "CostJointLimits",
+    "CostPose",
+    "CostSphereCollision",
+    "DualArmSystem",
+    "ObstacleBox",
+    "ObstacleCapsule",
+    "ObstacleSphere",
+    "RobotModel",
+    "SolveResult",
+    "Solver",
+    "TimeTerm",
+    "TimeTermClosedForm",
+    "TimeTermDistance",
+    "UrdfError",
+    "Weights",
+    "bundled_system_names",
+    "load_system",
+]

@@ -47,7 +47,7 @@ class CostSphereCollision:
         beta: hinge smoothing width [m].
     """
 
-    weight: float = 2000.0
+    weight: float = 5000.0
     margin: float = 0.01
     beta: float = 0.005
 
@@ -73,7 +73,7 @@ def make_cost_params(
     delta_orientation: float = 5e-3,
     w_limits: float = 5000.0,
     limit_activation: float = 0.001,
-    w_collision: float = 2000.0,
+    w_collision: float = 5000.0,
     margin: float = 0.01,
     beta: float = 0.005,
     mode: int = 0,

@@ -148,7 +148,7 @@ class Solver:
         time_model=None,
         num_seeds: int = 64,
         mppi_iters: int = 4,
-        lbfgs_iters: int = 60,
+        lbfgs_iters: int = 100,
         weights: Weights | None = None,
         position_tolerance: float = 1e-3,
         rotation_tolerance: float = 1e-2,

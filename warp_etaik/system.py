@@ -11,6 +11,7 @@ import hashlib
 import json
 import os
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -233,6 +234,41 @@ class DualArmSystem:
         out = set(self.reference.ignore_pairs) | {(a + la, b + la) for a, b in self.tool.ignore_pairs}
         return out
 
+    def _neighbours(self, body: int) -> set:
+        """Bodies rigidly fixed to ``body`` plus those one actuated joint away (never checked against it)."""
+        parent, jtype = self._body_parent, self._body_type
+        rigid = {body}
+        changed = True
+        while changed:
+            changed = False
+            for b in range(len(parent)):
+                p = parent[b]
+                if p >= 0 and jtype[b] == 0 and ((b in rigid) != (p in rigid)):
+                    rigid |= {b, p}
+                    changed = True
+        out = set(rigid)
+        for b in range(len(parent)):
+            p = parent[b]
+            if p >= 0 and jtype[b] != 0 and (b in rigid or p in rigid):
+                out |= {b, p}
+        return out
+
+    def _always_colliding(self, pairs: np.ndarray, samples: int = 256) -> np.ndarray:
+        """Mask of self pairs that collide in every one of ``samples`` random configurations (structural
+        contacts, as a URDF's collision geometry often has between neighbouring links); they are dropped
+        with a warning, like MoveIt's "always in collision" pairs."""
+        if len(pairs) == 0:
+            return np.zeros(0, dtype=bool)
+        rng = np.random.default_rng(12345)
+        q = rng.uniform(self.lower, self.upper, size=(samples, self.dof))
+        na = self.reference.dof
+        x = np.concatenate([self.reference.body_transforms(q[:, :na]), self.tool.body_transforms(q[:, na:])], axis=1)
+        xb = x[:, self._sphere_body]
+        c = np.einsum("bsij,sj->bsi", xb[..., :3, :3], self._sphere_center) + xb[..., :3, 3]
+        i, j = pairs[:, 0], pairs[:, 1]
+        d = np.linalg.norm(c[:, i] - c[:, j], axis=2) - self._sphere_radius[i] - self._sphere_radius[j]
+        return np.all(d < 0.0, axis=0)
+
     def _self_pairs(self) -> np.ndarray:
         ign = self._ignored_bodies()
         body, owner, arm = self._sphere_body, self._sphere_owner, self._body_arm
@@ -241,8 +277,7 @@ class DualArmSystem:
         for att in self.attachments:
             robot, off = (self.reference, 0) if att.arm == "reference" else (self.tool, len(self.reference.body_names))
             own = robot.body_index(att.link) + off
-            names = {own, parent[own]} | {robot.body_index(n) + off for n in att.ignore}
-            names |= {b for b in range(len(parent)) if parent[b] == own}
+            names = self._neighbours(own) | {robot.body_index(n) + off for n in att.ignore}
             att_ignore.append((names, arm[own] if att.ignore_arm else -1))
         pairs = []
         n = len(body)
@@ -263,7 +298,15 @@ class DualArmSystem:
                     skip = True
                 if not skip:
                     pairs.append((i, j))
-        return np.array(pairs, dtype=np.int32).reshape(-1, 2)
+        pairs = np.array(pairs, dtype=np.int32).reshape(-1, 2)
+        always = self._always_colliding(pairs)
+        if np.any(always):
+            names = self.body_names
+            found = sorted({(names[body[i]], names[body[j]]) for i, j in pairs[always]})
+            warnings.warn(f"system {self.name!r}: sphere pairs of {found} collide in every sampled configuration "
+                          "and are not checked; add these link pairs to the robot's ignore_pairs to silence this",
+                          stacklevel=3)
+        return pairs[~always]
 
     def device_tables(self, device=None):
         """(Chain, Spheres, lower, upper) on ``device``, uploaded once and cached."""

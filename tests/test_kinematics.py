@@ -1,0 +1,261 @@
+"""Kinematic core: FK against Newton, pinocchio and a hand-computed chain; Jacobians and gradients
+against central finite differences of an independent float64 reference; collisions; bad input."""
+
+import math
+
+import numpy as np
+import pytest
+import reference as ref
+
+from warp_etaik import DualArmSystem, RobotModel, UrdfError, load_system
+from warp_etaik.robot import bundled_robot_names
+from warp_etaik.transforms import matrix_to_pose, pose_to_matrix, quat_to_matrix
+
+
+def _quat_close(a, b, tol):
+    d = np.minimum(np.linalg.norm(a - b, axis=-1), np.linalg.norm(a + b, axis=-1))
+    return np.all(d < tol), d.max()
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5", "iiwa14"])
+def test_fk_every_link_matches_newton(name, rng):
+    import newton
+    import warp as wp
+
+    base = np.array([0.3, -0.2, 0.5, *matrix_to_pose(np.eye(4))[3:]])
+    base[3:] = [0.0, 0.0, math.sin(0.35), math.cos(0.35)]
+    robot = RobotModel.from_bundled(name, base_pose=base)
+    system = DualArmSystem("single", robot, RobotModel.from_bundled(name, base_pose=[5, 5, 0, 0, 0, 0, 1]))
+    q = rng.uniform(robot.lower, robot.upper, size=(6, robot.dof))
+
+    builder = newton.ModelBuilder()
+    builder.add_urdf(robot.urdf_path, floating=False, xform=wp.transform(base[:3], base[3:]), hide_visuals=True)
+    model = builder.finalize("cpu")
+    labels = list(model.joint_label)
+    qstart = model.joint_q_start.numpy()
+    index = [qstart[next(k for k, lab in enumerate(labels) if lab.endswith("/" + jn))] for jn in robot.joint_names]
+    bodies = [lab.split("/", 1)[1] for lab in model.body_label]
+
+    ours = system.link_poses(np.concatenate([q, np.zeros((6, robot.dof))], axis=1))
+    for row in range(len(q)):
+        jq = np.zeros(model.joint_coord_count, dtype=np.float32)
+        jq[index] = q[row]
+        state = model.state()
+        newton.eval_fk(model, wp.array(jq, dtype=wp.float32), model.joint_qd, state)
+        theirs = state.body_q.numpy()
+        for k, link in enumerate(bodies):
+            mine = ours[row, robot.body_index(link)]
+            assert np.abs(mine[:3] - theirs[k, :3]).max() < 1e-5, (name, link)
+            ok, err = _quat_close(mine[3:], theirs[k, 3:], 1e-5)
+            assert ok, (name, link, err)
+
+
+def _hand_panda_tcp(q):
+    """Panda TCP from FACTS.md's joint table, multiplied out by hand (no URDF involved)."""
+
+    def tr(x, y, z, r=0.0, p=0.0, yw=0.0):
+        t = np.eye(4)
+        cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(yw), np.sin(yw)
+        t[:3, :3] = np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                              [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                              [-sp, cp * sr, cp * cr]])
+        t[:3, 3] = (x, y, z)
+        return t
+
+    def rz(a):
+        return tr(0, 0, 0, 0, 0, a)
+
+    h = math.pi / 2
+    joints = [tr(0, 0, 0.333), tr(0, 0, 0, -h), tr(0, -0.316, 0, h), tr(0.0825, 0, 0, h),
+              tr(-0.0825, 0.384, 0, -h), tr(0, 0, 0, h), tr(0.088, 0, 0, h)]
+    t = np.eye(4)
+    for j, qj in zip(joints, q):
+        t = t @ j @ rz(qj)
+    return t @ tr(0, 0, 0.107) @ tr(0, 0, 0, 0, 0, -math.pi / 4) @ tr(0, 0, 0.1034)
+
+
+def test_fk_matches_hand_computed_panda(dual_franka, rng):
+    q = rng.uniform(dual_franka.lower, dual_franka.upper, size=(5, dual_franka.dof))
+    ref_tcp, _ = dual_franka.fk(q)
+    for row in range(len(q)):
+        t = _hand_panda_tcp(q[row, :7])
+        assert np.abs(ref_tcp[row, :3] - t[:3, 3]).max() < 1e-5
+        assert np.abs(quat_to_matrix(ref_tcp[row, 3:]) - t[:3, :3]).max() < 1e-5
+
+
+def test_iiwa_zero_pose_is_straight_up(ur5_iiwa):
+    """iiwa at q = 0 stands straight: link 7 at 1.261 m above its base, the TCP 0.275 m further."""
+    q = np.zeros((1, ur5_iiwa.dof))
+    ref_tcp, _ = ur5_iiwa.fk(q)
+    base = np.array(ur5_iiwa.reference.base_pose)
+    np.testing.assert_allclose(ref_tcp[0, :3], base[:3] + [0, 0, 1.261 + 0.275], atol=1e-5)
+
+
+def test_third_party_fk_matches_pinocchio(third_party, rng):
+    """Two non-bundled URDFs (package:// meshes, fixed joints, extra links) against pinocchio."""
+    pin = pytest.importorskip("pinocchio")
+    sysm = third_party
+    q = rng.uniform(sysm.lower, sysm.upper, size=(4, sysm.dof))
+    poses = sysm.link_poses(q)
+    off = 0
+    for arm, robot in ((0, sysm.reference), (1, sysm.tool)):
+        model = pin.buildModelFromUrdf(robot.urdf_path)
+        data = model.createData()
+        base = pose_to_matrix(robot.base_pose)
+        qarm = q[:, :sysm.reference.dof] if arm == 0 else q[:, sysm.reference.dof:]
+        for row in range(len(q)):
+            qp = pin.neutral(model)
+            for k, jn in enumerate(robot.joint_names):
+                qp[model.joints[model.getJointId(jn)].idx_q] = qarm[row, k]
+            pin.framesForwardKinematics(model, data, qp)
+            for link in robot.body_names[:-1]:
+                m = data.oMf[model.getFrameId(link)]
+                t = base @ np.block([[m.rotation, m.translation[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]])
+                mine = poses[row, off + robot.body_index(link)]
+                assert np.abs(mine[:3] - t[:3, 3]).max() < 1e-5, link
+                assert np.abs(quat_to_matrix(mine[3:]) - t[:3, :3]).max() < 1e-5, link
+        off += len(robot.body_names)
+    assert sysm.num_spheres > 10  # fitted from the meshes on load
+    assert np.all(np.isfinite(sysm.min_distance(q)))
+
+
+@pytest.mark.parametrize("absolute", [False, True])
+def test_residual_jacobian_matches_finite_differences(system, absolute, rng):
+    q = system.sample_configurations(6, seed=3)
+    if absolute:
+        a, b = ref.tcp_transforms(system, q + 0.05)
+        target = np.stack([matrix_to_pose(a), matrix_to_pose(b)], axis=1)
+    else:
+        target = matrix_to_pose(ref.relative_transform(system, q + rng.normal(0, 0.1, q.shape)))
+    r, jac = system.residual(q, target, absolute=absolute)
+
+    def res_np(x):
+        if not absolute:
+            return ref.residual(system, x, pose_to_matrix(target))
+        a, b = ref.tcp_transforms(system, x)
+        parts = []
+        for t, tt in ((a, target[:, 0]), (b, target[:, 1])):
+            tm = pose_to_matrix(tt)
+            parts += [t[:, :3, 3] - tm[:, :3, 3],
+                      ref.rotation_log(np.swapaxes(tm[:, :3, :3], 1, 2) @ t[:, :3, :3])]
+        return np.concatenate(parts, axis=1)
+
+    np.testing.assert_allclose(r, res_np(q), atol=2e-5)
+    h = 1e-6
+    for j in range(system.dof):
+        e = np.zeros_like(q)
+        e[:, j] = h
+        fd = (res_np(q + e) - res_np(q - e)) / (2 * h)
+        np.testing.assert_allclose(jac[:, :, j], fd, atol=2e-4, rtol=1e-3)
+
+
+def test_cost_gradient_matches_finite_differences(system, rng):
+    """Fused pose + limit + collision cost: value and gradient against the float64 reference."""
+    q = system.sample_configurations(4, seed=5)
+    q[0, 0] = system.upper[0] - 1e-4  # exercise the limit penalty
+    q[1] = system.sample_configurations(40, seed=9, collision_free=False)[
+        np.argmin(system.min_distance(system.sample_configurations(40, seed=9, collision_free=False)))]
+    target = matrix_to_pose(ref.relative_transform(system, q + rng.normal(0, 0.2, q.shape)))
+    p = dict(w_position=3.0, w_orientation=2.0, delta_position=0.05, delta_orientation=0.1, w_limits=50.0,
+             limit_activation=0.01, w_collision=5.0, margin=0.05, beta=0.02)
+    out = system.evaluate(q, target, params=p)
+    tm = pose_to_matrix(target)
+
+    def cost_np(x):
+        r = ref.residual(system, x, tm)
+        c = ref.pseudo_huber((r[:, :3] ** 2).sum(1), 3.0, 0.05) + ref.pseudo_huber((r[:, 3:] ** 2).sum(1), 2.0, 0.1)
+        c = c + ref.limits_cost(system, x, 50.0, 0.01)
+        return c + 5.0 * ref.collision_cost(system, x, 0.05, 0.02)
+
+    np.testing.assert_allclose(out["cost"], cost_np(q), rtol=1e-4, atol=1e-4)
+    assert out["terms"][1, 3] > 0  # the colliding row has a collision cost
+    fd = ref.central_difference(cost_np, q, h=1e-6)
+    np.testing.assert_allclose(out["grad"], fd, rtol=2e-3, atol=2e-3 * np.abs(fd).max())
+
+
+def test_min_distance_matches_reference(system):
+    q = system.sample_configurations(30, seed=11, collision_free=False)
+    np.testing.assert_allclose(system.min_distance(q), ref.pair_distances(system, q).min(axis=1), atol=1e-5)
+
+
+def test_relative_pose_invariant_to_common_base_motion(rng):
+    base = load_system("dual_franka")
+    t = pose_to_matrix([0.4, -1.0, 0.7, 0.1, 0.2, 0.3, math.sqrt(1 - 0.14)])
+    moved = DualArmSystem(
+        "moved",
+        RobotModel.from_bundled("panda", base_pose=matrix_to_pose(t @ pose_to_matrix(base.reference.base_pose))),
+        RobotModel.from_bundled("panda", base_pose=matrix_to_pose(t @ pose_to_matrix(base.tool.base_pose))),
+    )
+    q = rng.uniform(base.lower, base.upper, size=(10, base.dof))
+    a, b = base.relative_pose(q), moved.relative_pose(q)
+    assert np.abs(a[:, :3] - b[:, :3]).max() < 2e-5
+    assert _quat_close(a[:, 3:], b[:, 3:], 2e-5)[0]
+    assert np.abs(base.fk(q)[0][:, :3] - moved.fk(q)[0][:, :3]).max() > 0.1  # the world poses did move
+
+
+def test_known_free_and_colliding_configurations(dual_franka, ur5_iiwa):
+    # Dual Franka: both arms at their ready pose are far apart; leaning both forward fully makes the
+    # hands meet between the bases (1.2 m apart).
+    ready = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    lean = np.array([0.0, 1.6, 0.0, -0.1, 0.0, 1.6, 0.785])
+    q = np.stack([np.concatenate([ready, ready]), np.concatenate([lean, lean])])
+    d = dual_franka.min_distance(q)
+    assert d[0] > 0.0 and d[1] < 0.0
+    # UR5 + iiwa: iiwa upright and UR5 horizontal are free; UR5 shoulder pointing down into its table collides.
+    free = np.zeros(ur5_iiwa.dof)
+    free[7 + 1] = -1.2
+    down = free.copy()
+    down[7 + 1] = 1.3
+    d = ur5_iiwa.min_distance(np.stack([free, down]))
+    assert d[0] > 0.0 and d[1] < 0.0
+    np.testing.assert_allclose(d, ref.pair_distances(ur5_iiwa, np.stack([free, down])).min(1), atol=1e-5)
+
+
+def test_bad_input_errors(dual_franka, tmp_path):
+    with pytest.raises(UrdfError, match="malformed XML"):
+        RobotModel.from_urdf(str(_write(tmp_path / "bad.urdf", "<robot><link name='a'>")), tcp_link="a",
+                             acceleration=[1])
+    urdf = RobotModel.from_bundled("panda").urdf_path
+    with pytest.raises(UrdfError, match="tcp_link 'nope'"):
+        RobotModel.from_urdf(urdf, tcp_link="nope", acceleration=[1] * 7)
+    with pytest.raises(ValueError, match=r"expected shape \(B, 14\)"):
+        dual_franka.fk(np.zeros((3, 13)))
+    with pytest.raises(ValueError, match="NaN"):
+        dual_franka.relative_pose(np.full((1, 14), np.nan))
+    with pytest.raises(ValueError, match="norm"):
+        dual_franka.residual(np.zeros((1, 14)), [0, 0, 0, 0, 0, 0, 2.0])
+    with pytest.raises(ValueError, match="unknown system"):
+        load_system("tri_franka")
+    with pytest.raises(ValueError, match="acceleration limits are required"):
+        RobotModel.from_urdf(urdf, tcp_link="panda_tcp")
+    with pytest.raises(ValueError, match="velocity limits must have 7"):
+        RobotModel.from_urdf(urdf, tcp_link="panda_tcp", velocity=[1, 2], acceleration=[1] * 7)
+    with pytest.raises(UrdfError, match="unknown link"):
+        _bad = "<robot name='r'><link name='a'/><joint name='j' type='fixed'><parent link='a'/>"
+        RobotModel.from_urdf(str(_write(tmp_path / "j.urdf", _bad + "<child link='zz'/></joint></robot>")),
+                             tcp_link="a", acceleration=[1])
+
+
+def test_bundled_assets_are_consistent():
+    assert set(bundled_robot_names()) == {"panda", "ur5", "iiwa14"}
+    for name in bundled_robot_names():
+        r = RobotModel.from_bundled(name)
+        assert len(r.spheres) >= 10 and np.all(r.spheres[:, 3] > 0)
+        assert r.dof == {"panda": 7, "ur5": 6, "iiwa14": 7}[name]
+
+
+def test_obstacle_signed_distances():
+    from warp_etaik import ObstacleBox, ObstacleCapsule, ObstacleSphere
+
+    box = ObstacleBox(name="b", size=(2.0, 1.0, 0.5), pose=(1, 0, 0, 0, 0, 0, 1))
+    np.testing.assert_allclose(box.signed_distance([[1, 0, 0], [1, 0, 1.25], [4, 0, 0], [4, 4, 0.25]]),
+                               [-0.25, 1.0, 2.0, math.hypot(2.0, 3.5)])
+    s = ObstacleSphere(name="s", radius=0.5)
+    np.testing.assert_allclose(s.signed_distance([[0, 0, 0], [0, 2, 0]]), [-0.5, 1.5])
+    c = ObstacleCapsule(name="c", radius=0.1, length=1.0)
+    np.testing.assert_allclose(c.signed_distance([[0, 0, 0.9], [0.5, 0, 0.2]]), [0.3, 0.4])
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path

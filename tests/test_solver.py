@@ -1,0 +1,121 @@
+"""The ETA-IK optimiser on the CPU device, small seed counts."""
+
+import numpy as np
+import pytest
+
+from warp_etaik import Solver
+
+
+def _problems(system, n, seed):
+    q_target = system.sample_configurations(n, seed=seed)
+    q_start = system.sample_configurations(n, seed=seed + 1000)
+    return q_target, q_start, system.relative_pose(q_target)
+
+
+@pytest.fixture(scope="module")
+def solvers():
+    return {}
+
+
+def _solver(solvers, system, **kw):
+    key = (system.name, tuple(sorted(kw.items())))
+    if key not in solvers:
+        solvers[key] = Solver(system, device="cpu", **kw)
+    return solvers[key]
+
+
+def test_reachable_targets_are_solved(system, solvers):
+    q_target, q_start, target = _problems(system, 50, seed=21)
+    solver = _solver(solvers, system, objective="distance", num_seeds=24)
+    res = solver.solve(target, q_start)
+    assert res.success.mean() >= 0.98
+    # Independent check: recompute FK on the returned q.
+    rel = system.relative_pose(res.q)
+    ok = res.success
+    assert np.abs(rel[ok, :3] - target[ok, :3]).max() <= 1e-3 + 1e-5
+    dq = np.minimum(np.linalg.norm(rel[ok, 3:] - target[ok, 3:], axis=1),
+                    np.linalg.norm(rel[ok, 3:] + target[ok, 3:], axis=1))
+    assert dq.max() < 1e-2  # quaternion distance ~ half the angle
+    assert np.all(system.within_limits(res.q[ok]))
+    assert np.all(system.min_distance(res.q[ok]) >= 0.0)
+    assert res.q.shape == q_start.shape and set(res.terms) >= {"position", "orientation", "limits", "collision",
+                                                                 "time"}
+
+
+def test_unreachable_target_fails_without_exception(dual_franka, solvers):
+    solver = _solver(solvers, dual_franka, objective="distance", num_seeds=24)
+    q_start = dual_franka.sample_configurations(1, seed=3)
+    far = np.array([[5.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]])  # 5 m apart: beyond both arms' reach
+    res = solver.solve(far, q_start)
+    assert not res.success[0]
+    assert res.position_error[0] > 1.0 and np.all(np.isfinite(res.q))
+
+
+def test_distance_objective_moves_less_than_pose_only(dual_franka, solvers):
+    q_target, q_start, target = _problems(dual_franka, 30, seed=41)
+    w = 1.0 / dual_franka.velocity_limits ** 2
+    d_dist = _solver(solvers, dual_franka, objective="distance", num_seeds=24).solve(target, q_start)
+    d_pose = _solver(solvers, dual_franka, objective="none", num_seeds=24).solve(target, q_start, select="pose")
+    ok = d_dist.success & d_pose.success
+    dist = (((d_dist.q - q_start) ** 2) * w).sum(1)[ok].mean()
+    pose = (((d_pose.q - q_start) ** 2) * w).sum(1)[ok].mean()
+    assert dist < 0.7 * pose
+
+
+def test_same_seed_same_answer(dual_franka):
+    _, q_start, target = _problems(dual_franka, 4, seed=51)
+    a = Solver(dual_franka, num_seeds=16, lbfgs_iters=20, seed=7, device="cpu").solve(target, q_start)
+    b = Solver(dual_franka, num_seeds=16, lbfgs_iters=20, seed=7, device="cpu").solve(target, q_start)
+    np.testing.assert_array_equal(a.q, b.q)
+    c = Solver(dual_franka, num_seeds=16, lbfgs_iters=20, seed=8, device="cpu")
+    assert not np.array_equal(c.seeds(), Solver(dual_franka, num_seeds=16, seed=7).seeds())
+
+
+def test_top_k_solutions_are_distinct_and_sorted(dual_franka, solvers):
+    _, q_start, target = _problems(dual_franka, 3, seed=61)
+    res = _solver(solvers, dual_franka, objective="distance", num_seeds=24).solve(target, q_start, top_k=4)
+    assert res.solutions.shape == (3, 4, dual_franka.dof)
+    np.testing.assert_allclose(res.solutions[:, 0], res.q)
+    for p in range(3):
+        m = res.solutions_metric[p]
+        assert np.all(np.diff(m[res.solutions_success[p]]) >= 0)
+        good = res.solutions[p][res.solutions_success[p]]
+        for i in range(len(good)):
+            for j in range(i + 1, len(good)):
+                assert np.abs(good[i] - good[j]).max() > 0.1
+
+
+def test_absolute_mode(ur5_iiwa, solvers):
+    q_target, q_start, _ = _problems(ur5_iiwa, 10, seed=71)
+    a, b = ur5_iiwa.fk(q_target)
+    target = np.stack([a, b], axis=1)
+    # The UR5 is exactly constrained in absolute mode (finitely many solutions), so fewer seeds succeed.
+    res = _solver(solvers, ur5_iiwa, objective="distance", num_seeds=48).solve(target, q_start, absolute=True)
+    assert res.success.mean() >= 0.8
+    ra, rb = ur5_iiwa.fk(res.q)
+    ok = res.success
+    assert np.abs(ra[ok, :3] - a[ok, :3]).max() < 1e-3 and np.abs(rb[ok, :3] - b[ok, :3]).max() < 1e-3
+
+
+def test_bad_input(dual_franka, solvers):
+    solver = _solver(solvers, dual_franka, objective="distance", num_seeds=24)
+    _, q_start, target = _problems(dual_franka, 2, seed=81)
+    with pytest.raises(ValueError, match="NaN"):
+        solver.solve(np.full((2, 7), np.nan), q_start)
+    with pytest.raises(ValueError, match="norm"):
+        solver.solve(target * np.array([1, 1, 1, 2, 2, 2, 2]), q_start)
+    bad = q_start.copy()
+    bad[1, 3] = 1.0  # Panda joint 4 upper limit is -0.0698
+    with pytest.raises(ValueError, match="outside the joint limits"):
+        solver.solve(target, bad)
+    with pytest.raises(ValueError, match=r"\(B, 14\)"):
+        solver.solve(target, q_start[:, :10])
+    with pytest.raises(ValueError, match="select"):
+        solver.solve(target, q_start, select="fastest")
+    lean = np.array([0.0, 1.6, 0.0, -0.1, 0.0, 1.6, 0.785])
+    colliding = np.tile(np.concatenate([lean, lean]), (2, 1))
+    with pytest.raises(ValueError, match="in collision"):
+        solver.solve(target, colliding)
+    with pytest.warns(UserWarning, match="in collision"):
+        res = solver.solve(target, colliding, allow_start_in_collision=True)
+    assert res.q.shape == (2, 14)

@@ -1,0 +1,374 @@
+"""The sequence-scan simulation: views around the held object, chained ETA-IK solves, sequence
+optimisation, TOPPRA timing, Newton validation, report, plots and a recording.
+
+Per method (``eta-ik``, ``distance``, ``closed-form``, ``pose``):
+
+1. *greedy*: each view is solved from the configuration reached at the previous view
+   (the paper's chaining), keeping the best ``top_k`` distinct solutions;
+2. *candidates*: each view is also solved from every candidate of the previous view;
+3. *sequence*: dynamic programming picks one candidate per view minimising the total
+   execution time (closed-form edge times; a straight move that collides is penalised);
+4. *reordered*: the same over a 2-opt shortest tour of the views;
+5. the best chain is timed exactly with TOPPRA, every move checked densely for
+   collisions, and the whole scan simulated in Newton with joint PD control.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+__all__ = ["ScanConfig", "METHODS", "run_scan"]
+
+#: method name -> (Solver objective, selection)
+METHODS = {
+    "eta-ik": ("mlp", "time"),
+    "closed-form": ("closed_form", "time"),
+    "distance": ("distance", "time"),
+    "pose": ("none", "pose"),
+}
+
+
+@dataclass(frozen=True)
+class ScanConfig:
+    """Options of a scan run (the CLI's flags).
+
+    Attributes:
+        system: Bundled system name or system file.
+        views: Number of views on the sphere cap (ignored with ``views_file``).
+        views_file: JSON/CSV file of relative poses (see :mod:`warp_etaik.viewpoints`).
+        standoff: Sensor distance from the object centre [m].
+        cap_angle: Half-angle of the cap of views [deg].
+        method: Main method; ``compare``: methods to compare against.
+        num_seeds: Seeds per IK problem; ``top_k``: candidates kept per view and start.
+        reorder: Also optimise the order of the views.
+        simulate: Validate the executed scan in Newton.
+        model: Time-model checkpoint for ``eta-ik`` (default: the bundled one).
+        enable: Optional obstacles to switch on (default: the viewpoint sphere).
+        device: Warp device; seed: solver seed; out: output folder.
+    """
+
+    system: str = "ur5_iiwa"
+    views: int = 8
+    views_file: str | None = None
+    standoff: float = 0.45
+    cap_angle: float = 70.0
+    method: str = "eta-ik"
+    compare: tuple[str, ...] = ("distance",)
+    num_seeds: int = 64
+    top_k: int = 4
+    reorder: bool = True
+    simulate: bool = True
+    model: str | None = None
+    enable: tuple[str, ...] = ("viewpoint_sphere",)
+    device: str | None = None
+    seed: int = 0
+    out: str = "scan_out"
+    dwell: float = 0.2
+    progress: bool = True
+
+
+@dataclass
+class MethodResult:
+    name: str
+    greedy_total: float = math.nan
+    sequence_total: float = math.nan
+    reordered_total: float = math.nan
+    executed: str = "sequence"
+    order: list = field(default_factory=list)
+    views: list = field(default_factory=list)
+    success: bool = True
+    straight_line_collisions: int = 0
+    toppra_total: float = math.nan
+    solve_time: float = 0.0
+    simulation: dict | None = None
+
+
+# ---------------------------------------------------------------------- helpers
+def _atomic_json(path: str, data) -> None:
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as f:
+        json.dump(data, f, indent=1, default=_json_default)
+    os.replace(tmp, path)
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def _bar(total, desc, enabled):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, disable=not enabled, leave=False, dynamic_ncols=True)
+
+
+def check_output_dir(out: str) -> str:
+    """Create ``out`` and check it is writable (clear error otherwise)."""
+    try:
+        os.makedirs(out, exist_ok=True)
+        probe = os.path.join(out, f".write-test-{os.getpid()}")
+        with open(probe, "w") as f:
+            f.write("ok")
+        os.remove(probe)
+    except OSError as e:
+        raise ValueError(f"output folder {out!r} is not writable: {e.strerror or e}") from None
+    return os.path.abspath(out)
+
+
+def home_configuration(system) -> np.ndarray:
+    """The system file's ``home`` configuration, else the collision-free sample nearest the range middle."""
+    home = getattr(system, "home", None)
+    if home is not None:
+        return np.asarray(home, dtype=np.float64)
+    mid = 0.5 * (system.lower + system.upper)
+    cand = system.sample_configurations(256, seed=0)
+    return cand[np.argmin(np.abs(cand - mid).sum(axis=1))]
+
+
+def default_model_path(system_name: str) -> str | None:
+    """The bundled time model of a system: the collision-aware one (``trajopt`` labels) if shipped,
+    else the TOPPRA one; ``None`` if neither exists."""
+    from .robot import assets_dir
+
+    for labels in ("trajopt", "toppra"):
+        p = os.path.join(assets_dir(), "models", f"{system_name}-{labels}.pt")
+        if os.path.isfile(p):
+            return p
+    return None
+
+
+def _make_solver(system, method: str, cfg: ScanConfig):
+    from .solver import Solver
+
+    objective, _ = METHODS[method]
+    model = None
+    if objective == "mlp":
+        from .time_model import TimeModel
+
+        path = cfg.model or default_model_path(system.name)
+        if path is None or not os.path.isfile(path):
+            raise ValueError(f"method 'eta-ik' needs a time model: no bundled model for system {system.name!r}; "
+                             "train one (warp-etaik dataset ... && warp-etaik train ...) and pass --model")
+        model = TimeModel.load(path, system=system, device=cfg.device)
+    return Solver(system, objective=objective, time_model=model, num_seeds=cfg.num_seeds, device=cfg.device,
+                  seed=cfg.seed)
+
+
+# ---------------------------------------------------------------------- the per-method pipeline
+def _candidates(system, solver, select, views, q0, top_k, bar):
+    """Greedy chain and candidate layers (K_v, dof) per view."""
+    greedy, layers, per_view, t_solve = [], [], [], 0.0
+    prev_layer = q0[None]
+    q_prev = q0
+    for v, view in enumerate(views):
+        starts = np.concatenate([q_prev[None], prev_layer])
+        res = solver.solve(np.repeat(view[None], len(starts), axis=0), starts, select=select, top_k=top_k)
+        t_solve += res.compute_time
+        greedy.append(res.q[0])
+        pool = [res.q[0][None]] if res.success[0] else []
+        pool += [res.solutions[p][res.solutions_success[p]] for p in range(len(starts))]
+        layer = _dedupe(np.concatenate(pool) if pool else res.q[:1], 0.05)[: 3 * top_k]
+        layers.append(layer)
+        per_view.append(dict(view=v, success=bool(res.success[0]), position_error=float(res.position_error[0]),
+                             rotation_error=float(res.rotation_error[0]), candidates=len(layer),
+                             solve_time=res.compute_time))
+        q_prev = res.q[0] if res.success[0] else q_prev
+        prev_layer = layer
+        bar.update(1)
+    return np.array(greedy), layers, per_view, t_solve
+
+
+def _dedupe(q: np.ndarray, thresh: float) -> np.ndarray:
+    keep = []
+    for row in q:
+        if all(np.abs(row - k).max() > thresh for k in keep):
+            keep.append(row)
+    return np.array(keep)
+
+
+def _greedy_as_plan(system, q0, greedy, layers):
+    from .sequence import ChainPlan, chain_cost, edge_costs
+
+    idx = [int(np.argmin(np.abs(layers[v] - greedy[v]).max(axis=1))) for v in range(len(layers))]
+    start = edge_costs(system, q0[None], layers[0])[0]
+    costs = [edge_costs(system, layers[i], layers[i + 1]) for i in range(len(layers) - 1)]
+    return ChainPlan(order=np.arange(len(layers)), choice=np.array(idx), total=chain_cost(start, costs, idx))
+
+
+def _execute(system, q0, plan, layers, views, dwell):
+    """TOPPRA-timed trajectory of a plan, with dense straight-line checks per move."""
+    from .sequence import straight_line_clear
+    from .timing import TimedTrajectory, execution_time
+
+    qs = [q0] + [layers[v][c] for v, c in zip(plan.order, plan.choice)]
+    times, trajs = execution_time(system, np.array(qs[:-1]), np.array(qs[1:]), method="toppra",
+                                  return_trajectory=True, dt=0.01)
+    clear = straight_line_clear(system, np.array(qs[:-1]), np.array(qs[1:]), step=0.01)
+    t_all, q_all, qd_all, marks = [], [], [], []
+    t0 = 0.0
+    for k, tr in enumerate(trajs):
+        t_all.append(tr.t + t0)
+        q_all.append(tr.q)
+        qd_all.append(tr.qd)
+        t0 += tr.duration
+        marks.append(t0)
+        if dwell > 0:
+            n = max(2, int(round(dwell / 0.01)))
+            t_all.append(t0 + np.linspace(0.01, dwell, n))
+            q_all.append(np.repeat(tr.q[-1:], n, axis=0))
+            qd_all.append(np.zeros((n, system.dof)))
+            t0 += dwell
+    traj = TimedTrajectory(t=np.concatenate(t_all), q=np.concatenate(q_all), qd=np.concatenate(qd_all),
+                           qdd=np.zeros((sum(len(x) for x in q_all), system.dof)))
+    moves = [dict(view=int(v), q=qs[k + 1], time=float(times[k]), straight_line_clear=bool(clear[k]),
+                  target=views[v], arrive=float(marks[k]))
+             for k, v in enumerate(plan.order)]
+    return traj, moves, float(np.sum(times))
+
+
+def _run_method(system, name, cfg, views, q0, report, out, bars):
+    from .sequence import plan_sequence, reorder_views
+
+    objective, select = METHODS[name]
+    solver = _make_solver(system, name, cfg)
+    mr = MethodResult(name=name)
+    bar = _bar(len(views), f"{name}: solve", bars)
+    greedy, layers, per_view, mr.solve_time = _candidates(system, solver, select, views, q0, cfg.top_k, bar)
+    bar.close()
+    plans = {"greedy": _greedy_as_plan(system, q0, greedy, layers),
+             "sequence": plan_sequence(system, q0, layers)}
+    if cfg.reorder:
+        plans["reordered"] = reorder_views(system, q0, layers)
+    mr.greedy_total = plans["greedy"].total
+    mr.sequence_total = plans["sequence"].total
+    mr.reordered_total = plans["reordered"].total if "reordered" in plans else math.nan
+    mr.executed = min(plans, key=lambda k: plans[k].total)
+    plan = plans[mr.executed]
+    traj, moves, mr.toppra_total = _execute(system, q0, plan, layers, views, cfg.dwell)
+    mr.order = plan.order.tolist()
+    mr.straight_line_collisions = int(sum(not m["straight_line_clear"] for m in moves))
+    for m in moves:
+        m.update(per_view[m["view"]])
+    mr.views = moves
+    mr.success = all(pv["success"] for pv in per_view)
+    report["methods"][name] = _method_json(mr, traj)
+    _atomic_json(os.path.join(out, "report.json"), report)
+    if cfg.simulate:
+        from .sim import simulate, write_recording
+
+        sim = simulate(system, traj, device=cfg.device or "cpu")
+        mr.simulation = _sim_summary(system, sim, moves)
+        rec = write_recording(system, sim, os.path.join(out, f"scan_{name}"))
+        mr.simulation["recording"] = [os.path.basename(p) for p in (rec if isinstance(rec, (list, tuple)) else [rec])]
+    report["methods"][name] = _method_json(mr, traj)
+    _atomic_json(os.path.join(out, "report.json"), report)
+    return mr, traj
+
+
+def _sim_summary(system, sim, moves):
+    out = dict(max_tracking_error=float(sim.max_tracking_error), collided=bool(sim.collided),
+               first_collision_time=None if sim.first_collision_time is None else float(sim.first_collision_time))
+    md = sim.min_distance_spheres
+    out["min_distance_spheres"] = float(np.min(md))
+    if getattr(sim, "min_distance_newton", None) is not None:
+        out["min_distance_newton"] = float(np.min(sim.min_distance_newton))
+    per = []
+    t = np.asarray(sim.t)
+    for m in moves:
+        k = int(np.argmin(np.abs(t - m["arrive"])))
+        reached = system.relative_pose(np.asarray(sim.q)[k][None])[0]
+        tgt = np.asarray(m["target"])
+        dq = min(np.linalg.norm(reached[3:] - tgt[3:]), np.linalg.norm(reached[3:] + tgt[3:]))
+        per.append(dict(view=m["view"], tracking_error=float(np.asarray(sim.tracking_error)[k]),
+                        reached_position_error=float(np.linalg.norm(reached[:3] - tgt[:3])),
+                        reached_rotation_error=float(4 * math.asin(min(1.0, dq / 2))),
+                        reached_relative_pose=reached.tolist()))
+    out["per_view"] = per
+    return out
+
+
+def _method_json(mr: MethodResult, traj) -> dict:
+    d = asdict(mr)
+    d["trajectory"] = dict(t=traj.t[::5], q=traj.q[::5])
+    return d
+
+
+# ---------------------------------------------------------------------- entry point
+def run_scan(cfg: ScanConfig) -> dict:
+    """Run a scan simulation; writes ``report.json``, plots and recordings into ``cfg.out``.
+
+    Returns:
+        The report (also in ``report.json``); ``report["complete"]`` is False when interrupted.
+    """
+    from .system import load_system
+    from .viewpoints import load_views, sphere_views
+
+    for m in (cfg.method, *cfg.compare):
+        if m not in METHODS:
+            raise ValueError(f"unknown method {m!r}; methods are {sorted(METHODS)}")
+    out = check_output_dir(cfg.out)
+    system = load_system(cfg.system, enable=cfg.enable)
+    views = load_views(cfg.views_file) if cfg.views_file else sphere_views(
+        cfg.views, standoff=cfg.standoff, cap_angle=math.radians(cfg.cap_angle))
+    q0 = home_configuration(system)
+    if system.min_distance(q0[None])[0] < 0:
+        raise ValueError(f"the home configuration of {system.name!r} is in collision")
+    report = dict(complete=False, config=asdict(cfg), system=system.fingerprint(), views=views, q_start=q0,
+                  joint_names=system.joint_names, methods={}, started=time.strftime("%Y-%m-%d %H:%M:%S"))
+    _atomic_json(os.path.join(out, "report.json"), report)
+    methods = list(dict.fromkeys((cfg.method, *cfg.compare)))
+    results, trajs = {}, {}
+    try:
+        for name in methods:
+            results[name], trajs[name] = _run_method(system, name, cfg, views, q0, report, out, cfg.progress)
+        report["summary"] = summary_rows(results, cfg.method)
+        report["complete"] = True
+    except KeyboardInterrupt:
+        report["interrupted"] = True
+        report["summary"] = summary_rows(results, cfg.method) if results else []
+        _atomic_json(os.path.join(out, "report.json"), report)
+        raise
+    from .plots import plot_scan
+
+    report["plots"] = plot_scan(system, results, trajs, out)
+    report["finished"] = time.strftime("%Y-%m-%d %H:%M:%S")
+    _atomic_json(os.path.join(out, "report.json"), report)
+    return report
+
+
+def summary_rows(results: dict, main: str) -> list[dict]:
+    """One row per method: totals, speed-up of the main method over each, success, validation."""
+    rows = []
+    base = {k: r.toppra_total for k, r in results.items()}
+    for k, r in results.items():
+        sim = r.simulation or {}
+        rows.append(dict(method=k, greedy=r.greedy_total, sequence=r.sequence_total, reordered=r.reordered_total,
+                         executed=r.executed, toppra_total=r.toppra_total,
+                         speedup_of_main=(base[k] / base[main]) if main in base and base[main] > 0 else math.nan,
+                         success=r.success, straight_line_collisions=r.straight_line_collisions,
+                         max_tracking_error=sim.get("max_tracking_error", math.nan),
+                         collided=sim.get("collided"), solve_time=r.solve_time))
+    return rows
+
+
+def format_summary(rows: list[dict]) -> str:
+    """The summary table printed at the end of a scan."""
+    head = ("method", "greedy [s]", "sequence [s]", "reordered [s]", "executed", "TOPPRA total [s]",
+            "main speed-up", "IK success", "straight collisions", "max track err [rad]", "sim collision")
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        vals = (r["method"], f"{r['greedy']:.3f}", f"{r['sequence']:.3f}", f"{r['reordered']:.3f}", r["executed"],
+                f"{r['toppra_total']:.3f}", f"{r['speedup_of_main']:.3f}x", "yes" if r["success"] else "NO",
+                str(r["straight_line_collisions"]), f"{r['max_tracking_error']:.4f}",
+                {True: "YES", False: "none", None: "not simulated"}[r["collided"]])
+        lines.append("| " + " | ".join(vals) + " |")
+    return "\n".join(lines)

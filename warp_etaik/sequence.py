@@ -1,0 +1,123 @@
+"""Sequence-level optimisation of a scan: choose one IK candidate per view (dynamic programming)
+and optionally reorder the views (2-opt over the same edge costs).
+
+Edge costs are execution times [s] of the straight move between two candidates (the
+exact closed form, which agrees with TOPPRA to 0.01%); a move whose straight line
+collides costs ``collision_penalty`` extra, so collision-free chains win whenever one
+exists among the candidates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["ChainPlan", "edge_costs", "best_chain", "chain_cost", "reorder_views", "straight_line_clear"]
+
+
+@dataclass
+class ChainPlan:
+    """A choice of one candidate per view: ``order`` (views in visiting order), ``choice`` (candidate
+    index per visited view), ``total`` [s] of the edge costs from the start through all views."""
+
+    order: np.ndarray
+    choice: np.ndarray
+    total: float
+
+
+def straight_line_clear(system, q0: np.ndarray, q1: np.ndarray, *, step: float = 0.02,
+                        clearance: float = 0.0) -> np.ndarray:
+    """(E,) True where the straight joint line q0[e] -> q1[e] keeps ``min_distance >= clearance``,
+    checked every ``step`` rad of the largest joint motion."""
+    q0, q1 = np.atleast_2d(q0), np.atleast_2d(q1)
+    n = np.maximum(2, np.ceil(np.abs(q1 - q0).max(axis=1) / step).astype(int) + 1)
+    s = [np.linspace(0.0, 1.0, k) for k in n]
+    pts = np.concatenate([q0[e] + s[e][:, None] * (q1[e] - q0[e]) for e in range(len(q0))])
+    d = system.min_distance(pts)
+    owner = np.repeat(np.arange(len(q0)), n)
+    ok = np.ones(len(q0), dtype=bool)
+    np.logical_and.at(ok, owner, d >= clearance)
+    return ok
+
+
+def edge_costs(system, a: np.ndarray, b: np.ndarray, *, collision_penalty: float = 1000.0,
+               check_collisions: bool = True, step: float = 0.02) -> np.ndarray:
+    """(len(a), len(b)) closed-form times [s] from each row of ``a`` to each row of ``b``."""
+    from .timing import execution_time
+
+    ia, ib = np.meshgrid(np.arange(len(a)), np.arange(len(b)), indexing="ij")
+    q0, q1 = a[ia.ravel()], b[ib.ravel()]
+    t = execution_time(system, q0, q1, method="closed_form")
+    if check_collisions:
+        t = t + collision_penalty * ~straight_line_clear(system, q0, q1, step=step)
+    return t.reshape(len(a), len(b))
+
+
+def best_chain(start_cost: np.ndarray, costs: list[np.ndarray]) -> tuple[np.ndarray, float]:
+    """Viterbi: ``start_cost (K0,)`` start->layer 0, ``costs[v] (K_v, K_{v+1})`` -> (choice per layer, total)."""
+    acc = np.asarray(start_cost, dtype=np.float64)
+    back = []
+    for c in costs:
+        tot = acc[:, None] + c
+        back.append(np.argmin(tot, axis=0))
+        acc = tot.min(axis=0)
+    last = int(np.argmin(acc))
+    choice = [last]
+    for b in reversed(back):
+        choice.append(int(b[choice[-1]]))
+    return np.array(choice[::-1]), float(acc[last])
+
+
+def chain_cost(start_cost: np.ndarray, costs: list[np.ndarray], choice) -> float:
+    """Total edge cost of a given choice per layer."""
+    total = float(start_cost[choice[0]])
+    for v, c in enumerate(costs):
+        total += float(c[choice[v], choice[v + 1]])
+    return total
+
+
+def plan_sequence(system, q_start: np.ndarray, candidates: list[np.ndarray], order=None, **kw) -> ChainPlan:
+    """Best candidate chain through ``candidates`` (per view (K_v, dof)) visited in ``order``."""
+    order = np.arange(len(candidates)) if order is None else np.asarray(order)
+    layers = [candidates[v] for v in order]
+    start = edge_costs(system, q_start[None], layers[0], **kw)[0]
+    costs = [edge_costs(system, layers[i], layers[i + 1], **kw) for i in range(len(layers) - 1)]
+    choice, total = best_chain(start, costs)
+    return ChainPlan(order=order, choice=choice, total=total)
+
+
+def reorder_views(system, q_start: np.ndarray, candidates: list[np.ndarray], *, iterations: int = 50,
+                  **kw) -> ChainPlan:
+    """Shortest open tour from ``q_start`` over the views: nearest neighbour on the cheapest candidate-pair
+    costs, improved by 2-opt, each tour scored exactly by :func:`plan_sequence`. Never worse than the
+    given order."""
+    n = len(candidates)
+    best = plan_sequence(system, q_start, candidates, **kw)
+    if n < 3:
+        return best
+    views = [np.asarray(c) for c in candidates]
+    lb = np.zeros((n, n))
+    for i in range(n):
+        for j in range(n):
+            if i != j:
+                lb[i, j] = edge_costs(system, views[i], views[j], **kw).min()
+    s0 = np.array([edge_costs(system, q_start[None], views[i], **kw).min() for i in range(n)])
+    tour = [int(np.argmin(s0))]
+    while len(tour) < n:
+        rest = [j for j in range(n) if j not in tour]
+        tour.append(min(rest, key=lambda j: lb[tour[-1], j]))
+
+    def approx(t):
+        return s0[t[0]] + sum(lb[t[k], t[k + 1]] for k in range(n - 1))
+
+    improved, it = True, 0
+    while improved and it < iterations:
+        improved, it = False, it + 1
+        for i in range(n - 1):
+            for j in range(i + 1, n):
+                cand = tour[:i] + tour[i:j + 1][::-1] + tour[j + 1:]
+                if approx(cand) < approx(tour) - 1e-9:
+                    tour, improved = cand, True
+    plan = plan_sequence(system, q_start, candidates, order=tour, **kw)
+    return plan if plan.total < best.total else best
