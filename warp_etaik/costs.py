@@ -43,12 +43,12 @@ class CostSphereCollision:
 
     Attributes:
         weight: cost per metre of penetration beyond the margin.
-        margin: clearance [m] below which a pair is penalised.
+        margin: clearance [m] below which a pair is penalised; ``None``: the system's ``collision_margin``.
         beta: hinge smoothing width [m].
     """
 
     weight: float = 5000.0
-    margin: float = 0.01
+    margin: float | None = None
     beta: float = 0.005
 
 
@@ -95,8 +95,9 @@ def make_cost_params(
     return p
 
 
-def params_from_weights(weights: Weights, *, mode: int = 0, limit_activation: float | None = None):
-    """``CostParams`` for a :class:`Weights`."""
+def params_from_weights(weights: Weights, *, mode: int = 0, limit_activation: float | None = None,
+                        margin: float = 0.01):
+    """``CostParams`` for a :class:`Weights` (``margin`` is used where ``weights.collision.margin`` is None)."""
     w = weights
     return make_cost_params(
         w_position=w.pose.weight_position,
@@ -106,7 +107,7 @@ def params_from_weights(weights: Weights, *, mode: int = 0, limit_activation: fl
         w_limits=w.limits.weight,
         limit_activation=w.limits.activation if limit_activation is None else limit_activation,
         w_collision=w.collision.weight,
-        margin=w.collision.margin,
+        margin=margin if w.collision.margin is None else w.collision.margin,
         beta=w.collision.beta,
         mode=mode,
     )

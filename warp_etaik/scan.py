@@ -216,9 +216,10 @@ def _execute(system, q0, plan, layers, views, dwell):
     t_all, q_all, qd_all, marks = [], [], [], []
     t0 = 0.0
     for k, tr in enumerate(trajs):
-        t_all.append(tr.t + t0)
-        q_all.append(tr.q)
-        qd_all.append(tr.qd)
+        first = 1 if t_all else 0  # each segment starts where the previous one ended
+        t_all.append(tr.t[first:] + t0)
+        q_all.append(tr.q[first:])
+        qd_all.append(tr.qd[first:])
         t0 += tr.duration
         marks.append(t0)
         if dwell > 0:

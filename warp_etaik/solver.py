@@ -348,8 +348,9 @@ class Solver:
         bufs.q_start.assign(qs.astype(np.float32))
         mode = int(absolute)
         if self.mppi_iters > 0:
-            self._mppi(bufs, params_from_weights(self.weights, mode=mode, limit_activation=0.05))
-        params = params_from_weights(self.weights, mode=mode)
+            self._mppi(bufs, params_from_weights(self.weights, mode=mode, limit_activation=0.05,
+                                                 margin=sysm.collision_margin))
+        params = params_from_weights(self.weights, mode=mode, margin=sysm.collision_margin)
         self._lbfgs(bufs, params)
         self._polish(bufs, mode)
         self._evaluate(bufs.q, bufs.main, bufs, S, False, params)

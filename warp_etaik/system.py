@@ -79,6 +79,8 @@ class DualArmSystem:
         obstacles: World obstacles.
         attachments: Spheres fixed to bodies of either arm.
         collision_margin: Clearance [m] the optimiser's collision cost keeps.
+        source: The system file it was loaded from.
+        home: (dof,) optional start configuration of a scan [rad].
     """
 
     name: str
@@ -88,8 +90,11 @@ class DualArmSystem:
     attachments: list[Attachment] = field(default_factory=list)
     collision_margin: float = 0.01
     source: str | None = None
+    home: np.ndarray | None = None
 
     def __post_init__(self):
+        if self.home is not None:
+            self.home = self.check_q(self.home, name=f"system {self.name!r} home")[0]
         self._device_tables = {}
         self._build_tables()
 
@@ -225,7 +230,9 @@ class DualArmSystem:
         self._body_movable = movable
         self._pairs = self._self_pairs()
         mov = np.nonzero(movable[self._sphere_body])[0]
-        self._world_pairs = np.array([(s, o) for s in mov for o in range(len(self.obstacles))],
+        centre, reach = self._reach()
+        self._world_pairs = np.array([(s, o) for s in mov for o, obs in enumerate(self.obstacles)
+                                      if obs.signed_distance(centre[s][None])[0] <= reach[s] + self.collision_margin],
                                      dtype=np.int32).reshape(-1, 2)
 
     def _ignored_bodies(self) -> set:
@@ -254,11 +261,11 @@ class DualArmSystem:
         return out
 
     def _always_colliding(self, pairs: np.ndarray, samples: int = 256) -> np.ndarray:
-        """Mask of self pairs that collide in every one of ``samples`` random configurations (structural
-        contacts, as a URDF's collision geometry often has between neighbouring links); they are dropped
-        with a warning, like MoveIt's "always in collision" pairs."""
+        """Mask of self pairs closer than the collision margin in every one of ``samples`` random configurations
+        (structural contacts, as a URDF's collision geometry often has between neighbouring links); they are
+        dropped, like MoveIt's "always in collision" pairs, with a warning where they actually penetrate."""
         if len(pairs) == 0:
-            return np.zeros(0, dtype=bool)
+            return np.zeros(0, dtype=bool), np.zeros(0, dtype=bool)
         rng = np.random.default_rng(12345)
         q = rng.uniform(self.lower, self.upper, size=(samples, self.dof))
         na = self.reference.dof
@@ -267,7 +274,23 @@ class DualArmSystem:
         c = np.einsum("bsij,sj->bsi", xb[..., :3, :3], self._sphere_center) + xb[..., :3, 3]
         i, j = pairs[:, 0], pairs[:, 1]
         d = np.linalg.norm(c[:, i] - c[:, j], axis=2) - self._sphere_radius[i] - self._sphere_radius[j]
-        return np.all(d < 0.0, axis=0)
+        return np.all(d < self.collision_margin, axis=0), np.all(d < 0.0, axis=0)
+
+    def _reach(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per sphere: the world position of its arm's base and an upper bound [m] on its distance from
+        it over all configurations (sum of the joint offsets above its body, plus its centre and radius)."""
+        chain_len = np.zeros(len(self._body_parent))
+        base_pos = np.zeros((len(self._body_parent), 3))
+        for b, p in enumerate(self._body_parent):
+            if p < 0:
+                base_pos[b] = self._body_origin[b][:3, 3]
+            else:
+                base_pos[b] = base_pos[p]
+                off = np.linalg.norm(self._body_origin[b][:3, 3])
+                chain_len[b] = chain_len[p] + off + (0.0 if self._body_type[b] != 2 else 1e3)
+        sb = self._sphere_body
+        reach = chain_len[sb] + np.linalg.norm(self._sphere_center, axis=1) + self._sphere_radius
+        return base_pos[sb], reach
 
     def _self_pairs(self) -> np.ndarray:
         ign = self._ignored_bodies()
@@ -281,11 +304,14 @@ class DualArmSystem:
             att_ignore.append((names, arm[own] if att.ignore_arm else -1))
         pairs = []
         n = len(body)
+        centre, reach = self._reach()
         for i in range(n):
             for j in range(i + 1, n):
                 bi, bj = body[i], body[j]
                 if bi == bj or not (movable[bi] or movable[bj]):
                     continue
+                if np.linalg.norm(centre[i] - centre[j]) > reach[i] + reach[j] + self.collision_margin:
+                    continue  # their reachable balls never meet
                 if (min(bi, bj), max(bi, bj)) in ign:
                     continue
                 skip = False
@@ -299,10 +325,10 @@ class DualArmSystem:
                 if not skip:
                     pairs.append((i, j))
         pairs = np.array(pairs, dtype=np.int32).reshape(-1, 2)
-        always = self._always_colliding(pairs)
-        if np.any(always):
+        always, penetrating = self._always_colliding(pairs)
+        if np.any(penetrating):
             names = self.body_names
-            found = sorted({(names[body[i]], names[body[j]]) for i, j in pairs[always]})
+            found = sorted({(names[body[i]], names[body[j]]) for i, j in pairs[penetrating]})
             warnings.warn(f"system {self.name!r}: sphere pairs of {found} collide in every sampled configuration "
                           "and are not checked; add these link pairs to the robot's ignore_pairs to silence this",
                           stacklevel=3)
@@ -621,7 +647,8 @@ def load_system(name_or_path: str, *, enable: tuple[str, ...] = (), disable: tup
                    for t in data.get("attachments", []) if active(t)]
     return DualArmSystem(name=data.get("name", os.path.splitext(os.path.basename(path))[0]), reference=ref,
                          tool=tool, obstacles=obstacles, attachments=attachments,
-                         collision_margin=float(data.get("collision_margin", 0.01)), source=path)
+                         collision_margin=float(data.get("collision_margin", 0.01)), source=path,
+                         home=None if "home" not in data else np.asarray(data["home"], dtype=np.float64))
 
 
 def _obstacle_pose(t: dict, path: str) -> np.ndarray:

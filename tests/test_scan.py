@@ -1,0 +1,107 @@
+"""The scan CLI, sequence optimisation and view files."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from warp_etaik.cli import main
+from warp_etaik.sequence import best_chain, chain_cost
+from warp_etaik.viewpoints import load_views, sphere_views
+
+
+@pytest.fixture(scope="module")
+def scan_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("scan")
+    rc = main(["scan", "--views", "3", "--method", "closed-form", "--compare", "distance", "--num-seeds", "32",
+               "--top-k", "3", "--out", str(out), "--quiet"])
+    return rc, out
+
+
+def test_cli_scan_writes_complete_report(scan_run, ur5_iiwa):
+    rc, out = scan_run
+    assert rc == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["complete"] is True
+    assert set(report["methods"]) == {"closed-form", "distance"}
+    for name, m in report["methods"].items():
+        assert len(m["views"]) == 3
+        assert m["sequence_total"] <= m["greedy_total"] + 1e-9
+        assert m["simulation"]["max_tracking_error"] < 0.05
+        for rec in m["simulation"]["recording"]:
+            assert (out / rec).stat().st_size > 1000
+        # the reported per-move TOPPRA times are recomputable from the stored configurations
+        from warp_etaik.timing import execution_time
+
+        qs = [np.array(report["q_start"])] + [np.array(v["q"]) for v in m["views"]]
+        t = execution_time(ur5_iiwa, np.array(qs[:-1]), np.array(qs[1:]), method="toppra")
+        np.testing.assert_allclose(t, [v["time"] for v in m["views"]], rtol=1e-6)
+        assert abs(sum(v["time"] for v in m["views"]) - m["toppra_total"]) < 1e-6
+        assert name in {r["method"] for r in report["summary"]}
+    for png in report["plots"]:
+        assert (out / png).stat().st_size > 5000
+
+
+def test_sequence_dp_never_worse_than_greedy(rng):
+    for _ in range(50):
+        sizes = rng.integers(1, 6, size=5)
+        start = rng.uniform(0, 3, size=sizes[0])
+        costs = [rng.uniform(0, 3, size=(sizes[i], sizes[i + 1])) for i in range(len(sizes) - 1)]
+        choice, total = best_chain(start, costs)
+        assert abs(chain_cost(start, costs, choice) - total) < 1e-12
+        greedy = [int(np.argmin(start))]
+        for c in costs:
+            greedy.append(int(np.argmin(c[greedy[-1]])))
+        assert total <= chain_cost(start, costs, greedy) + 1e-12
+        # brute force on small layers
+        import itertools
+
+        best = min(chain_cost(start, costs, list(ch)) for ch in itertools.product(*[range(s) for s in sizes]))
+        assert abs(best - total) < 1e-12
+
+
+def test_sphere_views_look_at_the_object():
+    from warp_etaik.transforms import quat_to_matrix
+
+    v = sphere_views(10, standoff=0.5)
+    assert v.shape == (10, 7)
+    np.testing.assert_allclose(np.linalg.norm(v[:, :3], axis=1), 0.5, atol=1e-9)
+    z = quat_to_matrix(v[:, 3:])[:, :, 2]
+    np.testing.assert_allclose(np.einsum("ij,ij->i", z, -v[:, :3] / 0.5), 1.0, atol=1e-9)
+
+
+def test_views_file_round_trip_and_errors(tmp_path):
+    v = sphere_views(4)
+    (tmp_path / "v.json").write_text(json.dumps({"views": v.tolist()}))
+    np.testing.assert_allclose(load_views(str(tmp_path / "v.json")), v, atol=1e-12)
+    (tmp_path / "v.csv").write_text("x,y,z,qx,qy,qz,qw\n" + "\n".join(",".join(map(str, r)) for r in v))
+    np.testing.assert_allclose(load_views(str(tmp_path / "v.csv")), v, atol=1e-12)
+    (tmp_path / "bad.json").write_text(json.dumps({"views": [[0, 0, 0.4, 0, 0, 0, 1], [0, 0, 0.4, 0, 0, 1]]}))
+    with pytest.raises(ValueError, match="view 1 must be 7 numbers"):
+        load_views(str(tmp_path / "bad.json"))
+    (tmp_path / "nonunit.csv").write_text("0,0,0.4,0,0,0,3\n")
+    with pytest.raises(ValueError, match="norm"):
+        load_views(str(tmp_path / "nonunit.csv"))
+
+
+def test_cli_bad_input(tmp_path, capsys):
+    (tmp_path / "bad.json").write_text("{not json")
+    assert main(["scan", "--views-file", str(tmp_path / "bad.json"), "--out", str(tmp_path / "o1")]) == 2
+    assert "cannot read views" in capsys.readouterr().err
+    assert main(["scan", "--system", "tri_franka", "--out", str(tmp_path / "o2")]) == 2
+    assert "unknown system" in capsys.readouterr().err
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    os.chmod(ro, 0o500)
+    try:
+        if os.access(ro, os.W_OK):  # root ignores permissions: use a path under a file instead
+            target = str(tmp_path / "bad.json" / "out")
+        else:
+            target = str(ro / "out")
+        assert main(["scan", "--views", "2", "--out", target]) == 2
+        assert "not writable" in capsys.readouterr().err
+    finally:
+        os.chmod(ro, 0o700)
+    for d in ("o1", "o2"):
+        assert not (tmp_path / d / "report.json").exists()

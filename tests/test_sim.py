@@ -1,0 +1,205 @@
+"""Tests of warp_etaik.sim: Newton PD tracking, contact checks and recordings (CPU).
+
+Bounds:
+
+* Tracking: PD (ke 2000 N m/rad, kd 100 N m s/rad, armature 0.1 kg m^2) with gravity
+  compensation leaves an error of about ``M(q) qdd / ke``; on TOPP-RA-timed moves (at
+  the acceleration limits) we measure 0.002-0.005 rad, so 0.02 rad (FACTS' figure for
+  PD without gravity compensation) leaves a 4x margin without hiding a broken drive
+  (a sagging or diverging arm is off by 0.05 rad or more).
+* Relative TCP pose: 0.02 rad at the iiwa/UR5 reach (about 1 m) is at most 2 cm.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from warp_etaik import sim
+from warp_etaik.transforms import pose_to_matrix
+
+TRACKING_BOUND = 0.02  # rad, see the module docstring
+RELATIVE_POSITION_BOUND = 0.02  # m
+
+# ur5_iiwa: iiwa slightly bent over its table, UR5 elbow up; a clean straight move between them.
+CLEAN_Q0 = np.array([0.0, 0.3, 0.0, -1.2, 0.0, 0.8, 0.0, 0.0, -1.2, 1.0, -1.4, -1.57, 0.0])
+CLEAN_Q1 = np.array([0.6, 0.5, 0.3, -1.0, 0.4, 1.0, 0.5, 0.4, -1.0, 1.2, -1.6, -1.2, 0.5])
+
+
+def quintic(q0, q1, duration: float, dt: float = 0.01) -> SimpleNamespace:
+    """Rest-to-rest quintic q0 -> q1 sampled every ``dt`` [s]."""
+    t = np.arange(0.0, duration + 1e-9, dt)
+    u = t / duration
+    s, ds = 10 * u**3 - 15 * u**4 + 6 * u**5, (30 * u**2 - 60 * u**3 + 30 * u**4) / duration
+    return SimpleNamespace(t=t, q=q0 + (q1 - q0) * s[:, None], qd=(q1 - q0) * ds[:, None])
+
+
+@pytest.fixture(scope="module")
+def iiwa_scene(ur5_iiwa):
+    return sim.build_newton_model(ur5_iiwa)
+
+
+@pytest.fixture(scope="module")
+def clean(ur5_iiwa, iiwa_scene):
+    from warp_etaik.timing import execution_time
+
+    _, trajs = execution_time(ur5_iiwa, CLEAN_Q0, CLEAN_Q1, method="toppra", return_trajectory=True)
+    return trajs[0], sim.simulate(ur5_iiwa, trajs[0], scene=iiwa_scene)
+
+
+@pytest.fixture(scope="module")
+def into_table(ur5_iiwa, iiwa_scene):
+    """The iiwa's shoulder swings the arm down through its own table."""
+    q1 = CLEAN_Q0.copy()
+    q1[1] = 2.0
+    return sim.simulate(ur5_iiwa, quintic(CLEAN_Q0, q1, 1.0), scene=iiwa_scene)
+
+
+# ---------------------------------------------------------------------- model mapping
+def _check_newton_fk(system, scene, q):
+    """Newton's FK of the imported model puts every link where the library's FK does."""
+    import newton
+
+    model = scene.model
+    full = scene.q_hold.copy()
+    full[scene.coord_index] = q
+    state = model.state()
+    state.joint_q.assign(full.astype(np.float32))
+    newton.eval_fk(model, state.joint_q, state.joint_qd, state)
+    newton_poses = pose_to_matrix(state.body_q.numpy().astype(np.float64))
+    ours = pose_to_matrix(system.link_poses(q[None])[0])
+    names = system.body_names
+    compared = 0
+    for b, label in enumerate(scene.body_labels):
+        if label in names:
+            np.testing.assert_allclose(newton_poses[b], ours[names.index(label)], atol=2e-4, err_msg=label)
+            compared += 1
+    assert compared >= system.dof  # every moving link at least
+
+
+def test_joint_and_body_maps(ur5_iiwa, iiwa_scene):
+    assert len(iiwa_scene.coord_index) == ur5_iiwa.dof
+    assert len(set(iiwa_scene.coord_index.tolist())) == ur5_iiwa.dof
+    assert iiwa_scene.model.body_count == len(iiwa_scene.body_labels)
+    for q in (CLEAN_Q0, CLEAN_Q1):
+        _check_newton_fk(ur5_iiwa, iiwa_scene, q)
+    groups = {s.group for s in iiwa_scene.shapes}
+    assert groups == {"reference", "tool", "attachment", "world"}
+    assert {s.label for s in iiwa_scene.shapes if s.group == "world"} == {"world/table_tool", "world/table_reference"}
+    assert iiwa_scene.filtered_pairs > 0
+
+
+@pytest.mark.filterwarnings("ignore:system .* sphere pairs")
+def test_third_party_urdfs_with_meshes_and_fingers(third_party):
+    """example-robot-data: package:// meshes, prismatic fingers frozen at 0, extra fixed links."""
+    scene = sim.build_newton_model(third_party)
+    assert any(s.kind == "mesh" for s in scene.shapes)
+    assert scene.model.joint_coord_count == third_party.dof + 2  # the two finger joints
+    frozen = np.setdiff1d(np.arange(scene.model.joint_coord_count), scene.coord_index)
+    np.testing.assert_array_equal(scene.q_hold[frozen], 0.0)
+    rng = np.random.default_rng(3)
+    _check_newton_fk(third_party, scene, rng.uniform(third_party.lower, third_party.upper))
+
+
+# ---------------------------------------------------------------------- tracking and contacts
+def test_clean_trajectory_tracks_without_collision(ur5_iiwa, clean):
+    traj, r = clean
+    n = len(traj.t)
+    assert r.q.shape == (n, ur5_iiwa.dof) and r.tracking_error.shape == (n,)
+    assert r.min_distance_newton.shape == (n,) and r.min_distance_spheres.shape == (n,)
+    assert r.stats["steps"] == int(np.ceil(traj.t[-1] / 1e-3 - 1e-9))
+    assert 0.0 < r.max_tracking_error < TRACKING_BOUND
+    np.testing.assert_allclose(r.q[0], traj.q[0], atol=1e-6)
+    assert not r.collided and r.first_collision_time is None and r.collisions == []
+    assert np.all(r.min_distance_newton > 0.0)  # no inherent contact slips through the filter
+    assert np.all(r.min_distance_spheres > 0.0)
+    commanded = ur5_iiwa.relative_pose(traj.q)
+    assert np.max(np.linalg.norm(r.relative_pose[:, :3] - commanded[:, :3], axis=1)) < RELATIVE_POSITION_BOUND
+    assert r.body_poses.shape == (len(r.record_t), len(r.body_labels), 7)
+
+
+def test_arm_through_table_is_a_collision(into_table):
+    r = into_table
+    assert r.collided
+    assert r.first_collision_time is not None and 0.0 < r.first_collision_time < r.t[-1]
+    assert np.min(r.min_distance_newton) < -0.05
+    assert np.min(r.min_distance_spheres) < 0.0  # the sphere model agrees
+    hit = r.min_distance_newton < -r.tolerance
+    assert r.first_collision_time == pytest.approx(r.t[np.argmax(hit)])
+    assert not hit[0]  # starts clear
+    assert any("world/table_reference" in (e.body_a, e.body_b) for e in r.collisions)
+    assert all(e.min_distance < -r.tolerance and e.first_time <= e.time_of_min for e in r.collisions)
+
+
+def test_arm_through_other_arm_is_a_collision(dual_franka):
+    """Both Pandas stretch towards each other (bases 1.2 m apart, reach 0.85 m)."""
+    folded, stretched = np.array([0, -0.5, 0, -2.0, 0, 1.6, 0.8]), np.array([0, 1.2, 0, -0.3, 0, 1.6, 0.8])
+    r = sim.simulate(dual_franka, quintic(np.r_[folded, folded], np.r_[stretched, stretched], 1.0, dt=0.02),
+                     record_every=0.1)
+    assert r.collided
+    inter = [e for e in r.collisions if e.body_a.split("/")[0] != e.body_b.split("/")[0]]
+    assert inter and min(e.min_distance for e in inter) < -0.05
+    assert r.max_tracking_error < TRACKING_BOUND
+
+
+def test_rejects_malformed_trajectories(ur5_iiwa, iiwa_scene):
+    good = quintic(CLEAN_Q0, CLEAN_Q1, 0.1)
+    with pytest.raises(ValueError, match="q"):
+        sim.simulate(ur5_iiwa, SimpleNamespace(t=good.t, q=good.q[:, :5], qd=good.qd), scene=iiwa_scene)
+    with pytest.raises(ValueError, match="increasing"):
+        sim.simulate(ur5_iiwa, SimpleNamespace(t=good.t[::-1], q=good.q, qd=good.qd), scene=iiwa_scene)
+    with pytest.raises(ValueError, match="dt"):
+        sim.simulate(ur5_iiwa, good, scene=iiwa_scene, dt=0.0)
+
+
+# ---------------------------------------------------------------------- recordings
+def _html_data(path: str) -> dict:
+    text = open(path, encoding="utf-8").read()
+    return json.loads(re.search(r"const D = (\{.*?\});\n", text, re.S).group(1))
+
+
+def test_html_recording(ur5_iiwa, into_table, tmp_path):
+    (path,) = sim.write_recording(ur5_iiwa, into_table, str(tmp_path / "scan.html"))
+    data = _html_data(path)
+    n = len(into_table.record_t)
+    assert len(data["t"]) == n == len(data["poses"]) and len(data["poses"][0]) == 7 * len(data["bodies"])
+    np.testing.assert_allclose(np.reshape(data["poses"], into_table.body_poses.shape), into_table.body_poses,
+                               atol=1e-4)
+    assert len(data["shapes"]) == len(into_table.shapes) and all(len(s["f"]) % 3 == 0 for s in data["shapes"])
+    assert data["meta"]["collided"] is True
+    assert os.path.getsize(path) < 2_000_000
+
+
+def test_usd_recording(ur5_iiwa, into_table, tmp_path):
+    pytest.importorskip("pxr")
+    from pxr import Usd, UsdGeom
+
+    (path,) = sim.write_recording(ur5_iiwa, into_table, str(tmp_path / "scan.usdc"))
+    stage = Usd.Stage.Open(path)
+    n = len(into_table.record_t)
+    assert stage.GetEndTimeCode() == n - 1 and UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z
+    b = into_table.body_labels.index("reference/iiwa_link_7")
+    prim = UsdGeom.Xformable(stage.GetPrimAtPath("/World/reference_iiwa_link_7"))
+    for f in (0, n // 2, n - 1):
+        m = np.array(prim.ComputeLocalToWorldTransform(Usd.TimeCode(f))).T  # USD is row-vector
+        np.testing.assert_allclose(m, pose_to_matrix(into_table.body_poses[f, b]), atol=1e-5)
+    kinds = {p.GetTypeName() for p in stage.Traverse()}
+    assert {"Cube", "Capsule", "Sphere"} <= kinds
+    assert "warp_etaik" in stage.GetRootLayer().customLayerData
+
+
+def test_glb_and_default_recordings(ur5_iiwa, clean, tmp_path):
+    import trimesh
+
+    _, r = clean
+    (glb,) = sim.write_recording(ur5_iiwa, r, str(tmp_path / "snap.glb"))
+    assert len(trimesh.load(glb).geometry) == len(r.shapes)
+    paths = sim.write_recording(ur5_iiwa, r, str(tmp_path / "both"))
+    assert paths[0].endswith(".html") and all(os.path.isfile(p) for p in paths)
+    with pytest.raises(ValueError, match="format"):
+        sim.write_recording(ur5_iiwa, r, str(tmp_path / "x.mp4"))

@@ -1,0 +1,1302 @@
+"""Newton validation of timed joint trajectories: PD tracking, contacts, recordings.
+
+A :class:`~warp_etaik.system.DualArmSystem` is rebuilt as a Newton model (both arms
+from their URDF collision geometry, fixed bases, world obstacles as static shapes,
+attachments as shapes on their links). :func:`simulate` drives the joints along a
+timed trajectory with joint PD drives plus gravity compensation (Featherstone,
+gravity on), then checks the *executed* motion: joint tracking error, relative TCP
+pose, Newton's collision pipeline and, as a cross-check, the library's own sphere
+model. :func:`write_recording` writes what happened as a self-contained HTML player,
+a time-sampled USD stage or a GLB snapshot. See ``docs/simulation.md``.
+
+Body mapping: URDFs are imported with ``collapse_fixed_joints=False``, so every URDF
+link is exactly one Newton body and joints and bodies are found by name. Collapsing
+would fold fixed children (flange, hand, TCP link) into their parents, so links that
+attachments name would no longer exist; the price is a few massless zero-DoF bodies,
+which Featherstone handles without cost to accuracy.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import time
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from .transforms import pose_to_matrix
+
+__all__ = [
+    "NewtonScene",
+    "SceneShape",
+    "SimulationResult",
+    "CollisionEvent",
+    "build_newton_model",
+    "contact_distances",
+    "set_gains",
+    "simulate",
+    "write_recording",
+    "DEFAULT_DT",
+    "DEFAULT_KE",
+    "DEFAULT_KD",
+    "DEFAULT_ARMATURE",
+    "DEFAULT_GAP",
+    "DEFAULT_TOLERANCE",
+]
+
+DEFAULT_DT = 1e-3  # control period [s]
+DEFAULT_KE = 2000.0  # joint PD stiffness [N m / rad]
+DEFAULT_KD = 100.0  # joint PD damping [N m s / rad]
+DEFAULT_ARMATURE = 0.1  # reflected rotor inertia added to every joint [kg m^2]
+DEFAULT_GAP = 0.05  # contact detection gap [m]
+DEFAULT_TOLERANCE = 1e-3  # penetration deeper than this is a collision [m]
+
+_WORLD, _REF, _TOOL = -1, 0, 1
+_ARM_NAMES = ("reference", "tool")
+_COLORS = {"reference": (0.35, 0.55, 0.85), "tool": (0.95, 0.6, 0.25), "attachment": (0.35, 0.75, 0.4),
+           "world": (0.62, 0.62, 0.62)}
+
+
+# ---------------------------------------------------------------------- data classes
+@dataclass(frozen=True)
+class SceneShape:
+    """One collision shape of the Newton scene (what the recordings draw).
+
+    Attributes:
+        body: Newton body index, -1 for world (static) shapes.
+        kind: ``"box"``, ``"sphere"``, ``"capsule"``, ``"cylinder"``, ``"mesh"`` or ``"plane"``.
+        size: box half extents (3,); sphere (r,); capsule/cylinder (r, half length) [m];
+            mesh: scale (3,).
+        pose: (7,) shape pose in its body frame [x, y, z, qx, qy, qz, qw].
+        group: ``"reference"``, ``"tool"``, ``"attachment"`` or ``"world"``.
+        label: Human-readable name.
+        vertices: (V, 3) mesh vertices in the shape frame (scaled) for ``"mesh"``, else ``None``.
+        faces: (F, 3) mesh triangles for ``"mesh"``, else ``None``.
+        index: Newton shape index.
+    """
+
+    body: int
+    kind: str
+    size: tuple
+    pose: tuple
+    group: str
+    label: str
+    vertices: np.ndarray | None = None
+    faces: np.ndarray | None = None
+    index: int = -1
+
+
+@dataclass(eq=False)
+class NewtonScene:
+    """A system rebuilt as a Newton model, with the maps between the two.
+
+    Attributes:
+        model: The finalized ``newton.Model``.
+        coord_index: (dof,) index into Newton's ``joint_q`` of each system joint
+            (reference joints first, then tool joints, as in ``system.joint_names``).
+        dof_index: (dof,) index into Newton's ``joint_qd`` of each system joint.
+        q_hold: (joint_coord_count,) default coordinates: frozen joints (gripper
+            fingers...) are held at ``clip(0, lower, upper)`` [rad or m].
+        body_labels: (body_count,) ``"reference/<link>"`` / ``"tool/<link>"`` per Newton body.
+        shapes: Collision shapes in Newton shape order.
+        filtered_pairs: Number of shape pairs excluded as inherent contacts.
+        gap: Contact detection gap [m].
+    """
+
+    model: object
+    coord_index: np.ndarray
+    dof_index: np.ndarray
+    q_hold: np.ndarray
+    body_labels: list[str]
+    shapes: list[SceneShape]
+    filtered_pairs: int
+    gap: float
+    _pipeline: object = field(default=None, repr=False)
+    _contacts: object = field(default=None, repr=False)
+
+    def collision_pipeline(self):
+        """(pipeline, contacts), created once (Newton's CollisionPipeline)."""
+        import newton
+
+        if self._pipeline is None:
+            self._pipeline = newton.CollisionPipeline(self.model)
+            self._contacts = self._pipeline.contacts()
+        return self._pipeline, self._contacts
+
+
+@dataclass(frozen=True)
+class CollisionEvent:
+    """A body pair that came closer than ``-tolerance`` (penetrated).
+
+    Attributes:
+        body_a, body_b: Body labels (``"reference/<link>"``, ``"world/<obstacle>"``), sorted.
+        first_time: First sample time with penetration [s].
+        min_distance: Deepest signed distance seen [m] (negative).
+        time_of_min: Sample time of the deepest penetration [s].
+    """
+
+    body_a: str
+    body_b: str
+    first_time: float
+    min_distance: float
+    time_of_min: float
+
+
+@dataclass(eq=False)
+class SimulationResult:
+    """What the simulated robots did.
+
+    Attributes:
+        t: (N,) trajectory sample times [s].
+        q: (N, dof) executed joints at the sample times [rad].
+        qd: (N, dof) executed joint velocities [rad/s].
+        q_target: (N, dof) commanded joints (the trajectory) [rad].
+        tracking_error: (N,) max abs joint error per sample [rad].
+        max_tracking_error: Largest entry of ``tracking_error`` [rad].
+        relative_pose: (N, 7) executed tool TCP in the reference TCP frame (library FK).
+        min_distance_newton: (N,) smallest signed distance between non-inherent body
+            pairs from Newton's collision pipeline [m]; ``inf`` where no pair is closer
+            than the detection gap, NaN at samples skipped by ``contact_stride``;
+            ``None`` when contacts were not checked.
+        closest_pair: (N, 2) Newton body indices of that pair (-1: world), -2 where none.
+        closest_shapes: (N, 2) Newton shape indices of that pair (``SceneShape.index``), -1 where none.
+        min_distance_spheres: (N,) the library's sphere-model clearance [m].
+        collided: Penetration deeper than ``tolerance`` anywhere (Newton when contacts
+            were checked, else the sphere model).
+        first_collision_time: Time of the first such sample [s], or ``None``.
+        collisions: One :class:`CollisionEvent` per penetrating body pair.
+        record_t: (N_rec,) times of the recorded frames [s].
+        body_poses: (N_rec, body_count, 7) Newton body poses at ``record_t``.
+        body_labels: (body_count,) labels of the Newton bodies.
+        shapes: The scene's collision shapes (for :func:`write_recording`).
+        tolerance: Penetration tolerance used [m].
+        stats: Simulation settings and timings (``steps``, ``wall_time_s``,
+            ``steps_per_second``, ``dt``, ``substeps``, ``ke``, ``kd``...).
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    q_target: np.ndarray
+    tracking_error: np.ndarray
+    max_tracking_error: float
+    relative_pose: np.ndarray
+    min_distance_newton: np.ndarray | None
+    closest_pair: np.ndarray | None
+    closest_shapes: np.ndarray | None
+    min_distance_spheres: np.ndarray
+    collided: bool
+    first_collision_time: float | None
+    collisions: list[CollisionEvent]
+    record_t: np.ndarray
+    body_poses: np.ndarray
+    body_labels: list[str]
+    shapes: list[SceneShape]
+    tolerance: float
+    stats: dict
+
+    def summary(self) -> str:
+        """One line: duration, tracking error, clearance, collision."""
+        d = self.min_distance_newton
+        dn = "n/a" if d is None else f"{np.nanmin(d):.4f} m"
+        hit = f"COLLISION at t={self.first_collision_time:.3f} s" if self.collided else "no collision"
+        return (f"{self.t[-1] - self.t[0]:.3f} s, max tracking error {self.max_tracking_error:.4f} rad, "
+                f"min distance newton {dn} / spheres {np.min(self.min_distance_spheres):.4f} m, {hit}")
+
+
+# ---------------------------------------------------------------------- model building
+def build_newton_model(system, *, device="cpu", ke=DEFAULT_KE, kd=DEFAULT_KD, armature=DEFAULT_ARMATURE,
+                       gap: float = DEFAULT_GAP, gravity: bool = True, attachment_density: float = 0.0,
+                       package_map: dict[str, str] | None = None, ignore_pairs=()) -> NewtonScene:
+    """Rebuild a dual-arm system as a Newton model.
+
+    Each arm is imported into its own ``ModelBuilder`` (collision geometry only, no
+    visuals, fixed base) and merged with ``add_builder(arm, xform=base, label_prefix=
+    "reference"|"tool")``; obstacles become static shapes, attachments shapes on their
+    link (``"tcp"`` attachments on the TCP link, offset by ``tcp_offset``). Inherent
+    contacts are filtered (see :func:`_inherent_pair`).
+
+    Args:
+        system: A :class:`~warp_etaik.system.DualArmSystem`.
+        device: Warp device of the model.
+        ke: Joint PD stiffness, scalar or (dof,) per system joint [N m/rad or N/m];
+            frozen joints get the first value.
+        kd: Joint PD damping, scalar or (dof,) [N m s/rad or N s/m].
+        armature: Inertia added to every joint [kg m^2 or kg]; keeps the explicit PD
+            drive stable on light wrist links at millisecond steps.
+        gap: Contact detection gap [m]: pairs closer than this are reported.
+        gravity: Gravity along -z (9.81 m/s^2) if True, none otherwise.
+        attachment_density: Density of attachment shapes [kg/m^3]; 0 keeps them massless
+            (collision geometry only, the arm dynamics unchanged).
+        package_map: ``{package: folder}`` for ``package://`` mesh URIs (ancestor folders
+            of the URDF are searched otherwise).
+        ignore_pairs: Extra ``(link_a, link_b)`` name pairs never reported (within one
+            arm; obstacle names with ``"world/<name>"``).
+
+    Returns:
+        The :class:`NewtonScene`.
+
+    Raises:
+        ValueError: a joint of the system is missing in the Newton import, or the
+            model has ball/free joints.
+    """
+    import newton
+
+    g = (0.0, 0.0, -9.81 if gravity else 0.0)
+    main = newton.ModelBuilder(gravity=g)
+    main.rigid_gap = float(gap)
+    maps = _ImportMaps()
+    for arm_id, robot in enumerate((system.reference, system.tool)):
+        _add_arm(main, maps, arm_id, robot, g, float(gap), package_map)
+    _add_obstacles(main, system.obstacles, maps.owners)
+    _add_attachments(main, system, maps.link_body, maps.owners, attachment_density)
+    nfilt = _filter_inherent(main, system, maps.owners, ignore_pairs)
+    model = main.finalize(device=device)
+    if model.joint_coord_count != model.joint_dof_count:
+        raise ValueError("build_newton_model: ball/free joints are not supported (joint_q and joint_qd differ)")
+    coord, dof = _joint_maps(model, system, maps.joint_of)
+    scene = NewtonScene(model=model, coord_index=coord, dof_index=dof, q_hold=_hold_values(model),
+                        body_labels=maps.body_labels, filtered_pairs=nfilt, gap=float(gap),
+                        shapes=_scene_shapes(model, maps.owners, maps.body_labels, system))
+    set_gains(scene, ke=ke, kd=kd, armature=armature)
+    return scene
+
+
+@dataclass
+class _ImportMaps:
+    """Bookkeeping while building: who owns each shape, labels, joint and body indices by name."""
+
+    owners: list = field(default_factory=list)  # per shape: (arm, robot body or obstacle index, attachment index)
+    body_labels: list = field(default_factory=list)  # per Newton body: "reference/<link>"
+    joint_of: dict = field(default_factory=dict)  # (arm, joint name) -> Newton joint index
+    link_body: dict = field(default_factory=dict)  # (arm, link name) -> Newton body index
+
+
+def _add_arm(main, maps: _ImportMaps, arm_id: int, robot, gravity, gap: float, package_map) -> None:
+    """Import one URDF into its own builder and merge it at the robot's base pose."""
+    import newton
+
+    arm = newton.ModelBuilder(gravity=gravity)
+    arm.rigid_gap = gap
+    arm.add_urdf(_collision_urdf(robot.urdf_path, package_map), floating=False, collapse_fixed_joints=False,
+                 enable_self_collisions=True)
+    j0, b0 = main.joint_count, main.body_count
+    main.add_builder(arm, xform=_wp_transform(_root_pose(robot, package_map)), label_prefix=_ARM_NAMES[arm_id])
+    for i, lab in enumerate(arm.joint_label):
+        maps.joint_of[(arm_id, lab.rsplit("/", 1)[-1])] = j0 + i
+    for i, lab in enumerate(arm.body_label):
+        link = lab.rsplit("/", 1)[-1]
+        maps.link_body[(arm_id, link)] = b0 + i
+        maps.body_labels.append(f"{_ARM_NAMES[arm_id]}/{link}")
+    body_index = {n: k for k, n in enumerate(robot.body_names)}
+    for sh in range(len(maps.owners), main.shape_count):
+        link = maps.body_labels[main.shape_body[sh]].split("/", 1)[1]
+        # links above robot.base_link (a URDF "world" link...) are fixed: count them as the base
+        maps.owners.append((arm_id, body_index.get(link, 0), -1))
+
+
+_GAIN_NAMES = {"joint_target_ke": "ke", "joint_target_kd": "kd", "joint_armature": "armature"}
+
+
+def set_gains(scene: NewtonScene, *, ke=DEFAULT_KE, kd=DEFAULT_KD, armature=DEFAULT_ARMATURE) -> None:
+    """Write PD gains and armature into the model (scalars or (dof,) per system joint).
+
+    Joints not driven by the trajectory (frozen fingers...) get the first value.
+    """
+    model = scene.model
+    n = model.joint_dof_count
+    for name, value in (("joint_target_ke", ke), ("joint_target_kd", kd), ("joint_armature", armature)):
+        v = np.asarray(value, dtype=np.float64).reshape(-1)
+        if v.size not in (1, len(scene.dof_index)) or not np.all(np.isfinite(v)) or np.any(v < 0):
+            raise ValueError(f"{_GAIN_NAMES[name]}: expected a scalar or {len(scene.dof_index)} finite values "
+                             f">= 0, got {np.asarray(value).tolist()}")
+        full = np.full(n, v[0])
+        full[scene.dof_index] = v if v.size > 1 else v[0]
+        getattr(model, name).assign(full.astype(np.float32))
+
+
+def _wp_transform(pose):
+    import warp as wp
+
+    p = np.asarray(pose, dtype=np.float64)
+    return wp.transform(wp.vec3(*p[:3]), wp.quat(*p[3:]))
+
+
+def _collision_urdf(path: str, package_map) -> str:
+    """URDF text with visuals removed and mesh paths made absolute (Newton needs no URI resolver)."""
+    from .urdf import resolve_package_path
+
+    root = ET.parse(path).getroot()
+    folder = os.path.dirname(os.path.abspath(path))
+    for link in root.findall("link"):
+        for vis in link.findall("visual"):
+            link.remove(vis)
+        for mesh in link.iter("mesh"):
+            fn = mesh.get("filename", "")
+            if fn.startswith("package://"):
+                mesh.set("filename", resolve_package_path(fn, path, package_map))
+            elif fn.startswith("file://"):
+                mesh.set("filename", fn[len("file://"):])
+            elif not os.path.isabs(fn):
+                mesh.set("filename", os.path.join(folder, fn))
+    return ET.tostring(root, encoding="unicode")
+
+
+def _root_pose(robot, package_map) -> np.ndarray:
+    """(7,) world pose of the URDF root such that ``robot.base_link`` lands on ``robot.base_pose``."""
+    from .transforms import matrix_to_pose
+    from .urdf import parse_urdf
+
+    urdf = parse_urdf(robot.urdf_path, package_map=package_map, resolve_meshes=False)
+    t = np.eye(4)
+    link = robot.base_link
+    while link != urdf.root:
+        j = urdf.joint_to(link)
+        t = j.origin @ t
+        link = j.parent
+    return matrix_to_pose(pose_to_matrix(robot.base_pose) @ np.linalg.inv(t))
+
+
+def _add_obstacles(main, obstacles, owners) -> None:
+    from .obstacles import ObstacleBox, ObstacleCapsule, ObstacleSphere
+
+    for k, o in enumerate(obstacles):
+        xf = _wp_transform(o.pose)
+        if isinstance(o, ObstacleBox):
+            h = [0.5 * float(s) for s in o.size]
+            main.add_shape_box(-1, xform=xf, hx=h[0], hy=h[1], hz=h[2], label=f"world/{o.name}")
+        elif isinstance(o, ObstacleSphere):
+            main.add_shape_sphere(-1, xform=xf, radius=float(o.radius), label=f"world/{o.name}")
+        elif isinstance(o, ObstacleCapsule):
+            main.add_shape_capsule(-1, xform=xf, radius=float(o.radius), half_height=0.5 * float(o.length),
+                                   label=f"world/{o.name}")
+        else:
+            raise ValueError(f"obstacle {o.name!r}: unsupported type {type(o).__name__}")
+        owners.append((_WORLD, k, -1))
+
+
+def _add_attachments(main, system, link_body, owners, density: float) -> None:
+    import newton
+
+    for k, att in enumerate(system.attachments):
+        arm_id = _ARM_NAMES.index(att.arm)
+        robot = (system.reference, system.tool)[arm_id]
+        link = robot.tcp_link if att.link == "tcp" else att.link
+        frame = pose_to_matrix(robot.tcp_offset) if att.link == "tcp" else np.eye(4)
+        body = link_body[(arm_id, link)]
+        own = robot.body_index(att.link)
+        cfg = newton.ModelBuilder.ShapeConfig(density=float(density), gap=main.rigid_gap)
+        for xf, kind, size in _attachment_primitives(att, frame):
+            label = f"{att.arm}/{att.name}"
+            if kind == "box":
+                main.add_shape_box(body, xform=xf, hx=size[0], hy=size[1], hz=size[2], cfg=cfg, label=label)
+            elif kind == "sphere":
+                main.add_shape_sphere(body, xform=xf, radius=size[0], cfg=cfg, label=label)
+            elif kind == "capsule":
+                main.add_shape_capsule(body, xform=xf, radius=size[0], half_height=size[1], cfg=cfg, label=label)
+            else:
+                main.add_shape_cylinder(body, xform=xf, radius=size[0], half_height=size[1], cfg=cfg, label=label)
+            owners.append((arm_id, own, k))
+
+
+def _attachment_primitives(att, frame: np.ndarray):
+    """(transform, kind, size) of an attachment in its Newton body's frame."""
+    from .transforms import matrix_to_pose
+
+    if att.kind in ("box", "sphere", "cylinder", "capsule"):
+        xf = _wp_transform(matrix_to_pose(frame @ pose_to_matrix(np.asarray(att.offset, dtype=np.float64))))
+        s = [float(v) for v in att.size]
+        size = [0.5 * v for v in s] if att.kind == "box" else s[:1] if att.kind == "sphere" else [s[0], 0.5 * s[1]]
+        return [(xf, att.kind, size)]
+    out = []  # raw spheres
+    for x, y, z, r in np.asarray(att.spheres, dtype=np.float64).reshape(-1, 4):
+        c = frame @ np.array([x, y, z, 1.0])
+        out.append((_wp_transform([*c[:3], 0, 0, 0, 1]), "sphere", [float(r)]))
+    return out
+
+
+# ---------------------------------------------------------------------- contact filter
+def _robot_tables(robot):
+    """Movable flag, rigid group and children of every body of one robot."""
+    parent, dof = robot.body_parent, robot.body_dof
+    n = len(parent)
+    movable = np.zeros(n, dtype=bool)
+    group = np.arange(n)
+    for b in range(n):
+        p = parent[b]
+        movable[b] = dof[b] >= 0 or (p >= 0 and movable[p])
+        if p >= 0 and dof[b] < 0:  # fixed or frozen joint: same rigid group as the parent
+            group[b] = group[p]
+    children = [set(np.nonzero(parent == b)[0].tolist()) for b in range(n)]
+    return movable, group, children
+
+
+def _same_arm_inherent(robot, tables, a: int, b: int) -> bool:
+    """Same arm: same body, same rigid group, neighbouring groups, or the robot's ignore pairs."""
+    _, group, _ = tables
+    ga, gb = group[a], group[b]
+    if ga == gb or (min(a, b), max(a, b)) in robot.ignore_pairs:
+        return True
+    pa = robot.body_parent[ga]
+    pb = robot.body_parent[gb]
+    return (pa >= 0 and group[pa] == gb) or (pb >= 0 and group[pb] == ga)
+
+
+def _attachment_ignores(att, robot, tables, own: int, other_arm: int, other_body: int, arm_id: int) -> bool:
+    """The system's attachment rule: own body, its parent and children, ``ignore`` links, ``ignore_arm``."""
+    if other_arm != arm_id:
+        return False
+    if att.ignore_arm:
+        return True
+    names = {own, int(robot.body_parent[own])} | tables[2][own] | {robot.body_index(n) for n in att.ignore}
+    return other_body in names
+
+
+def _inherent_pair(system, tables, extra: set, oa: tuple, ob: tuple) -> bool:
+    """True when a shape pair is never reported as a contact.
+
+    Ignored: world vs world; world vs a body rigidly fixed to the world (a base on its
+    table); two world-fixed bodies (the two bases); within one arm the same body, one
+    rigid group, neighbouring rigid groups (one movable joint apart) and the robot's
+    ``ignore_pairs``; an attachment vs its own body, that body's parent and children,
+    its ``ignore`` links (its whole arm with ``ignore_arm``), and itself; ``extra``.
+    """
+    (arm_a, body_a, att_a), (arm_b, body_b, att_b) = oa, ob
+    robots = (system.reference, system.tool)
+    fixed_a = arm_a == _WORLD or not tables[arm_a][0][body_a]
+    fixed_b = arm_b == _WORLD or not tables[arm_b][0][body_b]
+    if fixed_a and fixed_b:
+        return True
+    if _pair_names(system, oa, ob) in extra:
+        return True
+    if att_a >= 0 and att_a == att_b:
+        return True
+    for att, own, arm, o_arm, o_body in ((att_a, body_a, arm_a, arm_b, body_b), (att_b, body_b, arm_b, arm_a, body_a)):
+        if att >= 0 and _attachment_ignores(system.attachments[att], robots[arm], tables[arm], own, o_arm, o_body, arm):
+            return True
+    if arm_a == arm_b and att_a < 0 and att_b < 0:
+        return _same_arm_inherent(robots[arm_a], tables[arm_a], body_a, body_b)
+    return False
+
+
+def _pair_names(system, oa, ob) -> frozenset:
+    def name(o):
+        arm, idx, _ = o
+        if arm == _WORLD:
+            return f"world/{system.obstacles[idx].name}"
+        return (system.reference, system.tool)[arm].body_names[idx]
+
+    return frozenset((name(oa), name(ob)))
+
+
+def _filter_inherent(main, system, owners, ignore_pairs) -> int:
+    """Add Newton collision filter pairs for every inherent shape pair; returns their number."""
+    from newton import ShapeFlags
+
+    tables = [_robot_tables(system.reference), _robot_tables(system.tool)]
+    extra = {frozenset(p) for p in ignore_pairs}
+    shapes = [s for s in range(main.shape_count) if main.shape_flags[s] & ShapeFlags.COLLIDE_SHAPES]
+    n = 0
+    for i, a in enumerate(shapes):
+        for b in shapes[i + 1:]:
+            if main.shape_body[a] == main.shape_body[b] and main.shape_body[a] >= 0:
+                continue  # Newton never tests shapes of one body
+            if _inherent_pair(system, tables, extra, owners[a], owners[b]):
+                main.add_shape_collision_filter_pair(a, b)
+                n += 1
+    return n
+
+
+# ---------------------------------------------------------------------- joint maps and shapes
+def _joint_maps(model, system, joint_of) -> tuple[np.ndarray, np.ndarray]:
+    qs, qds = model.joint_q_start.numpy(), model.joint_qd_start.numpy()
+    coord, dof = [], []
+    for arm_id, robot in enumerate((system.reference, system.tool)):
+        for name in robot.joint_names:
+            j = joint_of.get((arm_id, name))
+            if j is None or qds[j + 1] - qds[j] != 1:
+                raise ValueError(f"{_ARM_NAMES[arm_id]} joint {name!r} is not a 1-DoF joint of the Newton import")
+            coord.append(int(qs[j]))
+            dof.append(int(qds[j]))
+    return np.asarray(coord, dtype=np.int64), np.asarray(dof, dtype=np.int64)
+
+
+def _hold_values(model) -> np.ndarray:
+    lo = model.joint_limit_lower.numpy().astype(np.float64)
+    hi = model.joint_limit_upper.numpy().astype(np.float64)
+    return np.clip(0.0, lo, hi)
+
+
+def _scene_shapes(model, owners, body_labels, system) -> list[SceneShape]:
+    from newton import GeoType, ShapeFlags
+
+    kinds = {GeoType.BOX: "box", GeoType.SPHERE: "sphere", GeoType.CAPSULE: "capsule", GeoType.CYLINDER: "cylinder",
+             GeoType.MESH: "mesh", GeoType.CONVEX_MESH: "mesh", GeoType.PLANE: "plane"}
+    types, scale = model.shape_type.numpy(), model.shape_scale.numpy().astype(np.float64)
+    xf, bodies = model.shape_transform.numpy().astype(np.float64), model.shape_body.numpy()
+    flags = model.shape_flags.numpy()
+    out = []
+    for s in range(model.shape_count):
+        kind = kinds.get(GeoType(int(types[s])))
+        if kind is None or not flags[s] & ShapeFlags.COLLIDE_SHAPES:
+            continue
+        arm, idx, att = owners[s]
+        group = "world" if arm == _WORLD else ("attachment" if att >= 0 else _ARM_NAMES[arm])
+        label = (f"world/{system.obstacles[idx].name}" if arm == _WORLD else
+                 f"{_ARM_NAMES[arm]}/{system.attachments[att].name}" if att >= 0 else body_labels[int(bodies[s])])
+        size = {"box": scale[s], "sphere": scale[s, :1], "capsule": scale[s, :2], "cylinder": scale[s, :2]}
+        verts = faces = None
+        if kind == "mesh":
+            src = model.shape_source[s]
+            verts = np.asarray(src.vertices, dtype=np.float64) * scale[s]
+            faces = np.asarray(src.indices, dtype=np.int64).reshape(-1, 3)
+        out.append(SceneShape(body=int(bodies[s]), kind=kind, size=tuple(size.get(kind, scale[s]).tolist()),
+                              pose=tuple(xf[s].tolist()), group=group, label=label, vertices=verts, faces=faces,
+                              index=s))
+    return out
+
+
+# ---------------------------------------------------------------------- trajectory handling
+def _trajectory_arrays(system, trajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Validated ``t (N,)``, ``q (N, dof)``, ``qd (N, dof)`` float64 (qd by finite differences if absent)."""
+    t = np.asarray(getattr(trajectory, "t", None), dtype=np.float64).reshape(-1)
+    q = np.asarray(getattr(trajectory, "q", None), dtype=np.float64)
+    if t.size == 0 or q.ndim != 2 or q.shape != (t.size, system.dof):
+        raise ValueError(f"trajectory: need t (N,) and q (N, {system.dof}); got t {t.shape}, q {q.shape}")
+    if np.any(np.diff(t) <= 0) or not np.all(np.isfinite(t)) or not np.all(np.isfinite(q)):
+        raise ValueError("trajectory: t must be finite and strictly increasing and q finite")
+    qd = getattr(trajectory, "qd", None)
+    if qd is None:
+        qd = np.gradient(q, t, axis=0) if t.size > 1 else np.zeros_like(q)
+    qd = np.asarray(qd, dtype=np.float64)
+    if qd.shape != q.shape or not np.all(np.isfinite(qd)):
+        raise ValueError(f"trajectory: qd must be finite with shape {q.shape}, got {qd.shape}")
+    return t, q, qd
+
+
+def _hermite(t: np.ndarray, q: np.ndarray, qd: np.ndarray, tq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cubic Hermite interpolation of (q, qd) samples at times ``tq`` (clamped to the ends)."""
+    if t.size == 1:
+        return np.repeat(q, tq.size, axis=0), np.zeros((tq.size, q.shape[1]))
+    tq = np.clip(tq, t[0], t[-1])
+    i = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, t.size - 2)
+    h = (t[i + 1] - t[i])[:, None]
+    s = ((tq - t[i])[:, None]) / h
+    p0, p1, m0, m1 = q[i], q[i + 1], qd[i] * h, qd[i + 1] * h
+    s2, s3 = s * s, s * s * s
+    pos = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * m1
+    vel = ((6 * s2 - 6 * s) * p0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * p1 + (3 * s2 - 2 * s) * m1) / h
+    return pos, vel
+
+
+def _interp_rows(tx: np.ndarray, x: np.ndarray, tq: np.ndarray) -> np.ndarray:
+    """Linear interpolation of the rows of ``x`` (at times ``tx``) at times ``tq``."""
+    if tx.size == 1:
+        return np.repeat(x, tq.size, axis=0)
+    i = np.clip(np.searchsorted(tx, tq, side="right") - 1, 0, tx.size - 2)
+    w = np.clip((tq - tx[i]) / (tx[i + 1] - tx[i]), 0.0, 1.0)[:, None]
+    return (1 - w) * x[i] + w * x[i + 1]
+
+
+# ---------------------------------------------------------------------- simulation
+def simulate(system, trajectory, *, device="cpu", dt: float = DEFAULT_DT, substeps: int = 1, ke=DEFAULT_KE,
+             kd=DEFAULT_KD, armature=DEFAULT_ARMATURE, gravity_compensation: bool = True,
+             check_contacts: bool = True, contact_stride: int = 1, gap: float = DEFAULT_GAP,
+             tolerance: float = DEFAULT_TOLERANCE, record_every: float = 1.0 / 30.0,
+             scene: NewtonScene | None = None) -> SimulationResult:
+    """Track a timed joint trajectory in Newton and check the executed motion.
+
+    The joints start at ``q[0]`` with velocity ``qd[0]``. Every control period ``dt``
+    the PD targets (position and velocity, a cubic Hermite interpolation of the
+    samples, held over the period, taken at its middle) and the gravity compensation
+    torque ``g(q)`` are updated; Featherstone then takes ``substeps`` steps of
+    ``dt / substeps``. Contacts do not push the arms (no contact forces): the check is
+    kinematic on the executed motion. After the run, at every trajectory sample time
+    the executed joints are interpolated from the per-step history and evaluated: the
+    tracking error, the relative TCP pose and sphere clearance (library FK and sphere
+    model) and Newton's collision pipeline distances.
+
+    Args:
+        system: A :class:`~warp_etaik.system.DualArmSystem`.
+        trajectory: Object with ``t (N,)`` [s], ``q (N, dof)`` [rad] and ``qd (N, dof)``
+            [rad/s] (``qd`` optional: finite differences); e.g. a
+            :class:`~warp_etaik.timing.TimedTrajectory`.
+        device: Warp device.
+        dt: Control period [s] (targets and gravity compensation updated).
+        substeps: Physics steps per control period.
+        ke: PD stiffness, scalar or (dof,) [N m/rad].
+        kd: PD damping, scalar or (dof,) [N m s/rad].
+        armature: Joint armature, scalar or (dof,) [kg m^2].
+        gravity_compensation: Add ``g(q)`` (Newton inverse dynamics) as feed-forward torque.
+        check_contacts: Run Newton's collision pipeline at the sample times.
+        contact_stride: Check every ``contact_stride``-th sample (and the last one);
+            unchecked samples get NaN in ``min_distance_newton``. Mesh-heavy URDFs cost
+            tens of ms per check on CPU, primitives about one.
+        gap: Contact detection gap [m] (used when ``scene`` is built here).
+        tolerance: Penetration depth below which a contact is a collision [m].
+        record_every: Period of the recorded frames [s].
+        scene: A prebuilt :class:`NewtonScene` (gains and armature are overwritten).
+
+    Returns:
+        The :class:`SimulationResult`.
+
+    Raises:
+        ValueError: malformed trajectory or parameters.
+    """
+    t, q_ref, qd_ref = _trajectory_arrays(system, trajectory)
+    if not dt > 0 or int(substeps) < 1 or int(contact_stride) < 1 or not record_every > 0 or not tolerance >= 0:
+        raise ValueError("simulate: need dt > 0, substeps >= 1, contact_stride >= 1, record_every > 0 and "
+                         "tolerance >= 0")
+    if scene is None:
+        scene = build_newton_model(system, device=device, ke=ke, kd=kd, armature=armature, gap=gap)
+    else:
+        set_gains(scene, ke=ke, kd=kd, armature=armature)
+    hist = _run_pd(scene, t, q_ref, qd_ref, float(dt), int(substeps), gravity_compensation)
+    stats = hist[3]
+    stats.update(dt=float(dt), substeps=int(substeps), ke=np.asarray(ke).tolist(), kd=np.asarray(kd).tolist(),
+                 armature=np.asarray(armature).tolist(), gravity_compensation=bool(gravity_compensation),
+                 gap=scene.gap, filtered_pairs=scene.filtered_pairs, solver="SolverFeatherstone")
+    return _evaluate(system, scene, t, q_ref, hist, device=device, check_contacts=check_contacts,
+                     contact_stride=int(contact_stride), tolerance=float(tolerance), record_every=float(record_every))
+
+
+def _evaluate(system, scene: NewtonScene, t, q_ref, hist, *, device, check_contacts: bool, contact_stride: int,
+              tolerance: float, record_every: float) -> SimulationResult:
+    """Executed joints at the sample times -> tracking, clearance, contacts and recorded frames."""
+    hist_t, hist_q, hist_qd, stats = hist
+    q_full = _interp_rows(hist_t, hist_q, t)
+    q_exec = q_full[:, scene.coord_index]
+    track = np.max(np.abs(q_exec - q_ref), axis=1)
+    d_sph = system.min_distance(q_exec, device=device)
+    tic = time.perf_counter()
+    contacts = _newton_distances(scene, q_full, t, tolerance, contact_stride) if check_contacts else None
+    stats["contact_time_s"] = time.perf_counter() - tic
+    record_t = np.clip(np.arange(t[0], t[-1] + 0.5 * record_every, record_every), t[0], t[-1])
+    d_new, pair, events, shapes = contacts if contacts is not None else (None, None, [], None)
+    hit = (d_new if d_new is not None else d_sph) < -tolerance
+    return SimulationResult(
+        t=t, q=q_exec, qd=_interp_rows(hist_t, hist_qd, t)[:, scene.dof_index], q_target=q_ref,
+        tracking_error=track, max_tracking_error=float(track.max()),
+        relative_pose=system.relative_pose(q_exec, device=device), min_distance_newton=d_new, closest_pair=pair,
+        closest_shapes=shapes, min_distance_spheres=d_sph, collided=bool(hit.any()),
+        first_collision_time=float(t[np.argmax(hit)]) if hit.any() else None, collisions=events,
+        record_t=record_t, body_poses=_body_poses(scene, _interp_rows(hist_t, hist_q, record_t)),
+        body_labels=list(scene.body_labels), shapes=list(scene.shapes), tolerance=tolerance, stats=stats)
+
+
+def _targets(scene: NewtonScene, t, q_ref, qd_ref, dt: float, n_ctrl: int) -> tuple[np.ndarray, np.ndarray]:
+    """(n_ctrl, coords) position and (n_ctrl, dofs) velocity targets, frozen joints held."""
+    tc = t[0] + (np.arange(n_ctrl) + 0.5) * dt
+    pos, vel = _hermite(t, q_ref, qd_ref, tc)
+    if tc.size and tc[-1] > t[-1]:  # past the end: hold the final sample
+        pos[tc > t[-1]], vel[tc > t[-1]] = q_ref[-1], 0.0
+    tq = np.tile(scene.q_hold, (n_ctrl, 1))
+    tqd = np.zeros((n_ctrl, scene.model.joint_dof_count))
+    tq[:, scene.coord_index] = pos
+    tqd[:, scene.dof_index] = vel
+    return tq.astype(np.float32), tqd.astype(np.float32)
+
+
+@wp.kernel
+def _load_targets(period: wp.array[wp.int32], tq: wp.array2d[wp.float32], tqd: wp.array2d[wp.float32],
+                  out_q: wp.array[wp.float32], out_qd: wp.array[wp.float32]):
+    i = wp.tid()
+    j = period[0]
+    if i < out_q.shape[0]:
+        out_q[i] = tq[j, i]
+    if i < out_qd.shape[0]:
+        out_qd[i] = tqd[j, i]
+
+
+@wp.kernel
+def _record(period: wp.array[wp.int32], substeps: int, sub: int, q: wp.array[wp.float32],
+            qd: wp.array[wp.float32], hq: wp.array2d[wp.float32], hqd: wp.array2d[wp.float32]):
+    i = wp.tid()
+    k = period[0] * substeps + sub + 1
+    if i < q.shape[0]:
+        hq[k, i] = q[i]
+    if i < qd.shape[0]:
+        hqd[k, i] = qd[i]
+
+
+@wp.kernel
+def _advance(period: wp.array[wp.int32]):
+    period[0] = period[0] + 1
+
+
+@dataclass
+class _PdLoop:
+    """Device buffers and the per-control-period step of the PD tracking loop."""
+
+    model: object
+    solver: object
+    states: tuple
+    ctrl: object
+    tq: object
+    tqd: object
+    hq: object
+    hqd: object
+    period: object
+    substeps: int
+    h: float
+    gravity_comp: bool
+
+    def body(self, parity: int) -> None:
+        """One control period: load targets, gravity compensation, ``substeps`` physics steps, record."""
+        import newton
+
+        model, ctrl, n = self.model, self.ctrl, max(self.model.joint_coord_count, self.model.joint_dof_count)
+        a, b = self.states if parity == 0 else self.states[::-1]
+        wp.launch(_load_targets, dim=n, inputs=[self.period, self.tq, self.tqd],
+                  outputs=[ctrl.joint_target_q, ctrl.joint_target_qd], device=model.device)
+        if self.gravity_comp:
+            newton.eval_inverse_dynamics_passive(model, a, gravity_force=ctrl.joint_f)
+        for sub in range(self.substeps):
+            a.clear_forces()
+            self.solver.step(a, b, ctrl, None, self.h)
+            a, b = b, a
+            wp.launch(_record, dim=n, inputs=[self.period, self.substeps, sub, a.joint_q, a.joint_qd],
+                      outputs=[self.hq, self.hqd], device=model.device)
+        wp.launch(_advance, dim=1, inputs=[self.period], device=model.device)
+
+
+def _reset(loop: _PdLoop, q0: np.ndarray, qd0: np.ndarray) -> None:
+    """Initial state, first history row, period counter 0 (also undoes a capture's trial run)."""
+    import newton
+
+    s0 = loop.states[0]
+    s0.joint_q.assign(q0.astype(np.float32))
+    s0.joint_qd.assign(qd0.astype(np.float32))
+    newton.eval_fk(loop.model, s0.joint_q, s0.joint_qd, s0)
+    loop.hq.zero_()
+    loop.hqd.zero_()
+    wp.copy(loop.hq, wp.array(q0[None].astype(np.float32), dtype=wp.float32, device=loop.model.device))
+    wp.copy(loop.hqd, wp.array(qd0[None].astype(np.float32), dtype=wp.float32, device=loop.model.device))
+    loop.period.zero_()
+
+
+def _make_loop(scene: NewtonScene, tq_np, tqd_np, n_steps: int, substeps: int, h: float,
+               gravity_comp: bool) -> _PdLoop:
+    import newton
+
+    model, dev = scene.model, scene.model.device
+    hq = wp.zeros((n_steps + 1, model.joint_coord_count), dtype=wp.float32, device=dev)
+    hqd = wp.zeros((n_steps + 1, model.joint_dof_count), dtype=wp.float32, device=dev)
+    return _PdLoop(model=model, solver=newton.solvers.SolverFeatherstone(model), states=(model.state(), model.state()),
+                   ctrl=model.control(),
+                   tq=wp.array(tq_np, dtype=wp.float32, device=dev), tqd=wp.array(tqd_np, dtype=wp.float32, device=dev),
+                   hq=hq, hqd=hqd, period=wp.zeros(1, dtype=wp.int32, device=dev), substeps=substeps, h=h,
+                   gravity_comp=gravity_comp)
+
+
+def _capture(loop: _PdLoop, parities: int):
+    """Graphs of one control period per state parity, or ``None`` where capture is unavailable."""
+    try:
+        graphs = []
+        for parity in range(parities):
+            with wp.ScopedCapture(device=loop.model.device) as cap:
+                loop.body(parity)
+            graphs.append(cap.graph)
+        return graphs
+    except Exception:  # capture unsupported here: run eagerly (identical arithmetic)
+        return None
+
+
+def _run_pd(scene: NewtonScene, t, q_ref, qd_ref, dt: float, substeps: int, gravity_comp: bool,
+            use_graph: bool = True):
+    """Step Featherstone along the targets; returns per-step times, joint_q, joint_qd and timing stats.
+
+    One control period (target load, gravity compensation, ``substeps`` steps, history
+    record) is captured as a Warp graph and replayed (on CPU too): the loop then costs
+    no Python per kernel launch.
+    """
+    model = scene.model
+    n_ctrl = int(math.ceil((t[-1] - t[0]) / dt - 1e-9))
+    tq_np, tqd_np = _targets(scene, t, q_ref, qd_ref, dt, max(n_ctrl, 1))
+    q0 = scene.q_hold.copy()
+    q0[scene.coord_index] = q_ref[0]
+    qd0 = np.zeros(model.joint_dof_count)
+    qd0[scene.dof_index] = qd_ref[0]
+    loop = _make_loop(scene, tq_np, tqd_np, n_ctrl * substeps, substeps, dt / substeps, gravity_comp)
+    parities = 1 if substeps % 2 == 0 else 2
+    _reset(loop, q0, qd0)
+    graphs = _capture(loop, parities) if use_graph and n_ctrl > 0 else None
+    _reset(loop, q0, qd0)
+    start = time.perf_counter()
+    for j in range(n_ctrl):
+        if graphs is None:
+            loop.body(j % parities)
+        else:
+            wp.capture_launch(graphs[j % parities])
+    wp.synchronize_device(model.device)
+    wall = time.perf_counter() - start
+    hq, hqd = loop.hq.numpy().astype(np.float64), loop.hqd.numpy().astype(np.float64)
+    if not np.all(np.isfinite(hq)):
+        raise FloatingPointError("simulate: the simulation diverged (NaN); lower dt or the gains, raise armature")
+    steps = n_ctrl * substeps
+    stats = dict(steps=steps, wall_time_s=wall, steps_per_second=steps / wall if wall > 0 else float("inf"),
+                 graph=graphs is not None)
+    return t[0] + np.arange(steps + 1) * (dt / substeps), hq, hqd, stats
+
+
+def _body_poses(scene: NewtonScene, q_full: np.ndarray) -> np.ndarray:
+    """(F, coords) Newton joint coordinates -> (F, bodies, 7) body poses (Newton FK)."""
+    import newton
+
+    model = scene.model
+    state = model.state()
+    out = np.empty((len(q_full), model.body_count, 7))
+    for f, q in enumerate(q_full):
+        state.joint_q.assign(q.astype(np.float32))
+        newton.eval_fk(model, state.joint_q, state.joint_qd, state)
+        out[f] = state.body_q.numpy()
+    return out
+
+
+# ---------------------------------------------------------------------- contacts
+def _rotate(quat: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate (n, 3) vectors by (n, 4) quaternions [qx, qy, qz, qw]."""
+    u, w = quat[:, :3], quat[:, 3:4]
+    tt = 2.0 * np.cross(u, v)
+    return v + w * tt + np.cross(u, tt)
+
+
+def contact_distances(scene: NewtonScene, body_q: np.ndarray):
+    """Signed distances of the contacts currently in the scene's contact buffer.
+
+    Distance = ``n . (p1_world - p0_world) - (margin0 + margin1)`` (Newton's
+    ``contact_surface_separation``): positive a gap, negative a penetration.
+
+    Args:
+        scene: The scene whose collision pipeline has just run.
+        body_q: (bodies, 7) body poses used for that run.
+
+    Returns:
+        ``(distance, body0, body1, shape0, shape1)``, each (C,); bodies are -1 for world shapes.
+    """
+    _, c = scene.collision_pipeline()
+    n = int(c.rigid_contact_count.numpy()[0])
+    if n == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return np.zeros(0), empty, empty, empty, empty
+    shape_body = scene.model.shape_body.numpy()
+    s0, s1 = c.rigid_contact_shape0.numpy()[:n], c.rigid_contact_shape1.numpy()[:n]
+    b0, b1 = shape_body[s0].astype(np.int64), shape_body[s1].astype(np.int64)
+    ident = np.array([0, 0, 0, 0, 0, 0, 1.0])
+    x0 = np.where(b0[:, None] >= 0, body_q[b0], ident)
+    x1 = np.where(b1[:, None] >= 0, body_q[b1], ident)
+    p0 = _rotate(x0[:, 3:], c.rigid_contact_point0.numpy()[:n].astype(np.float64)) + x0[:, :3]
+    p1 = _rotate(x1[:, 3:], c.rigid_contact_point1.numpy()[:n].astype(np.float64)) + x1[:, :3]
+    normal = c.rigid_contact_normal.numpy()[:n].astype(np.float64)
+    margin = c.rigid_contact_margin0.numpy()[:n] + c.rigid_contact_margin1.numpy()[:n]
+    return np.einsum("ij,ij->i", normal, p1 - p0) - margin, b0, b1, s0.astype(np.int64), s1.astype(np.int64)
+
+
+def _contact_names(scene: NewtonScene) -> list[str]:
+    """Per Newton shape: its body label, or ``world/<obstacle>`` for static shapes."""
+    bodies = scene.model.shape_body.numpy()
+    labels = scene.model.shape_label
+    return [scene.body_labels[b] if b >= 0 else str(labels[s]) for s, b in enumerate(bodies)]
+
+
+def _newton_distances(scene: NewtonScene, q_full: np.ndarray, t: np.ndarray, tol: float, stride: int = 1):
+    """Per-sample min distance, closest body pair and penetration events from Newton contacts."""
+    import newton
+
+    model = scene.model
+    pipe, contacts = scene.collision_pipeline()
+    names = _contact_names(scene)
+    state = model.state()
+    dmin = np.full(len(t), np.inf)
+    pair = np.full((len(t), 2), -2, dtype=np.int64)
+    shapes = np.full((len(t), 2), -1, dtype=np.int64)
+    events: dict[tuple[str, str], list[float]] = {}
+    checked = np.zeros(len(t), dtype=bool)
+    checked[::stride] = True
+    checked[-1] = True
+    dmin[~checked] = np.nan
+    for i in np.nonzero(checked)[0]:
+        state.joint_q.assign(q_full[i].astype(np.float32))
+        newton.eval_fk(model, state.joint_q, state.joint_qd, state)
+        pipe.collide(state, contacts)
+        d, b0, b1, s0, s1 = contact_distances(scene, state.body_q.numpy().astype(np.float64))
+        if d.size == 0:
+            continue
+        k = int(np.argmin(d))
+        dmin[i], pair[i], shapes[i] = d[k], (b0[k], b1[k]), (s0[k], s1[k])
+        for j in np.nonzero(d < -tol)[0]:
+            key = tuple(sorted((names[s0[j]], names[s1[j]])))
+            ev = events.setdefault(key, [t[i], d[j], t[i]])
+            if d[j] < ev[1]:
+                ev[1], ev[2] = d[j], t[i]
+    order = sorted(events.items(), key=lambda kv: (kv[1][0], kv[1][1]))
+    return dmin, pair, [CollisionEvent(a, b, float(e[0]), float(e[1]), float(e[2])) for (a, b), e in order], shapes
+
+
+# ---------------------------------------------------------------------- recordings
+def write_recording(system, result: SimulationResult, path: str, *, frame: int | None = None) -> list[str]:
+    """Write a recording a person can open without this library.
+
+    Formats by extension:
+
+    * ``.html``: self-contained animated player (inline JavaScript + canvas, no
+      network): drag to orbit, wheel to zoom, play/pause, time slider; shows time,
+      clearance and tracking error, colours the closest pair red while penetrating.
+      Open in any web browser.
+    * ``.usd`` / ``.usdc`` / ``.usda``: USD stage (Z up, metres) with one Xform per
+      body, time-sampled translate/orient at ``1 / record_every`` time codes per
+      second; needs ``usd-core`` (``pip install usd-core``). Open with usdview,
+      Omniverse, Blender or Houdini.
+    * ``.glb``: static snapshot of one frame (default: the frame of smallest Newton
+      clearance, else the last frame) via trimesh; any glTF viewer.
+    * no extension: ``<path>.html``, plus ``<path>.usdc`` when ``pxr`` is importable.
+
+    Args:
+        system: The simulated system (its name and joint names go into the metadata).
+        result: What :func:`simulate` returned.
+        path: Output file.
+        frame: Recorded frame index for ``.glb`` snapshots.
+
+    Returns:
+        The written file paths.
+
+    Raises:
+        ValueError: unknown extension. ImportError: USD requested without ``pxr``.
+    """
+    root, ext = os.path.splitext(str(path))
+    ext = ext.lower()
+    if ext == "":
+        out = [write_recording(system, result, root + ".html")[0]]
+        try:
+            import pxr  # noqa: F401
+        except ImportError:
+            return out
+        return out + write_recording(system, result, root + ".usdc")
+    folder = os.path.dirname(os.path.abspath(str(path)))
+    os.makedirs(folder, exist_ok=True)
+    if ext in (".html", ".htm"):
+        _write_html(system, result, str(path))
+    elif ext in (".usd", ".usdc", ".usda"):
+        _write_usd(system, result, str(path))
+    elif ext == ".glb":
+        _write_glb(result, str(path), frame)
+    else:
+        raise ValueError(f"write_recording: unknown format {ext!r} (use .html, .usd, .usdc, .usda or .glb)")
+    return [str(path)]
+
+
+def _metadata(system, result: SimulationResult) -> dict:
+    d = result.min_distance_newton
+    return dict(system=system.name, joints=list(system.joint_names), duration=float(result.t[-1] - result.t[0]),
+                max_tracking_error=result.max_tracking_error, collided=result.collided,
+                first_collision_time=result.first_collision_time, tolerance=result.tolerance,
+                min_distance_newton=None if d is None else float(np.nanmin(d)),
+                min_distance_spheres=float(np.min(result.min_distance_spheres)),
+                collisions=[e.__dict__ for e in result.collisions],
+                stats={k: v for k, v in result.stats.items() if isinstance(v, (int, float, str, bool, list))})
+
+
+def _frame_samples(result: SimulationResult) -> np.ndarray:
+    """Index of the trajectory sample nearest to each recorded frame."""
+    i = np.clip(np.searchsorted(result.t, result.record_t), 0, len(result.t) - 1)
+    j = np.clip(i - 1, 0, len(result.t) - 1)
+    closer = np.abs(result.t[j] - result.record_t) < np.abs(result.t[i] - result.record_t)
+    return np.where(closer, j, i)
+
+
+def _shape_trimesh(shape: SceneShape, *, max_faces: int | None = None):
+    """A trimesh of the shape in its body frame (meshes simplified to a convex hull when ``max_faces``)."""
+    import trimesh
+
+    s = shape.size
+    if shape.kind == "box":
+        m = trimesh.creation.box(extents=[2 * s[0], 2 * s[1], 2 * s[2]])
+    elif shape.kind == "sphere":
+        m = trimesh.creation.icosphere(subdivisions=1 if max_faces else 2, radius=s[0])
+    elif shape.kind == "capsule":
+        m = trimesh.creation.capsule(height=2 * s[1], radius=s[0], count=[10, 6] if max_faces else [24, 12])
+    elif shape.kind == "cylinder":
+        m = trimesh.creation.cylinder(radius=s[0], height=2 * s[1], sections=14 if max_faces else 32)
+    elif shape.kind == "mesh":
+        m = trimesh.Trimesh(shape.vertices, shape.faces, process=False)
+        if max_faces and len(m.faces) > max_faces:
+            m = _small_hull(m, max_faces)
+    else:  # plane: a 4 m square
+        m = trimesh.creation.box(extents=[4.0, 4.0, 1e-3])
+    m.apply_transform(pose_to_matrix(np.asarray(shape.pose)))
+    return m
+
+
+def _subdivided(mesh, max_edge: float):
+    """The mesh with every edge shorter than ``max_edge`` [m] (same surface, more triangles)."""
+    import trimesh
+
+    v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=max_edge)
+    return trimesh.Trimesh(v, f, process=False)
+
+
+def _small_hull(mesh, max_faces: int):
+    rng = np.random.default_rng(0)
+    v = mesh.vertices
+    n = len(v)
+    while True:
+        pts = v if n >= len(v) else v[rng.choice(len(v), n, replace=False)]
+        hull = mesh.__class__(pts).convex_hull
+        if len(hull.faces) <= max_faces or n < 16:
+            return hull
+        n = min(n, len(v)) // 2
+
+
+def _write_html(system, result: SimulationResult, path: str) -> None:
+    frames_i = _frame_samples(result)
+    shapes = []
+    for s in result.shapes:
+        m = _shape_trimesh(s, max_faces=160)
+        if s.body < 0:  # split big static faces so the painter's depth sort stays right
+            m = _subdivided(m, max_edge=0.2)
+        shapes.append(dict(b=s.body, i=s.index, g=s.group, l=s.label, v=np.round(m.vertices, 4).reshape(-1).tolist(),
+                           f=np.asarray(m.faces).reshape(-1).tolist()))
+    dn = result.min_distance_newton
+    data = dict(
+        meta=_metadata(system, result), bodies=result.body_labels, t=np.round(result.record_t, 4).tolist(),
+        poses=np.round(result.body_poses, 4).reshape(len(result.record_t), -1).tolist(), shapes=shapes,
+        colors=_COLORS, track=np.round(result.tracking_error[frames_i], 5).tolist(),
+        dsph=np.round(result.min_distance_spheres[frames_i], 5).tolist(),
+        dnew=None if dn is None else [_json_distance(x) for x in dn[frames_i]],
+        pair=None if result.closest_shapes is None else result.closest_shapes[frames_i].tolist())
+    text = _HTML.replace("__TITLE__", f"{system.name}: simulated trajectory").replace(
+        "__DATA__", json.dumps(data, separators=(",", ":"), allow_nan=False))
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(text)
+
+
+def _json_distance(x: float):
+    """NaN (not checked) -> None, inf (nothing within the gap) -> 1e9, else rounded."""
+    return None if np.isnan(x) else 1e9 if np.isinf(x) else round(float(x), 5)
+
+
+def _usd_name(label: str, used: set) -> str:
+    name = re.sub(r"[^A-Za-z0-9_]", "_", label) or "prim"
+    if name[0].isdigit():
+        name = "_" + name
+    base, k = name, 1
+    while name in used:
+        name, k = f"{base}_{k}", k + 1
+    used.add(name)
+    return name
+
+
+def _write_usd(system, result: SimulationResult, path: str) -> None:
+    from pxr import Gf, Usd, UsdGeom, Vt
+
+    fps = round(1.0 / float(np.median(np.diff(result.record_t))), 6) if len(result.record_t) > 1 else 30.0
+    stage = Usd.Stage.CreateInMemory()
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    stage.SetTimeCodesPerSecond(fps)
+    stage.SetFramesPerSecond(fps)
+    stage.SetStartTimeCode(0)
+    stage.SetEndTimeCode(max(len(result.record_t) - 1, 0))
+    world = UsdGeom.Xform.Define(stage, "/World")
+    stage.SetDefaultPrim(world.GetPrim())
+    stage.GetRootLayer().customLayerData = {"warp_etaik": json.dumps(_metadata(system, result))}
+    used: set = set()
+    paths = {-1: "/World/static"}
+    UsdGeom.Xform.Define(stage, paths[-1])
+    poses = result.body_poses
+    for b, label in enumerate(result.body_labels):
+        paths[b] = f"/World/{_usd_name(label, used)}"
+        _usd_body(stage, paths[b], poses[:, b], Gf)
+    for k, s in enumerate(result.shapes):
+        name = _usd_name(f"shape{k}_" + s.label.rsplit("/", 1)[-1], used)
+        _usd_shape(stage, f"{paths[s.body]}/{name}", s, Gf, UsdGeom, Vt)
+    stage.GetRootLayer().Export(path)
+
+
+def _usd_body(stage, prim_path: str, poses: np.ndarray, Gf) -> None:
+    """An Xform with time-sampled translate/orient (one default value if the body never moves)."""
+    from pxr import Usd, UsdGeom
+
+    xf = UsdGeom.Xform.Define(stage, prim_path)
+    top = xf.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble)
+    rot = xf.AddOrientOp(UsdGeom.XformOp.PrecisionFloat)
+    static = np.allclose(poses, poses[:1], atol=1e-6)
+    for f, p in enumerate(poses[:1] if static else poses):
+        tc = Usd.TimeCode.Default() if static else Usd.TimeCode(float(f))
+        top.Set(Gf.Vec3d(*p[:3].tolist()), tc)
+        rot.Set(Gf.Quatf(float(p[6]), float(p[3]), float(p[4]), float(p[5])), tc)
+
+
+def _usd_shape(stage, prim_path: str, s: SceneShape, Gf, UsdGeom, Vt) -> None:
+    sz = s.size
+    if s.kind == "box":
+        g = UsdGeom.Cube.Define(stage, prim_path)
+        g.CreateSizeAttr(1.0)
+        scale = (2 * sz[0], 2 * sz[1], 2 * sz[2])
+    elif s.kind == "sphere":
+        g = UsdGeom.Sphere.Define(stage, prim_path)
+        g.CreateRadiusAttr(sz[0])
+        scale = None
+    elif s.kind in ("capsule", "cylinder"):
+        g = (UsdGeom.Capsule if s.kind == "capsule" else UsdGeom.Cylinder).Define(stage, prim_path)
+        g.CreateRadiusAttr(sz[0])
+        g.CreateHeightAttr(2 * sz[1])
+        g.CreateAxisAttr(UsdGeom.Tokens.z)
+        scale = None
+    else:
+        m = _shape_trimesh(SceneShape(s.body, s.kind, s.size, (0, 0, 0, 0, 0, 0, 1), s.group, s.label,
+                                      s.vertices, s.faces, s.index))
+        g = UsdGeom.Mesh.Define(stage, prim_path)
+        g.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.asarray(m.vertices, dtype=np.float32)))
+        g.CreateFaceVertexCountsAttr(Vt.IntArray([3] * len(m.faces)))
+        g.CreateFaceVertexIndicesAttr(Vt.IntArray(np.asarray(m.faces).reshape(-1).tolist()))
+        g.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+        scale = None
+    g.CreateDisplayColorAttr([Gf.Vec3f(*_COLORS[s.group])])
+    p = s.pose
+    g.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble).Set(Gf.Vec3d(*p[:3]))
+    g.AddOrientOp(UsdGeom.XformOp.PrecisionFloat).Set(Gf.Quatf(float(p[6]), float(p[3]), float(p[4]), float(p[5])))
+    if scale is not None:
+        g.AddScaleOp().Set(Gf.Vec3f(*scale))
+
+
+def _write_glb(result: SimulationResult, path: str, frame: int | None) -> None:
+    import trimesh
+
+    if frame is None:
+        d = result.min_distance_newton
+        if d is not None and np.isfinite(d).any():
+            frame = int(np.argmin(np.abs(result.record_t - result.t[int(np.nanargmin(d))])))
+        else:
+            frame = len(result.record_t) - 1
+    if not 0 <= frame < len(result.record_t):
+        raise ValueError(f"frame must be in [0, {len(result.record_t)}), got {frame}")
+    scene = trimesh.Scene()
+    for k, s in enumerate(result.shapes):
+        m = _shape_trimesh(s)
+        if s.body >= 0:
+            m.apply_transform(pose_to_matrix(result.body_poses[frame, s.body]))
+        m.visual.face_colors = [int(255 * c) for c in _COLORS[s.group]] + [255]
+        scene.add_geometry(m, node_name=f"{k}_{s.label}")
+    scene.export(path, file_type="glb")
+
+
+_HTML = r"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>__TITLE__</title>
+<style>
+body{margin:0;font:13px sans-serif;background:#1d1f22;color:#ddd}
+#bar{padding:6px 10px;display:flex;gap:10px;align-items:center;flex-wrap:wrap}
+#slider{flex:1;min-width:200px}#info{padding:0 10px 6px;white-space:pre}
+canvas{display:block;background:#2a2d31;cursor:grab}.hit{color:#ff5a5a;font-weight:bold}
+button,select{background:#3a3e44;color:#ddd;border:1px solid #555;padding:3px 9px}
+</style></head><body>
+<div id="bar"><button id="play">Play</button><input id="slider" type="range" min="0" value="0">
+<select id="speed"><option>0.25</option><option>0.5</option><option selected>1</option><option>2</option></select>
+<span id="time"></span></div>
+<div id="info"></div><canvas id="cv"></canvas>
+<script>
+const D = __DATA__;
+const cv = document.getElementById("cv"), ctx = cv.getContext("2d");
+const slider = document.getElementById("slider"), info = document.getElementById("info");
+const nF = D.t.length, nB = D.bodies.length, byIndex = {};
+for (const s of D.shapes) byIndex[s.i] = s;
+function nameOf(s) { return !s ? "?" : s.b >= 0 ? D.bodies[s.b] : s.l; }
+slider.max = nF - 1;
+let frame = 0, playing = false, t0 = null, az = 0.9, el = 0.45, dist = 3.0, target = [0, 0, 0.5];
+function rot(q, v) {  // rotate v by quaternion q = [x, y, z, w]
+  const tx = 2 * (q[1] * v[2] - q[2] * v[1]), ty = 2 * (q[2] * v[0] - q[0] * v[2]);
+  const tz = 2 * (q[0] * v[1] - q[1] * v[0]);
+  return [v[0] + q[3] * tx + q[1] * tz - q[2] * ty, v[1] + q[3] * ty + q[2] * tx - q[0] * tz,
+          v[2] + q[3] * tz + q[0] * ty - q[1] * tx];
+}
+function pose(f, b) { const p = D.poses[f], k = b * 7;
+  return [p[k], p[k + 1], p[k + 2], p[k + 3], p[k + 4], p[k + 5], p[k + 6]]; }
+function fitView() {
+  let lo = [1e9, 1e9, 1e9], hi = [-1e9, -1e9, -1e9];
+  for (let b = 0; b < nB; b++) { const p = pose(0, b); for (let i = 0; i < 3; i++) {
+    lo[i] = Math.min(lo[i], p[i]); hi[i] = Math.max(hi[i], p[i]); } }
+  if (nB === 0) { lo = [-1, -1, 0]; hi = [1, 1, 1]; }
+  target = [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), 0.5 * (lo[2] + hi[2])];
+  dist = 1.8 * Math.max(1.0, hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]);
+}
+function resize() {
+  cv.width = window.innerWidth; cv.height = Math.max(300, window.innerHeight - cv.offsetTop); draw();
+}
+function draw() {
+  const W = cv.width, H = cv.height, f = frame, foc = 0.9 * Math.min(W, H);
+  const ca = Math.cos(az), sa = Math.sin(az), ce = Math.cos(el), se = Math.sin(el);
+  const fwd = [-ce * ca, -ce * sa, -se], right = [-sa, ca, 0], up = [-se * ca, -se * sa, ce];
+  const eye = [target[0] - dist * fwd[0], target[1] - dist * fwd[1], target[2] - dist * fwd[2]];
+  const light = [0.3, 0.5, 0.8], tris = [];
+  const pr = D.pair ? D.pair[f] : null, dn = D.dnew ? D.dnew[f] : null;
+  const hit = dn !== null && dn < -D.meta.tolerance && pr !== null && pr[0] >= 0;
+  const hot = hit ? pr.map((i) => byIndex[i]) : [];
+  for (const s of D.shapes) {
+    const p = s.b >= 0 ? pose(f, s.b) : [0, 0, 0, 0, 0, 0, 1], q = p.slice(3);
+    const red = hot.some((h) => h && (h === s || (s.b >= 0 && h.b === s.b)));
+    const col = red ? [1.0, 0.25, 0.25] : D.colors[s.g];
+    const vs = [];
+    for (let i = 0; i < s.v.length; i += 3) { const r = rot(q, [s.v[i], s.v[i + 1], s.v[i + 2]]);
+      const w = [r[0] + p[0] - eye[0], r[1] + p[1] - eye[1], r[2] + p[2] - eye[2]];
+      vs.push([w[0] * right[0] + w[1] * right[1], w[0] * up[0] + w[1] * up[1] + w[2] * up[2],
+               w[0] * fwd[0] + w[1] * fwd[1] + w[2] * fwd[2], r[0] + p[0], r[1] + p[1], r[2] + p[2]]); }
+    for (let i = 0; i < s.f.length; i += 3) {
+      const a = vs[s.f[i]], b = vs[s.f[i + 1]], c = vs[s.f[i + 2]];
+      if (a[2] < 0.05 || b[2] < 0.05 || c[2] < 0.05) continue;
+      const u = [b[3] - a[3], b[4] - a[4], b[5] - a[5]], v = [c[3] - a[3], c[4] - a[4], c[5] - a[5]];
+      const n = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
+      const nl = Math.hypot(n[0], n[1], n[2]) || 1;
+      const sh = 0.35 + 0.65 * Math.abs((n[0] * light[0] + n[1] * light[1] + n[2] * light[2]) / nl);
+      tris.push([(a[2] + b[2] + c[2]) / 3, a, b, c, col, sh, s.g === "world" ? 0.55 : 1.0]);
+    }
+  }
+  tris.sort((x, y) => y[0] - x[0]);
+  ctx.clearRect(0, 0, W, H);
+  for (const [, a, b, c, col, sh, al] of tris) {
+    ctx.beginPath();
+    for (const [k, v] of [a, b, c].entries()) { const x = W / 2 + foc * v[0] / v[2], y = H / 2 - foc * v[1] / v[2];
+      k ? ctx.lineTo(x, y) : ctx.moveTo(x, y); }
+    ctx.closePath();
+    ctx.fillStyle = `rgba(${255 * col[0] * sh | 0},${255 * col[1] * sh | 0},${255 * col[2] * sh | 0},${al})`;
+    ctx.fill();
+    if (al === 1.0) { ctx.strokeStyle = ctx.fillStyle; ctx.lineWidth = 0.6; ctx.stroke(); }
+  }
+  document.getElementById("time").textContent = `t = ${D.t[f].toFixed(3)} s / ${D.t[nF - 1].toFixed(3)} s`;
+  const m = D.meta;
+  let txt = `${m.system}   tracking error ${D.track[f].toFixed(4)} rad (max ${m.max_tracking_error.toFixed(4)})   ` +
+    `clearance: newton ${dn === null ? "n/a" : dn > 1e8 ? "> gap" : dn.toFixed(4) + " m"}, ` +
+    `spheres ${D.dsph[f].toFixed(4)} m`;
+  info.innerHTML = txt + (hit ? `   <span class="hit">PENETRATION ${nameOf(hot[0])} / ${nameOf(hot[1])}</span>`
+    : "") + (m.collided ? `\ncollision first at t = ` +
+    `${m.first_collision_time.toFixed(3)} s` : "\nno collision");
+}
+function tick(ts) {
+  if (!playing) return;
+  if (t0 === null) t0 = ts - 1000 * (D.t[frame] - D.t[0]) / speed();
+  const tt = D.t[0] + speed() * (ts - t0) / 1000;
+  let f = frame; while (f < nF - 1 && D.t[f + 1] <= tt) f++;
+  frame = f; slider.value = f; draw();
+  if (f >= nF - 1) { playing = false; document.getElementById("play").textContent = "Play"; return; }
+  requestAnimationFrame(tick);
+}
+function speed() { return parseFloat(document.getElementById("speed").value); }
+document.getElementById("play").onclick = () => {
+  playing = !playing; document.getElementById("play").textContent = playing ? "Pause" : "Play";
+  if (playing) { if (frame >= nF - 1) frame = 0; t0 = null; requestAnimationFrame(tick); } };
+document.getElementById("speed").onchange = () => { t0 = null; };
+slider.oninput = () => { frame = parseInt(slider.value); t0 = null; draw(); };
+let drag = null;
+cv.onmousedown = (e) => { drag = [e.clientX, e.clientY]; };
+window.onmouseup = () => { drag = null; };
+window.onmousemove = (e) => { if (!drag) return; az -= 0.01 * (e.clientX - drag[0]);
+  el = Math.max(-1.5, Math.min(1.5, el + 0.01 * (e.clientY - drag[1]))); drag = [e.clientX, e.clientY]; draw(); };
+cv.onwheel = (e) => { e.preventDefault(); dist *= Math.exp(0.001 * e.deltaY); draw(); };
+window.onresize = resize;
+fitView(); resize();
+</script></body></html>
+"""
