@@ -53,7 +53,7 @@ def polish_kernel(
     narm = 1
     if mode != MODE_RELATIVE:
         narm = 2
-    for it in range(iterations):
+    for _it in range(iterations):
         fk_row(chain, q, row, X)
         e_p, phi, e_pb, phi_b = row_residual(chain, X, row, target, problem, mode)
         for arm in range(narm):

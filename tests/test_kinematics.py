@@ -69,7 +69,7 @@ def _hand_panda_tcp(q):
     joints = [tr(0, 0, 0.333), tr(0, 0, 0, -h), tr(0, -0.316, 0, h), tr(0.0825, 0, 0, h),
               tr(-0.0825, 0.384, 0, -h), tr(0, 0, 0, h), tr(0.088, 0, 0, h)]
     t = np.eye(4)
-    for j, qj in zip(joints, q):
+    for j, qj in zip(joints, q, strict=True):
         t = t @ j @ rz(qj)
     return t @ tr(0, 0, 0.107) @ tr(0, 0, 0, 0, 0, -math.pi / 4) @ tr(0, 0, 0.1034)
 

@@ -7,7 +7,7 @@ first, then tool-robot joints; SI units throughout.
 from .costs import CostJointLimits, CostPose, CostSphereCollision, Weights
 from .obstacles import ObstacleBox, ObstacleCapsule, ObstacleSphere
 from .robot import RobotModel
-from .solver import SolveResult, Solver
+from .solver import Solver, SolveResult
 from .system import Attachment, DualArmSystem, bundled_system_names, load_system
 from .time_terms import TimeTerm, TimeTermClosedForm, TimeTermDistance
 from .urdf import UrdfError

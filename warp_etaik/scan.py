@@ -209,13 +209,13 @@ def _execute(system, q0, plan, layers, views, dwell):
     from .sequence import straight_line_clear
     from .timing import TimedTrajectory, execution_time
 
-    qs = [q0] + [layers[v][c] for v, c in zip(plan.order, plan.choice)]
+    qs = [q0] + [layers[v][c] for v, c in zip(plan.order, plan.choice, strict=True)]
     times, trajs = execution_time(system, np.array(qs[:-1]), np.array(qs[1:]), method="toppra",
                                   return_trajectory=True, dt=0.01)
     clear = straight_line_clear(system, np.array(qs[:-1]), np.array(qs[1:]), step=0.01)
     t_all, q_all, qd_all, marks = [], [], [], []
     t0 = 0.0
-    for k, tr in enumerate(trajs):
+    for tr in trajs:
         first = 1 if t_all else 0  # each segment starts where the previous one ended
         t_all.append(tr.t[first:] + t0)
         q_all.append(tr.q[first:])

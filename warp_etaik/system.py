@@ -10,11 +10,11 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tomllib
 import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
+import tomllib
 import warp as wp
 
 from .obstacles import Obstacle, obstacle_from_dict
@@ -295,7 +295,7 @@ class DualArmSystem:
     def _self_pairs(self) -> np.ndarray:
         ign = self._ignored_bodies()
         body, owner, arm = self._sphere_body, self._sphere_owner, self._body_arm
-        parent, movable = self._body_parent, self._body_movable
+        movable = self._body_movable
         att_ignore = []
         for att in self.attachments:
             robot, off = (self.reference, 0) if att.arm == "reference" else (self.tool, len(self.reference.body_names))

@@ -1,0 +1,439 @@
+"""Data sets, the learned time model, its trainer and its Warp bridge (CPU, about a minute)."""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+import types
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+from warp_etaik.dataset import (
+    LABELERS,
+    build_dataset,
+    load_dataset,
+    load_rank_set,
+    register_labeler,
+    sample_pairs,
+)
+from warp_etaik.time_model import TimeModel, TimeTermMLP, system_signature
+from warp_etaik.timing import execution_time
+from warp_etaik.train import (
+    TrainConfig,
+    add_train_arguments,
+    evaluate_predictors,
+    format_metrics,
+    ranking_accuracy,
+    run_sweep,
+    run_train,
+    signature_from_meta,
+    train_model,
+)
+
+QUIET = dict(progress=False)
+
+
+def _unique_pairs(q0, q1) -> int:
+    return len(np.unique(np.concatenate([q0, q1], axis=1), axis=0))
+
+
+# ---------------------------------------------------------------------------
+# shared data sets (built once per module)
+# ---------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def cf_data(ur5_iiwa, tmp_path_factory):
+    """6,000 closed-form pairs with a same-start ranking set of 60 x 8."""
+    out = str(tmp_path_factory.mktemp("cf"))
+    build_dataset(ur5_iiwa, out, pairs=6000, labels="closed_form", shard_size=2048, seed=3, rank_starts=60,
+                  rank_goals=8, **QUIET)
+    return out
+
+
+@pytest.fixture(scope="module")
+def toppra_data(ur5_iiwa, tmp_path_factory):
+    """A small TOP-RA set: 240 pairs and a 24 x 6 ranking set."""
+    out = str(tmp_path_factory.mktemp("toppra"))
+    build_dataset(ur5_iiwa, out, pairs=240, labels="toppra", shard_size=120, seed=5, workers=2, rank_starts=24,
+                  rank_goals=6, **QUIET)
+    return out
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_torch_thread():
+    """Small MLPs train faster, and far more steadily on a busy machine, on one thread."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def trained(cf_data):
+    q0, q1, t, meta = load_dataset(cf_data)
+    cfg = TrainConfig(epochs=40, batch_size=256, lr=5e-3, width=128, depth=3, patience=40, seed=0)
+    info = {"labels": meta["labels"]}
+    model = train_model(q0, q1, t, signature=signature_from_meta(meta), config=cfg, device="cpu",
+                        training_info=info, log=None)
+    return model, meta
+
+
+# ---------------------------------------------------------------------------
+# data sets
+# ---------------------------------------------------------------------------
+
+
+def test_shards_round_trip(ur5_iiwa, cf_data):
+    q0, q1, t, meta = load_dataset(cf_data)
+    assert q0.shape == q1.shape == (6000, ur5_iiwa.dof) and t.shape == (6000,)
+    assert q0.dtype == np.float32 and q1.dtype == np.float32 and t.dtype == np.float64
+    assert [s["count"] for _, s in sorted(meta["shards"].items())] == [2048, 2048, 1904]
+    assert meta["complete"] and meta["pairs_done"] == 6000 and meta["system"] == ur5_iiwa.fingerprint()
+    assert meta["labels"]["method"] == "closed_form" and meta["seed"] == 3 and meta["shard_size"] == 2048
+    assert set(meta["limits"]) == {"lower", "upper", "velocity", "acceleration", "jerk"}
+    assert "numpy" in meta["versions"] and "warp" in meta["versions"]
+    # labels are the closed form of exactly the stored (float32) pairs; both ends collision-free
+    np.testing.assert_allclose(t, execution_time(ur5_iiwa, q0, q1, method="closed_form"), rtol=1e-12)
+    assert np.all(ur5_iiwa.min_distance(q0) >= 0.0) and np.all(ur5_iiwa.min_distance(q1) >= 0.0)
+    assert np.all(ur5_iiwa.within_limits(q0)) and np.all(ur5_iiwa.within_limits(q1))
+    assert _unique_pairs(q0, q1) == 6000
+    # shard 2 is a pure function of (seed, shard, shard_size)
+    a, b = sample_pairs(ur5_iiwa, 1904, seed=3, shard=2, shard_size=2048)
+    np.testing.assert_array_equal(a.astype(np.float32), q0[4096:])
+    np.testing.assert_array_equal(b.astype(np.float32), q1[4096:])
+    starts, goals, tg = load_rank_set(cf_data)
+    assert starts.shape == (60, ur5_iiwa.dof) and goals.shape == (60, 8, ur5_iiwa.dof) and tg.shape == (60, 8)
+    assert not any(f.endswith(".tmp") for f in os.listdir(cf_data))
+
+
+def test_toppra_labels_cross_checked(ur5_iiwa, toppra_data):
+    q0, q1, t, meta = load_dataset(toppra_data)
+    assert len(t) == 240 and meta["labels"]["method"] == "toppra"
+    chk = meta["cross_check"]
+    assert chk["against"] == "closed_form" and chk["pairs"] == 200
+    assert chk["mean_rel"] < 1e-3 and chk["max_rel"] < 1e-2
+    assert meta["throughput"]["pairs_per_s"] > 0
+    np.testing.assert_allclose(t, execution_time(ur5_iiwa, q0, q1, method="closed_form"), rtol=1e-2)
+
+
+def test_interrupted_run_resumes_to_exactly_n_unique_pairs(ur5_iiwa, tmp_path):
+    calls = {"n": 0}
+
+    def flaky(system, q0, q1, workers):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt("simulated interruption")
+        return execution_time(system, q0, q1, method="closed_form"), {"dmax": np.max(np.abs(q1 - q0), axis=1)}
+
+    register_labeler("flaky_test", flaky, overwrite=True)
+    try:
+        out = str(tmp_path / "ds")
+        with pytest.raises(KeyboardInterrupt):
+            build_dataset(ur5_iiwa, out, pairs=700, labels="flaky_test", shard_size=300, rank_starts=0, **QUIET)
+        assert sorted(f for f in os.listdir(out) if f.startswith("shard-")) == ["shard-00000.npz", "shard-00001.npz"]
+        with pytest.raises(ValueError, match="incomplete"):
+            load_dataset(out)
+        calls["n"] = -100
+        meta = build_dataset(ur5_iiwa, out, pairs=700, labels="flaky_test", shard_size=300, rank_starts=0, **QUIET)
+        q0, q1, t, meta, extra = load_dataset(out, columns=True)
+    finally:
+        LABELERS.pop("flaky_test", None)
+    assert meta["complete"] and len(t) == 700 and _unique_pairs(q0, q1) == 700
+    np.testing.assert_allclose(extra["dmax"], np.max(np.abs(q1.astype(np.float64) - q0), axis=1))
+    ref = str(tmp_path / "ref")
+    build_dataset(ur5_iiwa, ref, pairs=700, labels="closed_form", shard_size=300, rank_starts=0, **QUIET)
+    r0, r1, rt, _ = load_dataset(ref)
+    np.testing.assert_array_equal(q0, r0)
+    np.testing.assert_array_equal(q1, r1)
+    np.testing.assert_array_equal(t, rt)
+
+
+def test_kill_9_and_resume(ur5_iiwa, tmp_path):
+    out = str(tmp_path / "killed")
+    code = textwrap.dedent(f"""
+        import warp as wp
+        wp.config.quiet = True
+        from warp_etaik import load_system
+        from warp_etaik.dataset import build_dataset
+        build_dataset(load_system("ur5_iiwa"), {out!r}, pairs=6000, labels="closed_form", shard_size=200,
+                      rank_starts=0, progress=False)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline and proc.poll() is None:
+            if os.path.isdir(out) and sum(f.startswith("shard-") for f in os.listdir(out)) >= 3:
+                break
+            time.sleep(0.02)
+        assert proc.poll() is None, "the data-set run finished before it could be killed"
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    done_before = sum(f.startswith("shard-") for f in os.listdir(out))
+    assert 3 <= done_before < 30
+    build_dataset(ur5_iiwa, out, pairs=6000, labels="closed_form", shard_size=200, rank_starts=0, **QUIET)
+    q0, q1, t, meta = load_dataset(out)
+    assert len(t) == 6000 and _unique_pairs(q0, q1) == 6000 and len(meta["shards"]) == 30
+    assert not any(f.endswith(".tmp") for f in os.listdir(out))
+    a, b = sample_pairs(ur5_iiwa, 200, seed=0, shard=29, shard_size=200)
+    np.testing.assert_array_equal(a.astype(np.float32), q0[-200:])
+    np.testing.assert_array_equal(b.astype(np.float32), q1[-200:])
+
+
+def test_resume_refuses_other_settings(ur5_iiwa, dual_franka, tmp_path):
+    out = str(tmp_path / "ds")
+    build_dataset(ur5_iiwa, out, pairs=64, labels="closed_form", shard_size=32, rank_starts=0, max_shards=1,
+                  **QUIET)
+    for kwargs, what in ((dict(system=ur5_iiwa, seed=1), "seed"), (dict(system=ur5_iiwa, labels="jerk"), "labels"),
+                         (dict(system=dual_franka), "asks for 'dual_franka'"),
+                         (dict(system=ur5_iiwa, shard_size=16), "shard size")):
+        args = dict(pairs=64, labels="closed_form", shard_size=32, rank_starts=0, **QUIET) | kwargs
+        with pytest.raises(ValueError, match=what):
+            build_dataset(args.pop("system"), out, **args)
+    from warp_etaik.dataset import _folder_lock, system_from_meta
+
+    with _folder_lock(out), pytest.raises(ValueError, match="another run is writing"):
+        build_dataset(ur5_iiwa, out, pairs=64, labels="closed_form", shard_size=32, rank_starts=0, **QUIET)
+    meta = build_dataset(ur5_iiwa, out, pairs=64, labels="closed_form", shard_size=32, rank_starts=0, **QUIET)
+    assert meta["complete"] and meta["pairs_done"] == 64 and meta["system_source"] == "ur5_iiwa"
+    assert system_from_meta(meta).fingerprint() == ur5_iiwa.fingerprint()
+
+
+def test_labeler_registry_checks(ur5_iiwa):
+    with pytest.raises(ValueError, match="already registered"):
+        register_labeler("toppra", lambda *a: None)
+    with pytest.raises(ValueError, match="unknown label method"):
+        build_dataset(ur5_iiwa, "/nonexistent", pairs=1, labels="nope")
+    register_labeler("bad_test", lambda s, a, b, w: np.zeros(len(a) + 1), overwrite=True)
+    try:
+        q = ur5_iiwa.sample_configurations(4, seed=0)
+        with pytest.raises(ValueError, match="returned 3 times for 2 pairs"):
+            LABELERS["bad_test"](ur5_iiwa, q[:2], q[2:])
+    finally:
+        LABELERS.pop("bad_test", None)
+    q = ur5_iiwa.sample_configurations(4, seed=0)
+    res = LABELERS["jerk"](ur5_iiwa, q[:2], q[2:])
+    assert res.t.shape == (2,) and np.all(res.t >= LABELERS["closed_form"](ur5_iiwa, q[:2], q[2:]).t)
+
+
+# ---------------------------------------------------------------------------
+# training and metrics
+# ---------------------------------------------------------------------------
+
+
+def test_training_learns_to_rank(trained, cf_data, toppra_data):
+    model, meta = trained
+    info = model.training_info
+    hist = np.array(info["history"])
+    assert hist.shape[0] == 40 and info["finished"]
+    assert info["best_val_loss"] < 0.25 * hist[0, 2]  # validation loss went well down
+    q0, q1, t, _ = load_dataset(cf_data)
+    from warp_etaik.train import split_indices
+
+    _, va = split_indices(len(t), 0.1, 0)
+    m = evaluate_predictors(model, meta, q0[va], q1[va], t[va], rank_set=load_rank_set(cf_data))
+    assert m["ranking"]["kind"] == "same_start" and m["ranking"]["groups"] == 60
+    assert m["model"]["spearman"] > 0.8 and m["model"]["rank_acc"] > 0.8, format_metrics(m)
+    assert m["closed_form"]["mae_s"] < 1e-5 and m["closed_form"]["rank_acc"] > 0.99
+    assert m["distance"]["mae_s"] is None and 0.5 < m["distance"]["rank_acc"] < 1.0
+    # ...and it ranks TOP-RA-labelled held-out pairs of the same start just as well
+    a0, a1, at, tmeta = load_dataset(toppra_data)
+    mt = evaluate_predictors(model, tmeta, a0, a1, at, rank_set=load_rank_set(toppra_data))
+    assert mt["model"]["spearman"] > 0.8 and mt["model"]["rank_acc"] > 0.8, format_metrics(mt)
+    assert "MAE [s]" in format_metrics(mt)
+
+
+def test_ranking_accuracy_definition():
+    t = np.array([[1.0, 2.0, 3.0], [3.0, 2.0, 2.0]])
+    assert ranking_accuracy(t, t) == 1.0
+    assert ranking_accuracy(t, -t) == 0.0  # the tied label pair (2, 2) is skipped
+    assert ranking_accuracy(t, np.zeros_like(t)) == 0.5
+
+
+def test_train_cli_on_toppra_set(toppra_data, tmp_path, capsys):
+    parser = add_train_arguments(argparse.ArgumentParser())
+    out = str(tmp_path / "m.pt")
+    args = parser.parse_args(["--data", toppra_data, "--out", out, "--epochs", "6", "--batch-size", "32",
+                              "--width", "32", "--depth", "2", "--device", "cpu", "--quiet"])
+    assert run_train(args) == 0
+    text = capsys.readouterr().out
+    assert "closed form" in text and "Spearman" in text and "same start" in text
+    model = TimeModel.load(out)
+    assert set(model.metrics) >= {"model", "closed_form", "distance", "ranking", "val_pairs"}
+    assert model.training_info["labels"]["method"] == "toppra" and not os.path.exists(out + ".state")
+    hist = np.array(model.training_info["history"])
+    assert hist[:, 2].min() < hist[0, 2]
+
+
+def test_training_resume_matches_uninterrupted(tmp_path):
+    rng = np.random.default_rng(0)
+    q0, q1 = rng.uniform(-2, 2, (400, 3)), rng.uniform(-2, 2, (400, 3))
+    t = np.max(np.abs(q1 - q0), axis=1) + 0.1
+    cfg = TrainConfig(epochs=4, batch_size=64, width=16, depth=2, patience=10)
+    full = train_model(q0, q1, t, signature=None, config=cfg, device="cpu", log=None)
+    out, state = str(tmp_path / "m.pt"), str(tmp_path / "m.pt.state")
+
+    def stop(epoch, *_):
+        if epoch == 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train_model(q0, q1, t, signature=None, config=cfg, device="cpu", out=out, state_path=state,
+                    on_epoch=stop, log=None)
+    assert os.path.exists(state) and os.path.exists(out)
+    resumed = train_model(q0, q1, t, signature=None, config=cfg, device="cpu", out=out, state_path=state,
+                          resume=True, log=None)
+    np.testing.assert_allclose(np.array(resumed.training_info["history"]), np.array(full.training_info["history"]),
+                               rtol=1e-5)
+    with pytest.raises(ValueError, match="another data set or configuration"):
+        train_model(q0, q1, t, signature=None, config=TrainConfig(epochs=5, width=16, depth=2), device="cpu",
+                    state_path=state, resume=True, log=None)
+
+
+def test_sweep_picks_a_config():
+    rng = np.random.default_rng(1)
+    q0, q1 = rng.uniform(-2, 2, (300, 3)), rng.uniform(-2, 2, (300, 3))
+    t = np.max(np.abs(q1 - q0), axis=1) + 0.1
+    best, trials = run_sweep(q0, q1, t, signature=None, base=TrainConfig(epochs=7, batch_size=64), trials=3,
+                             trial_epochs=2, device="cpu", log=None)
+    assert len(trials) == 3 and best.epochs == 7
+    assert (best.width, best.depth) in {(tr["params"]["width"], tr["params"]["depth"]) for tr in trials}
+
+
+# ---------------------------------------------------------------------------
+# checkpoints
+# ---------------------------------------------------------------------------
+
+
+def test_checkpoint_round_trip(trained, ur5_iiwa, tmp_path):
+    model, _ = trained
+    model.metrics = {"model": {"spearman": 0.9}}
+    path = str(tmp_path / "sub" / "model.pt")
+    model.save(path)
+    back = TimeModel.load(path, system=ur5_iiwa)
+    q = ur5_iiwa.sample_configurations(20, seed=9)
+    np.testing.assert_array_equal(back.predict(q[:10], q[10:]), model.predict(q[:10], q[10:]))
+    np.testing.assert_array_equal(back.predict(q[0], q[10:]), model.predict(np.repeat(q[:1], 10, 0), q[10:]))
+    assert back.metrics == model.metrics and back.training_info["config"] == model.training_info["config"]
+    assert back.signature == system_signature(ur5_iiwa)
+    assert (back.width, back.depth, back.activation) == (128, 3, "silu")
+    assert [f for f in os.listdir(tmp_path / "sub")] == ["model.pt"]
+    with open(path, "wb") as f:
+        f.write(b"not a checkpoint")
+    with pytest.raises(ValueError, match="cannot read"):
+        TimeModel.load(path)
+
+
+def test_checkpoint_for_another_system_is_refused(dual_franka, ur5_iiwa, tmp_path):
+    path = str(tmp_path / "franka.pt")
+    TimeModel.for_system(dual_franka, width=16, depth=2).save(path)
+    TimeModel.load(path, system=dual_franka)
+    with pytest.raises(ValueError, match=r"checkpoint for system 'dual_franka' \(14 DoF\).*"
+                                         r"this system 'ur5_iiwa' \(13 DoF\).*DoF \(14 vs 13\)"):
+        TimeModel.load(path, system=ur5_iiwa)
+    model = TimeModel.load(path)
+    with pytest.raises(ValueError, match="ur5_iiwa"):
+        TimeTermMLP(model).prepare(ur5_iiwa, "cpu")
+    from warp_etaik import Solver
+
+    with pytest.raises(ValueError, match="dual_franka"):
+        Solver(ur5_iiwa, objective="mlp", time_model=model, num_seeds=2)
+
+
+def test_limits_and_collision_model_are_checked(ur5_iiwa):
+    model = TimeModel.for_system(ur5_iiwa, width=8, depth=1)
+
+    def variant(**over):
+        fp = dict(ur5_iiwa.fingerprint(), **over.pop("fp", {}))
+        ns = dict(name="ur5_iiwa", dof=ur5_iiwa.dof, velocity_limits=ur5_iiwa.velocity_limits,
+                  acceleration_limits=ur5_iiwa.acceleration_limits, jerk_limits=ur5_iiwa.jerk_limits,
+                  fingerprint=lambda: fp)
+        return types.SimpleNamespace(**(ns | over))
+
+    with pytest.raises(ValueError, match="velocity limits"):
+        model.check_system(variant(velocity_limits=ur5_iiwa.velocity_limits * 0.5))
+    other_cell = variant(fp={"hash": "0123456789abcdef"})
+    with pytest.raises(ValueError, match="collision model"):  # unknown labels: strict
+        model.check_system(other_cell)
+    model.training_info = {"labels": {"method": "toppra", "collision_aware": False}}
+    model.check_system(other_cell)  # straight-line labels do not depend on obstacles
+
+
+# ---------------------------------------------------------------------------
+# the Warp bridge
+# ---------------------------------------------------------------------------
+
+
+def _random_model(system, seed=0):
+    torch.manual_seed(seed)
+    model = TimeModel.for_system(system, width=32, depth=3)
+    q = system.sample_configurations(64, seed=seed)
+    t = np.linspace(0.5, 3.0, 32)
+    model.fit_normalization(q[:32], q[32:], t)
+    return model.eval()
+
+
+def test_gradient_reaching_warp_matches_autograd_and_finite_differences(ur5_iiwa):
+    model = _random_model(ur5_iiwa)
+    P, S, dof = 3, 4, ur5_iiwa.dof
+    q_all = ur5_iiwa.sample_configurations(P + P * S, seed=4)
+    qs_np, q_np = q_all[:P].astype(np.float32), q_all[P:].astype(np.float32)
+    q = wp.array(q_np, dtype=wp.float32, device="cpu")
+    q_start = wp.array(qs_np, dtype=wp.float32, device="cpu")
+    value = wp.zeros(P * S, dtype=wp.float32, device="cpu")
+    grad = wp.zeros((P * S, dof), dtype=wp.float32, device="cpu")
+    term = TimeTermMLP(model)
+    assert term.name == "mlp" and term.unit == "s"
+    term.prepare(ur5_iiwa, "cpu")
+    term(q, q_start, S, True, value, grad)
+    v, g = value.numpy().copy(), grad.numpy().copy()
+
+    m64 = copy.deepcopy(model).double()
+    start = torch.as_tensor(np.repeat(qs_np, S, axis=0), dtype=torch.float64)
+    x = torch.as_tensor(q_np, dtype=torch.float64).requires_grad_(True)
+    t64 = m64(start, x)
+    (g64,) = torch.autograd.grad(t64.sum(), x)
+    np.testing.assert_allclose(v, t64.detach().numpy(), rtol=1e-5, atol=1e-6)
+    scale = np.abs(g64.numpy()).max()
+    np.testing.assert_allclose(g, g64.numpy(), rtol=1e-4, atol=1e-5 * scale)
+
+    h = 1e-6
+    fd = np.zeros((P * S, dof))
+    with torch.no_grad():
+        for k in range(dof):
+            e = torch.zeros(dof, dtype=torch.float64)
+            e[k] = h
+            fd[:, k] = ((m64(start, x + e) - m64(start, x - e)) / (2 * h)).numpy()
+    np.testing.assert_allclose(fd, g64.numpy(), rtol=1e-5, atol=1e-7 * scale)
+    np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-5 * scale)
+    assert np.abs(g).max() > 0
+
+    grad.fill_(7.0)
+    term(q, q_start, S, False, value, grad)
+    np.testing.assert_allclose(value.numpy(), v, rtol=1e-6)
+    assert np.all(grad.numpy() == 7.0)  # untouched without with_grad
+
+
+def test_solver_with_mlp_objective(ur5_iiwa, trained):
+    from warp_etaik import Solver
+
+    model, _ = trained
+    q = ur5_iiwa.sample_configurations(4, seed=11)
+    target = ur5_iiwa.relative_pose(q[2:])
+    solver = Solver(ur5_iiwa, objective="mlp", time_model=model, num_seeds=8, lbfgs_iters=10)
+    res = solver.solve(target, q[:2])
+    assert res.q.shape == (2, ur5_iiwa.dof) and np.all(np.isfinite(res.q))
+    assert np.all(np.isfinite(res.terms["time"])) and np.all(np.isfinite(res.cost))
+    np.testing.assert_allclose(res.terms["time"], model.predict(q[:2], res.q), rtol=1e-3)
+    assert json.dumps(res.info)
