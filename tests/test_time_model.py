@@ -63,7 +63,7 @@ def cf_data(ur5_iiwa, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def toppra_data(ur5_iiwa, tmp_path_factory):
-    """A small TOP-RA set: 240 pairs and a 24 x 6 ranking set."""
+    """A small TOPP-RA set: 240 pairs and a 24 x 6 ranking set."""
     out = str(tmp_path_factory.mktemp("toppra"))
     build_dataset(ur5_iiwa, out, pairs=240, labels="toppra", shard_size=120, seed=5, workers=2, rank_starts=24,
                   rank_goals=6, **QUIET)
@@ -247,7 +247,7 @@ def test_training_learns_to_rank(trained, cf_data, toppra_data):
     assert m["model"]["spearman"] > 0.8 and m["model"]["rank_acc"] > 0.8, format_metrics(m)
     assert m["closed_form"]["mae_s"] < 1e-5 and m["closed_form"]["rank_acc"] > 0.99
     assert m["distance"]["mae_s"] is None and 0.5 < m["distance"]["rank_acc"] < 1.0
-    # ...and it ranks TOP-RA-labelled held-out pairs of the same start just as well
+    # ...and it ranks TOPP-RA-labelled held-out pairs of the same start just as well
     a0, a1, at, tmeta = load_dataset(toppra_data)
     mt = evaluate_predictors(model, tmeta, a0, a1, at, rank_set=load_rank_set(toppra_data))
     assert mt["model"]["spearman"] > 0.8 and mt["model"]["rank_acc"] > 0.8, format_metrics(mt)

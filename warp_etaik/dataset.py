@@ -1,0 +1,786 @@
+"""Start-goal data sets for the execution-time model: sampling, labelling, resumable shards.
+
+A data set is a folder::
+
+    DIR/meta.json          what it is (system fingerprint, limits, labels, seed, shard layout,
+                           package versions, per-shard counts, label cross-check)
+    DIR/shard-00000.npz    q0 (n, dof) float32 [rad], q1 (n, dof) float32 [rad], t (n,) float64 [s],
+    DIR/shard-00001.npz    plus any extra per-pair columns the labeller returns
+    ...
+    DIR/rank.npz           held-out same-start groups for the ranking metric: starts (S, dof),
+                           goals (S, G, dof) float32 [rad], t (S, G) float64 [s]
+
+Both ends of every pair are uniform collision-free configurations (the paper's data
+set). Shard ``i`` is a pure function of ``(seed, i, shard_size)``, so a run killed at
+any moment (even ``kill -9``) resumes by regenerating exactly the shards that are
+missing; every file is written to a temporary file in ``DIR`` and renamed into place.
+
+Labels are pluggable: :data:`LABELERS` maps a name to a :class:`Labeler`, a callable
+``labeler(system, q0, q1, workers=W) -> LabelResult``; add your own with
+:func:`register_labeler`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import platform
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "DATASET_FORMAT",
+    "LABELERS",
+    "LabelResult",
+    "Labeler",
+    "add_dataset_arguments",
+    "build_dataset",
+    "dataset_main",
+    "label_pairs",
+    "load_dataset",
+    "load_rank_set",
+    "register_labeler",
+    "run_dataset",
+    "sample_pairs",
+    "system_from_meta",
+]
+
+DATASET_FORMAT = "warp_etaik.dataset"
+_FORMAT_VERSION = 1
+_META = "meta.json"
+_RANK = "rank.npz"
+_RESERVED = frozenset({"q0", "q1", "t"})
+_RANK_STREAM = 0xFFFFFFFF  # SeedSequence key of the rank set (shard indices never reach it)
+
+
+# ---------------------------------------------------------------------------
+# labellers
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LabelResult:
+    """Labels of a batch of pairs.
+
+    Attributes:
+        t: (n,) float64 execution times [s].
+        extra: extra per-pair columns, each an array with leading dimension n, stored in the shards.
+    """
+
+    t: np.ndarray
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Labeler:
+    """A named label method.
+
+    Attributes:
+        name: Registry name (recorded in ``meta.json``).
+        fn: ``fn(system, q0, q1, workers) -> t`` or ``-> (t, extra)`` or ``-> LabelResult`` with
+            ``q0``, ``q1`` (n, dof) float64 [rad], ``t`` (n,) [s] and ``extra`` a dict of per-pair columns.
+        description: One line for ``--help`` and the docs.
+        collision_aware: Whether the labels depend on the collision model (obstacles, attachments);
+            a model trained on them only fits systems with the same collision-model hash.
+        options: JSON-able settings that change the labels (recorded in and checked against ``meta.json``).
+    """
+
+    name: str
+    fn: Callable
+    description: str = ""
+    collision_aware: bool = False
+    options: dict = field(default_factory=dict)
+
+    def __call__(self, system, q0, q1, *, workers: int | None = None) -> LabelResult:
+        """Label the pairs ``q0[i] -> q1[i]``; returns a validated :class:`LabelResult`.
+
+        Raises:
+            ValueError: if the labeller returns the wrong shape, non-finite or negative times,
+                or badly shaped extra columns.
+        """
+        a = np.ascontiguousarray(q0, dtype=np.float64)
+        b = np.ascontiguousarray(q1, dtype=np.float64)
+        if a.shape != b.shape or a.ndim != 2:
+            raise ValueError(f"q0 and q1 must both be (n, dof), got {a.shape} and {b.shape}")
+        out = self.fn(system, a, b, workers)
+        return _check_label_result(self.name, out, a.shape[0])
+
+
+def _check_label_result(name: str, out, n: int) -> LabelResult:
+    if isinstance(out, LabelResult):
+        t, extra = out.t, out.extra
+    elif isinstance(out, tuple):
+        t, extra = out
+    else:
+        t, extra = out, {}
+    t = np.asarray(t, dtype=np.float64).reshape(-1)
+    if t.shape != (n,):
+        raise ValueError(f"labeller {name!r} returned {t.shape[0]} times for {n} pairs")
+    bad = ~np.isfinite(t) | (t < 0.0)
+    if np.any(bad):
+        rows = np.nonzero(bad)[0][:10].tolist()
+        raise ValueError(f"labeller {name!r} returned non-finite or negative times at rows {rows}")
+    cols = {}
+    for key, val in dict(extra or {}).items():
+        if key in _RESERVED or not str(key).isidentifier():
+            raise ValueError(f"labeller {name!r}: extra column name {key!r} is reserved or not an identifier")
+        arr = np.asarray(val)
+        if arr.ndim == 0 or arr.shape[0] != n:
+            raise ValueError(f"labeller {name!r}: extra column {key!r} has shape {arr.shape}, needs ({n}, ...)")
+        cols[str(key)] = arr
+    return LabelResult(t=t, extra=cols)
+
+
+def _label_toppra(system, q0, q1, workers):
+    # Import TOPP-RA in the parent so that forked workers inherit it instead of importing it each.
+    import toppra.algorithm  # noqa: F401
+    import toppra.constraint  # noqa: F401
+    import toppra.interpolator  # noqa: F401
+
+    from .timing import toppra_times
+
+    return toppra_times(q0, q1, system, workers=workers)
+
+
+def _label_kernel(method: str):
+    def fn(system, q0, q1, workers):
+        from .timing import execution_time
+
+        return execution_time(system, q0, q1, method=method)
+
+    return fn
+
+
+LABELERS: dict[str, Labeler] = {
+    "toppra": Labeler("toppra", _label_toppra, "TOPP-RA on the straight joint line (velocity + acceleration "
+                      "limits, 129 grid points, ConstAccel output; process pool)", options={"gridpoints": 129}),
+    "closed_form": Labeler("closed_form", _label_kernel("closed_form"), "exact synchronised trapezoid "
+                           "(velocity + acceleration limits; Warp kernel)"),
+    "jerk": Labeler("jerk", _label_kernel("jerk"), "exact double-S profile with the system's jerk limits "
+                    "(Warp kernel)"),
+}
+"""Label methods by name (see :class:`Labeler`)."""
+
+
+def register_labeler(name: str, fn: Callable, *, description: str = "", collision_aware: bool = False,
+                     options: dict | None = None, overwrite: bool = False) -> Labeler:
+    """Add a label method to :data:`LABELERS` (e.g. a collision-free planner).
+
+    Args:
+        name: Registry name (``--labels NAME``).
+        fn: ``fn(system, q0, q1, workers) -> t | (t, extra) | LabelResult`` (see :class:`Labeler`).
+        description: One line of help.
+        collision_aware: Labels depend on obstacles/attachments (see :class:`Labeler`).
+        options: JSON-able settings that change the labels.
+        overwrite: Replace an existing entry instead of raising.
+
+    Returns:
+        The registered :class:`Labeler`.
+
+    Raises:
+        ValueError: if ``name`` is taken (and not ``overwrite``) or not an identifier.
+        TypeError: if ``fn`` is not callable.
+    """
+    if not str(name).isidentifier():
+        raise ValueError(f"labeller name must be an identifier, got {name!r}")
+    if not callable(fn):
+        raise TypeError(f"labeller {name!r}: fn must be callable, got {type(fn).__name__}")
+    if name in LABELERS and not overwrite:
+        raise ValueError(f"labeller {name!r} is already registered (pass overwrite=True to replace it)")
+    json.dumps(options or {})  # must be JSON-able: it goes into meta.json
+    lab = Labeler(str(name), fn, description, bool(collision_aware), dict(options or {}))
+    LABELERS[lab.name] = lab
+    return lab
+
+
+def get_labeler(labels: str | Labeler) -> Labeler:
+    """The :class:`Labeler` for a name (or the labeller itself).
+
+    Raises:
+        ValueError: for an unknown name.
+    """
+    if isinstance(labels, Labeler):
+        return labels
+    if labels not in LABELERS:
+        raise ValueError(f"unknown label method {labels!r}; registered: {sorted(LABELERS)}")
+    return LABELERS[labels]
+
+
+def label_pairs(labels: str | Labeler, system, q0, q1, *, workers: int | None = None) -> LabelResult:
+    """Label pairs with a registered method: ``(n, dof), (n, dof) -> LabelResult`` (times in s)."""
+    return get_labeler(labels)(system, q0, q1, workers=workers)
+
+
+# ---------------------------------------------------------------------------
+# sampling
+# ---------------------------------------------------------------------------
+
+
+def _stream_seed(seed: int, stream: int) -> int:
+    """A 64-bit seed for sample stream ``stream`` of ``seed`` (independent streams)."""
+    return int(np.random.SeedSequence([int(seed), int(stream)]).generate_state(1, dtype=np.uint64)[0])
+
+
+def sample_pairs(system, n: int, *, seed: int, shard: int, shard_size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Collision-free start-goal pairs of shard ``shard`` (deterministic in ``seed, shard, shard_size``).
+
+    The shard's ``2 * shard_size`` configurations are drawn whatever ``n`` is, and the first
+    ``n`` pairs are kept, so a shorter last shard is a prefix of the full one.
+
+    Args:
+        system: A :class:`~warp_etaik.DualArmSystem`.
+        n: Pairs to return, ``0 <= n <= shard_size``.
+        seed: Data-set seed.
+        shard: Shard index (>= 0).
+        shard_size: Pairs of a full shard.
+
+    Returns:
+        ``(q0, q1)``, each (n, dof) float64 [rad], exactly representable in float32.
+    """
+    if not 0 <= n <= shard_size:
+        raise ValueError(f"n must be in [0, shard_size={shard_size}], got {n}")
+    q = system.sample_configurations(2 * shard_size, seed=_stream_seed(seed, shard), collision_free=True)
+    q = q.astype(np.float32).astype(np.float64)  # stored as float32: label exactly what is stored
+    return q[:n], q[shard_size:shard_size + n]
+
+
+# ---------------------------------------------------------------------------
+# files
+# ---------------------------------------------------------------------------
+
+
+def _atomic_write(path: str, write: Callable, *, mode: str = "wb") -> None:
+    """Write a file through a temporary file in the same folder, fsync, and rename it into place."""
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix="." + os.path.basename(path) + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode) as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600 files; give them the usual permissions
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _write_json(path: str, data: dict) -> None:
+    _atomic_write(path, lambda f: f.write(json.dumps(data, indent=1, sort_keys=True) + "\n"), mode="w")
+
+
+def _write_npz(path: str, arrays: dict) -> None:
+    _atomic_write(path, lambda f: np.savez(f, **arrays))
+
+
+def _shard_path(folder: str, index: int) -> str:
+    return os.path.join(folder, f"shard-{index:05d}.npz")
+
+
+def _shard_count(index: int, pairs: int, shard_size: int) -> int:
+    return max(0, min(shard_size, pairs - index * shard_size))
+
+
+def _remove_stale_temps(folder: str) -> None:
+    for name in os.listdir(folder):
+        if name.startswith(".") and name.endswith(".tmp"):
+            with contextlib.suppress(OSError):
+                os.unlink(os.path.join(folder, name))
+
+
+def _read_meta(folder: str) -> dict | None:
+    path = os.path.join(folder, _META)
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        try:
+            meta = json.load(f)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: not valid JSON ({e})") from None
+    if meta.get("format") != DATASET_FORMAT:
+        raise ValueError(f"{path}: not a warp_etaik data set (format {meta.get('format')!r})")
+    return meta
+
+
+# ---------------------------------------------------------------------------
+# meta data
+# ---------------------------------------------------------------------------
+
+
+def _versions() -> dict:
+    out = {"python": platform.python_version(), "numpy": np.__version__}
+    for mod in ("warp", "toppra", "torch", "scipy"):
+        with contextlib.suppress(Exception):
+            out[mod] = __import__(mod).__version__
+    with contextlib.suppress(Exception):
+        from . import __version__
+
+        out["warp_etaik"] = __version__
+    return out
+
+
+def _limits(system) -> dict:
+    jerk = getattr(system, "jerk_limits", None)
+    return {
+        "lower": np.asarray(system.lower, dtype=float).tolist(),
+        "upper": np.asarray(system.upper, dtype=float).tolist(),
+        "velocity": np.asarray(system.velocity_limits, dtype=float).tolist(),
+        "acceleration": np.asarray(system.acceleration_limits, dtype=float).tolist(),
+        "jerk": None if jerk is None else np.asarray(jerk, dtype=float).tolist(),
+    }
+
+
+def _identity(meta: dict) -> dict:
+    """What must agree between a data set folder and a run that resumes into it."""
+    sysm = meta["system"]
+    return {"system": f"{sysm['name']!r} ({sysm['dof']} DoF, hash {sysm['hash']})",
+            "labels": meta["labels"]["method"], "label options": meta["labels"].get("options", {}),
+            "seed": meta["seed"], "shard size": meta["shard_size"], "enable": sorted(meta.get("enable", []))}
+
+
+def _new_meta(system, labeler: Labeler, *, pairs: int, seed: int, shard_size: int, enable, source) -> dict:
+    return {
+        "format": DATASET_FORMAT,
+        "version": _FORMAT_VERSION,
+        "system": system.fingerprint(),
+        "system_source": source,
+        "enable": sorted(enable),
+        "limits": _limits(system),
+        "labels": {"method": labeler.name, "options": json.loads(json.dumps(labeler.options)),
+                   "collision_aware": labeler.collision_aware,
+                   "description": labeler.description},
+        "sampler": {"kind": "uniform collision-free configurations (rejection, min_distance >= 0)",
+                    "stream": "system.sample_configurations(2*shard_size, seed=SeedSequence([seed, shard]))",
+                    "q0": "rows [0, n)", "q1": "rows [shard_size, shard_size + n)"},
+        "seed": int(seed),
+        "pairs": int(pairs),
+        "shard_size": int(shard_size),
+        "num_shards": math.ceil(pairs / shard_size),
+        "shards": {},
+        "versions": _versions(),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "complete": False,
+    }
+
+
+def _check_resume(folder: str, old: dict, new: dict) -> None:
+    a, b = _identity(old), _identity(new)
+    diff = [k for k in a if a[k] != b[k]]
+    if diff:
+        lines = "; ".join(f"{k}: folder has {a[k]}, this run asks for {b[k]}" for k in diff)
+        raise ValueError(f"{folder} holds a data set made with other settings ({lines}). "
+                         "Use another --out folder, or repeat the original options to resume it.")
+    pairs = int(new["pairs"])
+    for key, info in old.get("shards", {}).items():
+        want = _shard_count(int(key), pairs, int(old["shard_size"]))
+        if want != int(info["count"]):
+            raise ValueError(f"{folder}: shard {key} holds {info['count']} pairs but --pairs {pairs} needs {want} "
+                             f"there; resume with --pairs {old['pairs']} (or a multiple of the shard size above it)")
+
+
+# ---------------------------------------------------------------------------
+# building
+# ---------------------------------------------------------------------------
+
+
+def _relative_disagreement(t: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    return np.abs(t - ref) / np.maximum(np.abs(ref), 1e-9)
+
+
+def _cross_check(system, q0, q1, t, n: int) -> dict | None:
+    """Relative disagreement of the first ``n`` labels with the closed form."""
+    if n <= 0 or len(t) == 0:
+        return None
+    from .timing import execution_time
+
+    k = min(n, len(t))
+    ref = execution_time(system, q0[:k], q1[:k], method="closed_form")
+    rel = _relative_disagreement(t[:k], ref)
+    return {"pairs": int(k), "sum_rel": float(rel.sum()), "max_rel": float(rel.max())}
+
+
+def _label_in_batches(labeler: Labeler, system, q0, q1, workers: int, batch: int, bar) -> LabelResult:
+    ts, extras = [], []
+    for i in range(0, len(q0), batch):
+        res = labeler(system, q0[i:i + batch], q1[i:i + batch], workers=workers)
+        ts.append(res.t)
+        extras.append(res.extra)
+        if bar is not None:
+            bar.update(len(res.t))
+    keys = set(extras[0]) if extras else set()
+    if any(set(e) != keys for e in extras):
+        raise ValueError(f"labeller {labeler.name!r} returned different extra columns for different batches")
+    extra = {k: np.concatenate([e[k] for e in extras]) for k in sorted(keys)}
+    return LabelResult(np.concatenate(ts) if ts else np.zeros(0), extra)
+
+
+def _build_shard(ctx: _Run, index: int, bar) -> dict:
+    n = _shard_count(index, ctx.pairs, ctx.shard_size)
+    t0 = time.perf_counter()
+    q0, q1 = sample_pairs(ctx.system, n, seed=ctx.seed, shard=index, shard_size=ctx.shard_size)
+    t_sample = time.perf_counter() - t0
+    res = _label_in_batches(ctx.labeler, ctx.system, q0, q1, ctx.workers, ctx.batch, bar)
+    t_label = time.perf_counter() - t0 - t_sample
+    check = _cross_check(ctx.system, q0, q1, res.t, ctx.check_per_shard)
+    _write_npz(_shard_path(ctx.folder, index),
+               {"q0": q0.astype(np.float32), "q1": q1.astype(np.float32), "t": res.t, **res.extra})
+    return {"count": int(n), "sample_s": round(t_sample, 3), "label_s": round(t_label, 3),
+            "columns": ["q0", "q1", "t", *res.extra], "cross_check": check}
+
+
+@dataclass
+class _Run:
+    system: object
+    labeler: Labeler
+    folder: str
+    pairs: int
+    seed: int
+    shard_size: int
+    workers: int
+    batch: int
+    check_per_shard: int
+    meta: dict
+
+
+def _scan_shards(folder: str, meta: dict) -> None:
+    """Adopt shard files written after the last meta update (a kill between the two); drop unreadable ones."""
+    for index in range(int(meta["num_shards"])):
+        key = f"{index:05d}"
+        path = _shard_path(folder, index)
+        if not os.path.exists(path):
+            meta["shards"].pop(key, None)
+            continue
+        want = _shard_count(index, int(meta["pairs"]), int(meta["shard_size"]))
+        try:
+            with np.load(path) as z:
+                count = int(z["t"].shape[0])
+                cols = list(z.files)
+        except Exception:  # noqa: BLE001 - any unreadable file is regenerated
+            count, cols = -1, []
+        if count != want:
+            print(f"warning: {path} is unreadable or has {count} pairs instead of {want}; regenerating it",
+                  file=sys.stderr)
+            os.unlink(path)
+            meta["shards"].pop(key, None)
+        elif key not in meta["shards"]:
+            meta["shards"][key] = {"count": count, "columns": cols, "cross_check": None}
+
+
+def _summarise(meta: dict) -> None:
+    checks = [s["cross_check"] for s in meta["shards"].values() if s.get("cross_check")]
+    if checks:
+        n = sum(c["pairs"] for c in checks)
+        meta["cross_check"] = {"against": "closed_form", "pairs": n,
+                               "mean_rel": sum(c["sum_rel"] for c in checks) / n,
+                               "max_rel": max(c["max_rel"] for c in checks)}
+    done = sum(int(s["count"]) for s in meta["shards"].values())
+    meta["pairs_done"] = done
+    label_s = sum(float(s.get("label_s", 0.0)) for s in meta["shards"].values())
+    sample_s = sum(float(s.get("sample_s", 0.0)) for s in meta["shards"].values())
+    timed = sum(int(s["count"]) for s in meta["shards"].values() if "label_s" in s)
+    if timed and label_s + sample_s > 0:
+        meta["throughput"] = {"pairs_timed": timed, "label_s": round(label_s, 2), "sample_s": round(sample_s, 2),
+                              "pairs_per_s": round(timed / (label_s + sample_s), 1)}
+
+
+def _build_rank_set(ctx: _Run, starts: int, goals: int) -> None:
+    path = os.path.join(ctx.folder, _RANK)
+    if starts <= 0 or goals < 2:
+        return
+    if os.path.exists(path):
+        with np.load(path) as z:
+            if z["t"].shape == (starts, goals):
+                return
+    q = ctx.system.sample_configurations(starts * (goals + 1), seed=_stream_seed(ctx.seed, _RANK_STREAM))
+    q = q.astype(np.float32).astype(np.float64)
+    s, g = q[:starts], q[starts:].reshape(starts, goals, -1)
+    res = ctx.labeler(ctx.system, np.repeat(s, goals, axis=0), g.reshape(starts * goals, -1), workers=ctx.workers)
+    _write_npz(path, {"starts": s.astype(np.float32), "goals": g.astype(np.float32),
+                      "t": res.t.reshape(starts, goals)})
+    ctx.meta["rank_set"] = {"starts": starts, "goals": goals, "stream": "SeedSequence([seed, 0xFFFFFFFF])",
+                            "file": _RANK}
+
+
+def build_dataset(system, out: str, *, pairs: int, labels: str | Labeler = "toppra", seed: int = 0,
+                  shard_size: int = 10_000, workers: int | None = None, enable=(), source: str | None = None,
+                  check_pairs: int = 200, rank_starts: int = 200, rank_goals: int = 8, progress: bool = True,
+                  max_shards: int | None = None) -> dict:
+    """Create (or resume) a labelled start-goal data set in folder ``out``.
+
+    Args:
+        system: A :class:`~warp_etaik.DualArmSystem`.
+        out: Data-set folder (created if missing).
+        pairs: Total number of pairs N.
+        labels: A label-method name in :data:`LABELERS` or a :class:`Labeler`.
+        seed: Sampler seed; shard ``i`` depends only on ``(seed, i, shard_size)``.
+        shard_size: Pairs per shard file.
+        workers: Label processes (``None``: every core available).
+        enable: Optional obstacles/attachments switched on (recorded; must match ``system``).
+        source: How to load the system again (bundled name or TOML path), recorded in ``meta.json``.
+        check_pairs: Labels cross-checked against the closed form (spread over the shards).
+        rank_starts: Held-out starts of the same-start ranking set (0: none).
+        rank_goals: Goals per held-out start.
+        progress: Show a tqdm progress bar (rate and ETA) on stderr.
+        max_shards: Stop after building this many shards (for tests and time-boxed runs).
+
+    Returns:
+        The final ``meta.json`` contents.
+
+    Raises:
+        ValueError: on bad arguments, or if ``out`` holds a data set made for another system,
+            label method, seed or shard size.
+    """
+    labeler = get_labeler(labels)
+    _check_build_args(pairs, shard_size, seed, workers)
+    os.makedirs(out, exist_ok=True)
+    n_workers = _cpu_count() if workers is None else int(workers)
+    with _folder_lock(out):
+        return _build_locked(system, labeler, out, pairs=pairs, seed=seed, shard_size=shard_size, workers=n_workers,
+                             enable=enable, source=source, check_pairs=check_pairs, rank_starts=rank_starts,
+                             rank_goals=rank_goals, progress=progress, max_shards=max_shards)
+
+
+def _build_locked(system, labeler, out, *, pairs, seed, shard_size, workers, enable, source, check_pairs,
+                  rank_starts, rank_goals, progress, max_shards) -> dict:
+    """:func:`build_dataset` with the folder locked and the arguments checked."""
+    meta = _open_meta(system, labeler, out, pairs=pairs, seed=seed, shard_size=shard_size, enable=enable,
+                      source=source or _default_source(system))
+    ctx = _Run(system, labeler, out, int(pairs), int(seed), int(shard_size), workers,
+               max(256, 1024 * workers), math.ceil(check_pairs / meta["num_shards"]), meta)
+    todo = [i for i in range(meta["num_shards"]) if f"{i:05d}" not in meta["shards"]]
+    if max_shards is not None:
+        todo = todo[:max_shards]
+    _run_shards(ctx, todo, progress)
+    if len(meta["shards"]) == meta["num_shards"]:
+        _build_rank_set(ctx, rank_starts, rank_goals)
+        meta["complete"] = True
+    _summarise(meta)
+    _write_json(os.path.join(out, _META), meta)
+    return meta
+
+
+def _default_source(system) -> str:
+    """How :func:`system_from_meta` loads ``system`` again: its bundled name, else its TOML file, else its name."""
+    from .system import bundled_system_names
+
+    path = getattr(system, "source", None)
+    if system.name in bundled_system_names() and (path is None or os.path.basename(path) == f"{system.name}.toml"):
+        return system.name
+    return os.path.abspath(path) if path else system.name
+
+
+@contextlib.contextmanager
+def _folder_lock(folder: str):
+    """Exclusive advisory lock on ``folder/.lock`` (released by the OS even on ``kill -9``)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    with open(os.path.join(folder, ".lock"), "a") as f:
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ValueError(f"another run is writing to {folder}; wait for it or stop it first") from None
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+def _cpu_count() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def _check_build_args(pairs, shard_size, seed, workers) -> None:
+    for name, v, lo in (("pairs", pairs, 1), ("shard_size", shard_size, 1), ("seed", seed, 0)):
+        if int(v) != v or v < lo:
+            raise ValueError(f"{name} must be an integer >= {lo}, got {v}")
+    if workers is not None and (int(workers) != workers or workers < 1):
+        raise ValueError(f"workers must be an integer >= 1 or None, got {workers}")
+
+
+def _open_meta(system, labeler, out, *, pairs, seed, shard_size, enable, source) -> dict:
+    new = _new_meta(system, labeler, pairs=pairs, seed=seed, shard_size=shard_size, enable=enable, source=source)
+    old = _read_meta(out)
+    if old is None:
+        if any(n.startswith("shard-") for n in os.listdir(out)):
+            raise ValueError(f"{out} holds shard files but no {_META}; refusing to mix data sets")
+        _write_json(os.path.join(out, _META), new)
+        return new
+    _check_resume(out, old, new)
+    _remove_stale_temps(out)
+    old.update(pairs=new["pairs"], num_shards=new["num_shards"], versions=new["versions"], complete=False)
+    _scan_shards(out, old)
+    return old
+
+
+def _run_shards(ctx: _Run, todo: list[int], progress: bool) -> None:
+    meta = ctx.meta
+    done = sum(int(s["count"]) for s in meta["shards"].values())
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=ctx.pairs, initial=done, unit="pair", desc=f"{ctx.labeler.name} labels",
+                   dynamic_ncols=True, smoothing=0.1)
+    try:
+        for index in todo:
+            meta["shards"][f"{index:05d}"] = _build_shard(ctx, index, bar)
+            _summarise(meta)
+            _write_json(os.path.join(ctx.folder, _META), meta)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+# ---------------------------------------------------------------------------
+# reading
+# ---------------------------------------------------------------------------
+
+
+def load_dataset(folder: str, *, columns: bool = False, allow_incomplete: bool = False):
+    """Read a data set folder.
+
+    Args:
+        folder: Data-set folder written by :func:`build_dataset`.
+        columns: Also return the extra per-pair columns as a fifth item (dict of arrays).
+        allow_incomplete: Read an unfinished data set (only the shards written so far).
+
+    Returns:
+        ``(q0, q1, t, meta)``: (N, dof) float32 [rad], (N, dof) float32 [rad], (N,) float64 [s]
+        and the ``meta.json`` dict; with ``columns=True``, ``(q0, q1, t, meta, extra)``.
+
+    Raises:
+        ValueError: if the folder is not a data set, is incomplete (unless allowed), or a
+            shard is missing or has the wrong number of pairs.
+    """
+    meta = _read_meta(folder)
+    if meta is None:
+        raise ValueError(f"{folder} is not a data set (no {_META}); build one with `warp-etaik dataset`")
+    if not meta.get("complete") and not allow_incomplete:
+        raise ValueError(f"{folder} is incomplete ({meta.get('pairs_done', 0)} of {meta['pairs']} pairs); "
+                         "resume it by rerunning the same `warp-etaik dataset` command")
+    parts: dict[str, list] = {}
+    for key in sorted(meta["shards"]):
+        path = _shard_path(folder, int(key))
+        with np.load(path) as z:
+            if int(z["t"].shape[0]) != int(meta["shards"][key]["count"]):
+                raise ValueError(f"{path} has {z['t'].shape[0]} pairs, meta.json says {meta['shards'][key]['count']}")
+            for name in z.files:
+                parts.setdefault(name, []).append(z[name])
+    if not parts:
+        dof = int(meta["system"]["dof"])
+        return np.zeros((0, dof), np.float32), np.zeros((0, dof), np.float32), np.zeros(0), meta
+    data = {k: np.concatenate(v) for k, v in parts.items()}
+    q0, q1, t = data.pop("q0"), data.pop("q1"), data.pop("t")
+    return (q0, q1, t, meta, data) if columns else (q0, q1, t, meta)
+
+
+def load_rank_set(folder: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The held-out same-start groups of a data set, or ``None`` if it has none.
+
+    Returns:
+        ``(starts, goals, t)``: (S, dof) [rad], (S, G, dof) [rad], (S, G) [s].
+    """
+    path = os.path.join(folder, _RANK)
+    if not os.path.exists(path):
+        return None
+    with np.load(path) as z:
+        return z["starts"], z["goals"], z["t"]
+
+
+def system_from_meta(meta: dict):
+    """Load the system a data set was made for and check that it is still the same.
+
+    Raises:
+        ValueError: if it cannot be loaded or its fingerprint changed since the data set was made.
+    """
+    from .system import load_system
+
+    source = meta.get("system_source") or meta["system"]["name"]
+    system = load_system(source, enable=tuple(meta.get("enable", ())))
+    fp = system.fingerprint()
+    if fp["hash"] != meta["system"]["hash"] or fp["dof"] != meta["system"]["dof"]:
+        raise ValueError(f"system {source!r} changed since the data set was made (hash {meta['system']['hash']} "
+                         f"then, {fp['hash']} now)")
+    return system
+
+
+# ---------------------------------------------------------------------------
+# command line
+# ---------------------------------------------------------------------------
+
+
+def add_dataset_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the ``warp-etaik dataset`` options to ``parser``."""
+    parser.add_argument("--system", required=True, help="bundled system name (dual_franka, ur5_iiwa) or TOML file")
+    parser.add_argument("--pairs", type=int, required=True, help="number of start-goal pairs N")
+    parser.add_argument("--labels", default="toppra",
+                        help=f"label method: {', '.join(sorted(LABELERS))} (default toppra)")
+    parser.add_argument("--out", required=True, help="data-set folder (created, or resumed if it exists)")
+    parser.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
+    parser.add_argument("--workers", type=int, default=None, help="label processes (default: all cores)")
+    parser.add_argument("--shard-size", type=int, default=10_000, help="pairs per shard file (default 10000)")
+    parser.add_argument("--enable", action="extend", nargs="+", default=[], metavar="OPT",
+                        help="optional obstacles/attachments of the system to switch on")
+    parser.add_argument("--check-pairs", type=int, default=200,
+                        help="labels cross-checked against the closed form (default 200)")
+    parser.add_argument("--rank-starts", type=int, default=200,
+                        help="held-out starts for the same-start ranking metric (default 200; 0: none)")
+    parser.add_argument("--rank-goals", type=int, default=8, help="goals per held-out start (default 8)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return parser
+
+
+def run_dataset(args: argparse.Namespace) -> int:
+    """Run ``warp-etaik dataset`` with parsed arguments; returns the exit code."""
+    from .system import load_system
+
+    system = load_system(args.system, enable=tuple(args.enable))
+    source = os.path.abspath(args.system) if os.path.isfile(args.system) else args.system
+    t0 = time.perf_counter()
+    meta = build_dataset(system, args.out, pairs=args.pairs, labels=args.labels, seed=args.seed,
+                         shard_size=args.shard_size, workers=args.workers, enable=args.enable, source=source,
+                         check_pairs=args.check_pairs, rank_starts=args.rank_starts, rank_goals=args.rank_goals,
+                         progress=not args.no_progress)
+    _print_summary(meta, time.perf_counter() - t0)
+    return 0
+
+
+dataset_main = run_dataset
+
+
+def _print_summary(meta: dict, wall: float) -> None:
+    sysm = meta["system"]
+    print(f"data set: {meta['pairs_done']} pairs, system {sysm['name']} ({sysm['dof']} DoF), labels "
+          f"{meta['labels']['method']}, seed {meta['seed']}, {len(meta['shards'])} shards; {wall:.1f} s this run")
+    thr = meta.get("throughput")
+    if thr:
+        print(f"throughput: {thr['pairs_per_s']:.1f} pairs/s (sampling {thr['sample_s']:.1f} s, "
+              f"labelling {thr['label_s']:.1f} s over {thr['pairs_timed']} pairs)")
+    chk = meta.get("cross_check")
+    if chk:
+        print(f"labels vs closed form on {chk['pairs']} pairs: mean relative difference {chk['mean_rel']:.2e}, "
+              f"max {chk['max_rel']:.2e}")
+    t = [s for s in meta["shards"].values()]
+    if not meta.get("complete"):
+        print(f"incomplete: {len(t)} of {meta['num_shards']} shards; rerun the same command to resume")

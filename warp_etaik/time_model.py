@@ -1,0 +1,438 @@
+"""Learned execution-time model (the paper's "execution time approximator") and its Warp bridge.
+
+:class:`TimeModel` maps a start-goal pair ``(q0, q1)`` to the execution time [s] of the
+motion between them. Input: the positional encoding ``[q0, cos q0, sin q0, q1, cos q1,
+sin q1]`` (``6 * dof`` features), each feature scaled to [-1, 1] with the training set's
+min/max; output: a time normalised to [-1, 1] with the training set's min/max, mapped
+back to seconds. Body: a residual (skip-connected) MLP with a smooth activation, so that
+the input gradient the optimiser uses is smooth too.
+
+:class:`TimeTermMLP` plugs a model into :class:`~warp_etaik.Solver` (``objective="mlp"``):
+it reads the solver's Warp arrays as torch tensors (zero-copy), runs the model, and
+writes the value and ``d value / d q`` back in place, with no host round trip.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+
+import numpy as np
+import torch
+from torch import nn
+
+from .time_terms import TimeTerm
+
+__all__ = ["CHECKPOINT_FORMAT", "TimeModel", "TimeTermMLP", "encode", "system_signature"]
+
+CHECKPOINT_FORMAT = "warp_etaik.time_model"
+_CHECKPOINT_VERSION = 1
+_ACTIVATIONS = {"silu": nn.SiLU, "softplus": nn.Softplus, "tanh": nn.Tanh, "gelu": nn.GELU, "mish": nn.Mish}
+
+
+# ---------------------------------------------------------------------------
+# system signature
+# ---------------------------------------------------------------------------
+
+
+def system_signature(system) -> dict:
+    """What a time model depends on: ``system.fingerprint()`` plus the joint limits.
+
+    Returns:
+        A JSON-able dict: ``name``, ``dof``, ``hash`` (whole system incl. collision model),
+        ``reference`` / ``tool`` (robot fingerprints: kinematics, position/velocity/acceleration
+        limits, base and TCP), ``velocity``, ``acceleration``, ``jerk`` ((dof,) lists).
+    """
+    fp = dict(system.fingerprint())
+    jerk = getattr(system, "jerk_limits", None)
+    fp["velocity"] = np.asarray(system.velocity_limits, dtype=float).tolist()
+    fp["acceleration"] = np.asarray(system.acceleration_limits, dtype=float).tolist()
+    fp["jerk"] = None if jerk is None else np.asarray(jerk, dtype=float).tolist()
+    return fp
+
+
+def _robot_name(fp: dict | None) -> str:
+    return "?" if not fp else f"{fp.get('name')} ({fp.get('dof')} DoF, hash {fp.get('hash')})"
+
+
+def _same_vector(a, b) -> bool:
+    if a is None or b is None:
+        return a is None and b is None
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return a.shape == b.shape and bool(np.allclose(a, b, rtol=1e-9, atol=0.0))
+
+
+def signature_differences(saved: dict, current: dict, *, collision_aware: bool = True) -> list[str]:
+    """Human-readable differences between two :func:`system_signature` dicts (empty if they fit).
+
+    Args:
+        saved: Signature stored with a model.
+        current: Signature of the system it is used with.
+        collision_aware: Also compare the collision model (the whole-system hash); set for
+            labels that depend on obstacles and attachments (collision-free planners).
+    """
+    out = []
+    if saved.get("dof") != current.get("dof"):
+        out.append(f"DoF ({saved.get('dof')} vs {current.get('dof')})")
+    for arm in ("reference", "tool"):
+        a, b = saved.get(arm) or {}, current.get(arm) or {}
+        if a.get("hash") != b.get("hash"):
+            out.append(f"{arm} robot ({_robot_name(a)} vs {_robot_name(b)})")
+    for lim in ("velocity", "acceleration", "jerk"):
+        if lim in saved and not _same_vector(saved.get(lim), current.get(lim)):
+            out.append(f"{lim} limits")
+    if collision_aware and saved.get("hash") != current.get("hash") and not out:
+        out.append(f"collision model (system hash {saved.get('hash')} vs {current.get('hash')})")
+    return out
+
+
+# ---------------------------------------------------------------------------
+# model
+# ---------------------------------------------------------------------------
+
+
+def encode(q0: torch.Tensor, q1: torch.Tensor) -> torch.Tensor:
+    """Positional encoding ``[q0, cos q0, sin q0, q1, cos q1, sin q1]``: (B, dof) x2 -> (B, 6 dof)."""
+    return torch.cat([q0, torch.cos(q0), torch.sin(q0), q1, torch.cos(q1), torch.sin(q1)], dim=-1)
+
+
+class _ResidualLayer(nn.Module):
+    def __init__(self, width: int, activation: str):
+        super().__init__()
+        self.linear = nn.Linear(width, width)
+        self.act = _ACTIVATIONS[activation]()
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        return h + self.act(self.linear(h))
+
+
+class TimeModel(nn.Module):
+    """Skip-connected MLP ``(q0, q1) -> execution time [s]`` with built-in normalisation.
+
+    Args:
+        dof: Joints of the system.
+        width: Hidden width (the paper: 256).
+        depth: Hidden layers (the paper: 5): one input layer ``6 dof -> width``, then
+            ``depth - 1`` residual layers ``h + act(W h + b)``; a linear output layer follows.
+        activation: ``"silu"`` (default), ``"softplus"``, ``"tanh"``, ``"gelu"`` or ``"mish"``;
+            smooth, so the input gradient is smooth.
+        signature: :func:`system_signature` of the system the model is for (checked on load and
+            when plugged into a solver).
+
+    Attributes:
+        metrics: Validation metrics (set by the trainer, stored in the checkpoint).
+        training_info: Training metadata (data set, label method, hyper-parameters, ...).
+    """
+
+    def __init__(self, dof: int, *, width: int = 256, depth: int = 5, activation: str = "silu",
+                 signature: dict | None = None):
+        super().__init__()
+        if int(dof) != dof or dof < 1:
+            raise ValueError(f"dof must be a positive integer, got {dof}")
+        if int(width) != width or width < 1 or int(depth) != depth or depth < 1:
+            raise ValueError(f"width and depth must be positive integers, got {width} and {depth}")
+        if activation not in _ACTIVATIONS:
+            raise ValueError(f"activation must be one of {sorted(_ACTIVATIONS)}, got {activation!r}")
+        self.dof, self.width, self.depth, self.activation = int(dof), int(width), int(depth), activation
+        self.signature = dict(signature) if signature else None
+        self.metrics: dict = {}
+        self.training_info: dict = {}
+        n_in = 6 * self.dof
+        self.inp = nn.Sequential(nn.Linear(n_in, self.width), _ACTIVATIONS[activation]())
+        self.hidden = nn.Sequential(*[_ResidualLayer(self.width, activation) for _ in range(self.depth - 1)])
+        self.out = nn.Linear(self.width, 1)
+        self.register_buffer("in_lo", -torch.ones(n_in))
+        self.register_buffer("in_hi", torch.ones(n_in))
+        self.register_buffer("t_lo", torch.zeros(()))
+        self.register_buffer("t_hi", torch.ones(()))
+
+    @classmethod
+    def for_system(cls, system, **arch) -> TimeModel:
+        """A fresh model for ``system`` (signature filled in); ``arch`` goes to the constructor."""
+        return cls(system.dof, signature=system_signature(system), **arch)
+
+    # ------------------------------------------------------------------ normalisation
+    def fit_normalization(self, q0, q1, t) -> TimeModel:
+        """Set the input and output scaling from training data.
+
+        Args:
+            q0, q1: (N, dof) starts and goals [rad] (numpy or torch).
+            t: (N,) times [s].
+
+        Returns:
+            ``self``.
+        """
+        a, b = _as_tensor(q0, self.in_lo), _as_tensor(q1, self.in_lo)
+        tt = _as_tensor(t, self.in_lo).reshape(-1)
+        if a.ndim != 2 or a.shape[1] != self.dof or a.shape != b.shape or tt.shape[0] != a.shape[0]:
+            raise ValueError(f"need q0, q1 (N, {self.dof}) and t (N,), got {tuple(a.shape)}, {tuple(b.shape)}, "
+                             f"{tuple(tt.shape)}")
+        if a.shape[0] < 2:
+            raise ValueError("need at least 2 pairs to fit the normalisation")
+        with torch.no_grad():
+            x = encode(a, b)
+            self.in_lo.copy_(x.min(0).values)
+            self.in_hi.copy_(x.max(0).values)
+            self.t_lo.copy_(tt.min())
+            self.t_hi.copy_(tt.max())
+        return self
+
+    def _in_scale(self) -> tuple[torch.Tensor, torch.Tensor]:
+        span = self.in_hi - self.in_lo
+        span = torch.where(span > 1e-6, span, torch.ones_like(span))  # constant features map to about -1
+        return self.in_lo, span
+
+    def normalize_time(self, t: torch.Tensor) -> torch.Tensor:
+        """Seconds -> the network's [-1, 1] output scale."""
+        span = torch.clamp(self.t_hi - self.t_lo, min=1e-9)
+        return 2.0 * (t - self.t_lo) / span - 1.0
+
+    def denormalize_time(self, y: torch.Tensor) -> torch.Tensor:
+        """The network's [-1, 1] output scale -> seconds."""
+        span = torch.clamp(self.t_hi - self.t_lo, min=1e-9)
+        return self.t_lo + 0.5 * (y + 1.0) * span
+
+    # ------------------------------------------------------------------ forward
+    def forward_normalized(self, q0: torch.Tensor, q1: torch.Tensor) -> torch.Tensor:
+        """Normalised time (B,) of the pairs ``q0 (B, dof) -> q1 (B, dof)`` [rad] (training target scale)."""
+        lo, span = self._in_scale()
+        x = 2.0 * (encode(q0, q1) - lo) / span - 1.0
+        return self.out(self.hidden(self.inp(x))).squeeze(-1)
+
+    def forward(self, q0: torch.Tensor, q1: torch.Tensor) -> torch.Tensor:
+        """Execution time (B,) [s] of ``q0 (B, dof) -> q1 (B, dof)`` [rad]; differentiable in both."""
+        return self.denormalize_time(self.forward_normalized(q0, q1))
+
+    @torch.no_grad()
+    def predict(self, q0, q1, *, batch_size: int = 65536) -> np.ndarray:
+        """Predicted execution times [s] for numpy (or torch) inputs.
+
+        Args:
+            q0: (B, dof) or (dof,) starts [rad]; a single row broadcasts.
+            q1: (B, dof) or (dof,) goals [rad]; a single row broadcasts.
+            batch_size: Rows per forward pass.
+
+        Returns:
+            (B,) float64 seconds.
+        """
+        a, b = _pairs(q0, q1, self.dof, self.in_lo)
+        out = [self(a[i:i + batch_size], b[i:i + batch_size]) for i in range(0, a.shape[0], batch_size)]
+        if not out:
+            return np.zeros(0)
+        return torch.cat(out).double().cpu().numpy()
+
+    # ------------------------------------------------------------------ system check
+    @property
+    def collision_aware(self) -> bool:
+        """Whether the training labels depend on the collision model (default True when unknown)."""
+        return bool(self.training_info.get("labels", {}).get("collision_aware", True))
+
+    def check_system(self, system) -> None:
+        """Raise ``ValueError`` if this model was trained for another system.
+
+        Compared: DoF, both robots (kinematics, base, TCP, limits), velocity/acceleration/jerk
+        limits, and, for collision-aware labels, the collision model.
+        """
+        if self.signature is None:
+            if int(system.dof) != self.dof:
+                raise ValueError(f"time model has {self.dof} DoF, system {system.name!r} has {system.dof}")
+            return
+        cur = system_signature(system)
+        diff = signature_differences(self.signature, cur, collision_aware=self.collision_aware)
+        if diff:
+            raise ValueError(f"checkpoint for system {self.signature.get('name')!r} ({self.signature.get('dof')} DoF)"
+                             f" does not fit this system {cur['name']!r} ({cur['dof']} DoF): differs in "
+                             + ", ".join(diff))
+
+    # ------------------------------------------------------------------ checkpoint
+    def checkpoint(self) -> dict:
+        """Everything :meth:`load` needs, as a dict of tensors and plain Python values."""
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "version": _CHECKPOINT_VERSION,
+            "arch": {"dof": self.dof, "width": self.width, "depth": self.depth, "activation": self.activation,
+                     "encoding": "q0,cos q0,sin q0,q1,cos q1,sin q1", "normalization": "min-max to [-1, 1]"},
+            "state_dict": {k: v.detach().cpu().float() for k, v in self.state_dict().items()},
+            "signature": self.signature,
+            "training": self.training_info,
+            "metrics": self.metrics,
+        }
+
+    def save(self, path: str) -> None:
+        """Write the checkpoint atomically (temporary file in the same folder, then rename)."""
+        atomic_torch_save(self.checkpoint(), path)
+
+    @classmethod
+    def from_checkpoint(cls, ckpt: dict, *, system=None, device=None) -> TimeModel:
+        """Rebuild a model from :meth:`checkpoint` output (see :meth:`load`)."""
+        if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError("not a warp_etaik time-model checkpoint")
+        if int(ckpt.get("version", 0)) > _CHECKPOINT_VERSION:
+            raise ValueError(f"checkpoint version {ckpt['version']} is newer than this warp_etaik supports "
+                             f"({_CHECKPOINT_VERSION})")
+        arch = ckpt["arch"]
+        model = cls(arch["dof"], width=arch["width"], depth=arch["depth"], activation=arch["activation"],
+                    signature=ckpt.get("signature"))
+        model.load_state_dict(ckpt["state_dict"])
+        model.training_info = dict(ckpt.get("training") or {})
+        model.metrics = dict(ckpt.get("metrics") or {})
+        if system is not None:
+            model.check_system(system)
+        model.eval()
+        return model.to(device) if device is not None else model
+
+    @classmethod
+    def load(cls, path: str, *, system=None, device=None) -> TimeModel:
+        """Load a checkpoint written by :meth:`save`.
+
+        Args:
+            path: Checkpoint file.
+            system: If given, the checkpoint must have been made for this system
+                (see :meth:`check_system`).
+            device: torch device to put the model on (default CPU).
+
+        Raises:
+            ValueError: not a time-model checkpoint, or made for another system.
+            FileNotFoundError: no such file.
+        """
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"no time-model checkpoint at {path}")
+        try:
+            ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as e:  # noqa: BLE001 - torch raises many kinds for a foreign file
+            raise ValueError(f"{path}: cannot read it as a time-model checkpoint ({e})") from None
+        try:
+            return cls.from_checkpoint(ckpt, system=system, device=device)
+        except ValueError as e:
+            raise ValueError(f"{path}: {e}") from None
+
+    def extra_repr(self) -> str:
+        name = self.signature.get("name") if self.signature else None
+        return f"dof={self.dof}, width={self.width}, depth={self.depth}, activation={self.activation}, system={name}"
+
+
+def atomic_torch_save(obj, path: str) -> None:
+    """``torch.save(obj)`` to ``path`` through a temporary file in the same folder, fsync and rename."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix="." + os.path.basename(path) + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600 files
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def _as_tensor(x, like: torch.Tensor) -> torch.Tensor:
+    if isinstance(x, torch.Tensor):
+        return x.to(device=like.device, dtype=like.dtype)
+    return torch.as_tensor(np.asarray(x, dtype=np.float64), dtype=like.dtype, device=like.device)
+
+
+def _pairs(q0, q1, dof: int, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    a, b = _as_tensor(q0, like), _as_tensor(q1, like)
+    for name, x in (("q0", a), ("q1", b)):
+        if x.ndim not in (1, 2) or x.shape[-1] != dof:
+            raise ValueError(f"{name} must have shape ({dof},) or (B, {dof}), got {tuple(x.shape)}")
+    a, b = a.reshape(-1, dof), b.reshape(-1, dof)
+    if a.shape[0] != b.shape[0]:
+        if a.shape[0] == 1:
+            a = a.expand_as(b)
+        elif b.shape[0] == 1:
+            b = b.expand_as(a)
+        else:
+            raise ValueError(f"q0 and q1 have different batch sizes: {a.shape[0]} and {b.shape[0]}")
+    return a, b
+
+
+# ---------------------------------------------------------------------------
+# Warp bridge
+# ---------------------------------------------------------------------------
+
+
+class TimeTermMLP(TimeTerm):
+    """A :class:`TimeModel` as the solver's time term (``objective="mlp"``), in seconds.
+
+    Each call views the solver's Warp arrays as torch tensors (``wp.to_torch``, zero-copy),
+    expands the problems' starts to the candidate rows (row ``r`` belongs to problem
+    ``r // rows_per_problem``), runs the model and, if asked, ``d value / d q`` by
+    ``torch.autograd.grad``, and copies both into the Warp output arrays in place. On CUDA
+    the torch work runs on Warp's current stream, so no synchronisation is needed.
+
+    Args:
+        model: The time model (it is moved to the solver's device in :meth:`prepare`).
+    """
+
+    name = "mlp"
+    unit = "s"
+
+    def __init__(self, model: TimeModel):
+        if not isinstance(model, TimeModel):
+            raise TypeError(f"TimeTermMLP needs a TimeModel, got {type(model).__name__}")
+        self.model = model
+        self._device = None
+        self._index: dict = {}
+
+    def prepare(self, system, device) -> None:
+        """Check that the model fits ``system`` and move it to the Warp ``device``.
+
+        Raises:
+            ValueError: if the model was trained for another system.
+        """
+        import warp as wp
+
+        self.model.check_system(system)
+        self._device = wp.get_device(device)
+        self.model.to(wp.device_to_torch(self._device)).eval()
+        self._index.clear()
+
+    def _row_index(self, rows: int, rows_per_problem: int, device) -> torch.Tensor:
+        key = (rows, rows_per_problem)
+        idx = self._index.get(key)
+        if idx is None:
+            idx = torch.div(torch.arange(rows, device=device), rows_per_problem, rounding_mode="floor")
+            self._index[key] = idx
+        return idx
+
+    def __call__(self, q, q_start, rows_per_problem, with_grad, value, grad) -> None:
+        """Write the predicted time (R,) [s] and, if ``with_grad``, ``d time / d q`` (R, dof) [s/rad]."""
+        import warp as wp
+
+        if self._device is None:
+            raise RuntimeError("TimeTermMLP.prepare(system, device) must be called first")
+        with _torch_on_warp_stream(self._device):
+            tq = wp.to_torch(q)
+            q0 = wp.to_torch(q_start).index_select(0, self._row_index(tq.shape[0], int(rows_per_problem),
+                                                                      tq.device))
+            dtype = self.model.in_lo.dtype
+            if with_grad:
+                x = tq.detach().to(dtype).requires_grad_(True)
+                with torch.enable_grad():
+                    t = self.model(q0.to(dtype), x)
+                    (g,) = torch.autograd.grad(t.sum(), x)
+                wp.to_torch(grad).copy_(g)
+            else:
+                with torch.no_grad():
+                    t = self.model(q0.to(dtype), tq.to(dtype))
+            wp.to_torch(value).copy_(t.detach())
+
+
+@contextlib.contextmanager
+def _torch_on_warp_stream(device):
+    """Run torch work on the Warp device's current stream (CUDA), or do nothing (CPU)."""
+    import warp as wp
+
+    if not device.is_cuda:
+        yield
+        return
+    with torch.cuda.stream(wp.stream_to_torch(wp.get_stream(device))):
+        yield

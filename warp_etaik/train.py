@@ -1,0 +1,577 @@
+"""Training, evaluation and hyper-parameter sweep of the execution-time model.
+
+``warp-etaik train --data DIR --out model.pt`` fits a :class:`~warp_etaik.time_model.TimeModel`
+to a data set written by ``warp-etaik dataset``: MSE on normalised targets, a seeded
+validation split, Adam with a cosine (or reduce-on-plateau) learning-rate schedule, early
+stopping, and the best model checkpointed atomically after every improvement. The
+optimiser state and epoch go to ``model.pt.state`` after every epoch, so an interrupted
+run continues with ``--resume``. ``--sweep N`` first runs an optuna TPE study of N short
+trainings over width, depth and learning rate, then trains the best configuration.
+
+Metrics on held-out pairs (see ``docs/time_model.md``), for the model and for two
+baselines, the closed-form straight-line time and the velocity-normalised joint distance:
+MAE [s], MAPE [%], Spearman rank correlation, and pairwise ranking accuracy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, replace
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    import torch
+
+    from .time_model import TimeModel
+
+__all__ = [
+    "TrainConfig",
+    "add_train_arguments",
+    "evaluate_predictors",
+    "format_metrics",
+    "ranking_accuracy",
+    "run_sweep",
+    "run_train",
+    "signature_from_meta",
+    "train_main",
+    "train_model",
+]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Hyper-parameters of one training run.
+
+    Attributes:
+        epochs: Maximum epochs.
+        batch_size: Pairs per optimiser step.
+        lr: Peak learning rate (Adam).
+        width: Hidden width.
+        depth: Hidden layers.
+        activation: Smooth activation name (see :class:`~warp_etaik.time_model.TimeModel`).
+        weight_decay: AdamW weight decay.
+        val_fraction: Fraction of the pairs held out for validation.
+        patience: Stop after this many epochs without a better validation loss.
+        schedule: ``"cosine"`` (annealed to 1% of ``lr`` over ``epochs``) or ``"plateau"``
+            (halve when the validation loss stalls for ``max(1, patience // 3)`` epochs).
+        seed: Seed of the split, the initial weights and the batch order.
+    """
+
+    epochs: int = 100
+    batch_size: int = 1024
+    lr: float = 2.64e-3
+    width: int = 256
+    depth: int = 5
+    activation: str = "silu"
+    weight_decay: float = 0.0
+    val_fraction: float = 0.1
+    patience: int = 15
+    schedule: str = "cosine"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("epochs", "batch_size", "width", "depth", "patience"):
+            v = getattr(self, name)
+            if int(v) != v or v < 1:
+                raise ValueError(f"{name} must be a positive integer, got {v}")
+        if not (self.lr > 0 and math.isfinite(self.lr)):
+            raise ValueError(f"lr must be positive, got {self.lr}")
+        if not 0.0 < self.val_fraction < 1.0:
+            raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
+        if self.schedule not in ("cosine", "plateau"):
+            raise ValueError(f"schedule must be 'cosine' or 'plateau', got {self.schedule!r}")
+
+
+# ---------------------------------------------------------------------------
+# data
+# ---------------------------------------------------------------------------
+
+
+def signature_from_meta(meta: dict) -> dict:
+    """The :func:`~warp_etaik.time_model.system_signature` of a data set's system, from its ``meta.json``."""
+    sig = dict(meta["system"])
+    lim = meta["limits"]
+    sig.update(velocity=lim["velocity"], acceleration=lim["acceleration"], jerk=lim.get("jerk"))
+    return sig
+
+
+def _limits_from_meta(meta: dict):
+    from .timing import Limits
+
+    lim = meta["limits"]
+    return Limits(lim["velocity"], lim["acceleration"], lim.get("jerk"))
+
+
+def split_indices(n: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Seeded random split of ``n`` rows into (train, validation) index arrays."""
+    perm = np.random.default_rng([int(seed), 0x5EED]).permutation(n)
+    n_val = min(max(1, int(round(n * val_fraction))), n - 1)
+    return np.sort(perm[n_val:]), np.sort(perm[:n_val])
+
+
+def _data_identity(meta: dict) -> dict:
+    return {"system": meta["system"]["hash"], "labels": meta["labels"]["method"], "seed": meta["seed"],
+            "pairs": meta.get("pairs_done", meta["pairs"])}
+
+
+# ---------------------------------------------------------------------------
+# metrics
+# ---------------------------------------------------------------------------
+
+
+def ranking_accuracy(t_true: np.ndarray, t_pred: np.ndarray, *, tie: float = 1e-6) -> float:
+    """Fraction of same-group pairs that a predictor orders like the labels.
+
+    Args:
+        t_true: (S, G) label times [s], one row per start (group).
+        t_pred: (S, G) predicted times (any unit, monotone in time).
+        tie: Label pairs closer than this [s] are skipped (their order is label noise).
+
+    Returns:
+        Accuracy in [0, 1]; a predicted tie counts one half. NaN if no pair qualifies.
+    """
+    i, j = np.triu_indices(t_true.shape[1], k=1)
+    dt = t_true[:, i] - t_true[:, j]
+    dp = t_pred[:, i] - t_pred[:, j]
+    keep = np.abs(dt) > tie
+    if not np.any(keep):
+        return float("nan")
+    agree = np.where(dp == 0.0, 0.5, (np.sign(dp) == np.sign(dt)).astype(float))
+    return float(agree[keep].mean())
+
+
+def _point_metrics(t: np.ndarray, p: np.ndarray, *, seconds: bool) -> dict:
+    from scipy.stats import spearmanr
+
+    out = {"spearman": float(spearmanr(t, p).statistic)}
+    if seconds:
+        err = np.abs(p - t)
+        out["mae_s"] = float(err.mean())
+        out["mape_pct"] = float(100.0 * np.mean(err / np.maximum(t, 1e-9)))
+    else:
+        out["mae_s"] = out["mape_pct"] = None
+    return out
+
+
+def _distance(q0: np.ndarray, q1: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """The paper's surrogate: ``sum_k (q1_k - q0_k)^2 / v_k^2`` [s^2]."""
+    d = (np.asarray(q1, dtype=np.float64) - np.asarray(q0, dtype=np.float64)) / velocity
+    return np.sum(d * d, axis=-1)
+
+
+def _random_groups(n: int, seed: int, pairs: int = 100_000) -> np.ndarray:
+    """(pairs, 2) row indices of random validation-row pairs (the fallback ranking set)."""
+    rng = np.random.default_rng([int(seed), 0x4A4E4B])
+    a = rng.integers(0, n, size=pairs)
+    b = (a + rng.integers(1, max(n, 2), size=pairs)) % max(n, 1)
+    return np.stack([a, b], axis=1)
+
+
+def evaluate_predictors(model: TimeModel, meta: dict, q0, q1, t, *, rank_set=None, seed: int = 0) -> dict:
+    """Metrics of the model and the two baselines on held-out pairs.
+
+    Args:
+        model: The trained model.
+        meta: The data set's ``meta.json`` (limits for the baselines).
+        q0, q1: (N, dof) held-out starts and goals [rad].
+        t: (N,) their label times [s].
+        rank_set: ``(starts (S, dof), goals (S, G, dof), t (S, G))`` held-out same-start groups
+            (from :func:`~warp_etaik.dataset.load_rank_set`), or ``None`` to rank random pairs
+            of held-out rows instead.
+        seed: Seed of the random pairs (fallback ranking set).
+
+    Returns:
+        ``{"val_pairs", "ranking": {"kind", "groups", "pairs"}, "model": {...}, "closed_form": {...},
+        "distance": {...}}`` with ``mae_s``, ``mape_pct`` (``None`` for the distance, which is not
+        in seconds), ``spearman`` and ``rank_acc`` per predictor.
+    """
+    from .timing import execution_time
+
+    lim = _limits_from_meta(meta)
+    preds = {"model": model.predict(q0, q1), "closed_form": execution_time(lim, q0, q1, method="closed_form"),
+             "distance": _distance(q0, q1, lim.velocity)}
+    out = {"val_pairs": int(len(t))}
+    for name, p in preds.items():
+        out[name] = _point_metrics(np.asarray(t, dtype=np.float64), p, seconds=name != "distance")
+    groups, rank_preds, kind = _ranking_inputs(model, lim, q0, q1, t, rank_set, seed)
+    out["ranking"] = {"kind": kind, "groups": int(groups.shape[0]), "pairs_per_group": int(groups.shape[1])}
+    for name, p in rank_preds.items():
+        out[name]["rank_acc"] = ranking_accuracy(groups, p)
+    return out
+
+
+def _ranking_inputs(model, lim, q0, q1, t, rank_set, seed):
+    from .timing import execution_time
+
+    if rank_set is not None:
+        starts, goals, tg = rank_set
+        s, g = starts.shape[0], goals.shape[1]
+        a = np.repeat(np.asarray(starts, dtype=np.float64), g, axis=0)
+        b = np.asarray(goals, dtype=np.float64).reshape(s * g, -1)
+        preds = {"model": model.predict(a, b), "closed_form": execution_time(lim, a, b, method="closed_form"),
+                 "distance": _distance(a, b, lim.velocity)}
+        return tg, {k: v.reshape(s, g) for k, v in preds.items()}, "same_start"
+    idx = _random_groups(len(t), seed)
+    preds = {"model": model.predict(q0, q1), "closed_form": execution_time(lim, q0, q1, method="closed_form"),
+             "distance": _distance(q0, q1, lim.velocity)}
+    return np.asarray(t)[idx], {k: v[idx] for k, v in preds.items()}, "random_rows"
+
+
+def format_metrics(metrics: dict) -> str:
+    """The metrics of :func:`evaluate_predictors` as a text table."""
+    kind = metrics.get("ranking", {}).get("kind", "same_start")
+    head = f"{'predictor':<12} {'MAE [s]':>9} {'MAPE [%]':>9} {'Spearman':>9} {'rank acc':>9}"
+    lines = [f"held-out pairs: {metrics['val_pairs']}; ranking: {kind.replace('_', ' ')} "
+             f"({metrics['ranking']['groups']} groups)", head, "-" * len(head)]
+    for name in ("model", "closed_form", "distance"):
+        m = metrics[name]
+        mae = "-" if m["mae_s"] is None else f"{m['mae_s']:.4f}"
+        mape = "-" if m["mape_pct"] is None else f"{m['mape_pct']:.3f}"
+        lines.append(f"{name.replace('_', ' '):<12} {mae:>9} {mape:>9} {m['spearman']:>9.4f} {m['rank_acc']:>9.4f}")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------
+# training
+# ---------------------------------------------------------------------------
+
+
+def _resolve_device(device: str | None) -> torch.device:
+    import torch
+
+    if device in (None, "auto"):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+@dataclass
+class _Data:
+    q0: torch.Tensor
+    q1: torch.Tensor
+    y: torch.Tensor  # normalised targets
+
+
+def _make_scheduler(opt, config: TrainConfig):
+    import torch
+
+    if config.schedule == "cosine":
+        return torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=config.epochs, eta_min=0.01 * config.lr)
+    return torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=max(1, config.patience // 3))
+
+
+def _epoch(model: TimeModel, opt, data: _Data, config: TrainConfig, epoch: int) -> float:
+    import torch
+
+    model.train()
+    gen = torch.Generator().manual_seed(config.seed * 1_000_003 + epoch)
+    perm = torch.randperm(data.y.shape[0], generator=gen).to(data.y.device)
+    total = 0.0
+    for i in range(0, perm.shape[0], config.batch_size):
+        idx = perm[i:i + config.batch_size]
+        loss = torch.nn.functional.mse_loss(model.forward_normalized(data.q0[idx], data.q1[idx]), data.y[idx])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        total += float(loss.detach()) * idx.shape[0]
+    return total / perm.shape[0]
+
+
+def _val_loss(model: TimeModel, data: _Data, batch: int = 16384) -> float:
+    import torch
+
+    model.eval()
+    total = 0.0
+    with torch.no_grad():
+        for i in range(0, data.y.shape[0], batch):
+            sl = slice(i, i + batch)
+            total += float(torch.sum((model.forward_normalized(data.q0[sl], data.q1[sl]) - data.y[sl]) ** 2))
+    return total / data.y.shape[0]
+
+
+def _tensors(model: TimeModel, q0, q1, t, device) -> _Data:
+    import torch
+
+    def f(x):
+        return torch.as_tensor(np.asarray(x, dtype=np.float32), device=device)
+
+    return _Data(f(q0), f(q1), model.normalize_time(f(t)).detach())
+
+
+@dataclass
+class _State:
+    epoch: int = 0
+    best_val: float = math.inf
+    best_epoch: int = -1
+    best_state: dict | None = None
+    bad_epochs: int = 0
+    history: list | None = None
+
+
+def train_model(q0, q1, t, *, signature: dict | None, config: TrainConfig, device: str | None = None,
+                out: str | None = None, state_path: str | None = None, resume: bool = False,
+                training_info: dict | None = None, on_epoch: Callable | None = None,
+                log: Callable | None = print) -> TimeModel:
+    """Fit a :class:`TimeModel` to labelled pairs.
+
+    Args:
+        q0, q1: (N, dof) starts and goals [rad].
+        t: (N,) label times [s].
+        signature: System signature stored in the model (see :func:`signature_from_meta`).
+        config: Hyper-parameters (the split uses ``config.val_fraction`` and ``config.seed``).
+        device: torch device (``None``/``"auto"``: CUDA if available, else CPU).
+        out: Checkpoint path; the best model so far is written there after every improvement.
+        state_path: Side file with optimiser state and epoch for ``resume`` (written every epoch).
+        resume: Continue from ``state_path`` if it exists.
+        training_info: Extra metadata stored in the model (data set, labels...).
+        on_epoch: ``on_epoch(epoch, train_loss, val_loss)`` after each epoch (may raise to stop,
+            e.g. ``optuna.TrialPruned``).
+        log: Line printer (``None``: quiet).
+
+    Returns:
+        The model with the best validation loss (on CPU, eval mode), ``training_info`` filled in.
+
+    Raises:
+        ValueError: on bad inputs, or a resume state made with another configuration.
+    """
+    import torch
+
+    from .time_model import TimeModel
+
+    dev = _resolve_device(device)
+    q0, q1, t = np.asarray(q0), np.asarray(q1), np.asarray(t, dtype=np.float64)
+    if q0.ndim != 2 or q0.shape != q1.shape or t.shape != (q0.shape[0],) or q0.shape[0] < 4:
+        raise ValueError(f"need q0, q1 (N, dof) and t (N,) with N >= 4, got {q0.shape}, {q1.shape}, {t.shape}")
+    tr, va = split_indices(q0.shape[0], config.val_fraction, config.seed)
+    torch.manual_seed(config.seed)
+    model = TimeModel(q0.shape[1], width=config.width, depth=config.depth, activation=config.activation,
+                      signature=signature).fit_normalization(q0[tr], q1[tr], t[tr]).to(dev)
+    train, val = _tensors(model, q0[tr], q1[tr], t[tr], dev), _tensors(model, q0[va], q1[va], t[va], dev)
+    opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    sched = _make_scheduler(opt, config)
+    ident = {"config": asdict(config), "pairs": int(q0.shape[0]), **(training_info or {}).get("data_identity", {})}
+    st = _load_state(state_path, ident, model, opt, sched, log) if resume and state_path else _State(history=[])
+    t_start = time.perf_counter()
+    while st.epoch < config.epochs and st.bad_epochs < config.patience:
+        loss = _epoch(model, opt, train, config, st.epoch)
+        vloss = _val_loss(model, val)
+        _step_schedule(sched, vloss)
+        _record(st, model, loss, vloss, opt, out, signature, training_info, config)
+        if log:
+            log(f"epoch {st.epoch:4d}  train {loss:.3e}  val {vloss:.3e}  lr {opt.param_groups[0]['lr']:.2e}"
+                f"{'  *' if st.best_epoch == st.epoch - 1 else ''}")
+        if state_path:
+            _save_state(state_path, ident, st, model, opt, sched)
+        if on_epoch is not None:
+            on_epoch(st.epoch - 1, loss, vloss)
+    return _finish(model, st, config, training_info, time.perf_counter() - t_start, len(tr), len(va))
+
+
+def _step_schedule(sched, vloss: float) -> None:
+    import torch
+
+    if isinstance(sched, torch.optim.lr_scheduler.ReduceLROnPlateau):
+        sched.step(vloss)
+    else:
+        sched.step()
+
+
+def _record(st: _State, model, loss, vloss, opt, out, signature, training_info, config) -> None:
+    st.history.append([st.epoch, loss, vloss, opt.param_groups[0]["lr"]])
+    if vloss < st.best_val * (1.0 - 1e-4):
+        st.best_val, st.best_epoch, st.bad_epochs = vloss, st.epoch, 0
+        st.best_state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+        if out:
+            best = _copy_model(model, st.best_state)
+            best.training_info = {**(training_info or {}), "config": asdict(config), "best_epoch": st.best_epoch,
+                                  "best_val_loss": st.best_val, "finished": False}
+            best.save(out)
+    else:
+        st.bad_epochs += 1
+    st.epoch += 1
+
+
+def _copy_model(model: TimeModel, state: dict) -> TimeModel:
+    from .time_model import TimeModel
+
+    m = TimeModel(model.dof, width=model.width, depth=model.depth, activation=model.activation,
+                  signature=model.signature)
+    m.load_state_dict(state)
+    return m.eval()
+
+
+def _finish(model, st: _State, config, training_info, seconds, n_train, n_val) -> TimeModel:
+    best = _copy_model(model, st.best_state if st.best_state is not None else model.state_dict())
+    best.training_info = {**(training_info or {}), "config": asdict(config), "best_epoch": st.best_epoch,
+                          "best_val_loss": st.best_val, "epochs_run": st.epoch, "train_pairs": n_train,
+                          "val_pairs": n_val, "train_seconds": round(seconds, 2), "history": st.history,
+                          "stopped_early": st.epoch < config.epochs, "finished": True}
+    best.training_info.pop("data_identity", None)
+    return best
+
+
+def _save_state(path: str, ident: dict, st: _State, model, opt, sched) -> None:
+    from .time_model import atomic_torch_save
+
+    atomic_torch_save({"identity": ident, "epoch": st.epoch, "best_val": st.best_val, "best_epoch": st.best_epoch,
+                        "best_state": st.best_state, "bad_epochs": st.bad_epochs, "history": st.history,
+                        "model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict()},
+                       path)
+
+
+def _load_state(path: str, ident: dict, model, opt, sched, log) -> _State:
+    import torch
+
+    if not os.path.exists(path):
+        if log:
+            log(f"no resume state at {path}; starting from scratch")
+        return _State(history=[])
+    s = torch.load(path, map_location="cpu", weights_only=True)
+    if s.get("identity") != ident:
+        raise ValueError(f"{path} was written by a run with another data set or configuration; "
+                         "delete it or rerun with the original options")
+    model.load_state_dict(s["model"])
+    opt.load_state_dict(s["optimizer"])
+    sched.load_state_dict(s["scheduler"])
+    if log:
+        log(f"resuming from {path} at epoch {s['epoch']} (best val {s['best_val']:.3e})")
+    return _State(s["epoch"], s["best_val"], s["best_epoch"], s["best_state"], s["bad_epochs"], s["history"])
+
+
+# ---------------------------------------------------------------------------
+# sweep
+# ---------------------------------------------------------------------------
+
+
+def run_sweep(q0, q1, t, *, signature: dict | None, base: TrainConfig, trials: int, trial_epochs: int,
+              device: str | None = None, log: Callable | None = print) -> tuple[TrainConfig, list[dict]]:
+    """Optuna TPE study over width, depth and learning rate, each trial a short training.
+
+    Args:
+        q0, q1, t: Training pairs and labels (see :func:`train_model`).
+        signature: System signature.
+        base: Configuration the trials start from (epochs replaced by ``trial_epochs``).
+        trials: Number of trials.
+        trial_epochs: Epochs per trial (median pruning after 2 epochs).
+        device: torch device.
+        log: Line printer.
+
+    Returns:
+        ``(best configuration with base.epochs, trial records)``.
+    """
+    try:
+        import optuna
+    except ImportError as e:  # pragma: no cover - optional dependency
+        raise RuntimeError("--sweep needs optuna: pip install -e .[sweep]") from e
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=base.seed),
+                                pruner=optuna.pruners.MedianPruner(n_warmup_steps=2))
+
+    def objective(trial) -> float:
+        cfg = replace(base, epochs=trial_epochs, patience=max(trial_epochs, 1),
+                      width=trial.suggest_categorical("width", [64, 128, 256, 512]),
+                      depth=trial.suggest_int("depth", 2, 6), lr=trial.suggest_float("lr", 3e-4, 1e-2, log=True))
+
+        def report(epoch, _loss, vloss):
+            trial.report(vloss, epoch)
+            if trial.should_prune():
+                raise optuna.TrialPruned()
+
+        model = train_model(q0, q1, t, signature=signature, config=cfg, device=device, on_epoch=report, log=None)
+        return float(model.training_info["best_val_loss"])
+
+    for _ in range(int(trials)):
+        study.optimize(objective, n_trials=1)
+        tr = study.trials[-1]
+        if log:
+            val = "pruned" if tr.value is None else f"{tr.value:.3e}"
+            log(f"sweep trial {tr.number}: width {tr.params['width']} depth {tr.params['depth']} "
+                f"lr {tr.params['lr']:.2e} -> val {val}")
+    records = [{"number": tr.number, "params": tr.params, "value": tr.value, "state": tr.state.name}
+               for tr in study.trials]
+    best = study.best_params
+    return replace(base, width=best["width"], depth=best["depth"], lr=best["lr"]), records
+
+
+# ---------------------------------------------------------------------------
+# command line
+# ---------------------------------------------------------------------------
+
+
+def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the ``warp-etaik train`` options to ``parser``."""
+    d = TrainConfig()
+    parser.add_argument("--data", required=True, help="data-set folder (from `warp-etaik dataset`)")
+    parser.add_argument("--out", required=True, help="checkpoint path (best model, written atomically)")
+    parser.add_argument("--epochs", type=int, default=d.epochs, help=f"maximum epochs (default {d.epochs})")
+    parser.add_argument("--batch-size", type=int, default=d.batch_size, help=f"default {d.batch_size}")
+    parser.add_argument("--lr", type=float, default=d.lr, help=f"peak learning rate (default {d.lr})")
+    parser.add_argument("--width", type=int, default=d.width, help=f"hidden width (default {d.width})")
+    parser.add_argument("--depth", type=int, default=d.depth, help=f"hidden layers (default {d.depth})")
+    parser.add_argument("--activation", default=d.activation, help=f"default {d.activation}")
+    parser.add_argument("--weight-decay", type=float, default=d.weight_decay, help="AdamW weight decay (default 0)")
+    parser.add_argument("--val-fraction", type=float, default=d.val_fraction, help=f"default {d.val_fraction}")
+    parser.add_argument("--patience", type=int, default=d.patience, help=f"early stopping (default {d.patience})")
+    parser.add_argument("--schedule", choices=("cosine", "plateau"), default=d.schedule, help="LR schedule")
+    parser.add_argument("--seed", type=int, default=d.seed, help="split, init and batch-order seed")
+    parser.add_argument("--device", default="auto", help="torch device: auto, cpu, cuda, cuda:1 ...")
+    parser.add_argument("--resume", action="store_true", help="continue an interrupted run from OUT.state")
+    parser.add_argument("--sweep", type=int, default=0, metavar="N", help="optuna TPE trials before training")
+    parser.add_argument("--sweep-epochs", type=int, default=None, help="epochs per sweep trial (default epochs/10)")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch CPU threads (default: torch's choice; 1 is often fastest for small models)")
+    parser.add_argument("--quiet", action="store_true", help="no per-epoch lines")
+    return parser
+
+
+def _config_from_args(args) -> TrainConfig:
+    return TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, width=args.width,
+                       depth=args.depth, activation=args.activation, weight_decay=args.weight_decay,
+                       val_fraction=args.val_fraction, patience=args.patience, schedule=args.schedule,
+                       seed=args.seed)
+
+
+def run_train(args: argparse.Namespace) -> int:
+    """Run ``warp-etaik train`` with parsed arguments; returns the exit code."""
+    from .dataset import load_dataset, load_rank_set
+
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(int(args.threads))
+    q0, q1, t, meta = load_dataset(args.data)
+    config = _config_from_args(args)
+    sig = signature_from_meta(meta)
+    log = None if args.quiet else print
+    info = {"data": os.path.abspath(args.data), "labels": meta["labels"], "data_seed": meta["seed"],
+            "pairs": int(len(t)), "data_identity": {"data": _data_identity(meta)}}
+    if args.sweep:
+        trial_epochs = args.sweep_epochs or max(3, config.epochs // 10)
+        config, records = run_sweep(q0, q1, t, signature=sig, base=config, trials=args.sweep,
+                                    trial_epochs=trial_epochs, device=args.device, log=print)
+        info["sweep"] = {"trials": records, "trial_epochs": trial_epochs}
+        print(f"best sweep config: width {config.width} depth {config.depth} lr {config.lr:.3e}")
+    if os.path.exists(args.out + ".state") and not args.resume:
+        print(f"note: {args.out}.state is left from an interrupted run; starting over (pass --resume to continue it)")
+    model = train_model(q0, q1, t, signature=sig, config=config, device=args.device, out=args.out,
+                        state_path=args.out + ".state", resume=args.resume, training_info=info, log=log)
+    _, va = split_indices(len(t), config.val_fraction, config.seed)
+    model.metrics = evaluate_predictors(model, meta, q0[va], q1[va], t[va], rank_set=load_rank_set(args.data),
+                                        seed=config.seed)
+    model.save(args.out)
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(args.out + ".state")
+    info = model.training_info
+    print(f"best epoch {info['best_epoch']} of {info['epochs_run']} (val MSE {info['best_val_loss']:.3e}, "
+          f"{info['train_seconds']:.1f} s); saved {args.out}")
+    print(format_metrics(model.metrics))
+    return 0
+
+
+train_main = run_train
