@@ -718,10 +718,13 @@ def system_from_meta(meta: dict):
 
     source = meta.get("system_source") or meta["system"]["name"]
     system = load_system(source, enable=tuple(meta.get("enable", ())))
-    fp = system.fingerprint()
-    if fp["hash"] != meta["system"]["hash"] or fp["dof"] != meta["system"]["dof"]:
-        raise ValueError(f"system {source!r} changed since the data set was made (hash {meta['system']['hash']} "
-                         f"then, {fp['hash']} now)")
+    fp, then = system.fingerprint(), meta["system"]
+    # Straight-line labels depend on kinematics and limits only; collision-aware labels also on the
+    # collision model (the system hash covers spheres and obstacles).
+    keys = ("dof", "reference", "tool") + (("hash",) if meta["labels"]["method"] == "trajopt" else ())
+    changed = [k for k in keys if fp.get(k) != then.get(k)]
+    if changed:
+        raise ValueError(f"system {source!r} changed since the data set was made (differs in {', '.join(changed)})")
     return system
 
 

@@ -287,8 +287,12 @@ class RobotModel:
 
     def fingerprint(self) -> dict:
         """What identifies this robot's kinematics and limits (for checkpoints and datasets)."""
+        chain, b = [], self.tcp_body
+        while b >= 0:  # only the bodies between the base and the TCP shape the kinematics
+            chain.append(b)
+            b = int(self.body_parent[b])
         h = hashlib.sha256()
-        for a in (self.body_origin, self.body_axis, self.body_type, self.lower, self.upper,
+        for a in (self.body_origin[chain], self.body_axis[chain], self.body_type[chain], self.lower, self.upper,
                   self.velocity, self.acceleration, self.base_pose, self.tcp_offset):
             h.update(np.ascontiguousarray(np.round(np.asarray(a, dtype=np.float64), 9)).tobytes())
         return {"name": self.name, "dof": self.dof, "joints": list(self.joint_names), "hash": h.hexdigest()[:16]}
