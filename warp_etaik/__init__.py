@@ -9,7 +9,10 @@ from .obstacles import ObstacleBox, ObstacleCapsule, ObstacleSphere
 from .robot import RobotModel
 from .solver import Solver, SolveResult
 from .system import Attachment, DualArmSystem, bundled_system_names, load_system
+from .time_model import TimeModel, TimeTermMLP
 from .time_terms import TimeTerm, TimeTermClosedForm, TimeTermDistance
+from .timing import Limits, TimedTrajectory, execution_time
+from .trajopt import PlanResult, plan_collision_free
 from .urdf import UrdfError
 
 __version__ = "0.1.0"
@@ -29,6 +32,13 @@ __all__ = [
     "TimeTerm",
     "TimeTermClosedForm",
     "TimeTermDistance",
+    "TimeTermMLP",
+    "TimeModel",
+    "TimedTrajectory",
+    "Limits",
+    "execution_time",
+    "plan_collision_free",
+    "PlanResult",
     "UrdfError",
     "Weights",
     "bundled_system_names",

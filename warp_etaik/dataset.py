@@ -209,6 +209,8 @@ def get_labeler(labels: str | Labeler) -> Labeler:
     """
     if isinstance(labels, Labeler):
         return labels
+    if labels == "trajopt" and labels not in LABELERS:
+        from . import trajopt  # noqa: F401  (registers the collision-free planner's labels)
     if labels not in LABELERS:
         raise ValueError(f"unknown label method {labels!r}; registered: {sorted(LABELERS)}")
     return LABELERS[labels]
@@ -657,13 +659,15 @@ def _run_shards(ctx: _Run, todo: list[int], progress: bool) -> None:
 # ---------------------------------------------------------------------------
 
 
-def load_dataset(folder: str, *, columns: bool = False, allow_incomplete: bool = False):
+def load_dataset(folder: str, *, columns: bool = False, allow_incomplete: bool = False, drop_failed: bool = True):
     """Read a data set folder.
 
     Args:
         folder: Data-set folder written by :func:`build_dataset`.
         columns: Also return the extra per-pair columns as a fifth item (dict of arrays).
         allow_incomplete: Read an unfinished data set (only the shards written so far).
+        drop_failed: Leave out pairs whose label method failed (a ``plan_success`` column that is
+            False: no collision-free path was found, so the label is not a real execution time).
 
     Returns:
         ``(q0, q1, t, meta)``: (N, dof) float32 [rad], (N, dof) float32 [rad], (N,) float64 [s]
@@ -691,6 +695,9 @@ def load_dataset(folder: str, *, columns: bool = False, allow_incomplete: bool =
         dof = int(meta["system"]["dof"])
         return np.zeros((0, dof), np.float32), np.zeros((0, dof), np.float32), np.zeros(0), meta
     data = {k: np.concatenate(v) for k, v in parts.items()}
+    if drop_failed and "plan_success" in data:  # pairs the collision-free planner could not solve
+        keep = data["plan_success"].astype(bool)
+        data = {k: v[keep] for k, v in data.items()}
     q0, q1, t = data.pop("q0"), data.pop("q1"), data.pop("t")
     return (q0, q1, t, meta, data) if columns else (q0, q1, t, meta)
 

@@ -84,6 +84,7 @@ class MethodResult:
     views: list = field(default_factory=list)
     success: bool = True
     straight_line_collisions: int = 0
+    unplanned_collisions: int = 0
     toppra_total: float = math.nan
     solve_time: float = 0.0
     simulation: dict | None = None
@@ -204,8 +205,9 @@ def _greedy_as_plan(system, q0, greedy, layers):
     return ChainPlan(order=np.arange(len(layers)), choice=np.array(idx), total=chain_cost(start, costs, idx))
 
 
-def _execute(system, q0, plan, layers, views, dwell):
-    """TOPPRA-timed trajectory of a plan, with dense straight-line checks per move."""
+def _execute(system, q0, plan, layers, views, dwell, device=None):
+    """TOPPRA-timed trajectory of a plan: straight moves where they are collision-free (checked every
+    0.01 rad), the collision-free planner's trajectory where they are not."""
     from .sequence import straight_line_clear
     from .timing import TimedTrajectory, execution_time
 
@@ -213,6 +215,16 @@ def _execute(system, q0, plan, layers, views, dwell):
     times, trajs = execution_time(system, np.array(qs[:-1]), np.array(qs[1:]), method="toppra",
                                   return_trajectory=True, dt=0.01)
     clear = straight_line_clear(system, np.array(qs[:-1]), np.array(qs[1:]), step=0.01)
+    straight_times = np.array(times, dtype=np.float64)
+    planned = np.zeros(len(trajs), dtype=bool)
+    blocked = np.nonzero(~clear)[0]
+    if len(blocked):  # moves whose straight line collides get a collision-free trajectory
+        from .trajopt import plan_collision_free
+
+        plans = plan_collision_free(system, np.array(qs[:-1])[blocked], np.array(qs[1:])[blocked], device=device)
+        for k, pr in zip(blocked, plans, strict=True):
+            if pr.success:
+                trajs[k], times[k], planned[k] = pr.trajectory, pr.duration, True
     t_all, q_all, qd_all, marks = [], [], [], []
     t0 = 0.0
     for tr in trajs:
@@ -231,7 +243,8 @@ def _execute(system, q0, plan, layers, views, dwell):
     traj = TimedTrajectory(t=np.concatenate(t_all), q=np.concatenate(q_all), qd=np.concatenate(qd_all),
                            qdd=np.zeros((sum(len(x) for x in q_all), system.dof)))
     moves = [dict(view=int(v), q=qs[k + 1], time=float(times[k]), straight_line_clear=bool(clear[k]),
-                  target=views[v], arrive=float(marks[k]))
+                  planned=bool(planned[k]), straight_time=float(straight_times[k]),
+                  collision_free=bool(clear[k] or planned[k]), target=views[v], arrive=float(marks[k]))
              for k, v in enumerate(plan.order)]
     return traj, moves, float(np.sum(times))
 
@@ -254,9 +267,10 @@ def _run_method(system, name, cfg, views, q0, report, out, bars):
     mr.reordered_total = plans["reordered"].total if "reordered" in plans else math.nan
     mr.executed = min(plans, key=lambda k: plans[k].total)
     plan = plans[mr.executed]
-    traj, moves, mr.toppra_total = _execute(system, q0, plan, layers, views, cfg.dwell)
+    traj, moves, mr.toppra_total = _execute(system, q0, plan, layers, views, cfg.dwell, cfg.device)
     mr.order = plan.order.tolist()
     mr.straight_line_collisions = int(sum(not m["straight_line_clear"] for m in moves))
+    mr.unplanned_collisions = int(sum(not m["collision_free"] for m in moves))
     for m in moves:
         m.update(per_view[m["view"]])
     mr.views = moves
@@ -356,6 +370,7 @@ def summary_rows(results: dict, main: str) -> list[dict]:
                          executed=r.executed, toppra_total=r.toppra_total,
                          speedup_of_main=(base[k] / base[main]) if main in base and base[main] > 0 else math.nan,
                          success=r.success, straight_line_collisions=r.straight_line_collisions,
+                         unplanned_collisions=r.unplanned_collisions,
                          max_tracking_error=sim.get("max_tracking_error", math.nan),
                          collided=sim.get("collided"), solve_time=r.solve_time))
     return rows
@@ -363,13 +378,14 @@ def summary_rows(results: dict, main: str) -> list[dict]:
 
 def format_summary(rows: list[dict]) -> str:
     """The summary table printed at the end of a scan."""
-    head = ("method", "greedy [s]", "sequence [s]", "reordered [s]", "executed", "TOPPRA total [s]",
-            "main speed-up", "IK success", "straight collisions", "max track err [rad]", "sim collision")
+    head = ("method", "greedy [s]", "sequence [s]", "reordered [s]", "executed", "scan time [s]",
+            "main speed-up", "IK success", "detoured moves", "colliding moves", "max track err [rad]",
+            "sim collision")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         vals = (r["method"], f"{r['greedy']:.3f}", f"{r['sequence']:.3f}", f"{r['reordered']:.3f}", r["executed"],
                 f"{r['toppra_total']:.3f}", f"{r['speedup_of_main']:.3f}x", "yes" if r["success"] else "NO",
-                str(r["straight_line_collisions"]), f"{r['max_tracking_error']:.4f}",
+                str(r["straight_line_collisions"]), str(r["unplanned_collisions"]), f"{r['max_tracking_error']:.4f}",
                 {True: "YES", False: "none", None: "not simulated"}[r["collided"]])
         lines.append("| " + " | ".join(vals) + " |")
     return "\n".join(lines)
