@@ -344,7 +344,9 @@ def _fitted_spheres(urdf: UrdfRobot, urdf_path: str, cache: str | None):
     from . import spheres as spheres_mod
 
     with open(urdf_path, "rb") as f:
-        key = hashlib.sha256(f.read()).hexdigest()[:20]
+        h = hashlib.sha256(f.read())
+    h.update(spheres_mod.FIT_VERSION.encode())
+    key = h.hexdigest()[:20]
     cache = cache or os.path.join(os.path.expanduser("~"), ".cache", "warp_etaik", "spheres")
     path = os.path.join(cache, f"{key}.json")
     if os.path.isfile(path):
@@ -353,7 +355,7 @@ def _fitted_spheres(urdf: UrdfRobot, urdf_path: str, cache: str | None):
         return data["spheres"], [tuple(p) for p in data["ignore_pairs"]]
     fitted, _quality = spheres_mod.fit_robot_spheres(urdf)
     spheres = {k: np.asarray(v).tolist() for k, v in fitted.items()}
-    ignore = [list(p) for p in spheres_mod.adjacent_link_pairs(urdf)]
+    ignore = [list(p) for p in spheres_mod.adjacent_link_pairs(urdf, fitted)]
     os.makedirs(cache, exist_ok=True)
     tmp = f"{path}.{os.getpid()}.tmp"
     with open(tmp, "w") as f:
