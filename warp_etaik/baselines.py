@@ -14,31 +14,9 @@ import time
 import numpy as np
 import warp as wp
 
+from .kernels.pose import quat_log, right_jacobian_inv
+
 __all__ = ["IKObjectiveRelativePose", "NewtonRelativeIK"]
-
-
-@wp.func
-def _quat_log(q: wp.quat) -> wp.vec3:
-    v = wp.vec3(q[0], q[1], q[2])
-    w = q[3]
-    if w < 0.0:
-        v = -v
-        w = -w
-    n = wp.length(v)
-    if n < 1.0e-6:
-        return v * (2.0 / w)
-    return v * (2.0 * wp.atan2(n, w) / n)
-
-
-@wp.func
-def _jr_inv(phi: wp.vec3) -> wp.mat33:
-    t2 = wp.dot(phi, phi)
-    k = wp.skew(phi)
-    c = float(1.0 / 12.0) + t2 / 720.0
-    if t2 > 1.0e-4:
-        t = wp.sqrt(t2)
-        c = 1.0 / t2 - (1.0 + wp.cos(t)) / (2.0 * t * wp.sin(t))
-    return wp.identity(3, dtype=float) + 0.5 * k + c * (k * k)
 
 
 @wp.kernel
@@ -62,7 +40,7 @@ def _rel_residual_kernel(
     rel = wp.transform_inverse(x_ref) * x_tool
     t = target[problem_idx[row]]
     e = wp.transform_get_translation(rel) - wp.transform_get_translation(t)
-    phi = _quat_log(wp.quat_inverse(wp.transform_get_rotation(t)) * wp.transform_get_rotation(rel))
+    phi = quat_log(wp.quat_inverse(wp.transform_get_rotation(t)) * wp.transform_get_rotation(rel))
     phi_out[row] = phi
     for k in range(3):
         residuals[row, start_idx + k] = weight * e[k]
@@ -98,7 +76,7 @@ def _rel_jacobian_kernel(
     w = wp.vec3(s[3], s[4], s[5])
     v_tool = v0 + wp.cross(w, wp.transform_get_translation(x_tool))
     dp = sign * wp.quat_rotate_inv(wp.transform_get_rotation(x_ref), v_tool)
-    dphi = _jr_inv(phi[row]) * (sign * wp.quat_rotate_inv(wp.transform_get_rotation(x_tool), w))
+    dphi = right_jacobian_inv(phi[row]) * (sign * wp.quat_rotate_inv(wp.transform_get_rotation(x_tool), w))
     for k in range(3):
         jacobian[row, start_idx + k, d] = weight * dp[k]
         jacobian[row, start_idx + 3 + k, d] = weight * dphi[k]

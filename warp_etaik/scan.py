@@ -258,10 +258,13 @@ def _run_method(system, name, cfg, views, q0, report, out, bars):
     bar = _bar(len(views), f"{name}: solve", bars)
     greedy, layers, per_view, mr.solve_time = _candidates(system, solver, select, views, q0, cfg.top_k, bar)
     bar.close()
+    phases = _bar(4 if cfg.simulate else 2, f"{name}: sequence", bars)
     plans = {"greedy": _greedy_as_plan(system, q0, greedy, layers),
              "sequence": plan_sequence(system, q0, layers)}
     if cfg.reorder:
         plans["reordered"] = reorder_views(system, q0, layers)
+    phases.update(1)
+    phases.set_description(f"{name}: time + plan")
     mr.greedy_total = plans["greedy"].total
     mr.sequence_total = plans["sequence"].total
     mr.reordered_total = plans["reordered"].total if "reordered" in plans else math.nan
@@ -277,13 +280,19 @@ def _run_method(system, name, cfg, views, q0, report, out, bars):
     mr.success = all(pv["success"] for pv in per_view)
     report["methods"][name] = _method_json(mr, traj)
     _atomic_json(os.path.join(out, "report.json"), report)
+    phases.update(1)
     if cfg.simulate:
         from .sim import simulate, write_recording
 
+        phases.set_description(f"{name}: simulate")
         sim = simulate(system, traj, device=cfg.device or "cpu")
         mr.simulation = _sim_summary(system, sim, moves)
+        phases.update(1)
+        phases.set_description(f"{name}: record")
         rec = write_recording(system, sim, os.path.join(out, f"scan_{name}"))
+        phases.update(1)
         mr.simulation["recording"] = [os.path.basename(p) for p in (rec if isinstance(rec, (list, tuple)) else [rec])]
+    phases.close()
     report["methods"][name] = _method_json(mr, traj)
     _atomic_json(os.path.join(out, "report.json"), report)
     return mr, traj
