@@ -94,7 +94,11 @@ def bench_system(name, args, rows):
                        toppra_time_reference=float(toppra_times(q_s[:n], q_t[:n], system).mean()),
                        lbfgs_iters=solver.lbfgs_iters, mppi_iters=solver.mppi_iters)
             rows.append(row)
-            print(json.dumps(row))
+            print(json.dumps(row), flush=True)
+            if args.out:  # written after every row, so a run cut short keeps what it measured
+                os.makedirs(args.out, exist_ok=True)
+                with open(os.path.join(args.out, "bench_solver.json"), "w") as f:
+                    json.dump(dict(info=args.info, rows=rows), f, indent=1)
 
 
 def main():
@@ -115,7 +119,8 @@ def main():
     wp.config.quiet = True
     info = dict(device=device_name(args.device), versions=versions(), date=time.strftime("%Y-%m-%d"),
                 command="python tools/bench_solver.py " + " ".join(os.sys.argv[1:]))
-    print(json.dumps(info))
+    print(json.dumps(info), flush=True)
+    args.info = info
     rows = []
     for name in args.systems:
         bench_system(name, args, rows)
