@@ -437,3 +437,16 @@ def test_solver_with_mlp_objective(ur5_iiwa, trained):
     assert np.all(np.isfinite(res.terms["time"])) and np.all(np.isfinite(res.cost))
     np.testing.assert_allclose(res.terms["time"], model.predict(q[:2], res.q), rtol=1e-3)
     assert json.dumps(res.info)
+
+
+def test_local_pairs_are_near_the_start_and_deterministic(dual_franka):
+    from warp_etaik.dataset import sample_pairs
+
+    q0, q1 = sample_pairs(dual_franka, 400, seed=3, shard=1, shard_size=400, local_fraction=0.5)
+    a0, a1 = sample_pairs(dual_franka, 100, seed=3, shard=1, shard_size=400, local_fraction=0.5)
+    np.testing.assert_array_equal(q0[:100], a0)  # a shorter shard is a prefix of the full one
+    np.testing.assert_array_equal(q1[:100], a1)
+    move = np.abs(q1 - q0).max(axis=1)
+    assert 0.4 < np.mean(move < 1.0) < 0.65  # about half local (uniform pairs rarely move < 1 rad)
+    assert np.all(dual_franka.min_distance(q1) >= 0.0)
+    assert np.all(dual_franka.within_limits(q1))

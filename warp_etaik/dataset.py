@@ -231,7 +231,8 @@ def _stream_seed(seed: int, stream: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(stream)]).generate_state(1, dtype=np.uint64)[0])
 
 
-def sample_pairs(system, n: int, *, seed: int, shard: int, shard_size: int) -> tuple[np.ndarray, np.ndarray]:
+def sample_pairs(system, n: int, *, seed: int, shard: int, shard_size: int,
+                 local_fraction: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Collision-free start-goal pairs of shard ``shard`` (deterministic in ``seed, shard, shard_size``).
 
     The shard's ``2 * shard_size`` configurations are drawn whatever ``n`` is, and the first
@@ -243,6 +244,7 @@ def sample_pairs(system, n: int, *, seed: int, shard: int, shard_size: int) -> t
         seed: Data-set seed.
         shard: Shard index (>= 0).
         shard_size: Pairs of a full shard.
+        local_fraction: Fraction of the pairs whose goal lies near the start (see :func:`_localise_goals`).
 
     Returns:
         ``(q0, q1)``, each (n, dof) float64 [rad], exactly representable in float32.
@@ -250,8 +252,41 @@ def sample_pairs(system, n: int, *, seed: int, shard: int, shard_size: int) -> t
     if not 0 <= n <= shard_size:
         raise ValueError(f"n must be in [0, shard_size={shard_size}], got {n}")
     q = system.sample_configurations(2 * shard_size, seed=_stream_seed(seed, shard), collision_free=True)
-    q = q.astype(np.float32).astype(np.float64)  # stored as float32: label exactly what is stored
-    return q[:n], q[shard_size:shard_size + n]
+    q0, q1 = q[:shard_size], q[shard_size:].copy()
+    if local_fraction > 0:
+        _localise_goals(system, q0, q1, local_fraction, np.random.default_rng(np.random.SeedSequence([seed, shard, 2])))
+    q0 = q0.astype(np.float32).astype(np.float64)  # stored as float32: label exactly what is stored
+    q1 = q1.astype(np.float32).astype(np.float64)
+    return q0[:n], q1[:n]
+
+
+#: Range of the per-pair perturbation scale of local goals [rad] (log-uniform).
+LOCAL_SCALE = (0.02, 1.0)
+
+
+def _localise_goals(system, q0, q1, fraction: float, rng) -> None:
+    """Replace the goals of a ``fraction`` of the rows by collision-free goals near their start (in place).
+
+    An IK solver spends its time near the start configuration, where uniform random pairs (mean move
+    several radians) give a learned model almost no data; a local goal is ``q0 + sigma * N(0, 1)`` per
+    joint with ``sigma`` log-uniform in :data:`LOCAL_SCALE`, clipped to the limits, redrawn with half
+    the scale (up to 8 times) while in collision. Row ``i`` is local when ``frac(i * golden) < fraction``,
+    so the choice is the same for every prefix of the shard.
+    """
+    m = len(q0)
+    local = np.nonzero(np.mod(np.arange(m) * 0.6180339887498949, 1.0) < fraction)[0]
+    lo, hi = np.log(LOCAL_SCALE[0]), np.log(LOCAL_SCALE[1])
+    sigma = np.exp(rng.uniform(lo, hi, size=m))[local]
+    noise = rng.normal(size=(m, q0.shape[1]))[local]
+    todo = np.arange(len(local))
+    for _ in range(8):
+        cand = np.clip(q0[local[todo]] + sigma[todo, None] * noise[todo], system.lower, system.upper)
+        ok = system.min_distance(cand) >= 0.0
+        q1[local[todo[ok]]] = cand[ok]
+        todo = todo[~ok]
+        if len(todo) == 0:
+            break
+        sigma[todo] *= 0.5
 
 
 # ---------------------------------------------------------------------------
@@ -352,10 +387,12 @@ def _identity(meta: dict) -> dict:
     sysm = meta["system"]
     return {"system": f"{sysm['name']!r} ({sysm['dof']} DoF, hash {sysm['hash']})",
             "labels": meta["labels"]["method"], "label options": meta["labels"].get("options", {}),
-            "seed": meta["seed"], "shard size": meta["shard_size"], "enable": sorted(meta.get("enable", []))}
+            "seed": meta["seed"], "shard size": meta["shard_size"], "enable": sorted(meta.get("enable", [])),
+            "local fraction": meta["sampler"].get("local_fraction", 0.0)}
 
 
-def _new_meta(system, labeler: Labeler, *, pairs: int, seed: int, shard_size: int, enable, source) -> dict:
+def _new_meta(system, labeler: Labeler, *, pairs: int, seed: int, shard_size: int, enable, source,
+              local_fraction: float = 0.0) -> dict:
     return {
         "format": DATASET_FORMAT,
         "version": _FORMAT_VERSION,
@@ -368,7 +405,8 @@ def _new_meta(system, labeler: Labeler, *, pairs: int, seed: int, shard_size: in
                    "description": labeler.description},
         "sampler": {"kind": "uniform collision-free configurations (rejection, min_distance >= 0)",
                     "stream": "system.sample_configurations(2*shard_size, seed=SeedSequence([seed, shard]))",
-                    "q0": "rows [0, n)", "q1": "rows [shard_size, shard_size + n)"},
+                    "q0": "rows [0, n)", "q1": "rows [shard_size, shard_size + n)",
+                    "local_fraction": float(local_fraction), "local_scale": list(LOCAL_SCALE)},
         "seed": int(seed),
         "pairs": int(pairs),
         "shard_size": int(shard_size),
@@ -434,7 +472,8 @@ def _label_in_batches(labeler: Labeler, system, q0, q1, workers: int, batch: int
 def _build_shard(ctx: _Run, index: int, bar) -> dict:
     n = _shard_count(index, ctx.pairs, ctx.shard_size)
     t0 = time.perf_counter()
-    q0, q1 = sample_pairs(ctx.system, n, seed=ctx.seed, shard=index, shard_size=ctx.shard_size)
+    q0, q1 = sample_pairs(ctx.system, n, seed=ctx.seed, shard=index, shard_size=ctx.shard_size,
+                          local_fraction=ctx.local_fraction)
     t_sample = time.perf_counter() - t0
     res = _label_in_batches(ctx.labeler, ctx.system, q0, q1, ctx.workers, ctx.batch, bar)
     t_label = time.perf_counter() - t0 - t_sample
@@ -457,6 +496,7 @@ class _Run:
     batch: int
     check_per_shard: int
     meta: dict
+    local_fraction: float = 0.0
 
 
 def _scan_shards(folder: str, meta: dict) -> None:
@@ -521,7 +561,7 @@ def _build_rank_set(ctx: _Run, starts: int, goals: int) -> None:
 def build_dataset(system, out: str, *, pairs: int, labels: str | Labeler = "toppra", seed: int = 0,
                   shard_size: int = 10_000, workers: int | None = None, enable=(), source: str | None = None,
                   check_pairs: int = 200, rank_starts: int = 200, rank_goals: int = 8, progress: bool = True,
-                  max_shards: int | None = None) -> dict:
+                  max_shards: int | None = None, local_fraction: float = 0.0) -> dict:
     """Create (or resume) a labelled start-goal data set in folder ``out``.
 
     Args:
@@ -539,6 +579,7 @@ def build_dataset(system, out: str, *, pairs: int, labels: str | Labeler = "topp
         rank_goals: Goals per held-out start.
         progress: Show a tqdm progress bar (rate and ETA) on stderr.
         max_shards: Stop after building this many shards (for tests and time-boxed runs).
+        local_fraction: Fraction of pairs whose goal is drawn near the start (0: the paper's uniform pairs).
 
     Returns:
         The final ``meta.json`` contents.
@@ -554,16 +595,17 @@ def build_dataset(system, out: str, *, pairs: int, labels: str | Labeler = "topp
     with _folder_lock(out):
         return _build_locked(system, labeler, out, pairs=pairs, seed=seed, shard_size=shard_size, workers=n_workers,
                              enable=enable, source=source, check_pairs=check_pairs, rank_starts=rank_starts,
-                             rank_goals=rank_goals, progress=progress, max_shards=max_shards)
+                             rank_goals=rank_goals, progress=progress, max_shards=max_shards,
+                             local_fraction=float(local_fraction))
 
 
 def _build_locked(system, labeler, out, *, pairs, seed, shard_size, workers, enable, source, check_pairs,
-                  rank_starts, rank_goals, progress, max_shards) -> dict:
+                  rank_starts, rank_goals, progress, max_shards, local_fraction=0.0) -> dict:
     """:func:`build_dataset` with the folder locked and the arguments checked."""
     meta = _open_meta(system, labeler, out, pairs=pairs, seed=seed, shard_size=shard_size, enable=enable,
-                      source=source or _default_source(system))
+                      source=source or _default_source(system), local_fraction=local_fraction)
     ctx = _Run(system, labeler, out, int(pairs), int(seed), int(shard_size), workers,
-               max(256, 1024 * workers), math.ceil(check_pairs / meta["num_shards"]), meta)
+               max(256, 1024 * workers), math.ceil(check_pairs / meta["num_shards"]), meta, local_fraction)
     todo = [i for i in range(meta["num_shards"]) if f"{i:05d}" not in meta["shards"]]
     if max_shards is not None:
         todo = todo[:max_shards]
@@ -620,8 +662,9 @@ def _check_build_args(pairs, shard_size, seed, workers) -> None:
         raise ValueError(f"workers must be an integer >= 1 or None, got {workers}")
 
 
-def _open_meta(system, labeler, out, *, pairs, seed, shard_size, enable, source) -> dict:
-    new = _new_meta(system, labeler, pairs=pairs, seed=seed, shard_size=shard_size, enable=enable, source=source)
+def _open_meta(system, labeler, out, *, pairs, seed, shard_size, enable, source, local_fraction=0.0) -> dict:
+    new = _new_meta(system, labeler, pairs=pairs, seed=seed, shard_size=shard_size, enable=enable, source=source,
+                    local_fraction=local_fraction)
     old = _read_meta(out)
     if old is None:
         if any(n.startswith("shard-") for n in os.listdir(out)):
@@ -757,6 +800,8 @@ def add_dataset_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
     parser.add_argument("--rank-starts", type=int, default=200,
                         help="held-out starts for the same-start ranking metric (default 200; 0: none)")
     parser.add_argument("--rank-goals", type=int, default=8, help="goals per held-out start (default 8)")
+    parser.add_argument("--local-fraction", type=float, default=0.5,
+                        help="fraction of pairs whose goal is near the start (default 0.5; 0: uniform pairs only)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
@@ -771,7 +816,7 @@ def run_dataset(args: argparse.Namespace) -> int:
     meta = build_dataset(system, args.out, pairs=args.pairs, labels=args.labels, seed=args.seed,
                          shard_size=args.shard_size, workers=args.workers, enable=args.enable, source=source,
                          check_pairs=args.check_pairs, rank_starts=args.rank_starts, rank_goals=args.rank_goals,
-                         progress=not args.no_progress)
+                         progress=not args.no_progress, local_fraction=args.local_fraction)
     _print_summary(meta, time.perf_counter() - t0)
     return 0
 
