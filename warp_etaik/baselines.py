@@ -14,7 +14,7 @@ import time
 import numpy as np
 import warp as wp
 
-from .kernels.pose import quat_log, right_jacobian_inv
+from .kernels.pose import pose_error, right_jacobian_inv
 
 __all__ = ["IKObjectiveRelativePose", "NewtonRelativeIK"]
 
@@ -37,10 +37,7 @@ def _rel_residual_kernel(
     row = wp.tid()
     x_ref = body_q[row, ref_body] * ref_offset
     x_tool = body_q[row, tool_body] * tool_offset
-    rel = wp.transform_inverse(x_ref) * x_tool
-    t = target[problem_idx[row]]
-    e = wp.transform_get_translation(rel) - wp.transform_get_translation(t)
-    phi = quat_log(wp.quat_inverse(wp.transform_get_rotation(t)) * wp.transform_get_rotation(rel))
+    e, phi = pose_error(wp.transform_inverse(x_ref) * x_tool, target[problem_idx[row]])
     phi_out[row] = phi
     for k in range(3):
         residuals[row, start_idx + k] = weight * e[k]
