@@ -19,6 +19,13 @@ from .kernels.pose import pose_error, right_jacobian_inv
 __all__ = ["IKObjectiveRelativePose", "NewtonRelativeIK"]
 
 
+@wp.func
+def _tcp_poses(body_q: wp.array2d(dtype=wp.transform), row: int, ref_body: int, ref_offset: wp.transform,
+               tool_body: int, tool_offset: wp.transform):
+    """World poses of the reference and the tool TCP of one row."""
+    return body_q[row, ref_body] * ref_offset, body_q[row, tool_body] * tool_offset
+
+
 @wp.kernel
 def _rel_residual_kernel(
     body_q: wp.array2d(dtype=wp.transform),  # (n_batch, bodies)
@@ -35,8 +42,7 @@ def _rel_residual_kernel(
     phi_out: wp.array(dtype=wp.vec3),  # (n_batch,) rotation error, reused by the Jacobian
 ):
     row = wp.tid()
-    x_ref = body_q[row, ref_body] * ref_offset
-    x_tool = body_q[row, tool_body] * tool_offset
+    x_ref, x_tool = _tcp_poses(body_q, row, ref_body, ref_offset, tool_body, tool_offset)
     e, phi = pose_error(wp.transform_inverse(x_ref) * x_tool, target[problem_idx[row]])
     phi_out[row] = phi
     for k in range(3):
@@ -66,8 +72,7 @@ def _rel_jacobian_kernel(
     sign = 1.0
     if arm == 1:
         sign = -1.0
-    x_ref = body_q[row, ref_body] * ref_offset
-    x_tool = body_q[row, tool_body] * tool_offset
+    x_ref, x_tool = _tcp_poses(body_q, row, ref_body, ref_offset, tool_body, tool_offset)
     s = joint_S_s[row, d]
     v0 = wp.vec3(s[0], s[1], s[2])
     w = wp.vec3(s[3], s[4], s[5])

@@ -196,13 +196,13 @@ def _dedupe(q: np.ndarray, thresh: float) -> np.ndarray:
     return np.array(keep)
 
 
-def _greedy_as_plan(system, q0, greedy, layers):
-    from .sequence import ChainPlan, chain_cost, edge_costs
+def _greedy_as_plan(table, greedy):
+    from .sequence import ChainPlan, chain_cost
 
+    layers = table.candidates
     idx = [int(np.argmin(np.abs(layers[v] - greedy[v]).max(axis=1))) for v in range(len(layers))]
-    start = edge_costs(system, q0[None], layers[0])[0]
-    costs = [edge_costs(system, layers[i], layers[i + 1]) for i in range(len(layers) - 1)]
-    return ChainPlan(order=np.arange(len(layers)), choice=np.array(idx), total=chain_cost(start, costs, idx))
+    order = np.arange(len(layers))
+    return ChainPlan(order=order, choice=np.array(idx), total=chain_cost(*table.layers(order), idx))
 
 
 def _execute(system, q0, plan, layers, views, dwell, device=None):
@@ -250,7 +250,7 @@ def _execute(system, q0, plan, layers, views, dwell, device=None):
 
 
 def _run_method(system, name, cfg, views, q0, report, out, bars):
-    from .sequence import plan_sequence, reorder_views
+    from .sequence import EdgeCostTable, plan_sequence, reorder_views
 
     objective, select = METHODS[name]
     solver = _make_solver(system, name, cfg)
@@ -259,10 +259,10 @@ def _run_method(system, name, cfg, views, q0, report, out, bars):
     greedy, layers, per_view, mr.solve_time = _candidates(system, solver, select, views, q0, cfg.top_k, bar)
     bar.close()
     phases = _bar(4 if cfg.simulate else 2, f"{name}: sequence", bars)
-    plans = {"greedy": _greedy_as_plan(system, q0, greedy, layers),
-             "sequence": plan_sequence(system, q0, layers)}
+    table = EdgeCostTable(system, q0, layers)
+    plans = {"greedy": _greedy_as_plan(table, greedy), "sequence": plan_sequence(table)}
     if cfg.reorder:
-        plans["reordered"] = reorder_views(system, q0, layers)
+        plans["reordered"] = reorder_views(table)
     phases.update(1)
     phases.set_description(f"{name}: time + plan")
     mr.greedy_total = plans["greedy"].total

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ChainPlan", "edge_costs", "best_chain", "chain_cost", "reorder_views", "straight_line_clear"]
+__all__ = ["ChainPlan", "EdgeCostTable", "best_chain", "chain_cost", "edge_costs", "plan_sequence",
+           "reorder_views", "straight_line_clear"]
 
 
 @dataclass
@@ -77,32 +78,52 @@ def chain_cost(start_cost: np.ndarray, costs: list[np.ndarray], choice) -> float
     return total
 
 
-def plan_sequence(system, q_start: np.ndarray, candidates: list[np.ndarray], order=None, **kw) -> ChainPlan:
-    """Best candidate chain through ``candidates`` (per view (K_v, dof)) visited in ``order``."""
-    order = np.arange(len(candidates)) if order is None else np.asarray(order)
-    layers = [candidates[v] for v in order]
-    start = edge_costs(system, q_start[None], layers[0], **kw)[0]
-    costs = [edge_costs(system, layers[i], layers[i + 1], **kw) for i in range(len(layers) - 1)]
-    choice, total = best_chain(start, costs)
+class EdgeCostTable:
+    """Edge costs of a scan, computed once per (layer, layer) and cached: ``start(v)`` (K_v,) from
+    ``q_start`` to view ``v``'s candidates, ``between(i, j)`` (K_i, K_j) from view ``i`` to view ``j``."""
+
+    def __init__(self, system, q_start: np.ndarray, candidates: list[np.ndarray], **kw):
+        self.system, self.q_start, self.candidates, self.kw = system, q_start, [np.asarray(c) for c in candidates], kw
+        self._start: dict[int, np.ndarray] = {}
+        self._between: dict[tuple[int, int], np.ndarray] = {}
+
+    def start(self, v: int) -> np.ndarray:
+        if v not in self._start:
+            self._start[v] = edge_costs(self.system, self.q_start[None], self.candidates[v], **self.kw)[0]
+        return self._start[v]
+
+    def between(self, i: int, j: int) -> np.ndarray:
+        if (i, j) not in self._between:
+            self._between[i, j] = edge_costs(self.system, self.candidates[i], self.candidates[j], **self.kw)
+        return self._between[i, j]
+
+    def layers(self, order) -> tuple[np.ndarray, list[np.ndarray]]:
+        """Start costs and consecutive-layer costs along ``order``."""
+        order = list(order)
+        return self.start(order[0]), [self.between(a, b) for a, b in zip(order[:-1], order[1:], strict=True)]
+
+
+def plan_sequence(table: EdgeCostTable, order=None) -> ChainPlan:
+    """Best candidate chain through the table's views visited in ``order`` (default: as given)."""
+    order = np.arange(len(table.candidates)) if order is None else np.asarray(order)
+    choice, total = best_chain(*table.layers(order))
     return ChainPlan(order=order, choice=choice, total=total)
 
 
-def reorder_views(system, q_start: np.ndarray, candidates: list[np.ndarray], *, iterations: int = 50,
-                  **kw) -> ChainPlan:
-    """Shortest open tour from ``q_start`` over the views: nearest neighbour on the cheapest candidate-pair
-    costs, improved by 2-opt, each tour scored exactly by :func:`plan_sequence`. Never worse than the
+def reorder_views(table: EdgeCostTable, *, iterations: int = 50) -> ChainPlan:
+    """Shortest open tour from the start over the views: nearest neighbour on the cheapest candidate-pair
+    costs, improved by 2-opt, the tour scored exactly by :func:`plan_sequence`. Never worse than the
     given order."""
-    n = len(candidates)
-    best = plan_sequence(system, q_start, candidates, **kw)
+    n = len(table.candidates)
+    best = plan_sequence(table)
     if n < 3:
         return best
-    views = [np.asarray(c) for c in candidates]
     lb = np.zeros((n, n))
     for i in range(n):
         for j in range(n):
             if i != j:
-                lb[i, j] = edge_costs(system, views[i], views[j], **kw).min()
-    s0 = np.array([edge_costs(system, q_start[None], views[i], **kw).min() for i in range(n)])
+                lb[i, j] = table.between(i, j).min()
+    s0 = np.array([table.start(i).min() for i in range(n)])
     tour = [int(np.argmin(s0))]
     while len(tour) < n:
         rest = [j for j in range(n) if j not in tour]
@@ -119,5 +140,5 @@ def reorder_views(system, q_start: np.ndarray, candidates: list[np.ndarray], *, 
                 cand = tour[:i] + tour[i:j + 1][::-1] + tour[j + 1:]
                 if approx(cand) < approx(tour) - 1e-9:
                     tour, improved = cand, True
-    plan = plan_sequence(system, q_start, candidates, order=tour, **kw)
+    plan = plan_sequence(table, order=tour)
     return plan if plan.total < best.total else best
