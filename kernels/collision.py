@@ -25,8 +25,12 @@ class Spheres:
         body: (S,) body of each sphere.
         center: (S,) centre in the body frame [m].
         radius: (S,) radius [m].
-        pairs: (N,) sphere index pairs for self-collision.
-        world: (M,) (sphere, obstacle) pairs.
+        pairs: (N,) sphere index pairs for self-collision, sorted by body pair.
+        world: (M,) (sphere, obstacle) pairs, sorted by (body, obstacle).
+        body_center: (L,) centre of each body's bounding sphere in the body frame [m].
+        body_radius: (L,) radius of the bounding sphere of all the body's spheres [m].
+        groups: (Gs,) (body_a, body_b, first pair, pair count): runs of ``pairs``.
+        world_groups: (Gw,) (body, obstacle, first pair, pair count): runs of ``world``.
         obs_type: (O,) 0 sphere, 1 box, 2 capsule.
         obs_xform: (O,) obstacle pose in world.
         obs_size: (O,) sphere (r, 0, 0); box half extents; capsule (r, half length, 0), axis z.
@@ -40,6 +44,10 @@ class Spheres:
     obs_type: wp.array(dtype=wp.int32)
     obs_xform: wp.array(dtype=wp.transform)
     obs_size: wp.array(dtype=wp.vec3)
+    body_center: wp.array(dtype=wp.vec3)
+    body_radius: wp.array(dtype=wp.float32)
+    groups: wp.array(dtype=wp.vec4i)
+    world_groups: wp.array(dtype=wp.vec4i)
 
 
 @wp.func
@@ -101,47 +109,73 @@ def sphere_world_centers(
 
 
 @wp.func
-def collision_row(
+def collision_groups(
     sph: Spheres,
-    C: wp.array2d(dtype=wp.vec3),
+    X: wp.array2d(dtype=wp.transform),  # (R, L)
+    C: wp.array2d(dtype=wp.vec3),  # (R, S)
     row: int,
+    first: int,
+    stride: int,
     margin: float,
     beta: float,
+    cull: float,
     with_grad: int,
     # outputs
-    G: wp.array2d(dtype=wp.vec3),  # (R, S) cost gradient w.r.t. sphere centres
+    G: wp.array2d(dtype=wp.vec3),  # (R, S) accumulated cost gradient w.r.t. sphere centres
 ):
-    """Sum of hinge costs over all pairs and the smallest signed distance of the row."""
+    """Hinge cost and smallest signed distance over the pair groups ``first, first + stride, ...`` of a row.
+
+    Broad phase: a group whose bounding spheres are at least ``cull`` apart (``cull >= margin``)
+    cannot contribute cost or gradient and is skipped; its bound enters the minimum
+    distance instead, so the returned minimum is exact whenever it is below ``cull``.
+    Gradients are accumulated atomically, so several threads may share a row.
+    """
     cost = float(0.0)
     dmin = float(1.0e9)
-    if with_grad != 0:
-        for s in range(sph.body.shape[0]):
-            G[row, s] = wp.vec3(0.0)
-    for k in range(sph.pairs.shape[0]):
-        i = sph.pairs[k][0]
-        j = sph.pairs[k][1]
-        dv = C[row, i] - C[row, j]
-        n = wp.length(dv)
-        d = n - sph.radius[i] - sph.radius[j]
-        dmin = wp.min(dmin, d)
-        h, slope = hinge(margin - d, beta)
-        if h > 0.0:
-            cost += h
-            if with_grad != 0 and n > 1.0e-9:
-                u = dv / n
-                G[row, i] = G[row, i] - slope * u
-                G[row, j] = G[row, j] + slope * u
-    for k in range(sph.world.shape[0]):
-        i = sph.world[k][0]
-        o = sph.world[k][1]
-        sd, g = obstacle_sdf(sph.obs_type[o], sph.obs_xform[o], sph.obs_size[o], C[row, i])
-        d = sd - sph.radius[i]
-        dmin = wp.min(dmin, d)
-        h, slope = hinge(margin - d, beta)
-        if h > 0.0:
-            cost += h
-            if with_grad != 0:
-                G[row, i] = G[row, i] - slope * g
+    ns = sph.groups.shape[0]
+    nw = sph.world_groups.shape[0]
+    for g in range(first, ns + nw, stride):
+        if g < ns:
+            grp = sph.groups[g]
+            ca = wp.transform_point(X[row, grp[0]], sph.body_center[grp[0]])
+            cb = wp.transform_point(X[row, grp[1]], sph.body_center[grp[1]])
+            bound = wp.length(ca - cb) - sph.body_radius[grp[0]] - sph.body_radius[grp[1]]
+            if bound >= cull:
+                dmin = wp.min(dmin, bound)
+                continue
+            for k in range(grp[2], grp[2] + grp[3]):
+                i = sph.pairs[k][0]
+                j = sph.pairs[k][1]
+                dv = C[row, i] - C[row, j]
+                n = wp.length(dv)
+                d = n - sph.radius[i] - sph.radius[j]
+                dmin = wp.min(dmin, d)
+                h, slope = hinge(margin - d, beta)
+                if h > 0.0:
+                    cost += h
+                    if with_grad != 0 and n > 1.0e-9:
+                        u = dv * (slope / n)
+                        wp.atomic_sub(G, row, i, u)
+                        wp.atomic_add(G, row, j, u)
+        else:
+            grp = sph.world_groups[g - ns]
+            o = grp[1]
+            cb = wp.transform_point(X[row, grp[0]], sph.body_center[grp[0]])
+            sdb, gb = obstacle_sdf(sph.obs_type[o], sph.obs_xform[o], sph.obs_size[o], cb)
+            bound = sdb - sph.body_radius[grp[0]]
+            if bound >= cull:
+                dmin = wp.min(dmin, bound)
+                continue
+            for k in range(grp[2], grp[2] + grp[3]):
+                i = sph.world[k][0]
+                sd, gw = obstacle_sdf(sph.obs_type[o], sph.obs_xform[o], sph.obs_size[o], C[row, i])
+                d = sd - sph.radius[i]
+                dmin = wp.min(dmin, d)
+                h, slope = hinge(margin - d, beta)
+                if h > 0.0:
+                    cost += h
+                    if with_grad != 0:
+                        wp.atomic_sub(G, row, i, slope * gw)
     return cost, dmin
 
 

@@ -1,4 +1,9 @@
-"""The fused IK cost of one row: FK, pose, joint limits and collision, value and gradient.
+"""The IK cost of a batch of rows: FK, pose, joint limits and collision, value and gradient.
+
+Three launches (:func:`launch_evaluate`): a per-row kinematics kernel (FK, sphere
+centres, pose and limit terms), a collision kernel that splits the sphere pairs of
+each row over several threads with a body-pair broad phase, and a per-row kernel
+that weights the collision cost and back-propagates its gradient to the joints.
 
 The pose terms use a pseudo-Huber penalty ``w * delta * (sqrt(1 + |e|^2 / delta^2) - 1)``:
 quadratic inside ``delta`` and linear (slope ``w``) outside, so a time term with a
@@ -9,7 +14,7 @@ function afterwards.
 
 import warp as wp
 
-from .collision import Spheres, backprop_sphere_grad, collision_row, sphere_world_centers
+from .collision import Spheres, backprop_sphere_grad, collision_groups, sphere_world_centers
 from .fk import Chain, fk_row
 from .pose import MODE_RELATIVE, joint_pose_derivative, row_residual
 
@@ -48,7 +53,7 @@ def pseudo_huber(u: float, w: float, delta: float):
 
 
 @wp.kernel
-def evaluate_kernel(
+def kinematics_kernel(
     chain: Chain,
     sph: Spheres,
     params: CostParams,
@@ -59,18 +64,17 @@ def evaluate_kernel(
     rows_per_problem: int,
     with_grad: int,
     # outputs
-    X: wp.array2d(dtype=wp.transform),  # (R, L) scratch: body transforms
-    C: wp.array2d(dtype=wp.vec3),  # (R, S) scratch: sphere centres
-    G: wp.array2d(dtype=wp.vec3),  # (R, S) scratch: sphere gradients
-    F: wp.array2d(dtype=wp.vec3),  # (R, L) scratch
-    M: wp.array2d(dtype=wp.vec3),  # (R, L) scratch
-    cost: wp.array(dtype=wp.float32),  # (R,)
+    X: wp.array2d(dtype=wp.transform),  # (R, L) body transforms
+    C: wp.array2d(dtype=wp.vec3),  # (R, S) sphere centres
+    G: wp.array2d(dtype=wp.vec3),  # (R, S) sphere gradients, zeroed here
+    cost: wp.array(dtype=wp.float32),  # (R,) pose + limit cost
     grad: wp.array2d(dtype=wp.float32),  # (R, dof)
-    terms: wp.array2d(dtype=wp.float32),  # (R, 4) position, orientation, limits, collision
+    terms: wp.array2d(dtype=wp.float32),  # (R, 4) position, orientation, limits, collision (zeroed)
     pos_err: wp.array(dtype=wp.float32),  # (R,) [m]
     rot_err: wp.array(dtype=wp.float32),  # (R,) [rad]
-    min_dist: wp.array(dtype=wp.float32),  # (R,) [m]
+    min_dist: wp.array(dtype=wp.float32),  # (R,) [m], reset to 1e9
 ):
+    """Stage 1 of a cost evaluation: FK, sphere centres, pose and joint-limit terms with gradient."""
     row = wp.tid()
     problem = row / rows_per_problem
     ndof = chain.dof_body.shape[0]
@@ -109,18 +113,94 @@ def evaluate_kernel(
             grad[row, j] = g
 
     sphere_world_centers(sph, X, row, C)
-    ccol, dmin = collision_row(sph, C, row, params.margin, params.beta, with_grad, G)
-    if with_grad != 0 and params.w_collision > 0.0:
-        backprop_sphere_grad(chain, sph, X, C, G, row, params.w_collision, F, M, grad)
-
+    if with_grad != 0:
+        for s in range(sph.body.shape[0]):
+            G[row, s] = wp.vec3(0.0)
     terms[row, 0] = cp + cpb
     terms[row, 1] = co + cob
     terms[row, 2] = climit
-    terms[row, 3] = params.w_collision * ccol
-    cost[row] = cp + cpb + co + cob + climit + params.w_collision * ccol
+    terms[row, 3] = 0.0
+    cost[row] = cp + cpb + co + cob + climit
     pos_err[row] = perr
     rot_err[row] = rerr
-    min_dist[row] = dmin
+    min_dist[row] = 1.0e9
+
+
+@wp.kernel
+def collision_kernel(
+    sph: Spheres,
+    params: CostParams,
+    X: wp.array2d(dtype=wp.transform),  # (R, L)
+    C: wp.array2d(dtype=wp.vec3),  # (R, S)
+    cull: float,
+    threads: int,
+    with_grad: int,
+    # outputs
+    G: wp.array2d(dtype=wp.vec3),  # (R, S)
+    terms: wp.array2d(dtype=wp.float32),  # (R, 4): raw collision cost accumulated into column 3
+    min_dist: wp.array(dtype=wp.float32),  # (R,)
+):
+    """Stage 2: sphere pairs of a row split over ``T`` threads (launch dim (R, T)), broad phase per body pair."""
+    row, t = wp.tid()
+    c, d = collision_groups(sph, X, C, row, t, threads, params.margin, params.beta, cull, with_grad, G)
+    if c > 0.0:
+        wp.atomic_add(terms, row, 3, c)
+    wp.atomic_min(min_dist, row, d)
+
+
+@wp.kernel
+def collision_finish_kernel(
+    chain: Chain,
+    sph: Spheres,
+    params: CostParams,
+    X: wp.array2d(dtype=wp.transform),  # (R, L)
+    C: wp.array2d(dtype=wp.vec3),  # (R, S)
+    G: wp.array2d(dtype=wp.vec3),  # (R, S)
+    with_grad: int,
+    # outputs
+    F: wp.array2d(dtype=wp.vec3),  # (R, L) scratch
+    M: wp.array2d(dtype=wp.vec3),  # (R, L) scratch
+    cost: wp.array(dtype=wp.float32),  # (R,)
+    grad: wp.array2d(dtype=wp.float32),  # (R, dof)
+    terms: wp.array2d(dtype=wp.float32),  # (R, 4)
+):
+    """Stage 3: weight the collision cost and back-propagate sphere gradients to the joints."""
+    row = wp.tid()
+    wc = params.w_collision * terms[row, 3]
+    terms[row, 3] = wc
+    cost[row] = cost[row] + wc
+    if with_grad != 0 and params.w_collision > 0.0:
+        backprop_sphere_grad(chain, sph, X, C, G, row, params.w_collision, F, M, grad)
+
+
+def collision_threads(rows: int, device) -> int:
+    """Threads per row for :func:`collision_kernel`: 1 on the CPU, up to 32 on CUDA while rows are few."""
+    if not wp.get_device(device).is_cuda:
+        return 1
+    return int(min(32, max(1, (1 << 21) // max(rows, 1))))
+
+
+def launch_evaluate(chain, sph, params, q, target, lower, upper, rows_per_problem: int, with_grad: bool, out, *,
+                    cull: float, device, threads: int | None = None) -> None:
+    """The fused IK cost of ``q.shape[0]`` rows: three launches, no host synchronisation.
+
+    Args:
+        out: buffers with attributes ``X C G F M cost grad terms pos_err rot_err min_dist``
+            (see ``warp_etaik.solver._EvalBuffers``).
+        cull: broad-phase distance [m], at least the collision margin; the returned
+            minimum distance is exact below it (pass a large value for exact distances).
+        threads: threads per row for the pair loop (default :func:`collision_threads`).
+    """
+    rows = q.shape[0]
+    wg = int(with_grad)
+    T = collision_threads(rows, device) if threads is None else int(threads)
+    wp.launch(kinematics_kernel, dim=rows, inputs=[chain, sph, params, q, target, lower, upper, rows_per_problem, wg],
+              outputs=[out.X, out.C, out.G, out.cost, out.grad, out.terms, out.pos_err, out.rot_err, out.min_dist],
+              device=device)
+    wp.launch(collision_kernel, dim=(rows, T), inputs=[sph, params, out.X, out.C, float(cull), T, wg],
+              outputs=[out.G, out.terms, out.min_dist], device=device)
+    wp.launch(collision_finish_kernel, dim=rows, inputs=[chain, sph, params, out.X, out.C, out.G, wg],
+              outputs=[out.F, out.M, out.cost, out.grad, out.terms], device=device)
 
 
 @wp.kernel
@@ -139,3 +219,25 @@ def add_scaled_kernel(
     if with_grad != 0:
         for j in range(grad.shape[1]):
             grad[row, j] = grad[row, j] + weight * value_grad[row, j]
+
+
+@wp.kernel
+def add_linearized_kernel(
+    q_trial: wp.array2d(dtype=wp.float32),  # (R * K, dof)
+    q: wp.array2d(dtype=wp.float32),  # (R, dof) expansion points
+    value: wp.array(dtype=wp.float32),  # (R,) term value at q
+    value_grad: wp.array2d(dtype=wp.float32),  # (R, dof) term gradient at q
+    weight: float,
+    # outputs
+    cost: wp.array(dtype=wp.float32),  # (R * K,)
+    grad: wp.array2d(dtype=wp.float32),  # (R * K, dof)
+):
+    """cost += weight * (value + value_grad . (q_trial - q)); grad += weight * value_grad (first-order model)."""
+    t = wp.tid()
+    row = t / (q_trial.shape[0] / q.shape[0])
+    lin = value[row]
+    for j in range(q.shape[1]):
+        g = value_grad[row, j]
+        lin += g * (q_trial[t, j] - q[row, j])
+        grad[t, j] = grad[t, j] + weight * g
+    cost[t] = cost[t] + weight * lin

@@ -149,3 +149,31 @@ def line_search_accept_kernel(
         q[row, j] = q_trial[best, j]
         grad[row, j] = grad_trial[best, j]
     cost[row] = best_c
+
+
+@wp.kernel
+def guard_kernel(
+    q_prev: wp.array2d(dtype=wp.float32),  # (R, dof)
+    cost_prev: wp.array(dtype=wp.float32),  # (R,)
+    grad_prev: wp.array2d(dtype=wp.float32),  # (R, dof)
+    value_prev: wp.array(dtype=wp.float32),  # (R,)
+    value_grad_prev: wp.array2d(dtype=wp.float32),  # (R, dof)
+    # outputs
+    q: wp.array2d(dtype=wp.float32),  # (R, dof)
+    cost: wp.array(dtype=wp.float32),  # (R,)
+    grad: wp.array2d(dtype=wp.float32),  # (R, dof)
+    value: wp.array(dtype=wp.float32),  # (R,)
+    value_grad: wp.array2d(dtype=wp.float32),  # (R, dof)
+    count: wp.array(dtype=wp.int32),  # (R,)
+):
+    """Undo a step accepted on a model of the cost whose exact cost rose; drop that row's history."""
+    row = wp.tid()
+    if cost[row] <= cost_prev[row]:
+        return
+    for j in range(q.shape[1]):
+        q[row, j] = q_prev[row, j]
+        grad[row, j] = grad_prev[row, j]
+        value_grad[row, j] = value_grad_prev[row, j]
+    cost[row] = cost_prev[row]
+    value[row] = value_prev[row]
+    count[row] = 0

@@ -173,6 +173,45 @@ def test_cost_gradient_matches_finite_differences(system, rng):
     np.testing.assert_allclose(out["grad"], fd, rtol=2e-3, atol=2e-3 * np.abs(fd).max())
 
 
+@pytest.mark.parametrize("threads", [1, 3])
+def test_broad_phase_and_split_pairs_match_exact_cost(system, threads):
+    """Culling body pairs beyond the margin and splitting pairs over threads changes nothing below the margin."""
+    from types import SimpleNamespace
+
+    import warp as wp
+
+    from warp_etaik.costs import make_cost_params
+    from warp_etaik.kernels.cost import launch_evaluate
+
+    q = np.concatenate([system.sample_configurations(30, seed=21, collision_free=False),
+                        system.sample_configurations(30, seed=22, clearance=0.01)])
+    chain, sph, lower, upper = system.device_tables("cpu")
+    p = make_cost_params(w_position=0.0, w_orientation=0.0, w_limits=0.0, w_collision=2.0, margin=0.005, beta=0.002)
+    tgt = wp.array(np.tile([0, 0, 0, 0, 0, 0, 1.0], (len(q), 2, 1)).astype(np.float32), dtype=wp.transform)
+    L, S, B = len(system.body_names), system.num_spheres, len(q)
+
+    def run(cull, t):
+        out = SimpleNamespace(
+            X=wp.empty((B, L), dtype=wp.transform), C=wp.empty((B, S), dtype=wp.vec3),
+            G=wp.empty((B, S), dtype=wp.vec3), F=wp.empty((B, L), dtype=wp.vec3), M=wp.empty((B, L), dtype=wp.vec3),
+            cost=wp.empty(B), grad=wp.zeros((B, system.dof)), terms=wp.empty((B, 4)), pos_err=wp.empty(B),
+            rot_err=wp.empty(B), min_dist=wp.empty(B))
+        launch_evaluate(chain, sph, p, wp.array(q.astype(np.float32)), tgt, lower, upper, 1, True, out, cull=cull,
+                        device="cpu", threads=t)
+        return out.cost.numpy().copy(), out.grad.numpy().copy(), out.min_dist.numpy().copy()
+
+    c0, g0, d0 = run(1.0e9, 1)
+    c1, g1, d1 = run(0.005, threads)
+    ref_d = ref.pair_distances(system, q).min(axis=1)
+    np.testing.assert_allclose(d0, ref_d, atol=1e-5)
+    np.testing.assert_allclose(c1, c0, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(g1, g0, rtol=1e-4, atol=1e-5 * max(1.0, np.abs(g0).max()))
+    close = ref_d < 0.005
+    assert close.any() and (~close).any()
+    np.testing.assert_allclose(d1[close], ref_d[close], atol=1e-5)  # exact below the cull distance
+    assert np.all(d1[~close] >= 0.005 - 1e-6) and np.all(d1 <= ref_d + 1e-5)  # a lower bound above it
+
+
 def test_min_distance_matches_reference(system):
     q = system.sample_configurations(30, seed=11, collision_free=False)
     np.testing.assert_allclose(system.min_distance(q), ref.pair_distances(system, q).min(axis=1), atol=1e-5)

@@ -119,3 +119,35 @@ def test_bad_input(dual_franka, solvers):
     with pytest.warns(UserWarning, match="in collision"):
         res = solver.solve(target, colliding, allow_start_in_collision=True)
     assert res.q.shape == (2, 14)
+
+
+def test_graph_replay_matches_eager(ur5_iiwa):
+    """A captured solve (Warp graph, here on the CPU device) replayed on new inputs equals eager launches."""
+    q_target, q_start, target = _problems(ur5_iiwa, 6, seed=41)
+    eager = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=8, lbfgs_iters=30)
+    graph = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=8, lbfgs_iters=30, use_graph=True)
+    for i in range(3):  # first call captures, the next ones replay with other targets and starts
+        sl = slice(2 * i, 2 * i + 2)
+        a, b = eager.solve(target[sl], q_start[sl]), graph.solve(target[sl], q_start[sl])
+        np.testing.assert_array_equal(a.q, b.q)
+        np.testing.assert_array_equal(a.success, b.success)
+    assert b.info["graph"] == "warp" and a.info["graph"] == "eager"
+
+
+def test_linearized_line_search_matches_exact(ur5_iiwa):
+    """An expensive time term evaluated once per iteration (first-order model in the line search)
+    solves as well as evaluating it at every trial and reaches about the same execution time."""
+    from warp_etaik.time_terms import TimeTermClosedForm
+
+    class Expensive(TimeTermClosedForm):
+        expensive = True
+
+    q_target, q_start, target = _problems(ur5_iiwa, 12, seed=43)
+    exact = Solver(ur5_iiwa, device="cpu", objective=Expensive(), num_seeds=12, time_line_search="exact")
+    linear = Solver(ur5_iiwa, device="cpu", objective=Expensive(), num_seeds=12)
+    assert linear.time_line_search == "linear" and exact.time_line_search == "exact"
+    a, b = exact.solve(target, q_start), linear.solve(target, q_start)
+    assert b.success.mean() >= 0.9
+    assert b.terms["time"][b.success].mean() <= 1.05 * a.terms["time"][a.success].mean()
+    with pytest.raises(ValueError, match="time_line_search"):
+        Solver(ur5_iiwa, device="cpu", time_line_search="quadratic")

@@ -450,3 +450,41 @@ def test_local_pairs_are_near_the_start_and_deterministic(dual_franka):
     assert 0.4 < np.mean(move < 1.0) < 0.65  # about half local (uniform pairs rarely move < 1 rad)
     assert np.all(dual_franka.min_distance(q1) >= 0.0)
     assert np.all(dual_franka.within_limits(q1))
+
+
+def test_residual_base_is_the_smoothed_closed_form(ur5_iiwa, tmp_path):
+    """base='closed_form': torch formula == Warp smooth_time kernel, close to the exact closed form and
+    TOPPRA; with a zero residual the model predicts exactly that; the base survives a checkpoint."""
+    from warp_etaik.kernels.time import launch_cost_term
+    from warp_etaik.time_model import smooth_closed_form_time
+
+    sysm = ur5_iiwa
+    q0 = sysm.sample_configurations(40, seed=61)
+    q1 = q0 + np.random.default_rng(62).normal(0, 0.4, q0.shape)
+    q1[:5] = q0[:5] + 1e-3  # tiny moves
+    v = torch.tensor(sysm.velocity_limits)
+    a = torch.tensor(sysm.acceleration_limits)
+    t_torch = smooth_closed_form_time(torch.tensor(q0), torch.tensor(q1), v, a).numpy()
+    val = wp.zeros(40, dtype=wp.float64, device="cpu")
+    grad = wp.zeros((40, sysm.dof), dtype=wp.float64, device="cpu")
+    launch_cost_term(wp.array(q1, dtype=wp.float64, device="cpu"), wp.array(q0, dtype=wp.float64, device="cpu"),
+                     wp.array(sysm.velocity_limits, dtype=wp.float64, device="cpu"),
+                     wp.array(sysm.acceleration_limits, dtype=wp.float64, device="cpu"), val, grad, term="time",
+                     seeds_per_problem=1, weight=1.0, accumulate=False)
+    np.testing.assert_allclose(t_torch, val.numpy(), rtol=1e-9, atol=1e-12)
+    exact = execution_time(sysm, q0, q1, method="closed_form")
+    assert np.all(t_torch >= exact - 1e-6) and np.all(t_torch - exact < 0.03)
+    model = TimeModel.for_system(sysm, width=16, depth=2, base="closed_form")
+    model.fit_normalization(q0, q1, execution_time(sysm, q0, q1, method="toppra"))
+    with torch.no_grad():
+        model.out.weight.zero_()
+        model.out.bias.fill_(-1.0)  # normalised -1 -> the smallest residual of the data
+    r_min = float(model.t_lo)
+    np.testing.assert_allclose(model.predict(q0, q1), t_torch + r_min, rtol=1e-5, atol=1e-6)
+    path = str(tmp_path / "res.pt")
+    model.save(path)
+    back = TimeModel.load(path, system=sysm)
+    assert back.base == "closed_form"
+    np.testing.assert_allclose(back.predict(q0, q1), model.predict(q0, q1), rtol=1e-6)
+    with pytest.raises(ValueError, match="base"):
+        TimeModel(sysm.dof, base="toppra")

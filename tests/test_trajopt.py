@@ -220,3 +220,194 @@ def test_trajopt_labeler_is_registered(ur5_iiwa, pairs):
     assert out.t[1] == 0.0
     assert out.extra["plan_success"].tolist() == [True, True]
     assert out.extra["straight_free"].tolist() == [True, True]
+
+
+# ---------------------------------------------------------------------------
+# evaluation support (Table exp_2), straight-line statistics of data sets, split metrics
+# ---------------------------------------------------------------------------
+
+
+def test_execution_times_straight_and_collision_free(ur5_iiwa, pairs, plans):
+    import warp_etaik as we
+    from warp_etaik.trajopt import execution_times_straight_and_collision_free
+
+    s, (q0, q1), (res, _) = ur5_iiwa, pairs, plans
+    assert "execution_times_straight_and_collision_free" in we.__all__
+    assert we.execution_times_straight_and_collision_free is execution_times_straight_and_collision_free
+    et = execution_times_straight_and_collision_free(s, q0[:3], q1[:3], **FAST)  # table, free, goal in collision
+    # column 1: straight-line TOPP-RA whether or not the line collides (inline TOPP-RA as the reference)
+    np.testing.assert_allclose(et.straight, execution_time(s, q0[:3], q1[:3], method="toppra"), rtol=1e-12)
+    # straight-line collision flags against the dense check of warp_etaik.sequence
+    clear = straight_line_clear(s, q0[:2], q1[:2], step=0.01)
+    assert et.straight_collides.tolist() == [not clear[0], not clear[1], True] == [True, False, True]
+    # column 2: the planner's detour where the line collides (same answer as planning the pair alone) ...
+    assert et.collision_free[0] == res[0].duration and et.collision_free[0] > et.straight[0]
+    assert et.plans[0].success and _dense_distance(s, et.plans[0].trajectory.q) >= 0.0
+    # ... the straight-line time where it is free ...
+    assert et.collision_free[1] == et.straight[1]
+    assert et.collision_free[1] == pytest.approx(res[1].duration, rel=1e-12)
+    # ... and NaN with a failure flag and the planner's reason where planning fails
+    assert et.failed.tolist() == [False, False, True] and np.isnan(et.collision_free[2])
+    assert et.reasons[2].startswith("goal in collision") and et.reasons[:2] == ["", ""]
+    sm = et.summary()
+    assert (sm["rows"], sm["failed"], sm["straight_colliding"]) == (3, 1, 2)
+    assert sm["mean_straight_s"] == pytest.approx((et.straight[0] + et.straight[1]) / 2)
+    assert sm["mean_collision_free_s"] == pytest.approx((res[0].duration + et.straight[1]) / 2)
+    assert sm["mean_detour"] == pytest.approx((res[0].duration / et.straight[0] + 1.0) / 2)
+    assert et.summary([1])["mean_detour"] == 1.0 and et.summary([2])["mean_straight_s"] is None
+
+
+class _FakeModel:
+    """A 'model' predicting closed-form time plus a fixed per-row distortion (deterministic)."""
+
+    def __init__(self, system):
+        self.system = system
+
+    def predict(self, q0, q1):
+        t = execution_time(self.system, q0, q1, method="closed_form")
+        return t * (1.0 + 0.3 * np.sin(7.0 * np.asarray(q1, dtype=np.float64)[:, 0]))
+
+
+def _spearman(a, b):
+    ra, rb = np.argsort(np.argsort(a)), np.argsort(np.argsort(b))
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def _brute_rank(tg, pg, use, keep_pair):
+    agree = []
+    for s in range(tg.shape[0]):
+        for i in range(tg.shape[1]):
+            for j in range(i + 1, tg.shape[1]):
+                if not (use[s, i] and use[s, j] and keep_pair(s, i, j)) or abs(tg[s, i] - tg[s, j]) <= 1e-6:
+                    continue
+                dp, dt = pg[s, i] - pg[s, j], tg[s, i] - tg[s, j]
+                agree.append(0.5 if dp == 0 else float((dp > 0) == (dt > 0)))
+    return float(np.mean(agree)), len(agree)
+
+
+def test_metrics_split_into_free_and_colliding_pairs(ur5_iiwa):
+    from warp_etaik.train import evaluate_predictors, format_metrics
+
+    s = ur5_iiwa
+    rng = np.random.default_rng(5)
+    N, S, G = 300, 12, 6
+    q0, q1 = rng.uniform(s.lower, s.upper, (N, s.dof)), rng.uniform(s.lower, s.upper, (N, s.dof))
+    free = rng.random(N) < 0.6
+    cf = execution_time(s, q0, q1, method="closed_form")
+    t = cf * np.where(free, 1.0, 1.0 + rng.uniform(0.0, 0.5, N))  # detours only where the line collides
+    starts, goals = rng.uniform(s.lower, s.upper, (S, s.dof)), rng.uniform(s.lower, s.upper, (S, G, s.dof))
+    a, b = np.repeat(starts, G, axis=0), goals.reshape(S * G, -1)
+    rfree = rng.random((S, G)) < 0.5
+    rok = rng.random((S, G)) < 0.85
+    tg = execution_time(s, a, b, method="closed_form").reshape(S, G) * np.where(rfree, 1.0, 1.3)
+    meta = {"limits": {"velocity": s.velocity_limits.tolist(), "acceleration": s.acceleration_limits.tolist(),
+                       "jerk": None}}
+    model = _FakeModel(s)
+    m = evaluate_predictors(model, meta, q0, q1, t, straight_free=free,
+                            rank_set=(starts, goals, tg, {"straight_free": rfree, "plan_success": rok}))
+    p = model.predict(q0, q1)
+    pg = model.predict(a, b).reshape(S, G)
+    cg = execution_time(s, a, b, method="closed_form").reshape(S, G)
+    # whole set: failed rank goals are left out
+    acc, n = _brute_rank(tg, pg, rok, lambda *_: True)
+    assert m["model"]["rank_acc"] == pytest.approx(acc) and m["ranking"]["pairs"] == n
+    for split, rows, pair in (("straight_free", free, lambda s_, i, j: rfree[s_, i] and rfree[s_, j]),
+                              ("straight_colliding", ~free, lambda s_, i, j: not (rfree[s_, i] and rfree[s_, j]))):
+        sm = m["split"][split]
+        assert sm["val_pairs"] == rows.sum()
+        assert sm["model"]["mae_s"] == pytest.approx(np.mean(np.abs(p[rows] - t[rows])))
+        assert sm["model"]["mape_pct"] == pytest.approx(100 * np.mean(np.abs(p[rows] - t[rows]) / t[rows]))
+        assert sm["model"]["spearman"] == pytest.approx(_spearman(p[rows], t[rows]), abs=1e-12)
+        assert sm["closed_form"]["mae_s"] == pytest.approx(np.mean(np.abs(cf[rows] - t[rows])), rel=1e-5)
+        acc, n = _brute_rank(tg, pg, rok, pair)
+        assert sm["model"]["rank_acc"] == pytest.approx(acc) and sm["ranking"]["pairs"] == n > 0
+        assert sm["closed_form"]["rank_acc"] == pytest.approx(_brute_rank(tg, cg, rok, pair)[0])
+        assert sm["ranking"]["kind"] == "same_start"
+    # the closed form is exact where the line is free and blind to detours where it collides
+    assert m["split"]["straight_free"]["closed_form"]["mae_s"] < 1e-5
+    assert m["split"]["straight_colliding"]["closed_form"]["mae_s"] > 0.05
+    assert m["split"]["straight_free"]["closed_form"]["rank_acc"] == 1.0
+    text = format_metrics(m)
+    assert "straight line free: " in text and "straight line collides: " in text
+    # old data: a rank set without columns ranks random held-out rows in the splits; no flags, no split
+    m_old = evaluate_predictors(model, meta, q0, q1, t, straight_free=free, rank_set=(starts, goals, tg))
+    assert m_old["ranking"]["kind"] == "same_start" and m_old["split"]["straight_free"]["ranking"]["kind"] == \
+        "random_rows"
+    assert m_old["split"]["straight_colliding"]["model"]["mae_s"] == m["split"]["straight_colliding"]["model"]["mae_s"]
+    assert "split" not in evaluate_predictors(model, meta, q0, q1, t, rank_set=(starts, goals, tg))
+
+
+@pytest.fixture(scope="module")
+def trajopt_data(ur5_iiwa, tmp_path_factory):
+    from warp_etaik.dataset import build_dataset
+    from warp_etaik.trajopt import register_trajopt_labeler
+
+    register_trajopt_labeler("trajopt_test", num_seeds=4, iterations=50, device=DEVICE)
+    out = str(tmp_path_factory.mktemp("trajopt_data"))
+    meta = build_dataset(ur5_iiwa, out, pairs=12, labels="trajopt_test", seed=3, shard_size=6, workers=1,
+                         rank_starts=2, rank_goals=3, progress=False, local_fraction=0.0, check_pairs=4)
+    return out, meta
+
+
+def test_trajopt_dataset_reports_straight_line_collisions(ur5_iiwa, trajopt_data, capsys):
+    import json
+    import os
+
+    from warp_etaik.dataset import _print_summary, build_dataset, load_dataset, load_rank_set
+
+    s, (folder, meta) = ur5_iiwa, trajopt_data
+    q0, q1, t, _, cols = load_dataset(folder, columns=True, drop_failed=False)
+    free, ok = cols["straight_free"].astype(bool), cols["plan_success"].astype(bool)
+    np.testing.assert_array_equal(free, straight_line_clear(s, q0, q1, step=0.01))  # the flag is the dense check
+    np.testing.assert_allclose(cols["straight_time"], execution_time(s, q0, q1, method="closed_form"), rtol=1e-5)
+    sl = meta["straight_line"]
+    assert sl["pairs"] == 12 and sl["colliding"] == (~free).sum() >= 1 and sl["failed"] == (~ok).sum()
+    assert sl["colliding_fraction"] == pytest.approx((~free).mean())
+    planned = ~free & ok
+    assert sl["planned_colliding"] == planned.sum() >= 1
+    assert sl["mean_detour_colliding"] == pytest.approx(np.mean(t[planned] / cols["straight_time"][planned]))
+    assert sl["mean_detour_colliding"] > 1.0
+    assert sl["mean_detour_all"] == pytest.approx(np.mean(t[ok] / cols["straight_time"][ok]))
+    _print_summary(meta, 1.0)
+    text = capsys.readouterr().out
+    assert f"straight line collides for {100 * (~free).mean():.1f}% of pairs" in text
+    assert f"{sl['mean_detour_colliding']:.4f} over the {planned.sum()} planned colliding pairs" in text
+    # the rank set keeps the planner's per-pair columns; its old 3-tuple reading is unchanged
+    starts, goals, tg, extra = load_rank_set(folder, columns=True)
+    assert extra["straight_free"].shape == tg.shape == (2, 3)
+    np.testing.assert_array_equal(extra["straight_free"].ravel(),
+                                  straight_line_clear(s, np.repeat(starts, 3, axis=0), goals.reshape(6, -1), step=0.01))
+    assert len(load_rank_set(folder)) == 3
+    # a folder written before the statistics existed: resuming recomputes them from the shards
+    with open(os.path.join(folder, "meta.json")) as f:
+        old = json.load(f)
+    old.pop("straight_line")
+    for info in old["shards"].values():
+        info.pop("straight_line")
+    with open(os.path.join(folder, "meta.json"), "w") as f:
+        json.dump(old, f)
+    again = build_dataset(s, folder, pairs=12, labels="trajopt_test", seed=3, shard_size=6, workers=1,
+                          rank_starts=2, rank_goals=3, progress=False, local_fraction=0.0, check_pairs=4)
+    assert again["straight_line"] == sl
+
+
+def test_train_reports_split_metrics(trajopt_data, capsys):
+    import argparse
+
+    from warp_etaik.dataset import load_dataset
+    from warp_etaik.time_model import TimeModel
+    from warp_etaik.train import add_train_arguments, run_train
+
+    folder, _ = trajopt_data
+    out = folder + "-model.pt"
+    args = add_train_arguments(argparse.ArgumentParser()).parse_args(
+        ["--data", folder, "--out", out, "--epochs", "2", "--width", "8", "--depth", "1", "--val-fraction", "0.5",
+         "--device", "cpu", "--quiet"])
+    assert run_train(args) == 0
+    text = capsys.readouterr().out
+    assert "straight line free: " in text and "straight line collides: " in text
+    m = TimeModel.load(out).metrics
+    _, _, t, _, cols = load_dataset(folder, columns=True)
+    assert m["split"]["straight_free"]["val_pairs"] + m["split"]["straight_colliding"]["val_pairs"] == m["val_pairs"]
+    assert m["ranking"]["kind"] == "same_start" and m["split"]["straight_colliding"]["ranking"]["kind"] == "same_start"
+    assert m["val_pairs"] == round(0.5 * len(t))

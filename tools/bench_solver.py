@@ -72,15 +72,22 @@ def bench_system(name, args, rows):
     q_s = system.sample_configurations(args.problems, seed=202)
     target = system.relative_pose(q_t)
     for objective in args.objectives:
+        if args.deadline and time.time() > args.deadline:
+            print(f"[{name}] time budget spent: skipping the remaining rows")
+            return
         if objective == "mlp" and model is None:
             print(f"[{name}] no time model: skipping objective mlp")
             continue
         for seeds in args.seeds:
+            if args.deadline and time.time() > args.deadline:
+                print(f"[{name}] time budget spent: skipping the remaining rows")
+                return
             solver = make_solver(system, objective, seeds, args.device, model, args.iters)
             t_one = median_time(lambda s=solver: s.solve(target[:1], q_s[:1]), args.repeats)
-            n = args.problems if seeds <= args.max_seeds_for_accuracy else min(args.problems, 20)
+            n = args.problems if seeds <= args.max_seeds_for_accuracy else min(args.problems, 5)
             chunk = max(1, min(n, args.max_rows // seeds))
             res = [solver.solve(target[i:i + chunk], q_s[i:i + chunk]) for i in range(0, n, chunk)]
+            t_batch = median_time(lambda s=solver, c=chunk: s.solve(target[:c], q_s[:c]), max(1, args.repeats // 3), 0)
             q = np.concatenate([r.q for r in res])
             ok = np.concatenate([r.success for r in res])
             pe = np.concatenate([r.position_error for r in res])
@@ -92,7 +99,9 @@ def bench_system(name, args, rows):
                        rotation_error_max=float(re[ok].max()) if ok.any() else None,
                        toppra_time_mean=float(t_exec[ok].mean()) if ok.any() else None,
                        toppra_time_reference=float(toppra_times(q_s[:n], q_t[:n], system).mean()),
-                       lbfgs_iters=solver.lbfgs_iters, mppi_iters=solver.mppi_iters)
+                       lbfgs_iters=solver.lbfgs_iters, mppi_iters=solver.mppi_iters, graph=solver.graph_mode,
+                       time_line_search=solver.time_line_search,
+                       median_ms_per_problem_batch=1e3 * t_batch / chunk, batch=chunk)
             rows.append(row)
             print(json.dumps(row), flush=True)
             if args.out:  # written after every row, so a run cut short keeps what it measured
@@ -113,7 +122,9 @@ def main():
     p.add_argument("--max-rows", type=int, default=200_000, help="largest problems x seeds per solve call")
     p.add_argument("--max-seeds-for-accuracy", type=int, default=2000)
     p.add_argument("--out", default=os.environ.get("OUT"))
+    p.add_argument("--time-budget", type=float, default=0.0, help="seconds; later rows are skipped (0: no limit)")
     args = p.parse_args()
+    args.deadline = time.time() + args.time_budget if args.time_budget > 0 else 0.0
     import warp as wp
 
     wp.config.quiet = True
@@ -124,12 +135,13 @@ def main():
     rows = []
     for name in args.systems:
         bench_system(name, args, rows)
-    hdr = ("system", "objective", "seeds", "problems", "median ms/query", "success", "pos err max [m]",
-           "TOPPRA mean [s]", "reference [s]")
+    hdr = ("system", "objective", "seeds", "problems", "median ms/query", "ms/problem in batch", "success",
+           "pos err max [m]", "TOPPRA mean [s]", "reference [s]")
     print("\n| " + " | ".join(hdr) + " |\n|" + "---|" * len(hdr))
     for r in rows:
         f = lambda v, fmt: "-" if v is None else format(v, fmt)  # noqa: E731
         print(f"| {r['system']} | {r['objective']} | {r['seeds']} | {r['problems']} | {r['median_ms_one_query']:.2f}"
+              f" | {r['median_ms_per_problem_batch']:.3f} (x{r['batch']})"
               f" | {100 * r['success']:.1f}% | {f(r['position_error_max'], '.2e')} | {f(r['toppra_time_mean'], '.3f')}"
               f" | {r['toppra_time_reference']:.3f} |")
     if args.out:

@@ -3,10 +3,12 @@
     eval "$(bash .gpukit2/install-kit.sh)" && PYTHONPATH=$PWD:$PWD/.gpudeps:$PYTHONPATH \
         python tools/gpu_session.py --out $OUT --steps models solver
 
-Steps:
-    models   TOPPRA datasets (250,000 pairs per bundled system, every core) and the MLP time models
-             trained on CUDA; checkpoints into $OUT/models and assets/models (for the later steps).
-    solver   tools/bench_solver.py on CUDA (time per query, success, errors, TOPPRA time per objective).
+Steps (each given a share of --budget seconds; a step cut short keeps what it wrote):
+    models     TOPPRA datasets (250,000 pairs per bundled system, every core) and the MLP time models
+               trained on CUDA; checkpoints into $OUT/models and assets/models (for the later steps).
+    solver     tools/bench_solver.py on CUDA (time per query, success, errors, TOPPRA time per objective).
+    kernels    tools/bench_kernels.py on CUDA (kernel microbenchmarks, peers, floor fractions).
+    collision  tools/collision_session.py (planner bench, trajopt labels, collision-aware model).
 Prints a short table last; full numbers go to JSON under --out.
 """
 
@@ -36,25 +38,41 @@ def run(cmd: list[str], log, timeout=None) -> int:
     return rc
 
 
-def step_models(a, log, py):
+def step_models(a, log, py, budget):
+    """TOPPRA data sets and residual time models (``--base closed_form``) for each bundled system."""
     os.makedirs(os.path.join(a.out, "models"), exist_ok=True)
     os.makedirs("assets/models", exist_ok=True)
+    share = budget / max(1, len(a.systems))
     for name in a.systems:
+        t0 = time.time()
         data = f"/tmp/data/{name}-toppra"
         run([py, "-m", "warp_etaik.cli", "dataset", "--system", name, "--pairs", str(a.pairs), "--labels", "toppra",
-             "--out", data, "--no-progress"], log)
+             "--out", data, "--no-progress"], log, timeout=0.6 * share)
         ckpt = os.path.join(a.out, "models", f"{name}-toppra.pt")
+        left = max(30.0, share - (time.time() - t0))
         run([py, "-m", "warp_etaik.cli", "train", "--data", data, "--out", ckpt, "--device", a.torch_device,
-             "--epochs", str(a.epochs), "--quiet"], log)
+             "--epochs", str(a.epochs), "--batch-size", str(a.batch_size), "--base", "closed_form", "--quiet"],
+            log, timeout=left)
         if os.path.isfile(ckpt):
             shutil.copy(ckpt, os.path.join("assets", "models", f"{name}-toppra.pt"))
             shutil.copy(os.path.join(data, "meta.json"), os.path.join(a.out, "models", f"{name}-toppra-meta.json"))
 
 
-def step_solver(a, log, py):
+def step_solver(a, log, py, budget):
     args = ["--seeds", *map(str, a.seeds), "--problems", str(a.problems), "--systems", *a.systems,
-            "--objectives", *a.objectives, "--repeats", str(a.repeats)]
-    run([py, "tools/bench_solver.py", "--device", a.device, "--out", a.out, *args], log)
+            "--objectives", *a.objectives, "--repeats", str(a.repeats), "--time-budget", str(budget - 30)]
+    run([py, "tools/bench_solver.py", "--device", a.device, "--out", a.out, *args], log, timeout=budget)
+
+
+def step_kernels(a, log, py, budget):
+    run([py, "tools/bench_kernels.py", "--device", a.device, "--out", a.out, "--time-budget", str(budget - 30)],
+        log, timeout=budget)
+
+
+def step_collision(a, log, py, budget):
+    run([py, "tools/collision_session.py", "--device", a.device, "--out", os.path.join(a.out, "collision"),
+         "--data", "/tmp/data/ur5_iiwa-trajopt", "--local-fraction", "0.3", "--time-budget", str(budget - 150),
+         "--instances", str(a.collision_instances)], log, timeout=budget)
 
 
 def main():
@@ -63,9 +81,12 @@ def main():
     ap.add_argument("--device", default="cuda:0", help="Warp device")
     ap.add_argument("--torch-device", default="cuda", help="torch device for training")
     ap.add_argument("--steps", nargs="*", default=["solver"])
+    ap.add_argument("--budget", nargs="*", type=float, default=[], help="seconds per step (default 540 each)")
     ap.add_argument("--systems", nargs="*", default=["dual_franka", "ur5_iiwa"])
     ap.add_argument("--pairs", type=int, default=250_000)
-    ap.add_argument("--epochs", type=int, default=100)
+    ap.add_argument("--epochs", type=int, default=40)
+    ap.add_argument("--batch-size", type=int, default=2048)
+    ap.add_argument("--collision-instances", type=int, default=500)
     ap.add_argument("--seeds", nargs="*", type=int, default=[20, 2000, 200000])
     ap.add_argument("--problems", type=int, default=1000)
     ap.add_argument("--repeats", type=int, default=10)
@@ -73,12 +94,16 @@ def main():
     a = ap.parse_args()
     os.makedirs(a.out, exist_ok=True)
     os.environ.setdefault("WARP_CACHE_PATH", "/tmp/warpcache")
+    os.environ.setdefault("PYTHONWARNINGS", "ignore::SyntaxWarning")  # toppra's docstrings on Python 3.12
     py = sys.executable
     with open(os.path.join(a.out, f"gpu_session-{'-'.join(a.steps)}.log"), "w") as log:
         if shutil.which("nvidia-smi"):
             run(["nvidia-smi", "--query-gpu=name,driver_version,memory.total", "--format=csv"], log)
-        for s in a.steps:
-            {"models": step_models, "solver": step_solver}[s](a, log, py)
+        steps = {"models": step_models, "solver": step_solver,
+                 "kernels": step_kernels, "collision": step_collision}
+        for i, s in enumerate(a.steps):
+            budget = a.budget[i] if i < len(a.budget) else 540.0
+            steps[s](a, log, py, budget)
 
 
 if __name__ == "__main__":

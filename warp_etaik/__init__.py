@@ -12,7 +12,7 @@ from .system import Attachment, DualArmSystem, bundled_system_names, load_system
 from .time_model import TimeModel, TimeTermMLP
 from .time_terms import TimeTerm, TimeTermClosedForm, TimeTermDistance
 from .timing import Limits, TimedTrajectory, execution_time
-from .trajopt import PlanResult, plan_collision_free
+from .trajopt import PlanResult, execution_times_straight_and_collision_free, plan_collision_free
 from .urdf import UrdfError
 
 __version__ = "0.1.0"
@@ -37,6 +37,7 @@ __all__ = [
     "TimedTrajectory",
     "Limits",
     "execution_time",
+    "execution_times_straight_and_collision_free",
     "plan_collision_free",
     "PlanResult",
     "UrdfError",

@@ -8,7 +8,8 @@ A data set is a folder::
     DIR/shard-00001.npz    plus any extra per-pair columns the labeller returns
     ...
     DIR/rank.npz           held-out same-start groups for the ranking metric: starts (S, dof),
-                           goals (S, G, dof) float32 [rad], t (S, G) float64 [s]
+                           goals (S, G, dof) float32 [rad], t (S, G) float64 [s], plus the
+                           labeller's extra columns as (S, G, ...) arrays
 
 Both ends of every pair are uniform collision-free configurations (the paper's data
 set). Shard ``i`` is a pure function of ``(seed, i, shard_size)``, so a run killed at
@@ -480,8 +481,34 @@ def _build_shard(ctx: _Run, index: int, bar) -> dict:
     check = _cross_check(ctx.system, q0, q1, res.t, ctx.check_per_shard)
     _write_npz(_shard_path(ctx.folder, index),
                {"q0": q0.astype(np.float32), "q1": q1.astype(np.float32), "t": res.t, **res.extra})
-    return {"count": int(n), "sample_s": round(t_sample, 3), "label_s": round(t_label, 3),
+    info = {"count": int(n), "sample_s": round(t_sample, 3), "label_s": round(t_label, 3),
             "columns": ["q0", "q1", "t", *res.extra], "cross_check": check}
+    stats = _straight_line_stats(res.t, res.extra)
+    if stats is not None:
+        info["straight_line"] = stats
+    return info
+
+
+def _straight_line_stats(t: np.ndarray, extra: dict) -> dict | None:
+    """Straight-line collision counts and detour sums of one shard (labels with a ``straight_free`` column).
+
+    Collision-free planner labels (``--labels trajopt``) store per pair ``straight_free`` (the straight
+    line is collision-free), ``plan_success`` and ``straight_time`` (closed-form straight-line time [s]).
+    The detour penalty of a pair is its label / ``straight_time`` (pairs with ``straight_time > 0``
+    that were planned successfully). Returns ``None`` for labels without ``straight_free``.
+    """
+    if "straight_free" not in extra:
+        return None
+    t = np.asarray(t, dtype=np.float64)
+    free = np.asarray(extra["straight_free"]).astype(bool)
+    ok = np.asarray(extra.get("plan_success", np.ones(len(t), dtype=bool))).astype(bool)
+    st = np.asarray(extra.get("straight_time", np.full(len(t), np.nan)), dtype=np.float64)
+    pos = ok & np.isfinite(st) & (st > 0.0)
+    ratio = np.where(pos, t / np.where(pos, st, 1.0), 0.0)
+    planned = pos & ~free
+    return {"pairs": int(len(t)), "colliding": int((~free).sum()), "failed": int((~ok).sum()),
+            "detour_sum_colliding": float(ratio[planned].sum()), "detour_pairs_colliding": int(planned.sum()),
+            "detour_sum_all": float(ratio[pos].sum()), "detour_pairs_all": int(pos.sum())}
 
 
 @dataclass
@@ -508,10 +535,14 @@ def _scan_shards(folder: str, meta: dict) -> None:
             meta["shards"].pop(key, None)
             continue
         want = _shard_count(index, int(meta["pairs"]), int(meta["shard_size"]))
+        stats = None
         try:
             with np.load(path) as z:
                 count = int(z["t"].shape[0])
                 cols = list(z.files)
+                if "straight_free" in cols and not meta["shards"].get(key, {}).get("straight_line"):
+                    with contextlib.suppress(Exception):  # statistics only: never a reason to regenerate
+                        stats = _straight_line_stats(z["t"], {k: z[k] for k in cols if k not in _RESERVED})
         except Exception:  # noqa: BLE001 - any unreadable file is regenerated
             count, cols = -1, []
         if count != want:
@@ -519,8 +550,11 @@ def _scan_shards(folder: str, meta: dict) -> None:
                   file=sys.stderr)
             os.unlink(path)
             meta["shards"].pop(key, None)
-        elif key not in meta["shards"]:
-            meta["shards"][key] = {"count": count, "columns": cols, "cross_check": None}
+        else:
+            if key not in meta["shards"]:
+                meta["shards"][key] = {"count": count, "columns": cols, "cross_check": None}
+            if stats is not None:  # adopted shard, or one written before the statistics were kept
+                meta["shards"][key]["straight_line"] = stats
 
 
 def _summarise(meta: dict) -> None:
@@ -532,6 +566,18 @@ def _summarise(meta: dict) -> None:
                                "max_rel": max(c["max_rel"] for c in checks)}
     done = sum(int(s["count"]) for s in meta["shards"].values())
     meta["pairs_done"] = done
+    lines = [s["straight_line"] for s in meta["shards"].values() if s.get("straight_line")]
+    if lines:
+        n = sum(x["pairs"] for x in lines)
+        nc, na = sum(x["detour_pairs_colliding"] for x in lines), sum(x["detour_pairs_all"] for x in lines)
+        meta["straight_line"] = {
+            "pairs": n, "colliding": sum(x["colliding"] for x in lines), "failed": sum(x["failed"] for x in lines),
+            "colliding_fraction": sum(x["colliding"] for x in lines) / max(n, 1),
+            "failed_fraction": sum(x["failed"] for x in lines) / max(n, 1),
+            "mean_detour_colliding": sum(x["detour_sum_colliding"] for x in lines) / nc if nc else None,
+            "planned_colliding": nc,
+            "mean_detour_all": sum(x["detour_sum_all"] for x in lines) / na if na else None,
+            "detour": "label / closed-form straight-line time, over successfully planned pairs"}
     label_s = sum(float(s.get("label_s", 0.0)) for s in meta["shards"].values())
     sample_s = sum(float(s.get("sample_s", 0.0)) for s in meta["shards"].values())
     timed = sum(int(s["count"]) for s in meta["shards"].values() if "label_s" in s)
@@ -552,8 +598,10 @@ def _build_rank_set(ctx: _Run, starts: int, goals: int) -> None:
     q = q.astype(np.float32).astype(np.float64)
     s, g = q[:starts], q[starts:].reshape(starts, goals, -1)
     res = ctx.labeler(ctx.system, np.repeat(s, goals, axis=0), g.reshape(starts * goals, -1), workers=ctx.workers)
+    extra = {k: v.reshape(starts, goals, *v.shape[1:]) for k, v in res.extra.items()
+             if k not in ("starts", "goals", "t")}
     _write_npz(path, {"starts": s.astype(np.float32), "goals": g.astype(np.float32),
-                      "t": res.t.reshape(starts, goals)})
+                      "t": res.t.reshape(starts, goals), **extra})
     ctx.meta["rank_set"] = {"starts": starts, "goals": goals, "stream": "SeedSequence([seed, 0xFFFFFFFF])",
                             "file": _RANK}
 
@@ -745,17 +793,26 @@ def load_dataset(folder: str, *, columns: bool = False, allow_incomplete: bool =
     return (q0, q1, t, meta, data) if columns else (q0, q1, t, meta)
 
 
-def load_rank_set(folder: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+def load_rank_set(folder: str, *, columns: bool = False):
     """The held-out same-start groups of a data set, or ``None`` if it has none.
 
+    Args:
+        folder: Data-set folder.
+        columns: Also return the labeller's extra columns (e.g. ``straight_free``, ``plan_success``
+            of collision-free planner labels) as a fourth item, a dict of (S, G, ...) arrays (empty for
+            rank sets written before they were stored).
+
     Returns:
-        ``(starts, goals, t)``: (S, dof) [rad], (S, G, dof) [rad], (S, G) [s].
+        ``(starts, goals, t)``: (S, dof) [rad], (S, G, dof) [rad], (S, G) [s]; with ``columns=True``
+        ``(starts, goals, t, extra)``.
     """
     path = os.path.join(folder, _RANK)
     if not os.path.exists(path):
         return None
     with np.load(path) as z:
-        return z["starts"], z["goals"], z["t"]
+        out = z["starts"], z["goals"], z["t"]
+        extra = {k: z[k] for k in z.files if k not in ("starts", "goals", "t")}
+    return (*out, extra) if columns else out
 
 
 def system_from_meta(meta: dict):
@@ -836,6 +893,15 @@ def _print_summary(meta: dict, wall: float) -> None:
     if chk:
         print(f"labels vs closed form on {chk['pairs']} pairs: mean relative difference {chk['mean_rel']:.2e}, "
               f"max {chk['max_rel']:.2e}")
+    sl = meta.get("straight_line")
+    if sl:
+        dc, da = sl.get("mean_detour_colliding"), sl.get("mean_detour_all")
+        print(f"straight line collides for {100.0 * sl['colliding_fraction']:.1f}% of pairs ({sl['colliding']} of "
+              f"{sl['pairs']}); planner failed on {sl['failed']} (labelled with the straight-line time, "
+              f"plan_success False, left out by load_dataset)")
+        print("mean detour penalty (planned / straight-line time): "
+              f"{'-' if dc is None else f'{dc:.4f}'} over the {sl['planned_colliding']} planned colliding pairs, "
+              f"{'-' if da is None else f'{da:.4f}'} over all planned pairs")
     t = [s for s in meta["shards"].values()]
     if not meta.get("complete"):
         print(f"incomplete: {len(t)} of {meta['num_shards']} shards; rerun the same command to resume")

@@ -107,8 +107,17 @@ class _Buffers:
             self.particles = wp.zeros((R * N, dof), dtype=wp.float32, device=dev)
             self.part = _EvalBuffers(R * N, sysm, dev, False)
             self.sigma = wp.zeros((R, dof), dtype=wp.float32, device=dev)
+            rng = (sysm.upper - sysm.lower).astype(np.float32)
+            self.sigma0 = wp.array(np.tile(solver.mppi_sigma * rng, (R, 1)), dtype=wp.float32, device=dev)
             self.best_q = wp.zeros((R, dof), dtype=wp.float32, device=dev)
             self.best_cost = wp.zeros(R, dtype=wp.float32, device=dev)
+        self.previous = None
+        if solver.time_line_search == "linear" and solver.time_term is not None:
+            from types import SimpleNamespace
+
+            z = lambda *shape: wp.zeros(shape, dtype=wp.float32, device=dev)  # noqa: E731
+            self.previous = SimpleNamespace(q=z(R, dof), cost=z(R), grad=z(R, dof), time_value=z(R),
+                                            time_grad=z(R, dof))
         self.success = wp.zeros(R, dtype=wp.int32, device=dev)
         self.metric = wp.zeros(R, dtype=wp.float32, device=dev)
         self.best = wp.zeros(problems, dtype=wp.int32, device=dev)
@@ -138,6 +147,14 @@ class Solver:
         history: L-BFGS memory.
         max_step: Largest joint step of one L-BFGS iteration [rad].
         polish_iters: Gauss-Newton pose-polish iterations at the end (0 disables).
+        time_line_search: ``"exact"`` evaluates the time term at every line-search trial;
+            ``"linear"`` uses its first-order model around the current point there and
+            evaluates it once per iteration at the accepted point; ``"auto"`` (default)
+            picks ``"linear"`` for expensive terms (the MLP) and ``"exact"`` otherwise.
+        use_graph: Capture the whole solve (Warp launches and, for the MLP, the torch
+            calls on the same stream) in a CUDA graph per problem count and replay it;
+            ``None`` (default) captures on CUDA devices only (Warp can also replay graphs
+            on the CPU device, except for torch time terms).
     """
 
     def __init__(
@@ -161,6 +178,8 @@ class Solver:
         history: int = 6,
         max_step: float = 0.3,
         polish_iters: int = 4,
+        time_line_search: str = "auto",
+        use_graph: bool | None = None,
     ):
         if not isinstance(system, DualArmSystem):
             raise TypeError(f"system must be a DualArmSystem, got {type(system).__name__}")
@@ -185,11 +204,20 @@ class Solver:
         self.mppi_particles, self.mppi_sigma = int(mppi_particles), float(mppi_sigma)
         self.line_search_scales = tuple(float(s) for s in line_search_scales)
         self.history, self.max_step, self.polish_iters = int(history), float(max_step), int(polish_iters)
+        if time_line_search not in ("auto", "exact", "linear"):
+            raise ValueError(f"time_line_search must be 'auto', 'exact' or 'linear', got {time_line_search!r}")
+        if time_line_search == "auto":
+            time_line_search = "linear" if getattr(self.time_term, "expensive", False) else "exact"
+        self.time_line_search = time_line_search
+        self.use_graph = self.device.is_cuda if use_graph is None else bool(use_graph)
+        self._graphs: dict = {}
+        self.graph_mode = "eager"
         self._scales = wp.array(np.array(self.line_search_scales, dtype=np.float32), dtype=wp.float32,
                                 device=self.device)
         self._metric = wp.array((system.velocity_limits ** 2).astype(np.float32), dtype=wp.float32,
                                 device=self.device)
         self._buffers: dict[int, _Buffers] = {}
+        self._start_cache: dict = {}
         self._seeds: np.ndarray | None = None
 
     # ------------------------------------------------------------------ seeds
@@ -216,16 +244,14 @@ class Solver:
 
     # ------------------------------------------------------------------ evaluation
     def _evaluate(self, q: wp.array, ev: _EvalBuffers, bufs: _Buffers, rows_per_problem: int, with_grad: bool,
-                  params):
+                  params, cull: float | None = None, with_time: bool = True):
         from .kernels import cost as kcost
 
         chain, sph, lower, upper = self.system.device_tables(self.device)
         wg = int(with_grad)
-        wp.launch(kcost.evaluate_kernel, dim=ev.rows,
-                  inputs=[chain, sph, params, q, bufs.target, lower, upper, rows_per_problem, wg],
-                  outputs=[ev.X, ev.C, ev.G, ev.F, ev.M, ev.cost, ev.grad, ev.terms, ev.pos_err, ev.rot_err,
-                           ev.min_dist], device=self.device)
-        if self.time_term is not None:
+        kcost.launch_evaluate(chain, sph, params, q, bufs.target, lower, upper, rows_per_problem, with_grad, ev,
+                              cull=params.margin if cull is None else cull, device=self.device)
+        if self.time_term is not None and with_time:
             self.time_term(q, bufs.q_start, rows_per_problem, with_grad, ev.time_value, ev.time_grad)
             wp.launch(kcost.add_scaled_kernel, dim=ev.rows,
                       inputs=[ev.time_value, ev.time_grad, float(self.weights.time), wg],
@@ -237,9 +263,7 @@ class Solver:
 
         _, _, lower, upper = self.system.device_tables(self.device)
         S, N, R, dof = self.num_seeds, self.mppi_particles, bufs.rows, self.system.dof
-        rng = (self.system.upper - self.system.lower).astype(np.float32)
-        sigma0 = np.tile(self.mppi_sigma * rng, (R, 1))
-        bufs.sigma.assign(sigma0)
+        wp.copy(bufs.sigma, bufs.sigma0)
         bufs.best_cost.fill_(1.0e30)
         wp.copy(bufs.best_q, bufs.q)
         mean = bufs.q
@@ -254,25 +278,43 @@ class Solver:
         wp.copy(bufs.q, bufs.best_q)
 
     def _lbfgs(self, bufs: _Buffers, params):
+        from .kernels import cost as kcost
         from .kernels import lbfgs as klbfgs
 
         _, _, lower, upper = self.system.device_tables(self.device)
         S, K, R, dof = self.num_seeds, len(self.line_search_scales), bufs.rows, self.system.dof
+        linear = self.time_line_search == "linear" and self.time_term is not None
         bufs.count.zero_()
         bufs.head.zero_()
         self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
+        prev = bufs.previous
         for _ in range(self.lbfgs_iters):
+            if linear:
+                for a, b in ((prev.q, bufs.q), (prev.cost, bufs.main.cost), (prev.grad, bufs.main.grad),
+                             (prev.time_value, bufs.main.time_value), (prev.time_grad, bufs.main.time_grad)):
+                    wp.copy(a, b)
             wp.launch(klbfgs.lbfgs_direction_kernel, dim=R,
                       inputs=[bufs.main.grad, bufs.s_hist, bufs.y_hist, bufs.rho, bufs.count, bufs.head,
                               self.max_step], outputs=[bufs.alpha, bufs.d], device=self.device)
             wp.launch(klbfgs.line_search_points_kernel, dim=(R * K, dof),
                       inputs=[bufs.q, bufs.d, self._scales, lower, upper], outputs=[bufs.trial_q],
                       device=self.device)
-            self._evaluate(bufs.trial_q, bufs.trial, bufs, S * K, True, params)
+            self._evaluate(bufs.trial_q, bufs.trial, bufs, S * K, True, params, with_time=not linear)
+            if linear:  # first-order model of the time term around the current points
+                wp.launch(kcost.add_linearized_kernel, dim=R * K,
+                          inputs=[bufs.trial_q, bufs.q, bufs.main.time_value, bufs.main.time_grad,
+                                  float(self.weights.time)], outputs=[bufs.trial.cost, bufs.trial.grad],
+                          device=self.device)
             wp.launch(klbfgs.line_search_accept_kernel, dim=R,
                       inputs=[bufs.trial_q, bufs.trial.cost, bufs.trial.grad, 1e-4],
                       outputs=[bufs.q, bufs.main.cost, bufs.main.grad, bufs.s_hist, bufs.y_hist, bufs.rho,
                                bufs.count, bufs.head], device=self.device)
+            if linear:  # the exact cost at the accepted points; undo steps that made it worse
+                self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
+                wp.launch(klbfgs.guard_kernel, dim=R,
+                          inputs=[prev.q, prev.cost, prev.grad, prev.time_value, prev.time_grad],
+                          outputs=[bufs.q, bufs.main.cost, bufs.main.grad, bufs.main.time_value,
+                                   bufs.main.time_grad, bufs.count], device=self.device)
 
     def _polish(self, bufs: _Buffers, mode: int):
         from .kernels import select as ksel
@@ -283,6 +325,26 @@ class Solver:
         wp.launch(ksel.polish_kernel, dim=bufs.rows,
                   inputs=[chain, bufs.target, lower, upper, self._metric, self.num_seeds, mode, self.polish_iters,
                           1e-6, 0.2], outputs=[bufs.main.X, bufs.q], device=self.device)
+
+    def _start_distances(self, qs: np.ndarray) -> np.ndarray:
+        """(P,) exact minimum distances [m] of the starts, on cached buffers (one small launch sequence)."""
+        from .kernels import cost as kcost
+
+        P = qs.shape[0]
+        cache = self._start_cache.get(P)
+        if cache is None:
+            cache = self._start_cache[P] = (
+                _EvalBuffers(P, self.system, self.device, False),
+                wp.zeros((P, self.system.dof), dtype=wp.float32, device=self.device),
+                wp.array(np.tile([0, 0, 0, 0, 0, 0, 1.0], (P, 2, 1)).astype(np.float32), dtype=wp.transform,
+                         device=self.device))
+        ev, q, target = cache
+        q.assign(qs.astype(np.float32))
+        chain, sph, lower, upper = self.system.device_tables(self.device)
+        params = params_from_weights(self.weights, mode=0, margin=self.system.collision_margin)
+        kcost.launch_evaluate(chain, sph, params, q, target, lower, upper, 1, False, ev, cull=1.0e9,
+                              device=self.device)
+        return ev.min_dist.numpy().astype(np.float64)
 
     # ------------------------------------------------------------------ public
     def solve(self, target, q_start, *, select: str = "time", absolute: bool = False, top_k: int = 1,
@@ -325,7 +387,7 @@ class Solver:
             bad = np.nonzero((qs[i] < sysm.lower - 1e-5) | (qs[i] > sysm.upper + 1e-5))[0]
             raise ValueError(f"q_start row {i} is outside the joint limits at joints "
                              f"{[sysm.joint_names[j] for j in bad]}")
-        md0 = sysm.min_distance(qs, device=self.device)
+        md0 = self._start_distances(qs)
         if np.any(md0 < 0):
             msg = (f"q_start rows {np.nonzero(md0 < 0)[0][:10].tolist()} are in collision "
                    f"(min distance {md0.min():.4f} m)")
@@ -346,27 +408,81 @@ class Solver:
         bufs.q.assign(seeds.reshape(P * S, -1).astype(np.float32))
         bufs.target.assign(tgt)
         bufs.q_start.assign(qs.astype(np.float32))
-        mode = int(absolute)
+        self._run(bufs, int(absolute), _SELECT[select])
+        res = self._collect(bufs, P, top_k, distinct_threshold)
+        wp.synchronize_device(self.device)
+        res.compute_time = time.perf_counter() - t0
+        res.info = dict(num_seeds=S, problems=P, objective=self.objective, select=select, absolute=absolute,
+                        device=str(self.device), graph=self.graph_mode, time_line_search=self.time_line_search)
+        return res
+
+    def _core(self, bufs: _Buffers, mode: int, select: int) -> None:
+        """Every launch of a solve after the inputs are uploaded (no host synchronisation)."""
+        from .kernels import select as ksel
+
+        sysm, S = self.system, self.num_seeds
         if self.mppi_iters > 0:
             self._mppi(bufs, params_from_weights(self.weights, mode=mode, limit_activation=0.05,
                                                  margin=sysm.collision_margin))
         params = params_from_weights(self.weights, mode=mode, margin=sysm.collision_margin)
         self._lbfgs(bufs, params)
         self._polish(bufs, mode)
-        self._evaluate(bufs.q, bufs.main, bufs, S, False, params)
-        from .kernels import select as ksel
-
+        self._evaluate(bufs.q, bufs.main, bufs, S, False, params, cull=1.0e9)  # exact min distances
         ev = bufs.main
-        wp.launch(ksel.select_kernel, dim=P,
+        wp.launch(ksel.select_kernel, dim=bufs.problems,
                   inputs=[ev.pos_err, ev.rot_err, ev.min_dist, ev.cost, ev.time_value, S,
-                          self.position_tolerance, self.rotation_tolerance, _SELECT[select]],
+                          self.position_tolerance, self.rotation_tolerance, select],
                   outputs=[bufs.success, bufs.metric, bufs.best], device=self.device)
-        res = self._collect(bufs, P, top_k, distinct_threshold)
-        wp.synchronize_device(self.device)
-        res.compute_time = time.perf_counter() - t0
-        res.info = dict(num_seeds=S, problems=P, objective=self.objective, select=select, absolute=absolute,
-                        device=str(self.device))
-        return res
+
+    def _run(self, bufs: _Buffers, mode: int, select: int) -> None:
+        """Run :meth:`_core` eagerly, or capture it once per (problems, mode, select) and replay the graph.
+
+        With the MLP time term the capture is made by torch (``torch.cuda.graph``, private
+        memory pool) with the Warp launches on the same stream; otherwise by Warp. If a
+        capture fails, the solver warns once and stays eager.
+        """
+        if not self.use_graph:
+            self._core(bufs, mode, select)
+            return
+        key = (bufs.problems, mode, select)
+        entry = self._graphs.get(key)
+        if entry is None:
+            self._core(bufs, mode, select)  # warm-up: loads modules, fills torch's allocator
+            try:
+                entry = self._graphs[key] = self._capture(bufs, mode, select)
+            except Exception as e:  # noqa: BLE001 - any capture failure falls back to eager launches
+                self.use_graph = False
+                self.graph_mode = "eager"
+                warnings.warn(f"CUDA graph capture failed ({type(e).__name__}: {e}); solving without graphs",
+                              stacklevel=3)
+                return
+            return  # this call's results come from the warm-up run
+        kind, graph, stream = entry
+        if kind == "torch":
+            import torch
+
+            with torch.cuda.stream(stream):
+                graph.replay()
+        else:
+            wp.capture_launch(graph)
+
+    def _capture(self, bufs: _Buffers, mode: int, select: int):
+        uses_torch = self.time_term is not None and getattr(self.time_term, "uses_torch", False)
+        if uses_torch:
+            import torch
+
+            if not self.device.is_cuda:
+                raise RuntimeError("torch time terms are captured only on CUDA")
+            tstream = wp.stream_to_torch(wp.get_stream(self.device))
+            graph = torch.cuda.CUDAGraph()
+            with torch.cuda.graph(graph, stream=tstream, capture_error_mode="thread_local"):
+                self._core(bufs, mode, select)
+            self.graph_mode = "torch"
+            return "torch", graph, tstream
+        with wp.ScopedCapture(device=self.device) as cap:
+            self._core(bufs, mode, select)
+        self.graph_mode = "warp"
+        return "warp", cap.graph, None
 
     def _collect(self, bufs: _Buffers, P: int, top_k: int, thresh: float) -> SolveResult:
         S, ev = self.num_seeds, bufs.main

@@ -12,6 +12,7 @@ import json
 import os
 import warnings
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 import tomllib
@@ -363,8 +364,13 @@ class DualArmSystem:
         sph.body = wp.array(self._sphere_body, dtype=wp.int32, device=dev)
         sph.center = wp.array(self._sphere_center.astype(np.float32), dtype=wp.vec3, device=dev)
         sph.radius = wp.array(self._sphere_radius.astype(np.float32), dtype=wp.float32, device=dev)
-        sph.pairs = wp.array(self._pairs, dtype=wp.vec2i, device=dev)
-        sph.world = wp.array(self._world_pairs, dtype=wp.vec2i, device=dev)
+        pairs, groups, world, world_groups, bcenter, bradius = self._pair_groups()
+        sph.pairs = wp.array(pairs, dtype=wp.vec2i, device=dev)
+        sph.world = wp.array(world, dtype=wp.vec2i, device=dev)
+        sph.groups = wp.array(groups, dtype=wp.vec4i, device=dev)
+        sph.world_groups = wp.array(world_groups, dtype=wp.vec4i, device=dev)
+        sph.body_center = wp.array(bcenter.astype(np.float32), dtype=wp.vec3, device=dev)
+        sph.body_radius = wp.array(bradius.astype(np.float32), dtype=wp.float32, device=dev)
         obs = self.obstacles
         sph.obs_type = wp.array(np.array([o.kind_id for o in obs], dtype=np.int32), dtype=wp.int32, device=dev)
         sph.obs_xform = wp.array(np.array([o.pose for o in obs], dtype=np.float32).reshape(-1, 7),
@@ -375,6 +381,44 @@ class DualArmSystem:
         upper = wp.array(self.upper.astype(np.float32), dtype=wp.float32, device=dev)
         self._device_tables[key] = (chain, sph, lower, upper)
         return self._device_tables[key]
+
+    def _pair_groups(self):
+        """Checked pairs sorted into runs by body pair, with one bounding sphere per body (broad phase).
+
+        Returns ``pairs (N, 2)``, ``groups (Gs, 4)`` = (body_a, body_b, first, count),
+        ``world (M, 2)``, ``world_groups (Gw, 4)`` = (body, obstacle, first, count), and the
+        bodies' bounding-sphere centres ``(L, 3)`` (body frame) and radii ``(L,)`` [m].
+        """
+        L = len(self._body_parent)
+        body, centre, radius = self._sphere_body, self._sphere_center, self._sphere_radius
+        bcenter = np.zeros((L, 3))
+        bradius = np.zeros(L)
+        for b in range(L):
+            m = body == b
+            if np.any(m):
+                lo = (centre[m] - radius[m, None]).min(0)
+                hi = (centre[m] + radius[m, None]).max(0)
+                bcenter[b] = 0.5 * (lo + hi)
+                bradius[b] = np.max(np.linalg.norm(centre[m] - bcenter[b], axis=1) + radius[m])
+
+        def runs(pairs, keys):
+            order = np.lexsort((pairs[:, 1], pairs[:, 0], keys[:, 1], keys[:, 0])) if len(pairs) else np.zeros(0, int)
+            pairs, keys = pairs[order], keys[order]
+            groups = []
+            for k in range(len(pairs)):
+                if k == 0 or np.any(keys[k] != keys[k - 1]):
+                    groups.append([keys[k, 0], keys[k, 1], k, 0])
+                groups[-1][3] += 1
+            return pairs.astype(np.int32).reshape(-1, 2), np.array(groups, dtype=np.int32).reshape(-1, 4)
+
+        sp = self._pairs
+        a, b = body[sp[:, 0]], body[sp[:, 1]]
+        flip = a > b
+        sp = np.where(flip[:, None], sp[:, ::-1], sp)
+        pairs, groups = runs(sp, np.stack([np.minimum(a, b), np.maximum(a, b)], 1))
+        wpairs = self._world_pairs
+        world, world_groups = runs(wpairs, np.stack([body[wpairs[:, 0]], wpairs[:, 1]], 1))
+        return pairs, groups, world, world_groups, bcenter, bradius
 
     # ------------------------------------------------------------------ input checks
     def check_q(self, q, *, name: str = "q") -> np.ndarray:
@@ -512,10 +556,11 @@ class DualArmSystem:
         terms = wp.empty((b, 4), dtype=wp.float32, device=dev)
         pe, re, md = (wp.empty(b, dtype=wp.float32, device=dev) for _ in range(3))
         p = make_cost_params(**(params or {}), mode=int(absolute))
-        wp.launch(kcost.evaluate_kernel, dim=b,
-                  inputs=[chain, sph, p, wp.array(a.astype(np.float32), dtype=wp.float32, device=dev),
-                          wp.array(tgt, dtype=wp.transform, device=dev), lower, upper, 1, 1],
-                  outputs=[*bufs, cost, grad, terms, pe, re, md], device=dev)
+        out = SimpleNamespace(X=bufs[0], C=bufs[1], G=bufs[2], F=bufs[3], M=bufs[4], cost=cost, grad=grad, terms=terms,
+                              pos_err=pe, rot_err=re, min_dist=md)
+        kcost.launch_evaluate(chain, sph, p, wp.array(a.astype(np.float32), dtype=wp.float32, device=dev),
+                              wp.array(tgt, dtype=wp.transform, device=dev), lower, upper, 1, True, out,
+                              cull=1.0e9, device=dev)
         f = lambda x: x.numpy().astype(np.float64)  # noqa: E731
         return dict(cost=f(cost), grad=f(grad), terms=f(terms), position_error=f(pe), rotation_error=f(re),
                     min_distance=f(md))

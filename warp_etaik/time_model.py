@@ -24,7 +24,7 @@ from torch import nn
 
 from .time_terms import TimeTerm
 
-__all__ = ["CHECKPOINT_FORMAT", "TimeModel", "TimeTermMLP", "encode", "system_signature"]
+__all__ = ["CHECKPOINT_FORMAT", "TimeModel", "TimeTermMLP", "encode", "smooth_closed_form_time", "system_signature"]
 
 CHECKPOINT_FORMAT = "warp_etaik.time_model"
 _CHECKPOINT_VERSION = 1
@@ -92,6 +92,25 @@ def signature_differences(saved: dict, current: dict, *, collision_aware: bool =
 # ---------------------------------------------------------------------------
 
 
+def smooth_closed_form_time(q0: torch.Tensor, q1: torch.Tensor, vmax: torch.Tensor, amax: torch.Tensor, *,
+                            temperature: float = 0.005, eps: float = 1.0e-4) -> torch.Tensor:
+    """Smoothed exact straight-line time (B,) [s], the torch twin of ``kernels.time.smooth_time``.
+
+    ``d_k = sqrt((q1_k - q0_k)^2 + eps^2)``, ``x_k = d_k / v_k``, ``y_k = sqrt(d_k / a_k)``;
+    ``U = smax(x, y)``, ``S = smax(y)`` with ``smax(z) = temperature * logsumexp(z / temperature)``;
+    ``T = U + S^2 / U`` (the synchronised trapezoid ``u + tau_a / u`` at smoothed arguments).
+
+    Args:
+        q0, q1: (B, dof) [rad]. vmax, amax: (dof,) [rad/s], [rad/s^2].
+    """
+    d = torch.sqrt((q1 - q0) ** 2 + eps * eps)
+    x = d / vmax
+    y = torch.sqrt(d / amax)
+    big_u = temperature * torch.logsumexp(torch.cat([x, y], dim=-1) / temperature, dim=-1)
+    big_s = temperature * torch.logsumexp(y / temperature, dim=-1)
+    return big_u + big_s * big_s / big_u
+
+
 def encode(q0: torch.Tensor, q1: torch.Tensor) -> torch.Tensor:
     """Positional encoding ``[q0, cos q0, sin q0, q1, cos q1, sin q1]``: (B, dof) x2 -> (B, 6 dof)."""
     return torch.cat([q0, torch.cos(q0), torch.sin(q0), q1, torch.cos(q1), torch.sin(q1)], dim=-1)
@@ -119,6 +138,12 @@ class TimeModel(nn.Module):
             smooth, so the input gradient is smooth.
         signature: :func:`system_signature` of the system the model is for (checked on load and
             when plugged into a solver).
+        base: ``"none"`` (the network predicts the time, as in the paper) or
+            ``"closed_form"``: the network predicts the residual over the smoothed exact
+            straight-line time (:func:`smooth_closed_form_time`, computed from the velocity and
+            acceleration limits in ``signature``), so straight-line behaviour is exact by
+            construction and the network only learns what the formula misses (detours around
+            obstacles, TOPPRA's discretisation).
 
     Attributes:
         metrics: Validation metrics (set by the trainer, stored in the checkpoint).
@@ -126,7 +151,7 @@ class TimeModel(nn.Module):
     """
 
     def __init__(self, dof: int, *, width: int = 256, depth: int = 5, activation: str = "silu",
-                 signature: dict | None = None):
+                 signature: dict | None = None, base: str = "none"):
         super().__init__()
         if int(dof) != dof or dof < 1:
             raise ValueError(f"dof must be a positive integer, got {dof}")
@@ -134,7 +159,13 @@ class TimeModel(nn.Module):
             raise ValueError(f"width and depth must be positive integers, got {width} and {depth}")
         if activation not in _ACTIVATIONS:
             raise ValueError(f"activation must be one of {sorted(_ACTIVATIONS)}, got {activation!r}")
+        if base not in ("none", "closed_form"):
+            raise ValueError(f"base must be 'none' or 'closed_form', got {base!r}")
+        if base == "closed_form" and not (signature and signature.get("velocity") and signature.get("acceleration")):
+            raise ValueError("base='closed_form' needs a signature with velocity and acceleration limits "
+                             "(use TimeModel.for_system)")
         self.dof, self.width, self.depth, self.activation = int(dof), int(width), int(depth), activation
+        self.base = base
         self.signature = dict(signature) if signature else None
         self.metrics: dict = {}
         self.training_info: dict = {}
@@ -146,6 +177,10 @@ class TimeModel(nn.Module):
         self.register_buffer("in_hi", torch.ones(n_in))
         self.register_buffer("t_lo", torch.zeros(()))
         self.register_buffer("t_hi", torch.ones(()))
+        lim = signature if base == "closed_form" else None
+        self.register_buffer("vmax", torch.tensor(lim["velocity"] if lim else [1.0] * self.dof, dtype=torch.float32))
+        self.register_buffer("amax", torch.tensor(lim["acceleration"] if lim else [1.0] * self.dof,
+                                                  dtype=torch.float32))
 
     @classmethod
     def for_system(cls, system, **arch) -> TimeModel:
@@ -174,9 +209,20 @@ class TimeModel(nn.Module):
             x = encode(a, b)
             self.in_lo.copy_(x.min(0).values)
             self.in_hi.copy_(x.max(0).values)
-            self.t_lo.copy_(tt.min())
-            self.t_hi.copy_(tt.max())
+            r = tt - self.base_time(a, b)
+            self.t_lo.copy_(r.min())
+            self.t_hi.copy_(r.max())
         return self
+
+    def base_time(self, q0: torch.Tensor, q1: torch.Tensor) -> torch.Tensor:
+        """The model's fixed part (B,) [s]: the smoothed closed form for ``base="closed_form"``, else 0."""
+        if self.base == "none":
+            return torch.zeros(q0.shape[:-1], dtype=q0.dtype, device=q0.device)
+        return smooth_closed_form_time(q0, q1, self.vmax.to(q0.dtype), self.amax.to(q0.dtype))
+
+    def normalized_target(self, q0: torch.Tensor, q1: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """Training target of :meth:`forward_normalized` for labels ``t (B,)`` [s]."""
+        return self.normalize_time(t - self.base_time(q0, q1))
 
     def _in_scale(self) -> tuple[torch.Tensor, torch.Tensor]:
         span = self.in_hi - self.in_lo
@@ -202,7 +248,8 @@ class TimeModel(nn.Module):
 
     def forward(self, q0: torch.Tensor, q1: torch.Tensor) -> torch.Tensor:
         """Execution time (B,) [s] of ``q0 (B, dof) -> q1 (B, dof)`` [rad]; differentiable in both."""
-        return self.denormalize_time(self.forward_normalized(q0, q1))
+        t = self.denormalize_time(self.forward_normalized(q0, q1))
+        return t if self.base == "none" else t + self.base_time(q0, q1)
 
     @torch.no_grad()
     def predict(self, q0, q1, *, batch_size: int = 65536) -> np.ndarray:
@@ -252,7 +299,8 @@ class TimeModel(nn.Module):
             "format": CHECKPOINT_FORMAT,
             "version": _CHECKPOINT_VERSION,
             "arch": {"dof": self.dof, "width": self.width, "depth": self.depth, "activation": self.activation,
-                     "encoding": "q0,cos q0,sin q0,q1,cos q1,sin q1", "normalization": "min-max to [-1, 1]"},
+                     "base": self.base, "encoding": "q0,cos q0,sin q0,q1,cos q1,sin q1",
+                     "normalization": "min-max to [-1, 1]"},
             "state_dict": {k: v.detach().cpu().float() for k, v in self.state_dict().items()},
             "signature": self.signature,
             "training": self.training_info,
@@ -273,8 +321,11 @@ class TimeModel(nn.Module):
                              f"({_CHECKPOINT_VERSION})")
         arch = ckpt["arch"]
         model = cls(arch["dof"], width=arch["width"], depth=arch["depth"], activation=arch["activation"],
-                    signature=ckpt.get("signature"))
-        model.load_state_dict(ckpt["state_dict"])
+                    signature=ckpt.get("signature"), base=arch.get("base", "none"))
+        state = dict(ckpt["state_dict"])
+        for k in ("vmax", "amax"):  # checkpoints from before the residual option
+            state.setdefault(k, getattr(model, k).detach().cpu())
+        model.load_state_dict(state)
         model.training_info = dict(ckpt.get("training") or {})
         model.metrics = dict(ckpt.get("metrics") or {})
         if system is not None:
@@ -374,6 +425,8 @@ class TimeTermMLP(TimeTerm):
 
     name = "mlp"
     unit = "s"
+    expensive = True
+    uses_torch = True
 
     def __init__(self, model: TimeModel):
         if not isinstance(model, TimeModel):

@@ -26,6 +26,9 @@ class TimeTerm:
     name = "base"
     #: unit of the value, for reports
     unit = ""
+    #: costly to evaluate (e.g. a neural network): the solver's line search then uses its
+    #: first-order model around the current point and calls it once per iteration
+    expensive = False
 
     def prepare(self, system, device) -> None:
         """Called once per solver: upload what the term needs."""

@@ -10,7 +10,9 @@ trainings over width, depth and learning rate, then trains the best configuratio
 
 Metrics on held-out pairs (see ``docs/time_model.md``), for the model and for two
 baselines, the closed-form straight-line time and the velocity-normalised joint distance:
-MAE [s], MAPE [%], Spearman rank correlation, and pairwise ranking accuracy.
+MAE [s], MAPE [%], Spearman rank correlation, and pairwise ranking accuracy; for data sets
+whose labels record whether the straight line collides (``--labels trajopt``), also separately
+for pairs whose straight line is free and pairs whose straight line collides.
 """
 
 from __future__ import annotations
@@ -62,6 +64,9 @@ class TrainConfig:
         schedule: ``"cosine"`` (annealed to 1% of ``lr`` over ``epochs``) or ``"plateau"``
             (halve when the validation loss stalls for ``max(1, patience // 3)`` epochs).
         seed: Seed of the split, the initial weights and the batch order.
+        base: ``"none"`` (the network predicts the time) or ``"closed_form"`` (it predicts the
+            residual over the smoothed exact straight-line time; see
+            :class:`~warp_etaik.time_model.TimeModel`).
     """
 
     epochs: int = 100
@@ -75,6 +80,7 @@ class TrainConfig:
     patience: int = 15
     schedule: str = "cosine"
     seed: int = 0
+    base: str = "none"
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_size", "width", "depth", "patience"):
@@ -85,6 +91,8 @@ class TrainConfig:
             raise ValueError(f"lr must be positive, got {self.lr}")
         if not 0.0 < self.val_fraction < 1.0:
             raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
+        if self.base not in ("none", "closed_form"):
+            raise ValueError(f"base must be 'none' or 'closed_form', got {self.base!r}")
         if self.schedule not in ("cosine", "plateau"):
             raise ValueError(f"schedule must be 'cosine' or 'plateau', got {self.schedule!r}")
 
@@ -126,35 +134,56 @@ def _data_identity(meta: dict) -> dict:
 # ---------------------------------------------------------------------------
 
 
-def ranking_accuracy(t_true: np.ndarray, t_pred: np.ndarray, *, tie: float = 1e-6) -> float:
+def ranking_accuracy(t_true: np.ndarray, t_pred: np.ndarray, *, tie: float = 1e-6, include=None,
+                     require_one=None) -> float:
     """Fraction of same-group pairs that a predictor orders like the labels.
 
     Args:
         t_true: (S, G) label times [s], one row per start (group).
         t_pred: (S, G) predicted times (any unit, monotone in time).
         tie: Label pairs closer than this [s] are skipped (their order is label noise).
+        include: (S, G) bool, or ``None`` for all: only pairs of two included goals count.
+        require_one: (S, G) bool, or ``None``: only pairs with at least one such goal count (e.g.
+            goals whose straight line collides).
 
     Returns:
         Accuracy in [0, 1]; a predicted tie counts one half. NaN if no pair qualifies.
     """
+    return _ranking(t_true, t_pred, tie, include, require_one)[0]
+
+
+def _ranking(t_true, t_pred, tie=1e-6, include=None, require_one=None) -> tuple[float, int]:
+    """(ranking accuracy, number of qualifying pairs); see :func:`ranking_accuracy`."""
+    t_true, t_pred = np.asarray(t_true, dtype=np.float64), np.asarray(t_pred, dtype=np.float64)
     i, j = np.triu_indices(t_true.shape[1], k=1)
     dt = t_true[:, i] - t_true[:, j]
     dp = t_pred[:, i] - t_pred[:, j]
     keep = np.abs(dt) > tie
+    if include is not None:
+        inc = np.asarray(include, dtype=bool)
+        keep &= inc[:, i] & inc[:, j]
+    if require_one is not None:
+        one = np.asarray(require_one, dtype=bool)
+        keep &= one[:, i] | one[:, j]
     if not np.any(keep):
-        return float("nan")
+        return float("nan"), 0
     agree = np.where(dp == 0.0, 0.5, (np.sign(dp) == np.sign(dt)).astype(float))
-    return float(agree[keep].mean())
+    return float(agree[keep].mean()), int(keep.sum())
 
 
 def _point_metrics(t: np.ndarray, p: np.ndarray, *, seconds: bool) -> dict:
+    import warnings
+
     from scipy.stats import spearmanr
 
-    out = {"spearman": float(spearmanr(t, p).statistic)}
+    with warnings.catch_warnings():  # constant or tiny inputs (a small split): NaN, not a warning
+        warnings.simplefilter("ignore")
+        rho = float(spearmanr(t, p).statistic) if len(t) >= 2 else float("nan")
+    out = {"spearman": rho}
     if seconds:
         err = np.abs(p - t)
-        out["mae_s"] = float(err.mean())
-        out["mape_pct"] = float(100.0 * np.mean(err / np.maximum(t, 1e-9)))
+        out["mae_s"] = float(err.mean()) if len(t) else float("nan")
+        out["mape_pct"] = float(100.0 * np.mean(err / np.maximum(t, 1e-9))) if len(t) else float("nan")
     else:
         out["mae_s"] = out["mape_pct"] = None
     return out
@@ -174,7 +203,12 @@ def _random_groups(n: int, seed: int, pairs: int = 100_000) -> np.ndarray:
     return np.stack([a, b], axis=1)
 
 
-def evaluate_predictors(model: TimeModel, meta: dict, q0, q1, t, *, rank_set=None, seed: int = 0) -> dict:
+#: Names of the straight-line splits of :func:`evaluate_predictors`.
+SPLITS = ("straight_free", "straight_colliding")
+
+
+def evaluate_predictors(model: TimeModel, meta: dict, q0, q1, t, *, rank_set=None, seed: int = 0,
+                        straight_free=None) -> dict:
     """Metrics of the model and the two baselines on held-out pairs.
 
     Args:
@@ -183,58 +217,118 @@ def evaluate_predictors(model: TimeModel, meta: dict, q0, q1, t, *, rank_set=Non
         q0, q1: (N, dof) held-out starts and goals [rad].
         t: (N,) their label times [s].
         rank_set: ``(starts (S, dof), goals (S, G, dof), t (S, G))`` held-out same-start groups
-            (from :func:`~warp_etaik.dataset.load_rank_set`), or ``None`` to rank random pairs
-            of held-out rows instead.
+            (from :func:`~warp_etaik.dataset.load_rank_set`), optionally with a fourth item, the
+            dict of its extra columns (``load_rank_set(..., columns=True)``), or ``None`` to rank
+            random pairs of held-out rows instead. Goals whose ``plan_success`` column is False
+            (the planner found no path, so the label is no execution time) are left out.
         seed: Seed of the random pairs (fallback ranking set).
+        straight_free: (N,) bool, whether each held-out pair's straight line is collision-free
+            (the ``straight_free`` column of ``--labels trajopt`` data sets), or ``None``. If
+            given, every metric is also computed for the free and for the colliding pairs.
 
     Returns:
-        ``{"val_pairs", "ranking": {"kind", "groups", "pairs"}, "model": {...}, "closed_form": {...},
-        "distance": {...}}`` with ``mae_s``, ``mape_pct`` (``None`` for the distance, which is not
-        in seconds), ``spearman`` and ``rank_acc`` per predictor.
+        ``{"val_pairs", "ranking": {"kind", "groups", "pairs_per_group", "pairs"}, "model": {...},
+        "closed_form": {...}, "distance": {...}}`` with ``mae_s``, ``mape_pct`` (``None`` for the
+        distance, which is not in seconds), ``spearman`` and ``rank_acc`` per predictor. With
+        ``straight_free``, also ``"split": {"straight_free": {...}, "straight_colliding": {...}}``,
+        each of the same form: the point metrics over the held-out pairs of that kind, and the
+        ranking accuracy over goal pairs of one start that are both free (``straight_free``) or of
+        which at least one collides (``straight_colliding``). Those use the ranking set's own
+        ``straight_free`` column where it has one, else random pairs of held-out rows
+        (``ranking.kind`` says which).
     """
     from .timing import execution_time
 
     lim = _limits_from_meta(meta)
+    t = np.asarray(t, dtype=np.float64)
     preds = {"model": model.predict(q0, q1), "closed_form": execution_time(lim, q0, q1, method="closed_form"),
              "distance": _distance(q0, q1, lim.velocity)}
     out = {"val_pairs": int(len(t))}
     for name, p in preds.items():
-        out[name] = _point_metrics(np.asarray(t, dtype=np.float64), p, seconds=name != "distance")
-    groups, rank_preds, kind = _ranking_inputs(model, lim, q0, q1, t, rank_set, seed)
+        out[name] = _point_metrics(t, p, seconds=name != "distance")
+    groups, rank_preds, kind, cols = _ranking_inputs(model, lim, q0, q1, t, rank_set, seed)
+    usable = cols.get("plan_success")
+    usable = None if usable is None else np.asarray(usable, dtype=bool)
     out["ranking"] = {"kind": kind, "groups": int(groups.shape[0]), "pairs_per_group": int(groups.shape[1])}
     for name, p in rank_preds.items():
-        out[name]["rank_acc"] = ranking_accuracy(groups, p)
+        out[name]["rank_acc"], out["ranking"]["pairs"] = _ranking(groups, p, include=usable)
+    if straight_free is not None:
+        out["split"] = _split_metrics(model, lim, q0, q1, t, preds, np.asarray(straight_free, dtype=bool),
+                                      (groups, rank_preds, kind, cols), seed)
+    return out
+
+
+def _split_metrics(model, lim, q0, q1, t, preds, free, ranking, seed) -> dict:
+    """The metrics of :func:`evaluate_predictors` for held-out pairs whose straight line is free / collides."""
+    if free.shape != t.shape:
+        raise ValueError(f"straight_free must have shape {t.shape}, got {free.shape}")
+    groups, rank_preds, kind, cols = ranking
+    if "straight_free" in cols:  # the ranking set says which of its lines collide
+        rfree = np.asarray(cols["straight_free"], dtype=bool)
+        usable = np.asarray(cols.get("plan_success", np.ones_like(rfree)), dtype=bool)
+    else:  # random pairs of held-out rows, whose flags are known
+        kind = "random_rows"
+        idx = _random_groups(len(t), seed)
+        groups, rank_preds = t[idx], {k: v[idx] for k, v in preds.items()}
+        rfree, usable = free[idx], np.ones(idx.shape, dtype=bool)
+    out = {}
+    for split, rows in zip(SPLITS, (free, ~free), strict=True):
+        m = {"val_pairs": int(rows.sum())}
+        for name, p in preds.items():
+            m[name] = _point_metrics(t[rows], p[rows], seconds=name != "distance")
+        if split == "straight_free":
+            inc, one = usable & rfree, None
+        else:
+            inc, one = usable, ~rfree
+        m["ranking"] = {"kind": kind, "groups": int(groups.shape[0]), "pairs_per_group": int(groups.shape[1])}
+        for name, p in rank_preds.items():
+            m[name]["rank_acc"], m["ranking"]["pairs"] = _ranking(groups, p, include=inc, require_one=one)
+        out[split] = m
     return out
 
 
 def _ranking_inputs(model, lim, q0, q1, t, rank_set, seed):
+    """(label groups, predictions per predictor, kind, the rank set's extra columns) for the ranking metric."""
     from .timing import execution_time
 
     if rank_set is not None:
-        starts, goals, tg = rank_set
+        starts, goals, tg = rank_set[:3]
+        cols = dict(rank_set[3]) if len(rank_set) > 3 and rank_set[3] is not None else {}
         s, g = starts.shape[0], goals.shape[1]
         a = np.repeat(np.asarray(starts, dtype=np.float64), g, axis=0)
         b = np.asarray(goals, dtype=np.float64).reshape(s * g, -1)
         preds = {"model": model.predict(a, b), "closed_form": execution_time(lim, a, b, method="closed_form"),
                  "distance": _distance(a, b, lim.velocity)}
-        return tg, {k: v.reshape(s, g) for k, v in preds.items()}, "same_start"
+        return tg, {k: v.reshape(s, g) for k, v in preds.items()}, "same_start", cols
     idx = _random_groups(len(t), seed)
     preds = {"model": model.predict(q0, q1), "closed_form": execution_time(lim, q0, q1, method="closed_form"),
              "distance": _distance(q0, q1, lim.velocity)}
-    return np.asarray(t)[idx], {k: v[idx] for k, v in preds.items()}, "random_rows"
+    return np.asarray(t)[idx], {k: v[idx] for k, v in preds.items()}, "random_rows", {}
 
 
-def format_metrics(metrics: dict) -> str:
-    """The metrics of :func:`evaluate_predictors` as a text table."""
-    kind = metrics.get("ranking", {}).get("kind", "same_start")
+def _metric_rows(metrics: dict) -> list[str]:
     head = f"{'predictor':<12} {'MAE [s]':>9} {'MAPE [%]':>9} {'Spearman':>9} {'rank acc':>9}"
-    lines = [f"held-out pairs: {metrics['val_pairs']}; ranking: {kind.replace('_', ' ')} "
-             f"({metrics['ranking']['groups']} groups)", head, "-" * len(head)]
+    lines = [head, "-" * len(head)]
     for name in ("model", "closed_form", "distance"):
         m = metrics[name]
         mae = "-" if m["mae_s"] is None else f"{m['mae_s']:.4f}"
         mape = "-" if m["mape_pct"] is None else f"{m['mape_pct']:.3f}"
         lines.append(f"{name.replace('_', ' '):<12} {mae:>9} {mape:>9} {m['spearman']:>9.4f} {m['rank_acc']:>9.4f}")
+    return lines
+
+
+def format_metrics(metrics: dict) -> str:
+    """The metrics of :func:`evaluate_predictors` as a text table (plus one per straight-line split)."""
+    rk = metrics.get("ranking", {})
+    kind = rk.get("kind", "same_start")
+    pairs = f", {rk['pairs']} pairs" if "pairs" in rk else ""
+    lines = [f"held-out pairs: {metrics['val_pairs']}; ranking: {kind.replace('_', ' ')} "
+             f"({rk['groups']} groups{pairs})", *_metric_rows(metrics)]
+    titles = {"straight_free": "straight line free", "straight_colliding": "straight line collides"}
+    for split, m in metrics.get("split", {}).items():
+        r = m["ranking"]
+        lines += ["", f"{titles.get(split, split)}: {m['val_pairs']} held-out pairs; ranking: "
+                  f"{r['kind'].replace('_', ' ')} ({r['pairs']} pairs)", *_metric_rows(m)]
     return "\n".join(lines)
 
 
@@ -301,7 +395,10 @@ def _tensors(model: TimeModel, q0, q1, t, device) -> _Data:
     def f(x):
         return torch.as_tensor(np.asarray(x, dtype=np.float32), device=device)
 
-    return _Data(f(q0), f(q1), model.normalize_time(f(t)).detach())
+    a, b = f(q0), f(q1)
+    with torch.no_grad():
+        y = model.normalized_target(a, b, torch.as_tensor(np.asarray(t, dtype=np.float64), device=device).to(a.dtype))
+    return _Data(a, b, y.detach())
 
 
 @dataclass
@@ -351,7 +448,7 @@ def train_model(q0, q1, t, *, signature: dict | None, config: TrainConfig, devic
     tr, va = split_indices(q0.shape[0], config.val_fraction, config.seed)
     torch.manual_seed(config.seed)
     model = TimeModel(q0.shape[1], width=config.width, depth=config.depth, activation=config.activation,
-                      signature=signature).fit_normalization(q0[tr], q1[tr], t[tr]).to(dev)
+                      signature=signature, base=config.base).fit_normalization(q0[tr], q1[tr], t[tr]).to(dev)
     train, val = _tensors(model, q0[tr], q1[tr], t[tr], dev), _tensors(model, q0[va], q1[va], t[va], dev)
     opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     sched = _make_scheduler(opt, config)
@@ -401,7 +498,7 @@ def _copy_model(model: TimeModel, state: dict) -> TimeModel:
     from .time_model import TimeModel
 
     m = TimeModel(model.dof, width=model.width, depth=model.depth, activation=model.activation,
-                  signature=model.signature)
+                  signature=model.signature, base=model.base)
     m.load_state_dict(state)
     return m.eval()
 
@@ -520,6 +617,8 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     parser.add_argument("--patience", type=int, default=d.patience, help=f"early stopping (default {d.patience})")
     parser.add_argument("--schedule", choices=("cosine", "plateau"), default=d.schedule, help="LR schedule")
     parser.add_argument("--seed", type=int, default=d.seed, help="split, init and batch-order seed")
+    parser.add_argument("--base", choices=("none", "closed_form"), default=d.base,
+                        help="predict the time (none) or the residual over the smoothed closed form")
     parser.add_argument("--device", default="auto", help="torch device: auto, cpu, cuda, cuda:1 ...")
     parser.add_argument("--resume", action="store_true", help="continue an interrupted run from OUT.state")
     parser.add_argument("--sweep", type=int, default=0, metavar="N", help="optuna TPE trials before training")
@@ -534,7 +633,7 @@ def _config_from_args(args) -> TrainConfig:
     return TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, width=args.width,
                        depth=args.depth, activation=args.activation, weight_decay=args.weight_decay,
                        val_fraction=args.val_fraction, patience=args.patience, schedule=args.schedule,
-                       seed=args.seed)
+                       seed=args.seed, base=args.base)
 
 
 def run_train(args: argparse.Namespace) -> int:
@@ -545,7 +644,7 @@ def run_train(args: argparse.Namespace) -> int:
         import torch
 
         torch.set_num_threads(int(args.threads))
-    q0, q1, t, meta = load_dataset(args.data)
+    q0, q1, t, meta, cols = load_dataset(args.data, columns=True)
     config = _config_from_args(args)
     sig = signature_from_meta(meta)
     log = None if args.quiet else print
@@ -562,8 +661,10 @@ def run_train(args: argparse.Namespace) -> int:
     model = train_model(q0, q1, t, signature=sig, config=config, device=args.device, out=args.out,
                         state_path=args.out + ".state", resume=args.resume, training_info=info, log=log)
     _, va = split_indices(len(t), config.val_fraction, config.seed)
-    model.metrics = evaluate_predictors(model, meta, q0[va], q1[va], t[va], rank_set=load_rank_set(args.data),
-                                        seed=config.seed)
+    free = cols.get("straight_free")  # collision-free planner labels: also split free / colliding
+    model.metrics = evaluate_predictors(model, meta, q0[va], q1[va], t[va],
+                                        rank_set=load_rank_set(args.data, columns=True), seed=config.seed,
+                                        straight_free=None if free is None else np.asarray(free, bool)[va])
     model.save(args.out)
     with contextlib.suppress(FileNotFoundError):
         os.unlink(args.out + ".state")

@@ -26,7 +26,9 @@ joint path, its time-optimal (TOPP-RA) trajectory and the duration, or a clear f
    returned as a success.
 5. TOPP-RA runs on a process pool (``workers``), like :func:`warp_etaik.timing.toppra_times`.
 
-:func:`collision_aware_time` gives the durations only (``inf`` for failures), and the
+:func:`collision_aware_time` gives the durations only (``inf`` for failures);
+:func:`execution_times_straight_and_collision_free` gives, per start-goal row, the straight-line
+TOPP-RA time beside the collision-free one (the two columns of the paper's Table exp_2); and the
 data-set label method ``"trajopt"`` (registered on import, see :func:`register_trajopt_labeler`)
 labels start-goal pairs with them.
 """
@@ -45,10 +47,12 @@ from .system import DualArmSystem, as_numpy
 from .timing import Limits, TimedTrajectory, execution_time, toppra_time_along_path
 
 __all__ = [
+    "ExecutionTimes",
     "PlanResult",
     "TrajOptOptions",
     "collision_aware_time",
     "estimated_time",
+    "execution_times_straight_and_collision_free",
     "initial_paths",
     "waypoint_bounds",
     "limit_ratios",
@@ -380,10 +384,8 @@ class _TrajOpt:
         ev = b.ev
         wp.launch(ktraj.path_points_kernel, dim=(n, dof), inputs=[x, b.q0, b.q1, rows_per_pair, S],
                   outputs=[b.points], device=self.device)
-        wp.launch(kcost.evaluate_kernel, dim=n,
-                  inputs=[chain, sph, self.params, b.points, b.target, lower, upper, n, int(with_grad)],
-                  outputs=[ev.X, ev.C, ev.G, ev.F, ev.M, ev.cost, ev.grad, ev.terms, ev.pos_err, ev.rot_err,
-                           ev.min_dist], device=self.device)
+        kcost.launch_evaluate(chain, sph, self.params, b.points, b.target, lower, upper, n, with_grad, ev,
+                              cull=self.params.margin, device=self.device)
         wp.launch(ktraj.path_cost_kernel, dim=rows,
                   inputs=[x, b.q0, b.q1, ev.cost, ev.grad, ev.min_dist, b.metric, rows_per_pair, S,
                           self.opts.w_smooth, int(with_grad)],
@@ -834,6 +836,99 @@ def collision_aware_time(system: DualArmSystem, q0, q1, **kw) -> np.ndarray:
         **kw: Keyword arguments of :func:`plan_collision_free`.
     """
     return np.array([r.duration for r in plan_collision_free(system, q0, q1, **kw)], dtype=np.float64)
+
+
+@dataclass(eq=False)
+class ExecutionTimes:
+    """Per row, the straight-line and the collision-free execution time (the paper's Table exp_2).
+
+    Attributes:
+        straight: (B,) time [s] of the straight joint line, TOPP-RA under the velocity and
+            acceleration limits (``jerk=True``: the exact double-S time), whether or not the line
+            collides; ``nan`` where an end is not finite.
+        collision_free: (B,) duration [s] of the collision-free trajectory of
+            :func:`plan_collision_free`: equal to ``straight`` where the straight line is free, the
+            planned detour where it collides, ``nan`` where planning failed (``failed``).
+        straight_collides: (B,) the straight line was not certified collision-free: it collides
+            (dense check), or an end is unusable (in collision, closer than ``safety_margin``,
+            outside the limits, not finite), so the line was not checked.
+        failed: (B,) no collision-free trajectory was found (``collision_free`` is ``nan``).
+        reasons: Why each failed row failed ("" elsewhere).
+        plans: The :class:`PlanResult` of every row (trajectories, paths, methods).
+    """
+
+    straight: np.ndarray
+    collision_free: np.ndarray
+    straight_collides: np.ndarray
+    failed: np.ndarray
+    reasons: list
+    plans: list
+
+    def __len__(self) -> int:
+        return len(self.straight)
+
+    def summary(self, rows=None) -> dict:
+        """Means over the rows that did not fail (optionally only ``rows``, a (B,) bool mask or indices).
+
+        Returns:
+            ``{"rows", "failed", "straight_colliding", "mean_straight_s", "mean_collision_free_s",
+            "mean_detour"}``: counts over the selected rows, then means over those of them that did not
+            fail (``mean_detour`` = mean of collision_free / straight over rows with straight > 0;
+            ``None`` where no row qualifies).
+        """
+        sel = np.ones(len(self), dtype=bool) if rows is None else np.zeros(len(self), dtype=bool)
+        if rows is not None:
+            sel[np.asarray(rows)] = True
+        ok = sel & ~self.failed
+        pos = ok & (self.straight > 0.0)
+        return {
+            "rows": int(sel.sum()),
+            "failed": int((sel & self.failed).sum()),
+            "straight_colliding": int((sel & self.straight_collides).sum()),
+            "mean_straight_s": float(self.straight[ok].mean()) if ok.any() else None,
+            "mean_collision_free_s": float(self.collision_free[ok].mean()) if ok.any() else None,
+            "mean_detour": float(np.mean(self.collision_free[pos] / self.straight[pos])) if pos.any() else None,
+        }
+
+
+def execution_times_straight_and_collision_free(system: DualArmSystem, q0, q1, *, workers: int | None = None,
+                                                **plan_kw) -> ExecutionTimes:
+    """Straight-line and collision-free execution times of the moves ``q0[e] -> q1[e]`` (Table exp_2).
+
+    For evaluating IK solutions: ``q0`` the start configurations, ``q1`` the solutions. The first
+    column is what a straight-line time model sees, the second what the robot has to execute.
+
+    Args:
+        system: The dual-arm system.
+        q0, q1: (B, dof) or (dof,) start and goal configurations [rad] (a single row broadcasts).
+        workers: Processes for TOPP-RA (``None``: every core; 1: inline), for both columns.
+        **plan_kw: Keyword arguments of :func:`plan_collision_free` (``device``, ``num_seeds``,
+            ``safety_margin``, ``jerk``, ...).
+
+    Returns:
+        An :class:`ExecutionTimes` (one entry per row, in order). Nothing raises because of one row:
+        a row planning fails on has ``failed`` True and ``collision_free`` ``nan``.
+
+    Raises:
+        ValueError: bad shapes or batch sizes, bad option values (as :func:`plan_collision_free`).
+    """
+    from .timing import toppra_times
+
+    a, b = _as_pairs(system, q0, q1)
+    plans = plan_collision_free(system, a, b, workers=workers, **plan_kw)
+    straight = np.full(len(a), np.nan)
+    finite = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
+    if np.any(finite):
+        if plan_kw.get("jerk", False):
+            straight[finite] = execution_time(system, a[finite], b[finite], method="jerk",
+                                              device=plan_kw.get("device"))
+        else:
+            straight[finite] = toppra_times(a[finite], b[finite], system, workers=workers)
+    failed = np.array([not r.success for r in plans], dtype=bool)
+    free = np.array([r.straight_line_free for r in plans], dtype=bool)
+    planned = np.array([r.duration for r in plans], dtype=np.float64)
+    collision_free = np.where(failed, np.nan, np.where(free, straight, planned))
+    return ExecutionTimes(straight, collision_free, ~free, failed, [r.reason for r in plans], plans)
 
 
 # ---------------------------------------------------------------------------
