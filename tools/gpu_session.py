@@ -42,8 +42,9 @@ def step_models(a, log, py, budget):
     """TOPPRA data sets and residual time models (``--base closed_form``) for each bundled system."""
     os.makedirs(os.path.join(a.out, "models"), exist_ok=True)
     os.makedirs("assets/models", exist_ok=True)
-    share = budget / max(1, len(a.systems))
-    for name in a.systems:
+    names = a.model_systems or a.systems
+    share = budget / max(1, len(names))
+    for name in names:
         t0 = time.time()
         data = f"/tmp/data/{name}-toppra"
         run([py, "-m", "warp_etaik.cli", "dataset", "--system", name, "--pairs", str(a.pairs), "--labels", "toppra",
@@ -55,6 +56,8 @@ def step_models(a, log, py, budget):
             log, timeout=left)
         if os.path.isfile(ckpt):
             shutil.copy(ckpt, os.path.join("assets", "models", f"{name}-toppra.pt"))
+            os.makedirs("/tmp/models_new", exist_ok=True)  # a later warm call copies them back into assets/
+            shutil.copy(ckpt, os.path.join("/tmp/models_new", f"{name}-toppra.pt"))
             shutil.copy(os.path.join(data, "meta.json"), os.path.join(a.out, "models", f"{name}-toppra-meta.json"))
 
 
@@ -65,8 +68,8 @@ def step_solver(a, log, py, budget):
 
 
 def step_kernels(a, log, py, budget):
-    run([py, "tools/bench_kernels.py", "--device", a.device, "--out", a.out, "--time-budget", str(budget - 30)],
-        log, timeout=budget)
+    run([py, "tools/bench_kernels.py", "--device", a.device, "--out", a.out, "--time-budget", str(budget - 30),
+         *a.kernel_args.split()], log, timeout=budget)
 
 
 def step_collision(a, log, py, budget):
@@ -87,6 +90,8 @@ def main():
     ap.add_argument("--epochs", type=int, default=40)
     ap.add_argument("--batch-size", type=int, default=2048)
     ap.add_argument("--collision-instances", type=int, default=500)
+    ap.add_argument("--model-systems", nargs="*", default=None, help="systems of the models step (default --systems)")
+    ap.add_argument("--kernel-args", default="", help="extra arguments of tools/bench_kernels.py, one string")
     ap.add_argument("--seeds", nargs="*", type=int, default=[20, 2000, 200000])
     ap.add_argument("--problems", type=int, default=1000)
     ap.add_argument("--repeats", type=int, default=10)

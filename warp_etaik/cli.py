@@ -68,6 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scan(sub)
     _add_optional(sub, "dataset", "dataset", "generate a start-goal execution-time dataset")
     _add_optional(sub, "train", "train", "train the execution-time MLP")
+    _add_optional(sub, "evaluate", "evaluate", "reproduce the paper's evaluation tables (general, ablation, collision)")
     return parser
 
 

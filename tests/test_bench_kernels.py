@@ -1,0 +1,47 @@
+"""tools/bench_kernels.py runs end to end at tiny sizes on the CPU device and writes every row (no timing checks)."""
+
+import json
+import os
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def test_bench_kernels_cpu_tiny(tmp_path):
+    cmd = [sys.executable, os.path.join(ROOT, "tools", "bench_kernels.py"), "--device", "cpu", "--sizes", "1", "20",
+           "--repeats", "2", "--warmup", "1", "--solve-repeats", "1", "--lbfgs-iters", "3", "--iters-lo", "1",
+           "--torch-threads", "1", "--cpu-graph", "--out", str(tmp_path)]
+    p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=900)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    data = json.load(open(tmp_path / "bench_kernels.json"))
+    assert data["info"]["versions"]["warp"] and data["ceilings"]["copy_bytes_per_s"] > 0
+    rows = data["rows"]
+    errors = [r for r in rows if "error" in r]
+    assert not errors, errors
+    done = {(r["item"], r["impl"], r["rows"], r["mode"]) for r in rows if "median_ms" in r}
+    for size in (1, 20):
+        for item, impl in [("fk", "warp_etaik fk_kernel"), ("fk", "newton.eval_fk (B worlds)"),
+                           ("fk", "newton batched FK (newton.ik's)"),
+                           ("jacobian", "warp_etaik fk + residual_jacobian"),
+                           ("collision", "Solver._evaluate, collision weight only"),
+                           ("cost", "Solver._evaluate, objective=distance"),
+                           ("cost", "Solver._evaluate, objective=mlp"), ("mlp", "TimeTermMLP value + grad"),
+                           ("solve", "Solver.solve, objective=mlp"), ("solve", "Solver.solve, objective=pose-only"),
+                           ("solve", "newton.ik LM, 16 iterations"),
+                           ("iteration", "L-BFGS iteration, objective=distance")]:
+            modes = {m for (i, n, s, m) in done if (i, n, s) == (item, impl, size)}
+            assert modes, f"no row for {item} / {impl} at {size} rows"
+        fk = [r for r in rows if r["item"] == "fk" and r["impl"] == "warp_etaik fk_kernel" and r["rows"] == size]
+        assert {r["mode"] for r in fk} == {"eager", "graph (wp.ScopedCapture)"}
+        assert all(r["bytes_per_row"] > 0 and r["flops_per_row"] > 0 and 0 < r["frac_bandwidth"] for r in fk)
+    it = [r for r in rows if r["item"] == "iteration"]
+    assert it and all(r["flops_per_row"] > 0 and r["bytes_per_row"] > 0 for r in it)
+    newton = [r for r in rows if r["impl"].startswith("newton.eval_fk") and r["mode"] == "eager"]
+    assert all(r["tcp_check_m"] < 1e-4 for r in newton)  # same kinematics as ours
+    ik = [r for r in rows if r["impl"].startswith("newton.ik") and r["mode"] == "eager"]
+    assert all(0.0 <= r["success"] <= 1.0 for r in ik)
+    # pytorch_kinematics: measured when importable, otherwise a clean skip row
+    pk = [r for r in rows if r["impl"].startswith("pytorch_kinematics")]
+    assert pk and all("median_ms" in r or "skipped" in r for r in pk)
+    assert "| item | implementation |" in p.stdout  # the Markdown table is printed last

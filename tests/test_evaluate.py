@@ -1,0 +1,188 @@
+"""``warp-etaik evaluate``: the three experiments at 5 instances on the CPU device, and its argument checks."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from warp_etaik.cli import main
+from warp_etaik.timing import execution_time
+
+SMALL = ["--instances", "5", "--mppi-iters", "1", "--latency-queries", "1", "--device", "cpu", "--workers", "1",
+         "--quiet"]
+RUNS = {
+    "general": ["--seeds", "4", "16", "--iters", "20", "--newton-seeds", "1", "4", "--newton-iters", "16"],
+    "ablation": ["--seeds", "16", "--iters", "40"],
+    "collision": ["--seeds", "16", "--iters", "40", "--trajopt-seeds", "4", "--trajopt-iters", "30"],
+}
+ROWS = {
+    "general": ["reference", "conventional", "newton-1", "newton-4", "eta-distance-4", "eta-closed_form-4",
+                "eta-mlp-4", "eta-distance-16", "eta-closed_form-16", "eta-mlp-16"],
+    "ablation": ["reference", "A", "B", "C", "D", "E", "F", "D-cf", "conventional"],
+    "collision": ["reference", "C", "G", "conventional"],
+}
+SYSTEMS = {"general": "dual_franka", "ablation": "ur5_iiwa", "collision": "ur5_iiwa"}
+
+
+@pytest.fixture(scope="module", params=list(RUNS))
+def run(request, tmp_path_factory):
+    exp = request.param
+    out = tmp_path_factory.mktemp(f"eval_{exp}")
+    rc = main(["evaluate", "--experiment", exp, *SMALL, *RUNS[exp], "--out", str(out)])
+    report = json.loads((out / "results.json").read_text())
+    return exp, rc, out, report
+
+
+@pytest.fixture(scope="module")
+def systems():
+    from warp_etaik import load_system
+
+    return {"dual_franka": load_system("dual_franka"),
+            "ur5_iiwa": load_system("ur5_iiwa", enable=("viewpoint_sphere",))}
+
+
+def test_outputs_exist_and_are_complete(run):
+    exp, rc, out, report = run
+    assert rc == 0
+    assert report["complete"] is True
+    assert [r["key"] for r in report["rows"]] == ROWS[exp]
+    for f in ("results.md", "results.json", "exec_time_distribution.png", "paper_comparison.png"):
+        assert (out / f).stat().st_size > (5000 if f.endswith(".png") else 500), f
+    assert not list(out.glob("*.tmp*")), "temporary files left behind"
+    assert set(report["plots"]) == {"exec_time_distribution.png", "paper_comparison.png"}
+    md = (out / "results.md").read_text()
+    for r in report["rows"]:
+        assert r["label"] in md
+    # the paper's numbers are in the table beside ours
+    paper = {"general": "2.347", "ablation": "2.053", "collision": "3.513"}[exp]
+    assert paper in md
+    assert report["headline"]["paper"] == pytest.approx(
+        {"general": 1.926 / 2.347, "ablation": 2.053 / 2.71, "collision": 3.40 / 3.513}[exp])
+    for key in ("device", "versions", "command", "date", "settings", "system"):
+        assert report[key]
+    assert report["settings"]["instances"] == 5
+
+
+def test_instances_are_saved_and_consistent(run, systems):
+    exp, _, _, report = run
+    system = systems[SYSTEMS[exp]]
+    inst = report["instances"]
+    q0, qt, tgt = (np.array(inst[k]) for k in ("q0", "q_target", "target"))
+    assert q0.shape == qt.shape == (5, system.dof) and tgt.shape == (5, 7)
+    assert np.all(system.min_distance(q0) >= 0) and np.all(system.within_limits(q0))
+    rel = system.relative_pose(qt)
+    np.testing.assert_allclose(rel[:, :3], tgt[:, :3], atol=2e-3 if exp == "collision" else 1e-9)
+    ref, tool = system.fk(qt)
+    np.testing.assert_allclose(np.array(inst["target_absolute"]), np.stack([ref, tool], axis=1), atol=1e-9)
+    if exp == "collision":
+        # object-centric views: the sensor 0.45 m from the object centre, its +z axis looking at it
+        from warp_etaik.transforms import quat_to_matrix
+
+        v = np.array(inst["views"])
+        np.testing.assert_allclose(np.linalg.norm(v[:, :3], axis=1), 0.45, atol=1e-9)
+        z = quat_to_matrix(v[:, 3:])[:, :, 2]
+        np.testing.assert_allclose(np.einsum("ij,ij->i", z, -v[:, :3] / 0.45), 1.0, atol=1e-9)
+    ref_row = report["rows"][0]
+    np.testing.assert_allclose(np.array(ref_row["per_instance"]["q"]), qt)
+
+
+def test_per_instance_times_recompute_from_q(run, systems):
+    exp, _, _, report = run
+    system = systems[SYSTEMS[exp]]
+    q0 = np.array(report["instances"]["q0"])
+    for r in report["rows"]:
+        per = r["per_instance"]
+        q = np.array(per["q"])
+        n = r["summary"]["instances"]
+        assert q.shape == (n, system.dof)
+        t = execution_time(system, q0[:n], q, method="toppra")
+        np.testing.assert_allclose(t, per["exec_time_toppra"], rtol=1e-6, err_msg=r["key"])
+        np.testing.assert_allclose(np.sum((q - q0[:n]) ** 2, axis=1), per["joint_distance"], rtol=1e-9)
+        ok = np.array(per["success"], dtype=bool)
+        mean = t[ok].mean() if ok.any() else None
+        assert (r["summary"]["exec_time_mean"] is None) == (mean is None)
+        if mean is not None:
+            assert r["summary"]["exec_time_mean"] == pytest.approx(mean, rel=1e-9)
+        assert r["summary"]["success_rate"] == pytest.approx(ok.mean())
+        if exp == "collision":
+            cf = np.array([math.inf if v is None else v for v in per["exec_time_collision_free"]])
+            planned = np.array(per["plan_success"], dtype=bool)
+            assert np.all(np.isfinite(cf[planned])) and not np.any(np.isfinite(cf[~planned]))
+            # a collision-free trajectory is never faster than the straight line (to TOPPRA's grid error)
+            assert np.all(cf[planned] >= t[planned] * (1 - 1e-3))
+
+
+def test_success_flags_are_real(run, systems):
+    """A row's success means its q reaches that row's own target, within limits and collision-free."""
+    exp, _, _, report = run
+    system = systems[SYSTEMS[exp]]
+    inst = report["instances"]
+    tol_p, tol_r = report["settings"]["position_tolerance"], report["settings"]["rotation_tolerance"]
+    for r in report["rows"]:
+        per = r["per_instance"]
+        q, ok = np.array(per["q"]), np.array(per["success"], dtype=bool)
+        n = len(q)
+        if r["spec"]["absolute"]:
+            ref, tool = system.fk(q)
+            ta = np.array(inst["target_absolute"])[:n]
+            pe = np.maximum(np.linalg.norm(ref[:, :3] - ta[:, 0, :3], axis=1),
+                            np.linalg.norm(tool[:, :3] - ta[:, 1, :3], axis=1))
+        else:
+            pe = np.linalg.norm(system.relative_pose(q)[:, :3] - np.array(inst["target"])[:n, :3], axis=1)
+        np.testing.assert_allclose(pe, per["position_error"], atol=1e-7, err_msg=r["key"])
+        expect = ((pe <= tol_p) & (np.array(per["rotation_error"]) <= tol_r) & system.within_limits(q, tol=1e-5)
+                  & (system.min_distance(q) >= 0))
+        np.testing.assert_array_equal(ok, expect, err_msg=r["key"])
+    # the multi-seed ETA-IK rows solve these small instances (not only the trivially easy ones)
+    multi = [r for r in report["rows"] if r["spec"]["kind"] == "eta" and r["spec"]["seeds"] >= 16
+             and not r["spec"]["absolute"]]
+    assert multi and all(r["summary"]["success_rate"] >= 0.6 for r in multi), \
+        [(r["key"], r["summary"]["success_rate"]) for r in multi]
+
+
+def test_collision_row_g_says_which_model(run):
+    exp, _, out, report = run
+    if exp != "collision":
+        pytest.skip("collision experiment only")
+    g = next(r for r in report["rows"] if r["key"] == "G")
+    model = report["models"]["collision"]
+    if not model["collision_aware"]:
+        assert "fallback" in g["spec"]["note"] and "TOPPRA model" in g["label"]
+        assert any("falls back" in n for n in report["notes"])
+        assert "falls back to the TOPPRA time model" in (out / "results.md").read_text()
+
+
+def test_instances_do_not_depend_on_the_count(dual_franka):
+    from warp_etaik.evaluate import EvalConfig, make_instances, resolve_config
+
+    a = make_instances(dual_franka, resolve_config(EvalConfig(instances=3, device="cpu")), print)
+    b = make_instances(dual_franka, resolve_config(EvalConfig(instances=70, device="cpu")), print)
+    c = make_instances(dual_franka, resolve_config(EvalConfig(instances=3, device="cpu", seed=1)), print)
+    np.testing.assert_array_equal(a["q0"], b["q0"][:3])
+    np.testing.assert_array_equal(a["target"], b["target"][:3])
+    assert not np.allclose(a["q0"], c["q0"])
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--experiment", "general", "--instances", "0"], "--instances must be >= 1"),
+    (["--experiment", "general", "--seeds", "0", "20"], "--seeds must be positive"),
+    (["--experiment", "ablation", "--seeds", "16", "32"], "takes one seed count"),
+    (["--experiment", "general", "--objectives", "speed"], "--objectives must be among"),
+    (["--experiment", "general", "--model", "/no/such/model.pt"], "no such file"),
+    (["--experiment", "general", "--collision-model", "x.pt"], "applies to --experiment collision only"),
+    (["--experiment", "general", "--device", "cuda:7"], "--device"),
+])
+def test_bad_arguments(argv, message, tmp_path, capsys):
+    assert main(["evaluate", *argv, "--out", str(tmp_path / "o")]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "o" / "results.json").exists()
+
+
+def test_unknown_experiment_and_unwritable_out(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["evaluate", "--experiment", "speed"])
+    assert e.value.code == 2
+    (tmp_path / "file").write_text("x")
+    assert main(["evaluate", "--experiment", "general", "--instances", "1", "--out", str(tmp_path / "file" / "o")]) == 2
+    assert "not writable" in capsys.readouterr().err
