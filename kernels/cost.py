@@ -241,3 +241,20 @@ def add_linearized_kernel(
         lin += g * (q_trial[t, j] - q[row, j])
         grad[t, j] = grad[t, j] + weight * g
     cost[t] = cost[t] + weight * lin
+
+
+@wp.kernel
+def add_value_row_grad_kernel(
+    value: wp.array(dtype=wp.float32),  # (R * K,) term value at each trial
+    value_grad: wp.array2d(dtype=wp.float32),  # (R, dof) term gradient at the trials' current point
+    weight: float,
+    # outputs
+    cost: wp.array(dtype=wp.float32),  # (R * K,)
+    grad: wp.array2d(dtype=wp.float32),  # (R * K, dof)
+):
+    """cost += weight * value (exact at the trial); grad += weight * value_grad of the trial's row."""
+    t = wp.tid()
+    row = t / (value.shape[0] / value_grad.shape[0])
+    cost[t] = cost[t] + weight * value[t]
+    for j in range(value_grad.shape[1]):
+        grad[t, j] = grad[t, j] + weight * value_grad[row, j]

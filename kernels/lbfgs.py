@@ -105,6 +105,7 @@ def line_search_accept_kernel(
     cost_trial: wp.array(dtype=wp.float32),  # (R * K,)
     grad_trial: wp.array2d(dtype=wp.float32),  # (R * K, dof)
     c1: float,
+    update_history: int,
     # outputs
     q: wp.array2d(dtype=wp.float32),  # (R, dof)
     cost: wp.array(dtype=wp.float32),  # (R,)
@@ -137,7 +138,7 @@ def line_search_accept_kernel(
     sy = float(0.0)
     for j in range(ndof):
         sy += (q_trial[best, j] - q[row, j]) * (grad_trial[best, j] - grad[row, j])
-    if sy > 1.0e-10:
+    if update_history != 0 and sy > 1.0e-10:
         h = (head[row] + 1) % m
         for j in range(ndof):
             s_hist[row, h, j] = q_trial[best, j] - q[row, j]
@@ -177,3 +178,34 @@ def guard_kernel(
     cost[row] = cost_prev[row]
     value[row] = value_prev[row]
     count[row] = 0
+
+
+@wp.kernel
+def history_kernel(
+    q_prev: wp.array2d(dtype=wp.float32),  # (R, dof) point before the iteration
+    grad_prev: wp.array2d(dtype=wp.float32),  # (R, dof) its exact gradient
+    q: wp.array2d(dtype=wp.float32),  # (R, dof) point after the iteration
+    grad: wp.array2d(dtype=wp.float32),  # (R, dof) its exact gradient
+    # outputs
+    s_hist: wp.array3d(dtype=wp.float32),  # (R, m, dof)
+    y_hist: wp.array3d(dtype=wp.float32),  # (R, m, dof)
+    rho: wp.array2d(dtype=wp.float32),  # (R, m)
+    count: wp.array(dtype=wp.int32),  # (R,)
+    head: wp.array(dtype=wp.int32),  # (R,)
+):
+    """Push the pair (s, y) of exact gradients when the line search saw a model of the cost."""
+    row = wp.tid()
+    ndof = q.shape[1]
+    m = rho.shape[1]
+    sy = float(0.0)
+    for j in range(ndof):
+        sy += (q[row, j] - q_prev[row, j]) * (grad[row, j] - grad_prev[row, j])
+    if sy <= 1.0e-10:
+        return
+    h = (head[row] + 1) % m
+    for j in range(ndof):
+        s_hist[row, h, j] = q[row, j] - q_prev[row, j]
+        y_hist[row, h, j] = grad[row, j] - grad_prev[row, j]
+    rho[row, h] = 1.0 / sy
+    head[row] = h
+    count[row] = wp.min(count[row] + 1, m)

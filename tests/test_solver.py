@@ -134,9 +134,9 @@ def test_graph_replay_matches_eager(ur5_iiwa):
     assert b.info["graph"] == "warp" and a.info["graph"] == "eager"
 
 
-def test_linearized_line_search_matches_exact(ur5_iiwa):
-    """An expensive time term evaluated once per iteration (first-order model in the line search)
-    solves as well as evaluating it at every trial and reaches about the same execution time."""
+def test_model_line_searches_match_exact(ur5_iiwa):
+    """An expensive time term seen by the line search through its values only ("values", the default)
+    or through its first-order model ("linear") solves as well as exact evaluation at every trial."""
     from warp_etaik.time_terms import TimeTermClosedForm
 
     class Expensive(TimeTermClosedForm):
@@ -144,10 +144,13 @@ def test_linearized_line_search_matches_exact(ur5_iiwa):
 
     q_target, q_start, target = _problems(ur5_iiwa, 12, seed=43)
     exact = Solver(ur5_iiwa, device="cpu", objective=Expensive(), num_seeds=12, time_line_search="exact")
-    linear = Solver(ur5_iiwa, device="cpu", objective=Expensive(), num_seeds=12)
-    assert linear.time_line_search == "linear" and exact.time_line_search == "exact"
-    a, b = exact.solve(target, q_start), linear.solve(target, q_start)
-    assert b.success.mean() >= 0.9
-    assert b.terms["time"][b.success].mean() <= 1.05 * a.terms["time"][a.success].mean()
+    values = Solver(ur5_iiwa, device="cpu", objective=Expensive(), num_seeds=12)
+    linear = Solver(ur5_iiwa, device="cpu", objective=Expensive(), num_seeds=12, time_line_search="linear")
+    assert values.time_line_search == "values" and exact.time_line_search == "exact"
+    a, b, c = exact.solve(target, q_start), values.solve(target, q_start), linear.solve(target, q_start)
+    t_exact = a.terms["time"][a.success].mean()
+    assert b.success.mean() >= 0.9 and c.success.mean() >= 0.9
+    assert b.terms["time"][b.success].mean() <= 1.01 * t_exact
+    assert c.terms["time"][c.success].mean() <= 1.05 * t_exact
     with pytest.raises(ValueError, match="time_line_search"):
         Solver(ur5_iiwa, device="cpu", time_line_search="quadratic")

@@ -112,7 +112,7 @@ class _Buffers:
             self.best_q = wp.zeros((R, dof), dtype=wp.float32, device=dev)
             self.best_cost = wp.zeros(R, dtype=wp.float32, device=dev)
         self.previous = None
-        if solver.time_line_search == "linear" and solver.time_term is not None:
+        if solver.time_line_search != "exact" and solver.time_term is not None:
             from types import SimpleNamespace
 
             z = lambda *shape: wp.zeros(shape, dtype=wp.float32, device=dev)  # noqa: E731
@@ -147,10 +147,12 @@ class Solver:
         history: L-BFGS memory.
         max_step: Largest joint step of one L-BFGS iteration [rad].
         polish_iters: Gauss-Newton pose-polish iterations at the end (0 disables).
-        time_line_search: ``"exact"`` evaluates the time term at every line-search trial;
-            ``"linear"`` uses its first-order model around the current point there and
-            evaluates it once per iteration at the accepted point; ``"auto"`` (default)
-            picks ``"linear"`` for expensive terms (the MLP) and ``"exact"`` otherwise.
+        time_line_search: How the line search sees the time term. ``"exact"``: value and
+            gradient at every trial. ``"values"``: the value at every trial (no gradient), the
+            gradient once per iteration at the accepted point. ``"linear"``: its first-order
+            model around the current point (one evaluation per iteration; a step whose exact
+            cost rose is undone). ``"auto"`` (default): ``"values"`` for expensive terms (the
+            MLP), ``"exact"`` otherwise.
         use_graph: Capture the whole solve (Warp launches and, for the MLP, the torch
             calls on the same stream) in a CUDA graph per problem count and replay it;
             ``None`` (default) captures on CUDA devices only (Warp can also replay graphs
@@ -204,10 +206,11 @@ class Solver:
         self.mppi_particles, self.mppi_sigma = int(mppi_particles), float(mppi_sigma)
         self.line_search_scales = tuple(float(s) for s in line_search_scales)
         self.history, self.max_step, self.polish_iters = int(history), float(max_step), int(polish_iters)
-        if time_line_search not in ("auto", "exact", "linear"):
-            raise ValueError(f"time_line_search must be 'auto', 'exact' or 'linear', got {time_line_search!r}")
+        if time_line_search not in ("auto", "exact", "values", "linear"):
+            raise ValueError(f"time_line_search must be 'auto', 'exact', 'values' or 'linear', "
+                             f"got {time_line_search!r}")
         if time_line_search == "auto":
-            time_line_search = "linear" if getattr(self.time_term, "expensive", False) else "exact"
+            time_line_search = "values" if getattr(self.time_term, "expensive", False) else "exact"
         self.time_line_search = time_line_search
         self.use_graph = self.device.is_cuda if use_graph is None else bool(use_graph)
         self._graphs: dict = {}
@@ -283,15 +286,19 @@ class Solver:
 
         _, _, lower, upper = self.system.device_tables(self.device)
         S, K, R, dof = self.num_seeds, len(self.line_search_scales), bufs.rows, self.system.dof
-        linear = self.time_line_search == "linear" and self.time_term is not None
+        mode = self.time_line_search if self.time_term is not None else "exact"
+        linear = mode == "linear"
         bufs.count.zero_()
         bufs.head.zero_()
         self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
         prev = bufs.previous
         for _ in range(self.lbfgs_iters):
+            if mode != "exact":
+                wp.copy(prev.q, bufs.q)
+                wp.copy(prev.grad, bufs.main.grad)
             if linear:
-                for a, b in ((prev.q, bufs.q), (prev.cost, bufs.main.cost), (prev.grad, bufs.main.grad),
-                             (prev.time_value, bufs.main.time_value), (prev.time_grad, bufs.main.time_grad)):
+                for a, b in ((prev.cost, bufs.main.cost), (prev.time_value, bufs.main.time_value),
+                             (prev.time_grad, bufs.main.time_grad)):
                     wp.copy(a, b)
             wp.launch(klbfgs.lbfgs_direction_kernel, dim=R,
                       inputs=[bufs.main.grad, bufs.s_hist, bufs.y_hist, bufs.rho, bufs.count, bufs.head,
@@ -299,22 +306,33 @@ class Solver:
             wp.launch(klbfgs.line_search_points_kernel, dim=(R * K, dof),
                       inputs=[bufs.q, bufs.d, self._scales, lower, upper], outputs=[bufs.trial_q],
                       device=self.device)
-            self._evaluate(bufs.trial_q, bufs.trial, bufs, S * K, True, params, with_time=not linear)
-            if linear:  # first-order model of the time term around the current points
+            self._evaluate(bufs.trial_q, bufs.trial, bufs, S * K, True, params, with_time=mode == "exact")
+            if mode == "linear":  # first-order model of the time term around the current points
                 wp.launch(kcost.add_linearized_kernel, dim=R * K,
                           inputs=[bufs.trial_q, bufs.q, bufs.main.time_value, bufs.main.time_grad,
                                   float(self.weights.time)], outputs=[bufs.trial.cost, bufs.trial.grad],
                           device=self.device)
+            elif mode == "values":  # exact values at the trials, the gradient of the current points
+                tr = bufs.trial
+                self.time_term(bufs.trial_q, bufs.q_start, S * K, False, tr.time_value, tr.time_grad)
+                wp.launch(kcost.add_value_row_grad_kernel, dim=R * K,
+                          inputs=[tr.time_value, bufs.main.time_grad, float(self.weights.time)],
+                          outputs=[tr.cost, tr.grad], device=self.device)
             wp.launch(klbfgs.line_search_accept_kernel, dim=R,
-                      inputs=[bufs.trial_q, bufs.trial.cost, bufs.trial.grad, 1e-4],
+                      inputs=[bufs.trial_q, bufs.trial.cost, bufs.trial.grad, 1e-4, int(mode == "exact")],
                       outputs=[bufs.q, bufs.main.cost, bufs.main.grad, bufs.s_hist, bufs.y_hist, bufs.rho,
                                bufs.count, bufs.head], device=self.device)
-            if linear:  # the exact cost at the accepted points; undo steps that made it worse
+            if mode == "values":  # the exact gradient at the accepted points
+                self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
+            elif mode == "linear":  # the exact cost at the accepted points; undo steps that made it worse
                 self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
                 wp.launch(klbfgs.guard_kernel, dim=R,
                           inputs=[prev.q, prev.cost, prev.grad, prev.time_value, prev.time_grad],
                           outputs=[bufs.q, bufs.main.cost, bufs.main.grad, bufs.main.time_value,
                                    bufs.main.time_grad, bufs.count], device=self.device)
+            if mode != "exact":  # curvature pair from exact gradients
+                wp.launch(klbfgs.history_kernel, dim=R, inputs=[prev.q, prev.grad, bufs.q, bufs.main.grad],
+                          outputs=[bufs.s_hist, bufs.y_hist, bufs.rho, bufs.count, bufs.head], device=self.device)
 
     def _polish(self, bufs: _Buffers, mode: int):
         from .kernels import select as ksel

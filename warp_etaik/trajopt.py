@@ -408,7 +408,7 @@ class _TrajOpt:
             self._evaluate(b, b.trial_x, b.trial_cost, b.trial_grad, b.trial_terms, b.trial_min_dist,
                            b.seeds * K, True)
             wp.launch(klbfgs.line_search_accept_kernel, dim=R,
-                      inputs=[b.trial_x, b.trial_cost, b.trial_grad, 1e-4],
+                      inputs=[b.trial_x, b.trial_cost, b.trial_grad, 1e-4, 1],
                       outputs=[b.x, b.cost, b.grad, b.s_hist, b.y_hist, b.rho, b.count, b.head],
                       device=self.device)
         self._evaluate(b, b.x, b.cost, b.grad, b.terms, b.min_dist, b.seeds, False)
