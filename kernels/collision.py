@@ -97,18 +97,6 @@ def hinge(x: float, beta: float):
 
 
 @wp.func
-def sphere_world_centers(
-    sph: Spheres,
-    X: wp.array2d(dtype=wp.transform),
-    row: int,
-    # outputs
-    C: wp.array2d(dtype=wp.vec3),  # (R, S)
-):
-    for s in range(sph.body.shape[0]):
-        C[row, s] = wp.transform_point(X[row, sph.body[s]], sph.center[s])
-
-
-@wp.func
 def collision_groups(
     sph: Spheres,
     X: wp.array2d(dtype=wp.transform),  # (R, L)
@@ -180,28 +168,17 @@ def collision_groups(
 
 
 @wp.func
-def backprop_sphere_grad(
+def subtree_joint_grad(
     chain: Chain,
-    sph: Spheres,
     X: wp.array2d(dtype=wp.transform),
-    C: wp.array2d(dtype=wp.vec3),
-    G: wp.array2d(dtype=wp.vec3),
     row: int,
     scale: float,
-    # outputs (scratch F, M; accumulate into grad)
-    F: wp.array2d(dtype=wp.vec3),  # (R, L) subtree force sums
-    M: wp.array2d(dtype=wp.vec3),  # (R, L) subtree moment sums about the world origin
-    grad: wp.array2d(dtype=wp.float32),  # (R, dof)
+    # outputs (F, M hold per-body sums of sphere gradients / moments; summed over subtrees in place)
+    F: wp.array2d(dtype=wp.vec3),  # (R, L)
+    M: wp.array2d(dtype=wp.vec3),  # (R, L) moments about the world origin
+    grad: wp.array2d(dtype=wp.float32),  # (R, dof) accumulated
 ):
     """grad_j += scale * a_j . (sum_s (c_s - o_j) x g_s) over spheres below joint j (one tree pass)."""
-    for b in range(chain.num_bodies):
-        F[row, b] = wp.vec3(0.0)
-        M[row, b] = wp.vec3(0.0)
-    for s in range(sph.body.shape[0]):
-        b = sph.body[s]
-        g = G[row, s]
-        F[row, b] = F[row, b] + g
-        M[row, b] = M[row, b] + wp.cross(C[row, s], g)
     for bb in range(chain.num_bodies):
         b = chain.num_bodies - 1 - bb
         p = chain.parent[b]

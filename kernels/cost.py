@@ -1,9 +1,11 @@
 """The IK cost of a batch of rows: FK, pose, joint limits and collision, value and gradient.
 
-Three launches (:func:`launch_evaluate`): a per-row kinematics kernel (FK, sphere
-centres, pose and limit terms), a collision kernel that splits the sphere pairs of
-each row over several threads with a body-pair broad phase, and a per-row kernel
-that weights the collision cost and back-propagates its gradient to the joints.
+Five launches (:func:`launch_evaluate`): a per-row kinematics kernel (FK, pose
+residuals, limit terms); a (row, k) kernel for joint k's pose gradient and sphere k's
+centre; a collision kernel that splits the sphere pairs of each row over several
+threads with a body-pair broad phase; a (row, sphere) kernel scattering sphere
+gradients to bodies; and a per-row kernel for the subtree sums and joint projections.
+Only FK and the subtree pass stay serial within a row.
 
 The pose terms use a pseudo-Huber penalty ``w * delta * (sqrt(1 + |e|^2 / delta^2) - 1)``:
 quadratic inside ``delta`` and linear (slope ``w``) outside, so a time term with a
@@ -14,7 +16,7 @@ function afterwards.
 
 import warp as wp
 
-from .collision import Spheres, backprop_sphere_grad, collision_groups, sphere_world_centers
+from .collision import Spheres, collision_groups, subtree_joint_grad
 from .fk import Chain, fk_row
 from .pose import MODE_RELATIVE, joint_pose_derivative, row_residual
 
@@ -55,7 +57,6 @@ def pseudo_huber(u: float, w: float, delta: float):
 @wp.kernel
 def kinematics_kernel(
     chain: Chain,
-    sph: Spheres,
     params: CostParams,
     q: wp.array2d(dtype=wp.float32),  # (R, dof)
     target: wp.array2d(dtype=wp.transform),  # (P, 2)
@@ -65,16 +66,15 @@ def kinematics_kernel(
     with_grad: int,
     # outputs
     X: wp.array2d(dtype=wp.transform),  # (R, L) body transforms
-    C: wp.array2d(dtype=wp.vec3),  # (R, S) sphere centres
-    G: wp.array2d(dtype=wp.vec3),  # (R, S) sphere gradients, zeroed here
+    pose: wp.array2d(dtype=wp.vec4),  # (R, 4): (e_p, dcp), (phi, dco), (e_pb, dcpb), (phi_b, dcob)
     cost: wp.array(dtype=wp.float32),  # (R,) pose + limit cost
-    grad: wp.array2d(dtype=wp.float32),  # (R, dof)
+    grad: wp.array2d(dtype=wp.float32),  # (R, dof) limit gradient (pose part added by the next kernel)
     terms: wp.array2d(dtype=wp.float32),  # (R, 4) position, orientation, limits, collision (zeroed)
     pos_err: wp.array(dtype=wp.float32),  # (R,) [m]
     rot_err: wp.array(dtype=wp.float32),  # (R,) [rad]
     min_dist: wp.array(dtype=wp.float32),  # (R,) [m], reset to 1e9
 ):
-    """Stage 1 of a cost evaluation: FK, sphere centres, pose and joint-limit terms with gradient."""
+    """Stage 1 (one thread per row): FK, pose residuals and their penalty slopes, joint limits."""
     row = wp.tid()
     problem = row / rows_per_problem
     ndof = chain.dof_body.shape[0]
@@ -85,6 +85,10 @@ def kinematics_kernel(
     co, dco = pseudo_huber(wp.dot(phi, phi), params.w_orientation, params.delta_orientation)
     cpb, dcpb = pseudo_huber(wp.dot(e_pb, e_pb), params.w_position, params.delta_position)
     cob, dcob = pseudo_huber(wp.dot(phi_b, phi_b), params.w_orientation, params.delta_orientation)
+    pose[row, 0] = wp.vec4(e_p[0], e_p[1], e_p[2], dcp)
+    pose[row, 1] = wp.vec4(phi[0], phi[1], phi[2], dco)
+    pose[row, 2] = wp.vec4(e_pb[0], e_pb[1], e_pb[2], dcpb)
+    pose[row, 3] = wp.vec4(phi_b[0], phi_b[1], phi_b[2], dcob)
     perr = wp.length(e_p)
     rerr = wp.length(phi)
     if params.mode != MODE_RELATIVE:
@@ -105,17 +109,8 @@ def kinematics_kernel(
             climit += params.w_limits * lo * lo
             g = -2.0 * params.w_limits * lo
         if with_grad != 0:
-            dp, dw = joint_pose_derivative(chain, X, row, j, params.mode)
-            if params.mode == MODE_RELATIVE or j < chain.num_ref_dof:
-                g += 2.0 * (dcp * wp.dot(e_p, dp) + dco * wp.dot(phi, dw))
-            else:
-                g += 2.0 * (dcpb * wp.dot(e_pb, dp) + dcob * wp.dot(phi_b, dw))
             grad[row, j] = g
 
-    sphere_world_centers(sph, X, row, C)
-    if with_grad != 0:
-        for s in range(sph.body.shape[0]):
-            G[row, s] = wp.vec3(0.0)
     terms[row, 0] = cp + cpb
     terms[row, 1] = co + cob
     terms[row, 2] = climit
@@ -124,6 +119,48 @@ def kinematics_kernel(
     pos_err[row] = perr
     rot_err[row] = rerr
     min_dist[row] = 1.0e9
+
+
+@wp.func
+def _xyz(v: wp.vec4):
+    return wp.vec3(v[0], v[1], v[2])
+
+
+@wp.kernel
+def spread_kernel(
+    chain: Chain,
+    sph: Spheres,
+    params: CostParams,
+    X: wp.array2d(dtype=wp.transform),  # (R, L)
+    pose: wp.array2d(dtype=wp.vec4),  # (R, 4) from kinematics_kernel
+    with_grad: int,
+    # outputs
+    C: wp.array2d(dtype=wp.vec3),  # (R, S) sphere centres
+    G: wp.array2d(dtype=wp.vec3),  # (R, S) sphere gradients, zeroed
+    F: wp.array2d(dtype=wp.vec3),  # (R, L) body force sums, zeroed
+    M: wp.array2d(dtype=wp.vec3),  # (R, L) body moment sums, zeroed
+    grad: wp.array2d(dtype=wp.float32),  # (R, dof) += pose gradient of joint k
+):
+    """Stage 2, launch dim (R, W): thread k of a row does joint k's pose gradient, sphere k's
+    centre and clears sphere k's gradient and body k's force and moment sums."""
+    row, k = wp.tid()
+    ndof = chain.dof_body.shape[0]
+    if with_grad != 0 and k < ndof:
+        dp, dw = joint_pose_derivative(chain, X, row, k, params.mode)
+        if params.mode == MODE_RELATIVE or k < chain.num_ref_dof:
+            a = pose[row, 0]
+            b = pose[row, 1]
+        else:
+            a = pose[row, 2]
+            b = pose[row, 3]
+        grad[row, k] = grad[row, k] + 2.0 * (a[3] * wp.dot(_xyz(a), dp) + b[3] * wp.dot(_xyz(b), dw))
+    if k < sph.body.shape[0]:
+        C[row, k] = wp.transform_point(X[row, sph.body[k]], sph.center[k])
+        if with_grad != 0:
+            G[row, k] = wp.vec3(0.0)
+    if with_grad != 0 and k < chain.num_bodies:
+        F[row, k] = wp.vec3(0.0)
+        M[row, k] = wp.vec3(0.0)
 
 
 @wp.kernel
@@ -140,7 +177,7 @@ def collision_kernel(
     terms: wp.array2d(dtype=wp.float32),  # (R, 4): raw collision cost accumulated into column 3
     min_dist: wp.array(dtype=wp.float32),  # (R,)
 ):
-    """Stage 2: sphere pairs of a row split over ``T`` threads (launch dim (R, T)), broad phase per body pair."""
+    """Stage 3: sphere pairs of a row split over ``T`` threads (launch dim (R, T)), broad phase per body pair."""
     row, t = wp.tid()
     c, d = collision_groups(sph, X, C, row, t, threads, params.margin, params.beta, cull, with_grad, G)
     if c > 0.0:
@@ -149,28 +186,43 @@ def collision_kernel(
 
 
 @wp.kernel
-def collision_finish_kernel(
-    chain: Chain,
+def sphere_force_kernel(
     sph: Spheres,
-    params: CostParams,
-    X: wp.array2d(dtype=wp.transform),  # (R, L)
     C: wp.array2d(dtype=wp.vec3),  # (R, S)
     G: wp.array2d(dtype=wp.vec3),  # (R, S)
+    # outputs
+    F: wp.array2d(dtype=wp.vec3),  # (R, L) += sphere gradients per body
+    M: wp.array2d(dtype=wp.vec3),  # (R, L) += their moments about the world origin
+):
+    """Stage 4, launch dim (R, S): scatter each sphere's cost gradient to its body."""
+    row, s = wp.tid()
+    g = G[row, s]
+    if wp.length_sq(g) > 0.0:
+        b = sph.body[s]
+        wp.atomic_add(F, row, b, g)
+        wp.atomic_add(M, row, b, wp.cross(C[row, s], g))
+
+
+@wp.kernel
+def collision_finish_kernel(
+    chain: Chain,
+    params: CostParams,
+    X: wp.array2d(dtype=wp.transform),  # (R, L)
     with_grad: int,
     # outputs
-    F: wp.array2d(dtype=wp.vec3),  # (R, L) scratch
-    M: wp.array2d(dtype=wp.vec3),  # (R, L) scratch
+    F: wp.array2d(dtype=wp.vec3),  # (R, L) subtree sums (in place)
+    M: wp.array2d(dtype=wp.vec3),  # (R, L)
     cost: wp.array(dtype=wp.float32),  # (R,)
     grad: wp.array2d(dtype=wp.float32),  # (R, dof)
     terms: wp.array2d(dtype=wp.float32),  # (R, 4)
 ):
-    """Stage 3: weight the collision cost and back-propagate sphere gradients to the joints."""
+    """Stage 5 (one thread per row): weight the collision cost; subtree sums and joint projections."""
     row = wp.tid()
     wc = params.w_collision * terms[row, 3]
     terms[row, 3] = wc
     cost[row] = cost[row] + wc
     if with_grad != 0 and params.w_collision > 0.0:
-        backprop_sphere_grad(chain, sph, X, C, G, row, params.w_collision, F, M, grad)
+        subtree_joint_grad(chain, X, row, params.w_collision, F, M, grad)
 
 
 def collision_threads(rows: int, device) -> int:
@@ -182,10 +234,10 @@ def collision_threads(rows: int, device) -> int:
 
 def launch_evaluate(chain, sph, params, q, target, lower, upper, rows_per_problem: int, with_grad: bool, out, *,
                     cull: float, device, threads: int | None = None) -> None:
-    """The fused IK cost of ``q.shape[0]`` rows: three launches, no host synchronisation.
+    """The IK cost of ``q.shape[0]`` rows: five launches, no host synchronisation.
 
     Args:
-        out: buffers with attributes ``X C G F M cost grad terms pos_err rot_err min_dist``
+        out: buffers with attributes ``X C G F M pose cost grad terms pos_err rot_err min_dist``
             (see ``warp_etaik.solver._EvalBuffers``).
         cull: broad-phase distance [m], at least the collision margin; the returned
             minimum distance is exact below it (pass a large value for exact distances).
@@ -194,12 +246,19 @@ def launch_evaluate(chain, sph, params, q, target, lower, upper, rows_per_proble
     rows = q.shape[0]
     wg = int(with_grad)
     T = collision_threads(rows, device) if threads is None else int(threads)
-    wp.launch(kinematics_kernel, dim=rows, inputs=[chain, sph, params, q, target, lower, upper, rows_per_problem, wg],
-              outputs=[out.X, out.C, out.G, out.cost, out.grad, out.terms, out.pos_err, out.rot_err, out.min_dist],
+    S = sph.body.shape[0]
+    W = max(chain.dof_body.shape[0], S, int(chain.num_bodies))
+    wp.launch(kinematics_kernel, dim=rows, inputs=[chain, params, q, target, lower, upper, rows_per_problem, wg],
+              outputs=[out.X, out.pose, out.cost, out.grad, out.terms, out.pos_err, out.rot_err, out.min_dist],
               device=device)
+    wp.launch(spread_kernel, dim=(rows, W), inputs=[chain, sph, params, out.X, out.pose, wg],
+              outputs=[out.C, out.G, out.F, out.M, out.grad], device=device)
     wp.launch(collision_kernel, dim=(rows, T), inputs=[sph, params, out.X, out.C, float(cull), T, wg],
               outputs=[out.G, out.terms, out.min_dist], device=device)
-    wp.launch(collision_finish_kernel, dim=rows, inputs=[chain, sph, params, out.X, out.C, out.G, wg],
+    if with_grad:
+        wp.launch(sphere_force_kernel, dim=(rows, S), inputs=[sph, out.C, out.G], outputs=[out.F, out.M],
+                  device=device)
+    wp.launch(collision_finish_kernel, dim=rows, inputs=[chain, params, out.X, wg],
               outputs=[out.F, out.M, out.cost, out.grad, out.terms], device=device)
 
 

@@ -195,7 +195,7 @@ def test_broad_phase_and_split_pairs_match_exact_cost(system, threads):
             X=wp.empty((B, L), dtype=wp.transform), C=wp.empty((B, S), dtype=wp.vec3),
             G=wp.empty((B, S), dtype=wp.vec3), F=wp.empty((B, L), dtype=wp.vec3), M=wp.empty((B, L), dtype=wp.vec3),
             cost=wp.empty(B), grad=wp.zeros((B, system.dof)), terms=wp.empty((B, 4)), pos_err=wp.empty(B),
-            rot_err=wp.empty(B), min_dist=wp.empty(B))
+            rot_err=wp.empty(B), min_dist=wp.empty(B), pose=wp.empty((B, 4), dtype=wp.vec4))
         launch_evaluate(chain, sph, p, wp.array(q.astype(np.float32)), tgt, lower, upper, 1, True, out, cull=cull,
                         device="cpu", threads=t)
         return out.cost.numpy().copy(), out.grad.numpy().copy(), out.min_dist.numpy().copy()

@@ -557,7 +557,7 @@ class DualArmSystem:
         pe, re, md = (wp.empty(b, dtype=wp.float32, device=dev) for _ in range(3))
         p = make_cost_params(**(params or {}), mode=int(absolute))
         out = SimpleNamespace(X=bufs[0], C=bufs[1], G=bufs[2], F=bufs[3], M=bufs[4], cost=cost, grad=grad, terms=terms,
-                              pos_err=pe, rot_err=re, min_dist=md)
+                              pos_err=pe, rot_err=re, min_dist=md, pose=wp.empty((b, 4), dtype=wp.vec4, device=dev))
         kcost.launch_evaluate(chain, sph, p, wp.array(a.astype(np.float32), dtype=wp.float32, device=dev),
                               wp.array(tgt, dtype=wp.transform, device=dev), lower, upper, 1, True, out,
                               cull=1.0e9, device=dev)
