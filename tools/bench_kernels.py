@@ -239,7 +239,7 @@ def jacobian_flops(dof: int) -> int:
 
 
 def evaluate_flops(system) -> int:
-    """The fused cost kernel of one row with gradient (kernels/cost.py evaluate_kernel)."""
+    """The cost evaluation of one row with gradient (kernels/cost.py launch_evaluate)."""
     n, L, S = system.dof, len(system._body_parent), system.num_spheres
     f = fk_flops(system._body_parent, system._body_type)
     f += F_RESIDUAL + 4 * 15 + 12  # residual, four pseudo-Huber terms, error norms
