@@ -154,3 +154,23 @@ def test_model_line_searches_match_exact(ur5_iiwa):
     assert c.terms["time"][c.success].mean() <= 1.05 * t_exact
     with pytest.raises(ValueError, match="time_line_search"):
         Solver(ur5_iiwa, device="cpu", time_line_search="quadratic")
+
+
+def test_distance_regularization_is_the_weighted_distance(ur5_iiwa):
+    """The tie-breaker adds exactly weights.time * eps * sum((q - q0) / v)^2 to the cost; the
+    reported time term is unchanged; it is refused when negative and off for objective='distance'."""
+    q_target, q_start, target = _problems(ur5_iiwa, 2, seed=47)
+    on = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=6, lbfgs_iters=5, mppi_iters=0)
+    off = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=6, lbfgs_iters=5, mppi_iters=0,
+                 distance_regularization=0.0)
+    a, b = on.solve(target, q_start, select="pose"), off.solve(target, q_start, select="pose")
+    d = (((a.q - q_start) / ur5_iiwa.velocity_limits) ** 2).sum(axis=1)
+    assert on.distance_regularization == 1.0
+    w = on.weights.time  # cost = kinematic terms + w * time + w * eps * distance
+    np.testing.assert_allclose(a.cost - (a.terms["position"] + a.terms["orientation"] + a.terms["limits"]
+                                          + a.terms["collision"] + w * a.terms["time"]), w * d, rtol=1e-3, atol=1e-3)
+    np.testing.assert_allclose(b.cost - (b.terms["position"] + b.terms["orientation"] + b.terms["limits"]
+                                          + b.terms["collision"] + w * b.terms["time"]), 0.0, atol=1e-3)
+    assert Solver(ur5_iiwa, device="cpu", objective="distance").distance_regularization == 0.0
+    with pytest.raises(ValueError, match="distance_regularization"):
+        Solver(ur5_iiwa, device="cpu", objective="closed_form", distance_regularization=-1.0)

@@ -154,6 +154,12 @@ class Solver:
             model around the current point (one evaluation per iteration; a step whose exact
             cost rose is undone). ``"auto"`` (default): ``"values"`` for expensive terms (the
             MLP), ``"exact"`` otherwise.
+        distance_regularization: For time objectives (closed form, MLP, custom terms), add
+            ``weights.time * distance_regularization * sum_k ((q_k - q0_k) / v_k)^2`` to the cost
+            [1/s]: the velocity-normalised joint distance as a tie-breaker that pulls the joints
+            the time does not depend on towards the start (the time of a straight move depends
+            only on its slowest joints). 0 disables it; not used with ``objective="distance"``.
+            Selection by ``"time"`` still uses the time term alone.
         use_graph: Capture the whole solve (Warp launches and, for the MLP, the torch
             calls on the same stream) in a CUDA graph per problem count and replay it;
             ``None`` (default) captures on CUDA devices only (Warp can also replay graphs
@@ -182,6 +188,7 @@ class Solver:
         max_step: float = 0.3,
         polish_iters: int = 4,
         time_line_search: str = "auto",
+        distance_regularization: float = 1.0,
         use_graph: bool | None = None,
     ):
         if not isinstance(system, DualArmSystem):
@@ -213,6 +220,14 @@ class Solver:
         if time_line_search == "auto":
             time_line_search = "values" if getattr(self.time_term, "expensive", False) else "exact"
         self.time_line_search = time_line_search
+        reg = float(distance_regularization)
+        if not (reg >= 0.0 and np.isfinite(reg)):
+            raise ValueError(f"distance_regularization must be finite and >= 0, got {distance_regularization}")
+        if self.time_term is None or getattr(self.time_term, "name", "") == "distance":
+            reg = 0.0
+        self.distance_regularization = reg
+        self._vlim = wp.array(system.velocity_limits.astype(np.float32), dtype=wp.float32, device=self.device)
+        self._alim = wp.array(system.acceleration_limits.astype(np.float32), dtype=wp.float32, device=self.device)
         self.use_graph = self.device.is_cuda if use_graph is None else bool(use_graph)
         self._graphs: dict = {}
         self.graph_mode = "eager"
@@ -260,6 +275,14 @@ class Solver:
             wp.launch(kcost.add_scaled_kernel, dim=ev.rows,
                       inputs=[ev.time_value, ev.time_grad, float(self.weights.time), wg],
                       outputs=[ev.cost, ev.grad], device=self.device)
+        if self.distance_regularization > 0.0:  # exact everywhere, also where the time term is modelled
+            from .kernels.time import launch_cost_term
+
+            if not with_grad:  # the gradient is not wanted: keep the accumulating sink bounded
+                ev.grad.zero_()
+            launch_cost_term(q, bufs.q_start, self._vlim, self._alim, ev.cost, ev.grad, term="distance",
+                             seeds_per_problem=rows_per_problem,
+                             weight=float(self.weights.time) * self.distance_regularization, accumulate=True)
 
     # ------------------------------------------------------------------ stages
     def _mppi(self, bufs: _Buffers, params):
