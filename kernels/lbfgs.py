@@ -9,6 +9,38 @@ condition; if none does, the row keeps its point and drops its history.
 import warp as wp
 
 
+@wp.func
+def push_pair(
+    qa: wp.array2d(dtype=wp.float32),  # new point rows
+    ga: wp.array2d(dtype=wp.float32),  # their gradients
+    ia: int,
+    qb: wp.array2d(dtype=wp.float32),  # old point rows
+    gb: wp.array2d(dtype=wp.float32),  # their gradients
+    ib: int,
+    row: int,
+    # outputs
+    s_hist: wp.array3d(dtype=wp.float32),  # (R, m, dof)
+    y_hist: wp.array3d(dtype=wp.float32),  # (R, m, dof)
+    rho: wp.array2d(dtype=wp.float32),  # (R, m)
+    count: wp.array(dtype=wp.int32),  # (R,)
+    head: wp.array(dtype=wp.int32),  # (R,)
+):
+    """Push ``s = qa[ia] - qb[ib]``, ``y = ga[ia] - gb[ib]`` into ``row``'s ring buffer if ``s . y > 0``."""
+    ndof = qa.shape[1]
+    m = rho.shape[1]
+    sy = float(0.0)
+    for j in range(ndof):
+        sy += (qa[ia, j] - qb[ib, j]) * (ga[ia, j] - gb[ib, j])
+    if sy > 1.0e-10:
+        h = (head[row] + 1) % m
+        for j in range(ndof):
+            s_hist[row, h, j] = qa[ia, j] - qb[ib, j]
+            y_hist[row, h, j] = ga[ia, j] - gb[ib, j]
+        rho[row, h] = 1.0 / sy
+        head[row] = h
+        count[row] = wp.min(count[row] + 1, m)
+
+
 @wp.kernel
 def lbfgs_direction_kernel(
     grad: wp.array2d(dtype=wp.float32),  # (R, dof)
@@ -119,7 +151,6 @@ def line_search_accept_kernel(
     row = wp.tid()
     ndof = q.shape[1]
     k_count = cost_trial.shape[0] / q.shape[0]
-    m = rho.shape[1]
     c0 = cost[row]
     best = int(-1)
     best_c = c0
@@ -135,17 +166,8 @@ def line_search_accept_kernel(
     if best < 0:
         count[row] = 0
         return
-    sy = float(0.0)
-    for j in range(ndof):
-        sy += (q_trial[best, j] - q[row, j]) * (grad_trial[best, j] - grad[row, j])
-    if update_history != 0 and sy > 1.0e-10:
-        h = (head[row] + 1) % m
-        for j in range(ndof):
-            s_hist[row, h, j] = q_trial[best, j] - q[row, j]
-            y_hist[row, h, j] = grad_trial[best, j] - grad[row, j]
-        rho[row, h] = 1.0 / sy
-        head[row] = h
-        count[row] = wp.min(count[row] + 1, m)
+    if update_history != 0:
+        push_pair(q_trial, grad_trial, best, q, grad, row, row, s_hist, y_hist, rho, count, head)
     for j in range(ndof):
         q[row, j] = q_trial[best, j]
         grad[row, j] = grad_trial[best, j]
@@ -195,17 +217,4 @@ def history_kernel(
 ):
     """Push the pair (s, y) of exact gradients when the line search saw a model of the cost."""
     row = wp.tid()
-    ndof = q.shape[1]
-    m = rho.shape[1]
-    sy = float(0.0)
-    for j in range(ndof):
-        sy += (q[row, j] - q_prev[row, j]) * (grad[row, j] - grad_prev[row, j])
-    if sy <= 1.0e-10:
-        return
-    h = (head[row] + 1) % m
-    for j in range(ndof):
-        s_hist[row, h, j] = q[row, j] - q_prev[row, j]
-        y_hist[row, h, j] = grad[row, j] - grad_prev[row, j]
-    rho[row, h] = 1.0 / sy
-    head[row] = h
-    count[row] = wp.min(count[row] + 1, m)
+    push_pair(q, grad, row, q_prev, grad_prev, row, row, s_hist, y_hist, rho, count, head)
