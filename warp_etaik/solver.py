@@ -117,8 +117,9 @@ class _Buffers:
             from types import SimpleNamespace
 
             z = lambda *shape: wp.zeros(shape, dtype=wp.float32, device=dev)  # noqa: E731
-            self.previous = SimpleNamespace(q=z(R, dof), cost=z(R), grad=z(R, dof), time_value=z(R),
-                                            time_grad=z(R, dof))
+            self.previous = SimpleNamespace(q=z(R, dof), grad=z(R, dof))
+            if solver.time_line_search == "linear":  # what the guard restores
+                self.previous.cost, self.previous.time_value, self.previous.time_grad = z(R), z(R), z(R, dof)
         self.success = wp.zeros(R, dtype=wp.int32, device=dev)
         self.metric = wp.zeros(R, dtype=wp.float32, device=dev)
         self.best = wp.zeros(problems, dtype=wp.int32, device=dev)
@@ -311,7 +312,6 @@ class Solver:
         _, _, lower, upper = self.system.device_tables(self.device)
         S, K, R, dof = self.num_seeds, len(self.line_search_scales), bufs.rows, self.system.dof
         mode = self.time_line_search if self.time_term is not None else "exact"
-        linear = mode == "linear"
         bufs.count.zero_()
         bufs.head.zero_()
         self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
@@ -320,7 +320,7 @@ class Solver:
             if mode != "exact":
                 wp.copy(prev.q, bufs.q)
                 wp.copy(prev.grad, bufs.main.grad)
-            if linear:
+            if mode == "linear":
                 for a, b in ((prev.cost, bufs.main.cost), (prev.time_value, bufs.main.time_value),
                              (prev.time_grad, bufs.main.time_grad)):
                     wp.copy(a, b)
@@ -346,10 +346,9 @@ class Solver:
                       inputs=[bufs.trial_q, bufs.trial.cost, bufs.trial.grad, 1e-4, int(mode == "exact")],
                       outputs=[bufs.q, bufs.main.cost, bufs.main.grad, bufs.s_hist, bufs.y_hist, bufs.rho,
                                bufs.count, bufs.head], device=self.device)
-            if mode == "values":  # the exact gradient at the accepted points
+            if mode != "exact":  # the exact cost and gradient at the accepted points
                 self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
-            elif mode == "linear":  # the exact cost at the accepted points; undo steps that made it worse
-                self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
+            if mode == "linear":  # undo steps that the model accepted but made the exact cost worse
                 wp.launch(klbfgs.guard_kernel, dim=R,
                           inputs=[prev.q, prev.cost, prev.grad, prev.time_value, prev.time_grad],
                           outputs=[bufs.q, bufs.main.cost, bufs.main.grad, bufs.main.time_value,
