@@ -84,6 +84,8 @@ def main(argv=None) -> int:
     p.add_argument("--waypoints", type=int, default=24)
     p.add_argument("--iterations", type=int, default=100)
     p.add_argument("--w-smooth", type=float, default=TrajOptOptions.w_smooth)
+    p.add_argument("--timing", choices=("warp", "toppra"), default=TrajOptOptions.timing,
+                   help="who times the spline candidates: the Warp TOPP-RA kernel or the toppra package")
     p.add_argument("--repeats", type=int, default=1, help="timed runs after one warm-up run")
     p.add_argument("--device", default=None)
     p.add_argument("--workers", type=int, default=None)
@@ -97,7 +99,7 @@ def main(argv=None) -> int:
     q = system.sample_configurations(2 * a.pairs, seed=a.seed)
     q0, q1 = q[:a.pairs], q[a.pairs:]
     kw = dict(num_seeds=a.num_seeds, num_waypoints=a.waypoints, iterations=a.iterations, device=dev,
-              workers=a.workers, options=TrajOptOptions(w_smooth=a.w_smooth))
+              workers=a.workers, options=TrajOptOptions(w_smooth=a.w_smooth, timing=a.timing))
     t0 = time.perf_counter()
     plan_collision_free(system, q0[:2], q1[:2], **kw)  # compile / load kernels, start the pool once
     warm = time.perf_counter() - t0
@@ -115,7 +117,7 @@ def main(argv=None) -> int:
                      "toppra": _version("toppra"), "warp_etaik": _version("warp-etaik")},
         "system": a.system, "dof": system.dof, "spheres": system.num_spheres,
         "self_pairs": int(len(system._pairs)), "world_pairs": int(len(system._world_pairs)),
-        "sizes": {"pairs": a.pairs, "num_seeds": a.num_seeds, "waypoints": a.waypoints,
+        "sizes": {"pairs": a.pairs, "timing": a.timing, "num_seeds": a.num_seeds, "waypoints": a.waypoints,
                   "iterations": a.iterations, "substeps": TrajOptOptions.substeps,
                   "line_search_scales": list(TrajOptOptions.line_search_scales), "w_smooth": a.w_smooth},
         "warmup_s": warm,

@@ -9,6 +9,8 @@ Steps (each given a share of --budget seconds; a step cut short keeps what it wr
     solver     tools/bench_solver.py on CUDA (time per query, success, errors, TOPPRA time per objective).
     kernels    tools/bench_kernels.py on CUDA (kernel microbenchmarks, peers, floor fractions).
     collision  tools/collision_session.py (planner bench, trajopt labels, collision-aware model).
+    evaluate   warp-etaik evaluate, once per --eval entry ("EXPERIMENT [flags]").
+With --pack FILE.tgz the whole --out folder comes back as one file.
 Prints a short table last; full numbers go to JSON under --out.
 """
 
@@ -75,7 +77,37 @@ def step_kernels(a, log, py, budget):
 def step_collision(a, log, py, budget):
     run([py, "tools/collision_session.py", "--device", a.device, "--out", os.path.join(a.out, "collision"),
          "--data", "/tmp/data/ur5_iiwa-trajopt", "--local-fraction", "0.3", "--time-budget", str(budget - 150),
-         "--instances", str(a.collision_instances)], log, timeout=budget)
+         "--instances", str(a.collision_instances), "--steps", *a.collision_steps], log, timeout=budget)
+
+
+def step_evaluate(a, log, py, budget):
+    """``warp-etaik evaluate`` per ``--eval`` entry ("EXPERIMENT [flags]"), sharing the budget in order.
+
+    Every run writes its table and JSON after each row, so a run cut short keeps its finished rows.
+    """
+    t_end = time.time() + budget
+    for k, spec in enumerate(a.eval):
+        name, *flags = spec.split()
+        left = t_end - time.time()
+        share = left / (len(a.eval) - k)
+        if share < 30:
+            print(f"evaluate {name}: skipped, {left:.0f} s left", flush=True)
+            continue
+        out = os.path.join(a.out, f"eval_{name}")
+        run([py, "-m", "warp_etaik.cli", "evaluate", "--experiment", name, "--device", a.device, "--out", out,
+             "--quiet", *flags], log, timeout=share)
+
+
+def pack(a) -> None:
+    """Everything under --out as one tar.gz (the device tool brings back at most 8 files)."""
+    import tarfile
+
+    os.makedirs(os.path.dirname(os.path.abspath(a.pack)), exist_ok=True)
+    tmp = a.pack + ".tmp"
+    with tarfile.open(tmp, "w:gz") as tar:
+        tar.add(a.out, arcname=os.path.basename(os.path.normpath(a.out)))
+    os.replace(tmp, a.pack)
+    print(f"packed {a.out} -> {a.pack} ({os.path.getsize(a.pack) / 1e6:.1f} MB)", flush=True)
 
 
 def main():
@@ -90,12 +122,17 @@ def main():
     ap.add_argument("--epochs", type=int, default=40)
     ap.add_argument("--batch-size", type=int, default=2048)
     ap.add_argument("--collision-instances", type=int, default=500)
+    ap.add_argument("--collision-steps", nargs="*", default=["bench", "dataset", "train", "eval"],
+                    help="stages of tools/collision_session.py in the collision step")
     ap.add_argument("--model-systems", nargs="*", default=None, help="systems of the models step (default --systems)")
     ap.add_argument("--kernel-args", default="", help="extra arguments of tools/bench_kernels.py, one string")
     ap.add_argument("--seeds", nargs="*", type=int, default=[20, 2000, 200000])
     ap.add_argument("--problems", type=int, default=1000)
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--objectives", nargs="*", default=["distance", "closed_form", "mlp"])
+    ap.add_argument("--eval", nargs="*", default=["ablation", "collision", "general"],
+                    help='evaluate step: one "EXPERIMENT [flags of warp-etaik evaluate]" string per run')
+    ap.add_argument("--pack", default=None, help="finally pack --out into this tar.gz (e.g. $OUT/call2.tgz)")
     a = ap.parse_args()
     os.makedirs(a.out, exist_ok=True)
     os.environ.setdefault("WARP_CACHE_PATH", "/tmp/warpcache")
@@ -104,11 +141,16 @@ def main():
     with open(os.path.join(a.out, f"gpu_session-{'-'.join(a.steps)}.log"), "w") as log:
         if shutil.which("nvidia-smi"):
             run(["nvidia-smi", "--query-gpu=name,driver_version,memory.total", "--format=csv"], log)
-        steps = {"models": step_models, "solver": step_solver,
-                 "kernels": step_kernels, "collision": step_collision}
-        for i, s in enumerate(a.steps):
-            budget = a.budget[i] if i < len(a.budget) else 540.0
-            steps[s](a, log, py, budget)
+        steps = {"models": step_models, "solver": step_solver, "kernels": step_kernels,
+                 "collision": step_collision, "evaluate": step_evaluate}
+        try:
+            for i, s in enumerate(a.steps):
+                budget = a.budget[i] if i < len(a.budget) else 540.0
+                steps[s](a, log, py, budget)
+        finally:
+            log.flush()
+            if a.pack:
+                pack(a)
 
 
 if __name__ == "__main__":

@@ -24,7 +24,10 @@ joint path, its time-optimal (TOPP-RA) trajectory and the duration, or a clear f
    is checked at its own samples (densely interpolated) for collisions and for position,
    velocity and acceleration limits (and jerk with ``jerk=True``). Nothing unverified is
    returned as a success.
-5. TOPP-RA runs on a process pool (``workers``), like :func:`warp_etaik.timing.toppra_times`.
+5. TOPP-RA of the spline candidates runs on Warp, all candidates of the batch in one launch
+   (:func:`warp_etaik.topp.toppra_splines`, ``options.timing="warp"``, the default); the straight
+   lines, the piecewise-linear fallback and ``options.timing="toppra"`` use the ``toppra`` package on
+   a process pool (``workers``), like :func:`warp_etaik.timing.toppra_times`.
 
 :func:`collision_aware_time` gives the durations only (``inf`` for failures);
 :func:`execution_times_straight_and_collision_free` gives, per start-goal row, the straight-line
@@ -93,6 +96,12 @@ class TrajOptOptions:
         candidates: Free optimised paths per pair that are time-parameterised (fastest first by
             :func:`estimated_time`); the fastest verified trajectory wins.
         gridpoints: TOPP-RA grid points (per segment for straight lines).
+        timing: Who time-parameterises the spline candidates: ``"warp"`` (the batched TOPP-RA
+            kernel of :mod:`warp_etaik.topp`, one launch for all candidates) or ``"toppra"`` (the
+            ``toppra`` package on the process pool, the reference). Straight lines and the
+            piecewise-linear fallback always use ``toppra``.
+        spline_subdivisions: Grid steps per spline interval of the Warp TOPP-RA (at least
+            ``gridpoints`` in all).
         max_points: Largest number of collision points of one optimisation batch (trial
             rows x points per row); more pairs are split into several batches (bounds the
             device memory to about 4 KB per point).
@@ -113,6 +122,8 @@ class TrajOptOptions:
     limit_margin: float = 0.05
     candidates: int = 2
     gridpoints: int = 129
+    timing: str = "warp"
+    spline_subdivisions: int = 16
     max_points: int = 1 << 21
 
     def __post_init__(self):
@@ -125,10 +136,12 @@ class TrajOptOptions:
             if not float(getattr(self, name)) > 0.0:
                 raise ValueError(f"TrajOptOptions.{name} must be > 0")
         for name, lo in (("substeps", 1), ("history", 1), ("shortcut_passes", 0), ("candidates", 1), ("gridpoints", 3),
-                         ("max_points", 1)):
+                         ("max_points", 1), ("spline_subdivisions", 1)):
             v = getattr(self, name)
             if int(v) != v or v < lo:
                 raise ValueError(f"TrajOptOptions.{name} must be an integer >= {lo}, got {v}")
+        if self.timing not in ("warp", "toppra"):
+            raise ValueError(f"TrajOptOptions.timing must be 'warp' or 'toppra', got {self.timing!r}")
         scales = tuple(float(s) for s in self.line_search_scales)
         if not scales or any(not (s > 0.0 and math.isfinite(s)) for s in scales):
             raise ValueError(f"TrajOptOptions.line_search_scales must be positive, got {self.line_search_scales}")
@@ -588,6 +601,28 @@ def _run_time_tasks(tasks: list, workers: int | None) -> list:
     return [r for part in out for r in part]
 
 
+def _time_candidates(system: DualArmSystem, cands: list, dt: float, opts: TrajOptOptions, workers,
+                     device) -> list:
+    """``(trajectory | None, error)`` per ``(kind, nodes)`` candidate: splines on Warp (``opts.timing``
+    ``"warp"``) in one batch, everything else with ``toppra`` on the process pool."""
+    lim = (system.velocity_limits, system.acceleration_limits)
+    on_warp = [i for i, (kind, _) in enumerate(cands) if kind == "spline" and opts.timing == "warp"]
+    rest = [i for i in range(len(cands)) if i not in set(on_warp)]
+    out: list = [None] * len(cands)
+    if on_warp:
+        from .topp import toppra_splines
+
+        trajs = toppra_splines([cands[i][1] for i in on_warp], Limits(*lim), dt=dt, gridpoints=opts.gridpoints,
+                               subdivisions=opts.spline_subdivisions, tolerance=opts.limit_tolerance,
+                               device=device)
+        for i, tr in zip(on_warp, trajs, strict=True):
+            out[i] = (tr, "" if tr is not None else "TOPP-RA (Warp) failed: not controllable or overshoots")
+    for i, res in zip(rest, _run_time_tasks([(cands[i][0], cands[i][1], *lim, dt, opts.gridpoints,
+                                              opts.limit_tolerance) for i in rest], workers), strict=True):
+        out[i] = res
+    return out
+
+
 def _violation(system: DualArmSystem, tr: TimedTrajectory, tol: float, jerk: bool) -> str:
     """Which limit the timed samples break ('' if none)."""
     if np.any(tr.q < system.lower - 1e-6) or np.any(tr.q > system.upper + 1e-6):
@@ -664,9 +699,7 @@ def _best_timed(system: DualArmSystem, jobs: list[_Job], margin: float, jerk: bo
     if jerk:
         out = [(_jerk_trajectory(system, nodes, dt, device), "") for _, _, nodes, _ in flat]
     else:
-        lim = (system.velocity_limits, system.acceleration_limits)
-        out = _run_time_tasks([(kind, nodes, *lim, dt, opts.gridpoints, opts.limit_tolerance)
-                               for _, kind, nodes, _ in flat], workers)
+        out = _time_candidates(system, [(kind, nodes) for _, kind, nodes, _ in flat], dt, opts, workers, device)
     reasons, md = _verify(system, [tr for tr, _ in out], margin, opts, jerk, device)
     best = [None] * len(jobs)
     for (j, kind, nodes, seed), (tr, err), why, d in zip(flat, out, reasons, md, strict=True):
