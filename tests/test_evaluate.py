@@ -2,11 +2,15 @@
 
 import json
 import math
+import os
 
 import numpy as np
 import pytest
 
+from warp_etaik import load_system
 from warp_etaik.cli import main
+from warp_etaik.evaluate import EvalConfig, _load_models, resolve_config
+from warp_etaik.robot import assets_dir
 from warp_etaik.timing import execution_time
 
 SMALL = ["--instances", "5", "--mppi-iters", "1", "--latency-queries", "1", "--device", "cpu", "--workers", "1",
@@ -20,7 +24,8 @@ ROWS = {
     "general": ["reference", "conventional", "newton-1", "newton-4", "eta-distance-4", "eta-closed_form-4",
                 "eta-mlp-4", "eta-distance-16", "eta-closed_form-16", "eta-mlp-16"],
     "ablation": ["reference", "A", "B", "C", "D", "E", "F", "D-cf", "conventional"],
-    "collision": ["reference", "C", "G", "conventional"],
+    # the bundled assets/models/ur5_iiwa-trajopt.pt is collision-aware: row D (the TOPPRA model) joins
+    "collision": ["reference", "C", "G", "D", "conventional"],
 }
 SYSTEMS = {"general": "dual_franka", "ablation": "ur5_iiwa", "collision": "ur5_iiwa"}
 
@@ -36,8 +41,6 @@ def run(request, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def systems():
-    from warp_etaik import load_system
-
     return {"dual_franka": load_system("dual_franka"),
             "ur5_iiwa": load_system("ur5_iiwa", enable=("viewpoint_sphere",))}
 
@@ -147,10 +150,21 @@ def test_collision_row_g_says_which_model(run):
         pytest.skip("collision experiment only")
     g = next(r for r in report["rows"] if r["key"] == "G")
     model = report["models"]["collision"]
-    if not model["collision_aware"]:
-        assert "fallback" in g["spec"]["note"] and "TOPPRA model" in g["label"]
-        assert any("falls back" in n for n in report["notes"])
-        assert "falls back to the TOPPRA time model" in (out / "results.md").read_text()
+    assert model["collision_aware"] and model["path"].endswith("ur5_iiwa-trajopt.pt")
+    assert "col. free" in g["label"] and not any("falls back" in n for n in report["notes"])
+    d = next(r for r in report["rows"] if r["key"] == "D")
+    assert report["models"]["time"]["path"].endswith("ur5_iiwa-toppra.pt") and "TOPPRA model" in d["label"]
+
+
+def test_collision_row_g_falls_back_without_a_collision_aware_model(tmp_path):
+    system = load_system("ur5_iiwa", enable=("viewpoint_sphere",))
+    straight = os.path.join(assets_dir(), "models", "ur5_iiwa-toppra.pt")
+    cfg = resolve_config(EvalConfig(experiment="collision", collision_model=straight, device="cpu",
+                                    out=str(tmp_path)))
+    notes: list = []
+    models, info = _load_models(system, cfg, {"collision", "time"}, notes)
+    assert not info["collision"]["collision_aware"]
+    assert any("trained on straight-line labels" in n for n in notes)
 
 
 def test_instances_do_not_depend_on_the_count(dual_franka):

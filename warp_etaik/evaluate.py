@@ -909,8 +909,9 @@ def evaluate(cfg: EvalConfig) -> dict:
     notes: list[str] = []
     t_start = time.perf_counter()
     log(f"[evaluate {cfg.experiment}] {system.name}, {cfg.instances} instances, device {_device_name(cfg.device)}")
-    # a first collision-aware guess, for the row list; fixed after loading the models
-    probe = row_specs(cfg, collision_aware=False)
+    # every model any row list of this experiment may use (the collision-aware one adds row D, which needs
+    # the TOPPRA model); the row list follows from what the collision checkpoint turns out to be
+    probe = row_specs(cfg, collision_aware=True)
     models, model_info = _load_models(system, cfg, {s.model for s in probe if s.model}, notes)
     aware = bool(model_info.get("collision", {}).get("collision_aware", False))
     specs = row_specs(cfg, collision_aware=aware)
