@@ -89,7 +89,8 @@ def step_evaluate(a, log, py, budget):
     for k, spec in enumerate(a.eval):
         name, *flags = spec.split()
         left = t_end - time.time()
-        share = left / (len(a.eval) - k)
+        share = a.eval_budget[k] if k < len(a.eval_budget) else left / (len(a.eval) - k)
+        share = min(share, left)
         if share < 30:
             print(f"evaluate {name}: skipped, {left:.0f} s left", flush=True)
             continue
@@ -132,6 +133,8 @@ def main():
     ap.add_argument("--objectives", nargs="*", default=["distance", "closed_form", "mlp"])
     ap.add_argument("--eval", nargs="*", default=["ablation", "collision", "general"],
                     help='evaluate step: one "EXPERIMENT [flags of warp-etaik evaluate]" string per run')
+    ap.add_argument("--eval-budget", nargs="*", type=float, default=[],
+                    help="seconds for each --eval entry (default: an equal share of what is left)")
     ap.add_argument("--pack", default=None, help="finally pack --out into this tar.gz (e.g. $OUT/call2.tgz)")
     a = ap.parse_args()
     os.makedirs(a.out, exist_ok=True)
