@@ -11,13 +11,18 @@ from warp_etaik.scan import default_model_path
 from warp_etaik.timing import execution_time
 
 
-@pytest.mark.parametrize("name", ["ur5_iiwa", "dual_franka"])
-def test_bundled_model_ranks_like_toppra(name):
-    path = default_model_path(name)
+@pytest.mark.parametrize(("name", "labels", "enable"), [("ur5_iiwa", "toppra", ()), ("dual_franka", "toppra", ()),
+                                                     ("ur5_iiwa", "trajopt", ("viewpoint_sphere",))])
+def test_bundled_model_ranks_like_toppra(name, labels, enable):
+    path = default_model_path(name, labels=(labels,))
     if path is None:
-        pytest.skip(f"no bundled model for {name}")
-    system = load_system(name)
+        pytest.skip(f"no bundled {labels} model for {name}")
+    system = load_system(name, enable=enable)
     model = TimeModel.load(path, system=system, device="cpu")
+    assert model.collision_aware == (labels == "trajopt")
+    if enable:  # a collision-aware model knows its obstacles: the system without them is another one
+        with pytest.raises(ValueError, match="does not fit|system hash"):
+            TimeModel.load(path, system=load_system(name))
     assert model.metrics["model"]["spearman"] >= 0.99
     q0 = system.sample_configurations(300, seed=777)
     q1 = system.sample_configurations(300, seed=778)

@@ -370,7 +370,7 @@ class Ctx:
             from warp_etaik.scan import default_model_path
             from warp_etaik.time_model import TimeModel
 
-            path = default_model_path(self.name)
+            path = default_model_path(self.name, labels=("toppra",))  # the system has no obstacles
             if path is None:
                 raise Skip(f"no bundled time model for {self.name}")
             return TimeModel.load(path, system=self.system, device=self.tdev)

@@ -66,7 +66,7 @@ def bench_system(name, args, rows):
         from warp_etaik.scan import default_model_path
         from warp_etaik.time_model import TimeModel
 
-        path = default_model_path(name)
+        path = default_model_path(name, labels=("toppra",))  # the system has no obstacles
         model = TimeModel.load(path, system=system, device=args.device) if path else None
     q_t = system.sample_configurations(args.problems, seed=101)
     q_s = system.sample_configurations(args.problems, seed=202)

@@ -135,13 +135,18 @@ def home_configuration(system) -> np.ndarray:
     return cand[np.argmin(np.abs(cand - mid).sum(axis=1))]
 
 
-def default_model_path(system_name: str) -> str | None:
-    """The bundled time model of a system: the collision-aware one (``trajopt`` labels) if shipped,
-    else the TOPPRA one; ``None`` if neither exists."""
+def default_model_path(system_name: str, labels: tuple[str, ...] = ("trajopt", "toppra")) -> str | None:
+    """The bundled time model of a system: ``assets/models/<system>-<labels>.pt`` for the first of
+    ``labels`` that is shipped (by default the collision-aware one, trained with the system's
+    obstacles as ``warp-etaik scan`` loads them, else the TOPPRA one); ``None`` if none exists.
+
+    The TOPPRA models fit the system without obstacles (``load_system(name)``); a collision-aware
+    model fits the system with the obstacles it was trained with, so pass ``labels=("toppra",)``
+    for an obstacle-free system."""
     from .robot import assets_dir
 
-    for labels in ("trajopt", "toppra"):
-        p = os.path.join(assets_dir(), "models", f"{system_name}-{labels}.pt")
+    for label in labels:
+        p = os.path.join(assets_dir(), "models", f"{system_name}-{label}.pt")
         if os.path.isfile(p):
             return p
     return None
