@@ -204,9 +204,14 @@ def toppra_kernel(
         for g in range(g0, g1):
             x[g] = wp.float64(0.0)
         return
+    # a NaN or infinite derivative would drop out of the min / max below: refuse the path instead
+    ok = bool(True)
+    for g in range(g0, g1):
+        for j in range(qs.shape[1]):
+            if not (wp.isfinite(qs[g, j]) and wp.isfinite(qss[g, j])):
+                ok = False
     # backward pass: controllable sets
     hi[g1 - 1] = wp.float64(0.0)
-    ok = bool(True)
     for back in range(n - 1):
         i = g1 - 2 - back
         h = stage_max_x(qs, qss, velocity, acceleration, p, i, ss[i + 1] - ss[i], hi[i + 1])

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import warp as wp
 
+from warp_etaik.kernels.toppra import toppra_kernel
 from warp_etaik.timing import Limits, execution_time, toppra_time_along_path
-from warp_etaik.topp import toppra_splines
+from warp_etaik.topp import _solve, spline_path, toppra_splines
 from warp_etaik.trajopt import limit_ratios
 
 DEVICE = "cpu"
@@ -43,6 +45,61 @@ def test_spline_durations_match_toppra(ur5_iiwa, limits):
     assert np.mean(np.abs(rel)) < np.mean(np.abs(rel_coarse))
 
 
+def _toppra_same_grid(path, grid, limits) -> tuple[float, np.ndarray]:
+    """The toppra package (Seidel LPs) on our spline and grid: (duration, sd^2 at the grid points)."""
+    import toppra.algorithm as talgo
+    import toppra.constraint as tcon
+    import toppra.interpolator as tinterp
+
+    spline = tinterp.SplineInterpolator(path.knots, path.nodes)
+    cons = [tcon.JointVelocityConstraint(limits.velocity), tcon.JointAccelerationConstraint(limits.acceleration)]
+    inst = talgo.TOPPRA(cons, spline, gridpoints=grid, solver_wrapper="seidel")
+    inst.compute_parameterization(0.0, 0.0)
+    sd = np.asarray(inst.problem_data.sd_vec)
+    return float(np.sum(2.0 * np.diff(grid) / (sd[:-1] + sd[1:]))), sd**2
+
+
+def _still_joint_path(system, seed: int) -> np.ndarray:
+    """A path that stops in the middle (it goes out and back on two joints) while the others stand still."""
+    q = system.home.copy()
+    far = q.copy()
+    far[[1, system.dof - 2]] += [0.6, -0.4]
+    mid = 0.5 * (q + far) + 0.05 * np.random.default_rng(seed).normal(size=system.dof) * (np.arange(system.dof) < 3)
+    return np.stack([q, mid, far, mid, q])
+
+
+def test_same_grid_matches_toppra_exactly(ur5_iiwa, limits):
+    """On the same spline and grid, the closed-form stage LPs equal toppra's Seidel solver."""
+    paths = _random_paths(ur5_iiwa, 4, seed=9) + [_still_joint_path(ur5_iiwa, 1)]
+    splines = [spline_path(p, limits) for p in paths]
+    grids = [s.grid(129, 8) for s in splines]
+    n = len(paths)
+    dur, xs = _solve(splines, grids, np.tile(limits.velocity, (n, 1)), np.tile(limits.acceleration, (n, 1)),
+                     DEVICE)
+    for s, g, d, x in zip(splines, grids, dur, xs, strict=True):
+        ref_d, ref_x = _toppra_same_grid(s, g, limits)
+        assert np.isfinite(d)
+        np.testing.assert_allclose(d, ref_d, rtol=1e-6)
+        np.testing.assert_allclose(x, ref_x, rtol=1e-5, atol=1e-9 * ref_x.max())
+
+
+def test_non_finite_derivative_fails_the_path():
+    dof, n = 2, 5
+    qs = np.ones((n, dof))
+    qs[2, 1] = np.nan
+    args = [wp.array(np.linspace(0.0, 1.0, n), dtype=wp.float64), wp.array(qs, dtype=wp.float64),
+            wp.zeros((n, dof), dtype=wp.float64), wp.array([0, n], dtype=wp.int32),
+            wp.array(np.ones((1, dof)), dtype=wp.float64), wp.array(np.ones((1, dof)), dtype=wp.float64)]
+    out = [wp.zeros(n, dtype=wp.float64), wp.zeros(n, dtype=wp.float64), wp.zeros(1, dtype=wp.float64)]
+    wp.launch(toppra_kernel, dim=1, inputs=args, outputs=out, device=DEVICE)
+    assert np.isinf(out[2].numpy()[0])
+    qs[2, 1] = 1.0
+    args[1] = wp.array(qs, dtype=wp.float64)
+    wp.launch(toppra_kernel, dim=1, inputs=args, outputs=out, device=DEVICE)
+    # 1 rad at 1 rad/s and 1 rad/s^2 from rest to rest: the triangular profile, 2 s exactly
+    np.testing.assert_allclose(out[2].numpy()[0], 2.0, rtol=1e-6)
+
+
 def test_samples_respect_limits_and_end_at_the_waypoints(ur5_iiwa, limits):
     paths = _random_paths(ur5_iiwa, 8, seed=5)
     tol = 5e-3
@@ -58,6 +115,11 @@ def test_samples_respect_limits_and_end_at_the_waypoints(ur5_iiwa, limits):
         integ = p[0] + np.concatenate([np.zeros((1, p.shape[1])), np.cumsum(
             0.5 * (tr.qd[1:] + tr.qd[:-1]) * np.diff(tr.t)[:, None], axis=0)])
         np.testing.assert_allclose(integ, tr.q, atol=2e-3)
+        # and the accelerations follow the velocities (qdd is piecewise smooth: compare in the median)
+        fd = np.diff(tr.qd, axis=0) / np.diff(tr.t)[:, None]
+        mid = 0.5 * (tr.qdd[1:] + tr.qdd[:-1])
+        scale = limits.acceleration[None, :]
+        assert np.median(np.abs(fd - mid) / scale) < 1e-2
 
 
 def test_straight_line_matches_the_closed_form_and_toppra(ur5_iiwa, limits):
@@ -77,6 +139,8 @@ def test_degenerate_and_bad_paths(ur5_iiwa, limits):
     still, moving = toppra_splines([q[None, :], np.stack([q, q, q + 0.1])], limits, device=DEVICE)
     assert still.duration == 0.0 and still.q.shape == (1, ur5_iiwa.dof)
     assert moving.duration > 0.0
+    stop = toppra_splines([_still_joint_path(ur5_iiwa, 2)], limits, device=DEVICE)[0]
+    assert stop is not None and stop.duration > 0.0
     assert toppra_splines([], limits, device=DEVICE) == []
     with pytest.raises(ValueError, match="NaN"):
         toppra_splines([np.stack([q, q * np.nan])], limits, device=DEVICE)

@@ -10,7 +10,7 @@ import warp as wp
 
 from warp_etaik import trajopt
 from warp_etaik.sequence import straight_line_clear
-from warp_etaik.timing import execution_time
+from warp_etaik.timing import execution_time, toppra_time_along_path
 from warp_etaik.trajopt import TrajOptOptions, collision_aware_time, plan_collision_free
 
 ktraj = importlib.import_module("warp_etaik.kernels.trajopt")
@@ -86,6 +86,14 @@ def test_table_pair_plans_a_collision_free_detour(ur5_iiwa, pairs, plans):
     assert stats["colliding"] == 2 and stats["straight_free"] == 2 and stats["invalid"] == 1
 
 
+def test_warp_timed_detour_matches_the_toppra_package(ur5_iiwa, plans):
+    res = plans[0][0]
+    assert res.success and res.method == "spline"
+    ref = toppra_time_along_path(res.path, ur5_iiwa, interpolation="spline")
+    # same spline, same constraints; the two grids differ (and ours may have re-timed an overshoot)
+    assert abs(res.duration / ref.duration - 1.0) < 0.03
+
+
 def test_free_pair_equals_straight_line_toppra(ur5_iiwa, pairs, plans):
     (q0, q1), (res, _) = pairs, plans
     t, trajs = execution_time(ur5_iiwa, q0[1], q1[1], method="toppra", return_trajectory=True)
@@ -136,6 +144,8 @@ def test_invalid_rows_fail_and_bad_arguments_raise(ur5_iiwa):
         plan_collision_free(s, s.home, s.home, safety_margin=-0.1)
     with pytest.raises(ValueError, match="substeps"):
         TrajOptOptions(substeps=0)
+    with pytest.raises(ValueError, match="timing"):
+        TrajOptOptions(timing="cuda")
     assert plan_collision_free(s, np.zeros((0, s.dof)), np.zeros((0, s.dof))) == []
 
 

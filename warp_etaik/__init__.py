@@ -12,6 +12,7 @@ from .system import Attachment, DualArmSystem, bundled_system_names, load_system
 from .time_model import TimeModel, TimeTermMLP
 from .time_terms import TimeTerm, TimeTermClosedForm, TimeTermDistance
 from .timing import Limits, TimedTrajectory, execution_time
+from .topp import toppra_splines
 from .trajopt import PlanResult, execution_times_straight_and_collision_free, plan_collision_free
 from .urdf import UrdfError
 
@@ -39,6 +40,7 @@ __all__ = [
     "execution_time",
     "execution_times_straight_and_collision_free",
     "plan_collision_free",
+    "toppra_splines",
     "PlanResult",
     "UrdfError",
     "Weights",

@@ -43,8 +43,10 @@ __all__ = [
     "TOPPRA_MIN_MOVE",
     "Limits",
     "TimedTrajectory",
+    "chord_knots",
     "execution_time",
     "smooth_time_error_bound",
+    "tightened_limits",
     "toppra_time_along_path",
     "toppra_times",
 ]
@@ -523,8 +525,7 @@ def toppra_time_along_path(
 
     import toppra.interpolator as tinterp
 
-    chord = np.max(np.abs(np.diff(pts, axis=0)) / lim.velocity[None, :], axis=1)
-    ss = np.concatenate([[0.0], np.cumsum(chord)])
+    ss = chord_knots(pts, lim.velocity)
     spline = tinterp.SplineInterpolator(ss, pts)
     grid = tinterp.propose_gridpoints(spline, max_err_threshold=1e-4, min_nb_points=gridpoints)
     traj = solver._solve(spline, grid)
@@ -534,6 +535,19 @@ def toppra_time_along_path(
     out.q[0] = pts[0]
     out.q[-1] = pts[-1]
     return out
+
+
+def chord_knots(pts: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """(N,) spline parameter of (N, dof) waypoints [s]: the cumulative time each chord takes at full velocity."""
+    chord = np.max(np.abs(np.diff(pts, axis=0)) / velocity[None, :], axis=1)
+    return np.concatenate([[0.0], np.cumsum(chord)])
+
+
+def tightened_limits(velocity: np.ndarray, acceleration: np.ndarray, ratio_v: float, ratio_a: float,
+                     tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Limits divided by the overshoot ratios of a timed path (and a quarter of ``tol`` more), for a re-timing."""
+    shrink = 1.0 + 0.25 * tol
+    return velocity / (max(ratio_v, 1.0) * shrink), acceleration / (max(ratio_a, 1.0) * shrink)
 
 
 def _concatenate(parts: list[TimedTrajectory]) -> TimedTrajectory:

@@ -30,7 +30,7 @@ import numpy as np
 import warp as wp
 
 from .kernels.toppra import toppra_kernel
-from .timing import Limits, TimedTrajectory, _sample_times
+from .timing import Limits, TimedTrajectory, _sample_times, chord_knots, tightened_limits
 
 __all__ = ["SplinePath", "spline_path", "toppra_splines"]
 
@@ -41,7 +41,8 @@ class SplinePath:
     Attributes:
         nodes: (N, dof) waypoints [rad] without repeated consecutive rows.
         knots: (N,) path parameter at the waypoints [s] (cumulative chord time at full velocity).
-        spline: The ``scipy.interpolate.CubicSpline`` (``None`` for a single waypoint).
+        spline: The ``scipy.interpolate.CubicSpline`` (``None`` for a single waypoint or a bad spline).
+        bad: scipy could not build the spline (waypoints that differ by round-off only).
     """
 
     def __init__(self, nodes: np.ndarray, velocity: np.ndarray):
@@ -51,9 +52,14 @@ class SplinePath:
         keep = np.ones(len(pts), dtype=bool)
         keep[1:] = np.any(pts[1:] != pts[:-1], axis=1)
         self.nodes = pts[keep]
-        chord = np.max(np.abs(np.diff(self.nodes, axis=0)) / velocity[None, :], axis=1)
-        self.knots = np.concatenate([[0.0], np.cumsum(chord)])
-        self.spline = CubicSpline(self.knots, self.nodes, bc_type="not-a-knot") if len(self.nodes) > 1 else None
+        self.knots = chord_knots(self.nodes, velocity)
+        self.spline = None
+        self.bad = False
+        if len(self.nodes) > 1:
+            try:
+                self.spline = CubicSpline(self.knots, self.nodes, bc_type="not-a-knot")
+            except ValueError:  # knots not strictly increasing after round-off
+                self.bad = True
 
     @property
     def length(self) -> float:
@@ -160,8 +166,9 @@ def toppra_splines(
 
     Returns:
         One trajectory per path (``q[0]`` and ``q[-1]`` are the end waypoints exactly), or ``None``
-        where the path is not controllable (for example, a cusp of the spline at full stop is
-        fine, but a NaN derivative is not) or still overshoots after the retries.
+        where the path cannot be timed: not controllable, a non-finite derivative, a spline scipy
+        cannot build, or samples that still overshoot after the retries. A point where the path
+        stops (all derivatives zero) is fine.
 
     Raises:
         ValueError: bad shapes, NaN waypoints, bad ``dt``, ``gridpoints``, ``subdivisions``,
@@ -170,21 +177,25 @@ def toppra_splines(
     lim = Limits.of(limits)
     if not (math.isfinite(dt) and dt > 0.0):
         raise ValueError(f"dt must be a positive number of seconds, got {dt}")
-    for name, v, lo in (("gridpoints", gridpoints, 2), ("subdivisions", subdivisions, 1), ("retries", retries, 0)):
+    for name, v, lo in (("gridpoints", gridpoints, 3), ("subdivisions", subdivisions, 1), ("retries", retries, 0)):
         if int(v) != v or v < lo:
             raise ValueError(f"{name} must be an integer >= {lo}, got {v}")
     if not (math.isfinite(tolerance) and tolerance >= 0.0):
         raise ValueError(f"tolerance must be finite and >= 0, got {tolerance}")
-    splines = [spline_path(p, lim) for p in paths]
-    grids = [p.grid(gridpoints, subdivisions) for p in splines]
+    splines = [spline_path(p, lim) for p in paths]  # raises on bad shapes or NaN
     n = len(splines)
     out: list[TimedTrajectory | None] = [None] * n
-    if n == 0:
-        return out
+    grids: list = [None] * n
+    for k, sp in enumerate(splines):
+        if sp.bad:  # a spline scipy cannot build (knots closer than round-off): this path fails alone
+            continue
+        grids[k] = sp.grid(gridpoints, subdivisions)
+    todo = np.array([k for k in range(n) if grids[k] is not None], dtype=int)
     vel = np.tile(lim.velocity, (n, 1))
     acc = np.tile(lim.acceleration, (n, 1))
-    todo = np.arange(n)
     for attempt in range(int(retries) + 1):
+        if not len(todo):
+            break
         dur, xs = _solve([splines[k] for k in todo], [grids[k] for k in todo], vel[todo], acc[todo], device)
         again = []
         for k, d, x in zip(todo, dur, xs, strict=True):
@@ -194,14 +205,15 @@ def toppra_splines(
             tr = _sample(splines[k], grids[k], x, dt)
             rv = float(np.max(np.abs(tr.qd) / lim.velocity))
             ra = float(np.max(np.abs(tr.qdd) / lim.acceleration))
+            if not (np.isfinite(rv) and np.isfinite(ra) and np.all(np.isfinite(tr.q))):
+                out[k] = None
+                continue
             out[k] = tr
             if max(rv, ra) > 1.0 + tolerance:
                 if attempt == retries:
                     out[k] = None
                 else:
-                    shrink = 1.0 + 0.25 * tolerance
-                    vel[k] /= max(rv, 1.0) * shrink
-                    acc[k] /= max(ra, 1.0) * shrink
+                    vel[k], acc[k] = tightened_limits(vel[k], acc[k], rv, ra, tolerance)
                     again.append(k)
         if not again:
             break

@@ -47,7 +47,7 @@ import numpy as np
 import warp as wp
 
 from .system import DualArmSystem, as_numpy
-from .timing import Limits, TimedTrajectory, execution_time, toppra_time_along_path
+from .timing import Limits, TimedTrajectory, execution_time, tightened_limits, toppra_time_along_path
 
 __all__ = [
     "ExecutionTimes",
@@ -570,7 +570,7 @@ def _time_task(task) -> tuple[TimedTrajectory | None, str]:
                 rv, ra, _ = limit_ratios(tr, vel, acc)
                 if max(rv, ra) <= 1.0 + tol:
                     break
-                v, a = v / max(rv, 1.0) / (1.0 + 0.25 * tol), a / max(ra, 1.0) / (1.0 + 0.25 * tol)
+                v, a = tightened_limits(v, a, rv, ra, tol)
             return tr, ""
     except (RuntimeError, ValueError, ArithmeticError) as e:
         return None, f"TOPP-RA failed: {e}"
@@ -606,8 +606,9 @@ def _time_candidates(system: DualArmSystem, cands: list, dt: float, opts: TrajOp
     """``(trajectory | None, error)`` per ``(kind, nodes)`` candidate: splines on Warp (``opts.timing``
     ``"warp"``) in one batch, everything else with ``toppra`` on the process pool."""
     lim = (system.velocity_limits, system.acceleration_limits)
-    on_warp = [i for i, (kind, _) in enumerate(cands) if kind == "spline" and opts.timing == "warp"]
-    rest = [i for i in range(len(cands)) if i not in set(on_warp)]
+    warp_ok = opts.timing == "warp"
+    on_warp = [i for i, (kind, _) in enumerate(cands) if warp_ok and kind == "spline"]
+    rest = [i for i, (kind, _) in enumerate(cands) if not (warp_ok and kind == "spline")]
     out: list = [None] * len(cands)
     if on_warp:
         from .topp import toppra_splines
@@ -630,7 +631,7 @@ def _violation(system: DualArmSystem, tr: TimedTrajectory, tol: float, jerk: boo
     ratios = limit_ratios(tr, system.velocity_limits, system.acceleration_limits,
                           system.jerk_limits if jerk else None)
     for name, r in zip(("velocity", "acceleration", "jerk"), ratios, strict=True):
-        if r > 1.0 + tol:
+        if not (r <= 1.0 + tol):  # NaN samples fail too
             return f"exceeds the {name} limit by {100.0 * (r - 1.0):.1f}%"
     return ""
 
