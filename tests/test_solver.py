@@ -174,3 +174,29 @@ def test_distance_regularization_is_the_weighted_distance(ur5_iiwa):
     assert Solver(ur5_iiwa, device="cpu", objective="distance").distance_regularization == 0.0
     with pytest.raises(ValueError, match="distance_regularization"):
         Solver(ur5_iiwa, device="cpu", objective="closed_form", distance_regularization=-1.0)
+
+
+def test_early_exit_stops_on_the_device_and_counts_its_iterations(ur5_iiwa):
+    q_t = ur5_iiwa.sample_configurations(2, seed=31)
+    q_s = ur5_iiwa.sample_configurations(2, seed=32)
+    target = ur5_iiwa.relative_pose(q_t)
+    kw = dict(objective="distance", num_seeds=8, lbfgs_iters=35, early_exit_every=10, device="cpu")
+    full = Solver(ur5_iiwa, **kw).solve(target, q_s)
+    assert full.info["lbfgs_iterations"] == 35
+    # a tolerance no window can beat: one window after the 5 leading iterations, eager and in a graph
+    for graph in (False, True):
+        s = Solver(ur5_iiwa, early_exit=1e6, use_graph=graph, **kw)
+        first = s.solve(target, q_s)
+        assert first.info["lbfgs_iterations"] == 15
+        if graph:  # the replayed graph takes the same device-side decision
+            again = s.solve(target, q_s)
+            assert again.info["graph"] == "warp" and again.info["lbfgs_iterations"] == 15
+            np.testing.assert_array_equal(again.q, first.q)
+    # a tolerance every window beats runs all windows and equals the fixed count exactly
+    never = Solver(ur5_iiwa, early_exit=0.0, **kw).solve(target, q_s)
+    assert never.info["lbfgs_iterations"] == 35
+    np.testing.assert_allclose(never.q, full.q, atol=1e-6)
+    with pytest.raises(ValueError, match="early_exit"):
+        Solver(ur5_iiwa, early_exit=float("nan"))
+    with pytest.raises(ValueError, match="early_exit_every"):
+        Solver(ur5_iiwa, early_exit=1e-3, early_exit_every=0)

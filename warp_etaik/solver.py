@@ -120,6 +120,10 @@ class _Buffers:
             self.previous = SimpleNamespace(q=z(R, dof), grad=z(R, dof))
             if solver.time_line_search == "linear":  # what the guard restores
                 self.previous.cost, self.previous.time_value, self.previous.time_grad = z(R), z(R), z(R, dof)
+        self.snapshot = wp.zeros(problems, dtype=wp.float32, device=dev)  # early exit: best cost per problem
+        self.loop_state = wp.zeros(3, dtype=wp.int32, device=dev)  # windows left, improving problems, iterations
+        self.loop_cond = wp.zeros(1, dtype=wp.int32, device=dev)
+        self.iterations_run: int | None = solver.lbfgs_iters  # None: read loop_state[2]
         self.success = wp.zeros(R, dtype=wp.int32, device=dev)
         self.metric = wp.zeros(R, dtype=wp.float32, device=dev)
         self.best = wp.zeros(problems, dtype=wp.int32, device=dev)
@@ -161,6 +165,14 @@ class Solver:
             the time does not depend on towards the start (the time of a straight move depends
             only on its slowest joints). 0 disables it; not used with ``objective="distance"``.
             Selection by ``"time"`` still uses the time term alone.
+        early_exit: Stop L-BFGS early: the iterations run in windows of ``early_exit_every``, and
+            the solve stops after a window in which no problem's best seed lowered its cost by more
+            than ``early_exit * (1 + |cost|)`` (relative; ``lbfgs_iters`` stays the maximum). The check
+            runs on the device (``wp.capture_while``, a conditional node inside a Warp CUDA graph),
+            so it adds no host synchronisation. ``None`` (default): always ``lbfgs_iters``. With a
+            torch time term inside a CUDA graph the full count runs (torch's capture has no
+            conditional nodes). ``SolveResult.info["lbfgs_iterations"]`` says how many ran.
+        early_exit_every: Iterations per window of ``early_exit``.
         use_graph: Capture the whole solve (Warp launches and, for the MLP, the torch
             calls on the same stream) in a CUDA graph per problem count and replay it;
             ``None`` (default) captures on CUDA devices only (Warp can also replay graphs
@@ -191,6 +203,8 @@ class Solver:
         time_line_search: str = "auto",
         distance_regularization: float = 1.0,
         use_graph: bool | None = None,
+        early_exit: float | None = None,
+        early_exit_every: int = 10,
     ):
         if not isinstance(system, DualArmSystem):
             raise TypeError(f"system must be a DualArmSystem, got {type(system).__name__}")
@@ -229,6 +243,13 @@ class Solver:
         self.distance_regularization = reg
         self._vlim = wp.array(system.velocity_limits.astype(np.float32), dtype=wp.float32, device=self.device)
         self._alim = wp.array(system.acceleration_limits.astype(np.float32), dtype=wp.float32, device=self.device)
+        if early_exit is not None and not (np.isfinite(early_exit) and early_exit >= 0.0):
+            raise ValueError(f"early_exit must be None or a finite number >= 0, got {early_exit}")
+        if int(early_exit_every) != early_exit_every or early_exit_every < 1:
+            raise ValueError(f"early_exit_every must be an integer >= 1, got {early_exit_every}")
+        self.early_exit = None if early_exit is None else float(early_exit)
+        self.early_exit_every = int(early_exit_every)
+        self._torch_capture = False
         self.use_graph = self.device.is_cuda if use_graph is None else bool(use_graph)
         self._graphs: dict = {}
         self.graph_mode = "eager"
@@ -306,56 +327,87 @@ class Solver:
         wp.copy(bufs.q, bufs.best_q)
 
     def _lbfgs(self, bufs: _Buffers, params):
+        """``lbfgs_iters`` iterations; with ``early_exit``, windows of ``early_exit_every`` that stop once no
+        problem's best seed improves (a device-side loop, ``wp.capture_while``: no host synchronisation, also
+        in a graph)."""
+        from .kernels import lbfgs as klbfgs
+
+        S = self.num_seeds
+        bufs.count.zero_()
+        bufs.head.zero_()
+        self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
+        n, w = self.lbfgs_iters, self.early_exit_every
+        if self.early_exit is None or self._torch_capture or n < 2 * w:
+            for _ in range(n):
+                self._lbfgs_step(bufs, params)
+            bufs.iterations_run = n
+            return
+        windows, head = n // w, n % w
+        for _ in range(head):
+            self._lbfgs_step(bufs, params)
+        P = bufs.problems
+        wp.launch(klbfgs.window_init_kernel, dim=P, inputs=[bufs.main.cost, S, windows, head],
+                  outputs=[bufs.snapshot, bufs.loop_state, bufs.loop_cond], device=self.device)
+
+        def window():
+            for _ in range(w):
+                self._lbfgs_step(bufs, params)
+            wp.launch(klbfgs.window_progress_kernel, dim=P, inputs=[bufs.main.cost, S, self.early_exit],
+                      outputs=[bufs.snapshot, bufs.loop_state], device=self.device)
+            wp.launch(klbfgs.window_loop_kernel, dim=1, inputs=[w], outputs=[bufs.loop_state, bufs.loop_cond],
+                      device=self.device)
+
+        wp.capture_while(bufs.loop_cond, window)
+        bufs.iterations_run = None  # on the device: loop_state[2]
+
+    def _lbfgs_step(self, bufs: _Buffers, params):
+        """One L-BFGS iteration of every row: direction, parallel line search, acceptance, history."""
         from .kernels import cost as kcost
         from .kernels import lbfgs as klbfgs
 
         _, _, lower, upper = self.system.device_tables(self.device)
         S, K, R, dof = self.num_seeds, len(self.line_search_scales), bufs.rows, self.system.dof
         mode = self.time_line_search if self.time_term is not None else "exact"
-        bufs.count.zero_()
-        bufs.head.zero_()
-        self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
         prev = bufs.previous
-        for _ in range(self.lbfgs_iters):
-            if mode != "exact":
-                wp.copy(prev.q, bufs.q)
-                wp.copy(prev.grad, bufs.main.grad)
-            if mode == "linear":
-                for a, b in ((prev.cost, bufs.main.cost), (prev.time_value, bufs.main.time_value),
-                             (prev.time_grad, bufs.main.time_grad)):
-                    wp.copy(a, b)
-            wp.launch(klbfgs.lbfgs_direction_kernel, dim=R,
-                      inputs=[bufs.main.grad, bufs.s_hist, bufs.y_hist, bufs.rho, bufs.count, bufs.head,
-                              self.max_step], outputs=[bufs.alpha, bufs.d], device=self.device)
-            wp.launch(klbfgs.line_search_points_kernel, dim=(R * K, dof),
-                      inputs=[bufs.q, bufs.d, self._scales, lower, upper], outputs=[bufs.trial_q],
+        if mode != "exact":
+            wp.copy(prev.q, bufs.q)
+            wp.copy(prev.grad, bufs.main.grad)
+        if mode == "linear":
+            for a, b in ((prev.cost, bufs.main.cost), (prev.time_value, bufs.main.time_value),
+                         (prev.time_grad, bufs.main.time_grad)):
+                wp.copy(a, b)
+        wp.launch(klbfgs.lbfgs_direction_kernel, dim=R,
+                  inputs=[bufs.main.grad, bufs.s_hist, bufs.y_hist, bufs.rho, bufs.count, bufs.head,
+                          self.max_step], outputs=[bufs.alpha, bufs.d], device=self.device)
+        wp.launch(klbfgs.line_search_points_kernel, dim=(R * K, dof),
+                  inputs=[bufs.q, bufs.d, self._scales, lower, upper], outputs=[bufs.trial_q],
+                  device=self.device)
+        self._evaluate(bufs.trial_q, bufs.trial, bufs, S * K, True, params, with_time=mode == "exact")
+        if mode == "linear":  # first-order model of the time term around the current points
+            wp.launch(kcost.add_linearized_kernel, dim=R * K,
+                      inputs=[bufs.trial_q, bufs.q, bufs.main.time_value, bufs.main.time_grad,
+                              float(self.weights.time)], outputs=[bufs.trial.cost, bufs.trial.grad],
                       device=self.device)
-            self._evaluate(bufs.trial_q, bufs.trial, bufs, S * K, True, params, with_time=mode == "exact")
-            if mode == "linear":  # first-order model of the time term around the current points
-                wp.launch(kcost.add_linearized_kernel, dim=R * K,
-                          inputs=[bufs.trial_q, bufs.q, bufs.main.time_value, bufs.main.time_grad,
-                                  float(self.weights.time)], outputs=[bufs.trial.cost, bufs.trial.grad],
-                          device=self.device)
-            elif mode == "values":  # exact values at the trials, the gradient of the current points
-                tr = bufs.trial
-                self.time_term(bufs.trial_q, bufs.q_start, S * K, False, tr.time_value, tr.time_grad)
-                wp.launch(kcost.add_value_row_grad_kernel, dim=R * K,
-                          inputs=[tr.time_value, bufs.main.time_grad, float(self.weights.time)],
-                          outputs=[tr.cost, tr.grad], device=self.device)
-            wp.launch(klbfgs.line_search_accept_kernel, dim=R,
-                      inputs=[bufs.trial_q, bufs.trial.cost, bufs.trial.grad, 1e-4, int(mode == "exact")],
-                      outputs=[bufs.q, bufs.main.cost, bufs.main.grad, bufs.s_hist, bufs.y_hist, bufs.rho,
-                               bufs.count, bufs.head], device=self.device)
-            if mode != "exact":  # the exact cost and gradient at the accepted points
-                self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
-            if mode == "linear":  # undo steps that the model accepted but made the exact cost worse
-                wp.launch(klbfgs.guard_kernel, dim=R,
-                          inputs=[prev.q, prev.cost, prev.grad, prev.time_value, prev.time_grad],
-                          outputs=[bufs.q, bufs.main.cost, bufs.main.grad, bufs.main.time_value,
-                                   bufs.main.time_grad, bufs.count], device=self.device)
-            if mode != "exact":  # curvature pair from exact gradients
-                wp.launch(klbfgs.history_kernel, dim=R, inputs=[prev.q, prev.grad, bufs.q, bufs.main.grad],
-                          outputs=[bufs.s_hist, bufs.y_hist, bufs.rho, bufs.count, bufs.head], device=self.device)
+        elif mode == "values":  # exact values at the trials, the gradient of the current points
+            tr = bufs.trial
+            self.time_term(bufs.trial_q, bufs.q_start, S * K, False, tr.time_value, tr.time_grad)
+            wp.launch(kcost.add_value_row_grad_kernel, dim=R * K,
+                      inputs=[tr.time_value, bufs.main.time_grad, float(self.weights.time)],
+                      outputs=[tr.cost, tr.grad], device=self.device)
+        wp.launch(klbfgs.line_search_accept_kernel, dim=R,
+                  inputs=[bufs.trial_q, bufs.trial.cost, bufs.trial.grad, 1e-4, int(mode == "exact")],
+                  outputs=[bufs.q, bufs.main.cost, bufs.main.grad, bufs.s_hist, bufs.y_hist, bufs.rho,
+                           bufs.count, bufs.head], device=self.device)
+        if mode != "exact":  # the exact cost and gradient at the accepted points
+            self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
+        if mode == "linear":  # undo steps that the model accepted but made the exact cost worse
+            wp.launch(klbfgs.guard_kernel, dim=R,
+                      inputs=[prev.q, prev.cost, prev.grad, prev.time_value, prev.time_grad],
+                      outputs=[bufs.q, bufs.main.cost, bufs.main.grad, bufs.main.time_value,
+                               bufs.main.time_grad, bufs.count], device=self.device)
+        if mode != "exact":  # curvature pair from exact gradients
+            wp.launch(klbfgs.history_kernel, dim=R, inputs=[prev.q, prev.grad, bufs.q, bufs.main.grad],
+                      outputs=[bufs.s_hist, bufs.y_hist, bufs.rho, bufs.count, bufs.head], device=self.device)
 
     def _polish(self, bufs: _Buffers, mode: int):
         from .kernels import select as ksel
@@ -454,7 +506,8 @@ class Solver:
         wp.synchronize_device(self.device)
         res.compute_time = time.perf_counter() - t0
         res.info = dict(num_seeds=S, problems=P, objective=self.objective, select=select, absolute=absolute,
-                        device=str(self.device), graph=self.graph_mode, time_line_search=self.time_line_search)
+                        device=str(self.device), graph=self.graph_mode, time_line_search=self.time_line_search,
+                        lbfgs_iterations=self._iterations_run(bufs))
         return res
 
     def _core(self, bufs: _Buffers, mode: int, select: int) -> None:
@@ -516,14 +569,25 @@ class Solver:
                 raise RuntimeError("torch time terms are captured only on CUDA")
             tstream = wp.stream_to_torch(wp.get_stream(self.device))
             graph = torch.cuda.CUDAGraph()
-            with torch.cuda.graph(graph, stream=tstream, capture_error_mode="thread_local"):
-                self._core(bufs, mode, select)
+            self._torch_capture = True  # no wp.capture_while inside torch's capture: the full count runs
+            try:
+                with torch.cuda.graph(graph, stream=tstream, capture_error_mode="thread_local"):
+                    self._core(bufs, mode, select)
+            finally:
+                self._torch_capture = False
             self.graph_mode = "torch"
             return "torch", graph, tstream
         with wp.ScopedCapture(device=self.device) as cap:
             self._core(bufs, mode, select)
         self.graph_mode = "warp"
         return "warp", cap.graph, None
+
+    def _iterations_run(self, bufs: _Buffers) -> int:
+        """L-BFGS iterations of the last solve: fixed when the loop ran on the host (also in a replayed graph,
+        whose capture decided it), else counted on the device."""
+        if bufs.iterations_run is not None:
+            return int(bufs.iterations_run)
+        return int(bufs.loop_state.numpy()[2])
 
     def _collect(self, bufs: _Buffers, P: int, top_k: int, thresh: float) -> SolveResult:
         S, ev = self.num_seeds, bufs.main
