@@ -48,6 +48,7 @@ import warp as wp
 
 from .system import DualArmSystem, as_numpy
 from .timing import Limits, TimedTrajectory, execution_time, tightened_limits, toppra_time_along_path
+from .topp import toppra_splines
 
 __all__ = [
     "ExecutionTimes",
@@ -611,8 +612,6 @@ def _time_candidates(system: DualArmSystem, cands: list, dt: float, opts: TrajOp
     rest = [i for i, (kind, _) in enumerate(cands) if not (warp_ok and kind == "spline")]
     out: list = [None] * len(cands)
     if on_warp:
-        from .topp import toppra_splines
-
         trajs = toppra_splines([cands[i][1] for i in on_warp], Limits(*lim), dt=dt, gridpoints=opts.gridpoints,
                                subdivisions=opts.spline_subdivisions, tolerance=opts.limit_tolerance,
                                device=device)
