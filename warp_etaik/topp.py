@@ -101,15 +101,12 @@ def _solve(paths: list[SplinePath], grids: list[np.ndarray], vel: np.ndarray, ac
         qs[sl] = p.spline(g, 1)
         qss[sl] = p.spline(g, 2)
     dev = wp.get_device(device)
-    arr = {name: wp.array(v, dtype=wp.float64, device=dev) for name, v in (("ss", ss), ("vel", vel), ("acc", acc))}
-    qs_w = wp.array(qs, dtype=wp.float64, device=dev)
-    qss_w = wp.array(qss, dtype=wp.float64, device=dev)
-    start_w = wp.array(start, dtype=wp.int32, device=dev)
-    hi = wp.zeros(len(ss), dtype=wp.float64, device=dev)
-    x = wp.zeros(len(ss), dtype=wp.float64, device=dev)
+    inputs = [wp.array(a, dtype=wp.float64, device=dev) for a in (ss, qs, qss)]
+    inputs.insert(3, wp.array(start, dtype=wp.int32, device=dev))
+    inputs += [wp.array(a, dtype=wp.float64, device=dev) for a in (vel, acc)]
+    hi, x = (wp.zeros(len(ss), dtype=wp.float64, device=dev) for _ in range(2))
     dur = wp.zeros(len(paths), dtype=wp.float64, device=dev)
-    wp.launch(toppra_kernel, dim=len(paths), inputs=[arr["ss"], qs_w, qss_w, start_w, arr["vel"], arr["acc"]],
-              outputs=[hi, x, dur], device=dev)
+    wp.launch(toppra_kernel, dim=len(paths), inputs=inputs, outputs=[hi, x, dur], device=dev)
     xs = x.numpy()
     return dur.numpy(), [np.maximum(xs[start[k]:start[k + 1]], 0.0) for k in range(len(paths))]
 

@@ -607,9 +607,9 @@ def _time_candidates(system: DualArmSystem, cands: list, dt: float, opts: TrajOp
     """``(trajectory | None, error)`` per ``(kind, nodes)`` candidate: splines on Warp (``opts.timing``
     ``"warp"``) in one batch, everything else with ``toppra`` on the process pool."""
     lim = (system.velocity_limits, system.acceleration_limits)
-    warp_ok = opts.timing == "warp"
-    on_warp = [i for i, (kind, _) in enumerate(cands) if warp_ok and kind == "spline"]
-    rest = [i for i, (kind, _) in enumerate(cands) if not (warp_ok and kind == "spline")]
+    on_warp_flags = [opts.timing == "warp" and kind == "spline" for kind, _ in cands]
+    on_warp = [i for i, f in enumerate(on_warp_flags) if f]
+    rest = [i for i, f in enumerate(on_warp_flags) if not f]
     out: list = [None] * len(cands)
     if on_warp:
         trajs = toppra_splines([cands[i][1] for i in on_warp], Limits(*lim), dt=dt, gridpoints=opts.gridpoints,
