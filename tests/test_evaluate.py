@@ -167,6 +167,60 @@ def test_collision_row_g_falls_back_without_a_collision_aware_model(tmp_path):
     assert any("trained on straight-line labels" in n for n in notes)
 
 
+def test_resume_keeps_finished_rows_and_reruns_the_rest(run, tmp_path, monkeypatch):
+    """An interrupted run (rows missing, ``complete: false``) resumed with ``--resume``: the kept rows are
+    not solved again and come back unchanged, the missing ones are run, and the result equals the full run."""
+    import warp_etaik.evaluate as ev
+
+    exp, _, out, report = run
+    if exp == "ablation":
+        pytest.skip("general (baseline rows) and collision (planner columns) cover the row kinds")
+    cut = len(report["rows"]) - 2
+    partial = dict(report, complete=False, rows=report["rows"][:cut])
+    for k in ("headline", "plots", "common_instances"):
+        partial.pop(k, None)
+    (tmp_path / "results.json").write_text(json.dumps(partial))
+    ran = []
+    for name in ("_run_eta", "_run_newton"):
+        orig = getattr(ev, name)
+        monkeypatch.setattr(ev, name, lambda system, spec, *a, _orig=orig, **k: ran.append(spec.key) or _orig(
+            system, spec, *a, **k))
+    assert main(["evaluate", "--experiment", exp, *SMALL, *RUNS[exp], "--out", str(tmp_path), "--resume"]) == 0
+    assert ran == [r["key"] for r in report["rows"][cut:]]
+    new = json.loads((tmp_path / "results.json").read_text())
+    assert new["complete"] is True and [r["key"] for r in new["rows"]] == ROWS[exp]
+    for a, b in zip(report["rows"], new["rows"], strict=True):
+        if a["key"] not in ran:
+            assert a["per_instance"] == b["per_instance"] and a["latency_s"] == b["latency_s"], a["key"]
+        np.testing.assert_allclose(np.array(a["per_instance"]["q"], dtype=float),
+                                   np.array(b["per_instance"]["q"], dtype=float), atol=1e-6, err_msg=a["key"])
+        for k in ("success_rate", "exec_time_mean", "exec_time_mean_common", "exec_time_cf_mean"):
+            assert a["summary"].get(k) == pytest.approx(b["summary"].get(k), rel=1e-6), (a["key"], k)
+    assert new["headline"]["ours"] == pytest.approx(report["headline"]["ours"], rel=1e-6)
+    # other settings: refused, naming what differs, and the file is left as it was
+    before = (tmp_path / "results.json").read_text()
+    argv = list(RUNS[exp])
+    argv[argv.index("--iters") + 1] = "21"
+    with pytest.raises(ValueError, match="other settings.*lbfgs_iters"):
+        ev.evaluate(ev.EvalConfig(experiment=exp, instances=5, seeds=tuple(int(s) for s in argv[1:argv.index("--iters")]),
+                                  lbfgs_iters=21, mppi_iters=1, latency_queries=1, device="cpu", workers=1,
+                                  progress=False, out=str(tmp_path), resume=True,
+                                  **({"newton_seeds": (1, 4), "newton_iters": 16} if exp == "general" else
+                                     {"trajopt_seeds": 4, "trajopt_iters": 30})))
+    assert (tmp_path / "results.json").read_text() == before
+
+
+def test_large_seed_thresholds_pick_instance_counts():
+    from warp_etaik.evaluate import RowSpec, _n_for
+
+    cfg = resolve_config(EvalConfig(instances=500, seeds=(20, 2000, 200_000), large_seeds=(1000, 20_000),
+                                    large_instances=(300, 30), device="cpu"))
+    assert [_n_for(RowSpec("k", "l", "eta", seeds=s), cfg) for s in (1, 20, 1000, 2000, 200_000)] == \
+        [500, 500, 500, 300, 30]
+    with pytest.raises(ValueError, match="same number of positive integers"):
+        resolve_config(EvalConfig(large_seeds=(1000, 20_000), large_instances=(300,), device="cpu"))
+
+
 def test_instances_do_not_depend_on_the_count(dual_franka):
     from warp_etaik.evaluate import EvalConfig, make_instances, resolve_config
 

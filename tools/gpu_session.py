@@ -9,7 +9,9 @@ Steps (each given a share of --budget seconds; a step cut short keeps what it wr
     solver     tools/bench_solver.py on CUDA (time per query, success, errors, TOPPRA time per objective).
     kernels    tools/bench_kernels.py on CUDA (kernel microbenchmarks, peers, floor fractions).
     collision  tools/collision_session.py (planner bench, trajopt labels, collision-aware model).
-    evaluate   warp-etaik evaluate, once per --eval entry ("EXPERIMENT [flags]").
+    evaluate   warp-etaik evaluate, once per --eval entry ("EXPERIMENT[@NAME] [flags]"), into
+               --out/eval_NAME (NAME defaults to EXPERIMENT); add --resume to an entry to continue
+               the run that an earlier call in the same folder left unfinished.
 With --pack FILE.tgz the whole --out folder comes back as one file.
 Prints a short table last; full numbers go to JSON under --out.
 """
@@ -87,7 +89,9 @@ def step_evaluate(a, log, py, budget):
     """
     t_end = time.time() + budget
     for k, spec in enumerate(a.eval):
-        name, *flags = spec.split()
+        exp, *flags = spec.split()
+        exp, _, name = exp.partition("@")
+        name = name or exp
         left = t_end - time.time()
         share = a.eval_budget[k] if k < len(a.eval_budget) else left / (len(a.eval) - k)
         share = min(share, left)
@@ -95,20 +99,29 @@ def step_evaluate(a, log, py, budget):
             print(f"evaluate {name}: skipped, {left:.0f} s left", flush=True)
             continue
         out = os.path.join(a.out, f"eval_{name}")
-        run([py, "-m", "warp_etaik.cli", "evaluate", "--experiment", name, "--device", a.device, "--out", out,
+        run([py, "-m", "warp_etaik.cli", "evaluate", "--experiment", exp, "--device", a.device, "--out", out,
              "--quiet", *flags], log, timeout=share)
 
 
-def pack(a) -> None:
-    """Everything under --out as one tar.gz (the device tool brings back at most 8 files)."""
+def pack(a, part_bytes: int = 15 << 20) -> None:
+    """Everything under --out as one tar.gz (the device tool brings back at most 8 files, 16 MiB each);
+    a larger archive is split into FILE.tgz.part00, .part01, ... (join them with ``cat``)."""
     import tarfile
 
     os.makedirs(os.path.dirname(os.path.abspath(a.pack)), exist_ok=True)
     tmp = a.pack + ".tmp"
     with tarfile.open(tmp, "w:gz") as tar:
         tar.add(a.out, arcname=os.path.basename(os.path.normpath(a.out)))
-    os.replace(tmp, a.pack)
-    print(f"packed {a.out} -> {a.pack} ({os.path.getsize(a.pack) / 1e6:.1f} MB)", flush=True)
+    size = os.path.getsize(tmp)
+    if size <= part_bytes:
+        os.replace(tmp, a.pack)
+    else:
+        with open(tmp, "rb") as f:
+            for k, chunk in enumerate(iter(lambda: f.read(part_bytes), b"")):
+                with open(f"{a.pack}.part{k:02d}", "wb") as g:
+                    g.write(chunk)
+        os.remove(tmp)
+    print(f"packed {a.out} -> {a.pack}{'' if size <= part_bytes else '.partNN'} ({size / 1e6:.1f} MB)", flush=True)
 
 
 def main():
@@ -132,7 +145,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--objectives", nargs="*", default=["distance", "closed_form", "mlp"])
     ap.add_argument("--eval", nargs="*", default=["ablation", "collision", "general"],
-                    help='evaluate step: one "EXPERIMENT [flags of warp-etaik evaluate]" string per run')
+                    help='evaluate step: one "EXPERIMENT[@NAME] [flags of warp-etaik evaluate]" string per run')
     ap.add_argument("--eval-budget", nargs="*", type=float, default=[],
                     help="seconds for each --eval entry (default: an equal share of what is left)")
     ap.add_argument("--pack", default=None, help="finally pack --out into this tar.gz (e.g. $OUT/call2.tgz)")

@@ -121,11 +121,14 @@ class EvalConfig:
         latency_queries: Single-query solves per row for the per-query compute time (0: use the
             batched solves only).
         max_rows: Largest problems x seeds of one solve call.
-        large_seeds, large_instances: Rows with more than ``large_seeds`` seeds are evaluated on
-            the first ``large_instances`` instances only (the table says so).
+        large_seeds, large_instances: Seed thresholds and instance counts, pairwise: rows with more
+            than ``large_seeds[k]`` seeds are evaluated on the first ``large_instances[k]`` instances
+            only (the smallest that applies; the table's ``n`` says so).
         trajopt_seeds, trajopt_iters: Settings of the collision-free planner (``collision``).
         workers: TOPP-RA / planner processes (``None``: all cores).
         device: Warp device; seed: seed of the instances and of the solvers; out: output folder.
+        resume: Keep the finished rows of an interrupted run in ``out`` (its ``results.json`` must
+            have the same settings) and run only the rest.
     """
 
     experiment: str = "general"
@@ -144,8 +147,8 @@ class EvalConfig:
     collision_model: str | None = None
     latency_queries: int = 10
     max_rows: int = 200_000
-    large_seeds: int = 20_000
-    large_instances: int = 100
+    large_seeds: tuple[int, ...] = (20_000,)
+    large_instances: tuple[int, ...] = (100,)
     trajopt_seeds: int = 8
     trajopt_iters: int = 100
     workers: int | None = None
@@ -153,6 +156,7 @@ class EvalConfig:
     seed: int = 0
     out: str | None = None
     progress: bool = True
+    resume: bool = False
 
 
 @dataclass
@@ -283,9 +287,13 @@ def resolve_config(cfg: EvalConfig) -> EvalConfig:
     for name in ("latency_queries", "trajopt_seeds", "trajopt_iters"):
         if int(getattr(cfg, name)) < 0:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 0")
-    for name in ("max_rows", "large_instances", "large_seeds"):
-        if int(getattr(cfg, name)) < 1:
-            raise ValueError(f"--{name.replace('_', '-')} must be >= 1")
+    if int(cfg.max_rows) < 1:
+        raise ValueError("--max-rows must be >= 1")
+    large_s, large_n = (tuple(int(v) for v in np.atleast_1d(x)) for x in (cfg.large_seeds, cfg.large_instances))
+    if len(large_s) != len(large_n) or any(v < 1 for v in large_s + large_n):
+        raise ValueError(f"--large-seeds and --large-instances take the same number of positive integers, "
+                         f"got {list(large_s)} and {list(large_n)}")
+    new["large_seeds"], new["large_instances"] = large_s, large_n
     if cfg.trajopt_seeds < 1 and cfg.experiment == "collision":
         raise ValueError("--trajopt-seeds must be >= 1")
     if cfg.workers is not None and int(cfg.workers) < 1:
@@ -479,9 +487,11 @@ def _make_result(system, spec, q, inst, cfg, n, **kw) -> RowResult:
 
 
 def _n_for(spec: RowSpec, cfg: EvalConfig) -> int:
-    if spec.seeds > cfg.large_seeds:
-        return min(cfg.instances, cfg.large_instances)
-    return cfg.instances
+    n = cfg.instances
+    for s, m in zip(cfg.large_seeds, cfg.large_instances, strict=True):
+        if spec.seeds > s:
+            n = min(n, m)
+    return n
 
 
 def _run_eta(system, spec: RowSpec, inst: dict, cfg: EvalConfig, models: dict, log) -> RowResult:
@@ -559,6 +569,59 @@ def _add_collision_free_times(system, row: RowResult, inst: dict, cfg: EvalConfi
     row.cf_time = np.where(row.cf_success, et.collision_free, math.inf)
     row.cf_method = [("straight" if not c else p.method) if p.success else f"failed: {p.reason}"
                      for p, c in zip(et.plans, et.straight_collides, strict=True)]
+
+
+_RESUME_IGNORED = ("out", "progress", "resume", "workers")
+
+
+def _row_from_json(rj: dict, spec: RowSpec) -> RowResult:
+    """A finished row back from its ``results.json`` entry (``None`` there was NaN, or inf for failed plans)."""
+    per = dict(rj["per_instance"])
+
+    def arr(key, dtype=np.float64):
+        return np.array([np.nan if v is None else v for v in per.pop(key)], dtype=dtype)
+
+    q = np.array([[np.nan if v is None else v for v in row] for row in per.pop("q")], dtype=np.float64)
+    row = RowResult(spec=spec, n=len(q), q=q, success=arr("success", bool), position_error=arr("position_error"),
+                    rotation_error=arr("rotation_error"), min_distance=arr("min_distance"),
+                    within_limits=arr("within_limits", bool), exec_time=arr("exec_time_toppra"),
+                    joint_distance=arr("joint_distance"), weighted_distance=arr("weighted_distance"),
+                    latency=list(rj["latency_s"]), batch_times=[(b["seconds"], b["problems"]) for b in rj["batches"]])
+    if "exec_time_collision_free" in per:
+        row.cf_success = arr("plan_success", bool)
+        row.cf_time = np.where(row.cf_success, np.nan_to_num(arr("exec_time_collision_free"), nan=math.inf), math.inf)
+        row.cf_method = list(per.pop("plan_method"))
+    row.extra = {k: np.array([np.nan if v is None else v for v in vals], dtype=np.float64) for k, vals in per.items()}
+    return row
+
+
+def _resumed_rows(json_path: str, report: dict, specs: list) -> dict:
+    """The finished rows of an interrupted run at ``json_path``, keyed by row key; ``ValueError`` when
+    its settings, system, models or instances differ from this run's."""
+    if not os.path.isfile(json_path):
+        return {}
+    try:
+        with open(json_path) as f:
+            old = json.load(f)
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"--resume: cannot read {json_path}: {e}") from None
+    new = _clean(report)
+
+    def settings(r):
+        return {k: v for k, v in r.get("settings", {}).items() if k not in _RESUME_IGNORED}
+
+    for what, a, b in (("settings", settings(old), settings(new)), ("system", old.get("system"), new["system"]),
+                       ("models", old.get("models"), new["models"]),
+                       ("instances", old.get("instances"), new["instances"])):
+        if a != b:
+            diff = sorted(k for k in set(a or {}) | set(b or {}) if (a or {}).get(k) != (b or {}).get(k)) \
+                if isinstance(a, dict) and isinstance(b, dict) else []
+            raise ValueError(f"--resume: {json_path} is from a run with other {what}"
+                             + (f" ({', '.join(map(str, diff[:6]))})" if diff else "")
+                             + "; use another --out or drop --resume")
+    by_key = {s.key: s for s in specs}
+    return {rj["key"]: rj for rj in old.get("rows", []) if rj.get("key") in by_key
+            and rj.get("spec") == _clean(asdict(by_key[rj["key"]]))}
 
 
 # ---------------------------------------------------------------------- summaries
@@ -927,10 +990,16 @@ def evaluate(cfg: EvalConfig) -> dict:
     def write():
         _atomic_write(json_path, json.dumps(_clean(report), indent=1))
 
+    done = _resumed_rows(json_path, report, specs) if cfg.resume else {}
     write()
     rows: dict[str, RowResult] = {}
     for spec in specs:
         t0 = time.perf_counter()
+        if spec.key in done:
+            rows[spec.key] = _row_from_json(done[spec.key], spec)
+            report["rows"].append(done[spec.key])
+            log(f"  {spec.label:48s} kept from the interrupted run")
+            continue
         if spec.kind == "reference":
             row = _make_result(system, spec, inst["q_target"].copy(), inst, cfg, cfg.instances)
         elif spec.kind == "newton":
@@ -984,9 +1053,11 @@ def add_evaluate_arguments(p) -> None:
     p.add_argument("--latency-queries", type=int, default=EvalConfig.latency_queries,
                    help="single-query solves per row for the per-query compute time (%(default)s)")
     p.add_argument("--max-rows", type=int, default=EvalConfig.max_rows, help="largest problems x seeds per solve")
-    p.add_argument("--large-seeds", type=int, default=EvalConfig.large_seeds,
-                   help="rows with more seeds than this use only --large-instances instances (%(default)s)")
-    p.add_argument("--large-instances", type=int, default=EvalConfig.large_instances)
+    p.add_argument("--large-seeds", type=int, nargs="+", default=list(EvalConfig.large_seeds),
+                   help="seed thresholds: rows with more seeds than the k-th use only the k-th --large-instances "
+                        "instances (%(default)s)")
+    p.add_argument("--large-instances", type=int, nargs="+", default=list(EvalConfig.large_instances),
+                   help="instance counts of the --large-seeds thresholds (%(default)s)")
     p.add_argument("--trajopt-seeds", type=int, default=EvalConfig.trajopt_seeds, help="collision-free planner seeds")
     p.add_argument("--trajopt-iters", type=int, default=EvalConfig.trajopt_iters)
     p.add_argument("--workers", type=int, help="TOPP-RA / planner processes (default: all cores)")
@@ -994,6 +1065,8 @@ def add_evaluate_arguments(p) -> None:
     p.add_argument("--seed", type=int, default=EvalConfig.seed, help="seed of the instances and solvers")
     p.add_argument("--out", help="output folder (default evaluate_out/<experiment>)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the finished rows of an interrupted run in --out (same settings) and run the rest")
 
 
 def run_evaluate(args) -> int:
@@ -1009,9 +1082,11 @@ def run_evaluate(args) -> int:
                      distance_weight=args.distance_weight, time_weight=args.time_weight,
                      position_tolerance=args.position_tolerance, rotation_tolerance=args.rotation_tolerance,
                      model=args.model, collision_model=args.collision_model, latency_queries=args.latency_queries,
-                     max_rows=args.max_rows, large_seeds=args.large_seeds, large_instances=args.large_instances,
+                     max_rows=args.max_rows, large_seeds=tuple(args.large_seeds),
+                     large_instances=tuple(args.large_instances),
                      trajopt_seeds=args.trajopt_seeds, trajopt_iters=args.trajopt_iters, workers=args.workers,
-                     device=args.device, seed=args.seed, out=args.out, progress=not args.quiet)
+                     device=args.device, seed=args.seed, out=args.out, progress=not args.quiet,
+                     resume=args.resume)
     report = evaluate(cfg)
     out = report["settings"]["out"]
     print(f"\n{report['experiment']}: {len(report['rows'])} rows -> {out}/results.md, results.json")
