@@ -201,8 +201,9 @@ def test_resume_keeps_finished_rows_and_reruns_the_rest(run, tmp_path, monkeypat
     before = (tmp_path / "results.json").read_text()
     argv = list(RUNS[exp])
     argv[argv.index("--iters") + 1] = "21"
+    seeds = tuple(int(s) for s in argv[1:argv.index("--iters")])
     with pytest.raises(ValueError, match="other settings.*lbfgs_iters"):
-        ev.evaluate(ev.EvalConfig(experiment=exp, instances=5, seeds=tuple(int(s) for s in argv[1:argv.index("--iters")]),
+        ev.evaluate(ev.EvalConfig(experiment=exp, instances=5, seeds=seeds,
                                   lbfgs_iters=21, mppi_iters=1, latency_queries=1, device="cpu", workers=1,
                                   progress=False, out=str(tmp_path), resume=True,
                                   **({"newton_seeds": (1, 4), "newton_iters": 16} if exp == "general" else
