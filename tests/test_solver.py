@@ -148,6 +148,10 @@ def test_model_line_searches_match_exact(ur5_iiwa):
     linear = Solver(ur5_iiwa, device="cpu", objective=Expensive(), num_seeds=12, time_line_search="linear")
     assert values.time_line_search == "values" and exact.time_line_search == "exact"
     a, b, c = exact.solve(target, q_start), values.solve(target, q_start), linear.solve(target, q_start)
+    # "auto" is "values" on the CPU at every size; the solve reports the mode it ran
+    assert values.line_search_for(12 * 12) == values.line_search_for(10 ** 6) == "values"
+    assert (a.info["time_line_search"], b.info["time_line_search"], c.info["time_line_search"]) == \
+        ("exact", "values", "linear")
     t_exact = a.terms["time"][a.success].mean()
     assert b.success.mean() >= 0.9 and c.success.mean() >= 0.9
     assert b.terms["time"][b.success].mean() <= 1.01 * t_exact

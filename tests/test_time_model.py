@@ -375,17 +375,20 @@ def test_limits_and_collision_model_are_checked(ur5_iiwa):
 # ---------------------------------------------------------------------------
 
 
-def _random_model(system, seed=0):
+def _random_model(system, seed=0, base="none"):
     torch.manual_seed(seed)
-    model = TimeModel.for_system(system, width=32, depth=3)
+    model = TimeModel.for_system(system, width=32, depth=3, base=base)
     q = system.sample_configurations(64, seed=seed)
     t = np.linspace(0.5, 3.0, 32)
     model.fit_normalization(q[:32], q[32:], t)
     return model.eval()
 
 
-def test_gradient_reaching_warp_matches_autograd_and_finite_differences(ur5_iiwa):
-    model = _random_model(ur5_iiwa)
+@pytest.mark.parametrize("base", ["none", "closed_form"])
+def test_gradient_reaching_warp_matches_autograd_and_finite_differences(ur5_iiwa, base):
+    """The time term (Warp features -> torch layers -> Warp chain rule, plus the closed-form base kernel)
+    against the whole torch model in float64, and that against central differences."""
+    model = _random_model(ur5_iiwa, base=base)
     P, S, dof = 3, 4, ur5_iiwa.dof
     q_all = ur5_iiwa.sample_configurations(P + P * S, seed=4)
     qs_np, q_np = q_all[:P].astype(np.float32), q_all[P:].astype(np.float32)

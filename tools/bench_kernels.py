@@ -777,12 +777,15 @@ def make_mlp(ctx: Ctx, rows: int) -> Op:
               note=f"{6 * s.dof} inputs, {model.depth} x {model.width} {model.activation}, fp32, value + d/dq")
 
 
-def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph: bool | None = None) -> Op:
+def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph: bool | None = None,
+               line_search: str | None = None) -> Op:
     import inspect
 
     from warp_etaik import Solver
 
     kw = {} if iters is None else dict(lbfgs_iters=iters)
+    if line_search is not None:
+        kw["time_line_search"] = line_search
     if use_graph is not None:
         if "use_graph" not in inspect.signature(Solver).parameters:
             raise Skip("this Solver has no use_graph option")
@@ -807,7 +810,7 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
                     position_error=float(r.position_error[0]), rotation_error=float(r.rotation_error[0]),
                     lbfgs_iters=solver.lbfgs_iters, mppi_iters=solver.mppi_iters,
                     solver_graph=graph,
-                    time_line_search=getattr(solver, "time_line_search", "exact"),
+                    time_line_search=(r.info or {}).get("time_line_search", "exact"),
                     line_search_trials=len(solver.line_search_scales),
                     iteration_counts=dict(flops_per_row=fl, bytes_per_row=by, fixed_bytes=fixed))
 
@@ -870,6 +873,9 @@ def registry(args) -> list[tuple[str, str, Callable, dict, bool]]:
         if cuda and not args.no_graph:  # the solver captures its solve on CUDA: also time it without
             R.append(("solve", f"Solver.solve, objective={obj}, use_graph=False", make_solve,
                       dict(objective=obj, iters=args.lbfgs_iters, use_graph=False), False))
+        if cuda and obj == "mlp":  # "auto" runs "exact" for small solves on CUDA: the other mode beside it
+            R.append(("solve", f"Solver.solve, objective={obj}, time_line_search=values", make_solve,
+                      dict(objective=obj, iters=args.lbfgs_iters, line_search="values"), False))
     R.append(("solve", f"newton.ik LM, {args.newton_ik_iters} iterations", make_newton_ik, {}, True))
     return [r for r in R if r[0] in args.items and (args.peers or not r[4])]
 

@@ -24,6 +24,9 @@ from .time_terms import TimeTerm, make_time_term
 __all__ = ["Solver", "SolveResult"]
 
 _SELECT = {"pose": 0, "cost": 1, "time": 2}
+#: ``time_line_search="auto"`` with an expensive term on CUDA: ``"exact"`` up to this many trial rows
+#: (problems x seeds x line-search trials), where one torch call costs its launch latency; ``"values"`` above.
+AUTO_EXACT_TRIAL_ROWS = 16_384
 
 
 @dataclass
@@ -113,12 +116,13 @@ class _Buffers:
             self.best_q = wp.zeros((R, dof), dtype=wp.float32, device=dev)
             self.best_cost = wp.zeros(R, dtype=wp.float32, device=dev)
         self.previous = None
-        if solver.time_line_search != "exact" and solver.time_term is not None:
+        self.line_search = solver.line_search_for(R)
+        if self.line_search != "exact":
             from types import SimpleNamespace
 
             z = lambda *shape: wp.zeros(shape, dtype=wp.float32, device=dev)  # noqa: E731
             self.previous = SimpleNamespace(q=z(R, dof), grad=z(R, dof))
-            if solver.time_line_search == "linear":  # what the guard restores
+            if self.line_search == "linear":  # what the guard restores
                 self.previous.cost, self.previous.time_value, self.previous.time_grad = z(R), z(R), z(R, dof)
         self.snapshot = wp.zeros(problems, dtype=wp.float32, device=dev)  # early exit: best cost per problem
         self.loop_state = wp.zeros(3, dtype=wp.int32, device=dev)  # windows left, improving problems, iterations
@@ -157,8 +161,10 @@ class Solver:
             gradient at every trial. ``"values"``: the value at every trial (no gradient), the
             gradient once per iteration at the accepted point. ``"linear"``: its first-order
             model around the current point (one evaluation per iteration; a step whose exact
-            cost rose is undone). ``"auto"`` (default): ``"values"`` for expensive terms (the
-            MLP), ``"exact"`` otherwise.
+            cost rose is undone). ``"auto"`` (default): ``"exact"`` for cheap terms; for
+            expensive ones (the MLP) ``"values"``, except on CUDA for solves of at most
+            :data:`AUTO_EXACT_TRIAL_ROWS` trial rows, where a call costs its launch latency, not
+            its rows, and ``"exact"`` needs one call per iteration instead of two.
         distance_regularization: For time objectives (closed form, MLP, custom terms), add
             ``weights.time * distance_regularization * sum_k ((q_k - q0_k) / v_k)^2`` to the cost
             [1/s]: the velocity-normalised joint distance as a tie-breaker that pulls the joints
@@ -232,6 +238,7 @@ class Solver:
         if time_line_search not in ("auto", "exact", "values", "linear"):
             raise ValueError(f"time_line_search must be 'auto', 'exact', 'values' or 'linear', "
                              f"got {time_line_search!r}")
+        self._auto_line_search = time_line_search == "auto"
         if time_line_search == "auto":
             time_line_search = "values" if getattr(self.time_term, "expensive", False) else "exact"
         self.time_line_search = time_line_search
@@ -367,7 +374,7 @@ class Solver:
 
         _, _, lower, upper = self.system.device_tables(self.device)
         S, K, R, dof = self.num_seeds, len(self.line_search_scales), bufs.rows, self.system.dof
-        mode = self.time_line_search if self.time_term is not None else "exact"
+        mode = bufs.line_search
         prev = bufs.previous
         if mode != "exact":
             wp.copy(prev.q, bufs.q)
@@ -408,6 +415,15 @@ class Solver:
         if mode != "exact":  # curvature pair from exact gradients
             wp.launch(klbfgs.history_kernel, dim=R, inputs=[prev.q, prev.grad, bufs.q, bufs.main.grad],
                       outputs=[bufs.s_hist, bufs.y_hist, bufs.rho, bufs.count, bufs.head], device=self.device)
+
+    def line_search_for(self, rows: int) -> str:
+        """The line-search mode (see ``time_line_search``) of a solve with ``rows`` = problems x seeds."""
+        if self.time_term is None:
+            return "exact"
+        if (self._auto_line_search and self.time_line_search == "values" and self.device.is_cuda
+                and rows * len(self.line_search_scales) <= AUTO_EXACT_TRIAL_ROWS):
+            return "exact"
+        return self.time_line_search
 
     def _polish(self, bufs: _Buffers, mode: int):
         from .kernels import select as ksel
@@ -506,7 +522,7 @@ class Solver:
         wp.synchronize_device(self.device)
         res.compute_time = time.perf_counter() - t0
         res.info = dict(num_seeds=S, problems=P, objective=self.objective, select=select, absolute=absolute,
-                        device=str(self.device), graph=self.graph_mode, time_line_search=self.time_line_search,
+                        device=str(self.device), graph=self.graph_mode, time_line_search=bufs.line_search,
                         lbfgs_iterations=self._iterations_run(bufs))
         return res
 

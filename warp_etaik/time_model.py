@@ -243,7 +243,10 @@ class TimeModel(nn.Module):
     def forward_normalized(self, q0: torch.Tensor, q1: torch.Tensor) -> torch.Tensor:
         """Normalised time (B,) of the pairs ``q0 (B, dof) -> q1 (B, dof)`` [rad] (training target scale)."""
         lo, span = self._in_scale()
-        x = 2.0 * (encode(q0, q1) - lo) / span - 1.0
+        return self.network(2.0 * (encode(q0, q1) - lo) / span - 1.0)
+
+    def network(self, x: torch.Tensor) -> torch.Tensor:
+        """The dense layers alone: normalised features ``x (B, 6 dof)`` -> normalised output (B,)."""
         return self.out(self.hidden(self.inp(x))).squeeze(-1)
 
     def forward(self, q0: torch.Tensor, q1: torch.Tensor) -> torch.Tensor:
@@ -413,11 +416,14 @@ def _pairs(q0, q1, dof: int, like: torch.Tensor) -> tuple[torch.Tensor, torch.Te
 class TimeTermMLP(TimeTerm):
     """A :class:`TimeModel` as the solver's time term (``objective="mlp"``), in seconds.
 
-    Each call views the solver's Warp arrays as torch tensors (``wp.to_torch``, zero-copy),
-    expands the problems' starts to the candidate rows (row ``r`` belongs to problem
-    ``r // rows_per_problem``), runs the model and, if asked, ``d value / d q`` by
-    ``torch.autograd.grad``, and copies both into the Warp output arrays in place. On CUDA
-    the torch work runs on Warp's current stream, so no synchronisation is needed.
+    One call is three steps on the solver's device and stream, with no copies between them:
+    a Warp kernel writes the network's normalised input features for every row (row ``r``
+    belongs to problem ``r // rows_per_problem``); torch runs the dense layers on a zero-copy view
+    of them (``wp.to_torch``) and, if asked, their input gradient by ``torch.autograd.grad``; a
+    Warp kernel reads torch's outputs (``wp.from_torch``) and applies the output scaling and the
+    chain rule back to ``q``. A residual model's closed-form base is added by the closed-form
+    kernel. On CUDA the torch work runs on Warp's current stream, so no synchronisation is
+    needed, and the whole call can be captured in a CUDA graph.
 
     Args:
         model: The time model (it is moved to the solver's device in :meth:`prepare`).
@@ -433,7 +439,7 @@ class TimeTermMLP(TimeTerm):
             raise TypeError(f"TimeTermMLP needs a TimeModel, got {type(model).__name__}")
         self.model = model
         self._device = None
-        self._index: dict = {}
+        self._scratch: dict = {}
 
     def prepare(self, system, device) -> None:
         """Check that the model fits ``system`` and move it to the Warp ``device``.
@@ -443,40 +449,65 @@ class TimeTermMLP(TimeTerm):
         """
         import warp as wp
 
-        self.model.check_system(system)
+        m = self.model
+        m.check_system(system)
         self._device = wp.get_device(device)
-        self.model.to(wp.device_to_torch(self._device)).eval()
-        self._index.clear()
+        m.to(wp.device_to_torch(self._device)).eval()
+        with torch.no_grad():
+            lo, span = m._in_scale()
+            f32 = dict(dtype=wp.float32, device=self._device)
+            self._lo = wp.array(lo.float().cpu().numpy(), **f32)
+            self._inv_span = wp.array((1.0 / span).float().cpu().numpy(), **f32)
+            self._t_lo = float(m.t_lo)
+            self._t_span = float(torch.clamp(m.t_hi - m.t_lo, min=1e-9))
+            self._vmax = wp.array(m.vmax.float().cpu().numpy(), **f32)
+            self._amax = wp.array(m.amax.float().cpu().numpy(), **f32)
+        self._scratch.clear()
 
-    def _row_index(self, rows: int, rows_per_problem: int, device) -> torch.Tensor:
-        key = (rows, rows_per_problem)
-        idx = self._index.get(key)
-        if idx is None:
-            idx = torch.div(torch.arange(rows, device=device), rows_per_problem, rounding_mode="floor")
-            self._index[key] = idx
-        return idx
+    def _buffers(self, rows: int):
+        import warp as wp
+
+        buf = self._scratch.get(rows)
+        if buf is None:
+            dof = self.model.dof
+            buf = self._scratch[rows] = (wp.zeros((rows, 6 * dof), dtype=wp.float32, device=self._device),
+                                         wp.zeros((rows, dof), dtype=wp.float32, device=self._device))
+        return buf
 
     def __call__(self, q, q_start, rows_per_problem, with_grad, value, grad) -> None:
         """Write the predicted time (R,) [s] and, if ``with_grad``, ``d time / d q`` (R, dof) [s/rad]."""
         import warp as wp
 
+        from .kernels.time import launch_cost_term
+        from .kernels.time_mlp import mlp_features_kernel, mlp_output_kernel
+
         if self._device is None:
             raise RuntimeError("TimeTermMLP.prepare(system, device) must be called first")
+        rows, dof = q.shape
+        s = int(rows_per_problem)
+        x, scratch = self._buffers(rows)
+        wp.launch(mlp_features_kernel, dim=(rows, dof), inputs=[q, q_start, s, self._lo, self._inv_span],
+                  outputs=[x], device=self._device)
+        dtype = self.model.in_lo.dtype
         with _torch_on_warp_stream(self._device):
-            tq = wp.to_torch(q)
-            q0 = wp.to_torch(q_start).index_select(0, self._row_index(tq.shape[0], int(rows_per_problem),
-                                                                      tq.device))
-            dtype = self.model.in_lo.dtype
+            xt = wp.to_torch(x).detach()
             if with_grad:
-                x = tq.detach().to(dtype).requires_grad_(True)
+                xt = xt.to(dtype).requires_grad_(True)
                 with torch.enable_grad():
-                    t = self.model(q0.to(dtype), x)
-                    (g,) = torch.autograd.grad(t.sum(), x)
-                wp.to_torch(grad).copy_(g)
+                    y = self.model.network(xt)
+                    (gx,) = torch.autograd.grad(y.sum(), xt)
+                gx = wp.from_torch(gx.float().contiguous())
             else:
                 with torch.no_grad():
-                    t = self.model(q0.to(dtype), tq.to(dtype))
-            wp.to_torch(value).copy_(t.detach())
+                    y = self.model.network(xt.to(dtype))
+                gx = x  # not read
+            y = wp.from_torch(y.detach().float().contiguous())
+        wp.launch(mlp_output_kernel, dim=(rows, dof),
+                  inputs=[q, y, gx, self._inv_span, self._t_lo, self._t_span, int(bool(with_grad))],
+                  outputs=[value, grad], device=self._device)
+        if self.model.base == "closed_form":
+            launch_cost_term(q, q_start, self._vmax, self._amax, value, grad if with_grad else scratch, term="time",
+                             seeds_per_problem=s, accumulate=True, device=self._device)
 
 
 @contextlib.contextmanager
