@@ -298,3 +298,45 @@ def test_obstacle_signed_distances():
 def _write(path, text):
     path.write_text(text)
     return path
+
+
+_BRANCHED = """<robot name="branched">
+  <link name="base"/><link name="l1"/><link name="l2"/><link name="l3"/><link name="side"/><link name="tip"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><origin xyz="0 0 0.1"/>
+    <axis xyz="0 0 1"/><limit lower="-3" upper="3" velocity="2" effort="1"/></joint>
+  <joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/><origin xyz="0 0 0.2"/>
+    <axis xyz="0 1 0"/><limit lower="-3" upper="3" velocity="2" effort="1"/></joint>
+  <joint name="j3" type="revolute"><parent link="l2"/><child link="l3"/><origin xyz="0 0 0.25"/>
+    <axis xyz="0 1 0"/><limit lower="-3" upper="3" velocity="2" effort="1"/></joint>
+  <joint name="jt" type="fixed"><parent link="l3"/><child link="tip"/><origin xyz="0 0 0.1"/></joint>
+  <joint name="js" type="revolute"><parent link="l1"/><child link="side"/><origin xyz="0.15 0 0.1"/>
+    <axis xyz="1 0 0"/><limit lower="-3" upper="3" velocity="2" effort="1"/></joint>
+</robot>"""
+
+
+def test_cost_gradient_on_a_branched_tree(tmp_path):
+    """A body whose parent is not the body before it (l1 -> side next to l1 -> l2 -> l3 -> tip): the
+    subtree sums of the collision gradient and FK must follow the real parents. Against the float64
+    reference and central differences, with both arms' spheres touching each other."""
+    urdf = str(_write(tmp_path / "branched.urdf", _BRANCHED))
+    spheres = {name: [[0.0, 0.0, 0.0, 0.08]] for name in ("l1", "l2", "l3", "side", "tip")}
+    kw = dict(tcp_link="tip", acceleration=[5.0] * 3, spheres=spheres,  # js is off the chain
+              ignore_pairs=[("l3", "tip")])
+    a = RobotModel.from_urdf(urdf, base_pose=[0, 0, 0, 0, 0, 0, 1], **kw)
+    b = RobotModel.from_urdf(urdf, base_pose=[0.35, 0, 0, 0, 0, 0, 1], **kw)
+    system = DualArmSystem("branched_pair", a, b)
+    rng = np.random.default_rng(3)
+    q = rng.uniform(-1.2, 1.2, size=(64, system.dof))
+    q = q[np.argsort(ref.collision_cost(system, q, 0.05, 0.02))[-4:]]  # the most colliding rows
+    assert np.all(ref.collision_cost(system, q, 0.05, 0.02) > 0)
+    target = matrix_to_pose(ref.relative_transform(system, q + rng.normal(0, 0.2, q.shape)))
+    p = dict(w_position=0.0, w_orientation=0.0, w_limits=0.0, w_collision=5.0, margin=0.05, beta=0.02)
+    out = system.evaluate(q, target, params=p)
+
+    def cost_np(x):
+        return 5.0 * ref.collision_cost(system, x, 0.05, 0.02)
+
+    np.testing.assert_allclose(out["cost"], cost_np(q), rtol=1e-4, atol=1e-5)
+    fd = ref.central_difference(cost_np, q, h=1e-6)
+    assert np.abs(fd).max() > 0.1
+    np.testing.assert_allclose(out["grad"], fd, rtol=2e-3, atol=2e-3 * np.abs(fd).max())
