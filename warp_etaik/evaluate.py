@@ -578,8 +578,12 @@ def _row_from_json(rj: dict, spec: RowSpec) -> RowResult:
     """A finished row back from its ``results.json`` entry (``None`` there was NaN, or inf for failed plans)."""
     per = dict(rj["per_instance"])
 
+    def values(vals):
+        bools = bool(vals) and all(isinstance(v, bool) for v in vals)
+        return np.array([np.nan if v is None else v for v in vals], dtype=bool if bools else np.float64)
+
     def arr(key, dtype=np.float64):
-        return np.array([np.nan if v is None else v for v in per.pop(key)], dtype=dtype)
+        return values(per.pop(key)).astype(dtype)
 
     q = np.array([[np.nan if v is None else v for v in row] for row in per.pop("q")], dtype=np.float64)
     row = RowResult(spec=spec, n=len(q), q=q, success=arr("success", bool), position_error=arr("position_error"),
@@ -591,7 +595,7 @@ def _row_from_json(rj: dict, spec: RowSpec) -> RowResult:
         row.cf_success = arr("plan_success", bool)
         row.cf_time = np.where(row.cf_success, np.nan_to_num(arr("exec_time_collision_free"), nan=math.inf), math.inf)
         row.cf_method = list(per.pop("plan_method"))
-    row.extra = {k: np.array([np.nan if v is None else v for v in vals], dtype=np.float64) for k, vals in per.items()}
+    row.extra = {k: values(vals) for k, vals in per.items()}
     return row
 
 
