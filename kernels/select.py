@@ -46,7 +46,12 @@ def polish_kernel(
     X: wp.array2d(dtype=wp.transform),  # (R, L) scratch
     q: wp.array2d(dtype=wp.float32),  # (R, dof), updated in place
 ):
-    """A few steps dq = -W J^T (J W J^T + damping I)^-1 r, W = diag(metric): the smallest weighted move."""
+    """A few steps dq = -W J^T (J W J^T + damping I)^-1 r, W = diag(metric): the smallest weighted move.
+
+    Joints that the step would push through a limit are locked (their weight set to 0) and the step is
+    solved again without them, so a seed resting on a limit still converges (clamping the full step
+    instead would leave the other joints' share of it uncorrected, and the pose worse than before).
+    """
     row = wp.tid()
     problem = row / rows_per_problem
     ndof = q.shape[1]
@@ -69,19 +74,30 @@ def polish_kernel(
                     ph = phi_b
                     j0 = chain.num_ref_dof
             jinv = right_jacobian_inv(ph)
-            a = wp.spatial_matrix()
+            locked = int(0)  # bit j: joint j does not move in this step
+            y = wp.spatial_vector()
+            for attempt in range(2):
+                a = wp.spatial_matrix()
+                for j in range(j0, j1):
+                    if (locked >> j) & 1 == 0:
+                        dp, dw = joint_pose_derivative(chain, X, row, j, mode)
+                        col = wp.spatial_vector(dp, jinv * dw)
+                        a += metric[j] * wp.outer(col, col)
+                for k in range(6):
+                    a[k, k] = a[k, k] + damping
+                y = solve6(a, wp.spatial_vector(ep, ph))
+                if attempt == 0:
+                    for j in range(j0, j1):
+                        dp, dw = joint_pose_derivative(chain, X, row, j, mode)
+                        step = -metric[j] * wp.dot(wp.spatial_vector(dp, jinv * dw), y)
+                        if q[row, j] + step > upper[j] or q[row, j] + step < lower[j]:
+                            locked = locked | (1 << j)
             for j in range(j0, j1):
-                dp, dw = joint_pose_derivative(chain, X, row, j, mode)
-                col = wp.spatial_vector(dp, jinv * dw)
-                a += metric[j] * wp.outer(col, col)
-            for k in range(6):
-                a[k, k] = a[k, k] + damping
-            y = solve6(a, wp.spatial_vector(ep, ph))
-            for j in range(j0, j1):
-                dp, dw = joint_pose_derivative(chain, X, row, j, mode)
-                col = wp.spatial_vector(dp, jinv * dw)
-                step = wp.clamp(-metric[j] * wp.dot(col, y), -max_step, max_step)
-                q[row, j] = wp.clamp(q[row, j] + step, lower[j], upper[j])
+                if (locked >> j) & 1 == 0:
+                    dp, dw = joint_pose_derivative(chain, X, row, j, mode)
+                    col = wp.spatial_vector(dp, jinv * dw)
+                    step = wp.clamp(-metric[j] * wp.dot(col, y), -max_step, max_step)
+                    q[row, j] = wp.clamp(q[row, j] + step, lower[j], upper[j])
 
 
 @wp.kernel
