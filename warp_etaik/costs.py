@@ -22,13 +22,13 @@ class CostPose:
         delta_position: quadratic zone half-width [m].
         delta_orientation: quadratic zone half-width [rad].
 
-    The defaults are half the paper's 2000 / 2500: the solver's final pose polish reaches the target
-    to microns anyway, and the softer penalty lets L-BFGS move farther along the constraint towards
-    faster motions (BENCHMARKS.md, "Iterations against quality").
+    The defaults are the paper's. Half of them (1000 / 1250) gives 1-7% faster motions on random
+    problems, since the final pose polish reaches the target to microns anyway, but a slower
+    bundled scan (BENCHMARKS.md, "Iterations against quality").
     """
 
-    weight_position: float = 1000.0
-    weight_orientation: float = 1250.0
+    weight_position: float = 2000.0
+    weight_orientation: float = 2500.0
     delta_position: float = 2e-3
     delta_orientation: float = 5e-3
 
