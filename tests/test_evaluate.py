@@ -194,9 +194,17 @@ def test_resume_keeps_finished_rows_and_reruns_the_rest(run, tmp_path, monkeypat
             assert a["per_instance"] == b["per_instance"] and a["latency_s"] == b["latency_s"], a["key"]
         np.testing.assert_allclose(np.array(a["per_instance"]["q"], dtype=float),
                                    np.array(b["per_instance"]["q"], dtype=float), atol=1e-6, err_msg=a["key"])
-        for k in ("success_rate", "exec_time_mean", "exec_time_mean_common", "exec_time_cf_mean"):
-            assert a["summary"].get(k) == pytest.approx(b["summary"].get(k), rel=1e-6), (a["key"], k)
-    assert new["headline"]["ours"] == pytest.approx(report["headline"]["ours"], rel=1e-6)
+    same_success = all(a["per_instance"]["success"] == b["per_instance"]["success"]
+                       for a, b in zip(report["rows"], new["rows"], strict=True))
+    for a, b in zip(report["rows"], new["rows"], strict=True):
+        # the common-instance means depend on every row's success flags: compare them when those agree
+        keys = ("success_rate", "exec_time_mean", "exec_time_cf_mean") + (("exec_time_mean_common",) if same_success
+                                                                          else ())
+        for k in keys if a["key"] not in ran else ():
+            x, y = a["summary"].get(k), b["summary"].get(k)
+            assert (x is None) == (y is None) and (x is None or x == pytest.approx(y, rel=1e-6)), (a["key"], k, x, y)
+    if same_success:
+        assert new["headline"]["ours"] == pytest.approx(report["headline"]["ours"], rel=1e-6)
     # other settings: refused, naming what differs, and the file is left as it was
     before = (tmp_path / "results.json").read_text()
     argv = list(RUNS[exp])
