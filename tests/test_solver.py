@@ -206,7 +206,8 @@ def test_early_exit_stops_on_the_device_and_counts_its_iterations(ur5_iiwa):
         Solver(ur5_iiwa, early_exit=1e-3, early_exit_every=0)
 
 
-def test_polish_converges_for_a_seed_resting_on_a_joint_limit(ur5_iiwa):
+@pytest.mark.parametrize("absolute", [False, True])
+def test_polish_converges_for_a_seed_resting_on_a_joint_limit(ur5_iiwa, absolute):
     """The pose polish locks joints that its step would push through a limit and solves again: from a seed
     on a limit whose target needs that joint to go further, one step lands within microns, limits kept
     (clamping the full step instead leaves the pose worse than before)."""
@@ -217,21 +218,29 @@ def test_polish_converges_for_a_seed_resting_on_a_joint_limit(ur5_iiwa):
     s = ur5_iiwa
     q = s.sample_configurations(6, seed=21)
     q[:, 0] = s.upper[0]
-    q[:, s.dof - 1] = s.lower[s.dof - 1]
     dq = np.random.default_rng(5).normal(0.0, 2e-3, q.shape)
-    dq[:, 0], dq[:, s.dof - 1] = 2e-3, -2e-3  # the exact solution lies beyond both limits
-    target = s.relative_pose(q + dq)
+    dq[:, 0] = 2e-3  # the exact solution lies beyond the limit (the reference iiwa has 7 joints: one to spare)
+    if not absolute:  # 13 joints for 6 constraints: a tool-arm joint on its limit too
+        q[:, s.dof - 1] = s.lower[s.dof - 1]
+        dq[:, s.dof - 1] = -2e-3
+    if absolute:  # both TCPs in world; each arm is polished on its own
+        target = np.stack(s.fk(q + dq), axis=1)
+    else:
+        target = s.relative_pose(q + dq)
     chain, _, lower, upper = s.device_tables("cpu")
     metric = wp.array((s.velocity_limits ** 2).astype(np.float32), dtype=wp.float32, device="cpu")
-    before = np.linalg.norm(s.residual(q, target)[0][:, :3], axis=1)
-    for iters, tol in ((1, 5e-5), (3, 1e-5)):
+    before = np.linalg.norm(s.residual(q, target, absolute=absolute)[0][:, :3], axis=1)
+    for iters, tol in ((1, 5e-4 if absolute else 5e-5), (3, 1e-5)):
         qw = wp.array(q.astype(np.float32), dtype=wp.float32, device="cpu")
         X = wp.zeros((len(q), chain.num_bodies), dtype=wp.transform, device="cpu")
-        wp.launch(ksel.polish_kernel, dim=len(q), inputs=[chain, wp.array(s.check_target(target, len(q)),
-                  dtype=wp.transform, device="cpu"), lower, upper, metric, 1, 0, iters, 1e-6, 0.2],
+        tw = s.check_target(target, len(q), absolute=absolute)  # (P, 2, 7) either way
+        wp.launch(ksel.polish_kernel, dim=len(q), inputs=[chain, wp.array(tw.astype(np.float32), dtype=wp.transform,
+                  device="cpu"), lower, upper, metric, 1, int(absolute), iters, 1e-6, 0.2],
                   outputs=[X, qw], device="cpu")
         out = qw.numpy().astype(np.float64)
-        r = s.residual(out, target)[0]
+        r = s.residual(out, target, absolute=absolute)[0]  # (B, 6) or, absolute, (B, 12): both arms
+        pos = np.linalg.norm(r.reshape(len(q), -1, 6)[:, :, :3], axis=2).max(axis=1)
+        rot = np.linalg.norm(r.reshape(len(q), -1, 6)[:, :, 3:], axis=2).max(axis=1)
         assert np.all(out >= s.lower - 1e-6) and np.all(out <= s.upper + 1e-6)
-        assert np.linalg.norm(r[:, :3], axis=1).max() < tol, (iters, np.linalg.norm(r[:, :3], axis=1), before)
-        assert np.linalg.norm(r[:, 3:], axis=1).max() < 20 * tol
+        assert pos.max() < tol, (iters, pos, before)
+        assert rot.max() < 20 * tol
