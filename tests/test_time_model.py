@@ -428,14 +428,17 @@ def test_gradient_reaching_warp_matches_autograd_and_finite_differences(ur5_iiwa
     assert np.all(grad.numpy() == 7.0)  # untouched without with_grad
 
 
-def test_solver_with_mlp_objective(ur5_iiwa, trained):
+@pytest.mark.parametrize("line_search", ["auto", "exact"])  # "exact" is what "auto" runs on CUDA for small solves
+def test_solver_with_mlp_objective(ur5_iiwa, trained, line_search):
     from warp_etaik import Solver
 
     model, _ = trained
     q = ur5_iiwa.sample_configurations(4, seed=11)
     target = ur5_iiwa.relative_pose(q[2:])
-    solver = Solver(ur5_iiwa, objective="mlp", time_model=model, num_seeds=8, lbfgs_iters=10)
+    solver = Solver(ur5_iiwa, objective="mlp", time_model=model, num_seeds=8, lbfgs_iters=10,
+                    time_line_search=line_search)
     res = solver.solve(target, q[:2])
+    assert res.info["time_line_search"] == ("values" if line_search == "auto" else "exact")
     assert res.q.shape == (2, ur5_iiwa.dof) and np.all(np.isfinite(res.q))
     assert np.all(np.isfinite(res.terms["time"])) and np.all(np.isfinite(res.cost))
     np.testing.assert_allclose(res.terms["time"], model.predict(q[:2], res.q), rtol=1e-3)
