@@ -179,26 +179,12 @@ def subtree_joint_grad(
     grad: wp.array2d(dtype=wp.float32),  # (R, dof) accumulated
 ):
     """grad_j += scale * a_j . (sum_s (c_s - o_j) x g_s) over spheres below joint j (one tree pass)."""
-    # children come after their parents: one backward pass; a chained child (parent = previous body)
-    # hands its subtree sum over in registers, other children add theirs to the parent's entry
-    cf = wp.vec3(0.0)
-    cm = wp.vec3(0.0)
     for bb in range(chain.num_bodies):
         b = chain.num_bodies - 1 - bb
-        f = F[row, b] + cf
-        m = M[row, b] + cm
-        F[row, b] = f
-        M[row, b] = m
-        cf = wp.vec3(0.0)
-        cm = wp.vec3(0.0)
         p = chain.parent[b]
         if p >= 0:
-            if p == b - 1:
-                cf = f
-                cm = m
-            else:
-                F[row, p] = F[row, p] + f
-                M[row, p] = M[row, p] + m
+            F[row, p] = F[row, p] + F[row, b]
+            M[row, p] = M[row, p] + M[row, b]
     for j in range(chain.dof_body.shape[0]):
         b = chain.dof_body[j]
         xb = X[row, b]

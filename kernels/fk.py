@@ -40,10 +40,6 @@ def fk_row(
     # outputs
     X: wp.array2d(dtype=wp.transform),  # (R, L) world transforms
 ):
-    # bodies are in topological order and mostly chained (parent = previous body): carry the previous
-    # transform in registers instead of reading back what this thread just stored (a memory round trip
-    # per body on a GPU, the whole cost of FK at small batches)
-    prev = wp.transform_identity()
     for b in range(chain.num_bodies):
         local = chain.origin[b]
         jt = chain.jtype[b]
@@ -59,12 +55,8 @@ def fk_row(
                 local = local * wp.transform(a * v, wp.quat_identity())
         p = chain.parent[b]
         if p >= 0:
-            if p == b - 1:
-                local = prev * local
-            else:
-                local = X[row, p] * local
+            local = X[row, p] * local
         X[row, b] = local
-        prev = local
 
 
 @wp.func

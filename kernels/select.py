@@ -30,6 +30,31 @@ def solve6(a: wp.spatial_matrix, b: wp.spatial_vector) -> wp.spatial_vector:
     return x
 
 
+@wp.func
+def _polish_normal(
+    chain: Chain,
+    X: wp.array2d(dtype=wp.transform),  # (R, L)
+    row: int,
+    j0: int,
+    j1: int,
+    mode: int,
+    jinv: wp.mat33,
+    metric: wp.array(dtype=wp.float32),  # (dof,)
+    locked: int,  # bit j set: joint j left out
+    damping: float,
+):
+    """``J W J^T + damping I`` over the free joints ``j0 <= j < j1`` (pose rows: position, rotation vector)."""
+    a = wp.spatial_matrix()
+    for j in range(j0, j1):
+        if (locked >> j) & 1 == 0:
+            dp, dw = joint_pose_derivative(chain, X, row, j, mode)
+            col = wp.spatial_vector(dp, jinv * dw)
+            a += metric[j] * wp.outer(col, col)
+    for k in range(6):
+        a[k, k] = a[k, k] + damping
+    return a
+
+
 @wp.kernel
 def polish_kernel(
     chain: Chain,
@@ -74,24 +99,17 @@ def polish_kernel(
                     ph = phi_b
                     j0 = chain.num_ref_dof
             jinv = right_jacobian_inv(ph)
+            y = solve6(_polish_normal(chain, X, row, j0, j1, mode, jinv, metric, 0, damping),
+                       wp.spatial_vector(ep, ph))
             locked = int(0)  # bit j: joint j does not move in this step
-            y = wp.spatial_vector()
-            for attempt in range(2):
-                a = wp.spatial_matrix()
-                for j in range(j0, j1):
-                    if (locked >> j) & 1 == 0:
-                        dp, dw = joint_pose_derivative(chain, X, row, j, mode)
-                        col = wp.spatial_vector(dp, jinv * dw)
-                        a += metric[j] * wp.outer(col, col)
-                for k in range(6):
-                    a[k, k] = a[k, k] + damping
-                y = solve6(a, wp.spatial_vector(ep, ph))
-                if attempt == 0:
-                    for j in range(j0, j1):
-                        dp, dw = joint_pose_derivative(chain, X, row, j, mode)
-                        step = -metric[j] * wp.dot(wp.spatial_vector(dp, jinv * dw), y)
-                        if q[row, j] + step > upper[j] or q[row, j] + step < lower[j]:
-                            locked = locked | (1 << j)
+            for j in range(j0, j1):
+                dp, dw = joint_pose_derivative(chain, X, row, j, mode)
+                step = -metric[j] * wp.dot(wp.spatial_vector(dp, jinv * dw), y)
+                if q[row, j] + step > upper[j] or q[row, j] + step < lower[j]:
+                    locked = locked | (1 << j)
+            if locked != 0:
+                y = solve6(_polish_normal(chain, X, row, j0, j1, mode, jinv, metric, locked, damping),
+                           wp.spatial_vector(ep, ph))
             for j in range(j0, j1):
                 if (locked >> j) & 1 == 0:
                     dp, dw = joint_pose_derivative(chain, X, row, j, mode)

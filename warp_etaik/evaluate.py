@@ -578,14 +578,14 @@ def _row_from_json(rj: dict, spec: RowSpec) -> RowResult:
     """A finished row back from its ``results.json`` entry (``None`` there was NaN, or inf for failed plans)."""
     per = dict(rj["per_instance"])
 
-    def values(vals):
+    def values(vals):  # numpy reads None as NaN in float arrays; booleans stay booleans
         bools = bool(vals) and all(isinstance(v, bool) for v in vals)
-        return np.array([np.nan if v is None else v for v in vals], dtype=bool if bools else np.float64)
+        return np.array(vals, dtype=bool if bools else np.float64)
 
     def arr(key, dtype=np.float64):
         return values(per.pop(key)).astype(dtype)
 
-    q = np.array([[np.nan if v is None else v for v in row] for row in per.pop("q")], dtype=np.float64)
+    q = np.array(per.pop("q"), dtype=np.float64)
     row = RowResult(spec=spec, n=len(q), q=q, success=arr("success", bool), position_error=arr("position_error"),
                     rotation_error=arr("rotation_error"), min_distance=arr("min_distance"),
                     within_limits=arr("within_limits", bool), exec_time=arr("exec_time_toppra"),
@@ -593,7 +593,7 @@ def _row_from_json(rj: dict, spec: RowSpec) -> RowResult:
                     latency=list(rj["latency_s"]), batch_times=[(b["seconds"], b["problems"]) for b in rj["batches"]])
     if "exec_time_collision_free" in per:
         row.cf_success = arr("plan_success", bool)
-        row.cf_time = np.where(row.cf_success, np.nan_to_num(arr("exec_time_collision_free"), nan=math.inf), math.inf)
+        row.cf_time = np.nan_to_num(arr("exec_time_collision_free"), nan=math.inf)  # failed plans were inf
         row.cf_method = list(per.pop("plan_method"))
     row.extra = {k: values(vals) for k, vals in per.items()}
     return row
@@ -617,12 +617,12 @@ def _resumed_rows(json_path: str, report: dict, specs: list) -> dict:
     for what, a, b in (("settings", settings(old), settings(new)), ("system", old.get("system"), new["system"]),
                        ("models", old.get("models"), new["models"]),
                        ("instances", old.get("instances"), new["instances"])):
-        if a != b:
-            diff = sorted(k for k in set(a or {}) | set(b or {}) if (a or {}).get(k) != (b or {}).get(k)) \
-                if isinstance(a, dict) and isinstance(b, dict) else []
-            raise ValueError(f"--resume: {json_path} is from a run with other {what}"
-                             + (f" ({', '.join(map(str, diff[:6]))})" if diff else "")
-                             + "; use another --out or drop --resume")
+        if a == b:
+            continue
+        diff = sorted(str(k) for k in a.keys() | b.keys() if a.get(k) != b.get(k)) \
+            if isinstance(a, dict) and isinstance(b, dict) else []
+        raise ValueError(f"--resume: {json_path} is from a run with other {what}"
+                         + (f" ({', '.join(diff[:6])})" if diff else "") + "; use another --out or drop --resume")
     by_key = {s.key: s for s in specs}
     return {rj["key"]: rj for rj in old.get("rows", []) if rj.get("key") in by_key
             and rj.get("spec") == _clean(asdict(by_key[rj["key"]]))}
