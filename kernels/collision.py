@@ -97,6 +97,22 @@ def hinge(x: float, beta: float):
 
 
 @wp.func
+def _add_force(
+    sph: Spheres,
+    C: wp.array2d(dtype=wp.vec3),  # (R, S)
+    row: int,
+    s: int,
+    g: wp.vec3,
+    # outputs
+    F: wp.array2d(dtype=wp.vec3),  # (R, L)
+    M: wp.array2d(dtype=wp.vec3),  # (R, L)
+):
+    b = sph.body[s]
+    wp.atomic_add(F, row, b, g)
+    wp.atomic_add(M, row, b, wp.cross(C[row, s], g))
+
+
+@wp.func
 def collision_groups(
     sph: Spheres,
     X: wp.array2d(dtype=wp.transform),  # (R, L)
@@ -109,14 +125,16 @@ def collision_groups(
     cull: float,
     with_grad: int,
     # outputs
-    G: wp.array2d(dtype=wp.vec3),  # (R, S) accumulated cost gradient w.r.t. sphere centres
+    F: wp.array2d(dtype=wp.vec3),  # (R, L) += cost gradients w.r.t. the sphere centres, summed per body
+    M: wp.array2d(dtype=wp.vec3),  # (R, L) += their moments c x g about the world origin
 ):
     """Hinge cost and smallest signed distance over the pair groups ``first, first + stride, ...`` of a row.
 
     Broad phase: a group whose bounding spheres are at least ``cull`` apart (``cull >= margin``)
     cannot contribute cost or gradient and is skipped; its bound enters the minimum
     distance instead, so the returned minimum is exact whenever it is below ``cull``.
-    Gradients are accumulated atomically, so several threads may share a row.
+    A pair's gradient ``g`` on sphere ``s`` (centre ``c``) goes straight to its body's force and
+    moment sums (``F += g``, ``M += c x g``), atomically, so several threads may share a row.
     """
     cost = float(0.0)
     dmin = float(1.0e9)
@@ -143,8 +161,8 @@ def collision_groups(
                     cost += h
                     if with_grad != 0 and n > 1.0e-9:
                         u = dv * (slope / n)
-                        wp.atomic_sub(G, row, i, u)
-                        wp.atomic_add(G, row, j, u)
+                        _add_force(sph, C, row, i, -u, F, M)
+                        _add_force(sph, C, row, j, u, F, M)
         else:
             grp = sph.world_groups[g - ns]
             o = grp[1]
@@ -163,7 +181,7 @@ def collision_groups(
                 if h > 0.0:
                     cost += h
                     if with_grad != 0:
-                        wp.atomic_sub(G, row, i, slope * gw)
+                        _add_force(sph, C, row, i, -slope * gw, F, M)
     return cost, dmin
 
 

@@ -1,10 +1,10 @@
 """The IK cost of a batch of rows: FK, pose, joint limits and collision, value and gradient.
 
-Five launches (:func:`launch_evaluate`): a per-row kinematics kernel (FK, pose
+Four launches (:func:`launch_evaluate`): a per-row kinematics kernel (FK, pose
 residuals, limit terms); a (row, k) kernel for joint k's pose gradient and sphere k's
 centre; a collision kernel that splits the sphere pairs of each row over several
-threads with a body-pair broad phase; a (row, sphere) kernel scattering sphere
-gradients to bodies; and a per-row kernel for the subtree sums and joint projections.
+threads with a body-pair broad phase and adds each pair's gradient to its bodies'
+force and moment sums; and a per-row kernel for the subtree sums and joint projections.
 Only FK and the subtree pass stay serial within a row.
 
 The pose terms use a pseudo-Huber penalty ``w * delta * (sqrt(1 + |e|^2 / delta^2) - 1)``:
@@ -136,13 +136,12 @@ def spread_kernel(
     with_grad: int,
     # outputs
     C: wp.array2d(dtype=wp.vec3),  # (R, S) sphere centres
-    G: wp.array2d(dtype=wp.vec3),  # (R, S) sphere gradients, zeroed
     F: wp.array2d(dtype=wp.vec3),  # (R, L) body force sums, zeroed
     M: wp.array2d(dtype=wp.vec3),  # (R, L) body moment sums, zeroed
     grad: wp.array2d(dtype=wp.float32),  # (R, dof) += pose gradient of joint k
 ):
     """Stage 2, launch dim (R, W): thread k of a row does joint k's pose gradient, sphere k's
-    centre and clears sphere k's gradient and body k's force and moment sums."""
+    centre and clears body k's force and moment sums."""
     row, k = wp.tid()
     ndof = chain.dof_body.shape[0]
     if with_grad != 0 and k < ndof:
@@ -156,8 +155,6 @@ def spread_kernel(
         grad[row, k] = grad[row, k] + 2.0 * (a[3] * wp.dot(_xyz(a), dp) + b[3] * wp.dot(_xyz(b), dw))
     if k < sph.body.shape[0]:
         C[row, k] = wp.transform_point(X[row, sph.body[k]], sph.center[k])
-        if with_grad != 0:
-            G[row, k] = wp.vec3(0.0)
     if with_grad != 0 and k < chain.num_bodies:
         F[row, k] = wp.vec3(0.0)
         M[row, k] = wp.vec3(0.0)
@@ -173,34 +170,18 @@ def collision_kernel(
     threads: int,
     with_grad: int,
     # outputs
-    G: wp.array2d(dtype=wp.vec3),  # (R, S)
+    F: wp.array2d(dtype=wp.vec3),  # (R, L) += sphere cost gradients per body
+    M: wp.array2d(dtype=wp.vec3),  # (R, L) += their moments about the world origin
     terms: wp.array2d(dtype=wp.float32),  # (R, 4): raw collision cost accumulated into column 3
     min_dist: wp.array(dtype=wp.float32),  # (R,)
 ):
-    """Stage 3: sphere pairs of a row split over ``T`` threads (launch dim (R, T)), broad phase per body pair."""
+    """Stage 3: sphere pairs of a row split over ``T`` threads (launch dim (R, T)), broad phase per body pair;
+    the pairs' gradients go straight to their bodies' force and moment sums."""
     row, t = wp.tid()
-    c, d = collision_groups(sph, X, C, row, t, threads, params.margin, params.beta, cull, with_grad, G)
+    c, d = collision_groups(sph, X, C, row, t, threads, params.margin, params.beta, cull, with_grad, F, M)
     if c > 0.0:
         wp.atomic_add(terms, row, 3, c)
     wp.atomic_min(min_dist, row, d)
-
-
-@wp.kernel
-def sphere_force_kernel(
-    sph: Spheres,
-    C: wp.array2d(dtype=wp.vec3),  # (R, S)
-    G: wp.array2d(dtype=wp.vec3),  # (R, S)
-    # outputs
-    F: wp.array2d(dtype=wp.vec3),  # (R, L) += sphere gradients per body
-    M: wp.array2d(dtype=wp.vec3),  # (R, L) += their moments about the world origin
-):
-    """Stage 4, launch dim (R, S): scatter each sphere's cost gradient to its body."""
-    row, s = wp.tid()
-    g = G[row, s]
-    if wp.length_sq(g) > 0.0:
-        b = sph.body[s]
-        wp.atomic_add(F, row, b, g)
-        wp.atomic_add(M, row, b, wp.cross(C[row, s], g))
 
 
 @wp.kernel
@@ -234,10 +215,10 @@ def collision_threads(rows: int, device) -> int:
 
 def launch_evaluate(chain, sph, params, q, target, lower, upper, rows_per_problem: int, with_grad: bool, out, *,
                     cull: float, device, threads: int | None = None) -> None:
-    """The IK cost of ``q.shape[0]`` rows: five launches, no host synchronisation.
+    """The IK cost of ``q.shape[0]`` rows: four launches, no host synchronisation.
 
     Args:
-        out: buffers with attributes ``X C G F M pose cost grad terms pos_err rot_err min_dist``
+        out: buffers with attributes ``X C F M pose cost grad terms pos_err rot_err min_dist``
             (see ``warp_etaik.solver._EvalBuffers``).
         cull: broad-phase distance [m], at least the collision margin; the returned
             minimum distance is exact below it (pass a large value for exact distances).
@@ -252,32 +233,45 @@ def launch_evaluate(chain, sph, params, q, target, lower, upper, rows_per_proble
               outputs=[out.X, out.pose, out.cost, out.grad, out.terms, out.pos_err, out.rot_err, out.min_dist],
               device=device)
     wp.launch(spread_kernel, dim=(rows, W), inputs=[chain, sph, params, out.X, out.pose, wg],
-              outputs=[out.C, out.G, out.F, out.M, out.grad], device=device)
+              outputs=[out.C, out.F, out.M, out.grad], device=device)
     wp.launch(collision_kernel, dim=(rows, T), inputs=[sph, params, out.X, out.C, float(cull), T, wg],
-              outputs=[out.G, out.terms, out.min_dist], device=device)
-    if with_grad:
-        wp.launch(sphere_force_kernel, dim=(rows, S), inputs=[sph, out.C, out.G], outputs=[out.F, out.M],
-                  device=device)
+              outputs=[out.F, out.M, out.terms, out.min_dist], device=device)
     wp.launch(collision_finish_kernel, dim=rows, inputs=[chain, params, out.X, wg],
               outputs=[out.F, out.M, out.cost, out.grad, out.terms], device=device)
 
 
 @wp.kernel
-def add_scaled_kernel(
-    value: wp.array(dtype=wp.float32),  # (R,)
-    value_grad: wp.array2d(dtype=wp.float32),  # (R, dof)
-    weight: float,
+def add_time_kernel(
+    q: wp.array2d(dtype=wp.float32),  # (R, dof) rows [rad]
+    q_start: wp.array2d(dtype=wp.float32),  # (P, dof) problem starts [rad], row r belongs to r // seeds
+    seeds: int,  # rows per problem
+    value: wp.array(dtype=wp.float32),  # (R,) time-term value
+    value_grad: wp.array2d(dtype=wp.float32),  # (R, dof) its gradient
+    vmax: wp.array(dtype=wp.float32),  # (dof,) velocity limits [rad/s]
+    weight: float,  # of the time term (0: not added)
+    weight_distance: float,  # of the distance tie-breaker sum_k ((q_k - q0_k) / v_k)^2 (0: none)
     with_grad: int,
     # outputs
     cost: wp.array(dtype=wp.float32),  # (R,)
     grad: wp.array2d(dtype=wp.float32),  # (R, dof)
 ):
-    """cost += weight * value; grad += weight * value_grad (one thread per row)."""
+    """cost += weight * value + weight_distance * dist; grad likewise (one thread per row)."""
     row = wp.tid()
-    cost[row] = cost[row] + weight * value[row]
-    if with_grad != 0:
-        for j in range(grad.shape[1]):
-            grad[row, j] = grad[row, j] + weight * value_grad[row, j]
+    p = row / seeds
+    c = float(0.0)
+    if weight != 0.0:
+        c = weight * value[row]
+    for j in range(q.shape[1]):
+        g = float(0.0)
+        if weight != 0.0 and with_grad != 0:
+            g = weight * value_grad[row, j]
+        if weight_distance != 0.0:
+            u = (q[row, j] - q_start[p, j]) / vmax[j]
+            c += weight_distance * u * u
+            g += 2.0 * weight_distance * u / vmax[j]
+        if with_grad != 0:
+            grad[row, j] = grad[row, j] + g
+    cost[row] = cost[row] + c
 
 
 @wp.kernel

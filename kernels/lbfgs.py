@@ -1,4 +1,4 @@
-"""L-BFGS for every row at once: two-loop direction, parallel line-search points, acceptance.
+"""L-BFGS for every row at once: two-loop direction and the line-search points, acceptance.
 
 History is a per-row ring buffer of ``m`` (s, y) pairs; a pair with non-positive
 curvature ``s . y`` is skipped. The line search evaluates ``K`` step scales in one
@@ -50,10 +50,16 @@ def lbfgs_direction_kernel(
     count: wp.array(dtype=wp.int32),  # (R,)
     head: wp.array(dtype=wp.int32),  # (R,) slot of the newest pair
     max_step: float,
+    q: wp.array2d(dtype=wp.float32),  # (R, dof) current points
+    scales: wp.array(dtype=wp.float32),  # (K,) line-search step scales
+    lower: wp.array(dtype=wp.float32),  # (dof,)
+    upper: wp.array(dtype=wp.float32),  # (dof,)
     # outputs
     alpha: wp.array2d(dtype=wp.float32),  # (R, m) scratch
     d: wp.array2d(dtype=wp.float32),  # (R, dof)
+    q_trial: wp.array2d(dtype=wp.float32),  # (R * K, dof) line-search points, trial t = row * K + k
 ):
+    """Two-loop L-BFGS direction of one row (capped at ``max_step``), then its K clamped trial points."""
     row = wp.tid()
     ndof = grad.shape[1]
     m = rho.shape[1]
@@ -108,27 +114,16 @@ def lbfgs_direction_kernel(
             d[row, j] = -sc * grad[row, j]
     for j in range(ndof):
         dmax = wp.max(dmax, wp.abs(d[row, j]))
+    sc = float(1.0)
     if dmax > max_step:
         sc = max_step / dmax
-        for j in range(ndof):
-            d[row, j] = d[row, j] * sc
-
-
-@wp.kernel
-def line_search_points_kernel(
-    q: wp.array2d(dtype=wp.float32),  # (R, dof)
-    d: wp.array2d(dtype=wp.float32),  # (R, dof)
-    scales: wp.array(dtype=wp.float32),  # (K,)
-    lower: wp.array(dtype=wp.float32),  # (dof,)
-    upper: wp.array(dtype=wp.float32),  # (dof,)
-    # outputs
-    q_trial: wp.array2d(dtype=wp.float32),  # (R * K, dof), trial t = row * K + k
-):
-    t, j = wp.tid()
     k_count = scales.shape[0]
-    row = t / k_count
-    k = t - row * k_count
-    q_trial[t, j] = wp.clamp(q[row, j] + scales[k] * d[row, j], lower[j], upper[j])
+    for j in range(ndof):
+        dj = d[row, j] * sc
+        d[row, j] = dj
+        qj = q[row, j]
+        for k in range(k_count):
+            q_trial[row * k_count + k, j] = wp.clamp(qj + scales[k] * dj, lower[j], upper[j])
 
 
 @wp.kernel

@@ -45,3 +45,17 @@ def test_bench_kernels_cpu_tiny(tmp_path):
     pk = [r for r in rows if r["impl"].startswith("pytorch_kinematics")]
     assert pk and all("median_ms" in r or "skipped" in r for r in pk)
     assert "| item | implementation |" in p.stdout  # the Markdown table is printed last
+
+
+def test_profile_solve_cpu_tiny(tmp_path):
+    """tools/profile_solve.py lists every kernel of a solve with its launch count (CPU: timed wp.launch calls)."""
+    cmd = [sys.executable, os.path.join(ROOT, "tools", "profile_solve.py"), "--device", "cpu", "--seeds", "4",
+           "--objectives", "distance", "--out", str(tmp_path)]
+    p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=900)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    (res,) = json.load(open(tmp_path / "profile.json"))["results"]
+    n = {k["name"]: k["n"] for k in res["per_kernel"]}
+    # 100 L-BFGS iterations: one direction and one acceptance launch each; the cost of every trial batch
+    assert n["lbfgs_direction_kernel"] == 100 and n["line_search_accept_kernel"] == 100
+    assert n["kinematics_kernel"] >= 101 and n["polish_kernel"] == 1
+    assert 0 < res["busy_ms"] <= res["wall_ms"]

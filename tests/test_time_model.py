@@ -384,21 +384,23 @@ def _random_model(system, seed=0, base="none"):
     return model.eval()
 
 
+@pytest.mark.parametrize("backend", ["torch", "warp"])
 @pytest.mark.parametrize("base", ["none", "closed_form"])
-def test_gradient_reaching_warp_matches_autograd_and_finite_differences(ur5_iiwa, base):
-    """The time term (Warp features -> torch layers -> Warp chain rule, plus the closed-form base kernel)
-    against the whole torch model in float64, and that against central differences."""
+def test_gradient_reaching_warp_matches_autograd_and_finite_differences(ur5_iiwa, base, backend):
+    """The time term (Warp features -> torch or Warp dense layers -> Warp chain rule, plus the closed-form
+    base kernel) against the whole torch model in float64, and that against central differences."""
     model = _random_model(ur5_iiwa, base=base)
-    P, S, dof = 3, 4, ur5_iiwa.dof
+    P, S, dof = 3, 5, ur5_iiwa.dof  # 15 rows: not a multiple of the Warp layers' 4-row blocks
     q_all = ur5_iiwa.sample_configurations(P + P * S, seed=4)
     qs_np, q_np = q_all[:P].astype(np.float32), q_all[P:].astype(np.float32)
     q = wp.array(q_np, dtype=wp.float32, device="cpu")
     q_start = wp.array(qs_np, dtype=wp.float32, device="cpu")
     value = wp.zeros(P * S, dtype=wp.float32, device="cpu")
     grad = wp.zeros((P * S, dof), dtype=wp.float32, device="cpu")
-    term = TimeTermMLP(model)
+    term = TimeTermMLP(model, backend=backend)
     assert term.name == "mlp" and term.unit == "s"
     term.prepare(ur5_iiwa, "cpu")
+    assert term.backend_for(P * S) == backend
     term(q, q_start, S, True, value, grad)
     v, g = value.numpy().copy(), grad.numpy().copy()
 
@@ -428,14 +430,81 @@ def test_gradient_reaching_warp_matches_autograd_and_finite_differences(ur5_iiwa
     assert np.all(grad.numpy() == 7.0)  # untouched without with_grad
 
 
-@pytest.mark.parametrize("line_search", ["auto", "exact"])  # "exact" is what "auto" runs on CUDA for small solves
-def test_solver_with_mlp_objective(ur5_iiwa, trained, line_search):
+@pytest.mark.parametrize("activation", ["silu", "softplus", "tanh", "gelu", "mish"])
+def test_warp_dense_layers_match_torch_for_every_activation(ur5_iiwa, activation):
+    """backend="warp" against the model's torch layers (float64) for each activation TimeModel offers, with
+    weights scaled up so that every activation works outside its linear range."""
+    torch.manual_seed(1)
+    model = TimeModel.for_system(ur5_iiwa, width=24, depth=4, activation=activation)
+    q = ur5_iiwa.sample_configurations(40, seed=5)
+    model.fit_normalization(q[:20], q[20:], np.linspace(0.5, 2.0, 20))
+    with torch.no_grad():
+        for p in model.parameters():
+            p.mul_(3.0)
+    rows, dof = 13, ur5_iiwa.dof
+    term = TimeTermMLP(model.eval(), backend="warp")
+    term.prepare(ur5_iiwa, "cpu")
+    value = wp.zeros(rows, dtype=wp.float32, device="cpu")
+    grad = wp.zeros((rows, dof), dtype=wp.float32, device="cpu")
+    term(wp.array(q[20:20 + rows].astype(np.float32), device="cpu"), wp.array(q[:1].astype(np.float32), device="cpu"),
+         rows, True, value, grad)
+    m64 = copy.deepcopy(model).double()
+    x = torch.as_tensor(q[20:20 + rows].astype(np.float32), dtype=torch.float64).requires_grad_(True)
+    t64 = m64(torch.as_tensor(q[:1].astype(np.float32), dtype=torch.float64).expand(rows, dof), x)
+    (g64,) = torch.autograd.grad(t64.sum(), x)
+    scale = np.abs(t64.detach().numpy()).max()
+    assert scale > 1.0  # a model far from constant
+    np.testing.assert_allclose(value.numpy(), t64.detach().numpy(), rtol=1e-5, atol=1e-5 * scale)
+    np.testing.assert_allclose(grad.numpy(), g64.numpy(), rtol=1e-4, atol=1e-5 * np.abs(g64.numpy()).max())
+
+
+def test_mlp_low_precision_stays_close(ur5_iiwa):
+    """precision="bf16" (autocast; on the CPU too) against float32: within bf16's rounding of the output."""
+    model = _random_model(ur5_iiwa, base="closed_form")
+    q = ur5_iiwa.sample_configurations(9, seed=8).astype(np.float32)
+    out = {}
+    for precision in ("fp32", "bf16"):
+        term = TimeTermMLP(model, backend="torch", precision=precision)
+        term.prepare(ur5_iiwa, "cpu")
+        assert term.precision_for(8) == precision
+        value = wp.zeros(8, dtype=wp.float32, device="cpu")
+        grad = wp.zeros((8, ur5_iiwa.dof), dtype=wp.float32, device="cpu")
+        term(wp.array(q[1:], device="cpu"), wp.array(q[:1], device="cpu"), 8, True, value, grad)
+        out[precision] = value.numpy().copy(), grad.numpy().copy()
+    span = float(model.t_hi - model.t_lo)
+    dv = np.abs(out["bf16"][0] - out["fp32"][0]).max()
+    assert 0.0 < dv < 0.05 * span  # rounded, not garbage
+    g32 = out["fp32"][1]
+    assert np.abs(out["bf16"][1] - g32).max() < 0.1 * np.abs(g32).max()
+    with pytest.raises(ValueError, match="precision"):
+        TimeTermMLP(model, precision="fp8")
+
+
+def test_mlp_backend_choice(ur5_iiwa):
+    from warp_etaik.time_model import WARP_MLP_MAX_ROWS
+
+    model = _random_model(ur5_iiwa)
+    with pytest.raises(ValueError, match="backend"):
+        TimeTermMLP(model, backend="cuda")
+    term = TimeTermMLP(model)
+    term.prepare(ur5_iiwa, "cpu")
+    assert term.backend_for(10) == "torch"  # the CPU: torch's threaded matrix products
+    term._device = type("FakeCuda", (), {"is_cuda": True})()
+    assert term.backend_for(WARP_MLP_MAX_ROWS) == "warp" and term.backend_for(WARP_MLP_MAX_ROWS + 1) == "torch"
+    assert term.uses_torch_for(WARP_MLP_MAX_ROWS + 1) and not term.uses_torch_for(80)
+    assert term.precision_for(WARP_MLP_MAX_ROWS + 1) == "tf32" and term.precision_for(80) == "fp32"
+
+
+@pytest.mark.parametrize(("line_search", "backend"), [("auto", "auto"), ("exact", "auto"), ("exact", "warp")])
+def test_solver_with_mlp_objective(ur5_iiwa, trained, line_search, backend):
+    """"exact" is what "auto" runs on CUDA for small solves, with the Warp dense layers."""
     from warp_etaik import Solver
 
     model, _ = trained
     q = ur5_iiwa.sample_configurations(4, seed=11)
     target = ur5_iiwa.relative_pose(q[2:])
-    solver = Solver(ur5_iiwa, objective="mlp", time_model=model, num_seeds=8, lbfgs_iters=10,
+    objective = "mlp" if backend == "auto" else TimeTermMLP(model, backend=backend)
+    solver = Solver(ur5_iiwa, objective=objective, time_model=model, num_seeds=8, lbfgs_iters=10,
                     time_line_search=line_search)
     res = solver.solve(target, q[:2])
     assert res.info["time_line_search"] == ("values" if line_search == "auto" else "exact")
@@ -443,6 +512,13 @@ def test_solver_with_mlp_objective(ur5_iiwa, trained, line_search):
     assert np.all(np.isfinite(res.terms["time"])) and np.all(np.isfinite(res.cost))
     np.testing.assert_allclose(res.terms["time"], model.predict(q[:2], res.q), rtol=1e-3)
     assert json.dumps(res.info)
+    if backend == "warp":  # no torch in the solve: a Warp graph (also on the CPU device), replayed on new inputs
+        graph = Solver(ur5_iiwa, objective=objective, num_seeds=8, lbfgs_iters=10, time_line_search=line_search,
+                       use_graph=True)
+        graph.solve(target[::-1], q[1::-1])  # eager warm-up and capture
+        again = graph.solve(target, q[:2])
+        assert again.info["graph"] == "warp"
+        np.testing.assert_allclose(again.q, res.q, atol=1e-5)
 
 
 def test_local_pairs_are_near_the_start_and_deterministic(dual_franka):

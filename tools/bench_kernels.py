@@ -713,14 +713,16 @@ def make_pk_jac(ctx: Ctx, rows: int) -> Op:
               note=f"tool arm {r.name}, SerialChain.jacobian to {r.tcp_link}; floor: our counts")
 
 
-def _solver(ctx: Ctx, objective: str, seeds: int, **kw):
-    from warp_etaik import Solver
+def _solver(ctx: Ctx, objective: str, seeds: int, mlp_backend: str | None = None, **kw):
+    from warp_etaik import Solver, TimeTermMLP
     from warp_etaik.costs import CostSphereCollision, Weights
 
     if objective == "pose-only":  # the bare problem newton.ik also solves: no time term, no collision cost
         return Solver(ctx.system, objective="none", num_seeds=seeds, device=ctx.device,
                       weights=Weights(collision=CostSphereCollision(weight=0.0)), **kw)
     model = ctx.time_model() if objective == "mlp" else None
+    if model is not None and mlp_backend is not None:
+        objective = TimeTermMLP(model, backend=mlp_backend)
     return Solver(ctx.system, objective=objective, time_model=model, num_seeds=seeds, device=ctx.device, **kw)
 
 
@@ -755,15 +757,16 @@ def make_evaluate(ctx: Ctx, rows: int, objective: str, collision_only: bool = Fa
               extra=dict(scratch_bytes_per_row=evaluate_scratch_bytes(s)))
 
 
-def make_mlp(ctx: Ctx, rows: int) -> Op:
+def make_mlp(ctx: Ctx, rows: int, backend: str = "auto", precision: str = "auto") -> Op:
     import warp as wp
 
     from warp_etaik.time_model import TimeTermMLP
 
     s = ctx.system
     model = ctx.time_model()
-    term = TimeTermMLP(model)
+    term = TimeTermMLP(model, backend=backend, precision=precision)
     term.prepare(s, ctx.device)
+    used, prec = term.backend_for(rows), term.precision_for(rows)
     q = ctx.warp(ctx.q(rows))
     q0 = ctx.warp(ctx.q_start.astype(np.float32))
     value = wp.zeros(rows, dtype=wp.float32, device=ctx.device)
@@ -773,12 +776,13 @@ def make_mlp(ctx: Ctx, rows: int) -> Op:
         term(q, q0, rows, True, value, grad)
 
     fl, wb = mlp_counts(model)
-    return Op(fn, graph="torch", bytes_per_row=4 * (2 * s.dof + 1), flops_per_row=fl, fixed_bytes=wb,
-              note=f"{6 * s.dof} inputs, {model.depth} x {model.width} {model.activation}, fp32, value + d/dq")
+    return Op(fn, graph="torch" if used == "torch" else "warp", bytes_per_row=4 * (2 * s.dof + 1), flops_per_row=fl,
+              fixed_bytes=wb, note=f"{6 * s.dof} inputs, {model.depth} x {model.width} {model.activation}, {prec}, "
+                                   f"value + d/dq, dense layers in {used}")
 
 
 def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph: bool | None = None,
-               line_search: str | None = None) -> Op:
+               line_search: str | None = None, mlp_backend: str | None = None) -> Op:
     import inspect
 
     from warp_etaik import Solver
@@ -790,7 +794,7 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
         if "use_graph" not in inspect.signature(Solver).parameters:
             raise Skip("this Solver has no use_graph option")
         kw["use_graph"] = use_graph
-    solver = _solver(ctx, objective, rows, **kw)
+    solver = _solver(ctx, objective, rows, mlp_backend=mlp_backend, **kw)
     target, q_start = ctx.target, ctx.q_start
     out = {}
 
@@ -865,6 +869,11 @@ def registry(args) -> list[tuple[str, str, Callable, dict, bool]]:
     import warp as wp
 
     cuda = wp.get_device(args.device).is_cuda
+    if cuda:  # "auto" picks one backend per size: both beside it
+        R += [("mlp", f"TimeTermMLP value + grad, backend={b}", make_mlp, dict(backend=b), False)
+              for b in ("torch", "warp")]
+        R += [("mlp", f"TimeTermMLP value + grad, backend=torch, precision={p}", make_mlp,
+               dict(backend="torch", precision=p), False) for p in ("fp32", "bf16")]
     for obj in args.objectives:
         R.append(("solve", f"Solver.solve, objective={obj}", make_solve, dict(objective=obj, iters=args.lbfgs_iters),
                   False))
@@ -876,6 +885,8 @@ def registry(args) -> list[tuple[str, str, Callable, dict, bool]]:
         if cuda and obj == "mlp":  # "auto" runs "exact" for small solves on CUDA: the other mode beside it
             R.append(("solve", f"Solver.solve, objective={obj}, time_line_search=values", make_solve,
                       dict(objective=obj, iters=args.lbfgs_iters, line_search="values"), False))
+            R.append(("solve", f"Solver.solve, objective={obj}, mlp_backend=torch", make_solve,
+                      dict(objective=obj, iters=args.lbfgs_iters, mlp_backend="torch"), False))
     R.append(("solve", f"newton.ik LM, {args.newton_ik_iters} iterations", make_newton_ik, {}, True))
     return [r for r in R if r[0] in args.items and (args.peers or not r[4])]
 

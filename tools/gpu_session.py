@@ -7,7 +7,9 @@ Steps (each given a share of --budget seconds; a step cut short keeps what it wr
     models     TOPPRA datasets (250,000 pairs per bundled system, every core) and the MLP time models
                trained on CUDA; checkpoints into $OUT/models and assets/models (for the later steps).
     solver     tools/bench_solver.py on CUDA (time per query, success, errors, TOPPRA time per objective).
-    kernels    tools/bench_kernels.py on CUDA (kernel microbenchmarks, peers, floor fractions).
+    kernels    tools/bench_kernels.py on CUDA (kernel microbenchmarks, peers, floor fractions); with
+               --baseline DIR also from an older tree, same arguments, into --out/baseline.
+    profile    tools/profile_solve.py on CUDA (GPU time per kernel of one solve, launch gaps).
     collision  tools/collision_session.py (planner bench, trajopt labels, collision-aware model).
     evaluate   warp-etaik evaluate, once per --eval entry ("EXPERIMENT[@NAME] [flags]"), into
                --out/eval_NAME (NAME defaults to EXPERIMENT); add --resume to an entry to continue
@@ -26,11 +28,12 @@ import sys
 import time
 
 
-def run(cmd: list[str], log, timeout=None) -> int:
+def run(cmd: list[str], log, timeout=None, cwd=None, env=None) -> int:
     print("+", " ".join(cmd), flush=True)
     t = time.time()
     try:
-        p = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=timeout)
+        p = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=timeout,
+                           cwd=cwd, env=env)
         out, rc = p.stdout, p.returncode
     except subprocess.TimeoutExpired as e:
         out, rc = (e.stdout or b"").decode() if isinstance(e.stdout, bytes) else (e.stdout or ""), 124
@@ -72,8 +75,21 @@ def step_solver(a, log, py, budget):
 
 
 def step_kernels(a, log, py, budget):
-    run([py, "tools/bench_kernels.py", "--device", a.device, "--out", a.out, "--time-budget", str(budget - 30),
-         *a.kernel_args.split()], log, timeout=budget)
+    """tools/bench_kernels.py; with --baseline DIR also from that tree (same arguments, same card, same call)."""
+    share = budget / 2 if a.baseline else budget
+    run([py, "tools/bench_kernels.py", "--device", a.device, "--out", a.out, "--time-budget", str(share - 30),
+         *a.kernel_args.split()], log, timeout=share)
+    if a.baseline:
+        base = os.path.abspath(a.baseline)
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([base, os.environ.get("PYTHONPATH", "")]))
+        run([py, os.path.join(base, "tools", "bench_kernels.py"), "--device", a.device,
+             "--out", os.path.join(os.path.abspath(a.out), "baseline"), "--time-budget", str(share - 30),
+             *a.kernel_args.split()], log, timeout=share, cwd=base, env=env)
+
+
+def step_profile(a, log, py, budget):
+    run([py, "tools/profile_solve.py", "--device", a.device, "--out", os.path.join(a.out, "profile"),
+         *a.profile_args.split()], log, timeout=budget)
 
 
 def step_collision(a, log, py, budget):
@@ -140,6 +156,9 @@ def main():
                     help="stages of tools/collision_session.py in the collision step")
     ap.add_argument("--model-systems", nargs="*", default=None, help="systems of the models step (default --systems)")
     ap.add_argument("--kernel-args", default="", help="extra arguments of tools/bench_kernels.py, one string")
+    ap.add_argument("--baseline", default=None,
+                    help="kernels step: also run the benchmark from this tree (an older commit: same-card comparison)")
+    ap.add_argument("--profile-args", default="", help="extra arguments of tools/profile_solve.py, one string")
     ap.add_argument("--seeds", nargs="*", type=int, default=[20, 2000, 200000])
     ap.add_argument("--problems", type=int, default=1000)
     ap.add_argument("--repeats", type=int, default=10)
@@ -157,7 +176,7 @@ def main():
     with open(os.path.join(a.out, f"gpu_session-{'-'.join(a.steps)}.log"), "w") as log:
         if shutil.which("nvidia-smi"):
             run(["nvidia-smi", "--query-gpu=name,driver_version,memory.total", "--format=csv"], log)
-        steps = {"models": step_models, "solver": step_solver, "kernels": step_kernels,
+        steps = {"models": step_models, "solver": step_solver, "kernels": step_kernels, "profile": step_profile,
                  "collision": step_collision, "evaluate": step_evaluate}
         try:
             for i, s in enumerate(a.steps):

@@ -72,7 +72,6 @@ class _EvalBuffers:
         self.rows = rows
         self.X = wp.empty((rows, L), dtype=wp.transform, device=device)
         self.C = wp.empty((rows, S), dtype=wp.vec3, device=device)
-        self.G = wp.empty((g, S), dtype=wp.vec3, device=device)
         self.F = wp.empty((g, L), dtype=wp.vec3, device=device)
         self.M = wp.empty((g, L), dtype=wp.vec3, device=device)
         self.pose = wp.empty((rows, 4), dtype=wp.vec4, device=device)
@@ -249,7 +248,6 @@ class Solver:
             reg = 0.0
         self.distance_regularization = reg
         self._vlim = wp.array(system.velocity_limits.astype(np.float32), dtype=wp.float32, device=self.device)
-        self._alim = wp.array(system.acceleration_limits.astype(np.float32), dtype=wp.float32, device=self.device)
         if early_exit is not None and not (np.isfinite(early_exit) and early_exit >= 0.0):
             raise ValueError(f"early_exit must be None or a finite number >= 0, got {early_exit}")
         if int(early_exit_every) != early_exit_every or early_exit_every < 1:
@@ -299,19 +297,16 @@ class Solver:
         wg = int(with_grad)
         kcost.launch_evaluate(chain, sph, params, q, bufs.target, lower, upper, rows_per_problem, with_grad, ev,
                               cull=params.margin if cull is None else cull, device=self.device)
-        if self.time_term is not None and with_time:
+        with_time = self.time_term is not None and with_time
+        if with_time:
             self.time_term(q, bufs.q_start, rows_per_problem, with_grad, ev.time_value, ev.time_grad)
-            wp.launch(kcost.add_scaled_kernel, dim=ev.rows,
-                      inputs=[ev.time_value, ev.time_grad, float(self.weights.time), wg],
+        # the distance tie-breaker is exact everywhere, also where the time term is modelled
+        w_dist = float(self.weights.time) * self.distance_regularization
+        if with_time or w_dist > 0.0:
+            wp.launch(kcost.add_time_kernel, dim=ev.rows,
+                      inputs=[q, bufs.q_start, rows_per_problem, ev.time_value, ev.time_grad, self._vlim,
+                              float(self.weights.time) if with_time else 0.0, w_dist, wg],
                       outputs=[ev.cost, ev.grad], device=self.device)
-        if self.distance_regularization > 0.0:  # exact everywhere, also where the time term is modelled
-            from .kernels.time import launch_cost_term
-
-            if not with_grad:  # the gradient is not wanted: keep the accumulating sink bounded
-                ev.grad.zero_()
-            launch_cost_term(q, bufs.q_start, self._vlim, self._alim, ev.cost, ev.grad, term="distance",
-                             seeds_per_problem=rows_per_problem,
-                             weight=float(self.weights.time) * self.distance_regularization, accumulate=True)
 
     # ------------------------------------------------------------------ stages
     def _mppi(self, bufs: _Buffers, params):
@@ -373,7 +368,7 @@ class Solver:
         from .kernels import lbfgs as klbfgs
 
         _, _, lower, upper = self.system.device_tables(self.device)
-        S, K, R, dof = self.num_seeds, len(self.line_search_scales), bufs.rows, self.system.dof
+        S, K, R = self.num_seeds, len(self.line_search_scales), bufs.rows
         mode = bufs.line_search
         prev = bufs.previous
         if mode != "exact":
@@ -385,10 +380,8 @@ class Solver:
                 wp.copy(a, b)
         wp.launch(klbfgs.lbfgs_direction_kernel, dim=R,
                   inputs=[bufs.main.grad, bufs.s_hist, bufs.y_hist, bufs.rho, bufs.count, bufs.head,
-                          self.max_step], outputs=[bufs.alpha, bufs.d], device=self.device)
-        wp.launch(klbfgs.line_search_points_kernel, dim=(R * K, dof),
-                  inputs=[bufs.q, bufs.d, self._scales, lower, upper], outputs=[bufs.trial_q],
-                  device=self.device)
+                          self.max_step, bufs.q, self._scales, lower, upper],
+                  outputs=[bufs.alpha, bufs.d, bufs.trial_q], device=self.device)
         self._evaluate(bufs.trial_q, bufs.trial, bufs, S * K, True, params, with_time=mode == "exact")
         if mode == "linear":  # first-order model of the time term around the current points
             wp.launch(kcost.add_linearized_kernel, dim=R * K,
@@ -577,8 +570,7 @@ class Solver:
             wp.capture_launch(graph)
 
     def _capture(self, bufs: _Buffers, mode: int, select: int):
-        uses_torch = self.time_term is not None and getattr(self.time_term, "uses_torch", False)
-        if uses_torch:
+        if self._uses_torch(bufs):
             import torch
 
             if not self.device.is_cuda:
@@ -597,6 +589,18 @@ class Solver:
             self._core(bufs, mode, select)
         self.graph_mode = "warp"
         return "warp", cap.graph, None
+
+    def _uses_torch(self, bufs: _Buffers) -> bool:
+        """Whether the time term launches torch work for any call of this solve (then torch captures it)."""
+        term = self.time_term
+        if term is None:
+            return False
+        rows = [bufs.rows, bufs.rows * len(self.line_search_scales)]
+        if self.mppi_iters > 0:
+            rows.append(bufs.rows * self.mppi_particles)
+        if hasattr(term, "uses_torch_for"):
+            return any(term.uses_torch_for(r) for r in rows)
+        return bool(getattr(term, "uses_torch", False))
 
     def _iterations_run(self, bufs: _Buffers) -> int:
         """L-BFGS iterations of the last solve: fixed when the loop ran on the host (also in a replayed graph,

@@ -24,7 +24,15 @@ from torch import nn
 
 from .time_terms import TimeTerm
 
-__all__ = ["CHECKPOINT_FORMAT", "TimeModel", "TimeTermMLP", "encode", "smooth_closed_form_time", "system_signature"]
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "WARP_MLP_MAX_ROWS",
+    "TimeModel",
+    "TimeTermMLP",
+    "encode",
+    "smooth_closed_form_time",
+    "system_signature",
+]
 
 CHECKPOINT_FORMAT = "warp_etaik.time_model"
 _CHECKPOINT_VERSION = 1
@@ -413,36 +421,85 @@ def _pairs(q0, q1, dof: int, like: torch.Tensor) -> tuple[torch.Tensor, torch.Te
 # ---------------------------------------------------------------------------
 
 
+#: ``TimeTermMLP(backend="auto")`` on CUDA: the Warp dense layers up to this many rows per call, torch above
+#: (where its matrix products, on cuBLAS, beat the Warp kernels' one multiply-add per weight load).
+WARP_MLP_MAX_ROWS = 16_384
+_ACT_CODES = {"silu": 0, "softplus": 1, "tanh": 2, "gelu": 3, "mish": 4}
+
+
 class TimeTermMLP(TimeTerm):
     """A :class:`TimeModel` as the solver's time term (``objective="mlp"``), in seconds.
 
-    One call is three steps on the solver's device and stream, with no copies between them:
-    a Warp kernel writes the network's normalised input features for every row (row ``r``
-    belongs to problem ``r // rows_per_problem``); torch runs the dense layers on a zero-copy view
-    of them (``wp.to_torch``) and, if asked, their input gradient by ``torch.autograd.grad``; a
-    Warp kernel reads torch's outputs (``wp.from_torch``) and applies the output scaling and the
-    chain rule back to ``q``. A residual model's closed-form base is added by the closed-form
-    kernel. On CUDA the torch work runs on Warp's current stream, so no synchronisation is
-    needed, and the whole call can be captured in a CUDA graph.
+    A Warp kernel writes the network's normalised input features for every row (row ``r``
+    belongs to problem ``r // rows_per_problem``). The dense layers then run in one of two ways,
+    on the solver's device and stream, with no copies and no host synchronisation:
+
+    - ``"torch"``: torch runs the model's own layers on a zero-copy view of the features
+      (``wp.to_torch``) and, if asked, their input gradient by ``torch.autograd.grad``; a Warp
+      kernel reads torch's outputs (``wp.from_torch``), applies the output scaling and the chain
+      rule back to ``q``. On CUDA the torch work runs on Warp's current stream.
+    - ``"warp"``: Warp kernels (``kernels/time_mlp.py``), one per layer forward and one per layer
+      backward, on float32 copies of the weights taken by :meth:`prepare`. A call is then a dozen
+      Warp launches instead of about 35 torch kernels, and a solve with this backend is a pure
+      Warp CUDA graph.
+
+    A residual model's closed-form base is added by the closed-form kernel in both cases.
 
     Args:
         model: The time model (it is moved to the solver's device in :meth:`prepare`).
+        backend: ``"torch"``, ``"warp"`` or ``"auto"`` (default): on CUDA ``"warp"`` for calls of at
+            most :data:`WARP_MLP_MAX_ROWS` rows, where a call costs its launch latency, and ``"torch"``
+            above; on the CPU ``"torch"`` (its threaded matrix products are faster there).
+        precision: Matrix products of the torch backend: ``"fp32"``, ``"tf32"`` (CUDA tensor cores,
+            10-bit mantissa inputs, float32 accumulation), ``"bf16"`` (``torch.autocast``, 8-bit
+            mantissa) or ``"auto"`` (default): ``"tf32"`` for torch calls on CUDA, which
+            ``backend="auto"`` makes only above :data:`WARP_MLP_MAX_ROWS` rows, where the products are
+            compute bound; ``"fp32"`` otherwise. The Warp backend always computes in float32.
+
+    Note:
+        ``"warp"`` uses the weights as they were when :meth:`prepare` ran (the solver calls it once, at
+        construction); call it again after changing the model.
     """
 
     name = "mlp"
     unit = "s"
     expensive = True
-    uses_torch = True
 
-    def __init__(self, model: TimeModel):
+    def __init__(self, model: TimeModel, *, backend: str = "auto", precision: str = "auto"):
         if not isinstance(model, TimeModel):
             raise TypeError(f"TimeTermMLP needs a TimeModel, got {type(model).__name__}")
+        if backend not in ("auto", "torch", "warp"):
+            raise ValueError(f"backend must be 'auto', 'torch' or 'warp', got {backend!r}")
+        if precision not in ("auto", "fp32", "tf32", "bf16"):
+            raise ValueError(f"precision must be 'auto', 'fp32', 'tf32' or 'bf16', got {precision!r}")
         self.model = model
+        self.backend = backend
+        self.precision = precision
         self._device = None
         self._scratch: dict = {}
 
+    def backend_for(self, rows: int) -> str:
+        """The backend (``"torch"`` or ``"warp"``) of a call with ``rows`` rows on the prepared device."""
+        if self.backend != "auto":
+            return self.backend
+        if self._device is not None and self._device.is_cuda and rows <= WARP_MLP_MAX_ROWS:
+            return "warp"
+        return "torch"
+
+    def precision_for(self, rows: int) -> str:
+        """The matrix-product precision (``"fp32"``, ``"tf32"``, ``"bf16"``) of a call with ``rows`` rows."""
+        if self.backend_for(rows) == "warp":
+            return "fp32"
+        if self.precision != "auto":
+            return self.precision
+        return "tf32" if self._device is not None and self._device.is_cuda else "fp32"
+
+    def uses_torch_for(self, rows: int) -> bool:
+        """Whether a call with ``rows`` rows launches torch work (the solver then captures with torch)."""
+        return self.backend_for(rows) == "torch"
+
     def prepare(self, system, device) -> None:
-        """Check that the model fits ``system`` and move it to the Warp ``device``.
+        """Check that the model fits ``system``, move it to the Warp ``device``, copy the weights for Warp.
 
         Raises:
             ValueError: if the model was trained for another system.
@@ -453,25 +510,38 @@ class TimeTermMLP(TimeTerm):
         m.check_system(system)
         self._device = wp.get_device(device)
         m.to(wp.device_to_torch(self._device)).eval()
+        f32 = dict(dtype=wp.float32, device=self._device)
+        arr = lambda t: wp.array(t.detach().float().cpu().numpy(), **f32)  # noqa: E731
         with torch.no_grad():
             lo, span = m._in_scale()
-            f32 = dict(dtype=wp.float32, device=self._device)
-            self._lo = wp.array(lo.float().cpu().numpy(), **f32)
-            self._inv_span = wp.array((1.0 / span).float().cpu().numpy(), **f32)
+            self._lo = arr(lo)
+            self._inv_span = arr(1.0 / span)
             self._t_lo = float(m.t_lo)
             self._t_span = float(torch.clamp(m.t_hi - m.t_lo, min=1e-9))
-            self._vmax = wp.array(m.vmax.float().cpu().numpy(), **f32)
-            self._amax = wp.array(m.amax.float().cpu().numpy(), **f32)
+            self._vmax = arr(m.vmax)
+            self._amax = arr(m.amax)
+            linears = [m.inp[0]] + [layer.linear for layer in m.hidden]
+            self._w = [arr(lin.weight) for lin in linears]  # (out, in): read by the backward pass
+            self._wt = [arr(lin.weight.t().contiguous()) for lin in linears]  # (in, out): forward pass
+            self._b = [arr(lin.bias) for lin in linears]
+            self._w_out = arr(m.out.weight.reshape(-1))
+            self._b_out = float(m.out.bias.reshape(()))
+        self._act = _ACT_CODES[m.activation]
         self._scratch.clear()
 
-    def _buffers(self, rows: int):
+    def _buffers(self, rows: int, backend: str):
         import warp as wp
 
-        buf = self._scratch.get(rows)
+        key = (rows, backend)
+        buf = self._scratch.get(key)
         if buf is None:
-            dof = self.model.dof
-            buf = self._scratch[rows] = (wp.zeros((rows, 6 * dof), dtype=wp.float32, device=self._device),
-                                         wp.zeros((rows, dof), dtype=wp.float32, device=self._device))
+            dof, width, depth = self.model.dof, self.model.width, self.model.depth
+            z = lambda *shape: wp.zeros(shape, dtype=wp.float32, device=self._device)  # noqa: E731
+            buf = dict(x=z(rows, 6 * dof), sink=z(rows, dof))
+            if backend == "warp":  # pre-activations of every layer, two ping-pong pairs for h and (g, u)
+                buf.update(z=[z(rows, width) for _ in range(depth)], h=[z(rows, width), z(rows, width)],
+                           g=[z(rows, width), z(rows, width)], u=[z(rows, width), z(rows, width)])
+            self._scratch[key] = buf
         return buf
 
     def __call__(self, q, q_start, rows_per_problem, with_grad, value, grad) -> None:
@@ -479,17 +549,33 @@ class TimeTermMLP(TimeTerm):
         import warp as wp
 
         from .kernels.time import launch_cost_term
-        from .kernels.time_mlp import mlp_features_kernel, mlp_output_kernel
+        from .kernels.time_mlp import mlp_features_kernel
 
         if self._device is None:
             raise RuntimeError("TimeTermMLP.prepare(system, device) must be called first")
         rows, dof = q.shape
         s = int(rows_per_problem)
-        x, scratch = self._buffers(rows)
+        backend = self.backend_for(rows)
+        buf = self._buffers(rows, backend)
         wp.launch(mlp_features_kernel, dim=(rows, dof), inputs=[q, q_start, s, self._lo, self._inv_span],
-                  outputs=[x], device=self._device)
+                  outputs=[buf["x"]], device=self._device)
+        if backend == "warp":
+            self._dense_warp(q, buf, bool(with_grad), value, grad)
+        else:
+            self._dense_torch(q, buf, bool(with_grad), value, grad)
+        if self.model.base == "closed_form":
+            launch_cost_term(q, q_start, self._vmax, self._amax, value, grad if with_grad else buf["sink"],
+                             term="time", seeds_per_problem=s, accumulate=True, device=self._device)
+
+    def _dense_torch(self, q, buf, with_grad: bool, value, grad) -> None:
+        import warp as wp
+
+        from .kernels.time_mlp import mlp_output_kernel
+
+        rows, dof = q.shape
+        x = buf["x"]
         dtype = self.model.in_lo.dtype
-        with _torch_on_warp_stream(self._device):
+        with _torch_on_warp_stream(self._device), _matmul_precision(self.precision_for(rows), self._device):
             xt = wp.to_torch(x).detach()
             if with_grad:
                 xt = xt.to(dtype).requires_grad_(True)
@@ -503,11 +589,59 @@ class TimeTermMLP(TimeTerm):
                 gx = x  # not read
             y = wp.from_torch(y.detach().float().contiguous())
         wp.launch(mlp_output_kernel, dim=(rows, dof),
-                  inputs=[q, y, gx, self._inv_span, self._t_lo, self._t_span, int(bool(with_grad))],
+                  inputs=[q, y, gx, self._inv_span, self._t_lo, self._t_span, int(with_grad)],
                   outputs=[value, grad], device=self._device)
-        if self.model.base == "closed_form":
-            launch_cost_term(q, q_start, self._vmax, self._amax, value, grad if with_grad else scratch, term="time",
-                             seeds_per_problem=s, accumulate=True, device=self._device)
+
+    def _dense_warp(self, q, buf, with_grad: bool, value, grad) -> None:
+        import warp as wp
+
+        from .kernels import time_mlp as k
+
+        rows, dof = q.shape
+        width, depth, act, dev = self.model.width, self.model.depth, self._act, self._device
+        blocks = (rows + 3) // 4  # k.ROWS rows per thread
+        z, h = buf["z"], buf["h"]
+        inp = buf["x"]
+        for layer in range(depth):
+            out = h[layer % 2]
+            wp.launch(k.dense_forward_kernel, dim=(blocks, width),
+                      inputs=[inp, self._wt[layer], self._b[layer], act, int(layer > 0)], outputs=[z[layer], out],
+                      device=dev)
+            inp = out
+        g, u = buf["g"], buf["u"]
+        wp.launch(k.dense_head_kernel, dim=(rows, width),
+                  inputs=[inp, self._w_out, self._b_out, z[depth - 1], self._t_lo, self._t_span, act, int(with_grad)],
+                  outputs=[value, u[0]], device=dev)
+        if not with_grad:
+            return
+        cur = 0
+        for layer in range(depth - 1, 0, -1):  # residual layers, top down
+            nxt = 1 - cur
+            wp.launch(k.dense_backward_kernel, dim=(blocks, width),
+                      inputs=[u[cur], g[cur], self._w[layer], self._w_out, z[layer - 1], act, int(layer == depth - 1)],
+                      outputs=[g[nxt], u[nxt]], device=dev)
+            cur = nxt
+        wp.launch(k.dense_input_grad_kernel, dim=(rows, dof),
+                  inputs=[q, u[cur], self._w[0], self._inv_span, self._t_span], outputs=[grad], device=dev)
+
+
+@contextlib.contextmanager
+def _matmul_precision(precision: str, device):
+    """torch's matrix products inside: ``"fp32"`` as they are, ``"tf32"`` allowed (restored after), ``"bf16"``
+    autocast. On CUDA this also holds inside a graph capture, where cuBLAS picks its kernels."""
+    if precision == "fp32":
+        yield
+        return
+    if precision == "bf16":
+        with torch.autocast(device_type="cuda" if device.is_cuda else "cpu", dtype=torch.bfloat16):
+            yield
+        return
+    old = torch.backends.cuda.matmul.allow_tf32
+    torch.backends.cuda.matmul.allow_tf32 = True
+    try:
+        yield
+    finally:
+        torch.backends.cuda.matmul.allow_tf32 = old
 
 
 @contextlib.contextmanager

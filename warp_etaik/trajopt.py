@@ -409,16 +409,14 @@ class _TrajOpt:
         """L-BFGS on ``b.x`` for a fixed number of iterations; leaves cost / min_dist of the final rows."""
         from .kernels import lbfgs as klbfgs
 
-        R, V, K = b.rows, b.x.shape[1], len(self.opts.line_search_scales)
+        R, K = b.rows, len(self.opts.line_search_scales)
         b.count.zero_()
         b.head.zero_()
         self._evaluate(b, b.x, b.cost, b.grad, b.terms, b.min_dist, b.seeds, True)
         for _ in range(iterations):
             wp.launch(klbfgs.lbfgs_direction_kernel, dim=R,
-                      inputs=[b.grad, b.s_hist, b.y_hist, b.rho, b.count, b.head, self.opts.max_step],
-                      outputs=[b.alpha, b.d], device=self.device)
-            wp.launch(klbfgs.line_search_points_kernel, dim=(R * K, V),
-                      inputs=[b.x, b.d, b.scales, b.lower, b.upper], outputs=[b.trial_x], device=self.device)
+                      inputs=[b.grad, b.s_hist, b.y_hist, b.rho, b.count, b.head, self.opts.max_step, b.x, b.scales,
+                              b.lower, b.upper], outputs=[b.alpha, b.d, b.trial_x], device=self.device)
             self._evaluate(b, b.trial_x, b.trial_cost, b.trial_grad, b.trial_terms, b.trial_min_dist,
                            b.seeds * K, True)
             wp.launch(klbfgs.line_search_accept_kernel, dim=R,
