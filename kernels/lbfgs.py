@@ -41,8 +41,9 @@ def push_pair(
         count[row] = wp.min(count[row] + 1, m)
 
 
-@wp.kernel
-def lbfgs_direction_kernel(
+@wp.func
+def direction_row(
+    row: int,
     grad: wp.array2d(dtype=wp.float32),  # (R, dof)
     s_hist: wp.array3d(dtype=wp.float32),  # (R, m, dof)
     y_hist: wp.array3d(dtype=wp.float32),  # (R, m, dof)
@@ -60,7 +61,6 @@ def lbfgs_direction_kernel(
     q_trial: wp.array2d(dtype=wp.float32),  # (R * K, dof) line-search points, trial t = row * K + k
 ):
     """Two-loop L-BFGS direction of one row (capped at ``max_step``), then its K clamped trial points."""
-    row = wp.tid()
     ndof = grad.shape[1]
     m = rho.shape[1]
     n = count[row]
@@ -126,8 +126,9 @@ def lbfgs_direction_kernel(
             q_trial[row * k_count + k, j] = wp.clamp(qj + scales[k] * dj, lower[j], upper[j])
 
 
-@wp.kernel
-def line_search_accept_kernel(
+@wp.func
+def accept_row(
+    row: int,
     q_trial: wp.array2d(dtype=wp.float32),  # (R * K, dof)
     cost_trial: wp.array(dtype=wp.float32),  # (R * K,)
     grad_trial: wp.array2d(dtype=wp.float32),  # (R * K, dof)
@@ -143,7 +144,8 @@ def line_search_accept_kernel(
     count: wp.array(dtype=wp.int32),  # (R,)
     head: wp.array(dtype=wp.int32),  # (R,)
 ):
-    row = wp.tid()
+    """Take the row's lowest-cost trial that satisfies Armijo's condition (and push its curvature pair),
+    or keep the point and drop the history when none does."""
     ndof = q.shape[1]
     k_count = cost_trial.shape[0] / q.shape[0]
     c0 = cost[row]
@@ -160,13 +162,49 @@ def line_search_accept_kernel(
             best_c = ct
     if best < 0:
         count[row] = 0
-        return
-    if update_history != 0:
-        push_pair(q_trial, grad_trial, best, q, grad, row, row, s_hist, y_hist, rho, count, head)
-    for j in range(ndof):
-        q[row, j] = q_trial[best, j]
-        grad[row, j] = grad_trial[best, j]
-    cost[row] = best_c
+    else:
+        if update_history != 0:
+            push_pair(q_trial, grad_trial, best, q, grad, row, row, s_hist, y_hist, rho, count, head)
+        for j in range(ndof):
+            q[row, j] = q_trial[best, j]
+            grad[row, j] = grad_trial[best, j]
+        cost[row] = best_c
+
+
+@wp.kernel
+def lbfgs_step_kernel(
+    cost_trial: wp.array(dtype=wp.float32),  # (R * K,) costs of the last line-search points
+    grad_trial: wp.array2d(dtype=wp.float32),  # (R * K, dof) their gradients
+    scales: wp.array(dtype=wp.float32),  # (K,) line-search step scales
+    lower: wp.array(dtype=wp.float32),  # (n,) variable bounds
+    upper: wp.array(dtype=wp.float32),  # (n,)
+    c1: float,  # Armijo constant
+    max_step: float,  # largest step component
+    accept: int,  # 1: first accept the last line search's best trial
+    update_history: int,  # 1: the acceptance pushes the curvature pair (exact trial gradients)
+    direction: int,  # 1: then the next direction and its line-search points
+    # outputs
+    q: wp.array2d(dtype=wp.float32),  # (R, n) current points
+    cost: wp.array(dtype=wp.float32),  # (R,)
+    grad: wp.array2d(dtype=wp.float32),  # (R, n)
+    s_hist: wp.array3d(dtype=wp.float32),  # (R, m, n)
+    y_hist: wp.array3d(dtype=wp.float32),  # (R, m, n)
+    rho: wp.array2d(dtype=wp.float32),  # (R, m)
+    count: wp.array(dtype=wp.int32),  # (R,)
+    head: wp.array(dtype=wp.int32),  # (R,) slot of the newest pair
+    alpha: wp.array2d(dtype=wp.float32),  # (R, m) scratch
+    d: wp.array2d(dtype=wp.float32),  # (R, n) direction
+    q_trial: wp.array2d(dtype=wp.float32),  # (R * K, n) line-search points, trial t = row * K + k (read, then written)
+):
+    """One row's end of an L-BFGS iteration and the start of the next: acceptance, then direction and
+    line-search points, in one launch (either part can be switched off)."""
+    row = wp.tid()
+    if accept != 0:
+        accept_row(row, q_trial, cost_trial, grad_trial, c1, update_history, q, cost, grad, s_hist, y_hist, rho,
+                   count, head)
+    if direction != 0:
+        direction_row(row, grad, s_hist, y_hist, rho, count, head, max_step, q, scales, lower, upper, alpha, d,
+                      q_trial)
 
 
 @wp.kernel

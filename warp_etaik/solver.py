@@ -338,6 +338,8 @@ class Solver:
         bufs.count.zero_()
         bufs.head.zero_()
         self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
+        if bufs.line_search == "exact":  # the first direction; each iteration's acceptance computes the next
+            self._step_kernel(bufs, accept=False, direction=True)
         n, w = self.lbfgs_iters, self.early_exit_every
         if self.early_exit is None or self._torch_capture or n < 2 * w:
             for _ in range(n):
@@ -362,12 +364,24 @@ class Solver:
         wp.capture_while(bufs.loop_cond, window)
         bufs.iterations_run = None  # on the device: loop_state[2]
 
-    def _lbfgs_step(self, bufs: _Buffers, params):
-        """One L-BFGS iteration of every row: direction, parallel line search, acceptance, history."""
-        from .kernels import cost as kcost
+    def _step_kernel(self, bufs: _Buffers, *, accept: bool, direction: bool):
+        """Acceptance of the last line search and/or the next direction with its trial points (one launch)."""
         from .kernels import lbfgs as klbfgs
 
         _, _, lower, upper = self.system.device_tables(self.device)
+        exact = bufs.line_search == "exact"
+        wp.launch(klbfgs.lbfgs_step_kernel, dim=bufs.rows,
+                  inputs=[bufs.trial.cost, bufs.trial.grad, self._scales, lower, upper, 1e-4, self.max_step,
+                          int(accept), int(exact), int(direction)],
+                  outputs=[bufs.q, bufs.main.cost, bufs.main.grad, bufs.s_hist, bufs.y_hist, bufs.rho, bufs.count,
+                           bufs.head, bufs.alpha, bufs.d, bufs.trial_q], device=self.device)
+
+    def _lbfgs_step(self, bufs: _Buffers, params):
+        """One L-BFGS iteration of every row: parallel line search along the current direction, acceptance,
+        history; with the exact line search the acceptance launch also computes the next direction."""
+        from .kernels import cost as kcost
+        from .kernels import lbfgs as klbfgs
+
         S, K, R = self.num_seeds, len(self.line_search_scales), bufs.rows
         mode = bufs.line_search
         prev = bufs.previous
@@ -378,10 +392,8 @@ class Solver:
             for a, b in ((prev.cost, bufs.main.cost), (prev.time_value, bufs.main.time_value),
                          (prev.time_grad, bufs.main.time_grad)):
                 wp.copy(a, b)
-        wp.launch(klbfgs.lbfgs_direction_kernel, dim=R,
-                  inputs=[bufs.main.grad, bufs.s_hist, bufs.y_hist, bufs.rho, bufs.count, bufs.head,
-                          self.max_step, bufs.q, self._scales, lower, upper],
-                  outputs=[bufs.alpha, bufs.d, bufs.trial_q], device=self.device)
+        if mode != "exact":
+            self._step_kernel(bufs, accept=False, direction=True)
         self._evaluate(bufs.trial_q, bufs.trial, bufs, S * K, True, params, with_time=mode == "exact")
         if mode == "linear":  # first-order model of the time term around the current points
             wp.launch(kcost.add_linearized_kernel, dim=R * K,
@@ -394,10 +406,7 @@ class Solver:
             wp.launch(kcost.add_value_row_grad_kernel, dim=R * K,
                       inputs=[tr.time_value, bufs.main.time_grad, float(self.weights.time)],
                       outputs=[tr.cost, tr.grad], device=self.device)
-        wp.launch(klbfgs.line_search_accept_kernel, dim=R,
-                  inputs=[bufs.trial_q, bufs.trial.cost, bufs.trial.grad, 1e-4, int(mode == "exact")],
-                  outputs=[bufs.q, bufs.main.cost, bufs.main.grad, bufs.s_hist, bufs.y_hist, bufs.rho,
-                           bufs.count, bufs.head], device=self.device)
+        self._step_kernel(bufs, accept=True, direction=mode == "exact")
         if mode != "exact":  # the exact cost and gradient at the accepted points
             self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
         if mode == "linear":  # undo steps that the model accepted but made the exact cost worse

@@ -413,16 +413,15 @@ class _TrajOpt:
         b.count.zero_()
         b.head.zero_()
         self._evaluate(b, b.x, b.cost, b.grad, b.terms, b.min_dist, b.seeds, True)
-        for _ in range(iterations):
-            wp.launch(klbfgs.lbfgs_direction_kernel, dim=R,
-                      inputs=[b.grad, b.s_hist, b.y_hist, b.rho, b.count, b.head, self.opts.max_step, b.x, b.scales,
-                              b.lower, b.upper], outputs=[b.alpha, b.d, b.trial_x], device=self.device)
-            self._evaluate(b, b.trial_x, b.trial_cost, b.trial_grad, b.trial_terms, b.trial_min_dist,
-                           b.seeds * K, True)
-            wp.launch(klbfgs.line_search_accept_kernel, dim=R,
-                      inputs=[b.trial_x, b.trial_cost, b.trial_grad, 1e-4, 1],
-                      outputs=[b.x, b.cost, b.grad, b.s_hist, b.y_hist, b.rho, b.count, b.head],
-                      device=self.device)
+        for it in range(iterations + 1):  # launch i accepts line search i - 1 and starts line search i
+            wp.launch(klbfgs.lbfgs_step_kernel, dim=R,
+                      inputs=[b.trial_cost, b.trial_grad, b.scales, b.lower, b.upper, 1e-4, self.opts.max_step,
+                              int(it > 0), 1, int(it < iterations)],
+                      outputs=[b.x, b.cost, b.grad, b.s_hist, b.y_hist, b.rho, b.count, b.head, b.alpha, b.d,
+                               b.trial_x], device=self.device)
+            if it < iterations:
+                self._evaluate(b, b.trial_x, b.trial_cost, b.trial_grad, b.trial_terms, b.trial_min_dist,
+                               b.seeds * K, True)
         self._evaluate(b, b.x, b.cost, b.grad, b.terms, b.min_dist, b.seeds, False)
 
 
