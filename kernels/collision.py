@@ -10,7 +10,7 @@ above: smooth, with a bounded slope of 1.
 
 import warp as wp
 
-from .fk import Chain
+from .fk import Chain, arm_bodies, arm_dofs
 
 OBSTACLE_SPHERE = wp.constant(0)
 OBSTACLE_BOX = wp.constant(1)
@@ -190,20 +190,23 @@ def subtree_joint_grad(
     chain: Chain,
     X: wp.array2d(dtype=wp.transform),
     row: int,
+    arm: int,
     scale: float,
     # outputs (F, M hold per-body sums of sphere gradients / moments; summed over subtrees in place)
     F: wp.array2d(dtype=wp.vec3),  # (R, L)
     M: wp.array2d(dtype=wp.vec3),  # (R, L) moments about the world origin
     grad: wp.array2d(dtype=wp.float32),  # (R, dof) accumulated
 ):
-    """grad_j += scale * a_j . (sum_s (c_s - o_j) x g_s) over spheres below joint j (one tree pass)."""
-    for bb in range(chain.num_bodies):
-        b = chain.num_bodies - 1 - bb
+    """grad_j += scale * a_j . (sum_s (c_s - o_j) x g_s) over spheres below joint j of one arm (one tree pass)."""
+    first, last = arm_bodies(chain, arm)
+    for bb in range(first, last):
+        b = last - 1 - (bb - first)
         p = chain.parent[b]
         if p >= 0:
             F[row, p] = F[row, p] + F[row, b]
             M[row, p] = M[row, p] + M[row, b]
-    for j in range(chain.dof_body.shape[0]):
+    j0, j1 = arm_dofs(chain, arm)
+    for j in range(j0, j1):
         b = chain.dof_body[j]
         xb = X[row, b]
         a = wp.transform_vector(xb, chain.axis[b])

@@ -1,11 +1,11 @@
 """The IK cost of a batch of rows: FK, pose, joint limits and collision, value and gradient.
 
-Four launches (:func:`launch_evaluate`): a per-row kinematics kernel (FK, pose
-residuals, limit terms); a (row, k) kernel for joint k's pose gradient and sphere k's
-centre; a collision kernel that splits the sphere pairs of each row over several
-threads with a body-pair broad phase and adds each pair's gradient to its bodies'
-force and moment sums; and a per-row kernel for the subtree sums and joint projections.
-Only FK and the subtree pass stay serial within a row.
+Four launches (:func:`launch_evaluate`): a kinematics kernel with one thread per row and
+arm (that arm's FK; the joint-limit terms); a (row, k) kernel for the pose residual, joint k's
+pose gradient and sphere k's centre; a collision kernel that splits the sphere pairs of each
+row over several threads with a body-pair broad phase and adds each pair's gradient to its
+bodies' force and moment sums; and a kernel with one thread per row and arm for the subtree
+sums and joint projections. Only FK and the subtree pass stay serial, along one arm's chain.
 
 The pose terms use a pseudo-Huber penalty ``w * delta * (sqrt(1 + |e|^2 / delta^2) - 1)``:
 quadratic inside ``delta`` and linear (slope ``w``) outside, so a time term with a
@@ -17,7 +17,7 @@ function afterwards.
 import warp as wp
 
 from .collision import Spheres, collision_groups, subtree_joint_grad
-from .fk import Chain, fk_row
+from .fk import Chain, arm_bodies, fk_bodies
 from .pose import MODE_RELATIVE, joint_pose_derivative, row_residual
 
 
@@ -59,44 +59,24 @@ def kinematics_kernel(
     chain: Chain,
     params: CostParams,
     q: wp.array2d(dtype=wp.float32),  # (R, dof)
-    target: wp.array2d(dtype=wp.transform),  # (P, 2)
     lower: wp.array(dtype=wp.float32),  # (dof,)
     upper: wp.array(dtype=wp.float32),  # (dof,)
-    rows_per_problem: int,
     with_grad: int,
     # outputs
     X: wp.array2d(dtype=wp.transform),  # (R, L) body transforms
-    pose: wp.array2d(dtype=wp.vec4),  # (R, 4): (e_p, dcp), (phi, dco), (e_pb, dcpb), (phi_b, dcob)
-    cost: wp.array(dtype=wp.float32),  # (R,) pose + limit cost
-    grad: wp.array2d(dtype=wp.float32),  # (R, dof) limit gradient (pose part added by the next kernel)
+    cost: wp.array(dtype=wp.float32),  # (R,) limit cost (the pose part is added by the next kernel)
+    grad: wp.array2d(dtype=wp.float32),  # (R, dof) limit gradient (the pose part is added by the next kernel)
     terms: wp.array2d(dtype=wp.float32),  # (R, 4) position, orientation, limits, collision (zeroed)
-    pos_err: wp.array(dtype=wp.float32),  # (R,) [m]
-    rot_err: wp.array(dtype=wp.float32),  # (R,) [rad]
     min_dist: wp.array(dtype=wp.float32),  # (R,) [m], reset to 1e9
 ):
-    """Stage 1 (one thread per row): FK, pose residuals and their penalty slopes, joint limits."""
-    row = wp.tid()
-    problem = row / rows_per_problem
-    ndof = chain.dof_body.shape[0]
-    fk_row(chain, q, row, X)
-
-    e_p, phi, e_pb, phi_b = row_residual(chain, X, row, target, problem, params.mode)
-    cp, dcp = pseudo_huber(wp.dot(e_p, e_p), params.w_position, params.delta_position)
-    co, dco = pseudo_huber(wp.dot(phi, phi), params.w_orientation, params.delta_orientation)
-    cpb, dcpb = pseudo_huber(wp.dot(e_pb, e_pb), params.w_position, params.delta_position)
-    cob, dcob = pseudo_huber(wp.dot(phi_b, phi_b), params.w_orientation, params.delta_orientation)
-    pose[row, 0] = wp.vec4(e_p[0], e_p[1], e_p[2], dcp)
-    pose[row, 1] = wp.vec4(phi[0], phi[1], phi[2], dco)
-    pose[row, 2] = wp.vec4(e_pb[0], e_pb[1], e_pb[2], dcpb)
-    pose[row, 3] = wp.vec4(phi_b[0], phi_b[1], phi_b[2], dcob)
-    perr = wp.length(e_p)
-    rerr = wp.length(phi)
-    if params.mode != MODE_RELATIVE:
-        perr = wp.max(perr, wp.length(e_pb))
-        rerr = wp.max(rerr, wp.length(phi_b))
-
+    """Stage 1, launch dim (R, 2): thread (row, arm) runs that arm's FK; arm 0 also the joint limits."""
+    row, arm = wp.tid()
+    first, last = arm_bodies(chain, arm)
+    fk_bodies(chain, q, row, first, last, X)
+    if arm != 0:
+        return
     climit = float(0.0)
-    for j in range(ndof):
+    for j in range(chain.dof_body.shape[0]):
         qj = q[row, j]
         act = params.limit_activation * (upper[j] - lower[j])
         hi = qj - (upper[j] - act)
@@ -110,20 +90,10 @@ def kinematics_kernel(
             g = -2.0 * params.w_limits * lo
         if with_grad != 0:
             grad[row, j] = g
-
-    terms[row, 0] = cp + cpb
-    terms[row, 1] = co + cob
     terms[row, 2] = climit
     terms[row, 3] = 0.0
-    cost[row] = cp + cpb + co + cob + climit
-    pos_err[row] = perr
-    rot_err[row] = rerr
+    cost[row] = climit
     min_dist[row] = 1.0e9
-
-
-@wp.func
-def _xyz(v: wp.vec4):
-    return wp.vec3(v[0], v[1], v[2])
 
 
 @wp.kernel
@@ -132,27 +102,49 @@ def spread_kernel(
     sph: Spheres,
     params: CostParams,
     X: wp.array2d(dtype=wp.transform),  # (R, L)
-    pose: wp.array2d(dtype=wp.vec4),  # (R, 4) from kinematics_kernel
+    target: wp.array2d(dtype=wp.transform),  # (P, 2)
+    rows_per_problem: int,
     with_grad: int,
     # outputs
     C: wp.array2d(dtype=wp.vec3),  # (R, S) sphere centres
     F: wp.array2d(dtype=wp.vec3),  # (R, L) body force sums, zeroed
     M: wp.array2d(dtype=wp.vec3),  # (R, L) body moment sums, zeroed
+    cost: wp.array(dtype=wp.float32),  # (R,) += pose cost
     grad: wp.array2d(dtype=wp.float32),  # (R, dof) += pose gradient of joint k
+    terms: wp.array2d(dtype=wp.float32),  # (R, 4) position and orientation terms
+    pos_err: wp.array(dtype=wp.float32),  # (R,) [m]
+    rot_err: wp.array(dtype=wp.float32),  # (R,) [rad]
 ):
-    """Stage 2, launch dim (R, W): thread k of a row does joint k's pose gradient, sphere k's
-    centre and clears body k's force and moment sums."""
+    """Stage 2, launch dim (R, W): thread k of a row does joint k's pose gradient (each such thread evaluates
+    the row's pose residual and penalty slopes itself; thread 0 writes the pose terms), sphere k's centre, and
+    clears body k's force and moment sums."""
     row, k = wp.tid()
     ndof = chain.dof_body.shape[0]
-    if with_grad != 0 and k < ndof:
-        dp, dw = joint_pose_derivative(chain, X, row, k, params.mode)
-        if params.mode == MODE_RELATIVE or k < chain.num_ref_dof:
-            a = pose[row, 0]
-            b = pose[row, 1]
-        else:
-            a = pose[row, 2]
-            b = pose[row, 3]
-        grad[row, k] = grad[row, k] + 2.0 * (a[3] * wp.dot(_xyz(a), dp) + b[3] * wp.dot(_xyz(b), dw))
+    if k == 0 or (with_grad != 0 and k < ndof):
+        e_p, phi, e_pb, phi_b = row_residual(chain, X, row, target, row / rows_per_problem, params.mode)
+        cp, dcp = pseudo_huber(wp.dot(e_p, e_p), params.w_position, params.delta_position)
+        co, dco = pseudo_huber(wp.dot(phi, phi), params.w_orientation, params.delta_orientation)
+        cpb, dcpb = pseudo_huber(wp.dot(e_pb, e_pb), params.w_position, params.delta_position)
+        cob, dcob = pseudo_huber(wp.dot(phi_b, phi_b), params.w_orientation, params.delta_orientation)
+        if k == 0:
+            perr = wp.length(e_p)
+            rerr = wp.length(phi)
+            if params.mode != MODE_RELATIVE:
+                perr = wp.max(perr, wp.length(e_pb))
+                rerr = wp.max(rerr, wp.length(phi_b))
+            terms[row, 0] = cp + cpb
+            terms[row, 1] = co + cob
+            cost[row] = cost[row] + cp + cpb + co + cob
+            pos_err[row] = perr
+            rot_err[row] = rerr
+        if with_grad != 0 and k < ndof:
+            dp, dw = joint_pose_derivative(chain, X, row, k, params.mode)
+            if params.mode != MODE_RELATIVE and k >= chain.num_ref_dof:
+                e_p = e_pb
+                phi = phi_b
+                dcp = dcpb
+                dco = dcob
+            grad[row, k] = grad[row, k] + 2.0 * (dcp * wp.dot(e_p, dp) + dco * wp.dot(phi, dw))
     if k < sph.body.shape[0]:
         C[row, k] = wp.transform_point(X[row, sph.body[k]], sph.center[k])
     if with_grad != 0 and k < chain.num_bodies:
@@ -197,13 +189,15 @@ def collision_finish_kernel(
     grad: wp.array2d(dtype=wp.float32),  # (R, dof)
     terms: wp.array2d(dtype=wp.float32),  # (R, 4)
 ):
-    """Stage 5 (one thread per row): weight the collision cost; subtree sums and joint projections."""
-    row = wp.tid()
-    wc = params.w_collision * terms[row, 3]
-    terms[row, 3] = wc
-    cost[row] = cost[row] + wc
+    """Stage 4, launch dim (R, 2): arm 0 weights the collision cost; thread (row, arm) sums that arm's forces
+    and moments over its subtrees and projects them on its joint axes."""
+    row, arm = wp.tid()
+    if arm == 0:
+        wc = params.w_collision * terms[row, 3]
+        terms[row, 3] = wc
+        cost[row] = cost[row] + wc
     if with_grad != 0 and params.w_collision > 0.0:
-        subtree_joint_grad(chain, X, row, params.w_collision, F, M, grad)
+        subtree_joint_grad(chain, X, row, arm, params.w_collision, F, M, grad)
 
 
 def collision_threads(rows: int, device) -> int:
@@ -218,7 +212,7 @@ def launch_evaluate(chain, sph, params, q, target, lower, upper, rows_per_proble
     """The IK cost of ``q.shape[0]`` rows: four launches, no host synchronisation.
 
     Args:
-        out: buffers with attributes ``X C F M pose cost grad terms pos_err rot_err min_dist``
+        out: buffers with attributes ``X C F M cost grad terms pos_err rot_err min_dist``
             (see ``warp_etaik.solver._EvalBuffers``).
         cull: broad-phase distance [m], at least the collision margin; the returned
             minimum distance is exact below it (pass a large value for exact distances).
@@ -229,14 +223,13 @@ def launch_evaluate(chain, sph, params, q, target, lower, upper, rows_per_proble
     T = collision_threads(rows, device) if threads is None else int(threads)
     S = sph.body.shape[0]
     W = max(chain.dof_body.shape[0], S, int(chain.num_bodies))
-    wp.launch(kinematics_kernel, dim=rows, inputs=[chain, params, q, target, lower, upper, rows_per_problem, wg],
-              outputs=[out.X, out.pose, out.cost, out.grad, out.terms, out.pos_err, out.rot_err, out.min_dist],
-              device=device)
-    wp.launch(spread_kernel, dim=(rows, W), inputs=[chain, sph, params, out.X, out.pose, wg],
-              outputs=[out.C, out.F, out.M, out.grad], device=device)
+    wp.launch(kinematics_kernel, dim=(rows, 2), inputs=[chain, params, q, lower, upper, wg],
+              outputs=[out.X, out.cost, out.grad, out.terms, out.min_dist], device=device)
+    wp.launch(spread_kernel, dim=(rows, W), inputs=[chain, sph, params, out.X, target, rows_per_problem, wg],
+              outputs=[out.C, out.F, out.M, out.cost, out.grad, out.terms, out.pos_err, out.rot_err], device=device)
     wp.launch(collision_kernel, dim=(rows, T), inputs=[sph, params, out.X, out.C, float(cull), T, wg],
               outputs=[out.F, out.M, out.terms, out.min_dist], device=device)
-    wp.launch(collision_finish_kernel, dim=rows, inputs=[chain, params, out.X, wg],
+    wp.launch(collision_finish_kernel, dim=(rows, 2), inputs=[chain, params, out.X, wg],
               outputs=[out.F, out.M, out.cost, out.grad, out.terms], device=device)
 
 

@@ -1,4 +1,4 @@
-"""Forward kinematics of every body of a dual-arm system, batched over rows."""
+"""Forward kinematics of every body of a dual-arm system, batched over rows (the two arms in parallel)."""
 
 import warp as wp
 
@@ -17,6 +17,9 @@ class Chain:
         dof_body: (dof,) body whose joint is actuated joint i.
         ref_tcp, tool_tcp: body indices of the two TCPs.
         num_ref_dof: reference joints come first in q.
+        tool_first: first body of the tool arm: bodies ``[0, tool_first)`` are the reference arm's tree and
+            ``[tool_first, L)`` the tool arm's, no parent crosses it, so the two arms' kinematics run in
+            parallel threads (``L`` for a single chain).
     """
 
     parent: wp.array(dtype=wp.int32)
@@ -30,17 +33,37 @@ class Chain:
     ref_tcp: wp.int32
     tool_tcp: wp.int32
     num_ref_dof: wp.int32
+    tool_first: wp.int32
 
 
 @wp.func
-def fk_row(
+def arm_bodies(chain: Chain, arm: int):
+    """Body range ``[first, last)`` of arm 0 (reference) or 1 (tool)."""
+    if arm == 0:
+        return 0, chain.tool_first
+    return chain.tool_first, chain.num_bodies
+
+
+@wp.func
+def arm_dofs(chain: Chain, arm: int):
+    """Joint range ``[first, last)`` of arm 0 (reference) or 1 (tool)."""
+    if arm == 0:
+        return 0, chain.num_ref_dof
+    return chain.num_ref_dof, chain.dof_body.shape[0]
+
+
+@wp.func
+def fk_bodies(
     chain: Chain,
     q: wp.array2d(dtype=wp.float32),  # (R, dof)
     row: int,
+    first: int,
+    last: int,
     # outputs
     X: wp.array2d(dtype=wp.transform),  # (R, L) world transforms
 ):
-    for b in range(chain.num_bodies):
+    """World transforms of bodies ``first .. last - 1`` (a whole subtree range in topological order)."""
+    for b in range(first, last):
         local = chain.origin[b]
         jt = chain.jtype[b]
         if jt != 0:
@@ -57,6 +80,18 @@ def fk_row(
         if p >= 0:
             local = X[row, p] * local
         X[row, b] = local
+
+
+@wp.func
+def fk_row(
+    chain: Chain,
+    q: wp.array2d(dtype=wp.float32),  # (R, dof)
+    row: int,
+    # outputs
+    X: wp.array2d(dtype=wp.transform),  # (R, L) world transforms
+):
+    """World transforms of every body of one row (both arms, one thread)."""
+    fk_bodies(chain, q, row, 0, chain.num_bodies, X)
 
 
 @wp.func
@@ -80,5 +115,7 @@ def fk_kernel(
     # outputs
     X: wp.array2d(dtype=wp.transform),  # (R, L)
 ):
-    row = wp.tid()
-    fk_row(chain, q, row, X)
+    """Launch dim (R, 2): thread (row, arm) computes that arm's bodies (dim (R, 1) for a single chain)."""
+    row, arm = wp.tid()
+    first, last = arm_bodies(chain, arm)
+    fk_bodies(chain, q, row, first, last, X)

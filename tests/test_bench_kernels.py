@@ -55,7 +55,7 @@ def test_profile_solve_cpu_tiny(tmp_path):
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     (res,) = json.load(open(tmp_path / "profile.json"))["results"]
     n = {k["name"]: k["n"] for k in res["per_kernel"]}
-    # 100 L-BFGS iterations: one direction and one acceptance launch each; the cost of every trial batch
-    assert n["lbfgs_direction_kernel"] == 100 and n["line_search_accept_kernel"] == 100
+    # 100 L-BFGS iterations: the first direction, then one acceptance-and-next-direction launch each
+    assert n["lbfgs_step_kernel"] == 101
     assert n["kinematics_kernel"] >= 101 and n["polish_kernel"] == 1
     assert 0 < res["busy_ms"] <= res["wall_ms"]

@@ -417,6 +417,7 @@ class Ctx:
             c.num_bodies = len(r.body_names)
             c.ref_tcp = c.tool_tcp = r.tcp_body  # Jacobian of the TCP in its own frame
             c.num_ref_dof = 0
+            c.tool_first = c.num_bodies  # one chain: launch fk_kernel with dim (rows, 1)
             return c
 
         return self.cached("arm_chain", make)
@@ -480,7 +481,7 @@ def make_fk(ctx: Ctx, rows: int) -> Op:
     X = wp.empty((rows, len(s._body_parent)), dtype=wp.transform, device=ctx.device)
 
     def fn():
-        wp.launch(kfk.fk_kernel, dim=rows, inputs=[ctx.chain, q], outputs=[X], device=ctx.device)
+        wp.launch(kfk.fk_kernel, dim=(rows, 2), inputs=[ctx.chain, q], outputs=[X], device=ctx.device)
 
     return Op(fn, bytes_per_row=fk_bytes(s.dof, len(s._body_parent)),
               flops_per_row=fk_flops(s._body_parent, s._body_type),
@@ -498,7 +499,7 @@ def make_fk_arm(ctx: Ctx, rows: int) -> Op:
     X = wp.empty((rows, len(r.body_names)), dtype=wp.transform, device=ctx.device)
 
     def fn():
-        wp.launch(kfk.fk_kernel, dim=rows, inputs=[chain, q], outputs=[X], device=ctx.device)
+        wp.launch(kfk.fk_kernel, dim=(rows, 1), inputs=[chain, q], outputs=[X], device=ctx.device)
 
     return Op(fn, bytes_per_row=fk_bytes(r.dof, len(r.body_names)), flops_per_row=fk_flops(r.body_parent, r.body_type),
               note=f"tool arm {r.name}: {r.dof} DoF, {len(r.body_names)} bodies")
@@ -620,7 +621,7 @@ def _arm_fk_rel(ctx: Ctx, q_arm: np.ndarray) -> np.ndarray:
     r = ctx.system.tool
     qd = ctx.warp(q_arm.astype(np.float32))
     X = wp.empty((len(q_arm), len(r.body_names)), dtype=wp.transform, device=ctx.device)
-    wp.launch(kfk.fk_kernel, dim=len(q_arm), inputs=[ctx.arm_chain(), qd], outputs=[X], device=ctx.device)
+    wp.launch(kfk.fk_kernel, dim=(len(q_arm), 1), inputs=[ctx.arm_chain(), qd], outputs=[X], device=ctx.device)
     return _tool_tcp_rel(X.numpy(), r)
 
 
@@ -654,14 +655,14 @@ def make_resjac(ctx: Ctx, rows: int, with_fk: bool = False) -> Op:
     s = ctx.system
     q = ctx.warp(ctx.q(rows))
     X = wp.empty((rows, len(s._body_parent)), dtype=wp.transform, device=ctx.device)
-    wp.launch(kfk.fk_kernel, dim=rows, inputs=[ctx.chain, q], outputs=[X], device=ctx.device)
+    wp.launch(kfk.fk_kernel, dim=(rows, 2), inputs=[ctx.chain, q], outputs=[X], device=ctx.device)
     tgt = ctx.target_array()
     r = wp.zeros((rows, 6), dtype=wp.float32, device=ctx.device)
     J = wp.zeros((rows, 6, s.dof), dtype=wp.float32, device=ctx.device)
 
     def fn():
         if with_fk:
-            wp.launch(kfk.fk_kernel, dim=rows, inputs=[ctx.chain, q], outputs=[X], device=ctx.device)
+            wp.launch(kfk.fk_kernel, dim=(rows, 2), inputs=[ctx.chain, q], outputs=[X], device=ctx.device)
         wp.launch(kpose.residual_jacobian_kernel, dim=rows, inputs=[ctx.chain, X, tgt, rows, 0], outputs=[r, J],
                   device=ctx.device)
 
@@ -689,7 +690,7 @@ def make_arm_jac(ctx: Ctx, rows: int) -> Op:
     J = wp.zeros((rows, 6, r.dof), dtype=wp.float32, device=ctx.device)
 
     def fn():
-        wp.launch(kfk.fk_kernel, dim=rows, inputs=[chain, q], outputs=[X], device=ctx.device)
+        wp.launch(kfk.fk_kernel, dim=(rows, 1), inputs=[chain, q], outputs=[X], device=ctx.device)
         wp.launch(kpose.residual_jacobian_kernel, dim=rows, inputs=[chain, X, tgt, rows, 0], outputs=[res, J],
                   device=ctx.device)
 
@@ -782,7 +783,7 @@ def make_mlp(ctx: Ctx, rows: int, backend: str = "auto", precision: str = "auto"
 
 
 def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph: bool | None = None,
-               line_search: str | None = None, mlp_backend: str | None = None) -> Op:
+               line_search: str | None = None, mlp_backend: str | None = None, history: int | None = None) -> Op:
     import inspect
 
     from warp_etaik import Solver
@@ -790,6 +791,8 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
     kw = {} if iters is None else dict(lbfgs_iters=iters)
     if line_search is not None:
         kw["time_line_search"] = line_search
+    if history is not None:
+        kw["history"] = history
     if use_graph is not None:
         if "use_graph" not in inspect.signature(Solver).parameters:
             raise Skip("this Solver has no use_graph option")
@@ -883,10 +886,12 @@ def registry(args) -> list[tuple[str, str, Callable, dict, bool]]:
             R.append(("solve", f"Solver.solve, objective={obj}, use_graph=False", make_solve,
                       dict(objective=obj, iters=args.lbfgs_iters, use_graph=False), False))
         if cuda and obj == "mlp":  # "auto" runs "exact" for small solves on CUDA: the other mode beside it
-            R.append(("solve", f"Solver.solve, objective={obj}, time_line_search=values", make_solve,
-                      dict(objective=obj, iters=args.lbfgs_iters, line_search="values"), False))
+            R += [("solve", f"Solver.solve, objective={obj}, time_line_search={m}", make_solve,
+                   dict(objective=obj, iters=args.lbfgs_iters, line_search=m), False) for m in ("values", "exact")]
             R.append(("solve", f"Solver.solve, objective={obj}, mlp_backend=torch", make_solve,
                       dict(objective=obj, iters=args.lbfgs_iters, mlp_backend="torch"), False))
+            R.append(("solve", f"Solver.solve, objective={obj}, history=20", make_solve,
+                      dict(objective=obj, iters=args.lbfgs_iters, history=20), False))
     R.append(("solve", f"newton.ik LM, {args.newton_ik_iters} iterations", make_newton_ik, {}, True))
     return [r for r in R if r[0] in args.items and (args.peers or not r[4])]
 

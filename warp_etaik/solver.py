@@ -74,7 +74,6 @@ class _EvalBuffers:
         self.C = wp.empty((rows, S), dtype=wp.vec3, device=device)
         self.F = wp.empty((g, L), dtype=wp.vec3, device=device)
         self.M = wp.empty((g, L), dtype=wp.vec3, device=device)
-        self.pose = wp.empty((rows, 4), dtype=wp.vec4, device=device)
         self.cost = wp.zeros(rows, dtype=wp.float32, device=device)
         self.grad = wp.zeros((rows, dof), dtype=wp.float32, device=device)
         self.terms = wp.zeros((rows, 4), dtype=wp.float32, device=device)

@@ -359,6 +359,7 @@ class DualArmSystem:
         chain.ref_tcp = self.reference.tcp_body
         chain.tool_tcp = len(self.reference.body_names) + self.tool.tcp_body
         chain.num_ref_dof = self.reference.dof
+        chain.tool_first = len(self.reference.body_names)
 
         sph = Spheres()
         sph.body = wp.array(self._sphere_body, dtype=wp.int32, device=dev)
@@ -450,7 +451,7 @@ class DualArmSystem:
         dev = wp.get_device(device)
         qd = wp.array(a.astype(np.float32), dtype=wp.float32, device=dev)
         X = wp.empty((a.shape[0], len(self._body_parent)), dtype=wp.transform, device=dev)
-        wp.launch(kfk.fk_kernel, dim=a.shape[0], inputs=[chain, qd], outputs=[X], device=dev)
+        wp.launch(kfk.fk_kernel, dim=(a.shape[0], 2), inputs=[chain, qd], outputs=[X], device=dev)
         return X
 
     def link_poses(self, q, *, device=None) -> np.ndarray:
