@@ -126,23 +126,27 @@ def select_kernel(
     cost: wp.array(dtype=wp.float32),  # (R,)
     time_value: wp.array(dtype=wp.float32),  # (R,)
     rows_per_problem: int,
+    chunk: int,  # seeds per thread
     pos_tol: float,
     rot_tol: float,
     select: int,
     # outputs
     success: wp.array(dtype=wp.int32),  # (R,)
     metric: wp.array(dtype=wp.float32),  # (R,)
-    best: wp.array(dtype=wp.int32),  # (P,)
+    chunk_best: wp.array2d(dtype=wp.int32),  # (P, C) best row of each chunk
 ):
-    """Per problem: the seed with the smallest metric.
+    """Launch dim (P, C): success and metric of seeds ``c * chunk .. c * chunk + chunk - 1`` of problem p, and
+    their best row (the first of equal metrics).
 
     Failed seeds get an offset of 1e6 (the paper's offset) plus their pose error and penetration, so a
     problem without a successful seed returns its closest attempt.
     """
-    p = wp.tid()
-    bi = int(p * rows_per_problem)
+    p, c = wp.tid()
+    s0 = c * chunk
+    s1 = wp.min(s0 + chunk, rows_per_problem)
+    bi = int(-1)
     bm = float(1.0e30)
-    for s in range(rows_per_problem):
+    for s in range(s0, s1):
         r = p * rows_per_problem + s
         ok = int(0)
         if pos_err[r] <= pos_tol and rot_err[r] <= rot_tol and min_dist[r] >= 0.0:
@@ -156,7 +160,81 @@ def select_kernel(
             m = 1.0e6 + pos_err[r] / pos_tol + rot_err[r] / rot_tol + 1000.0 * wp.max(-min_dist[r], 0.0)
         success[r] = ok
         metric[r] = m
-        if m < bm:
+        if m < bm or bi < 0:
             bm = m
             bi = r
+    chunk_best[p, c] = bi
+
+
+@wp.kernel
+def select_finish_kernel(
+    metric: wp.array(dtype=wp.float32),  # (R,)
+    chunk_best: wp.array2d(dtype=wp.int32),  # (P, C)
+    # outputs
+    best: wp.array(dtype=wp.int32),  # (P,) best row of each problem
+):
+    """Launch dim P: the best of the chunks' best rows (the first of equal metrics)."""
+    p = wp.tid()
+    bi = chunk_best[p, 0]
+    for c in range(1, chunk_best.shape[1]):
+        r = chunk_best[p, c]
+        if r >= 0 and metric[r] < metric[bi]:
+            bi = r
     best[p] = bi
+
+
+@wp.kernel
+def seed_rows_kernel(
+    seeds: wp.array2d(dtype=wp.float32),  # (S, dof) seeds of every problem
+    q_start: wp.array2d(dtype=wp.float32),  # (P, dof)
+    include_start: int,  # 1: seed 0 of problem p is q_start[p]
+    # outputs
+    q: wp.array2d(dtype=wp.float32),  # (P * S, dof)
+):
+    r, j = wp.tid()
+    S = seeds.shape[0]
+    s = r % S
+    if include_start != 0 and s == 0:
+        q[r, j] = q_start[r / S, j]
+    else:
+        q[r, j] = seeds[s, j]
+
+
+@wp.kernel
+def gather_best_kernel(
+    best: wp.array(dtype=wp.int32),  # (P,)
+    q: wp.array2d(dtype=wp.float32),  # (R, dof)
+    success: wp.array(dtype=wp.int32),  # (R,)
+    pos_err: wp.array(dtype=wp.float32),  # (R,)
+    rot_err: wp.array(dtype=wp.float32),  # (R,)
+    min_dist: wp.array(dtype=wp.float32),  # (R,)
+    cost: wp.array(dtype=wp.float32),  # (R,)
+    terms: wp.array2d(dtype=wp.float32),  # (R, 4)
+    time_value: wp.array(dtype=wp.float32),  # (R,)
+    # outputs
+    out: wp.array2d(dtype=wp.float32),  # (P, dof + 11): q, success, pos, rot, dist, cost, 4 terms, time, row
+):
+    """Everything the host reads about each problem's best seed, in one array (one copy back)."""
+    p, j = wp.tid()
+    r = best[p]
+    n = q.shape[1]
+    if j < n:
+        out[p, j] = q[r, j]
+    elif j == n:
+        out[p, j] = float(success[r])
+    elif j == n + 1:
+        out[p, j] = pos_err[r]
+    elif j == n + 2:
+        out[p, j] = rot_err[r]
+    elif j == n + 3:
+        out[p, j] = min_dist[r]
+    elif j == n + 4:
+        out[p, j] = cost[r]
+    elif j < n + 9:
+        out[p, j] = terms[r, j - n - 5]
+    elif j == n + 9:
+        out[p, j] = time_value[r]
+    else:
+        out[p, j] = float(r)
+
+

@@ -244,3 +244,33 @@ def test_polish_converges_for_a_seed_resting_on_a_joint_limit(ur5_iiwa, absolute
         assert np.all(out >= s.lower - 1e-6) and np.all(out <= s.upper + 1e-6)
         assert pos.max() < tol, (iters, pos, before)
         assert rot.max() < 20 * tol
+
+
+@pytest.mark.parametrize("seeds", [1, 10, 37])
+def test_selection_picks_the_first_best_seed_of_each_problem(seeds):
+    """The chunked selection (threads over sqrt(S) seeds, then over the chunks) against numpy's argmin,
+    with ties (the first wins) and failed seeds (pose error, penetration) ranked after every success."""
+    import warp as wp
+
+    from warp_etaik.kernels import select as ksel
+
+    P, R = 3, 3 * seeds
+    rng = np.random.default_rng(seeds)
+    pos = rng.uniform(0, 2e-3, R).astype(np.float32)
+    rot = rng.uniform(0, 5e-3, R).astype(np.float32)
+    dist = rng.uniform(-0.01, 0.1, R).astype(np.float32)
+    tv = np.round(rng.uniform(1, 3, R), 1).astype(np.float32)  # many ties
+    chunk = max(1, int(np.ceil(np.sqrt(seeds))))
+    C = (seeds + chunk - 1) // chunk
+    a = lambda x, dt=wp.float32: wp.array(x, dtype=dt, device="cpu")  # noqa: E731
+    success, metric = a(np.zeros(R), wp.int32), a(np.zeros(R))
+    chunk_best, best = a(np.zeros((P, C)), wp.int32), a(np.zeros(P), wp.int32)
+    wp.launch(ksel.select_kernel, dim=(P, C), inputs=[a(pos), a(rot), a(dist), a(tv), a(tv), seeds, chunk, 1e-3, 1e-2,
+                                                      2], outputs=[success, metric, chunk_best], device="cpu")
+    wp.launch(ksel.select_finish_kernel, dim=P, inputs=[metric, chunk_best], outputs=[best], device="cpu")
+    ok = (pos <= 1e-3) & (rot <= 1e-2) & (dist >= 0)
+    m = np.where(ok, tv, 1e6 + pos / 1e-3 + rot / 1e-2 + 1000 * np.maximum(-dist, 0))
+    np.testing.assert_array_equal(success.numpy(), ok.astype(np.int32))
+    expect = np.argmin(metric.numpy().reshape(P, seeds), axis=1) + np.arange(P) * seeds  # argmin: first of ties
+    np.testing.assert_allclose(metric.numpy(), m, rtol=1e-6)
+    np.testing.assert_array_equal(best.numpy(), expect)

@@ -129,6 +129,13 @@ class _Buffers:
         self.success = wp.zeros(R, dtype=wp.int32, device=dev)
         self.metric = wp.zeros(R, dtype=wp.float32, device=dev)
         self.best = wp.zeros(problems, dtype=wp.int32, device=dev)
+        S = solver.num_seeds
+        self.seeds = wp.array(solver.seeds().astype(np.float32), dtype=wp.float32, device=dev)  # (S, dof)
+        self.chunk = max(1, int(np.ceil(np.sqrt(S))))  # selection: seeds per thread, then chunks per problem
+        self.chunk_best = wp.zeros((problems, (S + self.chunk - 1) // self.chunk), dtype=wp.int32, device=dev)
+        if R >= 1 << 24:
+            raise ValueError(f"{problems} problems x {S} seeds = {R} rows: at most {(1 << 24) - 1} rows a solve")
+        self.gathered = wp.zeros((problems, dof + 11), dtype=wp.float32, device=dev)  # see gather_best_kernel
 
 
 class Solver:
@@ -512,12 +519,8 @@ class Solver:
         if bufs is None:
             bufs = self._buffers[P] = _Buffers(self, P)
         S = self.num_seeds
-        seeds = np.tile(self.seeds(), (P, 1, 1))
-        if self.include_start:
-            seeds[:, 0] = qs
-        bufs.q.assign(seeds.reshape(P * S, -1).astype(np.float32))
         bufs.target.assign(tgt)
-        bufs.q_start.assign(qs.astype(np.float32))
+        bufs.q_start.assign(qs.astype(np.float32))  # the seeds are written on the device (seed_rows_kernel)
         self._run(bufs, int(absolute), _SELECT[select])
         res = self._collect(bufs, P, top_k, distinct_threshold)
         wp.synchronize_device(self.device)
@@ -532,6 +535,8 @@ class Solver:
         from .kernels import select as ksel
 
         sysm, S = self.system, self.num_seeds
+        wp.launch(ksel.seed_rows_kernel, dim=(bufs.rows, sysm.dof), inputs=[bufs.seeds, bufs.q_start,
+                  int(self.include_start)], outputs=[bufs.q], device=self.device)
         if self.mppi_iters > 0:
             self._mppi(bufs, params_from_weights(self.weights, mode=mode, limit_activation=0.05,
                                                  margin=sysm.collision_margin))
@@ -540,10 +545,15 @@ class Solver:
         self._polish(bufs, mode)
         self._evaluate(bufs.q, bufs.main, bufs, S, False, params, cull=1.0e9)  # exact min distances
         ev = bufs.main
-        wp.launch(ksel.select_kernel, dim=bufs.problems,
-                  inputs=[ev.pos_err, ev.rot_err, ev.min_dist, ev.cost, ev.time_value, S,
+        wp.launch(ksel.select_kernel, dim=bufs.chunk_best.shape,
+                  inputs=[ev.pos_err, ev.rot_err, ev.min_dist, ev.cost, ev.time_value, S, bufs.chunk,
                           self.position_tolerance, self.rotation_tolerance, select],
-                  outputs=[bufs.success, bufs.metric, bufs.best], device=self.device)
+                  outputs=[bufs.success, bufs.metric, bufs.chunk_best], device=self.device)
+        wp.launch(ksel.select_finish_kernel, dim=bufs.problems, inputs=[bufs.metric, bufs.chunk_best],
+                  outputs=[bufs.best], device=self.device)
+        wp.launch(ksel.gather_best_kernel, dim=bufs.gathered.shape,
+                  inputs=[bufs.best, bufs.q, bufs.success, ev.pos_err, ev.rot_err, ev.min_dist, ev.cost, ev.terms,
+                          ev.time_value], outputs=[bufs.gathered], device=self.device)
 
     def _run(self, bufs: _Buffers, mode: int, select: int) -> None:
         """Run :meth:`_core` eagerly, or capture it once per (problems, mode, select) and replay the graph.
@@ -618,18 +628,16 @@ class Solver:
         return int(bufs.loop_state.numpy()[2])
 
     def _collect(self, bufs: _Buffers, P: int, top_k: int, thresh: float) -> SolveResult:
-        S, ev = self.num_seeds, bufs.main
-        best = bufs.best.numpy().astype(np.int64)
-        f = lambda a: a.numpy()[best].astype(np.float64)  # noqa: E731
-        q_all = bufs.q.numpy()
-        terms_all = ev.terms.numpy()[best].astype(np.float64)
-        terms = dict(position=terms_all[:, 0], orientation=terms_all[:, 1], limits=terms_all[:, 2],
-                     collision=terms_all[:, 3],
-                     time=f(ev.time_value) if self.time_term is not None else np.zeros(P))
-        res = SolveResult(q=q_all[best].astype(np.float64), success=bufs.success.numpy()[best].astype(bool),
-                          position_error=f(ev.pos_err), rotation_error=f(ev.rot_err), min_distance=f(ev.min_dist),
-                          cost=f(ev.cost), terms=terms, seed_index=best - np.arange(P) * S)
+        S, dof = self.num_seeds, self.system.dof
+        g = bufs.gathered.numpy().astype(np.float64)  # one copy back: see gather_best_kernel
+        best = np.rint(g[:, dof + 10]).astype(np.int64)
+        terms = dict(position=g[:, dof + 5], orientation=g[:, dof + 6], limits=g[:, dof + 7],
+                     collision=g[:, dof + 8], time=g[:, dof + 9] if self.time_term is not None else np.zeros(P))
+        res = SolveResult(q=g[:, :dof].copy(), success=g[:, dof] > 0.5, position_error=g[:, dof + 1],
+                          rotation_error=g[:, dof + 2], min_distance=g[:, dof + 3], cost=g[:, dof + 4], terms=terms,
+                          seed_index=best - np.arange(P) * S)
         if top_k > 1:
+            q_all = bufs.q.numpy()
             metric = bufs.metric.numpy().reshape(P, S)
             succ = bufs.success.numpy().reshape(P, S).astype(bool)
             qq = q_all.reshape(P, S, -1)
