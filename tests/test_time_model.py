@@ -430,12 +430,13 @@ def test_gradient_reaching_warp_matches_autograd_and_finite_differences(ur5_iiwa
     assert np.all(grad.numpy() == 7.0)  # untouched without with_grad
 
 
-@pytest.mark.parametrize("activation", ["silu", "softplus", "tanh", "gelu", "mish"])
-def test_warp_dense_layers_match_torch_for_every_activation(ur5_iiwa, activation):
+@pytest.mark.parametrize(("activation", "depth"), [("silu", 4), ("softplus", 4), ("tanh", 4), ("gelu", 4),
+                                                   ("mish", 4), ("silu", 1)])  # depth 1: no residual layer
+def test_warp_dense_layers_match_torch_for_every_activation(ur5_iiwa, activation, depth):
     """backend="warp" against the model's torch layers (float64) for each activation TimeModel offers, with
     weights scaled up so that every activation works outside its linear range."""
     torch.manual_seed(1)
-    model = TimeModel.for_system(ur5_iiwa, width=24, depth=4, activation=activation)
+    model = TimeModel.for_system(ur5_iiwa, width=24, depth=depth, activation=activation)
     q = ur5_iiwa.sample_configurations(40, seed=5)
     model.fit_normalization(q[:20], q[20:], np.linspace(0.5, 2.0, 20))
     with torch.no_grad():
