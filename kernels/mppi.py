@@ -41,10 +41,9 @@ def mppi_update_kernel(
     mean: wp.array2d(dtype=wp.float32),  # (R, dof)
     sigma: wp.array2d(dtype=wp.float32),  # (R, dof)
     best_q: wp.array2d(dtype=wp.float32),  # (R, dof)
-    best_cost: wp.array(dtype=wp.float32),  # (R,)
+    best_cost: wp.array2d(dtype=wp.float32),  # (R, dof): the row's best cost, one copy per joint's thread
 ):
-    row = wp.tid()
-    ndof = mean.shape[1]
+    row, j = wp.tid()  # launch dim (R, dof): joint j of seed row (the cost statistics are repeated per joint)
     base = row * num_particles
     cmin = float(1.0e30)
     csum = float(0.0)
@@ -55,23 +54,21 @@ def mppi_update_kernel(
         if c < cmin:
             cmin = c
             imin = n
-    if cmin < best_cost[row]:
-        best_cost[row] = cmin
-        for j in range(ndof):
-            best_q[row, j] = particles[base + imin, j]
+    if cmin < best_cost[row, j]:
+        best_cost[row, j] = cmin
+        best_q[row, j] = particles[base + imin, j]
     scale = temperature * wp.max(csum / float(num_particles) - cmin, 1.0e-12)
     wsum = float(0.0)
+    mu = float(0.0)
     for n in range(num_particles):
-        wsum += wp.exp(-(cost_p[base + n] - cmin) / scale)
-    for j in range(ndof):
-        mu = float(0.0)
-        for n in range(num_particles):
-            mu += wp.exp(-(cost_p[base + n] - cmin) / scale) * particles[base + n, j]
-        mu /= wsum
-        var = float(0.0)
-        for n in range(num_particles):
-            dv = particles[base + n, j] - mu
-            var += wp.exp(-(cost_p[base + n] - cmin) / scale) * dv * dv
-        s = wp.sqrt(var / wsum)
-        mean[row, j] = mu
-        sigma[row, j] = wp.clamp(0.5 * sigma[row, j] + 0.5 * s, sigma_min, sigma_max)
+        w = wp.exp(-(cost_p[base + n] - cmin) / scale)
+        wsum += w
+        mu += w * particles[base + n, j]
+    mu /= wsum
+    var = float(0.0)
+    for n in range(num_particles):
+        dv = particles[base + n, j] - mu
+        var += wp.exp(-(cost_p[base + n] - cmin) / scale) * dv * dv
+    s = wp.sqrt(var / wsum)
+    mean[row, j] = mu
+    sigma[row, j] = wp.clamp(0.5 * sigma[row, j] + 0.5 * s, sigma_min, sigma_max)

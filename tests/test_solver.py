@@ -274,3 +274,34 @@ def test_selection_picks_the_first_best_seed_of_each_problem(seeds):
     expect = np.argmin(metric.numpy().reshape(P, seeds), axis=1) + np.arange(P) * seeds  # argmin: first of ties
     np.testing.assert_allclose(metric.numpy(), m, rtol=1e-6)
     np.testing.assert_array_equal(best.numpy(), expect)
+
+
+def test_mppi_update_matches_numpy():
+    """One MPPI update (exponential weights with the scale-free temperature, weighted mean and spread, the
+    best particle so far) against numpy."""
+    import warp as wp
+
+    from warp_etaik.kernels import mppi as kmppi
+
+    R, N, dof, temp = 3, 5, 4, 0.2
+    rng = np.random.default_rng(0)
+    parts = rng.normal(size=(R * N, dof)).astype(np.float32)
+    cost = rng.uniform(1, 5, R * N).astype(np.float32)
+    sigma0 = rng.uniform(0.1, 0.5, (R, dof)).astype(np.float32)
+    best0 = np.array([[10.0], [1.5], [0.5]], dtype=np.float32).repeat(dof, 1)  # row 2 keeps its best
+    a = lambda x: wp.array(x, dtype=wp.float32, device="cpu")  # noqa: E731
+    mean, sigma, best_q, best_cost = a(np.zeros((R, dof))), a(sigma0), a(np.full((R, dof), 7.0)), a(best0)
+    wp.launch(kmppi.mppi_update_kernel, dim=(R, dof), inputs=[a(parts), a(cost), N, temp, 1e-3, 1.0],
+              outputs=[mean, sigma, best_q, best_cost], device="cpu")
+    P, c = parts.reshape(R, N, dof).astype(np.float64), cost.reshape(R, N).astype(np.float64)
+    w = np.exp(-(c - c.min(1, keepdims=True)) / (temp * (c.mean(1, keepdims=True) - c.min(1, keepdims=True))))
+    mu = (w[:, :, None] * P).sum(1) / w.sum(1, keepdims=True)
+    sd = np.sqrt((w[:, :, None] * (P - mu[:, None]) ** 2).sum(1) / w.sum(1, keepdims=True))
+    np.testing.assert_allclose(mean.numpy(), mu, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(sigma.numpy(), np.clip(0.5 * sigma0 + 0.5 * sd, 1e-3, 1.0), rtol=1e-5)
+    for r in range(R):
+        if c[r].min() < best0[r, 0]:
+            np.testing.assert_array_equal(best_q.numpy()[r], parts[r * N + np.argmin(c[r])])
+            np.testing.assert_allclose(best_cost.numpy()[r], c[r].min(), rtol=1e-6)
+        else:
+            assert np.all(best_q.numpy()[r] == 7.0) and np.all(best_cost.numpy()[r] == best0[r])

@@ -112,7 +112,7 @@ class _Buffers:
             rng = (sysm.upper - sysm.lower).astype(np.float32)
             self.sigma0 = wp.array(np.tile(solver.mppi_sigma * rng, (R, 1)), dtype=wp.float32, device=dev)
             self.best_q = wp.zeros((R, dof), dtype=wp.float32, device=dev)
-            self.best_cost = wp.zeros(R, dtype=wp.float32, device=dev)
+            self.best_cost = wp.zeros((R, dof), dtype=wp.float32, device=dev)
         self.previous = None
         self.line_search = solver.line_search_for(R)
         if self.line_search != "exact":
@@ -329,7 +329,7 @@ class Solver:
                       inputs=[mean, bufs.sigma, lower, upper, N, self.seed * 7919 + it], outputs=[bufs.particles],
                       device=self.device)
             self._evaluate(bufs.particles, bufs.part, bufs, S * N, False, params)
-            wp.launch(kmppi.mppi_update_kernel, dim=R,
+            wp.launch(kmppi.mppi_update_kernel, dim=(R, dof),
                       inputs=[bufs.particles, bufs.part.cost, N, 0.2, 1e-3, 1.0],
                       outputs=[mean, bufs.sigma, bufs.best_q, bufs.best_cost], device=self.device)
         wp.copy(bufs.q, bufs.best_q)
