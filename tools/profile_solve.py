@@ -76,6 +76,8 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", nargs="*", type=int, default=[20, 2000])
     p.add_argument("--objectives", nargs="*", default=["distance", "mlp"])
     p.add_argument("--graph", choices=["on", "off", "both"], default="both")
+    p.add_argument("--mlp-backend", default=None, help="TimeTermMLP backend (default: the solver's, auto)")
+    p.add_argument("--line-search", default="auto", help="Solver time_line_search")
     p.add_argument("--top", type=int, default=25)
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
@@ -99,7 +101,11 @@ def main(argv=None) -> int:
                                       device=wp.device_to_torch(dev) if dev.is_cuda else "cpu")
         for seeds in a.seeds:
             for g in graphs:
-                solver = we.Solver(system, objective=obj, time_model=model, num_seeds=seeds, device=dev, use_graph=g)
+                objective = obj
+                if obj == "mlp" and a.mlp_backend:
+                    objective = we.TimeTermMLP(model, backend=a.mlp_backend)
+                solver = we.Solver(system, objective=objective, time_model=model, num_seeds=seeds, device=dev,
+                                   use_graph=g, time_line_search=a.line_search)
                 solver.solve(target, q_start)
                 solver.solve(target, q_start)  # (the first call with a graph captures it)
                 fn = lambda s=solver: s.solve(target, q_start)  # noqa: E731
