@@ -400,7 +400,7 @@ def test_gradient_reaching_warp_matches_autograd_and_finite_differences(ur5_iiwa
     term = TimeTermMLP(model, backend=backend)
     assert term.name == "mlp" and term.unit == "s"
     term.prepare(ur5_iiwa, "cpu")
-    assert term.backend_for(P * S) == backend
+    assert term.uses_torch == (backend == "torch")
     term(q, q_start, S, True, value, grad)
     v, g = value.numpy().copy(), grad.numpy().copy()
 
@@ -481,30 +481,27 @@ def test_mlp_low_precision_stays_close(ur5_iiwa):
         TimeTermMLP(model, precision="fp8")
 
 
-def test_mlp_backend_choice(ur5_iiwa):
-    from warp_etaik.time_model import WARP_MLP_MAX_ROWS
-
+def test_mlp_backend_and_precision_choice(ur5_iiwa):
     model = _random_model(ur5_iiwa)
     with pytest.raises(ValueError, match="backend"):
-        TimeTermMLP(model, backend="cuda")
+        TimeTermMLP(model, backend="auto")
     term = TimeTermMLP(model)
     term.prepare(ur5_iiwa, "cpu")
-    assert term.backend_for(10) == "torch"  # the CPU: torch's threaded matrix products
+    assert term.backend == "torch" and term.uses_torch and term.precision_for(10) == "fp32"  # CPU: float32
     term._device = type("FakeCuda", (), {"is_cuda": True})()
-    assert term.backend_for(WARP_MLP_MAX_ROWS) == "warp" and term.backend_for(WARP_MLP_MAX_ROWS + 1) == "torch"
-    assert term.uses_torch_for(WARP_MLP_MAX_ROWS + 1) and not term.uses_torch_for(80)
-    assert term.precision_for(WARP_MLP_MAX_ROWS + 1) == "tf32" and term.precision_for(80) == "fp32"
+    assert term.precision_for(10) == "tf32"  # CUDA: tensor cores
+    assert TimeTermMLP(model, backend="warp").precision_for(10) == "fp32"
 
 
-@pytest.mark.parametrize(("line_search", "backend"), [("auto", "auto"), ("exact", "auto"), ("exact", "warp")])
+@pytest.mark.parametrize(("line_search", "backend"), [("auto", "torch"), ("exact", "torch"), ("exact", "warp")])
 def test_solver_with_mlp_objective(ur5_iiwa, trained, line_search, backend):
-    """"exact" is what "auto" runs on CUDA for small solves, with the Warp dense layers."""
+    """"exact" is what "auto" runs on CUDA for small solves; the Warp dense layers make the solve a Warp graph."""
     from warp_etaik import Solver
 
     model, _ = trained
     q = ur5_iiwa.sample_configurations(4, seed=11)
     target = ur5_iiwa.relative_pose(q[2:])
-    objective = "mlp" if backend == "auto" else TimeTermMLP(model, backend=backend)
+    objective = "mlp" if backend == "torch" else TimeTermMLP(model, backend=backend)
     solver = Solver(ur5_iiwa, objective=objective, time_model=model, num_seeds=8, lbfgs_iters=10,
                     time_line_search=line_search)
     res = solver.solve(target, q[:2])

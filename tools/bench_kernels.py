@@ -758,7 +758,7 @@ def make_evaluate(ctx: Ctx, rows: int, objective: str, collision_only: bool = Fa
               extra=dict(scratch_bytes_per_row=evaluate_scratch_bytes(s)))
 
 
-def make_mlp(ctx: Ctx, rows: int, backend: str = "auto", precision: str = "auto") -> Op:
+def make_mlp(ctx: Ctx, rows: int, backend: str = "torch", precision: str = "auto") -> Op:
     import warp as wp
 
     from warp_etaik.time_model import TimeTermMLP
@@ -767,7 +767,7 @@ def make_mlp(ctx: Ctx, rows: int, backend: str = "auto", precision: str = "auto"
     model = ctx.time_model()
     term = TimeTermMLP(model, backend=backend, precision=precision)
     term.prepare(s, ctx.device)
-    used, prec = term.backend_for(rows), term.precision_for(rows)
+    used, prec = backend, term.precision_for(rows)
     q = ctx.warp(ctx.q(rows))
     q0 = ctx.warp(ctx.q_start.astype(np.float32))
     value = wp.zeros(rows, dtype=wp.float32, device=ctx.device)
@@ -872,9 +872,8 @@ def registry(args) -> list[tuple[str, str, Callable, dict, bool]]:
     import warp as wp
 
     cuda = wp.get_device(args.device).is_cuda
-    if cuda:  # "auto" picks one backend per size: both beside it
-        R += [("mlp", f"TimeTermMLP value + grad, backend={b}", make_mlp, dict(backend=b), False)
-              for b in ("torch", "warp")]
+    if cuda:  # the other backend and precisions beside the defaults (torch, tf32)
+        R += [("mlp", "TimeTermMLP value + grad, backend=warp", make_mlp, dict(backend="warp"), False)]
         R += [("mlp", f"TimeTermMLP value + grad, backend=torch, precision={p}", make_mlp,
                dict(backend="torch", precision=p), False) for p in ("fp32", "bf16")]
     for obj in args.objectives:
@@ -888,8 +887,8 @@ def registry(args) -> list[tuple[str, str, Callable, dict, bool]]:
         if cuda and obj == "mlp":  # "auto" runs "exact" for small solves on CUDA: the other mode beside it
             R += [("solve", f"Solver.solve, objective={obj}, time_line_search={m}", make_solve,
                    dict(objective=obj, iters=args.lbfgs_iters, line_search=m), False) for m in ("values", "exact")]
-            R.append(("solve", f"Solver.solve, objective={obj}, mlp_backend=torch", make_solve,
-                      dict(objective=obj, iters=args.lbfgs_iters, mlp_backend="torch"), False))
+            R.append(("solve", f"Solver.solve, objective={obj}, mlp_backend=warp", make_solve,
+                      dict(objective=obj, iters=args.lbfgs_iters, mlp_backend="warp"), False))
             R.append(("solve", f"Solver.solve, objective={obj}, history=20", make_solve,
                       dict(objective=obj, iters=args.lbfgs_iters, history=20), False))
     R.append(("solve", f"newton.ik LM, {args.newton_ik_iters} iterations", make_newton_ik, {}, True))

@@ -76,7 +76,7 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", nargs="*", type=int, default=[20, 2000])
     p.add_argument("--objectives", nargs="*", default=["distance", "mlp"])
     p.add_argument("--graph", choices=["on", "off", "both"], default="both")
-    p.add_argument("--mlp-backend", default=None, help="TimeTermMLP backend (default: the solver's, auto)")
+    p.add_argument("--mlp-backend", default=None, help="TimeTermMLP backend (default: torch)")
     p.add_argument("--line-search", default="auto", help="Solver time_line_search")
     p.add_argument("--top", type=int, default=25)
     p.add_argument("--out", default=None)

@@ -588,7 +588,7 @@ class Solver:
             wp.capture_launch(graph)
 
     def _capture(self, bufs: _Buffers, mode: int, select: int):
-        if self._uses_torch(bufs):
+        if self.time_term is not None and getattr(self.time_term, "uses_torch", False):
             import torch
 
             if not self.device.is_cuda:
@@ -607,18 +607,6 @@ class Solver:
             self._core(bufs, mode, select)
         self.graph_mode = "warp"
         return "warp", cap.graph, None
-
-    def _uses_torch(self, bufs: _Buffers) -> bool:
-        """Whether the time term launches torch work for any call of this solve (then torch captures it)."""
-        term = self.time_term
-        if term is None:
-            return False
-        rows = [bufs.rows, bufs.rows * len(self.line_search_scales)]
-        if self.mppi_iters > 0:
-            rows.append(bufs.rows * self.mppi_particles)
-        if hasattr(term, "uses_torch_for"):
-            return any(term.uses_torch_for(r) for r in rows)
-        return bool(getattr(term, "uses_torch", False))
 
     def _iterations_run(self, bufs: _Buffers) -> int:
         """L-BFGS iterations of the last solve: fixed when the loop ran on the host (also in a replayed graph,

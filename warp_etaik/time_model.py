@@ -26,7 +26,6 @@ from .time_terms import TimeTerm
 
 __all__ = [
     "CHECKPOINT_FORMAT",
-    "WARP_MLP_MAX_ROWS",
     "TimeModel",
     "TimeTermMLP",
     "encode",
@@ -421,9 +420,6 @@ def _pairs(q0, q1, dof: int, like: torch.Tensor) -> tuple[torch.Tensor, torch.Te
 # ---------------------------------------------------------------------------
 
 
-#: ``TimeTermMLP(backend="auto")`` on CUDA: the Warp dense layers up to this many rows per call, torch above
-#: (where its matrix products, on cuBLAS, beat the Warp kernels' one multiply-add per weight load).
-WARP_MLP_MAX_ROWS = 16_384
 _ACT_CODES = {"silu": 0, "softplus": 1, "tanh": 2, "gelu": 3, "mish": 4}
 
 
@@ -441,20 +437,19 @@ class TimeTermMLP(TimeTerm):
     - ``"warp"``: Warp kernels (``kernels/time_mlp.py``), one per layer forward and one per layer
       backward, on float32 copies of the weights taken by :meth:`prepare`. A call is then a dozen
       Warp launches instead of about 35 torch kernels, and a solve with this backend is a pure
-      Warp CUDA graph.
+      Warp CUDA graph (early exit works in it), but its float32 SIMT products are slower than
+      torch's cuBLAS ones at every batch size measured (BENCHMARKS.md: 0.26 against 0.10 ms a
+      call at 20 rows on an H100, 22 against 4.4 ms at 200,000 rows).
 
     A residual model's closed-form base is added by the closed-form kernel in both cases.
 
     Args:
         model: The time model (it is moved to the solver's device in :meth:`prepare`).
-        backend: ``"torch"``, ``"warp"`` or ``"auto"`` (default): on CUDA ``"warp"`` for calls of at
-            most :data:`WARP_MLP_MAX_ROWS` rows, where a call costs its launch latency, and ``"torch"``
-            above; on the CPU ``"torch"`` (its threaded matrix products are faster there).
+        backend: ``"torch"`` (default) or ``"warp"``.
         precision: Matrix products of the torch backend: ``"fp32"``, ``"tf32"`` (CUDA tensor cores,
             10-bit mantissa inputs, float32 accumulation), ``"bf16"`` (``torch.autocast``, 8-bit
-            mantissa) or ``"auto"`` (default): ``"tf32"`` for torch calls on CUDA, which
-            ``backend="auto"`` makes only above :data:`WARP_MLP_MAX_ROWS` rows, where the products are
-            compute bound; ``"fp32"`` otherwise. The Warp backend always computes in float32.
+            mantissa) or ``"auto"`` (default): ``"tf32"`` on CUDA, ``"fp32"`` on the CPU. The Warp
+            backend always computes in float32.
 
     Note:
         ``"warp"`` uses the weights as they were when :meth:`prepare` ran (the solver calls it once, at
@@ -465,11 +460,11 @@ class TimeTermMLP(TimeTerm):
     unit = "s"
     expensive = True
 
-    def __init__(self, model: TimeModel, *, backend: str = "auto", precision: str = "auto"):
+    def __init__(self, model: TimeModel, *, backend: str = "torch", precision: str = "auto"):
         if not isinstance(model, TimeModel):
             raise TypeError(f"TimeTermMLP needs a TimeModel, got {type(model).__name__}")
-        if backend not in ("auto", "torch", "warp"):
-            raise ValueError(f"backend must be 'auto', 'torch' or 'warp', got {backend!r}")
+        if backend not in ("torch", "warp"):
+            raise ValueError(f"backend must be 'torch' or 'warp', got {backend!r}")
         if precision not in ("auto", "fp32", "tf32", "bf16"):
             raise ValueError(f"precision must be 'auto', 'fp32', 'tf32' or 'bf16', got {precision!r}")
         self.model = model
@@ -478,25 +473,18 @@ class TimeTermMLP(TimeTerm):
         self._device = None
         self._scratch: dict = {}
 
-    def backend_for(self, rows: int) -> str:
-        """The backend (``"torch"`` or ``"warp"``) of a call with ``rows`` rows on the prepared device."""
-        if self.backend != "auto":
-            return self.backend
-        if self._device is not None and self._device.is_cuda and rows <= WARP_MLP_MAX_ROWS:
-            return "warp"
-        return "torch"
-
     def precision_for(self, rows: int) -> str:
         """The matrix-product precision (``"fp32"``, ``"tf32"``, ``"bf16"``) of a call with ``rows`` rows."""
-        if self.backend_for(rows) == "warp":
+        if self.backend == "warp":
             return "fp32"
         if self.precision != "auto":
             return self.precision
         return "tf32" if self._device is not None and self._device.is_cuda else "fp32"
 
-    def uses_torch_for(self, rows: int) -> bool:
-        """Whether a call with ``rows`` rows launches torch work (the solver then captures with torch)."""
-        return self.backend_for(rows) == "torch"
+    @property
+    def uses_torch(self) -> bool:
+        """Whether a call launches torch work (the solver then captures its graph with torch)."""
+        return self.backend == "torch"
 
     def prepare(self, system, device) -> None:
         """Check that the model fits ``system``, move it to the Warp ``device``, copy the weights for Warp.
@@ -555,7 +543,7 @@ class TimeTermMLP(TimeTerm):
             raise RuntimeError("TimeTermMLP.prepare(system, device) must be called first")
         rows, dof = q.shape
         s = int(rows_per_problem)
-        backend = self.backend_for(rows)
+        backend = self.backend
         buf = self._buffers(rows, backend)
         wp.launch(mlp_features_kernel, dim=(rows, dof), inputs=[q, q_start, s, self._lo, self._inv_span],
                   outputs=[buf["x"]], device=self._device)
