@@ -108,6 +108,31 @@ def activation(z: float, act: int):
     return z * t, t + z * (1.0 - t * t) * s
 
 
+@wp.func
+def rows_times_matrix(
+    x: wp.array2d(dtype=wp.float32),  # (R, n) rows
+    m: wp.array2d(dtype=wp.float32),  # (n, W) matrix, column t wanted
+    r0: int,
+    t: int,
+):
+    """``sum_l m[l, t] x[r, l]`` for the ROWS rows ``r0 ..`` (rows past the end repeat the last one)."""
+    R = x.shape[0]
+    r1 = wp.min(r0 + 1, R - 1)
+    r2 = wp.min(r0 + 2, R - 1)
+    r3 = wp.min(r0 + 3, R - 1)
+    a0 = float(0.0)
+    a1 = float(0.0)
+    a2 = float(0.0)
+    a3 = float(0.0)
+    for k in range(x.shape[1]):
+        w = m[k, t]
+        a0 += w * x[r0, k]
+        a1 += w * x[r1, k]
+        a2 += w * x[r2, k]
+        a3 += w * x[r3, k]
+    return wp.vec4(a0, a1, a2, a3)
+
+
 @wp.kernel
 def dense_forward_kernel(
     h: wp.array2d(dtype=wp.float32),  # (R, n_in) layer input
@@ -123,25 +148,13 @@ def dense_forward_kernel(
     blk, j = wp.tid()
     R = h.shape[0]
     r0 = blk * ROWS
-    r1 = wp.min(r0 + 1, R - 1)
-    r2 = wp.min(r0 + 2, R - 1)
-    r3 = wp.min(r0 + 3, R - 1)
-    a0 = b[j]
-    a1 = a0
-    a2 = a0
-    a3 = a0
-    for k in range(h.shape[1]):
-        w = wt[k, j]
-        a0 += w * h[r0, k]
-        a1 += w * h[r1, k]
-        a2 += w * h[r2, k]
-        a3 += w * h[r3, k]
-    acc = wp.vec4(a0, a1, a2, a3)
+    acc = rows_times_matrix(h, wt, r0, j)
     for i in range(ROWS):
         r = r0 + i
         if r < R:
-            f, _d = activation(acc[i], act)
-            z[r, j] = acc[i]
+            zi = acc[i] + b[j]
+            f, _d = activation(zi, act)
+            z[r, j] = zi
             if residual != 0:
                 h_out[r, j] = h[r, j] + f
             else:
@@ -191,20 +204,7 @@ def dense_backward_kernel(
     blk, k = wp.tid()
     R = u.shape[0]
     r0 = blk * ROWS
-    r1 = wp.min(r0 + 1, R - 1)
-    r2 = wp.min(r0 + 2, R - 1)
-    r3 = wp.min(r0 + 3, R - 1)
-    a0 = float(0.0)
-    a1 = float(0.0)
-    a2 = float(0.0)
-    a3 = float(0.0)
-    for j in range(u.shape[1]):
-        wj = w[j, k]
-        a0 += wj * u[r0, j]
-        a1 += wj * u[r1, j]
-        a2 += wj * u[r2, j]
-        a3 += wj * u[r3, j]
-    acc = wp.vec4(a0, a1, a2, a3)
+    acc = rows_times_matrix(u, w, r0, k)
     for i in range(ROWS):
         r = r0 + i
         if r < R:

@@ -508,28 +508,28 @@ class TimeTermMLP(TimeTerm):
             self._t_span = float(torch.clamp(m.t_hi - m.t_lo, min=1e-9))
             self._vmax = arr(m.vmax)
             self._amax = arr(m.amax)
-            linears = [m.inp[0]] + [layer.linear for layer in m.hidden]
-            self._w = [arr(lin.weight) for lin in linears]  # (out, in): read by the backward pass
-            self._wt = [arr(lin.weight.t().contiguous()) for lin in linears]  # (in, out): forward pass
-            self._b = [arr(lin.bias) for lin in linears]
-            self._w_out = arr(m.out.weight.reshape(-1))
-            self._b_out = float(m.out.bias.reshape(()))
+            if self.backend == "warp":  # float32 copies of the weights for the Warp layers
+                linears = [m.inp[0]] + [layer.linear for layer in m.hidden]
+                self._w = [arr(lin.weight) for lin in linears]  # (out, in): read by the backward pass
+                self._wt = [arr(lin.weight.t().contiguous()) for lin in linears]  # (in, out): forward pass
+                self._b = [arr(lin.bias) for lin in linears]
+                self._w_out = arr(m.out.weight.reshape(-1))
+                self._b_out = float(m.out.bias.reshape(()))
         self._act = _ACT_CODES[m.activation]
         self._scratch.clear()
 
-    def _buffers(self, rows: int, backend: str):
+    def _buffers(self, rows: int):
         import warp as wp
 
-        key = (rows, backend)
-        buf = self._scratch.get(key)
+        buf = self._scratch.get(rows)
         if buf is None:
             dof, width, depth = self.model.dof, self.model.width, self.model.depth
             z = lambda *shape: wp.zeros(shape, dtype=wp.float32, device=self._device)  # noqa: E731
             buf = dict(x=z(rows, 6 * dof), sink=z(rows, dof))
-            if backend == "warp":  # pre-activations of every layer, two ping-pong pairs for h and (g, u)
+            if self.backend == "warp":  # pre-activations of every layer, two ping-pong pairs for h and (g, u)
                 buf.update(z=[z(rows, width) for _ in range(depth)], h=[z(rows, width), z(rows, width)],
                            g=[z(rows, width), z(rows, width)], u=[z(rows, width), z(rows, width)])
-            self._scratch[key] = buf
+            self._scratch[rows] = buf
         return buf
 
     def __call__(self, q, q_start, rows_per_problem, with_grad, value, grad) -> None:
@@ -543,11 +543,10 @@ class TimeTermMLP(TimeTerm):
             raise RuntimeError("TimeTermMLP.prepare(system, device) must be called first")
         rows, dof = q.shape
         s = int(rows_per_problem)
-        backend = self.backend
-        buf = self._buffers(rows, backend)
+        buf = self._buffers(rows)
         wp.launch(mlp_features_kernel, dim=(rows, dof), inputs=[q, q_start, s, self._lo, self._inv_span],
                   outputs=[buf["x"]], device=self._device)
-        if backend == "warp":
+        if self.backend == "warp":
             self._dense_warp(q, buf, bool(with_grad), value, grad)
         else:
             self._dense_torch(q, buf, bool(with_grad), value, grad)
