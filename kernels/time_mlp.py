@@ -1,4 +1,5 @@
-"""The Warp ends of the MLP time term: input features before the torch network, value and gradient after.
+"""The Warp parts of the MLP time term: input features, output scaling and chain rule around the torch
+network, and the dense layers themselves for ``TimeTermMLP(backend="warp")``.
 
 The network of :class:`warp_etaik.time_model.TimeModel` sees the normalised positional encoding
 ``x = 2 (enc(q0, q1) - lo) / span - 1`` with ``enc = [q0, cos q0, sin q0, q1, cos q1, sin q1]`` and

@@ -767,7 +767,7 @@ def make_mlp(ctx: Ctx, rows: int, backend: str = "torch", precision: str = "auto
     model = ctx.time_model()
     term = TimeTermMLP(model, backend=backend, precision=precision)
     term.prepare(s, ctx.device)
-    used, prec = backend, term.precision_for(rows)
+    prec = term.precision_for(rows)
     q = ctx.warp(ctx.q(rows))
     q0 = ctx.warp(ctx.q_start.astype(np.float32))
     value = wp.zeros(rows, dtype=wp.float32, device=ctx.device)
@@ -777,9 +777,9 @@ def make_mlp(ctx: Ctx, rows: int, backend: str = "torch", precision: str = "auto
         term(q, q0, rows, True, value, grad)
 
     fl, wb = mlp_counts(model)
-    return Op(fn, graph="torch" if used == "torch" else "warp", bytes_per_row=4 * (2 * s.dof + 1), flops_per_row=fl,
+    return Op(fn, graph="torch" if backend == "torch" else "warp", bytes_per_row=4 * (2 * s.dof + 1), flops_per_row=fl,
               fixed_bytes=wb, note=f"{6 * s.dof} inputs, {model.depth} x {model.width} {model.activation}, {prec}, "
-                                   f"value + d/dq, dense layers in {used}")
+                                   f"value + d/dq, dense layers in {backend}")
 
 
 def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph: bool | None = None,

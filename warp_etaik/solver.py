@@ -88,8 +88,8 @@ class _Buffers:
     """All device buffers of a solve with P problems x S seeds."""
 
     def __init__(self, solver: Solver, problems: int):
-        dev, sysm, dof = solver.device, solver.system, solver.system.dof
-        R = problems * solver.num_seeds
+        dev, sysm, dof, S = solver.device, solver.system, solver.system.dof, solver.num_seeds
+        R = problems * S
         K, N, m = len(solver.line_search_scales), solver.mppi_particles, solver.history
         self.problems, self.rows = problems, R
         self.target = wp.zeros((problems, 2), dtype=wp.transform, device=dev)
@@ -129,7 +129,6 @@ class _Buffers:
         self.success = wp.zeros(R, dtype=wp.int32, device=dev)
         self.metric = wp.zeros(R, dtype=wp.float32, device=dev)
         self.best = wp.zeros(problems, dtype=wp.int32, device=dev)
-        S = solver.num_seeds
         self.seeds = wp.array(solver.seeds().astype(np.float32), dtype=wp.float32, device=dev)  # (S, dof)
         self.chunk = max(1, int(np.ceil(np.sqrt(S))))  # selection: seeds per thread, then chunks per problem
         self.chunk_best = wp.zeros((problems, (S + self.chunk - 1) // self.chunk), dtype=wp.int32, device=dev)
