@@ -430,20 +430,43 @@ def test_gradient_reaching_warp_matches_autograd_and_finite_differences(ur5_iiwa
     assert np.all(grad.numpy() == 7.0)  # untouched without with_grad
 
 
-@pytest.mark.parametrize(("activation", "depth"), [("silu", 4), ("softplus", 4), ("tanh", 4), ("gelu", 4),
-                                                   ("mish", 4), ("silu", 1)])  # depth 1: no residual layer
-def test_warp_dense_layers_match_torch_for_every_activation(ur5_iiwa, activation, depth):
-    """backend="warp" against the model's torch layers (float64) for each activation TimeModel offers, with
-    weights scaled up so that every activation works outside its linear range."""
+_EVERY_ACTIVATION = [("silu", 4), ("softplus", 4), ("tanh", 4), ("gelu", 4), ("mish", 4), ("silu", 1)]  # 1: no skip
+
+
+def _scaled_model(system, activation, depth):
+    """A small model with weights scaled up so that every activation works outside its linear range."""
     torch.manual_seed(1)
-    model = TimeModel.for_system(ur5_iiwa, width=24, depth=depth, activation=activation)
-    q = ur5_iiwa.sample_configurations(40, seed=5)
+    model = TimeModel.for_system(system, width=24, depth=depth, activation=activation)
+    q = system.sample_configurations(40, seed=5)
     model.fit_normalization(q[:20], q[20:], np.linspace(0.5, 2.0, 20))
     with torch.no_grad():
         for p in model.parameters():
             p.mul_(3.0)
+    return model.eval(), q
+
+
+@pytest.mark.parametrize(("activation", "depth"), _EVERY_ACTIVATION)
+def test_hand_written_input_gradient_matches_autograd(ur5_iiwa, activation, depth):
+    """network_with_input_grad (the torch backend's backward pass) against autograd, both in float64."""
+    model, _ = _scaled_model(ur5_iiwa, activation, depth)
+    m64 = copy.deepcopy(model).double()
+    x = torch.randn(9, 6 * ur5_iiwa.dof, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
+    y, gx = m64.network_with_input_grad(x)
+    xr = x.clone().requires_grad_(True)
+    want = m64.network(xr)
+    (gwant,) = torch.autograd.grad(want.sum(), xr)
+    assert gwant.abs().max() > 0.1
+    np.testing.assert_allclose(y.numpy(), want.detach().numpy(), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(gx.numpy(), gwant.numpy(), rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("backend", ["warp", "torch"])
+@pytest.mark.parametrize(("activation", "depth"), _EVERY_ACTIVATION)
+def test_dense_layers_match_torch_for_every_activation(ur5_iiwa, activation, depth, backend):
+    """Both backends (float32) against the whole torch model (float64, autograd) for each activation."""
+    model, q = _scaled_model(ur5_iiwa, activation, depth)
     rows, dof = 13, ur5_iiwa.dof
-    term = TimeTermMLP(model.eval(), backend="warp")
+    term = TimeTermMLP(model, backend=backend)
     term.prepare(ur5_iiwa, "cpu")
     value = wp.zeros(rows, dtype=wp.float32, device="cpu")
     grad = wp.zeros((rows, dof), dtype=wp.float32, device="cpu")

@@ -714,7 +714,25 @@ def make_pk_jac(ctx: Ctx, rows: int) -> Op:
               note=f"tool arm {r.name}, SerialChain.jacobian to {r.tcp_link}; floor: our counts")
 
 
-def _solver(ctx: Ctx, objective: str, seeds: int, mlp_backend: str | None = None, **kw):
+def _with_collision_threads(fn, threads: int | None):
+    """``fn`` run with the collision kernel's threads per row fixed at ``threads`` (None: the library's choice)."""
+    if threads is None:
+        return fn
+    from warp_etaik.kernels import cost as kcost
+
+    def wrapped():
+        default = kcost.collision_threads
+        kcost.collision_threads = lambda rows, device: threads
+        try:
+            fn()
+        finally:
+            kcost.collision_threads = default
+
+    return wrapped
+
+
+def _solver(ctx: Ctx, objective: str, seeds: int, mlp_backend: str | None = None, mlp_precision: str | None = None,
+            **kw):
     from warp_etaik import Solver, TimeTermMLP
     from warp_etaik.costs import CostSphereCollision, Weights
 
@@ -722,12 +740,13 @@ def _solver(ctx: Ctx, objective: str, seeds: int, mlp_backend: str | None = None
         return Solver(ctx.system, objective="none", num_seeds=seeds, device=ctx.device,
                       weights=Weights(collision=CostSphereCollision(weight=0.0)), **kw)
     model = ctx.time_model() if objective == "mlp" else None
-    if model is not None and mlp_backend is not None:
-        objective = TimeTermMLP(model, backend=mlp_backend)
+    if model is not None and (mlp_backend is not None or mlp_precision is not None):
+        objective = TimeTermMLP(model, backend=mlp_backend or "torch", precision=mlp_precision or "auto")
     return Solver(ctx.system, objective=objective, time_model=model, num_seeds=seeds, device=ctx.device, **kw)
 
 
-def make_evaluate(ctx: Ctx, rows: int, objective: str, collision_only: bool = False) -> Op:
+def make_evaluate(ctx: Ctx, rows: int, objective: str, collision_only: bool = False,
+                  collision_threads: int | None = None) -> Op:
     from warp_etaik.costs import CostJointLimits, CostPose, Weights, params_from_weights
     from warp_etaik.solver import _Buffers
 
@@ -744,14 +763,19 @@ def make_evaluate(ctx: Ctx, rows: int, objective: str, collision_only: bool = Fa
     params = params_from_weights(w, margin=s.collision_margin)
     ev = bufs.main
 
-    def fn():
+    def evaluate():
         solver._evaluate(bufs.q, ev, bufs, rows, True, params)
+
+    fn = _with_collision_threads(evaluate, collision_threads)
 
     n = s.dof
     mlp_fl, mlp_wb = mlp_counts(ctx.time_model()) if objective == "mlp" else (0, 0)
     fl = evaluate_flops(s) + time_term_flops(objective, n, mlp_fl) + (2 * n + 2 if solver.time_term else 0)
     note = ("pose and limit weights 0: _evaluate still runs FK and the pose Jacobian" if collision_only
             else f"_evaluate: kinematic terms + time term {objective}" + (" (torch)" if objective == "mlp" else ""))
+    from warp_etaik.kernels.cost import collision_threads as default_threads
+
+    note += f"; {collision_threads or default_threads(rows, ctx.device)} collision threads a row"
     return Op(fn, graph="torch" if objective == "mlp" else "warp", bytes_per_row=evaluate_bytes(n),
               flops_per_row=fl, fixed_bytes=mlp_wb,
               note=f"{note}; {s.num_spheres} spheres, {len(s._pairs)} self + {len(s._world_pairs)} world pairs",
@@ -783,7 +807,9 @@ def make_mlp(ctx: Ctx, rows: int, backend: str = "torch", precision: str = "auto
 
 
 def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph: bool | None = None,
-               line_search: str | None = None, mlp_backend: str | None = None, history: int | None = None) -> Op:
+               line_search: str | None = None, mlp_backend: str | None = None, history: int | None = None,
+               collision_threads: int | None = None, mlp_precision: str | None = None,
+               overlap: bool | None = None) -> Op:
     import inspect
 
     from warp_etaik import Solver
@@ -793,16 +819,20 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
         kw["time_line_search"] = line_search
     if history is not None:
         kw["history"] = history
+    if overlap is not None:
+        kw["overlap_time_term"] = overlap
     if use_graph is not None:
         if "use_graph" not in inspect.signature(Solver).parameters:
             raise Skip("this Solver has no use_graph option")
         kw["use_graph"] = use_graph
-    solver = _solver(ctx, objective, rows, mlp_backend=mlp_backend, **kw)
+    solver = _solver(ctx, objective, rows, mlp_backend=mlp_backend, mlp_precision=mlp_precision, **kw)
     target, q_start = ctx.target, ctx.q_start
     out = {}
 
-    def fn():
+    def solve():
         out["res"] = solver.solve(target, q_start)
+
+    fn = _with_collision_threads(solve, collision_threads)
 
     def after():
         r = out["res"]
@@ -865,6 +895,8 @@ def registry(args) -> list[tuple[str, str, Callable, dict, bool]]:
         ("jacobian", f"pytorch_kinematics jacobian, {arm}", make_pk_jac, {}, True),
         ("collision", "Solver._evaluate, collision weight only", make_evaluate,
          dict(objective="none", collision_only=True), False),
+        *[("collision", f"Solver._evaluate, collision weight only, collision_threads={t}", make_evaluate,
+           dict(objective="none", collision_only=True, collision_threads=t), False) for t in args.collision_threads],
         ("cost", "Solver._evaluate, objective=distance", make_evaluate, dict(objective="distance"), False),
         ("cost", "Solver._evaluate, objective=mlp", make_evaluate, dict(objective="mlp"), False),
         ("mlp", "TimeTermMLP value + grad", make_mlp, {}, False),
@@ -884,11 +916,18 @@ def registry(args) -> list[tuple[str, str, Callable, dict, bool]]:
         if cuda and not args.no_graph:  # the solver captures its solve on CUDA: also time it without
             R.append(("solve", f"Solver.solve, objective={obj}, use_graph=False", make_solve,
                       dict(objective=obj, iters=args.lbfgs_iters, use_graph=False), False))
+        R += [("solve", f"Solver.solve, objective={obj}, collision_threads={t}", make_solve,
+               dict(objective=obj, iters=args.lbfgs_iters, collision_threads=t), False)
+              for t in args.collision_threads if obj == "distance"]
         if cuda and obj == "mlp":  # "auto" runs "exact" for small solves on CUDA: the other mode beside it
             R += [("solve", f"Solver.solve, objective={obj}, time_line_search={m}", make_solve,
                    dict(objective=obj, iters=args.lbfgs_iters, line_search=m), False) for m in ("values", "exact")]
             R.append(("solve", f"Solver.solve, objective={obj}, mlp_backend=warp", make_solve,
                       dict(objective=obj, iters=args.lbfgs_iters, mlp_backend="warp"), False))
+            R.append(("solve", f"Solver.solve, objective={obj}, overlap_time_term=False", make_solve,
+                      dict(objective=obj, iters=args.lbfgs_iters, overlap=False), False))
+            R.append(("solve", f"Solver.solve, objective={obj}, mlp_precision=bf16", make_solve,
+                      dict(objective=obj, iters=args.lbfgs_iters, mlp_precision="bf16"), False))
             R.append(("solve", f"Solver.solve, objective={obj}, history=20", make_solve,
                       dict(objective=obj, iters=args.lbfgs_iters, history=20), False))
     R.append(("solve", f"newton.ik LM, {args.newton_ik_iters} iterations", make_newton_ik, {}, True))
@@ -1018,8 +1057,8 @@ class Runner:
                     if rows not in (a.solve_sizes if item == "solve" else a.kernel_sizes):
                         continue
                     out = self.run_op(ctx, item, impl, factory, kw, rows)
-                    if (factory is make_solve and kw.get("use_graph") is None and out and "eager" in out
-                            and "median_ms" in out["eager"]):
+                    if (factory is make_solve and set(kw) == {"objective", "iters"} and out and "eager" in out
+                            and "median_ms" in out["eager"]):  # the plain solves, not their variants
                         solves[(kw["objective"], kw["iters"])] = out["eager"]
                     gc.collect()
                     if ctx.device.is_cuda:
@@ -1089,6 +1128,8 @@ def main(argv=None):
     p.add_argument("--lbfgs-iters", type=int, default=100, help="L-BFGS iterations of the full solve")
     p.add_argument("--iters-lo", type=int, default=20, help="second solve's iterations, for the per-iteration time")
     p.add_argument("--newton-ik-iters", type=int, default=16)
+    p.add_argument("--collision-threads", nargs="*", type=int, default=[],
+                   help="also time the collision cost and the distance solve with these threads per row")
     p.add_argument("--newton-worlds-max", type=int, default=20000,
                    help="largest B for newton.eval_fk on a B-world model (its host build takes ~0.2 ms a world)")
     p.add_argument("--repeats", type=int, default=30)

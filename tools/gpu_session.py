@@ -10,6 +10,7 @@ Steps (each given a share of --budget seconds; a step cut short keeps what it wr
     kernels    tools/bench_kernels.py on CUDA (kernel microbenchmarks, peers, floor fractions); with
                --baseline DIR also from an older tree, same arguments, into --out/baseline.
     profile    tools/profile_solve.py on CUDA (GPU time per kernel of one solve, launch gaps).
+    tests      the CUDA-only tests (tests/test_cuda.py; skipped on the CPU).
     collision  tools/collision_session.py (planner bench, trajopt labels, collision-aware model).
     evaluate   warp-etaik evaluate, once per --eval entry ("EXPERIMENT[@NAME] [flags]"), into
                --out/eval_NAME (NAME defaults to EXPERIMENT); add --resume to an entry to continue
@@ -75,7 +76,7 @@ def step_solver(a, log, py, budget):
 
 
 def step_kernels(a, log, py, budget):
-    """tools/bench_kernels.py; with --baseline DIR also from that tree (same arguments, same card, same call)."""
+    """tools/bench_kernels.py; with --baseline DIR also from that tree (same card, same call; --baseline-args)."""
     share = budget / 2 if a.baseline else budget
     run([py, "tools/bench_kernels.py", "--device", a.device, "--out", a.out, "--time-budget", str(share - 30),
          *a.kernel_args.split()], log, timeout=share)
@@ -84,7 +85,13 @@ def step_kernels(a, log, py, budget):
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([base, os.environ.get("PYTHONPATH", "")]))
         run([py, os.path.join(base, "tools", "bench_kernels.py"), "--device", a.device,
              "--out", os.path.join(os.path.abspath(a.out), "baseline"), "--time-budget", str(share - 30),
-             *a.kernel_args.split()], log, timeout=share, cwd=base, env=env)
+             *(a.kernel_args if a.baseline_args is None else a.baseline_args).split()], log, timeout=share, cwd=base,
+            env=env)
+
+
+def step_tests(a, log, py, budget):
+    """The CUDA-only tests (skipped on the CPU), e.g. the time term on a second stream inside a graph."""
+    run([py, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", "tests/test_cuda.py"], log, timeout=budget)
 
 
 def step_profile(a, log, py, budget):
@@ -158,6 +165,9 @@ def main():
     ap.add_argument("--kernel-args", default="", help="extra arguments of tools/bench_kernels.py, one string")
     ap.add_argument("--baseline", default=None,
                     help="kernels step: also run the benchmark from this tree (an older commit: same-card comparison)")
+    ap.add_argument("--baseline-args", default=None,
+                    help="arguments of the baseline's bench_kernels.py (default: --kernel-args; an older tree may "
+                         "lack newer options)")
     ap.add_argument("--profile-args", default="", help="extra arguments of tools/profile_solve.py, one string")
     ap.add_argument("--seeds", nargs="*", type=int, default=[20, 2000, 200000])
     ap.add_argument("--problems", type=int, default=1000)
@@ -177,6 +187,7 @@ def main():
         if shutil.which("nvidia-smi"):
             run(["nvidia-smi", "--query-gpu=name,driver_version,memory.total", "--format=csv"], log)
         steps = {"models": step_models, "solver": step_solver, "kernels": step_kernels, "profile": step_profile,
+                 "tests": step_tests,
                  "collision": step_collision, "evaluate": step_evaluate}
         try:
             for i, s in enumerate(a.steps):

@@ -183,6 +183,11 @@ class Solver:
             torch time term inside a CUDA graph the full count runs (torch's capture has no
             conditional nodes). ``SolveResult.info["lbfgs_iterations"]`` says how many ran.
         early_exit_every: Iterations per window of ``early_exit``.
+        overlap_time_term: Run an expensive time term (the MLP) on a second CUDA stream, concurrently with
+            the kinematic cost kernels of the same rows (FK, pose, collision), and join before the two are
+            added; inside a CUDA graph the two become parallel branches. ``None`` (default): on for
+            expensive terms on CUDA; the CPU device always runs them one after the other. Not used inside
+            an early-exit loop (``early_exit`` with a Warp graph).
         use_graph: Capture the whole solve (Warp launches and, for the MLP, the torch
             calls on the same stream) in a CUDA graph per problem count and replay it;
             ``None`` (default) captures on CUDA devices only (Warp can also replay graphs
@@ -213,6 +218,7 @@ class Solver:
         time_line_search: str = "auto",
         distance_regularization: float = 1.0,
         use_graph: bool | None = None,
+        overlap_time_term: bool | None = None,
         early_exit: float | None = None,
         early_exit_every: int = 10,
     ):
@@ -261,6 +267,11 @@ class Solver:
         self.early_exit_every = int(early_exit_every)
         self._torch_capture = False
         self.use_graph = self.device.is_cuda if use_graph is None else bool(use_graph)
+        if overlap_time_term is None:
+            overlap_time_term = getattr(self.time_term, "expensive", False)
+        self.overlap_time_term = bool(overlap_time_term) and self.time_term is not None and self.device.is_cuda
+        self._side_stream = wp.Stream(self.device) if self.overlap_time_term else None
+        self._in_window = False  # building an early-exit loop body: no second stream there
         self._graphs: dict = {}
         self.graph_mode = "eager"
         self._scales = wp.array(np.array(self.line_search_scales, dtype=np.float32), dtype=wp.float32,
@@ -300,11 +311,17 @@ class Solver:
 
         chain, sph, lower, upper = self.system.device_tables(self.device)
         wg = int(with_grad)
-        kcost.launch_evaluate(chain, sph, params, q, bufs.target, lower, upper, rows_per_problem, with_grad, ev,
-                              cull=params.margin if cull is None else cull, device=self.device)
         with_time = self.time_term is not None and with_time
+
+        def kinematic():
+            kcost.launch_evaluate(chain, sph, params, q, bufs.target, lower, upper, rows_per_problem, with_grad, ev,
+                                  cull=params.margin if cull is None else cull, device=self.device)
+
         if with_time:
-            self.time_term(q, bufs.q_start, rows_per_problem, with_grad, ev.time_value, ev.time_grad)
+            self._beside(kinematic, lambda: self.time_term(q, bufs.q_start, rows_per_problem, with_grad,
+                                                            ev.time_value, ev.time_grad))
+        else:
+            kinematic()
         # the distance tie-breaker is exact everywhere, also where the time term is modelled
         w_dist = float(self.weights.time) * self.distance_regularization
         if with_time or w_dist > 0.0:
@@ -312,6 +329,24 @@ class Solver:
                       inputs=[q, bufs.q_start, rows_per_problem, ev.time_value, ev.time_grad, self._vlim,
                               float(self.weights.time) if with_time else 0.0, w_dist, wg],
                       outputs=[ev.cost, ev.grad], device=self.device)
+
+    def _beside(self, main, side) -> None:
+        """Run ``side`` (time-term work) concurrently with ``main`` (Warp kernels) and join, or one after the other.
+
+        With ``overlap_time_term`` the side work goes to a second stream that first waits for everything
+        queued so far (``wp.ScopedStream`` synchronises on entry); the current stream then waits for it
+        before anything later reads the side's outputs. Under a CUDA graph capture (Warp's or torch's) this
+        fork and join become two parallel branches of the graph.
+        """
+        if self._side_stream is None or self._in_window:
+            main()
+            side()
+            return
+        current = wp.get_stream(self.device)
+        with wp.ScopedStream(self._side_stream):
+            side()
+        main()
+        current.wait_stream(self._side_stream)
 
     # ------------------------------------------------------------------ stages
     def _mppi(self, bufs: _Buffers, params):
@@ -359,8 +394,12 @@ class Solver:
                   outputs=[bufs.snapshot, bufs.loop_state, bufs.loop_cond], device=self.device)
 
         def window():
-            for _ in range(w):
-                self._lbfgs_step(bufs, params)
+            self._in_window = True  # no second stream inside a conditional graph node
+            try:
+                for _ in range(w):
+                    self._lbfgs_step(bufs, params)
+            finally:
+                self._in_window = False
             wp.launch(klbfgs.window_progress_kernel, dim=P, inputs=[bufs.main.cost, S, self.early_exit],
                       outputs=[bufs.snapshot, bufs.loop_state], device=self.device)
             wp.launch(klbfgs.window_loop_kernel, dim=1, inputs=[w], outputs=[bufs.loop_state, bufs.loop_cond],
@@ -399,15 +438,20 @@ class Solver:
                 wp.copy(a, b)
         if mode != "exact":
             self._step_kernel(bufs, accept=False, direction=True)
-        self._evaluate(bufs.trial_q, bufs.trial, bufs, S * K, True, params, with_time=mode == "exact")
+        tr = bufs.trial
+        trial_cost = lambda: self._evaluate(bufs.trial_q, tr, bufs, S * K, True, params,  # noqa: E731
+                                            with_time=mode == "exact")
+        if mode == "values":  # exact values at the trials (beside their kinematic cost), the current points' gradient
+            self._beside(trial_cost, lambda: self.time_term(bufs.trial_q, bufs.q_start, S * K, False, tr.time_value,
+                                                             tr.time_grad))
+        else:
+            trial_cost()
         if mode == "linear":  # first-order model of the time term around the current points
             wp.launch(kcost.add_linearized_kernel, dim=R * K,
                       inputs=[bufs.trial_q, bufs.q, bufs.main.time_value, bufs.main.time_grad,
                               float(self.weights.time)], outputs=[bufs.trial.cost, bufs.trial.grad],
                       device=self.device)
-        elif mode == "values":  # exact values at the trials, the gradient of the current points
-            tr = bufs.trial
-            self.time_term(bufs.trial_q, bufs.q_start, S * K, False, tr.time_value, tr.time_grad)
+        elif mode == "values":
             wp.launch(kcost.add_value_row_grad_kernel, dim=R * K,
                       inputs=[tr.time_value, bufs.main.time_grad, float(self.weights.time)],
                       outputs=[tr.cost, tr.grad], device=self.device)
@@ -526,6 +570,7 @@ class Solver:
         res.compute_time = time.perf_counter() - t0
         res.info = dict(num_seeds=S, problems=P, objective=self.objective, select=select, absolute=absolute,
                         device=str(self.device), graph=self.graph_mode, time_line_search=bufs.line_search,
+                        overlap_time_term=self.overlap_time_term,
                         lbfgs_iterations=self._iterations_run(bufs))
         return res
 

@@ -25,6 +25,10 @@ from .urdf import rpy_to_matrix
 
 __all__ = ["Attachment", "DualArmSystem", "load_system", "bundled_system_names", "as_numpy"]
 
+#: Sphere pairs of one body pair (or one body and obstacle) checked together by one collision thread; longer
+#: runs are split. Small enough that 64-128 threads share a row's ~1,300 pairs evenly on CUDA.
+PAIR_GROUP_MAX = 8
+
 
 @dataclass(frozen=True)
 class Attachment:
@@ -386,6 +390,9 @@ class DualArmSystem:
     def _pair_groups(self):
         """Checked pairs sorted into runs by body pair, with one bounding sphere per body (broad phase).
 
+        A run longer than :data:`PAIR_GROUP_MAX` pairs is split (each piece repeats the run's bounding-sphere
+        test), so that the collision kernel's threads get similar shares of a row's pairs.
+
         Returns ``pairs (N, 2)``, ``groups (Gs, 4)`` = (body_a, body_b, first, count),
         ``world (M, 2)``, ``world_groups (Gw, 4)`` = (body, obstacle, first, count), and the
         bodies' bounding-sphere centres ``(L, 3)`` (body frame) and radii ``(L,)`` [m].
@@ -406,8 +413,8 @@ class DualArmSystem:
             order = np.lexsort((pairs[:, 1], pairs[:, 0], keys[:, 1], keys[:, 0])) if len(pairs) else np.zeros(0, int)
             pairs, keys = pairs[order], keys[order]
             groups = []
-            for k in range(len(pairs)):
-                if k == 0 or np.any(keys[k] != keys[k - 1]):
+            for k in range(len(pairs)):  # a run per key, split into pieces of at most PAIR_GROUP_MAX pairs
+                if k == 0 or np.any(keys[k] != keys[k - 1]) or groups[-1][3] == PAIR_GROUP_MAX:
                     groups.append([keys[k, 0], keys[k, 1], k, 0])
                 groups[-1][3] += 1
             return pairs.astype(np.int32).reshape(-1, 2), np.array(groups, dtype=np.int32).reshape(-1, 4)

@@ -36,6 +36,14 @@ __all__ = [
 CHECKPOINT_FORMAT = "warp_etaik.time_model"
 _CHECKPOINT_VERSION = 1
 _ACTIVATIONS = {"silu": nn.SiLU, "softplus": nn.Softplus, "tanh": nn.Tanh, "gelu": nn.GELU, "mish": nn.Mish}
+# (activation, (upstream gradient, pre-activation) -> gradient of the pre-activation), as nn's modules compute them
+_ACT_FUNCTIONS = {
+    "silu": (torch.nn.functional.silu, torch.ops.aten.silu_backward),
+    "softplus": (torch.nn.functional.softplus, lambda g, z: torch.ops.aten.softplus_backward(g, z, 1.0, 20.0)),
+    "tanh": (torch.tanh, lambda g, z: torch.ops.aten.tanh_backward(g, torch.tanh(z))),
+    "gelu": (torch.nn.functional.gelu, lambda g, z: torch.ops.aten.gelu_backward(g, z)),
+    "mish": (torch.nn.functional.mish, torch.ops.aten.mish_backward),
+}
 
 
 # ---------------------------------------------------------------------------
@@ -256,6 +264,30 @@ class TimeModel(nn.Module):
         """The dense layers alone: normalised features ``x (B, 6 dof)`` -> normalised output (B,)."""
         return self.out(self.hidden(self.inp(x))).squeeze(-1)
 
+    @torch.no_grad()
+    def network_with_input_grad(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`network` ``(B,)`` and its gradient w.r.t. ``x`` ``(B, 6 dof)``, by a hand-written backward pass.
+
+        The same value and gradient as ``torch.autograd.grad(network(x).sum(), x)``, in fewer kernels (no weight
+        gradients, no autograd graph; not differentiable itself): per residual layer one activation backward and one
+        ``addmm`` that also adds the skip path. Runs under ``torch.autocast`` too (the products then take its dtype).
+        """
+        act, act_grad = _ACT_FUNCTIONS[self.activation]
+        lin = self.inp[0]
+        z = torch.addmm(lin.bias, x, lin.weight.t())
+        zs, h = [z], act(z)
+        for layer in self.hidden:
+            z = torch.addmm(layer.linear.bias, h, layer.linear.weight.t())
+            zs.append(z)
+            h = h + act(z)
+        y = torch.addmm(self.out.bias, h, self.out.weight.t()).squeeze(-1)
+        g = self.out.weight.expand(x.shape[0], self.width)
+        for layer, z in zip(reversed(self.hidden), reversed(zs[1:]), strict=True):
+            g = g.to(z.dtype)
+            g = torch.addmm(g, act_grad(g, z), layer.linear.weight)  # skip path + through the layer
+        gz = act_grad(g.to(zs[0].dtype), zs[0])
+        return y, gz @ lin.weight
+
     def forward(self, q0: torch.Tensor, q1: torch.Tensor) -> torch.Tensor:
         """Execution time (B,) [s] of ``q0 (B, dof) -> q1 (B, dof)`` [rad]; differentiable in both."""
         t = self.denormalize_time(self.forward_normalized(q0, q1))
@@ -431,7 +463,8 @@ class TimeTermMLP(TimeTerm):
     on the solver's device and stream, with no copies and no host synchronisation:
 
     - ``"torch"``: torch runs the model's own layers on a zero-copy view of the features
-      (``wp.to_torch``) and, if asked, their input gradient by ``torch.autograd.grad``; a Warp
+      (``wp.to_torch``) and, if asked, their input gradient by a hand-written backward pass
+      (:meth:`TimeModel.network_with_input_grad`); a Warp
       kernel reads torch's outputs (``wp.from_torch``), applies the output scaling and the chain
       rule back to ``q``. On CUDA the torch work runs on Warp's current stream.
     - ``"warp"``: Warp kernels (``kernels/time_mlp.py``), one per layer forward and one per layer
@@ -565,10 +598,7 @@ class TimeTermMLP(TimeTerm):
         with _torch_on_warp_stream(self._device), _matmul_precision(self.precision_for(rows), self._device):
             xt = wp.to_torch(x).detach()
             if with_grad:
-                xt = xt.to(dtype).requires_grad_(True)
-                with torch.enable_grad():
-                    y = self.model.network(xt)
-                    (gx,) = torch.autograd.grad(y.sum(), xt)
+                y, gx = self.model.network_with_input_grad(xt.to(dtype))
                 gx = wp.from_torch(gx.float().contiguous())
             else:
                 with torch.no_grad():

@@ -1,0 +1,79 @@
+"""CUDA-only paths, skipped without a GPU (CI has none; ``tools/gpu_session.py --steps tests`` runs them).
+
+The time term on a second stream beside the kinematic cost kernels: a missing join would let the time
+term's outputs be read before they are written, so every check starts from poisoned outputs.
+"""
+
+import numpy as np
+import pytest
+import warp as wp
+
+pytestmark = pytest.mark.skipif(not wp.is_cuda_available(), reason="needs a CUDA device")
+
+
+@pytest.fixture(scope="module")
+def model(ur5_iiwa):
+    from warp_etaik.scan import default_model_path
+    from warp_etaik.time_model import TimeModel
+
+    return TimeModel.load(default_model_path("ur5_iiwa", labels=("toppra",)), system=ur5_iiwa, device="cuda:0")
+
+
+def _solver(system, model, backend, overlap, **kw):
+    from warp_etaik import Solver, TimeTermMLP
+
+    return Solver(system, objective=TimeTermMLP(model, backend=backend), device="cuda:0", overlap_time_term=overlap,
+                  **kw)
+
+
+@pytest.mark.parametrize("backend", ["torch", "warp"])
+def test_overlapped_evaluation_matches_sequential(ur5_iiwa, model, backend):
+    from warp_etaik.costs import params_from_weights
+    from warp_etaik.solver import _Buffers
+
+    rows = 512
+    q = ur5_iiwa.sample_configurations(rows, seed=3, collision_free=False).astype(np.float32)
+    target = ur5_iiwa.relative_pose(ur5_iiwa.sample_configurations(1, seed=4))
+    out = {}
+    for overlap in (False, True):
+        s = _solver(ur5_iiwa, model, backend, overlap, num_seeds=rows, mppi_iters=0)
+        assert s.overlap_time_term is overlap
+        bufs = _Buffers(s, 1)
+        bufs.q.assign(q)
+        bufs.target.assign(ur5_iiwa.check_target(target, 1))
+        bufs.q_start.assign(q[:1])
+        params = params_from_weights(s.weights, margin=ur5_iiwa.collision_margin)
+        ev = bufs.main
+        got = []
+        for _ in range(3):
+            ev.time_value.fill_(1.0e3)  # poison: read before the time term wrote it -> a cost off by ~1e3
+            ev.time_grad.fill_(1.0e3)
+            s._evaluate(bufs.q, ev, bufs, rows, True, params)
+            got.append((ev.cost.numpy().copy(), ev.grad.numpy().copy()))
+        out[overlap] = got
+    for (c0, g0), (c1, g1) in zip(out[False], out[True], strict=True):
+        np.testing.assert_allclose(c1, c0, rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(g1, g0, rtol=1e-3, atol=1e-2)
+
+
+@pytest.mark.parametrize("backend", ["torch", "warp"])
+@pytest.mark.parametrize("line_search", ["exact", "values"])
+def test_overlapped_solve_matches_sequential(ur5_iiwa, model, backend, line_search):
+    """Whole solves, captured in a CUDA graph (torch's or Warp's) and replayed on new inputs."""
+    q = ur5_iiwa.sample_configurations(6, seed=11)
+    target, q_start = ur5_iiwa.relative_pose(q[3:]), q[:3]
+    out = {}
+    for overlap in (False, True):
+        s = _solver(ur5_iiwa, model, backend, overlap, num_seeds=64, lbfgs_iters=30, time_line_search=line_search)
+        s.solve(target[::-1], q_start[::-1])  # warm-up and capture
+        res = s.solve(target, q_start)
+        assert res.info["graph"] == ("torch" if backend == "torch" else "warp")
+        assert res.info["overlap_time_term"] is overlap and res.info["time_line_search"] == line_search
+        out[overlap] = res
+    a, b = out[False], out[True]
+    assert a.success.all() and b.success.all()
+    # float atomics in the collision kernel make two CUDA runs differ in the last bits, which 30 iterations can
+    # amplify into another seed winning: the selected costs and times agree closely, not bit for bit
+    np.testing.assert_allclose(b.cost, a.cost, rtol=0.05)
+    np.testing.assert_allclose(b.terms["time"], a.terms["time"], rtol=0.05)
+    np.testing.assert_allclose(b.terms["time"], model.predict(q_start, b.q), rtol=2e-2)

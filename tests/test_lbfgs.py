@@ -1,0 +1,125 @@
+"""The L-BFGS step kernel against a plain numpy L-BFGS (acceptance, curvature pair, two-loop direction)."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+from warp_etaik.kernels import lbfgs as klbfgs
+
+
+def _two_loop(g, s, y, rho, count, head):
+    m = rho.shape[0]
+    d = g.copy()
+    alpha = np.zeros(m)
+    for k in range(count):
+        i = (head - k) % m
+        alpha[i] = rho[i] * (s[i] @ d)
+        d = d - alpha[i] * y[i]
+    if count > 0:
+        gamma = (s[head] @ y[head]) / max(y[head] @ y[head], 1e-20)
+    else:
+        gamma = 0.1 / max(np.linalg.norm(g), 1e-12)
+    d = d * gamma
+    for k in reversed(range(count)):
+        i = (head - k) % m
+        b = rho[i] * (y[i] @ d)
+        d = d + s[i] * (alpha[i] - b)
+    return -d
+
+
+def _reference_step(st, scales, lower, upper, c1, max_step, accept, update_history, direction):
+    """One row at a time, the textbook way, in float64."""
+    st = {k: v.astype(np.float64) if v.dtype.kind == "f" else v.copy() for k, v in st.items()}
+    R, m = st["rho"].shape
+    K = len(scales)
+    for r in range(R):
+        if accept:
+            c0, best, best_c = st["cost"][r], -1, st["cost"][r]
+            for k in range(K):
+                t = r * K + k
+                dec = st["grad"][r] @ (st["q_trial"][t] - st["q"][r])
+                ct = st["cost_trial"][t]
+                if ct <= c0 + c1 * dec and ct < best_c:
+                    best, best_c = t, ct
+            if best < 0:
+                st["count"][r] = 0
+            else:
+                if update_history:
+                    s = st["q_trial"][best] - st["q"][r]
+                    y = st["grad_trial"][best] - st["grad"][r]
+                    if s @ y > 1e-10:
+                        h = (st["head"][r] + 1) % m
+                        st["s_hist"][r, h], st["y_hist"][r, h], st["rho"][r, h] = s, y, 1.0 / (s @ y)
+                        st["head"][r] = h
+                        st["count"][r] = min(st["count"][r] + 1, m)
+                st["q"][r], st["grad"][r], st["cost"][r] = st["q_trial"][best], st["grad_trial"][best], best_c
+        if direction:
+            g = st["grad"][r]
+            d = _two_loop(g, st["s_hist"][r], st["y_hist"][r], st["rho"][r], st["count"][r], st["head"][r])
+            if d @ g >= 0:
+                d = -0.1 / max(np.linalg.norm(g), 1e-12) * g
+            dmax = np.abs(d).max()
+            if dmax > max_step:
+                d = d * (max_step / dmax)
+            st["d"][r] = d
+            for k in range(K):
+                st["q_trial"][r * K + k] = np.clip(st["q"][r] + scales[k] * d, lower, upper)
+    return st
+
+
+def _state(rng, R, n, m, K):
+    q = rng.uniform(-1, 1, (R, n))
+    grad = rng.normal(size=(R, n))
+    s_hist = rng.normal(scale=0.1, size=(R, m, n))
+    A = rng.normal(size=(n, n))
+    H = A @ A.T / n + np.eye(n)  # SPD curvature: y = H s, so s . y > 0
+    y_hist = s_hist @ H
+    rho = 1.0 / np.einsum("rmn,rmn->rm", s_hist, y_hist)
+    count = rng.integers(0, m + 1, R).astype(np.int32)
+    count[0], count[1] = 0, m  # no history, a full ring
+    head = rng.integers(0, m, R).astype(np.int32)
+    d = -0.05 * grad
+    scales = np.array([0.05, 0.2, 0.5, 1.0])
+    q_trial = np.repeat(q, K, 0) + np.repeat(d, K, 0) * np.tile(scales, R)[:, None]
+    c0 = rng.uniform(1, 2, R)
+    dec = np.einsum("tn,tn->t", np.repeat(grad, K, 0), q_trial - np.repeat(q, K, 0))
+    # trial costs around the Armijo line, so some rows accept the best trial, some another and some none
+    cost_trial = np.repeat(c0, K) + 1e-4 * dec + rng.normal(scale=0.02, size=R * K)
+    cost_trial[:K] = c0[0] + 1.0  # row 0: nothing acceptable
+    grad_trial = np.repeat(grad, K, 0) + (q_trial - np.repeat(q, K, 0)) @ H
+    return dict(q=q, cost=c0, grad=grad, s_hist=s_hist, y_hist=y_hist, rho=rho, count=count, head=head,
+                alpha=np.zeros((R, m)), d=np.zeros((R, n)), q_trial=q_trial, cost_trial=cost_trial,
+                grad_trial=grad_trial), scales
+
+
+@pytest.mark.parametrize("n", [13, 16, 40])  # registers (<= LANES variables) and the generic path
+@pytest.mark.parametrize("accept,update_history,direction", [(1, 1, 1), (0, 1, 1), (1, 0, 0), (1, 1, 0)])
+def test_lbfgs_step_matches_numpy(n, accept, update_history, direction):
+    rng = np.random.default_rng(n)
+    R, m, K = 24, 6, 4
+    st, scales = _state(rng, R, n, m, K)
+    lower, upper = np.full(n, -0.9), np.full(n, 0.95)
+    c1, max_step = 1e-4, 0.08
+    want = _reference_step(st, scales, lower, upper, c1, max_step, accept, update_history, direction)
+
+    dev = "cpu"
+    arr = {k: wp.array(v.astype(np.float32) if v.dtype.kind == "f" else v, device=dev) for k, v in st.items()}
+    f = lambda v: wp.array(np.asarray(v, dtype=np.float32), device=dev)  # noqa: E731
+    wp.launch(klbfgs.lbfgs_step_kernel, dim=R,
+              inputs=[arr["cost_trial"], arr["grad_trial"], f(scales), f(lower), f(upper), c1, max_step,
+                      accept, update_history, direction],
+              outputs=[arr[k] for k in ("q", "cost", "grad", "s_hist", "y_hist", "rho", "count", "head", "alpha",
+                                        "d", "q_trial")], device=dev)
+    got = {k: v.numpy() for k, v in arr.items()}
+    np.testing.assert_array_equal(got["count"], want["count"])
+    np.testing.assert_array_equal(got["head"], want["head"])
+    for k in ("q", "cost", "grad", "s_hist", "y_hist", "d", "q_trial"):
+        np.testing.assert_allclose(got[k], want[k], rtol=2e-4, atol=2e-5, err_msg=k)
+    np.testing.assert_allclose(got["rho"], want["rho"], rtol=2e-4, err_msg="rho")
+    if accept:  # the fixture exercises all three outcomes: keep, accept, reject and drop the history
+        moved = np.any(want["q"] != st["q"], axis=1)
+        assert moved.any() and (~moved).any() and (want["count"] == 0).any()
+    if direction:
+        assert np.all(np.abs(want["d"]).max(1) <= max_step + 1e-12)
+        assert (np.abs(want["d"]).max(1) < max_step - 1e-6).any() and np.isclose(np.abs(want["d"]).max(1),
+                                                                                  max_step).any()
