@@ -29,8 +29,10 @@ class Spheres:
         world: (M,) (sphere, obstacle) pairs, sorted by (body, obstacle).
         body_center: (L,) centre of each body's bounding sphere in the body frame [m].
         body_radius: (L,) radius of the bounding sphere of all the body's spheres [m].
-        groups: (Gs,) (body_a, body_b, first pair, pair count): runs of ``pairs``.
+        groups: (Gs,) (body_a, body_b, first pair, pair count): runs of ``pairs``, one per body pair.
         world_groups: (Gw,) (body, obstacle, first pair, pair count): runs of ``world``.
+        groups_split, world_groups_split: the same runs cut into pieces of at most 8 pairs, for many
+            threads per row (see ``collision_kernel``).
         obs_type: (O,) 0 sphere, 1 box, 2 capsule.
         obs_xform: (O,) obstacle pose in world.
         obs_size: (O,) sphere (r, 0, 0); box half extents; capsule (r, half length, 0), axis z.
@@ -48,6 +50,8 @@ class Spheres:
     body_radius: wp.array(dtype=wp.float32)
     groups: wp.array(dtype=wp.vec4i)
     world_groups: wp.array(dtype=wp.vec4i)
+    groups_split: wp.array(dtype=wp.vec4i)
+    world_groups_split: wp.array(dtype=wp.vec4i)
 
 
 @wp.func
@@ -115,6 +119,8 @@ def _add_force(
 @wp.func
 def collision_groups(
     sph: Spheres,
+    groups: wp.array(dtype=wp.vec4i),  # (Gs,) sph.groups or sph.groups_split
+    world_groups: wp.array(dtype=wp.vec4i),  # (Gw,) the matching world table
     X: wp.array2d(dtype=wp.transform),  # (R, L)
     C: wp.array2d(dtype=wp.vec3),  # (R, S)
     row: int,
@@ -138,11 +144,11 @@ def collision_groups(
     """
     cost = float(0.0)
     dmin = float(1.0e9)
-    ns = sph.groups.shape[0]
-    nw = sph.world_groups.shape[0]
+    ns = groups.shape[0]
+    nw = world_groups.shape[0]
     for g in range(first, ns + nw, stride):
         if g < ns:
-            grp = sph.groups[g]
+            grp = groups[g]
             ca = wp.transform_point(X[row, grp[0]], sph.body_center[grp[0]])
             cb = wp.transform_point(X[row, grp[1]], sph.body_center[grp[1]])
             bound = wp.length(ca - cb) - sph.body_radius[grp[0]] - sph.body_radius[grp[1]]
@@ -164,7 +170,7 @@ def collision_groups(
                         _add_force(sph, C, row, i, -u, F, M)
                         _add_force(sph, C, row, j, u, F, M)
         else:
-            grp = sph.world_groups[g - ns]
+            grp = world_groups[g - ns]
             o = grp[1]
             cb = wp.transform_point(X[row, grp[0]], sph.body_center[grp[0]])
             sdb, gb = obstacle_sdf(sph.obs_type[o], sph.obs_xform[o], sph.obs_size[o], cb)

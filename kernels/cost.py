@@ -155,6 +155,8 @@ def spread_kernel(
 @wp.kernel
 def collision_kernel(
     sph: Spheres,
+    groups: wp.array(dtype=wp.vec4i),  # (Gs,) sph.groups, or sph.groups_split for many threads per row
+    world_groups: wp.array(dtype=wp.vec4i),  # (Gw,) the matching world table
     params: CostParams,
     X: wp.array2d(dtype=wp.transform),  # (R, L)
     C: wp.array2d(dtype=wp.vec3),  # (R, S)
@@ -170,7 +172,8 @@ def collision_kernel(
     """Stage 3: sphere pairs of a row split over ``T`` threads (launch dim (R, T)), broad phase per body pair;
     the pairs' gradients go straight to their bodies' force and moment sums."""
     row, t = wp.tid()
-    c, d = collision_groups(sph, X, C, row, t, threads, params.margin, params.beta, cull, with_grad, F, M)
+    c, d = collision_groups(sph, groups, world_groups, X, C, row, t, threads, params.margin, params.beta, cull,
+                            with_grad, F, M)
     if c > 0.0:
         wp.atomic_add(terms, row, 3, c)
     wp.atomic_min(min_dist, row, d)
@@ -200,11 +203,19 @@ def collision_finish_kernel(
         subtree_joint_grad(chain, X, row, arm, params.w_collision, F, M, grad)
 
 
+#: Threads per row from which :func:`launch_evaluate` uses the split pair groups (with few threads a row the
+#: pieces' repeated bounding-sphere tests only add work).
+SPLIT_GROUPS_THREADS = 16
+
+
 def collision_threads(rows: int, device) -> int:
-    """Threads per row for :func:`collision_kernel`: 1 on the CPU, up to 32 on CUDA while rows are few."""
+    """Threads per row for :func:`collision_kernel`: 1 on the CPU; on CUDA 64 up to 2,048 rows, then 32, fewer
+    once ``rows x threads`` passes 2^21. Measured on an H100 (``ur5_iiwa``, pair groups of at most 8): 64 threads
+    made the 20-seed solve (80 trial rows) 8% faster than 32, 128 no better; at 8,000 trial rows 32 is fastest
+    (64 +3%, 128 +50%)."""
     if not wp.get_device(device).is_cuda:
         return 1
-    return int(min(32, max(1, (1 << 21) // max(rows, 1))))
+    return int(min(64 if rows <= 2048 else 32, max(1, (1 << 21) // max(rows, 1))))
 
 
 def launch_evaluate(chain, sph, params, q, target, lower, upper, rows_per_problem: int, with_grad: bool, out, *,
@@ -227,7 +238,10 @@ def launch_evaluate(chain, sph, params, q, target, lower, upper, rows_per_proble
               outputs=[out.X, out.cost, out.grad, out.terms, out.min_dist], device=device)
     wp.launch(spread_kernel, dim=(rows, W), inputs=[chain, sph, params, out.X, target, rows_per_problem, wg],
               outputs=[out.C, out.F, out.M, out.cost, out.grad, out.terms, out.pos_err, out.rot_err], device=device)
-    wp.launch(collision_kernel, dim=(rows, T), inputs=[sph, params, out.X, out.C, float(cull), T, wg],
+    split = T >= SPLIT_GROUPS_THREADS  # many threads a row: pieces of at most 8 pairs balance them
+    wp.launch(collision_kernel, dim=(rows, T),
+              inputs=[sph, sph.groups_split if split else sph.groups,
+                      sph.world_groups_split if split else sph.world_groups, params, out.X, out.C, float(cull), T, wg],
               outputs=[out.F, out.M, out.terms, out.min_dist], device=device)
     wp.launch(collision_finish_kernel, dim=(rows, 2), inputs=[chain, params, out.X, wg],
               outputs=[out.F, out.M, out.cost, out.grad, out.terms], device=device)

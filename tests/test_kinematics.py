@@ -173,7 +173,7 @@ def test_cost_gradient_matches_finite_differences(system, rng):
     np.testing.assert_allclose(out["grad"], fd, rtol=2e-3, atol=2e-3 * np.abs(fd).max())
 
 
-@pytest.mark.parametrize("threads", [1, 3])
+@pytest.mark.parametrize("threads", [1, 3, 32])  # 32: the split pair groups (kernels.cost.SPLIT_GROUPS_THREADS)
 def test_broad_phase_and_split_pairs_match_exact_cost(system, threads):
     """Culling body pairs beyond the margin and splitting pairs over threads changes nothing below the margin."""
     from types import SimpleNamespace
@@ -202,6 +202,8 @@ def test_broad_phase_and_split_pairs_match_exact_cost(system, threads):
 
     c0, g0, d0 = run(1.0e9, 1)
     c1, g1, d1 = run(0.005, threads)
+    gs = sph.groups_split.numpy()
+    assert gs[:, 3].max() <= 8 and gs[:, 3].sum() == len(sph.pairs) and len(gs) > len(sph.groups)
     ref_d = ref.pair_distances(system, q).min(axis=1)
     np.testing.assert_allclose(d0, ref_d, atol=1e-5)
     np.testing.assert_allclose(c1, c0, rtol=1e-5, atol=1e-6)

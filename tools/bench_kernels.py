@@ -913,6 +913,8 @@ def registry(args) -> list[tuple[str, str, Callable, dict, bool]]:
                   False))
         R.append(("solve", f"Solver.solve, objective={obj}, lbfgs_iters={args.iters_lo}", make_solve,
                   dict(objective=obj, iters=args.iters_lo), False))
+        if args.no_variants:
+            continue
         if cuda and not args.no_graph:  # the solver captures its solve on CUDA: also time it without
             R.append(("solve", f"Solver.solve, objective={obj}, use_graph=False", make_solve,
                       dict(objective=obj, iters=args.lbfgs_iters, use_graph=False), False))
@@ -924,8 +926,8 @@ def registry(args) -> list[tuple[str, str, Callable, dict, bool]]:
                    dict(objective=obj, iters=args.lbfgs_iters, line_search=m), False) for m in ("values", "exact")]
             R.append(("solve", f"Solver.solve, objective={obj}, mlp_backend=warp", make_solve,
                       dict(objective=obj, iters=args.lbfgs_iters, mlp_backend="warp"), False))
-            R.append(("solve", f"Solver.solve, objective={obj}, overlap_time_term=False", make_solve,
-                      dict(objective=obj, iters=args.lbfgs_iters, overlap=False), False))
+            R += [("solve", f"Solver.solve, objective={obj}, overlap_time_term={o}", make_solve,
+                   dict(objective=obj, iters=args.lbfgs_iters, overlap=o), False) for o in (False, True)]
             R.append(("solve", f"Solver.solve, objective={obj}, mlp_precision=bf16", make_solve,
                       dict(objective=obj, iters=args.lbfgs_iters, mlp_precision="bf16"), False))
             R.append(("solve", f"Solver.solve, objective={obj}, history=20", make_solve,
@@ -1128,6 +1130,8 @@ def main(argv=None):
     p.add_argument("--lbfgs-iters", type=int, default=100, help="L-BFGS iterations of the full solve")
     p.add_argument("--iters-lo", type=int, default=20, help="second solve's iterations, for the per-iteration time")
     p.add_argument("--newton-ik-iters", type=int, default=16)
+    p.add_argument("--no-variants", action="store_true",
+                   help="solves: only the default solver at --lbfgs-iters and --iters-lo (no option variants)")
     p.add_argument("--collision-threads", nargs="*", type=int, default=[],
                    help="also time the collision cost and the distance solve with these threads per row")
     p.add_argument("--newton-worlds-max", type=int, default=20000,

@@ -24,6 +24,9 @@ from .time_terms import TimeTerm, make_time_term
 __all__ = ["Solver", "SolveResult"]
 
 _SELECT = {"pose": 0, "cost": 1, "time": 2}
+#: ``overlap_time_term=None`` on CUDA: the second stream is used for evaluations of at most this many rows. On an
+#: H100 it made the 20-seed MLP solve (80 trial rows) 1.45x faster and the 2,000-seed one (8,000) 10% slower.
+OVERLAP_MAX_ROWS = 1024
 #: ``time_line_search="auto"`` with an expensive term on CUDA: ``"exact"`` up to this many trial rows
 #: (problems x seeds x line-search trials), where one torch call costs its launch latency; ``"values"`` above.
 AUTO_EXACT_TRIAL_ROWS = 16_384
@@ -185,9 +188,11 @@ class Solver:
         early_exit_every: Iterations per window of ``early_exit``.
         overlap_time_term: Run an expensive time term (the MLP) on a second CUDA stream, concurrently with
             the kinematic cost kernels of the same rows (FK, pose, collision), and join before the two are
-            added; inside a CUDA graph the two become parallel branches. ``None`` (default): on for
-            expensive terms on CUDA; the CPU device always runs them one after the other. Not used inside
-            an early-exit loop (``early_exit`` with a Warp graph).
+            added; inside a CUDA graph the two become parallel branches. ``True``: for every evaluation;
+            ``None`` (default): for expensive terms on CUDA, in evaluations of at most
+            :data:`OVERLAP_MAX_ROWS` rows (small batches, where both are latency bound; larger ones compete
+            for the SMs); ``False``: never. The CPU device always runs them one after the other. Not used
+            inside an early-exit loop (``early_exit`` with a Warp graph).
         use_graph: Capture the whole solve (Warp launches and, for the MLP, the torch
             calls on the same stream) in a CUDA graph per problem count and replay it;
             ``None`` (default) captures on CUDA devices only (Warp can also replay graphs
@@ -267,6 +272,7 @@ class Solver:
         self.early_exit_every = int(early_exit_every)
         self._torch_capture = False
         self.use_graph = self.device.is_cuda if use_graph is None else bool(use_graph)
+        self._overlap_max_rows = OVERLAP_MAX_ROWS if overlap_time_term is None else 1 << 62
         if overlap_time_term is None:
             overlap_time_term = getattr(self.time_term, "expensive", False)
         self.overlap_time_term = bool(overlap_time_term) and self.time_term is not None and self.device.is_cuda
@@ -318,8 +324,8 @@ class Solver:
                                   cull=params.margin if cull is None else cull, device=self.device)
 
         if with_time:
-            self._beside(kinematic, lambda: self.time_term(q, bufs.q_start, rows_per_problem, with_grad,
-                                                            ev.time_value, ev.time_grad))
+            self._beside(q.shape[0], kinematic, lambda: self.time_term(q, bufs.q_start, rows_per_problem, with_grad,
+                                                                        ev.time_value, ev.time_grad))
         else:
             kinematic()
         # the distance tie-breaker is exact everywhere, also where the time term is modelled
@@ -330,15 +336,16 @@ class Solver:
                               float(self.weights.time) if with_time else 0.0, w_dist, wg],
                       outputs=[ev.cost, ev.grad], device=self.device)
 
-    def _beside(self, main, side) -> None:
-        """Run ``side`` (time-term work) concurrently with ``main`` (Warp kernels) and join, or one after the other.
+    def _beside(self, rows: int, main, side) -> None:
+        """Run ``side`` (time-term work on ``rows`` rows) concurrently with ``main`` (Warp kernels) and join, or
+        one after the other.
 
         With ``overlap_time_term`` the side work goes to a second stream that first waits for everything
         queued so far (``wp.ScopedStream`` synchronises on entry); the current stream then waits for it
         before anything later reads the side's outputs. Under a CUDA graph capture (Warp's or torch's) this
         fork and join become two parallel branches of the graph.
         """
-        if self._side_stream is None or self._in_window:
+        if self._side_stream is None or self._in_window or rows > self._overlap_max_rows:
             main()
             side()
             return
@@ -442,8 +449,8 @@ class Solver:
         trial_cost = lambda: self._evaluate(bufs.trial_q, tr, bufs, S * K, True, params,  # noqa: E731
                                             with_time=mode == "exact")
         if mode == "values":  # exact values at the trials (beside their kinematic cost), the current points' gradient
-            self._beside(trial_cost, lambda: self.time_term(bufs.trial_q, bufs.q_start, S * K, False, tr.time_value,
-                                                             tr.time_grad))
+            self._beside(R * K, trial_cost, lambda: self.time_term(bufs.trial_q, bufs.q_start, S * K, False,
+                                                                    tr.time_value, tr.time_grad))
         else:
             trial_cost()
         if mode == "linear":  # first-order model of the time term around the current points
@@ -570,7 +577,7 @@ class Solver:
         res.compute_time = time.perf_counter() - t0
         res.info = dict(num_seeds=S, problems=P, objective=self.objective, select=select, absolute=absolute,
                         device=str(self.device), graph=self.graph_mode, time_line_search=bufs.line_search,
-                        overlap_time_term=self.overlap_time_term,
+                        overlap_time_term=self.overlap_time_term and bufs.rows <= self._overlap_max_rows,
                         lbfgs_iterations=self._iterations_run(bufs))
         return res
 

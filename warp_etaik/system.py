@@ -25,8 +25,8 @@ from .urdf import rpy_to_matrix
 
 __all__ = ["Attachment", "DualArmSystem", "load_system", "bundled_system_names", "as_numpy"]
 
-#: Sphere pairs of one body pair (or one body and obstacle) checked together by one collision thread; longer
-#: runs are split. Small enough that 64-128 threads share a row's ~1,300 pairs evenly on CUDA.
+#: Pairs per group in the split group tables (``Spheres.groups_split``) that the collision kernel uses when many
+#: threads share a row: small enough that 32-64 threads get even shares of a row's ~1,300 pairs.
 PAIR_GROUP_MAX = 8
 
 
@@ -370,10 +370,13 @@ class DualArmSystem:
         sph.center = wp.array(self._sphere_center.astype(np.float32), dtype=wp.vec3, device=dev)
         sph.radius = wp.array(self._sphere_radius.astype(np.float32), dtype=wp.float32, device=dev)
         pairs, groups, world, world_groups, bcenter, bradius = self._pair_groups()
+        _, groups_split, _, world_groups_split, _, _ = self._pair_groups(PAIR_GROUP_MAX)
         sph.pairs = wp.array(pairs, dtype=wp.vec2i, device=dev)
         sph.world = wp.array(world, dtype=wp.vec2i, device=dev)
         sph.groups = wp.array(groups, dtype=wp.vec4i, device=dev)
         sph.world_groups = wp.array(world_groups, dtype=wp.vec4i, device=dev)
+        sph.groups_split = wp.array(groups_split, dtype=wp.vec4i, device=dev)
+        sph.world_groups_split = wp.array(world_groups_split, dtype=wp.vec4i, device=dev)
         sph.body_center = wp.array(bcenter.astype(np.float32), dtype=wp.vec3, device=dev)
         sph.body_radius = wp.array(bradius.astype(np.float32), dtype=wp.float32, device=dev)
         obs = self.obstacles
@@ -387,11 +390,11 @@ class DualArmSystem:
         self._device_tables[key] = (chain, sph, lower, upper)
         return self._device_tables[key]
 
-    def _pair_groups(self):
+    def _pair_groups(self, max_pairs: int | None = None):
         """Checked pairs sorted into runs by body pair, with one bounding sphere per body (broad phase).
 
-        A run longer than :data:`PAIR_GROUP_MAX` pairs is split (each piece repeats the run's bounding-sphere
-        test), so that the collision kernel's threads get similar shares of a row's pairs.
+        With ``max_pairs`` a run longer than that is split into pieces (each repeats the run's bounding-sphere
+        test; the pair order is the same), so that many collision threads per row get similar shares.
 
         Returns ``pairs (N, 2)``, ``groups (Gs, 4)`` = (body_a, body_b, first, count),
         ``world (M, 2)``, ``world_groups (Gw, 4)`` = (body, obstacle, first, count), and the
@@ -413,8 +416,8 @@ class DualArmSystem:
             order = np.lexsort((pairs[:, 1], pairs[:, 0], keys[:, 1], keys[:, 0])) if len(pairs) else np.zeros(0, int)
             pairs, keys = pairs[order], keys[order]
             groups = []
-            for k in range(len(pairs)):  # a run per key, split into pieces of at most PAIR_GROUP_MAX pairs
-                if k == 0 or np.any(keys[k] != keys[k - 1]) or groups[-1][3] == PAIR_GROUP_MAX:
+            for k in range(len(pairs)):  # a run per key (pieces of at most max_pairs)
+                if k == 0 or np.any(keys[k] != keys[k - 1]) or groups[-1][3] == max_pairs:
                     groups.append([keys[k, 0], keys[k, 1], k, 0])
                 groups[-1][3] += 1
             return pairs.astype(np.int32).reshape(-1, 2), np.array(groups, dtype=np.int32).reshape(-1, 4)
