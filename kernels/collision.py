@@ -116,6 +116,62 @@ def _add_force(
     wp.atomic_add(M, row, b, wp.cross(C[row, s], g))
 
 
+PAIR_BLOCK = 8
+"""Self pairs read per block: a block's pair indices, then its sphere centres and radii, are all loaded before
+any of its distances is used, so a thread waits for two memory round trips per block instead of two per pair."""
+_block_i = wp.types.vector(length=PAIR_BLOCK, dtype=wp.int32)
+_block_f = wp.types.vector(length=PAIR_BLOCK, dtype=wp.float32)
+_block_c = wp.types.matrix(shape=(PAIR_BLOCK, 3), dtype=wp.float32)
+
+
+@wp.func
+def self_pair_block(
+    sph: Spheres,
+    C: wp.array2d(dtype=wp.vec3),  # (R, S)
+    row: int,
+    k0: int,  # first pair of the block
+    k1: int,  # end of the group's pairs (the block is k0 .. min(k0 + PAIR_BLOCK, k1) - 1)
+    margin: float,
+    beta: float,
+    with_grad: int,
+    # outputs
+    F: wp.array2d(dtype=wp.vec3),  # (R, L)
+    M: wp.array2d(dtype=wp.vec3),  # (R, L)
+):
+    """Hinge cost and smallest signed distance of up to PAIR_BLOCK self pairs; gradients into F and M."""
+    ii = _block_i()
+    jj = _block_i()
+    for u in range(wp.static(PAIR_BLOCK)):
+        if k0 + u < k1:
+            pr = sph.pairs[k0 + u]
+            ii[u] = pr[0]
+            jj[u] = pr[1]
+    ca = _block_c()
+    cb = _block_c()
+    rr = _block_f()
+    for u in range(wp.static(PAIR_BLOCK)):
+        if k0 + u < k1:
+            ca[u] = C[row, ii[u]]
+            cb[u] = C[row, jj[u]]
+            rr[u] = sph.radius[ii[u]] + sph.radius[jj[u]]
+    cost = float(0.0)
+    dmin = float(1.0e9)
+    for u in range(wp.static(PAIR_BLOCK)):
+        if k0 + u < k1:
+            dv = wp.vec3(ca[u, 0] - cb[u, 0], ca[u, 1] - cb[u, 1], ca[u, 2] - cb[u, 2])
+            n = wp.length(dv)
+            d = n - rr[u]
+            dmin = wp.min(dmin, d)
+            h, slope = hinge(margin - d, beta)
+            if h > 0.0:
+                cost += h
+                if with_grad != 0 and n > 1.0e-9:
+                    g = dv * (slope / n)
+                    _add_force(sph, C, row, ii[u], -g, F, M)
+                    _add_force(sph, C, row, jj[u], g, F, M)
+    return cost, dmin
+
+
 @wp.func
 def collision_groups(
     sph: Spheres,
@@ -155,20 +211,11 @@ def collision_groups(
             if bound >= cull:
                 dmin = wp.min(dmin, bound)
                 continue
-            for k in range(grp[2], grp[2] + grp[3]):
-                i = sph.pairs[k][0]
-                j = sph.pairs[k][1]
-                dv = C[row, i] - C[row, j]
-                n = wp.length(dv)
-                d = n - sph.radius[i] - sph.radius[j]
+            k1 = grp[2] + grp[3]
+            for k0 in range(grp[2], k1, PAIR_BLOCK):
+                c, d = self_pair_block(sph, C, row, k0, k1, margin, beta, with_grad, F, M)
+                cost += c
                 dmin = wp.min(dmin, d)
-                h, slope = hinge(margin - d, beta)
-                if h > 0.0:
-                    cost += h
-                    if with_grad != 0 and n > 1.0e-9:
-                        u = dv * (slope / n)
-                        _add_force(sph, C, row, i, -u, F, M)
-                        _add_force(sph, C, row, j, u, F, M)
         else:
             grp = world_groups[g - ns]
             o = grp[1]
