@@ -131,6 +131,7 @@ def self_pair_block(
     row: int,
     k0: int,  # first pair of the block
     k1: int,  # end of the group's pairs (the block is k0 .. min(k0 + PAIR_BLOCK, k1) - 1)
+    cost_in: float,  # the thread's cost so far (pairs are added to it one by one, in order)
     margin: float,
     beta: float,
     with_grad: int,
@@ -138,7 +139,8 @@ def self_pair_block(
     F: wp.array2d(dtype=wp.vec3),  # (R, L)
     M: wp.array2d(dtype=wp.vec3),  # (R, L)
 ):
-    """Hinge cost and smallest signed distance of up to PAIR_BLOCK self pairs; gradients into F and M."""
+    """``cost_in`` plus the hinge costs of up to PAIR_BLOCK self pairs, and their smallest signed distance;
+    gradients into F and M."""
     ii = _block_i()
     jj = _block_i()
     for u in range(wp.static(PAIR_BLOCK)):
@@ -154,7 +156,7 @@ def self_pair_block(
             ca[u] = C[row, ii[u]]
             cb[u] = C[row, jj[u]]
             rr[u] = sph.radius[ii[u]] + sph.radius[jj[u]]
-    cost = float(0.0)
+    cost = cost_in
     dmin = float(1.0e9)
     for u in range(wp.static(PAIR_BLOCK)):
         if k0 + u < k1:
@@ -213,8 +215,7 @@ def collision_groups(
                 continue
             k1 = grp[2] + grp[3]
             for k0 in range(grp[2], k1, PAIR_BLOCK):
-                c, d = self_pair_block(sph, C, row, k0, k1, margin, beta, with_grad, F, M)
-                cost += c
+                cost, d = self_pair_block(sph, C, row, k0, k1, cost, margin, beta, with_grad, F, M)
                 dmin = wp.min(dmin, d)
         else:
             grp = world_groups[g - ns]
