@@ -150,19 +150,21 @@ def self_pair_block(
             jj[u] = pr[1]
     ca = _block_c()
     cb = _block_c()
-    rr = _block_f()
+    ra = _block_f()
+    rb = _block_f()
     for u in range(wp.static(PAIR_BLOCK)):
         if k0 + u < k1:
             ca[u] = C[row, ii[u]]
             cb[u] = C[row, jj[u]]
-            rr[u] = sph.radius[ii[u]] + sph.radius[jj[u]]
+            ra[u] = sph.radius[ii[u]]
+            rb[u] = sph.radius[jj[u]]
     cost = cost_in
     dmin = float(1.0e9)
     for u in range(wp.static(PAIR_BLOCK)):
         if k0 + u < k1:
             dv = wp.vec3(ca[u, 0] - cb[u, 0], ca[u, 1] - cb[u, 1], ca[u, 2] - cb[u, 2])
             n = wp.length(dv)
-            d = n - rr[u]
+            d = n - ra[u] - rb[u]
             dmin = wp.min(dmin, d)
             h, slope = hinge(margin - d, beta)
             if h > 0.0:
