@@ -77,3 +77,17 @@ def test_overlapped_solve_matches_sequential(ur5_iiwa, model, backend, line_sear
     np.testing.assert_allclose(b.cost, a.cost, rtol=0.05)
     np.testing.assert_allclose(b.terms["time"], a.terms["time"], rtol=0.05)
     np.testing.assert_allclose(b.terms["time"], model.predict(q_start, b.q), rtol=2e-2)
+
+
+def test_default_overlap_is_for_small_evaluations_only(ur5_iiwa, model):
+    """overlap_time_term=None: the second stream for evaluations of at most OVERLAP_MAX_ROWS rows."""
+    from warp_etaik import Solver
+    from warp_etaik.solver import OVERLAP_MAX_ROWS
+
+    q = ur5_iiwa.sample_configurations(2, seed=5)
+    target = ur5_iiwa.relative_pose(q[1:])
+    for seeds in (20, 2 * OVERLAP_MAX_ROWS):  # 80 trial rows; then every evaluation is larger than the limit
+        s = Solver(ur5_iiwa, objective="mlp", time_model=model, num_seeds=seeds, lbfgs_iters=5, device="cuda:0")
+        res = s.solve(target, q[:1])
+        assert res.info["overlap_time_term"] is (seeds == 20)
+        assert s.solve(target, q[:1]).info["overlap_time_term"] is (seeds == 20)  # the replayed graph's

@@ -74,9 +74,10 @@ def _state(rng, R, n, m, K):
     A = rng.normal(size=(n, n))
     H = A @ A.T / n + np.eye(n)  # SPD curvature: y = H s, so s . y > 0
     y_hist = s_hist @ H
+    y_hist[2] = -y_hist[2]  # row 2: a (corrupt) negative-curvature history, so the two-loop direction is uphill
     rho = 1.0 / np.einsum("rmn,rmn->rm", s_hist, y_hist)
     count = rng.integers(0, m + 1, R).astype(np.int32)
-    count[0], count[1] = 0, m  # no history, a full ring
+    count[0], count[1], count[2] = 0, m, m  # no history, a full ring, the uphill row
     head = rng.integers(0, m, R).astype(np.int32)
     d = -0.05 * grad
     scales = np.array([0.05, 0.2, 0.5, 1.0])
@@ -120,6 +121,51 @@ def test_lbfgs_step_matches_numpy(n, accept, update_history, direction):
         moved = np.any(want["q"] != st["q"], axis=1)
         assert moved.any() and (~moved).any() and (want["count"] == 0).any()
     if direction:
+        g, d = want["grad"], want["d"]
+        cos = -np.einsum("rn,rn->r", g, d) / (np.linalg.norm(g, axis=1) * np.linalg.norm(d, axis=1))
+        raw = _two_loop(g[2], want["s_hist"][2], want["y_hist"][2], want["rho"][2], want["count"][2],
+                        want["head"][2])
+        if not accept:  # (an acceptance first may reset or extend row 2's history)
+            assert raw @ g[2] > 0 and np.isclose(cos[2], 1.0)  # row 2 took the steepest-descent fallback
+        assert (cos < 0.99).any() and np.all(cos > 0.0)  # others L-BFGS steps; every direction goes downhill
         assert np.all(np.abs(want["d"]).max(1) <= max_step + 1e-12)
         assert (np.abs(want["d"]).max(1) < max_step - 1e-6).any() and np.isclose(np.abs(want["d"]).max(1),
                                                                                   max_step).any()
+
+
+@wp.kernel
+def _generic_step_kernel(
+    cost_trial: wp.array(dtype=wp.float32), grad_trial: wp.array2d(dtype=wp.float32),
+    scales: wp.array(dtype=wp.float32), lower: wp.array(dtype=wp.float32), upper: wp.array(dtype=wp.float32),
+    c1: float, max_step: float, accept: int, update_history: int, direction: int,
+    q: wp.array2d(dtype=wp.float32), cost: wp.array(dtype=wp.float32), grad: wp.array2d(dtype=wp.float32),
+    s_hist: wp.array3d(dtype=wp.float32), y_hist: wp.array3d(dtype=wp.float32), rho: wp.array2d(dtype=wp.float32),
+    count: wp.array(dtype=wp.int32), head: wp.array(dtype=wp.int32), alpha: wp.array2d(dtype=wp.float32),
+    d: wp.array2d(dtype=wp.float32), q_trial: wp.array2d(dtype=wp.float32),
+):
+    """The generic (variable by variable) path, also for <= LANES variables."""
+    row = wp.tid()
+    if accept != 0:
+        klbfgs.accept_row(row, q_trial, cost_trial, grad_trial, c1, update_history, q, cost, grad, s_hist, y_hist,
+                          rho, count, head)
+    if direction != 0:
+        klbfgs.direction_row(row, grad, s_hist, y_hist, rho, count, head, max_step, q, scales, lower, upper, alpha, d,
+                             q_trial)
+
+
+@pytest.mark.parametrize("n", [7, 13])
+def test_register_step_is_bit_identical_to_the_generic_step(n):
+    rng = np.random.default_rng(100 + n)
+    R, m, K = 24, 6, 4
+    st, scales = _state(rng, R, n, m, K)
+    f = lambda v: wp.array(np.asarray(v, dtype=np.float32), device="cpu")  # noqa: E731
+    got = []
+    for kernel in (klbfgs.lbfgs_step_kernel, _generic_step_kernel):
+        arr = {k: wp.array(v.astype(np.float32) if v.dtype.kind == "f" else v, device="cpu") for k, v in st.items()}
+        wp.launch(kernel, dim=R, inputs=[arr["cost_trial"], arr["grad_trial"], f(scales), f(np.full(n, -0.9)),
+                                         f(np.full(n, 0.95)), 1e-4, 0.08, 1, 1, 1],
+                  outputs=[arr[k] for k in ("q", "cost", "grad", "s_hist", "y_hist", "rho", "count", "head", "alpha",
+                                            "d", "q_trial")], device="cpu")
+        got.append({k: v.numpy() for k, v in arr.items()})
+    for k in got[0]:
+        np.testing.assert_array_equal(got[0][k], got[1][k], err_msg=k)

@@ -375,9 +375,9 @@ def test_limits_and_collision_model_are_checked(ur5_iiwa):
 # ---------------------------------------------------------------------------
 
 
-def _random_model(system, seed=0, base="none"):
+def _random_model(system, seed=0, base="none", activation="silu"):
     torch.manual_seed(seed)
-    model = TimeModel.for_system(system, width=32, depth=3, base=base)
+    model = TimeModel.for_system(system, width=32, depth=3, base=base, activation=activation)
     q = system.sample_configurations(64, seed=seed)
     t = np.linspace(0.5, 3.0, 32)
     model.fit_normalization(q[:32], q[32:], t)
@@ -482,9 +482,10 @@ def test_dense_layers_match_torch_for_every_activation(ur5_iiwa, activation, dep
     np.testing.assert_allclose(grad.numpy(), g64.numpy(), rtol=1e-4, atol=1e-5 * np.abs(g64.numpy()).max())
 
 
-def test_mlp_low_precision_stays_close(ur5_iiwa):
+@pytest.mark.parametrize("activation", ["silu", "softplus", "tanh", "gelu", "mish"])
+def test_mlp_low_precision_stays_close(ur5_iiwa, activation):
     """precision="bf16" (autocast; on the CPU too) against float32: within bf16's rounding of the output."""
-    model = _random_model(ur5_iiwa, base="closed_form")
+    model = _random_model(ur5_iiwa, base="closed_form", activation=activation)
     q = ur5_iiwa.sample_configurations(9, seed=8).astype(np.float32)
     out = {}
     for precision in ("fp32", "bf16"):

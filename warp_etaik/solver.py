@@ -129,6 +129,7 @@ class _Buffers:
         self.loop_state = wp.zeros(3, dtype=wp.int32, device=dev)  # windows left, improving problems, iterations
         self.loop_cond = wp.zeros(1, dtype=wp.int32, device=dev)
         self.iterations_run: int | None = solver.lbfgs_iters  # None: read loop_state[2]
+        self.overlapped = False  # some evaluation of the last solve ran its time term on the second stream
         self.success = wp.zeros(R, dtype=wp.int32, device=dev)
         self.metric = wp.zeros(R, dtype=wp.float32, device=dev)
         self.best = wp.zeros(problems, dtype=wp.int32, device=dev)
@@ -191,10 +192,14 @@ class Solver:
             added; inside a CUDA graph the two become parallel branches. ``True``: for every evaluation;
             ``None`` (default): for expensive terms on CUDA, in evaluations of at most
             :data:`OVERLAP_MAX_ROWS` rows (small batches, where both are latency bound; larger ones compete
-            for the SMs); ``False``: never. The CPU device always runs them one after the other. Not used
-            inside an early-exit loop (``early_exit`` with a Warp graph).
+            for the SMs); ``False``: never. The CPU device always runs them one after the other; neither
+            runs inside the windows of ``early_exit`` (a device-side loop). A custom :class:`TimeTerm`
+            must queue all its work on Warp's current stream (``wp.get_stream()``; torch work through
+            ``wp.stream_to_torch``) for ``True``. ``SolveResult.info["overlap_time_term"]`` says whether
+            the last solve used the second stream.
         use_graph: Capture the whole solve (Warp launches and, for the MLP, the torch
-            calls on the same stream) in a CUDA graph per problem count and replay it;
+            calls, on one stream or forked onto the second and joined) in a CUDA graph per problem count
+            and replay it;
             ``None`` (default) captures on CUDA devices only (Warp can also replay graphs
             on the CPU device, except for torch time terms).
     """
@@ -278,6 +283,7 @@ class Solver:
         self.overlap_time_term = bool(overlap_time_term) and self.time_term is not None and self.device.is_cuda
         self._side_stream = wp.Stream(self.device) if self.overlap_time_term else None
         self._in_window = False  # building an early-exit loop body: no second stream there
+        self._forked = False  # whether the last _core forked the time term onto the second stream
         self._graphs: dict = {}
         self.graph_mode = "eager"
         self._scales = wp.array(np.array(self.line_search_scales, dtype=np.float32), dtype=wp.float32,
@@ -349,6 +355,7 @@ class Solver:
             main()
             side()
             return
+        self._forked = True
         current = wp.get_stream(self.device)
         with wp.ScopedStream(self._side_stream):
             side()
@@ -577,7 +584,7 @@ class Solver:
         res.compute_time = time.perf_counter() - t0
         res.info = dict(num_seeds=S, problems=P, objective=self.objective, select=select, absolute=absolute,
                         device=str(self.device), graph=self.graph_mode, time_line_search=bufs.line_search,
-                        overlap_time_term=self.overlap_time_term and bufs.rows <= self._overlap_max_rows,
+                        overlap_time_term=bufs.overlapped,
                         lbfgs_iterations=self._iterations_run(bufs))
         return res
 
@@ -586,6 +593,7 @@ class Solver:
         from .kernels import select as ksel
 
         sysm, S = self.system, self.num_seeds
+        self._forked = False
         wp.launch(ksel.seed_rows_kernel, dim=(bufs.rows, sysm.dof), inputs=[bufs.seeds, bufs.q_start,
                   int(self.include_start)], outputs=[bufs.q], device=self.device)
         if self.mppi_iters > 0:
@@ -602,6 +610,7 @@ class Solver:
                   outputs=[bufs.success, bufs.metric, bufs.chunk_best], device=self.device)
         wp.launch(ksel.select_finish_kernel, dim=bufs.problems, inputs=[bufs.metric, bufs.chunk_best],
                   outputs=[bufs.best], device=self.device)
+        bufs.overlapped = self._forked  # a replayed graph keeps what its capture did
         wp.launch(ksel.gather_best_kernel, dim=bufs.gathered.shape,
                   inputs=[bufs.best, bufs.q, bufs.success, ev.pos_err, ev.rot_err, ev.min_dist, ev.cost, ev.terms,
                           ev.time_value], outputs=[bufs.gathered], device=self.device)

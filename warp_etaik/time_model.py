@@ -270,8 +270,8 @@ class TimeModel(nn.Module):
 
         The same value and gradient as ``torch.autograd.grad(network(x).sum(), x)``, in fewer kernels (no weight
         gradients, no autograd graph; not differentiable itself): per residual layer one activation backward and one
-        ``addmm`` that also adds the skip path. Runs under ``torch.autocast`` too (the products then take its dtype).
-        """
+        ``addmm`` that also adds the skip path. Runs under ``torch.autocast`` too: the products, and then both
+        outputs, take its dtype (autograd would return the gradient in ``x``'s dtype)."""
         act, act_grad = _ACT_FUNCTIONS[self.activation]
         lin = self.inp[0]
         z = torch.addmm(lin.bias, x, lin.weight.t())
