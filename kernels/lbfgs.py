@@ -4,6 +4,11 @@ History is a per-row ring buffer of ``m`` (s, y) pairs; a pair with non-positive
 curvature ``s . y`` is skipped. The line search evaluates ``K`` step scales in one
 batched cost evaluation and takes the lowest-cost trial that satisfies Armijo's
 condition; if none does, the row keeps its point and drops its history.
+
+``lbfgs_step_kernel`` has two implementations of the same steps, in the same arithmetic order (the
+tests check them bit for bit): for at most ``LANES`` variables (the solver's joints) ``step_lanes``
+keeps a row's vectors in registers; for more (trajectory optimisation) ``accept_row`` and
+``direction_row`` walk the variables in global memory.
 """
 
 import warp as wp
