@@ -59,3 +59,17 @@ def test_profile_solve_cpu_tiny(tmp_path):
     assert n["lbfgs_step_kernel"] == 101
     assert n["kinematics_kernel"] >= 101 and n["polish_kernel"] == 1
     assert 0 < res["busy_ms"] <= res["wall_ms"]
+
+
+def test_compare_mlp_precision_cpu_tiny(tmp_path):
+    """tools/compare_mlp_precision.py: both precisions solve, their TOPPRA times are written per problem."""
+    cmd = [sys.executable, os.path.join(ROOT, "tools", "compare_mlp_precision.py"), "--device", "cpu", "--seeds", "4",
+           "--problems", "2", "--out", str(tmp_path)]
+    p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    rows = json.load(open(tmp_path / "compare_mlp_precision.json"))["rows"]
+    assert set(rows) == {"fp32", "bf16"}
+    for r in rows.values():
+        assert len(r["toppra"]) == 2 and all(0.0 < t < 30.0 for t in r["toppra"])
+        assert all(abs(m - t) < 0.5 * t for m, t in zip(r["model_time"], r["toppra"], strict=True))  # a fit model
+    assert "bf16 against fp32" in p.stdout
