@@ -6,7 +6,7 @@ batched cost evaluation and takes the lowest-cost trial that satisfies Armijo's
 condition; if none does, the row keeps its point and drops its history.
 
 ``lbfgs_step_kernel`` has two implementations of the same steps, in the same arithmetic order (the
-tests check them bit for bit): for at most ``LANES`` variables (the solver's joints) ``step_lanes``
+tests check them bit for bit): for at most ``LANES`` variables (the solver's joints) the kernel
 keeps a row's vectors in registers; for more (trajectory optimisation) ``accept_row`` and
 ``direction_row`` walk the variables in global memory.
 """
@@ -182,17 +182,8 @@ lane_vec = wp.types.vector(length=LANES, dtype=wp.float32)
 
 
 @wp.func
-def load_lanes(a: wp.array2d(dtype=wp.float32), r: int):
-    """Row ``r`` of ``a`` (at most LANES columns) as a register vector, zero-padded."""
-    v = lane_vec()
-    for j in range(wp.static(LANES)):
-        if j < a.shape[1]:
-            v[j] = a[r, j]
-    return v
-
-
-@wp.func
-def load_lanes_1d(a: wp.array(dtype=wp.float32)):
+def load_lanes(a: wp.array(dtype=wp.float32)):
+    """A vector of at most LANES entries (a row view such as ``q[row]`` or ``s_hist[row, i]``), zero-padded."""
     v = lane_vec()
     for j in range(wp.static(LANES)):
         if j < a.shape[0]:
@@ -201,129 +192,11 @@ def load_lanes_1d(a: wp.array(dtype=wp.float32)):
 
 
 @wp.func
-def load_pair(a: wp.array3d(dtype=wp.float32), r: int, i: int):
-    v = lane_vec()
+def store_lanes(v: lane_vec, a: wp.array(dtype=wp.float32)):
+    """Write the first ``a.shape[0]`` lanes of ``v`` into ``a`` (a row view)."""
     for j in range(wp.static(LANES)):
-        if j < a.shape[2]:
-            v[j] = a[r, i, j]
-    return v
-
-
-@wp.func
-def store_lanes(v: lane_vec, r: int, a: wp.array2d(dtype=wp.float32)):
-    for j in range(wp.static(LANES)):
-        if j < a.shape[1]:
-            a[r, j] = v[j]
-
-
-@wp.func
-def store_pair(v: lane_vec, r: int, i: int, a: wp.array3d(dtype=wp.float32)):
-    for j in range(wp.static(LANES)):
-        if j < a.shape[2]:
-            a[r, i, j] = v[j]
-
-
-@wp.func
-def step_lanes(
-    row: int,
-    cost_trial: wp.array(dtype=wp.float32),
-    grad_trial: wp.array2d(dtype=wp.float32),
-    scales: wp.array(dtype=wp.float32),
-    lower: wp.array(dtype=wp.float32),
-    upper: wp.array(dtype=wp.float32),
-    c1: float,
-    max_step: float,
-    accept: int,
-    update_history: int,
-    direction: int,
-    # outputs
-    q: wp.array2d(dtype=wp.float32),
-    cost: wp.array(dtype=wp.float32),
-    grad: wp.array2d(dtype=wp.float32),
-    s_hist: wp.array3d(dtype=wp.float32),
-    y_hist: wp.array3d(dtype=wp.float32),
-    rho: wp.array2d(dtype=wp.float32),
-    count: wp.array(dtype=wp.int32),
-    head: wp.array(dtype=wp.int32),
-    alpha: wp.array2d(dtype=wp.float32),
-    d: wp.array2d(dtype=wp.float32),
-    q_trial: wp.array2d(dtype=wp.float32),
-):
-    """:func:`accept_row` then :func:`direction_row` with the row's point, gradient and direction in registers
-    (same operations in the same order): every history pair is read once per loop, all its lanes at once,
-    instead of one dependent global load and store per variable."""
-    m = rho.shape[1]
-    qv = load_lanes(q, row)
-    gv = load_lanes(grad, row)
-    if accept != 0:
-        k_count = cost_trial.shape[0] / q.shape[0]
-        c0 = cost[row]
-        best = int(-1)
-        best_c = c0
-        for k in range(k_count):
-            t = row * k_count + k
-            ct = cost_trial[t]
-            if ct <= c0 + c1 * wp.dot(gv, load_lanes(q_trial, t) - qv) and ct < best_c:
-                best = t
-                best_c = ct
-        if best < 0:
-            count[row] = 0
-        else:
-            qb = load_lanes(q_trial, best)
-            gb = load_lanes(grad_trial, best)
-            if update_history != 0:
-                sv = qb - qv
-                yv = gb - gv
-                sy = wp.dot(sv, yv)
-                if sy > 1.0e-10:
-                    h = (head[row] + 1) % m
-                    store_pair(sv, row, h, s_hist)
-                    store_pair(yv, row, h, y_hist)
-                    rho[row, h] = 1.0 / sy
-                    head[row] = h
-                    count[row] = wp.min(count[row] + 1, m)
-            qv = qb
-            gv = gb
-            store_lanes(qv, row, q)
-            store_lanes(gv, row, grad)
-            cost[row] = best_c
-    if direction != 0:
-        n = count[row]
-        hd = head[row]
-        dv = gv
-        for k in range(n):
-            i = (hd - k + m) % m
-            a = rho[row, i] * wp.dot(load_pair(s_hist, row, i), dv)
-            alpha[row, i] = a
-            dv = dv - a * load_pair(y_hist, row, i)
-        gamma = float(1.0)
-        if n > 0:
-            yh = load_pair(y_hist, row, hd)
-            gamma = wp.dot(load_pair(s_hist, row, hd), yh) / wp.max(wp.dot(yh, yh), 1.0e-20)
-        else:
-            gamma = 0.1 / wp.max(wp.sqrt(wp.dot(gv, gv)), 1.0e-12)
-        dv = dv * gamma
-        for kk in range(n):
-            i = (hd - (n - 1 - kk) + m) % m
-            b = rho[row, i] * wp.dot(load_pair(y_hist, row, i), dv)
-            dv = dv + (alpha[row, i] - b) * load_pair(s_hist, row, i)
-        dv = -dv
-        if wp.dot(dv, gv) >= 0.0:
-            dv = -(0.1 / wp.max(wp.sqrt(wp.dot(gv, gv)), 1.0e-12)) * gv
-        dmax = float(0.0)
-        for j in range(wp.static(LANES)):
-            dmax = wp.max(dmax, wp.abs(dv[j]))
-        if dmax > max_step:
-            dv = dv * (max_step / dmax)
-        store_lanes(dv, row, d)
-        lo = load_lanes_1d(lower)
-        hi = load_lanes_1d(upper)
-        k_count = scales.shape[0]
-        for k in range(k_count):
-            qt = qv + scales[k] * dv
-            for j in range(wp.static(LANES)):
-                qt[j] = wp.clamp(qt[j], lo[j], hi[j])
-            store_lanes(qt, row * k_count + k, q_trial)
+        if j < a.shape[0]:
+            a[j] = v[j]
 
 
 @wp.kernel
@@ -354,16 +227,88 @@ def lbfgs_step_kernel(
     """One row's end of an L-BFGS iteration and the start of the next: acceptance, then direction and
     line-search points, in one launch (either part can be switched off)."""
     row = wp.tid()
-    if q.shape[1] <= LANES:
-        step_lanes(row, cost_trial, grad_trial, scales, lower, upper, c1, max_step, accept, update_history, direction,
-                   q, cost, grad, s_hist, y_hist, rho, count, head, alpha, d, q_trial)
+    if q.shape[1] > LANES:  # the generic path, variable by variable in global memory
+        if accept != 0:
+            accept_row(row, q_trial, cost_trial, grad_trial, c1, update_history, q, cost, grad, s_hist, y_hist, rho,
+                       count, head)
+        if direction != 0:
+            direction_row(row, grad, s_hist, y_hist, rho, count, head, max_step, q, scales, lower, upper, alpha, d,
+                          q_trial)
         return
+    # the same steps in the same order with the row's point, gradient and direction in registers: every history
+    # pair is read once per loop, all its lanes at once, instead of one dependent global load and store per variable
+    m = rho.shape[1]
+    qv = load_lanes(q[row])
+    gv = load_lanes(grad[row])
     if accept != 0:
-        accept_row(row, q_trial, cost_trial, grad_trial, c1, update_history, q, cost, grad, s_hist, y_hist, rho,
-                   count, head)
+        k_count = cost_trial.shape[0] / q.shape[0]
+        c0 = cost[row]
+        best = int(-1)
+        best_c = c0
+        for k in range(k_count):
+            t = row * k_count + k
+            ct = cost_trial[t]
+            if ct <= c0 + c1 * wp.dot(gv, load_lanes(q_trial[t]) - qv) and ct < best_c:
+                best = t
+                best_c = ct
+        if best < 0:
+            count[row] = 0
+        else:
+            qb = load_lanes(q_trial[best])
+            gb = load_lanes(grad_trial[best])
+            if update_history != 0:
+                sv = qb - qv
+                yv = gb - gv
+                sy = wp.dot(sv, yv)
+                if sy > 1.0e-10:
+                    h = (head[row] + 1) % m
+                    store_lanes(sv, s_hist[row, h])
+                    store_lanes(yv, y_hist[row, h])
+                    rho[row, h] = 1.0 / sy
+                    head[row] = h
+                    count[row] = wp.min(count[row] + 1, m)
+            qv = qb
+            gv = gb
+            store_lanes(qv, q[row])
+            store_lanes(gv, grad[row])
+            cost[row] = best_c
     if direction != 0:
-        direction_row(row, grad, s_hist, y_hist, rho, count, head, max_step, q, scales, lower, upper, alpha, d,
-                      q_trial)
+        n = count[row]
+        hd = head[row]
+        dv = gv
+        for k in range(n):
+            i = (hd - k + m) % m
+            a = rho[row, i] * wp.dot(load_lanes(s_hist[row, i]), dv)
+            alpha[row, i] = a
+            dv = dv - a * load_lanes(y_hist[row, i])
+        gamma = float(1.0)
+        if n > 0:
+            yh = load_lanes(y_hist[row, hd])
+            gamma = wp.dot(load_lanes(s_hist[row, hd]), yh) / wp.max(wp.dot(yh, yh), 1.0e-20)
+        else:
+            gamma = 0.1 / wp.max(wp.sqrt(wp.dot(gv, gv)), 1.0e-12)
+        dv = dv * gamma
+        for kk in range(n):
+            i = (hd - (n - 1 - kk) + m) % m
+            b = rho[row, i] * wp.dot(load_lanes(y_hist[row, i]), dv)
+            dv = dv + (alpha[row, i] - b) * load_lanes(s_hist[row, i])
+        dv = -dv
+        if wp.dot(dv, gv) >= 0.0:
+            dv = -(0.1 / wp.max(wp.sqrt(wp.dot(gv, gv)), 1.0e-12)) * gv
+        dmax = float(0.0)
+        for j in range(wp.static(LANES)):
+            dmax = wp.max(dmax, wp.abs(dv[j]))
+        if dmax > max_step:
+            dv = dv * (max_step / dmax)
+        store_lanes(dv, d[row])
+        lo = load_lanes(lower)
+        hi = load_lanes(upper)
+        k_count = scales.shape[0]
+        for k in range(k_count):
+            qt = qv + scales[k] * dv
+            for j in range(wp.static(LANES)):
+                qt[j] = wp.clamp(qt[j], lo[j], hi[j])
+            store_lanes(qt, q_trial[row * k_count + k])
 
 
 @wp.kernel

@@ -56,6 +56,15 @@ class Attachment:
     offset: tuple = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
 
 
+def _split_runs(groups: np.ndarray, max_pairs: int) -> np.ndarray:
+    """Runs ``(G, 4)`` = (key_a, key_b, first, count) cut into pieces of at most ``max_pairs`` pairs (same pair
+    order; each piece repeats its run's bounding-sphere test), so that many collision threads a row get even
+    shares."""
+    pieces = [[a, b, first + s, min(max_pairs, count - s)] for a, b, first, count in groups.tolist()
+              for s in range(0, count, max_pairs)]
+    return np.array(pieces, dtype=np.int32).reshape(-1, 4)
+
+
 def bundled_system_names() -> list[str]:
     root = os.path.join(assets_dir(), "systems")
     return sorted(f[:-5] for f in os.listdir(root) if f.endswith(".toml"))
@@ -370,13 +379,12 @@ class DualArmSystem:
         sph.center = wp.array(self._sphere_center.astype(np.float32), dtype=wp.vec3, device=dev)
         sph.radius = wp.array(self._sphere_radius.astype(np.float32), dtype=wp.float32, device=dev)
         pairs, groups, world, world_groups, bcenter, bradius = self._pair_groups()
-        _, groups_split, _, world_groups_split, _, _ = self._pair_groups(PAIR_GROUP_MAX)
         sph.pairs = wp.array(pairs, dtype=wp.vec2i, device=dev)
         sph.world = wp.array(world, dtype=wp.vec2i, device=dev)
         sph.groups = wp.array(groups, dtype=wp.vec4i, device=dev)
         sph.world_groups = wp.array(world_groups, dtype=wp.vec4i, device=dev)
-        sph.groups_split = wp.array(groups_split, dtype=wp.vec4i, device=dev)
-        sph.world_groups_split = wp.array(world_groups_split, dtype=wp.vec4i, device=dev)
+        sph.groups_split = wp.array(_split_runs(groups, PAIR_GROUP_MAX), dtype=wp.vec4i, device=dev)
+        sph.world_groups_split = wp.array(_split_runs(world_groups, PAIR_GROUP_MAX), dtype=wp.vec4i, device=dev)
         sph.body_center = wp.array(bcenter.astype(np.float32), dtype=wp.vec3, device=dev)
         sph.body_radius = wp.array(bradius.astype(np.float32), dtype=wp.float32, device=dev)
         obs = self.obstacles
@@ -390,11 +398,8 @@ class DualArmSystem:
         self._device_tables[key] = (chain, sph, lower, upper)
         return self._device_tables[key]
 
-    def _pair_groups(self, max_pairs: int | None = None):
+    def _pair_groups(self):
         """Checked pairs sorted into runs by body pair, with one bounding sphere per body (broad phase).
-
-        With ``max_pairs`` a run longer than that is split into pieces (each repeats the run's bounding-sphere
-        test; the pair order is the same), so that many collision threads per row get similar shares.
 
         Returns ``pairs (N, 2)``, ``groups (Gs, 4)`` = (body_a, body_b, first, count),
         ``world (M, 2)``, ``world_groups (Gw, 4)`` = (body, obstacle, first, count), and the
@@ -416,8 +421,8 @@ class DualArmSystem:
             order = np.lexsort((pairs[:, 1], pairs[:, 0], keys[:, 1], keys[:, 0])) if len(pairs) else np.zeros(0, int)
             pairs, keys = pairs[order], keys[order]
             groups = []
-            for k in range(len(pairs)):  # a run per key (pieces of at most max_pairs)
-                if k == 0 or np.any(keys[k] != keys[k - 1]) or groups[-1][3] == max_pairs:
+            for k in range(len(pairs)):
+                if k == 0 or np.any(keys[k] != keys[k - 1]):
                     groups.append([keys[k, 0], keys[k, 1], k, 0])
                 groups[-1][3] += 1
             return pairs.astype(np.int32).reshape(-1, 2), np.array(groups, dtype=np.int32).reshape(-1, 4)

@@ -36,13 +36,13 @@ __all__ = [
 CHECKPOINT_FORMAT = "warp_etaik.time_model"
 _CHECKPOINT_VERSION = 1
 _ACTIVATIONS = {"silu": nn.SiLU, "softplus": nn.Softplus, "tanh": nn.Tanh, "gelu": nn.GELU, "mish": nn.Mish}
-# (activation, (upstream gradient, pre-activation) -> gradient of the pre-activation), as nn's modules compute them
-_ACT_FUNCTIONS = {
-    "silu": (torch.nn.functional.silu, torch.ops.aten.silu_backward),
-    "softplus": (torch.nn.functional.softplus, lambda g, z: torch.ops.aten.softplus_backward(g, z, 1.0, 20.0)),
-    "tanh": (torch.tanh, lambda g, z: torch.ops.aten.tanh_backward(g, torch.tanh(z))),
-    "gelu": (torch.nn.functional.gelu, lambda g, z: torch.ops.aten.gelu_backward(g, z)),
-    "mish": (torch.nn.functional.mish, torch.ops.aten.mish_backward),
+# gradient of the pre-activation from the upstream gradient and the pre-activation, as nn's modules compute it
+_ACT_BACKWARD = {
+    "silu": torch.ops.aten.silu_backward,
+    "softplus": lambda g, z: torch.ops.aten.softplus_backward(g, z, 1.0, 20.0),  # nn.Softplus: beta 1, threshold 20
+    "tanh": lambda g, z: torch.ops.aten.tanh_backward(g, torch.tanh(z)),
+    "gelu": torch.ops.aten.gelu_backward,
+    "mish": torch.ops.aten.mish_backward,
 }
 
 
@@ -272,14 +272,14 @@ class TimeModel(nn.Module):
         gradients, no autograd graph; not differentiable itself): per residual layer one activation backward and one
         ``addmm`` that also adds the skip path. Runs under ``torch.autocast`` too: the products, and then both
         outputs, take its dtype (autograd would return the gradient in ``x``'s dtype)."""
-        act, act_grad = _ACT_FUNCTIONS[self.activation]
-        lin = self.inp[0]
+        act_grad = _ACT_BACKWARD[self.activation]
+        lin, act = self.inp
         z = torch.addmm(lin.bias, x, lin.weight.t())
         zs, h = [z], act(z)
         for layer in self.hidden:
             z = torch.addmm(layer.linear.bias, h, layer.linear.weight.t())
             zs.append(z)
-            h = h + act(z)
+            h = h + layer.act(z)
         y = torch.addmm(self.out.bias, h, self.out.weight.t()).squeeze(-1)
         g = self.out.weight.expand(x.shape[0], self.width)
         for layer, z in zip(reversed(self.hidden), reversed(zs[1:]), strict=True):
