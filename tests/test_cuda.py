@@ -91,3 +91,32 @@ def test_default_overlap_is_for_small_evaluations_only(ur5_iiwa, model):
         res = s.solve(target, q[:1])
         assert res.info["overlap_time_term"] is (seeds == 20)
         assert s.solve(target, q[:1]).info["overlap_time_term"] is (seeds == 20)  # the replayed graph's
+
+
+@pytest.mark.parametrize("precision, tol", [("fp32", 1e-5), ("tf32", 3e-3)])
+def test_tile_mlp_matches_torch_float64(precision, tol):
+    """The fused tile MLP on CUDA (cuBLASDx products; tf32 keeps 10 mantissa bits) against float64 torch,
+    with output rows past the batch holding a sentinel the kernel must not overwrite."""
+    import torch
+
+    from warp_etaik.kernels import mlp_tile
+    from warp_etaik.time_model import TimeModel
+
+    torch.manual_seed(3)
+    m = TimeModel(13, width=256, depth=4, activation="silu")
+    with torch.no_grad():
+        for p in m.parameters():
+            p.mul_(1.5)
+    tm = mlp_tile.TileMLP(m, "cuda:0", precision=precision)
+    m64 = TimeModel(13, width=256, depth=4, activation="silu").double()
+    m64.load_state_dict({k: v.double() for k, v in m.state_dict().items()})
+    for batch in (1, 37, 2000):
+        x = np.random.default_rng(batch).uniform(-1.0, 1.0, (batch, 78)).astype(np.float32)
+        y_ref, g_ref = (t.numpy() for t in m64.network_with_input_grad(torch.as_tensor(x, dtype=torch.float64)))
+        y_big = wp.full(batch + 32, 7.0, dtype=wp.float32, device="cuda:0")
+        g_big = wp.full((batch + 32, 78), 7.0, dtype=wp.float32, device="cuda:0")
+        tm(wp.array(x, dtype=wp.float32, device="cuda:0"), y_big[:batch], g_big[:batch])
+        yn, gn = y_big.numpy(), g_big.numpy()
+        assert np.all(yn[batch:] == 7.0) and np.all(gn[batch:] == 7.0)
+        assert np.abs(yn[:batch] - y_ref).max() <= tol * max(1.0, np.abs(y_ref).max())
+        assert np.abs(gn[:batch] - g_ref).max() <= tol * max(np.abs(g_ref).max(), 1e-3)
