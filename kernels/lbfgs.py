@@ -313,6 +313,131 @@ def lbfgs_step_kernel(
             store_lanes(qt, q_trial[row * k_count + k])
 
 
+STEP_BLOCK = 32
+"""Threads of one row in :data:`lbfgs_step_block_kernel` (one warp; a row's LANES lanes, one per thread)."""
+
+
+def step_threads(rows: int, dof: int, device) -> int:
+    """Threads per row of the L-BFGS step: 1 (:data:`lbfgs_step_kernel`, the row's vectors in one thread's registers)
+    or :data:`STEP_BLOCK` (:data:`lbfgs_step_block_kernel`, one warp per row; at most ``LANES`` variables).
+
+    The block kernel is built and tested but not yet timed on a GPU, so the default is 1 everywhere;
+    ``tools/bench_kernels.py`` times the other choice as a solve variant.
+    """
+    return 1
+
+
+@wp.func
+def tile_dot(a: wp.tile(dtype=wp.float32, shape=(LANES,)), b: wp.tile(dtype=wp.float32, shape=(LANES,))):
+    """``a . b`` of two row tiles, the same value in every thread of the block."""
+    return wp.tile_extract(wp.tile_sum(wp.tile_map(wp.mul, a, b)), 0)
+
+
+@wp.kernel(module="unique", module_options={"enable_backward": False})
+def lbfgs_step_block_kernel(
+    cost_trial: wp.array(dtype=wp.float32),  # (R * K,) costs of the last line-search points
+    grad_trial: wp.array2d(dtype=wp.float32),  # (R * K, dof) their gradients
+    scales: wp.array(dtype=wp.float32),  # (K,) line-search step scales
+    lower: wp.array(dtype=wp.float32),  # (n,) variable bounds
+    upper: wp.array(dtype=wp.float32),  # (n,)
+    c1: float,  # Armijo constant
+    max_step: float,  # largest step component
+    accept: int,  # 1: first accept the last line search's best trial
+    update_history: int,  # 1: the acceptance pushes the curvature pair (exact trial gradients)
+    direction: int,  # 1: then the next direction and its line-search points
+    # outputs
+    q: wp.array2d(dtype=wp.float32),  # (R, n) current points, n <= LANES
+    cost: wp.array(dtype=wp.float32),  # (R,)
+    grad: wp.array2d(dtype=wp.float32),  # (R, n)
+    s_hist: wp.array3d(dtype=wp.float32),  # (R, m, n)
+    y_hist: wp.array3d(dtype=wp.float32),  # (R, m, n)
+    rho: wp.array2d(dtype=wp.float32),  # (R, m)
+    count: wp.array(dtype=wp.int32),  # (R,)
+    head: wp.array(dtype=wp.int32),  # (R,) slot of the newest pair
+    alpha: wp.array2d(dtype=wp.float32),  # (R, m) scratch
+    d: wp.array2d(dtype=wp.float32),  # (R, n) direction
+    q_trial: wp.array2d(dtype=wp.float32),  # (R * K, n) line-search points (read, then written)
+):
+    """:data:`lbfgs_step_kernel`'s steps, in the same order, with one block of threads per row
+    (``wp.launch_tiled(dim=[R], block_dim=STEP_BLOCK)``): a row's vectors are tiles of LANES lanes
+    (zero-padded past n), spread over the block's threads, and every dot product is a tile reduction.
+    A thread's chain of dependent instructions is a lane's instead of a whole row's. Every thread
+    writes the same scalars (count, head, rho, alpha, cost), computed from values it read itself."""
+    row, lane = wp.tid()
+    m = rho.shape[1]
+    cnt = count[row]
+    hd = head[row]
+    qv = wp.tile_load(q[row], shape=LANES)
+    gv = wp.tile_load(grad[row], shape=LANES)
+    if accept != 0:
+        k_count = cost_trial.shape[0] / q.shape[0]
+        c0 = cost[row]
+        best = int(-1)
+        best_c = c0
+        for k in range(k_count):
+            t = row * k_count + k
+            ct = cost_trial[t]
+            if ct <= c0 + c1 * tile_dot(gv, wp.tile_load(q_trial[t], shape=LANES) - qv) and ct < best_c:
+                best = t
+                best_c = ct
+        if best < 0:
+            cnt = 0
+            count[row] = 0
+        else:
+            qb = wp.tile_load(q_trial[best], shape=LANES)
+            gb = wp.tile_load(grad_trial[best], shape=LANES)
+            if update_history != 0:
+                sv = qb - qv
+                yv = gb - gv
+                sy = tile_dot(sv, yv)
+                if sy > 1.0e-10:
+                    hd = (hd + 1) % m
+                    cnt = wp.min(cnt + 1, m)
+                    wp.tile_store(s_hist[row, hd], sv)
+                    wp.tile_store(y_hist[row, hd], yv)
+                    rho[row, hd] = 1.0 / sy
+                    head[row] = hd
+                    count[row] = cnt
+            wp.tile_assign(qv, qb, offset=(0,))
+            wp.tile_assign(gv, gb, offset=(0,))
+            wp.tile_store(q[row], qv)
+            wp.tile_store(grad[row], gv)
+            cost[row] = best_c
+    if direction != 0:
+        n = cnt
+        dv = wp.tile_zeros(shape=LANES, dtype=wp.float32)
+        wp.tile_assign(dv, gv, offset=(0,))
+        for k in range(n):
+            i = (hd - k + m) % m
+            a = rho[row, i] * tile_dot(wp.tile_load(s_hist[row, i], shape=LANES), dv)
+            alpha[row, i] = a
+            wp.tile_assign(dv, dv - a * wp.tile_load(y_hist[row, i], shape=LANES), offset=(0,))
+        gamma = float(1.0)
+        if n > 0:
+            yh = wp.tile_load(y_hist[row, hd], shape=LANES)
+            gamma = tile_dot(wp.tile_load(s_hist[row, hd], shape=LANES), yh) / wp.max(tile_dot(yh, yh), 1.0e-20)
+        else:
+            gamma = 0.1 / wp.max(wp.sqrt(tile_dot(gv, gv)), 1.0e-12)
+        wp.tile_assign(dv, gamma * dv, offset=(0,))
+        for kk in range(n):
+            i = (hd - (n - 1 - kk) + m) % m
+            b = rho[row, i] * tile_dot(wp.tile_load(y_hist[row, i], shape=LANES), dv)
+            wp.tile_assign(dv, dv + (alpha[row, i] - b) * wp.tile_load(s_hist[row, i], shape=LANES), offset=(0,))
+        wp.tile_assign(dv, -dv, offset=(0,))
+        if tile_dot(dv, gv) >= 0.0:
+            wp.tile_assign(dv, -(0.1 / wp.max(wp.sqrt(tile_dot(gv, gv)), 1.0e-12)) * gv, offset=(0,))
+        dmax = wp.tile_extract(wp.tile_max(wp.tile_map(wp.abs, dv)), 0)
+        if dmax > max_step:
+            wp.tile_assign(dv, (max_step / dmax) * dv, offset=(0,))
+        wp.tile_store(d[row], dv)
+        lo = wp.tile_load(lower, shape=LANES)
+        hi = wp.tile_load(upper, shape=LANES)
+        k_count = scales.shape[0]
+        for k in range(k_count):
+            wp.tile_store(q_trial[row * k_count + k], wp.tile_map(wp.min, wp.tile_map(wp.max, qv + scales[k] * dv, lo),
+                                                                  hi))
+
+
 @wp.kernel
 def guard_kernel(
     q_prev: wp.array2d(dtype=wp.float32),  # (R, dof)

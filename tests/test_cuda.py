@@ -120,3 +120,27 @@ def test_tile_mlp_matches_torch_float64(precision, tol):
         assert np.all(yn[batch:] == 7.0) and np.all(gn[batch:] == 7.0)
         assert np.abs(yn[:batch] - y_ref).max() <= tol * max(1.0, np.abs(y_ref).max())
         assert np.abs(gn[:batch] - g_ref).max() <= tol * max(np.abs(g_ref).max(), 1e-3)
+
+
+@pytest.mark.parametrize("n", [7, 13, 16])
+def test_block_step_matches_the_thread_step(n):
+    """The L-BFGS step with a block of 32 threads a row (tile reductions) against the one-thread kernel on CUDA:
+    the same acceptances and history slots, the same vectors up to the order of the float32 sums."""
+    from test_lbfgs import _launch_step, _state
+
+    from warp_etaik.kernels import lbfgs as klbfgs
+
+    st, scales = _state(np.random.default_rng(300 + n), 24, n, 6, 4)
+    f = lambda v: wp.array(np.asarray(v, dtype=np.float32), device="cuda:0")  # noqa: E731
+    got = []
+    for kernel in (klbfgs.lbfgs_step_kernel, klbfgs.lbfgs_step_block_kernel):
+        arr = {k: wp.array(v.astype(np.float32) if v.dtype.kind == "f" else v, device="cuda:0") for k, v in st.items()}
+        _launch_step(kernel, 24, [arr["cost_trial"], arr["grad_trial"], f(scales), f(np.full(n, -0.9)),
+                                  f(np.full(n, 0.95)), 1e-4, 0.08, 1, 1, 1],
+                     [arr[k] for k in ("q", "cost", "grad", "s_hist", "y_hist", "rho", "count", "head", "alpha", "d",
+                                       "q_trial")], "cuda:0")
+        got.append({k: v.numpy() for k, v in arr.items()})
+    for k in ("count", "head"):
+        np.testing.assert_array_equal(got[1][k], got[0][k], err_msg=k)
+    for k in ("q", "cost", "grad", "s_hist", "y_hist", "rho", "alpha", "d", "q_trial"):
+        np.testing.assert_allclose(got[1][k], got[0][k], rtol=1e-4, atol=1e-6, err_msg=k)

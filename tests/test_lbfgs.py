@@ -93,9 +93,18 @@ def _state(rng, R, n, m, K):
                 grad_trial=grad_trial), scales
 
 
-@pytest.mark.parametrize("n", [13, 16, 40])  # registers (<= LANES variables) and the generic path
+def _launch_step(kernel, R, inputs, outputs, dev="cpu"):
+    """One thread a row, or for the block kernel one block of STEP_BLOCK threads a row (as the solver launches it)."""
+    if kernel is klbfgs.lbfgs_step_block_kernel:
+        wp.launch_tiled(kernel, dim=[R], block_dim=klbfgs.STEP_BLOCK, inputs=inputs, outputs=outputs, device=dev)
+    else:
+        wp.launch(kernel, dim=R, inputs=inputs, outputs=outputs, device=dev)
+
+
+@pytest.mark.parametrize("kernel,n", [("thread", 13), ("thread", 16), ("thread", 40), ("block", 13), ("block", 16)])
 @pytest.mark.parametrize("accept,update_history,direction", [(1, 1, 1), (0, 1, 1), (1, 0, 0), (1, 1, 0)])
-def test_lbfgs_step_matches_numpy(n, accept, update_history, direction):
+def test_lbfgs_step_matches_numpy(kernel, n, accept, update_history, direction):
+    """thread: registers (<= LANES variables) and the generic path (40); block: one block of threads a row."""
     rng = np.random.default_rng(n)
     R, m, K = 24, 6, 4
     st, scales = _state(rng, R, n, m, K)
@@ -106,11 +115,11 @@ def test_lbfgs_step_matches_numpy(n, accept, update_history, direction):
     dev = "cpu"
     arr = {k: wp.array(v.astype(np.float32) if v.dtype.kind == "f" else v, device=dev) for k, v in st.items()}
     f = lambda v: wp.array(np.asarray(v, dtype=np.float32), device=dev)  # noqa: E731
-    wp.launch(klbfgs.lbfgs_step_kernel, dim=R,
-              inputs=[arr["cost_trial"], arr["grad_trial"], f(scales), f(lower), f(upper), c1, max_step,
-                      accept, update_history, direction],
-              outputs=[arr[k] for k in ("q", "cost", "grad", "s_hist", "y_hist", "rho", "count", "head", "alpha",
-                                        "d", "q_trial")], device=dev)
+    _launch_step(klbfgs.lbfgs_step_block_kernel if kernel == "block" else klbfgs.lbfgs_step_kernel, R,
+                 [arr["cost_trial"], arr["grad_trial"], f(scales), f(lower), f(upper), c1, max_step,
+                  accept, update_history, direction],
+                 [arr[k] for k in ("q", "cost", "grad", "s_hist", "y_hist", "rho", "count", "head", "alpha",
+                                   "d", "q_trial")], dev)
     got = {k: v.numpy() for k, v in arr.items()}
     np.testing.assert_array_equal(got["count"], want["count"])
     np.testing.assert_array_equal(got["head"], want["head"])
@@ -154,18 +163,20 @@ def _generic_step_kernel(
 
 
 @pytest.mark.parametrize("n", [7, 13])
-def test_register_step_is_bit_identical_to_the_generic_step(n):
+def test_register_and_block_steps_are_bit_identical_to_the_generic_step(n):
+    """On the CPU device the three kernels do the same float32 operations in the same order."""
     rng = np.random.default_rng(100 + n)
     R, m, K = 24, 6, 4
     st, scales = _state(rng, R, n, m, K)
     f = lambda v: wp.array(np.asarray(v, dtype=np.float32), device="cpu")  # noqa: E731
     got = []
-    for kernel in (klbfgs.lbfgs_step_kernel, _generic_step_kernel):
+    for kernel in (_generic_step_kernel, klbfgs.lbfgs_step_kernel, klbfgs.lbfgs_step_block_kernel):
         arr = {k: wp.array(v.astype(np.float32) if v.dtype.kind == "f" else v, device="cpu") for k, v in st.items()}
-        wp.launch(kernel, dim=R, inputs=[arr["cost_trial"], arr["grad_trial"], f(scales), f(np.full(n, -0.9)),
-                                         f(np.full(n, 0.95)), 1e-4, 0.08, 1, 1, 1],
-                  outputs=[arr[k] for k in ("q", "cost", "grad", "s_hist", "y_hist", "rho", "count", "head", "alpha",
-                                            "d", "q_trial")], device="cpu")
+        _launch_step(kernel, R, [arr["cost_trial"], arr["grad_trial"], f(scales), f(np.full(n, -0.9)),
+                                 f(np.full(n, 0.95)), 1e-4, 0.08, 1, 1, 1],
+                     [arr[k] for k in ("q", "cost", "grad", "s_hist", "y_hist", "rho", "count", "head", "alpha",
+                                       "d", "q_trial")])
         got.append({k: v.numpy() for k, v in arr.items()})
-    for k in got[0]:
-        np.testing.assert_array_equal(got[0][k], got[1][k], err_msg=k)
+    for other in got[1:]:
+        for k in got[0]:
+            np.testing.assert_array_equal(other[k], got[0][k], err_msg=k)

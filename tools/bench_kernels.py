@@ -714,19 +714,26 @@ def make_pk_jac(ctx: Ctx, rows: int) -> Op:
               note=f"tool arm {r.name}, SerialChain.jacobian to {r.tcp_link}; floor: our counts")
 
 
-def _with_collision_threads(fn, threads: int | None):
-    """``fn`` run with the collision kernel's threads per row fixed at ``threads`` (None: the library's choice)."""
+def _kernels(name: str):
+    """The module ``warp_etaik.kernels.<name>``."""
+    import importlib
+
+    return importlib.import_module(f"warp_etaik.kernels.{name}")
+
+
+def _with_threads(fn, module, policy: str, threads: int | None):
+    """``fn`` run with the threads-per-row policy ``module.policy`` (``kernels.cost.collision_threads``,
+    ``kernels.lbfgs.step_threads``) fixed at ``threads`` (None: the library's choice)."""
     if threads is None:
         return fn
-    from warp_etaik.kernels import cost as kcost
 
     def wrapped():
-        default = kcost.collision_threads
-        kcost.collision_threads = lambda rows, device: threads
+        default = getattr(module, policy)
+        setattr(module, policy, lambda *args: threads)
         try:
             fn()
         finally:
-            kcost.collision_threads = default
+            setattr(module, policy, default)
 
     return wrapped
 
@@ -766,7 +773,7 @@ def make_evaluate(ctx: Ctx, rows: int, objective: str, collision_only: bool = Fa
     def evaluate():
         solver._evaluate(bufs.q, ev, bufs, rows, True, params)
 
-    fn = _with_collision_threads(evaluate, collision_threads)
+    fn = _with_threads(evaluate, _kernels("cost"), "collision_threads", collision_threads)
 
     n = s.dof
     mlp_fl, mlp_wb = mlp_counts(ctx.time_model()) if objective == "mlp" else (0, 0)
@@ -823,7 +830,7 @@ def make_mlp(ctx: Ctx, rows: int, backend: str = "torch", precision: str = "auto
 def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph: bool | None = None,
                line_search: str | None = None, mlp_backend: str | None = None, history: int | None = None,
                collision_threads: int | None = None, mlp_precision: str | None = None,
-               overlap: bool | None = None) -> Op:
+               overlap: bool | None = None, step_threads: int | None = None) -> Op:
     import inspect
 
     from warp_etaik import Solver
@@ -846,7 +853,11 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
     def solve():
         out["res"] = solver.solve(target, q_start)
 
-    fn = _with_collision_threads(solve, collision_threads)
+    fn = _with_threads(solve, _kernels("cost"), "collision_threads", collision_threads)
+    if step_threads is not None:
+        if not hasattr(_kernels("lbfgs"), "step_threads"):
+            raise Skip("this tree has no L-BFGS step_threads policy")
+        fn = _with_threads(fn, _kernels("lbfgs"), "step_threads", step_threads)
 
     def after():
         r = out["res"]
@@ -933,6 +944,8 @@ def registry(args) -> list[tuple[str, str, Callable, dict, bool]]:
         if obj == "mlp":
             R += [("solve", f"Solver.solve, objective={obj}, mlp_backend={b}", make_solve,
                    dict(objective=obj, iters=args.lbfgs_iters, mlp_backend=b), False) for b in args.mlp_backends]
+        R += [("solve", f"Solver.solve, objective={obj}, step_threads={t}", make_solve,
+               dict(objective=obj, iters=args.lbfgs_iters, step_threads=t), False) for t in args.step_threads]
         if args.no_variants:
             continue
         if cuda and not args.no_graph:  # the solver captures its solve on CUDA: also time it without
@@ -1155,6 +1168,9 @@ def main(argv=None):
                    help="solves: only the default solver at --lbfgs-iters and --iters-lo (no option variants)")
     p.add_argument("--collision-threads", nargs="*", type=int, default=[],
                    help="also time the collision cost and the distance solve with these threads per row")
+    p.add_argument("--step-threads", nargs="*", type=int, default=[],
+                   help="also time every solve with the L-BFGS step at these threads per row (1: one thread, 32: "
+                        "a block a row; also with --no-variants)")
     p.add_argument("--mlp-backends", nargs="*", default=[], choices=["warp", "tile"],
                    help="also time the MLP call and the MLP solve with these TimeTermMLP backends (also with "
                         "--no-variants)")

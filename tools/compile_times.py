@@ -63,6 +63,17 @@ def resource_usage(cubin: str) -> dict:
     return usage
 
 
+def _modules(wp, names):
+    """(name, module) of each ``warp_etaik.kernels`` module, followed by the kernels it declares with
+    ``module="unique"`` (their own Warp module each, e.g. for another block size), as ``name.kernel``."""
+    for name in names:
+        mod = importlib.import_module(f"warp_etaik.kernels.{name}")
+        yield name, mod
+        for attr, k in sorted(vars(mod).items()):
+            if isinstance(k, wp.Kernel) and k.func.__module__ == mod.__name__ and k.module.name != mod.__name__:
+                yield f"{name}.{attr}", k.module
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--modules", nargs="*", default=MODULES, help="modules of warp_etaik.kernels")
@@ -78,8 +89,7 @@ def main(argv=None) -> int:
     wp.config.quiet = True
     wp.init()
     rows = []
-    for name in a.modules:
-        mod = importlib.import_module(f"warp_etaik.kernels.{name}")
+    for name, mod in _modules(wp, a.modules):
         row = dict(module=name)
         if not a.no_cpu:
             t = time.perf_counter()

@@ -7,7 +7,7 @@ For each (objective, seeds) it runs one warm-up solve, then profiles one more so
 replayed from a CUDA graph), and prints per kernel: launches, total and median GPU time, and the
 share of the solve's wall time. "busy" is the summed kernel time; wall - busy is what the launches,
 the gaps between dependent kernels and the host work cost. On the CPU device it times each (synchronous)
-``wp.launch`` call instead (torch work is not listed).
+``wp.launch`` / ``wp.launch_tiled`` call instead (torch work is not listed).
 """
 
 from __future__ import annotations
@@ -48,24 +48,29 @@ def profile_cuda(solve, dev) -> tuple[dict, float]:
 
 
 def profile_cpu(solve) -> tuple[dict, float]:
-    """CPU device: every ``wp.launch`` runs synchronously, so time the calls themselves."""
+    """CPU device: every ``wp.launch`` and ``wp.launch_tiled`` runs synchronously, so time the calls themselves."""
     import warp as wp
 
     per = defaultdict(list)
-    launch = wp.launch
+    originals = {name: getattr(wp, name) for name in ("launch", "launch_tiled")}
 
-    def timed(kernel, *args, **kw):
-        t = time.perf_counter()
-        launch(kernel, *args, **kw)
-        per[_short(getattr(kernel, "key", str(kernel)))].append(1e3 * (time.perf_counter() - t))
+    def timed(launch):
+        def call(kernel, *args, **kw):
+            t = time.perf_counter()
+            launch(kernel, *args, **kw)
+            per[_short(getattr(kernel, "key", str(kernel)))].append(1e3 * (time.perf_counter() - t))
 
-    wp.launch = timed
+        return call
+
+    for name, launch in originals.items():
+        setattr(wp, name, timed(launch))
     try:
         t0 = time.perf_counter()
         solve()
         wall = time.perf_counter() - t0
     finally:
-        wp.launch = launch
+        for name, launch in originals.items():
+            setattr(wp, name, launch)
     return per, wall
 
 
@@ -78,6 +83,8 @@ def main(argv=None) -> int:
     p.add_argument("--graph", choices=["on", "off", "both"], default="both")
     p.add_argument("--mlp-backend", default=None, help="TimeTermMLP backend (default: torch)")
     p.add_argument("--line-search", default="auto", help="Solver time_line_search")
+    p.add_argument("--step-threads", type=int, nargs="*", default=[None],
+                   help="L-BFGS step threads per row, one profile each (default: the library's policy)")
     p.add_argument("--top", type=int, default=25)
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
@@ -85,6 +92,7 @@ def main(argv=None) -> int:
     import warp as wp
 
     import warp_etaik as we
+    from warp_etaik.kernels import lbfgs as klbfgs
     from warp_etaik.scan import default_model_path
 
     wp.init()
@@ -93,39 +101,42 @@ def main(argv=None) -> int:
     q_start = system.sample_configurations(1, seed=202)
     target = system.relative_pose(system.sample_configurations(1, seed=101))
     results = []
+    default_step = getattr(klbfgs, "step_threads", None)
     graphs = {"on": [True], "off": [False], "both": [True, False]}[a.graph] if dev.is_cuda else [False]
     for obj in a.objectives:
         model = None
         if obj == "mlp":
             model = we.TimeModel.load(default_model_path(a.system, labels=("toppra",)), system=system,
                                       device=wp.device_to_torch(dev) if dev.is_cuda else "cpu")
-        for seeds in a.seeds:
-            for g in graphs:
-                objective = obj
-                if obj == "mlp" and a.mlp_backend:
-                    objective = we.TimeTermMLP(model, backend=a.mlp_backend)
-                solver = we.Solver(system, objective=objective, time_model=model, num_seeds=seeds, device=dev,
-                                   use_graph=g, time_line_search=a.line_search)
-                solver.solve(target, q_start)
-                solver.solve(target, q_start)  # (the first call with a graph captures it)
-                fn = lambda s=solver: s.solve(target, q_start)  # noqa: E731
-                per, wall = profile_cuda(fn, dev) if dev.is_cuda else profile_cpu(fn)
-                rows = sorted(((k, len(v), sum(v), statistics.median(v)) for k, v in per.items()),
-                              key=lambda r: -r[2])
-                busy = sum(r[2] for r in rows)
-                launches = sum(r[1] for r in rows)
-                wall_ms = wall * 1e3
-                head = (f"{obj}, {seeds} seeds, {'graph' if g else 'eager'} on {dev}: wall {wall_ms:.2f} ms, "
-                        f"kernels busy {busy:.2f} ms ({100 * busy / wall_ms:.0f}%), {launches} kernels, "
-                        f"{1e3 * (wall_ms - busy) / max(launches, 1):.2f} us idle per kernel")
-                print("\n" + head)
-                print(f"{'kernel':60s} {'n':>6s} {'total ms':>9s} {'median us':>9s} {'% wall':>7s}")
-                for k, n, tot, med in rows[:a.top]:
-                    print(f"{k:60s} {n:6d} {tot:9.3f} {1e3 * med:9.2f} {100 * tot / wall_ms:7.1f}")
-                results.append(dict(objective=obj, seeds=seeds, graph=g, device=str(dev), wall_ms=wall_ms,
-                                    busy_ms=busy, kernels=launches,
-                                    per_kernel=[dict(name=k, n=n, total_ms=t, median_us=1e3 * m)
-                                                for k, n, t, m in rows]))
+        for seeds, g, st in ((s, g, t) for s in a.seeds for g in graphs for t in a.step_threads):
+            klbfgs.step_threads = default_step if st is None else (lambda *args, t=st: t)  # the policy, fixed
+            objective = obj
+            if obj == "mlp" and a.mlp_backend:
+                objective = we.TimeTermMLP(model, backend=a.mlp_backend)
+            solver = we.Solver(system, objective=objective, time_model=model, num_seeds=seeds, device=dev,
+                               use_graph=g, time_line_search=a.line_search)
+            solver.solve(target, q_start)
+            solver.solve(target, q_start)  # (the first call with a graph captures it)
+            fn = lambda s=solver: s.solve(target, q_start)  # noqa: E731
+            per, wall = profile_cuda(fn, dev) if dev.is_cuda else profile_cpu(fn)
+            rows = sorted(((k, len(v), sum(v), statistics.median(v)) for k, v in per.items()),
+                          key=lambda r: -r[2])
+            busy = sum(r[2] for r in rows)
+            launches = sum(r[1] for r in rows)
+            wall_ms = wall * 1e3
+            head = (f"{obj}, {seeds} seeds, {'graph' if g else 'eager'}, step threads {st or 'default'} on "
+                    f"{dev}: wall {wall_ms:.2f} ms, "
+                    f"kernels busy {busy:.2f} ms ({100 * busy / wall_ms:.0f}%), {launches} kernels, "
+                    f"{1e3 * (wall_ms - busy) / max(launches, 1):.2f} us idle per kernel")
+            print("\n" + head)
+            print(f"{'kernel':60s} {'n':>6s} {'total ms':>9s} {'median us':>9s} {'% wall':>7s}")
+            for k, n, tot, med in rows[:a.top]:
+                print(f"{k:60s} {n:6d} {tot:9.3f} {1e3 * med:9.2f} {100 * tot / wall_ms:7.1f}")
+            results.append(dict(objective=obj, seeds=seeds, graph=g, step_threads=st, device=str(dev),
+                                wall_ms=wall_ms,
+                                busy_ms=busy, kernels=launches,
+                                per_kernel=[dict(name=k, n=n, total_ms=t, median_us=1e3 * m)
+                                            for k, n, t, m in rows]))
     if a.out:
         os.makedirs(a.out, exist_ok=True)
         info = dict(warp=wp.config.version, device=str(dev), name=getattr(dev, "name", ""), argv=sys.argv,

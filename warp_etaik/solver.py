@@ -428,11 +428,15 @@ class Solver:
 
         _, _, lower, upper = self.system.device_tables(self.device)
         exact = bufs.line_search == "exact"
-        wp.launch(klbfgs.lbfgs_step_kernel, dim=bufs.rows,
-                  inputs=[bufs.trial.cost, bufs.trial.grad, self._scales, lower, upper, 1e-4, self.max_step,
-                          int(accept), int(exact), int(direction)],
-                  outputs=[bufs.q, bufs.main.cost, bufs.main.grad, bufs.s_hist, bufs.y_hist, bufs.rho, bufs.count,
-                           bufs.head, bufs.alpha, bufs.d, bufs.trial_q], device=self.device)
+        args = dict(inputs=[bufs.trial.cost, bufs.trial.grad, self._scales, lower, upper, 1e-4, self.max_step,
+                            int(accept), int(exact), int(direction)],
+                    outputs=[bufs.q, bufs.main.cost, bufs.main.grad, bufs.s_hist, bufs.y_hist, bufs.rho, bufs.count,
+                             bufs.head, bufs.alpha, bufs.d, bufs.trial_q], device=self.device)
+        threads = klbfgs.step_threads(bufs.rows, self.system.dof, self.device)
+        if threads > 1 and self.system.dof <= klbfgs.LANES:
+            wp.launch_tiled(klbfgs.lbfgs_step_block_kernel, dim=[bufs.rows], block_dim=threads, **args)
+        else:
+            wp.launch(klbfgs.lbfgs_step_kernel, dim=bufs.rows, **args)
 
     def _lbfgs_step(self, bufs: _Buffers, params):
         """One L-BFGS iteration of every row: parallel line search along the current direction, acceptance,
