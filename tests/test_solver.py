@@ -325,3 +325,67 @@ def test_mppi_update_matches_numpy():
             np.testing.assert_allclose(best_cost.numpy()[r], c[r].min(), rtol=1e-6)
         else:
             assert np.all(best_q.numpy()[r] == 7.0) and np.all(best_cost.numpy()[r] == best0[r])
+
+
+def test_prune_kernel_keeps_the_lowest_cost_seed_of_each_group():
+    """Groups of consecutive seeds (uneven: 10 seeds in 3 groups of 3, 3, 4), the first seed on ties."""
+    import warp as wp
+
+    from warp_etaik.kernels import select as ksel
+
+    P, S, K, dof = 2, 10, 3, 4
+    rng = np.random.default_rng(5)
+    cost = rng.uniform(0, 1, P * S).astype(np.float32)
+    cost[13] = cost[14] = cost[15] = -1.0  # problem 1, group 1 (seeds 3-5): a three-way tie -> seed 3
+    q = rng.normal(size=(P * S, dof)).astype(np.float32)
+    q_kept = wp.zeros((P * K, dof), dtype=wp.float32, device="cpu")
+    index = wp.zeros(P * K, dtype=wp.int32, device="cpu")
+    wp.launch(ksel.prune_kernel, dim=P * K, inputs=[wp.array(cost, device="cpu"), wp.array(q, device="cpu"), S, K],
+              outputs=[q_kept, index], device="cpu")
+    want = []
+    for p in range(P):
+        for lo, hi in ((0, 3), (3, 6), (6, 10)):
+            want.append(lo + int(np.argmin(cost[p * S + lo:p * S + hi])))
+    np.testing.assert_array_equal(index.numpy(), want)
+    assert want[4] == 3
+    np.testing.assert_array_equal(q_kept.numpy(), q[np.repeat(np.arange(P) * S, K) + np.array(want)])
+
+
+def test_pruning_keeps_the_best_seed(ur5_iiwa):
+    """Pruned after the last L-BFGS iteration, the lowest-cost seed survives, so selection by cost (no polish;
+    tolerances that every seed meets, so success does not come first) returns what the unpruned solve returns,
+    with its seed index in the first stage; in a graph too."""
+    q_target, q_start, target = _problems(ur5_iiwa, 3, seed=49)
+    kw = dict(device="cpu", objective="closed_form", num_seeds=12, lbfgs_iters=30, polish_iters=0,
+              include_start=False, position_tolerance=1e3, rotation_tolerance=1e3)
+    full = Solver(ur5_iiwa, **kw).solve(target, q_start, select="cost")
+    for graph in (False, True):
+        s = Solver(ur5_iiwa, prune_after=30, prune_keep=5, use_graph=graph, **kw)
+        for _ in range(2 if graph else 1):  # capture, then replay
+            pruned = s.solve(target, q_start, select="cost")
+            np.testing.assert_array_equal(pruned.seed_index, full.seed_index)
+            np.testing.assert_array_equal(pruned.q, full.q)
+            assert pruned.info["lbfgs_iterations"] == 30
+    assert len(set(full.seed_index.tolist())) > 1  # different seeds won: the index mapping is exercised
+
+
+def test_pruned_solve_runs_the_second_stage_and_exits_early(ur5_iiwa):
+    q_target, q_start, target = _problems(ur5_iiwa, 2, seed=51)
+    kw = dict(device="cpu", objective="closed_form", num_seeds=16, lbfgs_iters=40, prune_after=10, prune_keep=4)
+    res = Solver(ur5_iiwa, **kw).solve(target, q_start)
+    assert res.success.all() and res.info["lbfgs_iterations"] == 40
+    assert np.all((0 <= res.seed_index) & (res.seed_index < 16))
+    top = Solver(ur5_iiwa, **kw).solve(target, q_start, top_k=2)
+    assert top.solutions.shape == (2, 2, ur5_iiwa.dof)
+    # a tolerance no window beats: the 30 pruned-stage iterations stop after one window of 10
+    early = Solver(ur5_iiwa, early_exit=1e6, early_exit_every=10, **kw).solve(target, q_start)
+    assert early.info["lbfgs_iterations"] == 10 + 10
+
+
+def test_pruning_options_are_checked(ur5_iiwa):
+    with pytest.raises(ValueError, match="go together"):
+        Solver(ur5_iiwa, device="cpu", prune_after=5)
+    with pytest.raises(ValueError, match="prune_keep"):
+        Solver(ur5_iiwa, device="cpu", num_seeds=8, prune_after=5, prune_keep=8)
+    with pytest.raises(ValueError, match="prune_after"):
+        Solver(ur5_iiwa, device="cpu", lbfgs_iters=10, prune_after=11, prune_keep=2)
