@@ -240,32 +240,3 @@ def gather_best_kernel(
         out[p, j] = float(r)
 
 
-
-
-@wp.kernel
-def prune_kernel(
-    cost: wp.array(dtype=wp.float32),  # (P * S,) cost of every seed of the first stage
-    q: wp.array2d(dtype=wp.float32),  # (P * S, dof) its points
-    seeds: int,  # S
-    keep: int,  # K < S: groups (kept seeds) per problem
-    # outputs
-    q_kept: wp.array2d(dtype=wp.float32),  # (P * K, dof) the lowest-cost seed of each group
-    seed_index: wp.array(dtype=wp.int32),  # (P * K,) its seed in the problem, 0 .. S - 1
-):
-    """Row ``p * K + k`` takes the lowest-cost seed (the first on ties) of group ``k`` of problem ``p``:
-    seeds ``k * S // K`` to ``(k + 1) * S // K - 1``. Launch with ``dim=P * K``."""
-    r = wp.tid()
-    p = r // keep
-    k = r - p * keep
-    lo = (k * seeds) // keep
-    hi = ((k + 1) * seeds) // keep
-    best = lo
-    best_c = cost[p * seeds + lo]
-    for s in range(lo + 1, hi):
-        c = cost[p * seeds + s]
-        if c < best_c:
-            best = s
-            best_c = c
-    for j in range(q.shape[1]):
-        q_kept[r, j] = q[p * seeds + best, j]
-    seed_index[r] = best

@@ -69,14 +69,15 @@ def test_compare_solvers_cpu_tiny(tmp_path):
     """tools/compare_solvers.py: every configuration solves the same problems, TOPPRA times written per problem."""
     p = _run_tool("compare_solvers.py", "--device", "cpu", "--seeds", "8", "--problems", "2", "--configs",
                   "fp32:time_line_search='exact'", "bf16:time_line_search='exact',precision='bf16'",
-                  "pruned:prune_after=2,prune_keep=2,lbfgs_iters=6", "--out", str(tmp_path))
+                  "short:lbfgs_iters=6,num_seeds=4", "--out", str(tmp_path))
     rows = json.load(open(tmp_path / "compare_solvers.json"))["rows"]
-    assert set(rows) == {"fp32", "bf16", "pruned"}
+    assert set(rows) == {"fp32", "bf16", "short"}
     assert rows["bf16"]["config"] == {"time_line_search": "exact", "precision": "bf16"}
     for r in rows.values():
         assert len(r["toppra"]) == 2 and all(0.0 < t < 30.0 for t in r["toppra"])
         assert all(abs(m - t) < 0.5 * t for m, t in zip(r["time_term"], r["toppra"], strict=True))  # a fit model
-    assert "bf16 against fp32" in p.stdout and "pruned against fp32" in p.stdout
+    assert rows["short"]["config"] == {"lbfgs_iters": 6, "num_seeds": 4}
+    assert "bf16 against fp32" in p.stdout and "short against fp32" in p.stdout
 
 
 def test_bench_mlp_tile_cpu_tiny(tmp_path):

@@ -2,8 +2,8 @@
 
     python tools/compare_solvers.py --objective mlp --seeds 2000 --problems 8 \
         --configs "fp32:time_line_search='exact'" "bf16:time_line_search='exact',precision='bf16'"
-    python tools/compare_solvers.py --objective closed_form --seeds 200 --problems 50 \
-        --configs "full:" "pruned:prune_after=20,prune_keep=20"
+    python tools/compare_solvers.py --objective closed_form --seeds 200 --problems 30 \
+        --configs "200 seeds:" "60 seeds:num_seeds=60" "50 iterations:lbfgs_iters=50"
 
 Solves the same problems (targets and starts from ``sample_configurations`` seeds 101 and 202) with every
 configuration ``NAME:key=value,...`` (Python literals; ``precision`` and ``backend`` go to ``TimeTermMLP`` for

@@ -88,20 +88,15 @@ class _EvalBuffers:
 
 
 class _Buffers:
-    """All device buffers of a solve with P problems x S seeds (S = ``num_seeds``; for the stage after
-    pruning, ``prune_keep``, sharing the first stage's target and start)."""
+    """All device buffers of a solve with P problems x S seeds."""
 
-    def __init__(self, solver: Solver, problems: int, *, first: _Buffers | None = None):
-        dev, sysm, dof = solver.device, solver.system, solver.system.dof
-        S = solver.num_seeds if first is None else solver.prune_keep
+    def __init__(self, solver: Solver, problems: int):
+        dev, sysm, dof, S = solver.device, solver.system, solver.system.dof, solver.num_seeds
         R = problems * S
         K, N, m = len(solver.line_search_scales), solver.mppi_particles, solver.history
-        self.problems, self.rows, self.S = problems, R, S
-        if first is None:
-            self.target = wp.zeros((problems, 2), dtype=wp.transform, device=dev)
-            self.q_start = wp.zeros((problems, dof), dtype=wp.float32, device=dev)
-        else:
-            self.target, self.q_start = first.target, first.q_start
+        self.problems, self.rows = problems, R
+        self.target = wp.zeros((problems, 2), dtype=wp.transform, device=dev)
+        self.q_start = wp.zeros((problems, dof), dtype=wp.float32, device=dev)
         self.q = wp.zeros((R, dof), dtype=wp.float32, device=dev)
         self.main = _EvalBuffers(R, sysm, dev, True)
         self.trial_q = wp.zeros((R * K, dof), dtype=wp.float32, device=dev)
@@ -113,7 +108,7 @@ class _Buffers:
         self.rho = wp.zeros((R, m), dtype=wp.float32, device=dev)
         self.count = wp.zeros(R, dtype=wp.int32, device=dev)
         self.head = wp.zeros(R, dtype=wp.int32, device=dev)
-        if solver.mppi_iters > 0 and first is None:
+        if solver.mppi_iters > 0:
             self.particles = wp.zeros((R * N, dof), dtype=wp.float32, device=dev)
             self.part = _EvalBuffers(R * N, sysm, dev, False)
             self.sigma = wp.zeros((R, dof), dtype=wp.float32, device=dev)
@@ -138,17 +133,12 @@ class _Buffers:
         self.success = wp.zeros(R, dtype=wp.int32, device=dev)
         self.metric = wp.zeros(R, dtype=wp.float32, device=dev)
         self.best = wp.zeros(problems, dtype=wp.int32, device=dev)
-        if first is None:
-            self.seeds = wp.array(solver.seeds().astype(np.float32), dtype=wp.float32, device=dev)  # (S, dof)
+        self.seeds = wp.array(solver.seeds().astype(np.float32), dtype=wp.float32, device=dev)  # (S, dof)
         self.chunk = max(1, int(np.ceil(np.sqrt(S))))  # selection: seeds per thread, then chunks per problem
         self.chunk_best = wp.zeros((problems, (S + self.chunk - 1) // self.chunk), dtype=wp.int32, device=dev)
         if R >= 1 << 24:
             raise ValueError(f"{problems} problems x {S} seeds = {R} rows: at most {(1 << 24) - 1} rows a solve")
         self.gathered = wp.zeros((problems, dof + 11), dtype=wp.float32, device=dev)  # see gather_best_kernel
-        self.seed_index = wp.zeros(R, dtype=wp.int32, device=dev)  # after pruning: each row's seed in the first stage
-        self.kept = None  # the buffers of the stage after pruning
-        if first is None and solver.prune_keep is not None:
-            self.kept = _Buffers(solver, problems, first=self)
 
 
 class Solver:
@@ -197,13 +187,6 @@ class Solver:
             torch time term inside a CUDA graph the full count runs (torch's capture has no
             conditional nodes). ``SolveResult.info["lbfgs_iterations"]`` says how many ran.
         early_exit_every: Iterations per window of ``early_exit``.
-        prune_after: Prune the seeds after this many L-BFGS iterations (0: right after MPPI): each
-            problem's ``num_seeds`` seeds are cut into ``prune_keep`` groups of consecutive seeds
-            (Halton order, so every group spreads over the joint space), the lowest-cost seed of each
-            group goes on, and the remaining ``lbfgs_iters - prune_after`` iterations, the polish and the
-            selection run on ``prune_keep`` seeds a problem (with a fresh L-BFGS history). The seed of
-            lowest cost always survives. ``None`` (default): no pruning.
-        prune_keep: Seeds kept per problem by ``prune_after`` (1 <= ``prune_keep`` < ``num_seeds``).
         overlap_time_term: Run an expensive time term (the MLP) on a second CUDA stream, concurrently with
             the kinematic cost kernels of the same rows (FK, pose, collision), and join before the two are
             added; inside a CUDA graph the two become parallel branches. ``True``: for every evaluation;
@@ -248,8 +231,6 @@ class Solver:
         overlap_time_term: bool | None = None,
         early_exit: float | None = None,
         early_exit_every: int = 10,
-        prune_after: int | None = None,
-        prune_keep: int | None = None,
     ):
         if not isinstance(system, DualArmSystem):
             raise TypeError(f"system must be a DualArmSystem, got {type(system).__name__}")
@@ -294,16 +275,6 @@ class Solver:
             raise ValueError(f"early_exit_every must be an integer >= 1, got {early_exit_every}")
         self.early_exit = None if early_exit is None else float(early_exit)
         self.early_exit_every = int(early_exit_every)
-        if (prune_after is None) != (prune_keep is None):
-            raise ValueError("prune_after and prune_keep go together: pass both or neither")
-        if prune_after is not None:
-            if int(prune_after) != prune_after or not 0 <= prune_after <= self.lbfgs_iters:
-                raise ValueError(f"prune_after must be an integer in [0, lbfgs_iters={self.lbfgs_iters}], "
-                                 f"got {prune_after}")
-            if int(prune_keep) != prune_keep or not 1 <= prune_keep < self.num_seeds:
-                raise ValueError(f"prune_keep must be an integer in [1, num_seeds={self.num_seeds}), got {prune_keep}")
-        self.prune_after = None if prune_after is None else int(prune_after)
-        self.prune_keep = None if prune_keep is None else int(prune_keep)
         self._torch_capture = False
         self.use_graph = self.device.is_cuda if use_graph is None else bool(use_graph)
         self._overlap_max_rows = OVERLAP_MAX_ROWS if overlap_time_term is None else 1 << 62
@@ -396,7 +367,7 @@ class Solver:
         from .kernels import mppi as kmppi
 
         _, _, lower, upper = self.system.device_tables(self.device)
-        S, N, R, dof = bufs.S, self.mppi_particles, bufs.rows, self.system.dof
+        S, N, R, dof = self.num_seeds, self.mppi_particles, bufs.rows, self.system.dof
         wp.copy(bufs.sigma, bufs.sigma0)
         bufs.best_cost.fill_(1.0e30)
         wp.copy(bufs.best_q, bufs.q)
@@ -411,23 +382,20 @@ class Solver:
                       outputs=[mean, bufs.sigma, bufs.best_q, bufs.best_cost], device=self.device)
         wp.copy(bufs.q, bufs.best_q)
 
-    def _lbfgs(self, bufs: _Buffers, params, n: int, early_exit: bool = True):
-        """``n`` iterations from a fresh history; with ``early_exit``, windows of ``early_exit_every`` that stop
-        once no problem's best seed improves (a device-side loop, ``wp.capture_while``: no host
-        synchronisation, also in a graph)."""
+    def _lbfgs(self, bufs: _Buffers, params):
+        """``lbfgs_iters`` iterations; with ``early_exit``, windows of ``early_exit_every`` that stop once no
+        problem's best seed improves (a device-side loop, ``wp.capture_while``: no host synchronisation, also
+        in a graph)."""
         from .kernels import lbfgs as klbfgs
 
-        S = bufs.S
+        S = self.num_seeds
         bufs.count.zero_()
         bufs.head.zero_()
         self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
-        if n == 0:
-            bufs.iterations_run = 0
-            return
         if bufs.line_search == "exact":  # the first direction; each iteration's acceptance computes the next
             self._step_kernel(bufs, accept=False, direction=True)
-        w = self.early_exit_every
-        if self.early_exit is None or not early_exit or self._torch_capture or n < 2 * w:
+        n, w = self.lbfgs_iters, self.early_exit_every
+        if self.early_exit is None or self._torch_capture or n < 2 * w:
             for _ in range(n):
                 self._lbfgs_step(bufs, params)
             bufs.iterations_run = n
@@ -476,7 +444,7 @@ class Solver:
         from .kernels import cost as kcost
         from .kernels import lbfgs as klbfgs
 
-        S, K, R = bufs.S, len(self.line_search_scales), bufs.rows
+        S, K, R = self.num_seeds, len(self.line_search_scales), bufs.rows
         mode = bufs.line_search
         prev = bufs.previous
         if mode != "exact":
@@ -533,7 +501,7 @@ class Solver:
             return
         chain, _, lower, upper = self.system.device_tables(self.device)
         wp.launch(ksel.polish_kernel, dim=bufs.rows,
-                  inputs=[chain, bufs.target, lower, upper, self._metric, bufs.S, mode, self.polish_iters,
+                  inputs=[chain, bufs.target, lower, upper, self._metric, self.num_seeds, mode, self.polish_iters,
                           1e-6, 0.2], outputs=[bufs.main.X, bufs.q], device=self.device)
 
     def _start_distances(self, qs: np.ndarray) -> np.ndarray:
@@ -615,12 +583,12 @@ class Solver:
         bufs.target.assign(tgt)
         bufs.q_start.assign(qs.astype(np.float32))  # the seeds are written on the device (seed_rows_kernel)
         self._run(bufs, int(absolute), _SELECT[select])
-        res = self._collect(bufs.kept or bufs, P, top_k, distinct_threshold)
+        res = self._collect(bufs, P, top_k, distinct_threshold)
         wp.synchronize_device(self.device)
         res.compute_time = time.perf_counter() - t0
         res.info = dict(num_seeds=S, problems=P, objective=self.objective, select=select, absolute=absolute,
                         device=str(self.device), graph=self.graph_mode, time_line_search=bufs.line_search,
-                        overlap_time_term=(bufs.kept or bufs).overlapped,
+                        overlap_time_term=bufs.overlapped,
                         lbfgs_iterations=self._iterations_run(bufs))
         return res
 
@@ -628,7 +596,7 @@ class Solver:
         """Every launch of a solve after the inputs are uploaded (no host synchronisation)."""
         from .kernels import select as ksel
 
-        sysm = self.system
+        sysm, S = self.system, self.num_seeds
         self._forked = False
         wp.launch(ksel.seed_rows_kernel, dim=(bufs.rows, sysm.dof), inputs=[bufs.seeds, bufs.q_start,
                   int(self.include_start)], outputs=[bufs.q], device=self.device)
@@ -636,16 +604,7 @@ class Solver:
             self._mppi(bufs, params_from_weights(self.weights, mode=mode, limit_activation=0.05,
                                                  margin=sysm.collision_margin))
         params = params_from_weights(self.weights, mode=mode, margin=sysm.collision_margin)
-        if bufs.kept is None:
-            self._lbfgs(bufs, params, self.lbfgs_iters)
-        else:  # the first stage on every seed, then the best seed of each group on
-            self._lbfgs(bufs, params, self.prune_after, early_exit=False)
-            kept = bufs.kept
-            wp.launch(ksel.prune_kernel, dim=kept.rows, inputs=[bufs.main.cost, bufs.q, bufs.S, kept.S],
-                      outputs=[kept.q, kept.seed_index], device=self.device)
-            self._lbfgs(kept, params, self.lbfgs_iters - self.prune_after)
-            bufs = kept
-        S = bufs.S
+        self._lbfgs(bufs, params)
         self._polish(bufs, mode)
         self._evaluate(bufs.q, bufs.main, bufs, S, False, params, cull=1.0e9)  # exact min distances
         ev = bufs.main
@@ -655,7 +614,7 @@ class Solver:
                   outputs=[bufs.success, bufs.metric, bufs.chunk_best], device=self.device)
         wp.launch(ksel.select_finish_kernel, dim=bufs.problems, inputs=[bufs.metric, bufs.chunk_best],
                   outputs=[bufs.best], device=self.device)
-        bufs.overlapped = self._forked  # (the last stage's buffers) a replayed graph keeps what its capture did
+        bufs.overlapped = self._forked  # a replayed graph keeps what its capture did
         wp.launch(ksel.gather_best_kernel, dim=bufs.gathered.shape,
                   inputs=[bufs.best, bufs.q, bufs.success, ev.pos_err, ev.rot_err, ev.min_dist, ev.cost, ev.terms,
                           ev.time_value], outputs=[bufs.gathered], device=self.device)
@@ -716,25 +675,19 @@ class Solver:
     def _iterations_run(self, bufs: _Buffers) -> int:
         """L-BFGS iterations of the last solve: fixed when the loop ran on the host (also in a replayed graph,
         whose capture decided it), else counted on the device."""
-        if bufs.kept is not None:  # the first stage's fixed count, then the pruned stage's
-            return self.prune_after + self._iterations_run(bufs.kept)
         if bufs.iterations_run is not None:
             return int(bufs.iterations_run)
         return int(bufs.loop_state.numpy()[2])
 
     def _collect(self, bufs: _Buffers, P: int, top_k: int, thresh: float) -> SolveResult:
-        """The results from the last stage's buffers (``bufs.kept`` after pruning)."""
-        S, dof = bufs.S, self.system.dof
+        S, dof = self.num_seeds, self.system.dof
         g = bufs.gathered.numpy().astype(np.float64)  # one copy back: see gather_best_kernel
         best = np.rint(g[:, dof + 10]).astype(np.int64)
-        seed = best - np.arange(P) * S
-        if S != self.num_seeds:  # pruned: the kept row's seed in the first stage
-            seed = bufs.seed_index.numpy()[best].astype(np.int64)
         terms = dict(position=g[:, dof + 5], orientation=g[:, dof + 6], limits=g[:, dof + 7],
                      collision=g[:, dof + 8], time=g[:, dof + 9] if self.time_term is not None else np.zeros(P))
         res = SolveResult(q=g[:, :dof].copy(), success=g[:, dof] > 0.5, position_error=g[:, dof + 1],
                           rotation_error=g[:, dof + 2], min_distance=g[:, dof + 3], cost=g[:, dof + 4], terms=terms,
-                          seed_index=seed)
+                          seed_index=best - np.arange(P) * S)
         if top_k > 1:
             q_all = bufs.q.numpy()
             metric = bufs.metric.numpy().reshape(P, S)
