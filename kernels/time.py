@@ -297,6 +297,95 @@ def distance_term(
         value[r] = weight * acc
 
 
+TERM_LANES = 16
+"""Joints a row may have for :data:`smooth_time_block_kernel` (tiles of this many lanes)."""
+
+TERM_BLOCK = 32
+"""Threads of one row in :data:`smooth_time_block_kernel` (one warp)."""
+
+
+def cost_term_threads(rows: int, dof: int, device) -> int:
+    """Threads per row of the float32 smooth time: 1 (:data:`smooth_time`, the joints one after another in one
+    thread) or :data:`TERM_BLOCK` (:data:`smooth_time_block_kernel`, one lane a joint; at most ``TERM_LANES``
+    joints). Built and tested, not yet timed on a GPU, so 1 everywhere; ``tools/bench_kernels.py`` times the
+    other choice as a solve variant."""
+    return 1
+
+
+@wp.func
+def _lane_valid(lane: float, n: float):
+    """1 for the row's joints, 0 for the padding lanes past them."""
+    if lane < n:
+        return 1.0
+    return 0.0
+
+
+@wp.func
+def _lane_sum(a: wp.tile(dtype=wp.float32, shape=(TERM_LANES,))):
+    return wp.tile_extract(wp.tile_sum(a), 0)
+
+
+@wp.func
+def _lane_max(a: wp.tile(dtype=wp.float32, shape=(TERM_LANES,))):
+    return wp.tile_extract(wp.tile_max(a), 0)
+
+
+@wp.kernel(module="unique", module_options={"enable_backward": False})
+def smooth_time_block_kernel(
+    q: wp.array2d(dtype=wp.float32),  # (R, dof) goal rows being optimised [rad], dof <= TERM_LANES
+    q_start: wp.array2d(dtype=wp.float32),  # (P, dof) start of each problem [rad], R = P * seeds
+    seeds: int,  # rows per problem S
+    vmax: wp.array(dtype=wp.float32),  # (dof,) velocity limits [rad/s]
+    amax: wp.array(dtype=wp.float32),  # (dof,) acceleration limits [rad/s^2]
+    weight: float,
+    temperature: float,  # [s], > 0
+    eps: float,  # [rad], > 0
+    accumulate: int,  # 0: overwrite outputs, 1: add to them
+    # outputs
+    value: wp.array(dtype=wp.float32),  # (R,) weight * smoothed time
+    grad: wp.array2d(dtype=wp.float32),  # (R, dof) d value / d q
+):
+    """:data:`smooth_time` (float32) with one block of threads a row (``wp.launch_tiled(dim=[R],
+    block_dim=TERM_BLOCK)``): the row's joints are the lanes of tiles (zero-padded past ``dof``, those lanes
+    masked out of every maximum and sum), the three passes over the joints become lane-parallel maps and five
+    tile reductions. Same formulas; the sums run in another order, so values agree to float32 rounding."""
+    r, lane = wp.tid()
+    p = r // seeds
+    inv_t = 1.0 / temperature
+    mask = wp.tile_map(_lane_valid, wp.tile_arange(TERM_LANES, dtype=wp.float32),
+                       float(q.shape[1]))
+    dl = wp.tile_load(q[r], shape=TERM_LANES) - wp.tile_load(q_start[p], shape=TERM_LANES)
+    dd = wp.tile_map(wp.sqrt, wp.tile_map(wp.add, wp.tile_map(wp.mul, dl, dl), eps * eps))
+    vs = wp.tile_map(wp.max, wp.tile_load(vmax, shape=TERM_LANES), 1.0e-30)  # padding lanes: no division by 0
+    av = wp.tile_map(wp.max, wp.tile_load(amax, shape=TERM_LANES), 1.0e-30)
+    x = wp.tile_map(wp.mul, wp.tile_map(wp.div, dd, vs), mask)  # d_k / v_k, 0 on padding (all x, y >= 0)
+    ya = wp.tile_map(wp.mul, wp.tile_map(wp.div, dd, av), mask)  # d_k / a_k
+    ms = wp.sqrt(_lane_max(ya))
+    mu = wp.max(_lane_max(x), ms)
+    c = wp.exp((ms - mu) * inv_t)
+    y = wp.tile_map(wp.max, wp.tile_map(wp.sqrt, ya), 1.0e-30)
+    ex = wp.tile_map(wp.mul, wp.tile_map(wp.exp, wp.tile_map(wp.mul, wp.tile_map(wp.sub, x, mu), inv_t)), mask)
+    ey = wp.tile_map(wp.mul, wp.tile_map(wp.exp, wp.tile_map(wp.mul, wp.tile_map(wp.sub, y, ms), inv_t)), mask)
+    ss = _lane_sum(ey)
+    su = _lane_sum(ex) + c * ss
+    big_u = mu + temperature * wp.log(su)
+    big_s = ms + temperature * wp.log(ss)
+    ratio = big_s / big_u
+    t_s = big_u + big_s * ratio
+    coef_x = weight * (1.0 - ratio * ratio) / su
+    coef_y = weight * ((1.0 - ratio * ratio) * c / su + 2.0 * ratio / ss)
+    # g_k = (coef_x ex_k / v_k + coef_y ey_k / (2 a_k y_k)) dl_k / d_k
+    gx = wp.tile_map(wp.div, coef_x * ex, vs)
+    gy = wp.tile_map(wp.div, (0.5 * coef_y) * ey, wp.tile_map(wp.mul, av, y))
+    g = wp.tile_map(wp.mul, gx + gy, wp.tile_map(wp.div, dl, dd))
+    if accumulate != 0:
+        wp.tile_store(grad[r], wp.tile_load(grad[r], shape=TERM_LANES) + g)
+        value[r] = value[r] + weight * t_s
+    else:
+        wp.tile_store(grad[r], g)
+        value[r] = weight * t_s
+
+
 def _overload_cost_term(kernel, dtype) -> None:
     a1 = wp.array(dtype=dtype)
     a2 = wp.array2d(dtype=dtype)
@@ -393,13 +482,14 @@ def launch_cost_term(
         raise ValueError(f"eps must be positive and finite, got {eps}")
     if not math.isfinite(weight):
         raise ValueError(f"weight must be finite, got {weight}")
-    wp.launch(
-        kernels[term],
-        dim=rows,
-        inputs=[q, q_start, s, vmax, amax, dtype(weight), dtype(temperature), dtype(eps), int(bool(accumulate))],
-        outputs=[value, grad],
-        device=device if device is not None else q.device,
-    )
+    device = device if device is not None else q.device
+    inputs = [q, q_start, s, vmax, amax, dtype(weight), dtype(temperature), dtype(eps), int(bool(accumulate))]
+    threads = cost_term_threads(rows, dof, device) if term == "time" and dtype == wp.float32 else 1
+    if threads > 1 and dof <= TERM_LANES:
+        wp.launch_tiled(smooth_time_block_kernel, dim=[rows], block_dim=threads, inputs=inputs, outputs=[value, grad],
+                        device=device)
+    else:
+        wp.launch(kernels[term], dim=rows, inputs=inputs, outputs=[value, grad], device=device)
 
 
 def smooth_time_error_bound(

@@ -144,3 +144,26 @@ def test_block_step_matches_the_thread_step(n):
         np.testing.assert_array_equal(got[1][k], got[0][k], err_msg=k)
     for k in ("q", "cost", "grad", "s_hist", "y_hist", "rho", "alpha", "d", "q_trial"):
         np.testing.assert_allclose(got[1][k], got[0][k], rtol=1e-4, atol=1e-6, err_msg=k)
+
+
+@pytest.mark.parametrize("dof", [13, 14])
+def test_smooth_time_block_kernel_matches_float64(dof, monkeypatch):
+    """The smooth time with a block of 32 threads a row on CUDA (warp-wide tile reductions) against the float64
+    one-thread kernel on the CPU."""
+    from warp_etaik.kernels import time as ktime
+
+    rng = np.random.default_rng(dof)
+    vel, acc = rng.uniform(1.0, 3.0, dof), rng.uniform(3.0, 12.0, dof)
+    q_start = rng.uniform(-2, 2, (5, dof))
+    q = np.repeat(q_start, 4, 0) + rng.normal(scale=0.8, size=(20, dof))
+    out = {}
+    for dev, dtype in (("cpu", wp.float64), ("cuda:0", wp.float32)):
+        a = lambda x, dev=dev, dtype=dtype: wp.array(np.ascontiguousarray(x), dtype=dtype, device=dev)  # noqa: E731
+        value, grad = a(np.zeros(20)), a(np.zeros((20, dof)))
+        with monkeypatch.context() as m:
+            if dev != "cpu":
+                m.setattr(ktime, "cost_term_threads", lambda rows, n, device: ktime.TERM_BLOCK)
+            ktime.launch_cost_term(a(q), a(q_start), a(vel), a(acc), value, grad, seeds_per_problem=4, weight=2.0)
+        out[dev] = value.numpy(), grad.numpy()
+    np.testing.assert_allclose(out["cuda:0"][0], out["cpu"][0], rtol=2e-6, atol=1e-6)
+    np.testing.assert_allclose(out["cuda:0"][1], out["cpu"][1], rtol=1e-4, atol=1e-5 * np.abs(out["cpu"][1]).max())

@@ -488,3 +488,28 @@ def test_bad_input_raises():
         a64 = wp.zeros((4, 7), dtype=wp.float64, device=DEVICE)
         v64 = wp.zeros(7, dtype=wp.float64, device=DEVICE)
         ktime.launch_cost_term(a32, a64, v64, v64, wp.zeros(4, dtype=wp.float64), a64)
+
+
+@pytest.mark.parametrize("dof", [7, 13, 16])
+@pytest.mark.parametrize("accumulate", [False, True])
+def test_smooth_time_block_kernel_matches_the_float64_kernel(dof, accumulate, monkeypatch):
+    """The float32 smooth time with one block of threads a row (joints as tile lanes, padding masked) against the
+    float64 one-thread kernel: value and gradient, overwriting and accumulating, several rows per problem."""
+    rng = np.random.default_rng(dof)
+    vel, acc = rng.uniform(1.0, 3.0, dof), rng.uniform(3.0, 12.0, dof)
+    seeds, problems = 3, 4
+    q_start = rng.uniform(-2, 2, (problems, dof))
+    q = np.repeat(q_start, seeds, 0) + rng.normal(scale=0.8, size=(problems * seeds, dof))
+    q[0, :] = q_start[0]  # a zero move: every joint inside the smoothing
+    v64, g64 = _cost_term(q, q_start, vel, acc, seeds=seeds, weight=2.5)
+    monkeypatch.setattr(ktime, "cost_term_threads", lambda rows, n, device: ktime.TERM_BLOCK)
+    launched, launch_tiled = [], wp.launch_tiled
+    monkeypatch.setattr(wp, "launch_tiled", lambda kernel, **k: launched.append(kernel) or launch_tiled(kernel, **k))
+    a = lambda x: wp.array(np.ascontiguousarray(x), dtype=wp.float32, device=DEVICE)  # noqa: E731
+    value, grad = a(np.full(q.shape[0], 0.25)), a(np.full(q.shape, 0.5))
+    ktime.launch_cost_term(a(q), a(q_start), a(vel), a(acc), value, grad, term="time", seeds_per_problem=seeds,
+                           weight=2.5, accumulate=accumulate)
+    assert launched == [ktime.smooth_time_block_kernel]
+    base = (0.25, 0.5) if accumulate else (0.0, 0.0)
+    np.testing.assert_allclose(value.numpy() - base[0], v64, rtol=2e-6, atol=1e-6)
+    np.testing.assert_allclose(grad.numpy() - base[1], g64, rtol=1e-4, atol=1e-5 * np.abs(g64).max())

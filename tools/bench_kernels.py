@@ -830,7 +830,8 @@ def make_mlp(ctx: Ctx, rows: int, backend: str = "torch", precision: str = "auto
 def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph: bool | None = None,
                line_search: str | None = None, mlp_backend: str | None = None, history: int | None = None,
                collision_threads: int | None = None, mlp_precision: str | None = None,
-               overlap: bool | None = None, step_threads: int | None = None) -> Op:
+               overlap: bool | None = None, step_threads: int | None = None,
+               term_threads: int | None = None) -> Op:
     import inspect
 
     from warp_etaik import Solver
@@ -854,10 +855,10 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
         out["res"] = solver.solve(target, q_start)
 
     fn = _with_threads(solve, _kernels("cost"), "collision_threads", collision_threads)
-    if step_threads is not None:
-        if not hasattr(_kernels("lbfgs"), "step_threads"):
-            raise Skip("this tree has no L-BFGS step_threads policy")
-        fn = _with_threads(fn, _kernels("lbfgs"), "step_threads", step_threads)
+    for module, policy, n in (("lbfgs", "step_threads", step_threads), ("time", "cost_term_threads", term_threads)):
+        if n is not None and not hasattr(_kernels(module), policy):
+            raise Skip(f"this tree has no {policy} policy")
+        fn = _with_threads(fn, _kernels(module), policy, n)
 
     def after():
         r = out["res"]
@@ -946,6 +947,12 @@ def registry(args) -> list[tuple[str, str, Callable, dict, bool]]:
                    dict(objective=obj, iters=args.lbfgs_iters, mlp_backend=b), False) for b in args.mlp_backends]
         R += [("solve", f"Solver.solve, objective={obj}, step_threads={t}", make_solve,
                dict(objective=obj, iters=args.lbfgs_iters, step_threads=t), False) for t in args.step_threads]
+        R += [("solve", f"Solver.solve, objective={obj}, term_threads={t}", make_solve,
+               dict(objective=obj, iters=args.lbfgs_iters, term_threads=t), False)
+              for t in args.term_threads if obj in ("mlp", "closed_form")]
+        R += [("solve", f"Solver.solve, objective={obj}, step_threads={t}, term_threads={t}", make_solve,
+               dict(objective=obj, iters=args.lbfgs_iters, step_threads=t, term_threads=t), False)
+              for t in sorted(set(args.step_threads) & set(args.term_threads)) if obj in ("mlp", "closed_form")]
         if args.no_variants:
             continue
         if cuda and not args.no_graph:  # the solver captures its solve on CUDA: also time it without
@@ -1171,6 +1178,9 @@ def main(argv=None):
     p.add_argument("--step-threads", nargs="*", type=int, default=[],
                    help="also time every solve with the L-BFGS step at these threads per row (1: one thread, 32: "
                         "a block a row; also with --no-variants)")
+    p.add_argument("--term-threads", nargs="*", type=int, default=[],
+                   help="also time the MLP and closed-form solves with the smooth time at these threads per row "
+                        "(with --step-threads, also both at once; also with --no-variants)")
     p.add_argument("--mlp-backends", nargs="*", default=[], choices=["warp", "tile"],
                    help="also time the MLP call and the MLP solve with these TimeTermMLP backends (also with "
                         "--no-variants)")

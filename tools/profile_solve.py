@@ -83,8 +83,9 @@ def main(argv=None) -> int:
     p.add_argument("--graph", choices=["on", "off", "both"], default="both")
     p.add_argument("--mlp-backend", default=None, help="TimeTermMLP backend (default: torch)")
     p.add_argument("--line-search", default="auto", help="Solver time_line_search")
-    p.add_argument("--step-threads", type=int, nargs="*", default=[None],
-                   help="L-BFGS step threads per row, one profile each (default: the library's policy)")
+    p.add_argument("--threads", nargs="*", default=["default"],
+                   help="threads-per-row policies, one profile each: 'default' (the library's), or "
+                        "'step=N' (L-BFGS step), 'term=N' (smooth time), 'step=N,term=N'")
     p.add_argument("--top", type=int, default=25)
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
@@ -93,6 +94,7 @@ def main(argv=None) -> int:
 
     import warp_etaik as we
     from warp_etaik.kernels import lbfgs as klbfgs
+    from warp_etaik.kernels import time as ktime
     from warp_etaik.scan import default_model_path
 
     wp.init()
@@ -101,15 +103,19 @@ def main(argv=None) -> int:
     q_start = system.sample_configurations(1, seed=202)
     target = system.relative_pose(system.sample_configurations(1, seed=101))
     results = []
-    default_step = getattr(klbfgs, "step_threads", None)
+    POLICIES = {"step": (klbfgs, "step_threads"), "term": (ktime, "cost_term_threads")}
+    defaults = {name: getattr(m, attr, None) for name, (m, attr) in POLICIES.items()}
     graphs = {"on": [True], "off": [False], "both": [True, False]}[a.graph] if dev.is_cuda else [False]
     for obj in a.objectives:
         model = None
         if obj == "mlp":
             model = we.TimeModel.load(default_model_path(a.system, labels=("toppra",)), system=system,
                                       device=wp.device_to_torch(dev) if dev.is_cuda else "cpu")
-        for seeds, g, st in ((s, g, t) for s in a.seeds for g in graphs for t in a.step_threads):
-            klbfgs.step_threads = default_step if st is None else (lambda *args, t=st: t)  # the policy, fixed
+        for seeds, g, st in ((s, g, t) for s in a.seeds for g in graphs for t in a.threads):
+            fixed = dict(kv.split("=") for kv in st.split(",")) if st != "default" else {}
+            for name, (module, attr) in POLICIES.items():  # the policies, fixed or the library's
+                n = fixed.get(name)
+                setattr(module, attr, defaults[name] if n is None else (lambda *args, n=int(n): n))
             objective = obj
             if obj == "mlp" and a.mlp_backend:
                 objective = we.TimeTermMLP(model, backend=a.mlp_backend)
@@ -124,7 +130,7 @@ def main(argv=None) -> int:
             busy = sum(r[2] for r in rows)
             launches = sum(r[1] for r in rows)
             wall_ms = wall * 1e3
-            head = (f"{obj}, {seeds} seeds, {'graph' if g else 'eager'}, step threads {st or 'default'} on "
+            head = (f"{obj}, {seeds} seeds, {'graph' if g else 'eager'}, threads {st} on "
                     f"{dev}: wall {wall_ms:.2f} ms, "
                     f"kernels busy {busy:.2f} ms ({100 * busy / wall_ms:.0f}%), {launches} kernels, "
                     f"{1e3 * (wall_ms - busy) / max(launches, 1):.2f} us idle per kernel")
@@ -132,7 +138,7 @@ def main(argv=None) -> int:
             print(f"{'kernel':60s} {'n':>6s} {'total ms':>9s} {'median us':>9s} {'% wall':>7s}")
             for k, n, tot, med in rows[:a.top]:
                 print(f"{k:60s} {n:6d} {tot:9.3f} {1e3 * med:9.2f} {100 * tot / wall_ms:7.1f}")
-            results.append(dict(objective=obj, seeds=seeds, graph=g, step_threads=st, device=str(dev),
+            results.append(dict(objective=obj, seeds=seeds, graph=g, threads=st, device=str(dev),
                                 wall_ms=wall_ms,
                                 busy_ms=busy, kernels=launches,
                                 per_kernel=[dict(name=k, n=n, total_ms=t, median_us=1e3 * m)
