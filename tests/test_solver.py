@@ -176,6 +176,10 @@ def test_model_line_searches_match_exact(ur5_iiwa):
     assert b.success.mean() >= 0.9 and c.success.mean() >= 0.9
     assert b.terms["time"][b.success].mean() <= 1.01 * t_exact
     assert c.terms["time"][c.success].mean() <= 1.05 * t_exact
+    # only the exact mode reads the trials' gradients: the others keep no per-row gradient scratch for them
+    rows = 12 * 12 * len(exact.line_search_scales)
+    assert exact._buffers[12].trial.F.shape[0] == rows
+    assert values._buffers[12].trial.F.shape[0] == linear._buffers[12].trial.F.shape[0] == 1
     with pytest.raises(ValueError, match="time_line_search"):
         Solver(ur5_iiwa, device="cpu", time_line_search="quadratic")
 

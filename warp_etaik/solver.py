@@ -99,8 +99,9 @@ class _Buffers:
         self.q_start = wp.zeros((problems, dof), dtype=wp.float32, device=dev)
         self.q = wp.zeros((R, dof), dtype=wp.float32, device=dev)
         self.main = _EvalBuffers(R, sysm, dev, True)
+        self.line_search = solver.line_search_for(R)
         self.trial_q = wp.zeros((R * K, dof), dtype=wp.float32, device=dev)
-        self.trial = _EvalBuffers(R * K, sysm, dev, True)
+        self.trial = _EvalBuffers(R * K, sysm, dev, self.line_search == "exact")  # (see _lbfgs_step)
         self.d = wp.zeros((R, dof), dtype=wp.float32, device=dev)
         self.alpha = wp.zeros((R, m), dtype=wp.float32, device=dev)
         self.s_hist = wp.zeros((R, m, dof), dtype=wp.float32, device=dev)
@@ -117,7 +118,6 @@ class _Buffers:
             self.best_q = wp.zeros((R, dof), dtype=wp.float32, device=dev)
             self.best_cost = wp.zeros((R, dof), dtype=wp.float32, device=dev)
         self.previous = None
-        self.line_search = solver.line_search_for(R)
         if self.line_search != "exact":
             from types import SimpleNamespace
 
@@ -457,7 +457,9 @@ class Solver:
         if mode != "exact":
             self._step_kernel(bufs, accept=False, direction=True)
         tr = bufs.trial
-        trial_cost = lambda: self._evaluate(bufs.trial_q, tr, bufs, S * K, True, params,  # noqa: E731
+        # the trials' gradients feed the next direction only in the exact mode; the others evaluate the accepted
+        # points again, gradient included, so their trials need values alone
+        trial_cost = lambda: self._evaluate(bufs.trial_q, tr, bufs, S * K, mode == "exact", params,  # noqa: E731
                                             with_time=mode == "exact")
         if mode == "values":  # exact values at the trials (beside their kinematic cost), the current points' gradient
             self._beside(R * K, trial_cost, lambda: self.time_term(bufs.trial_q, bufs.q_start, S * K, False,
