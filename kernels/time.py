@@ -378,12 +378,15 @@ def smooth_time_block_kernel(
     gx = wp.tile_map(wp.div, coef_x * ex, vs)
     gy = wp.tile_map(wp.div, (0.5 * coef_y) * ey, wp.tile_map(wp.mul, av, y))
     g = wp.tile_map(wp.mul, gx + gy, wp.tile_map(wp.div, dl, dd))
-    if accumulate != 0:
+    if accumulate != 0:  # (the cooperative load completes before the store)
         wp.tile_store(grad[r], wp.tile_load(grad[r], shape=TERM_LANES) + g)
-        value[r] = value[r] + weight * t_s
     else:
         wp.tile_store(grad[r], g)
-        value[r] = weight * t_s
+    if lane == 0:  # one thread's read-modify-write of the row's value
+        if accumulate != 0:
+            value[r] = value[r] + weight * t_s
+        else:
+            value[r] = weight * t_s
 
 
 def _overload_cost_term(kernel, dtype) -> None:

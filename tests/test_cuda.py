@@ -147,9 +147,10 @@ def test_block_step_matches_the_thread_step(n):
 
 
 @pytest.mark.parametrize("dof", [13, 14])
-def test_smooth_time_block_kernel_matches_float64(dof, monkeypatch):
-    """The smooth time with a block of 32 threads a row on CUDA (warp-wide tile reductions) against the float64
-    one-thread kernel on the CPU."""
+@pytest.mark.parametrize("accumulate", [False, True])
+def test_smooth_time_block_kernel_matches_float64(dof, accumulate, monkeypatch):
+    """The smooth time with a block of 32 threads a row on CUDA (warp-wide tile reductions; accumulating, one
+    thread adds the row's value) against the float64 one-thread kernel on the CPU."""
     from warp_etaik.kernels import time as ktime
 
     rng = np.random.default_rng(dof)
@@ -159,11 +160,12 @@ def test_smooth_time_block_kernel_matches_float64(dof, monkeypatch):
     out = {}
     for dev, dtype in (("cpu", wp.float64), ("cuda:0", wp.float32)):
         a = lambda x, dev=dev, dtype=dtype: wp.array(np.ascontiguousarray(x), dtype=dtype, device=dev)  # noqa: E731
-        value, grad = a(np.zeros(20)), a(np.zeros((20, dof)))
+        value, grad = a(np.full(20, 0.25)), a(np.full((20, dof), 0.5))
         with monkeypatch.context() as m:
             if dev != "cpu":
                 m.setattr(ktime, "cost_term_threads", lambda rows, n, device: ktime.TERM_BLOCK)
-            ktime.launch_cost_term(a(q), a(q_start), a(vel), a(acc), value, grad, seeds_per_problem=4, weight=2.0)
+            ktime.launch_cost_term(a(q), a(q_start), a(vel), a(acc), value, grad, seeds_per_problem=4, weight=2.0,
+                                   accumulate=accumulate)
         out[dev] = value.numpy(), grad.numpy()
     np.testing.assert_allclose(out["cuda:0"][0], out["cpu"][0], rtol=2e-6, atol=1e-6)
     np.testing.assert_allclose(out["cuda:0"][1], out["cpu"][1], rtol=1e-4, atol=1e-5 * np.abs(out["cpu"][1]).max())
