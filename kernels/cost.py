@@ -292,31 +292,24 @@ def add_linearized_kernel(
     weight: float,
     # outputs
     cost: wp.array(dtype=wp.float32),  # (R * K,)
-    grad: wp.array2d(dtype=wp.float32),  # (R * K, dof)
 ):
-    """cost += weight * (value + value_grad . (q_trial - q)); grad += weight * value_grad (first-order model)."""
+    """cost += weight * (value + value_grad . (q_trial - q)), the term's first-order model at the trial (the
+    line search reads only the trials' costs)."""
     t = wp.tid()
     row = t / (q_trial.shape[0] / q.shape[0])
     lin = value[row]
     for j in range(q.shape[1]):
-        g = value_grad[row, j]
-        lin += g * (q_trial[t, j] - q[row, j])
-        grad[t, j] = grad[t, j] + weight * g
+        lin += value_grad[row, j] * (q_trial[t, j] - q[row, j])
     cost[t] = cost[t] + weight * lin
 
 
 @wp.kernel
-def add_value_row_grad_kernel(
+def add_value_kernel(
     value: wp.array(dtype=wp.float32),  # (R * K,) term value at each trial
-    value_grad: wp.array2d(dtype=wp.float32),  # (R, dof) term gradient at the trials' current point
     weight: float,
     # outputs
     cost: wp.array(dtype=wp.float32),  # (R * K,)
-    grad: wp.array2d(dtype=wp.float32),  # (R * K, dof)
 ):
-    """cost += weight * value (exact at the trial); grad += weight * value_grad of the trial's row."""
+    """cost += weight * value: the term's exact value at the trial."""
     t = wp.tid()
-    row = t / (value.shape[0] / value_grad.shape[0])
     cost[t] = cost[t] + weight * value[t]
-    for j in range(value_grad.shape[1]):
-        grad[t, j] = grad[t, j] + weight * value_grad[row, j]

@@ -461,7 +461,7 @@ class Solver:
         # points again, gradient included, so their trials need values alone
         trial_cost = lambda: self._evaluate(bufs.trial_q, tr, bufs, S * K, mode == "exact", params,  # noqa: E731
                                             with_time=mode == "exact")
-        if mode == "values":  # exact values at the trials (beside their kinematic cost), the current points' gradient
+        if mode == "values":  # the term's exact values at the trials, beside their kinematic cost
             self._beside(R * K, trial_cost, lambda: self.time_term(bufs.trial_q, bufs.q_start, S * K, False,
                                                                     tr.time_value, tr.time_grad))
         else:
@@ -469,12 +469,10 @@ class Solver:
         if mode == "linear":  # first-order model of the time term around the current points
             wp.launch(kcost.add_linearized_kernel, dim=R * K,
                       inputs=[bufs.trial_q, bufs.q, bufs.main.time_value, bufs.main.time_grad,
-                              float(self.weights.time)], outputs=[bufs.trial.cost, bufs.trial.grad],
-                      device=self.device)
+                              float(self.weights.time)], outputs=[tr.cost], device=self.device)
         elif mode == "values":
-            wp.launch(kcost.add_value_row_grad_kernel, dim=R * K,
-                      inputs=[tr.time_value, bufs.main.time_grad, float(self.weights.time)],
-                      outputs=[tr.cost, tr.grad], device=self.device)
+            wp.launch(kcost.add_value_kernel, dim=R * K, inputs=[tr.time_value, float(self.weights.time)],
+                      outputs=[tr.cost], device=self.device)
         self._step_kernel(bufs, accept=True, direction=mode == "exact")
         if mode != "exact":  # the exact cost and gradient at the accepted points
             self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
