@@ -69,3 +69,13 @@ def third_party():
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)
+
+
+@pytest.fixture
+def tiled_launches(monkeypatch):
+    """The kernels launched with ``wp.launch_tiled`` during the test, in order."""
+    import warp as wp
+
+    launched, launch_tiled = [], wp.launch_tiled
+    monkeypatch.setattr(wp, "launch_tiled", lambda kernel, **kw: launched.append(kernel) or launch_tiled(kernel, **kw))
+    return launched

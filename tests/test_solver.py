@@ -134,7 +134,7 @@ def test_graph_replay_matches_eager(ur5_iiwa):
     assert b.info["graph"] == "warp" and a.info["graph"] == "eager"
 
 
-def test_block_step_kernel_solves_bit_identically(ur5_iiwa, monkeypatch):
+def test_block_step_kernel_solves_bit_identically(ur5_iiwa, monkeypatch, tiled_launches):
     """The L-BFGS step with one block of threads a row (``step_threads`` > 1, as on a GPU) gives the same solve as
     the one-thread kernel on the CPU device, where both do the same float32 operations in the same order."""
     from warp_etaik.kernels import lbfgs as klbfgs
@@ -142,13 +142,9 @@ def test_block_step_kernel_solves_bit_identically(ur5_iiwa, monkeypatch):
     q_target, q_start, target = _problems(ur5_iiwa, 3, seed=43)
     kw = dict(device="cpu", objective="closed_form", num_seeds=8, lbfgs_iters=25)
     a = Solver(ur5_iiwa, **kw).solve(target, q_start)
-    import warp as wp
-
     monkeypatch.setattr(klbfgs, "step_threads", lambda rows, dof, device: klbfgs.STEP_BLOCK)
-    launched, launch_tiled = [], wp.launch_tiled
-    monkeypatch.setattr(wp, "launch_tiled", lambda kernel, **k: launched.append(kernel) or launch_tiled(kernel, **k))
     b = Solver(ur5_iiwa, **kw).solve(target, q_start)
-    assert launched.count(klbfgs.lbfgs_step_block_kernel) >= 25  # every iteration took the block kernel
+    assert tiled_launches.count(klbfgs.lbfgs_step_block_kernel) >= 25  # every iteration took the block kernel
     np.testing.assert_array_equal(a.q, b.q)
     np.testing.assert_array_equal(a.cost, b.cost)
     assert a.success.all()

@@ -492,7 +492,7 @@ def test_bad_input_raises():
 
 @pytest.mark.parametrize("dof", [7, 13, 16])
 @pytest.mark.parametrize("accumulate", [False, True])
-def test_smooth_time_block_kernel_matches_the_float64_kernel(dof, accumulate, monkeypatch):
+def test_smooth_time_block_kernel_matches_the_float64_kernel(dof, accumulate, monkeypatch, tiled_launches):
     """The float32 smooth time with one block of threads a row (joints as tile lanes, padding masked) against the
     float64 one-thread kernel: value and gradient, overwriting and accumulating, several rows per problem."""
     rng = np.random.default_rng(dof)
@@ -503,13 +503,11 @@ def test_smooth_time_block_kernel_matches_the_float64_kernel(dof, accumulate, mo
     q[0, :] = q_start[0]  # a zero move: every joint inside the smoothing
     v64, g64 = _cost_term(q, q_start, vel, acc, seeds=seeds, weight=2.5)
     monkeypatch.setattr(ktime, "cost_term_threads", lambda rows, n, device: ktime.TERM_BLOCK)
-    launched, launch_tiled = [], wp.launch_tiled
-    monkeypatch.setattr(wp, "launch_tiled", lambda kernel, **k: launched.append(kernel) or launch_tiled(kernel, **k))
     a = lambda x: wp.array(np.ascontiguousarray(x), dtype=wp.float32, device=DEVICE)  # noqa: E731
     value, grad = a(np.full(q.shape[0], 0.25)), a(np.full(q.shape, 0.5))
     ktime.launch_cost_term(a(q), a(q_start), a(vel), a(acc), value, grad, term="time", seeds_per_problem=seeds,
                            weight=2.5, accumulate=accumulate)
-    assert launched == [ktime.smooth_time_block_kernel]
+    assert tiled_launches == [ktime.smooth_time_block_kernel]
     base = (0.25, 0.5) if accumulate else (0.0, 0.0)
     np.testing.assert_allclose(value.numpy() - base[0], v64, rtol=2e-6, atol=1e-6)
     np.testing.assert_allclose(grad.numpy() - base[1], g64, rtol=1e-4, atol=1e-5 * np.abs(g64).max())

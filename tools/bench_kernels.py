@@ -714,26 +714,48 @@ def make_pk_jac(ctx: Ctx, rows: int) -> Op:
               note=f"tool arm {r.name}, SerialChain.jacobian to {r.tcp_link}; floor: our counts")
 
 
-def _kernels(name: str):
-    """The module ``warp_etaik.kernels.<name>``."""
+POLICIES = {"collision": ("cost", "collision_threads"), "step": ("lbfgs", "step_threads"),
+            "term": ("time", "cost_term_threads")}
+"""Threads-per-row policies of ``warp_etaik.kernels``: name -> (module, function)."""
+
+
+def _policy(name: str):
+    """(module, function name) of policy ``name``; :class:`Skip` when this tree does not have it."""
     import importlib
 
-    return importlib.import_module(f"warp_etaik.kernels.{name}")
+    module, attr = POLICIES[name]
+    mod = importlib.import_module(f"warp_etaik.kernels.{module}")
+    if not hasattr(mod, attr):
+        raise Skip(f"this tree has no {attr} policy")
+    return mod, attr
 
 
-def _with_threads(fn, module, policy: str, threads: int | None):
-    """``fn`` run with the threads-per-row policy ``module.policy`` (``kernels.cost.collision_threads``,
-    ``kernels.lbfgs.step_threads``) fixed at ``threads`` (None: the library's choice)."""
-    if threads is None:
-        return fn
+@contextlib.contextmanager
+def fixed_threads(**threads: int | None):
+    """Within the block, the named policies (``POLICIES``) return the given threads per row (None: the
+    library's choice)."""
+    saved = []
+    try:
+        for name, n in threads.items():
+            if n is not None:
+                mod, attr = _policy(name)
+                saved.append((mod, attr, getattr(mod, attr)))
+                setattr(mod, attr, lambda *args, n=int(n): n)
+        yield
+    finally:
+        for mod, attr, default in reversed(saved):
+            setattr(mod, attr, default)
+
+
+def _with_threads(fn, **threads: int | None):
+    """``fn`` run under :func:`fixed_threads`; a policy this tree lacks raises :class:`Skip` now."""
+    for name, n in threads.items():
+        if n is not None:
+            _policy(name)
 
     def wrapped():
-        default = getattr(module, policy)
-        setattr(module, policy, lambda *args: threads)
-        try:
+        with fixed_threads(**threads):
             fn()
-        finally:
-            setattr(module, policy, default)
 
     return wrapped
 
@@ -773,7 +795,7 @@ def make_evaluate(ctx: Ctx, rows: int, objective: str, collision_only: bool = Fa
     def evaluate():
         solver._evaluate(bufs.q, ev, bufs, rows, True, params)
 
-    fn = _with_threads(evaluate, _kernels("cost"), "collision_threads", collision_threads)
+    fn = _with_threads(evaluate, collision=collision_threads)
 
     n = s.dof
     mlp_fl, mlp_wb = mlp_counts(ctx.time_model()) if objective == "mlp" else (0, 0)
@@ -854,11 +876,7 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
     def solve():
         out["res"] = solver.solve(target, q_start)
 
-    fn = _with_threads(solve, _kernels("cost"), "collision_threads", collision_threads)
-    for module, policy, n in (("lbfgs", "step_threads", step_threads), ("time", "cost_term_threads", term_threads)):
-        if n is not None and not hasattr(_kernels(module), policy):
-            raise Skip(f"this tree has no {policy} policy")
-        fn = _with_threads(fn, _kernels(module), policy, n)
+    fn = _with_threads(solve, collision=collision_threads, step=step_threads, term=term_threads)
 
     def after():
         r = out["res"]

@@ -20,6 +20,9 @@ import sys
 import time
 from collections import defaultdict
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from bench_kernels import fixed_threads  # noqa: E402  (tools/ beside this script)
+
 
 def _short(name: str) -> str:
     name = name.split("(")[0]
@@ -85,7 +88,7 @@ def main(argv=None) -> int:
     p.add_argument("--line-search", default="auto", help="Solver time_line_search")
     p.add_argument("--threads", nargs="*", default=["default"],
                    help="threads-per-row policies, one profile each: 'default' (the library's), or "
-                        "'step=N' (L-BFGS step), 'term=N' (smooth time), 'step=N,term=N'")
+                        "NAME=N[,NAME=N] with NAME step (L-BFGS step), term (smooth time) or collision")
     p.add_argument("--top", type=int, default=25)
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
@@ -93,8 +96,6 @@ def main(argv=None) -> int:
     import warp as wp
 
     import warp_etaik as we
-    from warp_etaik.kernels import lbfgs as klbfgs
-    from warp_etaik.kernels import time as ktime
     from warp_etaik.scan import default_model_path
 
     wp.init()
@@ -103,8 +104,6 @@ def main(argv=None) -> int:
     q_start = system.sample_configurations(1, seed=202)
     target = system.relative_pose(system.sample_configurations(1, seed=101))
     results = []
-    POLICIES = {"step": (klbfgs, "step_threads"), "term": (ktime, "cost_term_threads")}
-    defaults = {name: getattr(m, attr, None) for name, (m, attr) in POLICIES.items()}
     graphs = {"on": [True], "off": [False], "both": [True, False]}[a.graph] if dev.is_cuda else [False]
     for obj in a.objectives:
         model = None
@@ -113,36 +112,34 @@ def main(argv=None) -> int:
                                       device=wp.device_to_torch(dev) if dev.is_cuda else "cpu")
         for seeds, g, st in ((s, g, t) for s in a.seeds for g in graphs for t in a.threads):
             fixed = dict(kv.split("=") for kv in st.split(",")) if st != "default" else {}
-            for name, (module, attr) in POLICIES.items():  # the policies, fixed or the library's
-                n = fixed.get(name)
-                setattr(module, attr, defaults[name] if n is None else (lambda *args, n=int(n): n))
-            objective = obj
-            if obj == "mlp" and a.mlp_backend:
-                objective = we.TimeTermMLP(model, backend=a.mlp_backend)
-            solver = we.Solver(system, objective=objective, time_model=model, num_seeds=seeds, device=dev,
-                               use_graph=g, time_line_search=a.line_search)
-            solver.solve(target, q_start)
-            solver.solve(target, q_start)  # (the first call with a graph captures it)
-            fn = lambda s=solver: s.solve(target, q_start)  # noqa: E731
-            per, wall = profile_cuda(fn, dev) if dev.is_cuda else profile_cpu(fn)
-            rows = sorted(((k, len(v), sum(v), statistics.median(v)) for k, v in per.items()),
-                          key=lambda r: -r[2])
-            busy = sum(r[2] for r in rows)
-            launches = sum(r[1] for r in rows)
-            wall_ms = wall * 1e3
-            head = (f"{obj}, {seeds} seeds, {'graph' if g else 'eager'}, threads {st} on "
-                    f"{dev}: wall {wall_ms:.2f} ms, "
-                    f"kernels busy {busy:.2f} ms ({100 * busy / wall_ms:.0f}%), {launches} kernels, "
-                    f"{1e3 * (wall_ms - busy) / max(launches, 1):.2f} us idle per kernel")
-            print("\n" + head)
-            print(f"{'kernel':60s} {'n':>6s} {'total ms':>9s} {'median us':>9s} {'% wall':>7s}")
-            for k, n, tot, med in rows[:a.top]:
-                print(f"{k:60s} {n:6d} {tot:9.3f} {1e3 * med:9.2f} {100 * tot / wall_ms:7.1f}")
-            results.append(dict(objective=obj, seeds=seeds, graph=g, threads=st, device=str(dev),
-                                wall_ms=wall_ms,
-                                busy_ms=busy, kernels=launches,
-                                per_kernel=[dict(name=k, n=n, total_ms=t, median_us=1e3 * m)
-                                            for k, n, t, m in rows]))
+            with fixed_threads(**{k: int(v) for k, v in fixed.items()}):  # the others: the library's
+                objective = obj
+                if obj == "mlp" and a.mlp_backend:
+                    objective = we.TimeTermMLP(model, backend=a.mlp_backend)
+                solver = we.Solver(system, objective=objective, time_model=model, num_seeds=seeds, device=dev,
+                                   use_graph=g, time_line_search=a.line_search)
+                solver.solve(target, q_start)
+                solver.solve(target, q_start)  # (the first call with a graph captures it)
+                fn = lambda s=solver: s.solve(target, q_start)  # noqa: E731
+                per, wall = profile_cuda(fn, dev) if dev.is_cuda else profile_cpu(fn)
+                rows = sorted(((k, len(v), sum(v), statistics.median(v)) for k, v in per.items()),
+                              key=lambda r: -r[2])
+                busy = sum(r[2] for r in rows)
+                launches = sum(r[1] for r in rows)
+                wall_ms = wall * 1e3
+                head = (f"{obj}, {seeds} seeds, {'graph' if g else 'eager'}, threads {st} on "
+                        f"{dev}: wall {wall_ms:.2f} ms, "
+                        f"kernels busy {busy:.2f} ms ({100 * busy / wall_ms:.0f}%), {launches} kernels, "
+                        f"{1e3 * (wall_ms - busy) / max(launches, 1):.2f} us idle per kernel")
+                print("\n" + head)
+                print(f"{'kernel':60s} {'n':>6s} {'total ms':>9s} {'median us':>9s} {'% wall':>7s}")
+                for k, n, tot, med in rows[:a.top]:
+                    print(f"{k:60s} {n:6d} {tot:9.3f} {1e3 * med:9.2f} {100 * tot / wall_ms:7.1f}")
+                results.append(dict(objective=obj, seeds=seeds, graph=g, threads=st, device=str(dev),
+                                    wall_ms=wall_ms,
+                                    busy_ms=busy, kernels=launches,
+                                    per_kernel=[dict(name=k, n=n, total_ms=t, median_us=1e3 * m)
+                                                for k, n, t, m in rows]))
     if a.out:
         os.makedirs(a.out, exist_ok=True)
         info = dict(warp=wp.config.version, device=str(dev), name=getattr(dev, "name", ""), argv=sys.argv,
