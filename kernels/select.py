@@ -57,6 +57,59 @@ def _polish_normal(
     return a
 
 
+@wp.func
+def _polish_arm_step(
+    chain: Chain,
+    X: wp.array2d(dtype=wp.transform),  # (R, L) at the current configuration
+    row: int,
+    j0: int,
+    j1: int,
+    mode: int,
+    e_p: wp.vec3,
+    phi: wp.vec3,
+    lower: wp.array(dtype=wp.float32),  # (dof,)
+    upper: wp.array(dtype=wp.float32),  # (dof,)
+    metric: wp.array(dtype=wp.float32),  # (dof,)
+    damping: float,
+    max_step: float,
+    # outputs
+    q: wp.array2d(dtype=wp.float32),  # (R, dof), joints j0..j1-1 moved in place
+):
+    """One damped minimum-weighted-norm step of joints ``j0..j1-1`` on the residual ``(e_p, phi)``.
+
+    Joints that the step would push through a limit are locked and the step is solved again without
+    them; a step longer than ``max_step`` [rad] in some joint is scaled down as a whole (its direction
+    kept).
+    """
+    jinv = right_jacobian_inv(phi)
+    r = wp.spatial_vector(e_p, phi)
+    y = solve6(_polish_normal(chain, X, row, j0, j1, mode, jinv, metric, 0, damping), r)
+    locked = int(0)  # bit j: joint j does not move in this step
+    longest = float(0.0)
+    for j in range(j0, j1):
+        dp, dw = joint_pose_derivative(chain, X, row, j, mode)
+        step = -metric[j] * wp.dot(wp.spatial_vector(dp, jinv * dw), y)
+        if q[row, j] + step > upper[j] or q[row, j] + step < lower[j]:
+            locked = locked | (1 << j)
+        else:
+            longest = wp.max(longest, wp.abs(step))
+    if locked != 0:
+        y = solve6(_polish_normal(chain, X, row, j0, j1, mode, jinv, metric, locked, damping), r)
+        longest = float(0.0)
+        for j in range(j0, j1):
+            if (locked >> j) & 1 == 0:
+                dp, dw = joint_pose_derivative(chain, X, row, j, mode)
+                longest = wp.max(longest, wp.abs(metric[j] * wp.dot(wp.spatial_vector(dp, jinv * dw), y)))
+    scale = float(1.0)
+    if longest > max_step:
+        scale = max_step / longest
+    for j in range(j0, j1):
+        if (locked >> j) & 1 == 0:
+            dp, dw = joint_pose_derivative(chain, X, row, j, mode)
+            step = -scale * metric[j] * wp.dot(wp.spatial_vector(dp, jinv * dw), y)
+            q[row, j] = wp.clamp(q[row, j] + step, lower[j], upper[j])
+
+
 @wp.kernel
 def polish_kernel(
     chain: Chain,
@@ -67,57 +120,66 @@ def polish_kernel(
     rows_per_problem: int,
     mode: int,
     iterations: int,
+    damping_start: float,
     damping: float,
+    damping_factor: float,
     max_step: float,
     # outputs
     X: wp.array2d(dtype=wp.transform),  # (R, L) scratch
+    q_prev: wp.array2d(dtype=wp.float32),  # (R, dof) scratch
     q: wp.array2d(dtype=wp.float32),  # (R, dof), updated in place
 ):
-    """A few steps dq = -W J^T (J W J^T + damping I)^-1 r, W = diag(metric): the smallest weighted move.
+    """Levenberg-Marquardt on the pose: steps dq = -W J^T (J W J^T + lambda I)^-1 r, W = diag(metric).
 
-    Joints that the step would push through a limit are locked (their weight set to 0) and the step is
-    solved again without them, so a seed resting on a limit still converges (clamping the full step
-    instead would leave the other joints' share of it uncorrected, and the pose worse than before).
+    ``lambda`` starts at ``damping_start``. A step is kept only if it lowers ``|e_p|^2 + |phi|^2`` (per
+    arm in absolute mode, where each arm moves only its own joints); then ``lambda`` is divided by
+    ``damping_factor`` (down to ``damping``), else the step is undone and ``lambda`` multiplied by it. Joints that a step would
+    push through a limit are locked and the step is solved again without them, so a seed resting on
+    a limit still converges; a step longer than ``max_step`` in some joint is scaled down as a whole.
     """
     row = wp.tid()
     problem = row / rows_per_problem
     ndof = q.shape[1]
-    narm = 1
-    if mode != MODE_RELATIVE:
-        narm = 2
+    nref = chain.num_ref_dof
+    fk_row(chain, q, row, X)
+    e_p, phi, e_pb, phi_b = row_residual(chain, X, row, target, problem, mode)
+    lam_a = damping_start
+    lam_b = damping_start
     for _it in range(iterations):
+        for j in range(ndof):
+            q_prev[row, j] = q[row, j]
+        if mode == MODE_RELATIVE:
+            _polish_arm_step(chain, X, row, 0, ndof, mode, e_p, phi, lower, upper, metric, lam_a, max_step, q)
+        else:
+            _polish_arm_step(chain, X, row, 0, nref, mode, e_p, phi, lower, upper, metric, lam_a, max_step, q)
+            _polish_arm_step(chain, X, row, nref, ndof, mode, e_pb, phi_b, lower, upper, metric, lam_b, max_step, q)
         fk_row(chain, q, row, X)
-        e_p, phi, e_pb, phi_b = row_residual(chain, X, row, target, problem, mode)
-        for arm in range(narm):
-            ep = e_p
-            ph = phi
-            j0 = 0
+        n_p, n_phi, n_pb, n_phib = row_residual(chain, X, row, target, problem, mode)
+        undone = int(0)
+        if wp.dot(n_p, n_p) + wp.dot(n_phi, n_phi) <= wp.dot(e_p, e_p) + wp.dot(phi, phi):
+            e_p = n_p
+            phi = n_phi
+            lam_a = wp.max(lam_a / damping_factor, damping)
+        else:
             j1 = ndof
             if mode != MODE_RELATIVE:
-                if arm == 0:
-                    j1 = chain.num_ref_dof
-                else:
-                    ep = e_pb
-                    ph = phi_b
-                    j0 = chain.num_ref_dof
-            jinv = right_jacobian_inv(ph)
-            y = solve6(_polish_normal(chain, X, row, j0, j1, mode, jinv, metric, 0, damping),
-                       wp.spatial_vector(ep, ph))
-            locked = int(0)  # bit j: joint j does not move in this step
-            for j in range(j0, j1):
-                dp, dw = joint_pose_derivative(chain, X, row, j, mode)
-                step = -metric[j] * wp.dot(wp.spatial_vector(dp, jinv * dw), y)
-                if q[row, j] + step > upper[j] or q[row, j] + step < lower[j]:
-                    locked = locked | (1 << j)
-            if locked != 0:
-                y = solve6(_polish_normal(chain, X, row, j0, j1, mode, jinv, metric, locked, damping),
-                           wp.spatial_vector(ep, ph))
-            for j in range(j0, j1):
-                if (locked >> j) & 1 == 0:
-                    dp, dw = joint_pose_derivative(chain, X, row, j, mode)
-                    col = wp.spatial_vector(dp, jinv * dw)
-                    step = wp.clamp(-metric[j] * wp.dot(col, y), -max_step, max_step)
-                    q[row, j] = wp.clamp(q[row, j] + step, lower[j], upper[j])
+                j1 = nref
+            for j in range(j1):
+                q[row, j] = q_prev[row, j]
+            lam_a = lam_a * damping_factor
+            undone = 1
+        if mode != MODE_RELATIVE:
+            if wp.dot(n_pb, n_pb) + wp.dot(n_phib, n_phib) <= wp.dot(e_pb, e_pb) + wp.dot(phi_b, phi_b):
+                e_pb = n_pb
+                phi_b = n_phib
+                lam_b = wp.max(lam_b / damping_factor, damping)
+            else:
+                for j in range(nref, ndof):
+                    q[row, j] = q_prev[row, j]
+                lam_b = lam_b * damping_factor
+                undone = 1
+        if undone != 0:  # X back at the current configuration (the residuals kept are already its own)
+            fk_row(chain, q, row, X)
 
 
 @wp.kernel

@@ -255,8 +255,8 @@ def test_polish_converges_for_a_seed_resting_on_a_joint_limit(ur5_iiwa, absolute
         X = wp.zeros((len(q), chain.num_bodies), dtype=wp.transform, device="cpu")
         tw = s.check_target(target, len(q), absolute=absolute)  # (P, 2, 7) either way
         wp.launch(ksel.polish_kernel, dim=len(q), inputs=[chain, wp.array(tw.astype(np.float32), dtype=wp.transform,
-                  device="cpu"), lower, upper, metric, 1, int(absolute), iters, 1e-6, 0.2],
-                  outputs=[X, qw], device="cpu")
+                  device="cpu"), lower, upper, metric, 1, int(absolute), iters, 1e-6, 1e-6, 10.0, 0.2],
+                  outputs=[X, wp.zeros_like(qw), qw], device="cpu")
         out = qw.numpy().astype(np.float64)
         r = s.residual(out, target, absolute=absolute)[0]  # (B, 6) or, absolute, (B, 12): both arms
         pos = np.linalg.norm(r.reshape(len(q), -1, 6)[:, :, :3], axis=2).max(axis=1)
@@ -264,6 +264,73 @@ def test_polish_converges_for_a_seed_resting_on_a_joint_limit(ur5_iiwa, absolute
         assert np.all(out >= s.lower - 1e-6) and np.all(out <= s.upper + 1e-6)
         assert pos.max() < tol, (iters, pos, before)
         assert rot.max() < 20 * tol
+
+
+def _polish(s, q, target, iters, damping_start, damping, factor=10.0, max_step=1.0):
+    """``polish_kernel`` on (B, dof) rows, one problem each (relative mode) -> (B, dof) float64."""
+    import warp as wp
+
+    from warp_etaik.kernels import select as ksel
+
+    chain, _, lower, upper = s.device_tables("cpu")
+    metric = wp.array((s.velocity_limits ** 2).astype(np.float32), dtype=wp.float32, device="cpu")
+    qw = wp.array(q.astype(np.float32), dtype=wp.float32, device="cpu")
+    tw = wp.array(s.check_target(target, len(q)).astype(np.float32), dtype=wp.transform, device="cpu")
+    X = wp.zeros((len(q), chain.num_bodies), dtype=wp.transform, device="cpu")
+    wp.launch(ksel.polish_kernel, dim=len(q), inputs=[chain, tw, lower, upper, metric, 1, 0, iters, damping_start,
+              damping, factor, max_step], outputs=[X, wp.zeros_like(qw), qw], device="cpu")
+    return qw.numpy().astype(np.float64)
+
+
+def test_polish_step_is_the_damped_minimum_norm_step_of_a_finite_difference_jacobian(ur5_iiwa):
+    """One polish iteration from a point 1-2 cm / a few degrees off the target against float64 numpy:
+    dq = -W J^T (J W J^T + lambda I)^-1 r with J the central-difference Jacobian of the independent
+    residual ``[p_rel - p_t, log(R_t^T R_rel)]`` (tests/reference.py), W = diag(v_max^2)."""
+    from reference import central_difference, residual
+    from warp_etaik.transforms import pose_to_matrix
+
+    s = ur5_iiwa
+    q = s.sample_configurations(5, seed=31)
+    q = np.clip(q, s.lower + 0.3, s.upper - 0.3)  # no joint near a limit: no locking
+    target = s.relative_pose(q + np.random.default_rng(2).normal(0.0, 0.02, q.shape))
+    tt = pose_to_matrix(target)
+    lam = 0.05
+    r = residual(s, q, tt)
+    J = np.stack([central_difference(lambda x, k=k: residual(s, x, tt)[:, k], q) for k in range(6)], axis=1)
+    W = s.velocity_limits ** 2
+    A = np.einsum("bkj,j,blj->bkl", J, W, J) + lam * np.eye(6)
+    dq = -W * np.einsum("bkj,bk->bj", J, np.linalg.solve(A, r[:, :, None])[:, :, 0])
+    assert np.abs(dq).max() < 1.0  # no scaling by max_step either
+    got = _polish(s, q, target, 1, lam, lam) - q
+    np.testing.assert_allclose(got, dq, atol=2e-4 * np.abs(dq).max())
+    after = np.linalg.norm(residual(s, q + got, tt), axis=1)
+    assert np.all(after < 0.2 * np.linalg.norm(r, axis=1))  # and it was kept: the residual fell
+
+
+def test_polish_never_raises_the_residual_and_converges_from_far_seeds(ur5_iiwa):
+    """Levenberg-Marquardt: from seeds spread over the joint ranges, each iteration keeps the squared
+    pose residual or lowers it (undone steps raise the damping), limits hold, and most seeds reach
+    1 mm / 0.01 rad within 16 iterations (92% here); with an almost undamped step whose damping never
+    rises (1e-9, factor 1: an undone step is tried again unchanged) fewer do (69%)."""
+    from reference import residual
+    from warp_etaik.transforms import pose_to_matrix
+
+    s = ur5_iiwa
+    q = s.sample_configurations(64, seed=41)
+    target = s.relative_pose(s.sample_configurations(64, seed=42))
+    tt = pose_to_matrix(target)
+    cost = [np.sum(residual(s, q, tt) ** 2, axis=1)]
+    for it in range(1, 17):
+        out = _polish(s, q, target, it, 0.1, 1e-3)
+        assert np.all(out >= s.lower - 1e-6) and np.all(out <= s.upper + 1e-6)
+        cost.append(np.sum(residual(s, out, tt) ** 2, axis=1))
+    cost = np.array(cost)
+    assert np.all(np.diff(cost, axis=0) <= 1e-6 * cost[:-1] + 1e-10)
+    r = residual(s, out, tt)
+    ok = (np.linalg.norm(r[:, :3], axis=1) <= 1e-3) & (np.linalg.norm(r[:, 3:], axis=1) <= 1e-2)
+    gn = residual(s, _polish(s, q, target, 16, 1e-9, 1e-9, factor=1.0), tt)
+    ok_gn = (np.linalg.norm(gn[:, :3], axis=1) <= 1e-3) & (np.linalg.norm(gn[:, 3:], axis=1) <= 1e-2)
+    assert ok.mean() >= 0.7 and ok.sum() > ok_gn.sum(), (ok.mean(), ok_gn.mean())
 
 
 @pytest.mark.parametrize("seeds", [1, 10, 37])

@@ -44,6 +44,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import gc
+import importlib
 import io
 import json
 import math
@@ -853,12 +854,21 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
                line_search: str | None = None, mlp_backend: str | None = None, history: int | None = None,
                collision_threads: int | None = None, mlp_precision: str | None = None,
                overlap: bool | None = None, step_threads: int | None = None,
-               term_threads: int | None = None) -> Op:
+               term_threads: int | None = None, lm_only: bool = False, core_only: bool = False) -> Op:
+    """A solve of one problem; ``lm_only``: no MPPI and no L-BFGS, only ``--newton-ik-iters`` iterations of the
+    Levenberg-Marquardt pose polish (the bare problem, as ``newton.ik`` solves it); ``core_only``: time the
+    launches of the solve alone (the CUDA graph's replay on CUDA), without the host checks, the upload and the
+    readback, as the ``newton.ik`` row times its step alone."""
     import inspect
 
     from warp_etaik import Solver
+    from warp_etaik.solver import _SELECT
 
     kw = {} if iters is None else dict(lbfgs_iters=iters)
+    if lm_only:
+        if "POLISH_DAMPING_START" not in vars(importlib.import_module("warp_etaik.solver")):
+            raise Skip("this tree's pose polish is not Levenberg-Marquardt")
+        kw.update(mppi_iters=0, lbfgs_iters=0, polish_iters=ctx.args.newton_ik_iters)
     if line_search is not None:
         kw["time_line_search"] = line_search
     if history is not None:
@@ -876,9 +886,21 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
     def solve():
         out["res"] = solver.solve(target, q_start)
 
-    fn = _with_threads(solve, collision=collision_threads, step=step_threads, term=term_threads)
+    if core_only:
+        solve()  # buffers, modules and (on CUDA) the graph
+        solve()
+        bufs, select = solver._buffers[1], _SELECT["time" if solver.time_term is not None else "pose"]
+
+        def core():
+            solver._run(bufs, 0, select)
+
+        fn = _with_threads(core, collision=collision_threads, step=step_threads, term=term_threads)
+    else:
+        fn = _with_threads(solve, collision=collision_threads, step=step_threads, term=term_threads)
 
     def after():
+        if core_only:
+            solve()
         r = out["res"]
         pose_ok = bool(r.position_error[0] <= solver.position_tolerance and
                        r.rotation_error[0] <= solver.rotation_tolerance)
@@ -895,8 +917,11 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
                     line_search_trials=len(solver.line_search_scales),
                     iteration_counts=dict(flops_per_row=fl, bytes_per_row=by, fixed_bytes=fixed))
 
-    return Op(fn, graph=None, heavy=True, after=after,
-              note=f"1 problem x {rows} seeds, end to end (host checks, upload, solve, readback)")
+    what = ("solve launches only (graph replay on CUDA), no host work" if core_only
+            else "end to end (host checks, upload, solve, readback)")
+    if lm_only:
+        what += f"; no MPPI, no L-BFGS: {solver.polish_iters} Levenberg-Marquardt polish iterations"
+    return Op(fn, graph=None, heavy=True, after=after, note=f"1 problem x {rows} seeds, {what}")
 
 
 def make_newton_ik(ctx: Ctx, rows: int) -> Op:
@@ -960,6 +985,11 @@ def registry(args) -> list[tuple[str, str, Callable, dict, bool]]:
                   False))
         R.append(("solve", f"Solver.solve, objective={obj}, lbfgs_iters={args.iters_lo}", make_solve,
                   dict(objective=obj, iters=args.iters_lo), False))
+        if obj == "pose-only":  # the bare problem as newton.ik solves it: LM alone, same iterations
+            lm = f"Solver.solve, objective={obj}, LM polish only ({args.newton_ik_iters} iterations)"
+            R += [("solve", lm, make_solve, dict(objective=obj, iters=0, lm_only=True), False),
+                  ("solve", f"{lm}, launches only", make_solve, dict(objective=obj, iters=0, lm_only=True,
+                                                                      core_only=True), False)]
         if obj == "mlp":
             R += [("solve", f"Solver.solve, objective={obj}, mlp_backend={b}", make_solve,
                    dict(objective=obj, iters=args.lbfgs_iters, mlp_backend=b), False) for b in args.mlp_backends]

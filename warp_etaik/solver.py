@@ -30,6 +30,13 @@ OVERLAP_MAX_ROWS = 1024
 #: ``time_line_search="auto"`` with an expensive term on CUDA: ``"exact"`` up to this many trial rows
 #: (problems x seeds x line-search trials), where one torch call costs its launch latency; ``"values"`` above.
 AUTO_EXACT_TRIAL_ROWS = 16_384
+#: Pose polish (Levenberg-Marquardt, ``kernels.select.polish_kernel``): the first and the smallest damping of the
+#: (6, 6) normal matrix J W J^T (W = v_max^2), its factor after an undone (x) or a kept (/) step, and the longest
+#: joint step [rad] (a longer step is scaled down as a whole).
+POLISH_DAMPING_START = 0.1
+POLISH_DAMPING = 1e-3
+POLISH_DAMPING_FACTOR = 10.0
+POLISH_MAX_STEP = 1.0
 
 
 @dataclass
@@ -502,7 +509,8 @@ class Solver:
         chain, _, lower, upper = self.system.device_tables(self.device)
         wp.launch(ksel.polish_kernel, dim=bufs.rows,
                   inputs=[chain, bufs.target, lower, upper, self._metric, self.num_seeds, mode, self.polish_iters,
-                          1e-6, 0.2], outputs=[bufs.main.X, bufs.q], device=self.device)
+                          POLISH_DAMPING_START, POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_MAX_STEP],
+                  outputs=[bufs.main.X, bufs.d, bufs.q], device=self.device)  # bufs.d: scratch once L-BFGS is done
 
     def _start_distances(self, qs: np.ndarray) -> np.ndarray:
         """(P,) exact minimum distances [m] of the starts, on cached buffers (one small launch sequence)."""
