@@ -133,9 +133,10 @@ def polish_kernel(
 
     ``lambda`` starts at ``damping_start``. A step is kept only if it lowers ``|e_p|^2 + |phi|^2`` (per
     arm in absolute mode, where each arm moves only its own joints); then ``lambda`` is divided by
-    ``damping_factor`` (down to ``damping``), else the step is undone and ``lambda`` multiplied by it. Joints that a step would
-    push through a limit are locked and the step is solved again without them, so a seed resting on
-    a limit still converges; a step longer than ``max_step`` in some joint is scaled down as a whole.
+    ``damping_factor`` (down to ``damping``), else the step is undone and ``lambda`` multiplied by it.
+    Joints that a step would push through a limit are locked and the step is solved again without them,
+    so a seed resting on a limit still converges; a step longer than ``max_step`` in some joint is
+    scaled down as a whole.
     """
     row = wp.tid()
     problem = row / rows_per_problem

@@ -287,6 +287,7 @@ def test_polish_step_is_the_damped_minimum_norm_step_of_a_finite_difference_jaco
     dq = -W J^T (J W J^T + lambda I)^-1 r with J the central-difference Jacobian of the independent
     residual ``[p_rel - p_t, log(R_t^T R_rel)]`` (tests/reference.py), W = diag(v_max^2)."""
     from reference import central_difference, residual
+
     from warp_etaik.transforms import pose_to_matrix
 
     s = ur5_iiwa
@@ -313,6 +314,7 @@ def test_polish_never_raises_the_residual_and_converges_from_far_seeds(ur5_iiwa)
     1 mm / 0.01 rad within 16 iterations (92% here); with an almost undamped step whose damping never
     rises (1e-9, factor 1: an undone step is tried again unchanged) fewer do (69%)."""
     from reference import residual
+
     from warp_etaik.transforms import pose_to_matrix
 
     s = ur5_iiwa
