@@ -1,4 +1,4 @@
-"""Pose polish (minimum-time-weighted Gauss-Newton on the pose residual) and seed selection."""
+"""Pose polish (velocity-weighted minimum-norm Levenberg-Marquardt on the pose residual) and seed selection."""
 
 import warp as wp
 

@@ -3,7 +3,7 @@
 Every problem gets ``num_seeds`` seeds (collision-free Halton samples over the joint
 limits, plus the start configuration); all rows (problems x seeds) are optimised at
 once: a few MPPI iterations, then L-BFGS with a parallel line search, then a short
-minimum-weighted-norm Gauss-Newton polish of the pose. The best seed of each problem
+minimum-weighted-norm Levenberg-Marquardt polish of the pose. The best seed of each problem
 is selected by pose error, total cost or time term. Each iteration is a fixed
 sequence of kernel launches on preallocated buffers with no host synchronisation.
 """
@@ -171,7 +171,8 @@ class Solver:
         line_search_scales: Step scales tried in parallel by the line search.
         history: L-BFGS memory.
         max_step: Largest joint step of one L-BFGS iteration [rad].
-        polish_iters: Gauss-Newton pose-polish iterations at the end (0 disables).
+        polish_iters: Levenberg-Marquardt pose-polish iterations at the end (0 disables; alone, with
+            ``mppi_iters=0, lbfgs_iters=0``, a bare multi-seed IK solver).
         time_line_search: How the line search sees the time term. ``"exact"``: value and
             gradient at every trial. ``"values"``: the value at every trial (no gradient), the
             gradient once per iteration at the accepted point. ``"linear"``: its first-order
