@@ -19,6 +19,7 @@ Usage:
         [--sizes 1 20 2000 20000 200000] [--solve-sizes ...] [--items fk jacobian collision cost mlp solve]
         [--objectives distance mlp pose-only] [--repeats 30] [--solve-repeats 5] [--time-budget 480]
         [--no-peers] [--no-graph] [--cpu-graph] [--pk-graph] [--torch-threads N] [--out DIR]
+        [--solve-configs "3 trials:line_search_scales=(0.1, 0.4, 1.0)" ...]
 
 Sizes run in the order given, every item at one size before the next size. On the device machine
 (after a call ``ls .gpukit1`` with ``carry: [".gpukit1"]``, this one with
@@ -854,11 +855,13 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
                line_search: str | None = None, mlp_backend: str | None = None, history: int | None = None,
                collision_threads: int | None = None, mlp_precision: str | None = None,
                overlap: bool | None = None, step_threads: int | None = None,
-               term_threads: int | None = None, lm_only: bool = False, core_only: bool = False) -> Op:
+               term_threads: int | None = None, lm_only: bool = False, core_only: bool = False,
+               solver_kw: dict | None = None) -> Op:
     """A solve of one problem; ``lm_only``: no MPPI and no L-BFGS, only ``--newton-ik-iters`` iterations of the
     Levenberg-Marquardt pose polish (the bare problem, as ``newton.ik`` solves it); ``core_only``: time the
     launches of the solve alone (the CUDA graph's replay on CUDA), without the host checks, the upload and the
-    readback, as the ``newton.ik`` row times its step alone."""
+    readback, as the ``newton.ik`` row times its step alone; ``solver_kw``: more :class:`Solver` options
+    (``--solve-configs``)."""
     import inspect
 
     from warp_etaik import Solver
@@ -875,6 +878,10 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
         kw["history"] = history
     if overlap is not None:
         kw["overlap_time_term"] = overlap
+    for key in solver_kw or {}:
+        if key not in inspect.signature(Solver).parameters:
+            raise Skip(f"this Solver has no {key} option")
+    kw.update(solver_kw or {})
     if use_graph is not None:
         if "use_graph" not in inspect.signature(Solver).parameters:
             raise Skip("this Solver has no use_graph option")
@@ -949,6 +956,13 @@ def make_newton_ik(ctx: Ctx, rows: int) -> Op:
                    "relative pose + joint limits (no time term, no collision); step only; tolerance 1 mm / 0.01 rad")
 
 
+def _solve_config(text: str) -> tuple[str, dict]:
+    """``--solve-configs`` entry ``NAME:key=value,...`` -> (NAME, Solver options)."""
+    from compare_solvers import parse_config  # tools/ beside this script
+
+    return parse_config(text)
+
+
 def registry(args) -> list[tuple[str, str, Callable, dict, bool]]:
     """(item, implementation, factory, options, is_peer): the one list of what is measured."""
     arm = "tool arm only"
@@ -1001,6 +1015,8 @@ def registry(args) -> list[tuple[str, str, Callable, dict, bool]]:
         R += [("solve", f"Solver.solve, objective={obj}, step_threads={t}, term_threads={t}", make_solve,
                dict(objective=obj, iters=args.lbfgs_iters, step_threads=t, term_threads=t), False)
               for t in sorted(set(args.step_threads) & set(args.term_threads)) if obj in ("mlp", "closed_form")]
+        R += [("solve", f"Solver.solve, objective={obj}, {name}", make_solve,
+               dict(objective=obj, iters=args.lbfgs_iters, solver_kw=kw), False) for name, kw in args.solve_configs]
         if args.no_variants:
             continue
         if cuda and not args.no_graph:  # the solver captures its solve on CUDA: also time it without
@@ -1232,6 +1248,9 @@ def main(argv=None):
     p.add_argument("--mlp-backends", nargs="*", default=[], choices=["warp", "tile"],
                    help="also time the MLP call and the MLP solve with these TimeTermMLP backends (also with "
                         "--no-variants)")
+    p.add_argument("--solve-configs", nargs="*", default=[], type=_solve_config, metavar="NAME:key=value,...",
+                   help="also time every solve with these Solver options (Python literals, as in "
+                        "tools/compare_solvers.py; also with --no-variants)")
     p.add_argument("--newton-worlds-max", type=int, default=20000,
                    help="largest B for newton.eval_fk on a B-world model (its host build takes ~0.2 ms a world)")
     p.add_argument("--repeats", type=int, default=30)
