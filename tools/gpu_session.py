@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shlex
 import shutil
 import subprocess
 import sys
@@ -80,13 +81,13 @@ def step_kernels(a, log, py, budget):
     """tools/bench_kernels.py; with --baseline DIR also from that tree (same card, same call; --baseline-args)."""
     share = budget / 2 if a.baseline else budget
     run([py, "tools/bench_kernels.py", "--device", a.device, "--out", a.out, "--time-budget", str(share - 30),
-         *a.kernel_args.split()], log, timeout=share)
+         *shlex.split(a.kernel_args)], log, timeout=share)
     if a.baseline:
         base = os.path.abspath(a.baseline)
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([base, os.environ.get("PYTHONPATH", "")]))
         run([py, os.path.join(base, "tools", "bench_kernels.py"), "--device", a.device,
              "--out", os.path.join(os.path.abspath(a.out), "baseline"), "--time-budget", str(share - 30),
-             *(a.kernel_args if a.baseline_args is None else a.baseline_args).split()], log, timeout=share, cwd=base,
+             *shlex.split(a.kernel_args if a.baseline_args is None else a.baseline_args)], log, timeout=share, cwd=base,
             env=env)
 
 
@@ -99,12 +100,12 @@ def step_profile(a, log, py, budget):
     """tools/profile_solve.py; with --baseline DIR also from that tree (into --out/profile_baseline)."""
     share = budget / 2 if a.baseline else budget
     run([py, "tools/profile_solve.py", "--device", a.device, "--out", os.path.join(a.out, "profile"),
-         *a.profile_args.split()], log, timeout=share)
+         *shlex.split(a.profile_args)], log, timeout=share)
     if a.baseline:
         base = os.path.abspath(a.baseline)
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([base, os.environ.get("PYTHONPATH", "")]))
         run([py, os.path.join(base, "tools", "profile_solve.py"), "--device", a.device,
-             "--out", os.path.join(os.path.abspath(a.out), "profile_baseline"), *a.profile_args.split()], log,
+             "--out", os.path.join(os.path.abspath(a.out), "profile_baseline"), *shlex.split(a.profile_args)], log,
             timeout=share, cwd=base, env=env)
 
 
@@ -121,7 +122,7 @@ def step_evaluate(a, log, py, budget):
     """
     t_end = time.time() + budget
     for k, spec in enumerate(a.eval):
-        exp, *flags = spec.split()
+        exp, *flags = shlex.split(spec)
         exp, _, name = exp.partition("@")
         name = name or exp
         left = t_end - time.time()
