@@ -19,13 +19,15 @@ def _run_tool(script: str, *args: str, timeout: int = 600) -> subprocess.Complet
 def test_bench_kernels_cpu_tiny(tmp_path):
     p = _run_tool("bench_kernels.py", "--device", "cpu", "--sizes", "1", "20",
                   "--repeats", "2", "--warmup", "1", "--solve-repeats", "1", "--lbfgs-iters", "3", "--iters-lo", "1",
-                  "--torch-threads", "1", "--cpu-graph", "--out", str(tmp_path), timeout=900)
+                  "--torch-threads", "1", "--cpu-graph", "--solve-configs", "short history:history=2",
+                  "--out", str(tmp_path), timeout=900)
     data = json.load(open(tmp_path / "bench_kernels.json"))
     assert data["info"]["versions"]["warp"] and data["ceilings"]["copy_bytes_per_s"] > 0
     rows = data["rows"]
     errors = [r for r in rows if "error" in r]
     assert not errors, errors
     done = {(r["item"], r["impl"], r["rows"], r["mode"]) for r in rows if "median_ms" in r}
+    lm = "Solver.solve, objective=pose-only, LM polish only (16 iterations)"
     for size in (1, 20):
         for item, impl in [("fk", "warp_etaik fk_kernel"), ("fk", "newton.eval_fk (B worlds)"),
                            ("fk", "newton batched FK (newton.ik's)"),
@@ -35,6 +37,8 @@ def test_bench_kernels_cpu_tiny(tmp_path):
                            ("cost", "Solver._evaluate, objective=mlp"), ("mlp", "TimeTermMLP value + grad"),
                            ("solve", "Solver.solve, objective=mlp"), ("solve", "Solver.solve, objective=pose-only"),
                            ("solve", "newton.ik LM, 16 iterations"),
+                           ("solve", lm), ("solve", f"{lm}, launches only"),
+                           ("solve", "Solver.solve, objective=distance, short history"),
                            ("iteration", "L-BFGS iteration, objective=distance")]:
             modes = {m for (i, n, s, m) in done if (i, n, s) == (item, impl, size)}
             assert modes, f"no row for {item} / {impl} at {size} rows"
@@ -45,6 +49,8 @@ def test_bench_kernels_cpu_tiny(tmp_path):
     assert it and all(r["flops_per_row"] > 0 and r["bytes_per_row"] > 0 for r in it)
     newton = [r for r in rows if r["impl"].startswith("newton.eval_fk") and r["mode"] == "eager"]
     assert all(r["tcp_check_m"] < 1e-4 for r in newton)  # same kinematics as ours
+    lm_rows = [r for r in rows if r["impl"].startswith(lm) and "median_ms" in r]
+    assert lm_rows and all(r["lbfgs_iters"] == 0 and r["mppi_iters"] == 0 for r in lm_rows)
     ik = [r for r in rows if r["impl"].startswith("newton.ik") and r["mode"] == "eager"]
     assert all(0.0 <= r["success"] <= 1.0 for r in ik)
     # pytorch_kinematics: measured when importable, otherwise a clean skip row
