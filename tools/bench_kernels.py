@@ -45,7 +45,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import gc
-import importlib
 import io
 import json
 import math
@@ -865,11 +864,11 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
     import inspect
 
     from warp_etaik import Solver
-    from warp_etaik.solver import _SELECT
+    from warp_etaik import solver as solver_module
 
     kw = {} if iters is None else dict(lbfgs_iters=iters)
     if lm_only:
-        if "POLISH_DAMPING_START" not in vars(importlib.import_module("warp_etaik.solver")):
+        if not hasattr(solver_module, "POLISH_DAMPING_START"):
             raise Skip("this tree's pose polish is not Levenberg-Marquardt")
         kw.update(mppi_iters=0, lbfgs_iters=0, polish_iters=ctx.args.newton_ik_iters)
     if line_search is not None:
@@ -896,7 +895,8 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
     if core_only:
         solve()  # buffers, modules and (on CUDA) the graph
         solve()
-        bufs, select = solver._buffers[1], _SELECT["time" if solver.time_term is not None else "pose"]
+        bufs = solver._buffers[1]
+        select = solver_module._SELECT["time" if solver.time_term is not None else "pose"]
 
         def core():
             solver._run(bufs, 0, select)
