@@ -168,9 +168,9 @@ class Solver:
         include_start: Use the start configuration as seed 0 of every problem.
         mppi_particles: Particles per seed and MPPI iteration (particle 0 is the mean).
         mppi_sigma: Initial MPPI standard deviation as a fraction of each joint range.
-        line_search_scales: Step scales tried in parallel by the line search (three by default: on 90
-            ``ur5_iiwa`` problems their motions were as fast as with cuRobo's four, 0.05 / 0.2 / 0.5 / 1,
-            for a quarter fewer trial rows).
+        line_search_scales: Step scales tried in parallel by the line search (cuRobo's four by default;
+            three, ``(0.1, 0.4, 1.0)``, find equally fast best solutions on random problems for a quarter
+            fewer trial rows, but made the bundled scan 1-5% slower: BENCHMARKS.md, ninth session).
         history: L-BFGS memory.
         max_step: Largest joint step of one L-BFGS iteration [rad].
         polish_iters: Levenberg-Marquardt pose-polish iterations at the end (0 disables; alone, with
@@ -231,7 +231,7 @@ class Solver:
         include_start: bool = True,
         mppi_particles: int = 16,
         mppi_sigma: float = 0.05,
-        line_search_scales=(0.1, 0.4, 1.0),
+        line_search_scales=(0.05, 0.2, 0.5, 1.0),
         history: int = 6,
         max_step: float = 0.3,
         polish_iters: int = 4,
