@@ -110,6 +110,34 @@ def _polish_arm_step(
             q[row, j] = wp.clamp(q[row, j] + step, lower[j], upper[j])
 
 
+@wp.func
+def _lowers(n_p: wp.vec3, n_phi: wp.vec3, e_p: wp.vec3, phi: wp.vec3) -> bool:
+    """Whether the new residual ``(n_p, n_phi)`` is no larger (squared norm) than ``(e_p, phi)``."""
+    return wp.dot(n_p, n_p) + wp.dot(n_phi, n_phi) <= wp.dot(e_p, e_p) + wp.dot(phi, phi)
+
+
+@wp.func
+def _next_damping(kept: bool, lam: float, damping: float, factor: float) -> float:
+    """Levenberg-Marquardt damping after a kept (divided, down to ``damping``) or an undone step (multiplied)."""
+    if kept:
+        return wp.max(lam / factor, damping)
+    return lam * factor
+
+
+@wp.func
+def _restore(
+    q_prev: wp.array2d(dtype=wp.float32),  # (R, dof)
+    row: int,
+    j0: int,
+    j1: int,
+    # outputs
+    q: wp.array2d(dtype=wp.float32),  # (R, dof)
+):
+    """Undo a step of joints ``j0..j1-1``."""
+    for j in range(j0, j1):
+        q[row, j] = q_prev[row, j]
+
+
 @wp.kernel
 def polish_kernel(
     chain: Chain,
@@ -144,42 +172,36 @@ def polish_kernel(
     nref = chain.num_ref_dof
     fk_row(chain, q, row, X)
     e_p, phi, e_pb, phi_b = row_residual(chain, X, row, target, problem, mode)
+    j1 = ndof  # joints of the first residual: all of them, or (absolute mode) the reference arm's
+    if mode != MODE_RELATIVE:
+        j1 = nref
     lam_a = damping_start
     lam_b = damping_start
     for _it in range(iterations):
         for j in range(ndof):
             q_prev[row, j] = q[row, j]
-        if mode == MODE_RELATIVE:
-            _polish_arm_step(chain, X, row, 0, ndof, mode, e_p, phi, lower, upper, metric, lam_a, max_step, q)
-        else:
-            _polish_arm_step(chain, X, row, 0, nref, mode, e_p, phi, lower, upper, metric, lam_a, max_step, q)
+        _polish_arm_step(chain, X, row, 0, j1, mode, e_p, phi, lower, upper, metric, lam_a, max_step, q)
+        if mode != MODE_RELATIVE:
             _polish_arm_step(chain, X, row, nref, ndof, mode, e_pb, phi_b, lower, upper, metric, lam_b, max_step, q)
         fk_row(chain, q, row, X)
         n_p, n_phi, n_pb, n_phib = row_residual(chain, X, row, target, problem, mode)
-        undone = int(0)
-        if wp.dot(n_p, n_p) + wp.dot(n_phi, n_phi) <= wp.dot(e_p, e_p) + wp.dot(phi, phi):
+        kept_a = _lowers(n_p, n_phi, e_p, phi)
+        if kept_a:
             e_p = n_p
             phi = n_phi
-            lam_a = wp.max(lam_a / damping_factor, damping)
         else:
-            j1 = ndof
-            if mode != MODE_RELATIVE:
-                j1 = nref
-            for j in range(j1):
-                q[row, j] = q_prev[row, j]
-            lam_a = lam_a * damping_factor
-            undone = 1
+            _restore(q_prev, row, 0, j1, q)
+        lam_a = _next_damping(kept_a, lam_a, damping, damping_factor)
+        kept_b = True
         if mode != MODE_RELATIVE:
-            if wp.dot(n_pb, n_pb) + wp.dot(n_phib, n_phib) <= wp.dot(e_pb, e_pb) + wp.dot(phi_b, phi_b):
+            kept_b = _lowers(n_pb, n_phib, e_pb, phi_b)
+            if kept_b:
                 e_pb = n_pb
                 phi_b = n_phib
-                lam_b = wp.max(lam_b / damping_factor, damping)
             else:
-                for j in range(nref, ndof):
-                    q[row, j] = q_prev[row, j]
-                lam_b = lam_b * damping_factor
-                undone = 1
-        if undone != 0:  # X back at the current configuration (the residuals kept are already its own)
+                _restore(q_prev, row, nref, ndof, q)
+            lam_b = _next_damping(kept_b, lam_b, damping, damping_factor)
+        if not (kept_a and kept_b):  # X back at the current configuration (the residuals kept are its own)
             fk_row(chain, q, row, X)
 
 

@@ -226,15 +226,28 @@ def test_early_exit_stops_on_the_device_and_counts_its_iterations(ur5_iiwa):
         Solver(ur5_iiwa, early_exit=1e-3, early_exit_every=0)
 
 
+def _polish(s, q, target, iters, damping_start, damping, factor=10.0, max_step=1.0, absolute=False):
+    """``polish_kernel`` on (B, dof) rows, one problem each -> (B, dof) float64."""
+    import warp as wp
+
+    from warp_etaik.kernels import select as ksel
+
+    chain, _, lower, upper = s.device_tables("cpu")
+    metric = wp.array((s.velocity_limits ** 2).astype(np.float32), dtype=wp.float32, device="cpu")
+    qw = wp.array(q.astype(np.float32), dtype=wp.float32, device="cpu")
+    tw = s.check_target(target, len(q), absolute=absolute)  # (P, 2, 7) either way
+    tw = wp.array(tw.astype(np.float32), dtype=wp.transform, device="cpu")
+    X = wp.zeros((len(q), chain.num_bodies), dtype=wp.transform, device="cpu")
+    wp.launch(ksel.polish_kernel, dim=len(q), inputs=[chain, tw, lower, upper, metric, 1, int(absolute), iters,
+              damping_start, damping, factor, max_step], outputs=[X, wp.zeros_like(qw), qw], device="cpu")
+    return qw.numpy().astype(np.float64)
+
+
 @pytest.mark.parametrize("absolute", [False, True])
 def test_polish_converges_for_a_seed_resting_on_a_joint_limit(ur5_iiwa, absolute):
     """The pose polish locks joints that its step would push through a limit and solves again: from a seed
     on a limit whose target needs that joint to go further, one step lands within microns, limits kept
     (clamping the full step instead leaves the pose worse than before)."""
-    import warp as wp
-
-    from warp_etaik.kernels import select as ksel
-
     s = ur5_iiwa
     q = s.sample_configurations(6, seed=21)
     q[:, 0] = s.upper[0]
@@ -247,39 +260,15 @@ def test_polish_converges_for_a_seed_resting_on_a_joint_limit(ur5_iiwa, absolute
         target = np.stack(s.fk(q + dq), axis=1)
     else:
         target = s.relative_pose(q + dq)
-    chain, _, lower, upper = s.device_tables("cpu")
-    metric = wp.array((s.velocity_limits ** 2).astype(np.float32), dtype=wp.float32, device="cpu")
     before = np.linalg.norm(s.residual(q, target, absolute=absolute)[0][:, :3], axis=1)
     for iters, tol in ((1, 5e-4 if absolute else 5e-5), (3, 1e-5)):
-        qw = wp.array(q.astype(np.float32), dtype=wp.float32, device="cpu")
-        X = wp.zeros((len(q), chain.num_bodies), dtype=wp.transform, device="cpu")
-        tw = s.check_target(target, len(q), absolute=absolute)  # (P, 2, 7) either way
-        wp.launch(ksel.polish_kernel, dim=len(q), inputs=[chain, wp.array(tw.astype(np.float32), dtype=wp.transform,
-                  device="cpu"), lower, upper, metric, 1, int(absolute), iters, 1e-6, 1e-6, 10.0, 0.2],
-                  outputs=[X, wp.zeros_like(qw), qw], device="cpu")
-        out = qw.numpy().astype(np.float64)
+        out = _polish(s, q, target, iters, 1e-6, 1e-6, max_step=0.2, absolute=absolute)
         r = s.residual(out, target, absolute=absolute)[0]  # (B, 6) or, absolute, (B, 12): both arms
         pos = np.linalg.norm(r.reshape(len(q), -1, 6)[:, :, :3], axis=2).max(axis=1)
         rot = np.linalg.norm(r.reshape(len(q), -1, 6)[:, :, 3:], axis=2).max(axis=1)
         assert np.all(out >= s.lower - 1e-6) and np.all(out <= s.upper + 1e-6)
         assert pos.max() < tol, (iters, pos, before)
         assert rot.max() < 20 * tol
-
-
-def _polish(s, q, target, iters, damping_start, damping, factor=10.0, max_step=1.0):
-    """``polish_kernel`` on (B, dof) rows, one problem each (relative mode) -> (B, dof) float64."""
-    import warp as wp
-
-    from warp_etaik.kernels import select as ksel
-
-    chain, _, lower, upper = s.device_tables("cpu")
-    metric = wp.array((s.velocity_limits ** 2).astype(np.float32), dtype=wp.float32, device="cpu")
-    qw = wp.array(q.astype(np.float32), dtype=wp.float32, device="cpu")
-    tw = wp.array(s.check_target(target, len(q)).astype(np.float32), dtype=wp.transform, device="cpu")
-    X = wp.zeros((len(q), chain.num_bodies), dtype=wp.transform, device="cpu")
-    wp.launch(ksel.polish_kernel, dim=len(q), inputs=[chain, tw, lower, upper, metric, 1, 0, iters, damping_start,
-              damping, factor, max_step], outputs=[X, wp.zeros_like(qw), qw], device="cpu")
-    return qw.numpy().astype(np.float64)
 
 
 def test_polish_step_is_the_damped_minimum_norm_step_of_a_finite_difference_jacobian(ur5_iiwa):

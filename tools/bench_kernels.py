@@ -893,8 +893,7 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
         out["res"] = solver.solve(target, q_start)
 
     if core_only:
-        solve()  # buffers, modules and (on CUDA) the graph
-        solve()
+        solve()  # buffers, modules and (on CUDA) the graph's capture
         bufs = solver._buffers[1]
         select = solver_module._SELECT["time" if solver.time_term is not None else "pose"]
 
