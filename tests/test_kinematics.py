@@ -285,6 +285,47 @@ def test_bad_input_errors(dual_franka, tmp_path):
                              tcp_link="a", acceleration=[1])
 
 
+_TWO_LINKS = """<robot name="r"><link name="l0"/><link name="l1"/>
+  <joint name="j" type="revolute"><parent link="l0"/><child link="l1"/><axis xyz="0 0 1"/>
+    <limit lower="-1" upper="1" velocity="1"/>{mimic}</joint>{extra}</robot>"""
+
+
+def test_malformed_robots_and_systems_are_rejected(ur5_iiwa, tmp_path):
+    """Input the loaders used to accept silently (or loop on): each now raises an error that names it."""
+    loose_cycle = _TWO_LINKS.format(mimic="", extra='<link name="a"/><link name="b"/>'
+                                    '<joint name="ab" type="fixed"><parent link="a"/><child link="b"/></joint>'
+                                    '<joint name="ba" type="fixed"><parent link="b"/><child link="a"/></joint>')
+    with pytest.raises(UrdfError, match=r"not connected to the root 'l0'.*\['a', 'b'\]"):
+        RobotModel.from_urdf(str(_write(tmp_path / "cycle.urdf", loose_cycle)), tcp_link="l1", acceleration=[1])
+    bad_mimic = _TWO_LINKS.format(mimic='<mimic joint="j" multiplier="abc"/>', extra="")
+    with pytest.raises(UrdfError, match="mimic multiplier"):
+        RobotModel.from_urdf(str(_write(tmp_path / "mimic.urdf", bad_mimic)), tcp_link="l1", acceleration=[1])
+    good = str(_write(tmp_path / "good.urdf", _TWO_LINKS.format(mimic="", extra="")))
+    for spheres, match in (({"l1": [[0, 0, 0.25, np.nan]]}, "sphere 0 of link 'l1'"),
+                           ({"l1": [[np.inf, 0, 0, 0.1]]}, "finite"),
+                           ({"l1": [0, 0, 0, 0.1]}, r"list of \[x, y, z, r\] rows")):
+        with pytest.raises(ValueError, match=match):
+            RobotModel.from_urdf(good, tcp_link="l1", acceleration=[1], spheres=spheres)
+    with pytest.raises(TypeError, match="path of a URDF file"):
+        RobotModel.from_urdf(open(good).read(), tcp_link="l1", acceleration=[1])
+    # system files: a misspelt key, a negative margin, a value that is not a table
+    text = open(ur5_iiwa.source).read()
+    for old, new, match in (("base_xyz = [0.47", "base_xzy = [0.47", r"\[tool\]: unknown key\(s\) \['base_xzy'\]"),
+                            ("collision_margin = 0.01", "collision_margin = -0.5", "collision_margin must be"),
+                            ('arm = "tool"', 'arm = "tool"\nradius_typo = 1', r"attachments\[0\]: unknown key"),
+                            ('xyz = [0.0, -0.5, 0.4775]', 'xyz = [0.0, -0.5, 0.4775]\ncolour = "red"',
+                             r"obstacles\[0\]: unknown key")):
+        assert old in text
+        path = _write(tmp_path / "cell.toml", text.replace(old, new, 1))
+        with pytest.raises(ValueError, match=match):
+            load_system(str(path))
+    with pytest.raises(TypeError, match="bundled system name or a .toml path"):
+        load_system(None)
+    with pytest.raises(ValueError, match="n must be an integer >= 0"):
+        ur5_iiwa.sample_configurations(-1)
+    assert ur5_iiwa.sample_configurations(0).shape == (0, ur5_iiwa.dof)
+
+
 def test_bundled_assets_are_consistent():
     assert set(bundled_robot_names()) == {"panda", "ur5", "iiwa14"}
     for name in bundled_robot_names():

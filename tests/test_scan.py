@@ -91,6 +91,8 @@ def test_cli_bad_input(tmp_path, capsys):
     assert "cannot read views" in capsys.readouterr().err
     assert main(["scan", "--system", "tri_franka", "--out", str(tmp_path / "o2")]) == 2
     assert "unknown system" in capsys.readouterr().err
+    assert main(["scan", "--device", "cpuu", "--out", str(tmp_path / "o2")]) == 2
+    assert "--device 'cpuu' is not available" in capsys.readouterr().err
     ro = tmp_path / "ro"
     ro.mkdir()
     os.chmod(ro, 0o500)

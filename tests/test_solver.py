@@ -121,6 +121,39 @@ def test_bad_input(dual_franka, solvers):
     assert res.q.shape == (2, 14)
 
 
+def test_bad_options_are_rejected(dual_franka, solvers):
+    from warp_etaik import CostJointLimits, CostPose, CostSphereCollision, Weights
+
+    for kw, match in ((dict(line_search_scales=()), "line_search_scales"),
+                      (dict(line_search_scales=(-1.0, 1.0)), "line_search_scales"),
+                      (dict(line_search_scales=(np.nan,)), "line_search_scales"),
+                      (dict(max_step=0.0), "max_step"), (dict(max_step=np.nan), "max_step"),
+                      (dict(mppi_sigma=-0.1), "mppi_sigma"), (dict(seed=-1), "seed"), (dict(seed=1.5), "seed"),
+                      (dict(polish_iters=-1), "polish_iters")):
+        with pytest.raises(ValueError, match=match):
+            Solver(dual_franka, device="cpu", num_seeds=4, **kw)
+    with pytest.raises(TypeError, match="weights must be a warp_etaik.Weights"):
+        Solver(dual_franka, device="cpu", num_seeds=4, weights="heavy")
+    for make, match in ((lambda: Weights(time=np.nan), r"Weights.time"),
+                        (lambda: Weights(time=-500.0), r"Weights.time"),
+                        (lambda: CostPose(delta_position=0.0), r"CostPose.delta_position must be > 0"),
+                        (lambda: CostPose(weight_position=-1.0), r"CostPose.weight_position"),
+                        (lambda: CostJointLimits(activation=0.6), r"activation must be < 0.5"),
+                        (lambda: CostSphereCollision(margin=np.nan), r"CostSphereCollision.margin"),
+                        (lambda: CostSphereCollision(beta=0.0), r"CostSphereCollision.beta"),
+                        (lambda: Weights(pose=2000.0), r"Weights.pose must be a CostPose")):
+        with pytest.raises((ValueError, TypeError), match=match):
+            make()
+    assert Weights(time=np.float32(250.0)).time == 250.0  # numpy scalars are numbers too
+    solver = _solver(solvers, dual_franka, objective="distance", num_seeds=24)
+    q_target, q_start, _ = _problems(dual_franka, 2, seed=81)
+    pair = np.concatenate(dual_franka.fk(q_target[:1]), axis=0)  # (2, 7): one absolute (reference, tool) pair
+    with pytest.raises(ValueError, match=r"\(P, 2, 7\)"):
+        solver.solve(pair, q_start, absolute=True)
+    with pytest.raises(ValueError, match="distinct_threshold"):
+        solver.solve(dual_franka.relative_pose(q_target), q_start, distinct_threshold=np.nan)
+
+
 def test_graph_replay_matches_eager(ur5_iiwa):
     """A captured solve (Warp graph, here on the CPU device) replayed on new inputs equals eager launches."""
     q_target, q_start, target = _problems(ur5_iiwa, 6, seed=41)

@@ -201,6 +201,12 @@ def test_resume_refuses_other_settings(ur5_iiwa, dual_franka, tmp_path):
         args = dict(pairs=64, labels="closed_form", shard_size=32, rank_starts=0, **QUIET) | kwargs
         with pytest.raises(ValueError, match=what):
             build_dataset(args.pop("system"), out, **args)
+    for kwargs, what in ((dict(local_fraction=2.0), "local_fraction"), (dict(check_pairs=-1), "check_pairs")):
+        with pytest.raises(ValueError, match=what):
+            build_dataset(ur5_iiwa, out, pairs=64, labels="closed_form", shard_size=32, rank_starts=0, **QUIET,
+                          **kwargs)
+    with pytest.raises(ValueError, match="not a folder"):
+        build_dataset(ur5_iiwa, os.path.join(out, "meta.json"), pairs=64, labels="closed_form", **QUIET)
     from warp_etaik.dataset import _folder_lock, system_from_meta
 
     with _folder_lock(out), pytest.raises(ValueError, match="another run is writing"):
@@ -333,6 +339,41 @@ def test_checkpoint_round_trip(trained, ur5_iiwa, tmp_path):
         f.write(b"not a checkpoint")
     with pytest.raises(ValueError, match="cannot read"):
         TimeModel.load(path)
+
+
+def test_damaged_checkpoints_and_bad_inputs_are_refused(ur5_iiwa, tmp_path):
+    from warp_etaik import Solver
+    from warp_etaik.train import _resolve_device
+
+    model = TimeModel.for_system(ur5_iiwa, width=16, depth=2)
+    ckpt = model.checkpoint()
+    for name, change, match in (("noarch", lambda c: c.pop("arch"), "no 'arch'"),
+                                ("width", lambda c: c["arch"].update(width=32), "do not fit its architecture"),
+                                ("nokeys", lambda c: c["state_dict"].pop("out.weight"), "do not fit"),
+                                ("nan", lambda c: c["state_dict"]["out.bias"].fill_(float("nan")), "non-finite")):
+        bad = copy.deepcopy(ckpt)
+        change(bad)
+        path = str(tmp_path / f"{name}.pt")
+        torch.save(bad, path)
+        with pytest.raises(ValueError, match=match):
+            TimeModel.load(path)
+    q = ur5_iiwa.sample_configurations(2, seed=3)
+    with pytest.raises(ValueError, match="q0 contains NaN"):
+        model.predict(q * np.nan, q)
+    with pytest.raises(FileNotFoundError, match="nor a bundled model"):
+        TimeModel.load("ur5_iiwa-nothing")
+    bundled = TimeModel.load("ur5_iiwa-toppra", system=ur5_iiwa)  # a bundled model by name
+    assert bundled.signature["name"] == "ur5_iiwa"
+    assert Solver(ur5_iiwa, objective="mlp", time_model="ur5_iiwa-toppra", num_seeds=2, device="cpu").time_term
+    if not torch.cuda.is_available():
+        path = str(tmp_path / "ok.pt")
+        model.save(path)
+        with pytest.raises(ValueError, match="not available"):
+            TimeModel.load(path, device="cuda:0")
+        with pytest.raises(ValueError, match="torch device 'cuda:1' is not available"):
+            _resolve_device("cuda:1")
+    with pytest.raises(ValueError, match="unknown torch device 'gpu0'"):
+        _resolve_device("gpu0")
 
 
 def test_checkpoint_for_another_system_is_refused(dual_franka, ur5_iiwa, tmp_path):

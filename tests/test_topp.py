@@ -142,6 +142,13 @@ def test_degenerate_and_bad_paths(ur5_iiwa, limits):
     stop = toppra_splines([_still_joint_path(ur5_iiwa, 2)], limits, device=DEVICE)[0]
     assert stop is not None and stop.duration > 0.0
     assert toppra_splines([], limits, device=DEVICE) == []
+    # a waypoint within round-off of its neighbour is the same waypoint: the same timing as dropping it
+    # exactly, and the path still ends on its last waypoint bit for bit
+    near = q + 0.1 + 1e-13
+    exact, rounded = toppra_splines([np.stack([q, q + 0.05, q + 0.1]), np.stack([q, q + 0.05, q + 0.1, near])],
+                                    limits, device=DEVICE)
+    assert rounded.duration == pytest.approx(exact.duration, rel=1e-9)
+    np.testing.assert_array_equal(rounded.q[-1], near)
     with pytest.raises(ValueError, match="NaN"):
         toppra_splines([np.stack([q, q * np.nan])], limits, device=DEVICE)
     with pytest.raises(ValueError, match="shape"):

@@ -7,9 +7,26 @@ Warp kernel (``kernels/cost.py``); the time term is pluggable (``warp_etaik.time
 
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import dataclass, replace
 
 __all__ = ["CostPose", "CostJointLimits", "CostSphereCollision", "Weights", "make_cost_params"]
+
+
+def _check(owner: str, **values) -> None:
+    """Raise a ValueError naming ``owner.field`` unless every value is a finite number ``>= 0``."""
+    for name, v in values.items():
+        ok = isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v) and v >= 0.0
+        if not ok:
+            raise ValueError(f"{owner}.{name} must be a finite number >= 0, got {v!r}")
+
+
+def _check_positive(owner: str, **values) -> None:
+    _check(owner, **values)
+    for name, v in values.items():
+        if v <= 0.0:
+            raise ValueError(f"{owner}.{name} must be > 0, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -32,13 +49,28 @@ class CostPose:
     delta_position: float = 2e-3
     delta_orientation: float = 5e-3
 
+    def __post_init__(self):
+        _check("CostPose", weight_position=self.weight_position, weight_orientation=self.weight_orientation)
+        _check_positive("CostPose", delta_position=self.delta_position, delta_orientation=self.delta_orientation)
+
 
 @dataclass(frozen=True)
 class CostJointLimits:
-    """Quadratic penalty outside the limits shrunk by ``activation`` x range (cuRobo's bound cost)."""
+    """Quadratic penalty outside the limits shrunk by ``activation`` x range (cuRobo's bound cost).
+
+    Attributes:
+        weight: cost per squared radian beyond the shrunk limits.
+        activation: fraction of each joint's range by which both limits are moved inwards, in [0, 0.5).
+    """
 
     weight: float = 5000.0
     activation: float = 0.001
+
+    def __post_init__(self):
+        _check("CostJointLimits", weight=self.weight, activation=self.activation)
+        if self.activation >= 0.5:
+            raise ValueError(f"CostJointLimits.activation must be < 0.5 (a fraction of each range moved inwards "
+                             f"from both limits), got {self.activation!r}")
 
 
 @dataclass(frozen=True)
@@ -55,6 +87,12 @@ class CostSphereCollision:
     margin: float | None = None
     beta: float = 0.005
 
+    def __post_init__(self):
+        _check("CostSphereCollision", weight=self.weight)
+        if self.margin is not None:
+            _check("CostSphereCollision", margin=self.margin)
+        _check_positive("CostSphereCollision", beta=self.beta)
+
 
 @dataclass(frozen=True)
 class Weights:
@@ -64,6 +102,13 @@ class Weights:
     limits: CostJointLimits = CostJointLimits()
     collision: CostSphereCollision = CostSphereCollision()
     time: float = 500.0
+
+    def __post_init__(self):
+        for name, cls in (("pose", CostPose), ("limits", CostJointLimits), ("collision", CostSphereCollision)):
+            v = getattr(self, name)
+            if not isinstance(v, cls):
+                raise TypeError(f"Weights.{name} must be a {cls.__name__}, got {type(v).__name__}")
+        _check("Weights", time=self.time)
 
     def with_(self, **kw) -> Weights:
         return replace(self, **kw)

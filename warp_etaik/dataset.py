@@ -637,7 +637,10 @@ def build_dataset(system, out: str, *, pairs: int, labels: str | Labeler = "topp
             label method, seed or shard size.
     """
     labeler = get_labeler(labels)
-    _check_build_args(pairs, shard_size, seed, workers)
+    _check_build_args(pairs, shard_size, seed, workers, check_pairs=check_pairs, rank_starts=rank_starts,
+                      rank_goals=rank_goals, local_fraction=local_fraction)
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise ValueError(f"{out} exists and is not a folder")
     os.makedirs(out, exist_ok=True)
     n_workers = _cpu_count() if workers is None else int(workers)
     with _folder_lock(out):
@@ -702,12 +705,17 @@ def _cpu_count() -> int:
         return os.cpu_count() or 1
 
 
-def _check_build_args(pairs, shard_size, seed, workers) -> None:
-    for name, v, lo in (("pairs", pairs, 1), ("shard_size", shard_size, 1), ("seed", seed, 0)):
+def _check_build_args(pairs, shard_size, seed, workers, *, check_pairs=0, rank_starts=0, rank_goals=1,
+                      local_fraction=0.0) -> None:
+    for name, v, lo in (("pairs", pairs, 1), ("shard_size", shard_size, 1), ("seed", seed, 0),
+                        ("check_pairs", check_pairs, 0), ("rank_starts", rank_starts, 0),
+                        ("rank_goals", rank_goals, 1)):
         if int(v) != v or v < lo:
             raise ValueError(f"{name} must be an integer >= {lo}, got {v}")
     if workers is not None and (int(workers) != workers or workers < 1):
         raise ValueError(f"workers must be an integer >= 1 or None, got {workers}")
+    if not 0.0 <= float(local_fraction) <= 1.0:
+        raise ValueError(f"local_fraction must be in [0, 1], got {local_fraction}")
 
 
 def _open_meta(system, labeler, out, *, pairs, seed, shard_size, enable, source, local_fraction=0.0) -> dict:

@@ -257,7 +257,7 @@ def _device_name(device) -> str:
 # ---------------------------------------------------------------------- configuration
 def resolve_config(cfg: EvalConfig) -> EvalConfig:
     """Fill experiment defaults and validate; raises ``ValueError`` with a clear message."""
-    import warp as wp
+    from .devices import warp_device
 
     if cfg.experiment not in EXPERIMENTS:
         raise ValueError(f"unknown experiment {cfg.experiment!r}; choose one of {', '.join(EXPERIMENTS)}")
@@ -307,10 +307,7 @@ def resolve_config(cfg: EvalConfig) -> EvalConfig:
     for name, p in (("--model", cfg.model), ("--collision-model", cfg.collision_model)):
         if p is not None and not os.path.isfile(p):
             raise ValueError(f"{name}: no such file {p!r}")
-    try:
-        wp.get_device(cfg.device)
-    except Exception as e:  # noqa: BLE001 - Warp raises RuntimeError / ValueError for bad names
-        raise ValueError(f"--device {cfg.device!r}: {e}") from None
+    warp_device(cfg.device, what="--device")
     from dataclasses import replace
 
     return replace(cfg, **new)

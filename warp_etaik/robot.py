@@ -172,6 +172,10 @@ class RobotModel:
             UrdfError: malformed URDF, unknown link, unresolvable mesh.
             ValueError: limits of the wrong length or non-positive.
         """
+        if not isinstance(urdf_path, (str, os.PathLike)) or str(urdf_path).lstrip().startswith("<"):
+            raise TypeError("RobotModel.from_urdf needs the path of a URDF file (meshes, sphere caches and error "
+                            "messages refer to it), not its XML text; write the XML to a file first")
+        urdf_path = os.fspath(urdf_path)
         urdf = parse_urdf(urdf_path, package_map=package_map)
         base_link = base_link or urdf.root
         for ln, what in ((base_link, "base_link"), (tcp_link, "tcp_link")):
@@ -231,9 +235,17 @@ class RobotModel:
         for link, rows in spheres.items():
             if link not in index:
                 raise UrdfError(f"{urdf_path}: sphere data names link {link!r}, which is not below {base_link!r}")
-            for r in rows:
-                if len(r) != 4 or r[3] <= 0:
-                    raise ValueError(f"{urdf_path}: sphere {r} of link {link!r} must be [x, y, z, r>0]")
+            try:
+                arr = np.asarray(rows, dtype=np.float64)
+            except (TypeError, ValueError):
+                arr = None
+            if arr is None or arr.ndim != 2 or arr.shape[1] != 4:
+                raise ValueError(f"{urdf_path}: the spheres of link {link!r} must be a list of [x, y, z, r] rows, "
+                                 f"got {rows!r}")
+            for k, r in enumerate(arr):
+                if not (np.all(np.isfinite(r)) and r[3] > 0):
+                    raise ValueError(f"{urdf_path}: sphere {k} of link {link!r} must be [x, y, z, r] with finite "
+                                     f"numbers and r > 0, got {r.tolist()}")
                 sph.append(r)
                 sph_body.append(index[link])
         ign = set()

@@ -338,12 +338,14 @@ def run_scan(cfg: ScanConfig) -> dict:
     Returns:
         The report (also in ``report.json``); ``report["complete"]`` is False when interrupted.
     """
+    from .devices import warp_device
     from .system import load_system
     from .viewpoints import load_views, sphere_views
 
     for m in (cfg.method, *cfg.compare):
         if m not in METHODS:
             raise ValueError(f"unknown method {m!r}; methods are {sorted(METHODS)}")
+    warp_device(cfg.device, what="--device")
     out = check_output_dir(cfg.out)
     system = load_system(cfg.system, enable=cfg.enable)
     views = load_views(cfg.views_file) if cfg.views_file else sphere_views(

@@ -10,6 +10,7 @@ sequence of kernel launches on preallocated buffers with no host synchronisation
 
 from __future__ import annotations
 
+import numbers
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -156,7 +157,8 @@ class Solver:
         objective: Time term: ``"distance"`` (velocity-normalised joint distance to the
             start), ``"closed_form"`` (smoothed exact straight-line time), ``"mlp"``
             (learned model, needs ``time_model``), ``"none"``, or a :class:`TimeTerm`.
-        time_model: A :class:`~warp_etaik.TimeModel` for ``objective="mlp"``.
+        time_model: A :class:`~warp_etaik.TimeModel` for ``objective="mlp"``, or a checkpoint path or bundled
+            model name (``"ur5_iiwa-toppra"``) that :meth:`TimeModel.load` reads.
         num_seeds: Seeds per problem.
         mppi_iters: MPPI iterations (0 disables the stage).
         lbfgs_iters: L-BFGS iterations (fixed count).
@@ -245,11 +247,24 @@ class Solver:
         if not isinstance(system, DualArmSystem):
             raise TypeError(f"system must be a DualArmSystem, got {type(system).__name__}")
         for name, v, lo in (("num_seeds", num_seeds, 1), ("mppi_iters", mppi_iters, 0), ("lbfgs_iters", lbfgs_iters, 0),
-                            ("mppi_particles", mppi_particles, 2), ("history", history, 1)):
-            if int(v) != v or v < lo:
-                raise ValueError(f"{name} must be an integer >= {lo}, got {v}")
-        if not (position_tolerance > 0 and rotation_tolerance > 0):
-            raise ValueError("tolerances must be positive")
+                            ("mppi_particles", mppi_particles, 2), ("history", history, 1),
+                            ("polish_iters", polish_iters, 0), ("seed", seed, 0)):
+            if isinstance(v, bool) or not isinstance(v, numbers.Real) or int(v) != v or v < lo:
+                raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+        for name, v in (("position_tolerance", position_tolerance), ("rotation_tolerance", rotation_tolerance),
+                        ("mppi_sigma", mppi_sigma), ("max_step", max_step)):
+            if not (isinstance(v, numbers.Real) and np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        try:
+            scales = np.asarray(line_search_scales, dtype=np.float64)
+        except (TypeError, ValueError):
+            scales = None
+        scales = scales if scales is not None and scales.ndim == 1 else None
+        if scales is None or scales.size == 0 or not np.all(np.isfinite(scales) & (scales > 0)):
+            raise ValueError(f"line_search_scales must be a non-empty sequence of finite step scales > 0, "
+                             f"got {line_search_scales!r}")
+        if weights is not None and not isinstance(weights, Weights):
+            raise TypeError(f"weights must be a warp_etaik.Weights, got {type(weights).__name__}")
         self.system = system
         self.device = wp.get_device(device)
         self.objective = objective if isinstance(objective, str) else getattr(objective, "name", "custom")
@@ -566,6 +581,10 @@ class Solver:
         qs = sysm.check_q(q_start, name="q_start")
         tgt = sysm.check_target(target, None, absolute=absolute)
         P = qs.shape[0]
+        ndim = len(target.shape) if hasattr(target, "shape") else np.ndim(target)
+        if absolute and P > 1 and ndim == 2:
+            raise ValueError(f"absolute targets for {P} problems must be shaped (P, 2, 7); a (2, 7) target is one "
+                             f"(reference, tool) pair: pass it as (1, 2, 7) to use it for every problem")
         if tgt.shape[0] == 1 and P > 1:
             tgt = np.repeat(tgt, P, axis=0)
         if tgt.shape[0] != P:
@@ -586,6 +605,9 @@ class Solver:
         top_k = int(top_k)
         if top_k < 1:
             raise ValueError(f"top_k must be >= 1, got {top_k}")
+        if not (isinstance(distinct_threshold, numbers.Real) and np.isfinite(distinct_threshold)
+                and distinct_threshold >= 0):
+            raise ValueError(f"distinct_threshold must be a finite number >= 0 [rad], got {distinct_threshold!r}")
 
         bufs = self._buffers.get(P)
         if bufs is None:

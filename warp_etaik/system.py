@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import numbers
 import os
 import warnings
 from dataclasses import dataclass, field
@@ -107,6 +108,10 @@ class DualArmSystem:
     home: np.ndarray | None = None
 
     def __post_init__(self):
+        m = self.collision_margin
+        if isinstance(m, bool) or not isinstance(m, numbers.Real) or not (0.0 <= m < np.inf):
+            raise ValueError(f"system {self.name!r}: collision_margin must be a finite number >= 0 [m], got {m!r}")
+        self.collision_margin = float(m)
         if self.home is not None:
             self.home = self.check_q(self.home, name=f"system {self.name!r} home")[0]
         self._device_tables = {}
@@ -584,6 +589,10 @@ class DualArmSystem:
     def sample_configurations(self, n: int, *, seed: int = 0, collision_free: bool = True,
                               clearance: float = 0.0, max_tries: int = 200) -> np.ndarray:
         """(n, dof) uniform random configurations within limits, collision-free by rejection."""
+        if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 0:
+            raise ValueError(f"n must be an integer >= 0, got {n!r}")
+        if n == 0:
+            return np.zeros((0, self.dof))
         rng = np.random.default_rng(seed)
         out = []
         got = 0
@@ -606,6 +615,27 @@ def _canon(pose: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------- system files
+def _pose_keys(prefix: str) -> set[str]:
+    return {f"{prefix}_pose", f"{prefix}_xyz", f"{prefix}_rpy"}
+
+
+_SYSTEM_KEYS = {"name", "collision_margin", "home", "reference", "tool", "obstacles", "attachments"}
+_ROBOT_KEYS = {"robot", "urdf", "tcp_link", "velocity", "acceleration", "jerk", "package_map",
+               *_pose_keys("base"), *_pose_keys("tcp_offset")}
+_OBSTACLE_KEYS = {"name", "type", "size", "radius", "length", "optional", "pose", "xyz", "rpy"}
+_ATTACHMENT_KEYS = {"name", "type", "arm", "link", "size", "radius", "length", "max_spheres", "ignore", "ignore_arm",
+                    "optional", *_pose_keys("offset")}
+
+
+def _check_keys(t, allowed: set[str], where: str) -> None:
+    """Reject a table that is not a table or that has keys the loader would ignore (typos such as ``base_xzy``)."""
+    if not isinstance(t, dict):
+        raise ValueError(f"{where}: expected a table, got {type(t).__name__}")
+    unknown = sorted(set(t) - allowed)
+    if unknown:
+        raise ValueError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
+
+
 def _pose_from_table(t: dict, prefix: str, where: str) -> np.ndarray:
     """``<prefix>_pose`` (7 numbers) or ``<prefix>_xyz`` + ``<prefix>_rpy`` [rad] -> (7,)."""
     from .transforms import matrix_to_quat
@@ -620,6 +650,7 @@ def _pose_from_table(t: dict, prefix: str, where: str) -> np.ndarray:
 
 
 def _robot_from_table(t: dict, where: str, folder: str) -> RobotModel:
+    _check_keys(t, _ROBOT_KEYS, where)
     base = _pose_from_table(t, "base", where)
     tcp = _pose_from_table(t, "tcp_offset", where)
     if "robot" in t:
@@ -675,6 +706,9 @@ def load_system(name_or_path: str, *, enable: tuple[str, ...] = (), disable: tup
     Raises:
         ValueError: unknown name, malformed file, unknown option names.
     """
+    if not isinstance(name_or_path, (str, os.PathLike)):
+        raise TypeError(f"load_system needs a bundled system name or a .toml path, got {type(name_or_path).__name__}")
+    name_or_path = os.fspath(name_or_path)
     if os.path.isfile(name_or_path):
         path = name_or_path
     else:
@@ -688,9 +722,16 @@ def load_system(name_or_path: str, *, enable: tuple[str, ...] = (), disable: tup
         except tomllib.TOMLDecodeError as e:
             raise ValueError(f"{path}: malformed TOML: {e}") from None
     folder = os.path.dirname(os.path.abspath(path))
+    _check_keys(data, _SYSTEM_KEYS, path)
     for key in ("reference", "tool"):
         if key not in data:
             raise ValueError(f"{path}: missing [{key}] table")
+    for key in ("obstacles", "attachments"):
+        if not isinstance(data.get(key, []), list):
+            raise ValueError(f"{path}: {key} must be an array of tables ([[{key}]])")
+    for key, allowed in (("obstacles", _OBSTACLE_KEYS), ("attachments", _ATTACHMENT_KEYS)):
+        for k, t in enumerate(data.get(key, [])):
+            _check_keys(t, allowed, f"{path} {key}[{k}]")
     ref = _robot_from_table(data["reference"], f"{path} [reference]", folder)
     tool = _robot_from_table(data["tool"], f"{path} [tool]", folder)
     known = {t.get("name") for t in data.get("obstacles", []) + data.get("attachments", [])}
@@ -708,7 +749,7 @@ def load_system(name_or_path: str, *, enable: tuple[str, ...] = (), disable: tup
                    for t in data.get("attachments", []) if active(t)]
     return DualArmSystem(name=data.get("name", os.path.splitext(os.path.basename(path))[0]), reference=ref,
                          tool=tool, obstacles=obstacles, attachments=attachments,
-                         collision_margin=float(data.get("collision_margin", 0.01)), source=path,
+                         collision_margin=data.get("collision_margin", 0.01), source=path,
                          home=None if "home" not in data else np.asarray(data["home"], dtype=np.float64))
 
 

@@ -361,26 +361,43 @@ class TimeModel(nn.Module):
         if int(ckpt.get("version", 0)) > _CHECKPOINT_VERSION:
             raise ValueError(f"checkpoint version {ckpt['version']} is newer than this warp_etaik supports "
                              f"({_CHECKPOINT_VERSION})")
-        arch = ckpt["arch"]
-        model = cls(arch["dof"], width=arch["width"], depth=arch["depth"], activation=arch["activation"],
-                    signature=ckpt.get("signature"), base=arch.get("base", "none"))
-        state = dict(ckpt["state_dict"])
+        arch, state = ckpt.get("arch"), ckpt.get("state_dict")
+        if not isinstance(arch, dict) or not isinstance(state, dict):
+            raise ValueError("damaged checkpoint: no 'arch' or 'state_dict' table")
+        try:
+            model = cls(arch["dof"], width=arch["width"], depth=arch["depth"], activation=arch["activation"],
+                        signature=ckpt.get("signature"), base=arch.get("base", "none"))
+        except (KeyError, TypeError) as e:
+            raise ValueError(f"damaged checkpoint: architecture {arch!r} ({e})") from None
+        state = dict(state)
         for k in ("vmax", "amax"):  # checkpoints from before the residual option
             state.setdefault(k, getattr(model, k).detach().cpu())
-        model.load_state_dict(state)
+        try:
+            model.load_state_dict(state)
+        except RuntimeError as e:
+            raise ValueError(f"damaged checkpoint: its weights do not fit its architecture ({e})") from None
+        bad = [k for k, v in model.state_dict().items() if v.is_floating_point() and not torch.isfinite(v).all()]
+        if bad:
+            raise ValueError(f"damaged checkpoint: non-finite values in {bad}")
         model.training_info = dict(ckpt.get("training") or {})
         model.metrics = dict(ckpt.get("metrics") or {})
         if system is not None:
             model.check_system(system)
         model.eval()
-        return model.to(device) if device is not None else model
+        if device is None:
+            return model
+        try:
+            return model.to(device)
+        except (AssertionError, RuntimeError) as e:  # torch: no CUDA build, unknown or absent device
+            raise ValueError(f"torch device {device!r} is not available here ({e})") from None
 
     @classmethod
     def load(cls, path: str, *, system=None, device=None) -> TimeModel:
         """Load a checkpoint written by :meth:`save`.
 
         Args:
-            path: Checkpoint file.
+            path: Checkpoint file, or the name of a bundled model (``"ur5_iiwa-toppra"``, ``"ur5_iiwa-trajopt"``,
+                ``"dual_franka-toppra"``: ``assets/models/<name>.pt``).
             system: If given, the checkpoint must have been made for this system
                 (see :meth:`check_system`).
             device: torch device to put the model on (default CPU).
@@ -389,8 +406,16 @@ class TimeModel(nn.Module):
             ValueError: not a time-model checkpoint, or made for another system.
             FileNotFoundError: no such file.
         """
+        path = os.fspath(path)
         if not os.path.exists(path):
-            raise FileNotFoundError(f"no time-model checkpoint at {path}")
+            from .robot import assets_dir
+
+            bundled = os.path.join(assets_dir(), "models", f"{path}.pt")
+            if os.sep in path or not os.path.isfile(bundled):
+                names = sorted(f[:-3] for f in os.listdir(os.path.join(assets_dir(), "models")) if f.endswith(".pt"))
+                raise FileNotFoundError(f"no time-model checkpoint at {path} (nor a bundled model of that name: "
+                                        f"{names})")
+            path = bundled
         try:
             ckpt = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as e:  # noqa: BLE001 - torch raises many kinds for a foreign file
@@ -436,6 +461,8 @@ def _pairs(q0, q1, dof: int, like: torch.Tensor) -> tuple[torch.Tensor, torch.Te
     for name, x in (("q0", a), ("q1", b)):
         if x.ndim not in (1, 2) or x.shape[-1] != dof:
             raise ValueError(f"{name} must have shape ({dof},) or (B, {dof}), got {tuple(x.shape)}")
+        if not bool(torch.isfinite(x).all()):
+            raise ValueError(f"{name} contains NaN or inf")
     a, b = a.reshape(-1, dof), b.reshape(-1, dof)
     if a.shape[0] != b.shape[0]:
         if a.shape[0] == 1:

@@ -15,6 +15,8 @@ into device arrays with no host round trip. Three are built in:
 
 from __future__ import annotations
 
+import os
+
 import warp as wp
 
 __all__ = ["TimeTerm", "TimeTermDistance", "TimeTermClosedForm", "make_time_term"]
@@ -86,8 +88,11 @@ def make_time_term(objective, time_model=None) -> TimeTerm | None:
         return TimeTermClosedForm()
     if objective == "mlp":
         if time_model is None:
-            raise ValueError("objective='mlp' needs time_model=TimeModel.load(...) (or a bundled model name)")
-        from .time_model import TimeTermMLP
+            raise ValueError("objective='mlp' needs time_model=TimeModel.load(...) (or a checkpoint path or "
+                             "bundled model name such as 'ur5_iiwa-toppra')")
+        from .time_model import TimeModel, TimeTermMLP
 
+        if isinstance(time_model, (str, os.PathLike)):
+            time_model = TimeModel.load(time_model)
         return TimeTermMLP(time_model)
     raise ValueError(f"unknown objective {objective!r}: use 'distance', 'closed_form', 'mlp' or a TimeTerm")

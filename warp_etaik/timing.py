@@ -513,9 +513,7 @@ def toppra_time_along_path(
         raise ValueError(f"path must have shape (N, {lim.dof}) with N >= 1, got {pts.shape}")
     if not np.all(np.isfinite(pts)):
         raise ValueError("path contains NaN or infinite values")
-    keep = np.ones(pts.shape[0], dtype=bool)
-    keep[1:] = np.any(pts[1:] != pts[:-1], axis=1)
-    pts = pts[keep]
+    pts = distinct_waypoints(pts)
     if pts.shape[0] == 1:
         return _static_trajectory(pts[0])
     solver = _Toppra(lim.velocity, lim.acceleration, gridpoints)
@@ -535,6 +533,25 @@ def toppra_time_along_path(
     out.q[0] = pts[0]
     out.q[-1] = pts[-1]
     return out
+
+
+#: Consecutive waypoints closer than this [rad, largest joint difference] are one waypoint.
+WAYPOINT_TOLERANCE = 1e-9
+
+
+def distinct_waypoints(pts: np.ndarray, tol: float = WAYPOINT_TOLERANCE) -> np.ndarray:
+    """``(N, dof)`` waypoints without the ones within ``tol`` [rad] of their predecessor.
+
+    The last waypoint is kept exactly (it replaces the kept one it is close to), so a path still ends
+    where it was asked to, unless all its waypoints are within ``tol`` of each other: then the first
+    alone is returned (a path that does not move).
+    """
+    keep = np.ones(len(pts), dtype=bool)
+    keep[1:] = np.max(np.abs(np.diff(pts, axis=0)), axis=1) > tol
+    kept = np.nonzero(keep)[0]
+    if kept[-1] != len(pts) - 1 and len(kept) > 1:
+        kept[-1] = len(pts) - 1
+    return pts[kept]
 
 
 def chord_knots(pts: np.ndarray, velocity: np.ndarray) -> np.ndarray:

@@ -30,7 +30,7 @@ import numpy as np
 import warp as wp
 
 from .kernels.toppra import toppra_kernel
-from .timing import Limits, TimedTrajectory, _sample_times, chord_knots, tightened_limits
+from .timing import Limits, TimedTrajectory, _sample_times, chord_knots, distinct_waypoints, tightened_limits
 
 __all__ = ["SplinePath", "spline_path", "toppra_splines"]
 
@@ -39,7 +39,7 @@ class SplinePath:
     """A cubic spline through joint waypoints, parameterised by chord time.
 
     Attributes:
-        nodes: (N, dof) waypoints [rad] without repeated consecutive rows.
+        nodes: (N, dof) waypoints [rad], consecutive repeats dropped (:func:`~warp_etaik.timing.distinct_waypoints`).
         knots: (N,) path parameter at the waypoints [s] (cumulative chord time at full velocity).
         spline: The ``scipy.interpolate.CubicSpline`` (``None`` for a single waypoint or a bad spline).
         bad: scipy could not build the spline (waypoints that differ by round-off only).
@@ -48,10 +48,7 @@ class SplinePath:
     def __init__(self, nodes: np.ndarray, velocity: np.ndarray):
         from scipy.interpolate import CubicSpline
 
-        pts = np.asarray(nodes, dtype=np.float64)
-        keep = np.ones(len(pts), dtype=bool)
-        keep[1:] = np.any(pts[1:] != pts[:-1], axis=1)
-        self.nodes = pts[keep]
+        self.nodes = distinct_waypoints(np.asarray(nodes, dtype=np.float64))
         self.knots = chord_knots(self.nodes, velocity)
         self.spline = None
         self.bad = False
@@ -150,8 +147,9 @@ def toppra_splines(
     """Time-optimal rest-to-rest trajectories along the cubic splines through each path's waypoints.
 
     Args:
-        paths: Sequence of (N_k, dof) waypoint arrays [rad] (N_k >= 1; repeated consecutive rows
-            are dropped; one waypoint gives a single static sample).
+        paths: Sequence of (N_k, dof) waypoint arrays [rad] (N_k >= 1; consecutive rows within
+            :data:`~warp_etaik.timing.WAYPOINT_TOLERANCE` are one waypoint; one waypoint gives a single
+            static sample).
         limits: A :class:`~warp_etaik.timing.Limits` or a system (velocity [rad/s] and
             acceleration [rad/s^2] limits of all dof joints).
         dt: Sampling period of the trajectories [s] (the end point is always included).

@@ -301,7 +301,10 @@ def parse_urdf(
             mimic = None
             m = j.find("mimic")
             if m is not None:
-                mimic = (m.get("joint"), float(m.get("multiplier", 1.0)), float(m.get("offset", 0.0)))
+                if not m.get("joint"):
+                    raise UrdfError(f"joint {name!r}: <mimic> without a joint")
+                mimic = (m.get("joint"), _floats(m.get("multiplier"), 1, f"joint {name!r} mimic multiplier", (1.0,))[0],
+                         _floats(m.get("offset"), 1, f"joint {name!r} mimic offset", (0.0,))[0])
             robot.joints.append(
                 UrdfJoint(name, jtype, parent, child, _origin(j, f"joint {name!r}"), axis, lo, hi, vel, mimic)
             )
@@ -316,4 +319,16 @@ def parse_urdf(
     roots = [n for n in robot.links if n not in set(childs)]
     if len(roots) != 1:
         raise UrdfError(f"{tag}: expected one root link, found {roots or 'none (a cycle)'}")
+    below = {}
+    for j in robot.joints:
+        below.setdefault(j.parent, []).append(j.child)
+    reached, stack = {roots[0]}, [roots[0]]
+    while stack:
+        for c in below.get(stack.pop(), ()):
+            if c not in reached:
+                reached.add(c)
+                stack.append(c)
+    if len(reached) != len(robot.links):
+        raise UrdfError(f"{tag}: links not connected to the root {roots[0]!r} (a cycle of joints): "
+                        f"{sorted(set(robot.links) - reached)}")
     return robot
