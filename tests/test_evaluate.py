@@ -180,9 +180,18 @@ def test_resume_keeps_finished_rows_and_reruns_the_rest(run, tmp_path, monkeypat
     for k in ("headline", "plots", "common_instances"):
         partial.pop(k, None)
     (tmp_path / "results.json").write_text(json.dumps(partial))
+
+    def interrupt(*a, **k):
+        raise KeyboardInterrupt
+
+    originals = {name: getattr(ev, name) for name in ("_run_eta", "_run_newton")}
+    for name in originals:  # a resumed run interrupted again keeps the rows it kept
+        monkeypatch.setattr(ev, name, interrupt)
+    assert main(["evaluate", "--experiment", exp, *SMALL, *RUNS[exp], "--out", str(tmp_path), "--resume"]) == 130
+    again = json.loads((tmp_path / "results.json").read_text())
+    assert not again["complete"] and again["rows"] == json.loads(json.dumps(partial))["rows"]
     ran = []
-    for name in ("_run_eta", "_run_newton"):
-        orig = getattr(ev, name)
+    for name, orig in originals.items():
         monkeypatch.setattr(ev, name, lambda system, spec, *a, _orig=orig, **k: ran.append(spec.key) or _orig(
             system, spec, *a, **k))
     assert main(["evaluate", "--experiment", exp, *SMALL, *RUNS[exp], "--out", str(tmp_path), "--resume"]) == 0

@@ -22,7 +22,10 @@ def scan_run(tmp_path_factory):
 def test_cli_scan_writes_complete_report(scan_run, ur5_iiwa):
     rc, out = scan_run
     assert rc == 0
-    report = json.loads((out / "report.json").read_text())
+    def strict(name):
+        raise AssertionError(f"report.json holds {name}, which strict JSON parsers reject")
+
+    report = json.loads((out / "report.json").read_text(), parse_constant=strict)
     assert report["complete"] is True
     assert set(report["methods"]) == {"closed-form", "distance"}
     for name, m in report["methods"].items():
@@ -107,3 +110,23 @@ def test_cli_bad_input(tmp_path, capsys):
         os.chmod(ro, 0o700)
     for d in ("o1", "o2"):
         assert not (tmp_path / d / "report.json").exists()
+
+
+def test_reports_are_strict_json_written_atomically(tmp_path):
+    """NaN (e.g. no tracking error without the simulation) is written as null; a write that fails half-way
+    leaves the previous file as it was and no temporary file behind."""
+    from warp_etaik.files import atomic_write, write_json
+
+    path = str(tmp_path / "report.json")
+    write_json(path, {"nan": np.nan, "inf": -np.inf, "f32": np.float32(1.5), "arr": np.arange(2), "ok": np.bool_(1)})
+    assert json.loads(open(path).read(), parse_constant=pytest.fail) == {"nan": None, "inf": None, "f32": 1.5,
+                                                                       "arr": [0, 1], "ok": True}
+    before = open(path).read()
+
+    def half(f):
+        f.write("{\"partial\": ")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write(path, half, mode="w")
+    assert open(path).read() == before and os.listdir(tmp_path) == ["report.json"]

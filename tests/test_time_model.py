@@ -270,9 +270,9 @@ def test_ranking_accuracy_definition():
 def test_train_cli_on_toppra_set(toppra_data, tmp_path, capsys):
     parser = add_train_arguments(argparse.ArgumentParser())
     out = str(tmp_path / "m.pt")
-    args = parser.parse_args(["--data", toppra_data, "--out", out, "--epochs", "6", "--batch-size", "32",
-                              "--width", "32", "--depth", "2", "--device", "cpu", "--quiet"])
-    assert run_train(args) == 0
+    argv = ["--data", toppra_data, "--out", out, "--epochs", "6", "--batch-size", "32", "--width", "32", "--depth",
+            "2", "--device", "cpu", "--quiet"]
+    assert run_train(parser.parse_args(argv)) == 0
     text = capsys.readouterr().out
     assert "closed form" in text and "Spearman" in text and "same start" in text
     model = TimeModel.load(out)
@@ -280,6 +280,13 @@ def test_train_cli_on_toppra_set(toppra_data, tmp_path, capsys):
     assert model.training_info["labels"]["method"] == "toppra" and not os.path.exists(out + ".state")
     hist = np.array(model.training_info["history"])
     assert hist[:, 2].min() < hist[0, 2]
+    # --resume after the run finished: nothing to do, and the finished model is left as it is
+    before = open(out, "rb").read()
+    assert run_train(parser.parse_args([*argv, "--resume"])) == 0
+    assert "nothing to resume" in capsys.readouterr().out and open(out, "rb").read() == before
+    with pytest.raises(ValueError, match="finished model of another data set or configuration"):
+        run_train(parser.parse_args([*argv, "--resume", "--epochs", "7"]))
+    assert open(out, "rb").read() == before
 
 
 def test_training_resume_matches_uninterrupted(tmp_path):

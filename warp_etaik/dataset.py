@@ -30,12 +30,14 @@ import math
 import os
 import platform
 import sys
-import tempfile
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from .files import atomic_write
 
 __all__ = [
     "DATASET_FORMAT",
@@ -295,35 +297,12 @@ def _localise_goals(system, q0, q1, fraction: float, rng) -> None:
 # ---------------------------------------------------------------------------
 
 
-def _atomic_write(path: str, write: Callable, *, mode: str = "wb") -> None:
-    """Write a file through a temporary file in the same folder, fsync, and rename it into place."""
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix="." + os.path.basename(path) + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, mode) as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600 files; give them the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 def _write_json(path: str, data: dict) -> None:
-    _atomic_write(path, lambda f: f.write(json.dumps(data, indent=1, sort_keys=True) + "\n"), mode="w")
+    atomic_write(path, lambda f: f.write(json.dumps(data, indent=1, sort_keys=True) + "\n"), mode="w")
 
 
 def _write_npz(path: str, arrays: dict) -> None:
-    _atomic_write(path, lambda f: np.savez(f, **arrays))
+    atomic_write(path, lambda f: np.savez(f, **arrays))
 
 
 def _shard_path(folder: str, index: int) -> str:
@@ -592,8 +571,11 @@ def _build_rank_set(ctx: _Run, starts: int, goals: int) -> None:
         return
     if os.path.exists(path):
         with np.load(path) as z:
-            if z["t"].shape == (starts, goals):
-                return
+            shape = z["t"].shape
+        if shape == (starts, goals):
+            return
+        warnings.warn(f"{path}: replacing the same-start ranking set of {shape[0]} starts x {shape[1]} goals by one "
+                      f"of {starts} x {goals} (--rank-starts / --rank-goals changed)", stacklevel=2)
     q = ctx.system.sample_configurations(starts * (goals + 1), seed=_stream_seed(ctx.seed, _RANK_STREAM))
     q = q.astype(np.float32).astype(np.float64)
     s, g = q[:starts], q[starts:].reshape(starts, goals, -1)

@@ -41,6 +41,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from .files import atomic_write, json_safe, write_json
+
 __all__ = ["EXPERIMENTS", "EvalConfig", "PAPER", "add_evaluate_arguments", "evaluate", "run_evaluate"]
 
 EXPERIMENTS = ("general", "ablation", "collision")
@@ -195,31 +197,6 @@ class RowResult:
 
 
 # ---------------------------------------------------------------------- small helpers
-def _atomic_write(path: str, text: str) -> None:
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
-def _clean(o):
-    """JSON-safe copy: arrays to lists, NaN / inf to None, numpy scalars to Python."""
-    if isinstance(o, dict):
-        return {str(k): _clean(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_clean(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return _clean(o.tolist())
-    if isinstance(o, (np.bool_, bool)):
-        return bool(o)
-    if isinstance(o, (np.integer, int)):
-        return int(o)
-    if isinstance(o, (np.floating, float)):
-        v = float(o)
-        return v if math.isfinite(v) else None
-    return o
-
-
 def _mean(x) -> float:
     x = np.asarray(x, dtype=np.float64)
     x = x[np.isfinite(x)]
@@ -606,7 +583,7 @@ def _resumed_rows(json_path: str, report: dict, specs: list) -> dict:
             old = json.load(f)
     except (OSError, json.JSONDecodeError) as e:
         raise ValueError(f"--resume: cannot read {json_path}: {e}") from None
-    new = _clean(report)
+    new = json_safe(report)
 
     def settings(r):
         return {k: v for k, v in r.get("settings", {}).items() if k not in _RESUME_IGNORED}
@@ -622,7 +599,7 @@ def _resumed_rows(json_path: str, report: dict, specs: list) -> dict:
                          + (f" ({', '.join(diff[:6])})" if diff else "") + "; use another --out or drop --resume")
     by_key = {s.key: s for s in specs}
     return {rj["key"]: rj for rj in old.get("rows", []) if rj.get("key") in by_key
-            and rj.get("spec") == _clean(asdict(by_key[rj["key"]]))}
+            and rj.get("spec") == json_safe(asdict(by_key[rj["key"]]))}
 
 
 # ---------------------------------------------------------------------- summaries
@@ -988,17 +965,19 @@ def evaluate(cfg: EvalConfig) -> dict:
     json_path = os.path.join(out, "results.json")
     md_path = os.path.join(out, "results.md")
 
-    def write():
-        _atomic_write(json_path, json.dumps(_clean(report), indent=1))
-
     done = _resumed_rows(json_path, report, specs) if cfg.resume else {}
-    write()
+    row_json = dict(done)  # key -> finished row; the file lists them in the order of the specs
+
+    def write():
+        report["rows"] = [row_json[s.key] for s in specs if s.key in row_json]
+        write_json(json_path, report)
+
+    write()  # the kept rows stay on disk whenever this run is interrupted too
     rows: dict[str, RowResult] = {}
     for spec in specs:
         t0 = time.perf_counter()
         if spec.key in done:
             rows[spec.key] = _row_from_json(done[spec.key], spec)
-            report["rows"].append(done[spec.key])
             log(f"  {spec.label:48s} kept from the interrupted run")
             continue
         if spec.kind == "reference":
@@ -1010,8 +989,7 @@ def evaluate(cfg: EvalConfig) -> dict:
         if cfg.experiment == "collision":
             _add_collision_free_times(system, row, inst, cfg)
         rows[spec.key] = row
-        rj = _row_json(row, _paper_for(cfg.experiment, spec.key))
-        report["rows"].append(rj)
+        rj = row_json[spec.key] = _row_json(row, _paper_for(cfg.experiment, spec.key))
         s = rj["summary"]
         log(f"  {spec.label:48s} exec {_fmt(s['exec_time_mean'])} s  success {100 * s['success_rate']:5.1f}%  "
             f"compute {_fmt(s['compute_ms_median'], '.1f')} ms  ({time.perf_counter() - t0:.1f} s)")
@@ -1022,7 +1000,7 @@ def evaluate(cfg: EvalConfig) -> dict:
     report["complete"] = True
     report["wall_time_s"] = time.perf_counter() - t_start
     report["finished"] = time.strftime("%Y-%m-%d %H:%M:%S")
-    _atomic_write(md_path, markdown(_clean(report)) + "\n")
+    atomic_write(md_path, lambda f: f.write(markdown(json_safe(report)) + "\n"), mode="w")
     write()
     return report
 

@@ -15,13 +15,14 @@ Per method (``eta-ik``, ``distance``, ``closed-form``, ``pose``):
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import time
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+
+from .files import write_json
 
 __all__ = ["ScanConfig", "METHODS", "run_scan"]
 
@@ -91,21 +92,6 @@ class MethodResult:
 
 
 # ---------------------------------------------------------------------- helpers
-def _atomic_json(path: str, data) -> None:
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(data, f, indent=1, default=_json_default)
-    os.replace(tmp, path)
-
-
-def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        return o.item()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-
 def _bar(total, desc, enabled):
     from tqdm import tqdm
 
@@ -284,7 +270,7 @@ def _run_method(system, name, cfg, views, q0, report, out, bars):
     mr.views = moves
     mr.success = all(pv["success"] for pv in per_view)
     report["methods"][name] = _method_json(mr, traj)
-    _atomic_json(os.path.join(out, "report.json"), report)
+    write_json(os.path.join(out, "report.json"), report)
     phases.update(1)
     if cfg.simulate:
         from .sim import simulate, write_recording
@@ -299,7 +285,7 @@ def _run_method(system, name, cfg, views, q0, report, out, bars):
         mr.simulation["recording"] = [os.path.basename(p) for p in (rec if isinstance(rec, (list, tuple)) else [rec])]
     phases.close()
     report["methods"][name] = _method_json(mr, traj)
-    _atomic_json(os.path.join(out, "report.json"), report)
+    write_json(os.path.join(out, "report.json"), report)
     return mr, traj
 
 
@@ -355,24 +341,24 @@ def run_scan(cfg: ScanConfig) -> dict:
         raise ValueError(f"the home configuration of {system.name!r} is in collision")
     report = dict(complete=False, config=asdict(cfg), system=system.fingerprint(), views=views, q_start=q0,
                   joint_names=system.joint_names, methods={}, started=time.strftime("%Y-%m-%d %H:%M:%S"))
-    _atomic_json(os.path.join(out, "report.json"), report)
+    write_json(os.path.join(out, "report.json"), report)
     methods = list(dict.fromkeys((cfg.method, *cfg.compare)))
     results, trajs = {}, {}
+    from .plots import plot_scan
+
     try:
         for name in methods:
             results[name], trajs[name] = _run_method(system, name, cfg, views, q0, report, out, cfg.progress)
         report["summary"] = summary_rows(results, cfg.method)
+        report["plots"] = plot_scan(system, results, trajs, out)
         report["complete"] = True
     except KeyboardInterrupt:
         report["interrupted"] = True
         report["summary"] = summary_rows(results, cfg.method) if results else []
-        _atomic_json(os.path.join(out, "report.json"), report)
+        write_json(os.path.join(out, "report.json"), report)
         raise
-    from .plots import plot_scan
-
-    report["plots"] = plot_scan(system, results, trajs, out)
     report["finished"] = time.strftime("%Y-%m-%d %H:%M:%S")
-    _atomic_json(os.path.join(out, "report.json"), report)
+    write_json(os.path.join(out, "report.json"), report)
     return report
 
 

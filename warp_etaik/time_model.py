@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
 
 import numpy as np
 import torch
@@ -431,23 +430,10 @@ class TimeModel(nn.Module):
 
 
 def atomic_torch_save(obj, path: str) -> None:
-    """``torch.save(obj)`` to ``path`` through a temporary file in the same folder, fsync and rename."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix="." + os.path.basename(path) + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600 files
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    """``torch.save(obj)`` to ``path`` atomically (:func:`warp_etaik.files.atomic_write`)."""
+    from .files import atomic_write
+
+    atomic_write(path, lambda f: torch.save(obj, f))
 
 
 def _as_tensor(x, like: torch.Tensor) -> torch.Tensor:

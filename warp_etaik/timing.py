@@ -594,6 +594,26 @@ def _toppra_chunk(args) -> np.ndarray:
     return out
 
 
+def _pool_worker_init() -> None:
+    """Pool workers leave Ctrl-C to the parent (which stops the pool) and, on Linux, die with it even when it
+    is killed (``PR_SET_PDEATHSIG``), instead of finishing their chunk and printing broken-pipe tracebacks."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):
+            pass
+
+
+def worker_pool(n: int, context: str | None = None):
+    """A ``multiprocessing`` pool of ``n`` label workers (fork on Linux) that stop with their parent."""
+    return mp.get_context(context or _default_context()).Pool(n, initializer=_pool_worker_init)
+
+
 def _default_context() -> str:
     if sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods():
         return "fork"
@@ -656,8 +676,7 @@ def toppra_times(
     n_workers = min(n_workers, len(tasks))
     if n_workers == 1:
         return np.concatenate([_toppra_chunk(task) for task in tasks])
-    ctx = mp.get_context(context or _default_context())
-    with ctx.Pool(n_workers) as pool:
+    with worker_pool(n_workers, context) as pool:
         results = pool.map(_toppra_chunk, tasks, chunksize=1)
     return np.concatenate(results)
 

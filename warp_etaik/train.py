@@ -643,6 +643,30 @@ def _config_from_args(args) -> TrainConfig:
                        seed=args.seed, base=args.base)
 
 
+def _finished_model(path: str, config: TrainConfig, info: dict) -> bool:
+    """Whether ``path`` holds a finished model trained with ``config`` on the data set of ``info``.
+
+    Raises:
+        ValueError: it holds a finished model of another data set or configuration (``--resume`` would
+            otherwise train from scratch over it).
+    """
+    from .time_model import TimeModel
+
+    if not os.path.isfile(path):
+        return False
+    try:
+        done = TimeModel.load(path).training_info
+    except ValueError:
+        return False  # not a (whole) checkpoint: training writes a new one
+    if not done.get("finished"):
+        return False
+    same = done.get("config") == asdict(config) and all(done.get(k) == info[k] for k in ("data", "labels", "pairs"))
+    if not same:
+        raise ValueError(f"--resume: {path} is a finished model of another data set or configuration and there is "
+                         f"no {path}.state to resume; choose another --out, or drop --resume to overwrite it")
+    return True
+
+
 def run_train(args: argparse.Namespace) -> int:
     """Run ``warp-etaik train`` with parsed arguments; returns the exit code."""
     from .dataset import load_dataset, load_rank_set
@@ -665,6 +689,10 @@ def run_train(args: argparse.Namespace) -> int:
         print(f"best sweep config: width {config.width} depth {config.depth} lr {config.lr:.3e}")
     if os.path.exists(args.out + ".state") and not args.resume:
         print(f"note: {args.out}.state is left from an interrupted run; starting over (pass --resume to continue it)")
+    if args.resume and not os.path.exists(args.out + ".state") and _finished_model(args.out, config, info):
+        print(f"{args.out} is already a finished model of this data set and configuration: nothing to resume "
+              f"(drop --resume to train it again)")
+        return 0
     model = train_model(q0, q1, t, signature=sig, config=config, device=args.device, out=args.out,
                         state_path=args.out + ".state", resume=args.resume, training_info=info, log=log)
     _, va = split_indices(len(t), config.val_fraction, config.seed)

@@ -580,7 +580,7 @@ def _time_chunk(tasks: list) -> list:
 
 def _run_time_tasks(tasks: list, workers: int | None) -> list:
     """TOPP-RA jobs on a process pool (inline for one worker or few jobs), results in order."""
-    from .timing import _cpu_count, _default_context
+    from .timing import _cpu_count, worker_pool
 
     if not tasks:
         return []
@@ -588,13 +588,11 @@ def _run_time_tasks(tasks: list, workers: int | None) -> list:
     n = min(n, max(1, len(tasks) // 4))
     if n <= 1:
         return _time_chunk(tasks)
-    import multiprocessing as mp
-
     import toppra.algorithm  # noqa: F401  (imported before the fork, inherited by the workers)
 
     size = max(1, math.ceil(len(tasks) / (4 * n)))
     chunks = [tasks[i:i + size] for i in range(0, len(tasks), size)]
-    with mp.get_context(_default_context()).Pool(n) as pool:
+    with worker_pool(n) as pool:
         out = pool.map(_time_chunk, chunks, chunksize=1)
     return [r for part in out for r in part]
 
