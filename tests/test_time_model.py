@@ -350,7 +350,7 @@ def test_checkpoint_round_trip(trained, ur5_iiwa, tmp_path):
 
 def test_damaged_checkpoints_and_bad_inputs_are_refused(ur5_iiwa, tmp_path):
     from warp_etaik import Solver
-    from warp_etaik.train import _resolve_device
+    from warp_etaik.devices import torch_device as _resolve_device
 
     model = TimeModel.for_system(ur5_iiwa, width=16, depth=2)
     ckpt = model.checkpoint()

@@ -897,8 +897,7 @@ def _row_json(row: RowResult, paper: dict) -> dict:
 
 
 def _load_models(system, cfg: EvalConfig, specs_need: set, notes: list) -> tuple[dict, dict]:
-    from .robot import assets_dir
-    from .time_model import TimeModel
+    from .time_model import TimeModel, bundled_model_path
 
     models, info = {}, {}
 
@@ -909,18 +908,21 @@ def _load_models(system, cfg: EvalConfig, specs_need: set, notes: list) -> tuple
             raise ValueError(str(e)) from None
 
     if "time" in specs_need:
-        path = cfg.model or os.path.join(assets_dir(), "models", f"{system.name}-toppra.pt")
-        if not os.path.isfile(path):
-            raise ValueError(f"no time model for {system.name!r} (looked for {path}); pass --model")
+        path = cfg.model or bundled_model_path(f"{system.name}-toppra")
+        if path is None or not os.path.isfile(path):
+            raise ValueError(f"no time model for {system.name!r} (no --model, none bundled as "
+                             f"assets/models/{system.name}-toppra.pt); pass --model")
         models["time"] = load(path)
         info["time"] = dict(path=path, collision_aware=models["time"].collision_aware)
     if "collision" in specs_need:
         path = cfg.collision_model
         if path is None:
-            cand = os.path.join(assets_dir(), "models", f"{system.name}-trajopt.pt")
-            path = cand if os.path.isfile(cand) else None
+            path = bundled_model_path(f"{system.name}-trajopt")
         if path is None:
-            path = cfg.model or os.path.join(assets_dir(), "models", f"{system.name}-toppra.pt")
+            path = cfg.model or bundled_model_path(f"{system.name}-toppra")
+            if path is None:
+                raise ValueError(f"no time model for {system.name!r} (no --collision-model or --model, none "
+                                 f"bundled); pass --collision-model")
             notes.append(f"no collision-aware checkpoint given or bundled (assets/models/{system.name}-trajopt.pt): "
                          f"row (G) falls back to the TOPPRA time model {os.path.basename(path)}, so it is the "
                          "straight-line model, not the paper's collision-aware one")

@@ -129,11 +129,11 @@ def default_model_path(system_name: str, labels: tuple[str, ...] = ("trajopt", "
     The TOPPRA models fit the system without obstacles (``load_system(name)``); a collision-aware
     model fits the system with the obstacles it was trained with, so pass ``labels=("toppra",)``
     for an obstacle-free system."""
-    from .robot import assets_dir
+    from .time_model import bundled_model_path
 
     for label in labels:
-        p = os.path.join(assets_dir(), "models", f"{system_name}-{label}.pt")
-        if os.path.isfile(p):
+        p = bundled_model_path(f"{system_name}-{label}")
+        if p is not None:
             return p
     return None
 

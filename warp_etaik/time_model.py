@@ -385,10 +385,9 @@ class TimeModel(nn.Module):
         model.eval()
         if device is None:
             return model
-        try:
-            return model.to(device)
-        except (AssertionError, RuntimeError) as e:  # torch: no CUDA build, unknown or absent device
-            raise ValueError(f"torch device {device!r} is not available here ({e})") from None
+        from .devices import torch_device
+
+        return model.to(torch_device(device))
 
     @classmethod
     def load(cls, path: str, *, system=None, device=None) -> TimeModel:
@@ -407,13 +406,10 @@ class TimeModel(nn.Module):
         """
         path = os.fspath(path)
         if not os.path.exists(path):
-            from .robot import assets_dir
-
-            bundled = os.path.join(assets_dir(), "models", f"{path}.pt")
-            if os.sep in path or not os.path.isfile(bundled):
-                names = sorted(f[:-3] for f in os.listdir(os.path.join(assets_dir(), "models")) if f.endswith(".pt"))
+            bundled = bundled_model_path(path) if os.sep not in path else None
+            if bundled is None:
                 raise FileNotFoundError(f"no time-model checkpoint at {path} (nor a bundled model of that name: "
-                                        f"{names})")
+                                        f"{bundled_model_names()})")
             path = bundled
         try:
             ckpt = torch.load(path, map_location="cpu", weights_only=True)
@@ -427,6 +423,21 @@ class TimeModel(nn.Module):
     def extra_repr(self) -> str:
         name = self.signature.get("name") if self.signature else None
         return f"dof={self.dof}, width={self.width}, depth={self.depth}, activation={self.activation}, system={name}"
+
+
+def bundled_model_names() -> list[str]:
+    """Names of the pretrained time models shipped in ``assets/models/`` (``"<system>-<labels>"``)."""
+    from .robot import assets_dir
+
+    return sorted(f[:-3] for f in os.listdir(os.path.join(assets_dir(), "models")) if f.endswith(".pt"))
+
+
+def bundled_model_path(name: str) -> str | None:
+    """The checkpoint file of the bundled model ``name`` (e.g. ``"ur5_iiwa-toppra"``), ``None`` if not shipped."""
+    from .robot import assets_dir
+
+    path = os.path.join(assets_dir(), "models", f"{name}.pt")
+    return path if os.path.isfile(path) else None
 
 
 def atomic_torch_save(obj, path: str) -> None:

@@ -28,6 +28,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .devices import torch_device
+
 if TYPE_CHECKING:
     import torch
 
@@ -337,21 +339,6 @@ def format_metrics(metrics: dict) -> str:
 # ---------------------------------------------------------------------------
 
 
-def _resolve_device(device: str | None) -> torch.device:
-    import torch
-
-    if device in (None, "auto"):
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    try:
-        dev = torch.device(device)
-    except (RuntimeError, TypeError) as e:
-        raise ValueError(f"unknown torch device {device!r} ({e})") from None
-    if dev.type == "cuda" and (not torch.cuda.is_available() or (dev.index or 0) >= torch.cuda.device_count()):
-        raise ValueError(f"torch device {device!r} is not available here (CUDA devices: "
-                         f"{torch.cuda.device_count() if torch.cuda.is_available() else 0})")
-    return dev
-
-
 @dataclass
 class _Data:
     q0: torch.Tensor
@@ -448,7 +435,7 @@ def train_model(q0, q1, t, *, signature: dict | None, config: TrainConfig, devic
 
     from .time_model import TimeModel
 
-    dev = _resolve_device(device)
+    dev = torch_device(device)
     q0, q1, t = np.asarray(q0), np.asarray(q1), np.asarray(t, dtype=np.float64)
     if q0.ndim != 2 or q0.shape != q1.shape or t.shape != (q0.shape[0],) or q0.shape[0] < 4:
         raise ValueError(f"need q0, q1 (N, dof) and t (N,) with N >= 4, got {q0.shape}, {q1.shape}, {t.shape}")
