@@ -31,6 +31,13 @@ def residual(system, q, target_t):
     return np.concatenate([e_p, phi], axis=1)
 
 
+def world_residual(t, target_t):
+    """One arm's absolute residual [p - p_t, log(R_t^T R)] of (B, 4, 4) TCP transforms against (B, 4, 4) targets."""
+    e_p = t[:, :3, 3] - target_t[:, :3, 3]
+    phi = rotation_log(np.swapaxes(target_t[:, :3, :3], 1, 2) @ t[:, :3, :3])
+    return np.concatenate([e_p, phi], axis=1)
+
+
 def pseudo_huber(u, w, delta):
     return w * delta * (np.sqrt(1.0 + u / delta**2) - 1.0)
 

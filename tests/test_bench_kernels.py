@@ -48,11 +48,11 @@ def test_bench_kernels_cpu_tiny(tmp_path):
     it = [r for r in rows if r["item"] == "iteration"]
     assert it and all(r["flops_per_row"] > 0 and r["bytes_per_row"] > 0 for r in it)
     newton = [r for r in rows if r["impl"].startswith("newton.eval_fk") and r["mode"] == "eager"]
-    assert all(r["tcp_check_m"] < 1e-4 for r in newton)  # same kinematics as ours
+    assert newton and all(r["tcp_check_m"] < 1e-4 for r in newton)  # same kinematics as ours
     lm_rows = [r for r in rows if r["impl"].startswith(lm) and "median_ms" in r]
     assert lm_rows and all(r["lbfgs_iters"] == 0 and r["mppi_iters"] == 0 for r in lm_rows)
     ik = [r for r in rows if r["impl"].startswith("newton.ik") and r["mode"] == "eager"]
-    assert all(0.0 <= r["success"] <= 1.0 for r in ik)
+    assert ik and max(r["success"] for r in ik) > 0.0  # the peer row really solves (success from our own FK)
     # pytorch_kinematics: measured when importable, otherwise a clean skip row
     pk = [r for r in rows if r["impl"].startswith("pytorch_kinematics")]
     assert pk and all("median_ms" in r or "skipped" in r for r in pk)

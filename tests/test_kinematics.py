@@ -17,17 +17,14 @@ def _quat_close(a, b, tol):
     return np.all(d < tol), d.max()
 
 
-@pytest.mark.parametrize("name", ["panda", "ur5", "iiwa14"])
-def test_fk_every_link_matches_newton(name, rng):
+def _assert_fk_matches_newton(system, q):
+    """Every body pose of the system's reference arm at (B, dof) ``q`` (the tool arm at zero) against
+    ``newton.eval_fk`` of the same URDF at the same base pose."""
     import newton
     import warp as wp
 
-    base = np.array([0.3, -0.2, 0.5, *matrix_to_pose(np.eye(4))[3:]])
-    base[3:] = [0.0, 0.0, math.sin(0.35), math.cos(0.35)]
-    robot = RobotModel.from_bundled(name, base_pose=base)
-    system = DualArmSystem("single", robot, RobotModel.from_bundled(name, base_pose=[5, 5, 0, 0, 0, 0, 1]))
-    q = rng.uniform(robot.lower, robot.upper, size=(6, robot.dof))
-
+    robot = system.reference
+    base = np.asarray(robot.base_pose, dtype=np.float64)
     builder = newton.ModelBuilder()
     builder.add_urdf(robot.urdf_path, floating=False, xform=wp.transform(base[:3], base[3:]), hide_visuals=True)
     model = builder.finalize("cpu")
@@ -36,7 +33,7 @@ def test_fk_every_link_matches_newton(name, rng):
     index = [qstart[next(k for k, lab in enumerate(labels) if lab.endswith("/" + jn))] for jn in robot.joint_names]
     bodies = [lab.split("/", 1)[1] for lab in model.body_label]
 
-    ours = system.link_poses(np.concatenate([q, np.zeros((6, robot.dof))], axis=1))
+    ours = system.link_poses(np.concatenate([q, np.zeros((len(q), system.tool.dof))], axis=1))
     for row in range(len(q)):
         jq = np.zeros(model.joint_coord_count, dtype=np.float32)
         jq[index] = q[row]
@@ -45,9 +42,17 @@ def test_fk_every_link_matches_newton(name, rng):
         theirs = state.body_q.numpy()
         for k, link in enumerate(bodies):
             mine = ours[row, robot.body_index(link)]
-            assert np.abs(mine[:3] - theirs[k, :3]).max() < 1e-5, (name, link)
+            assert np.abs(mine[:3] - theirs[k, :3]).max() < 1e-5, (robot.name, link)
             ok, err = _quat_close(mine[3:], theirs[k, 3:], 1e-5)
-            assert ok, (name, link, err)
+            assert ok, (robot.name, link, err)
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5", "iiwa14"])
+def test_fk_every_link_matches_newton(name, rng):
+    base = np.array([0.3, -0.2, 0.5, 0.0, 0.0, math.sin(0.35), math.cos(0.35)])
+    robot = RobotModel.from_bundled(name, base_pose=base)
+    system = DualArmSystem("single", robot, RobotModel.from_bundled(name, base_pose=[5, 5, 0, 0, 0, 0, 1]))
+    _assert_fk_matches_newton(system, rng.uniform(robot.lower, robot.upper, size=(6, robot.dof)))
 
 
 def _hand_panda_tcp(q):
@@ -132,13 +137,9 @@ def test_residual_jacobian_matches_finite_differences(system, absolute, rng):
     def res_np(x):
         if not absolute:
             return ref.residual(system, x, pose_to_matrix(target))
-        a, b = ref.tcp_transforms(system, x)
-        parts = []
-        for t, tt in ((a, target[:, 0]), (b, target[:, 1])):
-            tm = pose_to_matrix(tt)
-            parts += [t[:, :3, 3] - tm[:, :3, 3],
-                      ref.rotation_log(np.swapaxes(tm[:, :3, :3], 1, 2) @ t[:, :3, :3])]
-        return np.concatenate(parts, axis=1)
+        tm = pose_to_matrix(target)
+        arms = ref.tcp_transforms(system, x)
+        return np.concatenate([ref.world_residual(t, tm[:, arm]) for arm, t in enumerate(arms)], axis=1)
 
     np.testing.assert_allclose(r, res_np(q), atol=2e-5)
     h = 1e-6
@@ -153,27 +154,40 @@ _FULL_COST = dict(w_position=3.0, w_orientation=2.0, delta_position=0.05, delta_
                   limit_activation=0.01, w_collision=5.0, margin=0.05, beta=0.02)
 
 
-def _full_cost_reference(system, target):
-    """The float64 reference of the fused cost with the weights of ``_FULL_COST``, as a function of q."""
+def _full_cost_reference(system, target, absolute=False):
+    """The float64 reference of the fused cost with the weights of ``_FULL_COST``, as a function of q;
+    ``absolute``: ``target`` (B, 2, 7) holds one world pose per arm and the pose cost sums both arms'."""
     tm = pose_to_matrix(target)
 
+    def pose_cost(r):
+        return ref.pseudo_huber((r[:, :3] ** 2).sum(1), 3.0, 0.05) + ref.pseudo_huber((r[:, 3:] ** 2).sum(1), 2.0, 0.1)
+
     def cost_np(x):
-        r = ref.residual(system, x, tm)
-        c = ref.pseudo_huber((r[:, :3] ** 2).sum(1), 3.0, 0.05) + ref.pseudo_huber((r[:, 3:] ** 2).sum(1), 2.0, 0.1)
+        if absolute:
+            c = sum(pose_cost(ref.world_residual(t, tm[:, arm])) for arm, t in enumerate(ref.tcp_transforms(system, x)))
+        else:
+            c = pose_cost(ref.residual(system, x, tm))
         return c + ref.limits_cost(system, x, 50.0, 0.01) + 5.0 * ref.collision_cost(system, x, 0.05, 0.02)
 
     return cost_np
 
 
-def test_cost_gradient_matches_finite_differences(system, rng):
-    """Fused pose + limit + collision cost: value and gradient against the float64 reference."""
+@pytest.mark.parametrize("absolute", [False, True])
+def test_cost_gradient_matches_finite_differences(system, absolute, rng):
+    """Fused pose + limit + collision cost: value and gradient against the float64 reference, for a relative
+    target and for one world target per arm (absolute mode: each arm's joints see their own arm's error)."""
     q = system.sample_configurations(4, seed=5)
     q[0, 0] = system.upper[0] - 1e-4  # exercise the limit penalty
     q[1] = system.sample_configurations(40, seed=9, collision_free=False)[
         np.argmin(system.min_distance(system.sample_configurations(40, seed=9, collision_free=False)))]
-    target = matrix_to_pose(ref.relative_transform(system, q + rng.normal(0, 0.2, q.shape)))
-    out = system.evaluate(q, target, params=_FULL_COST)
-    cost_np = _full_cost_reference(system, target)
+    moved = q + rng.normal(0, 0.2, q.shape)
+    if absolute:
+        a, b = ref.tcp_transforms(system, moved)
+        target = np.stack([matrix_to_pose(a), matrix_to_pose(b)], axis=1)
+    else:
+        target = matrix_to_pose(ref.relative_transform(system, moved))
+    out = system.evaluate(q, target, params=_FULL_COST, absolute=absolute)
+    cost_np = _full_cost_reference(system, target, absolute=absolute)
 
     np.testing.assert_allclose(out["cost"], cost_np(q), rtol=1e-4, atol=1e-4)
     assert out["terms"][1, 3] > 0  # the colliding row has a collision cost
@@ -391,6 +405,57 @@ def test_cost_gradient_on_a_branched_tree(tmp_path):
     fd = ref.central_difference(cost_np, q, h=1e-6)
     assert np.abs(fd).max() > 0.1
     np.testing.assert_allclose(out["grad"], fd, rtol=2e-3, atol=2e-3 * np.abs(fd).max())
+
+
+_PRISMATIC = """<robot name="slider">
+  <link name="base"/><link name="l1"/><link name="l2"/><link name="l3"/><link name="tip"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><origin xyz="0 0 0.1"/>
+    <axis xyz="0 0 1"/><limit lower="-3" upper="3" velocity="2" effort="1"/></joint>
+  <joint name="jp" type="prismatic"><parent link="l1"/><child link="l2"/><origin xyz="0.05 0 0.2" rpy="0.3 0 0"/>
+    <axis xyz="0.6 0 0.8"/><limit lower="-0.2" upper="0.3" velocity="0.5" effort="1"/></joint>
+  <joint name="j3" type="revolute"><parent link="l2"/><child link="l3"/><origin xyz="0 0 0.15"/>
+    <axis xyz="0 1 0"/><limit lower="-3" upper="3" velocity="2" effort="1"/></joint>
+  <joint name="jt" type="fixed"><parent link="l3"/><child link="tip"/><origin xyz="0 0 0.1"/></joint>
+</robot>"""
+
+
+def test_prismatic_joint_and_round_obstacles(tmp_path, rng):
+    """An actuated prismatic joint on a tilted axis, and world spheres and capsules: FK of every body against
+    ``newton.eval_fk``, and the value and gradient of the full cost (pose, limits, self and world collisions)
+    against the float64 reference (the obstacles' numpy signed distances) and central differences."""
+    from warp_etaik.obstacles import ObstacleCapsule, ObstacleSphere
+
+    urdf = str(_write(tmp_path / "slider.urdf", _PRISMATIC))
+    spheres = {name: [[0.0, 0.0, 0.0, 0.07]] for name in ("l1", "l2", "l3", "tip")}
+    kw = dict(tcp_link="tip", acceleration=[5.0, 2.0, 5.0], spheres=spheres, ignore_pairs=[("l3", "tip")])
+    a = RobotModel.from_urdf(urdf, base_pose=[0, 0, 0, 0, 0, math.sin(0.2), math.cos(0.2)], **kw)
+    b = RobotModel.from_urdf(urdf, base_pose=[0.4, 0, 0, 0, 0, 1, 0], **kw)
+    assert a.dof == 3 and a.body_type[a.body_index("l2")] == 2  # the slider is an actuated prismatic joint
+    obstacles = [ObstacleSphere(name="ball", pose=(0.2, 0.15, 0.35, 0, 0, 0, 1), radius=0.08),
+                 ObstacleCapsule(name="bar", pose=(0.2, -0.1, 0.3, math.sin(0.6), 0, 0, math.cos(0.6)), radius=0.04,
+                                 length=0.3)]
+    system = DualArmSystem("slider_pair", a, b, obstacles=obstacles)
+    _assert_fk_matches_newton(system, rng.uniform(a.lower, a.upper, size=(6, a.dof)))
+
+    q = rng.uniform(system.lower, system.upper, size=(200, system.dof))
+    world = ref.pair_distances(system, q)[:, len(system._pairs):]
+    near = lambda kind: world[:, [k for k, (_, o) in enumerate(system._world_pairs) if o == kind]].min(1)  # noqa: E731
+    rows = [np.argmin(near(0)), np.argmin(near(1)), *np.argsort(ref.collision_cost(system, q, 0.05, 0.02))[-2:]]
+    q = q[rows]
+    assert near(0)[rows[0]] < 0.05 and near(1)[rows[1]] < 0.05  # each obstacle is within the margin of a sphere
+    q[2, 1] = system.upper[1] - 1e-3  # the slider near its limit
+    target = matrix_to_pose(ref.relative_transform(system, q + rng.normal(0, 0.2, q.shape)))
+    out = system.evaluate(q, target, params=_FULL_COST)
+    cost_np = _full_cost_reference(system, target)
+    np.testing.assert_allclose(out["cost"], cost_np(q), rtol=1e-4, atol=1e-4)
+    fd = ref.central_difference(cost_np, q, h=1e-6)
+    np.testing.assert_allclose(out["grad"], fd, rtol=2e-3, atol=2e-3 * np.abs(fd).max())
+    # the world terms alone, so the larger pose gradient cannot hide them
+    p = dict(w_position=0.0, w_orientation=0.0, w_limits=0.0, w_collision=5.0, margin=0.05, beta=0.02)
+    only = system.evaluate(q[:2], target[:2], params=p)
+    fd = ref.central_difference(lambda x: 5.0 * ref.collision_cost(system, x, 0.05, 0.02), q[:2], h=1e-6)
+    assert np.abs(fd).max() > 0.1
+    np.testing.assert_allclose(only["grad"], fd, rtol=2e-3, atol=2e-3 * np.abs(fd).max())
 
 
 def _long_chain_urdf(links: int) -> str:

@@ -233,6 +233,44 @@ def test_distance_regularization_is_the_weighted_distance(ur5_iiwa):
         Solver(ur5_iiwa, device="cpu", objective="closed_form", distance_regularization=-1.0)
 
 
+def _solver_cost_directional(system, objective, **kw):
+    """The whole cost one L-BFGS iteration evaluates (pose, limits, collision, weights.time * time term and
+    the distance tie-breaker) at 4 rows near a solution and far from the start: its gradient along 3 random
+    unit directions per row, and the central difference of its value along them (float32 kernels, h = 1e-3)."""
+    from warp_etaik.costs import params_from_weights
+    from warp_etaik.solver import _Buffers
+
+    rng = np.random.default_rng(0)
+    q_t = system.sample_configurations(1, seed=63)
+    base = q_t + rng.normal(0, 0.03, (4, system.dof))
+    q_start = system.sample_configurations(1, seed=62)
+    dirs = rng.normal(size=(3, 4, system.dof))
+    dirs /= np.linalg.norm(dirs, axis=2, keepdims=True)
+    h = 1e-3
+    q = np.concatenate([base, *(base + h * d for d in dirs), *(base - h * d for d in dirs)]).astype(np.float32)
+    solver = Solver(system, device="cpu", objective=objective, num_seeds=len(q), mppi_iters=0, **kw)
+    bufs = _Buffers(solver, 1)
+    bufs.q.assign(q)
+    bufs.target.assign(system.check_target(system.relative_pose(q_t), 1))
+    bufs.q_start.assign(q_start.astype(np.float32))
+    solver._evaluate(bufs.q, bufs.main, bufs, len(q), True,
+                     params_from_weights(solver.weights, margin=system.collision_margin))
+    c, g = bufs.main.cost.numpy().astype(np.float64), bufs.main.grad.numpy().astype(np.float64)
+    fd = (c[4:16].reshape(3, 4) - c[16:].reshape(3, 4)) / (2 * h)
+    return np.einsum("dbj,bj->db", dirs, g[:4]), fd
+
+
+@pytest.mark.parametrize("objective", ["closed_form", "distance", "mlp"])
+def test_solver_cost_gradient_matches_finite_differences(ur5_iiwa, objective):
+    kw = dict(time_model="ur5_iiwa-toppra") if objective == "mlp" else {}
+    grad, fd = _solver_cost_directional(ur5_iiwa, objective, **kw)
+    atol = 1e-3 * np.abs(grad).max()
+    np.testing.assert_allclose(grad, fd, rtol=1e-3, atol=atol)
+    if objective != "distance":  # the tie-breaker's own gradient is far above the tolerance
+        grad0, _ = _solver_cost_directional(ur5_iiwa, objective, distance_regularization=0.0, **kw)
+        assert np.abs(grad - grad0).max() > 10 * atol
+
+
 def test_early_exit_stops_on_the_device_and_counts_its_iterations(ur5_iiwa):
     q_t = ur5_iiwa.sample_configurations(2, seed=31)
     q_s = ur5_iiwa.sample_configurations(2, seed=32)

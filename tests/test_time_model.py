@@ -160,28 +160,35 @@ def test_interrupted_run_resumes_to_exactly_n_unique_pairs(ur5_iiwa, tmp_path):
 
 
 def test_kill_9_and_resume(ur5_iiwa, tmp_path):
-    out = str(tmp_path / "killed")
+    """SIGKILL in the middle of a shard (the child's labeller stalls once 3 shards are on disk, so the kill
+    point does not depend on the machine's speed), then a resume: the same 6,000 pairs as an unbroken run."""
+    out, stalled = str(tmp_path / "killed"), str(tmp_path / "stalled")
     code = textwrap.dedent(f"""
+        import dataclasses, os, time
         import warp as wp
         wp.config.quiet = True
-        from warp_etaik import load_system
-        from warp_etaik.dataset import build_dataset
-        build_dataset(load_system("ur5_iiwa"), {out!r}, pairs=6000, labels="closed_form", shard_size=200,
-                      rank_starts=0, progress=False)
+        from warp_etaik import dataset, load_system
+        real = dataset.LABELERS["closed_form"]
+        def stall(system, q0, q1, workers):
+            if sum(f.startswith("shard-") for f in os.listdir({out!r})) >= 3:
+                open({stalled!r}, "w").close()
+                time.sleep(600)
+            return real.fn(system, q0, q1, workers)
+        dataset.LABELERS["closed_form"] = dataclasses.replace(real, fn=stall)
+        dataset.build_dataset(load_system("ur5_iiwa"), {out!r}, pairs=6000, labels="closed_form", shard_size=200,
+                              rank_starts=0, progress=False)
     """)
-    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        deadline = time.time() + 60
-        while time.time() < deadline and proc.poll() is None:
-            if os.path.isdir(out) and sum(f.startswith("shard-") for f in os.listdir(out)) >= 3:
-                break
-            time.sleep(0.02)
-        assert proc.poll() is None, "the data-set run finished before it could be killed"
+        deadline = time.time() + 600
+        while time.time() < deadline and proc.poll() is None and not os.path.exists(stalled):
+            time.sleep(0.05)
+        assert proc.poll() is None, f"the data-set run ended before it could be killed: {proc.stderr.read()[-2000:]}"
         os.kill(proc.pid, signal.SIGKILL)
     finally:
+        proc.kill()
         proc.wait()
-    done_before = sum(f.startswith("shard-") for f in os.listdir(out))
-    assert 3 <= done_before < 30
+    assert sum(f.startswith("shard-") for f in os.listdir(out)) == 3
     build_dataset(ur5_iiwa, out, pairs=6000, labels="closed_form", shard_size=200, rank_starts=0, **QUIET)
     q0, q1, t, meta = load_dataset(out)
     assert len(t) == 6000 and _unique_pairs(q0, q1) == 6000 and len(meta["shards"]) == 30
@@ -251,12 +258,14 @@ def test_training_learns_to_rank(trained, cf_data, toppra_data):
     m = evaluate_predictors(model, meta, q0[va], q1[va], t[va], rank_set=load_rank_set(cf_data))
     assert m["ranking"]["kind"] == "same_start" and m["ranking"]["groups"] == 60
     assert m["model"]["spearman"] > 0.8 and m["model"]["rank_acc"] > 0.8, format_metrics(m)
-    assert m["closed_form"]["mae_s"] < 1e-5 and m["closed_form"]["rank_acc"] > 0.99
+    assert m["closed_form"]["mae_s"] < 1e-5  # these labels are the closed form: only the column's wiring
     assert m["distance"]["mae_s"] is None and 0.5 < m["distance"]["rank_acc"] < 1.0
     # ...and it ranks TOPP-RA-labelled held-out pairs of the same start just as well
     a0, a1, at, tmeta = load_dataset(toppra_data)
     mt = evaluate_predictors(model, tmeta, a0, a1, at, rank_set=load_rank_set(toppra_data))
     assert mt["model"]["spearman"] > 0.8 and mt["model"]["rank_acc"] > 0.8, format_metrics(mt)
+    # the closed form against independent TOPP-RA labels: close, but not the labels themselves
+    assert 1e-6 < mt["closed_form"]["mae_s"] < 0.01 and mt["closed_form"]["rank_acc"] > 0.95, format_metrics(mt)
     assert "MAE [s]" in format_metrics(mt)
 
 

@@ -212,8 +212,6 @@ def get_labeler(labels: str | Labeler) -> Labeler:
     """
     if isinstance(labels, Labeler):
         return labels
-    if labels == "trajopt" and labels not in LABELERS:
-        from . import trajopt  # noqa: F401  (registers the collision-free planner's labels)
     if labels not in LABELERS:
         raise ValueError(f"unknown label method {labels!r}; registered: {sorted(LABELERS)}")
     return LABELERS[labels]
@@ -895,3 +893,9 @@ def _print_summary(meta: dict, wall: float) -> None:
     t = [s for s in meta["shards"].values()]
     if not meta.get("complete"):
         print(f"incomplete: {len(t)} of {meta['num_shards']} shards; rerun the same command to resume")
+
+
+# the collision-free planner's labels (the library layer below registers nothing itself)
+from .trajopt import register_trajopt_labeler  # noqa: E402
+
+register_trajopt_labeler()
