@@ -123,6 +123,24 @@ def test_clean_trajectory_tracks_without_collision(ur5_iiwa, clean):
     assert r.body_poses.shape == (len(r.record_t), len(r.body_labels), 7)
 
 
+def test_inertial_feedforward_removes_the_lag(ur5_iiwa, iiwa_scene):
+    """Computed torque (M qdd_ref + C qd + g from Newton's inverse dynamics) on the move where PD with gravity
+    compensation lags most (the iiwa shoulder while the elbow accelerates): a fraction of the error. Without
+    gravity compensation the same feed-forward must not add g(q): the arms sag by about g(q) / ke."""
+    from warp_etaik.timing import execution_time
+
+    q0, q1 = ur5_iiwa.sample_configurations(2, seed=0)
+    _, (traj,) = execution_time(ur5_iiwa, q0, q1, method="toppra", return_trajectory=True)
+    kw = dict(scene=iiwa_scene, check_contacts=False)
+    pd = sim.simulate(ur5_iiwa, traj, **kw)
+    ff = sim.simulate(ur5_iiwa, traj, inertial_feedforward=True, **kw)
+    sag = sim.simulate(ur5_iiwa, traj, inertial_feedforward=True, gravity_compensation=False, **kw)
+    assert ff.stats["inertial_feedforward"] and not pd.stats["inertial_feedforward"]
+    assert pd.max_tracking_error > 0.01  # this move's lag is real ...
+    assert 0.0 < ff.max_tracking_error < 0.25 * pd.max_tracking_error  # ... and mostly inertial
+    assert sag.max_tracking_error > 5 * ff.max_tracking_error  # g(q) / ke of sag, no hidden gravity term
+
+
 def test_arm_through_table_is_a_collision(into_table):
     r = into_table
     assert r.collided

@@ -3,8 +3,8 @@
 A :class:`~warp_etaik.system.DualArmSystem` is rebuilt as a Newton model (both arms
 from their URDF collision geometry, fixed bases, world obstacles as static shapes,
 attachments as shapes on their links). :func:`simulate` drives the joints along a
-timed trajectory with joint PD drives plus gravity compensation (Featherstone,
-gravity on), then checks the *executed* motion: joint tracking error, relative TCP
+timed trajectory with joint PD drives plus gravity compensation (optionally the full
+computed-torque feed-forward; Featherstone, gravity on), then checks the *executed* motion: joint tracking error, relative TCP
 pose, Newton's collision pipeline and, as a cross-check, the library's own sphere
 model. :func:`write_recording` writes what happened as a self-contained HTML player,
 a time-sampled USD stage or a GLB snapshot. See ``docs/simulation.md``.
@@ -581,10 +581,11 @@ def _trajectory_arrays(system, trajectory) -> tuple[np.ndarray, np.ndarray, np.n
     return t, q, qd
 
 
-def _hermite(t: np.ndarray, q: np.ndarray, qd: np.ndarray, tq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Cubic Hermite interpolation of (q, qd) samples at times ``tq`` (clamped to the ends)."""
+def _hermite(t: np.ndarray, q: np.ndarray, qd: np.ndarray, tq: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Cubic Hermite interpolation of (q, qd) samples at times ``tq`` (clamped to the ends): position,
+    velocity and acceleration."""
     if t.size == 1:
-        return np.repeat(q, tq.size, axis=0), np.zeros((tq.size, q.shape[1]))
+        return np.repeat(q, tq.size, axis=0), np.zeros((tq.size, q.shape[1])), np.zeros((tq.size, q.shape[1]))
     tq = np.clip(tq, t[0], t[-1])
     i = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, t.size - 2)
     h = (t[i + 1] - t[i])[:, None]
@@ -593,7 +594,8 @@ def _hermite(t: np.ndarray, q: np.ndarray, qd: np.ndarray, tq: np.ndarray) -> tu
     s2, s3 = s * s, s * s * s
     pos = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * m1
     vel = ((6 * s2 - 6 * s) * p0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * p1 + (3 * s2 - 2 * s) * m1) / h
-    return pos, vel
+    acc = ((12 * s - 6) * p0 + (6 * s - 4) * m0 + (6 - 12 * s) * p1 + (6 * s - 2) * m1) / (h * h)
+    return pos, vel, acc
 
 
 def _interp_rows(tx: np.ndarray, x: np.ndarray, tq: np.ndarray) -> np.ndarray:
@@ -608,7 +610,8 @@ def _interp_rows(tx: np.ndarray, x: np.ndarray, tq: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------- simulation
 def simulate(system, trajectory, *, device="cpu", dt: float = DEFAULT_DT, substeps: int = 1, ke=DEFAULT_KE,
              kd=DEFAULT_KD, armature=DEFAULT_ARMATURE, gravity_compensation: bool = True,
-             check_contacts: bool = True, contact_stride: int = 1, gap: float = DEFAULT_GAP,
+             inertial_feedforward: bool = False, check_contacts: bool = True, contact_stride: int = 1,
+             gap: float = DEFAULT_GAP,
              tolerance: float = DEFAULT_TOLERANCE, record_every: float = 1.0 / 30.0,
              scene: NewtonScene | None = None) -> SimulationResult:
     """Track a timed joint trajectory in Newton and check the executed motion.
@@ -635,6 +638,9 @@ def simulate(system, trajectory, *, device="cpu", dt: float = DEFAULT_DT, subste
         kd: PD damping, scalar or (dof,) [N m s/rad].
         armature: Joint armature, scalar or (dof,) [kg m^2].
         gravity_compensation: Add ``g(q)`` (Newton inverse dynamics) as feed-forward torque.
+        inertial_feedforward: Also add ``M(q) qdd_ref + C(q, qd) qd`` (computed torque: Newton inverse
+            dynamics at the executed state, ``qdd_ref`` the acceleration of the interpolated targets).
+            It removes most of the lag of PD with gravity compensation alone (docs/simulation.md).
         check_contacts: Run Newton's collision pipeline at the sample times.
         contact_stride: Check every ``contact_stride``-th sample (and the last one);
             unchecked samples get NaN in ``min_distance_newton``. Mesh-heavy URDFs cost
@@ -658,11 +664,13 @@ def simulate(system, trajectory, *, device="cpu", dt: float = DEFAULT_DT, subste
         scene = build_newton_model(system, device=device, ke=ke, kd=kd, armature=armature, gap=gap)
     else:
         set_gains(scene, ke=ke, kd=kd, armature=armature)
-    hist = _run_pd(scene, t, q_ref, qd_ref, float(dt), int(substeps), gravity_compensation)
+    hist = _run_pd(scene, t, q_ref, qd_ref, float(dt), int(substeps), gravity_compensation,
+                   inertial=bool(inertial_feedforward))
     stats = hist[3]
     stats.update(dt=float(dt), substeps=int(substeps), ke=np.asarray(ke).tolist(), kd=np.asarray(kd).tolist(),
                  armature=np.asarray(armature).tolist(), gravity_compensation=bool(gravity_compensation),
-                 gap=scene.gap, filtered_pairs=scene.filtered_pairs, solver="SolverFeatherstone")
+                 inertial_feedforward=bool(inertial_feedforward), gap=scene.gap, filtered_pairs=scene.filtered_pairs,
+                 solver="SolverFeatherstone")
     return _evaluate(system, scene, t, q_ref, hist, device=device, check_contacts=check_contacts,
                      contact_stride=int(contact_stride), tolerance=float(tolerance), record_every=float(record_every))
 
@@ -691,28 +699,33 @@ def _evaluate(system, scene: NewtonScene, t, q_ref, hist, *, device, check_conta
         body_labels=list(scene.body_labels), shapes=list(scene.shapes), tolerance=tolerance, stats=stats)
 
 
-def _targets(scene: NewtonScene, t, q_ref, qd_ref, dt: float, n_ctrl: int) -> tuple[np.ndarray, np.ndarray]:
-    """(n_ctrl, coords) position and (n_ctrl, dofs) velocity targets, frozen joints held."""
+def _targets(scene: NewtonScene, t, q_ref, qd_ref, dt: float, n_ctrl: int) -> tuple[np.ndarray, ...]:
+    """(n_ctrl, coords) position, (n_ctrl, dofs) velocity and (n_ctrl, dofs) acceleration targets, frozen
+    joints held."""
     tc = t[0] + (np.arange(n_ctrl) + 0.5) * dt
-    pos, vel = _hermite(t, q_ref, qd_ref, tc)
+    pos, vel, acc = _hermite(t, q_ref, qd_ref, tc)
     if tc.size and tc[-1] > t[-1]:  # past the end: hold the final sample
-        pos[tc > t[-1]], vel[tc > t[-1]] = q_ref[-1], 0.0
+        pos[tc > t[-1]], vel[tc > t[-1]], acc[tc > t[-1]] = q_ref[-1], 0.0, 0.0
     tq = np.tile(scene.q_hold, (n_ctrl, 1))
     tqd = np.zeros((n_ctrl, scene.model.joint_dof_count))
+    tqdd = np.zeros_like(tqd)
     tq[:, scene.coord_index] = pos
     tqd[:, scene.dof_index] = vel
-    return tq.astype(np.float32), tqd.astype(np.float32)
+    tqdd[:, scene.dof_index] = acc
+    return tq.astype(np.float32), tqd.astype(np.float32), tqdd.astype(np.float32)
 
 
 @wp.kernel
 def _load_targets(period: wp.array[wp.int32], tq: wp.array2d[wp.float32], tqd: wp.array2d[wp.float32],
-                  out_q: wp.array[wp.float32], out_qd: wp.array[wp.float32]):
+                  tqdd: wp.array2d[wp.float32], out_q: wp.array[wp.float32], out_qd: wp.array[wp.float32],
+                  out_qdd: wp.array[wp.float32]):
     i = wp.tid()
     j = period[0]
     if i < out_q.shape[0]:
         out_q[i] = tq[j, i]
     if i < out_qd.shape[0]:
         out_qd[i] = tqd[j, i]
+        out_qdd[i] = tqdd[j, i]
 
 
 @wp.kernel
@@ -741,6 +754,9 @@ class _PdLoop:
     ctrl: object
     tq: object
     tqd: object
+    tqdd: object
+    qdd: object  # (dofs,) this period's acceleration target
+    inertia: object  # None, or the (articulations, n, n) mass matrix and (dofs,) bias buffers of the feed-forward
     hq: object
     hqd: object
     period: object
@@ -749,14 +765,20 @@ class _PdLoop:
     gravity_comp: bool
 
     def body(self, parity: int) -> None:
-        """One control period: load targets, gravity compensation, ``substeps`` physics steps, record."""
+        """One control period: load targets, feed-forward torque, ``substeps`` physics steps, record."""
         import newton
 
         model, ctrl, n = self.model, self.ctrl, max(self.model.joint_coord_count, self.model.joint_dof_count)
         a, b = self.states if parity == 0 else self.states[::-1]
-        wp.launch(_load_targets, dim=n, inputs=[self.period, self.tq, self.tqd],
-                  outputs=[ctrl.joint_target_q, ctrl.joint_target_qd], device=model.device)
-        if self.gravity_comp:
+        wp.launch(_load_targets, dim=n, inputs=[self.period, self.tq, self.tqd, self.tqdd],
+                  outputs=[ctrl.joint_target_q, ctrl.joint_target_qd, self.qdd], device=model.device)
+        if self.inertia is not None:  # computed torque: M(q) qdd_target + C(q, qd) qd (+ g(q))
+            mass, coriolis, gravity = self.inertia  # gravity stays zero without gravity compensation
+            newton.eval_inverse_dynamics_passive(model, a, mass_matrix=mass, coriolis_force=coriolis,
+                                                 gravity_force=gravity if self.gravity_comp else None)
+            newton.eval_inverse_dynamics_force(model, a, mass_matrix=mass, joint_qdd=self.qdd, coriolis_force=coriolis,
+                                               gravity_force=gravity, joint_f=ctrl.joint_f)
+        elif self.gravity_comp:
             newton.eval_inverse_dynamics_passive(model, a, gravity_force=ctrl.joint_f)
         for sub in range(self.substeps):
             a.clear_forces()
@@ -782,17 +804,26 @@ def _reset(loop: _PdLoop, q0: np.ndarray, qd0: np.ndarray) -> None:
     loop.period.zero_()
 
 
-def _make_loop(scene: NewtonScene, tq_np, tqd_np, n_steps: int, substeps: int, h: float,
-               gravity_comp: bool) -> _PdLoop:
+def _make_loop(scene: NewtonScene, targets, n_steps: int, substeps: int, h: float, gravity_comp: bool,
+               inertial: bool) -> _PdLoop:
     import newton
 
     model, dev = scene.model, scene.model.device
+    tq_np, tqd_np, tqdd_np = targets
+    inertia = None
+    if inertial:
+        n = model.max_dofs_per_articulation
+        inertia = (wp.zeros((model.articulation_count, n, n), dtype=wp.float32, device=dev),
+                   wp.zeros(model.joint_dof_count, dtype=wp.float32, device=dev),
+                   wp.zeros(model.joint_dof_count, dtype=wp.float32, device=dev))
     hq = wp.zeros((n_steps + 1, model.joint_coord_count), dtype=wp.float32, device=dev)
     hqd = wp.zeros((n_steps + 1, model.joint_dof_count), dtype=wp.float32, device=dev)
     return _PdLoop(model=model, solver=newton.solvers.SolverFeatherstone(model), states=(model.state(), model.state()),
                    ctrl=model.control(),
                    tq=wp.array(tq_np, dtype=wp.float32, device=dev), tqd=wp.array(tqd_np, dtype=wp.float32, device=dev),
-                   hq=hq, hqd=hqd, period=wp.zeros(1, dtype=wp.int32, device=dev), substeps=substeps, h=h,
+                   tqdd=wp.array(tqdd_np, dtype=wp.float32, device=dev),
+                   qdd=wp.zeros(model.joint_dof_count, dtype=wp.float32, device=dev), inertia=inertia, hq=hq, hqd=hqd,
+                   period=wp.zeros(1, dtype=wp.int32, device=dev), substeps=substeps, h=h,
                    gravity_comp=gravity_comp)
 
 
@@ -810,7 +841,7 @@ def _capture(loop: _PdLoop, parities: int):
 
 
 def _run_pd(scene: NewtonScene, t, q_ref, qd_ref, dt: float, substeps: int, gravity_comp: bool,
-            use_graph: bool = True):
+            use_graph: bool = True, inertial: bool = False):
     """Step Featherstone along the targets; returns per-step times, joint_q, joint_qd and timing stats.
 
     One control period (target load, gravity compensation, ``substeps`` steps, history
@@ -819,12 +850,12 @@ def _run_pd(scene: NewtonScene, t, q_ref, qd_ref, dt: float, substeps: int, grav
     """
     model = scene.model
     n_ctrl = int(math.ceil((t[-1] - t[0]) / dt - 1e-9))
-    tq_np, tqd_np = _targets(scene, t, q_ref, qd_ref, dt, max(n_ctrl, 1))
+    targets = _targets(scene, t, q_ref, qd_ref, dt, max(n_ctrl, 1))
     q0 = scene.q_hold.copy()
     q0[scene.coord_index] = q_ref[0]
     qd0 = np.zeros(model.joint_dof_count)
     qd0[scene.dof_index] = qd_ref[0]
-    loop = _make_loop(scene, tq_np, tqd_np, n_ctrl * substeps, substeps, dt / substeps, gravity_comp)
+    loop = _make_loop(scene, targets, n_ctrl * substeps, substeps, dt / substeps, gravity_comp, inertial)
     parities = 1 if substeps % 2 == 0 else 2
     _reset(loop, q0, qd0)
     graphs = _capture(loop, parities) if use_graph and n_ctrl > 0 else None
