@@ -4,10 +4,11 @@ A :class:`~warp_etaik.system.DualArmSystem` is rebuilt as a Newton model (both a
 from their URDF collision geometry, fixed bases, world obstacles as static shapes,
 attachments as shapes on their links). :func:`simulate` drives the joints along a
 timed trajectory with joint PD drives plus gravity compensation (optionally the full
-computed-torque feed-forward; Featherstone, gravity on), then checks the *executed* motion: joint tracking error, relative TCP
-pose, Newton's collision pipeline and, as a cross-check, the library's own sphere
-model. :func:`write_recording` writes what happened as a self-contained HTML player,
-a time-sampled USD stage or a GLB snapshot. See ``docs/simulation.md``.
+computed-torque feed-forward; Featherstone, gravity on), then checks the *executed*
+motion: joint tracking error, relative TCP pose, Newton's collision pipeline and, as a
+cross-check, the library's own sphere model. :func:`write_recording` writes what happened
+as a self-contained HTML player, a time-sampled USD stage or a GLB snapshot. See
+``docs/simulation.md``.
 
 Body mapping: URDFs are imported with ``collapse_fixed_joints=False``, so every URDF
 link is exactly one Newton body and joints and bodies are found by name. Collapsing

@@ -32,8 +32,8 @@ joint path, its time-optimal (TOPP-RA) trajectory and the duration, or a clear f
 :func:`collision_aware_time` gives the durations only (``inf`` for failures);
 :func:`execution_times_straight_and_collision_free` gives, per start-goal row, the straight-line
 TOPP-RA time beside the collision-free one (the two columns of the paper's Table exp_2); and the
-data-set label method ``"trajopt"`` (registered by :mod:`warp_etaik.dataset`, see :func:`register_trajopt_labeler`)
-labels start-goal pairs with them.
+data-set label method ``"trajopt"`` (registered by :mod:`warp_etaik.dataset`, see
+:func:`register_trajopt_labeler`) labels start-goal pairs with them.
 """
 
 from __future__ import annotations
@@ -1005,4 +1005,3 @@ def register_trajopt_labeler(name: str = "trajopt", *, overwrite: bool = True, *
     return register_labeler(name, _labeler(kw), description="collision-free trajectory optimisation (Warp) + "
                             "TOPP-RA along the path; failures: straight-line time, plan_success False",
                             collision_aware=True, options=options, overwrite=overwrite)
-
