@@ -124,22 +124,32 @@ def test_third_party_fk_matches_pinocchio(third_party, rng):
     assert np.all(np.isfinite(sysm.min_distance(q)))
 
 
+def _target_at(system, q, absolute):
+    """What ``q`` (B, dof) reaches: the relative pose (B, 7), or with ``absolute`` both arms' world TCP
+    poses (B, 2, 7)."""
+    if not absolute:
+        return matrix_to_pose(ref.relative_transform(system, q))
+    return np.stack([matrix_to_pose(t) for t in ref.tcp_transforms(system, q)], axis=1)
+
+
+def _residual_np(system, x, target, absolute):
+    """Float64 reference residual of (B, dof) ``x``: relative (B, 6), or with ``absolute`` the two arms'
+    world residuals side by side (B, 12)."""
+    tm = pose_to_matrix(target)
+    if not absolute:
+        return ref.residual(system, x, tm)
+    arms = ref.tcp_transforms(system, x)
+    return np.concatenate([ref.world_residual(t, tm[:, arm]) for arm, t in enumerate(arms)], axis=1)
+
+
 @pytest.mark.parametrize("absolute", [False, True])
 def test_residual_jacobian_matches_finite_differences(system, absolute, rng):
     q = system.sample_configurations(6, seed=3)
-    if absolute:
-        a, b = ref.tcp_transforms(system, q + 0.05)
-        target = np.stack([matrix_to_pose(a), matrix_to_pose(b)], axis=1)
-    else:
-        target = matrix_to_pose(ref.relative_transform(system, q + rng.normal(0, 0.1, q.shape)))
+    target = _target_at(system, q + 0.05 if absolute else q + rng.normal(0, 0.1, q.shape), absolute)
     r, jac = system.residual(q, target, absolute=absolute)
 
     def res_np(x):
-        if not absolute:
-            return ref.residual(system, x, pose_to_matrix(target))
-        tm = pose_to_matrix(target)
-        arms = ref.tcp_transforms(system, x)
-        return np.concatenate([ref.world_residual(t, tm[:, arm]) for arm, t in enumerate(arms)], axis=1)
+        return _residual_np(system, x, target, absolute)
 
     np.testing.assert_allclose(r, res_np(q), atol=2e-5)
     h = 1e-6
@@ -157,16 +167,11 @@ _FULL_COST = dict(w_position=3.0, w_orientation=2.0, delta_position=0.05, delta_
 def _full_cost_reference(system, target, absolute=False):
     """The float64 reference of the fused cost with the weights of ``_FULL_COST``, as a function of q;
     ``absolute``: ``target`` (B, 2, 7) holds one world pose per arm and the pose cost sums both arms'."""
-    tm = pose_to_matrix(target)
-
-    def pose_cost(r):
-        return ref.pseudo_huber((r[:, :3] ** 2).sum(1), 3.0, 0.05) + ref.pseudo_huber((r[:, 3:] ** 2).sum(1), 2.0, 0.1)
 
     def cost_np(x):
-        if absolute:
-            c = sum(pose_cost(ref.world_residual(t, tm[:, arm])) for arm, t in enumerate(ref.tcp_transforms(system, x)))
-        else:
-            c = pose_cost(ref.residual(system, x, tm))
+        r = _residual_np(system, x, target, absolute)
+        c = sum(ref.pseudo_huber((r[:, k:k + 3] ** 2).sum(1), 3.0, 0.05)
+                + ref.pseudo_huber((r[:, k + 3:k + 6] ** 2).sum(1), 2.0, 0.1) for k in range(0, r.shape[1], 6))
         return c + ref.limits_cost(system, x, 50.0, 0.01) + 5.0 * ref.collision_cost(system, x, 0.05, 0.02)
 
     return cost_np
@@ -180,12 +185,7 @@ def test_cost_gradient_matches_finite_differences(system, absolute, rng):
     q[0, 0] = system.upper[0] - 1e-4  # exercise the limit penalty
     q[1] = system.sample_configurations(40, seed=9, collision_free=False)[
         np.argmin(system.min_distance(system.sample_configurations(40, seed=9, collision_free=False)))]
-    moved = q + rng.normal(0, 0.2, q.shape)
-    if absolute:
-        a, b = ref.tcp_transforms(system, moved)
-        target = np.stack([matrix_to_pose(a), matrix_to_pose(b)], axis=1)
-    else:
-        target = matrix_to_pose(ref.relative_transform(system, moved))
+    target = _target_at(system, q + rng.normal(0, 0.2, q.shape), absolute)
     out = system.evaluate(q, target, params=_FULL_COST, absolute=absolute)
     cost_np = _full_cost_reference(system, target, absolute=absolute)
 
