@@ -183,8 +183,7 @@ def collision_groups(
     sph: Spheres,
     groups: wp.array(dtype=wp.vec4i),  # (Gs,) sph.groups or sph.groups_split
     world_groups: wp.array(dtype=wp.vec4i),  # (Gw,) the matching world table
-    X: wp.array2d(dtype=wp.transform),  # (R, L)
-    C: wp.array2d(dtype=wp.vec3),  # (R, S)
+    C: wp.array2d(dtype=wp.vec3),  # (R, S + L) sphere centres, then body bounding-sphere centres [m]
     row: int,
     first: int,
     stride: int,
@@ -198,7 +197,8 @@ def collision_groups(
 ):
     """Hinge cost and smallest signed distance over the pair groups ``first, first + stride, ...`` of a row.
 
-    Broad phase: a group whose bounding spheres are at least ``cull`` apart (``cull >= margin``)
+    Broad phase: a group whose bounding spheres (centres ``C[row, S + body]``, written by the kernel
+    that writes the sphere centres) are at least ``cull`` apart (``cull >= margin``)
     cannot contribute cost or gradient and is skipped; its bound enters the minimum
     distance instead, so the returned minimum is exact whenever it is below ``cull``.
     A pair's gradient ``g`` on sphere ``s`` (centre ``c``) goes straight to its body's force and
@@ -206,13 +206,14 @@ def collision_groups(
     """
     cost = float(0.0)
     dmin = float(1.0e9)
+    nb = sph.body.shape[0]  # body bounds follow the sphere centres in C
     ns = groups.shape[0]
     nw = world_groups.shape[0]
     for g in range(first, ns + nw, stride):
         if g < ns:
             grp = groups[g]
-            ca = wp.transform_point(X[row, grp[0]], sph.body_center[grp[0]])
-            cb = wp.transform_point(X[row, grp[1]], sph.body_center[grp[1]])
+            ca = C[row, nb + grp[0]]
+            cb = C[row, nb + grp[1]]
             bound = wp.length(ca - cb) - sph.body_radius[grp[0]] - sph.body_radius[grp[1]]
             if bound >= cull:
                 dmin = wp.min(dmin, bound)
@@ -224,7 +225,7 @@ def collision_groups(
         else:
             grp = world_groups[g - ns]
             o = grp[1]
-            cb = wp.transform_point(X[row, grp[0]], sph.body_center[grp[0]])
+            cb = C[row, nb + grp[0]]
             sdb, gb = obstacle_sdf(sph.obs_type[o], sph.obs_xform[o], sph.obs_size[o], cb)
             bound = sdb - sph.body_radius[grp[0]]
             if bound >= cull:

@@ -1,10 +1,11 @@
 """The IK cost of a batch of rows: FK, pose, joint limits and collision, value and gradient.
 
 Four launches (:func:`launch_evaluate`): a kinematics kernel with one thread per row and
-arm (that arm's FK; the joint-limit terms); a (row, k) kernel for the pose residual, joint k's
-pose gradient and sphere k's centre; a collision kernel that splits the sphere pairs of each
-row over several threads with a body-pair broad phase and adds each pair's gradient to its
-bodies' force and moment sums; and a kernel with one thread per row and arm for the subtree
+arm (that arm's FK; the joint-limit terms); a kernel for the pose residual, each joint's pose
+gradient, the sphere centres and the bodies' bounding-sphere centres (one item a thread on CUDA,
+a row a thread on the CPU); a collision kernel that splits the sphere pairs of each row over
+several threads with a body-pair broad phase on the precomputed bounding spheres and adds each
+pair's gradient to its bodies' force and moment sums; and a kernel with one thread per row and arm for the subtree
 sums and joint projections. Only FK and the subtree pass stay serial, along one arm's chain.
 
 The pose terms use a pseudo-Huber penalty ``w * delta * (sqrt(1 + |e|^2 / delta^2) - 1)``:
@@ -106,9 +107,11 @@ def spread_kernel(
     X: wp.array2d(dtype=wp.transform),  # (R, L)
     target: wp.array2d(dtype=wp.transform),  # (P, 2)
     rows_per_problem: int,
+    width: int,  # W = max(dof, S, L): the items of a row
+    threads: int,  # T, threads per row
     with_grad: int,
     # outputs
-    C: wp.array2d(dtype=wp.vec3),  # (R, S) sphere centres
+    C: wp.array2d(dtype=wp.vec3),  # (R, S + L) sphere centres, then the bodies' bounding-sphere centres [m]
     F: wp.array2d(dtype=wp.vec3),  # (R, L) body force sums, zeroed
     M: wp.array2d(dtype=wp.vec3),  # (R, L) body moment sums, zeroed
     cost: wp.array(dtype=wp.float32),  # (R,) += pose cost
@@ -117,18 +120,28 @@ def spread_kernel(
     pos_err: wp.array(dtype=wp.float32),  # (R,) [m]
     rot_err: wp.array(dtype=wp.float32),  # (R,) [rad]
 ):
-    """Stage 2, launch dim (R, W): thread k of a row does joint k's pose gradient (each such thread evaluates
-    the row's pose residual and penalty slopes itself; thread 0 writes the pose terms), sphere k's centre, and
-    clears body k's force and moment sums."""
-    row, k = wp.tid()
+    """Stage 2, launch dim (R, T): thread t of a row does the items k = t, t + T, ... < W. Item k is joint k's
+    pose gradient (item 0 also writes the pose terms), sphere k's centre, body k's bounding-sphere centre (read
+    by the broad phase of every body pair and obstacle of body k), and clearing body k's force and moment sums.
+    A thread with a pose item evaluates the row's pose residual and penalty slopes itself, once."""
+    row, t = wp.tid()
     ndof = chain.dof_body.shape[0]
-    if k == 0 or (with_grad != 0 and k < ndof):
+    ns = sph.body.shape[0]
+    e_p = wp.vec3(0.0)
+    phi = wp.vec3(0.0)
+    e_pb = wp.vec3(0.0)
+    phi_b = wp.vec3(0.0)
+    dcp = float(0.0)
+    dco = float(0.0)
+    dcpb = float(0.0)
+    dcob = float(0.0)
+    if t == 0 or (with_grad != 0 and t < ndof):  # t is the thread's first item
         e_p, phi, e_pb, phi_b = row_residual(chain, X, row, target, row / rows_per_problem, params.mode)
         cp, dcp = pseudo_huber(wp.dot(e_p, e_p), params.w_position, params.delta_position)
         co, dco = pseudo_huber(wp.dot(phi, phi), params.w_orientation, params.delta_orientation)
         cpb, dcpb = pseudo_huber(wp.dot(e_pb, e_pb), params.w_position, params.delta_position)
         cob, dcob = pseudo_huber(wp.dot(phi_b, phi_b), params.w_orientation, params.delta_orientation)
-        if k == 0:
+        if t == 0:
             perr = wp.length(e_p)
             rerr = wp.length(phi)
             if params.mode != MODE_RELATIVE:
@@ -139,19 +152,26 @@ def spread_kernel(
             cost[row] = cost[row] + cp + cpb + co + cob
             pos_err[row] = perr
             rot_err[row] = rerr
+    for k in range(t, width, threads):
         if with_grad != 0 and k < ndof:
             dp, dw = joint_pose_derivative(chain, X, row, k, params.mode)
+            ek = e_p
+            phik = phi
+            sp = dcp
+            so = dco
             if params.mode != MODE_RELATIVE and k >= chain.num_ref_dof:
-                e_p = e_pb
-                phi = phi_b
-                dcp = dcpb
-                dco = dcob
-            grad[row, k] = grad[row, k] + 2.0 * (dcp * wp.dot(e_p, dp) + dco * wp.dot(phi, dw))
-    if k < sph.body.shape[0]:
-        C[row, k] = wp.transform_point(X[row, sph.body[k]], sph.center[k])
-    if with_grad != 0 and k < chain.num_bodies:
-        F[row, k] = wp.vec3(0.0)
-        M[row, k] = wp.vec3(0.0)
+                ek = e_pb
+                phik = phi_b
+                sp = dcpb
+                so = dcob
+            grad[row, k] = grad[row, k] + 2.0 * (sp * wp.dot(ek, dp) + so * wp.dot(phik, dw))
+        if k < ns:
+            C[row, k] = wp.transform_point(X[row, sph.body[k]], sph.center[k])
+        if k < chain.num_bodies:
+            C[row, ns + k] = wp.transform_point(X[row, k], sph.body_center[k])
+            if with_grad != 0:
+                F[row, k] = wp.vec3(0.0)
+                M[row, k] = wp.vec3(0.0)
 
 
 @wp.kernel
@@ -160,8 +180,7 @@ def collision_kernel(
     groups: wp.array(dtype=wp.vec4i),  # (Gs,) sph.groups, or sph.groups_split for many threads per row
     world_groups: wp.array(dtype=wp.vec4i),  # (Gw,) the matching world table
     params: CostParams,
-    X: wp.array2d(dtype=wp.transform),  # (R, L)
-    C: wp.array2d(dtype=wp.vec3),  # (R, S)
+    C: wp.array2d(dtype=wp.vec3),  # (R, S + L) sphere centres, then body bounding-sphere centres
     cull: float,
     threads: int,
     with_grad: int,
@@ -174,7 +193,7 @@ def collision_kernel(
     """Stage 3: sphere pairs of a row split over ``T`` threads (launch dim (R, T)), broad phase per body pair;
     the pairs' gradients go straight to their bodies' force and moment sums."""
     row, t = wp.tid()
-    c, d = collision_groups(sph, groups, world_groups, X, C, row, t, threads, params.margin, params.beta, cull,
+    c, d = collision_groups(sph, groups, world_groups, C, row, t, threads, params.margin, params.beta, cull,
                             with_grad, F, M)
     if c > 0.0:
         wp.atomic_add(terms, row, 3, c)
@@ -205,6 +224,33 @@ def collision_finish_kernel(
         subtree_joint_grad(chain, X, row, arm, params.w_collision, F, M, grad)
 
 
+class EvalBuffers:
+    """Outputs and scratch of :func:`launch_evaluate` over ``rows`` rows, and a time term's value and gradient.
+
+    Attributes (float32 unless stated): ``X (rows, L)`` body transforms; ``C (rows, S + L)`` sphere centres, then
+    the bodies' bounding-sphere centres [m]; ``F, M`` (rows, L) force and moment sums (one row without
+    gradient); ``cost (rows,)``, ``grad (rows, dof)``, ``terms (rows, 4)``, ``pos_err`` [m], ``rot_err`` [rad],
+    ``min_dist`` [m] (rows,); ``time_value (rows,)``, ``time_grad (rows, dof)``.
+    """
+
+    def __init__(self, rows: int, system, device, with_grad: bool):
+        L, S, dof = len(system.body_names), system.num_spheres, system.dof
+        g = rows if with_grad else 1
+        self.rows = rows
+        self.X = wp.empty((rows, L), dtype=wp.transform, device=device)
+        self.C = wp.empty((rows, S + L), dtype=wp.vec3, device=device)
+        self.F = wp.empty((g, L), dtype=wp.vec3, device=device)
+        self.M = wp.empty((g, L), dtype=wp.vec3, device=device)
+        self.cost = wp.zeros(rows, dtype=wp.float32, device=device)
+        self.grad = wp.zeros((rows, dof), dtype=wp.float32, device=device)
+        self.terms = wp.zeros((rows, 4), dtype=wp.float32, device=device)
+        self.pos_err = wp.zeros(rows, dtype=wp.float32, device=device)
+        self.rot_err = wp.zeros(rows, dtype=wp.float32, device=device)
+        self.min_dist = wp.zeros(rows, dtype=wp.float32, device=device)
+        self.time_value = wp.zeros(rows, dtype=wp.float32, device=device)
+        self.time_grad = wp.zeros((rows, dof), dtype=wp.float32, device=device)
+
+
 #: Threads per row from which :func:`launch_evaluate` uses the split pair groups (with few threads a row the
 #: pieces' repeated bounding-sphere tests only add work).
 SPLIT_GROUPS_THREADS = 16
@@ -221,15 +267,16 @@ def collision_threads(rows: int, device) -> int:
 
 
 def launch_evaluate(chain, sph, params, q, target, lower, upper, rows_per_problem: int, with_grad: bool, out, *,
-                    cull: float, device, threads: int | None = None) -> None:
+                    cull: float, device, threads: int | None = None, spread_threads: int | None = None) -> None:
     """The IK cost of ``q.shape[0]`` rows: four launches, no host synchronisation.
 
     Args:
-        out: buffers with attributes ``X C F M cost grad terms pos_err rot_err min_dist``
-            (see ``warp_etaik.solver._EvalBuffers``).
+        out: an :class:`EvalBuffers` of at least ``q.shape[0]`` rows.
         cull: broad-phase distance [m], at least the collision margin; the returned
             minimum distance is exact below it (pass a large value for exact distances).
         threads: threads per row for the pair loop (default :func:`collision_threads`).
+        spread_threads: threads per row for :func:`spread_kernel` (default: one per item, ``max(dof, S, L)``, on
+            CUDA; one on the CPU, which then evaluates each row's pose residual once instead of once per joint).
     """
     rows = q.shape[0]
     wg = int(with_grad)
@@ -238,12 +285,13 @@ def launch_evaluate(chain, sph, params, q, target, lower, upper, rows_per_proble
     W = max(chain.dof_body.shape[0], S, int(chain.num_bodies))
     wp.launch(kinematics_kernel, dim=(rows, 2), inputs=[chain, params, q, lower, upper, wg],
               outputs=[out.X, out.cost, out.grad, out.terms, out.min_dist], device=device)
-    wp.launch(spread_kernel, dim=(rows, W), inputs=[chain, sph, params, out.X, target, rows_per_problem, wg],
+    Ts = (W if wp.get_device(device).is_cuda else 1) if spread_threads is None else int(spread_threads)
+    wp.launch(spread_kernel, dim=(rows, Ts), inputs=[chain, sph, params, out.X, target, rows_per_problem, W, Ts, wg],
               outputs=[out.C, out.F, out.M, out.cost, out.grad, out.terms, out.pos_err, out.rot_err], device=device)
     split = T >= SPLIT_GROUPS_THREADS  # many threads a row: pieces of at most 8 pairs balance them
     wp.launch(collision_kernel, dim=(rows, T),
               inputs=[sph, sph.groups_split if split else sph.groups,
-                      sph.world_groups_split if split else sph.world_groups, params, out.X, out.C, float(cull), T, wg],
+                      sph.world_groups_split if split else sph.world_groups, params, out.C, float(cull), T, wg],
               outputs=[out.F, out.M, out.terms, out.min_dist], device=device)
     wp.launch(collision_finish_kernel, dim=(rows, 2), inputs=[chain, params, out.X, wg],
               outputs=[out.F, out.M, out.cost, out.grad, out.terms], device=device)

@@ -198,26 +198,21 @@ def test_cost_gradient_matches_finite_differences(system, absolute, rng):
 @pytest.mark.parametrize("threads", [1, 3, 32])  # 32: the split pair groups (kernels.cost.SPLIT_GROUPS_THREADS)
 def test_broad_phase_and_split_pairs_match_exact_cost(system, threads):
     """Culling body pairs beyond the margin and splitting pairs over threads changes nothing below the margin."""
-    from types import SimpleNamespace
 
     import warp as wp
 
     from warp_etaik.costs import make_cost_params
-    from warp_etaik.kernels.cost import launch_evaluate
+    from warp_etaik.kernels.cost import EvalBuffers, launch_evaluate
 
     q = np.concatenate([system.sample_configurations(30, seed=21, collision_free=False),
                         system.sample_configurations(30, seed=22, clearance=0.01)])
     chain, sph, lower, upper = system.device_tables("cpu")
     p = make_cost_params(w_position=0.0, w_orientation=0.0, w_limits=0.0, w_collision=2.0, margin=0.005, beta=0.002)
     tgt = wp.array(np.tile([0, 0, 0, 0, 0, 0, 1.0], (len(q), 2, 1)).astype(np.float32), dtype=wp.transform)
-    L, S, B = len(system.body_names), system.num_spheres, len(q)
+    B = len(q)
 
     def run(cull, t):
-        out = SimpleNamespace(
-            X=wp.empty((B, L), dtype=wp.transform), C=wp.empty((B, S), dtype=wp.vec3),
-            G=wp.empty((B, S), dtype=wp.vec3), F=wp.empty((B, L), dtype=wp.vec3), M=wp.empty((B, L), dtype=wp.vec3),
-            cost=wp.empty(B), grad=wp.zeros((B, system.dof)), terms=wp.empty((B, 4)), pos_err=wp.empty(B),
-            rot_err=wp.empty(B), min_dist=wp.empty(B), pose=wp.empty((B, 4), dtype=wp.vec4))
+        out = EvalBuffers(B, system, "cpu", True)
         launch_evaluate(chain, sph, p, wp.array(q.astype(np.float32)), tgt, lower, upper, 1, True, out, cull=cull,
                         device="cpu", threads=t)
         return out.cost.numpy().copy(), out.grad.numpy().copy(), out.min_dist.numpy().copy()
@@ -234,6 +229,33 @@ def test_broad_phase_and_split_pairs_match_exact_cost(system, threads):
     assert close.any() and (~close).any()
     np.testing.assert_allclose(d1[close], ref_d[close], atol=1e-5)  # exact below the cull distance
     assert np.all(d1[~close] >= 0.005 - 1e-6) and np.all(d1 <= ref_d + 1e-5)  # a lower bound above it
+
+
+@pytest.mark.parametrize("absolute", [False, True])
+def test_spread_threads_change_no_bit(system, absolute):
+    """The pose/sphere kernel gives the same cost, gradient, terms and centres whether one thread walks a row's
+    items (the CPU default) or each item has its own thread (the CUDA default), or any count in between."""
+    import warp as wp
+
+    from warp_etaik.costs import make_cost_params
+    from warp_etaik.kernels.cost import EvalBuffers, launch_evaluate
+
+    q = system.sample_configurations(12, seed=31, collision_free=False)
+    tgt = system.check_target(_target_at(system, system.sample_configurations(12, seed=32), absolute), len(q),
+                              absolute=absolute)
+    chain, sph, lower, upper = system.device_tables("cpu")
+    p = make_cost_params(w_collision=2.0, margin=0.05, beta=0.002, mode=int(absolute))
+    width = max(system.dof, system.num_spheres, len(system.body_names))
+    runs = []
+    for spread in (1, 3, width):
+        out = EvalBuffers(len(q), system, "cpu", True)
+        launch_evaluate(chain, sph, p, wp.array(q.astype(np.float32)), wp.array(tgt, dtype=wp.transform), lower,
+                        upper, 1, True, out, cull=0.05, device="cpu", spread_threads=spread)
+        runs.append([a.numpy().copy() for a in (out.cost, out.grad, out.terms, out.C, out.pos_err, out.min_dist)])
+    assert np.abs(runs[0][1]).max() > 0 and runs[0][2][:, 3].max() > 0  # pose and collision gradients present
+    for other in runs[1:]:
+        for a, b in zip(runs[0], other):
+            np.testing.assert_array_equal(a, b)
 
 
 def test_min_distance_matches_reference(system):

@@ -19,6 +19,7 @@ import numpy as np
 import warp as wp
 
 from .costs import Weights, params_from_weights
+from .kernels.cost import EvalBuffers
 from .system import DualArmSystem
 from .time_terms import TimeTerm, make_time_term
 
@@ -74,27 +75,6 @@ class SolveResult:
     info: dict = field(default_factory=dict)
 
 
-class _EvalBuffers:
-    """Scratch and outputs of one batched cost evaluation over ``rows`` rows."""
-
-    def __init__(self, rows: int, system: DualArmSystem, device, with_grad: bool):
-        L, S, dof = len(system._body_parent), max(system.num_spheres, 1), system.dof
-        g = rows if with_grad else 1
-        self.rows = rows
-        self.X = wp.empty((rows, L), dtype=wp.transform, device=device)
-        self.C = wp.empty((rows, S), dtype=wp.vec3, device=device)
-        self.F = wp.empty((g, L), dtype=wp.vec3, device=device)
-        self.M = wp.empty((g, L), dtype=wp.vec3, device=device)
-        self.cost = wp.zeros(rows, dtype=wp.float32, device=device)
-        self.grad = wp.zeros((rows, dof), dtype=wp.float32, device=device)
-        self.terms = wp.zeros((rows, 4), dtype=wp.float32, device=device)
-        self.pos_err = wp.zeros(rows, dtype=wp.float32, device=device)
-        self.rot_err = wp.zeros(rows, dtype=wp.float32, device=device)
-        self.min_dist = wp.zeros(rows, dtype=wp.float32, device=device)
-        self.time_value = wp.zeros(rows, dtype=wp.float32, device=device)
-        self.time_grad = wp.zeros((rows, dof), dtype=wp.float32, device=device)
-
-
 class _Buffers:
     """All device buffers of a solve with P problems x S seeds."""
 
@@ -106,10 +86,10 @@ class _Buffers:
         self.target = wp.zeros((problems, 2), dtype=wp.transform, device=dev)
         self.q_start = wp.zeros((problems, dof), dtype=wp.float32, device=dev)
         self.q = wp.zeros((R, dof), dtype=wp.float32, device=dev)
-        self.main = _EvalBuffers(R, sysm, dev, True)
+        self.main = EvalBuffers(R, sysm, dev, True)
         self.line_search = solver.line_search_for(R)
         self.trial_q = wp.zeros((R * K, dof), dtype=wp.float32, device=dev)
-        self.trial = _EvalBuffers(R * K, sysm, dev, self.line_search == "exact")  # (see _lbfgs_step)
+        self.trial = EvalBuffers(R * K, sysm, dev, self.line_search == "exact")  # (see _lbfgs_step)
         self.d = wp.zeros((R, dof), dtype=wp.float32, device=dev)
         self.alpha = wp.zeros((R, m), dtype=wp.float32, device=dev)
         self.s_hist = wp.zeros((R, m, dof), dtype=wp.float32, device=dev)
@@ -119,7 +99,7 @@ class _Buffers:
         self.head = wp.zeros(R, dtype=wp.int32, device=dev)
         if solver.mppi_iters > 0:
             self.particles = wp.zeros((R * N, dof), dtype=wp.float32, device=dev)
-            self.part = _EvalBuffers(R * N, sysm, dev, False)
+            self.part = EvalBuffers(R * N, sysm, dev, False)
             self.sigma = wp.zeros((R, dof), dtype=wp.float32, device=dev)
             rng = (sysm.upper - sysm.lower).astype(np.float32)
             self.sigma0 = wp.array(np.tile(solver.mppi_sigma * rng, (R, 1)), dtype=wp.float32, device=dev)
@@ -342,7 +322,7 @@ class Solver:
         return self._seeds
 
     # ------------------------------------------------------------------ evaluation
-    def _evaluate(self, q: wp.array, ev: _EvalBuffers, bufs: _Buffers, rows_per_problem: int, with_grad: bool,
+    def _evaluate(self, q: wp.array, ev: EvalBuffers, bufs: _Buffers, rows_per_problem: int, with_grad: bool,
                   params, cull: float | None = None, with_time: bool = True):
         from .kernels import cost as kcost
 
@@ -538,7 +518,7 @@ class Solver:
         cache = self._start_cache.get(P)
         if cache is None:
             cache = self._start_cache[P] = (
-                _EvalBuffers(P, self.system, self.device, False),
+                EvalBuffers(P, self.system, self.device, False),
                 wp.zeros((P, self.system.dof), dtype=wp.float32, device=self.device),
                 wp.array(np.tile([0, 0, 0, 0, 0, 0, 1.0], (P, 2, 1)).astype(np.float32), dtype=wp.transform,
                          device=self.device))

@@ -13,7 +13,6 @@ import numbers
 import os
 import warnings
 from dataclasses import dataclass, field
-from types import SimpleNamespace
 
 import numpy as np
 import tomllib
@@ -568,23 +567,14 @@ class DualArmSystem:
         dev = wp.get_device(device)
         chain, sph, lower, upper = self.device_tables(dev)
         b = a.shape[0]
-        L, S = len(self._body_parent), self.num_spheres
-        bufs = [wp.empty((b, L), dtype=wp.transform, device=dev), wp.empty((b, S), dtype=wp.vec3, device=dev),
-                wp.empty((b, S), dtype=wp.vec3, device=dev), wp.empty((b, L), dtype=wp.vec3, device=dev),
-                wp.empty((b, L), dtype=wp.vec3, device=dev)]
-        cost = wp.empty(b, dtype=wp.float32, device=dev)
-        grad = wp.zeros((b, self.dof), dtype=wp.float32, device=dev)
-        terms = wp.empty((b, 4), dtype=wp.float32, device=dev)
-        pe, re, md = (wp.empty(b, dtype=wp.float32, device=dev) for _ in range(3))
         p = make_cost_params(**(params or {}), mode=int(absolute))
-        out = SimpleNamespace(X=bufs[0], C=bufs[1], G=bufs[2], F=bufs[3], M=bufs[4], cost=cost, grad=grad, terms=terms,
-                              pos_err=pe, rot_err=re, min_dist=md, pose=wp.empty((b, 4), dtype=wp.vec4, device=dev))
+        out = kcost.EvalBuffers(b, self, dev, True)
         kcost.launch_evaluate(chain, sph, p, wp.array(a.astype(np.float32), dtype=wp.float32, device=dev),
                               wp.array(tgt, dtype=wp.transform, device=dev), lower, upper, 1, True, out,
                               cull=1.0e9, device=dev)
         f = lambda x: x.numpy().astype(np.float64)  # noqa: E731
-        return dict(cost=f(cost), grad=f(grad), terms=f(terms), position_error=f(pe), rotation_error=f(re),
-                    min_distance=f(md))
+        return dict(cost=f(out.cost), grad=f(out.grad), terms=f(out.terms), position_error=f(out.pos_err),
+                    rotation_error=f(out.rot_err), min_distance=f(out.min_dist))
 
     def sample_configurations(self, n: int, *, seed: int = 0, collision_free: bool = True,
                               clearance: float = 0.0, max_tries: int = 200) -> np.ndarray:

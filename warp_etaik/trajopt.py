@@ -350,7 +350,7 @@ class _TrajOptBuffers:
 
     def __init__(self, system: DualArmSystem, pairs: int, seeds: int, num_waypoints: int, opts: TrajOptOptions,
                  device):
-        from .solver import _EvalBuffers
+        from .kernels.cost import EvalBuffers
 
         dof, W, K, m = system.dof, num_waypoints, len(opts.line_search_scales), opts.history
         R, V = pairs * seeds, num_waypoints * system.dof
@@ -364,7 +364,7 @@ class _TrajOptBuffers:
         self.trial_x, self.trial_cost, self.trial_grad = z(R * K, V), z(R * K), z(R * K, V)
         self.trial_terms, self.trial_min_dist = z(R * K, 2), z(R * K)
         self.points = z(R * K * self.points_per_row, dof)
-        self.ev = _EvalBuffers(R * K * self.points_per_row, system, device, True)
+        self.ev = EvalBuffers(R * K * self.points_per_row, system, device, True)
         self.d, self.alpha, self.rho = z(R, V), z(R, m), z(R, m)
         self.s_hist, self.y_hist = z(R, m, V), z(R, m, V)
         self.count, self.head = z(R, dtype=wp.int32), z(R, dtype=wp.int32)
