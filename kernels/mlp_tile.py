@@ -142,7 +142,8 @@ _KERNELS: dict = {}
 
 
 def mlp_tile_kernel(n_in: int, width: int, activation: str = "silu", *, rows: int = 32, chunk: int = 32,
-                    precision: str = "tf32", prefetch: bool = True, block_dim: int = 256, min_blocks: int = 0):
+                    precision: str = "tf32", prefetch: bool = True, block_dim: int = 256, min_blocks: int = 0,
+                    grad: bool = True):
     """The fused kernel for one network shape (built once per argument set, then cached).
 
     Args:
@@ -157,6 +158,8 @@ def mlp_tile_kernel(n_in: int, width: int, activation: str = "silu", *, rows: in
             32x32x256 then has a 1680-byte stack frame instead of 352 bytes, both at 255 registers).
         block_dim: Threads per block the kernel will be launched with (cuBLASDx is specialised for it).
         min_blocks: If > 0, ``__launch_bounds__(block_dim, min_blocks)`` (fewer registers, more blocks per SM).
+        grad: With ``False``, the forward pass only: no ``act'`` scratch stores, no backward pass, ``dx`` and
+            ``save`` untouched (the line-search trials and MPPI particles need values alone).
 
     The depth is not compiled in: the layer loops run to the counts passed at launch, so one build serves every
     depth (and Warp's CUDA/CPU module cache keeps it across processes).
@@ -169,7 +172,7 @@ def mlp_tile_kernel(n_in: int, width: int, activation: str = "silu", *, rows: in
     ``r_pad``; ``save`` (depth r_pad, width) scratch; outputs ``y`` (R,) and ``dx`` (R, n_in).
     """
     key = (int(n_in), int(width), str(activation), int(rows), int(chunk), str(precision), bool(prefetch),
-           int(block_dim), int(min_blocks))
+           int(block_dim), int(min_blocks), bool(grad))
     kernel = _KERNELS.get(key)
     if kernel is not None:
         return kernel
@@ -186,10 +189,12 @@ def mlp_tile_kernel(n_in: int, width: int, activation: str = "silu", *, rows: in
     M, W, TK, NP = int(rows), int(width), int(chunk), int(np_)
     PREFETCH = bool(prefetch)
     TF32 = precision == "tf32"  # a str closure constant is not allowed; pick the literal with wp.static
+    GRAD = bool(grad)
 
     # activation functions go in through wp.static: a function passed to tile_map as a plain closure variable
     # is not part of Warp's module hash (two activations would then share one cached binary)
-    name = f"mlp_tile_{activation}_n{n_in}_w{W}_m{M}_k{TK}_b{block_dim}_{precision}" + ("_pf" if PREFETCH else "")
+    name = f"mlp_tile_{activation}_n{n_in}_w{W}_m{M}_k{TK}_b{block_dim}_{precision}"
+    name += ("_pf" if PREFETCH else "") + ("" if GRAD else "_value")
     bounds = None
     if min_blocks > 0:  # CUDA __launch_bounds__(block_dim, min_blocks): caps the registers a thread may use
         bounds = (int(block_dim), int(min_blocks))
@@ -243,7 +248,9 @@ def mlp_tile_kernel(n_in: int, width: int, activation: str = "silu", *, rows: in
                 else:
                     wp.tile_matmul(wp.tile_view(h, offset=(0, c * TK), shape=(M, TK)), wbuf, z)
                 gc += 1
-            wp.tile_store(save, wp.tile_map(wp.static(act_d), z), offset=(layer * r_pad + r0, 0), bounds_check=False)
+            if wp.static(GRAD):
+                wp.tile_store(save, wp.tile_map(wp.static(act_d), z), offset=(layer * r_pad + r0, 0),
+                              bounds_check=False)
             if layer == 0:
                 wp.tile_assign(h, wp.tile_map(wp.static(act_f), z))
             else:
@@ -256,39 +263,41 @@ def mlp_tile_kernel(n_in: int, width: int, activation: str = "silu", *, rows: in
         yt = wp.tile_sum(z, axis=1)
         wp.tile_store(y, wp.tile_map(wp.add, yt, b_out), offset=(r0,))
 
-        # ---------------- backward: g = w_out; g += (g * act'(z_l)) W_l, top layer first (g lives in h, u in z)
-        wp.tile_assign(h, wob)
-        gb = int(0)
-        if wp.static(PREFETCH):
-            nxt = wp.tile_load(wb, shape=(TK, W), offset=(0, 0), bounds_check=False)
-        for i in range(n_res):
-            d = wp.tile_load(save, shape=(M, W), offset=((n_res - i) * r_pad + r0, 0), bounds_check=False)
-            wp.tile_assign(z, wp.tile_map(wp.mul, h, d))
-            for c in range(n_k):
-                if wp.static(PREFETCH):
-                    wp.tile_assign(wbuf, nxt)
-                    nxt = wp.tile_load(wb, shape=(TK, W), offset=(wp.min(gb + 1, n_wb - 1) * TK, 0), bounds_check=False)
-                else:
-                    wp.tile_assign(wbuf, wp.tile_load(wb, shape=(TK, W), offset=(gb * TK, 0), bounds_check=False))
-                if wp.static(TF32):
-                    wp.tile_matmul(wp.tile_view(z, offset=(0, c * TK), shape=(M, TK)), wbuf, h, precision="tf32")
-                else:
-                    wp.tile_matmul(wp.tile_view(z, offset=(0, c * TK), shape=(M, TK)), wbuf, h)
-                gb += 1
+        if wp.static(GRAD):  # the value-only build ends here
+            # ---------------- backward: g = w_out; g += (g * act'(z_l)) W_l, top layer first (g in h, u in z)
+            wp.tile_assign(h, wob)
+            gb = int(0)
+            if wp.static(PREFETCH):
+                nxt = wp.tile_load(wb, shape=(TK, W), offset=(0, 0), bounds_check=False)
+            for i in range(n_res):
+                d = wp.tile_load(save, shape=(M, W), offset=((n_res - i) * r_pad + r0, 0), bounds_check=False)
+                wp.tile_assign(z, wp.tile_map(wp.mul, h, d))
+                for c in range(n_k):
+                    if wp.static(PREFETCH):
+                        wp.tile_assign(wbuf, nxt)
+                        nxt = wp.tile_load(wb, shape=(TK, W), offset=(wp.min(gb + 1, n_wb - 1) * TK, 0),
+                                           bounds_check=False)
+                    else:
+                        wp.tile_assign(wbuf, wp.tile_load(wb, shape=(TK, W), offset=(gb * TK, 0), bounds_check=False))
+                    if wp.static(TF32):
+                        wp.tile_matmul(wp.tile_view(z, offset=(0, c * TK), shape=(M, TK)), wbuf, h, precision="tf32")
+                    else:
+                        wp.tile_matmul(wp.tile_view(z, offset=(0, c * TK), shape=(M, TK)), wbuf, h)
+                    gb += 1
 
-        # ---------------- input layer: dy/dx = (g * act'(z_0)) W_0, accumulated in an (M, NP) view of h
-        d0 = wp.tile_load(save, shape=(M, W), offset=(r0, 0), bounds_check=False)
-        wp.tile_assign(z, wp.tile_map(wp.mul, h, d0))
-        acc = wp.tile_view(h, offset=(0, 0), shape=(M, NP))
-        wp.tile_assign(acc, wp.tile_zeros(shape=(M, NP), dtype=wp.float32))
-        wv = wp.tile_view(wbuf, offset=(0, 0), shape=(TK, NP))
-        for c in range(n_k):
-            wp.tile_assign(wv, wp.tile_load(w0, shape=(TK, NP), offset=(c * TK, 0), bounds_check=False))
-            if wp.static(TF32):
-                wp.tile_matmul(wp.tile_view(z, offset=(0, c * TK), shape=(M, TK)), wv, acc, precision="tf32")
-            else:
-                wp.tile_matmul(wp.tile_view(z, offset=(0, c * TK), shape=(M, TK)), wv, acc)
-        wp.tile_store(dx, acc, offset=(r0, 0))
+            # ---------------- input layer: dy/dx = (g * act'(z_0)) W_0, accumulated in an (M, NP) view of h
+            d0 = wp.tile_load(save, shape=(M, W), offset=(r0, 0), bounds_check=False)
+            wp.tile_assign(z, wp.tile_map(wp.mul, h, d0))
+            acc = wp.tile_view(h, offset=(0, 0), shape=(M, NP))
+            wp.tile_assign(acc, wp.tile_zeros(shape=(M, NP), dtype=wp.float32))
+            wv = wp.tile_view(wbuf, offset=(0, 0), shape=(TK, NP))
+            for c in range(n_k):
+                wp.tile_assign(wv, wp.tile_load(w0, shape=(TK, NP), offset=(c * TK, 0), bounds_check=False))
+                if wp.static(TF32):
+                    wp.tile_matmul(wp.tile_view(z, offset=(0, c * TK), shape=(M, TK)), wv, acc, precision="tf32")
+                else:
+                    wp.tile_matmul(wp.tile_view(z, offset=(0, c * TK), shape=(M, TK)), wv, acc)
+            wp.tile_store(dx, acc, offset=(r0, 0))
 
     _KERNELS[key] = mlp_tile
     return mlp_tile
@@ -328,11 +337,16 @@ class TileMLP:
         self.prefetch, self.min_blocks = bool(prefetch), int(min_blocks)
         self.n_in, self.width, self.depth = 6 * model.dof, int(model.width), int(model.depth)
         self.kin, self.np = padded_sizes(self.n_in, self.chunk)
-        self.kernel = mlp_tile_kernel(self.n_in, self.width, model.activation, rows=self.rows, chunk=self.chunk,
-                                      precision=precision, prefetch=self.prefetch, block_dim=self.block_dim,
-                                      min_blocks=self.min_blocks)
+        self.kernel = self._build(grad=True)
+        self._kernel_value = None  # the forward-only build, made on first use
         self._save: dict = {}
+        self._no_save = wp.empty((1, self.width), dtype=wp.float32, device=self.device)
         self.update()
+
+    def _build(self, grad: bool):
+        return mlp_tile_kernel(self.n_in, self.width, self.model.activation, rows=self.rows, chunk=self.chunk,
+                               precision=self.precision, prefetch=self.prefetch, block_dim=self.block_dim,
+                               min_blocks=self.min_blocks, grad=grad)
 
     @property
     def shared_bytes(self) -> int:
@@ -373,16 +387,22 @@ class TileMLP:
             self._save[batch] = buf
         return buf
 
-    def __call__(self, x, y, dx) -> None:
-        """Write ``y`` (B,) and ``dx`` (B, n_in) for ``x`` (B, n_in) (float32 Warp arrays on the device)."""
+    def __call__(self, x, y, dx, *, with_grad: bool = True) -> None:
+        """Write ``y`` (B,) and, with ``with_grad``, ``dx`` (B, n_in) for ``x`` (B, n_in) (float32 Warp arrays on
+        the device). Without it ``dx`` is left untouched and the forward-only kernel runs (no scratch buffer)."""
         batch = x.shape[0]
         if x.shape[1] != self.n_in or y.shape[0] != batch or tuple(dx.shape) != (batch, self.n_in):
             raise ValueError(f"need x ({batch}, {self.n_in}), y ({batch},), dx ({batch}, {self.n_in}); got "
                              f"{tuple(x.shape)}, {tuple(y.shape)}, {tuple(dx.shape)}")
         if batch == 0:
             return
-        r_pad, save = self.reserve(batch)
-        wp.launch_tiled(self.kernel, dim=(r_pad // self.rows,),
+        if with_grad:
+            kernel, (r_pad, save) = self.kernel, self.reserve(batch)
+        else:
+            if self._kernel_value is None:
+                self._kernel_value = self._build(grad=False)
+            kernel, r_pad, save = self._kernel_value, _round_up(batch, self.rows), self._no_save
+        wp.launch_tiled(kernel, dim=(r_pad // self.rows,),
                         inputs=[x, self.wf, self.wb, self.w0, self.bias, self.w_out, self.b_out, self.depth - 1,
                                 self.kin // self.chunk, self.width // self.chunk, self.n_wf, self.n_wb, r_pad, save],
                         outputs=[y, dx], block_dim=self.block_dim, device=self.device)

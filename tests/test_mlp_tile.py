@@ -1,7 +1,8 @@
 """The fused tile kernel of the time MLP (kernels/mlp_tile.py) against TimeModel.network_with_input_grad (CPU).
 
-Two kernel builds (3 to 10 s each to compile on two CPU cores): silu with the prefetching weight stream, and
-gelu without it for a 14-DoF input; depth is a runtime loop count, so depth 5 and depth 1 share a build.
+Kernel builds (3 to 10 s each to compile on two CPU cores): silu with the prefetching weight stream (with and
+without the backward pass), gelu without it for a 14-DoF input, and the time term's default (with and without);
+depth is a runtime loop count, so depth 5 and depth 1 share a build.
 """
 
 from __future__ import annotations
@@ -62,6 +63,12 @@ def test_silu_matches_torch_float64(depth):
     y1, g1 = _check(tm, model, 37, seed=37)
     y2, g2 = _check(tm, model, 37, seed=37)
     assert np.array_equal(y1, y2) and np.array_equal(g1, g2)
+    # the forward-only build: the same values bit for bit, the gradient output untouched
+    x = np.random.default_rng(37).uniform(-1.0, 1.0, (37, 6 * model.dof)).astype(np.float32)
+    y3 = wp.zeros(37, dtype=wp.float32, device="cpu")
+    g3 = wp.full((37, 6 * model.dof), 7.0, dtype=wp.float32, device="cpu")
+    tm(wp.array(x, dtype=wp.float32, device="cpu"), y3, g3, with_grad=False)
+    assert np.array_equal(y3.numpy(), y1) and np.all(g3.numpy() == 7.0)
 
 
 def test_other_activation_and_input_size_without_prefetch():
@@ -108,6 +115,9 @@ def test_time_term_tile_backend_matches_torch_and_solves(ur5_iiwa):
         q1, q0 = (wp.array(a.astype(np.float32), device="cpu") for a in (q[21:21 + rows], q[:1]))
         term(q1, q0, rows, True, value, grad)
         out[backend] = value.numpy().copy(), grad.numpy().copy()
+        only = wp.zeros(rows, dtype=wp.float32, device="cpu")
+        term(q1, q0, rows, False, only, grad)  # value only (line-search trials): the same value
+        np.testing.assert_array_equal(only.numpy(), out[backend][0])
     np.testing.assert_allclose(out["tile"][0], out["torch"][0], rtol=1e-5, atol=1e-5)
     g = out["torch"][1]
     assert np.abs(g).max() > 0.01

@@ -595,9 +595,8 @@ class TimeTermMLP(TimeTerm):
             dof, width, depth = self.model.dof, self.model.width, self.model.depth
             z = lambda *shape: wp.zeros(shape, dtype=wp.float32, device=self._device)  # noqa: E731
             buf = dict(x=z(rows, 6 * dof), sink=z(rows, dof))
-            if self.backend == "tile":  # the network's output and input gradient
-                buf.update(y=z(rows), gx=z(rows, 6 * dof))
-                self._tile.reserve(rows)
+            if self.backend == "tile":  # the network's output and input gradient (the kernel's scratch for the
+                buf.update(y=z(rows), gx=z(rows, 6 * dof))  # gradient comes with the first such call)
             if self.backend == "warp":  # pre-activations of every layer, two ping-pong pairs for h and (g, u)
                 buf.update(z=[z(rows, width) for _ in range(depth)], h=[z(rows, width), z(rows, width)],
                            g=[z(rows, width), z(rows, width)], u=[z(rows, width), z(rows, width)])
@@ -623,7 +622,7 @@ class TimeTermMLP(TimeTerm):
         elif self.backend == "tile":
             from .kernels.time_mlp import mlp_output_kernel
 
-            self._tile(buf["x"], buf["y"], buf["gx"])
+            self._tile(buf["x"], buf["y"], buf["gx"], with_grad=bool(with_grad))
             wp.launch(mlp_output_kernel, dim=(rows, dof),
                       inputs=[q, buf["y"], buf["gx"], self._inv_span, self._t_lo, self._t_span, int(with_grad)],
                       outputs=[value, grad], device=self._device)
