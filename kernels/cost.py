@@ -1,12 +1,13 @@
 """The IK cost of a batch of rows: FK, pose, joint limits and collision, value and gradient.
 
-Four launches (:func:`launch_evaluate`): a kinematics kernel with one thread per row and
-arm (that arm's FK; the joint-limit terms); a kernel for the pose residual, each joint's pose
-gradient, the sphere centres and the bodies' bounding-sphere centres (one item a thread on CUDA,
-a row a thread on the CPU); a collision kernel that splits the sphere pairs of each row over
-several threads with a body-pair broad phase on the precomputed bounding spheres and adds each
-pair's gradient to its bodies' force and moment sums; and a kernel with one thread per row and arm for the subtree
-sums and joint projections. Only FK and the subtree pass stay serial, along one arm's chain.
+Four launches (:func:`launch_evaluate`): FK (``kernels.fk.fk_kernel``, one thread per row and arm,
+along that arm's chain); a kernel for the joint limits and the pose (each joint's limit and pose
+gradient in parallel, the row's limit sum, pose residual and terms), the sphere centres and the
+bodies' bounding-sphere centres (one item a thread on CUDA, a row a thread on the CPU); a
+collision kernel that splits the sphere pairs of each row over several threads with a body-pair
+broad phase on the precomputed bounding spheres and adds each pair's gradient to its bodies'
+force and moment sums; and a kernel with one thread per row and arm for the subtree sums and
+joint projections. Only FK and the subtree pass stay serial, along one arm's chain.
 
 The pose terms use a pseudo-Huber penalty ``w * delta * (sqrt(1 + |e|^2 / delta^2) - 1)``:
 quadratic inside ``delta`` and linear (slope ``w``) outside, so a time term with a
@@ -18,7 +19,7 @@ function afterwards.
 import warp as wp
 
 from .collision import Spheres, collision_groups, subtree_joint_grad
-from .fk import Chain, arm_bodies, fk_bodies
+from .fk import Chain, fk_kernel
 from .pose import MODE_RELATIVE, joint_pose_derivative, row_residual
 
 wp.set_module_options({"enable_backward": False})  # hand-written gradients; no adjoint code to compile
@@ -57,46 +58,23 @@ def pseudo_huber(u: float, w: float, delta: float):
     return w * delta * (s - 1.0), w / (2.0 * delta * s)
 
 
-@wp.kernel
-def kinematics_kernel(
-    chain: Chain,
-    params: CostParams,
-    q: wp.array2d(dtype=wp.float32),  # (R, dof)
-    lower: wp.array(dtype=wp.float32),  # (dof,)
-    upper: wp.array(dtype=wp.float32),  # (dof,)
-    with_grad: int,
-    # outputs
-    X: wp.array2d(dtype=wp.transform),  # (R, L) body transforms
-    cost: wp.array(dtype=wp.float32),  # (R,) limit cost (the pose part is added by the next kernel)
-    grad: wp.array2d(dtype=wp.float32),  # (R, dof) limit gradient (the pose part is added by the next kernel)
-    terms: wp.array2d(dtype=wp.float32),  # (R, 4) position, orientation, limits, collision (zeroed)
-    min_dist: wp.array(dtype=wp.float32),  # (R,) [m], reset to 1e9
-):
-    """Stage 1, launch dim (R, 2): thread (row, arm) runs that arm's FK; arm 0 also the joint limits."""
-    row, arm = wp.tid()
-    first, last = arm_bodies(chain, arm)
-    fk_bodies(chain, q, row, first, last, X)
-    if arm != 0:
-        return
-    climit = float(0.0)
-    for j in range(chain.dof_body.shape[0]):
-        qj = q[row, j]
-        act = params.limit_activation * (upper[j] - lower[j])
-        hi = qj - (upper[j] - act)
-        lo = (lower[j] + act) - qj
-        g = float(0.0)
-        if hi > 0.0:
-            climit += params.w_limits * hi * hi
-            g = 2.0 * params.w_limits * hi
-        if lo > 0.0:
-            climit += params.w_limits * lo * lo
-            g = -2.0 * params.w_limits * lo
-        if with_grad != 0:
-            grad[row, j] = g
-    terms[row, 2] = climit
-    terms[row, 3] = 0.0
-    cost[row] = climit
-    min_dist[row] = 1.0e9
+@wp.func
+def joint_limit(params: CostParams, qj: float, lo_j: float, hi_j: float):
+    """Joint-limit penalty of one joint [rad]: the parts above the upper and below the lower shrunk limit, and
+    the slope."""
+    act = params.limit_activation * (hi_j - lo_j)
+    hi = qj - (hi_j - act)
+    lo = (lo_j + act) - qj
+    c_hi = float(0.0)
+    c_lo = float(0.0)
+    g = float(0.0)
+    if hi > 0.0:
+        c_hi = params.w_limits * hi * hi
+        g = 2.0 * params.w_limits * hi
+    if lo > 0.0:
+        c_lo = params.w_limits * lo * lo
+        g = -2.0 * params.w_limits * lo
+    return c_hi, c_lo, g
 
 
 @wp.kernel
@@ -104,7 +82,10 @@ def spread_kernel(
     chain: Chain,
     sph: Spheres,
     params: CostParams,
-    X: wp.array2d(dtype=wp.transform),  # (R, L)
+    q: wp.array2d(dtype=wp.float32),  # (R, dof)
+    lower: wp.array(dtype=wp.float32),  # (dof,)
+    upper: wp.array(dtype=wp.float32),  # (dof,)
+    X: wp.array2d(dtype=wp.transform),  # (R, L) from fk_kernel
     target: wp.array2d(dtype=wp.transform),  # (P, 2)
     rows_per_problem: int,
     width: int,  # W = max(dof, S, L): the items of a row
@@ -114,16 +95,18 @@ def spread_kernel(
     C: wp.array2d(dtype=wp.vec3),  # (R, S + L) sphere centres, then the bodies' bounding-sphere centres [m]
     F: wp.array2d(dtype=wp.vec3),  # (R, L) body force sums, zeroed
     M: wp.array2d(dtype=wp.vec3),  # (R, L) body moment sums, zeroed
-    cost: wp.array(dtype=wp.float32),  # (R,) += pose cost
-    grad: wp.array2d(dtype=wp.float32),  # (R, dof) += pose gradient of joint k
-    terms: wp.array2d(dtype=wp.float32),  # (R, 4) position and orientation terms
+    cost: wp.array(dtype=wp.float32),  # (R,) limit and pose cost
+    grad: wp.array2d(dtype=wp.float32),  # (R, dof) limit and pose gradient
+    terms: wp.array2d(dtype=wp.float32),  # (R, 4) position, orientation, limits, collision (zeroed)
     pos_err: wp.array(dtype=wp.float32),  # (R,) [m]
     rot_err: wp.array(dtype=wp.float32),  # (R,) [rad]
+    min_dist: wp.array(dtype=wp.float32),  # (R,) [m], reset to 1e9
 ):
     """Stage 2, launch dim (R, T): thread t of a row does the items k = t, t + T, ... < W. Item k is joint k's
-    pose gradient (item 0 also writes the pose terms), sphere k's centre, body k's bounding-sphere centre (read
-    by the broad phase of every body pair and obstacle of body k), and clearing body k's force and moment sums.
-    A thread with a pose item evaluates the row's pose residual and penalty slopes itself, once."""
+    limit and pose gradient (item 0 also writes the cost and the terms: the joints' limit penalties summed in
+    order, the pose penalties), sphere k's centre, body k's bounding-sphere centre (read by the broad phase of
+    every body pair and obstacle of body k), and clearing body k's force and moment sums. A thread with a pose
+    item evaluates the row's pose residual and penalty slopes itself, once."""
     row, t = wp.tid()
     ndof = chain.dof_body.shape[0]
     ns = sph.body.shape[0]
@@ -142,6 +125,13 @@ def spread_kernel(
         cpb, dcpb = pseudo_huber(wp.dot(e_pb, e_pb), params.w_position, params.delta_position)
         cob, dcob = pseudo_huber(wp.dot(phi_b, phi_b), params.w_orientation, params.delta_orientation)
         if t == 0:
+            climit = float(0.0)
+            for j in range(ndof):
+                c_hi, c_lo, g_j = joint_limit(params, q[row, j], lower[j], upper[j])
+                if c_hi > 0.0:
+                    climit += c_hi
+                if c_lo > 0.0:
+                    climit += c_lo
             perr = wp.length(e_p)
             rerr = wp.length(phi)
             if params.mode != MODE_RELATIVE:
@@ -149,11 +139,15 @@ def spread_kernel(
                 rerr = wp.max(rerr, wp.length(phi_b))
             terms[row, 0] = cp + cpb
             terms[row, 1] = co + cob
-            cost[row] = cost[row] + cp + cpb + co + cob
+            terms[row, 2] = climit
+            terms[row, 3] = 0.0
+            cost[row] = climit + cp + cpb + co + cob
             pos_err[row] = perr
             rot_err[row] = rerr
+            min_dist[row] = 1.0e9
     for k in range(t, width, threads):
         if with_grad != 0 and k < ndof:
+            c_hi, c_lo, g_lim = joint_limit(params, q[row, k], lower[k], upper[k])
             dp, dw = joint_pose_derivative(chain, X, row, k, params.mode)
             ek = e_p
             phik = phi
@@ -164,7 +158,7 @@ def spread_kernel(
                 phik = phi_b
                 sp = dcpb
                 so = dcob
-            grad[row, k] = grad[row, k] + 2.0 * (sp * wp.dot(ek, dp) + so * wp.dot(phik, dw))
+            grad[row, k] = g_lim + 2.0 * (sp * wp.dot(ek, dp) + so * wp.dot(phik, dw))
         if k < ns:
             C[row, k] = wp.transform_point(X[row, sph.body[k]], sph.center[k])
         if k < chain.num_bodies:
@@ -283,11 +277,12 @@ def launch_evaluate(chain, sph, params, q, target, lower, upper, rows_per_proble
     T = collision_threads(rows, device) if threads is None else int(threads)
     S = sph.body.shape[0]
     W = max(chain.dof_body.shape[0], S, int(chain.num_bodies))
-    wp.launch(kinematics_kernel, dim=(rows, 2), inputs=[chain, params, q, lower, upper, wg],
-              outputs=[out.X, out.cost, out.grad, out.terms, out.min_dist], device=device)
+    wp.launch(fk_kernel, dim=(rows, 2), inputs=[chain, q], outputs=[out.X], device=device)
     Ts = (W if wp.get_device(device).is_cuda else 1) if spread_threads is None else int(spread_threads)
-    wp.launch(spread_kernel, dim=(rows, Ts), inputs=[chain, sph, params, out.X, target, rows_per_problem, W, Ts, wg],
-              outputs=[out.C, out.F, out.M, out.cost, out.grad, out.terms, out.pos_err, out.rot_err], device=device)
+    wp.launch(spread_kernel, dim=(rows, Ts),
+              inputs=[chain, sph, params, q, lower, upper, out.X, target, rows_per_problem, W, Ts, wg],
+              outputs=[out.C, out.F, out.M, out.cost, out.grad, out.terms, out.pos_err, out.rot_err, out.min_dist],
+              device=device)
     split = T >= SPLIT_GROUPS_THREADS  # many threads a row: pieces of at most 8 pairs balance them
     wp.launch(collision_kernel, dim=(rows, T),
               inputs=[sph, sph.groups_split if split else sph.groups,

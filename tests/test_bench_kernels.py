@@ -67,7 +67,7 @@ def test_profile_solve_cpu_tiny(tmp_path):
     n = {k["name"]: k["n"] for k in res["per_kernel"]}
     # 100 L-BFGS iterations: the first direction, then one acceptance-and-next-direction launch each
     assert n["lbfgs_step_kernel"] == 101
-    assert n["kinematics_kernel"] >= 101 and n["polish_kernel"] == 1
+    assert n["fk_kernel"] >= 101 and n["spread_kernel"] == n["fk_kernel"] and n["polish_kernel"] == 1
     assert 0 < res["busy_ms"] <= res["wall_ms"]
 
 
