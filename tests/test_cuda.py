@@ -120,6 +120,13 @@ def test_tile_mlp_matches_torch_float64(precision, tol):
         assert np.all(yn[batch:] == 7.0) and np.all(gn[batch:] == 7.0)
         assert np.abs(yn[:batch] - y_ref).max() <= tol * max(1.0, np.abs(y_ref).max())
         assert np.abs(gn[:batch] - g_ref).max() <= tol * max(np.abs(g_ref).max(), 1e-3)
+        # the forward-only build (value-only calls): the same values, gradient output and sentinel untouched
+        y_val = wp.full(batch + 32, 7.0, dtype=wp.float32, device="cuda:0")
+        g_val = wp.full((batch, 78), 5.0, dtype=wp.float32, device="cuda:0")
+        tm(wp.array(x, dtype=wp.float32, device="cuda:0"), y_val[:batch], g_val, with_grad=False)
+        yv = y_val.numpy()
+        assert np.all(yv[batch:] == 7.0) and np.all(g_val.numpy() == 5.0)
+        assert np.abs(yv[:batch] - y_ref).max() <= tol * max(1.0, np.abs(y_ref).max())
 
 
 @pytest.mark.parametrize("n", [7, 13, 16])
