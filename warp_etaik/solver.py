@@ -14,14 +14,17 @@ import numbers
 import time
 import warnings
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import warp as wp
 
 from .costs import Weights, params_from_weights
-from .kernels.cost import EvalBuffers
 from .system import DualArmSystem
 from .time_terms import TimeTerm, make_time_term
+
+if TYPE_CHECKING:
+    from .kernels.cost import EvalBuffers
 
 __all__ = ["Solver", "SolveResult"]
 
@@ -79,6 +82,8 @@ class _Buffers:
     """All device buffers of a solve with P problems x S seeds."""
 
     def __init__(self, solver: Solver, problems: int):
+        from .kernels.cost import EvalBuffers
+
         dev, sysm, dof, S = solver.device, solver.system, solver.system.dof, solver.num_seeds
         R = problems * S
         K, N, m = len(solver.line_search_scales), solver.mppi_particles, solver.history
@@ -518,7 +523,7 @@ class Solver:
         cache = self._start_cache.get(P)
         if cache is None:
             cache = self._start_cache[P] = (
-                EvalBuffers(P, self.system, self.device, False),
+                kcost.EvalBuffers(P, self.system, self.device, False),
                 wp.zeros((P, self.system.dof), dtype=wp.float32, device=self.device),
                 wp.array(np.tile([0, 0, 0, 0, 0, 0, 1.0], (P, 2, 1)).astype(np.float32), dtype=wp.transform,
                          device=self.device))
