@@ -126,12 +126,10 @@ def spread_kernel(
         cob, dcob = pseudo_huber(wp.dot(phi_b, phi_b), params.w_orientation, params.delta_orientation)
         if t == 0:
             climit = float(0.0)
-            for j in range(ndof):
+            for j in range(ndof):  # the two sides added one by one (zero where inside the limits)
                 c_hi, c_lo, g_j = joint_limit(params, q[row, j], lower[j], upper[j])
-                if c_hi > 0.0:
-                    climit += c_hi
-                if c_lo > 0.0:
-                    climit += c_lo
+                climit += c_hi
+                climit += c_lo
             perr = wp.length(e_p)
             rerr = wp.length(phi)
             if params.mode != MODE_RELATIVE:
