@@ -256,21 +256,40 @@ def subtree_joint_grad(
     M: wp.array2d(dtype=wp.vec3),  # (R, L) moments about the world origin
     grad: wp.array2d(dtype=wp.float32),  # (R, dof) accumulated
 ):
-    """grad_j += scale * a_j . (sum_s (c_s - o_j) x g_s) over spheres below joint j of one arm (one tree pass)."""
+    """grad_j += scale * a_j . (sum_s (c_s - o_j) x g_s) over spheres below joint j of one arm (one tree pass).
+
+    Children come after their parent, so walking the bodies backwards completes each subtree sum before its
+    body is reached, and its joint is projected at once. A serial link's sum (parent ``b - 1``) is carried in
+    registers, not added into ``F[row, p]`` and read back; a branch adds into its parent's sums in memory.
+    The additions happen in the order of a plain pass (the carried child, ``b + 1``, is the last child summed).
+    """
     first, last = arm_bodies(chain, arm)
+    cf = wp.vec3(0.0)
+    cm = wp.vec3(0.0)
+    carried = int(-1)  # body whose sums include (cf, cm) from the body walked before it
     for bb in range(first, last):
         b = last - 1 - (bb - first)
+        f = F[row, b]
+        m = M[row, b]
+        if carried == b:
+            f = f + cf
+            m = m + cm
         p = chain.parent[b]
+        carried = -1
         if p >= 0:
-            F[row, p] = F[row, p] + F[row, b]
-            M[row, p] = M[row, p] + M[row, b]
-    j0, j1 = arm_dofs(chain, arm)
-    for j in range(j0, j1):
-        b = chain.dof_body[j]
-        xb = X[row, b]
-        a = wp.transform_vector(xb, chain.axis[b])
-        val = wp.dot(a, F[row, b])
-        if chain.jtype[b] == 1:
-            o = wp.transform_get_translation(xb)
-            val = wp.dot(a, M[row, b] - wp.cross(o, F[row, b]))
-        grad[row, j] = grad[row, j] + scale * val
+            if p == b - 1 and b > first:
+                cf = f
+                cm = m
+                carried = p
+            else:
+                F[row, p] = F[row, p] + f
+                M[row, p] = M[row, p] + m
+        j = chain.dof[b]
+        if j >= 0:
+            xb = X[row, b]
+            a = wp.transform_vector(xb, chain.axis[b])
+            val = wp.dot(a, f)
+            if chain.jtype[b] == 1:
+                o = wp.transform_get_translation(xb)
+                val = wp.dot(a, m - wp.cross(o, f))
+            grad[row, j] = grad[row, j] + scale * val

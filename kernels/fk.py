@@ -64,7 +64,13 @@ def fk_bodies(
     # outputs
     X: wp.array2d(dtype=wp.transform),  # (R, L) world transforms
 ):
-    """World transforms of bodies ``first .. last - 1`` (a whole subtree range in topological order)."""
+    """World transforms of bodies ``first .. last - 1`` (a whole subtree range in topological order).
+
+    The previous body's transform stays in registers: in a serial chain (parent ``b - 1``) a body's
+    parent is not read back from ``X`` right after it was stored, which would put a global-memory
+    round trip on the chain's critical path; branches read their parent from ``X``.
+    """
+    prev = wp.transform_identity()
     for b in range(first, last):
         local = chain.origin[b]
         jt = chain.jtype[b]
@@ -80,8 +86,12 @@ def fk_bodies(
                 local = local * wp.transform(a * v, wp.quat_identity())
         p = chain.parent[b]
         if p >= 0:
-            local = X[row, p] * local
+            if p == b - 1 and b > first:
+                local = prev * local
+            else:
+                local = X[row, p] * local
         X[row, b] = local
+        prev = local
 
 
 @wp.func
