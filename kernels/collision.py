@@ -103,19 +103,9 @@ def hinge(x: float, beta: float):
 
 
 @wp.func
-def _add_force(
-    sph: Spheres,
-    C: wp.array2d(dtype=wp.vec3),  # (R, S)
-    row: int,
-    s: int,
-    g: wp.vec3,
-    # outputs
-    F: wp.array2d(dtype=wp.vec3),  # (R, L)
-    M: wp.array2d(dtype=wp.vec3),  # (R, L)
-):
-    b = sph.body[s]
-    wp.atomic_add(F, row, b, g)
-    wp.atomic_add(M, row, b, wp.cross(C[row, s], g))
+def nonzero(v: wp.vec3):
+    """Whether any component is not zero (a sum to add at all)."""
+    return v[0] != 0.0 or v[1] != 0.0 or v[2] != 0.0
 
 
 PAIR_BLOCK = 8
@@ -137,12 +127,11 @@ def self_pair_block(
     margin: float,
     beta: float,
     with_grad: int,
-    # outputs
-    F: wp.array2d(dtype=wp.vec3),  # (R, L)
-    M: wp.array2d(dtype=wp.vec3),  # (R, L)
+    acc: wp.mat33,  # rows: the group's force on body a, its moment, and the moment on body b (so far)
 ):
-    """``cost_in`` plus the hinge costs of up to PAIR_BLOCK self pairs, and their smallest signed distance;
-    gradients into F and M."""
+    """``cost_in`` plus the hinge costs of up to PAIR_BLOCK self pairs, their smallest signed distance, and
+    ``acc`` plus their gradients: row 0 the force sum on body a (the pairs' first spheres; body b gets its
+    negative), rows 1 and 2 the moments ``c x g`` about the world origin on bodies a and b."""
     ii = _block_i()
     jj = _block_i()
     for u in range(wp.static(PAIR_BLOCK)):
@@ -162,6 +151,9 @@ def self_pair_block(
             rb[u] = sph.radius[jj[u]]
     cost = cost_in
     dmin = float(1.0e9)
+    fa = acc[0]
+    ma = acc[1]
+    mb = acc[2]
     for u in range(wp.static(PAIR_BLOCK)):
         if k0 + u < k1:
             dv = wp.vec3(ca[u, 0] - cb[u, 0], ca[u, 1] - cb[u, 1], ca[u, 2] - cb[u, 2])
@@ -173,9 +165,10 @@ def self_pair_block(
                 cost += h
                 if with_grad != 0 and n > 1.0e-9:
                     g = dv * (slope / n)
-                    _add_force(sph, C, row, ii[u], -g, F, M)
-                    _add_force(sph, C, row, jj[u], g, F, M)
-    return cost, dmin
+                    fa = fa - g
+                    ma = ma - wp.cross(wp.vec3(ca[u, 0], ca[u, 1], ca[u, 2]), g)
+                    mb = mb + wp.cross(wp.vec3(cb[u, 0], cb[u, 1], cb[u, 2]), g)
+    return cost, dmin, wp.matrix_from_rows(fa, ma, mb)
 
 
 @wp.func
@@ -201,8 +194,9 @@ def collision_groups(
     that writes the sphere centres) are at least ``cull`` apart (``cull >= margin``)
     cannot contribute cost or gradient and is skipped; its bound enters the minimum
     distance instead, so the returned minimum is exact whenever it is below ``cull``.
-    A pair's gradient ``g`` on sphere ``s`` (centre ``c``) goes straight to its body's force and
-    moment sums (``F += g``, ``M += c x g``), atomically, so several threads may share a row.
+    A pair's gradient ``g`` on sphere ``s`` (centre ``c``) is summed into its body's force and moment
+    (``g``, ``c x g``) over the group's pairs in registers; each group then adds them to ``F`` and ``M``
+    atomically (one add per body and group, not per pair), so several threads may share a row.
     """
     cost = float(0.0)
     dmin = float(1.0e9)
@@ -219,9 +213,15 @@ def collision_groups(
                 dmin = wp.min(dmin, bound)
                 continue
             k1 = grp[2] + grp[3]
+            acc = wp.mat33(0.0)
             for k0 in range(grp[2], k1, PAIR_BLOCK):
-                cost, d = self_pair_block(sph, C, row, k0, k1, cost, margin, beta, with_grad, F, M)
+                cost, d, acc = self_pair_block(sph, C, row, k0, k1, cost, margin, beta, with_grad, acc)
                 dmin = wp.min(dmin, d)
+            if with_grad != 0 and (nonzero(acc[0]) or nonzero(acc[1]) or nonzero(acc[2])):
+                wp.atomic_add(F, row, grp[0], acc[0])
+                wp.atomic_add(M, row, grp[0], acc[1])
+                wp.atomic_add(F, row, grp[1], -acc[0])
+                wp.atomic_add(M, row, grp[1], acc[2])
         else:
             grp = world_groups[g - ns]
             o = grp[1]
@@ -231,16 +231,24 @@ def collision_groups(
             if bound >= cull:
                 dmin = wp.min(dmin, bound)
                 continue
+            f = wp.vec3(0.0)
+            m = wp.vec3(0.0)
             for k in range(grp[2], grp[2] + grp[3]):
                 i = sph.world[k][0]
-                sd, gw = obstacle_sdf(sph.obs_type[o], sph.obs_xform[o], sph.obs_size[o], C[row, i])
+                ci = C[row, i]
+                sd, gw = obstacle_sdf(sph.obs_type[o], sph.obs_xform[o], sph.obs_size[o], ci)
                 d = sd - sph.radius[i]
                 dmin = wp.min(dmin, d)
                 h, slope = hinge(margin - d, beta)
                 if h > 0.0:
                     cost += h
                     if with_grad != 0:
-                        _add_force(sph, C, row, i, -slope * gw, F, M)
+                        gs = -slope * gw
+                        f = f + gs
+                        m = m + wp.cross(ci, gs)
+            if with_grad != 0 and (nonzero(f) or nonzero(m)):
+                wp.atomic_add(F, row, grp[0], f)
+                wp.atomic_add(M, row, grp[0], m)
     return cost, dmin
 
 
