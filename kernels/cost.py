@@ -183,7 +183,7 @@ def collision_kernel(
     min_dist: wp.array(dtype=wp.float32),  # (R,)
 ):
     """Stage 3: sphere pairs of a row split over ``T`` threads (launch dim (R, T)), broad phase per body pair;
-    the pairs' gradients go straight to their bodies' force and moment sums."""
+    each group's pair gradients are summed in registers, then added to its bodies' force and moment sums."""
     row, t = wp.tid()
     c, d = collision_groups(sph, groups, world_groups, C, row, t, threads, params.margin, params.beta, cull,
                             with_grad, F, M)
