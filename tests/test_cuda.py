@@ -26,6 +26,24 @@ def _solver(system, model, backend, overlap, **kw):
                   **kw)
 
 
+@pytest.mark.parametrize("rows", [64, 3000])  # 64 collision threads a row, then 32 with the unsplit runs
+def test_cost_evaluation_matches_the_cpu(system, rows):
+    """The cost kernels with many threads a row (atomic force sums, per-item pose/sphere threads) against the
+    CPU device's one thread a row, itself checked against float64 and finite differences elsewhere. Colliding
+    rows beyond the limits, with branches in the body tree (``dual_franka``'s fingers)."""
+    rng = np.random.default_rng(7)
+    q = rng.uniform(system.lower - 0.1, system.upper + 0.1, (rows, system.dof))
+    target = system.relative_pose(system.sample_configurations(rows, seed=8))
+    p = dict(w_collision=5.0, margin=0.05, w_limits=2.0, limit_activation=0.1)
+    cpu = system.evaluate(q, target, params=p, device="cpu")
+    gpu = system.evaluate(q, target, params=p, device="cuda:0")
+    assert np.mean(cpu["terms"][:, 3] > 0) > 0.5  # most rows collide
+    for k in ("cost", "terms", "position_error", "rotation_error", "min_distance"):
+        np.testing.assert_allclose(gpu[k], cpu[k], rtol=1e-4, atol=1e-5, err_msg=k)
+    scale = np.abs(cpu["grad"]).max(axis=1, keepdims=True)
+    np.testing.assert_allclose(gpu["grad"] / scale, cpu["grad"] / scale, atol=1e-4)
+
+
 @pytest.mark.parametrize("backend", ["torch", "warp"])
 def test_overlapped_evaluation_matches_sequential(ur5_iiwa, model, backend):
     from warp_etaik.costs import params_from_weights
