@@ -10,7 +10,7 @@ above: smooth, with a bounded slope of 1.
 
 import warp as wp
 
-from .fk import Chain, arm_bodies, arm_dofs
+from .fk import Chain, arm_bodies
 
 wp.set_module_options({"enable_backward": False})  # hand-written gradients; no adjoint code to compile
 

@@ -254,7 +254,7 @@ def test_spread_threads_change_no_bit(system, absolute):
         runs.append([a.numpy().copy() for a in (out.cost, out.grad, out.terms, out.C, out.pos_err, out.min_dist)])
     assert np.abs(runs[0][1]).max() > 0 and runs[0][2][:, 3].max() > 0  # pose and collision gradients present
     for other in runs[1:]:
-        for a, b in zip(runs[0], other):
+        for a, b in zip(runs[0], other, strict=True):
             np.testing.assert_array_equal(a, b)
 
 
