@@ -26,17 +26,29 @@ def _solver(system, model, backend, overlap, **kw):
                   **kw)
 
 
-@pytest.mark.parametrize("rows", [64, 3000])  # 64 collision threads a row, then 32 with the unsplit runs
-def test_cost_evaluation_matches_the_cpu(system, rows):
-    """The cost kernels with many threads a row (atomic force sums, per-item pose/sphere threads) against the
-    CPU device's one thread a row, itself checked against float64 and finite differences elsewhere. Colliding
-    rows beyond the limits, with branches in the body tree (``dual_franka``'s fingers)."""
+@pytest.mark.parametrize("rows, threads", [(64, None), (3000, None), (64, 8)])  # 64, 32 and 8 threads a row
+def test_cost_evaluation_matches_the_cpu(system, rows, threads):
+    """The cost kernels with many threads a row (atomic force sums, per-item pose/sphere threads; from 16 threads
+    the split runs of pairs, below them the whole runs) against the CPU device's one thread a row, itself checked
+    against float64 and finite differences elsewhere. Colliding rows beyond the limits, with branches in the body
+    tree (``dual_franka``'s fingers)."""
+    from warp_etaik.costs import make_cost_params
+    from warp_etaik.kernels import cost as kcost
+
     rng = np.random.default_rng(7)
     q = rng.uniform(system.lower - 0.1, system.upper + 0.1, (rows, system.dof))
-    target = system.relative_pose(system.sample_configurations(rows, seed=8))
+    target = system.relative_pose(system.sample_configurations(rows, seed=8, collision_free=False))
     p = dict(w_collision=5.0, margin=0.05, w_limits=2.0, limit_activation=0.1)
     cpu = system.evaluate(q, target, params=p, device="cpu")
-    gpu = system.evaluate(q, target, params=p, device="cuda:0")
+    dev = wp.get_device("cuda:0")
+    chain, sph, lower, upper = system.device_tables(dev)
+    out = kcost.EvalBuffers(rows, system, dev, True)
+    kcost.launch_evaluate(chain, sph, make_cost_params(**p, mode=0), wp.array(q.astype(np.float32), device=dev),
+                          wp.array(system.check_target(target, rows), dtype=wp.transform, device=dev), lower, upper,
+                          1, True, out, cull=1.0e9, device=dev, threads=threads)
+    gpu = dict(cost=out.cost, terms=out.terms, position_error=out.pos_err, rotation_error=out.rot_err,
+               min_distance=out.min_dist, grad=out.grad)
+    gpu = {k: v.numpy().astype(np.float64) for k, v in gpu.items()}
     assert np.mean(cpu["terms"][:, 3] > 0) > 0.5  # most rows collide
     for k in ("cost", "terms", "position_error", "rotation_error", "min_distance"):
         np.testing.assert_allclose(gpu[k], cpu[k], rtol=1e-4, atol=1e-5, err_msg=k)
