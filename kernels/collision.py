@@ -127,11 +127,12 @@ def self_pair_block(
     margin: float,
     beta: float,
     with_grad: int,
-    acc: wp.mat33,  # rows: the group's force on body a, its moment, and the moment on body b (so far)
+    fa_in: wp.vec3,  # the run's force on body a so far (the pairs' first spheres; body b gets its negative)
+    ma_in: wp.vec3,  # its moment about the world origin on body a so far
+    mb_in: wp.vec3,  # and on body b
 ):
     """``cost_in`` plus the hinge costs of up to PAIR_BLOCK self pairs, their smallest signed distance, and
-    ``acc`` plus their gradients: row 0 the force sum on body a (the pairs' first spheres; body b gets its
-    negative), rows 1 and 2 the moments ``c x g`` about the world origin on bodies a and b."""
+    ``fa_in``, ``ma_in``, ``mb_in`` plus the pairs' gradient force and moments ``c x g``."""
     ii = _block_i()
     jj = _block_i()
     for u in range(wp.static(PAIR_BLOCK)):
@@ -151,9 +152,9 @@ def self_pair_block(
             rb[u] = sph.radius[jj[u]]
     cost = cost_in
     dmin = float(1.0e9)
-    fa = acc[0]
-    ma = acc[1]
-    mb = acc[2]
+    fa = fa_in
+    ma = ma_in
+    mb = mb_in
     for u in range(wp.static(PAIR_BLOCK)):
         if k0 + u < k1:
             dv = wp.vec3(ca[u, 0] - cb[u, 0], ca[u, 1] - cb[u, 1], ca[u, 2] - cb[u, 2])
@@ -168,7 +169,7 @@ def self_pair_block(
                     fa = fa - g
                     ma = ma - wp.cross(wp.vec3(ca[u, 0], ca[u, 1], ca[u, 2]), g)
                     mb = mb + wp.cross(wp.vec3(cb[u, 0], cb[u, 1], cb[u, 2]), g)
-    return cost, dmin, wp.matrix_from_rows(fa, ma, mb)
+    return cost, dmin, fa, ma, mb
 
 
 @wp.func
@@ -213,15 +214,17 @@ def collision_groups(
                 dmin = wp.min(dmin, bound)
                 continue
             k1 = grp[2] + grp[3]
-            acc = wp.mat33(0.0)
+            fa = wp.vec3(0.0)
+            ma = wp.vec3(0.0)
+            mb = wp.vec3(0.0)
             for k0 in range(grp[2], k1, PAIR_BLOCK):
-                cost, d, acc = self_pair_block(sph, C, row, k0, k1, cost, margin, beta, with_grad, acc)
+                cost, d, fa, ma, mb = self_pair_block(sph, C, row, k0, k1, cost, margin, beta, with_grad, fa, ma, mb)
                 dmin = wp.min(dmin, d)
-            if with_grad != 0 and (nonzero(acc[0]) or nonzero(acc[1]) or nonzero(acc[2])):
-                wp.atomic_add(F, row, grp[0], acc[0])
-                wp.atomic_add(M, row, grp[0], acc[1])
-                wp.atomic_add(F, row, grp[1], -acc[0])
-                wp.atomic_add(M, row, grp[1], acc[2])
+            if with_grad != 0 and (nonzero(fa) or nonzero(ma) or nonzero(mb)):
+                wp.atomic_add(F, row, grp[0], fa)
+                wp.atomic_add(M, row, grp[0], ma)
+                wp.atomic_add(F, row, grp[1], -fa)
+                wp.atomic_add(M, row, grp[1], mb)
         else:
             grp = world_groups[g - ns]
             o = grp[1]
