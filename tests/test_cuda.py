@@ -26,12 +26,14 @@ def _solver(system, model, backend, overlap, **kw):
                   **kw)
 
 
-@pytest.mark.parametrize("rows, threads", [(64, None), (3000, None), (64, 8)])  # 64, 32 and 8 threads a row
-def test_cost_evaluation_matches_the_cpu(system, rows, threads):
+@pytest.mark.parametrize("rows, threads, block", [(64, None, 0), (3000, None, 0), (64, 8, 0),  # 64, 32, 8 a row
+                                                  (64, None, 64), (3000, None, 32), (64, None, 8)])
+def test_cost_evaluation_matches_the_cpu(system, rows, threads, block):
     """The cost kernels with many threads a row (atomic force sums, per-item pose/sphere threads; from 16 threads
-    the split runs of pairs, below them the whole runs) against the CPU device's one thread a row, itself checked
-    against float64 and finite differences elsewhere. Colliding rows beyond the limits, with branches in the body
-    tree (``dual_franka``'s fingers)."""
+    the split runs of pairs, below them the whole runs), or the one-launch block kernel (block barriers between
+    the stages), against the CPU device's one thread a row, itself checked against float64 and finite
+    differences elsewhere. Colliding rows beyond the limits, with branches in the body tree (``dual_franka``'s
+    fingers)."""
     from warp_etaik.costs import make_cost_params
     from warp_etaik.kernels import cost as kcost
 
@@ -45,7 +47,7 @@ def test_cost_evaluation_matches_the_cpu(system, rows, threads):
     out = kcost.EvalBuffers(rows, system, dev, True)
     kcost.launch_evaluate(chain, sph, make_cost_params(**p, mode=0), wp.array(q.astype(np.float32), device=dev),
                           wp.array(system.check_target(target, rows), dtype=wp.transform, device=dev), lower, upper,
-                          1, True, out, cull=1.0e9, device=dev, threads=threads)
+                          1, True, out, cull=1.0e9, device=dev, threads=threads, block_threads=block)
     gpu = dict(cost=out.cost, terms=out.terms, position_error=out.pos_err, rotation_error=out.rot_err,
                min_distance=out.min_dist, grad=out.grad)
     gpu = {k: v.numpy().astype(np.float64) for k, v in gpu.items()}

@@ -258,6 +258,46 @@ def test_spread_threads_change_no_bit(system, absolute):
             np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.parametrize("lanes", [1, 3, 32])  # 32: the split pair groups, as on a GPU
+def test_one_block_evaluation_matches_the_four_kernels(system, lanes, monkeypatch):
+    """``evaluate_block_kernel`` (FK, spread, collision and subtree stages in one launch, block barriers between
+    them) against the four kernels: bit-identical with one lane a block; with real CPU blocks of several lanes
+    (``wp.config.enable_cpu_blocks``: fibers that run until each barrier, so a missing barrier reads stale
+    outputs) equal up to the order of the collision sums. Colliding rows beyond the limits, with and without
+    gradient."""
+    import warp as wp
+
+    from warp_etaik.costs import make_cost_params
+    from warp_etaik.kernels.cost import EvalBuffers, launch_evaluate
+
+    if lanes > 1:
+        monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
+    rng = np.random.default_rng(7)
+    n = 24
+    q = rng.uniform(system.lower - 0.1, system.upper + 0.1, (n, system.dof))
+    tgt = wp.array(system.check_target(system.relative_pose(system.sample_configurations(n, seed=8)), n),
+                   dtype=wp.transform)
+    chain, sph, lower, upper = system.device_tables("cpu")
+    p = make_cost_params(w_collision=5.0, margin=0.05, w_limits=2.0, limit_activation=0.1)
+    for with_grad in (True, False):
+        runs = []
+        for block in (0, lanes):
+            out = EvalBuffers(n, system, "cpu", with_grad)
+            out.min_dist.fill_(-7.0)  # poison what the block kernel must write itself
+            out.terms.fill_(-7.0)
+            launch_evaluate(chain, sph, p, wp.array(q.astype(np.float32)), tgt, lower, upper, 1, with_grad, out,
+                            cull=0.05, device="cpu", block_threads=block)
+            runs.append([a.numpy().astype(np.float64) for a in (out.cost, out.grad, out.terms, out.pos_err,
+                                                                 out.rot_err, out.min_dist, out.X)])
+        assert np.mean(runs[0][2][:, 3] > 0) > 0.5 and (np.abs(runs[0][1]).max() > 0) == with_grad
+        for name, a, b in zip(("cost", "grad", "terms", "pos_err", "rot_err", "min_dist", "X"), *runs, strict=True):
+            if lanes == 1:
+                np.testing.assert_array_equal(b, a, err_msg=name)
+            else:
+                scale = np.abs(a).max(axis=tuple(range(1, a.ndim)), keepdims=True) if a.ndim > 1 else np.abs(a)
+                np.testing.assert_allclose(b, a, rtol=0, atol=1e-6 * max(float(scale.max()), 1.0), err_msg=name)
+
+
 def test_min_distance_matches_reference(system):
     q = system.sample_configurations(30, seed=11, collision_free=False)
     np.testing.assert_allclose(system.min_distance(q), ref.pair_distances(system, q).min(axis=1), atol=1e-5)

@@ -716,7 +716,7 @@ def make_pk_jac(ctx: Ctx, rows: int) -> Op:
 
 
 POLICIES = {"collision": ("cost", "collision_threads"), "step": ("lbfgs", "step_threads"),
-            "term": ("time", "cost_term_threads")}
+            "term": ("time", "cost_term_threads"), "block": ("cost", "cost_block_threads")}
 """Threads-per-row policies of ``warp_etaik.kernels``: name -> (module, function)."""
 
 
@@ -776,7 +776,7 @@ def _solver(ctx: Ctx, objective: str, seeds: int, mlp_backend: str | None = None
 
 
 def make_evaluate(ctx: Ctx, rows: int, objective: str, collision_only: bool = False,
-                  collision_threads: int | None = None) -> Op:
+                  collision_threads: int | None = None, cost_block: int | None = None) -> Op:
     from warp_etaik.costs import CostJointLimits, CostPose, Weights, params_from_weights
     from warp_etaik.solver import _Buffers
 
@@ -796,7 +796,7 @@ def make_evaluate(ctx: Ctx, rows: int, objective: str, collision_only: bool = Fa
     def evaluate():
         solver._evaluate(bufs.q, ev, bufs, rows, True, params)
 
-    fn = _with_threads(evaluate, collision=collision_threads)
+    fn = _with_threads(evaluate, collision=collision_threads, block=cost_block)
 
     n = s.dof
     mlp_fl, mlp_wb = mlp_counts(ctx.time_model()) if objective == "mlp" else (0, 0)
@@ -805,7 +805,8 @@ def make_evaluate(ctx: Ctx, rows: int, objective: str, collision_only: bool = Fa
             else f"_evaluate: kinematic terms + time term {objective}" + (" (torch)" if objective == "mlp" else ""))
     from warp_etaik.kernels.cost import collision_threads as default_threads
 
-    note += f"; {collision_threads or default_threads(rows, ctx.device)} collision threads a row"
+    note += (f"; one launch, a block of {cost_block} threads a row" if cost_block
+             else f"; {collision_threads or default_threads(rows, ctx.device)} collision threads a row")
     return Op(fn, graph="torch" if objective == "mlp" else "warp", bytes_per_row=evaluate_bytes(n),
               flops_per_row=fl, fixed_bytes=mlp_wb,
               note=f"{note}; {s.num_spheres} spheres, {len(s._pairs)} self + {len(s._world_pairs)} world pairs",
@@ -854,8 +855,8 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
                line_search: str | None = None, mlp_backend: str | None = None, history: int | None = None,
                collision_threads: int | None = None, mlp_precision: str | None = None,
                overlap: bool | None = None, step_threads: int | None = None,
-               term_threads: int | None = None, lm_only: bool = False, core_only: bool = False,
-               solver_kw: dict | None = None) -> Op:
+               term_threads: int | None = None, cost_block: int | None = None, lm_only: bool = False,
+               core_only: bool = False, solver_kw: dict | None = None) -> Op:
     """A solve of one problem; ``lm_only``: no MPPI and no L-BFGS, only ``--newton-ik-iters`` iterations of the
     Levenberg-Marquardt pose polish (the bare problem, as ``newton.ik`` solves it); ``core_only``: time the
     launches of the solve alone (the CUDA graph's replay on CUDA), without the host checks, the upload and the
@@ -900,9 +901,10 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
         def core():
             solver._run(bufs, 0, select)
 
-        fn = _with_threads(core, collision=collision_threads, step=step_threads, term=term_threads)
+        fn = _with_threads(core, collision=collision_threads, step=step_threads, term=term_threads, block=cost_block)
     else:
-        fn = _with_threads(solve, collision=collision_threads, step=step_threads, term=term_threads)
+        fn = _with_threads(solve, collision=collision_threads, step=step_threads, term=term_threads,
+                           block=cost_block)
 
     def after():
         if core_only:
@@ -979,6 +981,8 @@ def registry(args) -> list[tuple[str, str, Callable, dict, bool]]:
          dict(objective="none", collision_only=True), False),
         *[("collision", f"Solver._evaluate, collision weight only, collision_threads={t}", make_evaluate,
            dict(objective="none", collision_only=True, collision_threads=t), False) for t in args.collision_threads],
+        *[("collision", f"Solver._evaluate, collision weight only, cost_block_threads={t}", make_evaluate,
+           dict(objective="none", collision_only=True, cost_block=t), False) for t in args.cost_block_threads],
         ("cost", "Solver._evaluate, objective=distance", make_evaluate, dict(objective="distance"), False),
         ("cost", "Solver._evaluate, objective=mlp", make_evaluate, dict(objective="mlp"), False),
         ("mlp", "TimeTermMLP value + grad", make_mlp, {}, False),
@@ -1014,6 +1018,11 @@ def registry(args) -> list[tuple[str, str, Callable, dict, bool]]:
         R += [("solve", f"Solver.solve, objective={obj}, step_threads={t}, term_threads={t}", make_solve,
                dict(objective=obj, iters=args.lbfgs_iters, step_threads=t, term_threads=t), False)
               for t in sorted(set(args.step_threads) & set(args.term_threads)) if obj in ("mlp", "closed_form")]
+        R += [("solve", f"Solver.solve, objective={obj}, cost_block_threads={t}", make_solve,
+               dict(objective=obj, iters=args.lbfgs_iters, cost_block=t), False) for t in args.cost_block_threads]
+        R += [("solve", f"Solver.solve, objective={obj}, cost_block_threads={t}, step_threads={u}", make_solve,
+               dict(objective=obj, iters=args.lbfgs_iters, cost_block=t, step_threads=u), False)
+              for t in args.cost_block_threads for u in args.step_threads if u > 1]
         R += [("solve", f"Solver.solve, objective={obj}, {name}", make_solve,
                dict(objective=obj, iters=args.lbfgs_iters, solver_kw=kw), False) for name, kw in args.solve_configs]
         if args.no_variants:
@@ -1244,6 +1253,10 @@ def main(argv=None):
     p.add_argument("--term-threads", nargs="*", type=int, default=[],
                    help="also time the MLP and closed-form solves with the smooth time at these threads per row "
                         "(with --step-threads, also both at once; also with --no-variants)")
+    p.add_argument("--cost-block-threads", nargs="*", type=int, default=[],
+                   help="also time the collision cost and every solve with the cost evaluation as one launch, a "
+                        "block of this many threads a row (with --step-threads > 1, also both; also with "
+                        "--no-variants)")
     p.add_argument("--mlp-backends", nargs="*", default=[], choices=["warp", "tile"],
                    help="also time the MLP call and the MLP solve with these TimeTermMLP backends (also with "
                         "--no-variants)")
