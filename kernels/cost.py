@@ -19,7 +19,7 @@ function afterwards.
 import warp as wp
 
 from .collision import Spheres, collision_groups, subtree_joint_grad
-from .fk import Chain, arm_bodies, fk_bodies, fk_kernel
+from .fk import Chain, arm_bodies, body_local, body_world, fk_kernel
 from .pose import MODE_RELATIVE, joint_pose_derivative, row_residual
 
 wp.set_module_options({"enable_backward": False})  # hand-written gradients; no adjoint code to compile
@@ -248,6 +248,11 @@ def collision_finish_kernel(
         subtree_joint_grad(chain, X, row, arm, params.w_collision, F, M, grad)
 
 
+BLOCK_MAX_BODIES = wp.constant(64)
+"""Most bodies :data:`evaluate_block_kernel` takes (their joint transforms sit in a shared-memory tile of this
+size, 1.8 kB); :func:`launch_evaluate` runs the four kernels for larger trees."""
+
+
 @wp.kernel
 def evaluate_block_kernel(
     chain: Chain,
@@ -276,18 +281,30 @@ def evaluate_block_kernel(
     min_dist: wp.array(dtype=wp.float32),  # (R,)
 ):
     """The four stages of :func:`launch_evaluate` in one launch, one block of T threads a row
-    (``wp.launch_tiled(dim=[R], block_dim=T)``), with a block barrier between stages: lanes 0 and 1 walk
-    the two arms' FK, every lane spreads items (:func:`spread_row`) and pair groups
+    (``wp.launch_tiled(dim=[R], block_dim=T)``), with a block barrier between stages: every lane computes
+    joint transforms (one body a lane, into shared memory), lanes 0 and 1 multiply them along the two arms'
+    chains, every lane spreads items (:func:`spread_row`) and pair groups
     (:func:`~warp_etaik.kernels.collision.collision_groups`), the block sums the collision cost and takes
     the minimum distance (tile reductions, no atomics on ``terms``), and lanes 0 and 1 sum the subtrees.
     With T = 1 (the CPU device's blocks) one lane does every stage in the order of the four kernels."""
     row, t = wp.tid()
     nt = wp.block_dim()
-    barrier = wp.tile_zeros(shape=1, dtype=wp.int32, storage="shared")
-    for arm in range(t, 2, nt):
+    nb = chain.num_bodies
+    local = wp.tile_zeros(shape=BLOCK_MAX_BODIES, dtype=wp.transform, storage="shared")
+    for k0 in range(0, nb, nt):  # every body's joint motion at once, one lane a body
+        b = k0 + t
+        x = wp.transform_identity()
+        if b < nb:
+            x = body_local(chain, q, row, b)
+        wp.tile_scatter_masked(local, wp.min(b, nb - 1), x, b < nb)  # (ends with a block barrier)
+    for arm in range(t, 2, nt):  # then each arm's chain of products, from shared memory
         first, last = arm_bodies(chain, arm)
-        fk_bodies(chain, q, row, first, last, X)
-    wp.tile_scatter_masked(barrier, 0, 0, False)  # X complete (the call ends with a block barrier)
+        prev = wp.transform_identity()
+        for b in range(first, last):
+            prev = body_world(chain, X, row, first, b, prev, wp.tile_extract(local, b))
+            X[row, b] = prev
+    barrier = wp.tile_zeros(shape=1, dtype=wp.int32, storage="shared")
+    wp.tile_scatter_masked(barrier, 0, 0, False)  # X complete (the call is a block barrier)
     spread_row(chain, sph, params, q, lower, upper, X, target, rows_per_problem, width, row, t, nt, with_grad,
                C, F, M, cost, grad, terms, pos_err, rot_err, min_dist)
     wp.tile_scatter_masked(barrier, 0, 0, False)  # C complete, F and M cleared, the pose cost written
@@ -378,7 +395,7 @@ def launch_evaluate(chain, sph, params, q, target, lower, upper, rows_per_proble
     S = sph.body.shape[0]
     W = max(chain.dof_body.shape[0], S, int(chain.num_bodies))
     B = cost_block_threads(rows, device) if block_threads is None else int(block_threads)
-    if B > 0:
+    if B > 0 and chain.num_bodies <= BLOCK_MAX_BODIES:
         # the CPU device runs one lane a block unless wp.config.enable_cpu_blocks: pick the pair tables for that
         lanes = B if wp.get_device(device).is_cuda or wp.config.enable_cpu_blocks else 1
         split = lanes >= SPLIT_GROUPS_THREADS

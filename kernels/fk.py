@@ -55,6 +55,49 @@ def arm_dofs(chain: Chain, arm: int):
 
 
 @wp.func
+def body_local(
+    chain: Chain,
+    q: wp.array2d(dtype=wp.float32),  # (R, dof)
+    row: int,
+    b: int,
+):
+    """Body ``b``'s frame in its parent's frame at the row's joint values (the origin times the joint motion)."""
+    local = chain.origin[b]
+    jt = chain.jtype[b]
+    if jt != 0:
+        d = chain.dof[b]
+        v = chain.q0[b]
+        if d >= 0:
+            v = q[row, d]
+        a = chain.axis[b]
+        if jt == 1:
+            local = local * wp.transform(wp.vec3(0.0), wp.quat_from_axis_angle(a, v))
+        else:
+            local = local * wp.transform(a * v, wp.quat_identity())
+    return local
+
+
+@wp.func
+def body_world(
+    chain: Chain,
+    X: wp.array2d(dtype=wp.transform),  # (R, L) world transforms of the bodies before b
+    row: int,
+    first: int,  # first body of the range being walked
+    b: int,
+    prev: wp.transform,  # world transform of body b - 1 (when b > first)
+    local: wp.transform,  # body b in its parent's frame
+):
+    """World transform of body ``b``: a serial link (parent ``b - 1`` within the walk) multiplies the previous
+    body's transform from registers; a branch or the walk's first body reads its parent from ``X``."""
+    p = chain.parent[b]
+    if p < 0:
+        return local
+    if p == b - 1 and b > first:
+        return prev * local
+    return X[row, p] * local
+
+
+@wp.func
 def fk_bodies(
     chain: Chain,
     q: wp.array2d(dtype=wp.float32),  # (R, dof)
@@ -72,26 +115,8 @@ def fk_bodies(
     """
     prev = wp.transform_identity()
     for b in range(first, last):
-        local = chain.origin[b]
-        jt = chain.jtype[b]
-        if jt != 0:
-            d = chain.dof[b]
-            v = chain.q0[b]
-            if d >= 0:
-                v = q[row, d]
-            a = chain.axis[b]
-            if jt == 1:
-                local = local * wp.transform(wp.vec3(0.0), wp.quat_from_axis_angle(a, v))
-            else:
-                local = local * wp.transform(a * v, wp.quat_identity())
-        p = chain.parent[b]
-        if p >= 0:
-            if p == b - 1 and b > first:
-                local = prev * local
-            else:
-                local = X[row, p] * local
-        X[row, b] = local
-        prev = local
+        prev = body_world(chain, X, row, first, b, prev, body_local(chain, q, row, b))
+        X[row, b] = prev
 
 
 @wp.func
