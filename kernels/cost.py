@@ -19,7 +19,7 @@ function afterwards.
 import warp as wp
 
 from .collision import Spheres, collision_groups, subtree_joint_grad
-from .fk import Chain, arm_bodies, body_local, body_world, fk_kernel
+from .fk import Chain, fk_kernel
 from .pose import MODE_RELATIVE, joint_pose_derivative, row_residual
 
 wp.set_module_options({"enable_backward": False})  # hand-written gradients; no adjoint code to compile
@@ -248,81 +248,6 @@ def collision_finish_kernel(
         subtree_joint_grad(chain, X, row, arm, params.w_collision, F, M, grad)
 
 
-BLOCK_MAX_BODIES = wp.constant(64)
-"""Most bodies :data:`evaluate_block_kernel` takes (their joint transforms sit in a shared-memory tile of this
-size, 1.8 kB); :func:`launch_evaluate` runs the four kernels for larger trees."""
-
-
-@wp.kernel
-def evaluate_block_kernel(
-    chain: Chain,
-    sph: Spheres,
-    groups: wp.array(dtype=wp.vec4i),  # (Gs,) sph.groups, or sph.groups_split for many threads per row
-    world_groups: wp.array(dtype=wp.vec4i),  # (Gw,) the matching world table
-    params: CostParams,
-    q: wp.array2d(dtype=wp.float32),  # (R, dof)
-    lower: wp.array(dtype=wp.float32),  # (dof,)
-    upper: wp.array(dtype=wp.float32),  # (dof,)
-    target: wp.array2d(dtype=wp.transform),  # (P, 2)
-    rows_per_problem: int,
-    width: int,  # W = max(dof, S, L)
-    cull: float,
-    with_grad: int,
-    # outputs
-    X: wp.array2d(dtype=wp.transform),  # (R, L)
-    C: wp.array2d(dtype=wp.vec3),  # (R, S + L)
-    F: wp.array2d(dtype=wp.vec3),  # (R, L)
-    M: wp.array2d(dtype=wp.vec3),  # (R, L)
-    cost: wp.array(dtype=wp.float32),  # (R,)
-    grad: wp.array2d(dtype=wp.float32),  # (R, dof)
-    terms: wp.array2d(dtype=wp.float32),  # (R, 4)
-    pos_err: wp.array(dtype=wp.float32),  # (R,)
-    rot_err: wp.array(dtype=wp.float32),  # (R,)
-    min_dist: wp.array(dtype=wp.float32),  # (R,)
-):
-    """The four stages of :func:`launch_evaluate` in one launch, one block of T threads a row
-    (``wp.launch_tiled(dim=[R], block_dim=T)``), with a block barrier between stages: every lane computes
-    joint transforms (one body a lane, into shared memory), lanes 0 and 1 multiply them along the two arms'
-    chains, every lane spreads items (:func:`spread_row`) and pair groups
-    (:func:`~warp_etaik.kernels.collision.collision_groups`), the block sums the collision cost and takes
-    the minimum distance (tile reductions, no atomics on ``terms``), and lanes 0 and 1 sum the subtrees.
-    With T = 1 (the CPU device's blocks) one lane does every stage in the order of the four kernels."""
-    row, t = wp.tid()
-    nt = wp.block_dim()
-    nb = chain.num_bodies
-    local = wp.tile_zeros(shape=BLOCK_MAX_BODIES, dtype=wp.transform, storage="shared")
-    for k0 in range(0, nb, nt):  # every body's joint motion at once, one lane a body
-        b = k0 + t
-        x = wp.transform_identity()
-        if b < nb:
-            x = body_local(chain, q, row, b)
-        wp.tile_scatter_masked(local, wp.min(b, nb - 1), x, b < nb)  # (ends with a block barrier)
-    for arm in range(t, 2, nt):  # then each arm's chain of products, from shared memory
-        first, last = arm_bodies(chain, arm)
-        prev = wp.transform_identity()
-        for b in range(first, last):
-            prev = body_world(chain, X, row, first, b, prev, wp.tile_extract(local, b))
-            X[row, b] = prev
-    barrier = wp.tile_zeros(shape=1, dtype=wp.int32, storage="shared")
-    wp.tile_scatter_masked(barrier, 0, 0, False)  # X complete (the call is a block barrier)
-    spread_row(chain, sph, params, q, lower, upper, X, target, rows_per_problem, width, row, t, nt, with_grad,
-               C, F, M, cost, grad, terms, pos_err, rot_err, min_dist)
-    wp.tile_scatter_masked(barrier, 0, 0, False)  # C complete, F and M cleared, the pose cost written
-    c, d = collision_groups(sph, groups, world_groups, C, row, t, nt, params.margin, params.beta, cull,
-                            with_grad, F, M)
-    # the reductions end with block barriers: after them every lane's force and moment sums are added too
-    c_row = wp.tile_extract(wp.tile_sum(wp.tile(c)), 0)
-    d_row = wp.tile_extract(wp.tile_min(wp.tile(d)), 0)
-    if t == 0:
-        wc = params.w_collision * c_row
-        terms[row, 3] = wc
-        cost[row] = cost[row] + wc
-        min_dist[row] = d_row
-    if with_grad != 0 and params.w_collision > 0.0:
-        for arm in range(t, 2, nt):
-            subtree_joint_grad(chain, X, row, arm, params.w_collision, F, M, grad)
-
-
 class EvalBuffers:
     """Outputs and scratch of :func:`launch_evaluate` over ``rows`` rows, and a time term's value and gradient.
 
@@ -366,7 +291,7 @@ def collision_threads(rows: int, device) -> int:
 
 
 def cost_block_threads(rows: int, device) -> int:
-    """Threads per row of :data:`evaluate_block_kernel`, the one-launch evaluation (0: the four kernels).
+    """Threads per row of ``cost_block.evaluate_block_kernel``, the one-launch evaluation (0: the four kernels).
 
     Built and tested (bit-identical to the four kernels with one lane a row, as on the CPU device) but not yet
     timed on a GPU, so 0 everywhere; ``tools/bench_kernels.py --cost-block-threads`` times it as a variant.
@@ -386,26 +311,29 @@ def launch_evaluate(chain, sph, params, q, target, lower, upper, rows_per_proble
         threads: threads per row for the pair loop (default :func:`collision_threads`).
         spread_threads: threads per row for :func:`spread_kernel` (default: one per item, ``max(dof, S, L)``, on
             CUDA; one on the CPU, which then evaluates each row's pose residual once instead of once per joint).
-        block_threads: if > 0, one :data:`evaluate_block_kernel` launch with a block of that many threads a row
-            instead of the four kernels (``threads`` and ``spread_threads`` are then unused; default
-            :func:`cost_block_threads`).
+        block_threads: if > 0, one ``cost_block.evaluate_block_kernel`` launch with a block of that many
+            threads a row instead of the four kernels (``threads`` and ``spread_threads`` are then unused;
+            default :func:`cost_block_threads`).
     """
     rows = q.shape[0]
     wg = int(with_grad)
     S = sph.body.shape[0]
     W = max(chain.dof_body.shape[0], S, int(chain.num_bodies))
     B = cost_block_threads(rows, device) if block_threads is None else int(block_threads)
-    if B > 0 and chain.num_bodies <= BLOCK_MAX_BODIES:
-        # the CPU device runs one lane a block unless wp.config.enable_cpu_blocks: pick the pair tables for that
-        lanes = B if wp.get_device(device).is_cuda or wp.config.enable_cpu_blocks else 1
-        split = lanes >= SPLIT_GROUPS_THREADS
-        wp.launch_tiled(evaluate_block_kernel, dim=[rows], block_dim=B,
-                        inputs=[chain, sph, sph.groups_split if split else sph.groups,
-                                sph.world_groups_split if split else sph.world_groups, params, q, lower, upper,
-                                target, rows_per_problem, W, float(cull), wg],
-                        outputs=[out.X, out.C, out.F, out.M, out.cost, out.grad, out.terms, out.pos_err,
-                                 out.rot_err, out.min_dist], device=device)
-        return
+    if B > 0:
+        from .cost_block import BLOCK_MAX_BODIES, evaluate_block_kernel  # (its own module: built when used)
+
+        if chain.num_bodies <= BLOCK_MAX_BODIES:
+            # the CPU device runs one lane a block unless wp.config.enable_cpu_blocks: the pair tables for that
+            lanes = B if wp.get_device(device).is_cuda or wp.config.enable_cpu_blocks else 1
+            split = lanes >= SPLIT_GROUPS_THREADS
+            wp.launch_tiled(evaluate_block_kernel, dim=[rows], block_dim=B,
+                            inputs=[chain, sph, sph.groups_split if split else sph.groups,
+                                    sph.world_groups_split if split else sph.world_groups, params, q, lower, upper,
+                                    target, rows_per_problem, W, float(cull), wg],
+                            outputs=[out.X, out.C, out.F, out.M, out.cost, out.grad, out.terms, out.pos_err,
+                                     out.rot_err, out.min_dist], device=device)
+            return
     T = collision_threads(rows, device) if threads is None else int(threads)
     wp.launch(fk_kernel, dim=(rows, 2), inputs=[chain, q], outputs=[out.X], device=device)
     Ts = (W if wp.get_device(device).is_cuda else 1) if spread_threads is None else int(spread_threads)

@@ -188,13 +188,14 @@ def test_one_block_cost_evaluation_solves_bit_identically(ur5_iiwa, monkeypatch,
     batch (``cost_block_threads`` > 0, as it would be on a GPU; one lane a block on the CPU device) gives the same
     solve as the four kernels."""
     from warp_etaik.kernels import cost as kcost
+    from warp_etaik.kernels.cost_block import evaluate_block_kernel
 
     q_target, q_start, target = _problems(ur5_iiwa, 3, seed=44)
     kw = dict(device="cpu", objective="closed_form", num_seeds=8, lbfgs_iters=20)
     a = Solver(ur5_iiwa, **kw).solve(target, q_start)
     monkeypatch.setattr(kcost, "cost_block_threads", lambda rows, device: 64)
     b = Solver(ur5_iiwa, **kw).solve(target, q_start)
-    assert tiled_launches.count(kcost.evaluate_block_kernel) >= 20 + 4  # every evaluation took the block kernel
+    assert tiled_launches.count(evaluate_block_kernel) >= 20 + 4  # every evaluation took the block kernel
     np.testing.assert_array_equal(a.q, b.q)
     np.testing.assert_array_equal(a.cost, b.cost)
     assert a.success.all()

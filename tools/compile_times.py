@@ -23,7 +23,7 @@ import sys
 import tempfile
 import time
 
-MODULES = ["cost", "time", "lbfgs", "select", "mppi", "fk", "pose", "time_mlp", "toppra", "trajopt"]
+MODULES = ["cost", "cost_block", "time", "lbfgs", "select", "mppi", "fk", "pose", "time_mlp", "toppra", "trajopt"]
 
 
 def _cuobjdump() -> str | None:
