@@ -298,6 +298,29 @@ def test_one_block_evaluation_matches_the_four_kernels(system, lanes, monkeypatc
                 np.testing.assert_allclose(b, a, rtol=0, atol=1e-6 * max(float(scale.max()), 1.0), err_msg=name)
 
 
+def test_one_block_evaluation_falls_back_for_large_trees(ur5_iiwa, monkeypatch, tiled_launches):
+    """A body tree larger than the block kernel's shared tile takes the four kernels (same results)."""
+    import warp as wp
+
+    from warp_etaik.costs import make_cost_params
+    from warp_etaik.kernels import cost_block
+    from warp_etaik.kernels.cost import EvalBuffers, launch_evaluate
+
+    q = ur5_iiwa.sample_configurations(6, seed=3, collision_free=False)
+    tgt = wp.array(ur5_iiwa.check_target(ur5_iiwa.relative_pose(q[::-1]), 6), dtype=wp.transform)
+    chain, sph, lower, upper = ur5_iiwa.device_tables("cpu")
+    p = make_cost_params(w_collision=5.0, margin=0.05)
+    costs = []
+    for limit in (cost_block.BLOCK_MAX_BODIES, len(ur5_iiwa.body_names) - 1):
+        monkeypatch.setattr(cost_block, "BLOCK_MAX_BODIES", limit)
+        out = EvalBuffers(6, ur5_iiwa, "cpu", True)
+        launch_evaluate(chain, sph, p, wp.array(q.astype(np.float32)), tgt, lower, upper, 1, True, out, cull=0.05,
+                        device="cpu", block_threads=32)
+        costs.append(out.cost.numpy().copy())
+    assert tiled_launches.count(cost_block.evaluate_block_kernel) == 1
+    np.testing.assert_array_equal(costs[1], costs[0])
+
+
 def test_min_distance_matches_reference(system):
     q = system.sample_configurations(30, seed=11, collision_free=False)
     np.testing.assert_allclose(system.min_distance(q), ref.pair_distances(system, q).min(axis=1), atol=1e-5)
