@@ -319,13 +319,14 @@ def launch_evaluate(chain, sph, params, q, target, lower, upper, rows_per_proble
     wg = int(with_grad)
     S = sph.body.shape[0]
     W = max(chain.dof_body.shape[0], S, int(chain.num_bodies))
+    cuda = wp.get_device(device).is_cuda
     B = cost_block_threads(rows, device) if block_threads is None else int(block_threads)
     if B > 0:
         from .cost_block import BLOCK_MAX_BODIES, evaluate_block_kernel  # (its own module: built when used)
 
         if chain.num_bodies <= BLOCK_MAX_BODIES:
             # the CPU device runs one lane a block unless wp.config.enable_cpu_blocks: the pair tables for that
-            lanes = B if wp.get_device(device).is_cuda or wp.config.enable_cpu_blocks else 1
+            lanes = B if cuda or wp.config.enable_cpu_blocks else 1
             split = lanes >= SPLIT_GROUPS_THREADS
             wp.launch_tiled(evaluate_block_kernel, dim=[rows], block_dim=B,
                             inputs=[chain, sph, sph.groups_split if split else sph.groups,
@@ -336,7 +337,7 @@ def launch_evaluate(chain, sph, params, q, target, lower, upper, rows_per_proble
             return
     T = collision_threads(rows, device) if threads is None else int(threads)
     wp.launch(fk_kernel, dim=(rows, 2), inputs=[chain, q], outputs=[out.X], device=device)
-    Ts = (W if wp.get_device(device).is_cuda else 1) if spread_threads is None else int(spread_threads)
+    Ts = (W if cuda else 1) if spread_threads is None else int(spread_threads)
     wp.launch(spread_kernel, dim=(rows, Ts),
               inputs=[chain, sph, params, q, lower, upper, out.X, target, rows_per_problem, W, Ts, wg],
               outputs=[out.C, out.F, out.M, out.cost, out.grad, out.terms, out.pos_err, out.rot_err, out.min_dist],

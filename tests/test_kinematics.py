@@ -294,8 +294,7 @@ def test_one_block_evaluation_matches_the_four_kernels(system, lanes, monkeypatc
             if lanes == 1:
                 np.testing.assert_array_equal(b, a, err_msg=name)
             else:
-                scale = np.abs(a).max(axis=tuple(range(1, a.ndim)), keepdims=True) if a.ndim > 1 else np.abs(a)
-                np.testing.assert_allclose(b, a, rtol=0, atol=1e-6 * max(float(scale.max()), 1.0), err_msg=name)
+                np.testing.assert_allclose(b, a, rtol=0, atol=1e-6 * max(float(np.abs(a).max()), 1.0), err_msg=name)
 
 
 def test_one_block_evaluation_falls_back_for_large_trees(ur5_iiwa, monkeypatch, tiled_launches):
