@@ -20,7 +20,7 @@ import warp as wp
 
 from .collision import Spheres, collision_groups, subtree_joint_grad
 from .fk import Chain, fk_kernel
-from .pose import MODE_RELATIVE, joint_pose_derivative, row_residual
+from .pose import MODE_RELATIVE, joint_pose_derivative, right_jacobian_inv, row_residual
 
 wp.set_module_options({"enable_backward": False})  # hand-written gradients; no adjoint code to compile
 
@@ -99,6 +99,7 @@ def spread_row(
     M: wp.array2d(dtype=wp.vec3),  # (R, L) body moment sums, zeroed
     cost: wp.array(dtype=wp.float32),  # (R,) limit and pose cost
     grad: wp.array2d(dtype=wp.float32),  # (R, dof) limit and pose gradient
+    jac: wp.array3d(dtype=wp.float32),  # (R, 6, dof) weighted pose Jacobian, or (0, 6, dof): not wanted
     terms: wp.array2d(dtype=wp.float32),  # (R, 4) position, orientation, limits, collision (zeroed)
     pos_err: wp.array(dtype=wp.float32),  # (R,) [m]
     rot_err: wp.array(dtype=wp.float32),  # (R,) [rad]
@@ -108,7 +109,8 @@ def spread_row(
     gradient (item 0 also writes the cost and the terms: the joints' limit penalties summed in order, the pose
     penalties), sphere k's centre, body k's bounding-sphere centre (read by the broad phase of every body pair
     and obstacle of body k), and clearing body k's force and moment sums. A lane with a pose item evaluates
-    the row's pose residual and penalty slopes itself, once."""
+    the row's pose residual and penalty slopes itself, once. With a ``jac`` of R rows (and the gradient), item k
+    also writes column k of the pose terms' Gauss-Newton factor (:class:`EvalBuffers`, ``jac``)."""
     ndof = chain.dof_body.shape[0]
     ns = sph.body.shape[0]
     e_p = wp.vec3(0.0)
@@ -158,6 +160,13 @@ def spread_row(
                 sp = dcpb
                 so = dcob
             grad[row, k] = g_lim + 2.0 * (sp * wp.dot(ek, dp) + so * wp.dot(phik, dw))
+            if jac.shape[0] > 0:  # the pose terms' Gauss-Newton factor: J~^T J~ = 2 sp dp dp^T + 2 so dphi dphi^T
+                a = wp.sqrt(2.0 * sp)
+                b = wp.sqrt(2.0 * so)
+                dphi = right_jacobian_inv(phik) * dw
+                for i in range(3):
+                    jac[row, i, k] = a * dp[i]
+                    jac[row, 3 + i, k] = b * dphi[i]
         if k < ns:
             C[row, k] = wp.transform_point(X[row, sph.body[k]], sph.center[k])
         if k < chain.num_bodies:
@@ -187,6 +196,7 @@ def spread_kernel(
     M: wp.array2d(dtype=wp.vec3),  # (R, L)
     cost: wp.array(dtype=wp.float32),  # (R,)
     grad: wp.array2d(dtype=wp.float32),  # (R, dof)
+    jac: wp.array3d(dtype=wp.float32),  # (R, 6, dof) or (0, 6, dof)
     terms: wp.array2d(dtype=wp.float32),  # (R, 4)
     pos_err: wp.array(dtype=wp.float32),  # (R,)
     rot_err: wp.array(dtype=wp.float32),  # (R,)
@@ -195,7 +205,7 @@ def spread_kernel(
     """Stage 2, launch dim (R, T): :func:`spread_row` for lane t of row r."""
     row, t = wp.tid()
     spread_row(chain, sph, params, q, lower, upper, X, target, rows_per_problem, width, row, t, threads, with_grad,
-               C, F, M, cost, grad, terms, pos_err, rot_err, min_dist)
+               C, F, M, cost, grad, jac, terms, pos_err, rot_err, min_dist)
 
 
 @wp.kernel
@@ -254,10 +264,14 @@ class EvalBuffers:
     Attributes (float32 unless stated): ``X (rows, L)`` body transforms; ``C (rows, S + L)`` sphere centres, then
     the bodies' bounding-sphere centres [m]; ``F, M`` (rows, L) force and moment sums (one row without
     gradient); ``cost (rows,)``, ``grad (rows, dof)``, ``terms (rows, 4)``, ``pos_err`` [m], ``rot_err`` [rad],
-    ``min_dist`` [m] (rows,); ``time_value (rows,)``, ``time_grad (rows, dof)``.
+    ``min_dist`` [m] (rows,); ``time_value (rows,)``, ``time_grad (rows, dof)``; with ``jacobian`` (and
+    ``with_grad``), ``jac (rows, 6, dof)``: the pose terms' Jacobian weighted by the square roots of their
+    Gauss-Newton weights, rows ``sqrt(2 s_p) d e_p / dq`` and ``sqrt(2 s_o) d phi / dq`` (``s`` the pseudo-Huber
+    slope ``d penalty / d |e|^2``, ``phi`` the rotation vector of the residual; in absolute mode column k belongs
+    to joint k's own arm), so that ``jac^T jac`` is their Gauss-Newton Hessian; else ``jac`` has no rows.
     """
 
-    def __init__(self, rows: int, system, device, with_grad: bool):
+    def __init__(self, rows: int, system, device, with_grad: bool, *, jacobian: bool = False):
         L, S, dof = len(system.body_names), system.num_spheres, system.dof
         g = rows if with_grad else 1
         self.rows = rows
@@ -267,6 +281,7 @@ class EvalBuffers:
         self.M = wp.empty((g, L), dtype=wp.vec3, device=device)
         self.cost = wp.zeros(rows, dtype=wp.float32, device=device)
         self.grad = wp.zeros((rows, dof), dtype=wp.float32, device=device)
+        self.jac = wp.zeros((rows if jacobian and with_grad else 0, 6, dof), dtype=wp.float32, device=device)
         self.terms = wp.zeros((rows, 4), dtype=wp.float32, device=device)
         self.pos_err = wp.zeros(rows, dtype=wp.float32, device=device)
         self.rot_err = wp.zeros(rows, dtype=wp.float32, device=device)
@@ -332,16 +347,16 @@ def launch_evaluate(chain, sph, params, q, target, lower, upper, rows_per_proble
                             inputs=[chain, sph, sph.groups_split if split else sph.groups,
                                     sph.world_groups_split if split else sph.world_groups, params, q, lower, upper,
                                     target, rows_per_problem, W, float(cull), wg],
-                            outputs=[out.X, out.C, out.F, out.M, out.cost, out.grad, out.terms, out.pos_err,
-                                     out.rot_err, out.min_dist], device=device)
+                            outputs=[out.X, out.C, out.F, out.M, out.cost, out.grad, out.jac, out.terms,
+                                     out.pos_err, out.rot_err, out.min_dist], device=device)
             return
     T = collision_threads(rows, device) if threads is None else int(threads)
     wp.launch(fk_kernel, dim=(rows, 2), inputs=[chain, q], outputs=[out.X], device=device)
     Ts = (W if cuda else 1) if spread_threads is None else int(spread_threads)
     wp.launch(spread_kernel, dim=(rows, Ts),
               inputs=[chain, sph, params, q, lower, upper, out.X, target, rows_per_problem, W, Ts, wg],
-              outputs=[out.C, out.F, out.M, out.cost, out.grad, out.terms, out.pos_err, out.rot_err, out.min_dist],
-              device=device)
+              outputs=[out.C, out.F, out.M, out.cost, out.grad, out.jac, out.terms, out.pos_err, out.rot_err,
+                       out.min_dist], device=device)
     split = T >= SPLIT_GROUPS_THREADS  # many threads a row: pieces of at most 8 pairs balance them
     wp.launch(collision_kernel, dim=(rows, T),
               inputs=[sph, sph.groups_split if split else sph.groups,

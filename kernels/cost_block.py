@@ -40,6 +40,7 @@ def evaluate_block_kernel(
     M: wp.array2d(dtype=wp.vec3),  # (R, L)
     cost: wp.array(dtype=wp.float32),  # (R,)
     grad: wp.array2d(dtype=wp.float32),  # (R, dof)
+    jac: wp.array3d(dtype=wp.float32),  # (R, 6, dof) or (0, 6, dof)
     terms: wp.array2d(dtype=wp.float32),  # (R, 4)
     pos_err: wp.array(dtype=wp.float32),  # (R,)
     rot_err: wp.array(dtype=wp.float32),  # (R,)
@@ -71,7 +72,7 @@ def evaluate_block_kernel(
     barrier = wp.tile_zeros(shape=1, dtype=wp.int32, storage="shared")
     wp.tile_scatter_masked(barrier, 0, 0, False)  # X complete (the call is a block barrier)
     spread_row(chain, sph, params, q, lower, upper, X, target, rows_per_problem, width, row, t, nt, with_grad,
-               C, F, M, cost, grad, terms, pos_err, rot_err, min_dist)
+               C, F, M, cost, grad, jac, terms, pos_err, rot_err, min_dist)
     wp.tile_scatter_masked(barrier, 0, 0, False)  # C complete, F and M cleared, the pose cost written
     c, d = collision_groups(sph, groups, world_groups, C, row, t, nt, params.margin, params.beta, cull,
                             with_grad, F, M)

@@ -201,6 +201,113 @@ def store_lanes(v: lane_vec, a: wp.array(dtype=wp.float32)):
             a[j] = v[j]
 
 
+GN_ROWS = 6
+"""Rows of the pose terms' Gauss-Newton factor (``EvalBuffers.jac``): position, then orientation."""
+gn_vec = wp.types.vector(length=GN_ROWS, dtype=wp.float32)
+SIGMA_FLOOR = 1.0e-3
+"""The curvature left to L-BFGS along ``s`` is at least this fraction of the whole, ``s . y`` (see :func:`gn_sigma`)."""
+
+
+@wp.func
+def chol_solve(A: wp.spatial_matrix, b: gn_vec, n: int):
+    """``A^-1 b`` for a symmetric positive-definite ``n x n`` (n <= 6) ``A`` (Cholesky; loops not unrolled, to
+    keep the build small)."""
+    L = wp.spatial_matrix()
+    for j in range(n):
+        sj = A[j, j]
+        for k in range(j):
+            sj -= L[j, k] * L[j, k]
+        L[j, j] = wp.sqrt(wp.max(sj, 1.0e-30))
+        for i in range(j + 1, n):
+            t = A[i, j]
+            for k in range(j):
+                t -= L[i, k] * L[j, k]
+            L[i, j] = t / L[j, j]
+    y = gn_vec()
+    for i in range(n):
+        t = b[i]
+        for k in range(i):
+            t -= L[i, k] * y[k]
+        y[i] = t / L[i, i]
+    x = gn_vec()
+    for ii in range(n):
+        i = n - 1 - ii
+        t = y[i]
+        for k in range(i + 1, n):
+            t -= L[k, i] * x[k]
+        x[i] = t / L[i, i]
+    return x
+
+
+@wp.func
+def lanes_between(v: lane_vec, first: int, last: int):
+    """``v`` with the lanes outside ``first <= j < last`` zeroed."""
+    out = lane_vec()
+    for j in range(wp.static(LANES)):
+        if j >= first and j < last:
+            out[j] = v[j]
+    return out
+
+
+@wp.func
+def gn_block_apply(jac: wp.array2d(dtype=wp.float32), sigma: float, v: lane_vec, first: int, last: int):
+    """``(sigma I + Jb^T Jb)^-1 vb`` on the variables ``first <= j < last`` (zero elsewhere), ``Jb``, ``vb`` the
+    columns of the factor ``jac`` (a ``(6, n)`` row view) and the entries of ``v`` in that block: by Woodbury,
+    ``(vb - Jb^T (sigma I + Jb Jb^T)^-1 Jb vb) / sigma``, one 6 x 6 solve. The factor's rows are read from memory
+    as needed rather than held (few registers)."""
+    rows = jac.shape[0]
+    vb = lanes_between(v, first, last)
+    A = wp.spatial_matrix()
+    u = gn_vec()
+    for i in range(rows):
+        ji = lanes_between(load_lanes(jac[i]), first, last)
+        u[i] = wp.dot(ji, vb)
+        A[i, i] = wp.dot(ji, ji) + sigma
+        for k in range(i):
+            a = wp.dot(ji, lanes_between(load_lanes(jac[k]), first, last))
+            A[i, k] = a
+            A[k, i] = a
+    x = chol_solve(A, u, rows)
+    for i in range(rows):
+        vb = vb - x[i] * lanes_between(load_lanes(jac[i]), first, last)
+    return vb / sigma
+
+
+@wp.func
+def gn_apply(jac: wp.array2d(dtype=wp.float32), sigma: float, v: lane_vec, n: int, arm_split: int):
+    """``H0 v = (sigma I + G)^-1 v``, ``G = J^T J`` the Gauss-Newton matrix of the pose terms' factor ``J`` (``jac``,
+    a ``(6, n)`` row view). With ``arm_split`` > 0 (absolute mode) the columns before and after it belong to
+    different arms' residuals, so ``G`` is block diagonal (the cross blocks are dropped) and each block is solved
+    alone."""
+    if arm_split <= 0:
+        return gn_block_apply(jac, sigma, v, 0, n)
+    return gn_block_apply(jac, sigma, v, 0, arm_split) + gn_block_apply(jac, sigma, v, arm_split, n)
+
+
+@wp.func
+def gn_sigma(jac: wp.array2d(dtype=wp.float32), sv: lane_vec, yv: lane_vec, gv: lane_vec, n_pairs: int, n: int,
+             arm_split: int):
+    """The scalar part ``sigma`` of ``H0 = (G + sigma I)^-1`` (``G`` as in :func:`gn_apply`): the curvature along the
+    newest step ``s`` that ``G`` does not explain, ``(s . y - s^T G s) / s . s``, at least :data:`SIGMA_FLOOR` of
+    ``s . y / s . s``; before the first pair ``|g| / 0.1`` (a 0.1 rad first step where ``G`` is small, as
+    without it)."""
+    if n_pairs == 0:
+        return wp.max(wp.sqrt(wp.dot(gv, gv)) / 0.1, 1.0e-12)
+    sy = wp.dot(sv, yv)
+    sa = sv
+    sb = lane_vec()
+    if arm_split > 0:  # block diagonal: the two arms' parts of s separately
+        sa = lanes_between(sv, 0, arm_split)
+        sb = lanes_between(sv, arm_split, n)
+    sgs = float(0.0)
+    for i in range(jac.shape[0]):
+        ji = load_lanes(jac[i])
+        ua = wp.dot(ji, sa)
+        ub = wp.dot(ji, sb)
+        sgs += ua * ua + ub * ub
+    return wp.max(sy - sgs, SIGMA_FLOOR * sy) / wp.max(wp.dot(sv, sv), 1.0e-30)
+
+
 @wp.kernel
 def lbfgs_step_kernel(
     cost_trial: wp.array(dtype=wp.float32),  # (R * K,) costs of the last line-search points
@@ -213,10 +320,13 @@ def lbfgs_step_kernel(
     accept: int,  # 1: first accept the last line search's best trial
     update_history: int,  # 1: the acceptance pushes the curvature pair (exact trial gradients)
     direction: int,  # 1: then the next direction and its line-search points
+    jac_trial: wp.array3d(dtype=wp.float32),  # (R * K, 6, n) the trials' Gauss-Newton factors, or (0, 6, n)
+    arm_split: int,  # Gauss-Newton blocks: variables before / from this index (absolute mode), 0: one block
     # outputs
     q: wp.array2d(dtype=wp.float32),  # (R, n) current points
     cost: wp.array(dtype=wp.float32),  # (R,)
     grad: wp.array2d(dtype=wp.float32),  # (R, n)
+    jac: wp.array3d(dtype=wp.float32),  # (R, 6, n) the points' Gauss-Newton factors, or (0, 6, n): plain L-BFGS
     s_hist: wp.array3d(dtype=wp.float32),  # (R, m, n)
     y_hist: wp.array3d(dtype=wp.float32),  # (R, m, n)
     rho: wp.array2d(dtype=wp.float32),  # (R, m)
@@ -227,7 +337,13 @@ def lbfgs_step_kernel(
     q_trial: wp.array2d(dtype=wp.float32),  # (R * K, n) line-search points, trial t = row * K + k (read, then written)
 ):
     """One row's end of an L-BFGS iteration and the start of the next: acceptance, then direction and
-    line-search points, in one launch (either part can be switched off)."""
+    line-search points, in one launch (either part can be switched off).
+
+    With a ``jac`` of R rows (at most LANES variables) the initial inverse Hessian of the two-loop recursion is
+    ``(J^T J + sigma I)^-1`` instead of ``gamma I``: ``J = jac[row]`` the pose terms' Gauss-Newton factor at the
+    point (an accepted trial's ``jac_trial`` is copied there when the trials have gradients), ``sigma`` from
+    :func:`gn_sigma`. The stiff pose directions then get Gauss-Newton steps from the first iteration on, and the
+    curvature pairs model the rest (time, limits, collision)."""
     row = wp.tid()
     if q.shape[1] > LANES:  # the generic path, variable by variable in global memory
         if accept != 0:
@@ -274,6 +390,9 @@ def lbfgs_step_kernel(
             store_lanes(qv, q[row])
             store_lanes(gv, grad[row])
             cost[row] = best_c
+            if jac.shape[0] > 0 and update_history != 0:
+                for i in range(wp.static(GN_ROWS)):
+                    store_lanes(load_lanes(jac_trial[best, i]), jac[row, i])
     if direction != 0:
         n = count[row]
         hd = head[row]
@@ -283,13 +402,18 @@ def lbfgs_step_kernel(
             a = rho[row, i] * wp.dot(load_lanes(s_hist[row, i]), dv)
             alpha[row, i] = a
             dv = dv - a * load_lanes(y_hist[row, i])
-        gamma = float(1.0)
-        if n > 0:
-            yh = load_lanes(y_hist[row, hd])
-            gamma = wp.dot(load_lanes(s_hist[row, hd]), yh) / wp.max(wp.dot(yh, yh), 1.0e-20)
+        if jac.shape[0] > 0:
+            sigma = gn_sigma(jac[row], load_lanes(s_hist[row, hd]), load_lanes(y_hist[row, hd]), gv, n, q.shape[1],
+                             arm_split)
+            dv = gn_apply(jac[row], sigma, dv, q.shape[1], arm_split)
         else:
-            gamma = 0.1 / wp.max(wp.sqrt(wp.dot(gv, gv)), 1.0e-12)
-        dv = dv * gamma
+            gamma = float(1.0)
+            if n > 0:
+                yh = load_lanes(y_hist[row, hd])
+                gamma = wp.dot(load_lanes(s_hist[row, hd]), yh) / wp.max(wp.dot(yh, yh), 1.0e-20)
+            else:
+                gamma = 0.1 / wp.max(wp.sqrt(wp.dot(gv, gv)), 1.0e-12)
+            dv = dv * gamma
         for kk in range(n):
             i = (hd - (n - 1 - kk) + m) % m
             b = rho[row, i] * wp.dot(load_lanes(y_hist[row, i]), dv)
@@ -333,6 +457,14 @@ def tile_dot(a: wp.tile(dtype=wp.float32, shape=(LANES,)), b: wp.tile(dtype=wp.f
     return wp.tile_extract(wp.tile_sum(wp.tile_map(wp.mul, a, b)), 0)
 
 
+@wp.func
+def block_barrier():
+    """A barrier of the whole block (``tile_scatter_masked`` on a shared tile ends with one); global-memory
+    writes before it are visible to the block's threads after it."""
+    flag = wp.tile_zeros(shape=1, dtype=wp.int32, storage="shared")
+    wp.tile_scatter_masked(flag, 0, 0, False)
+
+
 @wp.kernel(module="unique", module_options={"enable_backward": False})
 def lbfgs_step_block_kernel(
     cost_trial: wp.array(dtype=wp.float32),  # (R * K,) costs of the last line-search points
@@ -345,10 +477,13 @@ def lbfgs_step_block_kernel(
     accept: int,  # 1: first accept the last line search's best trial
     update_history: int,  # 1: the acceptance pushes the curvature pair (exact trial gradients)
     direction: int,  # 1: then the next direction and its line-search points
+    jac_trial: wp.array3d(dtype=wp.float32),  # (R * K, 6, n) or (0, 6, n)
+    arm_split: int,  # Gauss-Newton blocks (see lbfgs_step_kernel)
     # outputs
     q: wp.array2d(dtype=wp.float32),  # (R, n) current points, n <= LANES
     cost: wp.array(dtype=wp.float32),  # (R,)
     grad: wp.array2d(dtype=wp.float32),  # (R, n)
+    jac: wp.array3d(dtype=wp.float32),  # (R, 6, n) or (0, 6, n)
     s_hist: wp.array3d(dtype=wp.float32),  # (R, m, n)
     y_hist: wp.array3d(dtype=wp.float32),  # (R, m, n)
     rho: wp.array2d(dtype=wp.float32),  # (R, m)
@@ -362,7 +497,9 @@ def lbfgs_step_block_kernel(
     (``wp.launch_tiled(dim=[R], block_dim=STEP_BLOCK)``): a row's vectors are tiles of LANES lanes
     (zero-padded past n), spread over the block's threads, and every dot product is a tile reduction.
     A thread's chain of dependent instructions is a lane's instead of a whole row's. Every thread
-    writes the same scalars (count, head, rho, alpha, cost), computed from values it read itself."""
+    writes the same scalars (count, head, rho, alpha, cost), computed from values it read itself. With the
+    Gauss-Newton initial matrix every thread applies it to the whole row in registers (the 6 x 6 solve is
+    the same in every thread) and lane 0 hands the result back through ``d``."""
     row, lane = wp.tid()
     m = rho.shape[1]
     cnt = count[row]
@@ -403,6 +540,9 @@ def lbfgs_step_block_kernel(
             wp.tile_store(q[row], qv)
             wp.tile_store(grad[row], gv)
             cost[row] = best_c
+            if jac.shape[0] > 0 and update_history != 0:
+                for i in range(wp.static(GN_ROWS)):
+                    wp.tile_store(jac[row, i], wp.tile_load(jac_trial[best, i], shape=LANES))
     if direction != 0:
         n = cnt
         dv = wp.tile_zeros(shape=LANES, dtype=wp.float32)
@@ -412,13 +552,28 @@ def lbfgs_step_block_kernel(
             a = rho[row, i] * tile_dot(wp.tile_load(s_hist[row, i], shape=LANES), dv)
             alpha[row, i] = a
             wp.tile_assign(dv, dv - a * wp.tile_load(y_hist[row, i], shape=LANES), offset=(0,))
-        gamma = float(1.0)
-        if n > 0:
-            yh = wp.tile_load(y_hist[row, hd], shape=LANES)
-            gamma = tile_dot(wp.tile_load(s_hist[row, hd], shape=LANES), yh) / wp.max(tile_dot(yh, yh), 1.0e-20)
+        if jac.shape[0] > 0:
+            v = lane_vec()
+            g = lane_vec()
+            for j in range(wp.static(LANES)):  # (broadcasts: every thread gets the whole row)
+                v[j] = wp.tile_extract(dv, j)
+                g[j] = wp.tile_extract(gv, j)
+            block_barrier()  # the accepted point's jac and pair, stored by other threads, are visible
+            sigma = gn_sigma(jac[row], load_lanes(s_hist[row, hd]), load_lanes(y_hist[row, hd]), g, n, q.shape[1],
+                             arm_split)
+            h = gn_apply(jac[row], sigma, v, q.shape[1], arm_split)
+            if lane == 0:
+                store_lanes(h, d[row])
+            block_barrier()
+            wp.tile_assign(dv, wp.tile_load(d[row], shape=LANES), offset=(0,))
         else:
-            gamma = 0.1 / wp.max(wp.sqrt(tile_dot(gv, gv)), 1.0e-12)
-        wp.tile_assign(dv, gamma * dv, offset=(0,))
+            gamma = float(1.0)
+            if n > 0:
+                yh = wp.tile_load(y_hist[row, hd], shape=LANES)
+                gamma = tile_dot(wp.tile_load(s_hist[row, hd], shape=LANES), yh) / wp.max(tile_dot(yh, yh), 1.0e-20)
+            else:
+                gamma = 0.1 / wp.max(wp.sqrt(tile_dot(gv, gv)), 1.0e-12)
+            wp.tile_assign(dv, gamma * dv, offset=(0,))
         for kk in range(n):
             i = (hd - (n - 1 - kk) + m) % m
             b = rho[row, i] * tile_dot(wp.tile_load(y_hist[row, i], shape=LANES), dv)

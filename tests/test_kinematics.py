@@ -195,6 +195,52 @@ def test_cost_gradient_matches_finite_differences(system, absolute, rng):
     np.testing.assert_allclose(out["grad"], fd, rtol=2e-3, atol=2e-3 * np.abs(fd).max())
 
 
+@pytest.mark.parametrize("absolute", [False, True])
+def test_cost_gauss_newton_factor_matches_finite_differences(system, absolute, rng):
+    """``EvalBuffers(jacobian=True).jac``: the pose terms' Jacobian weighted by the square roots of their
+    Gauss-Newton weights, ``sqrt(2 s) d e / dq`` for the position error and the rotation vector, with ``s`` the
+    pseudo-Huber slope at ``|e|^2``; in absolute mode each joint's column holds its own arm's residual. Against
+    central differences of the float64 residual."""
+    import warp as wp
+
+    from warp_etaik.costs import make_cost_params
+    from warp_etaik.kernels.cost import EvalBuffers, launch_evaluate
+
+    q = system.sample_configurations(5, seed=41)
+    target = _target_at(system, q + rng.normal(0, 0.1, q.shape), absolute)
+    chain, sph, lower, upper = system.device_tables("cpu")
+    w = dict(w_position=3.0, w_orientation=2.0, delta_position=0.05, delta_orientation=0.1)
+    p = make_cost_params(**w, w_collision=5.0, margin=0.05, mode=int(absolute))
+    tgt = system.check_target(target, len(q), absolute=absolute)
+    out = EvalBuffers(len(q), system, "cpu", True, jacobian=True)
+    launch_evaluate(chain, sph, p, wp.array(q.astype(np.float32)), wp.array(tgt, dtype=wp.transform), lower, upper,
+                    1, True, out, cull=0.05, device="cpu")
+    got = out.jac.numpy()
+    assert got.shape == (len(q), 6, system.dof)
+
+    def res_np(x):
+        return _residual_np(system, x, target, absolute)
+
+    r = res_np(q)
+    fd = np.stack([(res_np(q + h) - res_np(q - h)) / 2e-6 for h in 1e-6 * np.eye(system.dof)[:, None, :]], axis=-1)
+    slope = lambda u, wk, dk: wk / (2 * dk * np.sqrt(1 + u / dk**2))  # noqa: E731 - d penalty / d |e|^2
+    want = np.zeros_like(got, dtype=np.float64)
+    for k in range(system.dof):
+        o = 6 if absolute and k >= system.reference.dof else 0  # the residual block joint k moves
+        e, phi = r[:, o:o + 3], r[:, o + 3:o + 6]
+        sp = slope((e**2).sum(1), w["w_position"], w["delta_position"])
+        so = slope((phi**2).sum(1), w["w_orientation"], w["delta_orientation"])
+        want[:, :3, k] = np.sqrt(2 * sp)[:, None] * fd[:, o:o + 3, k]
+        want[:, 3:, k] = np.sqrt(2 * so)[:, None] * fd[:, o + 3:o + 6, k]
+    np.testing.assert_allclose(got, want, rtol=1e-3, atol=1e-3 * np.abs(want).max())
+    # without jacobian=True nothing is written (no rows), and the rest of the evaluation is the same
+    plain = EvalBuffers(len(q), system, "cpu", True)
+    launch_evaluate(chain, sph, p, wp.array(q.astype(np.float32)), wp.array(tgt, dtype=wp.transform), lower, upper,
+                    1, True, plain, cull=0.05, device="cpu")
+    assert plain.jac.shape[0] == 0
+    np.testing.assert_array_equal(plain.grad.numpy(), out.grad.numpy())
+
+
 @pytest.mark.parametrize("threads", [1, 3, 32])  # 32: the split pair groups (kernels.cost.SPLIT_GROUPS_THREADS)
 def test_broad_phase_and_split_pairs_match_exact_cost(system, threads):
     """Culling body pairs beyond the margin and splitting pairs over threads changes nothing below the margin."""
@@ -282,19 +328,22 @@ def test_one_block_evaluation_matches_the_four_kernels(system, lanes, monkeypatc
     for with_grad in (True, False):
         runs = []
         for block in (0, lanes):
-            out = EvalBuffers(n, system, "cpu", with_grad)
+            out = EvalBuffers(n, system, "cpu", with_grad, jacobian=True)
             out.min_dist.fill_(-7.0)  # poison what the block kernel must write itself
             out.terms.fill_(-7.0)
             launch_evaluate(chain, sph, p, wp.array(q.astype(np.float32)), tgt, lower, upper, 1, with_grad, out,
                             cull=0.05, device="cpu", block_threads=block)
             runs.append([a.numpy().astype(np.float64) for a in (out.cost, out.grad, out.terms, out.pos_err,
-                                                                 out.rot_err, out.min_dist, out.X)])
+                                                                 out.rot_err, out.min_dist, out.X, out.jac)])
         assert np.mean(runs[0][2][:, 3] > 0) > 0.5 and (np.abs(runs[0][1]).max() > 0) == with_grad
-        for name, a, b in zip(("cost", "grad", "terms", "pos_err", "rot_err", "min_dist", "X"), *runs, strict=True):
+        assert (runs[0][7].shape[0] > 0) == with_grad
+        for name, a, b in zip(("cost", "grad", "terms", "pos_err", "rot_err", "min_dist", "X", "jac"), *runs,
+                              strict=True):
             if lanes == 1:
                 np.testing.assert_array_equal(b, a, err_msg=name)
             else:
-                np.testing.assert_allclose(b, a, rtol=0, atol=1e-6 * max(float(np.abs(a).max()), 1.0), err_msg=name)
+                scale = max(float(np.abs(a).max(initial=0.0)), 1.0)
+                np.testing.assert_allclose(b, a, rtol=0, atol=1e-6 * scale, err_msg=name)
 
 
 def test_one_block_evaluation_falls_back_for_large_trees(ur5_iiwa, monkeypatch, tiled_launches):

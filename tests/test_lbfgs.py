@@ -93,8 +93,14 @@ def _state(rng, R, n, m, K):
                 grad_trial=grad_trial), scales
 
 
-def _launch_step(kernel, R, inputs, outputs, dev="cpu"):
-    """One thread a row, or for the block kernel one block of STEP_BLOCK threads a row (as the solver launches it)."""
+def _launch_step(kernel, R, inputs, outputs, dev="cpu", *, jac_trial=None, jac=None, arm_split=0):
+    """One thread a row, or for the block kernel one block of STEP_BLOCK threads a row (as the solver launches it).
+    ``inputs`` and ``outputs`` without the Gauss-Newton arguments: ``jac_trial``, ``jac`` (default: none, plain
+    L-BFGS) and ``arm_split`` are put in their places."""
+    n = outputs[0].shape[1]
+    none = wp.zeros((0, klbfgs.GN_ROWS, n), dtype=wp.float32, device=dev)
+    inputs = [*inputs, none if jac_trial is None else jac_trial, arm_split]
+    outputs = [*outputs[:3], none if jac is None else jac, *outputs[3:]]
     if kernel is klbfgs.lbfgs_step_block_kernel:
         wp.launch_tiled(kernel, dim=[R], block_dim=klbfgs.STEP_BLOCK, inputs=inputs, outputs=outputs, device=dev)
     else:
@@ -147,7 +153,9 @@ def _generic_step_kernel(
     cost_trial: wp.array(dtype=wp.float32), grad_trial: wp.array2d(dtype=wp.float32),
     scales: wp.array(dtype=wp.float32), lower: wp.array(dtype=wp.float32), upper: wp.array(dtype=wp.float32),
     c1: float, max_step: float, accept: int, update_history: int, direction: int,
+    jac_trial: wp.array3d(dtype=wp.float32), arm_split: int,
     q: wp.array2d(dtype=wp.float32), cost: wp.array(dtype=wp.float32), grad: wp.array2d(dtype=wp.float32),
+    jac: wp.array3d(dtype=wp.float32),
     s_hist: wp.array3d(dtype=wp.float32), y_hist: wp.array3d(dtype=wp.float32), rho: wp.array2d(dtype=wp.float32),
     count: wp.array(dtype=wp.int32), head: wp.array(dtype=wp.int32), alpha: wp.array2d(dtype=wp.float32),
     d: wp.array2d(dtype=wp.float32), q_trial: wp.array2d(dtype=wp.float32),
@@ -180,3 +188,88 @@ def test_register_and_block_steps_are_bit_identical_to_the_generic_step(n):
     for other in got[1:]:
         for k in got[0]:
             np.testing.assert_array_equal(other[k], got[0][k], err_msg=k)
+
+
+def _gn_reference_step(st, jac_trial, jac, scales, lower, upper, c1, max_step, split):
+    """The Gauss-Newton-initialised step in float64: acceptance as plain L-BFGS (the accepted trial's factor
+    becomes the point's), then the two-loop recursion with ``H0 = (sigma I + G)^-1`` solved densely, ``G = J^T J``
+    without the cross-arm blocks when ``split`` > 0."""
+    plain = _reference_step(st, scales, lower, upper, c1, max_step, 1, 1, 0)  # acceptance only
+    R, m = st["rho"].shape
+    n = st["q"].shape[1]
+    K = len(scales)
+    jac = jac.astype(np.float64).copy()
+    for r in range(R):
+        moved = np.any(plain["q"][r] != st["q"][r])
+        if moved:
+            best = [t for t in range(r * K, r * K + K) if np.array_equal(st["q_trial"][t], plain["q"][r])][0]
+            jac[r] = jac_trial[best]
+        J = jac[r]
+        G = J.T @ J
+        if split > 0:
+            G[:split, split:] = 0.0
+            G[split:, :split] = 0.0
+        g, cnt, hd = plain["grad"][r], plain["count"][r], plain["head"][r]
+        s, y = plain["s_hist"][r], plain["y_hist"][r]
+        if cnt == 0:
+            sigma = max(np.linalg.norm(g) / 0.1, 1e-12)
+        else:
+            sy = s[hd] @ y[hd]
+            sigma = max(sy - s[hd] @ G @ s[hd], klbfgs.SIGMA_FLOOR * sy) / (s[hd] @ s[hd])
+        d = g.copy()
+        alpha = np.zeros(m)
+        for k in range(cnt):
+            i = (hd - k) % m
+            alpha[i] = plain["rho"][r, i] * (s[i] @ d)
+            d = d - alpha[i] * y[i]
+        d = np.linalg.solve(sigma * np.eye(n) + G, d)
+        for k in reversed(range(cnt)):
+            i = (hd - k) % m
+            d = d + s[i] * (alpha[i] - plain["rho"][r, i] * (y[i] @ d))
+        d = -d
+        if d @ g >= 0:
+            d = -0.1 / max(np.linalg.norm(g), 1e-12) * g
+        d = d * min(1.0, max_step / np.abs(d).max())
+        plain["d"][r] = d
+        for k in range(K):
+            plain["q_trial"][r * K + k] = np.clip(plain["q"][r] + scales[k] * d, lower, upper)
+    plain["jac"] = jac
+    return plain
+
+
+@pytest.mark.parametrize("kernel", ["thread", "block"])
+@pytest.mark.parametrize("split", [0, 6])  # one Gauss-Newton block (relative mode), one an arm (absolute)
+def test_gauss_newton_initial_matrix_matches_numpy(kernel, split, monkeypatch):
+    """The direction with the pose terms' Gauss-Newton matrix as initial Hessian (``jac`` given): the same
+    acceptance, the accepted trial's factor copied to the point, ``sigma`` from the newest pair, the dense
+    ``(sigma I + G)^-1`` in the two-loop recursion. The block kernel runs as real CPU blocks (fibers), so a
+    missing barrier before the threads read each other's stores would show."""
+    if kernel == "block":
+        monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
+    rng = np.random.default_rng(5 + split)
+    R, m, K, n = 24, 6, 4, 13
+    st, scales = _state(rng, R, n, m, K)
+    st["count"][3] = 0  # a row without history after a rejected line search also takes the sigma = |g| / 0.1 path
+    st["cost_trial"][3 * K:4 * K] = st["cost"][3] + 1.0
+    jac_trial = rng.normal(scale=3.0, size=(R * K, 6, n))  # stiff next to H (eigenvalues 1..~5)
+    jac = rng.normal(scale=3.0, size=(R, 6, n))
+    lower, upper = np.full(n, -0.9), np.full(n, 0.95)
+    c1, max_step = 1e-4, 0.5
+    want = _gn_reference_step(st, jac_trial, jac, scales, lower, upper, c1, max_step, split)
+
+    arr = {k: wp.array(v.astype(np.float32) if v.dtype.kind == "f" else v, device="cpu") for k, v in st.items()}
+    f = lambda v: wp.array(np.asarray(v, dtype=np.float32), device="cpu")  # noqa: E731
+    jac_w = f(jac)
+    _launch_step(klbfgs.lbfgs_step_block_kernel if kernel == "block" else klbfgs.lbfgs_step_kernel, R,
+                 [arr["cost_trial"], arr["grad_trial"], f(scales), f(lower), f(upper), c1, max_step, 1, 1, 1],
+                 [arr[k] for k in ("q", "cost", "grad", "s_hist", "y_hist", "rho", "count", "head", "alpha", "d",
+                                   "q_trial")], jac_trial=f(jac_trial), jac=jac_w, arm_split=split)
+    np.testing.assert_allclose(jac_w.numpy(), want["jac"], rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(arr["count"].numpy(), want["count"])
+    np.testing.assert_allclose(arr["d"].numpy(), want["d"], rtol=2e-3, atol=2e-4 * max_step)
+    np.testing.assert_allclose(arr["q_trial"].numpy(), want["q_trial"], rtol=2e-3, atol=2e-4)
+    # the fixture reaches every branch: rows with and without history, accepted and kept points, capped steps
+    assert (want["count"] == 0).any() and (want["count"] > 0).any()
+    assert np.isclose(np.abs(want["d"]).max(1), max_step).any() and (np.abs(want["d"]).max(1) < max_step).any()
+    plain = _reference_step(st, scales, lower, upper, c1, max_step, 1, 1, 1)
+    assert np.abs(plain["d"] - want["d"]).max() > 0.1 * max_step  # the initial matrix changes the direction

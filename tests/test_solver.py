@@ -201,6 +201,27 @@ def test_one_block_cost_evaluation_solves_bit_identically(ur5_iiwa, monkeypatch,
     assert a.success.all()
 
 
+@pytest.mark.parametrize("line_search", ["exact", "values"])
+def test_pose_gauss_newton_initial_matrix_converges_faster(ur5_iiwa, line_search):
+    """With the pose terms' Gauss-Newton matrix as L-BFGS's initial Hessian (the default) 30 iterations find
+    markedly shorter closed-form times than plain L-BFGS, every problem still solved. "exact" takes the factor of
+    the accepted trial, "values" (an expensive term) the one of the re-evaluated point."""
+    from warp_etaik.time_terms import TimeTermClosedForm
+
+    class Expensive(TimeTermClosedForm):
+        expensive = True
+
+    q_target, q_start, target = _problems(ur5_iiwa, 8, seed=47)
+    kw = dict(device="cpu", objective=Expensive(), num_seeds=12, lbfgs_iters=30, time_line_search=line_search)
+    gn, plain = Solver(ur5_iiwa, **kw), Solver(ur5_iiwa, pose_gauss_newton=False, **kw)
+    assert gn.pose_gauss_newton and not plain.pose_gauss_newton
+    a, b = gn.solve(target, q_start), plain.solve(target, q_start)
+    assert a.success.all() and b.success.all()
+    assert a.info["time_line_search"] == b.info["time_line_search"] == line_search
+    assert a.terms["time"].mean() < 0.95 * b.terms["time"].mean()
+    assert gn._buffers[8].main.jac.shape == (8 * 12, 6, ur5_iiwa.dof) and plain._buffers[8].main.jac.shape[0] == 0
+
+
 def test_model_line_searches_match_exact(ur5_iiwa):
     """An expensive time term seen by the line search through its values only ("values", the default)
     or through its first-order model ("linear") solves as well as exact evaluation at every trial."""

@@ -1240,7 +1240,8 @@ def main(argv=None):
     p.add_argument("--no-peers", dest="peers", action="store_false", help="skip newton and pytorch_kinematics")
     p.add_argument("--objectives", nargs="*", default=["distance", "mlp", "pose-only"],
                    help="solve objectives: distance, closed_form, mlp, pose-only (no time term, no collision cost)")
-    p.add_argument("--lbfgs-iters", type=int, default=100, help="L-BFGS iterations of the full solve")
+    p.add_argument("--lbfgs-iters", type=int, default=None,
+                   help="L-BFGS iterations of the full solve (default: the Solver's, 35 for time objectives, else 100)")
     p.add_argument("--iters-lo", type=int, default=20, help="second solve's iterations, for the per-iteration time")
     p.add_argument("--newton-ik-iters", type=int, default=16)
     p.add_argument("--no-variants", action="store_true",

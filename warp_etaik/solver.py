@@ -35,6 +35,13 @@ OVERLAP_MAX_ROWS = 1024
 #: ``time_line_search="auto"`` with an expensive term on CUDA: ``"exact"`` up to this many trial rows
 #: (problems x seeds x line-search trials), where one torch call costs its launch latency; ``"values"`` above.
 AUTO_EXACT_TRIAL_ROWS = 16_384
+#: ``lbfgs_iters=None``: L-BFGS iterations of the distance objective, pose-only solves and plain L-BFGS
+#: (``pose_gauss_newton=False``) ...
+LBFGS_ITERS = 100
+#: ... and of time objectives (closed form, MLP, custom terms) with the Gauss-Newton initial matrix, whose 35
+#: iterations find motions as short as 100 plain ones (30 random ``ur5_iiwa`` problems, closed form and MLP:
+#: -0.6% TOPPRA time; BENCHMARKS.md, fifteenth session).
+LBFGS_ITERS_TIME = 35
 #: Pose polish (Levenberg-Marquardt, ``kernels.select.polish_kernel``): the first and the smallest damping of the
 #: (6, 6) normal matrix J W J^T (W = v_max^2), its factor after an undone (x) or a kept (/) step, and the longest
 #: joint step [rad] (a longer step is scaled down as a whole).
@@ -91,10 +98,11 @@ class _Buffers:
         self.target = wp.zeros((problems, 2), dtype=wp.transform, device=dev)
         self.q_start = wp.zeros((problems, dof), dtype=wp.float32, device=dev)
         self.q = wp.zeros((R, dof), dtype=wp.float32, device=dev)
-        self.main = EvalBuffers(R, sysm, dev, True)
+        gn = solver.pose_gauss_newton
+        self.main = EvalBuffers(R, sysm, dev, True, jacobian=gn)
         self.line_search = solver.line_search_for(R)
         self.trial_q = wp.zeros((R * K, dof), dtype=wp.float32, device=dev)
-        self.trial = EvalBuffers(R * K, sysm, dev, self.line_search == "exact")  # (see _lbfgs_step)
+        self.trial = EvalBuffers(R * K, sysm, dev, self.line_search == "exact", jacobian=gn)  # (see _lbfgs_step)
         self.d = wp.zeros((R, dof), dtype=wp.float32, device=dev)
         self.alpha = wp.zeros((R, m), dtype=wp.float32, device=dev)
         self.s_hist = wp.zeros((R, m, dof), dtype=wp.float32, device=dev)
@@ -146,7 +154,9 @@ class Solver:
             model name (``"ur5_iiwa-toppra"``) that :meth:`TimeModel.load` reads.
         num_seeds: Seeds per problem.
         mppi_iters: MPPI iterations (0 disables the stage).
-        lbfgs_iters: L-BFGS iterations (fixed count).
+        lbfgs_iters: L-BFGS iterations (fixed count). ``None`` (default): :data:`LBFGS_ITERS_TIME` (35) for time
+            objectives with ``pose_gauss_newton``, :data:`LBFGS_ITERS` (100) otherwise (the distance surrogate,
+            pose only, plain L-BFGS).
         weights: :class:`~warp_etaik.costs.Weights`; ``weights.time`` scales the time term.
         position_tolerance: Success threshold [m].
         rotation_tolerance: Success threshold [rad].
@@ -194,6 +204,13 @@ class Solver:
             must queue all its work on Warp's current stream (``wp.get_stream()``; torch work through
             ``wp.stream_to_torch``) for ``True``. ``SolveResult.info["overlap_time_term"]`` says whether
             the last solve used the second stream.
+        pose_gauss_newton: L-BFGS's initial inverse Hessian ``(J^T J + sigma I)^-1`` instead of ``gamma I``:
+            ``J^T J`` the Gauss-Newton matrix of the pose terms at the current point (every cost evaluation with
+            a gradient also writes their weighted Jacobian), ``sigma`` the curvature along the last step that it
+            does not explain. The stiff relative-pose directions get Gauss-Newton steps and the curvature pairs
+            model the rest, so the time objective converges in about a third of the iterations (BENCHMARKS.md,
+            fifteenth session). ``None`` (default): on for systems of at most 16 joints (every dual-arm
+            system); ``False``: plain L-BFGS.
         use_graph: Capture the whole solve (Warp launches and, for the MLP, the torch
             calls, on one stream or forked onto the second and joined) in a CUDA graph per problem count
             and replay it;
@@ -209,7 +226,7 @@ class Solver:
         time_model=None,
         num_seeds: int = 64,
         mppi_iters: int = 4,
-        lbfgs_iters: int = 100,
+        lbfgs_iters: int | None = None,
         weights: Weights | None = None,
         position_tolerance: float = 1e-3,
         rotation_tolerance: float = 1e-2,
@@ -228,10 +245,12 @@ class Solver:
         overlap_time_term: bool | None = None,
         early_exit: float | None = None,
         early_exit_every: int = 10,
+        pose_gauss_newton: bool | None = None,
     ):
         if not isinstance(system, DualArmSystem):
             raise TypeError(f"system must be a DualArmSystem, got {type(system).__name__}")
-        for name, v, lo in (("num_seeds", num_seeds, 1), ("mppi_iters", mppi_iters, 0), ("lbfgs_iters", lbfgs_iters, 0),
+        for name, v, lo in (("num_seeds", num_seeds, 1), ("mppi_iters", mppi_iters, 0),
+                            ("lbfgs_iters", 0 if lbfgs_iters is None else lbfgs_iters, 0),
                             ("mppi_particles", mppi_particles, 2), ("history", history, 1),
                             ("polish_iters", polish_iters, 0), ("seed", seed, 0)):
             if isinstance(v, bool) or not isinstance(v, numbers.Real) or int(v) != v or v < lo:
@@ -257,7 +276,7 @@ class Solver:
         if self.time_term is not None:
             self.time_term.prepare(system, self.device)
         self.num_seeds = int(num_seeds)
-        self.mppi_iters, self.lbfgs_iters = int(mppi_iters), int(lbfgs_iters)
+        self.mppi_iters = int(mppi_iters)
         self.weights = weights or Weights()
         self.position_tolerance, self.rotation_tolerance = float(position_tolerance), float(rotation_tolerance)
         self.seed = int(seed)
@@ -285,6 +304,15 @@ class Solver:
             raise ValueError(f"early_exit_every must be an integer >= 1, got {early_exit_every}")
         self.early_exit = None if early_exit is None else float(early_exit)
         self.early_exit_every = int(early_exit_every)
+        from .kernels.lbfgs import LANES
+
+        if pose_gauss_newton and system.dof > LANES:
+            raise ValueError(f"pose_gauss_newton needs at most {LANES} joints; {system.name!r} has {system.dof}")
+        self.pose_gauss_newton = system.dof <= LANES if pose_gauss_newton is None else bool(pose_gauss_newton)
+        time_objective = self.time_term is not None and getattr(self.time_term, "name", "") != "distance"
+        if lbfgs_iters is None:
+            lbfgs_iters = LBFGS_ITERS_TIME if time_objective and self.pose_gauss_newton else LBFGS_ITERS
+        self.lbfgs_iters = int(lbfgs_iters)
         self._torch_capture = False
         self.use_graph = self.device.is_cuda if use_graph is None else bool(use_graph)
         self._overlap_max_rows = OVERLAP_MAX_ROWS if overlap_time_term is None else 1 << 62
@@ -403,7 +431,7 @@ class Solver:
         bufs.head.zero_()
         self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
         if bufs.line_search == "exact":  # the first direction; each iteration's acceptance computes the next
-            self._step_kernel(bufs, accept=False, direction=True)
+            self._step_kernel(bufs, params, accept=False, direction=True)
         n, w = self.lbfgs_iters, self.early_exit_every
         if self.early_exit is None or self._torch_capture or n < 2 * w:
             for _ in range(n):
@@ -432,16 +460,17 @@ class Solver:
         wp.capture_while(bufs.loop_cond, window)
         bufs.iterations_run = None  # on the device: loop_state[2]
 
-    def _step_kernel(self, bufs: _Buffers, *, accept: bool, direction: bool):
+    def _step_kernel(self, bufs: _Buffers, params, *, accept: bool, direction: bool):
         """Acceptance of the last line search and/or the next direction with its trial points (one launch)."""
         from .kernels import lbfgs as klbfgs
 
-        _, _, lower, upper = self.system.device_tables(self.device)
+        chain, _, lower, upper = self.system.device_tables(self.device)
         exact = bufs.line_search == "exact"
+        arm_split = chain.num_ref_dof if params.mode != 0 else 0  # absolute: one Gauss-Newton block an arm
         args = dict(inputs=[bufs.trial.cost, bufs.trial.grad, self._scales, lower, upper, 1e-4, self.max_step,
-                            int(accept), int(exact), int(direction)],
-                    outputs=[bufs.q, bufs.main.cost, bufs.main.grad, bufs.s_hist, bufs.y_hist, bufs.rho, bufs.count,
-                             bufs.head, bufs.alpha, bufs.d, bufs.trial_q], device=self.device)
+                            int(accept), int(exact), int(direction), bufs.trial.jac, arm_split],
+                    outputs=[bufs.q, bufs.main.cost, bufs.main.grad, bufs.main.jac, bufs.s_hist, bufs.y_hist,
+                             bufs.rho, bufs.count, bufs.head, bufs.alpha, bufs.d, bufs.trial_q], device=self.device)
         threads = klbfgs.step_threads(bufs.rows, self.system.dof, self.device)
         if threads > 1 and self.system.dof <= klbfgs.LANES:
             wp.launch_tiled(klbfgs.lbfgs_step_block_kernel, dim=[bufs.rows], block_dim=threads, **args)
@@ -465,7 +494,7 @@ class Solver:
                          (prev.time_grad, bufs.main.time_grad)):
                 wp.copy(a, b)
         if mode != "exact":
-            self._step_kernel(bufs, accept=False, direction=True)
+            self._step_kernel(bufs, params, accept=False, direction=True)
         tr = bufs.trial
         # the trials' gradients feed the next direction only in the exact mode; the others evaluate the accepted
         # points again, gradient included, so their trials need values alone
@@ -483,7 +512,7 @@ class Solver:
         elif mode == "values":
             wp.launch(kcost.add_value_kernel, dim=R * K, inputs=[tr.time_value, float(self.weights.time)],
                       outputs=[tr.cost], device=self.device)
-        self._step_kernel(bufs, accept=True, direction=mode == "exact")
+        self._step_kernel(bufs, params, accept=True, direction=mode == "exact")
         if mode != "exact":  # the exact cost and gradient at the accepted points
             self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
         if mode == "linear":  # undo steps that the model accepted but made the exact cost worse

@@ -366,6 +366,7 @@ class _TrajOptBuffers:
         self.points = z(R * K * self.points_per_row, dof)
         self.ev = EvalBuffers(R * K * self.points_per_row, system, device, True)
         self.d, self.alpha, self.rho = z(R, V), z(R, m), z(R, m)
+        self.no_jac = wp.zeros((0, 6, V), dtype=wp.float32, device=device)  # L-BFGS without a Gauss-Newton matrix
         self.s_hist, self.y_hist = z(R, m, V), z(R, m, V)
         self.count, self.head = z(R, dtype=wp.int32), z(R, dtype=wp.int32)
         lo, hi = waypoint_bounds(system, opts.limit_margin)
@@ -416,9 +417,9 @@ class _TrajOpt:
         for it in range(iterations + 1):  # launch i accepts line search i - 1 and starts line search i
             wp.launch(klbfgs.lbfgs_step_kernel, dim=R,
                       inputs=[b.trial_cost, b.trial_grad, b.scales, b.lower, b.upper, 1e-4, self.opts.max_step,
-                              int(it > 0), 1, int(it < iterations)],
-                      outputs=[b.x, b.cost, b.grad, b.s_hist, b.y_hist, b.rho, b.count, b.head, b.alpha, b.d,
-                               b.trial_x], device=self.device)
+                              int(it > 0), 1, int(it < iterations), b.no_jac, 0],
+                      outputs=[b.x, b.cost, b.grad, b.no_jac, b.s_hist, b.y_hist, b.rho, b.count, b.head, b.alpha,
+                               b.d, b.trial_x], device=self.device)
             if it < iterations:
                 self._evaluate(b, b.trial_x, b.trial_cost, b.trial_grad, b.trial_terms, b.trial_min_dist,
                                b.seeds * K, True)
