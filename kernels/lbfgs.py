@@ -9,6 +9,10 @@ condition; if none does, the row keeps its point and drops its history.
 tests check them bit for bit): for at most ``LANES`` variables (the solver's joints) the kernel
 keeps a row's vectors in registers; for more (trajectory optimisation) ``accept_row`` and
 ``direction_row`` walk the variables in global memory.
+
+Given the pose terms' Gauss-Newton factor of each point (``jac``), the step kernels for at most ``LANES``
+variables start the two-loop recursion from ``(J^T J + sigma I)^-1`` instead of ``gamma I`` (:func:`gn_apply`,
+:func:`gn_sigma`; ``docs/design.md``, "L-BFGS with a Gauss-Newton initial matrix").
 """
 
 import warp as wp

@@ -85,12 +85,15 @@ def test_top_k_solutions_are_distinct_and_sorted(dual_franka, solvers):
                 assert np.abs(good[i] - good[j]).max() > 0.1
 
 
-def test_absolute_mode(ur5_iiwa, solvers):
+@pytest.mark.parametrize("objective", ["distance", "closed_form"])  # plain L-BFGS; Gauss-Newton, one block an arm
+def test_absolute_mode(ur5_iiwa, solvers, objective):
     q_target, q_start, _ = _problems(ur5_iiwa, 10, seed=71)
     a, b = ur5_iiwa.fk(q_target)
     target = np.stack([a, b], axis=1)
     # The UR5 is exactly constrained in absolute mode (finitely many solutions), so fewer seeds succeed.
-    res = _solver(solvers, ur5_iiwa, objective="distance", num_seeds=48).solve(target, q_start, absolute=True)
+    solver = _solver(solvers, ur5_iiwa, objective=objective, num_seeds=48)
+    assert solver.pose_gauss_newton == (objective == "closed_form")
+    res = solver.solve(target, q_start, absolute=True)
     assert res.success.mean() >= 0.8
     ra, rb = ur5_iiwa.fk(res.q)
     ok = res.success

@@ -35,12 +35,11 @@ OVERLAP_MAX_ROWS = 1024
 #: ``time_line_search="auto"`` with an expensive term on CUDA: ``"exact"`` up to this many trial rows
 #: (problems x seeds x line-search trials), where one torch call costs its launch latency; ``"values"`` above.
 AUTO_EXACT_TRIAL_ROWS = 16_384
-#: ``lbfgs_iters=None``: L-BFGS iterations of the distance objective, pose-only solves and plain L-BFGS
-#: (``pose_gauss_newton=False``) ...
+#: ``lbfgs_iters=None``: L-BFGS iterations of the distance objective, pose-only solves and plain L-BFGS ...
 LBFGS_ITERS = 100
 #: ... and of time objectives (closed form, MLP, custom terms) with the Gauss-Newton initial matrix, whose 35
 #: iterations find motions as short as 100 plain ones (30 random ``ur5_iiwa`` problems, closed form and MLP:
-#: -0.6% TOPPRA time; BENCHMARKS.md, fifteenth session).
+#: -1.6% and -2.3% TOPPRA time, 20 seeds; BENCHMARKS.md, fifteenth session).
 LBFGS_ITERS_TIME = 35
 #: Pose polish (Levenberg-Marquardt, ``kernels.select.polish_kernel``): the first and the smallest damping of the
 #: (6, 6) normal matrix J W J^T (W = v_max^2), its factor after an undone (x) or a kept (/) step, and the longest
@@ -155,8 +154,8 @@ class Solver:
         num_seeds: Seeds per problem.
         mppi_iters: MPPI iterations (0 disables the stage).
         lbfgs_iters: L-BFGS iterations (fixed count). ``None`` (default): :data:`LBFGS_ITERS_TIME` (35) for time
-            objectives with ``pose_gauss_newton``, :data:`LBFGS_ITERS` (100) otherwise (the distance surrogate,
-            pose only, plain L-BFGS).
+            objectives with ``pose_gauss_newton``, :data:`LBFGS_ITERS` (100) otherwise (by default the distance
+            surrogate and pose only, which run plain L-BFGS).
         weights: :class:`~warp_etaik.costs.Weights`; ``weights.time`` scales the time term.
         position_tolerance: Success threshold [m].
         rotation_tolerance: Success threshold [rad].
@@ -209,8 +208,9 @@ class Solver:
             a gradient also writes their weighted Jacobian), ``sigma`` the curvature along the last step that it
             does not explain. The stiff relative-pose directions get Gauss-Newton steps and the curvature pairs
             model the rest, so the time objective converges in about a third of the iterations (BENCHMARKS.md,
-            fifteenth session). ``None`` (default): on for systems of at most 16 joints (every dual-arm
-            system); ``False``: plain L-BFGS.
+            fifteenth session). ``None`` (default): on for time objectives (closed form, MLP, custom terms) on
+            systems of at most 16 joints (every dual-arm system), off for the distance surrogate and pose-only
+            solves, where it gave no shorter motions; ``False``: plain L-BFGS.
         use_graph: Capture the whole solve (Warp launches and, for the MLP, the torch
             calls, on one stream or forked onto the second and joined) in a CUDA graph per problem count
             and replay it;
@@ -308,10 +308,12 @@ class Solver:
 
         if pose_gauss_newton and system.dof > LANES:
             raise ValueError(f"pose_gauss_newton needs at most {LANES} joints; {system.name!r} has {system.dof}")
-        self.pose_gauss_newton = system.dof <= LANES if pose_gauss_newton is None else bool(pose_gauss_newton)
         time_objective = self.time_term is not None and getattr(self.time_term, "name", "") != "distance"
+        if pose_gauss_newton is None:
+            pose_gauss_newton = time_objective and system.dof <= LANES
+        self.pose_gauss_newton = bool(pose_gauss_newton)
         if lbfgs_iters is None:
-            lbfgs_iters = LBFGS_ITERS_TIME if time_objective and self.pose_gauss_newton else LBFGS_ITERS
+            lbfgs_iters = LBFGS_ITERS_TIME if self.pose_gauss_newton and time_objective else LBFGS_ITERS
         self.lbfgs_iters = int(lbfgs_iters)
         self._torch_capture = False
         self.use_graph = self.device.is_cuda if use_graph is None else bool(use_graph)
