@@ -121,8 +121,13 @@ def spread_row(
     dco = float(0.0)
     dcpb = float(0.0)
     dcob = float(0.0)
+    jinv = wp.identity(3, dtype=float)  # d phi = Jr^-1(phi) w, for the Gauss-Newton factor
+    jinv_b = wp.identity(3, dtype=float)
     if t == 0 or (with_grad != 0 and t < ndof):  # t is the thread's first item
         e_p, phi, e_pb, phi_b = row_residual(chain, X, row, target, row / rows_per_problem, params.mode)
+        if with_grad != 0 and jac.shape[0] > 0:
+            jinv = right_jacobian_inv(phi)
+            jinv_b = right_jacobian_inv(phi_b)
         cp, dcp = pseudo_huber(wp.dot(e_p, e_p), params.w_position, params.delta_position)
         co, dco = pseudo_huber(wp.dot(phi, phi), params.w_orientation, params.delta_orientation)
         cpb, dcpb = pseudo_huber(wp.dot(e_pb, e_pb), params.w_position, params.delta_position)
@@ -152,18 +157,20 @@ def spread_row(
             dp, dw = joint_pose_derivative(chain, X, row, k, params.mode)
             ek = e_p
             phik = phi
+            jinvk = jinv
             sp = dcp
             so = dco
             if params.mode != MODE_RELATIVE and k >= chain.num_ref_dof:
                 ek = e_pb
                 phik = phi_b
+                jinvk = jinv_b
                 sp = dcpb
                 so = dcob
             grad[row, k] = g_lim + 2.0 * (sp * wp.dot(ek, dp) + so * wp.dot(phik, dw))
             if jac.shape[0] > 0:  # the pose terms' Gauss-Newton factor: J~^T J~ = 2 sp dp dp^T + 2 so dphi dphi^T
                 a = wp.sqrt(2.0 * sp)
                 b = wp.sqrt(2.0 * so)
-                dphi = right_jacobian_inv(phik) * dw
+                dphi = jinvk * dw
                 for i in range(3):
                     jac[row, i, k] = a * dp[i]
                     jac[row, 3 + i, k] = b * dphi[i]
