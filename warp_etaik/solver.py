@@ -291,10 +291,12 @@ class Solver:
         if time_line_search == "auto":
             time_line_search = "values" if getattr(self.time_term, "expensive", False) else "exact"
         self.time_line_search = time_line_search
+        # a time objective: a term other than the distance surrogate (which is the regulariser itself)
+        time_objective = self.time_term is not None and getattr(self.time_term, "name", "") != "distance"
         reg = float(distance_regularization)
         if not (reg >= 0.0 and np.isfinite(reg)):
             raise ValueError(f"distance_regularization must be finite and >= 0, got {distance_regularization}")
-        if self.time_term is None or getattr(self.time_term, "name", "") == "distance":
+        if not time_objective:
             reg = 0.0
         self.distance_regularization = reg
         self._vlim = wp.array(system.velocity_limits.astype(np.float32), dtype=wp.float32, device=self.device)
@@ -308,7 +310,6 @@ class Solver:
 
         if pose_gauss_newton and system.dof > LANES:
             raise ValueError(f"pose_gauss_newton needs at most {LANES} joints; {system.name!r} has {system.dof}")
-        time_objective = self.time_term is not None and getattr(self.time_term, "name", "") != "distance"
         if pose_gauss_newton is None:
             pose_gauss_newton = time_objective and system.dof <= LANES
         self.pose_gauss_newton = bool(pose_gauss_newton)

@@ -351,6 +351,7 @@ class _TrajOptBuffers:
     def __init__(self, system: DualArmSystem, pairs: int, seeds: int, num_waypoints: int, opts: TrajOptOptions,
                  device):
         from .kernels.cost import EvalBuffers
+        from .kernels.lbfgs import GN_ROWS
 
         dof, W, K, m = system.dof, num_waypoints, len(opts.line_search_scales), opts.history
         R, V = pairs * seeds, num_waypoints * system.dof
@@ -366,7 +367,7 @@ class _TrajOptBuffers:
         self.points = z(R * K * self.points_per_row, dof)
         self.ev = EvalBuffers(R * K * self.points_per_row, system, device, True)
         self.d, self.alpha, self.rho = z(R, V), z(R, m), z(R, m)
-        self.no_jac = wp.zeros((0, 6, V), dtype=wp.float32, device=device)  # L-BFGS without a Gauss-Newton matrix
+        self.no_jac = z(0, GN_ROWS, V)  # plain L-BFGS: no Gauss-Newton factor
         self.s_hist, self.y_hist = z(R, m, V), z(R, m, V)
         self.count, self.head = z(R, dtype=wp.int32), z(R, dtype=wp.int32)
         lo, hi = waypoint_bounds(system, opts.limit_margin)
