@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from warp_etaik import Solver
+from warp_etaik.solver import AUTO_LINEAR_MIN_SEEDS
 
 
 def _problems(system, n, seed):
@@ -239,8 +240,13 @@ def test_model_line_searches_match_exact(ur5_iiwa):
     linear = Solver(ur5_iiwa, device="cpu", objective=Expensive(), num_seeds=12, time_line_search="linear")
     assert values.time_line_search == "values" and exact.time_line_search == "exact"
     a, b, c = exact.solve(target, q_start), values.solve(target, q_start), linear.solve(target, q_start)
-    # "auto" is "values" on the CPU at every size; the solve reports the mode it ran
+    # "auto" is "values" on the CPU at every size below AUTO_LINEAR_MIN_SEEDS seeds a problem, "linear" from
+    # there (for expensive terms only); the solve reports the mode it ran
     assert values.line_search_for(12 * 12) == values.line_search_for(10 ** 6) == "values"
+    many = Solver(ur5_iiwa, device="cpu", objective=Expensive(), num_seeds=AUTO_LINEAR_MIN_SEEDS)
+    assert many.line_search_for(AUTO_LINEAR_MIN_SEEDS) == many.line_search_for(10 ** 6) == "linear"
+    cheap = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=AUTO_LINEAR_MIN_SEEDS)
+    assert cheap.line_search_for(AUTO_LINEAR_MIN_SEEDS) == "exact"
     assert (a.info["time_line_search"], b.info["time_line_search"], c.info["time_line_search"]) == \
         ("exact", "values", "linear")
     t_exact = a.terms["time"][a.success].mean()

@@ -273,27 +273,36 @@ def time_term_flops(objective: str, dof: int, mlp_flops: int) -> int:
     return {"distance": 7 * dof, "mlp": mlp_flops}.get(objective, 0)
 
 
-def iteration_counts(system, solver, objective: str, mlp_flops: int, mlp_wbytes: int) -> tuple[int, int, int]:
+def iteration_counts(system, solver, objective: str, mlp_flops: int, mlp_wbytes: int,
+                     mode: str) -> tuple[int, int, int]:
     """(FLOPs per row, bytes per row, fixed bytes) of one L-BFGS iteration (kernels/lbfgs.py + one
-    evaluation of all K trials). Must move per row: read q, grad, the s/y history (m pairs), rho,
-    count, head; write q, grad, cost, one new s/y pair, rho, count, head. Trial points, their
-    costs and gradients can stay on chip; the MLP weights are read once per iteration.
+    evaluation of all K trials) with line-search ``mode`` (the ``time_line_search`` the solve ran). Must
+    move per row: read q, grad, the s/y history (m pairs), rho, count, head; write q, grad, cost, one new
+    s/y pair, rho, count, head. Trial points, their costs and gradients can stay on chip; the MLP weights
+    are read once per iteration.
 
-    With ``solver.time_line_search == "linear"`` the trials use a first-order model of the time
-    term (4 n per trial), and the accepted point gets one exact evaluation with the time term
-    (plus the time value and gradient at the current point: n + 1 floats read and written)."""
+    ``"exact"``: the cost and time term with gradient at every trial. ``"values"``: the time term's value
+    alone at the trials (half of ``mlp_flops``, its forward pass), then the accepted point again with
+    gradient. ``"linear"``: a first-order model of the time term at the trials (4 n per trial), the
+    accepted point with gradient (plus the time value and gradient at the current point: n + 1 floats
+    read and written)."""
     n, m, K = system.dof, solver.history, len(solver.line_search_scales)
     has_time = solver.time_term is not None
-    linear = has_time and getattr(solver, "time_line_search", "exact") == "linear"
-    f_time = time_term_flops(objective, n, mlp_flops) + (2 * n + 2 if has_time else 0)
+    mode = mode if has_time else "exact"
+    f_add = 2 * n + 2 if has_time else 0
+    f_time = time_term_flops(objective, n, mlp_flops) + f_add
+    f_eval = evaluate_flops(system)
     f_dir = 8 * m * n + 4 * n + 2 * m
     f_accept = K * (2 * n + 3) + 5 * n
     by = 4 * (2 * m * n + 6 * n + m + 6)
-    if linear:
-        flops = f_dir + K * (3 * n + evaluate_flops(system) + 4 * n) + f_accept + evaluate_flops(system) + f_time
+    if mode == "linear":
+        flops = f_dir + K * (3 * n + f_eval + 4 * n) + f_accept + f_eval + f_time
         by += 4 * 2 * (n + 1)
+    elif mode == "values":
+        f_value = time_term_flops(objective, n, mlp_flops // 2 if objective == "mlp" else mlp_flops) + 1
+        flops = f_dir + K * (3 * n + f_eval + f_value) + f_accept + f_eval + f_time
     else:
-        flops = f_dir + K * (3 * n + evaluate_flops(system) + f_time) + f_accept
+        flops = f_dir + K * (3 * n + f_eval + f_time) + f_accept
     return flops, by, (mlp_wbytes if objective == "mlp" else 0)
 
 
@@ -913,15 +922,16 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
         pose_ok = bool(r.position_error[0] <= solver.position_tolerance and
                        r.rotation_error[0] <= solver.rotation_tolerance)
         mlp_fl, mlp_wb = mlp_counts(ctx.time_model()) if objective == "mlp" else (0, 0)
+        mode = (r.info or {}).get("time_line_search", "exact")
         fl, by, fixed = iteration_counts(ctx.system, solver, objective if objective != "pose-only" else "none",
-                                         mlp_fl, mlp_wb)
+                                         mlp_fl, mlp_wb, mode)
         graph = (r.info or {}).get("graph", "eager")
         return dict(mode="eager" if graph == "eager" else f"graph (Solver, {graph})",
                     success=float(r.success[0]), pose_success=float(pose_ok),
                     position_error=float(r.position_error[0]), rotation_error=float(r.rotation_error[0]),
                     lbfgs_iters=solver.lbfgs_iters, mppi_iters=solver.mppi_iters,
                     solver_graph=graph,
-                    time_line_search=(r.info or {}).get("time_line_search", "exact"),
+                    time_line_search=mode,
                     line_search_trials=len(solver.line_search_scales),
                     iteration_counts=dict(flops_per_row=fl, bytes_per_row=by, fixed_bytes=fixed))
 

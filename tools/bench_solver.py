@@ -100,7 +100,8 @@ def bench_system(name, args, rows):
                        toppra_time_mean=float(t_exec[ok].mean()) if ok.any() else None,
                        toppra_time_reference=float(toppra_times(q_s[:n], q_t[:n], system).mean()),
                        lbfgs_iters=solver.lbfgs_iters, mppi_iters=solver.mppi_iters, graph=solver.graph_mode,
-                       time_line_search=solver.time_line_search,
+                       time_line_search=solver.line_search_for(chunk * seeds),  # of the batch
+                       time_line_search_one_query=solver.line_search_for(seeds),
                        median_ms_per_problem_batch=1e3 * t_batch / chunk, batch=chunk)
             rows.append(row)
             print(json.dumps(row), flush=True)

@@ -33,8 +33,14 @@ _SELECT = {"pose": 0, "cost": 1, "time": 2}
 #: H100 it made the 20-seed MLP solve (80 trial rows) 1.45x faster and the 2,000-seed one (8,000) 10% slower.
 OVERLAP_MAX_ROWS = 1024
 #: ``time_line_search="auto"`` with an expensive term on CUDA: ``"exact"`` up to this many trial rows
-#: (problems x seeds x line-search trials), where one torch call costs its launch latency; ``"values"`` above.
+#: (problems x seeds x line-search trials), where one torch call costs its launch latency; above, as on the CPU:
 AUTO_EXACT_TRIAL_ROWS = 16_384
+#: ... ``"linear"`` from this many seeds a problem, ``"values"`` below. With the Gauss-Newton initial matrix the
+#: first-order model finds motions as fast as exact values from 200 seeds on (MLP, 30 random ``ur5_iiwa``
+#: problems, TOPPRA times: +0.4% at 200 seeds, -0.7% at 500, -0.3% at 2,000 on 10 problems) for one network call
+#: an iteration instead of two (the trials' forward passes are 4 of every 5 rows the network sees), but not at
+#: fewer (+1.3% at 32 seeds, +3.0% at 64).
+AUTO_LINEAR_MIN_SEEDS = 200
 #: ``lbfgs_iters=None``: L-BFGS iterations of the distance objective, pose-only solves and plain L-BFGS ...
 LBFGS_ITERS = 100
 #: ... and of time objectives (closed form, MLP, custom terms) with the Gauss-Newton initial matrix, whose 35
@@ -176,9 +182,11 @@ class Solver:
             gradient once per iteration at the accepted point. ``"linear"``: its first-order
             model around the current point (one evaluation per iteration; a step whose exact
             cost rose is undone). ``"auto"`` (default): ``"exact"`` for cheap terms; for
-            expensive ones (the MLP) ``"values"``, except on CUDA for solves of at most
+            expensive ones (the MLP) on CUDA ``"exact"`` for solves of at most
             :data:`AUTO_EXACT_TRIAL_ROWS` trial rows, where a call costs its launch latency, not
-            its rows, and ``"exact"`` needs one call per iteration instead of two.
+            its rows, and ``"exact"`` needs one call per iteration instead of two; otherwise
+            ``"linear"`` from :data:`AUTO_LINEAR_MIN_SEEDS` seeds a problem (as good there, on a
+            fifth of the rows), ``"values"`` below.
         distance_regularization: For time objectives (closed form, MLP, custom terms), add
             ``weights.time * distance_regularization * sum_k ((q_k - q0_k) / v_k)^2`` to the cost
             [1/s]: the velocity-normalised joint distance as a tie-breaker that pulls the joints
@@ -531,10 +539,11 @@ class Solver:
         """The line-search mode (see ``time_line_search``) of a solve with ``rows`` = problems x seeds."""
         if self.time_term is None:
             return "exact"
-        if (self._auto_line_search and self.time_line_search == "values" and self.device.is_cuda
-                and rows * len(self.line_search_scales) <= AUTO_EXACT_TRIAL_ROWS):
+        if not (self._auto_line_search and self.time_line_search == "values"):
+            return self.time_line_search
+        if self.device.is_cuda and rows * len(self.line_search_scales) <= AUTO_EXACT_TRIAL_ROWS:
             return "exact"
-        return self.time_line_search
+        return "linear" if self.num_seeds >= AUTO_LINEAR_MIN_SEEDS else "values"
 
     def _polish(self, bufs: _Buffers, mode: int):
         from .kernels import select as ksel
