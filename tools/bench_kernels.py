@@ -1059,6 +1059,13 @@ def registry(args) -> list[tuple[str, str, Callable, dict, bool]]:
     return [r for r in R if r[0] in args.items and (args.peers or not r[4])]
 
 
+def is_variant(entry) -> bool:
+    """A registry entry that times a solve with some option changed (not a default solve, the LM-only bare
+    solver or a peer)."""
+    item, _, factory, kw, _ = entry
+    return factory is make_solve and bool(set(kw) - {"objective", "iters", "lm_only", "core_only"})
+
+
 # ----------------------------------------------------------------------------- runner
 class Runner:
     def __init__(self, args, info: dict, ceilings: dict):
@@ -1174,30 +1181,38 @@ class Runner:
                 break
             ctx = Ctx(name, a)
             reg = registry(a)
-            for rows in a.sizes:
-                solves: dict = {}
-                for item, impl, factory, kw, _ in reg:
-                    if self.over_budget():
-                        break
-                    if rows not in (a.solve_sizes if item == "solve" else a.kernel_sizes):
-                        continue
-                    out = self.run_op(ctx, item, impl, factory, kw, rows)
-                    if (factory is make_solve and set(kw) == {"objective", "iters"} and out and "eager" in out
-                            and "median_ms" in out["eager"]):  # the plain solves, not their variants
-                        solves[(kw["objective"], kw["iters"])] = out["eager"]
-                    gc.collect()
-                    if ctx.device.is_cuda:
-                        import torch
-
-                        torch.cuda.empty_cache()
-                for obj in a.objectives:
-                    hi, lo = solves.get((obj, a.lbfgs_iters)), solves.get((obj, a.iters_lo))
-                    if hi and lo:
-                        self.iteration_row(ctx, obj, rows, hi, lo)
-                solves.clear()
-                gc.collect()
-                wp.synchronize_device(ctx.device)
+            # every size's headline rows (kernels, default solves, peers) before any solve variant, so that a
+            # run cut short by its time budget still has the whole table of defaults
+            for variants in (False, True):
+                for rows in a.sizes:
+                    self.run_size(ctx, [r for r in reg if is_variant(r) == variants], rows)
         self.save()
+
+    def run_size(self, ctx, reg, rows: int) -> None:
+        import warp as wp
+
+        a = self.args
+        solves: dict = {}
+        for item, impl, factory, kw, _ in reg:
+            if self.over_budget():
+                break
+            if rows not in (a.solve_sizes if item == "solve" else a.kernel_sizes):
+                continue
+            out = self.run_op(ctx, item, impl, factory, kw, rows)
+            if (factory is make_solve and set(kw) == {"objective", "iters"} and out and "eager" in out
+                    and "median_ms" in out["eager"]):  # the plain solves, not their variants
+                solves[(kw["objective"], kw["iters"])] = out["eager"]
+            gc.collect()
+            if ctx.device.is_cuda:
+                import torch
+
+                torch.cuda.empty_cache()
+        for obj in a.objectives:
+            hi, lo = solves.get((obj, a.lbfgs_iters)), solves.get((obj, a.iters_lo))
+            if hi and lo:
+                self.iteration_row(ctx, obj, rows, hi, lo)
+        gc.collect()
+        wp.synchronize_device(ctx.device)
 
 
 # ----------------------------------------------------------------------------- table
