@@ -1062,7 +1062,7 @@ def registry(args) -> list[tuple[str, str, Callable, dict, bool]]:
 def is_variant(entry) -> bool:
     """A registry entry that times a solve with some option changed (not a default solve, the LM-only bare
     solver or a peer)."""
-    item, _, factory, kw, _ = entry
+    _, _, factory, kw, _ = entry
     return factory is make_solve and bool(set(kw) - {"objective", "iters", "lm_only", "core_only"})
 
 
