@@ -1173,8 +1173,6 @@ class Runner:
                            f"{hi['line_search_trials']} line-search trials per row; floor: state that must move"))
 
     def run(self):
-        import warp as wp
-
         a = self.args
         for name in a.systems:
             if self.over_budget():
