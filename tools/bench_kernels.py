@@ -299,7 +299,7 @@ def iteration_counts(system, solver, objective: str, mlp_flops: int, mlp_wbytes:
         flops = f_dir + K * (3 * n + f_eval + 4 * n) + f_accept + f_eval + f_time
         by += 4 * 2 * (n + 1)
     elif mode == "values":
-        f_value = time_term_flops(objective, n, mlp_flops // 2 if objective == "mlp" else mlp_flops) + 1
+        f_value = time_term_flops(objective, n, mlp_flops // 2) + 1  # the MLP's forward pass; add_value
         flops = f_dir + K * (3 * n + f_eval + f_value) + f_accept + f_eval + f_time
     else:
         flops = f_dir + K * (3 * n + f_eval + f_time) + f_accept
