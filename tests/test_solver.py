@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from warp_etaik import Solver
-from warp_etaik.solver import AUTO_LINEAR_MIN_SEEDS
+from warp_etaik.solver import AUTO_LINEAR_MIN_SEEDS, LINE_SEARCH_SCALES, LINE_SEARCH_SCALES_MANY_SEEDS, MANY_SEEDS
 
 
 def _problems(system, n, seed):
@@ -259,6 +259,25 @@ def test_model_line_searches_match_exact(ur5_iiwa):
     assert values._buffers[12].trial.F.shape[0] == linear._buffers[12].trial.F.shape[0] == 1
     with pytest.raises(ValueError, match="time_line_search"):
         Solver(ur5_iiwa, device="cpu", time_line_search="quadratic")
+
+
+def test_line_search_scales_follow_the_seed_count(ur5_iiwa):
+    """``line_search_scales=None`` tries cuRobo's four scales, but two (half the trial rows) for time objectives with
+    the Gauss-Newton initial matrix from MANY_SEEDS seeds a problem, and still reaches the pose there; plain L-BFGS
+    and the distance surrogate keep four; given scales are kept."""
+    few = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=MANY_SEEDS - 1)
+    many = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=MANY_SEEDS, mppi_iters=1, lbfgs_iters=8)
+    plain = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=MANY_SEEDS, pose_gauss_newton=False)
+    distance = Solver(ur5_iiwa, device="cpu", objective="distance", num_seeds=MANY_SEEDS)
+    given = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=MANY_SEEDS, line_search_scales=(0.5, 1))
+    assert few.line_search_scales == plain.line_search_scales == distance.line_search_scales == LINE_SEARCH_SCALES
+    assert LINE_SEARCH_SCALES == (0.05, 0.2, 0.5, 1.0)
+    assert many.line_search_scales == LINE_SEARCH_SCALES_MANY_SEEDS == (0.25, 1.0)
+    assert given.line_search_scales == (0.5, 1.0)
+    q_target, q_start, target = _problems(ur5_iiwa, 1, seed=53)
+    res = many.solve(target, q_start)
+    assert many._buffers[1].trial.X.shape[0] == MANY_SEEDS * 2
+    assert res.success.all() and res.position_error.max() < 1e-3
 
 
 def test_distance_regularization_is_the_weighted_distance(ur5_iiwa):

@@ -41,6 +41,16 @@ AUTO_EXACT_TRIAL_ROWS = 16_384
 #: an iteration instead of two (the trials' forward passes are 4 of every 5 rows the network sees), but not at
 #: fewer (+1.3% at 32 seeds, +3.0% at 64).
 AUTO_LINEAR_MIN_SEEDS = 200
+#: ``line_search_scales=None``: the step scales the line search tries in parallel: cuRobo's four ...
+LINE_SEARCH_SCALES = (0.05, 0.2, 0.5, 1.0)
+#: ... but for time objectives with the Gauss-Newton initial matrix, from :data:`MANY_SEEDS` seeds a problem, these
+#: two: half the trial rows of every iteration. There the best seed is as good (MLP, random ``ur5_iiwa`` problems,
+#: TOPPRA times against the four: -0.0% at 200 seeds, +0.9% at 500, -0.8% at 2,000 with the linear model; -1.0% at
+#: 200 and -2.0% at 2,000 with values; BENCHMARKS.md, seventeenth session); with fewer seeds it is not (+1.1% at 20),
+#: nor with plain L-BFGS (the distance surrogate: +8.0% at 200 seeds).
+LINE_SEARCH_SCALES_MANY_SEEDS = (0.25, 1.0)
+#: Seeds a problem from which ``line_search_scales=None`` may take :data:`LINE_SEARCH_SCALES_MANY_SEEDS`.
+MANY_SEEDS = 200
 #: ``lbfgs_iters=None``: L-BFGS iterations of the distance objective, pose-only solves and plain L-BFGS ...
 LBFGS_ITERS = 100
 #: ... and of time objectives (closed form, MLP, custom terms) with the Gauss-Newton initial matrix, whose 35
@@ -170,9 +180,12 @@ class Solver:
         include_start: Use the start configuration as seed 0 of every problem.
         mppi_particles: Particles per seed and MPPI iteration (particle 0 is the mean).
         mppi_sigma: Initial MPPI standard deviation as a fraction of each joint range.
-        line_search_scales: Step scales tried in parallel by the line search (cuRobo's four by default;
-            three, ``(0.1, 0.4, 1.0)``, find equally fast best solutions on random problems for a quarter
-            fewer trial rows, but made the bundled scan 1-5% slower: BENCHMARKS.md, ninth session).
+        line_search_scales: Step scales tried in parallel by the line search (each a fraction of the L-BFGS step).
+            ``None`` (default): cuRobo's four, :data:`LINE_SEARCH_SCALES`; for time objectives with
+            ``pose_gauss_newton`` from :data:`MANY_SEEDS` seeds a problem two,
+            :data:`LINE_SEARCH_SCALES_MANY_SEEDS`, which find equally fast best solutions there on half the
+            trial rows. With fewer seeds fewer scales lose: three, ``(0.1, 0.4, 1.0)``, made the bundled scan
+            1-5% slower (BENCHMARKS.md, ninth session).
         history: L-BFGS memory.
         max_step: Largest joint step of one L-BFGS iteration [rad].
         polish_iters: Levenberg-Marquardt pose-polish iterations at the end (0 disables; alone, with
@@ -243,7 +256,7 @@ class Solver:
         include_start: bool = True,
         mppi_particles: int = 16,
         mppi_sigma: float = 0.05,
-        line_search_scales=(0.05, 0.2, 0.5, 1.0),
+        line_search_scales=None,
         history: int = 6,
         max_step: float = 0.3,
         polish_iters: int = 4,
@@ -267,14 +280,15 @@ class Solver:
                         ("mppi_sigma", mppi_sigma), ("max_step", max_step)):
             if not (isinstance(v, numbers.Real) and np.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        try:
-            scales = np.asarray(line_search_scales, dtype=np.float64)
-        except (TypeError, ValueError):
-            scales = None
-        scales = scales if scales is not None and scales.ndim == 1 else None
-        if scales is None or scales.size == 0 or not np.all(np.isfinite(scales) & (scales > 0)):
-            raise ValueError(f"line_search_scales must be a non-empty sequence of finite step scales > 0, "
-                             f"got {line_search_scales!r}")
+        if line_search_scales is not None:
+            try:
+                scales = np.asarray(line_search_scales, dtype=np.float64)
+            except (TypeError, ValueError):
+                scales = None
+            scales = scales if scales is not None and scales.ndim == 1 else None
+            if scales is None or scales.size == 0 or not np.all(np.isfinite(scales) & (scales > 0)):
+                raise ValueError(f"line_search_scales must be a non-empty sequence of finite step scales > 0, "
+                                 f"got {line_search_scales!r}")
         if weights is not None and not isinstance(weights, Weights):
             raise TypeError(f"weights must be a warp_etaik.Weights, got {type(weights).__name__}")
         self.system = system
@@ -290,7 +304,6 @@ class Solver:
         self.seed = int(seed)
         self.include_start = bool(include_start)
         self.mppi_particles, self.mppi_sigma = int(mppi_particles), float(mppi_sigma)
-        self.line_search_scales = tuple(float(s) for s in line_search_scales)
         self.history, self.max_step, self.polish_iters = int(history), float(max_step), int(polish_iters)
         if time_line_search not in ("auto", "exact", "values", "linear"):
             raise ValueError(f"time_line_search must be 'auto', 'exact', 'values' or 'linear', "
@@ -324,6 +337,10 @@ class Solver:
         if lbfgs_iters is None:
             lbfgs_iters = LBFGS_ITERS_TIME if self.pose_gauss_newton and time_objective else LBFGS_ITERS
         self.lbfgs_iters = int(lbfgs_iters)
+        if line_search_scales is None:
+            many = self.pose_gauss_newton and time_objective and self.num_seeds >= MANY_SEEDS
+            line_search_scales = LINE_SEARCH_SCALES_MANY_SEEDS if many else LINE_SEARCH_SCALES
+        self.line_search_scales = tuple(float(s) for s in line_search_scales)
         self._torch_capture = False
         self.use_graph = self.device.is_cuda if use_graph is None else bool(use_graph)
         self._overlap_max_rows = OVERLAP_MAX_ROWS if overlap_time_term is None else 1 << 62
