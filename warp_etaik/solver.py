@@ -256,7 +256,7 @@ class Solver:
         include_start: bool = True,
         mppi_particles: int = 16,
         mppi_sigma: float = 0.05,
-        line_search_scales=None,
+        line_search_scales: tuple[float, ...] | None = None,
         history: int = 6,
         max_step: float = 0.3,
         polish_iters: int = 4,
