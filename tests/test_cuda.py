@@ -125,6 +125,18 @@ def test_default_overlap_is_for_small_evaluations_only(ur5_iiwa, model):
         assert s.solve(target, q[:1]).info["overlap_time_term"] is (seeds == 20)  # the replayed graph's
 
 
+def test_torch_graph_warm_up_runs_the_replays_iterations(ur5_iiwa, model):
+    """With a torch MLP the graph cannot stop early, so the eager warm-up (the first call) runs the full count as
+    well: the first and the replayed call report the same iterations for the same inputs."""
+    q = ur5_iiwa.sample_configurations(2, seed=7)
+    target = ur5_iiwa.relative_pose(q[1:])
+    s = _solver(ur5_iiwa, model, "torch", None, num_seeds=20, lbfgs_iters=30, early_exit=1e6, early_exit_every=5)
+    first, again = s.solve(target, q[:1]), s.solve(target, q[:1])
+    assert again.info["graph"] == "torch"
+    assert first.info["lbfgs_iterations"] == again.info["lbfgs_iterations"] == 30
+    np.testing.assert_allclose(again.terms["time"], first.terms["time"], rtol=0.05)
+
+
 @pytest.mark.parametrize("precision, tol", [("fp32", 1e-5), ("tf32", 3e-3)])
 def test_tile_mlp_matches_torch_float64(precision, tol):
     """The fused tile MLP on CUDA (cuBLASDx products; tf32 keeps 10 mantissa bits) against float64 torch,

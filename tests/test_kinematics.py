@@ -447,12 +447,27 @@ def test_malformed_robots_and_systems_are_rejected(ur5_iiwa, tmp_path):
     bad_mimic = _TWO_LINKS.format(mimic='<mimic joint="j" multiplier="abc"/>', extra="")
     with pytest.raises(UrdfError, match="mimic multiplier"):
         RobotModel.from_urdf(str(_write(tmp_path / "mimic.urdf", bad_mimic)), tcp_link="l1", acceleration=[1])
+    lost_mimic = _TWO_LINKS.format(mimic='<mimic joint="zzz"/>', extra="")
+    with pytest.raises(UrdfError, match="joint 'j' mimics 'zzz', which is not a joint"):
+        RobotModel.from_urdf(str(_write(tmp_path / "lost.urdf", lost_mimic)), tcp_link="l1", acceleration=[1])
+    # a mimic joint in the TCP chain would be an independent DoF whose coupling FK ignores
+    chained = _TWO_LINKS.format(mimic="", extra='<link name="l2"/><joint name="j2" type="revolute"><parent link="l1"/>'
+                                '<child link="l2"/><axis xyz="0 0 1"/><limit lower="-1" upper="1" velocity="1"/>'
+                                '<mimic joint="j" multiplier="2"/></joint>')
+    with pytest.raises(UrdfError, match=r"mimic joints between 'l0' and 'l2' are not supported: 'j2' \(mimics 'j'\)"):
+        RobotModel.from_urdf(str(_write(tmp_path / "chain.urdf", chained)), tcp_link="l2", acceleration=[1, 1])
+    assert RobotModel.from_urdf(str(tmp_path / "chain.urdf"), tcp_link="l1", acceleration=[1]).dof == 1
     good = str(_write(tmp_path / "good.urdf", _TWO_LINKS.format(mimic="", extra="")))
     for spheres, match in (({"l1": [[0, 0, 0.25, np.nan]]}, "sphere 0 of link 'l1'"),
                            ({"l1": [[np.inf, 0, 0, 0.1]]}, "finite"),
                            ({"l1": [0, 0, 0, 0.1]}, r"list of \[x, y, z, r\] rows")):
         with pytest.raises(ValueError, match=match):
             RobotModel.from_urdf(good, tcp_link="l1", acceleration=[1], spheres=spheres)
+    for kw, match in ((dict(spheres=[[0, 0, 0, 0.1]]), "spheres must map link names"),
+                      (dict(ignore_pairs=[("l1",)]), r"ignore_pairs must be \(link, link\) pairs"),
+                      (dict(acceleration="fast"), "acceleration limits must be numbers")):
+        with pytest.raises(ValueError, match=match):
+            RobotModel.from_urdf(good, tcp_link="l1", **{"acceleration": [1], **kw})
     with pytest.raises(TypeError, match="path of a URDF file"):
         RobotModel.from_urdf(open(good).read(), tcp_link="l1", acceleration=[1])
     # system files: a misspelt key, a negative margin, a value that is not a table
@@ -461,7 +476,16 @@ def test_malformed_robots_and_systems_are_rejected(ur5_iiwa, tmp_path):
                             ("collision_margin = 0.01", "collision_margin = -0.5", "collision_margin must be"),
                             ('arm = "tool"', 'arm = "tool"\nradius_typo = 1', r"attachments\[0\]: unknown key"),
                             ('xyz = [0.0, -0.5, 0.4775]', 'xyz = [0.0, -0.5, 0.4775]\ncolour = "red"',
-                             r"obstacles\[0\]: unknown key")):
+                             r"obstacles\[0\]: unknown key"),
+                            # values the loaders used to take silently: a NaN box drops out of the collision model
+                            ("size = [1.28, 0.82, 0.945]", "size = [nan, 0.82, 0.945]", r"box size must be a finite"),
+                            ("size = [1.28, 0.82, 0.945]", "size = [1.28, 0.82]", r"box size must be 3 finite"),
+                            ("size = [0.11, 0.11, 0.17]", "size = [-0.11, 0.11, 0.17]", r"box size must be a finite"),
+                            ("radius = 0.08", "radius = nan", r"sphere radius must be a finite"),
+                            ("radius = 0.08", "radius = -0.08", r"sphere radius must be a finite"),
+                            ('arm = "tool"', 'arms = "tool"', r"unknown key\(s\) \['arms'\]"),
+                            ("home = [0.03,", "home = [9.0,", r"home is outside the joint limits at \['reference/"),
+                            ("home = [0.03,", 'home = ["a",', r"home: expected a list of numbers")):
         assert old in text
         path = _write(tmp_path / "cell.toml", text.replace(old, new, 1))
         with pytest.raises(ValueError, match=match):
@@ -470,6 +494,10 @@ def test_malformed_robots_and_systems_are_rejected(ur5_iiwa, tmp_path):
         load_system(None)
     with pytest.raises(ValueError, match="n must be an integer >= 0"):
         ur5_iiwa.sample_configurations(-1)
+    with pytest.raises(ValueError, match="seed must be an integer >= 0"):
+        ur5_iiwa.sample_configurations(2, seed=-1)
+    with pytest.raises(TypeError, match="enable must be a sequence of names"):
+        load_system("ur5_iiwa", enable="viewpoint_sphere")
     assert ur5_iiwa.sample_configurations(0).shape == (0, ur5_iiwa.dof)
 
 

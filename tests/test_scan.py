@@ -110,6 +110,31 @@ def test_cli_bad_input(tmp_path, capsys):
         os.chmod(ro, 0o700)
     for d in ("o1", "o2"):
         assert not (tmp_path / d / "report.json").exists()
+    # --model is a path or a bundled model's name: a missing one is named as such, not as "no bundled model"
+    assert main(["scan", "--model", str(tmp_path / "nope.pt"), "--out", str(tmp_path / "o3")]) == 2
+    assert "no time-model checkpoint at" in capsys.readouterr().err
+    for flag, value, match in (("--cap-angle", "500", "--cap-angle"), ("--cap-angle", "nan", "--cap-angle"),
+                               ("--standoff", "nan", "standoff")):
+        assert main(["scan", flag, value, "--out", str(tmp_path / "o4")]) == 2
+        assert match in capsys.readouterr().err
+
+
+def test_scan_reports_an_unreachable_view_and_takes_the_systems_own_options(tmp_path):
+    """A view no seed reaches is kept as a failed view (its best attempt), not a crash; without --enable the scan
+    switches on the viewpoint sphere only where the system has one (dual_franka has none)."""
+    from warp_etaik.system import system_options
+
+    assert system_options("ur5_iiwa") == ("viewpoint_sphere",) and system_options("dual_franka") == ()
+    views = tmp_path / "views.json"
+    views.write_text(json.dumps({"views": [[0, 0, 0.45, 1, 0, 0, 0], [5, 0, 0, 0, 0, 0, 1]]}))  # 5 m: out of reach
+    out = tmp_path / "out"
+    assert main(["scan", "--system", "dual_franka", "--views-file", str(views), "--num-seeds", "8", "--no-simulate",
+                 "--no-reorder", "--method", "distance", "--compare", "--out", str(out), "--quiet"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["config"]["enable"] == []
+    m = report["methods"]["distance"]
+    assert m["success"] is False and [v["success"] for v in m["views"]] == [True, False]
+    assert m["views"][1]["position_error"] > 1.0
 
 
 def test_reports_are_strict_json_written_atomically(tmp_path):

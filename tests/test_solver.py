@@ -127,20 +127,33 @@ def test_bad_input(dual_franka, solvers):
 
 def test_bad_options_are_rejected(dual_franka, solvers):
     from warp_etaik import CostJointLimits, CostPose, CostSphereCollision, Weights
+    from warp_etaik.time_terms import TimeTermClosedForm
 
     for kw, match in ((dict(line_search_scales=()), "line_search_scales"),
                       (dict(line_search_scales=(-1.0, 1.0)), "line_search_scales"),
                       (dict(line_search_scales=(np.nan,)), "line_search_scales"),
                       (dict(max_step=0.0), "max_step"), (dict(max_step=np.nan), "max_step"),
                       (dict(mppi_sigma=-0.1), "mppi_sigma"), (dict(seed=-1), "seed"), (dict(seed=1.5), "seed"),
-                      (dict(polish_iters=-1), "polish_iters")):
+                      (dict(polish_iters=-1), "polish_iters"), (dict(early_exit_every="a"), "early_exit_every"),
+                      (dict(early_exit_every=None), "early_exit_every"),
+                      (dict(distance_regularization="a"), "distance_regularization"),
+                      (dict(distance_regularization=None), "distance_regularization")):
         with pytest.raises(ValueError, match=match):
             Solver(dual_franka, device="cpu", num_seeds=4, **kw)
+    for kw in (dict(include_start="no"), dict(use_graph=1), dict(pose_gauss_newton="yes")):
+        with pytest.raises(TypeError, match=f"{next(iter(kw))} must be True or False"):
+            Solver(dual_franka, device="cpu", num_seeds=4, **kw)
+    with pytest.raises(TypeError, match=r"unknown option\(s\) \['foo'\]"):
+        TimeTermClosedForm(foo=1)
+    with pytest.raises(ValueError, match="temperature must be a finite number > 0"):
+        TimeTermClosedForm(temperature=0.0)
     with pytest.raises(TypeError, match="weights must be a warp_etaik.Weights"):
         Solver(dual_franka, device="cpu", num_seeds=4, weights="heavy")
     for make, match in ((lambda: Weights(time=np.nan), r"Weights.time"),
                         (lambda: Weights(time=-500.0), r"Weights.time"),
-                        (lambda: CostPose(delta_position=0.0), r"CostPose.delta_position must be > 0"),
+                        (lambda: CostPose(delta_position=0.0), r"CostPose.delta_position must be >= 1e-12"),
+                        (lambda: Weights(time=1e40), r"Weights.time must be a finite number in \[0, 1e\+12\]"),
+                        (lambda: CostPose(weight_position=1e40), r"CostPose.weight_position"),
                         (lambda: CostPose(weight_position=-1.0), r"CostPose.weight_position"),
                         (lambda: CostJointLimits(activation=0.6), r"activation must be < 0.5"),
                         (lambda: CostSphereCollision(margin=np.nan), r"CostSphereCollision.margin"),
@@ -156,6 +169,11 @@ def test_bad_options_are_rejected(dual_franka, solvers):
         solver.solve(pair, q_start, absolute=True)
     with pytest.raises(ValueError, match="distinct_threshold"):
         solver.solve(dual_franka.relative_pose(q_target), q_start, distinct_threshold=np.nan)
+    for top_k in ("a", None, 1.7, 0):
+        with pytest.raises(ValueError, match="top_k must be an integer >= 1"):
+            solver.solve(dual_franka.relative_pose(q_target), q_start, top_k=top_k)
+    with pytest.raises(TypeError, match="allow_start_in_collision must be True or False"):
+        solver.solve(dual_franka.relative_pose(q_target), q_start, allow_start_in_collision="no")
 
 
 def test_graph_replay_matches_eager(ur5_iiwa):
@@ -358,8 +376,9 @@ def test_early_exit_stops_on_the_device_and_counts_its_iterations(ur5_iiwa):
     never = Solver(ur5_iiwa, early_exit=0.0, **kw).solve(target, q_s)
     assert never.info["lbfgs_iterations"] == 35
     np.testing.assert_allclose(never.q, full.q, atol=1e-6)
-    with pytest.raises(ValueError, match="early_exit"):
-        Solver(ur5_iiwa, early_exit=float("nan"))
+    for bad in (float("nan"), -1.0, "1e-3"):
+        with pytest.raises(ValueError, match="early_exit"):
+            Solver(ur5_iiwa, early_exit=bad)
     with pytest.raises(ValueError, match="early_exit_every"):
         Solver(ur5_iiwa, early_exit=1e-3, early_exit_every=0)
 

@@ -1,4 +1,4 @@
-"""The ``warp-etaik`` command line: scan, dataset, train, solve."""
+"""The ``warp-etaik`` command line: scan, dataset, train, evaluate."""
 
 from __future__ import annotations
 
@@ -28,7 +28,8 @@ def _add_scan(sub):
     p.add_argument("--no-reorder", action="store_true", help="keep the given view order")
     p.add_argument("--no-simulate", action="store_true", help="skip the Newton validation")
     p.add_argument("--model", help="time-model checkpoint for eta-ik (default: the bundled one)")
-    p.add_argument("--enable", nargs="*", default=list(d.enable), help="optional obstacles to switch on")
+    p.add_argument("--enable", nargs="*", default=None,
+                   help="optional obstacles to switch on (default: viewpoint_sphere where the system has it)")
     p.add_argument("--device", help="Warp device, e.g. cpu or cuda:0")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--out", default=d.out, help="output folder (%(default)s)")
@@ -42,7 +43,8 @@ def _run_scan(a):
     cfg = ScanConfig(system=a.system, views=a.views, views_file=a.views_file, standoff=a.standoff,
                      cap_angle=a.cap_angle, method=a.method, compare=tuple(a.compare), num_seeds=a.num_seeds,
                      top_k=a.top_k, reorder=not a.no_reorder, simulate=not a.no_simulate, model=a.model,
-                     enable=tuple(a.enable), device=a.device, seed=a.seed, out=a.out, progress=not a.quiet)
+                     enable=None if a.enable is None else tuple(a.enable), device=a.device, seed=a.seed, out=a.out,
+                     progress=not a.quiet)
     report = run_scan(cfg)
     print(f"\nscan of {len(report['views'])} views on {report['system']['name']} -> {a.out}/report.json\n")
     print(format_summary(report["summary"]))
@@ -80,7 +82,7 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("\ninterrupted: partial results were written", file=sys.stderr)
         return 130
-    except ValueError as e:
+    except (ValueError, FileNotFoundError) as e:  # bad input: one line, no traceback
         print(f"warp-etaik {args.command}: error: {e}", file=sys.stderr)
         return 2
 

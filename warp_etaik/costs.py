@@ -14,19 +14,24 @@ from dataclasses import dataclass, replace
 __all__ = ["CostPose", "CostJointLimits", "CostSphereCollision", "Weights", "make_cost_params"]
 
 
+#: Largest weight or scale a cost accepts, and the smallest positive one: the solver works in float32 (largest
+#: 3.4e38), where the L-BFGS curvature products of a cost scaled by more than about 1e15 overflow.
+LARGEST, SMALLEST = 1e12, 1e-12
+
+
 def _check(owner: str, **values) -> None:
-    """Raise a ValueError naming ``owner.field`` unless every value is a finite number ``>= 0``."""
+    """Raise a ValueError naming ``owner.field`` unless every value is a finite number in ``[0, LARGEST]``."""
     for name, v in values.items():
-        ok = isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v) and v >= 0.0
+        ok = isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v) and 0.0 <= v <= LARGEST
         if not ok:
-            raise ValueError(f"{owner}.{name} must be a finite number >= 0, got {v!r}")
+            raise ValueError(f"{owner}.{name} must be a finite number in [0, {LARGEST:g}], got {v!r}")
 
 
 def _check_positive(owner: str, **values) -> None:
     _check(owner, **values)
     for name, v in values.items():
-        if v <= 0.0:
-            raise ValueError(f"{owner}.{name} must be > 0, got {v!r}")
+        if v < SMALLEST:
+            raise ValueError(f"{owner}.{name} must be >= {SMALLEST:g}, got {v!r}")
 
 
 @dataclass(frozen=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,22 +91,29 @@ def obstacle_from_dict(d: dict, pose) -> Obstacle:
     name = d.get("name", kind)
     try:
         if kind == "box":
-            size = tuple(float(v) for v in d["size"])
-            if len(size) != 3 or min(size) <= 0:
-                raise ValueError(f"box size must be 3 positive numbers, got {d['size']}")
-            return ObstacleBox(name=name, pose=pose, size=size)
+            return ObstacleBox(name=name, pose=pose, size=_box_size(d["size"], f"obstacle {name!r}"))
         if kind == "sphere":
-            return ObstacleSphere(name=name, pose=pose, radius=_positive(d["radius"], "radius"))
+            return ObstacleSphere(name=name, pose=pose, radius=_positive(d["radius"], f"obstacle {name!r}: radius"))
         if kind == "capsule":
-            return ObstacleCapsule(name=name, pose=pose, radius=_positive(d["radius"], "radius"),
-                                   length=_positive(d["length"], "length"))
+            return ObstacleCapsule(name=name, pose=pose, radius=_positive(d["radius"], f"obstacle {name!r}: radius"),
+                                   length=_positive(d["length"], f"obstacle {name!r}: length"))
     except KeyError as e:
         raise ValueError(f"obstacle {name!r}: missing field {e}") from None
     raise ValueError(f"obstacle {name!r}: unknown type {kind!r} (box, sphere or capsule)")
 
 
+def _box_size(size, where: str) -> tuple[float, float, float]:
+    """A system file's box ``size`` [m]: 3 finite numbers > 0, or a ValueError naming ``where``."""
+    if isinstance(size, str) or not hasattr(size, "__len__") or len(size) != 3:
+        raise ValueError(f"{where}: box size must be 3 finite numbers > 0 [m], got {size!r}")
+    return tuple(_positive(v, f"{where}: box size") for v in size)
+
+
 def _positive(v, what):
-    v = float(v)
-    if not v > 0:
-        raise ValueError(f"{what} must be positive, got {v}")
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a finite number > 0, got {v!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"{what} must be a finite number > 0, got {v}")
     return v

@@ -187,6 +187,10 @@ class RobotModel:
                 raise UrdfError(f"{urdf_path}: tcp_link {tcp_link!r} is not below base_link {base_link!r}")
             chain = chain[[j.parent for j in chain].index(base_link) :]
         actuated = [j for j in chain if j.type in ("revolute", "continuous", "prismatic")]
+        mimics = [f"{j.name!r} (mimics {j.mimic[0]!r})" for j in actuated if j.mimic is not None]
+        if mimics:  # a mimic joint would become an independent DoF here, and FK would ignore its coupling
+            raise UrdfError(f"{urdf_path}: mimic joints between {base_link!r} and {tcp_link!r} are not supported: "
+                            f"{', '.join(mimics)} (mimic joints off that chain, e.g. gripper fingers, are)")
         if not actuated:
             raise UrdfError(f"{urdf_path}: no movable joint between {base_link!r} and {tcp_link!r}")
         dof = len(actuated)
@@ -231,6 +235,9 @@ class RobotModel:
             spheres, fitted_ignore = _fitted_spheres(urdf, urdf_path, sphere_cache)
             if ignore_pairs is None:
                 ignore_pairs = fitted_ignore
+        if not isinstance(spheres, dict):
+            raise ValueError(f"{urdf_path}: spheres must map link names to lists of [x, y, z, r] rows, "
+                             f"got {type(spheres).__name__}")
         sph, sph_body = [], []
         for link, rows in spheres.items():
             if link not in index:
@@ -249,7 +256,10 @@ class RobotModel:
                 sph.append(r)
                 sph_body.append(index[link])
         ign = set()
-        for a, b in ignore_pairs or []:
+        for pair in ignore_pairs or []:
+            if isinstance(pair, str) or len(pair) != 2:
+                raise ValueError(f"{urdf_path}: ignore_pairs must be (link, link) pairs, got {pair!r}")
+            a, b = pair
             if a not in index or b not in index:
                 continue  # pairs naming links outside this arm's subtree
             ia, ib = sorted((index[a], index[b]))
@@ -329,7 +339,10 @@ def _pose(p, what: str) -> np.ndarray:
 
 
 def _limits(v, dof: int, what: str, where: str) -> np.ndarray:
-    a = np.asarray(v, dtype=np.float64).reshape(-1)
+    try:
+        a = np.asarray(v, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"{where}: {what} limits must be numbers, got {v!r}") from None
     if a.size == 1:
         a = np.full(dof, float(a[0]))
     if a.shape != (dof,):

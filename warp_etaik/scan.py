@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -50,7 +50,8 @@ class ScanConfig:
         reorder: Also optimise the order of the views.
         simulate: Validate the executed scan in Newton.
         model: Time-model checkpoint for ``eta-ik`` (default: the bundled one).
-        enable: Optional obstacles to switch on (default: the viewpoint sphere).
+        enable: Optional obstacles to switch on (``None``, the default: the viewpoint sphere where the
+            system has one, as the bundled ``ur5_iiwa``).
         device: Warp device; seed: solver seed; out: output folder.
     """
 
@@ -66,7 +67,7 @@ class ScanConfig:
     reorder: bool = True
     simulate: bool = True
     model: str | None = None
-    enable: tuple[str, ...] = ("viewpoint_sphere",)
+    enable: tuple[str, ...] | None = None
     device: str | None = None
     seed: int = 0
     out: str = "scan_out"
@@ -146,11 +147,11 @@ def _make_solver(system, method: str, cfg: ScanConfig):
     if objective == "mlp":
         from .time_model import TimeModel
 
-        path = cfg.model or default_model_path(system.name)
-        if path is None or not os.path.isfile(path):
+        path = cfg.model if cfg.model is not None else default_model_path(system.name)
+        if path is None:
             raise ValueError(f"method 'eta-ik' needs a time model: no bundled model for system {system.name!r}; "
                              "train one (warp-etaik dataset ... && warp-etaik train ...) and pass --model")
-        model = TimeModel.load(path, system=system, device=cfg.device)
+        model = TimeModel.load(path, system=system, device=cfg.device)  # a path or a bundled model's name
     return Solver(system, objective=objective, time_model=model, num_seeds=cfg.num_seeds, device=cfg.device,
                   seed=cfg.seed)
 
@@ -168,7 +169,9 @@ def _candidates(system, solver, select, views, q0, top_k, bar):
         greedy.append(res.q[0])
         pool = [res.q[0][None]] if res.success[0] else []
         pool += [res.solutions[p][res.solutions_success[p]] for p in range(len(starts))]
-        layer = _dedupe(np.concatenate(pool) if pool else res.q[:1], 0.05)[: 3 * top_k]
+        pool = np.concatenate(pool)
+        # a view no seed reached keeps the greedy chain's best attempt as its only candidate (reported as failed)
+        layer = _dedupe(pool if len(pool) else res.q[:1], 0.05)[: 3 * top_k]
         layers.append(layer)
         per_view.append(dict(view=v, success=bool(res.success[0]), position_error=float(res.position_error[0]),
                              rotation_error=float(res.rotation_error[0]), candidates=len(layer),
@@ -184,7 +187,7 @@ def _dedupe(q: np.ndarray, thresh: float) -> np.ndarray:
     for row in q:
         if all(np.abs(row - k).max() > thresh for k in keep):
             keep.append(row)
-    return np.array(keep)
+    return np.array(keep).reshape(len(keep), q.shape[1])
 
 
 def _greedy_as_plan(table, greedy):
@@ -325,14 +328,18 @@ def run_scan(cfg: ScanConfig) -> dict:
         The report (also in ``report.json``); ``report["complete"]`` is False when interrupted.
     """
     from .devices import warp_device
-    from .system import load_system
+    from .system import load_system, system_options
     from .viewpoints import load_views, sphere_views
 
     for m in (cfg.method, *cfg.compare):
         if m not in METHODS:
             raise ValueError(f"unknown method {m!r}; methods are {sorted(METHODS)}")
     warp_device(cfg.device, what="--device")
+    if not cfg.views_file and not (isinstance(cfg.cap_angle, (int, float)) and 0 < cfg.cap_angle <= 180):
+        raise ValueError(f"cap_angle (--cap-angle) must be a half-angle in (0, 180] degrees, got {cfg.cap_angle!r}")
     out = check_output_dir(cfg.out)
+    if cfg.enable is None:
+        cfg = replace(cfg, enable=tuple(n for n in ("viewpoint_sphere",) if n in system_options(cfg.system)))
     system = load_system(cfg.system, enable=cfg.enable)
     views = load_views(cfg.views_file) if cfg.views_file else sphere_views(
         cfg.views, standoff=cfg.standoff, cap_angle=math.radians(cfg.cap_angle))

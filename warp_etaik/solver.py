@@ -38,8 +38,9 @@ AUTO_EXACT_TRIAL_ROWS = 16_384
 #: ... ``"linear"`` from this many seeds a problem, ``"values"`` below. With the Gauss-Newton initial matrix the
 #: first-order model finds motions as fast as exact values from 200 seeds on (MLP, 30 random ``ur5_iiwa``
 #: problems, TOPPRA times: +0.4% at 200 seeds, -0.7% at 500, -0.3% at 2,000 on 10 problems) for one network call
-#: an iteration instead of two (the trials' forward passes are 4 of every 5 rows the network sees), but not at
-#: fewer (+1.3% at 32 seeds, +3.0% at 64).
+#: an iteration instead of two (the trials' forward passes are 4 of every 5 rows the network sees with four
+#: line-search scales, 2 of 3 with the two of :data:`LINE_SEARCH_SCALES_MANY_SEEDS`), but not at fewer (+1.3% at
+#: 32 seeds, +3.0% at 64).
 AUTO_LINEAR_MIN_SEEDS = 200
 #: ``line_search_scales=None``: the step scales the line search tries in parallel: cuRobo's four ...
 LINE_SEARCH_SCALES = (0.05, 0.2, 0.5, 1.0)
@@ -66,6 +67,17 @@ POLISH_DAMPING_FACTOR = 10.0
 POLISH_MAX_STEP = 1.0
 
 
+def _check_int(name: str, v, lo: int) -> None:
+    if isinstance(v, bool) or not isinstance(v, numbers.Real) or not np.isfinite(v) or int(v) != v or v < lo:
+        raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+
+
+def _check_real(name: str, v, *, positive: bool = False, what: str | None = None) -> None:
+    ok = isinstance(v, numbers.Real) and not isinstance(v, bool) and np.isfinite(v) and (v > 0 if positive else v >= 0)
+    if not ok:
+        raise ValueError(f"{name} must be {what or ('a finite number ' + ('> 0' if positive else '>= 0'))}, got {v!r}")
+
+
 @dataclass
 class SolveResult:
     """Result of :meth:`Solver.solve` for P problems.
@@ -83,6 +95,10 @@ class SolveResult:
             ``solutions_success`` (P, k) and ``solutions_metric`` (P, k) beside them
             (rows past the distinct solutions found repeat the best one, with success False).
         compute_time: wall-clock seconds of the solve (synchronised).
+        info: how the solve ran: ``num_seeds``, ``problems``, ``objective``, ``select`` (the one used),
+            ``absolute``, ``device``, ``graph`` (``"warp"``, ``"torch"`` or ``"eager"``),
+            ``time_line_search`` (the mode ``"auto"`` chose), ``overlap_time_term`` and
+            ``lbfgs_iterations`` (those that ran).
     """
 
     q: np.ndarray
@@ -199,7 +215,8 @@ class Solver:
             :data:`AUTO_EXACT_TRIAL_ROWS` trial rows, where a call costs its launch latency, not
             its rows, and ``"exact"`` needs one call per iteration instead of two; otherwise
             ``"linear"`` from :data:`AUTO_LINEAR_MIN_SEEDS` seeds a problem (as good there, on a
-            fifth of the rows), ``"values"`` below.
+            third of the network's rows with that size's two line-search scales, a fifth with four),
+            ``"values"`` below.
         distance_regularization: For time objectives (closed form, MLP, custom terms), add
             ``weights.time * distance_regularization * sum_k ((q_k - q0_k) / v_k)^2`` to the cost
             [1/s]: the velocity-normalised joint distance as a tie-breaker that pulls the joints
@@ -209,10 +226,13 @@ class Solver:
         early_exit: Stop L-BFGS early: the iterations run in windows of ``early_exit_every``, and
             the solve stops after a window in which no problem's best seed lowered its cost by more
             than ``early_exit * (1 + |cost|)`` (relative; ``lbfgs_iters`` stays the maximum). The check
-            runs on the device (``wp.capture_while``, a conditional node inside a Warp CUDA graph),
-            so it adds no host synchronisation. ``None`` (default): always ``lbfgs_iters``. With a
-            torch time term inside a CUDA graph the full count runs (torch's capture has no
-            conditional nodes). ``SolveResult.info["lbfgs_iterations"]`` says how many ran.
+            runs on the device: inside a Warp CUDA graph it is a conditional node
+            (``wp.capture_while``), with no host synchronisation; eagerly (``use_graph=False``, the
+            CPU) the host reads one flag back per window. ``None`` (default): always
+            ``lbfgs_iters``. The full count also runs with a torch time term in a CUDA graph
+            (torch's capture has no conditional nodes; its eager warm-up, the first solve of a
+            shape, runs the full count too) and when ``lbfgs_iters < 2 * early_exit_every``.
+            ``SolveResult.info["lbfgs_iterations"]`` says how many ran.
         early_exit_every: Iterations per window of ``early_exit``.
         overlap_time_term: Run an expensive time term (the MLP) on a second CUDA stream, concurrently with
             the kinematic cost kernels of the same rows (FK, pose, collision), and join before the two are
@@ -273,13 +293,20 @@ class Solver:
         for name, v, lo in (("num_seeds", num_seeds, 1), ("mppi_iters", mppi_iters, 0),
                             ("lbfgs_iters", 0 if lbfgs_iters is None else lbfgs_iters, 0),
                             ("mppi_particles", mppi_particles, 2), ("history", history, 1),
-                            ("polish_iters", polish_iters, 0), ("seed", seed, 0)):
-            if isinstance(v, bool) or not isinstance(v, numbers.Real) or int(v) != v or v < lo:
-                raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+                            ("polish_iters", polish_iters, 0), ("seed", seed, 0),
+                            ("early_exit_every", early_exit_every, 1)):
+            _check_int(name, v, lo)
         for name, v in (("position_tolerance", position_tolerance), ("rotation_tolerance", rotation_tolerance),
                         ("mppi_sigma", mppi_sigma), ("max_step", max_step)):
-            if not (isinstance(v, numbers.Real) and np.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+            _check_real(name, v, positive=True)
+        _check_real("distance_regularization", distance_regularization)
+        if early_exit is not None:
+            _check_real("early_exit", early_exit, what="None or a finite number >= 0")
+        for name, v in (("include_start", include_start), ("use_graph", use_graph),
+                        ("overlap_time_term", overlap_time_term), ("pose_gauss_newton", pose_gauss_newton)):
+            if v is not None and not isinstance(v, (bool, np.bool_)):
+                raise TypeError(f"{name} must be True or False{'' if name == 'include_start' else ' or None'}, "
+                                f"got {v!r}")
         if line_search_scales is not None:
             try:
                 scales = np.asarray(line_search_scales, dtype=np.float64)
@@ -315,16 +342,10 @@ class Solver:
         # a time objective: a term other than the distance surrogate (which is the regulariser itself)
         time_objective = self.time_term is not None and getattr(self.time_term, "name", "") != "distance"
         reg = float(distance_regularization)
-        if not (reg >= 0.0 and np.isfinite(reg)):
-            raise ValueError(f"distance_regularization must be finite and >= 0, got {distance_regularization}")
         if not time_objective:
             reg = 0.0
         self.distance_regularization = reg
         self._vlim = wp.array(system.velocity_limits.astype(np.float32), dtype=wp.float32, device=self.device)
-        if early_exit is not None and not (np.isfinite(early_exit) and early_exit >= 0.0):
-            raise ValueError(f"early_exit must be None or a finite number >= 0, got {early_exit}")
-        if int(early_exit_every) != early_exit_every or early_exit_every < 1:
-            raise ValueError(f"early_exit_every must be an integer >= 1, got {early_exit_every}")
         self.early_exit = None if early_exit is None else float(early_exit)
         self.early_exit_every = int(early_exit_every)
         from .kernels.lbfgs import LANES
@@ -450,8 +471,8 @@ class Solver:
 
     def _lbfgs(self, bufs: _Buffers, params):
         """``lbfgs_iters`` iterations; with ``early_exit``, windows of ``early_exit_every`` that stop once no
-        problem's best seed improves (a device-side loop, ``wp.capture_while``: no host synchronisation, also
-        in a graph)."""
+        problem's best seed improves (``wp.capture_while``: a conditional node in a Warp graph, one flag read back
+        a window when eager); the full count inside a torch capture and when ``lbfgs_iters < 2 * early_exit_every``."""
         from .kernels import lbfgs as klbfgs
 
         S = self.num_seeds
@@ -603,8 +624,9 @@ class Solver:
                 reference TCP frame; with ``absolute=True``, (P, 2, 7) world TCP poses of
                 (reference, tool).
             q_start: (P, dof) current configurations (reference joints first) [rad].
-            select: ``"time"`` (smallest time term among successful seeds), ``"cost"``
-                (smallest total cost) or ``"pose"`` (smallest pose error).
+            select: ``"time"`` (smallest time term among successful seeds; ``"pose"`` when the
+                objective has no time term), ``"cost"`` (smallest total cost) or ``"pose"``
+                (smallest pose error).
             absolute: Absolute mode (the paper's ablation rows A and B).
             top_k: Also return the best ``top_k`` distinct solutions per problem.
             allow_start_in_collision: Warn instead of raising when a start collides.
@@ -645,12 +667,11 @@ class Solver:
             if not allow_start_in_collision:
                 raise ValueError(msg + "; pass allow_start_in_collision=True to solve anyway")
             warnings.warn(msg + "; solving anyway", stacklevel=2)
+        _check_int("top_k", top_k, 1)
         top_k = int(top_k)
-        if top_k < 1:
-            raise ValueError(f"top_k must be >= 1, got {top_k}")
-        if not (isinstance(distinct_threshold, numbers.Real) and np.isfinite(distinct_threshold)
-                and distinct_threshold >= 0):
-            raise ValueError(f"distinct_threshold must be a finite number >= 0 [rad], got {distinct_threshold!r}")
+        if not isinstance(allow_start_in_collision, (bool, np.bool_)):
+            raise TypeError(f"allow_start_in_collision must be True or False, got {allow_start_in_collision!r}")
+        _check_real("distinct_threshold", distinct_threshold, what="a finite number >= 0 [rad]")
 
         bufs = self._buffers.get(P)
         if bufs is None:
@@ -708,7 +729,13 @@ class Solver:
         key = (bufs.problems, mode, select)
         entry = self._graphs.get(key)
         if entry is None:
-            self._core(bufs, mode, select)  # warm-up: loads modules, fills torch's allocator
+            # warm-up: loads modules, fills torch's allocator; a torch graph runs the full count (no conditional
+            # nodes), so its warm-up does too and the first call returns what the replays will
+            self._torch_capture = self._uses_torch()
+            try:
+                self._core(bufs, mode, select)
+            finally:
+                self._torch_capture = False
             try:
                 entry = self._graphs[key] = self._capture(bufs, mode, select)
             except Exception as e:  # noqa: BLE001 - any capture failure falls back to eager launches
@@ -727,8 +754,11 @@ class Solver:
         else:
             wp.capture_launch(graph)
 
+    def _uses_torch(self) -> bool:
+        return self.time_term is not None and bool(getattr(self.time_term, "uses_torch", False))
+
     def _capture(self, bufs: _Buffers, mode: int, select: int):
-        if self.time_term is not None and getattr(self.time_term, "uses_torch", False):
+        if self._uses_torch():
             import torch
 
             if not self.device.is_cuda:

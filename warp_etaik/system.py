@@ -11,14 +11,14 @@ import hashlib
 import json
 import numbers
 import os
+import tomllib
 import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
-import tomllib
 import warp as wp
 
-from .obstacles import Obstacle, obstacle_from_dict
+from .obstacles import Obstacle, _box_size, _positive, obstacle_from_dict
 from .robot import RobotModel, assets_dir
 from .transforms import validate_poses
 from .urdf import rpy_to_matrix
@@ -115,6 +115,10 @@ class DualArmSystem:
             self.home = self.check_q(self.home, name=f"system {self.name!r} home")[0]
         self._device_tables = {}
         self._build_tables()
+        if self.home is not None and not self.within_limits(self.home)[0]:
+            out = [n for n, v, lo, hi in zip(self.joint_names, self.home, self.lower, self.upper, strict=True)
+                   if not lo - 1e-6 <= v <= hi + 1e-6]
+            raise ValueError(f"system {self.name!r}: home is outside the joint limits at {out}")
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -581,6 +585,8 @@ class DualArmSystem:
         """(n, dof) uniform random configurations within limits, collision-free by rejection."""
         if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 0:
             raise ValueError(f"n must be an integer >= 0, got {n!r}")
+        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
         if n == 0:
             return np.zeros((0, self.dof))
         rng = np.random.default_rng(seed)
@@ -626,14 +632,22 @@ def _check_keys(t, allowed: set[str], where: str) -> None:
         raise ValueError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
 
 
+def _numbers(v, where: str) -> np.ndarray:
+    """A system-file list of numbers as a float64 array, or a ValueError naming ``where``."""
+    try:
+        return np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{where}: expected a list of numbers, got {v!r}") from None
+
+
 def _pose_from_table(t: dict, prefix: str, where: str) -> np.ndarray:
     """``<prefix>_pose`` (7 numbers) or ``<prefix>_xyz`` + ``<prefix>_rpy`` [rad] -> (7,)."""
     from .transforms import matrix_to_quat
 
     if f"{prefix}_pose" in t:
         return validate_poses(t[f"{prefix}_pose"], name=f"{where}: {prefix}_pose")[0]
-    xyz = np.asarray(t.get(f"{prefix}_xyz", [0.0, 0.0, 0.0]), dtype=np.float64)
-    rpy = np.asarray(t.get(f"{prefix}_rpy", [0.0, 0.0, 0.0]), dtype=np.float64)
+    xyz = _numbers(t.get(f"{prefix}_xyz", [0.0, 0.0, 0.0]), f"{where}: {prefix}_xyz")
+    rpy = _numbers(t.get(f"{prefix}_rpy", [0.0, 0.0, 0.0]), f"{where}: {prefix}_rpy")
     if xyz.shape != (3,) or rpy.shape != (3,):
         raise ValueError(f"{where}: {prefix}_xyz and {prefix}_rpy need 3 numbers each")
     return np.concatenate([xyz, matrix_to_quat(rpy_to_matrix(rpy))])
@@ -656,6 +670,8 @@ def _robot_from_table(t: dict, where: str, folder: str) -> RobotModel:
                                          spheres=data["spheres"], ignore_pairs=data["ignore_pairs"])
         return robot
     if "urdf" in t:
+        if "tcp_link" not in t:
+            raise ValueError(f"{where}: a robot given by 'urdf' needs 'tcp_link' (the link its TCP is fixed to)")
         urdf = t["urdf"] if os.path.isabs(t["urdf"]) else os.path.join(folder, t["urdf"])
         return RobotModel.from_urdf(urdf, tcp_link=t["tcp_link"], base_pose=base, tcp_offset=tcp,
                                     velocity=t.get("velocity"), acceleration=t.get("acceleration"),
@@ -670,32 +686,28 @@ def _attachment_from_table(t: dict, where: str) -> Attachment:
 
     kind = t.get("type")
     off = _pose_from_table(t, "offset", where)
+    need = {"sphere": ("radius",), "box": ("size",), "capsule": ("radius", "length"), "cylinder": ("radius", "length")}
+    if kind not in need:
+        raise ValueError(f"{where}: attachment type must be sphere, box, capsule or cylinder, got {kind!r}")
+    missing = [k for k in ("arm", *need[kind]) if k not in t]
+    if missing:
+        raise ValueError(f"{where}: missing field(s) {missing}")
+    if kind == "box":
+        size = _box_size(t["size"], where)
+    else:
+        size = tuple(_positive(t[k], f"{where}: {kind} {k}") for k in need[kind])
     if kind == "sphere":
-        r = float(t["radius"])
-        spheres = np.array([[*off[:3], r]])
-        size = (r,)
-    elif kind in ("box", "capsule", "cylinder"):
-        size = tuple(float(v) for v in (t["size"] if kind == "box" else (t["radius"], t["length"])))
+        spheres = np.array([[*off[:3], size[0]]])
+    else:
         geom = UrdfGeometry(kind, size, pose_to_matrix(off))
         spheres = fit_spheres(geometry_to_mesh(geom), max_spheres=int(t.get("max_spheres", 8)))
-    else:
-        raise ValueError(f"{where}: attachment type must be sphere, box, capsule or cylinder, got {kind!r}")
     return Attachment(name=t.get("name", kind), arm=t["arm"], link=t.get("link", "tcp"), spheres=spheres,
                       ignore=tuple(t.get("ignore", ())), ignore_arm=bool(t.get("ignore_arm", False)),
                       kind=kind, size=size, offset=tuple(off))
 
 
-def load_system(name_or_path: str, *, enable: tuple[str, ...] = (), disable: tuple[str, ...] = ()) -> DualArmSystem:
-    """Load a bundled system (``dual_franka``, ``ur5_iiwa``) or a system TOML file.
-
-    Args:
-        name_or_path: A bundled name or a path to a ``.toml`` system file.
-        enable: Names of optional obstacles/attachments to switch on (e.g. ``"viewpoint_sphere"``).
-        disable: Names of default obstacles/attachments to switch off.
-
-    Raises:
-        ValueError: unknown name, malformed file, unknown option names.
-    """
+def _read_system_file(name_or_path) -> tuple[str, dict]:
+    """The TOML file of a bundled system name or a path, parsed, its top-level keys checked."""
     if not isinstance(name_or_path, (str, os.PathLike)):
         raise TypeError(f"load_system needs a bundled system name or a .toml path, got {type(name_or_path).__name__}")
     name_or_path = os.fspath(name_or_path)
@@ -711,8 +723,38 @@ def load_system(name_or_path: str, *, enable: tuple[str, ...] = (), disable: tup
             data = tomllib.load(f)
         except tomllib.TOMLDecodeError as e:
             raise ValueError(f"{path}: malformed TOML: {e}") from None
-    folder = os.path.dirname(os.path.abspath(path))
     _check_keys(data, _SYSTEM_KEYS, path)
+    return path, data
+
+
+def system_options(name_or_path: str) -> tuple[str, ...]:
+    """Names of the optional obstacles and attachments of a system (those ``load_system(enable=...)`` switches on).
+
+    Args:
+        name_or_path: A bundled name or a path to a ``.toml`` system file.
+    """
+    path, data = _read_system_file(name_or_path)
+    tables = data.get("obstacles", []) + data.get("attachments", []) if all(
+        isinstance(data.get(k, []), list) for k in ("obstacles", "attachments")) else []
+    return tuple(t["name"] for t in tables if isinstance(t, dict) and t.get("optional", False) and "name" in t)
+
+
+def load_system(name_or_path: str, *, enable: tuple[str, ...] = (), disable: tuple[str, ...] = ()) -> DualArmSystem:
+    """Load a bundled system (``dual_franka``, ``ur5_iiwa``) or a system TOML file.
+
+    Args:
+        name_or_path: A bundled name or a path to a ``.toml`` system file.
+        enable: Names of optional obstacles/attachments to switch on (e.g. ``"viewpoint_sphere"``).
+        disable: Names of default obstacles/attachments to switch off.
+
+    Raises:
+        ValueError: unknown name, malformed file, unknown option names.
+    """
+    for what, names in (("enable", enable), ("disable", disable)):
+        if isinstance(names, str) or not all(isinstance(n, str) for n in names):
+            raise TypeError(f"load_system's {what} must be a sequence of names, got {names!r}")
+    path, data = _read_system_file(name_or_path)
+    folder = os.path.dirname(os.path.abspath(path))
     for key in ("reference", "tool"):
         if key not in data:
             raise ValueError(f"{path}: missing [{key}] table")
@@ -740,7 +782,7 @@ def load_system(name_or_path: str, *, enable: tuple[str, ...] = (), disable: tup
     return DualArmSystem(name=data.get("name", os.path.splitext(os.path.basename(path))[0]), reference=ref,
                          tool=tool, obstacles=obstacles, attachments=attachments,
                          collision_margin=data.get("collision_margin", 0.01), source=path,
-                         home=None if "home" not in data else np.asarray(data["home"], dtype=np.float64))
+                         home=None if "home" not in data else _numbers(data["home"], f"{path}: home"))
 
 
 def _obstacle_pose(t: dict, path: str) -> np.ndarray:

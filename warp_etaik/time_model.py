@@ -502,7 +502,7 @@ class TimeTermMLP(TimeTerm):
       (``wp.tile_matmul``; TF32 on CUDA, float32 on the CPU), the weights streamed from L2 in chunks. A solve
       with it is a pure Warp CUDA graph too.
 
-    A residual model's closed-form base is added by the closed-form kernel in both cases.
+    A residual model's closed-form base is added by the closed-form kernel with every backend.
 
     Args:
         model: The time model (it is moved to the solver's device in :meth:`prepare`).

@@ -15,6 +15,7 @@ into device arrays with no host round trip. Three are built in:
 
 from __future__ import annotations
 
+import numbers
 import os
 
 import warp as wp
@@ -28,8 +29,9 @@ class TimeTerm:
     name = "base"
     #: unit of the value, for reports
     unit = ""
-    #: costly to evaluate (e.g. a neural network): the solver's line search then uses its
-    #: first-order model around the current point and calls it once per iteration
+    #: costly to evaluate (e.g. a neural network): ``Solver(time_line_search="auto")`` then calls it as
+    #: rarely as the solve size allows (``"exact"`` for small CUDA solves, ``"linear"``, its first-order
+    #: model, from 200 seeds a problem, else ``"values"``; see :class:`~warp_etaik.Solver`)
     expensive = False
 
     def prepare(self, system, device) -> None:
@@ -45,6 +47,15 @@ class _KernelTimeTerm(TimeTerm):
     kernel_term = "time"
 
     def __init__(self, **options):
+        """Args: options: ``temperature`` (log-sum-exp temperature [s]) and ``eps`` (displacement smoothing [rad]) of
+        :func:`warp_etaik.kernels.time.launch_cost_term`."""
+        unknown = set(options) - {"temperature", "eps"}
+        if unknown:
+            raise TypeError(f"{type(self).__name__}: unknown option(s) {sorted(unknown)}; options are "
+                            "temperature and eps")
+        for k, v in options.items():
+            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (0 < v < float("inf")):
+                raise ValueError(f"{type(self).__name__}: {k} must be a finite number > 0, got {v!r}")
         self.options = options
 
     def prepare(self, system, device) -> None:

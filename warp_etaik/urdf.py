@@ -312,6 +312,10 @@ def parse_urdf(
         raise UrdfError(f"{tag}: {e}") from None
     if not robot.links:
         raise UrdfError(f"{tag}: no <link> elements")
+    names = {j.name for j in robot.joints}
+    for j in robot.joints:
+        if j.mimic is not None and j.mimic[0] not in names:
+            raise UrdfError(f"{tag}: joint {j.name!r} mimics {j.mimic[0]!r}, which is not a joint")
     childs = [j.child for j in robot.joints]
     dup = {c for c in childs if childs.count(c) > 1}
     if dup:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import numbers
 import os
 
 import numpy as np
@@ -66,8 +67,10 @@ def sphere_views(n: int = 12, *, standoff: float = 0.45, cap_angle: float = math
     """
     if n < 1:
         raise ValueError(f"need at least one view, got {n}")
-    if standoff <= 0:
-        raise ValueError(f"standoff must be positive, got {standoff}")
+    if not (isinstance(standoff, numbers.Real) and math.isfinite(standoff) and standoff > 0):
+        raise ValueError(f"standoff must be a finite distance > 0 [m], got {standoff!r}")
+    if not (isinstance(cap_angle, numbers.Real) and 0 < cap_angle <= math.pi):
+        raise ValueError(f"cap_angle must be in (0, pi] [rad] (cap half-angle in (0, 180] deg), got {cap_angle!r}")
     local = _fibonacci_directions(n, cap_angle)
     a = np.asarray(axis, dtype=np.float64)
     a /= np.linalg.norm(a)
@@ -119,7 +122,8 @@ def load_views(path: str) -> np.ndarray:
     except (ValueError, KeyError, json.JSONDecodeError) as e:
         raise ValueError(f"{path}: cannot read views: {e}") from None
     for i, r in enumerate(rows):
-        if not isinstance(r, (list, tuple)) or len(r) != 7:
+        if (not isinstance(r, (list, tuple)) or len(r) != 7
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in r)):
             raise ValueError(f"{path}: view {i} must be 7 numbers [x, y, z, qx, qy, qz, qw], got {r!r}")
     if not rows:
         raise ValueError(f"{path}: no views")
