@@ -733,10 +733,9 @@ def system_options(name_or_path: str) -> tuple[str, ...]:
     Args:
         name_or_path: A bundled name or a path to a ``.toml`` system file.
     """
-    path, data = _read_system_file(name_or_path)
-    tables = data.get("obstacles", []) + data.get("attachments", []) if all(
-        isinstance(data.get(k, []), list) for k in ("obstacles", "attachments")) else []
-    return tuple(t["name"] for t in tables if isinstance(t, dict) and t.get("optional", False) and "name" in t)
+    _, data = _read_system_file(name_or_path)  # malformed tables are load_system's to report
+    tables = [t for key in ("obstacles", "attachments") for t in data.get(key, []) if isinstance(t, dict)]
+    return tuple(t["name"] for t in tables if t.get("optional", False) and "name" in t)
 
 
 def load_system(name_or_path: str, *, enable: tuple[str, ...] = (), disable: tuple[str, ...] = ()) -> DualArmSystem:
