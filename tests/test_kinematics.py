@@ -418,6 +418,8 @@ def test_bad_input_errors(dual_franka, tmp_path):
         dual_franka.fk(np.zeros((3, 13)))
     with pytest.raises(ValueError, match="NaN"):
         dual_franka.relative_pose(np.full((1, 14), np.nan))
+    with pytest.raises(ValueError, match="complex values"):
+        dual_franka.fk(np.zeros((1, 14), dtype=complex))
     with pytest.raises(ValueError, match="norm"):
         dual_franka.residual(np.zeros((1, 14)), [0, 0, 0, 0, 0, 0, 2.0])
     with pytest.raises(ValueError, match="unknown system"):

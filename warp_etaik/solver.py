@@ -182,7 +182,8 @@ class Solver:
             start), ``"closed_form"`` (smoothed exact straight-line time), ``"mlp"``
             (learned model, needs ``time_model``), ``"none"``, or a :class:`TimeTerm`.
         time_model: A :class:`~warp_etaik.TimeModel` for ``objective="mlp"``, or a checkpoint path or bundled
-            model name (``"ur5_iiwa-toppra"``) that :meth:`TimeModel.load` reads.
+            model name (``"ur5_iiwa-toppra"``) that :meth:`TimeModel.load` reads; unused with the other
+            objectives (so one call can pass it for every objective).
         num_seeds: Seeds per problem.
         mppi_iters: MPPI iterations (0 disables the stage).
         lbfgs_iters: L-BFGS iterations (fixed count). ``None`` (default): :data:`LBFGS_ITERS_TIME` (35) for time

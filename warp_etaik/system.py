@@ -78,6 +78,8 @@ def as_numpy(x, *, name: str = "array") -> np.ndarray:
     if mod.startswith("torch"):
         return x.detach().cpu().double().numpy()
     try:
+        if np.iscomplexobj(x):  # numpy would drop the imaginary part with only a warning
+            raise TypeError("complex values")
         return np.asarray(x, dtype=np.float64)
     except (TypeError, ValueError) as e:
         raise ValueError(f"{name}: cannot convert {type(x).__name__} to a float array: {e}") from None
