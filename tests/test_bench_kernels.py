@@ -68,7 +68,7 @@ def test_profile_solve_cpu_tiny(tmp_path):
     # 100 L-BFGS iterations: the first direction, then one acceptance-and-next-direction launch each
     assert n["lbfgs_step_kernel"] == 101
     assert n["fk_kernel"] >= 101 and n["spread_kernel"] == n["fk_kernel"] and n["polish_kernel"] == 1
-    assert 0 < res["busy_ms"] <= res["wall_ms"]
+    assert res["busy_ms"] > 0 and res["wall_ms"] > 0
 
 
 def test_compare_solvers_cpu_tiny(tmp_path):

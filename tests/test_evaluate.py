@@ -116,6 +116,13 @@ def test_per_instance_times_recompute_from_q(run, systems):
             assert np.all(cf[planned] >= t[planned] * (1 - 1e-3))
 
 
+def _angle(qa, qb):
+    """(B,) rotation angle [rad] between (B, 4) quaternions [qx, qy, qz, qw] (scipy, independent of the library)."""
+    from scipy.spatial.transform import Rotation
+
+    return (Rotation.from_quat(qa).inv() * Rotation.from_quat(qb)).magnitude()
+
+
 def test_success_flags_are_real(run, systems):
     """A row's success means its q reaches that row's own target, within limits and collision-free."""
     exp, _, _, report = run
@@ -131,11 +138,14 @@ def test_success_flags_are_real(run, systems):
             ta = np.array(inst["target_absolute"])[:n]
             pe = np.maximum(np.linalg.norm(ref[:, :3] - ta[:, 0, :3], axis=1),
                             np.linalg.norm(tool[:, :3] - ta[:, 1, :3], axis=1))
+            re = np.maximum(_angle(ref[:, 3:], ta[:, 0, 3:]), _angle(tool[:, 3:], ta[:, 1, 3:]))
         else:
-            pe = np.linalg.norm(system.relative_pose(q)[:, :3] - np.array(inst["target"])[:n, :3], axis=1)
+            rel, tgt = system.relative_pose(q), np.array(inst["target"])[:n]
+            pe = np.linalg.norm(rel[:, :3] - tgt[:, :3], axis=1)
+            re = _angle(rel[:, 3:], tgt[:, 3:])
         np.testing.assert_allclose(pe, per["position_error"], atol=1e-7, err_msg=r["key"])
-        expect = ((pe <= tol_p) & (np.array(per["rotation_error"]) <= tol_r) & system.within_limits(q, tol=1e-5)
-                  & (system.min_distance(q) >= 0))
+        np.testing.assert_allclose(re, per["rotation_error"], atol=1e-6, err_msg=r["key"])
+        expect = ((pe <= tol_p) & (re <= tol_r) & system.within_limits(q, tol=1e-5) & (system.min_distance(q) >= 0))
         np.testing.assert_array_equal(ok, expect, err_msg=r["key"])
     # the multi-seed ETA-IK rows solve these small instances (not only the trivially easy ones)
     multi = [r for r in report["rows"] if r["spec"]["kind"] == "eta" and r["spec"]["seeds"] >= 16

@@ -662,3 +662,28 @@ def test_cost_gradient_with_long_arms(tmp_path):
     assert np.all(out["terms"][:2, 2] > 0)  # both limit rows are penalised
     fd = ref.central_difference(cost_np, q, h=1e-6)
     np.testing.assert_allclose(out["grad"], fd, rtol=2e-3, atol=2e-3 * np.abs(fd).max())
+
+
+def test_rotation_helpers_match_scipy(rng):
+    """The host rotation helpers (also the tests' reference residual) against scipy: quaternion order
+    [qx, qy, qz, qw], the matrix, and the rotation vector, near the identity and near pi included."""
+    from scipy.spatial.transform import Rotation
+
+    from warp_etaik.transforms import matrix_to_quat, rotation_log
+
+    axes = rng.normal(size=(64, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    angles = np.concatenate([rng.uniform(0, np.pi, 58), [0.0, 1e-9, 1e-4, np.pi - 1e-4, np.pi - 1e-7, np.pi]])
+    rot = Rotation.from_rotvec(axes * angles[:, None])
+    R = rot.as_matrix()
+    np.testing.assert_allclose(quat_to_matrix(rot.as_quat()), R, atol=1e-12)
+    q = matrix_to_quat(R)
+    q_ref = rot.as_quat() * np.where(rot.as_quat()[:, 3:] < 0, -1.0, 1.0)  # qw >= 0, as documented
+    np.testing.assert_allclose(np.abs(q[:, 3]), np.abs(q_ref[:, 3]), atol=1e-9)
+    np.testing.assert_allclose(quat_to_matrix(q), R, atol=1e-9)
+    phi = rotation_log(R)
+    assert np.all(np.linalg.norm(phi, axis=1) <= np.pi + 1e-12)
+    np.testing.assert_allclose(Rotation.from_rotvec(phi).as_matrix(), R, atol=1e-7)
+    away = angles < np.pi - 1e-3  # at pi the sign of the axis is free
+    np.testing.assert_allclose(phi[away], Rotation.from_matrix(R[away]).as_rotvec(), atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(phi, axis=1), angles, atol=1e-6)

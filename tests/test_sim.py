@@ -167,7 +167,7 @@ def test_arm_through_other_arm_is_a_collision(dual_franka):
 
 def test_rejects_malformed_trajectories(ur5_iiwa, iiwa_scene):
     good = quintic(CLEAN_Q0, CLEAN_Q1, 0.1)
-    with pytest.raises(ValueError, match="q"):
+    with pytest.raises(ValueError, match=r"need t \(N,\) and q \(N, 13\)"):
         sim.simulate(ur5_iiwa, SimpleNamespace(t=good.t, q=good.q[:, :5], qd=good.qd), scene=iiwa_scene)
     with pytest.raises(ValueError, match="increasing"):
         sim.simulate(ur5_iiwa, SimpleNamespace(t=good.t[::-1], q=good.q, qd=good.qd), scene=iiwa_scene)

@@ -77,6 +77,7 @@ def test_top_k_solutions_are_distinct_and_sorted(dual_franka, solvers):
     res = _solver(solvers, dual_franka, objective="distance", num_seeds=24).solve(target, q_start, top_k=4)
     assert res.solutions.shape == (3, 4, dual_franka.dof)
     np.testing.assert_allclose(res.solutions[:, 0], res.q)
+    assert res.solutions_success.sum(axis=1).min() >= 2  # so that the order and distance checks below bite
     for p in range(3):
         m = res.solutions_metric[p]
         assert np.all(np.diff(m[res.solutions_success[p]]) >= 0)
@@ -506,7 +507,7 @@ def test_selection_picks_the_first_best_seed_of_each_problem(seeds):
     ok = (pos <= 1e-3) & (rot <= 1e-2) & (dist >= 0)
     m = np.where(ok, tv, 1e6 + pos / 1e-3 + rot / 1e-2 + 1000 * np.maximum(-dist, 0))
     np.testing.assert_array_equal(success.numpy(), ok.astype(np.int32))
-    expect = np.argmin(metric.numpy().reshape(P, seeds), axis=1) + np.arange(P) * seeds  # argmin: first of ties
+    expect = np.argmin(m.reshape(P, seeds), axis=1) + np.arange(P) * seeds  # numpy's argmin: the first of ties
     np.testing.assert_allclose(metric.numpy(), m, rtol=1e-6)
     np.testing.assert_array_equal(best.numpy(), expect)
 
@@ -540,3 +541,51 @@ def test_mppi_update_matches_numpy():
             np.testing.assert_allclose(best_cost.numpy()[r], c[r].min(), rtol=1e-6)
         else:
             assert np.all(best_q.numpy()[r] == 7.0) and np.all(best_cost.numpy()[r] == best0[r])
+
+
+def test_weights_reach_the_cost_kernels(ur5_iiwa):
+    """Every field of a non-default ``Weights`` lands in its slot of the kernels' parameters (a swapped pair would
+    pass every default-weight test), and a pose-only solve reports the float64 reference cost at its solution."""
+    import reference as ref
+
+    from warp_etaik import CostJointLimits, CostPose, CostSphereCollision, Weights
+    from warp_etaik.costs import params_from_weights
+    from warp_etaik.transforms import pose_to_matrix
+
+    w = Weights(pose=CostPose(weight_position=3.0, weight_orientation=2.0, delta_position=0.05, delta_orientation=0.1),
+                limits=CostJointLimits(weight=50.0, activation=0.01),
+                collision=CostSphereCollision(weight=5.0, margin=0.04, beta=0.02), time=7.0)
+    p = params_from_weights(w)
+    got = [p.w_position, p.w_orientation, p.delta_position, p.delta_orientation, p.w_limits, p.limit_activation,
+           p.w_collision, p.margin, p.beta]
+    np.testing.assert_allclose(got, [3.0, 2.0, 0.05, 0.1, 50.0, 0.01, 5.0, 0.04, 0.02], rtol=1e-6)
+    assert params_from_weights(Weights(), margin=0.03).margin == pytest.approx(0.03)  # the system's margin if None
+
+    _, q_start, target = _problems(ur5_iiwa, 3, seed=91)
+    res = Solver(ur5_iiwa, device="cpu", objective="pose", weights=w, num_seeds=8, mppi_iters=1, lbfgs_iters=5,
+                 polish_iters=0).solve(target, q_start, select="cost")
+    r = ref.residual(ur5_iiwa, res.q, pose_to_matrix(target))
+    cost = (ref.pseudo_huber((r[:, :3] ** 2).sum(1), 3.0, 0.05) + ref.pseudo_huber((r[:, 3:] ** 2).sum(1), 2.0, 0.1)
+            + ref.limits_cost(ur5_iiwa, res.q, 50.0, 0.01) + 5.0 * ref.collision_cost(ur5_iiwa, res.q, 0.04, 0.02))
+    np.testing.assert_allclose(res.cost, cost, rtol=1e-3, atol=1e-5)
+
+
+def test_linearized_time_term_is_the_first_order_model():
+    """``add_linearized_kernel`` (the "linear" line search) adds weight * (value + grad . (q_trial - q)) to each
+    trial, trial t = row * K + k as the step kernels lay them out, against numpy."""
+    import warp as wp
+
+    from warp_etaik.kernels import cost as kcost
+
+    R, K, dof, weight = 3, 4, 5, 0.7
+    rng = np.random.default_rng(2)
+    q, g = rng.normal(size=(R, dof)).astype(np.float32), rng.normal(size=(R, dof)).astype(np.float32)
+    v, qt = rng.normal(size=R).astype(np.float32), rng.normal(size=(R * K, dof)).astype(np.float32)
+    c0 = rng.normal(size=R * K).astype(np.float32)
+    a = lambda x: wp.array(x, dtype=wp.float32, device="cpu")  # noqa: E731
+    cost = a(c0)
+    wp.launch(kcost.add_linearized_kernel, dim=R * K, inputs=[a(qt), a(q), a(v), a(g), weight], outputs=[cost],
+              device="cpu")
+    row = np.repeat(np.arange(R), K)
+    expect = c0 + weight * (v[row] + np.einsum("td,td->t", g[row], qt - q[row]))
+    np.testing.assert_allclose(cost.numpy(), expect, rtol=1e-5, atol=1e-5)

@@ -242,5 +242,5 @@ def test_cli_writes_and_updates_a_robot_file(mesh_urdf, tmp_path):
     assert cli.main([mesh_urdf, "--out", str(out), "--velocity", "2"]) == 0  # an update keeps the rest
     again = json.loads(out.read_text())
     assert again["velocity"] == [2.0] and again["acceleration"] == [4.0] and again["tcp_link"] == "arm"
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit, match="no acceleration limits: pass --acceleration"):
         cli.main([mesh_urdf, "--out", str(tmp_path / "new.json")])  # no acceleration limits anywhere

@@ -330,7 +330,9 @@ def test_sweep_picks_a_config():
     best, trials = run_sweep(q0, q1, t, signature=None, base=TrainConfig(epochs=7, batch_size=64), trials=3,
                              trial_epochs=2, device="cpu", log=None)
     assert len(trials) == 3 and best.epochs == 7
-    assert (best.width, best.depth) in {(tr["params"]["width"], tr["params"]["depth"]) for tr in trials}
+    done = [tr for tr in trials if tr["value"] is not None]
+    top = min(done, key=lambda tr: tr["value"])["params"]  # the lowest validation loss, not merely one of the trials
+    assert (best.width, best.depth, best.lr) == (top["width"], top["depth"], top["lr"])
 
 
 # ---------------------------------------------------------------------------
@@ -380,7 +382,9 @@ def test_damaged_checkpoints_and_bad_inputs_are_refused(ur5_iiwa, tmp_path):
         TimeModel.load("ur5_iiwa-nothing")
     bundled = TimeModel.load("ur5_iiwa-toppra", system=ur5_iiwa)  # a bundled model by name
     assert bundled.signature["name"] == "ur5_iiwa"
-    assert Solver(ur5_iiwa, objective="mlp", time_model="ur5_iiwa-toppra", num_seeds=2, device="cpu").time_term
+    term = Solver(ur5_iiwa, objective="mlp", time_model="ur5_iiwa-toppra", num_seeds=2, device="cpu").time_term
+    qa, qb = ur5_iiwa.sample_configurations(3, seed=4), ur5_iiwa.sample_configurations(3, seed=5)
+    np.testing.assert_allclose(term.model.predict(qa, qb), bundled.predict(qa, qb), rtol=1e-6)  # the same network
     if not torch.cuda.is_available():
         path = str(tmp_path / "ok.pt")
         model.save(path)

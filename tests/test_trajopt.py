@@ -190,7 +190,8 @@ def test_path_cost_gradient_matches_finite_differences(ur5_iiwa, pairs):
         v /= np.linalg.norm(v, axis=1, keepdims=True)
         h = 1e-3
         fd = (cost(x + h * v)[0] - cost(x - h * v)[0]) / (2 * h)
-        np.testing.assert_allclose(np.sum(g * v, axis=1), fd, rtol=0.03, atol=0.5)
+        # float32 costs of a few hundred: central differences agree to about 0.1% (a gradient scaled by 1.01 fails)
+        np.testing.assert_allclose(np.sum(g * v, axis=1), fd, rtol=5e-3, atol=1e-3 * np.abs(fd).max())
 
 
 def test_points_and_smoothness_of_the_straight_line(ur5_iiwa, pairs):
