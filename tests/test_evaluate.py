@@ -236,6 +236,9 @@ def test_resume_keeps_finished_rows_and_reruns_the_rest(run, tmp_path, monkeypat
                                   **({"newton_seeds": (1, 4), "newton_iters": 16} if exp == "general" else
                                      {"trajopt_seeds": 4, "trajopt_iters": 30})))
     assert (tmp_path / "results.json").read_text() == before
+    # a rerun without --resume would start over: refused, so that no finished row is lost
+    assert main(["evaluate", "--experiment", exp, *SMALL, *RUNS[exp], "--out", str(tmp_path)]) == 2
+    assert (tmp_path / "results.json").read_text() == before
 
 
 def test_large_seed_thresholds_pick_instance_counts():

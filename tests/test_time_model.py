@@ -6,6 +6,7 @@ import argparse
 import copy
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -157,6 +158,33 @@ def test_interrupted_run_resumes_to_exactly_n_unique_pairs(ur5_iiwa, tmp_path):
     np.testing.assert_array_equal(q0, r0)
     np.testing.assert_array_equal(q1, r1)
     np.testing.assert_array_equal(t, rt)
+
+
+def test_damaged_files_are_named_and_regenerated(ur5_iiwa, tmp_path):
+    """Bytes flipped inside a shard (its CRC, not its length, gives it away) or a truncated rank set: the readers
+    raise a ValueError naming the file, and rerunning the build regenerates exactly the lost data."""
+    kw = dict(pairs=600, labels="closed_form", shard_size=300, rank_starts=4, rank_goals=3, **QUIET)
+    ref, out = str(tmp_path / "ref"), str(tmp_path / "out")
+    build_dataset(ur5_iiwa, ref, **kw)
+    shutil.copytree(ref, out)
+    shard, rank = os.path.join(out, "shard-00001.npz"), os.path.join(out, "rank.npz")
+    with open(shard, "r+b") as f:
+        f.seek(os.path.getsize(shard) // 2)
+        byte = f.read(1)
+        f.seek(-1, os.SEEK_CUR)
+        f.write(bytes([byte[0] ^ 0xFF]))
+    with open(rank, "r+b") as f:
+        f.truncate(os.path.getsize(rank) // 2)
+    with pytest.raises(ValueError, match=r"shard-00001.npz is damaged .* rerun the `warp-etaik dataset` command"):
+        load_dataset(out)
+    with pytest.raises(ValueError, match=r"rank.npz is damaged"):
+        load_rank_set(out)
+    with pytest.warns(UserWarning, match="replacing an unreadable file"):
+        build_dataset(ur5_iiwa, out, **kw)
+    for got, want in zip(load_dataset(out)[:3], load_dataset(ref)[:3], strict=True):
+        np.testing.assert_array_equal(got, want)
+    for got, want in zip(load_rank_set(out), load_rank_set(ref), strict=True):
+        np.testing.assert_array_equal(got, want)
 
 
 def test_kill_9_and_resume(ur5_iiwa, tmp_path):
@@ -314,13 +342,23 @@ def test_training_resume_matches_uninterrupted(tmp_path):
         train_model(q0, q1, t, signature=None, config=cfg, device="cpu", out=out, state_path=state,
                     on_epoch=stop, log=None)
     assert os.path.exists(state) and os.path.exists(out)
+    before = torch.load(state, weights_only=True)["seconds"]
     resumed = train_model(q0, q1, t, signature=None, config=cfg, device="cpu", out=out, state_path=state,
                           resume=True, log=None)
+    assert before > 0 and resumed.training_info["train_seconds"] >= round(before, 2)  # both segments counted
     np.testing.assert_allclose(np.array(resumed.training_info["history"]), np.array(full.training_info["history"]),
                                rtol=1e-5)
-    with pytest.raises(ValueError, match="another data set or configuration"):
+    with pytest.raises(ValueError, match=r"another data set or configuration \(differs: config, config.batch_size"):
         train_model(q0, q1, t, signature=None, config=TrainConfig(epochs=5, width=16, depth=2), device="cpu",
                     state_path=state, resume=True, log=None)
+    # the same options and shapes on other labels: the state belongs to the first data set
+    with pytest.raises(ValueError, match=r"differs: data_sha256\)"):
+        train_model(q0, q1, t * 1.01, signature=None, config=cfg, device="cpu", state_path=state, resume=True,
+                    log=None)
+    with open(state, "r+b") as f:  # outside damage (atomic writes leave no half-written state)
+        f.truncate(100)
+    with pytest.raises(ValueError, match="is damaged .* delete it to start the training over"):
+        train_model(q0, q1, t, signature=None, config=cfg, device="cpu", state_path=state, resume=True, log=None)
 
 
 def test_sweep_picks_a_config():

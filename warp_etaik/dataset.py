@@ -503,6 +503,29 @@ class _Run:
     local_fraction: float = 0.0
 
 
+def _read_npz(path: str, *, dof: int | None) -> dict:
+    """Every member of a shard or rank file, read in full (a zip CRC error anywhere raises), its joint arrays
+    (``q0``/``q1`` or ``starts``/``goals``) of ``dof`` joints and a shard's ``q0``/``q1`` of ``len(t)`` rows."""
+    with np.load(path) as z:
+        data = {k: z[k] for k in z.files}
+    for k in ("q0", "q1", "starts", "goals"):
+        if k in data and dof is not None and data[k].shape[-1] != dof:
+            raise ValueError(f"{k} has {data[k].shape[-1]} joints, the data set {dof}")
+    for k in ("q0", "q1"):
+        if k in data and data[k].shape[:-1] != data["t"].shape:
+            raise ValueError(f"{k} has {data[k].shape[0]} rows, t {data['t'].shape[0]}")
+    return data
+
+
+def _load_checked(path: str, folder: str, *, dof: int | None) -> dict:
+    """:func:`_read_npz` for readers of a finished data set: damage is a ValueError that names the file."""
+    try:
+        return _read_npz(path, dof=dof)
+    except Exception as e:  # noqa: BLE001 - zip, pickle and shape errors alike
+        raise ValueError(f"{path} is damaged ({type(e).__name__}: {e}); rerun the `warp-etaik dataset` command "
+                         f"that built {folder} to regenerate it") from None
+
+
 def _scan_shards(folder: str, meta: dict) -> None:
     """Adopt shard files written after the last meta update (a kill between the two); drop unreadable ones."""
     for index in range(int(meta["num_shards"])):
@@ -514,13 +537,12 @@ def _scan_shards(folder: str, meta: dict) -> None:
         want = _shard_count(index, int(meta["pairs"]), int(meta["shard_size"]))
         stats = None
         try:
-            with np.load(path) as z:
-                count = int(z["t"].shape[0])
-                cols = list(z.files)
-                if "straight_free" in cols and not meta["shards"].get(key, {}).get("straight_line"):
-                    with contextlib.suppress(Exception):  # statistics only: never a reason to regenerate
-                        stats = _straight_line_stats(z["t"], {k: z[k] for k in cols if k not in _RESERVED})
-        except Exception:  # noqa: BLE001 - any unreadable file is regenerated
+            z = _read_npz(path, dof=int(meta["system"]["dof"]))
+            count, cols = int(z["t"].shape[0]), list(z)
+            if "straight_free" in cols and not meta["shards"].get(key, {}).get("straight_line"):
+                with contextlib.suppress(Exception):  # statistics only: never a reason to regenerate
+                    stats = _straight_line_stats(z["t"], {k: v for k, v in z.items() if k not in _RESERVED})
+        except Exception:  # noqa: BLE001 - any unreadable or foreign file is regenerated
             count, cols = -1, []
         if count != want:
             print(f"warning: {path} is unreadable or has {count} pairs instead of {want}; regenerating it",
@@ -568,12 +590,15 @@ def _build_rank_set(ctx: _Run, starts: int, goals: int) -> None:
     if starts <= 0 or goals < 2:
         return
     if os.path.exists(path):
-        with np.load(path) as z:
-            shape = z["t"].shape
+        try:
+            shape = _read_npz(path, dof=ctx.system.dof)["t"].shape
+        except Exception:  # noqa: BLE001 - an unreadable file is rebuilt, like a shard
+            shape = None
         if shape == (starts, goals):
             return
-        warnings.warn(f"{path}: replacing the same-start ranking set of {shape[0]} starts x {shape[1]} goals by one "
-                      f"of {starts} x {goals} (--rank-starts / --rank-goals changed)", stacklevel=2)
+        what = ("an unreadable file" if shape is None else
+                f"the same-start ranking set of {shape[0]} x {shape[1]} (--rank-starts / --rank-goals changed)")
+        warnings.warn(f"{path}: replacing {what} by one of {starts} starts x {goals} goals", stacklevel=2)
     q = ctx.system.sample_configurations(starts * (goals + 1), seed=_stream_seed(ctx.seed, _RANK_STREAM))
     q = q.astype(np.float32).astype(np.float64)
     s, g = q[:starts], q[starts:].reshape(starts, goals, -1)
@@ -765,11 +790,11 @@ def load_dataset(folder: str, *, columns: bool = False, allow_incomplete: bool =
     parts: dict[str, list] = {}
     for key in sorted(meta["shards"]):
         path = _shard_path(folder, int(key))
-        with np.load(path) as z:
-            if int(z["t"].shape[0]) != int(meta["shards"][key]["count"]):
-                raise ValueError(f"{path} has {z['t'].shape[0]} pairs, meta.json says {meta['shards'][key]['count']}")
-            for name in z.files:
-                parts.setdefault(name, []).append(z[name])
+        z = _load_checked(path, folder, dof=int(meta["system"]["dof"]))
+        if int(z["t"].shape[0]) != int(meta["shards"][key]["count"]):
+            raise ValueError(f"{path} has {z['t'].shape[0]} pairs, meta.json says {meta['shards'][key]['count']}")
+        for name, v in z.items():
+            parts.setdefault(name, []).append(v)
     if not parts:
         dof = int(meta["system"]["dof"])
         return np.zeros((0, dof), np.float32), np.zeros((0, dof), np.float32), np.zeros(0), meta
@@ -797,10 +822,10 @@ def load_rank_set(folder: str, *, columns: bool = False):
     path = os.path.join(folder, _RANK)
     if not os.path.exists(path):
         return None
-    with np.load(path) as z:
-        out = z["starts"], z["goals"], z["t"]
-        extra = {k: z[k] for k in z.files if k not in ("starts", "goals", "t")}
-    return (*out, extra) if columns else out
+    meta = _read_meta(folder)
+    z = _load_checked(path, folder, dof=int(meta["system"]["dof"]) if meta else None)
+    out = z.pop("starts"), z.pop("goals"), z.pop("t")
+    return (*out, z) if columns else out
 
 
 def system_from_meta(meta: dict):

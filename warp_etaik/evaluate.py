@@ -946,6 +946,10 @@ def evaluate(cfg: EvalConfig) -> dict:
 
     cfg = resolve_config(cfg)
     out = check_output_dir(cfg.out)
+    json_path = os.path.join(out, "results.json")
+    if not cfg.resume and os.path.exists(json_path):  # a finished or interrupted run: never overwritten unasked
+        raise ValueError(f"{json_path} holds the results of an earlier run; pass --resume to continue it, or choose "
+                         "another --out (or delete the file) to start over")
     log = print if cfg.progress else (lambda *a, **k: None)
     d = DEFAULTS[cfg.experiment]
     system = load_system(d["system"], enable=d["enable"])
@@ -964,7 +968,6 @@ def evaluate(cfg: EvalConfig) -> dict:
         device=_device_name(cfg.device), versions=_versions(),
         settings=dict(asdict(cfg), enable=list(d["enable"]), system=system.name), system=system.fingerprint(),
         joint_names=system.joint_names, models=model_info, notes=notes, instances=inst, rows=[], headline={})
-    json_path = os.path.join(out, "results.json")
     md_path = os.path.join(out, "results.md")
 
     done = _resumed_rows(json_path, report, specs) if cfg.resume else {}

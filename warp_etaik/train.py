@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import hashlib
 import math
 import os
 import time
@@ -124,6 +125,14 @@ def split_indices(n: int, val_fraction: float, seed: int) -> tuple[np.ndarray, n
     perm = np.random.default_rng([int(seed), 0x5EED]).permutation(n)
     n_val = min(max(1, int(round(n * val_fraction))), n - 1)
     return np.sort(perm[n_val:]), np.sort(perm[:n_val])
+
+
+def _fingerprint(*arrays) -> str:
+    """SHA-256 of the arrays' float32 bytes: a resumed training must see the very data it started on."""
+    h = hashlib.sha256()
+    for a in arrays:
+        h.update(np.ascontiguousarray(a, dtype=np.float32).tobytes())
+    return h.hexdigest()
 
 
 def _data_identity(meta: dict) -> dict:
@@ -403,6 +412,7 @@ class _State:
     best_state: dict | None = None
     bad_epochs: int = 0
     history: list | None = None
+    seconds: float = 0.0  # training time of the epochs before a resume [s]
 
 
 def train_model(q0, q1, t, *, signature: dict | None, config: TrainConfig, device: str | None = None,
@@ -446,7 +456,8 @@ def train_model(q0, q1, t, *, signature: dict | None, config: TrainConfig, devic
     train, val = _tensors(model, q0[tr], q1[tr], t[tr], dev), _tensors(model, q0[va], q1[va], t[va], dev)
     opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     sched = _make_scheduler(opt, config)
-    ident = {"config": asdict(config), "pairs": int(q0.shape[0]), **(training_info or {}).get("data_identity", {})}
+    ident = {"config": asdict(config), "pairs": int(q0.shape[0]), "data_sha256": _fingerprint(q0, q1, t),
+             **(training_info or {}).get("data_identity", {})}
     st = _load_state(state_path, ident, model, opt, sched, log) if resume and state_path else _State(history=[])
     t_start = time.perf_counter()
     while st.epoch < config.epochs and st.bad_epochs < config.patience:
@@ -458,10 +469,10 @@ def train_model(q0, q1, t, *, signature: dict | None, config: TrainConfig, devic
             log(f"epoch {st.epoch:4d}  train {loss:.3e}  val {vloss:.3e}  lr {opt.param_groups[0]['lr']:.2e}"
                 f"{'  *' if st.best_epoch == st.epoch - 1 else ''}")
         if state_path:
-            _save_state(state_path, ident, st, model, opt, sched)
+            _save_state(state_path, ident, st, model, opt, sched, st.seconds + time.perf_counter() - t_start)
         if on_epoch is not None:
             on_epoch(st.epoch - 1, loss, vloss)
-    return _finish(model, st, config, training_info, time.perf_counter() - t_start, len(tr), len(va))
+    return _finish(model, st, config, training_info, st.seconds + time.perf_counter() - t_start, len(tr), len(va))
 
 
 def _step_schedule(sched, vloss: float) -> None:
@@ -507,11 +518,12 @@ def _finish(model, st: _State, config, training_info, seconds, n_train, n_val) -
     return best
 
 
-def _save_state(path: str, ident: dict, st: _State, model, opt, sched) -> None:
+def _save_state(path: str, ident: dict, st: _State, model, opt, sched, seconds: float) -> None:
     from .time_model import atomic_torch_save
 
     atomic_torch_save({"identity": ident, "epoch": st.epoch, "best_val": st.best_val, "best_epoch": st.best_epoch,
                         "best_state": st.best_state, "bad_epochs": st.bad_epochs, "history": st.history,
+                        "seconds": seconds,
                         "model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict()},
                        path)
 
@@ -523,16 +535,25 @@ def _load_state(path: str, ident: dict, model, opt, sched, log) -> _State:
         if log:
             log(f"no resume state at {path}; starting from scratch")
         return _State(history=[])
-    s = torch.load(path, map_location="cpu", weights_only=True)
-    if s.get("identity") != ident:
-        raise ValueError(f"{path} was written by a run with another data set or configuration; "
-                         "delete it or rerun with the original options")
+    try:
+        s = torch.load(path, map_location="cpu", weights_only=True)
+        old = s["identity"]
+    except Exception as e:  # noqa: BLE001 - torch raises many kinds for a damaged file
+        raise ValueError(f"{path} is damaged ({type(e).__name__}); delete it to start the training over") from None
+    if old != ident:
+        differ = sorted(k for k in set(old) | set(ident) if old.get(k) != ident.get(k))
+        if "config" in differ:
+            was = old.get("config") or {}
+            differ += [f"config.{k}" for k in sorted(ident["config"]) if was.get(k) != ident["config"][k]]
+        raise ValueError(f"{path} was written by a run with another data set or configuration (differs: "
+                         f"{', '.join(differ)}); delete it or rerun with the original options")
     model.load_state_dict(s["model"])
     opt.load_state_dict(s["optimizer"])
     sched.load_state_dict(s["scheduler"])
     if log:
         log(f"resuming from {path} at epoch {s['epoch']} (best val {s['best_val']:.3e})")
-    return _State(s["epoch"], s["best_val"], s["best_epoch"], s["best_state"], s["bad_epochs"], s["history"])
+    return _State(s["epoch"], s["best_val"], s["best_epoch"], s["best_state"], s["bad_epochs"], s["history"],
+                  float(s.get("seconds", 0.0)))  # states written before the time was kept: 0
 
 
 # ---------------------------------------------------------------------------
