@@ -7,9 +7,9 @@ Warp kernel (``kernels/cost.py``); the time term is pluggable (``warp_etaik.time
 
 from __future__ import annotations
 
-import math
-import numbers
 from dataclasses import dataclass, replace
+
+from ._src.checks import check_real
 
 __all__ = ["CostPose", "CostJointLimits", "CostSphereCollision", "Weights", "make_cost_params"]
 
@@ -22,9 +22,7 @@ LARGEST, SMALLEST = 1e12, 1e-12
 def _check(owner: str, **values) -> None:
     """Raise a ValueError naming ``owner.field`` unless every value is a finite number in ``[0, LARGEST]``."""
     for name, v in values.items():
-        ok = isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v) and 0.0 <= v <= LARGEST
-        if not ok:
-            raise ValueError(f"{owner}.{name} must be a finite number in [0, {LARGEST:g}], got {v!r}")
+        check_real(f"{owner}.{name}", v, upper=LARGEST, what=f"a finite number in [0, {LARGEST:g}]")
 
 
 def _check_positive(owner: str, **values) -> None:

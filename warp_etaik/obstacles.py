@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from ._src.checks import check_real
 from .transforms import pose_to_matrix, validate_poses
 
 __all__ = ["Obstacle", "ObstacleBox", "ObstacleCapsule", "ObstacleSphere", "obstacle_from_dict"]
@@ -114,6 +114,5 @@ def _positive(v, what):
         v = float(v)
     except (TypeError, ValueError):
         raise ValueError(f"{what} must be a finite number > 0, got {v!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"{what} must be a finite number > 0, got {v}")
+    check_real(what, v, positive=True)
     return v

@@ -327,6 +327,7 @@ def run_scan(cfg: ScanConfig) -> dict:
     Returns:
         The report (also in ``report.json``); ``report["complete"]`` is False when interrupted.
     """
+    from ._src.checks import check_real
     from .devices import warp_device
     from .system import load_system, system_options
     from .viewpoints import load_views, sphere_views
@@ -335,8 +336,9 @@ def run_scan(cfg: ScanConfig) -> dict:
         if m not in METHODS:
             raise ValueError(f"unknown method {m!r}; methods are {sorted(METHODS)}")
     warp_device(cfg.device, what="--device")
-    if not cfg.views_file and not (isinstance(cfg.cap_angle, (int, float)) and 0 < cfg.cap_angle <= 180):
-        raise ValueError(f"cap_angle (--cap-angle) must be a half-angle in (0, 180] degrees, got {cfg.cap_angle!r}")
+    if not cfg.views_file:
+        check_real("cap_angle (--cap-angle)", cfg.cap_angle, positive=True, upper=180.0,
+                   what="a half-angle in (0, 180] degrees")
     out = check_output_dir(cfg.out)
     if cfg.enable is None:
         cfg = replace(cfg, enable=tuple(n for n in ("viewpoint_sphere",) if n in system_options(cfg.system)))

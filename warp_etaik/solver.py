@@ -10,7 +10,6 @@ sequence of kernel launches on preallocated buffers with no host synchronisation
 
 from __future__ import annotations
 
-import numbers
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -19,6 +18,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import warp as wp
 
+from ._src.checks import check_bool, check_int, check_real
 from .costs import Weights, params_from_weights
 from .system import DualArmSystem
 from .time_terms import TimeTerm, make_time_term
@@ -65,17 +65,6 @@ POLISH_DAMPING_START = 0.1
 POLISH_DAMPING = 1e-3
 POLISH_DAMPING_FACTOR = 10.0
 POLISH_MAX_STEP = 1.0
-
-
-def _check_int(name: str, v, lo: int) -> None:
-    if isinstance(v, bool) or not isinstance(v, numbers.Real) or not np.isfinite(v) or int(v) != v or v < lo:
-        raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
-
-
-def _check_real(name: str, v, *, positive: bool = False, what: str | None = None) -> None:
-    ok = isinstance(v, numbers.Real) and not isinstance(v, bool) and np.isfinite(v) and (v > 0 if positive else v >= 0)
-    if not ok:
-        raise ValueError(f"{name} must be {what or ('a finite number ' + ('> 0' if positive else '>= 0'))}, got {v!r}")
 
 
 @dataclass
@@ -296,18 +285,17 @@ class Solver:
                             ("mppi_particles", mppi_particles, 2), ("history", history, 1),
                             ("polish_iters", polish_iters, 0), ("seed", seed, 0),
                             ("early_exit_every", early_exit_every, 1)):
-            _check_int(name, v, lo)
+            check_int(name, v, lo)
         for name, v in (("position_tolerance", position_tolerance), ("rotation_tolerance", rotation_tolerance),
                         ("mppi_sigma", mppi_sigma), ("max_step", max_step)):
-            _check_real(name, v, positive=True)
-        _check_real("distance_regularization", distance_regularization)
+            check_real(name, v, positive=True)
+        check_real("distance_regularization", distance_regularization)
         if early_exit is not None:
-            _check_real("early_exit", early_exit, what="None or a finite number >= 0")
-        for name, v in (("include_start", include_start), ("use_graph", use_graph),
-                        ("overlap_time_term", overlap_time_term), ("pose_gauss_newton", pose_gauss_newton)):
-            if v is not None and not isinstance(v, (bool, np.bool_)):
-                raise TypeError(f"{name} must be True or False{'' if name == 'include_start' else ' or None'}, "
-                                f"got {v!r}")
+            check_real("early_exit", early_exit, what="None or a finite number >= 0")
+        check_bool("include_start", include_start)
+        for name, v in (("use_graph", use_graph), ("overlap_time_term", overlap_time_term),
+                        ("pose_gauss_newton", pose_gauss_newton)):
+            check_bool(name, v, optional=True)
         if line_search_scales is not None:
             try:
                 scales = np.asarray(line_search_scales, dtype=np.float64)
@@ -363,7 +351,7 @@ class Solver:
             many = self.pose_gauss_newton and time_objective and self.num_seeds >= MANY_SEEDS
             line_search_scales = LINE_SEARCH_SCALES_MANY_SEEDS if many else LINE_SEARCH_SCALES
         self.line_search_scales = tuple(float(s) for s in line_search_scales)
-        self._torch_capture = False
+        self._full_count = False
         self.use_graph = self.device.is_cuda if use_graph is None else bool(use_graph)
         self._overlap_max_rows = OVERLAP_MAX_ROWS if overlap_time_term is None else 1 << 62
         if overlap_time_term is None:
@@ -483,7 +471,7 @@ class Solver:
         if bufs.line_search == "exact":  # the first direction; each iteration's acceptance computes the next
             self._step_kernel(bufs, params, accept=False, direction=True)
         n, w = self.lbfgs_iters, self.early_exit_every
-        if self.early_exit is None or self._torch_capture or n < 2 * w:
+        if self.early_exit is None or self._full_count or n < 2 * w:
             for _ in range(n):
                 self._lbfgs_step(bufs, params)
             bufs.iterations_run = n
@@ -668,11 +656,10 @@ class Solver:
             if not allow_start_in_collision:
                 raise ValueError(msg + "; pass allow_start_in_collision=True to solve anyway")
             warnings.warn(msg + "; solving anyway", stacklevel=2)
-        _check_int("top_k", top_k, 1)
+        check_int("top_k", top_k, 1)
         top_k = int(top_k)
-        if not isinstance(allow_start_in_collision, (bool, np.bool_)):
-            raise TypeError(f"allow_start_in_collision must be True or False, got {allow_start_in_collision!r}")
-        _check_real("distinct_threshold", distinct_threshold, what="a finite number >= 0 [rad]")
+        check_bool("allow_start_in_collision", allow_start_in_collision)
+        check_real("distinct_threshold", distinct_threshold, what="a finite number >= 0 [rad]")
 
         bufs = self._buffers.get(P)
         if bufs is None:
@@ -732,11 +719,11 @@ class Solver:
         if entry is None:
             # warm-up: loads modules, fills torch's allocator; a torch graph runs the full count (no conditional
             # nodes), so its warm-up does too and the first call returns what the replays will
-            self._torch_capture = self._uses_torch()
+            self._full_count = self._uses_torch()
             try:
                 self._core(bufs, mode, select)
             finally:
-                self._torch_capture = False
+                self._full_count = False
             try:
                 entry = self._graphs[key] = self._capture(bufs, mode, select)
             except Exception as e:  # noqa: BLE001 - any capture failure falls back to eager launches
@@ -766,12 +753,12 @@ class Solver:
                 raise RuntimeError("torch time terms are captured only on CUDA")
             tstream = wp.stream_to_torch(wp.get_stream(self.device))
             graph = torch.cuda.CUDAGraph()
-            self._torch_capture = True  # no wp.capture_while inside torch's capture: the full count runs
+            self._full_count = True  # no wp.capture_while inside torch's capture: the full count runs
             try:
                 with torch.cuda.graph(graph, stream=tstream, capture_error_mode="thread_local"):
                     self._core(bufs, mode, select)
             finally:
-                self._torch_capture = False
+                self._full_count = False
             self.graph_mode = "torch"
             return "torch", graph, tstream
         with wp.ScopedCapture(device=self.device) as cap:

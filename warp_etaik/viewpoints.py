@@ -15,11 +15,11 @@ from __future__ import annotations
 import csv
 import json
 import math
-import numbers
 import os
 
 import numpy as np
 
+from ._src.checks import check_real
 from .transforms import look_at_pose, validate_poses
 
 __all__ = ["sphere_views", "load_views", "order_views_next_best"]
@@ -67,10 +67,9 @@ def sphere_views(n: int = 12, *, standoff: float = 0.45, cap_angle: float = math
     """
     if n < 1:
         raise ValueError(f"need at least one view, got {n}")
-    if not (isinstance(standoff, numbers.Real) and math.isfinite(standoff) and standoff > 0):
-        raise ValueError(f"standoff must be a finite distance > 0 [m], got {standoff!r}")
-    if not (isinstance(cap_angle, numbers.Real) and 0 < cap_angle <= math.pi):
-        raise ValueError(f"cap_angle must be in (0, pi] [rad] (cap half-angle in (0, 180] deg), got {cap_angle!r}")
+    check_real("standoff", standoff, positive=True, what="a finite distance > 0 [m]")
+    check_real("cap_angle", cap_angle, positive=True, upper=math.pi,
+               what="in (0, pi] [rad] (cap half-angle in (0, 180] deg)")
     local = _fibonacci_directions(n, cap_angle)
     a = np.asarray(axis, dtype=np.float64)
     a /= np.linalg.norm(a)
