@@ -187,6 +187,26 @@ def test_damaged_files_are_named_and_regenerated(ur5_iiwa, tmp_path):
         np.testing.assert_array_equal(got, want)
 
 
+def test_adopted_shard_is_cross_checked(ur5_iiwa, tmp_path):
+    """A shard on disk that the meta file does not list (a kill between the two writes) is adopted on resume
+    and cross-checked against the closed form like the others, so the summary counts every shard's pairs."""
+    kw = dict(pairs=600, labels="closed_form", shard_size=300, rank_starts=0, check_pairs=40, **QUIET)
+    ref, out = str(tmp_path / "ref"), str(tmp_path / "out")
+    full = build_dataset(ur5_iiwa, ref, **kw)
+    shutil.copytree(ref, out)
+    meta_path = os.path.join(out, "meta.json")
+    with open(meta_path) as f:
+        meta = json.load(f)
+    del meta["shards"]["00001"]
+    meta["complete"] = False
+    with open(meta_path, "w") as f:
+        json.dump(meta, f)
+    resumed = build_dataset(ur5_iiwa, out, **kw)
+    assert full["cross_check"]["pairs"] == 40 and resumed["cross_check"]["pairs"] == 40
+    assert resumed["shards"]["00001"]["cross_check"]["pairs"] == 20
+    assert resumed["cross_check"]["max_rel"] < 1e-5  # closed-form labels against the closed form
+
+
 def test_kill_9_and_resume(ur5_iiwa, tmp_path):
     """SIGKILL in the middle of a shard (the child's labeller stalls once 3 shards are on disk, so the kill
     point does not depend on the machine's speed), then a resume: the same 6,000 pairs as an unbroken run."""

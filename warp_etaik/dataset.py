@@ -662,6 +662,7 @@ def _build_locked(system, labeler, out, *, pairs, seed, shard_size, workers, ena
                       source=source or _default_source(system), local_fraction=local_fraction)
     ctx = _Run(system, labeler, out, int(pairs), int(seed), int(shard_size), workers,
                max(256, 1024 * workers), math.ceil(check_pairs / meta["num_shards"]), meta, local_fraction)
+    _check_adopted(ctx)
     todo = [i for i in range(meta["num_shards"]) if f"{i:05d}" not in meta["shards"]]
     if max_shards is not None:
         todo = todo[:max_shards]
@@ -672,6 +673,18 @@ def _build_locked(system, labeler, out, *, pairs, seed, shard_size, workers, ena
     _summarise(meta)
     _write_json(os.path.join(out, _META), meta)
     return meta
+
+
+def _check_adopted(ctx: _Run) -> None:
+    """Cross-check shards that carry no check yet (adopted on resume after a kill before the meta update,
+    or built with ``check_pairs=0``) as :func:`_build_shard` does, so ``meta.cross_check`` covers every shard."""
+    if ctx.check_per_shard <= 0:
+        return
+    for key, info in ctx.meta["shards"].items():
+        if info.get("cross_check") is None:
+            z = _read_npz(_shard_path(ctx.folder, int(key)), dof=ctx.system.dof)
+            info["cross_check"] = _cross_check(ctx.system, z["q0"].astype(np.float64), z["q1"].astype(np.float64),
+                                               z["t"], ctx.check_per_shard)
 
 
 def _default_source(system) -> str:
