@@ -1,7 +1,8 @@
 """The fused tile kernel of the time MLP (kernels/mlp_tile.py) against TimeModel.network_with_input_grad (CPU).
 
 Kernel builds (3 to 10 s each to compile on two CPU cores): silu with the prefetching weight stream (with and
-without the backward pass), gelu without it for a 14-DoF input, and the time term's default (with and without);
+without the backward pass), gelu without it for a 14-DoF input, softplus, tanh and mish at width 128, and the time
+term's default (with and without);
 depth is a runtime loop count, so depth 5 and depth 1 share a build.
 """
 
@@ -76,6 +77,17 @@ def test_other_activation_and_input_size_without_prefetch():
     tm = mlp_tile.TileMLP(model, "cpu", rows=ROWS, chunk=32, block_dim=32, prefetch=False)
     assert tm.kin == 96 and tm.np == 96
     _check(tm, model, 50, seed=5)
+
+
+@pytest.mark.parametrize("activation", ["softplus", "tanh", "mish"])
+def test_remaining_activations(activation):
+    """The builds of the activations not covered above (a narrow net keeps their compiles short)."""
+    torch.manual_seed(7)
+    model = TimeModel(13, width=128, depth=2, activation=activation)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.mul_(1.5)
+    _check(mlp_tile.TileMLP(model, "cpu", rows=ROWS, chunk=32, block_dim=32), model, 21, seed=2)
 
 
 def test_arguments_are_checked():
