@@ -87,7 +87,8 @@ def test_remaining_activations(activation):
     with torch.no_grad():
         for p in model.parameters():
             p.mul_(1.5)
-    _check(mlp_tile.TileMLP(model, "cpu", rows=ROWS, chunk=32, block_dim=32), model, 21, seed=2)
+    y, g = _check(mlp_tile.TileMLP(model, "cpu", rows=ROWS, chunk=32, block_dim=32), model, 21, seed=2)
+    assert np.ptp(y) > 0 and np.abs(g).max() > 0  # (against float64 autograd in _check) and not degenerate
 
 
 def test_arguments_are_checked():
