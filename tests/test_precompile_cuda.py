@@ -71,7 +71,8 @@ def test_precompile_cuda_cache_layout(tmp_path):
     meta = json.load(open(root / "precompile.json"))
     mods = {(m["module"], m["block_dim"]): m for m in meta["modules"]}
     assert sorted(bd for _, bd in mods) == [32, 256] and ("precompile_kernels", 256) in mods
-    assert [name for name, bd in mods if bd == 32][0].startswith("block_sum_kernel")
+    (tiled_name, _), tiled = next((key, m) for key, m in mods.items() if key[1] == 32)
+    assert tiled_name.startswith("block_sum_kernel")
     assert all(m["status"] == "compiled" for m in mods.values())
     for m in mods.values():  # the cubin (an ELF for EM_CUDA = 190) and the meta, nothing else
         files = sorted(os.listdir(root / m["id"]))
@@ -91,7 +92,6 @@ def test_precompile_cuda_cache_layout(tmp_path):
     assert sorted(f for f in os.listdir(aot) if f.endswith((".cubin", ".meta"))) == \
         sorted([f"{plain['id']}.meta", f"{plain['id']}.sm90.cubin"])
     # the tiled kernel's variant is the one for 32 threads a block, not the CPU's one
-    tiled = [m for (name, bd), m in mods.items() if bd == 32][0]
     assert tiled["id"] == k.block_sum_kernel.module.get_module_identifier(block_dim=32)
     assert tiled["id"] != k.block_sum_kernel.module.get_module_identifier(block_dim=1)
 

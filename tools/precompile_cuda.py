@@ -26,6 +26,7 @@ and writes ``<cache>/<warp version>/precompile.json`` (modules, block sizes, sec
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import os
 import runpy
@@ -61,20 +62,18 @@ class CudaPrecompiler:
         self._orig = None
         self._requested: int | None = None
 
-    def paths(self, module, block_dim: int) -> tuple[str, str, str]:
-        """(module directory, binary path, meta path) of ``module`` at ``block_dim`` in the CUDA cache."""
+    def paths(self, module, block_dim: int) -> tuple[str, str, str, str]:
+        """(module id, its directory, binary path, meta path) of ``module`` at ``block_dim`` in the CUDA cache."""
         ident = module.get_module_identifier(block_dim=block_dim)
         mdir = os.path.join(self.cache_dir, ident)
         binary = module._get_compile_output_name(None, output_arch=self.arch, use_ptx=False, block_dim=block_dim)
-        return mdir, os.path.join(mdir, binary), os.path.join(mdir, module._get_meta_name(block_dim=block_dim))
+        return ident, mdir, os.path.join(mdir, binary), os.path.join(mdir, module._get_meta_name(block_dim=block_dim))
 
-    def _after_cpu_load(self, module, block_dim: int) -> None:
-        bd = int(block_dim)
-        ident = module.get_module_identifier(block_dim=bd)
+    def _after_cpu_load(self, module, bd: int) -> None:
+        ident, mdir, binary, meta = self.paths(module, bd)
         if (ident, bd) in self._seen:
             return
         self._seen.add((ident, bd))
-        mdir, binary, meta = self.paths(module, bd)
         rec = dict(module=module.name, id=ident, block_dim=bd)
         if os.path.exists(binary) and os.path.exists(meta):
             rec["status"] = "present"
@@ -133,7 +132,7 @@ class CudaPrecompiler:
                 bd = hook._requested
                 if bd is None:  # an explicit load (wp.load_module, force_load): its block_dim as given
                     bd = block_dim if block_dim not in (None, 1) else module.options["block_dim"]
-                hook._after_cpu_load(module, bd)
+                hook._after_cpu_load(module, int(bd))
             return out
 
         context.Module.load = load
@@ -151,9 +150,7 @@ class CudaPrecompiler:
         return False
 
     def summary(self) -> dict:
-        count = {}
-        for r in self.records:
-            count[r["status"]] = count.get(r["status"], 0) + 1
+        count = collections.Counter(r["status"] for r in self.records)
         return dict(modules=len(self.records), **count,
                     compile_s=round(sum(r.get("seconds", 0.0) for r in self.records), 1))
 
