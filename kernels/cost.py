@@ -303,22 +303,46 @@ SPLIT_GROUPS_THREADS = 16
 
 
 def collision_threads(rows: int, device) -> int:
-    """Threads per row for :func:`collision_kernel`: 1 on the CPU; on CUDA 64 up to 2,048 rows, then 32, fewer
-    once ``rows x threads`` passes 2^21. Measured on an H100 (``ur5_iiwa``, pair groups of at most 8): 64 threads
-    made the 20-seed solve (80 trial rows) 8% faster than 32, 128 no better; at 8,000 trial rows 32 is fastest
-    (64 +3%, 128 +50%)."""
+    """Threads per row for :func:`collision_kernel`: 1 on the CPU; on CUDA 64 up to 1,024 rows, 16 up to 4,096,
+    4 up to 16,384, then 1.
+
+    Measured on an H100 (``ur5_iiwa``, pair groups of at most 8), the collision-only evaluation [ms]:
+
+    ========  =====  =====  =====  =====  =====  =====
+    rows      1      2      4      16     32     64
+    ========  =====  =====  =====  =====  =====  =====
+    2,000     0.348  0.256  0.204  0.102  0.111  0.120
+    20,000    0.506  0.523  0.539  0.593  0.659  0.769
+    200,000   3.73   4.15   4.90   6.08   6.61   7.88
+    ========  =====  =====  =====  =====  =====  =====
+
+    Up to 1,024 rows CUDA takes the one-launch evaluation (:func:`cost_block_threads`) by default; where it
+    does not, 64 threads made the 20-seed solve (80 trial rows) 8% faster than 32.
+    """
     if not wp.get_device(device).is_cuda:
         return 1
-    return int(min(64 if rows <= 2048 else 32, max(1, (1 << 21) // max(rows, 1))))
+    return 64 if rows <= 1024 else 16 if rows <= 4096 else 4 if rows <= 16384 else 1
 
 
 def cost_block_threads(rows: int, device) -> int:
-    """Threads per row of ``cost_block.evaluate_block_kernel``, the one-launch evaluation (0: the four kernels).
+    """Threads per row of ``cost_block.evaluate_block_kernel``, the one-launch evaluation (0: the four kernels):
+    0 on the CPU; on CUDA :data:`COST_BLOCK` up to :data:`COST_BLOCK_MAX_ROWS` rows, else 0.
 
-    Built and tested (bit-identical to the four kernels with one lane a row, as on the CPU device) but not yet
-    timed on a GPU, so 0 everywhere; ``tools/bench_kernels.py --cost-block-threads`` times it as a variant.
+    Measured on an H100 (``ur5_iiwa``, 2026-12-22, ``tools/bench_kernels.py``): the one launch made the 20-seed
+    solves 4-26% faster (their evaluations have 20-320 rows) and the collision-only evaluation of 20 rows 33%
+    faster, but the 2,000-seed solves 30-76% slower and the 20,000-row evaluation twice as slow, where the
+    four kernels' many threads a row fill the card better.
     """
-    return 0
+    if not wp.get_device(device).is_cuda or rows > COST_BLOCK_MAX_ROWS:
+        return 0
+    return COST_BLOCK
+
+
+COST_BLOCK = 64
+"""Threads a row of the one-launch evaluation where :func:`cost_block_threads` picks it."""
+
+COST_BLOCK_MAX_ROWS = 1024
+"""Most rows for which :func:`cost_block_threads` picks the one-launch evaluation on CUDA."""
 
 
 def launch_evaluate(chain, sph, params, q, target, lower, upper, rows_per_problem: int, with_grad: bool, out, *,

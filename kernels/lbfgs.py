@@ -445,14 +445,23 @@ STEP_BLOCK = 32
 """Threads of one row in :data:`lbfgs_step_block_kernel` (one warp; a row's LANES lanes, one per thread)."""
 
 
+STEP_BLOCK_ROWS = (1024, 4096)
+"""Rows (least, most) for which :func:`step_threads` picks :data:`STEP_BLOCK` threads a row on CUDA."""
+
+
 def step_threads(rows: int, dof: int, device) -> int:
     """Threads per row of the L-BFGS step: 1 (:data:`lbfgs_step_kernel`, the row's vectors in one thread's registers)
     or :data:`STEP_BLOCK` (:data:`lbfgs_step_block_kernel`, one warp per row; at most ``LANES`` variables).
+    1 on the CPU; on CUDA the block for rows within :data:`STEP_BLOCK_ROWS`.
 
-    The block kernel is built and tested but not yet timed on a GPU, so the default is 1 everywhere;
-    ``tools/bench_kernels.py`` times the other choice as a solve variant.
+    Measured on an H100 (``ur5_iiwa``, 2026-12-22, ``tools/bench_kernels.py``, medians of 3 solves): one warp a
+    row made the 2,000-seed solves 1-6% faster; at 1 and 20 seeds it was within 3% either way (one 1-seed
+    solve 35% slower, among outliers), and at 20,000 seeds 4-22% slower.
     """
-    return 1
+    lo, hi = STEP_BLOCK_ROWS
+    if not wp.get_device(device).is_cuda or dof > LANES or not lo <= rows <= hi:
+        return 1
+    return STEP_BLOCK
 
 
 @wp.func

@@ -304,12 +304,22 @@ TERM_BLOCK = 32
 """Threads of one row in :data:`smooth_time_block_kernel` (one warp)."""
 
 
+TERM_BLOCK_MAX_ROWS = 16384
+"""Most rows for which :func:`cost_term_threads` picks :data:`TERM_BLOCK` threads a row on CUDA."""
+
+
 def cost_term_threads(rows: int, dof: int, device) -> int:
     """Threads per row of the float32 smooth time: 1 (:data:`smooth_time`, the joints one after another in one
     thread) or :data:`TERM_BLOCK` (:data:`smooth_time_block_kernel`, one lane a joint; at most ``TERM_LANES``
-    joints). Built and tested, not yet timed on a GPU, so 1 everywhere; ``tools/bench_kernels.py`` times the
-    other choice as a solve variant."""
-    return 1
+    joints). 1 on the CPU; on CUDA the block up to :data:`TERM_BLOCK_MAX_ROWS` rows.
+
+    Measured on an H100 (``ur5_iiwa``, 2026-12-22, ``tools/bench_kernels.py``): one warp a row made the MLP
+    solves 10-15% faster at 1 and 20 seeds and 3% faster at 2,000 seeds, the closed form's 12-16% and 6%; at
+    20,000 seeds and more, rows enough to fill the card one thread a row, it was 1-2% slower.
+    """
+    if not wp.get_device(device).is_cuda or dof > TERM_LANES or rows > TERM_BLOCK_MAX_ROWS:
+        return 1
+    return TERM_BLOCK
 
 
 @wp.func

@@ -224,6 +224,36 @@ def test_one_block_cost_evaluation_solves_bit_identically(ur5_iiwa, monkeypatch,
     assert a.success.all()
 
 
+def test_threads_per_row_policies_pick_the_block_kernels_on_cuda_only_where_measured_faster(monkeypatch):
+    """The threads-a-row policies: the CPU device always takes the one-thread kernels (and the four-kernel
+    evaluation); CUDA takes the block kernels only within the row ranges the H100 measured faster, never for
+    more joints than a block's lanes, and fewer collision threads a row as the rows grow."""
+    import types
+
+    from warp_etaik.kernels import cost as kcost
+    from warp_etaik.kernels import lbfgs as klbfgs
+    from warp_etaik.kernels import time as ktime
+
+    for rows in (1, 20, 320, 2000, 20000, 200000):
+        assert kcost.cost_block_threads(rows, "cpu") == 0
+        assert ktime.cost_term_threads(rows, 13, "cpu") == 1
+        assert klbfgs.step_threads(rows, 13, "cpu") == 1
+        assert kcost.collision_threads(rows, "cpu") == 1
+    cuda = types.SimpleNamespace(is_cuda=True)
+    for mod in (kcost, ktime, klbfgs):
+        monkeypatch.setattr(mod.wp, "get_device", lambda device=None: cuda)
+    lo, hi = klbfgs.STEP_BLOCK_ROWS
+    assert [kcost.cost_block_threads(r, "cuda:0") for r in (1, 320, kcost.COST_BLOCK_MAX_ROWS,
+                                                             kcost.COST_BLOCK_MAX_ROWS + 1, 8000)] == [64, 64, 64, 0, 0]
+    assert [ktime.cost_term_threads(r, 13, "cuda:0") for r in (1, 4000, ktime.TERM_BLOCK_MAX_ROWS,
+                                                               ktime.TERM_BLOCK_MAX_ROWS + 1)] == [32, 32, 32, 1]
+    assert ktime.cost_term_threads(20, ktime.TERM_LANES + 1, "cuda:0") == 1
+    assert [klbfgs.step_threads(r, 13, "cuda:0") for r in (20, lo - 1, lo, 2000, hi, hi + 1)] == [1, 1, 32, 32, 32, 1]
+    assert klbfgs.step_threads(2000, klbfgs.LANES + 1, "cuda:0") == 1
+    assert [kcost.collision_threads(r, "cuda:0") for r in (20, 1024, 1025, 4096, 4097, 16384, 16385, 200000)] \
+        == [64, 64, 16, 16, 4, 4, 1, 1]
+
+
 @pytest.mark.parametrize("line_search", ["exact", "values"])
 def test_pose_gauss_newton_initial_matrix_converges_faster(ur5_iiwa, line_search):
     """With the pose terms' Gauss-Newton matrix as L-BFGS's initial Hessian (the default) 30 iterations find
