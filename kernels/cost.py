@@ -316,8 +316,9 @@ def collision_threads(rows: int, device) -> int:
     200,000   3.73   4.15   4.90   6.08   6.61   7.88
     ========  =====  =====  =====  =====  =====  =====
 
-    Up to 1,024 rows CUDA takes the one-launch evaluation (:func:`cost_block_threads`) by default; where it
-    does not, 64 threads made the 20-seed solve (80 trial rows) 8% faster than 32.
+    The thresholds between the measured sizes (4,096 and 16,384 rows) are not measured. Up to 1,024 rows CUDA
+    takes the one-launch evaluation (:func:`cost_block_threads`) by default; where it does not, 64 threads made
+    the 20-seed solve (80 trial rows) 8% faster than 32.
     """
     if not wp.get_device(device).is_cuda:
         return 1

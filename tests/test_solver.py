@@ -240,8 +240,7 @@ def test_threads_per_row_policies_pick_the_block_kernels_on_cuda_only_where_meas
         assert klbfgs.step_threads(rows, 13, "cpu") == 1
         assert kcost.collision_threads(rows, "cpu") == 1
     cuda = types.SimpleNamespace(is_cuda=True)
-    for mod in (kcost, ktime, klbfgs):
-        monkeypatch.setattr(mod.wp, "get_device", lambda device=None: cuda)
+    monkeypatch.setattr(kcost.wp, "get_device", lambda device=None: cuda)  # the one warp module of all three
     lo, hi = klbfgs.STEP_BLOCK_ROWS
     assert [kcost.cost_block_threads(r, "cuda:0") for r in (1, 320, kcost.COST_BLOCK_MAX_ROWS,
                                                              kcost.COST_BLOCK_MAX_ROWS + 1, 8000)] == [64, 64, 64, 0, 0]
