@@ -325,6 +325,13 @@ def collision_threads(rows: int, device) -> int:
     return 64 if rows <= 1024 else 16 if rows <= 4096 else 4 if rows <= 16384 else 1
 
 
+COST_BLOCK = 64
+"""Threads a row of the one-launch evaluation where :func:`cost_block_threads` picks it."""
+
+COST_BLOCK_MAX_ROWS = 1024
+"""Most rows for which :func:`cost_block_threads` picks the one-launch evaluation on CUDA."""
+
+
 def cost_block_threads(rows: int, device) -> int:
     """Threads per row of ``cost_block.evaluate_block_kernel``, the one-launch evaluation (0: the four kernels):
     0 on the CPU; on CUDA :data:`COST_BLOCK` up to :data:`COST_BLOCK_MAX_ROWS` rows, else 0.
@@ -337,13 +344,6 @@ def cost_block_threads(rows: int, device) -> int:
     if not wp.get_device(device).is_cuda or rows > COST_BLOCK_MAX_ROWS:
         return 0
     return COST_BLOCK
-
-
-COST_BLOCK = 64
-"""Threads a row of the one-launch evaluation where :func:`cost_block_threads` picks it."""
-
-COST_BLOCK_MAX_ROWS = 1024
-"""Most rows for which :func:`cost_block_threads` picks the one-launch evaluation on CUDA."""
 
 
 def launch_evaluate(chain, sph, params, q, target, lower, upper, rows_per_problem: int, with_grad: bool, out, *,
