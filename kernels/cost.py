@@ -302,9 +302,13 @@ class EvalBuffers:
 SPLIT_GROUPS_THREADS = 16
 
 
+COLLISION_THREADS = ((1024, 64), (4096, 16), (16384, 4))
+"""(most rows, threads a row) steps of :func:`collision_threads` on CUDA, in order; more rows take 1 thread."""
+
+
 def collision_threads(rows: int, device) -> int:
-    """Threads per row for :func:`collision_kernel`: 1 on the CPU; on CUDA 64 up to 1,024 rows, 16 up to 4,096,
-    4 up to 16,384, then 1.
+    """Threads per row for :func:`collision_kernel`: 1 on the CPU; on CUDA by :data:`COLLISION_THREADS`: 64 up to
+    1,024 rows, 16 up to 4,096, 4 up to 16,384, then 1.
 
     Measured on an H100 (``ur5_iiwa``, pair groups of at most 8), the collision-only evaluation [ms]:
 
@@ -322,7 +326,7 @@ def collision_threads(rows: int, device) -> int:
     """
     if not wp.get_device(device).is_cuda:
         return 1
-    return 64 if rows <= 1024 else 16 if rows <= 4096 else 4 if rows <= 16384 else 1
+    return next((threads for most, threads in COLLISION_THREADS if rows <= most), 1)
 
 
 COST_BLOCK = 64

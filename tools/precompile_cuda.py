@@ -70,10 +70,11 @@ class CudaPrecompiler:
         return ident, mdir, os.path.join(mdir, binary), os.path.join(mdir, module._get_meta_name(block_dim=block_dim))
 
     def _after_cpu_load(self, module, bd: int) -> None:
-        ident, mdir, binary, meta = self.paths(module, bd)
-        if (ident, bd) in self._seen:
+        key = (module.get_module_identifier(block_dim=bd), bd)  # (every launch loads; the paths only once a key)
+        if key in self._seen:
             return
-        self._seen.add((ident, bd))
+        self._seen.add(key)
+        ident, mdir, binary, meta = self.paths(module, bd)
         rec = dict(module=module.name, id=ident, block_dim=bd)
         if os.path.exists(binary) and os.path.exists(meta):
             rec["status"] = "present"
