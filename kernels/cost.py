@@ -87,19 +87,20 @@ def spread_row(
     upper: wp.array(dtype=wp.float32),  # (dof,)
     X: wp.array2d(dtype=wp.transform),  # (R, L) from FK
     target: wp.array2d(dtype=wp.transform),  # (P, 2)
-    rows_per_problem: int,
+    problem: int,  # the row's problem (its target)
     width: int,  # W = max(dof, S, L): the items of a row
     row: int,
     t: int,  # the thread's lane in its row
     threads: int,  # T, threads per row
     with_grad: int,
+    with_jac: int,  # 1 (with with_grad): also write the pose terms' Gauss-Newton factor into jac
     # outputs
     C: wp.array2d(dtype=wp.vec3),  # (R, S + L) sphere centres, then the bodies' bounding-sphere centres [m]
     F: wp.array2d(dtype=wp.vec3),  # (R, L) body force sums, zeroed
     M: wp.array2d(dtype=wp.vec3),  # (R, L) body moment sums, zeroed
     cost: wp.array(dtype=wp.float32),  # (R,) limit and pose cost
     grad: wp.array2d(dtype=wp.float32),  # (R, dof) limit and pose gradient
-    jac: wp.array3d(dtype=wp.float32),  # (R, 6, dof) weighted pose Jacobian, or (0, 6, dof): not wanted
+    jac: wp.array3d(dtype=wp.float32),  # (R, 6, dof) weighted pose Jacobian (written with with_jac)
     terms: wp.array2d(dtype=wp.float32),  # (R, 4) position, orientation, limits, collision (zeroed)
     pos_err: wp.array(dtype=wp.float32),  # (R,) [m]
     rot_err: wp.array(dtype=wp.float32),  # (R,) [rad]
@@ -109,8 +110,8 @@ def spread_row(
     gradient (item 0 also writes the cost and the terms: the joints' limit penalties summed in order, the pose
     penalties), sphere k's centre, body k's bounding-sphere centre (read by the broad phase of every body pair
     and obstacle of body k), and clearing body k's force and moment sums. A lane with a pose item evaluates
-    the row's pose residual and penalty slopes itself, once. With a ``jac`` of R rows (and the gradient), item k
-    also writes column k of the pose terms' Gauss-Newton factor (:class:`EvalBuffers`, ``jac``)."""
+    the row's pose residual and penalty slopes itself, once. With ``with_jac`` (and the gradient), item k also
+    writes column k of the pose terms' Gauss-Newton factor (:class:`EvalBuffers`, ``jac``)."""
     ndof = chain.dof_body.shape[0]
     ns = sph.body.shape[0]
     e_p = wp.vec3(0.0)
@@ -124,8 +125,8 @@ def spread_row(
     jinv = wp.identity(3, dtype=float)  # d phi = Jr^-1(phi) w, for the Gauss-Newton factor
     jinv_b = wp.identity(3, dtype=float)
     if t == 0 or (with_grad != 0 and t < ndof):  # t is the thread's first item
-        e_p, phi, e_pb, phi_b = row_residual(chain, X, row, target, row / rows_per_problem, params.mode)
-        if with_grad != 0 and jac.shape[0] > 0:
+        e_p, phi, e_pb, phi_b = row_residual(chain, X, row, target, problem, params.mode)
+        if with_grad != 0 and with_jac != 0:
             jinv = right_jacobian_inv(phi)
             jinv_b = right_jacobian_inv(phi_b)
         cp, dcp = pseudo_huber(wp.dot(e_p, e_p), params.w_position, params.delta_position)
@@ -167,7 +168,7 @@ def spread_row(
                 sp = dcpb
                 so = dcob
             grad[row, k] = g_lim + 2.0 * (sp * wp.dot(ek, dp) + so * wp.dot(phik, dw))
-            if jac.shape[0] > 0:  # the pose terms' Gauss-Newton factor: J~^T J~ = 2 sp dp dp^T + 2 so dphi dphi^T
+            if with_jac != 0:  # the pose terms' Gauss-Newton factor: J~^T J~ = 2 sp dp dp^T + 2 so dphi dphi^T
                 a = wp.sqrt(2.0 * sp)
                 b = wp.sqrt(2.0 * so)
                 dphi = jinvk * dw
@@ -211,8 +212,8 @@ def spread_kernel(
 ):
     """Stage 2, launch dim (R, T): :func:`spread_row` for lane t of row r."""
     row, t = wp.tid()
-    spread_row(chain, sph, params, q, lower, upper, X, target, rows_per_problem, width, row, t, threads, with_grad,
-               C, F, M, cost, grad, jac, terms, pos_err, rot_err, min_dist)
+    spread_row(chain, sph, params, q, lower, upper, X, target, row // rows_per_problem, width, row, t, threads,
+               with_grad, int(jac.shape[0] > 0), C, F, M, cost, grad, jac, terms, pos_err, rot_err, min_dist)
 
 
 @wp.kernel

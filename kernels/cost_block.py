@@ -71,8 +71,8 @@ def evaluate_block_kernel(
             X[row, b] = prev
     barrier = wp.tile_zeros(shape=1, dtype=wp.int32, storage="shared")
     wp.tile_scatter_masked(barrier, 0, 0, False)  # X complete (the call is a block barrier)
-    spread_row(chain, sph, params, q, lower, upper, X, target, rows_per_problem, width, row, t, nt, with_grad,
-               C, F, M, cost, grad, jac, terms, pos_err, rot_err, min_dist)
+    spread_row(chain, sph, params, q, lower, upper, X, target, row // rows_per_problem, width, row, t, nt, with_grad,
+               int(jac.shape[0] > 0), C, F, M, cost, grad, jac, terms, pos_err, rot_err, min_dist)
     wp.tile_scatter_masked(barrier, 0, 0, False)  # C complete, F and M cleared, the pose cost written
     c, d = collision_groups(sph, groups, world_groups, C, row, t, nt, params.margin, params.beta, cull,
                             with_grad, F, M)

@@ -312,6 +312,124 @@ def gn_sigma(jac: wp.array2d(dtype=wp.float32), sv: lane_vec, yv: lane_vec, gv: 
     return wp.max(sy - sgs, SIGMA_FLOOR * sy) / wp.max(wp.dot(sv, sv), 1.0e-30)
 
 
+@wp.func(inline=False)
+def step_row(
+    row: int,  # the point's row in q, cost, grad, jac and the history
+    trial0: int,  # its first line-search point in q_trial, cost_trial, grad_trial, jac_trial (K consecutive)
+    cost_trial: wp.array(dtype=wp.float32),  # (T,) costs of the last line-search points
+    grad_trial: wp.array2d(dtype=wp.float32),  # (T, n) their gradients
+    scales: wp.array(dtype=wp.float32),  # (K,) line-search step scales
+    lower: wp.array(dtype=wp.float32),  # (n,) variable bounds
+    upper: wp.array(dtype=wp.float32),  # (n,)
+    c1: float,  # Armijo constant
+    max_step: float,  # largest step component
+    accept: int,  # 1: first accept the last line search's best trial
+    update_history: int,  # 1: the acceptance pushes the curvature pair (exact trial gradients)
+    direction: int,  # 1: then the next direction and its line-search points
+    jac_trial: wp.array3d(dtype=wp.float32),  # (T, 6, n) the trials' Gauss-Newton factors (read with use_jac)
+    use_jac: int,  # 1: the Gauss-Newton initial matrix from jac (and accepted trials' jac_trial copied there)
+    arm_split: int,  # Gauss-Newton blocks: variables before / from this index (absolute mode), 0: one block
+    # outputs
+    q: wp.array2d(dtype=wp.float32),  # (R, n) current points, n <= LANES
+    cost: wp.array(dtype=wp.float32),  # (R,)
+    grad: wp.array2d(dtype=wp.float32),  # (R, n)
+    jac: wp.array3d(dtype=wp.float32),  # (R, 6, n) the points' Gauss-Newton factors (with use_jac)
+    s_hist: wp.array3d(dtype=wp.float32),  # (R, m, n)
+    y_hist: wp.array3d(dtype=wp.float32),  # (R, m, n)
+    rho: wp.array2d(dtype=wp.float32),  # (R, m)
+    count: wp.array(dtype=wp.int32),  # (R,)
+    head: wp.array(dtype=wp.int32),  # (R,) slot of the newest pair
+    alpha: wp.array2d(dtype=wp.float32),  # (R, m) scratch
+    d: wp.array2d(dtype=wp.float32),  # (R, n) direction
+    q_trial: wp.array2d(dtype=wp.float32),  # (T, n) line-search points (read, then written)
+):
+    """One row's end of an L-BFGS iteration and the start of the next (see :data:`lbfgs_step_kernel`), with the
+    row's point, gradient and direction in registers (at most LANES variables): every history pair is read once
+    per loop, all its lanes at once. The row's K line-search points are ``trial0 .. trial0 + K - 1``."""
+    m = rho.shape[1]
+    qv = load_lanes(q[row])
+    gv = load_lanes(grad[row])
+    if accept != 0:
+        k_count = scales.shape[0]
+        c0 = cost[row]
+        best = int(-1)
+        best_c = c0
+        for k in range(k_count):
+            t = trial0 + k
+            ct = cost_trial[t]
+            if ct <= c0 + c1 * wp.dot(gv, load_lanes(q_trial[t]) - qv) and ct < best_c:
+                best = t
+                best_c = ct
+        if best < 0:
+            count[row] = 0
+        else:
+            qb = load_lanes(q_trial[best])
+            gb = load_lanes(grad_trial[best])
+            if update_history != 0:
+                sv = qb - qv
+                yv = gb - gv
+                sy = wp.dot(sv, yv)
+                if sy > 1.0e-10:
+                    h = (head[row] + 1) % m
+                    store_lanes(sv, s_hist[row, h])
+                    store_lanes(yv, y_hist[row, h])
+                    rho[row, h] = 1.0 / sy
+                    head[row] = h
+                    count[row] = wp.min(count[row] + 1, m)
+            qv = qb
+            gv = gb
+            store_lanes(qv, q[row])
+            store_lanes(gv, grad[row])
+            cost[row] = best_c
+            if use_jac != 0 and update_history != 0:
+                for i in range(wp.static(GN_ROWS)):
+                    store_lanes(load_lanes(jac_trial[best, i]), jac[row, i])
+    if direction != 0:
+        n = count[row]
+        hd = head[row]
+        dv = gv
+        for k in range(n):
+            i = (hd - k + m) % m
+            a = rho[row, i] * wp.dot(load_lanes(s_hist[row, i]), dv)
+            alpha[row, i] = a
+            dv = dv - a * load_lanes(y_hist[row, i])
+        if use_jac != 0:
+            sigma = gn_sigma(jac[row], load_lanes(s_hist[row, hd]), load_lanes(y_hist[row, hd]), gv, n, q.shape[1],
+                             arm_split)
+            dv = gn_apply(jac[row], sigma, dv, q.shape[1], arm_split)
+        else:
+            gamma = float(1.0)
+            if n > 0:
+                yh = load_lanes(y_hist[row, hd])
+                gamma = wp.dot(load_lanes(s_hist[row, hd]), yh) / wp.max(wp.dot(yh, yh), 1.0e-20)
+            else:
+                gamma = 0.1 / wp.max(wp.sqrt(wp.dot(gv, gv)), 1.0e-12)
+            dv = dv * gamma
+        for kk in range(n):
+            i = (hd - (n - 1 - kk) + m) % m
+            b = rho[row, i] * wp.dot(load_lanes(y_hist[row, i]), dv)
+            dv = dv + (alpha[row, i] - b) * load_lanes(s_hist[row, i])
+        dv = -dv
+        if wp.dot(dv, gv) >= 0.0:
+            dv = -(0.1 / wp.max(wp.sqrt(wp.dot(gv, gv)), 1.0e-12)) * gv
+        dmax = float(0.0)
+        for j in range(wp.static(LANES)):
+            dmax = wp.max(dmax, wp.abs(dv[j]))
+        if dmax > max_step:
+            dv = dv * (max_step / dmax)
+        store_lanes(dv, d[row])
+        lo = load_lanes(lower)
+        hi = load_lanes(upper)
+        k_count = scales.shape[0]
+        for k in range(k_count):
+            qt = qv + scales[k] * dv
+            for j in range(wp.static(LANES)):
+                qt[j] = wp.clamp(qt[j], lo[j], hi[j])
+            store_lanes(qt, q_trial[trial0 + k])
+
+
+
+
 @wp.kernel
 def lbfgs_step_kernel(
     cost_trial: wp.array(dtype=wp.float32),  # (R * K,) costs of the last line-search points
@@ -357,88 +475,10 @@ def lbfgs_step_kernel(
             direction_row(row, grad, s_hist, y_hist, rho, count, head, max_step, q, scales, lower, upper, alpha, d,
                           q_trial)
         return
-    # the same steps in the same order with the row's point, gradient and direction in registers: every history
-    # pair is read once per loop, all its lanes at once, instead of one dependent global load and store per variable
-    m = rho.shape[1]
-    qv = load_lanes(q[row])
-    gv = load_lanes(grad[row])
-    if accept != 0:
-        k_count = cost_trial.shape[0] / q.shape[0]
-        c0 = cost[row]
-        best = int(-1)
-        best_c = c0
-        for k in range(k_count):
-            t = row * k_count + k
-            ct = cost_trial[t]
-            if ct <= c0 + c1 * wp.dot(gv, load_lanes(q_trial[t]) - qv) and ct < best_c:
-                best = t
-                best_c = ct
-        if best < 0:
-            count[row] = 0
-        else:
-            qb = load_lanes(q_trial[best])
-            gb = load_lanes(grad_trial[best])
-            if update_history != 0:
-                sv = qb - qv
-                yv = gb - gv
-                sy = wp.dot(sv, yv)
-                if sy > 1.0e-10:
-                    h = (head[row] + 1) % m
-                    store_lanes(sv, s_hist[row, h])
-                    store_lanes(yv, y_hist[row, h])
-                    rho[row, h] = 1.0 / sy
-                    head[row] = h
-                    count[row] = wp.min(count[row] + 1, m)
-            qv = qb
-            gv = gb
-            store_lanes(qv, q[row])
-            store_lanes(gv, grad[row])
-            cost[row] = best_c
-            if jac.shape[0] > 0 and update_history != 0:
-                for i in range(wp.static(GN_ROWS)):
-                    store_lanes(load_lanes(jac_trial[best, i]), jac[row, i])
-    if direction != 0:
-        n = count[row]
-        hd = head[row]
-        dv = gv
-        for k in range(n):
-            i = (hd - k + m) % m
-            a = rho[row, i] * wp.dot(load_lanes(s_hist[row, i]), dv)
-            alpha[row, i] = a
-            dv = dv - a * load_lanes(y_hist[row, i])
-        if jac.shape[0] > 0:
-            sigma = gn_sigma(jac[row], load_lanes(s_hist[row, hd]), load_lanes(y_hist[row, hd]), gv, n, q.shape[1],
-                             arm_split)
-            dv = gn_apply(jac[row], sigma, dv, q.shape[1], arm_split)
-        else:
-            gamma = float(1.0)
-            if n > 0:
-                yh = load_lanes(y_hist[row, hd])
-                gamma = wp.dot(load_lanes(s_hist[row, hd]), yh) / wp.max(wp.dot(yh, yh), 1.0e-20)
-            else:
-                gamma = 0.1 / wp.max(wp.sqrt(wp.dot(gv, gv)), 1.0e-12)
-            dv = dv * gamma
-        for kk in range(n):
-            i = (hd - (n - 1 - kk) + m) % m
-            b = rho[row, i] * wp.dot(load_lanes(y_hist[row, i]), dv)
-            dv = dv + (alpha[row, i] - b) * load_lanes(s_hist[row, i])
-        dv = -dv
-        if wp.dot(dv, gv) >= 0.0:
-            dv = -(0.1 / wp.max(wp.sqrt(wp.dot(gv, gv)), 1.0e-12)) * gv
-        dmax = float(0.0)
-        for j in range(wp.static(LANES)):
-            dmax = wp.max(dmax, wp.abs(dv[j]))
-        if dmax > max_step:
-            dv = dv * (max_step / dmax)
-        store_lanes(dv, d[row])
-        lo = load_lanes(lower)
-        hi = load_lanes(upper)
-        k_count = scales.shape[0]
-        for k in range(k_count):
-            qt = qv + scales[k] * dv
-            for j in range(wp.static(LANES)):
-                qt[j] = wp.clamp(qt[j], lo[j], hi[j])
-            store_lanes(qt, q_trial[row * k_count + k])
+    # the same steps in the same order with the row's vectors in registers (step_row)
+    step_row(row, row * scales.shape[0], cost_trial, grad_trial, scales, lower, upper, c1, max_step, accept,
+             update_history, direction, jac_trial, int(jac.shape[0] > 0), arm_split, q, cost, grad, jac, s_hist, y_hist,
+             rho, count, head, alpha, d, q_trial)
 
 
 STEP_BLOCK = 32

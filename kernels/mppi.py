@@ -10,6 +10,30 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})  # hand-written gradients; no adjoint code to compile
 
 
+@wp.func
+def particle_value(
+    mean: wp.array2d(dtype=wp.float32),  # (R, dof)
+    sigma: wp.array2d(dtype=wp.float32),  # (R, dof)
+    lower: wp.array(dtype=wp.float32),  # (dof,)
+    upper: wp.array(dtype=wp.float32),  # (dof,)
+    row: int,
+    n: int,  # particle of the row (0: the mean itself)
+    j: int,  # joint
+    seed_index: int,  # the row's seed within its problem
+    num_particles: int,
+    key: int,  # the iteration's random key
+):
+    """Joint j of particle n of a row: the mean plus Gaussian noise of the row's spread, clamped to the limits.
+
+    The noise is keyed by (key, seed index within the problem, particle, joint), not by the row: a problem's
+    particles are the same whatever other problems share the batch."""
+    v = mean[row, j]
+    if n > 0:
+        state = wp.rand_init(key, (seed_index * num_particles + n) * mean.shape[1] + j)
+        v = v + sigma[row, j] * wp.randn(state)
+    return wp.clamp(v, lower[j], upper[j])
+
+
 @wp.kernel
 def mppi_sample_kernel(
     mean: wp.array2d(dtype=wp.float32),  # (R, dof)
@@ -17,24 +41,23 @@ def mppi_sample_kernel(
     lower: wp.array(dtype=wp.float32),  # (dof,)
     upper: wp.array(dtype=wp.float32),  # (dof,)
     num_particles: int,
-    seed: int,
+    seeds: int,  # rows per problem
+    key: int,
     # outputs
     particles: wp.array2d(dtype=wp.float32),  # (R * N, dof), particle t = row * N + n
 ):
     t, j = wp.tid()
-    row = t / num_particles
+    row = t // num_particles
     n = t - row * num_particles
-    v = mean[row, j]
-    if n > 0:
-        state = wp.rand_init(seed, t * particles.shape[1] + j)
-        v = v + sigma[row, j] * wp.randn(state)
-    particles[t, j] = wp.clamp(v, lower[j], upper[j])
+    particles[t, j] = particle_value(mean, sigma, lower, upper, row, n, j, row % seeds, num_particles, key)
 
 
-@wp.kernel
-def mppi_update_kernel(
+@wp.func
+def update_joint(
     particles: wp.array2d(dtype=wp.float32),  # (R * N, dof)
     cost_p: wp.array(dtype=wp.float32),  # (R * N,)
+    row: int,
+    j: int,
     num_particles: int,
     temperature: float,
     sigma_min: float,
@@ -45,7 +68,8 @@ def mppi_update_kernel(
     best_q: wp.array2d(dtype=wp.float32),  # (R, dof)
     best_cost: wp.array2d(dtype=wp.float32),  # (R, dof): the row's best cost, one copy per joint's thread
 ):
-    row, j = wp.tid()  # launch dim (R, dof): joint j of seed row (the cost statistics are repeated per joint)
+    """Joint j of a row's update: its best particle so far, the weighted mean and spread (the cost statistics are
+    computed again for every joint, so that each joint's thread needs no other)."""
     base = row * num_particles
     cmin = float(1.0e30)
     csum = float(0.0)
@@ -74,3 +98,23 @@ def mppi_update_kernel(
     s = wp.sqrt(var / wsum)
     mean[row, j] = mu
     sigma[row, j] = wp.clamp(0.5 * sigma[row, j] + 0.5 * s, sigma_min, sigma_max)
+
+
+@wp.kernel
+def mppi_update_kernel(
+    particles: wp.array2d(dtype=wp.float32),  # (R * N, dof)
+    cost_p: wp.array(dtype=wp.float32),  # (R * N,)
+    num_particles: int,
+    temperature: float,
+    sigma_min: float,
+    sigma_max: float,
+    # outputs
+    mean: wp.array2d(dtype=wp.float32),  # (R, dof)
+    sigma: wp.array2d(dtype=wp.float32),  # (R, dof)
+    best_q: wp.array2d(dtype=wp.float32),  # (R, dof)
+    best_cost: wp.array2d(dtype=wp.float32),  # (R, dof): the row's best cost, one copy per joint's thread
+):
+    """Launch dim (R, dof): :func:`update_joint` of joint j of seed row."""
+    row, j = wp.tid()
+    update_joint(particles, cost_p, row, j, num_particles, temperature, sigma_min, sigma_max, mean, sigma, best_q,
+                 best_cost)

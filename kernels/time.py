@@ -170,11 +170,12 @@ def jerk_time(
 # ---------------------------------------------------------------------------
 
 
-@wp.kernel
-def smooth_time(
+@wp.func
+def smooth_time_row(
     q: wp.array2d(dtype=Any),  # (R, dof) goal rows being optimised [rad]
-    q_start: wp.array2d(dtype=Any),  # (P, dof) start of each problem [rad], R = P * seeds
-    seeds: int,  # rows per problem S (row r belongs to problem r // S)
+    r: int,  # the row
+    q_start: wp.array2d(dtype=Any),  # (P, dof) start of each problem [rad]
+    p: int,  # the row's problem
     vmax: wp.array(dtype=Any),  # (dof,) velocity limits [rad/s]
     amax: wp.array(dtype=Any),  # (dof,) acceleration limits [rad/s^2]
     weight: Any,  # cost weight (multiplies the time in seconds)
@@ -185,26 +186,7 @@ def smooth_time(
     value: wp.array(dtype=Any),  # (R,) weight * smoothed time
     grad: wp.array2d(dtype=Any),  # (R, dof) d value / d q
 ):
-    """Smoothed closed-form time and its exact gradient w.r.t. ``q``.
-
-    With ``delta_k = q_k - q_start_k``, ``d_k = sqrt(delta_k^2 + eps^2)``,
-    ``x_k = d_k / v_k`` [s], ``y_k = sqrt(d_k / a_k)`` [s] and
-    ``smax(z) = temperature * log(sum exp(z / temperature))``::
-
-        U = smax(x_1..x_n, y_1..y_n)     (smooth u = max(tau_v, sqrt(tau_a)))
-        S = smax(y_1..y_n)               (smooth sqrt(tau_a))
-        T_s = U + S^2 / U                value = weight * T_s
-
-    ``U >= S`` always (superset), so ``T_s`` is the exact formula
-    ``u + tau_a / u`` evaluated at smoothed arguments; it is an upper bound
-    of the exact time and exceeds it by at most
-    :func:`smooth_time_error_bound`. The kernel is C-infinity in ``q`` and the
-    gradient is exact (float64 overload: matches finite differences to 1e-10).
-    In float32, moves below about 1e-5 rad lose relative precision because
-    ``q`` itself is rounded to about 1e-7 rad.
-    """
-    r = wp.tid()
-    p = r // seeds
+    """:data:`smooth_time` of row ``r`` against its problem ``p``'s start."""
     n = q.shape[1]
     zero = q.dtype(0.0)
     one = q.dtype(1.0)
@@ -263,6 +245,77 @@ def smooth_time(
 
 
 @wp.kernel
+def smooth_time(
+    q: wp.array2d(dtype=Any),  # (R, dof) goal rows being optimised [rad]
+    q_start: wp.array2d(dtype=Any),  # (P, dof) start of each problem [rad], R = P * seeds
+    seeds: int,  # rows per problem S (row r belongs to problem r // S)
+    vmax: wp.array(dtype=Any),  # (dof,) velocity limits [rad/s]
+    amax: wp.array(dtype=Any),  # (dof,) acceleration limits [rad/s^2]
+    weight: Any,  # cost weight (multiplies the time in seconds)
+    temperature: Any,  # log-sum-exp temperature [s], > 0
+    eps: Any,  # displacement smoothing [rad], > 0
+    accumulate: int,  # 0: overwrite outputs, 1: add to them
+    # outputs
+    value: wp.array(dtype=Any),  # (R,) weight * smoothed time
+    grad: wp.array2d(dtype=Any),  # (R, dof) d value / d q
+):
+    """Smoothed closed-form time and its exact gradient w.r.t. ``q``.
+
+    With ``delta_k = q_k - q_start_k``, ``d_k = sqrt(delta_k^2 + eps^2)``,
+    ``x_k = d_k / v_k`` [s], ``y_k = sqrt(d_k / a_k)`` [s] and
+    ``smax(z) = temperature * log(sum exp(z / temperature))``::
+
+        U = smax(x_1..x_n, y_1..y_n)     (smooth u = max(tau_v, sqrt(tau_a)))
+        S = smax(y_1..y_n)               (smooth sqrt(tau_a))
+        T_s = U + S^2 / U                value = weight * T_s
+
+    ``U >= S`` always (superset), so ``T_s`` is the exact formula
+    ``u + tau_a / u`` evaluated at smoothed arguments; it is an upper bound
+    of the exact time and exceeds it by at most
+    :func:`smooth_time_error_bound`. The kernel is C-infinity in ``q`` and the
+    gradient is exact (float64 overload: matches finite differences to 1e-10).
+    In float32, moves below about 1e-5 rad lose relative precision because
+    ``q`` itself is rounded to about 1e-7 rad.
+    """
+    r = wp.tid()
+    smooth_time_row(q, r, q_start, r // seeds, vmax, amax, weight, temperature, eps, accumulate, value, grad)
+
+
+@wp.func
+def distance_row(
+    q: wp.array2d(dtype=Any),  # (R, dof) goal rows being optimised [rad]
+    r: int,  # the row
+    q_start: wp.array2d(dtype=Any),  # (P, dof) start of each problem [rad]
+    p: int,  # the row's problem
+    vmax: wp.array(dtype=Any),  # (dof,) velocity limits [rad/s]
+    amax: wp.array(dtype=Any),  # (dof,) unused (same signature as smooth_time)
+    weight: Any,  # cost weight (multiplies the distance in s^2)
+    temperature: Any,  # unused
+    eps: Any,  # unused
+    accumulate: int,  # 0: overwrite outputs, 1: add to them
+    # outputs
+    value: wp.array(dtype=Any),  # (R,) weight * sum_k (q_k - q0_k)^2 / v_k^2
+    grad: wp.array2d(dtype=Any),  # (R, dof) d value / d q
+):
+    """:data:`distance_term` of row ``r`` against its problem ``p``'s start."""
+    two = q.dtype(2.0)
+    acc = q.dtype(0.0)
+    for k in range(q.shape[1]):
+        w = q.dtype(1.0) / (vmax[k] * vmax[k])
+        dl = q[r, k] - q_start[p, k]
+        acc = acc + w * dl * dl
+        g = weight * two * w * dl
+        if accumulate != 0:
+            grad[r, k] = grad[r, k] + g
+        else:
+            grad[r, k] = g
+    if accumulate != 0:
+        value[r] = value[r] + weight * acc
+    else:
+        value[r] = weight * acc
+
+
+@wp.kernel
 def distance_term(
     q: wp.array2d(dtype=Any),  # (R, dof) goal rows being optimised [rad]
     q_start: wp.array2d(dtype=Any),  # (P, dof) start of each problem [rad], R = P * seeds
@@ -279,22 +332,7 @@ def distance_term(
 ):
     """Velocity-normalised joint distance of the paper, ``chi_mt = sum_k w_k (q_k - q0_k)^2`` with ``w_k = 1/v_k^2``."""
     r = wp.tid()
-    p = r // seeds
-    two = q.dtype(2.0)
-    acc = q.dtype(0.0)
-    for k in range(q.shape[1]):
-        w = q.dtype(1.0) / (vmax[k] * vmax[k])
-        dl = q[r, k] - q_start[p, k]
-        acc = acc + w * dl * dl
-        g = weight * two * w * dl
-        if accumulate != 0:
-            grad[r, k] = grad[r, k] + g
-        else:
-            grad[r, k] = g
-    if accumulate != 0:
-        value[r] = value[r] + weight * acc
-    else:
-        value[r] = weight * acc
+    distance_row(q, r, q_start, r // seeds, vmax, amax, weight, temperature, eps, accumulate, value, grad)
 
 
 TERM_LANES = 16

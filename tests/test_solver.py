@@ -417,7 +417,7 @@ def _polish(s, q, target, iters, damping_start, damping, factor=10.0, max_step=1
     """``polish_kernel`` on (B, dof) rows, one problem each -> (B, dof) float64."""
     import warp as wp
 
-    from warp_etaik.kernels import select as ksel
+    from warp_etaik.kernels import polish as kpolish
 
     chain, _, lower, upper = s.device_tables("cpu")
     metric = wp.array((s.velocity_limits ** 2).astype(np.float32), dtype=wp.float32, device="cpu")
@@ -425,7 +425,7 @@ def _polish(s, q, target, iters, damping_start, damping, factor=10.0, max_step=1
     tw = s.check_target(target, len(q), absolute=absolute)  # (P, 2, 7) either way
     tw = wp.array(tw.astype(np.float32), dtype=wp.transform, device="cpu")
     X = wp.zeros((len(q), chain.num_bodies), dtype=wp.transform, device="cpu")
-    wp.launch(ksel.polish_kernel, dim=len(q), inputs=[chain, tw, lower, upper, metric, 1, int(absolute), iters,
+    wp.launch(kpolish.polish_kernel, dim=len(q), inputs=[chain, tw, lower, upper, metric, 1, int(absolute), iters,
               damping_start, damping, factor, max_step], outputs=[X, wp.zeros_like(qw), qw], device="cpu")
     return qw.numpy().astype(np.float64)
 

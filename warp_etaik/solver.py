@@ -58,7 +58,7 @@ LBFGS_ITERS = 100
 #: iterations find motions as short as 100 plain ones (30 random ``ur5_iiwa`` problems, closed form and MLP:
 #: -1.6% and -2.3% TOPPRA time, 20 seeds; BENCHMARKS.md, fifteenth session).
 LBFGS_ITERS_TIME = 35
-#: Pose polish (Levenberg-Marquardt, ``kernels.select.polish_kernel``): the first and the smallest damping of the
+#: Pose polish (Levenberg-Marquardt, ``kernels.polish.polish_kernel``): the first and the smallest damping of the
 #: (6, 6) normal matrix J W J^T (W = v_max^2), its factor after an undone (x) or a kept (/) step, and the longest
 #: joint step [rad] (a longer step is scaled down as a whole).
 POLISH_DAMPING_START = 0.1
@@ -86,8 +86,9 @@ class SolveResult:
         compute_time: wall-clock seconds of the solve (synchronised).
         info: how the solve ran: ``num_seeds``, ``problems``, ``objective``, ``select`` (the one used),
             ``absolute``, ``device``, ``graph`` (``"warp"``, ``"torch"`` or ``"eager"``),
-            ``time_line_search`` (the mode ``"auto"`` chose), ``overlap_time_term`` and
-            ``lbfgs_iterations`` (those that ran).
+            ``time_line_search`` (the mode ``"auto"`` chose), ``overlap_time_term``,
+            ``lbfgs_iterations`` (those that ran), ``fused`` (the one-launch path ran) and, fused, ``schedule``
+            (how the seeds were split over blocks, :class:`warp_etaik._src.ik.fused.Schedule`).
     """
 
     q: np.ndarray
@@ -120,7 +121,7 @@ class _Buffers:
         self.q = wp.zeros((R, dof), dtype=wp.float32, device=dev)
         gn = solver.pose_gauss_newton
         self.main = EvalBuffers(R, sysm, dev, True, jacobian=gn)
-        self.line_search = solver.line_search_for(R)
+        self.line_search = solver.line_search_for(S)
         self.trial_q = wp.zeros((R * K, dof), dtype=wp.float32, device=dev)
         self.trial = EvalBuffers(R * K, sysm, dev, self.line_search == "exact", jacobian=gn)  # (see _lbfgs_step)
         self.d = wp.zeros((R, dof), dtype=wp.float32, device=dev)
@@ -222,7 +223,9 @@ class Solver:
             ``lbfgs_iters``. The full count also runs with a torch time term in a CUDA graph
             (torch's capture has no conditional nodes; its eager warm-up, the first solve of a
             shape, runs the full count too) and when ``lbfgs_iters < 2 * early_exit_every``.
-            ``SolveResult.info["lbfgs_iterations"]`` says how many ran.
+            ``SolveResult.info["lbfgs_iterations"]`` says how many ran (the most any seed ran, fused). In the fused
+            solve (``fused``) each seed stops on its own: after a window in which its cost fell by no more than
+            ``early_exit * (1 + |cost|)``.
         early_exit_every: Iterations per window of ``early_exit``.
         overlap_time_term: Run an expensive time term (the MLP) on a second CUDA stream, concurrently with
             the kinematic cost kernels of the same rows (FK, pose, collision), and join before the two are
@@ -247,6 +250,19 @@ class Solver:
             and replay it;
             ``None`` (default) captures on CUDA devices only (Warp can also replay graphs
             on the CPU device, except for torch time terms).
+        fused: Run every per-seed stage (seeding, MPPI, L-BFGS with its line search, polish, the final evaluation)
+            in one kernel launch (``kernels/solve.py``): a block of threads owns a few seeds and iterates on them
+            without returning to the host, the time network's layers done as tile products inside the same kernel
+            from the checkpoint's weights (half-precision inputs with float32 accumulation on CUDA, float32 on
+            the CPU). A solve is then eight launches (the starts' check, the solve, the selection) instead of
+            over a thousand. ``None`` (default): fused for the built-in objectives (``"none"``,
+            ``"distance"``, ``"closed_form"``, ``"mlp"``) on systems of at most 16 joints; a custom
+            :class:`TimeTerm` (or a subclass of a built-in one) runs the staged path, one launch per stage, which
+            calls the term as written. ``True``: fused, or a ``ValueError`` where it cannot be; ``False``: staged.
+            At equal settings both run the same per-seed arithmetic (on the CPU without the network the answers
+            are bit-identical); two things differ: with ``early_exit`` the fused solve stops each seed when its
+            own cost stops falling (the staged one stops all seeds when no problem's best seed improves), and
+            ``overlap_time_term`` does not apply. ``SolveResult.info["fused"]`` says which path ran.
     """
 
     def __init__(
@@ -277,6 +293,7 @@ class Solver:
         early_exit: float | None = None,
         early_exit_every: int = 10,
         pose_gauss_newton: bool | None = None,
+        fused: bool | None = None,
     ):
         if not isinstance(system, DualArmSystem):
             raise TypeError(f"system must be a DualArmSystem, got {type(system).__name__}")
@@ -294,7 +311,7 @@ class Solver:
             check_real("early_exit", early_exit, what="None or a finite number >= 0")
         check_bool("include_start", include_start)
         for name, v in (("use_graph", use_graph), ("overlap_time_term", overlap_time_term),
-                        ("pose_gauss_newton", pose_gauss_newton)):
+                        ("pose_gauss_newton", pose_gauss_newton), ("fused", fused)):
             check_bool(name, v, optional=True)
         if line_search_scales is not None:
             try:
@@ -369,6 +386,17 @@ class Solver:
         self._buffers: dict[int, _Buffers] = {}
         self._start_cache: dict = {}
         self._seeds: np.ndarray | None = None
+        self._fused = None
+        if fused is not False:
+            from ._src.ik.fused import FusedSolve, fused_time_kind
+            from .kernels.lbfgs import LANES as _LANES
+
+            kind = fused_time_kind(self.time_term)
+            if kind is not None and system.dof <= _LANES:
+                self._fused = FusedSolve(self, kind)
+            elif fused:
+                raise ValueError("fused=True needs a built-in objective ('none', 'distance', 'closed_form', 'mlp') "
+                                 f"and at most {_LANES} joints; got {self.objective!r} with {system.dof} joints")
 
     # ------------------------------------------------------------------ seeds
     def seeds(self) -> np.ndarray:
@@ -450,7 +478,7 @@ class Solver:
         mean = bufs.q
         for it in range(self.mppi_iters):
             wp.launch(kmppi.mppi_sample_kernel, dim=(R * N, dof),
-                      inputs=[mean, bufs.sigma, lower, upper, N, self.seed * 7919 + it], outputs=[bufs.particles],
+                      inputs=[mean, bufs.sigma, lower, upper, N, S, self.seed * 7919 + it], outputs=[bufs.particles],
                       device=self.device)
             self._evaluate(bufs.particles, bufs.part, bufs, S * N, False, params)
             wp.launch(kmppi.mppi_update_kernel, dim=(R, dof),
@@ -562,23 +590,24 @@ class Solver:
             wp.launch(klbfgs.history_kernel, dim=R, inputs=[prev.q, prev.grad, bufs.q, bufs.main.grad],
                       outputs=[bufs.s_hist, bufs.y_hist, bufs.rho, bufs.count, bufs.head], device=self.device)
 
-    def line_search_for(self, rows: int) -> str:
-        """The line-search mode (see ``time_line_search``) of a solve with ``rows`` = problems x seeds."""
+    def line_search_for(self, seeds: int) -> str:
+        """The line-search mode (see ``time_line_search``) of problems with ``seeds`` seeds each (it depends on the
+        problem's seeds, not on the batch, so that a problem's answer does not depend on the others)."""
         if self.time_term is None:
             return "exact"
         if not (self._auto_line_search and self.time_line_search == "values"):
             return self.time_line_search
-        if self.device.is_cuda and rows * len(self.line_search_scales) <= AUTO_EXACT_TRIAL_ROWS:
+        if self.device.is_cuda and seeds * len(self.line_search_scales) <= AUTO_EXACT_TRIAL_ROWS:
             return "exact"
-        return "linear" if self.num_seeds >= AUTO_LINEAR_MIN_SEEDS else "values"
+        return "linear" if seeds >= AUTO_LINEAR_MIN_SEEDS else "values"
 
     def _polish(self, bufs: _Buffers, mode: int):
-        from .kernels import select as ksel
+        from .kernels import polish as kpolish
 
         if self.polish_iters <= 0:
             return
         chain, _, lower, upper = self.system.device_tables(self.device)
-        wp.launch(ksel.polish_kernel, dim=bufs.rows,
+        wp.launch(kpolish.polish_kernel, dim=bufs.rows,
                   inputs=[chain, bufs.target, lower, upper, self._metric, self.num_seeds, mode, self.polish_iters,
                           POLISH_DAMPING_START, POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_MAX_STEP],
                   outputs=[bufs.main.X, bufs.d, bufs.q], device=self.device)  # bufs.d: scratch once L-BFGS is done
@@ -649,17 +678,25 @@ class Solver:
             bad = np.nonzero((qs[i] < sysm.lower - 1e-5) | (qs[i] > sysm.upper + 1e-5))[0]
             raise ValueError(f"q_start row {i} is outside the joint limits at joints "
                              f"{[sysm.joint_names[j] for j in bad]}")
-        md0 = self._start_distances(qs)
-        if np.any(md0 < 0):
-            msg = (f"q_start rows {np.nonzero(md0 < 0)[0][:10].tolist()} are in collision "
-                   f"(min distance {md0.min():.4f} m)")
-            if not allow_start_in_collision:
-                raise ValueError(msg + "; pass allow_start_in_collision=True to solve anyway")
-            warnings.warn(msg + "; solving anyway", stacklevel=2)
         check_int("top_k", top_k, 1)
         top_k = int(top_k)
         check_bool("allow_start_in_collision", allow_start_in_collision)
         check_real("distinct_threshold", distinct_threshold, what="a finite number >= 0 [rad]")
+        if self._fused is not None:  # the starts are checked after the launches (one readback)
+            fb = self._fused.buffers(P)
+            fb.target.assign(tgt)
+            fb.q_start.assign(qs.astype(np.float32))
+            self._fused.run(fb, int(absolute), _SELECT[select])
+            self._check_starts(fb.start_eval.min_dist.numpy().astype(np.float64), allow_start_in_collision)
+            res = self._collect(fb, P, top_k, distinct_threshold)
+            res.compute_time = time.perf_counter() - t0
+            res.info = dict(num_seeds=self.num_seeds, problems=P, objective=self.objective, select=select,
+                            absolute=absolute, device=str(self.device), graph="warp" if self.use_graph else "eager",
+                            time_line_search=self.line_search_for(self.num_seeds), overlap_time_term=False,
+                            lbfgs_iterations=int(fb.state.iterations.numpy()[0]), fused=True,
+                            schedule=fb.schedule)
+            return res
+        self._check_starts(self._start_distances(qs), allow_start_in_collision)
 
         bufs = self._buffers.get(P)
         if bufs is None:
@@ -674,8 +711,18 @@ class Solver:
         res.info = dict(num_seeds=S, problems=P, objective=self.objective, select=select, absolute=absolute,
                         device=str(self.device), graph=self.graph_mode, time_line_search=bufs.line_search,
                         overlap_time_term=bufs.overlapped,
-                        lbfgs_iterations=self._iterations_run(bufs))
+                        lbfgs_iterations=self._iterations_run(bufs), fused=False)
         return res
+
+    @staticmethod
+    def _check_starts(md0: np.ndarray, allowed: bool) -> None:
+        """Raise (or warn, if ``allowed``) when a start's exact minimum distance ``md0`` (P,) [m] is negative."""
+        if np.any(md0 < 0):
+            msg = (f"q_start rows {np.nonzero(md0 < 0)[0][:10].tolist()} are in collision "
+                   f"(min distance {md0.min():.4f} m)")
+            if not allowed:
+                raise ValueError(msg + "; pass allow_start_in_collision=True to solve anyway")
+            warnings.warn(msg + "; solving anyway", stacklevel=3)
 
     def _core(self, bufs: _Buffers, mode: int, select: int) -> None:
         """Every launch of a solve after the inputs are uploaded (no host synchronisation)."""

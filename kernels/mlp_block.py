@@ -1,0 +1,184 @@
+"""The time network's value and input gradient for rows staged by one block, inside a larger kernel.
+
+:func:`mlp_rows_func` builds a ``@wp.func`` that every thread of a block calls together (the tile operations are
+cooperative). It evaluates the dense layers of :class:`warp_etaik.time_model.TimeModel` for rows ``r0 .. r0 + n - 1``
+of a feature array, ``rows`` (M) at a time, with the products done by ``wp.tile_matmul`` (cuBLASDx tensor-core GEMMs
+on CUDA, a scalar GEMM on the CPU):
+
+- forward: ``z_0 = x W_0^T + b_0``, ``h = act(z_0)``; ``z_l = h W_l^T + b_l``, ``h = h + act(z_l)`` for
+  l = 1 .. depth-1; ``y = h . w_out + b_out``;
+- backward (``with_grad``): ``g = w_out``; ``g = g + (g * act'(z_l)) W_l`` for l = depth-1 .. 1;
+  ``dy/dx = (g * act'(z_0)) W_0``.
+
+Shared memory holds, per block, the matrix operand ``a`` (M, W) in the weight dtype (the features, then each
+layer's input ``h``, then ``g * act'``), the hidden state ``h`` (M, W) and the accumulator ``z`` (M, W) in float32,
+and one weight chunk (TK, W) at a time: each product streams its weights from global memory (L2) in row chunks of
+TK (a whole 256 x 256 layer in half precision on CUDA is one 128 KiB chunk). The forward pass stores
+``act'(z_l)`` in a scratch array (``save``, depth x M rows a block, weight dtype) for the backward pass.
+
+Precision: the weights and ``a`` are ``dtype`` (``wp.float16`` or ``wp.float32``); products accumulate in float32.
+``tf32=True`` (float32 only) asks cuBLASDx for TF32 inputs. Half inputs carry the same 10-bit mantissa as TF32.
+
+Weight layouts (float arrays on the device; :class:`warp_etaik.time_model.TimeModel` weights copied by the solver):
+``wf0`` (KIN, W): ``W_0^T`` zero-padded to KIN input rows; ``wfh`` (max(depth-1, 1) W, W): ``W_l^T``, l = 1 ..;
+``wbh`` (max(depth-1, 1) W, W): ``W_l``, top layer first; ``w0`` (W, KIN): ``W_0`` zero-padded to KIN columns;
+``bias`` (depth, W) and ``w_out`` (1, W) float32.
+"""
+
+import warp as wp
+
+from .mlp_tile import ACTIVATIONS
+
+wp.set_module_options({"enable_backward": False})  # hand-written gradients; no adjoint code to compile
+
+
+def round_up(n: int, m: int) -> int:
+    return (int(n) + int(m) - 1) // int(m) * int(m)
+
+
+def input_chunk(kin: int, chunk: int) -> int:
+    """Rows of ``W_0^T`` a first-layer product loads at a time: all KIN if they fit in a weight chunk, else the
+    largest multiple of 16 that divides KIN and is at most ``chunk``."""
+    if kin <= chunk:
+        return kin
+    return max(k for k in range(16, chunk + 1, 16) if kin % k == 0)
+
+
+_FUNCS: dict = {}
+
+
+def mlp_rows_func(n_in: int, width: int, activation: str, *, rows: int, chunk: int, dtype, tf32: bool = False):
+    """The ``@wp.func`` for one network shape and tiling (built once per argument set).
+
+    Args:
+        n_in: input features (6 dof); padded to KIN = ``round_up(n_in, 16)`` (see :func:`padded_inputs`).
+        width: hidden width W, a multiple of ``chunk``.
+        activation: one of ``kernels.mlp_tile.ACTIVATIONS``.
+        rows: M, rows a product takes (the staged rows are processed M at a time).
+        chunk: TK, weight rows a shared-memory chunk holds.
+        dtype: ``wp.float16`` or ``wp.float32`` (weights, the ``a`` operand and ``save``).
+        tf32: TF32 products (float32 ``dtype`` on CUDA only; the CPU computes in float32).
+
+    The function's arguments, in order: ``x`` (E, KIN) float32 features; ``r0``, ``n`` the rows; ``wf0``, ``wfh``,
+    ``wbh``, ``w0`` (dtype), ``bias``, ``w_out`` (float32), ``b_out``; ``n_res`` (depth - 1); ``with_grad``;
+    ``save`` (>= sbase + depth M rows, W) dtype scratch; ``sbase``; outputs ``y`` (E,) and ``dx`` (E, KIN). Rows
+    ``r0 .. r0 + ceil(n / M) M - 1`` are read and written: the caller's scratch must hold them.
+    """
+    key = (int(n_in), int(width), str(activation), int(rows), int(chunk), str(dtype), bool(tf32))
+    fn = _FUNCS.get(key)
+    if fn is not None:
+        return fn
+    if activation not in ACTIVATIONS:
+        raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
+    if width % chunk != 0:
+        raise ValueError(f"width ({width}) must be a multiple of chunk ({chunk})")
+    if tf32 and dtype is not wp.float32:
+        raise ValueError("tf32 products need float32 weights")
+    M, W, TK = int(rows), int(width), int(chunk)
+    KIN = padded_inputs(n_in)
+    KC = input_chunk(KIN, TK)
+    NK0 = KIN // KC
+    NK = W // TK
+    WT = dtype
+    TF32 = bool(tf32)
+    act_f, act_d = ACTIVATIONS[activation]
+
+    @wp.func
+    def mm_input(a: wp.tile(dtype=WT, shape=(M, W)), col: int, src: wp.array2d(dtype=WT), row0: int,
+                 out: wp.tile(dtype=wp.float32, shape=(M, W))):
+        """out += a[:, col:col + KC] @ src[row0:row0 + KC, :] (a first-layer chunk)."""
+        b = wp.tile_load(src, shape=(KC, W), offset=(row0, 0), storage="shared")
+        if wp.static(TF32):
+            wp.tile_matmul(wp.tile_view(a, offset=(0, col), shape=(M, KC)), b, out, precision="tf32")
+        else:
+            wp.tile_matmul(wp.tile_view(a, offset=(0, col), shape=(M, KC)), b, out)
+
+    @wp.func
+    def mm_hidden(a: wp.tile(dtype=WT, shape=(M, W)), col: int, src: wp.array2d(dtype=WT), row0: int,
+                  out: wp.tile(dtype=wp.float32, shape=(M, W))):
+        """out += a[:, col:col + TK] @ src[row0:row0 + TK, :] (a hidden-layer chunk, forward or backward)."""
+        b = wp.tile_load(src, shape=(TK, W), offset=(row0, 0), storage="shared")
+        if wp.static(TF32):
+            wp.tile_matmul(wp.tile_view(a, offset=(0, col), shape=(M, TK)), b, out, precision="tf32")
+        else:
+            wp.tile_matmul(wp.tile_view(a, offset=(0, col), shape=(M, TK)), b, out)
+
+    @wp.func
+    def mm_grad_input(a: wp.tile(dtype=WT, shape=(M, W)), col: int, src: wp.array2d(dtype=WT),
+                      out: wp.tile(dtype=wp.float32, shape=(M, KIN))):
+        """out += a[:, col:col + TK] @ src[col:col + TK, :] (the input layer's gradient, src = W_0 (W, KIN))."""
+        b = wp.tile_load(src, shape=(TK, KIN), offset=(col, 0), storage="shared")
+        if wp.static(TF32):
+            wp.tile_matmul(wp.tile_view(a, offset=(0, col), shape=(M, TK)), b, out, precision="tf32")
+        else:
+            wp.tile_matmul(wp.tile_view(a, offset=(0, col), shape=(M, TK)), b, out)
+
+    @wp.func
+    def mlp_rows(
+        x: wp.array2d(dtype=wp.float32),  # (E, KIN) normalised features (columns past 6 dof read as zero)
+        r0: int,
+        n: int,
+        wf0: wp.array2d(dtype=WT),  # (KIN, W) W_0^T
+        wfh: wp.array2d(dtype=WT),  # (max(n_res, 1) W, W) W_l^T, l = 1 ..
+        wbh: wp.array2d(dtype=WT),  # (max(n_res, 1) W, W) W_l, top layer first
+        w0: wp.array2d(dtype=WT),  # (W, KIN) W_0
+        bias: wp.array2d(dtype=wp.float32),  # (depth, W)
+        w_out: wp.array2d(dtype=wp.float32),  # (1, W)
+        b_out: float,
+        n_res: int,
+        with_grad: int,
+        save: wp.array2d(dtype=WT),  # (>= sbase + depth M, W) act'(z_l) of the current M rows (scratch)
+        sbase: int,
+        # outputs
+        y: wp.array(dtype=wp.float32),  # (E,) normalised network output
+        dx: wp.array2d(dtype=wp.float32),  # (E, KIN) d y / d x (with_grad)
+    ):
+        a = wp.tile_zeros(shape=(M, W), dtype=WT, storage="shared")
+        h = wp.tile_zeros(shape=(M, W), dtype=wp.float32, storage="shared")
+        z = wp.tile_zeros(shape=(M, W), dtype=wp.float32, storage="shared")
+        wrow = wp.tile_load(w_out, shape=(1, W), offset=(0, 0), storage="shared")
+        for c0 in range(0, n, M):
+            r = r0 + c0
+            wp.tile_assign(a, wp.tile_load(x, shape=(M, W), offset=(r, 0)))  # zero past KIN (bounds check)
+            for layer in range(n_res + 1):
+                brow = wp.tile_load(bias, shape=(1, W), offset=(layer, 0), storage="shared")
+                wp.tile_assign(z, wp.tile_broadcast(brow, shape=(M, W)))
+                if layer == 0:
+                    for c in range(wp.static(NK0)):
+                        mm_input(a, c * KC, wf0, c * KC, z)
+                else:
+                    for c in range(wp.static(NK)):
+                        mm_hidden(a, c * TK, wfh, (layer - 1) * W + c * TK, z)
+                if with_grad != 0:
+                    wp.tile_store(save, wp.tile_astype(wp.tile_map(wp.static(act_d), z), WT),
+                                  offset=(sbase + layer * M, 0))
+                if layer == 0:
+                    wp.tile_assign(h, wp.tile_map(wp.static(act_f), z))
+                else:
+                    wp.tile_assign(h, wp.tile_map(wp.add, h, wp.tile_map(wp.static(act_f), z)))
+                wp.tile_assign(a, h)
+            wob = wp.tile_broadcast(wrow, shape=(M, W))
+            wp.tile_assign(z, wp.tile_map(wp.mul, h, wob))
+            wp.tile_store(y, wp.tile_map(wp.add, wp.tile_sum(z, axis=1), b_out), offset=(r,))
+            if with_grad != 0:
+                wp.tile_assign(h, wob)  # g = w_out
+                for i in range(n_res):
+                    d = wp.tile_load(save, shape=(M, W), offset=(sbase + (n_res - i) * M, 0))
+                    wp.tile_assign(a, wp.tile_map(wp.mul, h, wp.tile_astype(d, wp.float32)))
+                    for c in range(wp.static(NK)):
+                        mm_hidden(a, c * TK, wbh, i * W + c * TK, h)
+                d0 = wp.tile_load(save, shape=(M, W), offset=(sbase, 0))
+                wp.tile_assign(a, wp.tile_map(wp.mul, h, wp.tile_astype(d0, wp.float32)))
+                acc = wp.tile_view(z, offset=(0, 0), shape=(M, KIN))
+                wp.tile_assign(acc, wp.tile_zeros(shape=(M, KIN), dtype=wp.float32))
+                for c in range(wp.static(NK)):
+                    mm_grad_input(a, c * TK, w0, acc)
+                wp.tile_store(dx, acc, offset=(r, 0))
+
+    _FUNCS[key] = mlp_rows
+    return mlp_rows
+
+
+def padded_inputs(n_in: int) -> int:
+    """KIN: the input features padded to a multiple of 16 (the products' K of the first layer)."""
+    return round_up(n_in, 16)

@@ -1,0 +1,649 @@
+"""The per-seed stages of a solve in one launch: seeding, MPPI, L-BFGS with its line search, polish, final evaluation.
+
+Every seed's stages depend only on that seed (and on read-only tables: the kinematic chain, the spheres, the time
+network's weights); only the selection afterwards looks across seeds. So :func:`solve_kernel` runs them all in
+one ``wp.launch_tiled`` (launch dim ``[blocks]``, ``block_dim`` T): a block takes work items of G consecutive seed
+rows in turn and runs every stage for them, its threads sharing the work of each stage; block barriers separate
+the stages. The cost of a set of rows (:func:`evaluate` inside the factory) is staged in the block's scratch rows
+and evaluated by all its threads: FK (a thread per row and arm), the pose, limit and sphere items of each row,
+the sphere pairs (several threads a row, a body-pair broad phase), the subtree pass, and the time term (the
+distance surrogate, the smoothed closed form, or the time network's dense layers as tile products,
+:mod:`kernels.mlp_block`).
+
+Row ``r`` is seed ``r % S`` of problem ``r // S``. Randomness (the MPPI noise) is keyed by the seed's index within
+its problem, so a problem's answer does not depend on the other problems of the batch, nor on G or the number of
+blocks (which only schedule the same per-seed arithmetic).
+
+The stages, per work item (the host's :class:`warp_etaik._src.ik.fused.FusedSolve` allocates the arrays):
+
+1. seeding: seed ``s`` of every problem is row ``s`` of the Halton table, seed 0 the start when ``include_start``;
+2. MPPI (``mppi_iters``): ``particles`` per seed around its mean (particle 0 is the mean), their costs (values,
+   the time term's value), the exponentially weighted update of mean and spread, the best particle so far;
+3. L-BFGS (``lbfgs_iters``): the parallel line search over ``trials`` step scales, with the time term exact at
+   the trials (``SEARCH_EXACT``, value and gradient), by value only (``SEARCH_VALUES``) or by its first-order model
+   (``SEARCH_LINEAR``, a step whose exact cost rose undone); the two non-exact modes evaluate the accepted point
+   again (value, gradient, Gauss-Newton factor) and push the curvature pair from exact gradients;
+4. the Levenberg-Marquardt pose polish (a thread a seed, ``kernels.polish.polish_row``);
+5. the final exact evaluation (min distances without broad-phase culling, the time term's value), for the
+   selection kernels.
+"""
+
+import warp as wp
+
+from .collision import Spheres, collision_groups, subtree_joint_grad
+from .cost import CostParams, spread_row
+from .fk import Chain, arm_bodies, fk_bodies
+from .lbfgs import block_barrier, push_pair, step_row
+from .mlp_block import mlp_rows_func
+from .mppi import particle_value, update_joint
+from .polish import polish_row
+from .time import distance_row, smooth_time_row
+from .time_mlp import feature_item, output_item
+
+wp.set_module_options({"enable_backward": False})  # hand-written gradients; no adjoint code to compile
+
+TIME_NONE = 0
+TIME_DISTANCE = 1
+TIME_CLOSED_FORM = 2
+TIME_MLP = 3
+
+SEARCH_EXACT = 0
+SEARCH_VALUES = 1
+SEARCH_LINEAR = 2
+
+
+@wp.struct
+class SolveParams:
+    """Sizes and options of a solve (host: ``FusedSolve``).
+
+    Attributes:
+        seeds: S, rows a problem. rows: R = P S. group: G, seeds a work item. items: ceil(R / G).
+        blocks: blocks launched. scratch_rows: E, scratch rows a block.
+        trials: K line-search scales. particles: N MPPI particles a seed. mppi_iters, mppi_key (the noise key of
+            iteration 0; iteration i uses key + i), mppi_temperature, mppi_sigma_min, mppi_sigma_max.
+        lbfgs_iters, line_search (SEARCH_*), c1 (Armijo), max_step [rad], use_jac (Gauss-Newton initial matrix),
+            arm_split (its blocks in absolute mode), early_exit (< 0: off; else the relative decrease below which a
+            seed stops after a window), early_exit_every (iterations a window).
+        polish_iters, polish_damping_start, polish_damping, polish_damping_factor, polish_max_step.
+        include_start: seed 0 of every problem is its start.
+        time_kind (TIME_*), w_time, w_dist (the distance tie-breaker's weight), temperature [s] and eps [rad] of the
+            smoothed closed form.
+        mlp_base: the time network predicts the residual over the smoothed closed form (with the model's limits).
+    """
+
+    seeds: int
+    rows: int
+    group: int
+    items: int
+    blocks: int
+    scratch_rows: int
+    trials: int
+    particles: int
+    mppi_iters: int
+    mppi_key: int
+    mppi_temperature: float
+    mppi_sigma_min: float
+    mppi_sigma_max: float
+    lbfgs_iters: int
+    line_search: int
+    c1: float
+    max_step: float
+    use_jac: int
+    arm_split: int
+    early_exit: float
+    early_exit_every: int
+    polish_iters: int
+    polish_damping_start: float
+    polish_damping: float
+    polish_damping_factor: float
+    polish_max_step: float
+    include_start: int
+    time_kind: int
+    w_time: float
+    w_dist: float
+    temperature: float
+    eps: float
+    mlp_base: int
+
+
+@wp.struct
+class SeedState:
+    """Per-seed arrays (R rows; float32 unless said): the point ``q`` (R, dof), ``cost`` (R,), ``grad`` (R, dof), the
+    Gauss-Newton factor ``jac`` (R, 6, dof), the history ``s_hist``, ``y_hist`` (R, m, dof), ``rho``, ``alpha`` (R, m),
+    ``count``, ``head`` (R,) int32, the direction ``d`` (R, dof), the time term at the point ``tv`` (R,), ``tg``
+    (R, dof); the point before the iteration ``prev_q``, ``prev_grad``, ``prev_cost``, ``prev_tv``, ``prev_tg``
+    (non-exact line searches); MPPI ``mean``, ``sigma``, ``best_q``, ``best_cost`` (R, dof), ``particles`` (R N, dof),
+    ``cost_p`` (R N,); early exit ``snapshot`` (R,), ``active`` (R,) int32; the final evaluation ``pos_err``,
+    ``rot_err``, ``min_dist``, ``time_value`` (R,), ``terms`` (R, 4); ``iterations`` (1,) int32: the most L-BFGS
+    iterations a work item ran."""
+
+    q: wp.array2d(dtype=wp.float32)
+    cost: wp.array(dtype=wp.float32)
+    grad: wp.array2d(dtype=wp.float32)
+    jac: wp.array3d(dtype=wp.float32)
+    s_hist: wp.array3d(dtype=wp.float32)
+    y_hist: wp.array3d(dtype=wp.float32)
+    rho: wp.array2d(dtype=wp.float32)
+    alpha: wp.array2d(dtype=wp.float32)
+    count: wp.array(dtype=wp.int32)
+    head: wp.array(dtype=wp.int32)
+    d: wp.array2d(dtype=wp.float32)
+    tv: wp.array(dtype=wp.float32)
+    tg: wp.array2d(dtype=wp.float32)
+    prev_q: wp.array2d(dtype=wp.float32)
+    prev_grad: wp.array2d(dtype=wp.float32)
+    prev_cost: wp.array(dtype=wp.float32)
+    prev_tv: wp.array(dtype=wp.float32)
+    prev_tg: wp.array2d(dtype=wp.float32)
+    mean: wp.array2d(dtype=wp.float32)
+    sigma: wp.array2d(dtype=wp.float32)
+    best_q: wp.array2d(dtype=wp.float32)
+    best_cost: wp.array2d(dtype=wp.float32)
+    particles: wp.array2d(dtype=wp.float32)
+    cost_p: wp.array(dtype=wp.float32)
+    snapshot: wp.array(dtype=wp.float32)
+    active: wp.array(dtype=wp.int32)
+    pos_err: wp.array(dtype=wp.float32)
+    rot_err: wp.array(dtype=wp.float32)
+    min_dist: wp.array(dtype=wp.float32)
+    time_value: wp.array(dtype=wp.float32)
+    terms: wp.array2d(dtype=wp.float32)
+    iterations: wp.array(dtype=wp.int32)
+
+
+@wp.struct
+class Scratch:
+    """Rows staged for evaluation, E a block (block b owns rows ``b E .. b E + E - 1``; float32 unless said): ``q``
+    (B E, dof), ``prob`` (B E,) int32 (each row's problem), ``X`` (B E, L) transforms, ``C`` (B E, S + L) sphere and
+    body-bound centres, ``F``, ``M`` (B E, L) force and moment sums, ``cost``, ``grad``, ``jac``, ``terms``,
+    ``pos_err``, ``rot_err``, ``min_dist`` (as :class:`kernels.cost.EvalBuffers`), the time term ``tv``, ``tg``, the
+    network's features ``x`` (B E, KIN), output ``y`` and input gradient ``dx`` (B E, KIN), and ``flag`` (B,) int32
+    (a block's count of seeds still running, for the early exit)."""
+
+    q: wp.array2d(dtype=wp.float32)
+    prob: wp.array(dtype=wp.int32)
+    X: wp.array2d(dtype=wp.transform)
+    C: wp.array2d(dtype=wp.vec3)
+    F: wp.array2d(dtype=wp.vec3)
+    M: wp.array2d(dtype=wp.vec3)
+    cost: wp.array(dtype=wp.float32)
+    grad: wp.array2d(dtype=wp.float32)
+    jac: wp.array3d(dtype=wp.float32)
+    terms: wp.array2d(dtype=wp.float32)
+    pos_err: wp.array(dtype=wp.float32)
+    rot_err: wp.array(dtype=wp.float32)
+    min_dist: wp.array(dtype=wp.float32)
+    tv: wp.array(dtype=wp.float32)
+    tg: wp.array2d(dtype=wp.float32)
+    x: wp.array2d(dtype=wp.float32)
+    y: wp.array(dtype=wp.float32)
+    dx: wp.array2d(dtype=wp.float32)
+    flag: wp.array(dtype=wp.int32)
+
+
+@wp.struct
+class Problems:
+    """What the solve is asked (read-only): ``target`` (P, 2) transforms, ``q_start`` (P, dof), the seed table
+    ``seeds`` (S, dof), the joint limits ``lower``, ``upper``, ``vlim`` [rad/s], ``alim`` [rad/s^2] (dof,), the initial
+    MPPI spread ``sigma0`` (dof,) [rad], the line-search ``scales`` (K,) and the polish metric ``metric`` (dof,)."""
+
+    target: wp.array2d(dtype=wp.transform)
+    q_start: wp.array2d(dtype=wp.float32)
+    seeds: wp.array2d(dtype=wp.float32)
+    lower: wp.array(dtype=wp.float32)
+    upper: wp.array(dtype=wp.float32)
+    vlim: wp.array(dtype=wp.float32)
+    alim: wp.array(dtype=wp.float32)
+    sigma0: wp.array(dtype=wp.float32)
+    scales: wp.array(dtype=wp.float32)
+    metric: wp.array(dtype=wp.float32)
+
+
+_KERNELS: dict = {}
+
+
+def mlp_struct(dtype):
+    """The ``wp.struct`` of the time network's tables with weights of ``dtype`` (one per dtype)."""
+    key = ("mlp", str(dtype))
+    s = _KERNELS.get(key)
+    if s is not None:
+        return s
+    WT = dtype
+
+    @wp.struct
+    class Mlp:
+        """The time network (``kernels.mlp_block`` layouts) and its feature and output scaling: ``lo``, ``inv_span``
+        (6 dof,), ``t_lo``, ``t_span`` [s]; the closed-form base's limits ``vmax``, ``amax`` (dof,); ``save`` (B depth
+        M, W) the backward pass's scratch."""
+
+        wf0: wp.array2d(dtype=WT)
+        wfh: wp.array2d(dtype=WT)
+        wbh: wp.array2d(dtype=WT)
+        w0: wp.array2d(dtype=WT)
+        bias: wp.array2d(dtype=wp.float32)
+        w_out: wp.array2d(dtype=wp.float32)
+        b_out: float
+        n_res: int
+        lo: wp.array(dtype=wp.float32)
+        inv_span: wp.array(dtype=wp.float32)
+        t_lo: float
+        t_span: float
+        vmax: wp.array(dtype=wp.float32)
+        amax: wp.array(dtype=wp.float32)
+        save: wp.array2d(dtype=WT)
+
+    _KERNELS[key] = Mlp
+    return Mlp
+
+
+def solve_kernel(*, mlp: tuple | None = None):
+    """The fused kernel, with the time network compiled in when ``mlp`` is given (built once per key, then cached).
+
+    Args:
+        mlp: ``None`` (no network: the distance, closed-form and pose-only objectives), or ``(dof, width, activation,
+            rows, chunk, dtype, tf32)``: the network's joints and hidden width, its activation, the rows M and weight
+            chunk TK of :func:`kernels.mlp_block.mlp_rows_func`, the weight dtype and TF32 products.
+
+    Returns:
+        ``(kernel, Mlp)``: the kernel and the ``wp.struct`` it takes for the network (a struct with unused empty
+        arrays when ``mlp`` is None).
+    """
+    key = ("solve", mlp)
+    hit = _KERNELS.get(key)
+    if hit is not None:
+        return hit
+    HAS_MLP = mlp is not None
+    if HAS_MLP:
+        dof, width, activation, rows, chunk, dtype, tf32 = mlp
+        mlp_rows = mlp_rows_func(6 * dof, width, activation, rows=rows, chunk=chunk, dtype=dtype, tf32=tf32)
+        DEPTH_ROWS = int(rows)  # net.save rows a layer and block
+        Mlp = mlp_struct(dtype)
+        name = f"solve_mlp_{activation}_d{dof}_w{width}_m{rows}_k{chunk}_{dtype.__name__}" + (
+            "_tf32" if tf32 else "")
+    else:
+        mlp_rows = None
+        DEPTH_ROWS = 1
+        Mlp = mlp_struct(wp.float32)
+        name = "solve"
+
+    @wp.func(inline=False)  # one copy of the cost in the binary: its six call sites inlined take NVRTC minutes
+    def evaluate(
+        chain: Chain,
+        sph: Spheres,
+        groups: wp.array(dtype=wp.vec4i),  # (Gs,) self pair groups (sph.groups or sph.groups_split)
+        world_groups: wp.array(dtype=wp.vec4i),  # (Gw,) the matching world table
+        params: CostParams,
+        sp: SolveParams,
+        sc: Scratch,
+        net: Mlp,
+        pr: Problems,
+        base: int,  # the block's first scratch row
+        n: int,  # rows staged: base .. base + n - 1
+        with_grad: int,
+        time_mode: int,  # 0: no time term, 1: its value, 2: value and gradient
+        cull: float,  # broad-phase distance [m]
+        sbase: int,  # the block's first row of net.save
+        t: int,  # thread of the block
+        nt: int,  # threads of the block
+    ):
+        """The cost of the staged rows (every thread of the block calls it): ``sc.cost``, ``sc.grad`` (with
+        ``with_grad``), ``sc.jac`` (with the gradient and ``sp.use_jac``), ``sc.terms``, the errors and min distances,
+        and the time term's ``sc.tv``, ``sc.tg``; the same terms and order of operations as
+        ``kernels.cost.launch_evaluate`` followed by the time term and ``kernels.cost.add_time_kernel``."""
+        ndof = pr.lower.shape[0]
+        nb = chain.num_bodies
+        width = wp.max(ndof, wp.max(sph.body.shape[0], nb))
+        wj = with_grad * sp.use_jac
+        for u in range(t, 2 * n, nt):  # FK: a thread a row and arm
+            i = u // 2
+            first, last = arm_bodies(chain, u - 2 * i)
+            fk_bodies(chain, sc.q, base + i, first, last, sc.X)
+        block_barrier()
+        for u in range(t, n * width, nt):  # the pose, limit, sphere and body items of every row
+            i = u // width
+            row = base + i
+            spread_row(chain, sph, params, sc.q, pr.lower, pr.upper, sc.X, pr.target, sc.prob[row], width, row,
+                       u - i * width, width, with_grad, wj, sc.C, sc.F, sc.M, sc.cost, sc.grad, sc.jac, sc.terms,
+                       sc.pos_err, sc.rot_err, sc.min_dist)
+        block_barrier()
+        lanes = wp.max(nt // wp.max(n, 1), 1)  # threads a row for the sphere pairs
+        per_round = nt // lanes
+        for i0 in range(0, n, per_round):
+            i = i0 + t // lanes
+            if t < per_round * lanes and i < n:
+                row = base + i
+                c, d = collision_groups(sph, groups, world_groups, sc.C, row, t - (t // lanes) * lanes, lanes,
+                                        params.margin, params.beta, cull, with_grad, sc.F, sc.M)
+                if c > 0.0:
+                    wp.atomic_add(sc.terms, row, 3, c)
+                wp.atomic_min(sc.min_dist, row, d)
+        block_barrier()
+        for u in range(t, 2 * n, nt):  # the collision weight, and each arm's subtree sums on its joints
+            i = u // 2
+            arm = u - 2 * i
+            row = base + i
+            if arm == 0:
+                wc = params.w_collision * sc.terms[row, 3]
+                sc.terms[row, 3] = wc
+                sc.cost[row] = sc.cost[row] + wc
+            if with_grad != 0 and params.w_collision > 0.0:
+                subtree_joint_grad(chain, sc.X, row, arm, params.w_collision, sc.F, sc.M, sc.grad)
+        timed = int(0)
+        if time_mode > 0 and sp.time_kind != TIME_NONE:
+            timed = 1
+        tgrad = int(0)
+        if time_mode == 2:
+            tgrad = 1
+        if timed != 0:
+            if wp.static(HAS_MLP):
+                for u in range(t, n * ndof, nt):
+                    i = u // ndof
+                    row = base + i
+                    feature_item(sc.q, row, pr.q_start, sc.prob[row], u - i * ndof, net.lo, net.inv_span, sc.x)
+                block_barrier()
+                mlp_rows(sc.x, base, n, net.wf0, net.wfh, net.wbh, net.w0, net.bias, net.w_out, net.b_out, net.n_res,
+                         tgrad, net.save, sbase, sc.y, sc.dx)
+                block_barrier()
+                for u in range(t, n * ndof, nt):
+                    i = u // ndof
+                    output_item(sc.q, base + i, u - i * ndof, sc.y, sc.dx, net.inv_span, net.t_lo, net.t_span, tgrad,
+                                sc.tv, sc.tg)
+                if sp.mlp_base != 0:
+                    block_barrier()
+                    for u in range(t, n, nt):
+                        row = base + u
+                        smooth_time_row(sc.q, row, pr.q_start, sc.prob[row], net.vmax, net.amax, 1.0, sp.temperature,
+                                        sp.eps, 1, sc.tv, sc.tg)
+            else:
+                for u in range(t, n, nt):
+                    row = base + u
+                    if sp.time_kind == TIME_CLOSED_FORM:
+                        smooth_time_row(sc.q, row, pr.q_start, sc.prob[row], pr.vlim, pr.alim, 1.0, sp.temperature,
+                                        sp.eps, 0, sc.tv, sc.tg)
+                    else:
+                        distance_row(sc.q, row, pr.q_start, sc.prob[row], pr.vlim, pr.alim, 1.0, sp.temperature,
+                                     sp.eps, 0, sc.tv, sc.tg)
+            block_barrier()
+        wt = float(0.0)
+        if timed != 0:
+            wt = sp.w_time
+        if wt != 0.0 or sp.w_dist > 0.0:
+            for u in range(t, n, nt):  # cost += w_t time + w_d distance (kernels.cost.add_time_kernel's order)
+                row = base + u
+                p = sc.prob[row]
+                c = float(0.0)
+                if wt != 0.0:
+                    c = wt * sc.tv[row]
+                for j in range(ndof):
+                    g = float(0.0)
+                    if wt != 0.0 and with_grad != 0:
+                        g = wt * sc.tg[row, j]
+                    if sp.w_dist != 0.0:
+                        v = (sc.q[row, j] - pr.q_start[p, j]) / pr.vlim[j]
+                        c += sp.w_dist * v * v
+                        g += 2.0 * sp.w_dist * v / pr.vlim[j]
+                    if with_grad != 0:
+                        sc.grad[row, j] = sc.grad[row, j] + g
+                sc.cost[row] = sc.cost[row] + c
+        block_barrier()
+
+    @wp.func
+    def stage_points(sp: SolveParams, st: SeedState, sc: Scratch, r0: int, gn: int, base: int, t: int, nt: int):
+        """Copy the work item's current points into its scratch rows ``base .. base + gn - 1``."""
+        ndof = st.q.shape[1]
+        for u in range(t, gn * ndof, nt):
+            g = u // ndof
+            j = u - g * ndof
+            sc.q[base + g, j] = st.q[r0 + g, j]
+            if j == 0:
+                sc.prob[base + g] = (r0 + g) // sp.seeds
+        block_barrier()
+
+    @wp.func
+    def mppi(chain: Chain, sph: Spheres, groups: wp.array(dtype=wp.vec4i), world_groups: wp.array(dtype=wp.vec4i),
+             params: CostParams, sp: SolveParams, st: SeedState, sc: Scratch, net: Mlp, pr: Problems, r0: int,
+             gn: int, base: int, sbase: int, t: int, nt: int):
+        """The MPPI stage of a work item (``kernels.mppi``): the particles of its seeds in chunks of E rows."""
+        ndof = st.q.shape[1]
+        N = sp.particles
+        for u in range(t, gn * ndof, nt):
+            g = u // ndof
+            j = u - g * ndof
+            r = r0 + g
+            st.mean[r, j] = st.q[r, j]
+            st.sigma[r, j] = pr.sigma0[j]
+            st.best_q[r, j] = st.q[r, j]
+            st.best_cost[r, j] = 1.0e30
+        block_barrier()
+        total = gn * N
+        for it in range(sp.mppi_iters):
+            key = sp.mppi_key + it
+            for c0 in range(0, total, sp.scratch_rows):
+                nc = wp.min(sp.scratch_rows, total - c0)
+                for u in range(t, nc * ndof, nt):
+                    i = u // ndof
+                    j = u - i * ndof
+                    pidx = c0 + i
+                    g = pidx // N
+                    k = pidx - g * N
+                    r = r0 + g
+                    v = particle_value(st.mean, st.sigma, pr.lower, pr.upper, r, k, j, r % sp.seeds, N, key)
+                    sc.q[base + i, j] = v
+                    st.particles[r * N + k, j] = v
+                    if j == 0:
+                        sc.prob[base + i] = r // sp.seeds
+                block_barrier()
+                evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, nc, 0, 1, params.margin,
+                         sbase, t, nt)
+                for u in range(t, nc, nt):
+                    pidx = c0 + u
+                    g = pidx // N
+                    st.cost_p[(r0 + g) * N + pidx - g * N] = sc.cost[base + u]
+                block_barrier()
+            for u in range(t, gn * ndof, nt):
+                g = u // ndof
+                update_joint(st.particles, st.cost_p, r0 + g, u - g * ndof, N, sp.mppi_temperature, sp.mppi_sigma_min,
+                             sp.mppi_sigma_max, st.mean, st.sigma, st.best_q, st.best_cost)
+            block_barrier()
+        for u in range(t, gn * ndof, nt):
+            g = u // ndof
+            j = u - g * ndof
+            st.q[r0 + g, j] = st.best_q[r0 + g, j]
+        block_barrier()
+
+    @wp.func
+    def take_evaluation(sp: SolveParams, st: SeedState, sc: Scratch, r: int, row: int, with_jac: int):
+        """The seed state at row r from the evaluation in scratch row ``row``: cost, gradient, the time term and,
+        with ``with_jac``, the Gauss-Newton factor."""
+        ndof = st.q.shape[1]
+        st.cost[r] = sc.cost[row]
+        st.tv[r] = sc.tv[row]
+        for j in range(ndof):
+            st.grad[r, j] = sc.grad[row, j]
+            st.tg[r, j] = sc.tg[row, j]
+        if with_jac != 0:
+            for i in range(6):
+                for j in range(ndof):
+                    st.jac[r, i, j] = sc.jac[row, i, j]
+
+    @wp.func
+    def lbfgs(chain: Chain, sph: Spheres, groups: wp.array(dtype=wp.vec4i), world_groups: wp.array(dtype=wp.vec4i),
+              params: CostParams, sp: SolveParams, st: SeedState, sc: Scratch, net: Mlp, pr: Problems, r0: int,
+              gn: int, base: int, sbase: int, t: int, nt: int):
+        """The L-BFGS stage of a work item (``kernels.lbfgs.step_row`` for each seed between evaluations)."""
+        ndof = st.q.shape[1]
+        K = sp.trials
+        timed = int(sp.time_kind != TIME_NONE)
+        stage_points(sp, st, sc, r0, gn, base, t, nt)
+        evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn, 1, 2 * timed, params.margin,
+                 sbase, t, nt)
+        exact = int(sp.line_search == SEARCH_EXACT)
+        for g in range(t, gn, nt):
+            r = r0 + g
+            take_evaluation(sp, st, sc, r, base + g, sp.use_jac)
+            st.count[r] = 0
+            st.head[r] = 0
+            st.active[r] = 1
+            st.snapshot[r] = st.cost[r]
+        block_barrier()
+        for g in range(t, gn, nt):  # the trials' problems (the exact mode's first direction, too)
+            r = r0 + g
+            for k in range(K):
+                sc.prob[base + g * K + k] = r // sp.seeds
+            if exact != 0:
+                step_row(r, base + g * K, sc.cost, sc.grad, pr.scales, pr.lower, pr.upper, sp.c1, sp.max_step, 0, 0, 1,
+                         sc.jac, sp.use_jac, sp.arm_split, st.q, st.cost, st.grad, st.jac, st.s_hist, st.y_hist,
+                         st.rho, st.count, st.head, st.alpha, st.d, sc.q)
+        block_barrier()
+        ran = int(0)
+        for it in range(sp.lbfgs_iters):
+            if exact != 0:
+                evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn * K, 1, 2 * timed,
+                         params.margin, sbase, t, nt)
+                for g in range(t, gn, nt):
+                    r = r0 + g
+                    if st.active[r] != 0:
+                        step_row(r, base + g * K, sc.cost, sc.grad, pr.scales, pr.lower, pr.upper, sp.c1, sp.max_step,
+                                 1, 1, 1, sc.jac, sp.use_jac, sp.arm_split, st.q, st.cost, st.grad, st.jac, st.s_hist,
+                                 st.y_hist, st.rho, st.count, st.head, st.alpha, st.d, sc.q)
+                block_barrier()
+            else:
+                for g in range(t, gn, nt):
+                    r = r0 + g
+                    st.prev_cost[r] = st.cost[r]
+                    st.prev_tv[r] = st.tv[r]
+                    for j in range(ndof):
+                        st.prev_q[r, j] = st.q[r, j]
+                        st.prev_grad[r, j] = st.grad[r, j]
+                        st.prev_tg[r, j] = st.tg[r, j]
+                    step_row(r, base + g * K, sc.cost, sc.grad, pr.scales, pr.lower, pr.upper, sp.c1, sp.max_step, 0,
+                             0, 1, sc.jac, sp.use_jac, sp.arm_split, st.q, st.cost, st.grad, st.jac, st.s_hist,
+                             st.y_hist, st.rho, st.count, st.head, st.alpha, st.d, sc.q)
+                block_barrier()
+                values = int(sp.line_search == SEARCH_VALUES)
+                evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn * K, 0, values * timed,
+                         params.margin, sbase, t, nt)
+                for g in range(t, gn, nt):
+                    r = r0 + g
+                    if sp.line_search == SEARCH_LINEAR and timed != 0:  # the time term's first-order model
+                        for k in range(K):
+                            tr = base + g * K + k
+                            lin = st.tv[r]
+                            for j in range(ndof):
+                                lin += st.tg[r, j] * (sc.q[tr, j] - st.q[r, j])
+                            sc.cost[tr] = sc.cost[tr] + sp.w_time * lin
+                    if st.active[r] != 0:
+                        step_row(r, base + g * K, sc.cost, sc.grad, pr.scales, pr.lower, pr.upper, sp.c1, sp.max_step,
+                                 1, 0, 0, sc.jac, sp.use_jac, sp.arm_split, st.q, st.cost, st.grad, st.jac, st.s_hist,
+                                 st.y_hist, st.rho, st.count, st.head, st.alpha, st.d, sc.q)
+                block_barrier()
+                stage_points(sp, st, sc, r0, gn, base, t, nt)  # the accepted points, evaluated exactly
+                evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn, 1, 2 * timed,
+                         params.margin, sbase, t, nt)
+                for g in range(t, gn, nt):
+                    r = r0 + g
+                    row = base + g
+                    if sp.line_search == SEARCH_LINEAR and sc.cost[row] > st.prev_cost[r]:
+                        # the model accepted a step whose exact cost rose: undo it, drop the history
+                        st.cost[r] = st.prev_cost[r]
+                        st.tv[r] = st.prev_tv[r]
+                        for j in range(ndof):
+                            st.q[r, j] = st.prev_q[r, j]
+                            st.grad[r, j] = st.prev_grad[r, j]
+                            st.tg[r, j] = st.prev_tg[r, j]
+                        st.count[r] = 0
+                    else:
+                        take_evaluation(sp, st, sc, r, row, sp.use_jac)
+                        push_pair(st.q, st.grad, r, st.prev_q, st.prev_grad, r, r, st.s_hist, st.y_hist, st.rho,
+                                  st.count, st.head)
+                    for k in range(K):
+                        sc.prob[base + g * K + k] = r // sp.seeds
+                block_barrier()
+            ran = it + 1
+            if sp.early_exit >= 0.0 and ran % sp.early_exit_every == 0 and ran < sp.lbfgs_iters:
+                if t == 0:
+                    sc.flag[base // sp.scratch_rows] = 0
+                block_barrier()
+                for g in range(t, gn, nt):
+                    r = r0 + g
+                    if st.active[r] != 0:
+                        c = st.cost[r]
+                        if st.snapshot[r] - c <= sp.early_exit * (1.0 + wp.abs(c)):
+                            st.active[r] = 0
+                        else:
+                            wp.atomic_add(sc.flag, base // sp.scratch_rows, 1)
+                        st.snapshot[r] = c
+                block_barrier()
+                if sc.flag[base // sp.scratch_rows] == 0:
+                    break
+        if t == 0:
+            wp.atomic_max(st.iterations, 0, ran)
+
+    @wp.kernel(enable_backward=False, module="unique", name=name)
+    def solve(
+        chain: Chain,
+        sph: Spheres,
+        groups: wp.array(dtype=wp.vec4i),  # (Gs,) self pair groups
+        world_groups: wp.array(dtype=wp.vec4i),  # (Gw,) world pair groups
+        params: CostParams,  # L-BFGS, polish and final evaluation
+        params_mppi: CostParams,  # MPPI (wider joint-limit activation)
+        mode: int,  # 0 relative target, 1 absolute
+        sp: SolveParams,
+        pr: Problems,
+        net: Mlp,
+        # outputs
+        st: SeedState,
+        sc: Scratch,
+    ):
+        """Launch ``wp.launch_tiled(dim=[sp.blocks], block_dim=T)``: block b runs the work items b, b + blocks, ..."""
+        blk, t = wp.tid()
+        nt = wp.block_dim()
+        ndof = st.q.shape[1]
+        base = blk * sp.scratch_rows
+        sbase = blk * wp.static(DEPTH_ROWS) * net.bias.shape[0]
+        for item in range(blk, sp.items, sp.blocks):
+            r0 = item * sp.group
+            gn = wp.min(sp.group, sp.rows - r0)
+            for u in range(t, gn * ndof, nt):  # seeding
+                g = u // ndof
+                j = u - g * ndof
+                r = r0 + g
+                s = r % sp.seeds
+                v = pr.seeds[s, j]
+                if sp.include_start != 0 and s == 0:
+                    v = pr.q_start[r // sp.seeds, j]
+                st.q[r, j] = v
+            block_barrier()
+            if sp.mppi_iters > 0:
+                mppi(chain, sph, groups, world_groups, params_mppi, sp, st, sc, net, pr, r0, gn, base, sbase, t, nt)
+            lbfgs(chain, sph, groups, world_groups, params, sp, st, sc, net, pr, r0, gn, base, sbase, t, nt)
+            for g in range(t, gn, nt):  # the pose polish, a thread a seed
+                r = r0 + g
+                row = base + g
+                for j in range(ndof):
+                    sc.q[row, j] = st.q[r, j]
+                sc.prob[row] = r // sp.seeds
+                if sp.polish_iters > 0:
+                    polish_row(chain, pr.target, pr.lower, pr.upper, pr.metric, row, r // sp.seeds, mode,
+                               sp.polish_iters, sp.polish_damping_start, sp.polish_damping, sp.polish_damping_factor,
+                               sp.polish_max_step, sc.X, sc.grad, sc.q)
+                    for j in range(ndof):
+                        st.q[r, j] = sc.q[row, j]
+            block_barrier()
+            timed = int(sp.time_kind != TIME_NONE)
+            evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn, 0, timed, 1.0e9, sbase, t,
+                     nt)
+            for g in range(t, gn, nt):  # the final exact evaluation, for the selection
+                r = r0 + g
+                row = base + g
+                st.pos_err[r] = sc.pos_err[row]
+                st.rot_err[r] = sc.rot_err[row]
+                st.min_dist[r] = sc.min_dist[row]
+                st.cost[r] = sc.cost[row]
+                st.time_value[r] = float(timed) * sc.tv[row]
+                for k in range(4):
+                    st.terms[r, k] = sc.terms[row, k]
+            block_barrier()
+
+    _KERNELS[key] = (solve, Mlp)
+    return solve, Mlp

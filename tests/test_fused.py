@@ -1,0 +1,166 @@
+"""The fused solve (``kernels/solve.py``, ``warp_etaik/_src/ik/fused.py``) on the CPU device, against the staged
+solve, torch autograd of the time network, and itself under other batches and schedules."""
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+from warp_etaik import Solver
+from warp_etaik._src.ik import fused as fused_module
+from warp_etaik.time_terms import TimeTermClosedForm
+from warp_etaik.timing import execution_time
+
+
+def _problems(system, n, seed):
+    q_target = system.sample_configurations(n, seed=seed)
+    q_start = system.sample_configurations(n, seed=seed + 1000)
+    return system.relative_pose(q_target), q_start
+
+
+def _mlp(system):
+    return dict(objective="mlp", time_model=f"{system.name}-toppra")
+
+
+@pytest.mark.parametrize("objective", ["none", "distance", "closed_form"])
+def test_fused_equals_staged_without_network(system, objective):
+    """Same per-seed arithmetic in one launch: the staged path's answers to float32 rounding (on the CPU they are
+    bit-identical today), the same winning seeds, and the same reported terms."""
+    target, q_start = _problems(system, 2, seed=3)
+    kw = dict(objective=objective, num_seeds=8, device="cpu")
+    a = Solver(system, fused=False, **kw).solve(target, q_start, top_k=2)
+    b = Solver(system, fused=True, **kw).solve(target, q_start, top_k=2)
+    assert b.info["fused"] and not a.info.get("fused", False)
+    np.testing.assert_allclose(b.q, a.q, atol=1e-5)
+    np.testing.assert_array_equal(b.seed_index, a.seed_index)
+    np.testing.assert_array_equal(b.success, a.success)
+    np.testing.assert_allclose(b.solutions, a.solutions, atol=1e-5)
+    for name in a.terms:
+        np.testing.assert_allclose(b.terms[name], a.terms[name], rtol=1e-4, atol=1e-6)
+
+
+def test_fused_absolute_mode_equals_staged(dual_franka):
+    q_target = dual_franka.sample_configurations(2, seed=8)
+    q_start = dual_franka.sample_configurations(2, seed=9)
+    ref, tool = dual_franka.fk(q_target)
+    targets = np.stack([ref, tool], axis=1)  # (P, 2, 7) absolute TCP goals
+    kw = dict(objective="closed_form", num_seeds=16, device="cpu")
+    a = Solver(dual_franka, fused=False, **kw).solve(targets, q_start, absolute=True)
+    b = Solver(dual_franka, fused=True, **kw).solve(targets, q_start, absolute=True)
+    np.testing.assert_allclose(b.q, a.q, atol=1e-5)
+    np.testing.assert_array_equal(b.success, a.success)
+    np.testing.assert_allclose(b.position_error, a.position_error, atol=1e-6)
+
+
+def test_fused_network_value_and_gradient_equal_torch_autograd(ur5_iiwa):
+    """With no iterations the solve's state holds the time network's value and gradient at the seeds: against the
+    checkpoint's own torch module in float64 (autograd), features, layers, output scale and closed-form base."""
+    solver = Solver(ur5_iiwa, num_seeds=8, device="cpu", fused=True, mppi_iters=0, lbfgs_iters=0, polish_iters=0,
+                    include_start=False, **_mlp(ur5_iiwa))
+    target, q_start = _problems(ur5_iiwa, 2, seed=5)
+    solver.solve(target, q_start)
+    state = solver._fused.buffers(2).state
+    q, tv, tg = state.q.numpy(), state.tv.numpy(), state.tg.numpy()
+    np.testing.assert_allclose(q, np.tile(solver.seeds(), (2, 1)), atol=1e-6)
+    model = solver.time_term.model.double()
+    a = torch.tensor(np.repeat(q_start, 8, axis=0), dtype=torch.float64)
+    b = torch.tensor(q.astype(np.float64), requires_grad=True)
+    t = model(a, b)
+    t.sum().backward()
+    np.testing.assert_allclose(tv, t.detach().numpy(), atol=2e-5 * max(1.0, float(t.detach().abs().max())))
+    np.testing.assert_allclose(tg, b.grad.numpy(), atol=1e-4 * max(1.0, float(b.grad.abs().max())))
+
+
+def test_fused_network_solve_matches_staged_times(ur5_iiwa):
+    """The network in the kernel against the torch network of the staged path: every problem solved, the TOPPRA
+    times of the answers (computed independently from the returned configurations) within 2% on average."""
+    target, q_start = _problems(ur5_iiwa, 4, seed=11)
+    kw = dict(num_seeds=8, device="cpu", **_mlp(ur5_iiwa))
+    a = Solver(ur5_iiwa, fused=False, **kw).solve(target, q_start)
+    b = Solver(ur5_iiwa, fused=True, **kw).solve(target, q_start)
+    assert a.success.all() and b.success.all()
+    ta = np.mean([execution_time(ur5_iiwa, q_start[i], a.q[i]) for i in range(4)])
+    tb = np.mean([execution_time(ur5_iiwa, q_start[i], b.q[i]) for i in range(4)])
+    assert abs(tb / ta - 1.0) < 0.02
+    rel = ur5_iiwa.relative_pose(b.q)
+    assert np.abs(rel[:, :3] - target[:, :3]).max() <= 1e-3 + 1e-5
+
+
+@pytest.mark.parametrize("fused", [True, False])
+@pytest.mark.parametrize("objective", ["closed_form", "mlp"])
+def test_answer_does_not_depend_on_the_batch(ur5_iiwa, fused, objective):
+    """One problem alone and the same problem among others, same seed: the same configuration."""
+    target, q_start = _problems(ur5_iiwa, 3, seed=17)
+    kw = _mlp(ur5_iiwa) if objective == "mlp" else dict(objective=objective)
+    solver = Solver(ur5_iiwa, num_seeds=8, device="cpu", fused=fused, **kw)
+    batch = solver.solve(target, q_start)
+    for i in (0, 2):
+        alone = solver.solve(target[i:i + 1], q_start[i:i + 1])
+        atol = 0.0 if fused or objective != "mlp" else 1e-4  # (torch's CPU products may block by batch size)
+        np.testing.assert_allclose(alone.q[0], batch.q[i], atol=atol)
+        assert alone.seed_index[0] == batch.seed_index[i]
+
+
+def test_schedule_does_not_change_answers(ur5_iiwa, monkeypatch):
+    """How the seeds are grouped into work items only reorders the same per-seed arithmetic."""
+    target, q_start = _problems(ur5_iiwa, 2, seed=23)
+    kw = dict(objective="closed_form", num_seeds=8, device="cpu", fused=True)
+    a = Solver(ur5_iiwa, **kw).solve(target, q_start)
+    monkeypatch.setattr(fused_module, "PLAIN_STAGE_ROWS", 8)  # smaller work items: 2 seeds an item
+    b = Solver(ur5_iiwa, **kw).solve(target, q_start)
+    assert b.info["schedule"].group != a.info["schedule"].group
+    np.testing.assert_array_equal(b.q, a.q)
+
+
+def test_fused_early_exit_stops_and_still_solves(ur5_iiwa):
+    target, q_start = _problems(ur5_iiwa, 2, seed=29)
+    kw = dict(objective="closed_form", num_seeds=8, device="cpu", fused=True, lbfgs_iters=60)
+    full = Solver(ur5_iiwa, **kw).solve(target, q_start)
+    early = Solver(ur5_iiwa, early_exit=0.1, early_exit_every=5, **kw).solve(target, q_start)
+    assert full.info["lbfgs_iterations"] == 60
+    assert early.info["lbfgs_iterations"] < 60
+    assert early.success.all()
+
+
+def test_one_solve_is_a_handful_of_launches(ur5_iiwa, monkeypatch):
+    """A fused solve with the network: Warp launches and torch module calls counted on the CPU device."""
+    solver = Solver(ur5_iiwa, num_seeds=8, device="cpu", **_mlp(ur5_iiwa))
+    assert solver._fused is not None
+    target, q_start = _problems(ur5_iiwa, 1, seed=31)
+    solver.solve(target, q_start)  # buffers and modules
+    counts = {"warp": 0, "torch": 0}
+    for name in ("launch", "launch_tiled"):
+        orig = getattr(wp, name)
+
+        def counted(*args, _orig=orig, **kwargs):
+            counts["warp"] += 1
+            return _orig(*args, **kwargs)
+
+        monkeypatch.setattr(wp, name, counted)
+
+    def hook(*_):
+        counts["torch"] += 1
+
+    handle = torch.nn.modules.module.register_module_forward_hook(hook)
+    try:
+        res = solver.solve(target, q_start)
+    finally:
+        handle.remove()
+    assert res.success.all()
+    assert counts["torch"] == 0
+    assert 1 <= counts["warp"] <= 10  # the starts' check (3), the fused kernel, the selection (3)
+
+
+class _Custom(TimeTermClosedForm):
+    """A user's own time term (a subclass): the solver cannot know what it computes, so it is called as given."""
+
+    name = "custom"
+
+
+def test_custom_time_term_runs_the_staged_path(ur5_iiwa):
+    target, q_start = _problems(ur5_iiwa, 1, seed=37)
+    solver = Solver(ur5_iiwa, objective=_Custom(), num_seeds=8, device="cpu")
+    assert solver._fused is None
+    assert solver.solve(target, q_start).success.all()
+    with pytest.raises(ValueError, match="fused=True"):
+        Solver(ur5_iiwa, objective=_Custom(), num_seeds=8, device="cpu", fused=True)

@@ -1,0 +1,1 @@
+"""The IK solver's internals: the fused solve path."""

@@ -1,0 +1,358 @@
+"""The fused solve: every per-seed stage of :class:`warp_etaik.Solver` in one kernel launch (``kernels/solve.py``).
+
+:class:`FusedSolve` owns what the kernel reads (the kinematic and sphere tables, the time network's weights in the
+kernel's layouts and precision) and, per problem count, the device buffers of a solve. A solve is five launches:
+the starts' exact minimum distances (checked after the solve), the fused kernel (seeding, MPPI, L-BFGS, polish,
+final evaluation), and the selection (``kernels/select.py``: seed metrics, best seed, one gathered row a problem).
+On CUDA they are captured once per problem count and replayed as a Warp graph.
+
+How the seeds are split over the card (:func:`schedule`) changes only the order in which the same per-seed
+arithmetic runs, so the answers do not depend on it, nor on the other problems of a batch (the MPPI noise is
+keyed by each seed's index within its problem).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from ...costs import params_from_weights
+from ...kernels import cost as kcost
+from ...kernels import select as ksel
+from ...kernels import solve as ksolve
+from ...kernels.mlp_block import padded_inputs
+from ...kernels.time import DEFAULT_EPS, DEFAULT_TEMPERATURE
+
+__all__ = ["FusedSolve", "Schedule", "fused_time_kind", "mlp_precision", "network_key", "schedule"]
+
+#: Threads a block on CUDA: with the time network (its tile products and their shared memory, one block an SM) ...
+BLOCK_MLP = 256
+#: ... and without it.
+BLOCK_PLAIN = 128
+#: Rows (M) of the network's tile products, and the weight rows (TK) a shared-memory chunk holds for half (a whole
+#: 256-wide layer: 128 KiB) and for single precision (64 KiB); on the CPU (a 256 KiB tile arena) 64 rows.
+MLP_ROWS = 32
+MLP_CHUNK_HALF = 256
+MLP_CHUNK_SINGLE = 64
+MLP_CHUNK_CPU = 64
+#: Rows a block stages at once without the network (MPPI particles are evaluated in chunks of at most this many).
+PLAIN_STAGE_ROWS = 64
+#: Blocks an SM takes without the network (scratch in global memory; a guess for the launch size, not a limit).
+PLAIN_BLOCKS_PER_SM = 4
+
+
+def fused_time_kind(time_term) -> int | None:
+    """``kernels.solve.TIME_*`` of a time term the fused kernel computes itself, or None (a custom term)."""
+    from ...time_model import TimeTermMLP
+    from ...time_terms import TimeTermClosedForm, TimeTermDistance
+
+    if time_term is None:
+        return ksolve.TIME_NONE
+    if type(time_term) is TimeTermDistance and not time_term.options:
+        return ksolve.TIME_DISTANCE
+    if type(time_term) is TimeTermClosedForm:
+        return ksolve.TIME_CLOSED_FORM
+    if type(time_term) is TimeTermMLP:
+        return ksolve.TIME_MLP
+    return None
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """How a solve's rows are split: ``group`` seeds a work item, ``blocks`` launched, ``scratch_rows`` a block,
+    ``block_dim`` threads a block (on the CPU every block runs as one thread)."""
+
+    group: int
+    items: int
+    blocks: int
+    scratch_rows: int
+    block_dim: int
+
+
+def schedule(rows: int, *, trials: int, particles: int, linear: bool, mlp: bool, device) -> Schedule:
+    """Work items and blocks for ``rows`` seed rows.
+
+    With the network, a work item's trials (or, with the linear line search, its accepted points) fill one tile
+    product of :data:`MLP_ROWS` rows at most, and on CUDA the items are made smaller until every SM has one
+    (few seeds: one seed an SM); one block an SM runs (its shared memory), taking items in turn. Without the
+    network the items are smaller and several blocks share an SM. The CPU runs one block over all items.
+    """
+    dev = wp.get_device(device)
+    cuda = dev.is_cuda
+    sms = int(getattr(dev, "sm_count", 0) or 1) if cuda else 1
+    if mlp:
+        g_max = MLP_ROWS if linear else max(1, MLP_ROWS // trials)
+        slots = sms
+    else:
+        g_max = max(1, PLAIN_STAGE_ROWS // trials)
+        slots = sms * PLAIN_BLOCKS_PER_SM
+    group = min(g_max, max(1, math.ceil(rows / slots))) if cuda else g_max
+    group = max(1, min(group, rows))
+    items = math.ceil(rows / group)
+    blocks = min(items, slots) if cuda else 1
+    stage = group * trials
+    if mlp:
+        scratch = max(MLP_ROWS, -(-stage // MLP_ROWS) * MLP_ROWS)
+    else:
+        scratch = max(stage, min(group * particles, PLAIN_STAGE_ROWS))
+    return Schedule(group, items, blocks, scratch, (BLOCK_MLP if mlp else BLOCK_PLAIN) if cuda else 1)
+
+
+def network_key(model, *, cuda: bool, precision: str) -> tuple:
+    """The ``mlp`` argument of :func:`kernels.solve.solve_kernel` for a :class:`~warp_etaik.TimeModel` on a CUDA
+    device or the CPU at ``precision`` (:func:`mlp_precision`): its joints, width, activation, the tile rows, the
+    weight chunk, the weight dtype and TF32."""
+    dtype = wp.float16 if precision == "fp16" else wp.float32
+    W = int(model.width)
+    if cuda:
+        chunk = MLP_CHUNK_HALF if dtype is wp.float16 else MLP_CHUNK_SINGLE
+    else:
+        chunk = MLP_CHUNK_CPU
+    chunk = min(chunk, W)
+    while W % chunk:
+        chunk //= 2
+    return (int(model.dof), W, model.activation, MLP_ROWS, chunk, dtype, precision == "tf32")
+
+
+class _Net:
+    """The time network's tables in the kernel's layouts (``kernels.mlp_block``), on the device."""
+
+    def __init__(self, term, system, device, precision: str):
+        import torch
+
+        model = term.model
+        model.check_system(system)
+        self.model = model
+        self.dtype = wp.float16 if precision == "fp16" else wp.float32
+        self.tf32 = precision == "tf32"
+        W, depth, dof = int(model.width), int(model.depth), int(model.dof)
+        kin = padded_inputs(6 * dof)
+        self.key = network_key(model, cuda=device.is_cuda, precision=precision)
+        self.depth = depth
+        f = lambda t: t.detach().to("cpu", torch.float64).numpy()  # noqa: E731
+        with torch.no_grad():
+            lin0 = model.inp[0]
+            hidden = [layer.linear for layer in model.hidden]
+            wf0 = np.zeros((kin, W))
+            wf0[: 6 * dof] = f(lin0.weight).T
+            n = max(len(hidden), 1)
+            wfh = np.zeros((n * W, W))
+            wbh = np.zeros((n * W, W))
+            for i, lin in enumerate(hidden):
+                wfh[i * W:(i + 1) * W] = f(lin.weight).T
+            for i, lin in enumerate(reversed(hidden)):
+                wbh[i * W:(i + 1) * W] = f(lin.weight)
+            w0 = np.zeros((W, kin))
+            w0[:, : 6 * dof] = f(lin0.weight)
+            bias = np.stack([f(lin0.bias)] + [f(lin.bias) for lin in hidden])
+            lo, span = model._in_scale()
+            self.b_out = float(model.out.bias.reshape(()))
+            self.t_lo = float(model.t_lo)
+            self.t_span = float(torch.clamp(model.t_hi - model.t_lo, min=1e-9))
+            w_out = f(model.out.weight).reshape(1, W)
+            inv_span = 1.0 / f(span)
+            lo = f(lo)
+            vmax, amax = f(model.vmax), f(model.amax)
+        np_dtype = np.float16 if self.dtype is wp.float16 else np.float32
+        wt = lambda a: wp.array(np.ascontiguousarray(a, dtype=np_dtype), dtype=self.dtype, device=device)  # noqa: E731
+        f32 = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=wp.float32, device=device)  # noqa: E731
+        self.wf0, self.wfh, self.wbh, self.w0 = wt(wf0), wt(wfh), wt(wbh), wt(w0)
+        self.bias, self.w_out = f32(bias), f32(w_out)
+        self.lo, self.inv_span, self.vmax, self.amax = f32(lo), f32(inv_span), f32(vmax), f32(amax)
+        self.n_res = depth - 1
+        self.base = int(model.base == "closed_form")
+        self.width = W
+
+
+class FusedSolve:
+    """The fused solve path of a :class:`warp_etaik.Solver` (built by the solver; see the module docstring)."""
+
+    def __init__(self, solver, time_kind: int):
+        self.solver = solver
+        s, sysm, dev = solver, solver.system, solver.device
+        self.device = dev
+        self.time_kind = int(time_kind)
+        self.net = None
+        if self.time_kind == ksolve.TIME_MLP:
+            self.net = _Net(s.time_term, sysm, dev, mlp_precision(s.time_term, dev))
+        self.kernel, self.Mlp = ksolve.solve_kernel(mlp=self.net.key if self.net else None)
+        self._buffers: dict[tuple, _FusedBuffers] = {}
+        self.graphs: dict = {}
+
+    def line_search(self) -> int:
+        mode = self.solver.line_search_for(self.solver.num_seeds)
+        return {"exact": ksolve.SEARCH_EXACT, "values": ksolve.SEARCH_VALUES, "linear": ksolve.SEARCH_LINEAR}[mode]
+
+    def buffers(self, problems: int) -> _FusedBuffers:
+        bufs = self._buffers.get(problems)
+        if bufs is None:
+            bufs = self._buffers[problems] = _FusedBuffers(self, problems)
+        return bufs
+
+    def launch(self, bufs: _FusedBuffers, mode: int, select: int) -> None:
+        """Every launch of a solve after its inputs are uploaded (no host synchronisation)."""
+        s, dev = self.solver, self.device
+        chain, sph, lower, upper = s.system.device_tables(dev)
+        split = dev.is_cuda
+        groups = sph.groups_split if split else sph.groups
+        world = sph.world_groups_split if split else sph.world_groups
+        kcost.launch_evaluate(chain, sph, bufs.start_params, bufs.q_start, bufs.start_target, lower, upper, 1, False,
+                              bufs.start_eval, cull=1.0e9, device=dev)
+        params = params_from_weights(s.weights, mode=mode, margin=s.system.collision_margin)
+        params_mppi = params_from_weights(s.weights, mode=mode, limit_activation=0.05,
+                                          margin=s.system.collision_margin)
+        sp = bufs.params
+        sp.arm_split = chain.num_ref_dof if mode != 0 else 0
+        st = bufs.state
+        st.iterations.zero_()
+        wp.launch_tiled(self.kernel, dim=[bufs.schedule.blocks], block_dim=bufs.schedule.block_dim,
+                        inputs=[chain, sph, groups, world, params, params_mppi, int(mode), sp, bufs.problems_struct,
+                                bufs.net_struct],
+                        outputs=[st, bufs.scratch], device=dev)
+        S = s.num_seeds
+        wp.launch(ksel.select_kernel, dim=bufs.chunk_best.shape,
+                  inputs=[st.pos_err, st.rot_err, st.min_dist, st.cost, st.time_value, S, bufs.chunk,
+                          s.position_tolerance, s.rotation_tolerance, select],
+                  outputs=[bufs.success, bufs.metric, bufs.chunk_best], device=dev)
+        wp.launch(ksel.select_finish_kernel, dim=bufs.problems, inputs=[bufs.metric, bufs.chunk_best],
+                  outputs=[bufs.best], device=dev)
+        wp.launch(ksel.gather_best_kernel, dim=bufs.gathered.shape,
+                  inputs=[bufs.best, st.q, bufs.success, st.pos_err, st.rot_err, st.min_dist, st.cost, st.terms,
+                          st.time_value], outputs=[bufs.gathered], device=dev)
+
+    def run(self, bufs: _FusedBuffers, mode: int, select: int) -> None:
+        """:meth:`launch`, captured once per (problems, mode, select) on CUDA and replayed."""
+        if not self.solver.use_graph:
+            self.launch(bufs, mode, select)
+            return
+        key = (bufs.problems, mode, select)
+        graph = self.graphs.get(key)
+        if graph is None:
+            self.launch(bufs, mode, select)  # loads the modules outside the capture
+            with wp.ScopedCapture(device=self.device) as cap:
+                self.launch(bufs, mode, select)
+            graph = self.graphs[key] = cap.graph
+            return
+        wp.capture_launch(graph)
+
+
+def mlp_precision(term, device) -> str:
+    """The fused network's precision: ``"fp32"`` on the CPU; on CUDA ``"fp16"`` (half inputs, float32 accumulation)
+    for the term's ``"auto"``, else its ``"fp32"``, ``"tf32"`` (``"bf16"`` is computed in half precision)."""
+    if not device.is_cuda:
+        return "fp32"
+    p = getattr(term, "precision", "auto")
+    return {"auto": "fp16", "bf16": "fp16", "fp16": "fp16"}.get(p, p)
+
+
+class _FusedBuffers:
+    """Device buffers of a fused solve of ``problems`` problems (see ``kernels.solve``'s structs)."""
+
+    def __init__(self, fused: FusedSolve, problems: int):
+        s, dev, sysm = fused.solver, fused.device, fused.solver.system
+        dof, S, K, N, m = sysm.dof, s.num_seeds, len(s.line_search_scales), s.mppi_particles, s.history
+        R = problems * S
+        self.problems, self.rows = problems, R
+        search = fused.line_search()
+        linear = search == ksolve.SEARCH_LINEAR
+        sch = self.schedule = schedule(R, trials=K, particles=N, linear=linear, mlp=fused.net is not None, device=dev)
+        z = lambda *shape, dtype=wp.float32: wp.zeros(shape, dtype=dtype, device=dev)  # noqa: E731
+        L, ns = len(sysm.body_names), sysm.num_spheres
+        self.target = z(problems, 2, dtype=wp.transform)
+        self.q_start = z(problems, dof)
+
+        sp = self.params = ksolve.SolveParams()
+        sp.seeds, sp.rows, sp.group, sp.items, sp.blocks = S, R, sch.group, sch.items, sch.blocks
+        sp.scratch_rows, sp.trials, sp.particles = sch.scratch_rows, K, N
+        sp.mppi_iters, sp.mppi_key = s.mppi_iters, s.seed * 7919
+        sp.mppi_temperature, sp.mppi_sigma_min, sp.mppi_sigma_max = 0.2, 1e-3, 1.0
+        sp.lbfgs_iters, sp.line_search, sp.c1, sp.max_step = s.lbfgs_iters, search, 1e-4, s.max_step
+        sp.use_jac = int(s.pose_gauss_newton)
+        sp.early_exit = -1.0 if s.early_exit is None else float(s.early_exit)
+        sp.early_exit_every = s.early_exit_every
+        from ...solver import POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_DAMPING_START, POLISH_MAX_STEP
+
+        sp.polish_iters, sp.polish_damping_start = s.polish_iters, POLISH_DAMPING_START
+        sp.polish_damping = POLISH_DAMPING
+        sp.polish_damping_factor, sp.polish_max_step = POLISH_DAMPING_FACTOR, POLISH_MAX_STEP
+        sp.include_start = int(s.include_start)
+        sp.time_kind = fused.time_kind
+        sp.w_time = float(s.weights.time)
+        sp.w_dist = float(s.weights.time) * s.distance_regularization
+        opts = getattr(s.time_term, "options", {}) or {}
+        sp.temperature = float(opts.get("temperature", DEFAULT_TEMPERATURE))
+        sp.eps = float(opts.get("eps", DEFAULT_EPS))
+        sp.mlp_base = int(fused.net.base) if fused.net else 0
+
+        st = self.state = ksolve.SeedState()
+        st.q, st.cost, st.grad = z(R, dof), z(R), z(R, dof)
+        st.jac = z(R if s.pose_gauss_newton else 1, 6, dof)
+        st.s_hist, st.y_hist, st.rho, st.alpha = z(R, m, dof), z(R, m, dof), z(R, m), z(R, m)
+        st.count, st.head = z(R, dtype=wp.int32), z(R, dtype=wp.int32)
+        st.d, st.tv, st.tg = z(R, dof), z(R), z(R, dof)
+        nonexact = search != ksolve.SEARCH_EXACT
+        Rp = R if nonexact else 1
+        st.prev_q, st.prev_grad, st.prev_cost, st.prev_tv, st.prev_tg = z(Rp, dof), z(Rp, dof), z(Rp), z(Rp), z(Rp, dof)
+        Rm = R if s.mppi_iters > 0 else 1
+        st.mean, st.sigma, st.best_q, st.best_cost = z(Rm, dof), z(Rm, dof), z(Rm, dof), z(Rm, dof)
+        st.particles, st.cost_p = z(Rm * N, dof), z(Rm * N)
+        st.snapshot, st.active = z(R), z(R, dtype=wp.int32)
+        st.pos_err, st.rot_err, st.min_dist, st.time_value, st.terms = z(R), z(R), z(R), z(R), z(R, 4)
+        st.iterations = z(1, dtype=wp.int32)
+
+        E = sch.blocks * sch.scratch_rows
+        net = fused.net
+        kin = padded_inputs(6 * dof)
+        sc = self.scratch = ksolve.Scratch()
+        sc.q, sc.prob = z(E, dof), z(E, dtype=wp.int32)
+        sc.X, sc.C = z(E, L, dtype=wp.transform), z(E, ns + L, dtype=wp.vec3)
+        sc.F, sc.M = z(E, L, dtype=wp.vec3), z(E, L, dtype=wp.vec3)
+        sc.cost, sc.grad = z(E), z(E, dof)
+        sc.jac = z(E if s.pose_gauss_newton else 1, 6, dof)
+        sc.terms, sc.pos_err, sc.rot_err, sc.min_dist = z(E, 4), z(E), z(E), z(E)
+        sc.tv, sc.tg = z(E), z(E, dof)
+        sc.x, sc.y, sc.dx = (z(E, kin), z(E), z(E, kin)) if net else (z(1, 16), z(1), z(1, 16))
+        sc.flag = z(sch.blocks, dtype=wp.int32)
+
+        pr = self.problems_struct = ksolve.Problems()
+        pr.target, pr.q_start = self.target, self.q_start
+        pr.seeds = wp.array(s.seeds().astype(np.float32), dtype=wp.float32, device=dev)
+        _, _, lower, upper = sysm.device_tables(dev)
+        pr.lower, pr.upper = lower, upper
+        f32 = lambda a: wp.array(np.asarray(a, dtype=np.float32), dtype=wp.float32, device=dev)  # noqa: E731
+        pr.vlim, pr.alim = f32(sysm.velocity_limits), f32(sysm.acceleration_limits)
+        pr.sigma0 = f32(s.mppi_sigma * (sysm.upper - sysm.lower).astype(np.float32))  # (float32 product)
+        pr.scales = f32(s.line_search_scales)
+        pr.metric = f32(sysm.velocity_limits ** 2)
+
+        ns_ = self.net_struct = fused.Mlp()
+        if net is not None:
+            ns_.wf0, ns_.wfh, ns_.wbh, ns_.w0 = net.wf0, net.wfh, net.wbh, net.w0
+            ns_.bias, ns_.w_out, ns_.b_out, ns_.n_res = net.bias, net.w_out, net.b_out, net.n_res
+            ns_.lo, ns_.inv_span, ns_.t_lo, ns_.t_span = net.lo, net.inv_span, net.t_lo, net.t_span
+            ns_.vmax, ns_.amax = net.vmax, net.amax
+            ns_.save = wp.zeros((sch.blocks * net.depth * net.key[3], net.width), dtype=net.dtype, device=dev)
+        else:
+            e1 = wp.zeros((1, 1), dtype=wp.float32, device=dev)
+            ns_.wf0 = ns_.wfh = ns_.wbh = ns_.w0 = e1
+            ns_.bias = wp.zeros((0, 1), dtype=wp.float32, device=dev)
+            ns_.w_out = e1
+            ns_.b_out, ns_.n_res, ns_.t_lo, ns_.t_span = 0.0, 0, 0.0, 1.0
+            e = wp.zeros(1, dtype=wp.float32, device=dev)
+            ns_.lo = ns_.inv_span = ns_.vmax = ns_.amax = e
+            ns_.save = e1
+
+        # the starts' exact minimum distances (checked after the solve)
+        self.start_eval = kcost.EvalBuffers(problems, sysm, dev, False)
+        self.start_target = wp.array(np.tile([0, 0, 0, 0, 0, 0, 1.0], (problems, 2, 1)).astype(np.float32),
+                                     dtype=wp.transform, device=dev)
+        self.start_params = params_from_weights(s.weights, mode=0, margin=sysm.collision_margin)
+        # selection
+        self.success, self.metric, self.best = z(R, dtype=wp.int32), z(R), z(problems, dtype=wp.int32)
+        self.chunk = max(1, int(np.ceil(np.sqrt(S))))
+        self.chunk_best = z(problems, (S + self.chunk - 1) // self.chunk, dtype=wp.int32)
+        self.gathered = z(problems, dof + 11)
+        self.q = st.q
