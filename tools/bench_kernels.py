@@ -60,8 +60,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-ALL_SIZES = [1, 20, 2000, 20000, 200000]
-ITEMS = ("fk", "jacobian", "collision", "cost", "mlp", "solve")
+ALL_SIZES = [1, 20, 32, 2000, 20000, 200000]
+ITEMS = ("fk", "jacobian", "collision", "cost", "mlp", "solve", "batch")
 
 
 # ----------------------------------------------------------------------------- environment
@@ -904,11 +904,15 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
 
     if core_only:
         solve()  # buffers, modules and (on CUDA) the graph's capture
-        bufs = solver._buffers[1]
         select = solver_module._SELECT["time" if solver.time_term is not None else "pose"]
+        fused = getattr(solver, "_fused", None)
+        bufs = fused.buffers(1) if fused is not None else solver._buffers[1]
 
         def core():
-            solver._run(bufs, 0, select)
+            if fused is not None:
+                fused.run(bufs, 0, select)
+            else:
+                solver._run(bufs, 0, select)
 
         fn = _with_threads(core, collision=collision_threads, step=step_threads, term=term_threads, block=cost_block)
     else:
@@ -926,7 +930,8 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
         fl, by, fixed = iteration_counts(ctx.system, solver, objective if objective != "pose-only" else "none",
                                          mlp_fl, mlp_wb, mode)
         graph = (r.info or {}).get("graph", "eager")
-        return dict(mode="eager" if graph == "eager" else f"graph (Solver, {graph})",
+        fused = ", fused" if (r.info or {}).get("fused") else ""
+        return dict(mode=("eager" if graph == "eager" else f"graph (Solver, {graph})") + fused,
                     success=float(r.success[0]), pose_success=float(pose_ok),
                     position_error=float(r.position_error[0]), rotation_error=float(r.rotation_error[0]),
                     lbfgs_iters=solver.lbfgs_iters, mppi_iters=solver.mppi_iters,
@@ -940,6 +945,30 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
     if lm_only:
         what += f"; no MPPI, no L-BFGS: {solver.polish_iters} Levenberg-Marquardt polish iterations"
     return Op(fn, graph=None, heavy=True, after=after, note=f"1 problem x {rows} seeds, {what}")
+
+
+def make_solve_batch(ctx: Ctx, rows: int, objective: str, solver_kw: dict | None = None) -> Op:
+    """``--batch-problems`` random reachable problems of ``rows`` seeds each in one ``Solver.solve`` (end to end);
+    the throughput is problems / median seconds."""
+    solver = _solver(ctx, objective, rows, **(solver_kw or {}))
+    s, P = ctx.system, ctx.args.batch_problems
+    q_target = s.sample_configurations(P, seed=303)
+    q_start = s.sample_configurations(P, seed=404)
+    target = s.relative_pose(q_target)
+    out = {}
+
+    def fn():
+        out["res"] = solver.solve(target, q_start)
+
+    def after():
+        r = out["res"]
+        return dict(success=float(r.success.mean()), pose_success=float(r.success.mean()), problems=P, seeds=rows,
+                    position_error=float(r.position_error.max()), rotation_error=float(r.rotation_error.max()),
+                    solver_graph=(r.info or {}).get("graph", "eager"), fused=bool((r.info or {}).get("fused")),
+                    time_line_search=(r.info or {}).get("time_line_search"))
+
+    return Op(fn, graph=None, heavy=True, after=after,
+              note=f"{P} problems x {rows} seeds in one call, end to end (problems/s = {P} / time)")
 
 
 def make_newton_ik(ctx: Ctx, rows: int) -> Op:
@@ -1010,8 +1039,14 @@ def registry(args) -> list[tuple[str, str, Callable, dict, bool]]:
     for obj in args.objectives:
         R.append(("solve", f"Solver.solve, objective={obj}", make_solve, dict(objective=obj, iters=args.lbfgs_iters),
                   False))
-        R.append(("solve", f"Solver.solve, objective={obj}, lbfgs_iters={args.iters_lo}", make_solve,
-                  dict(objective=obj, iters=args.iters_lo), False))
+        if args.iters_lo > 0:
+            R.append(("solve", f"Solver.solve, objective={obj}, lbfgs_iters={args.iters_lo}", make_solve,
+                      dict(objective=obj, iters=args.iters_lo), False))
+        if obj != "pose-only":
+            R.append(("batch", f"Solver.solve, objective={obj}, {args.batch_problems} problems", make_solve_batch,
+                      dict(objective=obj), False))
+            R += [("batch", f"Solver.solve, objective={obj}, {args.batch_problems} problems, {name}",
+                   make_solve_batch, dict(objective=obj, solver_kw=kw), False) for name, kw in args.solve_configs]
         if obj == "pose-only":  # the bare problem as newton.ik solves it: LM alone, same iterations
             lm = f"Solver.solve, objective={obj}, LM polish only ({args.newton_ik_iters} iterations)"
             R += [("solve", lm, make_solve, dict(objective=obj, iters=0, lm_only=True), False),
@@ -1060,9 +1095,11 @@ def registry(args) -> list[tuple[str, str, Callable, dict, bool]]:
 
 
 def is_variant(entry) -> bool:
-    """A registry entry that times a solve with some option changed (not a default solve, the LM-only bare
-    solver or a peer)."""
+    """A registry entry that times a solve with some option changed (not a default solve, the staged solve it is
+    compared with, the LM-only bare solver or a peer)."""
     _, _, factory, kw, _ = entry
+    if kw.get("solver_kw") == {"fused": False}:
+        return False
     return factory is make_solve and bool(set(kw) - {"objective", "iters", "lm_only", "core_only"})
 
 
@@ -1194,7 +1231,7 @@ class Runner:
         for item, impl, factory, kw, _ in reg:
             if self.over_budget():
                 break
-            if rows not in (a.solve_sizes if item == "solve" else a.kernel_sizes):
+            if rows not in {"solve": a.solve_sizes, "batch": a.batch_seeds}.get(item, a.kernel_sizes):
                 continue
             out = self.run_op(ctx, item, impl, factory, kw, rows)
             if (factory is make_solve and set(kw) == {"objective", "iters"} and out and "eager" in out
@@ -1240,6 +1277,8 @@ def table(rows: list[dict], info: dict, ceilings: dict) -> str:
         bw = "-" if r.get("gbytes_per_s") is None else f"{r['gbytes_per_s']:.1f} ({100 * r['frac_bandwidth']:.2g}%)"
         fl = "-" if r.get("gflops") is None else f"{r['gflops']:.1f} ({100 * r['frac_fp32']:.2g}%)"
         notes = []
+        if r["item"] == "batch" and r.get("problems"):
+            notes.append(f"{1e3 * r['problems'] / r['median_ms']:.0f} problems/s")
         if "success" in r:
             notes.append(f"success {100 * r['success']:.0f}% (pose {100 * r['pose_success']:.0f}%)")
         if r.get("solver_graph"):
@@ -1265,7 +1304,10 @@ def main(argv=None):
                    help="solve objectives: distance, closed_form, mlp, pose-only (no time term, no collision cost)")
     p.add_argument("--lbfgs-iters", type=int, default=None,
                    help="L-BFGS iterations of the full solve (default: the Solver's, 35 for time objectives, else 100)")
-    p.add_argument("--iters-lo", type=int, default=20, help="second solve's iterations, for the per-iteration time")
+    p.add_argument("--iters-lo", type=int, default=20,
+                   help="second solve's iterations, for the per-iteration time (0: no second solve)")
+    p.add_argument("--batch-problems", type=int, default=1000, help="problems of the batch item's solves")
+    p.add_argument("--batch-seeds", nargs="*", type=int, default=[32], help="seeds a problem in the batch item")
     p.add_argument("--newton-ik-iters", type=int, default=16)
     p.add_argument("--no-variants", action="store_true",
                    help="solves: only the default solver at --lbfgs-iters and --iters-lo (no option variants)")
@@ -1303,7 +1345,8 @@ def main(argv=None):
     args.kernel_sizes = args.sizes
     args.solve_sizes = args.sizes if args.solve_sizes is None else args.solve_sizes
     # in the order given (a --time-budget cuts the last ones), each once
-    args.sizes = list(dict.fromkeys([*args.sizes, *(args.solve_sizes if "solve" in args.items else ())]))
+    args.sizes = list(dict.fromkeys([*args.sizes, *(args.solve_sizes if "solve" in args.items else ()),
+                                     *(args.batch_seeds if "batch" in args.items else ())]))
 
     import torch
     import warp as wp

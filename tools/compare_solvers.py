@@ -11,7 +11,9 @@ configuration ``NAME:key=value,...`` (Python literals; ``precision`` and ``backe
 included, to ``Solver``), and prints per
 configuration the success rate, the mean TOPPRA time of the moves to the returned solutions, the time term's own
 value and the wall time of the batched solve, then each configuration's per-problem TOPPRA times against the
-first one's. ``--out DIR`` writes ``compare_solvers.json`` with the per-problem numbers.
+first one's. ``--out DIR`` writes ``compare_solvers.json`` with the per-problem numbers and configurations.
+``--no-toppra`` leaves the TOPPRA times out (a GPU machine's time is then only the solves), and
+``--rescore FILE`` computes them afterwards, on any machine, from such a file.
 """
 
 from __future__ import annotations
@@ -49,9 +51,9 @@ def main(argv=None):
     p.add_argument("--device", default=None)
     p.add_argument("--configs", nargs="+", default=["default:"], help="NAME:key=value,... (see above)")
     p.add_argument("--out", default=os.environ.get("OUT"))
+    p.add_argument("--no-toppra", action="store_true", help="leave the TOPPRA times out (see --rescore)")
+    p.add_argument("--rescore", default=None, metavar="FILE", help="TOPPRA times for a compare_solvers.json")
     a = p.parse_args(argv)
-    configs = [parse_config(c) for c in a.configs]
-
     import numpy as np
     import warp as wp
 
@@ -61,6 +63,18 @@ def main(argv=None):
     from warp_etaik.timing import toppra_times
 
     wp.config.quiet = True
+    if a.rescore:
+        with open(a.rescore) as f:
+            out = json.load(f)
+        s = load_system(out["system"])
+        q_s = s.sample_configurations(out["problems"], seed=202)
+        for row in out["rows"].values():
+            row["toppra"] = toppra_times(q_s, np.array(row["q"]), s).tolist()
+        report(out)
+        if a.out:
+            save(out, a.out)
+        return
+    configs = [parse_config(c) for c in a.configs]
     s = load_system(a.system)
     dev = str(wp.get_device(a.device))
     model = None
@@ -76,22 +90,44 @@ def main(argv=None):
         t0 = time.perf_counter()
         r = solver.solve(target, q_s)
         wall = time.perf_counter() - t0
-        tt = toppra_times(q_s, r.q, s)
-        out["rows"][name] = dict(config=dict(kw, **mlp_kw), success=r.success.tolist(), toppra=tt.tolist(),
+        out["rows"][name] = dict(config=dict(kw, **mlp_kw), success=r.success.tolist(), q=r.q.tolist(),
                                  time_term=r.terms["time"].tolist(), wall_s=wall)
-        print(f"{name:10s} success {r.success.mean():.0%}  TOPPRA mean {tt.mean():.4f} s  "
-              f"time term {r.terms['time'].mean():.4f}  wall {wall:.1f} s  ({dev}, {a.problems} problems x "
-              f"{a.seeds} seeds, {a.objective})", flush=True)
-    first = configs[0][0]
-    base = np.array(out["rows"][first]["toppra"])
-    for name, _ in configs[1:]:
-        rel = np.array(out["rows"][name]["toppra"]) / base - 1.0
-        print(f"{name} against {first}: mean {100 * rel.mean():+.2f}%, per problem "
-              + " ".join(f"{100 * v:+.1f}%" for v in rel))
-    if a.out:
-        os.makedirs(a.out, exist_ok=True)
-        with open(os.path.join(a.out, "compare_solvers.json"), "w") as f:
-            json.dump(out, f, indent=1)
+        if not a.no_toppra:
+            out["rows"][name]["toppra"] = toppra_times(q_s, r.q, s).tolist()
+        if a.out:  # after every configuration, so a run cut short keeps what it solved
+            save(out, a.out)
+    report(out)
+
+
+def report(out: dict) -> None:
+    """Per configuration the success rate, TOPPRA mean (when computed), time term and wall time; then every
+    configuration's TOPPRA times against the first one's."""
+    import numpy as np
+
+    rows = out["rows"]
+    for name, row in rows.items():
+        tt = row.get("toppra")
+        top = f"TOPPRA mean {np.mean(tt):.4f} s  " if tt is not None else ""
+        print(f"{name:10s} success {np.mean(row['success']):.1%}  {top}time term {np.mean(row['time_term']):.4f}  "
+              f"wall {row['wall_s']:.2f} s  ({out['device']}, {out['problems']} problems x {out['seeds']} seeds, "
+              f"{out['objective']})", flush=True)
+    names = list(rows)
+    if not names or rows[names[0]].get("toppra") is None:
+        return
+    base = np.array(rows[names[0]]["toppra"])
+    for name in names[1:]:
+        rel = np.array(rows[name]["toppra"]) / base - 1.0
+        print(f"{name} against {names[0]}: mean time ratio {np.mean(rows[name]['toppra']) / base.mean():.4f}, "
+              f"per-problem mean {100 * rel.mean():+.2f}%, first problems "
+              + " ".join(f"{100 * v:+.1f}%" for v in rel[:20]))
+
+
+def save(out: dict, folder: str) -> None:
+    os.makedirs(folder, exist_ok=True)
+    path = os.path.join(folder, "compare_solvers.json")
+    with open(path + ".tmp", "w") as f:
+        json.dump(out, f)
+    os.replace(path + ".tmp", path)
 
 
 if __name__ == "__main__":
