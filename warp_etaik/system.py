@@ -23,11 +23,20 @@ from .robot import RobotModel, assets_dir
 from .transforms import validate_poses
 from .urdf import rpy_to_matrix
 
-__all__ = ["Attachment", "DualArmSystem", "load_system", "bundled_system_names", "as_numpy"]
+__all__ = ["Attachment", "DualArmSystem", "FixedPair", "FIXED_PAIR_TOLERANCE", "load_system", "bundled_system_names",
+           "as_numpy"]
 
 #: Pairs per group in the split group tables (``Spheres.groups_split``) that the collision kernel uses when many
 #: threads share a row: small enough that 32-64 threads get even shares of a row's ~1,300 pairs.
 PAIR_GROUP_MAX = 8
+
+FIXED_PAIR_TOLERANCE = 1e-9
+"""Largest change [m] of a sphere pair's signed distance over the sampled configurations and joint sweeps for which
+the pair counts as fixed (:attr:`DualArmSystem.fixed_pairs`); float64 FK repeats a constant distance to about 1e-15 m."""
+
+_PAIR_SAMPLES = 256  # random configurations of the always-colliding and fixed-pair tests (fixed seed)
+_SWEEP_BASES = 2  # configurations each joint is swept from when a pair looks fixed on the random samples
+_SWEEP_STEPS = 361  # values per joint sweep: 1 degree steps over a 2 pi range
 
 
 @dataclass(frozen=True)
@@ -54,6 +63,34 @@ class Attachment:
     kind: str = "spheres"
     size: tuple = ()
     offset: tuple = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class FixedPair:
+    """Two colliders whose distance no joint changes: their sphere pairs are not checked.
+
+    Such pairs only add a constant to the collision cost and put a ceiling on the clearance: a base link on its
+    table, two links joined by fixed joints, or a link that turns about a vertical axis above its table (the
+    UR5's shoulder link on ``ur5_iiwa``: 1.06 cm from the table top whatever the shoulder pan angle).
+
+    Attributes:
+        a, b: The colliders: ``"reference/<link>"``, ``"tool/<link>"``, ``"attachment/<name>"`` or (``b`` only)
+            ``"world/<obstacle>"``.
+        distance: Smallest signed distance [m] of the left-out sphere pairs, the same in every configuration
+            (negative: they overlap).
+        sphere_pairs: Number of sphere pairs of ``a`` and ``b`` left out.
+        kept: Number of their sphere pairs still checked (0: the whole pair is out, as Newton's contact check
+            in :mod:`warp_etaik.sim` then leaves it out too).
+        joints: The actuated joints between ``a`` and ``b`` (the world for obstacles); none of them changes the
+            distance. Empty when the two are rigidly fixed to each other.
+    """
+
+    a: str
+    b: str
+    distance: float
+    sphere_pairs: int
+    kept: int
+    joints: tuple[str, ...]
 
 
 def _split_runs(groups: np.ndarray, max_pairs: int) -> np.ndarray:
@@ -252,12 +289,25 @@ class DualArmSystem:
         self._sphere_body = np.concatenate(bodies).astype(np.int32)
         self._sphere_owner = np.concatenate(owner).astype(np.int32)
         self._body_movable = movable
-        self._pairs = self._self_pairs()
-        mov = np.nonzero(movable[self._sphere_body])[0]
         centre, reach = self._reach()
-        self._world_pairs = np.array([(s, o) for s in mov for o, obs in enumerate(self.obstacles)
-                                      if obs.signed_distance(centre[s][None])[0] <= reach[s] + self.collision_margin],
-                                     dtype=np.int32).reshape(-1, 2)
+        pairs = self._self_pairs()
+        world = np.array([(s, o) for s in range(len(self._sphere_body)) for o, obs in enumerate(self.obstacles)
+                          if obs.signed_distance(centre[s][None])[0] <= reach[s] + self.collision_margin],
+                         dtype=np.int32).reshape(-1, 2)
+        q = np.random.default_rng(12345).uniform(self.lower, self.upper, size=(_PAIR_SAMPLES, self.dof))
+        fixed_s, fixed_w, dist_s, dist_w = self._fixed_masks(pairs, world, q)
+        always, penetrating = self._always_colliding(pairs[~fixed_s], dist_s[:, ~fixed_s])
+        if np.any(penetrating):
+            names = self.body_names
+            body = self._sphere_body
+            found = sorted({(names[body[i]], names[body[j]]) for i, j in pairs[~fixed_s][penetrating]})
+            warnings.warn(f"system {self.name!r}: sphere pairs of {found} collide in every sampled configuration "
+                          "and are not checked; add these link pairs to the robot's ignore_pairs to silence this",
+                          stacklevel=3)
+        self._pairs = pairs[~fixed_s][~always]
+        self._world_pairs = world[~fixed_w]
+        self._fixed_self, self._fixed_world = pairs[fixed_s], world[fixed_w]
+        self._fixed = self._fixed_listing(dist_s[0, fixed_s], dist_w[0, fixed_w])
 
     def _ignored_bodies(self) -> set:
         """Global body-index pairs (i < j) that are never checked."""
@@ -284,21 +334,127 @@ class DualArmSystem:
                 out |= {b, p}
         return out
 
-    def _always_colliding(self, pairs: np.ndarray, samples: int = 256) -> np.ndarray:
-        """Mask of self pairs closer than the collision margin in every one of ``samples`` random configurations
-        (structural contacts, as a URDF's collision geometry often has between neighbouring links); they are
-        dropped, like MoveIt's "always in collision" pairs, with a warning where they actually penetrate."""
+    def _always_colliding(self, pairs: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Masks of the self ``pairs`` (N, 2) closer than the collision margin, and of those penetrating, in every
+        sampled configuration (``d`` (B, N) their signed distances [m]): structural contacts, as a URDF's collision
+        geometry often has between neighbouring links; they are dropped, like MoveIt's "always in collision" pairs,
+        with a warning where they actually penetrate."""
         if len(pairs) == 0:
             return np.zeros(0, dtype=bool), np.zeros(0, dtype=bool)
-        rng = np.random.default_rng(12345)
-        q = rng.uniform(self.lower, self.upper, size=(samples, self.dof))
+        return np.all(d < self.collision_margin, axis=0), np.all(d < 0.0, axis=0)
+
+    def _sphere_centres(self, q: np.ndarray, spheres: np.ndarray) -> np.ndarray:
+        """World centres (B, len(spheres), 3) [m] of the given spheres at configurations ``q`` (B, dof), float64 FK."""
         na = self.reference.dof
         x = np.concatenate([self.reference.body_transforms(q[:, :na]), self.tool.body_transforms(q[:, na:])], axis=1)
-        xb = x[:, self._sphere_body]
-        c = np.einsum("bsij,sj->bsi", xb[..., :3, :3], self._sphere_center) + xb[..., :3, 3]
+        xb = x[:, self._sphere_body[spheres]]
+        return np.einsum("bsij,sj->bsi", xb[..., :3, :3], self._sphere_center[spheres]) + xb[..., :3, 3]
+
+    def _pair_distances(self, q: np.ndarray, pairs: np.ndarray, world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Signed distances [m] of self sphere ``pairs`` (N, 2) and sphere/obstacle ``world`` pairs (M, 2) at
+        configurations ``q`` (B, dof): (B, N) and (B, M)."""
+        used = np.unique(np.concatenate([pairs.reshape(-1), world[:, 0]]))
+        slot = np.zeros(len(self._sphere_body), dtype=np.int64)
+        slot[used] = np.arange(len(used))
+        c = self._sphere_centres(q, used)
+        r = self._sphere_radius
         i, j = pairs[:, 0], pairs[:, 1]
-        d = np.linalg.norm(c[:, i] - c[:, j], axis=2) - self._sphere_radius[i] - self._sphere_radius[j]
-        return np.all(d < self.collision_margin, axis=0), np.all(d < 0.0, axis=0)
+        d_self = np.linalg.norm(c[:, slot[i]] - c[:, slot[j]], axis=2) - r[i] - r[j]
+        d_world = np.zeros((len(q), len(world)))
+        for o, obs in enumerate(self.obstacles):
+            k = np.nonzero(world[:, 1] == o)[0]
+            if len(k):
+                s = world[k, 0]
+                d_world[:, k] = obs.signed_distance(c[:, slot[s]].reshape(-1, 3)).reshape(len(q), -1) - r[s]
+        return d_self, d_world
+
+    def _joint_sweeps(self) -> np.ndarray:
+        """(K, dof) configurations that move one joint at a time over its whole range in ``_SWEEP_STEPS`` steps,
+        the others at one of ``_SWEEP_BASES`` random configurations."""
+        rng = np.random.default_rng(54321)
+        rows = []
+        for base in rng.uniform(self.lower, self.upper, size=(_SWEEP_BASES, self.dof)):
+            for k in range(self.dof):
+                q = np.tile(base, (_SWEEP_STEPS, 1))
+                q[:, k] = np.linspace(self.lower[k], self.upper[k], _SWEEP_STEPS)
+                rows.append(q)
+        return np.concatenate(rows)
+
+    def _fixed_masks(self, pairs: np.ndarray, world: np.ndarray, q: np.ndarray):
+        """Which self and world pairs keep one distance in every configuration.
+
+        A pair is fixed when its signed distance varies by at most ``FIXED_PAIR_TOLERANCE`` over the random
+        configurations ``q`` (B, dof) and then over sweeps of every joint alone through its whole range
+        (:meth:`_joint_sweeps`). That holds for pairs with no movable joint between them (a base link and its
+        table, two links joined by fixed joints) and for pairs that the joints between them move only along a
+        surface of constant distance (a sphere of a link that turns about a vertical axis above its table).
+
+        Returns:
+            ``(fixed_self (N,), fixed_world (M,), d_self (B, N), d_world (B, M))``, the distances [m] at ``q``.
+        """
+        d_self, d_world = self._pair_distances(q, pairs, world)
+        fs = np.ptp(d_self, axis=0) <= FIXED_PAIR_TOLERANCE if len(q) else np.zeros(len(pairs), dtype=bool)
+        fw = np.ptp(d_world, axis=0) <= FIXED_PAIR_TOLERANCE if len(q) else np.zeros(len(world), dtype=bool)
+        if fs.any() or fw.any():
+            sweep = self._joint_sweeps()
+            s2, w2 = self._pair_distances(sweep, pairs[fs], world[fw])
+            fs[np.nonzero(fs)[0]] = np.all(np.abs(s2 - d_self[0, fs]) <= FIXED_PAIR_TOLERANCE, axis=0)
+            fw[np.nonzero(fw)[0]] = np.all(np.abs(w2 - d_world[0, fw]) <= FIXED_PAIR_TOLERANCE, axis=0)
+        return fs, fw, d_self, d_world
+
+    def _collider_names(self) -> list[str]:
+        """Per sphere: the name of what it belongs to, ``"reference/<link>"``, ``"tool/<link>"`` or
+        ``"attachment/<name>"``."""
+        names = self.body_names
+        return [f"attachment/{self.attachments[k].name}" if k >= 0 else names[b]
+                for b, k in zip(self._sphere_body, self._sphere_owner, strict=True)]
+
+    def _path_joints(self, a: int, b: int | None) -> tuple[str, ...]:
+        """Names of the actuated joints between bodies ``a`` and ``b`` (``None``: the world)."""
+        def chain(x):
+            out = set()
+            while x is not None and x >= 0:
+                if self._body_dof[x] >= 0:
+                    out.add(int(self._body_dof[x]))
+                x = int(self._body_parent[x])
+            return out
+
+        names = self.joint_names
+        return tuple(names[d] for d in sorted(chain(a) ^ chain(b)))
+
+    def _fixed_listing(self, d_self: np.ndarray, d_world: np.ndarray) -> tuple[FixedPair, ...]:
+        """The excluded sphere pairs grouped into :class:`FixedPair` records (``d_*`` their distances [m])."""
+        who = self._collider_names()
+        body = self._sphere_body
+        groups: dict = {}
+        for (i, j), d in zip(self._fixed_self, d_self, strict=True):
+            key = (who[i], who[j]) if i < j else (who[j], who[i])
+            g = groups.setdefault(key, [np.inf, 0, self._path_joints(int(body[i]), int(body[j]))])
+            g[0], g[1] = min(g[0], float(d)), g[1] + 1
+        for (s, o), d in zip(self._fixed_world, d_world, strict=True):
+            key = (who[s], f"world/{self.obstacles[o].name}")
+            g = groups.setdefault(key, [np.inf, 0, self._path_joints(int(body[s]), None)])
+            g[0], g[1] = min(g[0], float(d)), g[1] + 1
+        kept: dict = {}
+        for i, j in self._pairs:
+            key = (who[i], who[j]) if i < j else (who[j], who[i])
+            kept[key] = kept.get(key, 0) + 1
+        for s, o in self._world_pairs:
+            key = (who[s], f"world/{self.obstacles[o].name}")
+            kept[key] = kept.get(key, 0) + 1
+        return tuple(FixedPair(a=a, b=b, distance=d, sphere_pairs=n, kept=kept.get((a, b), 0), joints=joints)
+                     for (a, b), (d, n, joints) in sorted(groups.items()))
+
+    @property
+    def fixed_pairs(self) -> tuple[FixedPair, ...]:
+        """Collider pairs whose distance no joint changes, left out of :meth:`min_distance`, the collision cost
+        and the device tables the solver reads (see :class:`FixedPair` and ``docs/spheres.md``).
+
+        Each record names the two colliders (``"reference/<link>"``, ``"tool/<link>"``, ``"attachment/<name>"``,
+        ``"world/<obstacle>"``), the constant distance [m], how many of their sphere pairs are left out and how
+        many stay checked, and the joints between them (none of which changes the distance).
+        """
+        return self._fixed
 
     def _reach(self) -> tuple[np.ndarray, np.ndarray]:
         """Per sphere: the world position of its arm's base and an upper bound [m] on its distance from
@@ -319,7 +475,6 @@ class DualArmSystem:
     def _self_pairs(self) -> np.ndarray:
         ign = self._ignored_bodies()
         body, owner, arm = self._sphere_body, self._sphere_owner, self._body_arm
-        movable = self._body_movable
         att_ignore = []
         for att in self.attachments:
             robot, off = (self.reference, 0) if att.arm == "reference" else (self.tool, len(self.reference.body_names))
@@ -332,7 +487,7 @@ class DualArmSystem:
         for i in range(n):
             for j in range(i + 1, n):
                 bi, bj = body[i], body[j]
-                if bi == bj or not (movable[bi] or movable[bj]):
+                if bi == bj:
                     continue
                 if np.linalg.norm(centre[i] - centre[j]) > reach[i] + reach[j] + self.collision_margin:
                     continue  # their reachable balls never meet
@@ -348,15 +503,7 @@ class DualArmSystem:
                     skip = True
                 if not skip:
                     pairs.append((i, j))
-        pairs = np.array(pairs, dtype=np.int32).reshape(-1, 2)
-        always, penetrating = self._always_colliding(pairs)
-        if np.any(penetrating):
-            names = self.body_names
-            found = sorted({(names[body[i]], names[body[j]]) for i, j in pairs[penetrating]})
-            warnings.warn(f"system {self.name!r}: sphere pairs of {found} collide in every sampled configuration "
-                          "and are not checked; add these link pairs to the robot's ignore_pairs to silence this",
-                          stacklevel=3)
-        return pairs[~always]
+        return np.array(pairs, dtype=np.int32).reshape(-1, 2)
 
     def device_tables(self, device=None):
         """(Chain, Spheres, lower, upper) on ``device``, uploaded once and cached."""
@@ -546,7 +693,8 @@ class DualArmSystem:
         return out.astype(np.float32)
 
     def min_distance(self, q, *, device=None) -> np.ndarray:
-        """(B,) smallest signed clearance [m] over all checked sphere pairs, self and world."""
+        """(B,) smallest signed clearance [m] over all checked sphere pairs, self and world (not over
+        :attr:`fixed_pairs`, whose distance no joint changes)."""
         return self.collision_cost(q, device=device)[1]
 
     def collision_cost(self, q, *, margin: float | None = None, beta: float = 0.01, device=None):
@@ -584,25 +732,63 @@ class DualArmSystem:
 
     def sample_configurations(self, n: int, *, seed: int = 0, collision_free: bool = True,
                               clearance: float = 0.0, max_tries: int = 200) -> np.ndarray:
-        """(n, dof) uniform random configurations within limits, collision-free by rejection."""
+        """(n, dof) uniform random configurations within limits, collision-free by rejection.
+
+        Args:
+            n: Number of configurations.
+            seed: Seed of the random stream (the same seed gives the same configurations).
+            collision_free: Keep only configurations whose :meth:`min_distance` is at least ``clearance``.
+            clearance: Smallest clearance [m] a kept configuration has (pairs in :attr:`fixed_pairs` do not count).
+            max_tries: Batches of candidates drawn before giving up.
+
+        Raises:
+            ValueError: bad arguments, or fewer than ``n`` configurations with ``clearance`` in ``max_tries``
+                batches (the message gives the largest clearance seen and the pair that limited it).
+        """
         if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 0:
             raise ValueError(f"n must be an integer >= 0, got {n!r}")
         if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
             raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+        if isinstance(clearance, bool) or not isinstance(clearance, numbers.Real) or not np.isfinite(clearance):
+            raise ValueError(f"clearance must be a finite number [m], got {clearance!r}")
+        if isinstance(max_tries, bool) or not isinstance(max_tries, numbers.Integral) or max_tries < 1:
+            raise ValueError(f"max_tries must be an integer >= 1, got {max_tries!r}")
         if n == 0:
             return np.zeros((0, self.dof))
         rng = np.random.default_rng(seed)
         out = []
-        got = 0
+        got = tried = 0
+        best, best_q = -np.inf, None
         for _ in range(max_tries):
             cand = rng.uniform(self.lower, self.upper, size=(max(2 * (n - got), 64), self.dof))
+            tried += len(cand)
             if collision_free:
-                cand = cand[self.min_distance(cand) >= clearance]
+                d = self.min_distance(cand)
+                if d.max() > best:
+                    best, best_q = float(d.max()), cand[int(np.argmax(d))]
+                cand = cand[d >= clearance]
             out.append(cand)
             got += len(cand)
             if got >= n:
                 return np.concatenate(out)[:n]
-        raise RuntimeError(f"system {self.name!r}: found only {got} of {n} collision-free samples")
+        raise ValueError(f"system {self.name!r}: found only {got} of {n} configurations with clearance >= "
+                         f"{clearance:g} m in {tried} random samples; the largest clearance seen was {best:.4f} m"
+                         f"{self._closest_pair_note(best_q)}")
+
+    def _closest_pair_note(self, q) -> str:
+        """``" (between A and B)"``: the closest checked pair at configuration ``q`` (dof,), or ``""``."""
+        if q is None or len(self._pairs) + len(self._world_pairs) == 0:
+            return ""
+        d_self, d_world = self._pair_distances(np.asarray(q, dtype=np.float64)[None], self._pairs, self._world_pairs)
+        d = np.concatenate([d_self[0], d_world[0]])
+        k = int(np.argmin(d))
+        who = self._collider_names()
+        if k < len(self._pairs):
+            a, b = (who[x] for x in self._pairs[k])
+        else:
+            s, o = self._world_pairs[k - len(self._pairs)]
+            a, b = who[s], f"world/{self.obstacles[o].name}"
+        return f" (between {a} and {b})"
 
 
 def _canon(pose: np.ndarray) -> np.ndarray:
