@@ -94,6 +94,34 @@ def test_joint_and_body_maps(ur5_iiwa, iiwa_scene):
     assert iiwa_scene.filtered_pairs > 0
 
 
+def _closest_newton_pair(scene, q):
+    """(distance [m], sorted names of the closest pair) from Newton's collision pipeline at system joints ``q``."""
+    import newton
+
+    full = scene.q_hold.copy()
+    full[scene.coord_index] = q
+    state = scene.model.state()
+    state.joint_q.assign(full.astype(np.float32))
+    newton.eval_fk(scene.model, state.joint_q, state.joint_qd, state)
+    pipe, contacts = scene.collision_pipeline()
+    pipe.collide(state, contacts)
+    d, _, _, s0, s1 = sim.contact_distances(scene, state.body_q.numpy().astype(np.float64))
+    names = sim._contact_names(scene)
+    k = int(np.argmin(d))
+    return float(d[k]), tuple(sorted((names[s0[k]], names[s1[k]])))
+
+
+def test_newton_clearance_leaves_the_fixed_pairs_out(ur5_iiwa, iiwa_scene):
+    """The UR5 shoulder link turning above its table (a fixed pair of the sphere model) was Newton's closest pair
+    at 0.045659 m in most configurations; now it is never reported and the clearance changes with the motion."""
+    assert ("tool/shoulder_link", "world/table_tool") in {(p.a, p.b) for p in ur5_iiwa.fixed_pairs if p.kept == 0}
+    q = ur5_iiwa.sample_configurations(6, seed=3)
+    found = [_closest_newton_pair(iiwa_scene, row) for row in q]
+    assert all(pair != ("tool/shoulder_link", "world/table_tool") for _, pair in found), found
+    d = np.array([x for x, _ in found])
+    assert np.ptp(d) > 1e-3 and not np.any(np.isclose(d, 0.045659, atol=1e-5)), d
+
+
 @pytest.mark.filterwarnings("ignore:system .* sphere pairs")
 def test_third_party_urdfs_with_meshes_and_fingers(third_party):
     """example-robot-data: package:// meshes, prismatic fingers frozen at 0, extra fixed links."""

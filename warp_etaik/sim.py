@@ -107,7 +107,7 @@ class NewtonScene:
             fingers...) are held at ``clip(0, lower, upper)`` [rad or m].
         body_labels: (body_count,) ``"reference/<link>"`` / ``"tool/<link>"`` per Newton body.
         shapes: Collision shapes in Newton shape order.
-        filtered_pairs: Number of shape pairs excluded as inherent contacts.
+        filtered_pairs: Number of shape pairs excluded as inherent contacts or fixed pairs.
         gap: Contact detection gap [m].
     """
 
@@ -222,7 +222,8 @@ def build_newton_model(system, *, device="cpu", ke=DEFAULT_KE, kd=DEFAULT_KD, ar
     visuals, fixed base) and merged with ``add_builder(arm, xform=base, label_prefix=
     "reference"|"tool")``; obstacles become static shapes, attachments shapes on their
     link (``"tcp"`` attachments on the TCP link, offset by ``tcp_offset``). Inherent
-    contacts are filtered (see :func:`_inherent_pair`).
+    contacts (see :func:`_inherent_pair`) and the shapes of the system's whole fixed pairs
+    (``system.fixed_pairs`` with ``kept == 0``: their distance no joint changes) are filtered.
 
     Args:
         system: A :class:`~warp_etaik.system.DualArmSystem`.
@@ -497,19 +498,35 @@ def _pair_names(system, oa, ob) -> frozenset:
     return frozenset((name(oa), name(ob)))
 
 
+def _collider_name(system, owner) -> str:
+    """The name ``system.fixed_pairs`` gives a shape's owner: ``world/<obstacle>``, ``attachment/<name>`` or
+    ``reference/<link>`` / ``tool/<link>``."""
+    arm, idx, att = owner
+    if arm == _WORLD:
+        return f"world/{system.obstacles[idx].name}"
+    if att >= 0:
+        return f"attachment/{system.attachments[att].name}"
+    return f"{_ARM_NAMES[arm]}/{(system.reference, system.tool)[arm].body_names[idx]}"
+
+
 def _filter_inherent(main, system, owners, ignore_pairs) -> int:
-    """Add Newton collision filter pairs for every inherent shape pair; returns their number."""
+    """Add Newton collision filter pairs for every inherent shape pair, and for the shapes of every pair in
+    ``system.fixed_pairs`` whose sphere pairs are all fixed (its distance no joint changes: the UR5 shoulder
+    link turning above its table); returns their number."""
     from newton import ShapeFlags
 
     tables = [_robot_tables(system.reference), _robot_tables(system.tool)]
     extra = {frozenset(p) for p in ignore_pairs}
+    fixed = {frozenset((p.a, p.b)) for p in getattr(system, "fixed_pairs", ()) if p.kept == 0}
+    names = [_collider_name(system, o) for o in owners]
     shapes = [s for s in range(main.shape_count) if main.shape_flags[s] & ShapeFlags.COLLIDE_SHAPES]
     n = 0
     for i, a in enumerate(shapes):
         for b in shapes[i + 1:]:
             if main.shape_body[a] == main.shape_body[b] and main.shape_body[a] >= 0:
                 continue  # Newton never tests shapes of one body
-            if _inherent_pair(system, tables, extra, owners[a], owners[b]):
+            if (frozenset((names[a], names[b])) in fixed
+                    or _inherent_pair(system, tables, extra, owners[a], owners[b])):
                 main.add_shape_collision_filter_pair(a, b)
                 n += 1
     return n
