@@ -221,6 +221,58 @@ def test_html_recording(ur5_iiwa, into_table, tmp_path):
     assert os.path.getsize(path) < 2_000_000
 
 
+def _with_holds(q_views, move: float = 0.6, hold: float = 0.2, dt: float = 0.02) -> SimpleNamespace:
+    """Quintic moves through ``q_views`` with a hold at each one after the first (as a scan dwells at its views)."""
+    parts, t0 = [], 0.0
+    for a, b in zip(q_views[:-1], q_views[1:], strict=True):
+        m = quintic(a, b, move, dt)
+        parts.append((m.t[1 if parts else 0:] + t0, m.q[1 if parts else 0:], m.qd[1 if parts else 0:]))
+        t0 += move
+        n = int(round(hold / dt))
+        parts.append((t0 + dt * np.arange(1, n + 1), np.repeat(b[None], n, axis=0), np.zeros((n, len(b)))))
+        t0 += hold
+    return SimpleNamespace(**{k: np.concatenate([p[i] for p in parts]) for i, k in enumerate(("t", "q", "qd"))})
+
+
+@pytest.fixture(scope="module")
+def sphere_system():
+    from warp_etaik import load_system
+
+    return load_system("ur5_iiwa", enable=("viewpoint_sphere",))
+
+
+def test_html_player_legend_views_and_keepout(sphere_system, into_table, tmp_path):
+    """The player names its colours, shows "view k / N" (the holds of the commanded trajectory, or given arrival
+    times), a drag/zoom hint, and draws the viewpoint sphere see-through (toggleable) around the object."""
+    q_mid = 0.5 * (CLEAN_Q0 + CLEAN_Q1)
+    traj = _with_holds([CLEAN_Q0, CLEAN_Q1, q_mid])
+    r = sim.simulate(sphere_system, traj, check_contacts=False, record_every=0.05)
+    (path,) = sim.write_recording(sphere_system, r, str(tmp_path / "p.html"))
+    text = open(path, encoding="utf-8").read()
+    for element in ('id="legend"', 'id="view"', 'id="hint"', "drag to orbit, scroll to zoom", 'id="keepout"'):
+        assert element in text, element
+    data = _html_data(path)
+    groups = {s["l"]: s["g"] for s in data["shapes"]}
+    assert groups["reference/viewpoint_sphere"] == "keepout" and groups["reference/object"] == "object"
+    legend = dict(data["legend"])
+    assert {"reference", "tool", "object", "keepout", "world", "hit"} <= set(legend)
+    assert "viewpoint_sphere" in legend["keepout"] and "object" in legend["object"]
+    assert "iiwa" in legend["reference"] and "ur5" in legend["tool"].lower()
+    assert all(k in data["colors"] for k in legend)
+    # two holds -> two views; frames before the first arrival (0.6 s) count 0, after the second (1.4 s) 2
+    assert data["views"] == 2
+    view, t = np.array(data["view"]), np.array(data["t"])
+    assert np.all(np.diff(view) >= 0) and view[0] == 0 and view[-1] == 2
+    np.testing.assert_array_equal(view, (t >= 0.6 - 1e-6).astype(int) + (t >= 1.4 - 1e-6))
+    (path,) = sim.write_recording(sphere_system, r, str(tmp_path / "given.html"), view_times=[0.1, 0.2, 0.3, 1.0])
+    assert _html_data(path)["views"] == 4
+    with pytest.raises(ValueError, match="view_times"):
+        sim.write_recording(sphere_system, r, str(tmp_path / "bad.html"), view_times=[1.0, 0.5])
+    # no holds, no keep-out volume: no marker, no checkbox entry in the legend
+    data = _html_data(sim.write_recording(sphere_system, into_table, str(tmp_path / "none.html"))[0])
+    assert data["views"] == 0 and "keepout" not in dict(data["legend"])
+
+
 def test_usd_recording(ur5_iiwa, into_table, tmp_path):
     pytest.importorskip("pxr")
     from pxr import Usd, UsdGeom

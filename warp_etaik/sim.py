@@ -63,6 +63,8 @@ _WORLD, _REF, _TOOL = -1, 0, 1
 _ARM_NAMES = ("reference", "tool")
 _COLORS = {"reference": (0.35, 0.55, 0.85), "tool": (0.95, 0.6, 0.25), "attachment": (0.35, 0.75, 0.4),
            "world": (0.62, 0.62, 0.62)}
+# the HTML player also tells the held object and keep-out volumes (drawn see-through) from other attachments
+_PLAYER_COLORS = {**_COLORS, "object": (0.85, 0.3, 0.75), "keepout": (0.75, 0.75, 0.95), "hit": (1.0, 0.25, 0.25)}
 
 
 # ---------------------------------------------------------------------- data classes
@@ -990,14 +992,21 @@ def _newton_distances(scene: NewtonScene, q_full: np.ndarray, t: np.ndarray, tol
 
 
 # ---------------------------------------------------------------------- recordings
-def write_recording(system, result: SimulationResult, path: str, *, frame: int | None = None) -> list[str]:
+def write_recording(system, result: SimulationResult, path: str, *, frame: int | None = None,
+                    view_times=None) -> list[str]:
     """Write a recording a person can open without this library.
 
     Formats by extension:
 
     * ``.html``: self-contained animated player (inline JavaScript + canvas, no
-      network): drag to orbit, wheel to zoom, play/pause, time slider; shows time,
-      clearance and tracking error, colours the closest pair red while penetrating.
+      network): drag to orbit, wheel to zoom (a one-line hint says so), play/pause,
+      time slider; shows time, "view k / N", clearance and tracking error, a legend
+      of the colours (reference and tool robot, held object, other attachments,
+      obstacles, keep-out volumes), colours the closest pair red while penetrating.
+      Keep-out volumes (attachments with ``ignore_arm``, such as the viewpoint
+      sphere) are drawn see-through, so the object and gripper inside stay visible,
+      and a "keep-out volumes" checkbox hides them. Everything it shows comes from ``system`` and
+      ``result`` (no other file is read).
       Open in any web browser.
     * ``.usd`` / ``.usdc`` / ``.usda``: USD stage (Z up, metres) with one Xform per
       body, time-sampled translate/orient at ``1 / record_every`` time codes per
@@ -1012,17 +1021,22 @@ def write_recording(system, result: SimulationResult, path: str, *, frame: int |
         result: What :func:`simulate` returned.
         path: Output file.
         frame: Recorded frame index for ``.glb`` snapshots.
+        view_times: (N,) times [s] at which the trajectory reaches its views, in visiting order (a scan's
+            ``arrive`` times), for the player's "view k / N" (k: the views reached so far). Default: the
+            starts of the holds of the commanded trajectory (two or more identical samples in a row, as a
+            scan's dwell at each view); no marker when it has none.
 
     Returns:
         The written file paths.
 
     Raises:
-        ValueError: unknown extension. ImportError: USD requested without ``pxr``.
+        ValueError: unknown extension, ``view_times`` not finite and non-decreasing. ImportError: USD requested
+        without ``pxr``.
     """
     root, ext = os.path.splitext(str(path))
     ext = ext.lower()
     if ext == "":
-        out = [write_recording(system, result, root + ".html")[0]]
+        out = [write_recording(system, result, root + ".html", view_times=view_times)[0]]
         try:
             import pxr  # noqa: F401
         except ImportError:
@@ -1031,7 +1045,7 @@ def write_recording(system, result: SimulationResult, path: str, *, frame: int |
     folder = os.path.dirname(os.path.abspath(str(path)))
     os.makedirs(folder, exist_ok=True)
     if ext in (".html", ".htm"):
-        _write_html(system, result, str(path))
+        _write_html(system, result, str(path), _view_times(result, view_times))
     elif ext in (".usd", ".usdc", ".usda"):
         _write_usd(system, result, str(path))
     elif ext == ".glb":
@@ -1103,20 +1117,63 @@ def _small_hull(mesh, max_faces: int):
         n = min(n, len(v)) // 2
 
 
-def _write_html(system, result: SimulationResult, path: str) -> None:
+def _view_times(result: SimulationResult, view_times) -> np.ndarray:
+    """Times [s] the views are reached: ``view_times`` checked, or the starts of the commanded trajectory's holds."""
+    if view_times is not None:
+        v = np.asarray(view_times, dtype=np.float64).reshape(-1)
+        if not np.all(np.isfinite(v)) or np.any(np.diff(v) < 0):
+            raise ValueError(f"view_times: expected finite, non-decreasing arrival times [s], got {v.tolist()}")
+        return v
+    still = np.all(np.diff(result.q_target, axis=0) == 0.0, axis=1)  # sample i+1 repeats sample i
+    starts = np.nonzero(still & ~np.concatenate([[False], still[:-1]]))[0]
+    return result.t[starts]
+
+
+def _player_key(system, shape: SceneShape) -> str:
+    """The player's colour of a shape: its group, ``"object"`` for attachments at the reference TCP (the held
+    object), ``"keepout"`` for attachments that ignore their own arm (volumes around it, drawn see-through)."""
+    if shape.group != "attachment":
+        return shape.group
+    att = next((a for a in system.attachments if f"{a.arm}/{a.name}" == shape.label), None)
+    if att is not None and att.ignore_arm:
+        return "keepout"
+    if att is not None and att.arm == "reference" and att.link == "tcp":
+        return "object"
+    return "attachment"
+
+
+def _legend(system, keys: list[str], labels: list[str]) -> list[list[str]]:
+    """``[[colour key, text], ...]``: what each colour of the player shows, for the keys in use."""
+    names = {k: sorted({lab.split("/", 1)[-1] for kk, lab in zip(keys, labels, strict=True) if kk == k})
+             for k in set(keys)}
+    holds = ", holds the object" if "object" in names else ""
+    text = {"reference": f"reference robot ({system.reference.name}{holds})",
+            "tool": f"tool robot ({system.tool.name})",
+            "object": "held object: " + ", ".join(names.get("object", [])),
+            "attachment": "attachments: " + ", ".join(names.get("attachment", [])),
+            "keepout": "keep-out volume (see-through): " + ", ".join(names.get("keepout", [])),
+            "world": "obstacles: " + ", ".join(names.get("world", []))}
+    order = ("reference", "tool", "object", "attachment", "keepout", "world")
+    return [[k, text[k]] for k in order if k in names] + [["hit", "penetrating pair (while it penetrates)"]]
+
+
+def _write_html(system, result: SimulationResult, path: str, views: np.ndarray) -> None:
     frames_i = _frame_samples(result)
-    shapes = []
+    shapes, keys = [], []
     for s in result.shapes:
         m = _shape_trimesh(s, max_faces=160)
         if s.body < 0:  # split big static faces so the painter's depth sort stays right
             m = _subdivided(m, max_edge=0.2)
-        shapes.append(dict(b=s.body, i=s.index, g=s.group, l=s.label, v=np.round(m.vertices, 4).reshape(-1).tolist(),
+        keys.append(_player_key(system, s))
+        shapes.append(dict(b=s.body, i=s.index, g=keys[-1], l=s.label, v=np.round(m.vertices, 4).reshape(-1).tolist(),
                            f=np.asarray(m.faces).reshape(-1).tolist()))
     dn = result.min_distance_newton
+    reached = np.searchsorted(views, result.record_t + 1e-9, side="right")  # views reached by each frame
     data = dict(
         meta=_metadata(system, result), bodies=result.body_labels, t=np.round(result.record_t, 4).tolist(),
         poses=np.round(result.body_poses, 4).reshape(len(result.record_t), -1).tolist(), shapes=shapes,
-        colors=_COLORS, track=np.round(result.tracking_error[frames_i], 5).tolist(),
+        colors=_PLAYER_COLORS, legend=_legend(system, keys, [s.label for s in result.shapes]),
+        views=len(views), view=reached.tolist(), track=np.round(result.tracking_error[frames_i], 5).tolist(),
         dsph=np.round(result.min_distance_spheres[frames_i], 5).tolist(),
         dnew=None if dn is None else [_json_distance(x) for x in dn[frames_i]],
         pair=None if result.closest_shapes is None else result.closest_shapes[frames_i].tolist())
@@ -1245,11 +1302,16 @@ body{margin:0;font:13px sans-serif;background:#1d1f22;color:#ddd}
 #slider{flex:1;min-width:200px}#info{padding:0 10px 6px;white-space:pre}
 canvas{display:block;background:#2a2d31;cursor:grab}.hit{color:#ff5a5a;font-weight:bold}
 button,select{background:#3a3e44;color:#ddd;border:1px solid #555;padding:3px 9px}
+#view{font-weight:bold;color:#fff}#hint{color:#999}
+#legend{padding:0 10px 6px;display:flex;gap:14px;flex-wrap:wrap}
+.sw{display:inline-block;width:11px;height:11px;margin-right:5px;vertical-align:-1px;border:1px solid #777}
 </style></head><body>
 <div id="bar"><button id="play">Play</button><input id="slider" type="range" min="0" value="0">
 <select id="speed"><option>0.25</option><option>0.5</option><option selected>1</option><option>2</option></select>
-<span id="time"></span></div>
-<div id="info"></div><canvas id="cv"></canvas>
+<span id="time"></span><span id="view"></span>
+<label id="kolabel"><input type="checkbox" id="keepout" checked> keep-out volumes</label>
+<span id="hint">drag to orbit, scroll to zoom</span></div>
+<div id="legend"></div><div id="info"></div><canvas id="cv"></canvas>
 <script>
 const D = __DATA__;
 const cv = document.getElementById("cv"), ctx = cv.getContext("2d");
@@ -1257,6 +1319,13 @@ const slider = document.getElementById("slider"), info = document.getElementById
 const nF = D.t.length, nB = D.bodies.length, byIndex = {};
 for (const s of D.shapes) byIndex[s.i] = s;
 function nameOf(s) { return !s ? "?" : s.b >= 0 ? D.bodies[s.b] : s.l; }
+function rgb(c, a) { return `rgba(${255 * c[0] | 0},${255 * c[1] | 0},${255 * c[2] | 0},${a})`; }
+document.getElementById("legend").innerHTML = D.legend.map(([k, txt]) =>
+  `<span><span class="sw" style="background:${rgb(D.colors[k], k === "keepout" ? 0.3 : 1)}` +
+  `${k === "keepout" ? ";border-style:dashed" : ""}"></span>${txt}</span>`).join("");
+const keepout = document.getElementById("keepout");
+if (!D.shapes.some((s) => s.g === "keepout")) document.getElementById("kolabel").style.display = "none";
+keepout.onchange = () => draw();
 slider.max = nF - 1;
 let frame = 0, playing = false, t0 = null, az = 0.9, el = 0.45, dist = 3.0, target = [0, 0, 0.5];
 function rot(q, v) {  // rotate v by quaternion q = [x, y, z, w]
@@ -1288,9 +1357,10 @@ function draw() {
   const hit = dn !== null && dn < -D.meta.tolerance && pr !== null && pr[0] >= 0;
   const hot = hit ? pr.map((i) => byIndex[i]) : [];
   for (const s of D.shapes) {
+    if (s.g === "keepout" && !keepout.checked) continue;
     const p = s.b >= 0 ? pose(f, s.b) : [0, 0, 0, 0, 0, 0, 1], q = p.slice(3);
     const red = hot.some((h) => h && (h === s || (s.b >= 0 && h.b === s.b)));
-    const col = red ? [1.0, 0.25, 0.25] : D.colors[s.g];
+    const col = red ? D.colors.hit : D.colors[s.g];
     const vs = [];
     for (let i = 0; i < s.v.length; i += 3) { const r = rot(q, [s.v[i], s.v[i + 1], s.v[i + 2]]);
       const w = [r[0] + p[0] - eye[0], r[1] + p[1] - eye[1], r[2] + p[2] - eye[2]];
@@ -1303,7 +1373,8 @@ function draw() {
       const n = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
       const nl = Math.hypot(n[0], n[1], n[2]) || 1;
       const sh = 0.35 + 0.65 * Math.abs((n[0] * light[0] + n[1] * light[1] + n[2] * light[2]) / nl);
-      tris.push([(a[2] + b[2] + c[2]) / 3, a, b, c, col, sh, s.g === "world" ? 0.55 : 1.0]);
+      const al = s.g === "world" ? 0.55 : s.g === "keepout" ? 0.1 : 1.0;  // keep-out volumes: see-through
+      tris.push([(a[2] + b[2] + c[2]) / 3, a, b, c, col, sh, al]);
     }
   }
   tris.sort((x, y) => y[0] - x[0]);
@@ -1313,11 +1384,14 @@ function draw() {
     for (const [k, v] of [a, b, c].entries()) { const x = W / 2 + foc * v[0] / v[2], y = H / 2 - foc * v[1] / v[2];
       k ? ctx.lineTo(x, y) : ctx.moveTo(x, y); }
     ctx.closePath();
-    ctx.fillStyle = `rgba(${255 * col[0] * sh | 0},${255 * col[1] * sh | 0},${255 * col[2] * sh | 0},${al})`;
+    ctx.fillStyle = rgb([col[0] * sh, col[1] * sh, col[2] * sh], al);
     ctx.fill();
     if (al === 1.0) { ctx.strokeStyle = ctx.fillStyle; ctx.lineWidth = 0.6; ctx.stroke(); }
+    else if (al < 0.5) { ctx.strokeStyle = rgb(col, 0.35); ctx.lineWidth = 0.5; ctx.stroke(); }  // wireframe
   }
   document.getElementById("time").textContent = `t = ${D.t[f].toFixed(3)} s / ${D.t[nF - 1].toFixed(3)} s`;
+  document.getElementById("view").textContent = D.views === 0 ? "" :
+    D.view[f] === 0 ? `to view 1 / ${D.views}` : `view ${D.view[f]} / ${D.views}`;
   const m = D.meta;
   let txt = `${m.system}   tracking error ${D.track[f].toFixed(4)} rad (max ${m.max_tracking_error.toFixed(4)})   ` +
     `clearance: newton ${dn === null ? "n/a" : dn > 1e8 ? "> gap" : dn.toFixed(4) + " m"}, ` +
