@@ -459,6 +459,15 @@ def test_malformed_robots_and_systems_are_rejected(ur5_iiwa, tmp_path):
     with pytest.raises(UrdfError, match=r"mimic joints between 'l0' and 'l2' are not supported: 'j2' \(mimics 'j'\)"):
         RobotModel.from_urdf(str(_write(tmp_path / "chain.urdf", chained)), tcp_link="l2", acceleration=[1, 1])
     assert RobotModel.from_urdf(str(tmp_path / "chain.urdf"), tcp_link="l1", acceleration=[1]).dof == 1
+    # a continuous joint in the TCP chain: the solver would clamp it and the timing take the long way round
+    wrist = _TWO_LINKS.format(mimic="", extra='<link name="l2"/><joint name="wrist" type="continuous">'
+                              '<parent link="l1"/><child link="l2"/><axis xyz="0 0 1"/><limit velocity="1"/>'
+                              '</joint><link name="w"/><joint name="wheel" type="continuous"><parent link="l0"/>'
+                              '<child link="w"/></joint>')
+    with pytest.raises(UrdfError, match=r"continuous joints between 'l0' and 'l2' are not supported: 'wrist'"):
+        RobotModel.from_urdf(str(_write(tmp_path / "wrist.urdf", wrist)), tcp_link="l2", acceleration=[1, 1])
+    # off the chain (the wheel), continuous joints are frozen like any other
+    assert RobotModel.from_urdf(str(tmp_path / "wrist.urdf"), tcp_link="l1", acceleration=[1]).dof == 1
     good = str(_write(tmp_path / "good.urdf", _TWO_LINKS.format(mimic="", extra="")))
     for spheres, match in (({"l1": [[0, 0, 0.25, np.nan]]}, "sphere 0 of link 'l1'"),
                            ({"l1": [[np.inf, 0, 0, 0.1]]}, "finite"),

@@ -5,13 +5,15 @@ base link, in topological order (parents before children), plus one virtual
 ``tcp`` body fixed to the TCP link at ``tcp_offset``. The actuated joints are
 the movable joints on the chain from the base link to the TCP link; any other
 movable joint (gripper fingers, say) is frozen at ``clip(0, lower, upper)``.
+Continuous joints on that chain are refused (the solver keeps every joint in
+``[lower, upper]`` and the timing takes ``q1 - q0``, so a continuous joint's shortest
+way round would be timed the long way); give them revolute limits instead.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 from dataclasses import dataclass, field
 from importlib import resources
@@ -169,7 +171,8 @@ class RobotModel:
             sphere_cache: Cache folder for fitted spheres (default ``~/.cache/warp_etaik``).
 
         Raises:
-            UrdfError: malformed URDF, unknown link, unresolvable mesh.
+            UrdfError: malformed URDF, unknown link, unresolvable mesh, a continuous joint between
+                ``base_link`` and ``tcp_link`` (named in the message).
             ValueError: limits of the wrong length or non-positive.
         """
         if not isinstance(urdf_path, (str, os.PathLike)) or str(urdf_path).lstrip().startswith("<"):
@@ -191,11 +194,16 @@ class RobotModel:
         if mimics:  # a mimic joint would become an independent DoF here, and FK would ignore its coupling
             raise UrdfError(f"{urdf_path}: mimic joints between {base_link!r} and {tcp_link!r} are not supported: "
                             f"{', '.join(mimics)} (mimic joints off that chain, e.g. gripper fingers, are)")
+        continuous = [repr(j.name) for j in actuated if j.type == "continuous"]
+        if continuous:  # the solver clamps to [lower, upper] and the timing takes q1 - q0: neither wraps round
+            raise UrdfError(f"{urdf_path}: continuous joints between {base_link!r} and {tcp_link!r} are not "
+                            f"supported: {', '.join(continuous)}; give them type=\"revolute\" and "
+                            "<limit lower upper> (e.g. -3.1416 3.1416) in the URDF")
         if not actuated:
             raise UrdfError(f"{urdf_path}: no movable joint between {base_link!r} and {tcp_link!r}")
         dof = len(actuated)
-        lower = np.array([j.lower if j.type != "continuous" else -math.pi for j in actuated])
-        upper = np.array([j.upper if j.type != "continuous" else math.pi for j in actuated])
+        lower = np.array([j.lower for j in actuated])
+        upper = np.array([j.upper for j in actuated])
         bodies = _subtree(urdf, base_link)
         dof_of = {j.name: i for i, j in enumerate(actuated)}
         n = len(bodies) + 1
