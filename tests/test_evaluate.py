@@ -11,7 +11,7 @@ from warp_etaik import load_system
 from warp_etaik.cli import main
 from warp_etaik.evaluate import EvalConfig, _load_models, resolve_config
 from warp_etaik.robot import assets_dir
-from warp_etaik.timing import execution_time
+from warp_etaik.timing import Limits, execution_time
 
 SMALL = ["--instances", "5", "--mppi-iters", "1", "--latency-queries", "1", "--device", "cpu", "--workers", "1",
          "--quiet"]
@@ -99,7 +99,8 @@ def test_per_instance_times_recompute_from_q(run, systems):
         q = np.array(per["q"])
         n = r["summary"]["instances"]
         assert q.shape == (n, system.dof)
-        t = execution_time(system, q0[:n], q, method="toppra")
+        # velocity and acceleration limits only: a newton.ik answer may end slightly outside the position limits
+        t = execution_time(Limits.of(system), q0[:n], q, method="toppra")
         np.testing.assert_allclose(t, per["exec_time_toppra"], rtol=1e-6, err_msg=r["key"])
         np.testing.assert_allclose(np.sum((q - q0[:n]) ** 2, axis=1), per["joint_distance"], rtol=1e-9)
         ok = np.array(per["success"], dtype=bool)

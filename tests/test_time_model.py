@@ -683,8 +683,8 @@ def test_residual_base_is_the_smoothed_closed_form(ur5_iiwa, tmp_path):
 
     sysm = ur5_iiwa
     q0 = sysm.sample_configurations(40, seed=61)
-    q1 = q0 + np.random.default_rng(62).normal(0, 0.4, q0.shape)
-    q1[:5] = q0[:5] + 1e-3  # tiny moves
+    q1 = np.clip(q0 + np.random.default_rng(62).normal(0, 0.4, q0.shape), sysm.lower, sysm.upper)
+    q1[:5] = np.clip(q0[:5] + 1e-3, sysm.lower, sysm.upper)  # tiny moves
     v = torch.tensor(sysm.velocity_limits)
     a = torch.tensor(sysm.acceleration_limits)
     t_torch = smooth_closed_form_time(torch.tensor(q0), torch.tensor(q1), v, a).numpy()

@@ -490,6 +490,24 @@ def test_bad_input_raises():
         ktime.launch_cost_term(a32, a64, v64, v64, wp.zeros(4, dtype=wp.float64), a64)
 
 
+@pytest.mark.parametrize("method", ["toppra", "closed_form", "jerk"])
+def test_goal_outside_the_joint_limits_is_refused(ur5_iiwa, method):
+    """A system with position limits refuses a start or goal outside them, naming the joint; limits alone
+    (no positions) and configurations on a limit (within float32 rounding) are timed."""
+    q0 = 0.5 * (ur5_iiwa.lower + ur5_iiwa.upper)
+    q1 = q0.copy()
+    k = 3
+    q1[k] = ur5_iiwa.upper[k] + 0.1
+    name = ur5_iiwa.joint_names[k]
+    with pytest.raises(ValueError, match=rf"q1 row 1 is outside the joint limits: joint '{name}' = "):
+        execution_time(ur5_iiwa, q0, np.stack([q0, q1]), method=method)
+    with pytest.raises(ValueError, match=rf"q0 row 0 .*joint '{name}'"):
+        execution_time(ur5_iiwa, q1, q0, method=method)
+    assert execution_time(Limits.of(ur5_iiwa), q0, q1, method=method)[0] > 0  # no position limits to check
+    edge = ur5_iiwa.upper.astype(np.float32).astype(np.float64)  # float32 solver output on every upper limit
+    assert execution_time(ur5_iiwa, q0, edge, method=method)[0] > 0
+
+
 @pytest.mark.parametrize("dof", [7, 13, 16])
 @pytest.mark.parametrize("accumulate", [False, True])
 def test_smooth_time_block_kernel_matches_the_float64_kernel(dof, accumulate, monkeypatch, tiled_launches):

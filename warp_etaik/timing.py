@@ -40,6 +40,7 @@ __all__ = [
     "DEFAULT_EPS",
     "DEFAULT_GRIDPOINTS",
     "DEFAULT_TEMPERATURE",
+    "POSITION_LIMIT_TOLERANCE",
     "TOPPRA_MIN_MOVE",
     "Limits",
     "TimedTrajectory",
@@ -238,6 +239,26 @@ def _pairs(q0, q1, dof: int) -> tuple[np.ndarray, np.ndarray]:
         else:
             raise ValueError(f"q0 and q1 have different batch sizes: {a.shape[0]} and {b.shape[0]}")
     return np.ascontiguousarray(a), np.ascontiguousarray(b)
+
+
+#: how far [rad or m] a start or goal may lie outside a system's position limits (float32 solver output)
+POSITION_LIMIT_TOLERANCE = 1e-6
+
+
+def _check_position_limits(system, **rows: np.ndarray) -> None:
+    """Raise ``ValueError`` naming the first joint of ``rows`` (name -> (B, dof)) outside the position limits
+    of ``system`` (attributes ``lower`` and ``upper``; objects without them, such as :class:`Limits`, pass)."""
+    lower, upper = getattr(system, "lower", None), getattr(system, "upper", None)
+    if lower is None or upper is None:
+        return
+    lo, hi = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+    names = list(getattr(system, "joint_names", None) or [f"#{k}" for k in range(lo.size)])
+    for name, q in rows.items():
+        bad = (q < lo - POSITION_LIMIT_TOLERANCE) | (q > hi + POSITION_LIMIT_TOLERANCE)
+        if np.any(bad):
+            i, k = (int(x[0]) for x in np.nonzero(bad))
+            raise ValueError(f"{name} row {i} is outside the joint limits: joint {names[k]!r} = {q[i, k]:.6g}, limits "
+                             f"[{lo[k]:.6g}, {hi[k]:.6g}] ({int(np.any(bad, axis=1).sum())} row(s) outside)")
 
 
 def _check_dt(dt: float) -> float:
@@ -741,12 +762,16 @@ def execution_time(
 
     Raises:
         ValueError: on bad shapes, DoF mismatch, NaN, non-positive limits, unknown
-            ``method``, ``"jerk"`` without jerk limits, or non-positive ``dt``.
+            ``method``, ``"jerk"`` without jerk limits, non-positive ``dt``, or, for a
+            ``system`` with position limits (``lower``, ``upper``: a
+            :class:`~warp_etaik.DualArmSystem`), a start or goal more than
+            :data:`POSITION_LIMIT_TOLERANCE` outside them (the message names the joint).
     """
     if method not in _METHODS:
         raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
     lim = Limits.of(system)
     a, b = _pairs(q0, q1, lim.dof)
+    _check_position_limits(system, q0=a, q1=b)
     dt = _check_dt(dt)
     gridpoints = _check_gridpoints(gridpoints)
     if method == "jerk" and lim.jerk is None:
