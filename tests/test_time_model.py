@@ -624,6 +624,20 @@ def test_mlp_low_precision_stays_close(ur5_iiwa, activation):
         TimeTermMLP(model, precision="fp8")
 
 
+def test_predict_takes_reversed_and_strided_views(ur5_iiwa):
+    """numpy views torch cannot share (negative strides) and other non-contiguous views (column slices,
+    Fortran order) give the answers of their contiguous copies."""
+    model = _random_model(ur5_iiwa)
+    q = ur5_iiwa.sample_configurations(12, seed=4, collision_free=False)
+    goals = q[::2].repeat(2, axis=0)
+    want = model.predict(q[::-1].copy(), goals)
+    wide = np.concatenate([q, q], axis=1)
+    for view in (q[::-1], wide[::-1, : ur5_iiwa.dof], np.asfortranarray(q)[::-1], q[:, ::-1][:, ::-1][::-1]):
+        np.testing.assert_array_equal(model.predict(view, goals), want)
+        np.testing.assert_array_equal(model.predict(goals[::-1][::-1], view), model.predict(goals, q[::-1].copy()))
+    np.testing.assert_array_equal(model.predict(q[-1, ::-1][::-1], q[0]), model.predict(q[-1].copy(), q[0]))
+
+
 def test_mlp_backend_and_precision_choice(ur5_iiwa):
     model = _random_model(ur5_iiwa)
     with pytest.raises(ValueError, match="backend"):

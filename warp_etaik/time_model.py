@@ -450,7 +450,8 @@ def atomic_torch_save(obj, path: str) -> None:
 def _as_tensor(x, like: torch.Tensor) -> torch.Tensor:
     if isinstance(x, torch.Tensor):
         return x.to(device=like.device, dtype=like.dtype)
-    return torch.as_tensor(np.asarray(x, dtype=np.float64), dtype=like.dtype, device=like.device)
+    # a copy where numpy's strides are not torch's (reversed or other negative-stride views)
+    return torch.as_tensor(np.ascontiguousarray(x, dtype=np.float64), dtype=like.dtype, device=like.device)
 
 
 def _pairs(q0, q1, dof: int, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
