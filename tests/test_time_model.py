@@ -638,6 +638,73 @@ def test_predict_takes_reversed_and_strided_views(ur5_iiwa):
     np.testing.assert_array_equal(model.predict(q[-1, ::-1][::-1], q[0]), model.predict(q[-1].copy(), q[0]))
 
 
+@pytest.fixture
+def torch_default_two(monkeypatch):
+    """torch on two threads, its default (as on a 2-core machine, whatever this one has); restored after."""
+    import warp_etaik.threads as th
+
+    before = torch.get_num_threads()
+    monkeypatch.setattr(th, "_default", 2)
+    torch.set_num_threads(2)
+    yield 2
+    torch.set_num_threads(before)
+
+
+def _threads_seen(model):
+    """A list that gets torch's thread count each time the model's first activation runs (the plain and the
+    hand-written gradient pass both call it), and the hook's handle."""
+    seen = []
+    return seen, model.inp[1].register_forward_hook(lambda *_: seen.append(torch.get_num_threads()))
+
+
+def test_mlp_term_runs_small_cpu_batches_on_one_thread_with_the_same_answer(ur5_iiwa, torch_default_two):
+    """On torch's default count a small CPU call runs on one thread (restored after); a count a caller chose is
+    kept; both give the same bits."""
+    from warp_etaik.threads import torch_threads
+
+    model = _random_model(ur5_iiwa)
+    term = TimeTermMLP(model)
+    term.prepare(ur5_iiwa, "cpu")
+    rows = 48
+    q = wp.array(ur5_iiwa.sample_configurations(rows, seed=1, collision_free=False).astype(np.float32))
+    qs = wp.array(ur5_iiwa.sample_configurations(3, seed=2, collision_free=False).astype(np.float32))
+
+    def run():
+        value, grad = wp.zeros(rows, dtype=wp.float32), wp.zeros((rows, ur5_iiwa.dof), dtype=wp.float32)
+        term(q, qs, rows // 3, True, value, grad)
+        return value.numpy(), grad.numpy()
+
+    seen, hook = _threads_seen(model)
+    try:
+        one = run()
+        assert seen == [1] and torch.get_num_threads() == torch_default_two
+        with torch_threads(3):  # chosen by the caller (scan --threads 3, say): kept
+            three = run()
+        assert seen == [1, 3]
+    finally:
+        hook.remove()
+    for a, b in zip(one, three, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_predict_gives_the_same_answer_on_any_thread_count(ur5_iiwa, torch_default_two):
+    from warp_etaik.threads import torch_threads
+
+    model = _random_model(ur5_iiwa)
+    q = ur5_iiwa.sample_configurations(4096, seed=3, collision_free=False)
+    seen, hook = _threads_seen(model)
+    try:
+        small = model.predict(q[::2], q[1::2])  # one thread (the rule)
+        with torch_threads(3):
+            three = model.predict(q[::2], q[1::2])
+        big = model.predict(np.repeat(q[::2], 40, axis=0), np.repeat(q[1::2], 40, axis=0), batch_size=81920)
+    finally:
+        hook.remove()
+    assert seen == [1, 3, torch_default_two]  # above SMALL_BATCH_ROWS: torch's default
+    np.testing.assert_array_equal(small, three)
+    np.testing.assert_array_equal(big[::40], small)
+
+
 def test_mlp_backend_and_precision_choice(ur5_iiwa):
     model = _random_model(ur5_iiwa)
     with pytest.raises(ValueError, match="backend"):

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from . import threads as _threads
 from .time_terms import TimeTerm
 
 __all__ = [
@@ -299,13 +300,18 @@ class TimeModel(nn.Module):
         Args:
             q0: (B, dof) or (dof,) starts [rad]; a single row broadcasts.
             q1: (B, dof) or (dof,) goals [rad]; a single row broadcasts.
-            batch_size: Rows per forward pass.
+            batch_size: Rows per forward pass (on the CPU each pass takes its torch thread count from
+                :func:`cpu_threads_for`).
 
         Returns:
             (B,) float64 seconds.
         """
         a, b = _pairs(q0, q1, self.dof, self.in_lo)
-        out = [self(a[i:i + batch_size], b[i:i + batch_size]) for i in range(0, a.shape[0], batch_size)]
+        out = []
+        for i in range(0, a.shape[0], batch_size):
+            x0, x1 = a[i:i + batch_size], b[i:i + batch_size]
+            with _threads.torch_threads(cpu_threads_for(x0.shape[0]) if x0.device.type == "cpu" else None):
+                out.append(self(x0, x1))
         if not out:
             return np.zeros(0)
         return torch.cat(out).double().cpu().numpy()
@@ -447,6 +453,16 @@ def atomic_torch_save(obj, path: str) -> None:
     atomic_write(path, lambda f: torch.save(obj, f))
 
 
+def cpu_threads_for(rows: int) -> int | None:
+    """torch CPU threads for an MLP pass of ``rows`` rows: :func:`warp_etaik.threads.torch_threads_for` (one
+    thread for small batches) while torch runs on its default count, else ``None`` (keep the count: a caller
+    chose it, such as ``--threads``, ``torch.set_num_threads`` or an enclosing
+    :func:`~warp_etaik.threads.torch_threads`)."""
+    if torch.get_num_threads() != _threads._torch_default():
+        return None
+    return _threads.torch_threads_for(rows)
+
+
 def _as_tensor(x, like: torch.Tensor) -> torch.Tensor:
     if isinstance(x, torch.Tensor):
         return x.to(device=like.device, dtype=like.dtype)
@@ -491,7 +507,9 @@ class TimeTermMLP(TimeTerm):
       (``wp.to_torch``) and, if asked, their input gradient by a hand-written backward pass
       (:meth:`TimeModel.network_with_input_grad`); a Warp
       kernel reads torch's outputs (``wp.from_torch``), applies the output scaling and the chain
-      rule back to ``q``. On CUDA the torch work runs on Warp's current stream.
+      rule back to ``q``. On CUDA the torch work runs on Warp's current stream; on the CPU each call
+      takes its torch thread count from :func:`cpu_threads_for` (small batches: one thread; the
+      count is restored after the call).
     - ``"warp"``: Warp kernels (``kernels/time_mlp.py``), one per layer forward and one per layer
       backward, on float32 copies of the weights taken by :meth:`prepare`. A call is then a dozen
       Warp launches instead of about 35 torch kernels, and a solve with this backend is a pure
@@ -641,7 +659,9 @@ class TimeTermMLP(TimeTerm):
         rows, dof = q.shape
         x = buf["x"]
         dtype = self.model.in_lo.dtype
-        with _torch_on_warp_stream(self._device), _matmul_precision(self.precision_for(rows), self._device):
+        threads = None if self._device.is_cuda else cpu_threads_for(rows)
+        with (_torch_on_warp_stream(self._device), _matmul_precision(self.precision_for(rows), self._device),
+              _threads.torch_threads(threads)):
             xt = wp.to_torch(x).detach()
             if with_grad:
                 y, gx = self.model.network_with_input_grad(xt.to(dtype))
