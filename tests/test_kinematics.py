@@ -434,6 +434,32 @@ def test_bad_input_errors(dual_franka, tmp_path):
                              tcp_link="a", acceleration=[1])
 
 
+def test_absurd_magnitudes_are_refused_by_name(dual_franka):
+    """A target or joint value of 1e39 (beyond float32) raises ValueError naming it, with no numpy warning."""
+    import warnings
+
+    from warp_etaik import Solver
+
+    q = np.zeros((2, dual_franka.dof))
+    far = np.array([[0.3, 0, 0.5, 0, 0, 0, 1.0], [0, 1e39, 0, 0, 0, 0, 1.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match=r"target: row 1, position y is 1e\+39, beyond 1e\+06"):
+            dual_franka.check_target(far)
+        pair = np.tile([0.3, 0, 0.5, 0, 0, 0, 1.0], (2, 2, 1))  # (B, (reference, tool), 7)
+        pair[1, 1, 2] = 1e39
+        with pytest.raises(ValueError, match="target: row 1, position z of the tool pose"):
+            dual_franka.evaluate(q, pair, absolute=True)
+        with pytest.raises(ValueError, match="target: row 1"):
+            dual_franka.residual(q, far)
+        with pytest.raises(ValueError, match=r"q: row 0, joint 'reference/panda_joint3' is -1e\+39"):
+            dual_franka.fk(np.r_[0, 0, -1e39, np.zeros(11)])
+        with pytest.raises(ValueError, match="target: row 1"):
+            Solver(dual_franka, num_seeds=4).solve(far, q)
+    ok = np.array([[1e5, 0, 0, 0, 0, 0, 1.0]])  # far, but representable: simply unreachable
+    assert np.isfinite(dual_franka.residual(q[:1], ok)[0]).all()
+
+
 _TWO_LINKS = """<robot name="r"><link name="l0"/><link name="l1"/>
   <joint name="j" type="revolute"><parent link="l0"/><child link="l1"/><axis xyz="0 0 1"/>
     <limit lower="-1" upper="1" velocity="1"/>{mimic}</joint>{extra}</robot>"""

@@ -23,8 +23,13 @@ from .robot import RobotModel, assets_dir
 from .transforms import validate_poses
 from .urdf import rpy_to_matrix
 
-__all__ = ["Attachment", "DualArmSystem", "FixedPair", "FIXED_PAIR_TOLERANCE", "load_system", "bundled_system_names",
-           "as_numpy"]
+__all__ = ["Attachment", "DualArmSystem", "FixedPair", "FIXED_PAIR_TOLERANCE", "MAX_MAGNITUDE", "load_system",
+           "bundled_system_names", "as_numpy"]
+
+MAX_MAGNITUDE = 1e6
+"""Largest accepted absolute joint value [rad or m] and target position [m]: far beyond any arm's reach or joint range,
+and well inside float32 (the kernels' precision, which still resolves it to 0.06), so that a value such as 1e39 is
+refused by name instead of overflowing to inf in the cast with only a numpy warning."""
 
 #: Pairs per group in the split group tables (``Spheres.groups_split``) that the collision kernel uses when many
 #: threads share a row: small enough that 32-64 threads get even shares of a row's ~1,300 pairs.
@@ -32,7 +37,8 @@ PAIR_GROUP_MAX = 8
 
 FIXED_PAIR_TOLERANCE = 1e-9
 """Largest change [m] of a sphere pair's signed distance over the sampled configurations and joint sweeps for which
-the pair counts as fixed (:attr:`DualArmSystem.fixed_pairs`); float64 FK repeats a constant distance to about 1e-15 m."""
+the pair counts as fixed (:attr:`DualArmSystem.fixed_pairs`); float64 FK repeats a constant distance to about
+1e-15 m."""
 
 _PAIR_SAMPLES = 256  # random configurations of the always-colliding and fixed-pair tests (fixed seed)
 _SWEEP_BASES = 2  # configurations each joint is swept from when a pair looks fixed on the random samples
@@ -595,7 +601,11 @@ class DualArmSystem:
 
     # ------------------------------------------------------------------ input checks
     def check_q(self, q, *, name: str = "q") -> np.ndarray:
-        """Validate a (B, dof) or (dof,) joint array; returns (B, dof) float64."""
+        """Validate a (B, dof) or (dof,) joint array; returns (B, dof) float64.
+
+        Raises:
+            ValueError: wrong shape, NaN or inf, a value beyond :data:`MAX_MAGNITUDE` (row and joint named).
+        """
         a = as_numpy(q, name=name)
         if a.ndim == 1:
             a = a[None]
@@ -607,6 +617,7 @@ class DualArmSystem:
         if not np.all(np.isfinite(a)):
             rows = np.unique(np.nonzero(~np.isfinite(a))[0])
             raise ValueError(f"{name}: NaN or inf in rows {rows[:10].tolist()}")
+        _check_magnitude(a, name, lambda k: f"joint {self.joint_names[k]!r}")
         return a
 
     def within_limits(self, q, *, tol: float = 1e-6) -> np.ndarray:
@@ -673,7 +684,12 @@ class DualArmSystem:
         return r.numpy().astype(np.float64), jac.numpy().astype(np.float64)
 
     def check_target(self, target, batch: int | None = None, *, absolute: bool = False) -> np.ndarray:
-        """Validate relative (B, 7) or absolute (B, 2, 7) targets; returns (B, 2, 7) float32."""
+        """Validate relative (B, 7) or absolute (B, 2, 7) targets; returns (B, 2, 7) float32.
+
+        Raises:
+            ValueError: wrong shape or batch size, NaN or inf, a quaternion whose norm is not 1, a position
+                beyond :data:`MAX_MAGNITUDE` [m] (row and coordinate named).
+        """
         t = as_numpy(target, name="target")
         if absolute:
             if t.ndim == 2 and t.shape == (2, 7):
@@ -686,6 +702,9 @@ class DualArmSystem:
         else:
             p = validate_poses(t, name="target")
             out = np.stack([p, p], axis=1)
+        _check_magnitude(out[:, :, :3].reshape(-1, 6) if absolute else out[:, 0, :3], "target",
+                         lambda k: f"position {'xyz'[k % 3]}" + (f" of the {('reference', 'tool')[k // 3]} pose"
+                                                                  if absolute else ""))
         if batch is not None and out.shape[0] not in (1, batch):
             raise ValueError(f"target: {out.shape[0]} targets for {batch} configurations")
         if batch is not None and out.shape[0] == 1 and batch > 1:
@@ -789,6 +808,16 @@ class DualArmSystem:
             s, o = self._world_pairs[k - len(self._pairs)]
             a, b = who[s], f"world/{self.obstacles[o].name}"
         return f" (between {a} and {b})"
+
+
+def _check_magnitude(a: np.ndarray, name: str, column) -> None:
+    """Raise ``ValueError`` for the first entry of (B, n) ``a`` beyond :data:`MAX_MAGNITUDE`; ``column(k)`` names
+    column ``k``."""
+    big = np.abs(a) > MAX_MAGNITUDE
+    if np.any(big):
+        i, k = (int(x[0]) for x in np.nonzero(big))
+        raise ValueError(f"{name}: row {i}, {column(k)} is {a[i, k]:.6g}, beyond {MAX_MAGNITUDE:g} in magnitude "
+                         "(no arm reaches it; the kernels compute in float32)")
 
 
 def _canon(pose: np.ndarray) -> np.ndarray:
