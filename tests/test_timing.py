@@ -463,6 +463,14 @@ def test_bad_input_raises():
     bad[1, 2] = np.nan
     with pytest.raises(ValueError, match="NaN"):
         execution_time(PANDA, q0, bad, method="closed_form")
+    bad[1, 2] = 1e39  # beyond float32: a ValueError, not an overflow warning from the kernels' cast
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for method in ("closed_form", "jerk", "toppra"):
+            with pytest.raises(ValueError, match=r"q1: row 1, joint 2 is 1e\+39, beyond 1e\+06"):
+                execution_time(PANDA, q0, bad, method=method)
+        with pytest.raises(ValueError, match="q0: row 1, joint 2"):
+            toppra_times(bad, q1, PANDA)
     with pytest.raises(ValueError, match="method"):
         execution_time(PANDA, q0, q1, method="ruckig")
     with pytest.raises(ValueError, match="jerk"):

@@ -35,6 +35,7 @@ import warp as wp
 
 from warp_etaik.kernels import time as ktime
 from warp_etaik.kernels.time import DEFAULT_EPS, DEFAULT_TEMPERATURE, smooth_time_error_bound
+from warp_etaik.system import _check_magnitude
 
 __all__ = [
     "DEFAULT_EPS",
@@ -229,6 +230,7 @@ def _pairs(q0, q1, dof: int) -> tuple[np.ndarray, np.ndarray]:
             raise ValueError(f"{name} must have shape ({dof},) or (B, {dof}), got {x.shape}")
         if not np.all(np.isfinite(x)):
             raise ValueError(f"{name} contains NaN or infinite values")
+        _check_magnitude(x.reshape(-1, dof), name, lambda k: f"joint {k}")  # 1e39 would overflow float32
     a = a.reshape(-1, dof)
     b = b.reshape(-1, dof)
     if a.shape[0] != b.shape[0]:
@@ -761,7 +763,8 @@ def execution_time(
         moves below :data:`TOPPRA_MIN_MOVE` get the closed form.
 
     Raises:
-        ValueError: on bad shapes, DoF mismatch, NaN, non-positive limits, unknown
+        ValueError: on bad shapes, DoF mismatch, NaN, a joint value beyond
+            :data:`~warp_etaik.system.MAX_MAGNITUDE`, non-positive limits, unknown
             ``method``, ``"jerk"`` without jerk limits, non-positive ``dt``, or, for a
             ``system`` with position limits (``lower``, ``upper``: a
             :class:`~warp_etaik.DualArmSystem`), a start or goal more than
