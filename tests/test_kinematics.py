@@ -434,6 +434,32 @@ def test_bad_input_errors(dual_franka, tmp_path):
                              tcp_link="a", acceleration=[1])
 
 
+def test_absurd_magnitudes_are_refused_by_name(dual_franka):
+    """A target or joint value of 1e39 (beyond float32) raises ValueError naming it, with no numpy warning."""
+    import warnings
+
+    from warp_etaik import Solver
+
+    q = np.zeros((2, dual_franka.dof))
+    far = np.array([[0.3, 0, 0.5, 0, 0, 0, 1.0], [0, 1e39, 0, 0, 0, 0, 1.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match=r"target: row 1, position y is 1e\+39, beyond 1e\+06"):
+            dual_franka.check_target(far)
+        pair = np.tile([0.3, 0, 0.5, 0, 0, 0, 1.0], (2, 2, 1))  # (B, (reference, tool), 7)
+        pair[1, 1, 2] = 1e39
+        with pytest.raises(ValueError, match="target: row 1, position z of the tool pose"):
+            dual_franka.evaluate(q, pair, absolute=True)
+        with pytest.raises(ValueError, match="target: row 1"):
+            dual_franka.residual(q, far)
+        with pytest.raises(ValueError, match=r"q: row 0, joint 'reference/panda_joint3' is -1e\+39"):
+            dual_franka.fk(np.r_[0, 0, -1e39, np.zeros(11)])
+        with pytest.raises(ValueError, match="target: row 1"):
+            Solver(dual_franka, num_seeds=4).solve(far, q)
+    ok = np.array([[1e5, 0, 0, 0, 0, 0, 1.0]])  # far, but representable: simply unreachable
+    assert np.isfinite(dual_franka.residual(q[:1], ok)[0]).all()
+
+
 _TWO_LINKS = """<robot name="r"><link name="l0"/><link name="l1"/>
   <joint name="j" type="revolute"><parent link="l0"/><child link="l1"/><axis xyz="0 0 1"/>
     <limit lower="-1" upper="1" velocity="1"/>{mimic}</joint>{extra}</robot>"""
@@ -459,6 +485,15 @@ def test_malformed_robots_and_systems_are_rejected(ur5_iiwa, tmp_path):
     with pytest.raises(UrdfError, match=r"mimic joints between 'l0' and 'l2' are not supported: 'j2' \(mimics 'j'\)"):
         RobotModel.from_urdf(str(_write(tmp_path / "chain.urdf", chained)), tcp_link="l2", acceleration=[1, 1])
     assert RobotModel.from_urdf(str(tmp_path / "chain.urdf"), tcp_link="l1", acceleration=[1]).dof == 1
+    # a continuous joint in the TCP chain: the solver would clamp it and the timing take the long way round
+    wrist = _TWO_LINKS.format(mimic="", extra='<link name="l2"/><joint name="wrist" type="continuous">'
+                              '<parent link="l1"/><child link="l2"/><axis xyz="0 0 1"/><limit velocity="1"/>'
+                              '</joint><link name="w"/><joint name="wheel" type="continuous"><parent link="l0"/>'
+                              '<child link="w"/></joint>')
+    with pytest.raises(UrdfError, match=r"continuous joints between 'l0' and 'l2' are not supported: 'wrist'"):
+        RobotModel.from_urdf(str(_write(tmp_path / "wrist.urdf", wrist)), tcp_link="l2", acceleration=[1, 1])
+    # off the chain (the wheel), continuous joints are frozen like any other
+    assert RobotModel.from_urdf(str(tmp_path / "wrist.urdf"), tcp_link="l1", acceleration=[1]).dof == 1
     good = str(_write(tmp_path / "good.urdf", _TWO_LINKS.format(mimic="", extra="")))
     for spheres, match in (({"l1": [[0, 0, 0.25, np.nan]]}, "sphere 0 of link 'l1'"),
                            ({"l1": [[np.inf, 0, 0, 0.1]]}, "finite"),

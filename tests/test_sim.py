@@ -94,6 +94,34 @@ def test_joint_and_body_maps(ur5_iiwa, iiwa_scene):
     assert iiwa_scene.filtered_pairs > 0
 
 
+def _closest_newton_pair(scene, q):
+    """(distance [m], sorted names of the closest pair) from Newton's collision pipeline at system joints ``q``."""
+    import newton
+
+    full = scene.q_hold.copy()
+    full[scene.coord_index] = q
+    state = scene.model.state()
+    state.joint_q.assign(full.astype(np.float32))
+    newton.eval_fk(scene.model, state.joint_q, state.joint_qd, state)
+    pipe, contacts = scene.collision_pipeline()
+    pipe.collide(state, contacts)
+    d, _, _, s0, s1 = sim.contact_distances(scene, state.body_q.numpy().astype(np.float64))
+    names = sim._contact_names(scene)
+    k = int(np.argmin(d))
+    return float(d[k]), tuple(sorted((names[s0[k]], names[s1[k]])))
+
+
+def test_newton_clearance_leaves_the_fixed_pairs_out(ur5_iiwa, iiwa_scene):
+    """The UR5 shoulder link turning above its table (a fixed pair of the sphere model) was Newton's closest pair
+    at 0.045659 m in most configurations; now it is never reported and the clearance changes with the motion."""
+    assert ("tool/shoulder_link", "world/table_tool") in {(p.a, p.b) for p in ur5_iiwa.fixed_pairs if p.kept == 0}
+    q = ur5_iiwa.sample_configurations(6, seed=3)
+    found = [_closest_newton_pair(iiwa_scene, row) for row in q]
+    assert all(pair != ("tool/shoulder_link", "world/table_tool") for _, pair in found), found
+    d = np.array([x for x, _ in found])
+    assert np.ptp(d) > 1e-3 and not np.any(np.isclose(d, 0.045659, atol=1e-5)), d
+
+
 @pytest.mark.filterwarnings("ignore:system .* sphere pairs")
 def test_third_party_urdfs_with_meshes_and_fingers(third_party):
     """example-robot-data: package:// meshes, prismatic fingers frozen at 0, extra fixed links."""
@@ -191,6 +219,58 @@ def test_html_recording(ur5_iiwa, into_table, tmp_path):
     assert len(data["shapes"]) == len(into_table.shapes) and all(len(s["f"]) % 3 == 0 for s in data["shapes"])
     assert data["meta"]["collided"] is True
     assert os.path.getsize(path) < 2_000_000
+
+
+def _with_holds(q_views, move: float = 0.6, hold: float = 0.2, dt: float = 0.02) -> SimpleNamespace:
+    """Quintic moves through ``q_views`` with a hold at each one after the first (as a scan dwells at its views)."""
+    parts, t0 = [], 0.0
+    for a, b in zip(q_views[:-1], q_views[1:], strict=True):
+        m = quintic(a, b, move, dt)
+        parts.append((m.t[1 if parts else 0:] + t0, m.q[1 if parts else 0:], m.qd[1 if parts else 0:]))
+        t0 += move
+        n = int(round(hold / dt))
+        parts.append((t0 + dt * np.arange(1, n + 1), np.repeat(b[None], n, axis=0), np.zeros((n, len(b)))))
+        t0 += hold
+    return SimpleNamespace(**{k: np.concatenate([p[i] for p in parts]) for i, k in enumerate(("t", "q", "qd"))})
+
+
+@pytest.fixture(scope="module")
+def sphere_system():
+    from warp_etaik import load_system
+
+    return load_system("ur5_iiwa", enable=("viewpoint_sphere",))
+
+
+def test_html_player_legend_views_and_keepout(sphere_system, into_table, tmp_path):
+    """The player names its colours, shows "view k / N" (the holds of the commanded trajectory, or given arrival
+    times), a drag/zoom hint, and draws the viewpoint sphere see-through (toggleable) around the object."""
+    q_mid = 0.5 * (CLEAN_Q0 + CLEAN_Q1)
+    traj = _with_holds([CLEAN_Q0, CLEAN_Q1, q_mid])
+    r = sim.simulate(sphere_system, traj, check_contacts=False, record_every=0.05)
+    (path,) = sim.write_recording(sphere_system, r, str(tmp_path / "p.html"))
+    text = open(path, encoding="utf-8").read()
+    for element in ('id="legend"', 'id="view"', 'id="hint"', "drag to orbit, scroll to zoom", 'id="keepout"'):
+        assert element in text, element
+    data = _html_data(path)
+    groups = {s["l"]: s["g"] for s in data["shapes"]}
+    assert groups["reference/viewpoint_sphere"] == "keepout" and groups["reference/object"] == "object"
+    legend = dict(data["legend"])
+    assert {"reference", "tool", "object", "keepout", "world", "hit"} <= set(legend)
+    assert "viewpoint_sphere" in legend["keepout"] and "object" in legend["object"]
+    assert "iiwa" in legend["reference"] and "ur5" in legend["tool"].lower()
+    assert all(k in data["colors"] for k in legend)
+    # two holds -> two views; frames before the first arrival (0.6 s) count 0, after the second (1.4 s) 2
+    assert data["views"] == 2
+    view, t = np.array(data["view"]), np.array(data["t"])
+    assert np.all(np.diff(view) >= 0) and view[0] == 0 and view[-1] == 2
+    np.testing.assert_array_equal(view, (t >= 0.6 - 1e-6).astype(int) + (t >= 1.4 - 1e-6))
+    (path,) = sim.write_recording(sphere_system, r, str(tmp_path / "given.html"), view_times=[0.1, 0.2, 0.3, 1.0])
+    assert _html_data(path)["views"] == 4
+    with pytest.raises(ValueError, match="view_times"):
+        sim.write_recording(sphere_system, r, str(tmp_path / "bad.html"), view_times=[1.0, 0.5])
+    # no holds, no keep-out volume: no marker, no checkbox entry in the legend
+    data = _html_data(sim.write_recording(sphere_system, into_table, str(tmp_path / "none.html"))[0])
+    assert data["views"] == 0 and "keepout" not in dict(data["legend"])
 
 
 def test_usd_recording(ur5_iiwa, into_table, tmp_path):

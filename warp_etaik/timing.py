@@ -35,11 +35,13 @@ import warp as wp
 
 from warp_etaik.kernels import time as ktime
 from warp_etaik.kernels.time import DEFAULT_EPS, DEFAULT_TEMPERATURE, smooth_time_error_bound
+from warp_etaik.system import _check_magnitude
 
 __all__ = [
     "DEFAULT_EPS",
     "DEFAULT_GRIDPOINTS",
     "DEFAULT_TEMPERATURE",
+    "POSITION_LIMIT_TOLERANCE",
     "TOPPRA_MIN_MOVE",
     "Limits",
     "TimedTrajectory",
@@ -228,6 +230,7 @@ def _pairs(q0, q1, dof: int) -> tuple[np.ndarray, np.ndarray]:
             raise ValueError(f"{name} must have shape ({dof},) or (B, {dof}), got {x.shape}")
         if not np.all(np.isfinite(x)):
             raise ValueError(f"{name} contains NaN or infinite values")
+        _check_magnitude(x.reshape(-1, dof), name, lambda k: f"joint {k}")  # 1e39 would overflow float32
     a = a.reshape(-1, dof)
     b = b.reshape(-1, dof)
     if a.shape[0] != b.shape[0]:
@@ -238,6 +241,26 @@ def _pairs(q0, q1, dof: int) -> tuple[np.ndarray, np.ndarray]:
         else:
             raise ValueError(f"q0 and q1 have different batch sizes: {a.shape[0]} and {b.shape[0]}")
     return np.ascontiguousarray(a), np.ascontiguousarray(b)
+
+
+#: how far [rad or m] a start or goal may lie outside a system's position limits (float32 solver output)
+POSITION_LIMIT_TOLERANCE = 1e-6
+
+
+def _check_position_limits(system, **rows: np.ndarray) -> None:
+    """Raise ``ValueError`` naming the first joint of ``rows`` (name -> (B, dof)) outside the position limits
+    of ``system`` (attributes ``lower`` and ``upper``; objects without them, such as :class:`Limits`, pass)."""
+    lower, upper = getattr(system, "lower", None), getattr(system, "upper", None)
+    if lower is None or upper is None:
+        return
+    lo, hi = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+    names = list(getattr(system, "joint_names", None) or [f"#{k}" for k in range(lo.size)])
+    for name, q in rows.items():
+        bad = (q < lo - POSITION_LIMIT_TOLERANCE) | (q > hi + POSITION_LIMIT_TOLERANCE)
+        if np.any(bad):
+            i, k = (int(x[0]) for x in np.nonzero(bad))
+            raise ValueError(f"{name} row {i} is outside the joint limits: joint {names[k]!r} = {q[i, k]:.6g}, limits "
+                             f"[{lo[k]:.6g}, {hi[k]:.6g}] ({int(np.any(bad, axis=1).sum())} row(s) outside)")
 
 
 def _check_dt(dt: float) -> float:
@@ -740,13 +763,18 @@ def execution_time(
         moves below :data:`TOPPRA_MIN_MOVE` get the closed form.
 
     Raises:
-        ValueError: on bad shapes, DoF mismatch, NaN, non-positive limits, unknown
-            ``method``, ``"jerk"`` without jerk limits, or non-positive ``dt``.
+        ValueError: on bad shapes, DoF mismatch, NaN, a joint value beyond
+            :data:`~warp_etaik.system.MAX_MAGNITUDE`, non-positive limits, unknown
+            ``method``, ``"jerk"`` without jerk limits, non-positive ``dt``, or, for a
+            ``system`` with position limits (``lower``, ``upper``: a
+            :class:`~warp_etaik.DualArmSystem`), a start or goal more than
+            :data:`POSITION_LIMIT_TOLERANCE` outside them (the message names the joint).
     """
     if method not in _METHODS:
         raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
     lim = Limits.of(system)
     a, b = _pairs(q0, q1, lim.dof)
+    _check_position_limits(system, q0=a, q1=b)
     dt = _check_dt(dt)
     gridpoints = _check_gridpoints(gridpoints)
     if method == "jerk" and lim.jerk is None:
