@@ -3,7 +3,7 @@
 A data set is a folder::
 
     DIR/meta.json          what it is (system fingerprint, limits, labels, seed, shard layout,
-                           package versions, per-shard counts, label cross-check)
+                           package versions, per-shard counts and SHA-256 checksums, label cross-check)
     DIR/shard-00000.npz    q0 (n, dof) float32 [rad], q1 (n, dof) float32 [rad], t (n,) float64 [s],
     DIR/shard-00001.npz    plus any extra per-pair columns the labeller returns
     ...
@@ -16,6 +16,14 @@ set). Shard ``i`` is a pure function of ``(seed, i, shard_size)``, so a run kill
 any moment (even ``kill -9``) resumes by regenerating exactly the shards that are
 missing; every file is written to a temporary file in ``DIR`` and renamed into place.
 
+Readers trust nothing on disk: every shard and the rank set must match the SHA-256 checksum that
+``meta.json`` keeps for it, and hold finite configurations within the joint limits and finite,
+non-negative times. A resumed run regenerates a file that fails these checks, and takes in a shard
+that ``meta.json`` does not list yet only if its pairs are the ones its seed draws.
+
+``pairs`` is part of what a folder is: a run that asks for another count is refused, naming both;
+``grow=True`` (``--grow``) extends a set to more pairs, keeping every pair it holds.
+
 Labels are pluggable: :data:`LABELERS` maps a name to a :class:`Labeler`, a callable
 ``labeler(system, q0, q1, workers=W) -> LabelResult``; add your own with
 :func:`register_labeler`.
@@ -25,6 +33,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import hashlib
+import io
 import json
 import math
 import os
@@ -57,7 +67,7 @@ __all__ = [
 ]
 
 DATASET_FORMAT = "warp_etaik.dataset"
-_FORMAT_VERSION = 1
+_FORMAT_VERSION = 2  # 2: per-file SHA-256 checksums in meta.json
 _META = "meta.json"
 _RANK = "rank.npz"
 _RESERVED = frozenset({"q0", "q1", "t"})
@@ -299,8 +309,13 @@ def _write_json(path: str, data: dict) -> None:
     atomic_write(path, lambda f: f.write(json.dumps(data, indent=1, sort_keys=True) + "\n"), mode="w")
 
 
-def _write_npz(path: str, arrays: dict) -> None:
-    atomic_write(path, lambda f: np.savez(f, **arrays))
+def _write_npz(path: str, arrays: dict) -> str:
+    """Write ``arrays`` as an ``.npz`` file atomically; returns the SHA-256 of the bytes written."""
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    data = buf.getvalue()
+    atomic_write(path, lambda f: f.write(data))
+    return hashlib.sha256(data).hexdigest()
 
 
 def _shard_path(folder: str, index: int) -> str:
@@ -397,18 +412,13 @@ def _new_meta(system, labeler: Labeler, *, pairs: int, seed: int, shard_size: in
 
 
 def _check_resume(folder: str, old: dict, new: dict) -> None:
+    """Refuse a run whose settings (:func:`_identity`) differ from the folder's, naming each difference."""
     a, b = _identity(old), _identity(new)
     diff = [k for k in a if a[k] != b[k]]
     if diff:
         lines = "; ".join(f"{k}: folder has {a[k]}, this run asks for {b[k]}" for k in diff)
         raise ValueError(f"{folder} holds a data set made with other settings ({lines}). "
                          "Use another --out folder, or repeat the original options to resume it.")
-    pairs = int(new["pairs"])
-    for key, info in old.get("shards", {}).items():
-        want = _shard_count(int(key), pairs, int(old["shard_size"]))
-        if want != int(info["count"]):
-            raise ValueError(f"{folder}: shard {key} holds {info['count']} pairs but --pairs {pairs} needs {want} "
-                             f"there; resume with --pairs {old['pairs']} (or a multiple of the shard size above it)")
 
 
 # ---------------------------------------------------------------------------
@@ -456,9 +466,9 @@ def _build_shard(ctx: _Run, index: int, bar) -> dict:
     res = _label_in_batches(ctx.labeler, ctx.system, q0, q1, ctx.workers, ctx.batch, bar)
     t_label = time.perf_counter() - t0 - t_sample
     check = _cross_check(ctx.system, q0, q1, res.t, ctx.check_per_shard)
-    _write_npz(_shard_path(ctx.folder, index),
-               {"q0": q0.astype(np.float32), "q1": q1.astype(np.float32), "t": res.t, **res.extra})
-    info = {"count": int(n), "sample_s": round(t_sample, 3), "label_s": round(t_label, 3),
+    digest = _write_npz(_shard_path(ctx.folder, index),
+                        {"q0": q0.astype(np.float32), "q1": q1.astype(np.float32), "t": res.t, **res.extra})
+    info = {"count": int(n), "sha256": digest, "sample_s": round(t_sample, 3), "label_s": round(t_label, 3),
             "columns": ["q0", "q1", "t", *res.extra], "cross_check": check}
     stats = _straight_line_stats(res.t, res.extra)
     if stats is not None:
@@ -501,33 +511,84 @@ class _Run:
     check_per_shard: int
     meta: dict
     local_fraction: float = 0.0
+    progress: bool = False  # progress bars
+    log: Callable | None = None  # line printer for the steps (None: quiet)
 
 
-def _read_npz(path: str, *, dof: int | None) -> dict:
+def _read_npz(path: str, *, dof: int | None) -> tuple[dict, str]:
     """Every member of a shard or rank file, read in full (a zip CRC error anywhere raises), its joint arrays
-    (``q0``/``q1`` or ``starts``/``goals``) of ``dof`` joints and a shard's ``q0``/``q1`` of ``len(t)`` rows."""
-    with np.load(path) as z:
+    (``q0``/``q1`` or ``starts``/``goals``) of ``dof`` joints and a shard's ``q0``/``q1`` of ``len(t)`` rows;
+    and the SHA-256 of the file's bytes."""
+    with open(path, "rb") as f:
+        raw = f.read()
+    with np.load(io.BytesIO(raw)) as z:
         data = {k: z[k] for k in z.files}
+    if "t" not in data:
+        raise ValueError("it has no 't' array")
     for k in ("q0", "q1", "starts", "goals"):
         if k in data and dof is not None and data[k].shape[-1] != dof:
             raise ValueError(f"{k} has {data[k].shape[-1]} joints, the data set {dof}")
     for k in ("q0", "q1"):
         if k in data and data[k].shape[:-1] != data["t"].shape:
             raise ValueError(f"{k} has {data[k].shape[0]} rows, t {data['t'].shape[0]}")
+    return data, hashlib.sha256(raw).hexdigest()
+
+
+#: Slack of the joint-limit check on stored (float32) configurations [rad].
+_LIMIT_SLACK = 1e-5
+
+
+def _check_content(data: dict, meta: dict) -> None:
+    """Raise ``ValueError`` unless the configurations of a shard or rank file are finite and within the data
+    set's joint limits, and its times finite and non-negative (what a labeller may return)."""
+    lo = np.asarray(meta["limits"]["lower"], dtype=np.float64) - _LIMIT_SLACK
+    hi = np.asarray(meta["limits"]["upper"], dtype=np.float64) + _LIMIT_SLACK
+    for k in ("q0", "q1", "starts", "goals"):
+        if k not in data:
+            continue
+        q = np.asarray(data[k], dtype=np.float64).reshape(-1, lo.shape[0])
+        bad = ~np.all(np.isfinite(q) & (q >= lo) & (q <= hi), axis=1)
+        if bad.any():
+            raise ValueError(f"{int(bad.sum())} rows of {k} are not finite or outside the joint limits "
+                             f"(first at row {int(np.argmax(bad))})")
+    t = np.asarray(data["t"], dtype=np.float64).reshape(-1)
+    bad = ~(np.isfinite(t) & (t >= 0.0))
+    if bad.any():
+        raise ValueError(f"{int(bad.sum())} times t are not finite or negative (first at row {int(np.argmax(bad))}, "
+                         f"{t[np.argmax(bad)]})")
+
+
+def _load_checked(path: str, folder: str, meta: dict, sha256: str | None) -> dict:
+    """A shard or rank file for readers of a data set: it must be readable, match its checksum ``sha256``
+    from ``meta.json`` and pass :func:`_check_content`; anything else is a ValueError that names the file."""
+    redo = f"rerun the `warp-etaik dataset` command that built {folder} to regenerate it"
+    try:
+        data, digest = _read_npz(path, dof=int(meta["system"]["dof"]))
+    except Exception as e:  # noqa: BLE001 - zip, pickle and shape errors alike
+        raise ValueError(f"{path} is damaged ({type(e).__name__}: {e}); {redo}") from None
+    if sha256 is None:
+        raise ValueError(f"{path}: {_META} keeps no checksum for it (a data set written before checksums were "
+                         f"kept, or a file added by hand); rerun the `warp-etaik dataset` command that built {folder} "
+                         "to verify the files and record their checksums")
+    if digest != sha256:
+        raise ValueError(f"{path} does not match its checksum in {_META} (it was changed or replaced after it was "
+                         f"written); {redo}")
+    try:
+        _check_content(data, meta)
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}; {redo}") from None
     return data
 
 
-def _load_checked(path: str, folder: str, *, dof: int | None) -> dict:
-    """:func:`_read_npz` for readers of a finished data set: damage is a ValueError that names the file."""
-    try:
-        return _read_npz(path, dof=dof)
-    except Exception as e:  # noqa: BLE001 - zip, pickle and shape errors alike
-        raise ValueError(f"{path} is damaged ({type(e).__name__}: {e}); rerun the `warp-etaik dataset` command "
-                         f"that built {folder} to regenerate it") from None
+def _scan_shards(ctx: _Run) -> None:
+    """Check the shard files of a resumed run against ``meta.json`` and take in those written after its last
+    update (a kill between the two writes).
 
-
-def _scan_shards(folder: str, meta: dict) -> None:
-    """Adopt shard files written after the last meta update (a kill between the two); drop unreadable ones."""
+    A listed shard must be readable, hold the pairs ``meta.json`` says, match its checksum and pass
+    :func:`_check_content`; a shard that ``meta.json`` does not list (or lists without a checksum, as data
+    sets from before checksums) must in addition hold exactly the pairs that its seed draws. Any other
+    file is deleted with a warning and regenerated."""
+    meta, folder = ctx.meta, ctx.folder
     for index in range(int(meta["num_shards"])):
         key = f"{index:05d}"
         path = _shard_path(folder, index)
@@ -535,25 +596,39 @@ def _scan_shards(folder: str, meta: dict) -> None:
             meta["shards"].pop(key, None)
             continue
         want = _shard_count(index, int(meta["pairs"]), int(meta["shard_size"]))
-        stats = None
+        info = meta["shards"].get(key)
         try:
-            z = _read_npz(path, dof=int(meta["system"]["dof"]))
-            count, cols = int(z["t"].shape[0]), list(z)
-            if "straight_free" in cols and not meta["shards"].get(key, {}).get("straight_line"):
-                with contextlib.suppress(Exception):  # statistics only: never a reason to regenerate
-                    stats = _straight_line_stats(z["t"], {k: v for k, v in z.items() if k not in _RESERVED})
-        except Exception:  # noqa: BLE001 - any unreadable or foreign file is regenerated
-            count, cols = -1, []
-        if count != want:
-            print(f"warning: {path} is unreadable or has {count} pairs instead of {want}; regenerating it",
-                  file=sys.stderr)
+            z, digest = _read_npz(path, dof=int(meta["system"]["dof"]))
+            count = int(z["t"].shape[0])
+            if count != want:
+                raise ValueError(f"it has {count} pairs instead of {want}")
+            if info is not None and info.get("sha256") is not None and info["sha256"] != digest:
+                raise ValueError(f"it does not match its checksum in {_META}")
+            _check_content(z, meta)
+            if info is None or info.get("sha256") is None:
+                _check_drawn_pairs(ctx, index, z)
+        except Exception as e:  # noqa: BLE001 - any unreadable, foreign or changed file is regenerated
+            print(f"warning: {path}: {e}; regenerating it", file=sys.stderr)
             os.unlink(path)
             meta["shards"].pop(key, None)
-        else:
-            if key not in meta["shards"]:
-                meta["shards"][key] = {"count": count, "columns": cols, "cross_check": None}
-            if stats is not None:  # adopted shard, or one written before the statistics were kept
-                meta["shards"][key]["straight_line"] = stats
+            continue
+        cols = list(z)
+        if info is None:
+            info = meta["shards"][key] = {"count": count, "columns": cols, "cross_check": None}
+        info["sha256"] = digest
+        if "straight_free" in cols and not info.get("straight_line"):
+            with contextlib.suppress(Exception):  # statistics only: never a reason to regenerate
+                info["straight_line"] = _straight_line_stats(z["t"], {k: v for k, v in z.items()
+                                                                        if k not in _RESERVED})
+
+
+def _check_drawn_pairs(ctx: _Run, index: int, z: dict) -> None:
+    """Raise ``ValueError`` unless shard ``index`` holds the pairs that ``(seed, index, shard_size)`` draw."""
+    q0, q1 = sample_pairs(ctx.system, len(z["t"]), seed=ctx.seed, shard=index, shard_size=ctx.shard_size,
+                          local_fraction=ctx.local_fraction)
+    if not (np.array_equal(z["q0"], q0.astype(np.float32)) and np.array_equal(z["q1"], q1.astype(np.float32))):
+        raise ValueError(f"its pairs are not those of shard {index} of this seed (a copy of another shard, or "
+                         "another data set's file)")
 
 
 def _summarise(meta: dict) -> None:
@@ -585,37 +660,81 @@ def _summarise(meta: dict) -> None:
                               "pairs_per_s": round(timed / (label_s + sample_s), 1)}
 
 
+def _rank_draw(ctx: _Run, starts: int, goals: int) -> tuple[np.ndarray, np.ndarray]:
+    """The rank set's starts (S, dof) and goals (S, G, dof) [rad], float32-exact, from its own stream."""
+    q = ctx.system.sample_configurations(starts * (goals + 1), seed=_stream_seed(ctx.seed, _RANK_STREAM))
+    q = q.astype(np.float32).astype(np.float64)
+    return q[:starts], q[starts:].reshape(starts, goals, -1)
+
+
+def _rank_set_problem(ctx: _Run, path: str, starts: int, goals: int) -> str | None:
+    """Why the rank file at ``path`` cannot be kept for ``starts x goals`` (``None``: it can)."""
+    try:
+        z, digest = _read_npz(path, dof=ctx.system.dof)
+    except Exception:  # noqa: BLE001 - an unreadable file is rebuilt, like a shard
+        return "an unreadable file"
+    shape = z["t"].shape
+    if shape != (starts, goals):
+        return f"the same-start ranking set of {shape[0]} x {shape[1]} (--rank-starts / --rank-goals changed)"
+    known = (ctx.meta.get("rank_set") or {}).get("sha256")
+    if known is not None and known != digest:
+        return f"a file that does not match its checksum in {_META}"
+    try:
+        _check_content(z, ctx.meta)
+    except ValueError as e:
+        return f"a file with bad data ({e})"
+    if known is None:  # written before checksums were kept: keep it only if it holds what its stream draws
+        s, g = _rank_draw(ctx, starts, goals)
+        if not (np.array_equal(z["starts"], s.astype(np.float32)) and np.array_equal(z["goals"], g.astype(np.float32))):
+            return "a file whose starts and goals are not those of this seed"
+        ctx.meta.setdefault("rank_set", {"starts": starts, "goals": goals, "file": _RANK})["sha256"] = digest
+    return None
+
+
 def _build_rank_set(ctx: _Run, starts: int, goals: int) -> None:
     path = os.path.join(ctx.folder, _RANK)
     if starts <= 0 or goals < 2:
         return
     if os.path.exists(path):
-        try:
-            shape = _read_npz(path, dof=ctx.system.dof)["t"].shape
-        except Exception:  # noqa: BLE001 - an unreadable file is rebuilt, like a shard
-            shape = None
-        if shape == (starts, goals):
+        problem = _rank_set_problem(ctx, path, starts, goals)
+        if problem is None:
             return
-        what = ("an unreadable file" if shape is None else
-                f"the same-start ranking set of {shape[0]} x {shape[1]} (--rank-starts / --rank-goals changed)")
-        warnings.warn(f"{path}: replacing {what} by one of {starts} starts x {goals} goals", stacklevel=2)
-    q = ctx.system.sample_configurations(starts * (goals + 1), seed=_stream_seed(ctx.seed, _RANK_STREAM))
-    q = q.astype(np.float32).astype(np.float64)
-    s, g = q[:starts], q[starts:].reshape(starts, goals, -1)
-    res = ctx.labeler(ctx.system, np.repeat(s, goals, axis=0), g.reshape(starts * goals, -1), workers=ctx.workers)
+        warnings.warn(f"{path}: replacing {problem} by one of {starts} starts x {goals} goals", stacklevel=2)
+    n = starts * goals
+    if ctx.log:
+        ctx.log(f"ranking set: labelling {starts} held-out starts x {goals} goals ({n} pairs) for the same-start "
+                "rank-accuracy metric")
+    s, g = _rank_draw(ctx, starts, goals)
+    bar = None
+    if ctx.progress:
+        from .console import progress_bar
+
+        bar = progress_bar(n, f"{ctx.labeler.name} ranking set", True, unit="pair", smoothing=0.1)
+    try:
+        res = _label_in_batches(ctx.labeler, ctx.system, np.repeat(s, goals, axis=0), g.reshape(n, -1),
+                                ctx.workers, ctx.batch, bar)
+    finally:
+        if bar is not None:
+            bar.close()
     extra = {k: v.reshape(starts, goals, *v.shape[1:]) for k, v in res.extra.items()
              if k not in ("starts", "goals", "t")}
-    _write_npz(path, {"starts": s.astype(np.float32), "goals": g.astype(np.float32),
-                      "t": res.t.reshape(starts, goals), **extra})
+    digest = _write_npz(path, {"starts": s.astype(np.float32), "goals": g.astype(np.float32),
+                               "t": res.t.reshape(starts, goals), **extra})
     ctx.meta["rank_set"] = {"starts": starts, "goals": goals, "stream": "SeedSequence([seed, 0xFFFFFFFF])",
-                            "file": _RANK}
+                            "file": _RANK, "sha256": digest}
 
 
 def build_dataset(system, out: str, *, pairs: int, labels: str | Labeler = "toppra", seed: int = 0,
                   shard_size: int = 10_000, workers: int | None = None, enable=(), source: str | None = None,
                   check_pairs: int = 200, rank_starts: int = 200, rank_goals: int = 8, progress: bool = True,
-                  max_shards: int | None = None, local_fraction: float = 0.0) -> dict:
+                  max_shards: int | None = None, local_fraction: float = 0.0, grow: bool = False,
+                  log: Callable | None = None) -> dict:
     """Create (or resume) a labelled start-goal data set in folder ``out``.
+
+    Rerunning with the same arguments resumes an interrupted set, or checks and returns a finished one.
+    ``pairs`` must match the folder's count: fewer is always refused (a set is never cut down), more only
+    with ``grow=True``, which keeps every pair the folder holds and adds the rest (a partly filled last
+    shard is regenerated at its new size; its pairs are the first ones of the new shard).
 
     Args:
         system: A :class:`~warp_etaik.DualArmSystem`.
@@ -630,16 +749,18 @@ def build_dataset(system, out: str, *, pairs: int, labels: str | Labeler = "topp
         check_pairs: Labels cross-checked against the closed form (spread over the shards).
         rank_starts: Held-out starts of the same-start ranking set (0: none).
         rank_goals: Goals per held-out start.
-        progress: Show a tqdm progress bar (rate and ETA) on stderr.
+        progress: Show tqdm progress bars (rate and ETA) on stderr: the shards, then the rank set.
         max_shards: Stop after building this many shards (for tests and time-boxed runs).
         local_fraction: Fraction of pairs whose goal is drawn near the start (0: the paper's uniform pairs).
+        grow: Allow ``pairs`` above the count of the data set in ``out`` (see above).
+        log: Line printer for the steps (the rank set's labelling is announced), ``None``: quiet.
 
     Returns:
         The final ``meta.json`` contents.
 
     Raises:
         ValueError: on bad arguments, or if ``out`` holds a data set made for another system,
-            label method, seed or shard size.
+            label method, seed or shard size, or of another number of pairs (see ``grow``).
     """
     labeler = get_labeler(labels)
     _check_build_args(pairs, shard_size, seed, workers, check_pairs=check_pairs, rank_starts=rank_starts,
@@ -652,16 +773,19 @@ def build_dataset(system, out: str, *, pairs: int, labels: str | Labeler = "topp
         return _build_locked(system, labeler, out, pairs=pairs, seed=seed, shard_size=shard_size, workers=n_workers,
                              enable=enable, source=source, check_pairs=check_pairs, rank_starts=rank_starts,
                              rank_goals=rank_goals, progress=progress, max_shards=max_shards,
-                             local_fraction=float(local_fraction))
+                             local_fraction=float(local_fraction), grow=bool(grow), log=log)
 
 
 def _build_locked(system, labeler, out, *, pairs, seed, shard_size, workers, enable, source, check_pairs,
-                  rank_starts, rank_goals, progress, max_shards, local_fraction=0.0) -> dict:
+                  rank_starts, rank_goals, progress, max_shards, local_fraction=0.0, grow=False, log=None) -> dict:
     """:func:`build_dataset` with the folder locked and the arguments checked."""
-    meta = _open_meta(system, labeler, out, pairs=pairs, seed=seed, shard_size=shard_size, enable=enable,
-                      source=source or _default_source(system), local_fraction=local_fraction)
+    meta, resumed = _open_meta(system, labeler, out, pairs=pairs, seed=seed, shard_size=shard_size, enable=enable,
+                               source=source or _default_source(system), local_fraction=local_fraction, grow=grow)
     ctx = _Run(system, labeler, out, int(pairs), int(seed), int(shard_size), workers,
-               max(256, 1024 * workers), math.ceil(check_pairs / meta["num_shards"]), meta, local_fraction)
+               max(256, 1024 * workers), math.ceil(check_pairs / meta["num_shards"]), meta, local_fraction,
+               progress=bool(progress), log=log)
+    if resumed:
+        _scan_shards(ctx)
     _check_adopted(ctx)
     todo = [i for i in range(meta["num_shards"]) if f"{i:05d}" not in meta["shards"]]
     if max_shards is not None:
@@ -682,7 +806,7 @@ def _check_adopted(ctx: _Run) -> None:
         return
     for key, info in ctx.meta["shards"].items():
         if info.get("cross_check") is None:
-            z = _read_npz(_shard_path(ctx.folder, int(key)), dof=ctx.system.dof)
+            z, _ = _read_npz(_shard_path(ctx.folder, int(key)), dof=ctx.system.dof)
             info["cross_check"] = _cross_check(ctx.system, z["q0"].astype(np.float64), z["q1"].astype(np.float64),
                                                z["t"], ctx.check_per_shard)
 
@@ -736,7 +860,10 @@ def _check_build_args(pairs, shard_size, seed, workers, *, check_pairs=0, rank_s
         raise ValueError(f"local_fraction must be in [0, 1], got {local_fraction}")
 
 
-def _open_meta(system, labeler, out, *, pairs, seed, shard_size, enable, source, local_fraction=0.0) -> dict:
+def _open_meta(system, labeler, out, *, pairs, seed, shard_size, enable, source, local_fraction=0.0,
+               grow=False) -> tuple[dict, bool]:
+    """The meta data of the run: a new folder's (written at once), or the folder's own after the resume checks;
+    and whether it is a resumed folder (whose shard files :func:`_scan_shards` must check)."""
     new = _new_meta(system, labeler, pairs=pairs, seed=seed, shard_size=shard_size, enable=enable, source=source,
                     local_fraction=local_fraction)
     old = _read_meta(out)
@@ -744,12 +871,35 @@ def _open_meta(system, labeler, out, *, pairs, seed, shard_size, enable, source,
         if any(n.startswith("shard-") for n in os.listdir(out)):
             raise ValueError(f"{out} holds shard files but no {_META}; refusing to mix data sets")
         _write_json(os.path.join(out, _META), new)
-        return new
+        return new, False
     _check_resume(out, old, new)
+    _check_pairs(out, old, int(pairs), grow)
     _remove_stale_temps(out)
-    old.update(pairs=new["pairs"], num_shards=new["num_shards"], versions=new["versions"], complete=False)
-    _scan_shards(out, old)
-    return old
+    if int(pairs) > int(old["pairs"]):  # --grow: a partly filled last shard is regenerated at its new size
+        last = int(old["num_shards"]) - 1
+        if _shard_count(last, int(old["pairs"]), int(old["shard_size"])) < int(old["shard_size"]):
+            old["shards"].pop(f"{last:05d}", None)
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(_shard_path(out, last))
+    old.update(pairs=new["pairs"], num_shards=new["num_shards"], versions=new["versions"], complete=False,
+               version=_FORMAT_VERSION)
+    return old, True
+
+
+def _check_pairs(folder: str, old: dict, pairs: int, grow: bool) -> None:
+    """Refuse a run whose ``--pairs`` differs from the folder's count, except a larger one with ``grow``."""
+    have, done = int(old["pairs"]), int(old.get("pairs_done", 0))
+    if pairs == have:
+        return
+    state = "complete" if old.get("complete") else f"{done} of them written so far"
+    if pairs < have:
+        raise ValueError(f"{folder} holds a data set of {have} pairs ({state}); --pairs {pairs} asks for fewer, and "
+                         f"a data set is never cut down: rerun with --pairs {have}, or build the smaller set in "
+                         "another --out folder")
+    if not grow:
+        raise ValueError(f"{folder} holds a data set of {have} pairs ({state}); this run asks for --pairs {pairs}. "
+                         f"Rerun with --pairs {have} to resume or reuse it, add --grow to extend it to {pairs} pairs "
+                         f"(its {have} pairs stay as they are), or use another --out folder")
 
 
 def _run_shards(ctx: _Run, todo: list[int], progress: bool) -> None:
@@ -792,7 +942,10 @@ def load_dataset(folder: str, *, columns: bool = False, allow_incomplete: bool =
 
     Raises:
         ValueError: if the folder is not a data set, is incomplete (unless allowed), or a
-            shard is missing or has the wrong number of pairs.
+            shard is missing, has the wrong number of pairs, does not match its checksum in
+            ``meta.json`` (changed or replaced since it was written), or holds non-finite
+            values, configurations outside the joint limits or negative times. The message
+            names the file.
     """
     meta = _read_meta(folder)
     if meta is None:
@@ -800,10 +953,13 @@ def load_dataset(folder: str, *, columns: bool = False, allow_incomplete: bool =
     if not meta.get("complete") and not allow_incomplete:
         raise ValueError(f"{folder} is incomplete ({meta.get('pairs_done', 0)} of {meta['pairs']} pairs); "
                          "resume it by rerunning the same `warp-etaik dataset` command")
+    if meta.get("complete") and sorted(meta["shards"]) != [f"{i:05d}" for i in range(int(meta["num_shards"]))]:
+        raise ValueError(f"{os.path.join(folder, _META)} lists the shards {sorted(meta['shards'])}, not the "
+                         f"{meta['num_shards']} of a complete set; rerun the `warp-etaik dataset` command")
     parts: dict[str, list] = {}
     for key in sorted(meta["shards"]):
         path = _shard_path(folder, int(key))
-        z = _load_checked(path, folder, dof=int(meta["system"]["dof"]))
+        z = _load_checked(path, folder, meta, meta["shards"][key].get("sha256"))
         if int(z["t"].shape[0]) != int(meta["shards"][key]["count"]):
             raise ValueError(f"{path} has {z['t'].shape[0]} pairs, meta.json says {meta['shards'][key]['count']}")
         for name, v in z.items():
@@ -831,12 +987,17 @@ def load_rank_set(folder: str, *, columns: bool = False):
     Returns:
         ``(starts, goals, t)``: (S, dof) [rad], (S, G, dof) [rad], (S, G) [s]; with ``columns=True``
         ``(starts, goals, t, extra)``.
+
+    Raises:
+        ValueError: as :func:`load_dataset` for the file ``rank.npz``.
     """
     path = os.path.join(folder, _RANK)
     if not os.path.exists(path):
         return None
     meta = _read_meta(folder)
-    z = _load_checked(path, folder, dof=int(meta["system"]["dof"]) if meta else None)
+    if meta is None:
+        raise ValueError(f"{folder} is not a data set (no {_META}); build one with `warp-etaik dataset`")
+    z = _load_checked(path, folder, meta, (meta.get("rank_set") or {}).get("sha256"))
     out = z.pop("starts"), z.pop("goals"), z.pop("t")
     return (*out, z) if columns else out
 
@@ -868,38 +1029,46 @@ def system_from_meta(meta: dict):
 
 def add_dataset_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the ``warp-etaik dataset`` options to ``parser``."""
+    from .console import add_output_arguments
+
     parser.add_argument("--system", required=True, help="bundled system name (dual_franka, ur5_iiwa) or TOML file")
-    parser.add_argument("--pairs", type=int, required=True, help="number of start-goal pairs N")
-    parser.add_argument("--labels", default="toppra",
-                        help=f"label method: {', '.join(sorted(LABELERS))} (default toppra)")
+    parser.add_argument("--pairs", type=int, required=True,
+                        help="number of start-goal pairs N; must match the count of a data set already in --out "
+                             "(see --grow)")
+    parser.add_argument("--labels", default="toppra", help=f"label method: {', '.join(sorted(LABELERS))}")
     parser.add_argument("--out", required=True, help="data-set folder (created, or resumed if it exists)")
-    parser.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
+    parser.add_argument("--grow", action="store_true",
+                        help="extend the data set in --out to a larger --pairs, keeping every pair it holds "
+                             "(without it, a --pairs other than the folder's count is refused)")
+    parser.add_argument("--seed", type=int, default=0, help="sampler seed")
     parser.add_argument("--workers", type=int, default=None, help="label processes (default: all cores)")
-    parser.add_argument("--shard-size", type=int, default=10_000, help="pairs per shard file (default 10000)")
-    parser.add_argument("--enable", action="extend", nargs="+", default=[], metavar="OPT",
-                        help="optional obstacles/attachments of the system to switch on")
-    parser.add_argument("--check-pairs", type=int, default=200,
-                        help="labels cross-checked against the closed form (default 200)")
+    parser.add_argument("--shard-size", type=int, default=10_000, help="pairs per shard file")
+    parser.add_argument("--enable", action="extend", nargs="*", default=None, metavar="OPT",
+                        help="optional obstacles/attachments of the system to switch on (default: none)")
+    parser.add_argument("--check-pairs", type=int, default=200, help="labels cross-checked against the closed form")
     parser.add_argument("--rank-starts", type=int, default=200,
-                        help="held-out starts for the same-start ranking metric (default 200; 0: none)")
-    parser.add_argument("--rank-goals", type=int, default=8, help="goals per held-out start (default 8)")
+                        help="held-out starts of the same-start ranking set (0: none)")
+    parser.add_argument("--rank-goals", type=int, default=8, help="goals per held-out start")
     parser.add_argument("--local-fraction", type=float, default=0.5,
-                        help="fraction of pairs whose goal is near the start (default 0.5; 0: uniform pairs only)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+                        help="fraction of pairs whose goal is near the start (0: uniform pairs only)")
+    add_output_arguments(parser)
     return parser
 
 
 def run_dataset(args: argparse.Namespace) -> int:
     """Run ``warp-etaik dataset`` with parsed arguments; returns the exit code."""
+    from .console import show_bars, show_lines
     from .system import load_system
 
-    system = load_system(args.system, enable=tuple(args.enable))
+    enable = list(args.enable or [])
+    system = load_system(args.system, enable=tuple(enable))
     source = os.path.abspath(args.system) if os.path.isfile(args.system) else args.system
     t0 = time.perf_counter()
     meta = build_dataset(system, args.out, pairs=args.pairs, labels=args.labels, seed=args.seed,
-                         shard_size=args.shard_size, workers=args.workers, enable=args.enable, source=source,
+                         shard_size=args.shard_size, workers=args.workers, enable=enable, source=source,
                          check_pairs=args.check_pairs, rank_starts=args.rank_starts, rank_goals=args.rank_goals,
-                         progress=not args.no_progress, local_fraction=args.local_fraction)
+                         progress=show_bars(args), local_fraction=args.local_fraction,
+                         grow=getattr(args, "grow", False), log=print if show_lines(args) else None)
     _print_summary(meta, time.perf_counter() - t0)
     return 0
 
@@ -928,6 +1097,9 @@ def _print_summary(meta: dict, wall: float) -> None:
         print("mean detour penalty (planned / straight-line time): "
               f"{'-' if dc is None else f'{dc:.4f}'} over the {sl['planned_colliding']} planned colliding pairs, "
               f"{'-' if da is None else f'{da:.4f}'} over all planned pairs")
+    rk = meta.get("rank_set")
+    if rk and meta.get("complete"):
+        print(f"ranking set: {rk['starts']} held-out starts x {rk['goals']} goals ({rk['file']})")
     t = [s for s in meta["shards"].values()]
     if not meta.get("complete"):
         print(f"incomplete: {len(t)} of {meta['num_shards']} shards; rerun the same command to resume")

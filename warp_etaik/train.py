@@ -22,6 +22,7 @@ import contextlib
 import hashlib
 import math
 import os
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
@@ -42,6 +43,7 @@ __all__ = [
     "evaluate_predictors",
     "format_metrics",
     "ranking_accuracy",
+    "ranking_warning",
     "run_sweep",
     "run_train",
     "signature_from_meta",
@@ -436,10 +438,14 @@ def train_model(q0, q1, t, *, signature: dict | None, config: TrainConfig, devic
         log: Line printer (``None``: quiet).
 
     Returns:
-        The model with the best validation loss (on CPU, eval mode), ``training_info`` filled in.
+        The model with the best validation loss (on CPU, eval mode), ``training_info`` filled in
+        (``best_epoch``: the 0-based index of that epoch in ``history``; the epoch lines and the CLI's
+        summary count epochs from 1).
 
     Raises:
-        ValueError: on bad inputs, or a resume state made with another configuration.
+        ValueError: on bad inputs (NaN or inf anywhere, negative times), a resume state made with another
+            configuration, or a training whose validation loss was never finite (it diverged; nothing is
+            written to ``out`` then, so ``out`` never holds a non-finite model).
     """
     import torch
 
@@ -449,6 +455,7 @@ def train_model(q0, q1, t, *, signature: dict | None, config: TrainConfig, devic
     q0, q1, t = np.asarray(q0), np.asarray(q1), np.asarray(t, dtype=np.float64)
     if q0.ndim != 2 or q0.shape != q1.shape or t.shape != (q0.shape[0],) or q0.shape[0] < 4:
         raise ValueError(f"need q0, q1 (N, dof) and t (N,) with N >= 4, got {q0.shape}, {q1.shape}, {t.shape}")
+    _check_finite_data(q0, q1, t)
     tr, va = split_indices(q0.shape[0], config.val_fraction, config.seed)
     torch.manual_seed(config.seed)
     model = TimeModel(q0.shape[1], width=config.width, depth=config.depth, activation=config.activation,
@@ -475,6 +482,20 @@ def train_model(q0, q1, t, *, signature: dict | None, config: TrainConfig, devic
     return _finish(model, st, config, training_info, st.seconds + time.perf_counter() - t_start, len(tr), len(va))
 
 
+def _check_finite_data(q0: np.ndarray, q1: np.ndarray, t: np.ndarray) -> None:
+    """Refuse training data with NaN or inf in ``q0``, ``q1`` or ``t``, or negative times."""
+    for name, x in (("q0", q0), ("q1", q1), ("t", t)):
+        bad = ~np.isfinite(np.asarray(x, dtype=np.float64))
+        bad = bad.reshape(bad.shape[0], -1).any(axis=1)
+        if name == "t":
+            bad |= np.asarray(t) < 0.0
+        if bad.any():
+            rows = np.nonzero(bad)[0]
+            raise ValueError(f"training data: {len(rows)} rows of {name} are "
+                             f"{'NaN, inf or negative' if name == 't' else 'NaN or inf'} (first at row {rows[0]}); "
+                             "refusing to train on them")
+
+
 def _step_schedule(sched, vloss: float) -> None:
     import torch
 
@@ -484,9 +505,13 @@ def _step_schedule(sched, vloss: float) -> None:
         sched.step()
 
 
+def _finite_state(model) -> bool:
+    return all(bool(v.isfinite().all()) for v in model.state_dict().values() if v.is_floating_point())
+
+
 def _record(st: _State, model, loss, vloss, opt, out, signature, training_info, config) -> None:
     st.history.append([st.epoch, loss, vloss, opt.param_groups[0]["lr"]])
-    if vloss < st.best_val * (1.0 - 1e-4):
+    if math.isfinite(vloss) and vloss < st.best_val * (1.0 - 1e-4) and _finite_state(model):
         st.best_val, st.best_epoch, st.bad_epochs = vloss, st.epoch, 0
         st.best_state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
         if out:
@@ -509,7 +534,11 @@ def _copy_model(model: TimeModel, state: dict) -> TimeModel:
 
 
 def _finish(model, st: _State, config, training_info, seconds, n_train, n_val) -> TimeModel:
-    best = _copy_model(model, st.best_state if st.best_state is not None else model.state_dict())
+    if st.best_state is None:
+        raise ValueError(f"training diverged: the validation loss was not finite in any of the {st.epoch} epochs "
+                         f"(last {st.history[-1][2] if st.history else float('nan'):.3e}), so no model was saved; "
+                         "lower --lr or check the data")
+    best = _copy_model(model, st.best_state)
     best.training_info = {**(training_info or {}), "config": asdict(config), "best_epoch": st.best_epoch,
                           "best_val_loss": st.best_val, "epochs_run": st.epoch, "train_pairs": n_train,
                           "val_pairs": n_val, "train_seconds": round(seconds, 2), "history": st.history,
@@ -618,6 +647,8 @@ def run_sweep(q0, q1, t, *, signature: dict | None, base: TrainConfig, trials: i
 
 def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the ``warp-etaik train`` options to ``parser``."""
+    from .console import add_output_arguments
+
     d = TrainConfig()
     parser.add_argument("--data", required=True, help="data-set folder (from `warp-etaik dataset`)")
     parser.add_argument("--out", required=True, help="checkpoint path (best model, written atomically)")
@@ -640,7 +671,7 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     parser.add_argument("--sweep-epochs", type=int, default=None, help="epochs per sweep trial (default epochs/10)")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch CPU threads (default: torch's choice; 1 is often fastest for small models)")
-    parser.add_argument("--quiet", action="store_true", help="no per-epoch lines")
+    add_output_arguments(parser)  # --quiet: no per-epoch lines
     return parser
 
 
@@ -677,12 +708,10 @@ def _finished_model(path: str, config: TrainConfig, info: dict) -> bool:
 
 def run_train(args: argparse.Namespace) -> int:
     """Run ``warp-etaik train`` with parsed arguments; returns the exit code."""
+    from .console import set_threads
     from .dataset import load_dataset, load_rank_set
 
-    if args.threads:
-        import torch
-
-        torch.set_num_threads(int(args.threads))
+    set_threads(args.threads)
     q0, q1, t, meta, cols = load_dataset(args.data, columns=True)
     config = _config_from_args(args)
     sig = signature_from_meta(meta)
@@ -712,10 +741,24 @@ def run_train(args: argparse.Namespace) -> int:
     with contextlib.suppress(FileNotFoundError):
         os.unlink(args.out + ".state")
     info = model.training_info
-    print(f"best epoch {info['best_epoch']} of {info['epochs_run']} (val MSE {info['best_val_loss']:.3e}, "
+    print(f"best epoch {info['best_epoch'] + 1} of {info['epochs_run']} (val MSE {info['best_val_loss']:.3e}, "
           f"{info['train_seconds']:.1f} s); saved {args.out}")
     print(format_metrics(model.metrics))
+    warning = ranking_warning(model.metrics)
+    if warning:
+        print(f"warning: {warning}", file=sys.stderr)
     return 0
+
+
+def ranking_warning(metrics: dict) -> str | None:
+    """A warning when the model ranks held-out goals of one start worse than the distance surrogate (the
+    decision the solver makes with it), else ``None``. ``metrics``: from :func:`evaluate_predictors`."""
+    model, dist = metrics["model"].get("rank_acc"), metrics["distance"].get("rank_acc")
+    if model is None or dist is None or not (math.isfinite(model) and math.isfinite(dist)) or model >= dist:
+        return None
+    return (f"the model ranks held-out goals worse than the distance surrogate (rank acc {model:.4f} against "
+            f"{dist:.4f}): with it the solver would pick slower goals than with objective 'distance'. Train on "
+            "more pairs or for more epochs (or try --base closed_form) before using it")
 
 
 train_main = run_train
