@@ -132,6 +132,7 @@ def test_scan_reports_an_unreachable_view_and_takes_the_systems_own_options(tmp_
                  "--no-reorder", "--method", "distance", "--compare", "--out", str(out), "--quiet"]) == 0
     report = json.loads((out / "report.json").read_text())
     assert report["config"]["enable"] == []
+    assert report["config"]["views"] == 2  # the views of the file, not the --views default
     m = report["methods"]["distance"]
     assert m["success"] is False and [v["success"] for v in m["views"]] == [True, False]
     assert m["views"][1]["position_error"] > 1.0
@@ -155,3 +156,57 @@ def test_reports_are_strict_json_written_atomically(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         atomic_write(path, half, mode="w")
     assert open(path).read() == before and os.listdir(tmp_path) == ["report.json"]
+
+
+def test_a_complete_report_is_kept_unless_forced(scan_run, tmp_path, capsys):
+    """A typo in any input leaves a finished scan as it was; a correct rerun into it is refused without --force;
+    with --force the new scan replaces the report and the old plots and recordings go."""
+    import shutil
+
+    _, done = scan_run
+    out = tmp_path / "done"
+    shutil.copytree(done, out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    for argv, match in ((["--model", str(tmp_path / "typo.pt")], "no time-model checkpoint"),
+                        (["--views", "2", "--method", "distance", "--compare"], "holds a complete scan"),
+                        (["--top-k", "0"], "top_k"), (["--num-seeds", "0"], "num_seeds"),
+                        (["--dwell", "-1"], "dwell")):
+        assert main(["scan", *argv, "--out", str(out), "--quiet"]) == 2
+        assert match in capsys.readouterr().err
+        assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert main(["scan", "--views", "2", "--method", "distance", "--compare", "--num-seeds", "8", "--top-k", "1",
+                 "--no-simulate", "--no-reorder", "--force", "--out", str(out), "--quiet"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["complete"] and list(report["methods"]) == ["distance"]
+    left = {p.name for p in out.iterdir()}
+    assert not any(n.startswith("scan_") for n in left), left  # the old run's recordings
+    assert "profiles_closed-form.png" not in left and set(report["plots"]) <= left
+
+
+def test_bad_inputs_leave_no_output_folder(tmp_path, capsys):
+    for argv, match in ((["--model", "typo.pt"], "no time-model checkpoint"), (["--top-k", "0"], "top_k"),
+                        (["--num-seeds", "0"], "num_seeds"), (["--dwell", "nan"], "dwell"),
+                        (["--threads", "0"], "--threads"), (["--system", "nope"], "unknown system")):
+        out = tmp_path / "new"
+        assert main(["scan", *argv, "--out", str(out)]) == 2
+        assert match in capsys.readouterr().err
+        assert not out.exists(), argv
+
+
+def test_summary_table_without_simulation_and_view_times_by_view(capsys):
+    from warp_etaik.plots import times_by_view
+    from warp_etaik.scan import MethodResult, format_summary, summary_rows
+
+    a = MethodResult(name="eta-ik", toppra_total=6.0, solve_time=1.5, greedy_total=7.0, sequence_total=6.5,
+                     reordered_total=6.2, executed="reordered", success=True)
+    b = MethodResult(name="distance", toppra_total=8.0, solve_time=0.5, greedy_total=9.0, sequence_total=8.5,
+                     reordered_total=8.2, executed="sequence", success=True)
+    rows = summary_rows({"eta-ik": a, "distance": b}, "eta-ik")
+    assert [r["time_over_main"] for r in rows] == [1.0, pytest.approx(8.0 / 6.0)]
+    table = format_summary(rows)
+    assert "nan" not in table and "scan time / eta-ik's" in table and "IK solve [s]" in table
+    assert "max reached err [mm]" in table and "not simulated" in table
+    # two methods that visit the views in other orders: bars are by view, each with its place in the order
+    t, place = times_by_view([{"view": 2, "time": 1.0}, {"view": 0, "time": 2.0}, {"view": 1, "time": 3.0}], 3)
+    np.testing.assert_array_equal(t, [2.0, 3.0, 1.0])
+    np.testing.assert_array_equal(place, [2, 3, 1])

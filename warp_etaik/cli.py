@@ -1,11 +1,17 @@
-"""The ``warp-etaik`` command line: scan, dataset, train, evaluate."""
+"""The ``warp-etaik`` command line: scan, dataset, train, evaluate.
+
+Every subcommand takes ``--quiet``, ``--no-progress`` and ``--verbose`` (see :mod:`warp_etaik.console`);
+bad input prints one ``error:`` line and exits with status 2.
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
 
-__all__ = ["main"]
+from .console import HelpFormatter, add_output_arguments
+
+__all__ = ["build_parser", "main"]
 
 
 def _add_scan(sub):
@@ -13,38 +19,55 @@ def _add_scan(sub):
 
     d = ScanConfig()
     p = sub.add_parser("scan", help="simulate a sequence scan of a held object (the main job)",
+                       formatter_class=HelpFormatter,
                        description="Solve a sequence of object-centric views with ETA-IK and a comparison method, "
-                                   "optimise the chain, time it with TOPPRA and validate it in Newton.")
-    p.add_argument("--system", default=d.system, help="bundled system name or system TOML (default %(default)s)")
+                                   "optimise the chain, time it with TOPPRA and validate it in Newton. Writes "
+                                   "report.json, plots and recordings to --out and prints a summary table "
+                                   "(its columns are explained in README.md).")
+    p.add_argument("--system", default=d.system, help="bundled system name or system TOML file")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--views", type=int, default=d.views, help="number of views on the sphere cap (%(default)s)")
-    g.add_argument("--views-file", help="JSON or CSV file of relative poses [x y z qx qy qz qw]")
-    p.add_argument("--standoff", type=float, default=d.standoff, help="sensor distance [m] (%(default)s)")
-    p.add_argument("--cap-angle", type=float, default=d.cap_angle, help="half-angle of the view cap [deg]")
-    p.add_argument("--method", default=d.method, choices=sorted(METHODS))
-    p.add_argument("--compare", nargs="*", default=list(d.compare), choices=sorted(METHODS))
-    p.add_argument("--num-seeds", type=int, default=d.num_seeds)
+    g.add_argument("--views", type=int, default=d.views, help="number of views on the sphere cap")
+    g.add_argument("--views-file", help="JSON or CSV file of relative poses [x y z qx qy qz qw], one per view")
+    p.add_argument("--standoff", type=float, default=d.standoff, help="sensor distance from the object centre [m]")
+    p.add_argument("--cap-angle", type=float, default=d.cap_angle, help="half-angle of the cap of views [deg]")
+    p.add_argument("--method", default=d.method, choices=sorted(METHODS),
+                   help="main method (eta-ik: the MLP time model; closed-form: the exact straight-line time; "
+                        "distance: the joint-distance surrogate; pose: no time term)")
+    p.add_argument("--compare", nargs="*", default=list(d.compare), choices=sorted(METHODS), metavar="METHOD",
+                   help="methods to compare with the main one (the flag alone: none)")
+    p.add_argument("--num-seeds", type=int, default=d.num_seeds, help="IK seeds per problem")
     p.add_argument("--top-k", type=int, default=d.top_k, help="candidates kept per view and start")
-    p.add_argument("--no-reorder", action="store_true", help="keep the given view order")
-    p.add_argument("--no-simulate", action="store_true", help="skip the Newton validation")
-    p.add_argument("--model", help="time-model checkpoint for eta-ik (default: the bundled one)")
-    p.add_argument("--enable", nargs="*", default=None,
-                   help="optional obstacles to switch on (default: viewpoint_sphere where the system has it)")
-    p.add_argument("--device", help="Warp device, e.g. cpu or cuda:0")
-    p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--out", default=d.out, help="output folder (%(default)s)")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--no-reorder", action="store_true", help="keep the given view order (no 2-opt tour)")
+    p.add_argument("--no-simulate", action="store_true", help="skip the Newton validation (and its recordings)")
+    p.add_argument("--dwell", type=float, default=d.dwell,
+                   help="pause at every view before the next move [s] (in the trajectory, the simulation and the "
+                        "profile plots; not in the table's scan time)")
+    p.add_argument("--model", help="time model of eta-ik: a checkpoint file or a bundled model's name such as "
+                                   "ur5_iiwa-toppra (default: the system's bundled collision-aware model)")
+    p.add_argument("--enable", action="extend", nargs="*", default=None, metavar="OPT",
+                   help="optional obstacles to switch on (default: viewpoint_sphere where the system has it; "
+                        "the flag alone: none)")
+    p.add_argument("--device", help="Warp device, e.g. cpu or cuda:0 (default: Warp's default device)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads for the MLP time model (default: warp_etaik.threads.torch_threads_for, one "
+                        "thread for batches of up to 65536 problems x seeds, as a scan's)")
+    p.add_argument("--seed", type=int, default=d.seed, help="solver seed")
+    p.add_argument("--out", default=d.out, help="output folder")
+    p.add_argument("--force", action="store_true",
+                   help="replace a complete report.json in --out (and its plots and recordings)")
+    add_output_arguments(p)
     p.set_defaults(func=_run_scan)
 
 
 def _run_scan(a):
+    from .console import show_bars, show_lines
     from .scan import ScanConfig, format_summary, run_scan
 
     cfg = ScanConfig(system=a.system, views=a.views, views_file=a.views_file, standoff=a.standoff,
                      cap_angle=a.cap_angle, method=a.method, compare=tuple(a.compare), num_seeds=a.num_seeds,
                      top_k=a.top_k, reorder=not a.no_reorder, simulate=not a.no_simulate, model=a.model,
                      enable=None if a.enable is None else tuple(a.enable), device=a.device, seed=a.seed, out=a.out,
-                     progress=not a.quiet)
+                     dwell=a.dwell, progress=show_bars(a), log=show_lines(a), force=a.force, threads=a.threads)
     report = run_scan(cfg)
     print(f"\nscan of {len(report['views'])} views on {report['system']['name']} -> {a.out}/report.json\n")
     print(format_summary(report["summary"]))
@@ -59,13 +82,26 @@ def _add_optional(sub, module: str, name: str, help_: str):
         mod = importlib.import_module(f"warp_etaik.{module}")
     except ImportError:
         return
-    p = sub.add_parser(name, help=help_)
+    p = sub.add_parser(name, help=help_, description=help_, formatter_class=HelpFormatter)
     getattr(mod, f"add_{name}_arguments")(p)
     p.set_defaults(func=getattr(mod, f"run_{name}"))
 
 
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("warp-etaik")
+    except metadata.PackageNotFoundError:  # run from a source tree that is not installed
+        from . import __version__
+
+        return __version__
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="warp-etaik", description="Execution-time-aware dual-arm IK on Warp")
+    parser = argparse.ArgumentParser(prog="warp-etaik", description="Execution-time-aware dual-arm IK on Warp",
+                                     formatter_class=HelpFormatter)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_scan(sub)
     _add_optional(sub, "dataset", "dataset", "generate a start-goal execution-time dataset")
@@ -75,9 +111,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from .console import quiet_warp
+
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        quiet_warp(verbose=getattr(args, "verbose", False))
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print("\ninterrupted: partial results were written", file=sys.stderr)

@@ -15,6 +15,8 @@ Per method (``eta-ik``, ``distance``, ``closed-form``, ``pose``):
 
 from __future__ import annotations
 
+import contextlib
+import json
 import math
 import os
 import time
@@ -53,6 +55,13 @@ class ScanConfig:
         enable: Optional obstacles to switch on (``None``, the default: the viewpoint sphere where the
             system has one, as the bundled ``ur5_iiwa``).
         device: Warp device; seed: solver seed; out: output folder.
+        dwell: Pause at every view [s]: the sensor holds still there before the next move. The scan's
+            duration is the sum of the move times plus ``dwell`` per view; the table's scan time is the
+            moves only.
+        progress: Progress bars (on stderr); log: progress lines (such as the note that the first run
+            compiles the simulation kernels).
+        force: Replace a complete ``report.json`` in ``out`` (refused otherwise).
+        threads: torch CPU threads (``None``: as torch or the library chooses).
     """
 
     system: str = "ur5_iiwa"
@@ -73,6 +82,9 @@ class ScanConfig:
     out: str = "scan_out"
     dwell: float = 0.2
     progress: bool = True
+    log: bool = True
+    force: bool = False
+    threads: int | None = None
 
 
 @dataclass
@@ -93,12 +105,6 @@ class MethodResult:
 
 
 # ---------------------------------------------------------------------- helpers
-def _bar(total, desc, enabled):
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, disable=not enabled, leave=False, dynamic_ncols=True)
-
-
 def check_output_dir(out: str) -> str:
     """Create ``out`` and check it is writable (clear error otherwise)."""
     try:
@@ -139,21 +145,23 @@ def default_model_path(system_name: str, labels: tuple[str, ...] = ("trajopt", "
     return None
 
 
-def _make_solver(system, method: str, cfg: ScanConfig):
+def _load_time_model(system, cfg: ScanConfig):
+    """The time model of ``eta-ik``: ``cfg.model`` (a path or a bundled model's name), else the bundled one."""
+    from .time_model import TimeModel
+
+    path = cfg.model if cfg.model is not None else default_model_path(system.name)
+    if path is None:
+        raise ValueError(f"method 'eta-ik' needs a time model: no bundled model for system {system.name!r}; "
+                         "train one (warp-etaik dataset ... && warp-etaik train ...) and pass --model")
+    return TimeModel.load(path, system=system, device=cfg.device)
+
+
+def _make_solver(system, method: str, cfg: ScanConfig, model=None):
     from .solver import Solver
 
     objective, _ = METHODS[method]
-    model = None
-    if objective == "mlp":
-        from .time_model import TimeModel
-
-        path = cfg.model if cfg.model is not None else default_model_path(system.name)
-        if path is None:
-            raise ValueError(f"method 'eta-ik' needs a time model: no bundled model for system {system.name!r}; "
-                             "train one (warp-etaik dataset ... && warp-etaik train ...) and pass --model")
-        model = TimeModel.load(path, system=system, device=cfg.device)  # a path or a bundled model's name
-    return Solver(system, objective=objective, time_model=model, num_seeds=cfg.num_seeds, device=cfg.device,
-                  seed=cfg.seed)
+    return Solver(system, objective=objective, time_model=model if objective == "mlp" else None,
+                  num_seeds=cfg.num_seeds, device=cfg.device, seed=cfg.seed)
 
 
 # ---------------------------------------------------------------------- the per-method pipeline
@@ -243,16 +251,18 @@ def _execute(system, q0, plan, layers, views, dwell, device=None):
     return traj, moves, float(np.sum(times))
 
 
-def _run_method(system, name, cfg, views, q0, report, out, bars):
+def _run_method(system, name, solver, cfg, views, q0, report, out):
+    from .console import progress_bar
     from .sequence import EdgeCostTable, plan_sequence, reorder_views
 
     objective, select = METHODS[name]
-    solver = _make_solver(system, name, cfg)
     mr = MethodResult(name=name)
-    bar = _bar(len(views), f"{name}: solve", bars)
+    bar = progress_bar(len(views), f"{name}: solve", cfg.progress)
+    if cfg.log and not _kernels_cached("warp_etaik.kernels.lbfgs"):
+        bar.write("compiling the solver kernels (first run only; about half a minute on a CPU, then cached)...")
     greedy, layers, per_view, mr.solve_time = _candidates(system, solver, select, views, q0, cfg.top_k, bar)
     bar.close()
-    phases = _bar(4 if cfg.simulate else 2, f"{name}: sequence", bars)
+    phases = progress_bar(4 if cfg.simulate else 2, f"{name}: sequence", cfg.progress)
     table = EdgeCostTable(system, q0, layers)
     plans = {"greedy": _greedy_as_plan(table, greedy), "sequence": plan_sequence(table)}
     if cfg.reorder:
@@ -278,6 +288,8 @@ def _run_method(system, name, cfg, views, q0, report, out, bars):
     if cfg.simulate:
         from .sim import simulate, write_recording
 
+        if cfg.log and not _kernels_cached("newton._src.solvers.featherstone"):
+            phases.write("compiling the simulation kernels (first run only; a few minutes on a CPU, then cached)...")
         phases.set_description(f"{name}: simulate")
         sim = simulate(system, traj, device=cfg.device or "cpu")
         mr.simulation = _sim_summary(system, sim, moves)
@@ -290,6 +302,20 @@ def _run_method(system, name, cfg, views, q0, report, out, bars):
     report["methods"][name] = _method_json(mr, traj)
     write_json(os.path.join(out, "report.json"), report)
     return mr, traj
+
+
+def _kernels_cached(module: str) -> bool:
+    """Whether Warp's kernel cache holds a build of the Warp module ``module`` (by an earlier run), so that
+    what needs it starts without compiling first (the solver: half a minute on a CPU, the simulation: minutes).
+    A guess for the progress lines: a module whose code changed since compiles again."""
+    import warp as wp
+
+    wp.init()  # sets the cache folder (nothing to do when already initialised)
+    folder = getattr(wp.config, "kernel_cache_dir", None)
+    try:
+        return bool(folder) and any(name.startswith(f"wp_{module}") for name in os.listdir(folder))
+    except OSError:
+        return False
 
 
 def _sim_summary(system, sim, moves):
@@ -321,15 +347,61 @@ def _method_json(mr: MethodResult, traj) -> dict:
 
 
 # ---------------------------------------------------------------------- entry point
+def _previous_report(out: str, force: bool) -> dict | None:
+    """The ``report.json`` already in ``out`` (``None``: none). A complete one is refused without ``force``,
+    and so is a file that is not a scan report."""
+    path = os.path.join(out, "report.json")
+    if not os.path.exists(path):
+        return None
+    try:
+        with open(path) as f:
+            old = json.load(f)
+        complete = bool(old.get("complete"))
+    except (OSError, ValueError, AttributeError):
+        old, complete = None, None
+    if force:
+        return old
+    if complete is None:
+        raise ValueError(f"{path} exists and is not a scan report; pass --force to replace it, or choose another "
+                         "--out")
+    if complete:
+        raise ValueError(f"{path} holds a complete scan (finished {old.get('finished', '?')}); pass --force to "
+                         "replace it and its plots and recordings, or choose another --out")
+    return old
+
+
+def _remove_outputs(out: str, old: dict | None) -> None:
+    """Delete the plots and recordings an earlier scan in ``out`` listed, so that none is left beside the new
+    report (files this run writes again are replaced anyway)."""
+    if not isinstance(old, dict):
+        return
+    names = list(old.get("plots") or [])
+    for m in (old.get("methods") or {}).values():
+        names += list(((m or {}).get("simulation") or {}).get("recording") or [])
+    for name in names:
+        if isinstance(name, str) and os.path.basename(name) == name:
+            with contextlib.suppress(OSError):
+                os.remove(os.path.join(out, name))
+
+
 def run_scan(cfg: ScanConfig) -> dict:
     """Run a scan simulation; writes ``report.json``, plots and recordings into ``cfg.out``.
 
+    Every input (methods, device, system and its options, views, the time model, solver options) is
+    checked before the output folder is touched. A complete ``report.json`` already in ``cfg.out`` is
+    refused unless ``cfg.force``; then, as after an interrupted scan, the earlier report's plots and
+    recordings are deleted before the new scan writes its own.
+
     Returns:
         The report (also in ``report.json``); ``report["complete"]`` is False when interrupted.
+
+    Raises:
+        ValueError: a bad input, naming it, or an output folder that holds a complete scan.
     """
-    from ._src.checks import check_real
+    from ._src.checks import check_int, check_real
     from .devices import warp_device
     from .system import load_system, system_options
+    from .threads import check_threads, torch_threads
     from .viewpoints import load_views, sphere_views
 
     for m in (cfg.method, *cfg.compare):
@@ -339,27 +411,41 @@ def run_scan(cfg: ScanConfig) -> dict:
     if not cfg.views_file:
         check_real("cap_angle (--cap-angle)", cfg.cap_angle, positive=True, upper=180.0,
                    what="a half-angle in (0, 180] degrees")
-    out = check_output_dir(cfg.out)
+    check_real("dwell (--dwell)", cfg.dwell, what="a pause >= 0 [s]")
+    for name in ("top_k", "num_seeds"):
+        check_int(f"{name} (--{name.replace('_', '-')})", getattr(cfg, name), 1)
+    check_threads(cfg.threads)
+    old = _previous_report(os.path.abspath(cfg.out), cfg.force) if os.path.isdir(cfg.out) else None
     if cfg.enable is None:
         cfg = replace(cfg, enable=tuple(n for n in ("viewpoint_sphere",) if n in system_options(cfg.system)))
     system = load_system(cfg.system, enable=cfg.enable)
     views = load_views(cfg.views_file) if cfg.views_file else sphere_views(
         cfg.views, standoff=cfg.standoff, cap_angle=math.radians(cfg.cap_angle))
+    cfg = replace(cfg, views=len(views))  # the report records the views scanned, also those of a file
     q0 = home_configuration(system)
     if system.min_distance(q0[None])[0] < 0:
         raise ValueError(f"the home configuration of {system.name!r} is in collision")
+    methods = list(dict.fromkeys((cfg.method, *cfg.compare)))
+    model = _load_time_model(system, cfg) if any(METHODS[m][0] == "mlp" for m in methods) else None
+    solvers = {name: _make_solver(system, name, cfg, model) for name in methods}
+    # every input is good: now the output folder
+    out = check_output_dir(cfg.out)
+    _remove_outputs(out, old)
     report = dict(complete=False, config=asdict(cfg), system=system.fingerprint(), views=views, q_start=q0,
                   joint_names=system.joint_names, methods={}, started=time.strftime("%Y-%m-%d %H:%M:%S"))
     write_json(os.path.join(out, "report.json"), report)
-    methods = list(dict.fromkeys((cfg.method, *cfg.compare)))
     results, trajs = {}, {}
     from .plots import plot_scan
 
+    # torch's threads for the MLP: --threads, else the library's choice for a solve's rows (starts x seeds)
+    rows = cfg.num_seeds * (1 + 3 * cfg.top_k) if model is not None else None
     try:
         for name in methods:
-            results[name], trajs[name] = _run_method(system, name, cfg, views, q0, report, out, cfg.progress)
+            with torch_threads(cfg.threads, rows=rows):
+                results[name], trajs[name] = _run_method(system, name, solvers.pop(name), cfg, views, q0, report,
+                                                         out)
         report["summary"] = summary_rows(results, cfg.method)
-        report["plots"] = plot_scan(system, results, trajs, out)
+        report["plots"] = plot_scan(system, results, trajs, out, dwell=cfg.dwell)
         report["complete"] = True
     except KeyboardInterrupt:
         report["interrupted"] = True
@@ -371,32 +457,63 @@ def run_scan(cfg: ScanConfig) -> dict:
     return report
 
 
+def _max_reached(sim: dict, key: str) -> float:
+    per = sim.get("per_view") or []
+    return max((float(v[key]) for v in per), default=math.nan)
+
+
 def summary_rows(results: dict, main: str) -> list[dict]:
-    """One row per method: totals, speed-up of the main method over each, success, validation."""
+    """One row per method: totals, this method's scan time over the main method's, success, validation.
+
+    Keys: ``method``; ``main`` (this is the main method); ``solve_time`` [s] (the IK solves' compute time
+    over all views); ``greedy``, ``sequence``, ``reordered`` [s] (closed-form chain times of the three
+    plans), ``executed`` (the plan run); ``toppra_total`` [s] (the scan time: TOPPRA times of the executed
+    moves, dwells not included); ``time_over_main`` (``toppra_total`` / the main method's: above 1, the
+    main method's scan is that many times faster); ``success``; ``straight_line_collisions`` (moves
+    detoured by the planner), ``unplanned_collisions`` (moves left colliding); and from the Newton
+    simulation (NaN / ``None`` without it) ``max_tracking_error`` [rad], ``max_reached_position_error``
+    [m] and ``max_reached_rotation_error`` [rad] (the relative pose reached at each view's arrival against
+    its target, largest over the views), ``collided``.
+    """
     rows = []
     base = {k: r.toppra_total for k, r in results.items()}
     for k, r in results.items():
         sim = r.simulation or {}
-        rows.append(dict(method=k, greedy=r.greedy_total, sequence=r.sequence_total, reordered=r.reordered_total,
-                         executed=r.executed, toppra_total=r.toppra_total,
-                         speedup_of_main=(base[k] / base[main]) if main in base and base[main] > 0 else math.nan,
+        rows.append(dict(method=k, main=k == main, solve_time=r.solve_time, greedy=r.greedy_total,
+                         sequence=r.sequence_total, reordered=r.reordered_total, executed=r.executed,
+                         toppra_total=r.toppra_total,
+                         time_over_main=(base[k] / base[main]) if main in base and base[main] > 0 else math.nan,
                          success=r.success, straight_line_collisions=r.straight_line_collisions,
                          unplanned_collisions=r.unplanned_collisions,
                          max_tracking_error=sim.get("max_tracking_error", math.nan),
-                         collided=sim.get("collided"), solve_time=r.solve_time))
+                         max_reached_position_error=_max_reached(sim, "reached_position_error"),
+                         max_reached_rotation_error=_max_reached(sim, "reached_rotation_error"),
+                         collided=sim.get("collided")))
     return rows
 
 
+def _num(v, fmt: str, scale: float = 1.0, suffix: str = "") -> str:
+    """A table number, or a dash where there is none (NaN, ``None``)."""
+    if v is None or not math.isfinite(float(v)):
+        return "-"
+    return format(scale * float(v), fmt) + suffix
+
+
 def format_summary(rows: list[dict]) -> str:
-    """The summary table printed at the end of a scan."""
-    head = ("method", "greedy [s]", "sequence [s]", "reordered [s]", "executed", "scan time [s]",
-            "main speed-up", "IK success", "detoured moves", "colliding moves", "max track err [rad]",
+    """The summary table printed at the end of a scan (the columns: :func:`summary_rows`, README.md)."""
+    main = next((r["method"] for r in rows if r.get("main")), None)
+    head = ("method", "IK solve [s]", "greedy [s]", "sequence [s]", "reordered [s]", "executed", "scan time [s]",
+            f"scan time / {main}'s" if main else "scan time / main's", "IK success", "detoured moves",
+            "colliding moves", "max track err [rad]", "max reached err [mm]", "max reached err [rad]",
             "sim collision")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        vals = (r["method"], f"{r['greedy']:.3f}", f"{r['sequence']:.3f}", f"{r['reordered']:.3f}", r["executed"],
-                f"{r['toppra_total']:.3f}", f"{r['speedup_of_main']:.3f}x", "yes" if r["success"] else "NO",
-                str(r["straight_line_collisions"]), str(r["unplanned_collisions"]), f"{r['max_tracking_error']:.4f}",
+        vals = (r["method"], _num(r["solve_time"], ".2f"), _num(r["greedy"], ".3f"), _num(r["sequence"], ".3f"),
+                _num(r["reordered"], ".3f"), r["executed"], _num(r["toppra_total"], ".3f"),
+                _num(r["time_over_main"], ".3f", suffix="x"), "yes" if r["success"] else "NO",
+                str(r["straight_line_collisions"]), str(r["unplanned_collisions"]),
+                _num(r["max_tracking_error"], ".4f"), _num(r["max_reached_position_error"], ".2f", 1e3),
+                _num(r["max_reached_rotation_error"], ".4f"),
                 {True: "YES", False: "none", None: "not simulated"}[r["collided"]])
         lines.append("| " + " | ".join(vals) + " |")
     return "\n".join(lines)
