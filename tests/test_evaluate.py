@@ -285,3 +285,46 @@ def test_unknown_experiment_and_unwritable_out(tmp_path, capsys):
     (tmp_path / "file").write_text("x")
     assert main(["evaluate", "--experiment", "general", "--instances", "1", "--out", str(tmp_path / "file" / "o")]) == 2
     assert "not writable" in capsys.readouterr().err
+
+
+def test_model_takes_a_bundled_name_as_scan_does(tmp_path):
+    from warp_etaik.time_model import bundled_model_path
+
+    cfg = resolve_config(EvalConfig(experiment="general", model="dual_franka-toppra", device="cpu"))
+    assert cfg.model == "dual_franka-toppra"
+    from warp_etaik.evaluate import _model_path
+
+    assert _model_path("dual_franka-toppra") == bundled_model_path("dual_franka-toppra")
+    with pytest.raises(ValueError, match="--model: no such file 'dual_franka-typo', nor a bundled model"):
+        resolve_config(EvalConfig(experiment="general", model="dual_franka-typo", device="cpu"))
+
+
+def test_row_descriptions_and_headline_say_which_row():
+    from warp_etaik.evaluate import RowResult, RowSpec, headline, row_specs
+
+    cfg = resolve_config(EvalConfig(experiment="general", seeds=(20,), newton_seeds=(1, 20), device="cpu"))
+    newton = [s for s in row_specs(cfg, False) if s.kind == "newton"]
+    assert len(newton) == 2 and len({s.note for s in newton}) == 2 and len({s.label for s in newton}) == 2
+    rows = {"eta-mlp-20": RowResult(spec=RowSpec("eta-mlp-20", "l", "eta", objective="mlp", seeds=20), n=0,
+                                    q=np.zeros((0, 1)), exec_time=np.zeros(0), joint_distance=np.zeros(0),
+                                    weighted_distance=np.zeros(0), success=np.zeros(0, bool),
+                                    position_error=np.zeros(0), rotation_error=np.zeros(0),
+                                    min_distance=np.zeros(0), within_limits=np.zeros(0, bool))}
+    h = headline(cfg, rows)
+    assert h["rows"][0] == "eta-mlp-20" and h["what"].startswith("ETA-IK-20 with the time model")
+    assert "--seeds 2000" in h["what"]
+
+
+def test_resume_mismatch_advice_names_the_original_command(run, tmp_path):
+    import warp_etaik.evaluate as ev
+
+    exp, _, out, report = run
+    if exp != "general":
+        pytest.skip("one experiment covers the message")
+    (tmp_path / "results.json").write_text((out / "results.json").read_text())
+    with pytest.raises(ValueError) as e:
+        ev.evaluate(ev.EvalConfig(experiment=exp, instances=5, seeds=(4, 16), lbfgs_iters=21, mppi_iters=1,
+                                  latency_queries=1, device="cpu", workers=1, progress=False, log=False,
+                                  out=str(tmp_path), resume=True, newton_seeds=(1, 4), newton_iters=16))
+    msg = str(e.value)
+    assert f"rerun its command `{report['command']} --resume`" in msg and "choose another --out" in msg

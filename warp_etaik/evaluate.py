@@ -31,6 +31,7 @@ solutions ``q``; rewritten after every row, ``"complete": false`` until the end)
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -131,6 +132,8 @@ class EvalConfig:
         device: Warp device; seed: seed of the instances and of the solvers; out: output folder.
         resume: Keep the finished rows of an interrupted run in ``out`` (its ``results.json`` must
             have the same settings) and run only the rest.
+        progress: Progress bars (one per row, on stderr); log: progress lines (one per finished row).
+        threads: torch CPU threads for the MLP rows (``None``: as torch or the library chooses).
     """
 
     experiment: str = "general"
@@ -159,6 +162,8 @@ class EvalConfig:
     out: str | None = None
     progress: bool = True
     resume: bool = False
+    log: bool = True
+    threads: int | None = None
 
 
 @dataclass
@@ -232,6 +237,20 @@ def _device_name(device) -> str:
 
 
 # ---------------------------------------------------------------------- configuration
+def _model_path(name_or_path: str, flag: str = "--model") -> str:
+    """The checkpoint file of ``--model`` / ``--collision-model``: a file, or a bundled model's name (as
+    ``warp-etaik scan --model`` takes, e.g. ``ur5_iiwa-toppra``); ``ValueError`` naming the flag otherwise."""
+    from .time_model import bundled_model_names, bundled_model_path
+
+    if os.path.isfile(name_or_path):
+        return name_or_path
+    bundled = bundled_model_path(name_or_path) if os.sep not in name_or_path else None
+    if bundled is None:
+        raise ValueError(f"{flag}: no such file {name_or_path!r}, nor a bundled model of that name "
+                         f"({', '.join(bundled_model_names())})")
+    return bundled
+
+
 def resolve_config(cfg: EvalConfig) -> EvalConfig:
     """Fill experiment defaults and validate; raises ``ValueError`` with a clear message."""
     from .devices import warp_device
@@ -282,8 +301,11 @@ def resolve_config(cfg: EvalConfig) -> EvalConfig:
     if cfg.collision_model and cfg.experiment != "collision":
         raise ValueError("--collision-model applies to --experiment collision only")
     for name, p in (("--model", cfg.model), ("--collision-model", cfg.collision_model)):
-        if p is not None and not os.path.isfile(p):
-            raise ValueError(f"{name}: no such file {p!r}")
+        if p is not None:
+            _model_path(p, name)
+    from .threads import check_threads
+
+    check_threads(cfg.threads)
     warp_device(cfg.device, what="--device")
     from dataclasses import replace
 
@@ -383,8 +405,10 @@ def row_specs(cfg: EvalConfig, collision_aware: bool) -> list[RowSpec]:
     if cfg.experiment == "general":
         rows = [ref, conv]
         for s in cfg.newton_seeds:
+            seeds = "one seed, the start q0" if s == 1 else f"{s} seeds from Newton's Roberts low-discrepancy sampler"
             rows.append(RowSpec(f"newton-{s}", f"newton.ik LM, {s} seed{'s' if s > 1 else ''}", "newton", seeds=s,
-                                note="Newton's Levenberg-Marquardt IK, relative-pose objective, no collision cost"))
+                                note=f"Newton's Levenberg-Marquardt IK from {seeds}, relative-pose objective, "
+                                     "no collision cost"))
         names = {"distance": "dist.", "closed_form": "closed form", "mlp": "MLP"}
         for s in cfg.seeds:
             for obj in cfg.objectives:
@@ -449,12 +473,31 @@ def _check_rows(system, spec: RowSpec, q: np.ndarray, inst: dict, cfg: EvalConfi
     return dict(success=ok, position_error=pe, rotation_error=re, min_distance=md, within_limits=lim)
 
 
-def _make_result(system, spec, q, inst, cfg, n, **kw) -> RowResult:
+def _plan_steps(bar, steps: int) -> None:
+    """Add ``steps`` to the total of a row's progress bar (``None`` or disabled: nothing)."""
+    if bar is not None and not bar.disable:
+        bar.total = (bar.total or 0) + steps
+        bar.refresh()
+
+
+@contextlib.contextmanager
+def _step(bar, what: str):
+    """One step of a row's progress bar: ``what`` is shown while it runs."""
+    if bar is not None:
+        bar.set_postfix_str(what)
+    yield
+    if bar is not None:
+        bar.update(1)
+
+
+def _make_result(system, spec, q, inst, cfg, n, bar=None, **kw) -> RowResult:
     chk = _check_rows(system, spec, q, inst, cfg, n)
     q0 = inst["q0"][:n]
     from .timing import toppra_times
 
-    t = toppra_times(q0, q, system, workers=cfg.workers)
+    _plan_steps(bar, 1)
+    with _step(bar, f"TOPPRA times of {n} moves"):
+        t = toppra_times(q0, q, system, workers=cfg.workers)
     dq = q - q0
     return RowResult(spec=spec, n=n, q=q, exec_time=t, joint_distance=np.sum(dq ** 2, axis=1),
                      weighted_distance=np.sum((dq / system.velocity_limits) ** 2, axis=1), **chk, **kw)
@@ -468,9 +511,10 @@ def _n_for(spec: RowSpec, cfg: EvalConfig) -> int:
     return n
 
 
-def _run_eta(system, spec: RowSpec, inst: dict, cfg: EvalConfig, models: dict, log) -> RowResult:
+def _run_eta(system, spec: RowSpec, inst: dict, cfg: EvalConfig, models: dict, log, bar=None) -> RowResult:
     from .costs import Weights
     from .solver import Solver
+    from .threads import torch_threads
 
     n = _n_for(spec, cfg)
     w = Weights().with_(time=cfg.distance_weight if spec.objective == "distance" else cfg.time_weight)
@@ -482,17 +526,23 @@ def _run_eta(system, spec: RowSpec, inst: dict, cfg: EvalConfig, models: dict, l
     tgt = inst["target_absolute"] if spec.absolute else inst["target"]
     q0 = inst["q0"]
 
-    def solve(i, j):
-        return solver.solve(tgt[i:j], q0[i:j], select=spec.select, absolute=spec.absolute)
+    def solve(i, j):  # torch's threads: --threads, else the library's choice for the MLP's rows
+        with torch_threads(cfg.threads, rows=(j - i) * spec.seeds if spec.objective == "mlp" else None):
+            return solver.solve(tgt[i:j], q0[i:j], select=spec.select, absolute=spec.absolute)
 
-    solve(0, 1)  # warm-up: kernel compilation and buffers, not timed
     chunk = max(1, min(n, cfg.max_rows // spec.seeds))
+    n_lat = min(cfg.latency_queries, n) if chunk > 1 else 0
+    _plan_steps(bar, 1 + n_lat + math.ceil(n / chunk))
+    with _step(bar, "warm-up solve"):
+        solve(0, 1)  # warm-up: kernel compilation and buffers, not timed
     latency = []
-    if chunk > 1:
-        latency = [solve(i, i + 1).compute_time for i in range(min(cfg.latency_queries, n))]
+    for i in range(n_lat):
+        with _step(bar, f"single-query solve {i + 1} of {n_lat}"):
+            latency.append(solve(i, i + 1).compute_time)
     qs, solver_ok, time_term, batch = [], [], [], []
     for i in range(0, n, chunk):
-        r = solve(i, min(n, i + chunk))
+        with _step(bar, f"solve of instances {i}-{min(n, i + chunk) - 1}"):
+            r = solve(i, min(n, i + chunk))
         qs.append(r.q)
         solver_ok.append(r.success)
         time_term.append(r.terms["time"])
@@ -500,52 +550,62 @@ def _run_eta(system, spec: RowSpec, inst: dict, cfg: EvalConfig, models: dict, l
     if chunk == 1:
         latency = [b[0] for b in batch]
     extra = dict(solver_success=np.concatenate(solver_ok), time_term=np.concatenate(time_term))
-    return _make_result(system, spec, np.concatenate(qs), inst, cfg, n, latency=latency, batch_times=batch,
+    return _make_result(system, spec, np.concatenate(qs), inst, cfg, n, bar, latency=latency, batch_times=batch,
                         extra=extra)
 
 
-def _run_newton(system, spec: RowSpec, inst: dict, cfg: EvalConfig, log) -> RowResult:
+def _run_newton(system, spec: RowSpec, inst: dict, cfg: EvalConfig, log, bar=None) -> RowResult:
     from .baselines import NewtonRelativeIK
 
     n = _n_for(spec, cfg)
     chunk = max(1, min(n, cfg.max_rows // spec.seeds))
     tgt, q0 = inst["target"], inst["q0"]
+    n_lat = min(cfg.latency_queries, n) if chunk > 1 else 0
+    _plan_steps(bar, 1 + math.ceil(n / chunk) + (1 + n_lat if n_lat else 0))
     ik = NewtonRelativeIK(system, num_seeds=spec.seeds, iterations=cfg.newton_iters, problems=chunk,
                           device=cfg.device)
-    ik.solve(np.repeat(tgt[:1], chunk, axis=0), np.repeat(q0[:1], chunk, axis=0))  # warm-up
+    with _step(bar, "warm-up solve"):
+        ik.solve(np.repeat(tgt[:1], chunk, axis=0), np.repeat(q0[:1], chunk, axis=0))
     qs, batch = [], []
     for i in range(0, n, chunk):
         j = min(n, i + chunk)
         pad = chunk - (j - i)  # Newton preallocates for a fixed problem count: pad the last batch
         t_in = np.concatenate([tgt[i:j], np.repeat(tgt[j - 1:j], pad, axis=0)])
         q_in = np.concatenate([q0[i:j], np.repeat(q0[j - 1:j], pad, axis=0)])
-        r = ik.solve(t_in, q_in)
+        with _step(bar, f"solve of instances {i}-{j - 1}"):
+            r = ik.solve(t_in, q_in)
         qs.append(r["q"][: j - i])
         batch.append((r["compute_time"], j - i))
     latency = [b[0] for b in batch] if chunk == 1 else []
-    if chunk > 1 and cfg.latency_queries > 0:
+    if n_lat:
         one = NewtonRelativeIK(system, num_seeds=spec.seeds, iterations=cfg.newton_iters, problems=1,
                                device=cfg.device)
-        one.solve(tgt[:1], q0[:1])
-        latency = [one.solve(tgt[i:i + 1], q0[i:i + 1])["compute_time"] for i in range(min(cfg.latency_queries, n))]
-    return _make_result(system, spec, np.concatenate(qs), inst, cfg, n, latency=latency, batch_times=batch)
+        with _step(bar, "single-query warm-up"):
+            one.solve(tgt[:1], q0[:1])
+        latency = []
+        for i in range(n_lat):
+            with _step(bar, f"single-query solve {i + 1} of {n_lat}"):
+                latency.append(one.solve(tgt[i:i + 1], q0[i:i + 1])["compute_time"])
+    return _make_result(system, spec, np.concatenate(qs), inst, cfg, n, bar, latency=latency, batch_times=batch)
 
 
-def _add_collision_free_times(system, row: RowResult, inst: dict, cfg: EvalConfig) -> None:
+def _add_collision_free_times(system, row: RowResult, inst: dict, cfg: EvalConfig, bar=None) -> None:
     """Time every move of the row after collision-free trajectory generation: the straight line's
     TOPPRA time where it is free, the planner's detour where it collides (``inf`` where planning failed)."""
     from .trajopt import execution_times_straight_and_collision_free
 
-    et = execution_times_straight_and_collision_free(system, inst["q0"][:row.n], row.q, workers=cfg.workers,
-                                                     num_seeds=cfg.trajopt_seeds, iterations=cfg.trajopt_iters,
-                                                     device=cfg.device, seed=cfg.seed)
+    _plan_steps(bar, 1)
+    with _step(bar, f"collision-free times of {row.n} moves"):
+        et = execution_times_straight_and_collision_free(system, inst["q0"][:row.n], row.q, workers=cfg.workers,
+                                                         num_seeds=cfg.trajopt_seeds, iterations=cfg.trajopt_iters,
+                                                         device=cfg.device, seed=cfg.seed)
     row.cf_success = ~np.asarray(et.failed, dtype=bool)
     row.cf_time = np.where(row.cf_success, et.collision_free, math.inf)
     row.cf_method = [("straight" if not c else p.method) if p.success else f"failed: {p.reason}"
                      for p, c in zip(et.plans, et.straight_collides, strict=True)]
 
 
-_RESUME_IGNORED = ("out", "progress", "resume", "workers")
+_RESUME_IGNORED = ("out", "progress", "resume", "workers", "log", "threads")
 
 
 def _row_from_json(rj: dict, spec: RowSpec) -> RowResult:
@@ -595,8 +655,12 @@ def _resumed_rows(json_path: str, report: dict, specs: list) -> dict:
             continue
         diff = sorted(str(k) for k in a.keys() | b.keys() if a.get(k) != b.get(k)) \
             if isinstance(a, dict) and isinstance(b, dict) else []
+        command = old.get("command")
+        again = f"rerun its command `{command} --resume`" if command else "rerun it with its own options and --resume"
         raise ValueError(f"--resume: {json_path} is from a run with other {what}"
-                         + (f" ({', '.join(diff[:6])})" if diff else "") + "; use another --out or drop --resume")
+                         + (f" ({', '.join(diff[:6])})" if diff else "")
+                         + f". To continue that run, {again}; to start this one, choose another --out (or delete "
+                           f"{json_path})")
     by_key = {s.key: s for s in specs}
     return {rj["key"]: rj for rj in old.get("rows", []) if rj.get("key") in by_key
             and rj.get("spec") == json_safe(asdict(by_key[rj["key"]]))}
@@ -674,6 +738,10 @@ def headline(cfg: EvalConfig, rows: dict) -> dict:
         if mlp:
             pick = [k for s, k in mlp if s == 2000] or [k for s, k in mlp if s <= 2000][-1:] or [mlp[0][1]]
             num = pick[0]
+            seeds = rows[num].spec.seeds
+            if seeds != 2000:  # say which row the ratio is of: the paper's is of its 2,000-seed row
+                out["what"] = (f"ETA-IK-{_short(seeds)} with the time model / single-seed conventional IK, mean "
+                               f"TOPPRA time (the paper's ratio is of ETA-IK-2k; pass --seeds 2000 for that row)")
         den = "conventional"
     elif cfg.experiment == "ablation":
         num, den = "D", "reference"
@@ -862,7 +930,7 @@ def plot_results(report: dict, rows: dict, out: str) -> list[str]:
     ax.set_yticklabels([lab for lab, _, _ in items])
     ax.invert_yaxis()
     ax.set_xlabel("mean execution time [s]")
-    ax.legend()
+    ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=2, frameon=False)  # above the axes: over no bar
     ax.grid(axis="x", alpha=0.3)
     ax2.bar([0, 1], [np.nan if h.get("ours") is None else h["ours"], h["paper"]], color=["C0", "C1"])
     ax2.set_xticks([0, 1])
@@ -908,18 +976,18 @@ def _load_models(system, cfg: EvalConfig, specs_need: set, notes: list) -> tuple
             raise ValueError(str(e)) from None
 
     if "time" in specs_need:
-        path = cfg.model or bundled_model_path(f"{system.name}-toppra")
-        if path is None or not os.path.isfile(path):
+        path = _model_path(cfg.model) if cfg.model else bundled_model_path(f"{system.name}-toppra")
+        if path is None:
             raise ValueError(f"no time model for {system.name!r} (no --model, none bundled as "
                              f"assets/models/{system.name}-toppra.pt); pass --model")
         models["time"] = load(path)
         info["time"] = dict(path=path, collision_aware=models["time"].collision_aware)
     if "collision" in specs_need:
-        path = cfg.collision_model
+        path = _model_path(cfg.collision_model, "--collision-model") if cfg.collision_model else None
         if path is None:
             path = bundled_model_path(f"{system.name}-trajopt")
         if path is None:
-            path = cfg.model or bundled_model_path(f"{system.name}-toppra")
+            path = _model_path(cfg.model) if cfg.model else bundled_model_path(f"{system.name}-toppra")
             if path is None:
                 raise ValueError(f"no time model for {system.name!r} (no --collision-model or --model, none "
                                  f"bundled); pass --collision-model")
@@ -950,7 +1018,8 @@ def evaluate(cfg: EvalConfig) -> dict:
     if not cfg.resume and os.path.exists(json_path):  # a finished or interrupted run: never overwritten unasked
         raise ValueError(f"{json_path} holds the results of an earlier run; pass --resume to continue it, or choose "
                          "another --out (or delete the file) to start over")
-    log = print if cfg.progress else (lambda *a, **k: None)
+    log = print if cfg.log else (lambda *a, **k: None)
+    from .console import progress_bar
     d = DEFAULTS[cfg.experiment]
     system = load_system(d["system"], enable=d["enable"])
     notes: list[str] = []
@@ -985,14 +1054,18 @@ def evaluate(cfg: EvalConfig) -> dict:
             rows[spec.key] = _row_from_json(done[spec.key], spec)
             log(f"  {spec.label:48s} kept from the interrupted run")
             continue
-        if spec.kind == "reference":
-            row = _make_result(system, spec, inst["q_target"].copy(), inst, cfg, cfg.instances)
-        elif spec.kind == "newton":
-            row = _run_newton(system, spec, inst, cfg, log)
-        else:
-            row = _run_eta(system, spec, inst, cfg, models, log)
-        if cfg.experiment == "collision":
-            _add_collision_free_times(system, row, inst, cfg)
+        bar = progress_bar(0, f"  {spec.label}", cfg.progress, unit="step")
+        try:
+            if spec.kind == "reference":
+                row = _make_result(system, spec, inst["q_target"].copy(), inst, cfg, cfg.instances, bar)
+            elif spec.kind == "newton":
+                row = _run_newton(system, spec, inst, cfg, log, bar=bar)
+            else:
+                row = _run_eta(system, spec, inst, cfg, models, log, bar=bar)
+            if cfg.experiment == "collision":
+                _add_collision_free_times(system, row, inst, cfg, bar)
+        finally:
+            bar.close()
         rows[spec.key] = row
         rj = row_json[spec.key] = _row_json(row, _paper_for(cfg.experiment, spec.key))
         s = rj["summary"]
@@ -1013,52 +1086,63 @@ def evaluate(cfg: EvalConfig) -> dict:
 # ---------------------------------------------------------------------- CLI
 def add_evaluate_arguments(p) -> None:
     """Flags of ``warp-etaik evaluate``."""
+    from .console import add_output_arguments
+
     p.description = ("Reproduce the paper's evaluation tables (general: Table exp_3, ablation: exp_1, collision: "
                      "exp_2) on seeded random instances; writes results.md, results.json and plots.")
-    p.add_argument("--experiment", required=True, choices=EXPERIMENTS)
+    p.add_argument("--experiment", required=True, choices=EXPERIMENTS, help="which of the paper's tables to run")
     p.add_argument("--instances", type=int, help="IK instances (default: general 10000, ablation / collision 100)")
     p.add_argument("--seeds", type=int, nargs="+",
                    help="ETA-IK seed counts (default: general 20 2000 200000; ablation / collision one count, 4096)")
     p.add_argument("--iters", type=int, dest="lbfgs_iters",
                    help="L-BFGS iterations (default: general 100, ablation / collision 120)")
-    p.add_argument("--mppi-iters", type=int, default=EvalConfig.mppi_iters)
+    p.add_argument("--mppi-iters", type=int, default=EvalConfig.mppi_iters, help="MPPI iterations of ETA-IK")
     p.add_argument("--objectives", nargs="+", default=list(EvalConfig.objectives),
-                   help="ETA-IK objectives of the general experiment (%(default)s)")
+                   help="ETA-IK objectives of the general experiment")
     p.add_argument("--newton-seeds", type=int, nargs="*", default=list(EvalConfig.newton_seeds),
-                   help="seed counts of the newton.ik rows (general; none: no Newton rows) (%(default)s)")
-    p.add_argument("--newton-iters", type=int, default=EvalConfig.newton_iters)
-    p.add_argument("--distance-weight", type=float, default=EvalConfig.distance_weight)
-    p.add_argument("--time-weight", type=float, default=EvalConfig.time_weight)
-    p.add_argument("--position-tolerance", type=float, default=EvalConfig.position_tolerance, help="[m]")
-    p.add_argument("--rotation-tolerance", type=float, default=EvalConfig.rotation_tolerance, help="[rad]")
-    p.add_argument("--model", help="time-model checkpoint of the MLP rows (default: the bundled TOPPRA model)")
-    p.add_argument("--collision-model", help="collision-aware checkpoint of row (G) (collision; default: the "
-                                             "bundled one, else the TOPPRA model, which the report says)")
+                   help="seed counts of the newton.ik rows (general; the flag alone: no Newton rows)")
+    p.add_argument("--newton-iters", type=int, default=EvalConfig.newton_iters,
+                   help="Levenberg-Marquardt iterations of newton.ik")
+    p.add_argument("--distance-weight", type=float, default=EvalConfig.distance_weight,
+                   help="weight of the distance surrogate [1/s^2]")
+    p.add_argument("--time-weight", type=float, default=EvalConfig.time_weight,
+                   help="weight of the time terms (closed form, MLP) [1/s]")
+    p.add_argument("--position-tolerance", type=float, default=EvalConfig.position_tolerance,
+                   help="success threshold of the position error [m]")
+    p.add_argument("--rotation-tolerance", type=float, default=EvalConfig.rotation_tolerance,
+                   help="success threshold of the rotation error [rad]")
+    p.add_argument("--model", help="time model of the MLP rows: a checkpoint file or a bundled model's name, such as "
+                                   "ur5_iiwa-toppra (default: the system's bundled TOPPRA model)")
+    p.add_argument("--collision-model", help="collision-aware model of row (G), a file or a bundled name (collision; "
+                                             "default: the bundled one, else the TOPPRA model, which the report says)")
     p.add_argument("--latency-queries", type=int, default=EvalConfig.latency_queries,
-                   help="single-query solves per row for the per-query compute time (%(default)s)")
+                   help="single-query solves per row for the per-query compute time")
     p.add_argument("--max-rows", type=int, default=EvalConfig.max_rows, help="largest problems x seeds per solve")
     p.add_argument("--large-seeds", type=int, nargs="+", default=list(EvalConfig.large_seeds),
                    help="seed thresholds: rows with more seeds than the k-th use only the k-th --large-instances "
-                        "instances (%(default)s)")
+                        "instances")
     p.add_argument("--large-instances", type=int, nargs="+", default=list(EvalConfig.large_instances),
-                   help="instance counts of the --large-seeds thresholds (%(default)s)")
-    p.add_argument("--trajopt-seeds", type=int, default=EvalConfig.trajopt_seeds, help="collision-free planner seeds")
-    p.add_argument("--trajopt-iters", type=int, default=EvalConfig.trajopt_iters)
+                   help="instance counts of the --large-seeds thresholds")
+    p.add_argument("--trajopt-seeds", type=int, default=EvalConfig.trajopt_seeds,
+                   help="seeds of the collision-free planner (collision)")
+    p.add_argument("--trajopt-iters", type=int, default=EvalConfig.trajopt_iters,
+                   help="iterations of the collision-free planner (collision)")
     p.add_argument("--workers", type=int, help="TOPP-RA / planner processes (default: all cores)")
-    p.add_argument("--device", help="Warp device, e.g. cpu or cuda:0")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads for the MLP rows (default: warp_etaik.threads.torch_threads_for per solve, "
+                        "one thread for up to 65536 problems x seeds, else torch's default)")
+    p.add_argument("--device", help="Warp device, e.g. cpu or cuda:0 (default: Warp's default device)")
     p.add_argument("--seed", type=int, default=EvalConfig.seed, help="seed of the instances and solvers")
-    p.add_argument("--out", help="output folder (default evaluate_out/<experiment>)")
-    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--out", help="output folder (default: evaluate_out/<experiment>)")
     p.add_argument("--resume", action="store_true",
                    help="keep the finished rows of an interrupted run in --out (same settings) and run the rest")
+    add_output_arguments(p)
 
 
 def run_evaluate(args) -> int:
     """``warp-etaik evaluate``: build an :class:`EvalConfig` from parsed flags and run it."""
-    import warp as wp
+    from .console import show_bars, show_lines
 
-    if hasattr(wp, "LOG_WARNING") and getattr(wp.config, "log_level", 0) < wp.LOG_WARNING:
-        wp.config.log_level = wp.LOG_WARNING  # no per-module load lines between the progress lines
     cfg = EvalConfig(experiment=args.experiment, instances=args.instances,
                      seeds=tuple(args.seeds) if args.seeds else None, lbfgs_iters=args.lbfgs_iters,
                      mppi_iters=args.mppi_iters, objectives=tuple(args.objectives),
@@ -1069,8 +1153,8 @@ def run_evaluate(args) -> int:
                      max_rows=args.max_rows, large_seeds=tuple(args.large_seeds),
                      large_instances=tuple(args.large_instances),
                      trajopt_seeds=args.trajopt_seeds, trajopt_iters=args.trajopt_iters, workers=args.workers,
-                     device=args.device, seed=args.seed, out=args.out, progress=not args.quiet,
-                     resume=args.resume)
+                     device=args.device, seed=args.seed, out=args.out, progress=show_bars(args),
+                     log=show_lines(args), resume=args.resume, threads=args.threads)
     report = evaluate(cfg)
     out = report["settings"]["out"]
     print(f"\n{report['experiment']}: {len(report['rows'])} rows -> {out}/results.md, results.json")
