@@ -37,8 +37,8 @@ def test_every_scan_flag_has_help_and_shows_its_default():
             assert "default" in shown, f"{a.option_strings[0]}: {shown!r}"
     for flag, default in (("--num-seeds", "64"), ("--standoff", "0.45"), ("--dwell", "0.2"), ("--out", "scan_out"),
                           ("--compare", "distance")):
-        line = text[text.index(flag):]
-        assert f"(default: {default})" in " ".join(line.split()[:60]), flag
+        entry = text[text.index(f"\n  {flag}") + 1 :].split("\n  -")[0]  # the flag's entry in the options list
+        assert f"(default: {default})" in " ".join(entry.split()), (flag, entry)
 
 
 @pytest.mark.parametrize("name", ["scan", "dataset", "train", "evaluate"])

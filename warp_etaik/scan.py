@@ -176,7 +176,10 @@ def _candidates(system, solver, select, views, q0, top_k, bar):
         t_solve += res.compute_time
         greedy.append(res.q[0])
         pool = [res.q[0][None]] if res.success[0] else []
-        pool += [res.solutions[p][res.solutions_success[p]] for p in range(len(starts))]
+        if res.solutions is not None:
+            pool += [res.solutions[p][res.solutions_success[p]] for p in range(len(starts))]
+        else:  # top_k == 1: each start's best solution is the only one returned
+            pool += [res.q[p][None] for p in range(len(starts)) if res.success[p]]
         pool = np.concatenate(pool)
         # a view no seed reached keeps the greedy chain's best attempt as its only candidate (reported as failed)
         layer = _dedupe(pool if len(pool) else res.q[:1], 0.05)[: 3 * top_k]
