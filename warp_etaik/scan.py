@@ -61,7 +61,8 @@ class ScanConfig:
         progress: Progress bars (on stderr); log: progress lines (such as the note that the first run
             compiles the simulation kernels).
         force: Replace a complete ``report.json`` in ``out`` (refused otherwise).
-        threads: torch CPU threads (``None``: as torch or the library chooses).
+        threads: torch CPU threads for the MLP time model (``None``: :func:`~warp_etaik.threads.torch_threads_for`
+            of a solve's starts x seeds, one thread for a scan's batches).
     """
 
     system: str = "ur5_iiwa"
