@@ -419,7 +419,6 @@ def run_scan(cfg: ScanConfig) -> dict:
     for name in ("top_k", "num_seeds"):
         check_int(f"{name} (--{name.replace('_', '-')})", getattr(cfg, name), 1)
     check_threads(cfg.threads)
-    old = _previous_report(os.path.abspath(cfg.out), cfg.force) if os.path.isdir(cfg.out) else None
     if cfg.enable is None:
         cfg = replace(cfg, enable=tuple(n for n in ("viewpoint_sphere",) if n in system_options(cfg.system)))
     system = load_system(cfg.system, enable=cfg.enable)
@@ -432,7 +431,8 @@ def run_scan(cfg: ScanConfig) -> dict:
     methods = list(dict.fromkeys((cfg.method, *cfg.compare)))
     model = _load_time_model(system, cfg) if any(METHODS[m][0] == "mlp" for m in methods) else None
     solvers = {name: _make_solver(system, name, cfg, model) for name in methods}
-    # every input is good: now the output folder
+    # every input is good: now the output folder, which may hold a scan that is not to be lost
+    old = _previous_report(os.path.abspath(cfg.out), cfg.force) if os.path.isdir(cfg.out) else None
     out = check_output_dir(cfg.out)
     _remove_outputs(out, old)
     report = dict(complete=False, config=asdict(cfg), system=system.fingerprint(), views=views, q_start=q0,
