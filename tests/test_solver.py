@@ -618,3 +618,52 @@ def test_linearized_time_term_is_the_first_order_model():
     row = np.repeat(np.arange(R), K)
     expect = c0 + weight * (v[row] + np.einsum("td,td->t", g[row], qt - q[row]))
     np.testing.assert_allclose(cost.numpy(), expect, rtol=1e-5, atol=1e-5)
+
+
+def test_success_is_certified_in_float64(ur5_iiwa):
+    """Tolerances below float32 resolution: every claimed success holds in float64 FK (the independent numpy
+    reference, itself checked against pinocchio), and the reported errors are those float64 errors."""
+    from reference import relative_transform
+
+    from warp_etaik.transforms import pose_to_matrix, rotation_log
+
+    q_target, q_start, target = _problems(ur5_iiwa, 10, seed=91)
+    solver = Solver(ur5_iiwa, objective="distance", num_seeds=16, device="cpu", position_tolerance=1e-7,
+                    rotation_tolerance=1e-6)
+    res = solver.solve(target, q_start, top_k=2)
+    rel = relative_transform(ur5_iiwa, res.q)
+    goal = pose_to_matrix(target)
+    pe = np.linalg.norm(rel[:, :3, 3] - goal[:, :3, 3], axis=1)
+    re = np.linalg.norm(rotation_log(np.swapaxes(goal[:, :3, :3], 1, 2) @ rel[:, :3, :3]), axis=1)
+    np.testing.assert_allclose(res.position_error, pe, atol=1e-12)
+    np.testing.assert_allclose(res.rotation_error, re, atol=1e-12)
+    assert np.all(pe[res.success] <= 1e-7) and np.all(re[res.success] <= 1e-6)
+    for k in range(2):
+        ok = res.solutions_success[:, k]
+        rel_k = relative_transform(ur5_iiwa, res.solutions[:, k])
+        assert np.all(np.linalg.norm(rel_k[ok, :3, 3] - goal[ok, :3, 3], axis=1) <= 1e-7)
+
+
+def test_top_k_one_fills_the_solutions(dual_franka, solvers):
+    _, q_start, target = _problems(dual_franka, 3, seed=93)
+    res = _solver(solvers, dual_franka, objective="distance", num_seeds=24).solve(target, q_start)
+    assert res.solutions.shape == (3, 1, dual_franka.dof)
+    np.testing.assert_array_equal(res.solutions[:, 0], res.q)
+    np.testing.assert_array_equal(res.solutions_success[:, 0], res.success)
+    assert np.all(np.isfinite(res.solutions_metric))
+
+
+def test_sizes_are_checked_before_allocating(ur5_iiwa, monkeypatch):
+    with pytest.raises(ValueError, match=r"num_seeds must be an integer >= 1, got 1000000000.0 \(a float\)"):
+        Solver(ur5_iiwa, num_seeds=1e9, device="cpu")
+    with pytest.raises(ValueError, match=r"at most 16777215 rows"):
+        Solver(ur5_iiwa, num_seeds=10**9, device="cpu")
+    solver = Solver(ur5_iiwa, num_seeds=64, objective="distance", device="cpu")
+    _, q_start, target = _problems(ur5_iiwa, 1, seed=95)
+    with pytest.raises(ValueError, match=r"at most 16777215 rows"):
+        solver.solve(np.repeat(target, 300_000, axis=0), np.repeat(q_start, 300_000, axis=0))
+    import os
+
+    monkeypatch.setattr(os, "sysconf", lambda name: 1024 if name == "SC_AVPHYS_PAGES" else 4096)  # 4 MiB free
+    with pytest.raises(ValueError, match=r"GiB of buffers on cpu, which has 0.0 GiB free"):
+        Solver(ur5_iiwa, num_seeds=100_000, device="cpu")

@@ -1098,7 +1098,7 @@ def is_variant(entry) -> bool:
     """A registry entry that times a solve with some option changed (not a default solve, the staged solve it is
     compared with, the LM-only bare solver or a peer)."""
     _, _, factory, kw, _ = entry
-    if kw.get("solver_kw") == {"fused": False}:
+    if set(kw.get("solver_kw") or {}) == {"fused"}:
         return False
     return factory is make_solve and bool(set(kw) - {"objective", "iters", "lm_only", "core_only"})
 

@@ -20,7 +20,7 @@ import warp as wp
 
 from ._src.checks import check_bool, check_int, check_real
 from .costs import Weights, params_from_weights
-from .system import DualArmSystem
+from .system import DualArmSystem, as_numpy
 from .time_terms import TimeTerm, make_time_term
 
 if TYPE_CHECKING:
@@ -73,14 +73,15 @@ class SolveResult:
 
     Attributes:
         q: (P, dof) selected configuration per problem [rad].
-        success: (P,) within tolerances, within limits and collision-free.
-        position_error: (P,) [m]; rotation_error: (P,) [rad]; min_distance: (P,) [m].
+        success: (P,) within tolerances (certified in float64), within limits and collision-free.
+        position_error: (P,) [m]; rotation_error: (P,) [rad] (both from float64 FK of ``q``); min_distance: (P,)
+            [m].
         cost: (P,) total cost of the selected seed.
         terms: per-term values of the selected seed, each (P,): ``position``,
             ``orientation``, ``limits``, ``collision`` (weighted) and ``time`` (the raw
             time-term value in its own unit, e.g. seconds).
         seed_index: (P,) which seed won.
-        solutions: (P, k, dof) the best ``k`` distinct solutions (``top_k``), best first;
+        solutions: (P, k, dof) the best ``k`` distinct solutions (``top_k``, default 1), best first;
             ``solutions_success`` (P, k) and ``solutions_metric`` (P, k) beside them
             (rows past the distinct solutions found repeat the best one, with success False).
         compute_time: wall-clock seconds of the solve (synchronised).
@@ -99,11 +100,15 @@ class SolveResult:
     cost: np.ndarray
     terms: dict
     seed_index: np.ndarray
-    solutions: np.ndarray | None = None
+    solutions: np.ndarray | None = None  # (always set by Solver.solve)
     solutions_success: np.ndarray | None = None
     solutions_metric: np.ndarray | None = None
     compute_time: float = 0.0
     info: dict = field(default_factory=dict)
+
+
+#: Most rows (problems x seeds) of one solve: row indices travel as float32 in the gathered result.
+MAX_ROWS = (1 << 24) - 1
 
 
 class _Buffers:
@@ -158,9 +163,32 @@ class _Buffers:
         self.seeds = wp.array(solver.seeds().astype(np.float32), dtype=wp.float32, device=dev)  # (S, dof)
         self.chunk = max(1, int(np.ceil(np.sqrt(S))))  # selection: seeds per thread, then chunks per problem
         self.chunk_best = wp.zeros((problems, (S + self.chunk - 1) // self.chunk), dtype=wp.int32, device=dev)
-        if R >= 1 << 24:
-            raise ValueError(f"{problems} problems x {S} seeds = {R} rows: at most {(1 << 24) - 1} rows a solve")
         self.gathered = wp.zeros((problems, dof + 11), dtype=wp.float32, device=dev)  # see gather_best_kernel
+
+
+def _pose_errors64(system: DualArmSystem, q: np.ndarray, target: np.ndarray, absolute: bool):
+    """Position [m] and rotation [rad] errors of configurations ``q`` (B, dof) against ``target`` (B, 7) relative
+    or (B, 2, 7) absolute poses, from float64 FK (``RobotModel.body_transforms``): what success is certified on,
+    so a tolerance below float32 resolution is met in float64, not only in the kernels' float32."""
+    from .transforms import pose_to_matrix, rotation_log
+
+    na = system.reference.dof
+    xr = system.reference.body_transforms(q[:, :na])[:, system.reference.tcp_body]
+    xt = system.tool.body_transforms(q[:, na:])[:, system.tool.tcp_body]
+    t = np.array(target, dtype=np.float64)
+    t[..., 3:] /= np.linalg.norm(t[..., 3:], axis=-1, keepdims=True)
+    T = pose_to_matrix(t)
+
+    def err(x, goal):
+        pe = np.linalg.norm(x[:, :3, 3] - goal[:, :3, 3], axis=1)
+        re = np.linalg.norm(rotation_log(np.swapaxes(goal[:, :3, :3], 1, 2) @ x[:, :3, :3]), axis=1)
+        return pe, re
+
+    if not absolute:
+        return err(np.linalg.inv(xr) @ xt, T)
+    pa, ra = err(xr, T[:, 0])
+    pb, rb = err(xt, T[:, 1])
+    return np.maximum(pa, pb), np.maximum(ra, rb)
 
 
 class Solver:
@@ -255,10 +283,14 @@ class Solver:
             without returning to the host, the time network's layers done as tile products inside the same kernel
             from the checkpoint's weights (half-precision inputs with float32 accumulation on CUDA, float32 on
             the CPU). A solve is then eight launches (the starts' check, the solve, the selection) instead of
-            over a thousand. ``None`` (default): fused for the built-in objectives (``"none"``,
-            ``"distance"``, ``"closed_form"``, ``"mlp"``) on systems of at most 16 joints; a custom
-            :class:`TimeTerm` (or a subclass of a built-in one) runs the staged path, one launch per stage, which
-            calls the term as written. ``True``: fused, or a ``ValueError`` where it cannot be; ``False``: staged.
+            over a thousand. ``None`` (default): fused on the CPU device for the built-in objectives (``"none"``,
+            ``"distance"``, ``"closed_form"``, ``"mlp"``) on systems of at most 16 joints (there it is 3-8 times
+            faster than the staged path), staged on CUDA, where the staged path is faster today: the fused kernel
+            runs each seed's serial per-row code (FK, the pose Jacobian, the time term, the L-BFGS step) on one
+            thread of one SM, 2-3 times slower than the staged launches at 20 and 2,000 seeds on an H100/H200
+            (BENCHMARKS.md, "Fused solve"). A custom :class:`TimeTerm` (or a subclass of a built-in one) always
+            runs the staged path, one launch per stage, which calls the term as written. ``True``: fused, or a
+            ``ValueError`` where it cannot be; ``False``: staged.
             At equal settings both run the same per-seed arithmetic (on the CPU without the network the answers
             are bit-identical); two things differ: with ``early_exit`` the fused solve stops each seed when its
             own cost stops falling (the staged one stops all seeds when no problem's best seed improves), and
@@ -386,8 +418,9 @@ class Solver:
         self._buffers: dict[int, _Buffers] = {}
         self._start_cache: dict = {}
         self._seeds: np.ndarray | None = None
+        self._check_size(1)
         self._fused = None
-        if fused is not False:
+        if fused or (fused is None and not self.device.is_cuda):
             from ._src.ik.fused import FusedSolve, fused_time_kind
             from .kernels.lbfgs import LANES as _LANES
 
@@ -670,6 +703,8 @@ class Solver:
                              f"(reference, tool) pair: pass it as (1, 2, 7) to use it for every problem")
         if tgt.shape[0] == 1 and P > 1:
             tgt = np.repeat(tgt, P, axis=0)
+        t64 = as_numpy(target, name="target").reshape((-1, 2, 7) if absolute else (-1, 7))  # (checked above)
+        t64 = np.repeat(t64, P, axis=0) if t64.shape[0] == 1 and P > 1 else t64
         if tgt.shape[0] != P:
             raise ValueError(f"target has {tgt.shape[0]} problems but q_start has {P}")
         out = ~sysm.within_limits(qs, tol=1e-5)
@@ -683,12 +718,15 @@ class Solver:
         check_bool("allow_start_in_collision", allow_start_in_collision)
         check_real("distinct_threshold", distinct_threshold, what="a finite number >= 0 [rad]")
         if self._fused is not None:  # the starts are checked after the launches (one readback)
+            if P not in self._fused._buffers:
+                self._check_size(P)
             fb = self._fused.buffers(P)
             fb.target.assign(tgt)
             fb.q_start.assign(qs.astype(np.float32))
             self._fused.run(fb, int(absolute), _SELECT[select])
             self._check_starts(fb.start_eval.min_dist.numpy().astype(np.float64), allow_start_in_collision)
             res = self._collect(fb, P, top_k, distinct_threshold)
+            self._certify(res, t64, absolute)
             res.compute_time = time.perf_counter() - t0
             res.info = dict(num_seeds=self.num_seeds, problems=P, objective=self.objective, select=select,
                             absolute=absolute, device=str(self.device), graph="warp" if self.use_graph else "eager",
@@ -700,12 +738,14 @@ class Solver:
 
         bufs = self._buffers.get(P)
         if bufs is None:
+            self._check_size(P)
             bufs = self._buffers[P] = _Buffers(self, P)
         S = self.num_seeds
         bufs.target.assign(tgt)
         bufs.q_start.assign(qs.astype(np.float32))  # the seeds are written on the device (seed_rows_kernel)
         self._run(bufs, int(absolute), _SELECT[select])
         res = self._collect(bufs, P, top_k, distinct_threshold)
+        self._certify(res, t64, absolute)
         wp.synchronize_device(self.device)
         res.compute_time = time.perf_counter() - t0
         res.info = dict(num_seeds=S, problems=P, objective=self.objective, select=select, absolute=absolute,
@@ -713,6 +753,46 @@ class Solver:
                         overlap_time_term=bufs.overlapped,
                         lbfgs_iterations=self._iterations_run(bufs), fused=False)
         return res
+
+    def _certify(self, res: SolveResult, target: np.ndarray, absolute: bool) -> None:
+        """Success, position and rotation errors of the returned configurations (and of the top-k solutions) from
+        float64 FK: a solution the float32 kernels count as within tolerance but float64 does not is not a
+        success."""
+        pe, re = _pose_errors64(self.system, res.q, target, absolute)
+        res.position_error, res.rotation_error = pe, re
+        res.success = res.success & (pe <= self.position_tolerance) & (re <= self.rotation_tolerance)
+        if res.solutions is not None:
+            P, k, dof = res.solutions.shape
+            pk, rk = _pose_errors64(self.system, res.solutions.reshape(P * k, dof), np.repeat(target, k, axis=0),
+                                    absolute)
+            ok = (pk <= self.position_tolerance) & (rk <= self.rotation_tolerance)
+            res.solutions_success = res.solutions_success & ok.reshape(P, k)
+
+    def _check_size(self, problems: int) -> None:
+        """ValueError naming the limit before anything is allocated: more than :data:`MAX_ROWS` rows, or device
+        buffers (estimated from the rows, joints, history, particles and line-search trials) larger than the
+        device's free memory."""
+        S, dof = self.num_seeds, self.system.dof
+        R = problems * S
+        if R > MAX_ROWS:
+            raise ValueError(f"{problems} problems x {S} seeds = {R} rows: a solve takes at most {MAX_ROWS} rows "
+                             "(fewer seeds, or the problems in several calls)")
+        K, N, m = len(self.line_search_scales), self.mppi_particles, self.history
+        floats = dof * (12 + 2 * m + 6 + N + K * 9) + 6 * dof * K + 4 * K + 32  # per row, both paths' largest
+        need = 4 * R * floats + (64 << 20)
+        dev = self.device
+        if dev.is_cuda:
+            free = int(dev.free_memory)
+        else:
+            import os
+
+            try:
+                free = int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+            except (ValueError, OSError, AttributeError):
+                free = 0
+        if free and need > free:
+            raise ValueError(f"{problems} problems x {S} seeds need about {need / 2**30:.1f} GiB of buffers on "
+                             f"{dev}, which has {free / 2**30:.1f} GiB free: use fewer seeds or fewer problems a call")
 
     @staticmethod
     def _check_starts(md0: np.ndarray, allowed: bool) -> None:
@@ -850,4 +930,7 @@ class Solver:
                     ssucc[p, k] = succ[p, i] and k < len(chosen)
                     smet[p, k] = metric[p, i]
             res.solutions, res.solutions_success, res.solutions_metric = sols, ssucc, smet
+        else:  # the selected solution is the one best solution
+            res.solutions, res.solutions_success = res.q[:, None].copy(), res.success[:, None].copy()
+            res.solutions_metric = bufs.metric.numpy().astype(np.float64)[best][:, None]
         return res

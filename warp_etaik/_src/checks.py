@@ -18,9 +18,9 @@ def check_real(name: str, v, *, positive: bool = False, upper: float = math.inf,
 
 def check_int(name: str, v, lo: int) -> None:
     """ValueError naming ``name`` unless ``v`` is an integral number (not a bool) ``>= lo``."""
-    if (isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v) or int(v) != v
-            or v < lo):
-        raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+    if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < lo:
+        kind = f" (a {type(v).__name__})" if isinstance(v, numbers.Real) and not isinstance(v, bool) else ""
+        raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}{kind}")
 
 
 def check_bool(name: str, v, *, optional: bool = False) -> None:
