@@ -20,7 +20,8 @@ def test_bench_kernels_cpu_tiny(tmp_path):
     p = _run_tool("bench_kernels.py", "--device", "cpu", "--sizes", "1", "20",
                   "--repeats", "2", "--warmup", "1", "--solve-repeats", "1", "--lbfgs-iters", "3", "--iters-lo", "1",
                   "--torch-threads", "1", "--cpu-graph", "--solve-configs", "short history:history=2",
-                  "--out", str(tmp_path), timeout=900)
+                  "staged:fused=False", "--batch-problems", "2", "--batch-seeds", "4", "--out", str(tmp_path),
+                  timeout=900)
     data = json.load(open(tmp_path / "bench_kernels.json"))
     assert data["info"]["versions"]["warp"] and data["ceilings"]["copy_bytes_per_s"] > 0
     rows = data["rows"]
@@ -39,12 +40,17 @@ def test_bench_kernels_cpu_tiny(tmp_path):
                            ("solve", "newton.ik LM, 16 iterations"),
                            ("solve", lm), ("solve", f"{lm}, launches only"),
                            ("solve", "Solver.solve, objective=distance, short history"),
+                           ("solve", "Solver.solve, objective=mlp, staged"),
                            ("iteration", "L-BFGS iteration, objective=distance")]:
             modes = {m for (i, n, s, m) in done if (i, n, s) == (item, impl, size)}
             assert modes, f"no row for {item} / {impl} at {size} rows"
         fk = [r for r in rows if r["item"] == "fk" and r["impl"] == "warp_etaik fk_kernel" and r["rows"] == size]
         assert {r["mode"] for r in fk} == {"eager", "graph (wp.ScopedCapture)"}
         assert all(r["bytes_per_row"] > 0 and r["flops_per_row"] > 0 and 0 < r["frac_bandwidth"] for r in fk)
+    batch = [r for r in rows if r["item"] == "batch" and "median_ms" in r]
+    assert {r["impl"] for r in batch} >= {"Solver.solve, objective=mlp, 2 problems",
+                                          "Solver.solve, objective=mlp, 2 problems, staged"}
+    assert all(r["problems"] == 2 and r["seeds"] == 4 and r["fused"] == ("staged" not in r["impl"]) for r in batch)
     it = [r for r in rows if r["item"] == "iteration"]
     assert it and all(r["flops_per_row"] > 0 and r["bytes_per_row"] > 0 for r in it)
     newton = [r for r in rows if r["impl"].startswith("newton.eval_fk") and r["mode"] == "eager"]
@@ -61,7 +67,7 @@ def test_bench_kernels_cpu_tiny(tmp_path):
 
 def test_profile_solve_cpu_tiny(tmp_path):
     """tools/profile_solve.py lists every kernel of a solve with its launch count (CPU: timed wp.launch calls)."""
-    _run_tool("profile_solve.py", "--device", "cpu", "--seeds", "4",
+    _run_tool("profile_solve.py", "--device", "cpu", "--seeds", "4", "--path", "staged",
               "--objectives", "distance", "--out", str(tmp_path), timeout=900)
     (res,) = json.load(open(tmp_path / "profile.json"))["results"]
     n = {k["name"]: k["n"] for k in res["per_kernel"]}

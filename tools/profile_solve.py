@@ -86,6 +86,8 @@ def main(argv=None) -> int:
     p.add_argument("--graph", choices=["on", "off", "both"], default="both")
     p.add_argument("--mlp-backend", default=None, help="TimeTermMLP backend (default: torch)")
     p.add_argument("--line-search", default="auto", help="Solver time_line_search")
+    p.add_argument("--path", choices=["default", "fused", "staged"], default="default",
+                   help="Solver fused=None / True / False (the fused solve is a handful of launches)")
     p.add_argument("--threads", nargs="*", default=["default"],
                    help="threads-per-row policies, one profile each: 'default' (the library's), or "
                         "NAME=N[,NAME=N] with NAME step (L-BFGS step), term (smooth time) or collision")
@@ -117,7 +119,8 @@ def main(argv=None) -> int:
                 if obj == "mlp" and a.mlp_backend:
                     objective = we.TimeTermMLP(model, backend=a.mlp_backend)
                 solver = we.Solver(system, objective=objective, time_model=model, num_seeds=seeds, device=dev,
-                                   use_graph=g, time_line_search=a.line_search)
+                                   use_graph=g, time_line_search=a.line_search,
+                                   fused={"default": None, "fused": True, "staged": False}[a.path])
                 solver.solve(target, q_start)
                 solver.solve(target, q_start)  # (the first call with a graph captures it)
                 fn = lambda s=solver: s.solve(target, q_start)  # noqa: E731

@@ -47,7 +47,7 @@ LINE_SEARCH_SCALES = (0.05, 0.2, 0.5, 1.0)
 #: ... but for time objectives with the Gauss-Newton initial matrix, from :data:`MANY_SEEDS` seeds a problem, these
 #: two: half the trial rows of every iteration. There the best seed is as good (MLP, random ``ur5_iiwa`` problems,
 #: TOPPRA times against the four: -0.0% at 200 seeds, +0.9% at 500, -0.8% at 2,000 with the linear model; -1.0% at
-#: 200 and -2.0% at 2,000 with values; BENCHMARKS.md, seventeenth session); with fewer seeds it is not (+1.1% at 20),
+#: 200 and -2.0% at 2,000 with values); with fewer seeds it is not (+1.1% at 20),
 #: nor with plain L-BFGS (the distance surrogate: +8.0% at 200 seeds).
 LINE_SEARCH_SCALES_MANY_SEEDS = (0.25, 1.0)
 #: Seeds a problem from which ``line_search_scales=None`` may take :data:`LINE_SEARCH_SCALES_MANY_SEEDS`.
@@ -56,7 +56,7 @@ MANY_SEEDS = 200
 LBFGS_ITERS = 100
 #: ... and of time objectives (closed form, MLP, custom terms) with the Gauss-Newton initial matrix, whose 35
 #: iterations find motions as short as 100 plain ones (30 random ``ur5_iiwa`` problems, closed form and MLP:
-#: -1.6% and -2.3% TOPPRA time, 20 seeds; BENCHMARKS.md, fifteenth session).
+#: -1.6% and -2.3% TOPPRA time, 20 seeds).
 LBFGS_ITERS_TIME = 35
 #: Pose polish (Levenberg-Marquardt, ``kernels.polish.polish_kernel``): the first and the smallest damping of the
 #: (6, 6) normal matrix J W J^T (W = v_max^2), its factor after an undone (x) or a kept (/) step, and the longest
@@ -220,7 +220,7 @@ class Solver:
             ``pose_gauss_newton`` from :data:`MANY_SEEDS` seeds a problem two,
             :data:`LINE_SEARCH_SCALES_MANY_SEEDS`, which find equally fast best solutions there on half the
             trial rows. With fewer seeds fewer scales lose: three, ``(0.1, 0.4, 1.0)``, made the bundled scan
-            1-5% slower (BENCHMARKS.md, ninth session).
+            1-5% slower.
         history: L-BFGS memory.
         max_step: Largest joint step of one L-BFGS iteration [rad].
         polish_iters: Levenberg-Marquardt pose-polish iterations at the end (0 disables; alone, with
@@ -253,7 +253,9 @@ class Solver:
             shape, runs the full count too) and when ``lbfgs_iters < 2 * early_exit_every``.
             ``SolveResult.info["lbfgs_iterations"]`` says how many ran (the most any seed ran, fused). In the fused
             solve (``fused``) each seed stops on its own: after a window in which its cost fell by no more than
-            ``early_exit * (1 + |cost|)``.
+            ``early_exit * (1 + |cost|)``, so its answer does not depend on the batch; in the staged solve the
+            windows are the batch's, so with ``early_exit`` a problem may run more iterations in a batch than
+            alone (``None``, the default, runs the same count everywhere).
         early_exit_every: Iterations per window of ``early_exit``.
         overlap_time_term: Run an expensive time term (the MLP) on a second CUDA stream, concurrently with
             the kinematic cost kernels of the same rows (FK, pose, collision), and join before the two are
@@ -269,8 +271,8 @@ class Solver:
             ``J^T J`` the Gauss-Newton matrix of the pose terms at the current point (every cost evaluation with
             a gradient also writes their weighted Jacobian), ``sigma`` the curvature along the last step that it
             does not explain. The stiff relative-pose directions get Gauss-Newton steps and the curvature pairs
-            model the rest, so the time objective converges in about a third of the iterations (BENCHMARKS.md,
-            fifteenth session). ``None`` (default): on for time objectives (closed form, MLP, custom terms) on
+            model the rest, so the time objective converges in about a third of the iterations (35 against 100
+            plain ones for equally short motions, see :data:`LBFGS_ITERS_TIME`). ``None`` (default): on for time objectives (closed form, MLP, custom terms) on
             systems of at most 16 joints (every dual-arm system), off for the distance surrogate and pose-only
             solves, where it gave no shorter motions; ``False``: plain L-BFGS.
         use_graph: Capture the whole solve (Warp launches and, for the MLP, the torch

@@ -950,7 +950,8 @@ def execution_times_straight_and_collision_free(system: DualArmSystem, q0, q1, *
     finite = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
     if np.any(finite):
         if plan_kw.get("jerk", False):
-            straight[finite] = execution_time(system, a[finite], b[finite], method="jerk",
+            # the system's rate limits without its position limits: no row raises for ending just past one
+            straight[finite] = execution_time(Limits.of(system), a[finite], b[finite], method="jerk",
                                               device=plan_kw.get("device"))
         else:
             straight[finite] = toppra_times(a[finite], b[finite], system, workers=workers)
