@@ -163,7 +163,9 @@ def _label_toppra(system, q0, q1, workers):
     return toppra_times(q0, q1, system, workers=workers)
 
 
-def _label_kernel(method: str):
+def _label_method(method: str):
+    """A labeller timing each pair with ``execution_time(method=method)`` (one call for the whole batch)."""
+
     def fn(system, q0, q1, workers):
         from .timing import execution_time
 
@@ -175,10 +177,12 @@ def _label_kernel(method: str):
 LABELERS: dict[str, Labeler] = {
     "toppra": Labeler("toppra", _label_toppra, "TOPP-RA on the straight joint line (velocity + acceleration "
                       "limits, 129 grid points, ConstAccel output; process pool)", options={"gridpoints": 129}),
-    "closed_form": Labeler("closed_form", _label_kernel("closed_form"), "exact synchronised trapezoid "
+    "closed_form": Labeler("closed_form", _label_method("closed_form"), "exact synchronised trapezoid "
                            "(velocity + acceleration limits; Warp kernel)"),
-    "jerk": Labeler("jerk", _label_kernel("jerk"), "exact double-S profile with the system's jerk limits "
+    "jerk": Labeler("jerk", _label_method("jerk"), "exact double-S profile with the system's jerk limits "
                     "(Warp kernel)"),
+    "ruckig": Labeler("ruckig", _label_method("ruckig"), "Ruckig's time-optimal jerk-limited straight move "
+                      "(velocity, acceleration and jerk limits of the system; about 50 us per pair)"),
 }
 """Label methods by name (see :class:`Labeler`)."""
 
@@ -354,7 +358,7 @@ def _read_meta(folder: str) -> dict | None:
 
 def _versions() -> dict:
     out = {"python": platform.python_version(), "numpy": np.__version__}
-    for mod in ("warp", "toppra", "torch", "scipy"):
+    for mod in ("warp", "toppra", "ruckig", "torch", "scipy"):
         with contextlib.suppress(Exception):
             out[mod] = __import__(mod).__version__
     with contextlib.suppress(Exception):

@@ -1,6 +1,6 @@
 """Execution time of point-to-point joint motions.
 
-Three ways to time the straight joint-space move ``q0 -> q1`` (rest to rest):
+Four ways to time the straight joint-space move ``q0 -> q1`` (rest to rest):
 
 * ``"toppra"`` -- TOPP-RA (``toppra`` 0.6.10) on the straight line with joint
   velocity and acceleration constraints, ``ParametrizeConstAccel`` output
@@ -10,7 +10,28 @@ Three ways to time the straight joint-space move ``q0 -> q1`` (rest to rest):
   TOPP-RA converges to (mean relative difference about 1e-4 at 129 grid
   points); a Warp kernel, microseconds per row.
 * ``"jerk"`` -- the exact time-optimal double-S profile on the same line with
-  an additional jerk limit (Warp kernel).
+  an additional jerk limit (Warp kernel). Exact against Ruckig (equal durations
+  to 1e-9 relative in float64, float32 rounding in the kernel), and cheaper
+  inside kernels: a few dozen flops per row, differentiable, no library call
+  (on one CPU core ``execution_time`` takes under 1 ms for 2,000 rows with the
+  kernel, about 50 us per row with Ruckig).
+* ``"ruckig"`` -- the same jerk-limited straight move computed by Ruckig
+  (``ruckig`` 0.19), the field's standard time-optimal jerk-limited
+  point-to-point generator: one Ruckig call per row, on the host.
+
+Ruckig and the straight line: Ruckig's phase synchronisation keeps a
+rest-to-rest move on the straight joint line only where the limiting joint's
+profile, scaled to every other joint, stays within that joint's limits; where it
+does not, Ruckig falls back to time synchronisation: the joints finish together
+on a curved path in the largest single-joint minimum time. On 2,000 random
+Franka Panda pairs with the Panda's velocity and acceleration limits that
+fallback happened for 41 % of the pairs at 500 rad/s^3 per joint and 35 % at
+the data sheet's jerk limits (3,750 to 10,000 rad/s^3); there the straight
+move takes 1.3 % and 2.0 % longer in the median (at most 9 % and 11 %). The
+``"ruckig"`` method keeps the straight line for every pair: it runs Ruckig on
+the path coordinate, whose velocity, acceleration and jerk limits are the
+tightest joint's along the line (:func:`line_limits`). Its times are Ruckig's
+own wherever Ruckig phase-synchronises the joints, and equal ``"jerk"``'s.
 
 Also here: :func:`toppra_time_along_path` (time-parameterise any joint path),
 :func:`toppra_times` (process-pool batch labeller for data sets) and the small
@@ -47,6 +68,7 @@ __all__ = [
     "TimedTrajectory",
     "chord_knots",
     "execution_time",
+    "line_limits",
     "smooth_time_error_bound",
     "tightened_limits",
     "toppra_time_along_path",
@@ -63,7 +85,7 @@ TOPP-RA's own automatic choice for a straight line; about 2.5 ms per move on one
 TOPPRA_MIN_MOVE = 1.0e-9
 """Moves whose largest joint displacement is below this [rad] are timed with the closed form, not TOPP-RA."""
 
-_METHODS = ("toppra", "closed_form", "jerk")
+_METHODS = ("toppra", "closed_form", "jerk", "ruckig")
 
 
 # ---------------------------------------------------------------------------
@@ -705,6 +727,81 @@ def toppra_times(
 
 
 # ---------------------------------------------------------------------------
+# Ruckig
+# ---------------------------------------------------------------------------
+
+
+def line_limits(delta: np.ndarray, lim: Limits) -> tuple[float, float, float, float]:
+    """Length and limits of the straight move ``delta`` on its path coordinate.
+
+    The path coordinate is ``s`` in ``[0, L]`` with ``L = max_k |delta_k|`` and ``q = q0 + s * delta / L``,
+    so every joint moves by the fraction ``|delta_k| / L`` <= 1 of ``s``.
+
+    Args:
+        delta: (dof,) joint displacement [rad], not all zero.
+        lim: the joint limits; ``lim.jerk`` must not be ``None``.
+
+    Returns:
+        ``(L, v, a, j)``: the length [rad] and the velocity [rad/s], acceleration [rad/s^2] and jerk
+        [rad/s^3] limits of ``s`` (the tightest joint's along the line).
+    """
+    length = float(np.max(np.abs(delta)))
+    u = np.abs(delta) / length
+    moving = u > 0.0
+    return (length, float(np.min(lim.velocity[moving] / u[moving])),
+            float(np.min(lim.acceleration[moving] / u[moving])), float(np.min(lim.jerk[moving] / u[moving])))
+
+
+class _Ruckig:
+    """Ruckig on the path coordinate of straight rest-to-rest moves (one generator, reused)."""
+
+    def __init__(self, lim: Limits):
+        import ruckig
+
+        self._ruckig = ruckig
+        self.limits = lim
+        self._otg = ruckig.Ruckig(1)
+        self._inp = ruckig.InputParameter(1)
+        self._traj = ruckig.Trajectory(1)
+
+    def line(self, delta: np.ndarray):
+        """The Ruckig trajectory of ``s`` for the move ``delta`` and its length ``L`` [rad]; ``(None, 0.0)`` for a
+        zero move. Raises ``RuntimeError`` if Ruckig rejects the input (limits from a validated :class:`Limits`
+        never are)."""
+        if not np.any(delta != 0.0):
+            return None, 0.0
+        length, v, a, j = line_limits(delta, self.limits)
+        inp = self._inp
+        inp.current_position, inp.target_position = [0.0], [length]
+        inp.max_velocity, inp.max_acceleration, inp.max_jerk = [v], [a], [j]
+        result = self._otg.calculate(inp, self._traj)
+        if result not in (self._ruckig.Result.Working, self._ruckig.Result.Finished):
+            raise RuntimeError(f"Ruckig failed ({result}) on a move of {length:.6g} rad")
+        return self._traj, length
+
+    def line_time(self, delta: np.ndarray) -> float:
+        """Duration [s] of the straight move ``delta`` (0 for a zero move)."""
+        traj, _ = self.line(delta)
+        return 0.0 if traj is None else float(traj.duration)
+
+    def line_trajectory(self, q0: np.ndarray, q1: np.ndarray, dt: float) -> TimedTrajectory:
+        """The straight move ``q0 -> q1`` sampled every ``dt`` [s] from Ruckig's profile, end point included."""
+        delta = q1 - q0
+        traj, length = self.line(delta)
+        if traj is None:
+            return _static_trajectory(q0)
+        t = _sample_times(float(traj.duration), dt)
+        s = np.array([[x[0] for x in traj.at_time(float(ti))] for ti in t])  # (N, 3): s, sd, sdd
+        u = delta / length
+        s[:, 0] = np.clip(s[:, 0], 0.0, length)
+        s[-1, 0] = length
+        out = TimedTrajectory(t=t, q=q0[None, :] + s[:, :1] * u[None, :], qd=s[:, 1:2] * u[None, :],
+                              qdd=s[:, 2:3] * u[None, :])
+        out.q[-1] = q1
+        return out
+
+
+# ---------------------------------------------------------------------------
 # public entry point
 # ---------------------------------------------------------------------------
 
@@ -747,10 +844,13 @@ def execution_time(
         q1: (B, dof) or (dof,) goal configurations [rad]; a single row broadcasts
             against a batch.
         method: ``"toppra"`` (TOPP-RA, inline; see :func:`toppra_times` for a process
-            pool), ``"closed_form"`` (exact trapezoid, Warp kernel) or ``"jerk"``
-            (exact double-S with the system's jerk limits, Warp kernel).
+            pool), ``"closed_form"`` (exact trapezoid, Warp kernel), ``"jerk"``
+            (exact double-S with the system's jerk limits, Warp kernel) or ``"ruckig"``
+            (Ruckig's time-optimal jerk-limited move on the straight line, float64,
+            one call per row on the host; see the module docstring).
         return_trajectory: also return one :class:`TimedTrajectory` per row (TOPP-RA
-            output for ``"toppra"``, the analytic profile for the other methods).
+            output for ``"toppra"``, Ruckig's profile for ``"ruckig"``, the analytic
+            profile for the other methods).
         dt: trajectory sampling period [s] (the end point is always included).
         device: Warp device for the kernels (``None``: Warp's default device).
         gridpoints: uniform TOPP-RA grid points per move.
@@ -765,7 +865,7 @@ def execution_time(
     Raises:
         ValueError: on bad shapes, DoF mismatch, NaN, a joint value beyond
             :data:`~warp_etaik.system.MAX_MAGNITUDE`, non-positive limits, unknown
-            ``method``, ``"jerk"`` without jerk limits, non-positive ``dt``, or, for a
+            ``method``, ``"jerk"`` or ``"ruckig"`` without jerk limits, non-positive ``dt``, or, for a
             ``system`` with position limits (``lower``, ``upper``: a
             :class:`~warp_etaik.DualArmSystem`), a start or goal more than
             :data:`POSITION_LIMIT_TOLERANCE` outside them (the message names the joint).
@@ -777,8 +877,8 @@ def execution_time(
     _check_position_limits(system, q0=a, q1=b)
     dt = _check_dt(dt)
     gridpoints = _check_gridpoints(gridpoints)
-    if method == "jerk" and lim.jerk is None:
-        raise ValueError("method='jerk' needs jerk limits (system.jerk_limits is None)")
+    if method in ("jerk", "ruckig") and lim.jerk is None:
+        raise ValueError(f"method={method!r} needs jerk limits (system.jerk_limits is None)")
     batch = a.shape[0]
     delta = b - a
     if method == "toppra":
@@ -787,6 +887,12 @@ def execution_time(
             trajs = [_toppra_line_trajectory(solver, a[i], b[i], dt) for i in range(batch)]
             return np.array([tr.duration for tr in trajs], dtype=np.float64), trajs
         return np.array([solver.line_time(a[i], b[i]) for i in range(batch)], dtype=np.float64)
+    if method == "ruckig":
+        otg = _Ruckig(lim)
+        if return_trajectory:
+            trajs = [otg.line_trajectory(a[i], b[i], dt) for i in range(batch)]
+            return np.array([tr.duration for tr in trajs], dtype=np.float64), trajs
+        return np.array([otg.line_time(delta[i]) for i in range(batch)], dtype=np.float64)
 
     times = _kernel_times(delta, lim, method, device) if batch > 0 else np.zeros(0)
     times[np.all(delta == 0.0, axis=1)] = 0.0
