@@ -1,4 +1,4 @@
-"""CUDA-only paths, skipped without a GPU (CI has none; ``tools/gpu_session.py --steps tests`` runs them).
+"""CUDA-only paths, skipped without a GPU (CI has none; ``python -m pytest tests/test_cuda.py`` runs them on one).
 
 The time term on a second stream beside the kinematic cost kernels: a missing join would let the time
 term's outputs be read before they are written, so every check starts from poisoned outputs.

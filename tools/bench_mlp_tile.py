@@ -1,6 +1,6 @@
 """Benchmark: the fused tile kernel of the time MLP (kernels/mlp_tile.py) against torch's network_with_input_grad.
 
-    PYTHONPATH=$PWD python tools/bench_mlp_tile.py --device cuda:0 --out $OUT/mlp_tile
+    python tools/bench_mlp_tile.py --device cuda:0 --out results/mlp_tile
     python tools/bench_mlp_tile.py --device cpu --rows 80            # smoke test, no graphs
 
 Both sides compute the network value ``y`` (B,) and ``dy/dx`` (B, 6 dof) of a :class:`TimeModel` (default: a

@@ -5,7 +5,7 @@ Usage:
         [--seeds 20 2000 200000] [--problems 1000] [--objectives distance closed_form mlp] [--out DIR]
 
 Prints device, versions and sizes beside every median and writes ``bench_solver.json``
-under ``--out`` (``$OUT`` on the device machine).
+under ``--out`` (default: the ``OUT`` environment variable; nothing is written without either).
 """
 
 from __future__ import annotations

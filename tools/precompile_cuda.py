@@ -3,9 +3,9 @@
     python tools/precompile_cuda.py --pack .warpcache.tar.xz            # the modules of bench_kernels' table
     python tools/precompile_cuda.py --arch 90 --cache .warpcache -- tools/profile_solve.py --device cpu ...
 
-Device time is scarce and a fresh GPU machine compiles every module on first use: Warp's own kernels about
-30 s, Newton's peers (``newton.eval_fk``, ``newton.ik``'s articulation, objectives and tiled LM solve) about
-140 s more on an H100 (``docs/gpu_runs/2026-12-14-s6/gpu_session_call3.log``). This tool runs a script on the
+A fresh GPU machine compiles every module on first use: Warp's own kernels about 30 s, Newton's peers
+(``newton.eval_fk``, ``newton.ik``'s articulation, objectives and tiled LM solve) about 140 s more on an H100
+(measured with Warp 1.19.0; BENCHMARKS.md, "Cold compile time"). This tool runs a script on the
 **CPU device** (small sizes: a module's hash does not depend on them; by default ``tools/bench_kernels.py``
 with every item, objective and block variant at 20 rows) and, each time a Warp module is loaded for the CPU,
 compiles the same module for ``sm_<arch>`` with NVRTC, at the block size the same launch has on CUDA, into
@@ -15,9 +15,9 @@ differs on the GPU (another Warp or Newton version, other sources, another block
 usual, so a stale cache costs only its carry (``--pack``: about 1 MB of xz for 17 MB of cubins).
 
 The binaries are cubins (``<id>.sm<arch>.cubin``): what Warp loads when the CUDA driver is older than its
-toolkit, as on the GPU machines (driver 13.0, the NVRTC 13.4 of Warp 1.19.0); with a newer driver Warp would
-look for PTX and the cache would miss. The cache holds no CPU objects (CPU loads use Warp's usual cache). Run it
-with the Warp and Newton versions of the GPU kit (``../shared/gpu/make-kit.sh``: 1.19.0 and 1.8.0).
+toolkit (for example driver 13.0 with the NVRTC 13.4 of Warp 1.19.0); with a newer driver Warp would look for
+PTX and the cache would miss. The cache holds no CPU objects (CPU loads use Warp's usual cache). Run it with the
+Warp and Newton versions installed on the GPU machine: the module hashes depend on them.
 
 Prints a line a module (``compiled``, ``present``, ``missing`` with ``--check``, or ``failed``) and a summary,
 and writes ``<cache>/<warp version>/precompile.json`` (modules, block sizes, seconds, versions, command).

@@ -44,7 +44,7 @@ class CostPose:
 
     The defaults are the paper's. Half of them (1000 / 1250) gives 1-7% faster motions on random
     problems, since the final pose polish reaches the target to microns anyway, but a slower
-    bundled scan (BENCHMARKS.md, "Iterations against quality").
+    bundled scan (BENCHMARKS.md, "Motion quality on random problems").
     """
 
     weight_position: float = 2000.0

@@ -514,7 +514,7 @@ class TimeTermMLP(TimeTerm):
       backward, on float32 copies of the weights taken by :meth:`prepare`. A call is then a dozen
       Warp launches instead of about 35 torch kernels, and a solve with this backend is a pure
       Warp CUDA graph (early exit works in it), but its float32 SIMT products are slower than
-      torch's cuBLAS ones at every batch size measured (BENCHMARKS.md: 0.26 against 0.10 ms a
+      torch's cuBLAS ones at every batch size measured (0.26 against 0.10 ms a
       call at 20 rows on an H100, 22 against 4.4 ms at 200,000 rows).
     - ``"tile"``: one fused Warp tile kernel (``kernels/mlp_tile.py``, :class:`~warp_etaik.kernels.mlp_tile.TileMLP`)
       for the whole forward and backward pass of a block of rows, its products on tensor cores
