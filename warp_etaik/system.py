@@ -13,7 +13,8 @@ import numbers
 import os
 import tomllib
 import warnings
-from dataclasses import dataclass, field
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import warp as wp
@@ -24,7 +25,7 @@ from .transforms import validate_poses
 from .urdf import rpy_to_matrix
 
 __all__ = ["Attachment", "DualArmSystem", "FixedPair", "FIXED_PAIR_TOLERANCE", "MAX_MAGNITUDE", "load_system",
-           "bundled_system_names", "as_numpy"]
+           "bundled_system_names", "as_numpy", "srdf_ignore_pairs", "with_srdf"]
 
 MAX_MAGNITUDE = 1e6
 """Largest accepted absolute joint value [rad or m] and target position [m]: far beyond any arm's reach or joint range,
@@ -183,6 +184,8 @@ class DualArmSystem:
         obstacles=(),
         attachments=(),
         package_map: dict[str, str] | None = None,
+        reference_srdf: str | os.PathLike | None = None,
+        tool_srdf: str | os.PathLike | None = None,
         name: str = "custom",
     ) -> DualArmSystem:
         """Any two URDFs with base poses and TCP links.
@@ -197,12 +200,19 @@ class DualArmSystem:
             obstacles: World obstacles.
             attachments: Attachments.
             package_map: ``{package: folder}`` for ``package://`` URIs.
+            reference_srdf, tool_srdf: MoveIt SRDF files of the two arms; their ``disable_collisions`` pairs join
+                that arm's self-collision ignore list (:func:`with_srdf`, ``docs/srdf.md``).
+
+        Raises:
+            ValueError: an SRDF that is not one, or that names a link its arm does not have (see
+                :func:`srdf_ignore_pairs`).
         """
         ref = RobotModel.from_urdf(reference_urdf, tcp_link=reference_tcp, base_pose=reference_base,
                                    tcp_offset=reference_tcp_offset, package_map=package_map,
                                    **(reference_limits or {}))
         tool = RobotModel.from_urdf(tool_urdf, tcp_link=tool_tcp, base_pose=tool_base,
                                     tcp_offset=tool_tcp_offset, package_map=package_map, **(tool_limits or {}))
+        ref, tool = _apply_srdfs(ref, tool, reference_srdf, tool_srdf)
         return cls(name=name, reference=ref, tool=tool, obstacles=list(obstacles), attachments=list(attachments))
 
     # ------------------------------------------------------------------ properties
@@ -316,7 +326,8 @@ class DualArmSystem:
         self._fixed = self._fixed_listing(dist_s[0, fixed_s], dist_w[0, fixed_w])
 
     def _ignored_bodies(self) -> set:
-        """Global body-index pairs (i < j) that are never checked."""
+        """Global body-index pairs (i < j) that are never checked: each arm's ``ignore_pairs`` (its data file's or
+        URDF fit's, joined by the ``disable_collisions`` pairs of an SRDF, see :func:`with_srdf`)."""
         la = len(self.reference.body_names)
         out = set(self.reference.ignore_pairs) | {(a + la, b + la) for a, b in self.tool.ignore_pairs}
         return out
@@ -827,13 +838,119 @@ def _canon(pose: np.ndarray) -> np.ndarray:
     return p
 
 
+# ---------------------------------------------------------------------- SRDF (MoveIt's self-collision exclusions)
+_ARMS = ("reference", "tool")
+
+
+def _urdf_link_names(urdf_path: str) -> set[str]:
+    """Names of every ``<link>`` of a URDF file (already read once by :meth:`RobotModel.from_urdf`)."""
+    return {e.get("name") for e in ET.parse(urdf_path).getroot().findall("link")}
+
+
+def srdf_ignore_pairs(srdf, robot: RobotModel, *, arm: str = "reference",
+                      other: RobotModel | None = None) -> tuple[tuple[str, str], ...]:
+    """Link pairs of ``robot`` that a MoveIt SRDF file excludes from self-collision checking.
+
+    The SRDF is read against ``robot``'s URDF alone, as MoveIt reads an SRDF against the one URDF it comes with, and
+    the pairs are those of MoveIt's allowed-collision matrix built from it: every pair with a link of a
+    ``<disable_default_collisions link="..."/>``, less the ``<enable_collisions link1 link2/>`` pairs, plus every
+    ``<disable_collisions link1="..." link2="..." reason="..."/>`` pair (those win, as in MoveIt). Other elements
+    (groups, group states, virtual joints, end effectors...) do not concern collision checking here and are skipped;
+    ``reason`` is free text. Pairs with a link of the URDF that is not below the arm's ``base_link`` concern no
+    collider of the arm and are dropped, as the data file's ``ignore_pairs`` are.
+
+    Args:
+        srdf: Path of the ``.srdf`` file.
+        robot: The arm it describes.
+        arm: ``"reference"`` or ``"tool"``: which arm of the system ``robot`` is (for messages).
+        other: The system's other arm, if any: a link of it named in the SRDF gets a message saying that an SRDF
+            given for one arm cannot exclude pairs across the two arms.
+
+    Returns:
+        Sorted ``(link_a, link_b)`` name pairs (``link_a < link_b``), each a pair of bodies of ``robot``.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: malformed XML; a root element other than ``<robot>`` or top-level ``<link>`` elements (not an
+            SRDF: the latter is a URDF); a collision element without its link attributes; a link that ``robot``'s
+            URDF does not have. Each message names the file and, for a link, the link.
+    """
+    if not isinstance(srdf, (str, os.PathLike)):
+        raise TypeError(f"srdf must be the path of an SRDF file, got {type(srdf).__name__}")
+    path = os.fspath(srdf)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"SRDF file {path!r} not found")
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as e:
+        raise ValueError(f"{path}: not an SRDF file: malformed XML ({e})") from None
+    if root.tag != "robot":
+        raise ValueError(f"{path}: not an SRDF file: its root element is <{root.tag}>, an SRDF's is <robot>")
+    if root.find("link") is not None:  # an SRDF names links only inside its groups
+        raise ValueError(f"{path}: not an SRDF file: it has top-level <link> elements, as a URDF has; pass the "
+                         "robot's SRDF (MoveIt's semantic description), not its URDF")
+    links = _urdf_link_names(robot.urdf_path)
+    bodies = set(robot.body_names[:-1])  # the last body is the TCP frame, not a URDF link
+
+    def link(e, attr: str) -> str:
+        name = e.get(attr)
+        if not name:
+            raise ValueError(f"{path}: a <{e.tag}> element has no {attr}= attribute: {ET.tostring(e).decode().strip()}")
+        if name in links:
+            return name
+        if other is not None and name in _urdf_link_names(other.urdf_path):
+            other_arm = _ARMS[1 - _ARMS.index(arm)] if arm in _ARMS else "other"
+            raise ValueError(
+                f"{path}: <{e.tag}> names link {name!r}, which the {arm} arm ({robot.name!r}) does not have; it is a "
+                f"link of the {other_arm} arm ({other.name!r}). An SRDF given for one arm is read against that "
+                "arm's URDF alone, as MoveIt reads an SRDF against the URDF it comes with, so it cannot exclude "
+                "pairs across the two arms: those stay checked (pairs whose distance no joint changes are left out "
+                "by themselves, see DualArmSystem.fixed_pairs)")
+        raise ValueError(f"{path}: <{e.tag}> names link {name!r}, which the {arm} arm ({robot.name!r}, URDF "
+                         f"{robot.urdf_path}) does not have; its links are {sorted(links)}")
+
+    default_off = [link(e, "link") for e in root.findall("disable_default_collisions")]
+    enabled = {frozenset((link(e, "link1"), link(e, "link2"))) for e in root.findall("enable_collisions")}
+    disabled = {frozenset((link(e, "link1"), link(e, "link2"))) for e in root.findall("disable_collisions")}
+    off = {frozenset((a, b)) for a in default_off for b in bodies if b != a} - enabled
+    off |= disabled
+    return tuple(sorted(tuple(sorted(p)) for p in off if len(p) == 2 and p <= bodies))
+
+
+def with_srdf(robot: RobotModel, srdf, *, arm: str = "reference", other: RobotModel | None = None) -> RobotModel:
+    """``robot`` with the self-collision exclusions of a MoveIt SRDF joined to its ``ignore_pairs``.
+
+    The SRDF's pairs (:func:`srdf_ignore_pairs`) add to the pairs the robot already ignores (its data file's
+    ``ignore_pairs`` or, for a fitted URDF, its adjacent links); none is taken away. The system's sphere-pair tables,
+    the collision cost, :meth:`DualArmSystem.min_distance` and the Newton contact check then all leave them out.
+
+    Args:
+        robot: The arm.
+        srdf: Path of its ``.srdf`` file.
+        arm, other: As for :func:`srdf_ignore_pairs` (messages only).
+
+    Raises:
+        FileNotFoundError, ValueError: as :func:`srdf_ignore_pairs`.
+    """
+    index = {n: i for i, n in enumerate(robot.body_names)}
+    extra = {tuple(sorted((index[a], index[b]))) for a, b in srdf_ignore_pairs(srdf, robot, arm=arm, other=other)}
+    return replace(robot, ignore_pairs=frozenset(robot.ignore_pairs) | frozenset(extra))
+
+
+def _apply_srdfs(ref: RobotModel, tool: RobotModel, ref_srdf, tool_srdf) -> tuple[RobotModel, RobotModel]:
+    """Both arms with their SRDFs applied (``None``: none for that arm)."""
+    new_ref = ref if ref_srdf is None else with_srdf(ref, ref_srdf, arm="reference", other=tool)
+    new_tool = tool if tool_srdf is None else with_srdf(tool, tool_srdf, arm="tool", other=ref)
+    return new_ref, new_tool
+
+
 # ---------------------------------------------------------------------- system files
 def _pose_keys(prefix: str) -> set[str]:
     return {f"{prefix}_pose", f"{prefix}_xyz", f"{prefix}_rpy"}
 
 
 _SYSTEM_KEYS = {"name", "collision_margin", "home", "reference", "tool", "obstacles", "attachments"}
-_ROBOT_KEYS = {"robot", "urdf", "tcp_link", "velocity", "acceleration", "jerk", "package_map",
+_ROBOT_KEYS = {"robot", "urdf", "tcp_link", "velocity", "acceleration", "jerk", "package_map", "srdf",
                *_pose_keys("base"), *_pose_keys("tcp_offset")}
 _OBSTACLE_KEYS = {"name", "type", "size", "radius", "length", "optional", "pose", "xyz", "rpy"}
 _ATTACHMENT_KEYS = {"name", "type", "arm", "link", "size", "radius", "length", "max_spheres", "ignore", "ignore_arm",
@@ -894,6 +1011,19 @@ def _robot_from_table(t: dict, where: str, folder: str) -> RobotModel:
                                     velocity=t.get("velocity"), acceleration=t.get("acceleration"),
                                     jerk=t.get("jerk"), package_map=t.get("package_map"))
     raise ValueError(f"{where}: needs 'robot' (a bundled robot) or 'urdf'")
+
+
+def _srdf_path(t: dict, where: str, folder: str) -> str | None:
+    """A robot table's ``srdf`` (a path, relative to the system file's folder) or ``None``."""
+    if "srdf" not in t:
+        return None
+    p = t["srdf"]
+    if not isinstance(p, str) or not p:
+        raise ValueError(f"{where}: srdf must be the path of an SRDF file (a string), got {p!r}")
+    p = p if os.path.isabs(p) else os.path.join(folder, p)
+    if not os.path.isfile(p):
+        raise FileNotFoundError(f"{where}: srdf file {p!r} not found")
+    return p
 
 
 def _attachment_from_table(t: dict, where: str) -> Attachment:
@@ -963,8 +1093,13 @@ def load_system(name_or_path: str, *, enable: tuple[str, ...] = (), disable: tup
         enable: Names of optional obstacles/attachments to switch on (e.g. ``"viewpoint_sphere"``).
         disable: Names of default obstacles/attachments to switch off.
 
+    A robot table's ``srdf = "path"`` (relative to the system file's folder) joins the ``disable_collisions`` pairs
+    of that MoveIt SRDF to the arm's self-collision ignore list (:func:`with_srdf`, ``docs/srdf.md``).
+
     Raises:
-        ValueError: unknown name, malformed file, unknown option names.
+        ValueError: unknown name, malformed file, unknown option names, an SRDF that is not one or that names a
+            link its arm does not have.
+        FileNotFoundError: an ``srdf`` file that does not exist.
     """
     for what, names in (("enable", enable), ("disable", disable)):
         if isinstance(names, str) or not all(isinstance(n, str) for n in names):
@@ -982,6 +1117,7 @@ def load_system(name_or_path: str, *, enable: tuple[str, ...] = (), disable: tup
             _check_keys(t, allowed, f"{path} {key}[{k}]")
     ref = _robot_from_table(data["reference"], f"{path} [reference]", folder)
     tool = _robot_from_table(data["tool"], f"{path} [tool]", folder)
+    ref, tool = _apply_srdfs(ref, tool, *(_srdf_path(data[k], f"{path} [{k}]", folder) for k in _ARMS))
     known = {t.get("name") for t in data.get("obstacles", []) + data.get("attachments", [])}
     unknown = (set(enable) | set(disable)) - known
     if unknown:
