@@ -98,6 +98,20 @@ def seed_rows_kernel(
         q[r, j] = seeds[s, j]
 
 
+class Gathered:
+    """Columns of :func:`gather_best_kernel`'s output after the ``dof`` joint values (host-side names)."""
+
+    SUCCESS = 0
+    POSITION_ERROR = 1
+    ROTATION_ERROR = 2
+    MIN_DISTANCE = 3
+    COST = 4
+    TERMS = 5  # four: position, orientation, limits, collision (weighted)
+    TIME = 9
+    ROW = 10
+    COLUMNS = 11  # columns after the joints
+
+
 @wp.kernel
 def gather_best_kernel(
     best: wp.array(dtype=wp.int32),  # (P,)

@@ -191,12 +191,13 @@ def test_graph_replay_matches_eager(ur5_iiwa):
 
 
 def test_block_step_kernel_solves_bit_identically(ur5_iiwa, monkeypatch, tiled_launches):
-    """The L-BFGS step with one block of threads a row (``step_threads`` > 1, as on a GPU) gives the same solve as
-    the one-thread kernel on the CPU device, where both do the same float32 operations in the same order."""
+    """(Staged path.) The L-BFGS step with one block of threads a row (``step_threads`` > 1, as on a GPU) gives the
+    same solve as the one-thread kernel on the CPU device, where both do the same float32 operations in the same
+    order."""
     from warp_etaik.kernels import lbfgs as klbfgs
 
     q_target, q_start, target = _problems(ur5_iiwa, 3, seed=43)
-    kw = dict(device="cpu", objective="closed_form", num_seeds=8, lbfgs_iters=25)
+    kw = dict(device="cpu", fused=False, objective="closed_form", num_seeds=8, lbfgs_iters=25)
     a = Solver(ur5_iiwa, **kw).solve(target, q_start)
     monkeypatch.setattr(klbfgs, "step_threads", lambda rows, dof, device: klbfgs.STEP_BLOCK)
     b = Solver(ur5_iiwa, **kw).solve(target, q_start)
@@ -214,7 +215,7 @@ def test_one_block_cost_evaluation_solves_bit_identically(ur5_iiwa, monkeypatch,
     from warp_etaik.kernels.cost_block import evaluate_block_kernel
 
     q_target, q_start, target = _problems(ur5_iiwa, 3, seed=44)
-    kw = dict(device="cpu", objective="closed_form", num_seeds=8, lbfgs_iters=20)
+    kw = dict(device="cpu", fused=False, objective="closed_form", num_seeds=8, lbfgs_iters=20)
     a = Solver(ur5_iiwa, **kw).solve(target, q_start)
     monkeypatch.setattr(kcost, "cost_block_threads", lambda rows, device: 64)
     b = Solver(ur5_iiwa, **kw).solve(target, q_start)
@@ -288,9 +289,9 @@ def test_model_line_searches_match_exact(ur5_iiwa):
     linear = Solver(ur5_iiwa, device="cpu", objective=Expensive(), num_seeds=12, time_line_search="linear")
     assert values.time_line_search == "values" and exact.time_line_search == "exact"
     a, b, c = exact.solve(target, q_start), values.solve(target, q_start), linear.solve(target, q_start)
-    # "auto" is "values" on the CPU at every size below AUTO_LINEAR_MIN_SEEDS seeds a problem, "linear" from
-    # there (for expensive terms only); the solve reports the mode it ran
-    assert values.line_search_for(12 * 12) == values.line_search_for(10 ** 6) == "values"
+    # "auto" is "values" on the CPU below AUTO_LINEAR_MIN_SEEDS seeds a problem, "linear" from there (for
+    # expensive terms only), whatever the batch (it takes a problem's seeds); the solve reports the mode it ran
+    assert values.line_search_for(12) == values.line_search_for(AUTO_LINEAR_MIN_SEEDS - 1) == "values"
     many = Solver(ur5_iiwa, device="cpu", objective=Expensive(), num_seeds=AUTO_LINEAR_MIN_SEEDS)
     assert many.line_search_for(AUTO_LINEAR_MIN_SEEDS) == many.line_search_for(10 ** 6) == "linear"
     cheap = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=AUTO_LINEAR_MIN_SEEDS)
@@ -313,11 +314,12 @@ def test_line_search_scales_follow_the_seed_count(ur5_iiwa):
     """``line_search_scales=None`` tries cuRobo's four scales, but two (half the trial rows) for time objectives with
     the Gauss-Newton initial matrix from MANY_SEEDS seeds a problem, and still reaches the pose there; plain L-BFGS
     and the distance surrogate keep four; given scales are kept."""
-    few = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=MANY_SEEDS - 1)
-    many = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=MANY_SEEDS, mppi_iters=1, lbfgs_iters=8)
-    plain = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=MANY_SEEDS, pose_gauss_newton=False)
-    distance = Solver(ur5_iiwa, device="cpu", objective="distance", num_seeds=MANY_SEEDS)
-    given = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=MANY_SEEDS, line_search_scales=(0.5, 1))
+    kw = dict(fused=False, device="cpu", objective="closed_form")
+    few = Solver(ur5_iiwa, num_seeds=MANY_SEEDS - 1, **kw)
+    many = Solver(ur5_iiwa, num_seeds=MANY_SEEDS, mppi_iters=1, lbfgs_iters=8, **kw)
+    plain = Solver(ur5_iiwa, num_seeds=MANY_SEEDS, pose_gauss_newton=False, **kw)
+    distance = Solver(ur5_iiwa, fused=False, device="cpu", objective="distance", num_seeds=MANY_SEEDS)
+    given = Solver(ur5_iiwa, num_seeds=MANY_SEEDS, line_search_scales=(0.5, 1), **kw)
     assert few.line_search_scales == plain.line_search_scales == distance.line_search_scales == LINE_SEARCH_SCALES
     assert LINE_SEARCH_SCALES == (0.05, 0.2, 0.5, 1.0)
     assert many.line_search_scales == LINE_SEARCH_SCALES_MANY_SEEDS == (0.25, 1.0)
@@ -395,7 +397,7 @@ def test_early_exit_stops_on_the_device_and_counts_its_iterations(ur5_iiwa):
     assert full.info["lbfgs_iterations"] == 35
     # a tolerance no window can beat: one window after the 5 leading iterations, eager and in a graph
     for graph in (False, True):
-        s = Solver(ur5_iiwa, early_exit=1e6, use_graph=graph, **kw)
+        s = Solver(ur5_iiwa, fused=False, early_exit=1e6, use_graph=graph, **kw)
         first = s.solve(target, q_s)
         assert first.info["lbfgs_iterations"] == 15
         if graph:  # the replayed graph takes the same device-side decision
@@ -403,7 +405,7 @@ def test_early_exit_stops_on_the_device_and_counts_its_iterations(ur5_iiwa):
             assert again.info["graph"] == "warp" and again.info["lbfgs_iterations"] == 15
             np.testing.assert_array_equal(again.q, first.q)
     # a tolerance every window beats runs all windows and equals the fixed count exactly
-    never = Solver(ur5_iiwa, early_exit=0.0, **kw).solve(target, q_s)
+    never = Solver(ur5_iiwa, fused=False, early_exit=0.0, **kw).solve(target, q_s)
     assert never.info["lbfgs_iterations"] == 35
     np.testing.assert_allclose(never.q, full.q, atol=1e-6)
     for bad in (float("nan"), -1.0, "1e-3"):

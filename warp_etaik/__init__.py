@@ -4,6 +4,8 @@ Poses are ``[x, y, z, qx, qy, qz, qw]``; joint vectors are reference-robot joint
 first, then tool-robot joints; SI units throughout.
 """
 
+from ._src.errors import EtaikError, InputError, InputTypeError
+from ._src.ik.config import LineSearch, Objective, Select, SolverConfig
 from .costs import CostJointLimits, CostPose, CostSphereCollision, Weights
 from .obstacles import ObstacleBox, ObstacleCapsule, ObstacleSphere
 from .robot import RobotModel
@@ -19,6 +21,13 @@ from .urdf import UrdfError
 __version__ = "0.1.0"
 
 __all__ = [
+    "EtaikError",
+    "InputError",
+    "InputTypeError",
+    "LineSearch",
+    "Objective",
+    "Select",
+    "SolverConfig",
     "Attachment",
     "CostJointLimits",
     "CostPose",

@@ -19,9 +19,12 @@ import numpy as np
 import warp as wp
 
 from ._src.checks import check_bool, check_int, check_real
+from ._src.errors import InputError, InputTypeError
+from ._src.ik.config import Objective, SolverConfig
 from .costs import Weights, params_from_weights
+from .kernels import select as ksel
 from .system import DualArmSystem, as_numpy
-from .time_terms import TimeTerm, make_time_term
+from .time_terms import make_time_term
 
 if TYPE_CHECKING:
     from .kernels.cost import EvalBuffers
@@ -163,7 +166,7 @@ class _Buffers:
         self.seeds = wp.array(solver.seeds().astype(np.float32), dtype=wp.float32, device=dev)  # (S, dof)
         self.chunk = max(1, int(np.ceil(np.sqrt(S))))  # selection: seeds per thread, then chunks per problem
         self.chunk_best = wp.zeros((problems, (S + self.chunk - 1) // self.chunk), dtype=wp.int32, device=dev)
-        self.gathered = wp.zeros((problems, dof + 11), dtype=wp.float32, device=dev)  # see gather_best_kernel
+        self.gathered = wp.zeros((problems, dof + ksel.Gathered.COLUMNS), dtype=wp.float32, device=dev)
 
 
 def _pose_errors64(system: DualArmSystem, q: np.ndarray, target: np.ndarray, absolute: bool):
@@ -194,11 +197,17 @@ def _pose_errors64(system: DualArmSystem, q: np.ndarray, target: np.ndarray, abs
 class Solver:
     """Execution-time-aware multi-seed IK for a :class:`DualArmSystem`.
 
+    ``Solver(system, config, time_model=..., device=...)`` with a :class:`~warp_etaik.SolverConfig`, or
+    ``Solver(system, objective=..., num_seeds=..., ...)`` with its fields as keywords (keywords beside a config
+    replace its fields); ``solver.config`` is the config in use. Bad values raise an
+    :class:`~warp_etaik.InputError` (a ``ValueError``) naming the option.
+
     Args:
         system: The dual-arm system.
-        objective: Time term: ``"distance"`` (velocity-normalised joint distance to the
-            start), ``"closed_form"`` (smoothed exact straight-line time), ``"mlp"``
-            (learned model, needs ``time_model``), ``"none"``, or a :class:`TimeTerm`.
+        config: A :class:`~warp_etaik.SolverConfig` (default: ``SolverConfig()``, the defaults below).
+        objective: Time term (an :class:`~warp_etaik.Objective` or its string): ``"distance"``
+            (velocity-normalised joint distance to the start), ``"closed_form"`` (smoothed exact straight-line
+            time), ``"mlp"`` (learned model, needs ``time_model``), ``"none"``, or a :class:`TimeTerm`.
         time_model: A :class:`~warp_etaik.TimeModel` for ``objective="mlp"``, or a checkpoint path or bundled
             model name (``"ur5_iiwa-toppra"``) that :meth:`TimeModel.load` reads; unused with the other
             objectives (so one call can pass it for every objective).
@@ -272,9 +281,10 @@ class Solver:
             a gradient also writes their weighted Jacobian), ``sigma`` the curvature along the last step that it
             does not explain. The stiff relative-pose directions get Gauss-Newton steps and the curvature pairs
             model the rest, so the time objective converges in about a third of the iterations (35 against 100
-            plain ones for equally short motions, see :data:`LBFGS_ITERS_TIME`). ``None`` (default): on for time objectives (closed form, MLP, custom terms) on
-            systems of at most 16 joints (every dual-arm system), off for the distance surrogate and pose-only
-            solves, where it gave no shorter motions; ``False``: plain L-BFGS.
+            plain ones for equally short motions, see :data:`LBFGS_ITERS_TIME`). ``None`` (default): on for time
+            objectives (closed form, MLP, custom terms) on systems of at most 16 joints (every dual-arm system),
+            off for the distance surrogate and pose-only solves, where it gave no shorter motions; ``False``:
+            plain L-BFGS.
         use_graph: Capture the whole solve (Warp launches and, for the MLP, the torch
             calls, on one stream or forked onto the second and joined) in a CUDA graph per problem count
             and replay it;
@@ -299,65 +309,27 @@ class Solver:
             ``overlap_time_term`` does not apply. ``SolveResult.info["fused"]`` says which path ran.
     """
 
-    def __init__(
-        self,
-        system: DualArmSystem,
-        *,
-        objective: str | TimeTerm = "distance",
-        time_model=None,
-        num_seeds: int = 64,
-        mppi_iters: int = 4,
-        lbfgs_iters: int | None = None,
-        weights: Weights | None = None,
-        position_tolerance: float = 1e-3,
-        rotation_tolerance: float = 1e-2,
-        device=None,
-        seed: int = 0,
-        include_start: bool = True,
-        mppi_particles: int = 16,
-        mppi_sigma: float = 0.05,
-        line_search_scales: tuple[float, ...] | None = None,
-        history: int = 6,
-        max_step: float = 0.3,
-        polish_iters: int = 4,
-        time_line_search: str = "auto",
-        distance_regularization: float = 1.0,
-        use_graph: bool | None = None,
-        overlap_time_term: bool | None = None,
-        early_exit: float | None = None,
-        early_exit_every: int = 10,
-        pose_gauss_newton: bool | None = None,
-        fused: bool | None = None,
-    ):
+    def __init__(self, system: DualArmSystem, config: SolverConfig | None = None, *, time_model=None, device=None,
+                 **options):
         if not isinstance(system, DualArmSystem):
-            raise TypeError(f"system must be a DualArmSystem, got {type(system).__name__}")
-        for name, v, lo in (("num_seeds", num_seeds, 1), ("mppi_iters", mppi_iters, 0),
-                            ("lbfgs_iters", 0 if lbfgs_iters is None else lbfgs_iters, 0),
-                            ("mppi_particles", mppi_particles, 2), ("history", history, 1),
-                            ("polish_iters", polish_iters, 0), ("seed", seed, 0),
-                            ("early_exit_every", early_exit_every, 1)):
-            check_int(name, v, lo)
-        for name, v in (("position_tolerance", position_tolerance), ("rotation_tolerance", rotation_tolerance),
-                        ("mppi_sigma", mppi_sigma), ("max_step", max_step)):
-            check_real(name, v, positive=True)
-        check_real("distance_regularization", distance_regularization)
-        if early_exit is not None:
-            check_real("early_exit", early_exit, what="None or a finite number >= 0")
-        check_bool("include_start", include_start)
-        for name, v in (("use_graph", use_graph), ("overlap_time_term", overlap_time_term),
-                        ("pose_gauss_newton", pose_gauss_newton), ("fused", fused)):
-            check_bool(name, v, optional=True)
-        if line_search_scales is not None:
-            try:
-                scales = np.asarray(line_search_scales, dtype=np.float64)
-            except (TypeError, ValueError):
-                scales = None
-            scales = scales if scales is not None and scales.ndim == 1 else None
-            if scales is None or scales.size == 0 or not np.all(np.isfinite(scales) & (scales > 0)):
-                raise ValueError(f"line_search_scales must be a non-empty sequence of finite step scales > 0, "
-                                 f"got {line_search_scales!r}")
-        if weights is not None and not isinstance(weights, Weights):
-            raise TypeError(f"weights must be a warp_etaik.Weights, got {type(weights).__name__}")
+            raise InputTypeError(f"system must be a DualArmSystem, got {type(system).__name__}")
+        if config is None:
+            config = SolverConfig()
+        elif not isinstance(config, SolverConfig):
+            raise InputTypeError(f"config must be a SolverConfig, got {type(config).__name__}")
+        if options:
+            config = config.replace(**options)
+        self.config = config
+        c = config
+        objective = c.objective.value if isinstance(c.objective, Objective) else c.objective
+        num_seeds, mppi_iters, lbfgs_iters, weights = c.num_seeds, c.mppi_iters, c.lbfgs_iters, c.weights
+        position_tolerance, rotation_tolerance, seed = c.position_tolerance, c.rotation_tolerance, c.seed
+        include_start, mppi_particles, mppi_sigma = c.include_start, c.mppi_particles, c.mppi_sigma
+        line_search_scales, history, max_step, polish_iters = c.line_search_scales, c.history, c.max_step, \
+            c.polish_iters
+        time_line_search, distance_regularization = c.time_line_search.value, c.distance_regularization
+        use_graph, overlap_time_term, early_exit = c.use_graph, c.overlap_time_term, c.early_exit
+        early_exit_every, pose_gauss_newton, fused = c.early_exit_every, c.pose_gauss_newton, c.fused
         self.system = system
         self.device = wp.get_device(device)
         self.objective = objective if isinstance(objective, str) else getattr(objective, "name", "custom")
@@ -372,9 +344,6 @@ class Solver:
         self.include_start = bool(include_start)
         self.mppi_particles, self.mppi_sigma = int(mppi_particles), float(mppi_sigma)
         self.history, self.max_step, self.polish_iters = int(history), float(max_step), int(polish_iters)
-        if time_line_search not in ("auto", "exact", "values", "linear"):
-            raise ValueError(f"time_line_search must be 'auto', 'exact', 'values' or 'linear', "
-                             f"got {time_line_search!r}")
         self._auto_line_search = time_line_search == "auto"
         if time_line_search == "auto":
             time_line_search = "values" if getattr(self.time_term, "expensive", False) else "exact"
@@ -391,7 +360,7 @@ class Solver:
         from .kernels.lbfgs import LANES
 
         if pose_gauss_newton and system.dof > LANES:
-            raise ValueError(f"pose_gauss_newton needs at most {LANES} joints; {system.name!r} has {system.dof}")
+            raise InputError(f"pose_gauss_newton needs at most {LANES} joints; {system.name!r} has {system.dof}")
         if pose_gauss_newton is None:
             pose_gauss_newton = time_objective and system.dof <= LANES
         self.pose_gauss_newton = bool(pose_gauss_newton)
@@ -430,7 +399,7 @@ class Solver:
             if kind is not None and system.dof <= _LANES:
                 self._fused = FusedSolve(self, kind)
             elif fused:
-                raise ValueError("fused=True needs a built-in objective ('none', 'distance', 'closed_form', 'mlp') "
+                raise InputError("fused=True needs a built-in objective ('none', 'distance', 'closed_form', 'mlp') "
                                  f"and at most {_LANES} joints; got {self.objective!r} with {system.dof} joints")
 
     # ------------------------------------------------------------------ seeds
@@ -693,7 +662,7 @@ class Solver:
         t0 = time.perf_counter()
         sysm = self.system
         if select not in _SELECT:
-            raise ValueError(f"select must be one of {sorted(_SELECT)}, got {select!r}")
+            raise InputError(f"select must be one of {sorted(_SELECT)}, got {select!r}")
         if select == "time" and self.time_term is None:
             select = "pose"
         qs = sysm.check_q(q_start, name="q_start")
@@ -701,19 +670,19 @@ class Solver:
         P = qs.shape[0]
         ndim = len(target.shape) if hasattr(target, "shape") else np.ndim(target)
         if absolute and P > 1 and ndim == 2:
-            raise ValueError(f"absolute targets for {P} problems must be shaped (P, 2, 7); a (2, 7) target is one "
+            raise InputError(f"absolute targets for {P} problems must be shaped (P, 2, 7); a (2, 7) target is one "
                              f"(reference, tool) pair: pass it as (1, 2, 7) to use it for every problem")
         if tgt.shape[0] == 1 and P > 1:
             tgt = np.repeat(tgt, P, axis=0)
         t64 = as_numpy(target, name="target").reshape((-1, 2, 7) if absolute else (-1, 7))  # (checked above)
         t64 = np.repeat(t64, P, axis=0) if t64.shape[0] == 1 and P > 1 else t64
         if tgt.shape[0] != P:
-            raise ValueError(f"target has {tgt.shape[0]} problems but q_start has {P}")
+            raise InputError(f"target has {tgt.shape[0]} problems but q_start has {P}")
         out = ~sysm.within_limits(qs, tol=1e-5)
         if np.any(out):
             i = int(np.nonzero(out)[0][0])
             bad = np.nonzero((qs[i] < sysm.lower - 1e-5) | (qs[i] > sysm.upper + 1e-5))[0]
-            raise ValueError(f"q_start row {i} is outside the joint limits at joints "
+            raise InputError(f"q_start row {i} is outside the joint limits at joints "
                              f"{[sysm.joint_names[j] for j in bad]}")
         check_int("top_k", top_k, 1)
         top_k = int(top_k)
@@ -777,7 +746,7 @@ class Solver:
         S, dof = self.num_seeds, self.system.dof
         R = problems * S
         if R > MAX_ROWS:
-            raise ValueError(f"{problems} problems x {S} seeds = {R} rows: a solve takes at most {MAX_ROWS} rows "
+            raise InputError(f"{problems} problems x {S} seeds = {R} rows: a solve takes at most {MAX_ROWS} rows "
                              "(fewer seeds, or the problems in several calls)")
         K, N, m = len(self.line_search_scales), self.mppi_particles, self.history
         floats = dof * (12 + 2 * m + 6 + N + K * 9) + 6 * dof * K + 4 * K + 32  # per row, both paths' largest
@@ -793,7 +762,7 @@ class Solver:
             except (ValueError, OSError, AttributeError):
                 free = 0
         if free and need > free:
-            raise ValueError(f"{problems} problems x {S} seeds need about {need / 2**30:.1f} GiB of buffers on "
+            raise InputError(f"{problems} problems x {S} seeds need about {need / 2**30:.1f} GiB of buffers on "
                              f"{dev}, which has {free / 2**30:.1f} GiB free: use fewer seeds or fewer problems a call")
 
     @staticmethod
@@ -803,13 +772,11 @@ class Solver:
             msg = (f"q_start rows {np.nonzero(md0 < 0)[0][:10].tolist()} are in collision "
                    f"(min distance {md0.min():.4f} m)")
             if not allowed:
-                raise ValueError(msg + "; pass allow_start_in_collision=True to solve anyway")
+                raise InputError(msg + "; pass allow_start_in_collision=True to solve anyway")
             warnings.warn(msg + "; solving anyway", stacklevel=3)
 
     def _core(self, bufs: _Buffers, mode: int, select: int) -> None:
         """Every launch of a solve after the inputs are uploaded (no host synchronisation)."""
-        from .kernels import select as ksel
-
         sysm, S = self.system, self.num_seeds
         self._forked = False
         wp.launch(ksel.seed_rows_kernel, dim=(bufs.rows, sysm.dof), inputs=[bufs.seeds, bufs.q_start,
@@ -904,13 +871,16 @@ class Solver:
 
     def _collect(self, bufs: _Buffers, P: int, top_k: int, thresh: float) -> SolveResult:
         S, dof = self.num_seeds, self.system.dof
+        G = ksel.Gathered
         g = bufs.gathered.numpy().astype(np.float64)  # one copy back: see gather_best_kernel
-        best = np.rint(g[:, dof + 10]).astype(np.int64)
-        terms = dict(position=g[:, dof + 5], orientation=g[:, dof + 6], limits=g[:, dof + 7],
-                     collision=g[:, dof + 8], time=g[:, dof + 9] if self.time_term is not None else np.zeros(P))
-        res = SolveResult(q=g[:, :dof].copy(), success=g[:, dof] > 0.5, position_error=g[:, dof + 1],
-                          rotation_error=g[:, dof + 2], min_distance=g[:, dof + 3], cost=g[:, dof + 4], terms=terms,
-                          seed_index=best - np.arange(P) * S)
+        col = lambda k: g[:, dof + k]  # noqa: E731
+        best = np.rint(col(G.ROW)).astype(np.int64)
+        names = ("position", "orientation", "limits", "collision")
+        terms = {n: col(G.TERMS + i) for i, n in enumerate(names)}
+        terms["time"] = col(G.TIME) if self.time_term is not None else np.zeros(P)
+        res = SolveResult(q=g[:, :dof].copy(), success=col(G.SUCCESS) > 0.5, position_error=col(G.POSITION_ERROR),
+                          rotation_error=col(G.ROTATION_ERROR), min_distance=col(G.MIN_DISTANCE), cost=col(G.COST),
+                          terms=terms, seed_index=best - np.arange(P) * S)
         if top_k > 1:
             q_all = bufs.q.numpy()
             metric = bufs.metric.numpy().reshape(P, S)

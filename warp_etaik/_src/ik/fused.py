@@ -354,5 +354,5 @@ class _FusedBuffers:
         self.success, self.metric, self.best = z(R, dtype=wp.int32), z(R), z(problems, dtype=wp.int32)
         self.chunk = max(1, int(np.ceil(np.sqrt(S))))
         self.chunk_best = z(problems, (S + self.chunk - 1) // self.chunk, dtype=wp.int32)
-        self.gathered = z(problems, dof + 11)
+        self.gathered = z(problems, dof + ksel.Gathered.COLUMNS)
         self.q = st.q
