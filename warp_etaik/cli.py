@@ -55,6 +55,12 @@ def _add_scan(sub):
     p.add_argument("--out", default=d.out, help="output folder")
     p.add_argument("--force", action="store_true",
                    help="replace a complete report.json in --out (and its plots and recordings)")
+    p.add_argument("--export", metavar="DIR",
+                   help="also write the main method's moves for a controller: per move and arm, JointTrajectory-"
+                        "shaped move_<k>_<arm>.json and .csv (positions, velocities, accelerations at --export-rate, "
+                        "checked against the limits), and an index.json")
+    p.add_argument("--export-rate", type=float, default=d.export_rate, metavar="HZ",
+                   help="control rate of the exported moves [Hz]")
     add_output_arguments(p)
     p.set_defaults(func=_run_scan)
 
@@ -67,10 +73,13 @@ def _run_scan(a):
                      cap_angle=a.cap_angle, method=a.method, compare=tuple(a.compare), num_seeds=a.num_seeds,
                      top_k=a.top_k, reorder=not a.no_reorder, simulate=not a.no_simulate, model=a.model,
                      enable=None if a.enable is None else tuple(a.enable), device=a.device, seed=a.seed, out=a.out,
-                     dwell=a.dwell, progress=show_bars(a), log=show_lines(a), force=a.force, threads=a.threads)
+                     dwell=a.dwell, progress=show_bars(a), log=show_lines(a), force=a.force, threads=a.threads,
+                     export=a.export, export_rate=a.export_rate)
     report = run_scan(cfg)
     print(f"\nscan of {len(report['views'])} views on {report['system']['name']} -> {a.out}/report.json\n")
     print(format_summary(report["summary"]))
+    if report.get("export"):
+        print(f"\nmoves of {report['export']['method']} for a controller -> {a.export}/index.json")
     return 0
 
 

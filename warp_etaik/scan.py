@@ -10,7 +10,9 @@ Per method (``eta-ik``, ``distance``, ``closed-form``, ``pose``):
    execution time (closed-form edge times; a straight move that collides is penalised);
 4. *reordered*: the same over a 2-opt shortest tour of the views;
 5. the best chain is timed exactly with TOPPRA, every move checked densely for
-   collisions, and the whole scan simulated in Newton with joint PD control.
+   collisions, and the whole scan simulated in Newton with joint PD control;
+6. with ``export``, the main method's moves are written for a controller (per move and
+   arm, ``trajectory_msgs/JointTrajectory``-shaped JSON and CSV; see :mod:`warp_etaik.export`).
 """
 
 from __future__ import annotations
@@ -63,6 +65,10 @@ class ScanConfig:
         force: Replace a complete ``report.json`` in ``out`` (refused otherwise).
         threads: torch CPU threads for the MLP time model (``None``: :func:`~warp_etaik.threads.torch_threads_for`
             of a solve's starts x seeds, one thread for a scan's batches).
+        export: Folder for the main method's moves as a controller takes them (``None``: none):
+            ``move_<k>_<arm>.json`` and ``.csv`` per move ``k`` and arm, and ``index.json``
+            (:func:`~warp_etaik.export.export_moves`).
+        export_rate: Control rate of the exported moves [Hz].
     """
 
     system: str = "ur5_iiwa"
@@ -86,6 +92,8 @@ class ScanConfig:
     log: bool = True
     force: bool = False
     threads: int | None = None
+    export: str | None = None
+    export_rate: float = 250.0
 
 
 @dataclass
@@ -213,7 +221,10 @@ def _greedy_as_plan(table, greedy):
 
 def _execute(system, q0, plan, layers, views, dwell, device=None):
     """TOPPRA-timed trajectory of a plan: straight moves where they are collision-free (checked every
-    0.01 rad), the collision-free planner's trajectory where they are not."""
+    0.01 rad), the collision-free planner's trajectory where they are not.
+
+    Returns ``(trajectory of the whole scan with the dwells, per-move facts, total move time [s], the
+    per-move trajectories)``."""
     from .sequence import straight_line_clear
     from .timing import TimedTrajectory, execution_time
 
@@ -252,7 +263,7 @@ def _execute(system, q0, plan, layers, views, dwell, device=None):
                   planned=bool(planned[k]), straight_time=float(straight_times[k]),
                   collision_free=bool(clear[k] or planned[k]), target=views[v], arrive=float(marks[k]))
              for k, v in enumerate(plan.order)]
-    return traj, moves, float(np.sum(times))
+    return traj, moves, float(np.sum(times)), trajs
 
 
 def _run_method(system, name, solver, cfg, views, q0, report, out):
@@ -278,7 +289,7 @@ def _run_method(system, name, solver, cfg, views, q0, report, out):
     mr.reordered_total = plans["reordered"].total if "reordered" in plans else math.nan
     mr.executed = min(plans, key=lambda k: plans[k].total)
     plan = plans[mr.executed]
-    traj, moves, mr.toppra_total = _execute(system, q0, plan, layers, views, cfg.dwell, cfg.device)
+    traj, moves, mr.toppra_total, move_trajs = _execute(system, q0, plan, layers, views, cfg.dwell, cfg.device)
     mr.order = plan.order.tolist()
     mr.straight_line_collisions = int(sum(not m["straight_line_clear"] for m in moves))
     mr.unplanned_collisions = int(sum(not m["collision_free"] for m in moves))
@@ -286,6 +297,13 @@ def _run_method(system, name, solver, cfg, views, q0, report, out):
         m.update(per_view[m["view"]])
     mr.views = moves
     mr.success = all(pv["success"] for pv in per_view)
+    if cfg.export and name == cfg.method:
+        from .export import export_moves
+
+        export_moves(cfg.export, system, move_trajs, rate_hz=cfg.export_rate,
+                     moves=[dict(view=m["view"], planned=m["planned"]) for m in moves])
+        report["export"] = dict(folder=os.path.abspath(cfg.export), index="index.json", rate_hz=cfg.export_rate,
+                                method=name)
     report["methods"][name] = _method_json(mr, traj)
     write_json(os.path.join(out, "report.json"), report)
     phases.update(1)
@@ -419,6 +437,8 @@ def run_scan(cfg: ScanConfig) -> dict:
     for name in ("top_k", "num_seeds"):
         check_int(f"{name} (--{name.replace('_', '-')})", getattr(cfg, name), 1)
     check_threads(cfg.threads)
+    if cfg.export:
+        check_real("export_rate (--export-rate)", cfg.export_rate, positive=True, what="a control rate > 0 [Hz]")
     if cfg.enable is None:
         cfg = replace(cfg, enable=tuple(n for n in ("viewpoint_sphere",) if n in system_options(cfg.system)))
     system = load_system(cfg.system, enable=cfg.enable)
@@ -434,6 +454,8 @@ def run_scan(cfg: ScanConfig) -> dict:
     # every input is good: now the output folder, which may hold a scan that is not to be lost
     old = _previous_report(os.path.abspath(cfg.out), cfg.force) if os.path.isdir(cfg.out) else None
     out = check_output_dir(cfg.out)
+    if cfg.export:
+        check_output_dir(cfg.export)
     _remove_outputs(out, old)
     report = dict(complete=False, config=asdict(cfg), system=system.fingerprint(), views=views, q_start=q0,
                   joint_names=system.joint_names, methods={}, started=time.strftime("%Y-%m-%d %H:%M:%S"))

@@ -237,6 +237,27 @@ class TimedTrajectory:
         """Number of joints."""
         return int(self.q.shape[1])
 
+    def to_joint_trajectory(self, system, *, rate_hz: float = 250.0, tolerance: float = 0.01) -> dict[str, dict]:
+        """This trajectory as a controller takes it: per arm, a ``trajectory_msgs/JointTrajectory``-shaped dict.
+
+        Args:
+            system: the system it moves (a :class:`~warp_etaik.DualArmSystem`: arms ``"reference"`` and
+                ``"tool"``; any other system-like object: one arm ``"arm"``).
+            rate_hz: control rate [Hz]; points at ``0, 1/rate_hz, ...`` [s] and exactly at the end.
+            tolerance: relative tolerance of the velocity and acceleration limit checks.
+
+        Returns:
+            ``{arm: {"joint_names": [...], "points": [{"positions", "velocities", "accelerations",
+            "time_from_start"}, ...]}}`` ([rad], [rad/s], [rad/s^2], [s]); see :mod:`warp_etaik.export`.
+
+        Raises:
+            ValueError: for a bad ``rate_hz`` or ``tolerance``, or a sample beyond the system's position,
+                velocity or acceleration limits (the message names the joint and the time).
+        """
+        from .export import joint_trajectories
+
+        return joint_trajectories(self, system, rate_hz=rate_hz, tolerance=tolerance)
+
 
 # ---------------------------------------------------------------------------
 # input handling
