@@ -108,7 +108,7 @@ def test_schedule_does_not_change_answers(ur5_iiwa, monkeypatch):
     a = Solver(ur5_iiwa, **kw).solve(target, q_start)
     monkeypatch.setattr(fused_module, "PLAIN_STAGE_ROWS", 8)  # smaller work items: 2 seeds an item
     b = Solver(ur5_iiwa, **kw).solve(target, q_start)
-    assert b.info["schedule"].group != a.info["schedule"].group
+    assert b.info["schedule"]["group"] != a.info["schedule"]["group"]
     np.testing.assert_array_equal(b.q, a.q)
 
 

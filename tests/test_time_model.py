@@ -727,7 +727,7 @@ def test_solver_with_mlp_objective(ur5_iiwa, trained, line_search, backend):
     target = ur5_iiwa.relative_pose(q[2:])
     objective = "mlp" if backend == "torch" else TimeTermMLP(model, backend=backend)
     solver = Solver(ur5_iiwa, objective=objective, time_model=model, num_seeds=8, lbfgs_iters=10,
-                    time_line_search=line_search)
+                    time_line_search=line_search, fused=False)  # the backends of the staged path
     res = solver.solve(target, q[:2])
     assert res.info["time_line_search"] == ("values" if line_search == "auto" else "exact")
     assert res.q.shape == (2, ur5_iiwa.dof) and np.all(np.isfinite(res.q))
@@ -736,7 +736,7 @@ def test_solver_with_mlp_objective(ur5_iiwa, trained, line_search, backend):
     assert json.dumps(res.info)
     if backend == "warp":  # no torch in the solve: a Warp graph (also on the CPU device), replayed on new inputs
         graph = Solver(ur5_iiwa, objective=objective, num_seeds=8, lbfgs_iters=10, time_line_search=line_search,
-                       use_graph=True)
+                       use_graph=True, fused=False)
         graph.solve(target[::-1], q[1::-1])  # eager warm-up and capture
         again = graph.solve(target, q[:2])
         assert again.info["graph"] == "warp"

@@ -21,12 +21,8 @@ Usage:
         [--no-peers] [--no-graph] [--cpu-graph] [--pk-graph] [--torch-threads N] [--out DIR]
         [--solve-configs "3 trials:line_search_scales=(0.1, 0.4, 1.0)" ...]
 
-Sizes run in the order given, every item at one size before the next size. On the device machine
-(after a call ``ls .gpukit1`` with ``carry: [".gpukit1"]``, this one with
-``carry: [".gpukit2", ".gpudeps"]``; ``.gpudeps`` holds pytorch-kinematics and its pure-python deps):
-    eval "$(bash .gpukit2/install-kit.sh)" && PYTHONPATH=$PWD:$PWD/.gpudeps:$PYTHONPATH \
-        WARP_CACHE_PATH=/tmp/warpcache PYTHONUNBUFFERED=1 python tools/bench_kernels.py --device cuda:0 \
-        --time-budget 480 --out $OUT
+Sizes run in the order given, every item at one size before the next size. On a GPU machine:
+    python tools/bench_kernels.py --device cuda:0 --time-budget 480 --out DIR
 
 Timing: every operation is a zero-argument callable on preallocated device arrays, built by one
 factory in the "Measured operations" section (re-point them there when the solver changes).
@@ -36,7 +32,7 @@ After ``--warmup`` calls, ``latency`` is the median of ``--repeats`` single call
 for calls longer than that). On CUDA the Warp launches are also captured in a CUDA graph
 (``wp.ScopedCapture``), and operations that run torch are captured with ``torch.cuda.graph``
 with Warp on the capturing stream; both modes are reported. Prints device, driver, versions and
-sizes beside each number and writes ``bench_kernels.json`` under ``--out`` (default ``$OUT``)
+sizes beside each number and writes ``bench_kernels.json`` under ``--out`` (default: the ``OUT`` variable)
 after every row; a Markdown table is printed last.
 """
 

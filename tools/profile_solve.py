@@ -1,6 +1,6 @@
 """Where the time of one solve goes: GPU time per kernel, and the gaps between kernels.
 
-    python tools/profile_solve.py --device cuda:0 --seeds 20 2000 --objectives distance mlp --out $OUT/profile
+    python tools/profile_solve.py --device cuda:0 --seeds 20 2000 --objectives distance mlp --out DIR
 
 For each (objective, seeds) it runs one warm-up solve, then profiles one more solve with
 ``torch.profiler`` (CUPTI sees every CUDA kernel of the process, Warp's and torch's, also those

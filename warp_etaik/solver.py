@@ -10,6 +10,7 @@ sequence of kernel launches on preallocated buffers with no host synchronisation
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -92,7 +93,7 @@ class SolveResult:
             ``absolute``, ``device``, ``graph`` (``"warp"``, ``"torch"`` or ``"eager"``),
             ``time_line_search`` (the mode ``"auto"`` chose), ``overlap_time_term``,
             ``lbfgs_iterations`` (those that ran), ``fused`` (the one-launch path ran) and, fused, ``schedule``
-            (how the seeds were split over blocks, :class:`warp_etaik._src.ik.fused.Schedule`).
+            (how the seeds were split over blocks: the fields of :class:`warp_etaik._src.ik.fused.Schedule`).
     """
 
     q: np.ndarray
@@ -703,7 +704,7 @@ class Solver:
                             absolute=absolute, device=str(self.device), graph="warp" if self.use_graph else "eager",
                             time_line_search=self.line_search_for(self.num_seeds), overlap_time_term=False,
                             lbfgs_iterations=int(fb.state.iterations.numpy()[0]), fused=True,
-                            schedule=fb.schedule)
+                            schedule=dataclasses.asdict(fb.schedule))
             return res
         self._check_starts(self._start_distances(qs), allow_start_in_collision)
 
