@@ -472,7 +472,7 @@ def test_bad_input_raises():
         with pytest.raises(ValueError, match="q0: row 1, joint 2"):
             toppra_times(bad, q1, PANDA)
     with pytest.raises(ValueError, match="method"):
-        execution_time(PANDA, q0, q1, method="ruckig")
+        execution_time(PANDA, q0, q1, method="bogus")
     with pytest.raises(ValueError, match="jerk"):
         execution_time(Limits(PANDA_VEL, PANDA_ACC), q0, q1, method="jerk")
     with pytest.raises(ValueError, match="dt"):
