@@ -1,6 +1,6 @@
 """The IK cost of a batch of rows in one launch: one block of threads a row, block barriers between the stages.
 
-The stages and their outputs are those of :func:`warp_etaik.kernels.cost.launch_evaluate`'s four kernels, which
+The stages and their outputs are those of :func:`warp_etaik.kernels.evaluate.launch_evaluate`'s four kernels, which
 selects this kernel with ``block_threads`` > 0 (see ``docs/design.md``, "Cost evaluation: one launch"). Its own
 module, so that Warp builds it only where it is used.
 """
@@ -15,7 +15,7 @@ wp.set_module_options({"enable_backward": False})  # hand-written gradients; no 
 
 BLOCK_MAX_BODIES = wp.constant(64)
 """Most bodies :data:`evaluate_block_kernel` takes (their joint transforms sit in a shared-memory tile of this
-size, 1.8 kB); ``cost.launch_evaluate`` runs the four kernels for larger trees."""
+size, 1.8 kB); ``evaluate.launch_evaluate`` runs the four kernels for larger trees."""
 
 
 @wp.kernel

@@ -5,6 +5,14 @@ import warp as wp
 from .fk import Chain, fk_row
 from .pose import MODE_RELATIVE, joint_pose_derivative, right_jacobian_inv, row_residual
 
+#: The solver's polish settings: the first and the smallest damping of the (6, 6) normal matrix J W J^T
+#: (W = v_max^2), its factor after an undone (x) or a kept (/) step, and the longest joint step [rad] (a longer
+#: step is scaled down as a whole).
+POLISH_DAMPING_START = 0.1
+POLISH_DAMPING = 1e-3
+POLISH_DAMPING_FACTOR = 10.0
+POLISH_MAX_STEP = 1.0
+
 wp.set_module_options({"enable_backward": False})  # hand-written gradients; no adjoint code to compile
 
 

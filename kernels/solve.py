@@ -289,7 +289,7 @@ def solve_kernel(*, mlp: tuple | None = None):
         """The cost of the staged rows (every thread of the block calls it): ``sc.cost``, ``sc.grad`` (with
         ``with_grad``), ``sc.jac`` (with the gradient and ``sp.use_jac``), ``sc.terms``, the errors and min distances,
         and the time term's ``sc.tv``, ``sc.tg``; the same terms and order of operations as
-        ``kernels.cost.launch_evaluate`` followed by the time term and ``kernels.cost.add_time_kernel``."""
+        ``kernels.evaluate.launch_evaluate`` followed by the time term and ``kernels.cost.add_time_kernel``."""
         ndof = pr.lower.shape[0]
         nb = chain.num_bodies
         width = wp.max(ndof, wp.max(sph.body.shape[0], nb))

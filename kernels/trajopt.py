@@ -7,7 +7,7 @@ straight segments. Each segment ``k`` (from ``n_k`` to ``n_{k+1}``) is sampled a
 fractions ``i / S``, ``i = 1 .. S`` (``S = substeps``), so a row has ``P = (W + 1) S``
 collision points: for ``S = 2`` the midpoints and the nodes ``n_1 .. n_{W+1}``.
 
-Two kernels wrap the IK cost evaluation (``cost.launch_evaluate``, run on the points
+Two kernels wrap the IK cost evaluation (``evaluate.launch_evaluate``, run on the points
 with pose weights zero):
 
 * :func:`path_points_kernel` writes the collision points of every row;

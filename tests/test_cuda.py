@@ -36,6 +36,7 @@ def test_cost_evaluation_matches_the_cpu(system, rows, threads, block):
     fingers)."""
     from warp_etaik.costs import make_cost_params
     from warp_etaik.kernels import cost as kcost
+    from warp_etaik.kernels import evaluate as keval
 
     rng = np.random.default_rng(7)
     q = rng.uniform(system.lower - 0.1, system.upper + 0.1, (rows, system.dof))
@@ -45,7 +46,7 @@ def test_cost_evaluation_matches_the_cpu(system, rows, threads, block):
     dev = wp.get_device("cuda:0")
     chain, sph, lower, upper = system.device_tables(dev)
     out = kcost.EvalBuffers(rows, system, dev, True)
-    kcost.launch_evaluate(chain, sph, make_cost_params(**p, mode=0), wp.array(q.astype(np.float32), device=dev),
+    keval.launch_evaluate(chain, sph, make_cost_params(**p, mode=0), wp.array(q.astype(np.float32), device=dev),
                           wp.array(system.check_target(target, rows), dtype=wp.transform, device=dev), lower, upper,
                           1, True, out, cull=1.0e9, device=dev, threads=threads, block_threads=block)
     gpu = dict(cost=out.cost, terms=out.terms, position_error=out.pos_err, rotation_error=out.rot_err,

@@ -204,7 +204,8 @@ def test_cost_gauss_newton_factor_matches_finite_differences(system, absolute, r
     import warp as wp
 
     from warp_etaik.costs import make_cost_params
-    from warp_etaik.kernels.cost import EvalBuffers, launch_evaluate
+    from warp_etaik.kernels.cost import EvalBuffers
+    from warp_etaik.kernels.evaluate import launch_evaluate
 
     q = system.sample_configurations(5, seed=41)
     target = _target_at(system, q + rng.normal(0, 0.1, q.shape), absolute)
@@ -248,7 +249,8 @@ def test_broad_phase_and_split_pairs_match_exact_cost(system, threads):
     import warp as wp
 
     from warp_etaik.costs import make_cost_params
-    from warp_etaik.kernels.cost import EvalBuffers, launch_evaluate
+    from warp_etaik.kernels.cost import EvalBuffers
+    from warp_etaik.kernels.evaluate import launch_evaluate
 
     q = np.concatenate([system.sample_configurations(30, seed=21, collision_free=False),
                         system.sample_configurations(30, seed=22, clearance=0.01)])
@@ -284,7 +286,8 @@ def test_spread_threads_change_no_bit(system, absolute):
     import warp as wp
 
     from warp_etaik.costs import make_cost_params
-    from warp_etaik.kernels.cost import EvalBuffers, launch_evaluate
+    from warp_etaik.kernels.cost import EvalBuffers
+    from warp_etaik.kernels.evaluate import launch_evaluate
 
     q = system.sample_configurations(12, seed=31, collision_free=False)
     tgt = system.check_target(_target_at(system, system.sample_configurations(12, seed=32), absolute), len(q),
@@ -314,7 +317,8 @@ def test_one_block_evaluation_matches_the_four_kernels(system, lanes, monkeypatc
     import warp as wp
 
     from warp_etaik.costs import make_cost_params
-    from warp_etaik.kernels.cost import EvalBuffers, launch_evaluate
+    from warp_etaik.kernels.cost import EvalBuffers
+    from warp_etaik.kernels.evaluate import launch_evaluate
 
     if lanes > 1:
         monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
@@ -352,7 +356,8 @@ def test_one_block_evaluation_falls_back_for_large_trees(ur5_iiwa, monkeypatch, 
 
     from warp_etaik.costs import make_cost_params
     from warp_etaik.kernels import cost_block
-    from warp_etaik.kernels.cost import EvalBuffers, launch_evaluate
+    from warp_etaik.kernels.cost import EvalBuffers
+    from warp_etaik.kernels.evaluate import launch_evaluate
 
     q = ur5_iiwa.sample_configurations(6, seed=3, collision_free=False)
     tgt = wp.array(ur5_iiwa.check_target(ur5_iiwa.relative_pose(q[::-1]), 6), dtype=wp.transform)

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import gc
 import io
 import json
@@ -872,6 +873,12 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
     from warp_etaik import Solver
     from warp_etaik import solver as solver_module
 
+    options = set(inspect.signature(Solver).parameters)  # the Solver's options: its keywords or its config's
+    import warp_etaik
+
+    config = getattr(warp_etaik, "SolverConfig", None)  # (trees before SolverConfig: the keywords only)
+    if config is not None:
+        options |= {f.name for f in dataclasses.fields(config)}
     kw = {} if iters is None else dict(lbfgs_iters=iters)
     if lm_only:
         if not hasattr(solver_module, "POLISH_DAMPING_START"):
@@ -884,11 +891,11 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
     if overlap is not None:
         kw["overlap_time_term"] = overlap
     for key in solver_kw or {}:
-        if key not in inspect.signature(Solver).parameters:
+        if key not in options:
             raise Skip(f"this Solver has no {key} option")
     kw.update(solver_kw or {})
     if use_graph is not None:
-        if "use_graph" not in inspect.signature(Solver).parameters:
+        if "use_graph" not in options:
             raise Skip("this Solver has no use_graph option")
         kw["use_graph"] = use_graph
     solver = _solver(ctx, objective, rows, mlp_backend=mlp_backend, mlp_precision=mlp_precision, **kw)

@@ -27,6 +27,7 @@ import os
 import numpy as np
 
 from ._src.checks import check_real
+from ._src.sampling import POSITION_LIMIT_TOLERANCE, sample_times
 from .files import atomic_write, write_json
 
 __all__ = [
@@ -93,12 +94,10 @@ def resample(traj, rate_hz: float = DEFAULT_RATE_HZ) -> tuple[np.ndarray, np.nda
     Raises:
         ValueError: for a bad ``rate_hz``.
     """
-    from .timing import _sample_times
-
     rate = _check_rate(rate_hz)
     t0 = np.asarray(traj.t, dtype=np.float64) - float(traj.t[0])
     q, qd, qdd = (np.asarray(x, dtype=np.float64) for x in (traj.q, traj.qd, traj.qdd))
-    ts = _sample_times(float(t0[-1]), 1.0 / rate)
+    ts = sample_times(float(t0[-1]), 1.0 / rate)
     if t0.size == 1:
         rep = lambda x: np.repeat(x[:1], ts.size, axis=0)  # noqa: E731
         return ts, rep(q), rep(qd), rep(qdd)
@@ -123,13 +122,11 @@ def check_limits(system, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.n
     Args:
         system: a :class:`~warp_etaik.DualArmSystem` or any object with ``velocity_limits`` and
             ``acceleration_limits`` ((dof,) arrays); position limits ``lower`` and ``upper`` are checked
-            where it has them (within :data:`~warp_etaik.timing.POSITION_LIMIT_TOLERANCE`).
+            where it has them (within :data:`~warp_etaik._src.sampling.POSITION_LIMIT_TOLERANCE`).
         t: (M,) sample times [s]; q, qd, qdd: (M, dof) positions [rad], velocities [rad/s] and
             accelerations [rad/s^2].
         tolerance: relative tolerance of the velocity and acceleration limits.
     """
-    from .timing import POSITION_LIMIT_TOLERANCE
-
     check_real("tolerance", tolerance, what="a finite fraction >= 0")
     tol = float(tolerance)
     names = [f"{arm}/{n}" for arm, _, arm_names in arm_groups(system) for n in arm_names]

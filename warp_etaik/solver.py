@@ -14,21 +14,26 @@ import dataclasses
 import time
 import warnings
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 import warp as wp
 
 from ._src.checks import check_bool, check_int, check_real
 from ._src.errors import InputError, InputTypeError
-from ._src.ik.config import Objective, SolverConfig
+from ._src.ik.config import Objective, SolverConfig, make_time_term
+from ._src.ik.fused import FusedSolve, fused_time_kind
 from .costs import Weights, params_from_weights
+from .kernels import cost as kcost
+from .kernels import evaluate as keval
+from .kernels import lbfgs as klbfgs
+from .kernels import mppi as kmppi
+from .kernels import polish as kpolish
 from .kernels import select as ksel
+from .kernels.cost import EvalBuffers
+from .kernels.lbfgs import LANES
+from .kernels.polish import POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_DAMPING_START, POLISH_MAX_STEP
 from .system import DualArmSystem, as_numpy
-from .time_terms import make_time_term
-
-if TYPE_CHECKING:
-    from .kernels.cost import EvalBuffers
+from .transforms import pose_to_matrix, rotation_log
 
 __all__ = ["Solver", "SolveResult"]
 
@@ -62,13 +67,6 @@ LBFGS_ITERS = 100
 #: iterations find motions as short as 100 plain ones (30 random ``ur5_iiwa`` problems, closed form and MLP:
 #: -1.6% and -2.3% TOPPRA time, 20 seeds).
 LBFGS_ITERS_TIME = 35
-#: Pose polish (Levenberg-Marquardt, ``kernels.polish.polish_kernel``): the first and the smallest damping of the
-#: (6, 6) normal matrix J W J^T (W = v_max^2), its factor after an undone (x) or a kept (/) step, and the longest
-#: joint step [rad] (a longer step is scaled down as a whole).
-POLISH_DAMPING_START = 0.1
-POLISH_DAMPING = 1e-3
-POLISH_DAMPING_FACTOR = 10.0
-POLISH_MAX_STEP = 1.0
 
 
 @dataclass
@@ -119,7 +117,6 @@ class _Buffers:
     """All device buffers of a solve with P problems x S seeds."""
 
     def __init__(self, solver: Solver, problems: int):
-        from .kernels.cost import EvalBuffers
 
         dev, sysm, dof, S = solver.device, solver.system, solver.system.dof, solver.num_seeds
         R = problems * S
@@ -174,8 +171,6 @@ def _pose_errors64(system: DualArmSystem, q: np.ndarray, target: np.ndarray, abs
     """Position [m] and rotation [rad] errors of configurations ``q`` (B, dof) against ``target`` (B, 7) relative
     or (B, 2, 7) absolute poses, from float64 FK (``RobotModel.body_transforms``): what success is certified on,
     so a tolerance below float32 resolution is met in float64, not only in the kernels' float32."""
-    from .transforms import pose_to_matrix, rotation_log
-
     na = system.reference.dof
     xr = system.reference.body_transforms(q[:, :na])[:, system.reference.tcp_body]
     xt = system.tool.body_transforms(q[:, na:])[:, system.tool.tcp_body]
@@ -358,8 +353,6 @@ class Solver:
         self._vlim = wp.array(system.velocity_limits.astype(np.float32), dtype=wp.float32, device=self.device)
         self.early_exit = None if early_exit is None else float(early_exit)
         self.early_exit_every = int(early_exit_every)
-        from .kernels.lbfgs import LANES
-
         if pose_gauss_newton and system.dof > LANES:
             raise InputError(f"pose_gauss_newton needs at most {LANES} joints; {system.name!r} has {system.dof}")
         if pose_gauss_newton is None:
@@ -393,15 +386,12 @@ class Solver:
         self._check_size(1)
         self._fused = None
         if fused or (fused is None and not self.device.is_cuda):
-            from ._src.ik.fused import FusedSolve, fused_time_kind
-            from .kernels.lbfgs import LANES as _LANES
-
             kind = fused_time_kind(self.time_term)
-            if kind is not None and system.dof <= _LANES:
+            if kind is not None and system.dof <= LANES:
                 self._fused = FusedSolve(self, kind)
             elif fused:
                 raise InputError("fused=True needs a built-in objective ('none', 'distance', 'closed_form', 'mlp') "
-                                 f"and at most {_LANES} joints; got {self.objective!r} with {system.dof} joints")
+                                 f"and at most {LANES} joints; got {self.objective!r} with {system.dof} joints")
 
     # ------------------------------------------------------------------ seeds
     def seeds(self) -> np.ndarray:
@@ -428,14 +418,12 @@ class Solver:
     # ------------------------------------------------------------------ evaluation
     def _evaluate(self, q: wp.array, ev: EvalBuffers, bufs: _Buffers, rows_per_problem: int, with_grad: bool,
                   params, cull: float | None = None, with_time: bool = True):
-        from .kernels import cost as kcost
-
         chain, sph, lower, upper = self.system.device_tables(self.device)
         wg = int(with_grad)
         with_time = self.time_term is not None and with_time
 
         def kinematic():
-            kcost.launch_evaluate(chain, sph, params, q, bufs.target, lower, upper, rows_per_problem, with_grad, ev,
+            keval.launch_evaluate(chain, sph, params, q, bufs.target, lower, upper, rows_per_problem, with_grad, ev,
                                   cull=params.margin if cull is None else cull, device=self.device)
 
         if with_time:
@@ -473,8 +461,6 @@ class Solver:
 
     # ------------------------------------------------------------------ stages
     def _mppi(self, bufs: _Buffers, params):
-        from .kernels import mppi as kmppi
-
         _, _, lower, upper = self.system.device_tables(self.device)
         S, N, R, dof = self.num_seeds, self.mppi_particles, bufs.rows, self.system.dof
         wp.copy(bufs.sigma, bufs.sigma0)
@@ -495,8 +481,6 @@ class Solver:
         """``lbfgs_iters`` iterations; with ``early_exit``, windows of ``early_exit_every`` that stop once no
         problem's best seed improves (``wp.capture_while``: a conditional node in a Warp graph, one flag read back
         a window when eager); the full count inside a torch capture and when ``lbfgs_iters < 2 * early_exit_every``."""
-        from .kernels import lbfgs as klbfgs
-
         S = self.num_seeds
         bufs.count.zero_()
         bufs.head.zero_()
@@ -533,8 +517,6 @@ class Solver:
 
     def _step_kernel(self, bufs: _Buffers, params, *, accept: bool, direction: bool):
         """Acceptance of the last line search and/or the next direction with its trial points (one launch)."""
-        from .kernels import lbfgs as klbfgs
-
         chain, _, lower, upper = self.system.device_tables(self.device)
         exact = bufs.line_search == "exact"
         arm_split = chain.num_ref_dof if params.mode != 0 else 0  # absolute: one Gauss-Newton block an arm
@@ -551,9 +533,6 @@ class Solver:
     def _lbfgs_step(self, bufs: _Buffers, params):
         """One L-BFGS iteration of every row: parallel line search along the current direction, acceptance,
         history; with the exact line search the acceptance launch also computes the next direction."""
-        from .kernels import cost as kcost
-        from .kernels import lbfgs as klbfgs
-
         S, K, R = self.num_seeds, len(self.line_search_scales), bufs.rows
         mode = bufs.line_search
         prev = bufs.previous
@@ -607,8 +586,6 @@ class Solver:
         return "linear" if seeds >= AUTO_LINEAR_MIN_SEEDS else "values"
 
     def _polish(self, bufs: _Buffers, mode: int):
-        from .kernels import polish as kpolish
-
         if self.polish_iters <= 0:
             return
         chain, _, lower, upper = self.system.device_tables(self.device)
@@ -619,8 +596,6 @@ class Solver:
 
     def _start_distances(self, qs: np.ndarray) -> np.ndarray:
         """(P,) exact minimum distances [m] of the starts, on cached buffers (one small launch sequence)."""
-        from .kernels import cost as kcost
-
         P = qs.shape[0]
         cache = self._start_cache.get(P)
         if cache is None:
@@ -633,7 +608,7 @@ class Solver:
         q.assign(qs.astype(np.float32))
         chain, sph, lower, upper = self.system.device_tables(self.device)
         params = params_from_weights(self.weights, mode=0, margin=self.system.collision_margin)
-        kcost.launch_evaluate(chain, sph, params, q, target, lower, upper, 1, False, ev, cull=1.0e9,
+        keval.launch_evaluate(chain, sph, params, q, target, lower, upper, 1, False, ev, cull=1.0e9,
                               device=self.device)
         return ev.min_dist.numpy().astype(np.float64)
 

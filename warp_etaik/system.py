@@ -745,6 +745,7 @@ class DualArmSystem:
         """
         from .costs import make_cost_params
         from .kernels import cost as kcost
+        from .kernels import evaluate as keval
 
         a = self.check_q(q)
         tgt = self.check_target(target, a.shape[0], absolute=absolute)
@@ -753,7 +754,7 @@ class DualArmSystem:
         b = a.shape[0]
         p = make_cost_params(**(params or {}), mode=int(absolute))
         out = kcost.EvalBuffers(b, self, dev, True)
-        kcost.launch_evaluate(chain, sph, p, wp.array(a.astype(np.float32), dtype=wp.float32, device=dev),
+        keval.launch_evaluate(chain, sph, p, wp.array(a.astype(np.float32), dtype=wp.float32, device=dev),
                               wp.array(tgt, dtype=wp.transform, device=dev), lower, upper, 1, True, out,
                               cull=1.0e9, device=dev)
         f = lambda x: x.numpy().astype(np.float64)  # noqa: E731

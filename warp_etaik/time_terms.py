@@ -16,11 +16,10 @@ into device arrays with no host round trip. Three are built in:
 from __future__ import annotations
 
 import numbers
-import os
 
 import warp as wp
 
-__all__ = ["TimeTerm", "TimeTermDistance", "TimeTermClosedForm", "make_time_term"]
+__all__ = ["TimeTerm", "TimeTermDistance", "TimeTermClosedForm"]
 
 
 class TimeTerm:
@@ -85,25 +84,3 @@ class TimeTermClosedForm(_KernelTimeTerm):
     name = "closed_form"
     unit = "s"
     kernel_term = "time"
-
-
-def make_time_term(objective, time_model=None) -> TimeTerm | None:
-    """Time term for an ``objective`` name (``"distance"``, ``"closed_form"``, ``"mlp"``, ``"none"``) or instance."""
-    if isinstance(objective, TimeTerm):
-        return objective
-    if objective in (None, "none", "pose"):
-        return None
-    if objective == "distance":
-        return TimeTermDistance()
-    if objective == "closed_form":
-        return TimeTermClosedForm()
-    if objective == "mlp":
-        if time_model is None:
-            raise ValueError("objective='mlp' needs time_model=TimeModel.load(...) (or a checkpoint path or "
-                             "bundled model name such as 'ur5_iiwa-toppra')")
-        from .time_model import TimeModel, TimeTermMLP
-
-        if isinstance(time_model, (str, os.PathLike)):
-            time_model = TimeModel.load(time_model)
-        return TimeTermMLP(time_model)
-    raise ValueError(f"unknown objective {objective!r}: use 'distance', 'closed_form', 'mlp' or a TimeTerm")

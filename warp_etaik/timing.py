@@ -58,6 +58,8 @@ from warp_etaik.kernels import time as ktime
 from warp_etaik.kernels.time import DEFAULT_EPS, DEFAULT_TEMPERATURE, smooth_time_error_bound
 from warp_etaik.system import _check_magnitude
 
+from ._src.sampling import POSITION_LIMIT_TOLERANCE, sample_times
+
 __all__ = [
     "DEFAULT_EPS",
     "DEFAULT_GRIDPOINTS",
@@ -286,8 +288,6 @@ def _pairs(q0, q1, dof: int) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(a), np.ascontiguousarray(b)
 
 
-#: how far [rad or m] a start or goal may lie outside a system's position limits (float32 solver output)
-POSITION_LIMIT_TOLERANCE = 1e-6
 
 
 def _check_position_limits(system, **rows: np.ndarray) -> None:
@@ -375,7 +375,7 @@ def _double_s_segments(tau_v: float, tau_a: float, tau_j: float) -> list[tuple[f
 def _sample_segments(segments, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Sample a piecewise-constant-jerk profile ``s(t)`` every ``dt`` plus the end point."""
     total = float(sum(seg[0] for seg in segments))
-    t = _sample_times(total, dt)
+    t = sample_times(total, dt)
     s = np.zeros_like(t)
     sd = np.zeros_like(t)
     sdd = np.zeros_like(t)
@@ -391,15 +391,6 @@ def _sample_segments(segments, dt: float) -> tuple[np.ndarray, np.ndarray, np.nd
         v0 += a0 * dur + 0.5 * jk * dur**2
         t_start += dur
     return t, s, sd, sdd
-
-
-def _sample_times(total: float, dt: float) -> np.ndarray:
-    if total <= 0.0:
-        return np.zeros(1)
-    n = int(math.floor(total / dt))
-    t = np.arange(n + 1, dtype=np.float64) * dt
-    t = t[t < total - 1e-12 * max(total, 1.0)]
-    return np.append(t, total)
 
 
 def _analytic_trajectory(q0: np.ndarray, q1: np.ndarray, segments, dt: float) -> TimedTrajectory:
@@ -512,7 +503,7 @@ def _closed_form_np(delta: np.ndarray, lim: Limits) -> float:
 
 def _sample_toppra(traj, dt: float) -> TimedTrajectory:
     total = float(traj.duration)
-    t = _sample_times(total, dt)
+    t = sample_times(total, dt)
     return TimedTrajectory(t=t, q=np.asarray(traj(t)), qd=np.asarray(traj(t, 1)), qdd=np.asarray(traj(t, 2)))
 
 
@@ -811,7 +802,7 @@ class _Ruckig:
         traj, length = self.line(delta)
         if traj is None:
             return _static_trajectory(q0)
-        t = _sample_times(float(traj.duration), dt)
+        t = sample_times(float(traj.duration), dt)
         s = np.array([[x[0] for x in traj.at_time(float(ti))] for ti in t])  # (N, 3): s, sd, sdd
         u = delta / length
         s[:, 0] = np.clip(s[:, 0], 0.0, length)

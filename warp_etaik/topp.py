@@ -29,8 +29,9 @@ import math
 import numpy as np
 import warp as wp
 
+from ._src.sampling import sample_times
 from .kernels.toppra import toppra_kernel
-from .timing import Limits, TimedTrajectory, _sample_times, chord_knots, distinct_waypoints, tightened_limits
+from .timing import Limits, TimedTrajectory, chord_knots, distinct_waypoints, tightened_limits
 
 __all__ = ["SplinePath", "spline_path", "toppra_splines"]
 
@@ -118,7 +119,7 @@ def _sample(path: SplinePath, grid: np.ndarray, x: np.ndarray, dt: float) -> Tim
     seg_t = 2.0 * ds / (sd[:-1] + sd[1:])
     u = (x[1:] - x[:-1]) / (2.0 * ds)
     t_knots = np.concatenate([[0.0], np.cumsum(seg_t)])
-    t = _sample_times(float(t_knots[-1]), dt)
+    t = sample_times(float(t_knots[-1]), dt)
     i = np.clip(np.searchsorted(t_knots, t, side="right") - 1, 0, len(ds) - 1)
     tau = t - t_knots[i]
     s = np.clip(grid[i] + sd[i] * tau + 0.5 * u[i] * tau**2, grid[0], grid[-1])

@@ -32,8 +32,8 @@ joint path, its time-optimal (TOPP-RA) trajectory and the duration, or a clear f
 :func:`collision_aware_time` gives the durations only (``inf`` for failures);
 :func:`execution_times_straight_and_collision_free` gives, per start-goal row, the straight-line
 TOPP-RA time beside the collision-free one (the two columns of the paper's Table exp_2); and the
-data-set label method ``"trajopt"`` (registered by :mod:`warp_etaik.dataset`, see
-:func:`register_trajopt_labeler`) labels start-goal pairs with them.
+data-set label method ``"trajopt"`` (registered by :mod:`warp_etaik.dataset` in :mod:`warp_etaik.labels`,
+see :func:`register_trajopt_labeler`) labels start-goal pairs with them.
 """
 
 from __future__ import annotations
@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
+from .labels import register_labeler
 from .system import DualArmSystem, as_numpy
 from .timing import Limits, TimedTrajectory, execution_time, tightened_limits, toppra_time_along_path
 from .topp import toppra_splines
@@ -391,7 +392,7 @@ class _TrajOpt:
                                        w_collision=opts.w_collision, margin=margin, beta=opts.beta)
 
     def _evaluate(self, b: _TrajOptBuffers, x, cost, grad, terms, min_dist, rows_per_pair: int, with_grad: bool):
-        from .kernels import cost as kcost
+        from .kernels import evaluate as keval
         from .kernels import trajopt as ktraj
 
         chain, sph, lower, upper = self.system.device_tables(self.device)
@@ -400,7 +401,7 @@ class _TrajOpt:
         ev = b.ev
         wp.launch(ktraj.path_points_kernel, dim=(n, dof), inputs=[x, b.q0, b.q1, rows_per_pair, S],
                   outputs=[b.points], device=self.device)
-        kcost.launch_evaluate(chain, sph, self.params, b.points, b.target, lower, upper, n, with_grad, ev,
+        keval.launch_evaluate(chain, sph, self.params, b.points, b.target, lower, upper, n, with_grad, ev,
                               cull=self.params.margin, device=self.device)
         wp.launch(ktraj.path_cost_kernel, dim=rows,
                   inputs=[x, b.q0, b.q1, ev.cost, ev.grad, ev.min_dist, b.metric, rows_per_pair, S,
@@ -994,10 +995,8 @@ def register_trajopt_labeler(name: str = "trajopt", *, overwrite: bool = True, *
         **plan_kw: Keyword arguments of :func:`plan_collision_free` (recorded as the label options).
 
     Returns:
-        The registered :class:`~warp_etaik.dataset.Labeler`.
+        The registered :class:`~warp_etaik.labels.Labeler`.
     """
-    from .dataset import register_labeler
-
     kw = {k: v for k, v in plan_kw.items() if k not in ("workers", "stats")}
     options = {k: v for k, v in kw.items() if k not in ("device", "options")}
     if "options" in kw:

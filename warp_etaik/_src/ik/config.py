@@ -10,15 +10,19 @@ its fields.
 from __future__ import annotations
 
 import dataclasses
+import os
 from dataclasses import dataclass
 from enum import StrEnum
 
 import numpy as np
 
+from ...costs import Weights
+from ...time_model import TimeModel, TimeTermMLP
+from ...time_terms import TimeTerm, TimeTermClosedForm, TimeTermDistance
 from ..checks import check_bool, check_int, check_real
 from ..errors import InputError, InputTypeError
 
-__all__ = ["LineSearch", "Objective", "Select", "SolverConfig"]
+__all__ = ["LineSearch", "Objective", "Select", "SolverConfig", "make_time_term"]
 
 
 class Objective(StrEnum):
@@ -93,9 +97,6 @@ class SolverConfig:
     fused: bool | None = None
 
     def __post_init__(self):
-        from ...costs import Weights
-        from ...time_terms import TimeTerm
-
         obj = self.objective
         if isinstance(obj, str) and obj == "pose":  # (the name of the pose-only objective in older code)
             obj = Objective.NONE
@@ -154,3 +155,25 @@ class SolverConfig:
         return cls(objective=Objective.NONE, num_seeds=100, mppi_iters=4, mppi_particles=25, lbfgs_iters=100,
                    history=6, line_search_scales=(0.1, 0.3, 0.7, 1.0), position_tolerance=5e-3,
                    rotation_tolerance=5e-2, pose_gauss_newton=False).replace(**changes)
+
+
+def make_time_term(objective, time_model=None) -> TimeTerm | None:
+    """The time term an ``objective`` names (an :class:`Objective` or its string) or the given
+    :class:`~warp_etaik.TimeTerm`; ``time_model`` (a :class:`~warp_etaik.TimeModel`, a checkpoint path or a bundled
+    model name) is read for ``"mlp"`` only."""
+    if isinstance(objective, TimeTerm):
+        return objective
+    if objective in (None, "none", "pose"):
+        return None
+    if objective == "distance":
+        return TimeTermDistance()
+    if objective == "closed_form":
+        return TimeTermClosedForm()
+    if objective == "mlp":
+        if time_model is None:
+            raise InputError("objective='mlp' needs time_model=TimeModel.load(...) (or a checkpoint path or "
+                             "bundled model name such as 'ur5_iiwa-toppra')")
+        if isinstance(time_model, (str, os.PathLike)):
+            time_model = TimeModel.load(time_model)
+        return TimeTermMLP(time_model)
+    raise InputError(f"unknown objective {objective!r}: use 'distance', 'closed_form', 'mlp' or a TimeTerm")

@@ -21,9 +21,11 @@ import warp as wp
 
 from ...costs import params_from_weights
 from ...kernels import cost as kcost
+from ...kernels import evaluate as keval
 from ...kernels import select as ksel
 from ...kernels import solve as ksolve
 from ...kernels.mlp_block import padded_inputs
+from ...kernels.polish import POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_DAMPING_START, POLISH_MAX_STEP
 from ...kernels.time import DEFAULT_EPS, DEFAULT_TEMPERATURE
 
 __all__ = ["FusedSolve", "Schedule", "fused_time_kind", "mlp_precision", "network_key", "schedule"]
@@ -199,7 +201,7 @@ class FusedSolve:
         split = dev.is_cuda
         groups = sph.groups_split if split else sph.groups
         world = sph.world_groups_split if split else sph.world_groups
-        kcost.launch_evaluate(chain, sph, bufs.start_params, bufs.q_start, bufs.start_target, lower, upper, 1, False,
+        keval.launch_evaluate(chain, sph, bufs.start_params, bufs.q_start, bufs.start_target, lower, upper, 1, False,
                               bufs.start_eval, cull=1.0e9, device=dev)
         params = params_from_weights(s.weights, mode=mode, margin=s.system.collision_margin)
         params_mppi = params_from_weights(s.weights, mode=mode, limit_activation=0.05,
@@ -273,8 +275,6 @@ class _FusedBuffers:
         sp.use_jac = int(s.pose_gauss_newton)
         sp.early_exit = -1.0 if s.early_exit is None else float(s.early_exit)
         sp.early_exit_every = s.early_exit_every
-        from ...solver import POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_DAMPING_START, POLISH_MAX_STEP
-
         sp.polish_iters, sp.polish_damping_start = s.polish_iters, POLISH_DAMPING_START
         sp.polish_damping = POLISH_DAMPING
         sp.polish_damping_factor, sp.polish_max_step = POLISH_DAMPING_FACTOR, POLISH_MAX_STEP
