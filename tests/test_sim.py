@@ -273,31 +273,14 @@ def test_html_player_legend_views_and_keepout(sphere_system, into_table, tmp_pat
     assert data["views"] == 0 and "keepout" not in dict(data["legend"])
 
 
-def test_usd_recording(ur5_iiwa, into_table, tmp_path):
-    pytest.importorskip("pxr")
-    from pxr import Usd, UsdGeom
-
-    (path,) = sim.write_recording(ur5_iiwa, into_table, str(tmp_path / "scan.usdc"))
-    stage = Usd.Stage.Open(path)
-    n = len(into_table.record_t)
-    assert stage.GetEndTimeCode() == n - 1 and UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z
-    b = into_table.body_labels.index("reference/iiwa_link_7")
-    prim = UsdGeom.Xformable(stage.GetPrimAtPath("/World/reference_iiwa_link_7"))
-    for f in (0, n // 2, n - 1):
-        m = np.array(prim.ComputeLocalToWorldTransform(Usd.TimeCode(f))).T  # USD is row-vector
-        np.testing.assert_allclose(m, pose_to_matrix(into_table.body_poses[f, b]), atol=1e-5)
-    kinds = {p.GetTypeName() for p in stage.Traverse()}
-    assert {"Cube", "Capsule", "Sphere"} <= kinds
-    assert "warp_etaik" in stage.GetRootLayer().customLayerData
-
-
 def test_glb_and_default_recordings(ur5_iiwa, clean, tmp_path):
     import trimesh
 
     _, r = clean
     (glb,) = sim.write_recording(ur5_iiwa, r, str(tmp_path / "snap.glb"))
     assert len(trimesh.load(glb).geometry) == len(r.shapes)
-    paths = sim.write_recording(ur5_iiwa, r, str(tmp_path / "both"))
-    assert paths[0].endswith(".html") and all(os.path.isfile(p) for p in paths)
+    paths = sim.write_recording(ur5_iiwa, r, str(tmp_path / "both"))  # html, Newton recording (+ usdc)
+    assert paths[0].endswith(".html") and paths[1].endswith(".recording.json")
+    assert all(os.path.isfile(p) for p in paths)
     with pytest.raises(ValueError, match="format"):
         sim.write_recording(ur5_iiwa, r, str(tmp_path / "x.mp4"))

@@ -6,9 +6,10 @@ attachments as shapes on their links). :func:`simulate` drives the joints along 
 timed trajectory with joint PD drives plus gravity compensation (optionally the full
 computed-torque feed-forward; Featherstone, gravity on), then checks the *executed*
 motion: joint tracking error, relative TCP pose, Newton's collision pipeline and, as a
-cross-check, the library's own sphere model. :func:`write_recording` writes what happened
-as a self-contained HTML player, a time-sampled USD stage or a GLB snapshot. See
-``docs/simulation.md``.
+cross-check, the library's own sphere model. :func:`write_recording` (implemented in
+:mod:`warp_etaik.recording`) writes what happened as a self-contained HTML player, a
+time-sampled USD stage and a replayable recording (through Newton's ``ViewerUSD`` and
+``ViewerFile``) or a GLB snapshot. See ``docs/simulation.md``.
 
 Body mapping: URDFs are imported with ``collapse_fixed_joints=False``, so every URDF
 link is exactly one Newton body and joints and bodies are found by name. Collapsing
@@ -19,10 +20,8 @@ which Featherstone handles without cost to accuracy.
 
 from __future__ import annotations
 
-import json
 import math
 import os
-import re
 import time
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
@@ -283,14 +282,16 @@ class _ImportMaps:
     link_body: dict = field(default_factory=dict)  # (arm, link name) -> Newton body index
 
 
-def _add_arm(main, maps: _ImportMaps, arm_id: int, robot, gravity, gap: float, package_map) -> None:
-    """Import one URDF into its own builder and merge it at the robot's base pose."""
+def _add_arm(main, maps: _ImportMaps, arm_id: int, robot, gravity, gap: float, package_map,
+             visuals: bool = False) -> None:
+    """Import one URDF into its own builder and merge it at the robot's base pose (with its ``<visual>`` shapes,
+    massless and not colliding, when ``visuals``: the recordings' display model)."""
     import newton
 
     arm = newton.ModelBuilder(gravity=gravity)
     arm.rigid_gap = gap
-    arm.add_urdf(_collision_urdf(robot.urdf_path, package_map), floating=False, collapse_fixed_joints=False,
-                 enable_self_collisions=True)
+    arm.add_urdf(_collision_urdf(robot.urdf_path, package_map, keep_visuals=visuals), floating=False,
+                 collapse_fixed_joints=False, enable_self_collisions=True)
     j0, b0 = main.joint_count, main.body_count
     main.add_builder(arm, xform=_wp_transform(_root_pose(robot, package_map)), label_prefix=_ARM_NAMES[arm_id])
     for i, lab in enumerate(arm.joint_label):
@@ -333,15 +334,18 @@ def _wp_transform(pose):
     return wp.transform(wp.vec3(*p[:3]), wp.quat(*p[3:]))
 
 
-def _collision_urdf(path: str, package_map) -> str:
-    """URDF text with visuals removed and mesh paths made absolute (Newton needs no URI resolver)."""
+def _collision_urdf(path: str, package_map, keep_visuals: bool = False) -> str:
+    """URDF text with mesh paths made absolute (Newton needs no URI resolver) and visuals removed; with
+    ``keep_visuals``, the collision geometry of links that have visuals is removed instead."""
     from .urdf import resolve_package_path
 
     root = ET.parse(path).getroot()
     folder = os.path.dirname(os.path.abspath(path))
     for link in root.findall("link"):
-        for vis in link.findall("visual"):
-            link.remove(vis)
+        # the display model draws a link's visuals, else its collision shapes: never both (half the prims)
+        drop = "visual" if not keep_visuals else "collision" if link.find("visual") is not None else None
+        for el in link.findall(drop) if drop else []:
+            link.remove(el)
         for mesh in link.iter("mesh"):
             fn = mesh.get("filename", "")
             if fn.startswith("package://"):
@@ -994,434 +998,13 @@ def _newton_distances(scene: NewtonScene, q_full: np.ndarray, t: np.ndarray, tol
 # ---------------------------------------------------------------------- recordings
 def write_recording(system, result: SimulationResult, path: str, *, frame: int | None = None,
                     view_times=None) -> list[str]:
-    """Write a recording a person can open without this library.
-
-    Formats by extension:
-
-    * ``.html``: self-contained animated player (inline JavaScript + canvas, no
-      network): drag to orbit, wheel to zoom (a one-line hint says so), play/pause,
-      time slider; shows time, "view k / N", clearance and tracking error, a legend
-      of the colours (reference and tool robot, held object, other attachments,
-      obstacles, keep-out volumes), colours the closest pair red while penetrating.
-      Keep-out volumes (attachments with ``ignore_arm``, such as the viewpoint
-      sphere) are drawn see-through, so the object and gripper inside stay visible,
-      and a "keep-out volumes" checkbox hides them. Everything it shows comes from ``system`` and
-      ``result`` (no other file is read).
-      Open in any web browser.
-    * ``.usd`` / ``.usdc`` / ``.usda``: USD stage (Z up, metres) with one Xform per
-      body, time-sampled translate/orient at ``1 / record_every`` time codes per
-      second; needs ``usd-core`` (``pip install usd-core``). Open with usdview,
-      Omniverse, Blender or Houdini.
-    * ``.glb``: static snapshot of one frame (default: the frame of smallest Newton
-      clearance, else the last frame) via trimesh; any glTF viewer.
-    * no extension: ``<path>.html``, plus ``<path>.usdc`` when ``pxr`` is importable.
-
-    Args:
-        system: The simulated system (its name and joint names go into the metadata).
-        result: What :func:`simulate` returned.
-        path: Output file.
-        frame: Recorded frame index for ``.glb`` snapshots.
-        view_times: (N,) times [s] at which the trajectory reaches its views, in visiting order (a scan's
-            ``arrive`` times), for the player's "view k / N" (k: the views reached so far). Default: the
-            starts of the holds of the commanded trajectory (two or more identical samples in a row, as a
-            scan's dwell at each view); no marker when it has none.
+    """Write a recording of a simulated trajectory: see :func:`warp_etaik.recording.write_recording`
+    (``.html`` player, ``.usd``/``.usdc``/``.usda`` through Newton's ViewerUSD, ``.json`` Newton recording
+    through ViewerFile, ``.glb`` snapshot; no extension: html, Newton recording and usdc).
 
     Returns:
         The written file paths.
-
-    Raises:
-        ValueError: unknown extension, ``view_times`` not finite and non-decreasing. ImportError: USD requested
-        without ``pxr``.
     """
-    root, ext = os.path.splitext(str(path))
-    ext = ext.lower()
-    if ext == "":
-        out = [write_recording(system, result, root + ".html", view_times=view_times)[0]]
-        try:
-            import pxr  # noqa: F401
-        except ImportError:
-            return out
-        return out + write_recording(system, result, root + ".usdc")
-    folder = os.path.dirname(os.path.abspath(str(path)))
-    os.makedirs(folder, exist_ok=True)
-    if ext in (".html", ".htm"):
-        _write_html(system, result, str(path), _view_times(result, view_times))
-    elif ext in (".usd", ".usdc", ".usda"):
-        _write_usd(system, result, str(path))
-    elif ext == ".glb":
-        _write_glb(result, str(path), frame)
-    else:
-        raise ValueError(f"write_recording: unknown format {ext!r} (use .html, .usd, .usdc, .usda or .glb)")
-    return [str(path)]
+    from .recording import write_recording as _write
 
-
-def _metadata(system, result: SimulationResult) -> dict:
-    d = result.min_distance_newton
-    return dict(system=system.name, joints=list(system.joint_names), duration=float(result.t[-1] - result.t[0]),
-                max_tracking_error=result.max_tracking_error, collided=result.collided,
-                first_collision_time=result.first_collision_time, tolerance=result.tolerance,
-                min_distance_newton=None if d is None else float(np.nanmin(d)),
-                min_distance_spheres=float(np.min(result.min_distance_spheres)),
-                collisions=[e.__dict__ for e in result.collisions],
-                stats={k: v for k, v in result.stats.items() if isinstance(v, (int, float, str, bool, list))})
-
-
-def _frame_samples(result: SimulationResult) -> np.ndarray:
-    """Index of the trajectory sample nearest to each recorded frame."""
-    i = np.clip(np.searchsorted(result.t, result.record_t), 0, len(result.t) - 1)
-    j = np.clip(i - 1, 0, len(result.t) - 1)
-    closer = np.abs(result.t[j] - result.record_t) < np.abs(result.t[i] - result.record_t)
-    return np.where(closer, j, i)
-
-
-def _shape_trimesh(shape: SceneShape, *, max_faces: int | None = None):
-    """A trimesh of the shape in its body frame (meshes simplified to a convex hull when ``max_faces``)."""
-    import trimesh
-
-    s = shape.size
-    if shape.kind == "box":
-        m = trimesh.creation.box(extents=[2 * s[0], 2 * s[1], 2 * s[2]])
-    elif shape.kind == "sphere":
-        m = trimesh.creation.icosphere(subdivisions=1 if max_faces else 2, radius=s[0])
-    elif shape.kind == "capsule":
-        m = trimesh.creation.capsule(height=2 * s[1], radius=s[0], count=[10, 6] if max_faces else [24, 12])
-    elif shape.kind == "cylinder":
-        m = trimesh.creation.cylinder(radius=s[0], height=2 * s[1], sections=14 if max_faces else 32)
-    elif shape.kind == "mesh":
-        m = trimesh.Trimesh(shape.vertices, shape.faces, process=False)
-        if max_faces and len(m.faces) > max_faces:
-            m = _small_hull(m, max_faces)
-    else:  # plane: a 4 m square
-        m = trimesh.creation.box(extents=[4.0, 4.0, 1e-3])
-    m.apply_transform(pose_to_matrix(np.asarray(shape.pose)))
-    return m
-
-
-def _subdivided(mesh, max_edge: float):
-    """The mesh with every edge shorter than ``max_edge`` [m] (same surface, more triangles)."""
-    import trimesh
-
-    v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=max_edge)
-    return trimesh.Trimesh(v, f, process=False)
-
-
-def _small_hull(mesh, max_faces: int):
-    rng = np.random.default_rng(0)
-    v = mesh.vertices
-    n = len(v)
-    while True:
-        pts = v if n >= len(v) else v[rng.choice(len(v), n, replace=False)]
-        hull = mesh.__class__(pts).convex_hull
-        if len(hull.faces) <= max_faces or n < 16:
-            return hull
-        n = min(n, len(v)) // 2
-
-
-def _view_times(result: SimulationResult, view_times) -> np.ndarray:
-    """Times [s] the views are reached: ``view_times`` checked, or the starts of the commanded trajectory's holds."""
-    if view_times is not None:
-        v = np.asarray(view_times, dtype=np.float64).reshape(-1)
-        if not np.all(np.isfinite(v)) or np.any(np.diff(v) < 0):
-            raise ValueError(f"view_times: expected finite, non-decreasing arrival times [s], got {v.tolist()}")
-        return v
-    still = np.all(np.diff(result.q_target, axis=0) == 0.0, axis=1)  # sample i+1 repeats sample i
-    starts = np.nonzero(still & ~np.concatenate([[False], still[:-1]]))[0]
-    return result.t[starts]
-
-
-def _player_key(system, shape: SceneShape) -> str:
-    """The player's colour of a shape: its group, ``"object"`` for attachments at the reference TCP (the held
-    object), ``"keepout"`` for attachments that ignore their own arm (volumes around it, drawn see-through)."""
-    if shape.group != "attachment":
-        return shape.group
-    att = next((a for a in system.attachments if f"{a.arm}/{a.name}" == shape.label), None)
-    if att is not None and att.ignore_arm:
-        return "keepout"
-    if att is not None and att.arm == "reference" and att.link == "tcp":
-        return "object"
-    return "attachment"
-
-
-def _legend(system, keys: list[str], labels: list[str]) -> list[list[str]]:
-    """``[[colour key, text], ...]``: what each colour of the player shows, for the keys in use."""
-    names = {k: sorted({lab.split("/", 1)[-1] for kk, lab in zip(keys, labels, strict=True) if kk == k})
-             for k in set(keys)}
-    holds = ", holds the object" if "object" in names else ""
-    text = {"reference": f"reference robot ({system.reference.name}{holds})",
-            "tool": f"tool robot ({system.tool.name})",
-            "object": "held object: " + ", ".join(names.get("object", [])),
-            "attachment": "attachments: " + ", ".join(names.get("attachment", [])),
-            "keepout": "keep-out volume (see-through): " + ", ".join(names.get("keepout", [])),
-            "world": "obstacles: " + ", ".join(names.get("world", []))}
-    order = ("reference", "tool", "object", "attachment", "keepout", "world")
-    return [[k, text[k]] for k in order if k in names] + [["hit", "penetrating pair (while it penetrates)"]]
-
-
-def _write_html(system, result: SimulationResult, path: str, views: np.ndarray) -> None:
-    frames_i = _frame_samples(result)
-    shapes, keys = [], []
-    for s in result.shapes:
-        m = _shape_trimesh(s, max_faces=160)
-        if s.body < 0:  # split big static faces so the painter's depth sort stays right
-            m = _subdivided(m, max_edge=0.2)
-        keys.append(_player_key(system, s))
-        shapes.append(dict(b=s.body, i=s.index, g=keys[-1], l=s.label, v=np.round(m.vertices, 4).reshape(-1).tolist(),
-                           f=np.asarray(m.faces).reshape(-1).tolist()))
-    dn = result.min_distance_newton
-    reached = np.searchsorted(views, result.record_t + 1e-9, side="right")  # views reached by each frame
-    data = dict(
-        meta=_metadata(system, result), bodies=result.body_labels, t=np.round(result.record_t, 4).tolist(),
-        poses=np.round(result.body_poses, 4).reshape(len(result.record_t), -1).tolist(), shapes=shapes,
-        colors=_PLAYER_COLORS, legend=_legend(system, keys, [s.label for s in result.shapes]),
-        views=len(views), view=reached.tolist(), track=np.round(result.tracking_error[frames_i], 5).tolist(),
-        dsph=np.round(result.min_distance_spheres[frames_i], 5).tolist(),
-        dnew=None if dn is None else [_json_distance(x) for x in dn[frames_i]],
-        pair=None if result.closest_shapes is None else result.closest_shapes[frames_i].tolist())
-    text = _HTML.replace("__TITLE__", f"{system.name}: simulated trajectory").replace(
-        "__DATA__", json.dumps(data, separators=(",", ":"), allow_nan=False))
-    with open(path, "w", encoding="utf-8") as f:
-        f.write(text)
-
-
-def _json_distance(x: float):
-    """NaN (not checked) -> None, inf (nothing within the gap) -> 1e9, else rounded."""
-    return None if np.isnan(x) else 1e9 if np.isinf(x) else round(float(x), 5)
-
-
-def _usd_name(label: str, used: set) -> str:
-    name = re.sub(r"[^A-Za-z0-9_]", "_", label) or "prim"
-    if name[0].isdigit():
-        name = "_" + name
-    base, k = name, 1
-    while name in used:
-        name, k = f"{base}_{k}", k + 1
-    used.add(name)
-    return name
-
-
-def _write_usd(system, result: SimulationResult, path: str) -> None:
-    from pxr import Gf, Usd, UsdGeom, Vt
-
-    fps = round(1.0 / float(np.median(np.diff(result.record_t))), 6) if len(result.record_t) > 1 else 30.0
-    stage = Usd.Stage.CreateInMemory()
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
-    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-    stage.SetTimeCodesPerSecond(fps)
-    stage.SetFramesPerSecond(fps)
-    stage.SetStartTimeCode(0)
-    stage.SetEndTimeCode(max(len(result.record_t) - 1, 0))
-    world = UsdGeom.Xform.Define(stage, "/World")
-    stage.SetDefaultPrim(world.GetPrim())
-    stage.GetRootLayer().customLayerData = {"warp_etaik": json.dumps(_metadata(system, result))}
-    used: set = set()
-    paths = {-1: "/World/static"}
-    UsdGeom.Xform.Define(stage, paths[-1])
-    poses = result.body_poses
-    for b, label in enumerate(result.body_labels):
-        paths[b] = f"/World/{_usd_name(label, used)}"
-        _usd_body(stage, paths[b], poses[:, b], Gf)
-    for k, s in enumerate(result.shapes):
-        name = _usd_name(f"shape{k}_" + s.label.rsplit("/", 1)[-1], used)
-        _usd_shape(stage, f"{paths[s.body]}/{name}", s, Gf, UsdGeom, Vt)
-    stage.GetRootLayer().Export(path)
-
-
-def _usd_body(stage, prim_path: str, poses: np.ndarray, Gf) -> None:
-    """An Xform with time-sampled translate/orient (one default value if the body never moves)."""
-    from pxr import Usd, UsdGeom
-
-    xf = UsdGeom.Xform.Define(stage, prim_path)
-    top = xf.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble)
-    rot = xf.AddOrientOp(UsdGeom.XformOp.PrecisionFloat)
-    static = np.allclose(poses, poses[:1], atol=1e-6)
-    for f, p in enumerate(poses[:1] if static else poses):
-        tc = Usd.TimeCode.Default() if static else Usd.TimeCode(float(f))
-        top.Set(Gf.Vec3d(*p[:3].tolist()), tc)
-        rot.Set(Gf.Quatf(float(p[6]), float(p[3]), float(p[4]), float(p[5])), tc)
-
-
-def _usd_shape(stage, prim_path: str, s: SceneShape, Gf, UsdGeom, Vt) -> None:
-    sz = s.size
-    if s.kind == "box":
-        g = UsdGeom.Cube.Define(stage, prim_path)
-        g.CreateSizeAttr(1.0)
-        scale = (2 * sz[0], 2 * sz[1], 2 * sz[2])
-    elif s.kind == "sphere":
-        g = UsdGeom.Sphere.Define(stage, prim_path)
-        g.CreateRadiusAttr(sz[0])
-        scale = None
-    elif s.kind in ("capsule", "cylinder"):
-        g = (UsdGeom.Capsule if s.kind == "capsule" else UsdGeom.Cylinder).Define(stage, prim_path)
-        g.CreateRadiusAttr(sz[0])
-        g.CreateHeightAttr(2 * sz[1])
-        g.CreateAxisAttr(UsdGeom.Tokens.z)
-        scale = None
-    else:
-        m = _shape_trimesh(SceneShape(s.body, s.kind, s.size, (0, 0, 0, 0, 0, 0, 1), s.group, s.label,
-                                      s.vertices, s.faces, s.index))
-        g = UsdGeom.Mesh.Define(stage, prim_path)
-        g.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.asarray(m.vertices, dtype=np.float32)))
-        g.CreateFaceVertexCountsAttr(Vt.IntArray([3] * len(m.faces)))
-        g.CreateFaceVertexIndicesAttr(Vt.IntArray(np.asarray(m.faces).reshape(-1).tolist()))
-        g.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-        scale = None
-    g.CreateDisplayColorAttr([Gf.Vec3f(*_COLORS[s.group])])
-    p = s.pose
-    g.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble).Set(Gf.Vec3d(*p[:3]))
-    g.AddOrientOp(UsdGeom.XformOp.PrecisionFloat).Set(Gf.Quatf(float(p[6]), float(p[3]), float(p[4]), float(p[5])))
-    if scale is not None:
-        g.AddScaleOp().Set(Gf.Vec3f(*scale))
-
-
-def _write_glb(result: SimulationResult, path: str, frame: int | None) -> None:
-    import trimesh
-
-    if frame is None:
-        d = result.min_distance_newton
-        if d is not None and np.isfinite(d).any():
-            frame = int(np.argmin(np.abs(result.record_t - result.t[int(np.nanargmin(d))])))
-        else:
-            frame = len(result.record_t) - 1
-    if not 0 <= frame < len(result.record_t):
-        raise ValueError(f"frame must be in [0, {len(result.record_t)}), got {frame}")
-    scene = trimesh.Scene()
-    for k, s in enumerate(result.shapes):
-        m = _shape_trimesh(s)
-        if s.body >= 0:
-            m.apply_transform(pose_to_matrix(result.body_poses[frame, s.body]))
-        m.visual.face_colors = [int(255 * c) for c in _COLORS[s.group]] + [255]
-        scene.add_geometry(m, node_name=f"{k}_{s.label}")
-    scene.export(path, file_type="glb")
-
-
-_HTML = r"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>__TITLE__</title>
-<style>
-body{margin:0;font:13px sans-serif;background:#1d1f22;color:#ddd}
-#bar{padding:6px 10px;display:flex;gap:10px;align-items:center;flex-wrap:wrap}
-#slider{flex:1;min-width:200px}#info{padding:0 10px 6px;white-space:pre}
-canvas{display:block;background:#2a2d31;cursor:grab}.hit{color:#ff5a5a;font-weight:bold}
-button,select{background:#3a3e44;color:#ddd;border:1px solid #555;padding:3px 9px}
-#view{font-weight:bold;color:#fff}#hint{color:#999}
-#legend{padding:0 10px 6px;display:flex;gap:14px;flex-wrap:wrap}
-.sw{display:inline-block;width:11px;height:11px;margin-right:5px;vertical-align:-1px;border:1px solid #777}
-</style></head><body>
-<div id="bar"><button id="play">Play</button><input id="slider" type="range" min="0" value="0">
-<select id="speed"><option>0.25</option><option>0.5</option><option selected>1</option><option>2</option></select>
-<span id="time"></span><span id="view"></span>
-<label id="kolabel"><input type="checkbox" id="keepout" checked> keep-out volumes</label>
-<span id="hint">drag to orbit, scroll to zoom</span></div>
-<div id="legend"></div><div id="info"></div><canvas id="cv"></canvas>
-<script>
-const D = __DATA__;
-const cv = document.getElementById("cv"), ctx = cv.getContext("2d");
-const slider = document.getElementById("slider"), info = document.getElementById("info");
-const nF = D.t.length, nB = D.bodies.length, byIndex = {};
-for (const s of D.shapes) byIndex[s.i] = s;
-function nameOf(s) { return !s ? "?" : s.b >= 0 ? D.bodies[s.b] : s.l; }
-function rgb(c, a) { return `rgba(${255 * c[0] | 0},${255 * c[1] | 0},${255 * c[2] | 0},${a})`; }
-document.getElementById("legend").innerHTML = D.legend.map(([k, txt]) =>
-  `<span><span class="sw" style="background:${rgb(D.colors[k], k === "keepout" ? 0.3 : 1)}` +
-  `${k === "keepout" ? ";border-style:dashed" : ""}"></span>${txt}</span>`).join("");
-const keepout = document.getElementById("keepout");
-if (!D.shapes.some((s) => s.g === "keepout")) document.getElementById("kolabel").style.display = "none";
-keepout.onchange = () => draw();
-slider.max = nF - 1;
-let frame = 0, playing = false, t0 = null, az = 0.9, el = 0.45, dist = 3.0, target = [0, 0, 0.5];
-function rot(q, v) {  // rotate v by quaternion q = [x, y, z, w]
-  const tx = 2 * (q[1] * v[2] - q[2] * v[1]), ty = 2 * (q[2] * v[0] - q[0] * v[2]);
-  const tz = 2 * (q[0] * v[1] - q[1] * v[0]);
-  return [v[0] + q[3] * tx + q[1] * tz - q[2] * ty, v[1] + q[3] * ty + q[2] * tx - q[0] * tz,
-          v[2] + q[3] * tz + q[0] * ty - q[1] * tx];
-}
-function pose(f, b) { const p = D.poses[f], k = b * 7;
-  return [p[k], p[k + 1], p[k + 2], p[k + 3], p[k + 4], p[k + 5], p[k + 6]]; }
-function fitView() {
-  let lo = [1e9, 1e9, 1e9], hi = [-1e9, -1e9, -1e9];
-  for (let b = 0; b < nB; b++) { const p = pose(0, b); for (let i = 0; i < 3; i++) {
-    lo[i] = Math.min(lo[i], p[i]); hi[i] = Math.max(hi[i], p[i]); } }
-  if (nB === 0) { lo = [-1, -1, 0]; hi = [1, 1, 1]; }
-  target = [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), 0.5 * (lo[2] + hi[2])];
-  dist = 1.8 * Math.max(1.0, hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]);
-}
-function resize() {
-  cv.width = window.innerWidth; cv.height = Math.max(300, window.innerHeight - cv.offsetTop); draw();
-}
-function draw() {
-  const W = cv.width, H = cv.height, f = frame, foc = 0.9 * Math.min(W, H);
-  const ca = Math.cos(az), sa = Math.sin(az), ce = Math.cos(el), se = Math.sin(el);
-  const fwd = [-ce * ca, -ce * sa, -se], right = [-sa, ca, 0], up = [-se * ca, -se * sa, ce];
-  const eye = [target[0] - dist * fwd[0], target[1] - dist * fwd[1], target[2] - dist * fwd[2]];
-  const light = [0.3, 0.5, 0.8], tris = [];
-  const pr = D.pair ? D.pair[f] : null, dn = D.dnew ? D.dnew[f] : null;
-  const hit = dn !== null && dn < -D.meta.tolerance && pr !== null && pr[0] >= 0;
-  const hot = hit ? pr.map((i) => byIndex[i]) : [];
-  for (const s of D.shapes) {
-    if (s.g === "keepout" && !keepout.checked) continue;
-    const p = s.b >= 0 ? pose(f, s.b) : [0, 0, 0, 0, 0, 0, 1], q = p.slice(3);
-    const red = hot.some((h) => h && (h === s || (s.b >= 0 && h.b === s.b)));
-    const col = red ? D.colors.hit : D.colors[s.g];
-    const vs = [];
-    for (let i = 0; i < s.v.length; i += 3) { const r = rot(q, [s.v[i], s.v[i + 1], s.v[i + 2]]);
-      const w = [r[0] + p[0] - eye[0], r[1] + p[1] - eye[1], r[2] + p[2] - eye[2]];
-      vs.push([w[0] * right[0] + w[1] * right[1], w[0] * up[0] + w[1] * up[1] + w[2] * up[2],
-               w[0] * fwd[0] + w[1] * fwd[1] + w[2] * fwd[2], r[0] + p[0], r[1] + p[1], r[2] + p[2]]); }
-    for (let i = 0; i < s.f.length; i += 3) {
-      const a = vs[s.f[i]], b = vs[s.f[i + 1]], c = vs[s.f[i + 2]];
-      if (a[2] < 0.05 || b[2] < 0.05 || c[2] < 0.05) continue;
-      const u = [b[3] - a[3], b[4] - a[4], b[5] - a[5]], v = [c[3] - a[3], c[4] - a[4], c[5] - a[5]];
-      const n = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
-      const nl = Math.hypot(n[0], n[1], n[2]) || 1;
-      const sh = 0.35 + 0.65 * Math.abs((n[0] * light[0] + n[1] * light[1] + n[2] * light[2]) / nl);
-      const al = s.g === "world" ? 0.55 : s.g === "keepout" ? 0.1 : 1.0;  // keep-out volumes: see-through
-      tris.push([(a[2] + b[2] + c[2]) / 3, a, b, c, col, sh, al]);
-    }
-  }
-  tris.sort((x, y) => y[0] - x[0]);
-  ctx.clearRect(0, 0, W, H);
-  for (const [, a, b, c, col, sh, al] of tris) {
-    ctx.beginPath();
-    for (const [k, v] of [a, b, c].entries()) { const x = W / 2 + foc * v[0] / v[2], y = H / 2 - foc * v[1] / v[2];
-      k ? ctx.lineTo(x, y) : ctx.moveTo(x, y); }
-    ctx.closePath();
-    ctx.fillStyle = rgb([col[0] * sh, col[1] * sh, col[2] * sh], al);
-    ctx.fill();
-    if (al === 1.0) { ctx.strokeStyle = ctx.fillStyle; ctx.lineWidth = 0.6; ctx.stroke(); }
-    else if (al < 0.5) { ctx.strokeStyle = rgb(col, 0.35); ctx.lineWidth = 0.5; ctx.stroke(); }  // wireframe
-  }
-  document.getElementById("time").textContent = `t = ${D.t[f].toFixed(3)} s / ${D.t[nF - 1].toFixed(3)} s`;
-  document.getElementById("view").textContent = D.views === 0 ? "" :
-    D.view[f] === 0 ? `to view 1 / ${D.views}` : `view ${D.view[f]} / ${D.views}`;
-  const m = D.meta;
-  let txt = `${m.system}   tracking error ${D.track[f].toFixed(4)} rad (max ${m.max_tracking_error.toFixed(4)})   ` +
-    `clearance: newton ${dn === null ? "n/a" : dn > 1e8 ? "> gap" : dn.toFixed(4) + " m"}, ` +
-    `spheres ${D.dsph[f].toFixed(4)} m`;
-  info.innerHTML = txt + (hit ? `   <span class="hit">PENETRATION ${nameOf(hot[0])} / ${nameOf(hot[1])}</span>`
-    : "") + (m.collided ? `\ncollision first at t = ` +
-    `${m.first_collision_time.toFixed(3)} s` : "\nno collision");
-}
-function tick(ts) {
-  if (!playing) return;
-  if (t0 === null) t0 = ts - 1000 * (D.t[frame] - D.t[0]) / speed();
-  const tt = D.t[0] + speed() * (ts - t0) / 1000;
-  let f = frame; while (f < nF - 1 && D.t[f + 1] <= tt) f++;
-  frame = f; slider.value = f; draw();
-  if (f >= nF - 1) { playing = false; document.getElementById("play").textContent = "Play"; return; }
-  requestAnimationFrame(tick);
-}
-function speed() { return parseFloat(document.getElementById("speed").value); }
-document.getElementById("play").onclick = () => {
-  playing = !playing; document.getElementById("play").textContent = playing ? "Pause" : "Play";
-  if (playing) { if (frame >= nF - 1) frame = 0; t0 = null; requestAnimationFrame(tick); } };
-document.getElementById("speed").onchange = () => { t0 = null; };
-slider.oninput = () => { frame = parseInt(slider.value); t0 = null; draw(); };
-let drag = null;
-cv.onmousedown = (e) => { drag = [e.clientX, e.clientY]; };
-window.onmouseup = () => { drag = null; };
-window.onmousemove = (e) => { if (!drag) return; az -= 0.01 * (e.clientX - drag[0]);
-  el = Math.max(-1.5, Math.min(1.5, el + 0.01 * (e.clientY - drag[1]))); drag = [e.clientX, e.clientY]; draw(); };
-cv.onwheel = (e) => { e.preventDefault(); dist *= Math.exp(0.001 * e.deltaY); draw(); };
-window.onresize = resize;
-fitView(); resize();
-</script></body></html>
-"""
+    return _write(system, result, path, frame=frame, view_times=view_times)
