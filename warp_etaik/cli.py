@@ -1,4 +1,4 @@
-"""The ``warp-etaik`` command line: scan, dataset, train, evaluate.
+"""The ``warp-etaik`` command line: scan, view, dataset, train, evaluate.
 
 Every subcommand takes ``--quiet``, ``--no-progress`` and ``--verbose`` (see :mod:`warp_etaik.console`);
 bad input prints one ``error:`` line and exits with status 2.
@@ -83,6 +83,36 @@ def _run_scan(a):
     return 0
 
 
+def _add_view(sub):
+    p = sub.add_parser("view", help="replay a finished scan's recording in a browser (viser) or a window (OpenGL)",
+                       formatter_class=HelpFormatter,
+                       description="Replay the Newton recording (scan_<method>.recording.json) that `warp-etaik scan` "
+                                   "wrote to OUT_DIR: in a browser through Newton's viser viewer (its URL is printed) "
+                                   "where viser is installed, else in Newton's OpenGL window where a display exists. "
+                                   "--check only reads every recording back and checks it.")
+    p.add_argument("out_dir", metavar="OUT_DIR", help="a scan's --out folder")
+    p.add_argument("--method", help="which method's recording (default: the scan's main method)")
+    p.add_argument("--check", action="store_true",
+                   help="read every recording back with Newton's reader and check frames, times and model; "
+                        "open no viewer (works headless)")
+    p.add_argument("--viewer", default="auto", choices=("auto", "viser", "gl"),
+                   help="auto: viser where installed, else OpenGL where a display exists")
+    p.add_argument("--port", type=int, default=8080, help="port of the viser server")
+    p.add_argument("--speed", type=float, default=1.0, help="playback speed (1: real time)")
+    p.add_argument("--once", action="store_true", help="stop at the last frame instead of starting over")
+    add_output_arguments(p)
+    p.set_defaults(func=_run_view)
+
+
+def _run_view(a):
+    from .recording import view
+
+    if not a.speed > 0:
+        raise ValueError(f"--speed must be > 0, got {a.speed}")
+    view(a.out_dir, method=a.method, check=a.check, viewer=a.viewer, port=a.port, speed=a.speed, loop=not a.once)
+    return 0
+
+
 def _add_optional(sub, module: str, name: str, help_: str):
     """Subcommands whose module may be absent in a partial install are added when importable."""
     import importlib
@@ -113,6 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_scan(sub)
+    _add_view(sub)
     _add_optional(sub, "dataset", "dataset", "generate a start-goal execution-time dataset")
     _add_optional(sub, "train", "train", "train the execution-time MLP")
     _add_optional(sub, "evaluate", "evaluate", "reproduce the paper's evaluation tables (general, ablation, collision)")
