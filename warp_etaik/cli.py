@@ -38,6 +38,9 @@ def _add_scan(sub):
     p.add_argument("--num-seeds", type=int, default=d.num_seeds, help="IK seeds per problem")
     p.add_argument("--top-k", type=int, default=d.top_k, help="candidates kept per view and start")
     p.add_argument("--no-reorder", action="store_true", help="keep the given view order (no 2-opt tour)")
+    p.add_argument("--no-joint", action="store_true",
+                   help="skip the sequence-level solve (all views' configurations optimised together for the "
+                        "chain's total time)")
     p.add_argument("--no-simulate", action="store_true", help="skip the Newton validation (and its recordings)")
     p.add_argument("--dwell", type=float, default=d.dwell,
                    help="pause at every view before the next move [s] (in the trajectory, the simulation and the "
@@ -71,7 +74,8 @@ def _run_scan(a):
 
     cfg = ScanConfig(system=a.system, views=a.views, views_file=a.views_file, standoff=a.standoff,
                      cap_angle=a.cap_angle, method=a.method, compare=tuple(a.compare), num_seeds=a.num_seeds,
-                     top_k=a.top_k, reorder=not a.no_reorder, simulate=not a.no_simulate, model=a.model,
+                     top_k=a.top_k, reorder=not a.no_reorder, joint=not a.no_joint, simulate=not a.no_simulate,
+                     model=a.model,
                      enable=None if a.enable is None else tuple(a.enable), device=a.device, seed=a.seed, out=a.out,
                      dwell=a.dwell, progress=show_bars(a), log=show_lines(a), force=a.force, threads=a.threads,
                      export=a.export, export_rate=a.export_rate)

@@ -52,6 +52,9 @@ class ScanConfig:
         method: Main method; ``compare``: methods to compare against.
         num_seeds: Seeds per IK problem; ``top_k``: candidates kept per view and start.
         reorder: Also optimise the order of the views.
+        joint: Also optimise the configurations of all views together for the chain's total time (sequence-level
+            ETA-IK, :func:`~warp_etaik.sequence.solve_sequence`, from the best of the other plans); not for
+            methods without a time term.
         simulate: Validate the executed scan in Newton.
         model: Time-model checkpoint for ``eta-ik`` (default: the bundled one).
         enable: Optional obstacles to switch on (``None``, the default: the viewpoint sphere where the
@@ -81,6 +84,7 @@ class ScanConfig:
     num_seeds: int = 64
     top_k: int = 4
     reorder: bool = True
+    joint: bool = True
     simulate: bool = True
     model: str | None = None
     enable: tuple[str, ...] | None = None
@@ -102,6 +106,7 @@ class MethodResult:
     greedy_total: float = math.nan
     sequence_total: float = math.nan
     reordered_total: float = math.nan
+    joint_total: float = math.nan
     executed: str = "sequence"
     order: list = field(default_factory=list)
     views: list = field(default_factory=list)
@@ -282,11 +287,15 @@ def _run_method(system, name, solver, cfg, views, q0, report, out):
     plans = {"greedy": _greedy_as_plan(table, greedy), "sequence": plan_sequence(table)}
     if cfg.reorder:
         plans["reordered"] = reorder_views(table)
+    if cfg.joint and solver.time_term is not None:
+        plans["joint"], table, layers = _joint_plan(system, solver, views, q0, min(plans.values(), key=_total),
+                                                    layers, cfg.top_k)
     phases.update(1)
     phases.set_description(f"{name}: time + plan")
     mr.greedy_total = plans["greedy"].total
     mr.sequence_total = plans["sequence"].total
     mr.reordered_total = plans["reordered"].total if "reordered" in plans else math.nan
+    mr.joint_total = plans["joint"].total if "joint" in plans else math.nan
     mr.executed = min(plans, key=lambda k: plans[k].total)
     plan = plans[mr.executed]
     traj, moves, mr.toppra_total, move_trajs = _execute(system, q0, plan, layers, views, cfg.dwell, cfg.device)
@@ -324,6 +333,27 @@ def _run_method(system, name, solver, cfg, views, q0, report, out):
     report["methods"][name] = _method_json(mr, traj)
     write_json(os.path.join(out, "report.json"), report)
     return mr, traj
+
+
+def _total(plan) -> float:
+    return plan.total
+
+
+def _joint_plan(system, solver, views, q0, best, layers, top_k):
+    """Sequence-level ETA-IK (:func:`~warp_etaik.sequence.solve_sequence`) from the best plan's chain: every view
+    re-solved for both its moves; the new configurations join the candidate layers and the chain is planned again
+    over them in the best plan's order (so it is never worse). Returns ``(plan, table, layers)``."""
+    from .sequence import EdgeCostTable, plan_sequence, solve_sequence
+
+    order = np.asarray(best.order)
+    chain = np.array([layers[v][c] for v, c in zip(order, best.choice, strict=True)])
+    res = solve_sequence(solver, np.asarray(views)[order], q0, q_init=chain, top_k=top_k)
+    layers = [np.asarray(layer) for layer in layers]
+    for k, v in enumerate(order):
+        if res.success[k] and np.abs(layers[v] - res.q[k]).max(axis=1).min() > 1e-9:
+            layers[v] = np.concatenate([layers[v], res.q[k][None]])
+    table = EdgeCostTable(system, q0, layers)
+    return plan_sequence(table, order), table, layers
 
 
 def _kernels_cached(module: str) -> bool:
@@ -492,8 +522,8 @@ def summary_rows(results: dict, main: str) -> list[dict]:
     """One row per method: totals, this method's scan time over the main method's, success, validation.
 
     Keys: ``method``; ``main`` (this is the main method); ``solve_time`` [s] (the IK solves' compute time
-    over all views); ``greedy``, ``sequence``, ``reordered`` [s] (closed-form chain times of the three
-    plans), ``executed`` (the plan run); ``toppra_total`` [s] (the scan time: TOPPRA times of the executed
+    over all views); ``greedy``, ``sequence``, ``reordered``, ``joint`` [s] (closed-form chain times of the
+    four plans), ``executed`` (the plan run); ``toppra_total`` [s] (the scan time: TOPPRA times of the executed
     moves, dwells not included); ``time_over_main`` (``toppra_total`` / the main method's: above 1, the
     main method's scan is that many times faster); ``success``; ``straight_line_collisions`` (moves
     detoured by the planner), ``unplanned_collisions`` (moves left colliding); and from the Newton
@@ -506,7 +536,8 @@ def summary_rows(results: dict, main: str) -> list[dict]:
     for k, r in results.items():
         sim = r.simulation or {}
         rows.append(dict(method=k, main=k == main, solve_time=r.solve_time, greedy=r.greedy_total,
-                         sequence=r.sequence_total, reordered=r.reordered_total, executed=r.executed,
+                         sequence=r.sequence_total, reordered=r.reordered_total, joint=r.joint_total,
+                         executed=r.executed,
                          toppra_total=r.toppra_total,
                          time_over_main=(base[k] / base[main]) if main in base and base[main] > 0 else math.nan,
                          success=r.success, straight_line_collisions=r.straight_line_collisions,
@@ -528,14 +559,15 @@ def _num(v, fmt: str, scale: float = 1.0, suffix: str = "") -> str:
 def format_summary(rows: list[dict]) -> str:
     """The summary table printed at the end of a scan (the columns: :func:`summary_rows`, README.md)."""
     main = next((r["method"] for r in rows if r.get("main")), None)
-    head = ("method", "IK solve [s]", "greedy [s]", "sequence [s]", "reordered [s]", "executed", "scan time [s]",
+    head = ("method", "IK solve [s]", "greedy [s]", "sequence [s]", "reordered [s]", "joint [s]", "executed",
+            "scan time [s]",
             f"scan time / {main}'s" if main else "scan time / main's", "IK success", "detoured moves",
             "colliding moves", "max track err [rad]", "max reached err [mm]", "max reached err [rad]",
             "sim collision")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         vals = (r["method"], _num(r["solve_time"], ".2f"), _num(r["greedy"], ".3f"), _num(r["sequence"], ".3f"),
-                _num(r["reordered"], ".3f"), r["executed"], _num(r["toppra_total"], ".3f"),
+                _num(r["reordered"], ".3f"), _num(r.get("joint"), ".3f"), r["executed"], _num(r["toppra_total"], ".3f"),
                 _num(r["time_over_main"], ".3f", suffix="x"), "yes" if r["success"] else "NO",
                 str(r["straight_line_collisions"]), str(r["unplanned_collisions"]),
                 _num(r["max_tracking_error"], ".4f"), _num(r["max_reached_position_error"], ".2f", 1e3),

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ChainPlan", "EdgeCostTable", "best_chain", "chain_cost", "edge_costs", "plan_sequence",
-           "reorder_views", "straight_line_clear"]
+__all__ = ["ChainPlan", "EdgeCostTable", "SequenceResult", "best_chain", "chain_cost", "edge_costs", "plan_sequence",
+           "reorder_views", "solve_sequence", "straight_line_clear"]
 
 
 @dataclass
@@ -142,3 +142,126 @@ def reorder_views(table: EdgeCostTable, *, iterations: int = 50) -> ChainPlan:
                     tour, improved = cand, True
     plan = plan_sequence(table, order=tour)
     return plan if plan.total < best.total else best
+
+
+@dataclass
+class SequenceResult:
+    """Result of :func:`solve_sequence` for N views.
+
+    Attributes:
+        q: (N, dof) one configuration per view, in the order given [rad].
+        success: (N,) each view's configuration reaches its target (the solver's tolerances, float64 FK), within
+            the limits and collision-free.
+        move_times: (N,) closed-form time [s] of the straight move into each view (from ``q_start``, then from the
+            previous view); ``total`` [s] their sum with ``collision_penalty`` for each move whose straight line
+            collides (the cost :func:`plan_sequence` minimises).
+        initial_total: the same total of the initial chain; ``sweeps``: sweeps run; ``changed``: views whose
+            configuration the sweeps replaced.
+    """
+
+    q: np.ndarray
+    success: np.ndarray
+    move_times: np.ndarray
+    total: float
+    initial_total: float
+    sweeps: int
+    changed: int
+
+
+def _chain_total(system, q_start, q, **kw) -> tuple[np.ndarray, float]:
+    prev = np.concatenate([q_start[None], q[:-1]])
+    t = np.array([edge_costs(system, prev[i:i + 1], q[i:i + 1], **kw)[0, 0] for i in range(len(q))])
+    return t, float(t.sum())
+
+
+def solve_sequence(solver, targets, q_start, *, q_init=None, sweeps: int = 3, top_k: int = 4,
+                   collision_penalty: float = 1000.0, step: float = 0.02) -> SequenceResult:
+    """Sequence-level ETA-IK: the configurations of all N views of a chain optimised for its total execution time.
+
+    Each view's configuration is re-solved with its own relative pose, the collision and limit costs, and the time
+    of *both* its moves, in from the previous view and out to the next (:class:`~warp_etaik.TimeTermTwoSided`
+    around the solver's time term). The views are updated in red-black order (every other view in one batched
+    solve, its neighbours held, then the others), so each half-sweep is one :meth:`Solver.solve` of about N/2
+    problems and exact block coordinate descent on the chain: a view's new configuration (the solve's best or one
+    of its ``top_k`` distinct solutions) is kept only when it succeeds and lowers the chain's closed-form total
+    (the edge cost of :func:`plan_sequence`, collision penalty included), so the total never rises.
+
+    Args:
+        solver: A :class:`~warp_etaik.Solver` with a time term (its config is reused, its term wrapped).
+        targets: (N, 7) relative poses of the views, in visiting order.
+        q_start: (dof,) the configuration before the first view [rad].
+        q_init: (N, dof) the initial chain (default: each view solved greedily from the previous one).
+        sweeps: Most red-black sweeps (fewer when a sweep changes nothing).
+        top_k: Distinct solutions a re-solve offers per view.
+        collision_penalty, step: Of the straight-move edge cost (:func:`edge_costs`).
+
+    Raises:
+        ValueError: a solver without a time term, bad shapes.
+    """
+    from .solver import Solver
+    from .time_terms import TimeTermTwoSided
+
+    if solver.time_term is None:
+        raise ValueError("solve_sequence needs a solver with a time term (objective 'distance', 'closed_form', "
+                         "'mlp' or a TimeTerm)")
+    system = solver.system
+    tg = np.asarray(targets, dtype=np.float64).reshape(-1, 7)
+    n = len(tg)
+    q0 = system.check_q(q_start, name="q_start").reshape(-1)
+    if q0.shape[0] != system.dof:
+        raise ValueError(f"q_start must be one configuration ({system.dof},), got {np.shape(q_start)}")
+    kw = dict(collision_penalty=collision_penalty, step=step)
+    if q_init is None:
+        q = np.empty((n, system.dof))
+        prev = q0
+        for v in range(n):
+            q[v] = solver.solve(tg[v:v + 1], prev[None]).q[0]
+            prev = q[v]
+    else:
+        q = system.check_q(q_init, name="q_init").copy()
+        if q.shape[0] != n:
+            raise ValueError(f"q_init has {q.shape[0]} rows for {n} targets")
+    term = TimeTermTwoSided(solver.time_term)
+    two = Solver(system, solver.config.replace(objective=term, fused=False, use_graph=False), device=solver.device)
+    ok = _views_ok(system, solver, q, tg)
+    times, total = _chain_total(system, q0, q, **kw)
+    initial, changed, ran = total, set(), 0
+    for _ in range(int(sweeps)):
+        ran += 1
+        before = total
+        for parity in (0, 1):
+            views = np.arange(parity, n, 2)
+            if len(views) == 0:
+                continue
+            prev = np.array([q0 if v == 0 else q[v - 1] for v in views])
+            nxt = np.array([q[v + 1] if v + 1 < n else q[v] for v in views])
+            term.set_next(nxt, np.array([1.0 if v + 1 < n else 0.0 for v in views]))
+            res = two.solve(tg[views], prev, top_k=top_k, allow_start_in_collision=True)
+            for i, v in enumerate(views):
+                cands = res.solutions[i][res.solutions_success[i]]
+                if len(cands) == 0:
+                    continue
+                a = edge_costs(system, prev[i:i + 1], cands, **kw)[0]
+                b = edge_costs(system, cands, nxt[i:i + 1], **kw)[:, 0] if v + 1 < n else np.zeros(len(cands))
+                cur_a = edge_costs(system, prev[i:i + 1], q[v:v + 1], **kw)[0, 0]
+                cur_b = edge_costs(system, q[v:v + 1], nxt[i:i + 1], **kw)[0, 0] if v + 1 < n else 0.0
+                best = int(np.argmin(a + b))
+                if a[best] + b[best] < cur_a + cur_b - 1e-9 or not ok[v]:
+                    q[v] = cands[best]
+                    ok[v] = True
+                    changed.add(int(v))
+        times, total = _chain_total(system, q0, q, **kw)
+        if total >= before - 1e-9:
+            break
+    return SequenceResult(q=q, success=ok, move_times=times, total=total, initial_total=initial, sweeps=ran,
+                          changed=len(changed))
+
+
+def _views_ok(system, solver, q, targets) -> np.ndarray:
+    """(N,) each configuration reaches its view's target within the solver's tolerances (float64 FK), lies
+    within the limits and is collision-free."""
+    from .solver import _pose_errors64
+
+    pe, re = _pose_errors64(system, q, targets, False)
+    return ((pe <= solver.position_tolerance) & (re <= solver.rotation_tolerance) & system.within_limits(q)
+            & (system.min_distance(q) >= 0.0))

@@ -19,7 +19,7 @@ import numbers
 
 import warp as wp
 
-__all__ = ["TimeTerm", "TimeTermDistance", "TimeTermClosedForm"]
+__all__ = ["TimeTerm", "TimeTermClosedForm", "TimeTermDistance", "TimeTermTwoSided"]
 
 
 class TimeTerm:
@@ -84,3 +84,79 @@ class TimeTermClosedForm(_KernelTimeTerm):
     name = "closed_form"
     unit = "s"
     kernel_term = "time"
+
+
+@wp.kernel
+def _add_weighted_kernel(
+    value2: wp.array(dtype=wp.float32),  # (R,) the second term's value
+    grad2: wp.array2d(dtype=wp.float32),  # (R, dof) its gradient
+    weight: wp.array(dtype=wp.float32),  # (P,) weight of the second term per problem
+    rows_per_problem: int,
+    with_grad: int,
+    # outputs
+    value: wp.array(dtype=wp.float32),  # (R,) += weight value2
+    grad: wp.array2d(dtype=wp.float32),  # (R, dof) += weight grad2
+):
+    r = wp.tid()
+    w = weight[r // rows_per_problem]
+    value[r] = value[r] + w * value2[r]
+    if with_grad != 0:
+        for j in range(grad.shape[1]):
+            grad[r, j] = grad[r, j] + w * grad2[r, j]
+
+
+class TimeTermTwoSided(TimeTerm):
+    """The time of both moves at a configuration of a chain: ``base(q_start -> q) + w base(q_next -> q)``.
+
+    For :func:`warp_etaik.sequence.solve_sequence`: a view's configuration ``q`` is optimised for the move from the
+    previous view's configuration (the problem's start) and the move on to the next view's, ``q_next`` (P, dof)
+    [rad], weighted per problem by ``w`` (0 for the last view of a chain). The second move is timed from
+    ``q_next`` to ``q``: for rest-to-rest straight moves under symmetric limits (the closed form, TOPP-RA and the
+    models trained on them) the same time as ``q -> q_next``. Set the anchors with :meth:`set_next` before each
+    solve; the staged solve calls the term as written (``Solver(..., fused=False)``, the default for a custom
+    term).
+    """
+
+    def __init__(self, base: TimeTerm):
+        if not isinstance(base, TimeTerm):
+            raise TypeError(f"base must be a TimeTerm, got {type(base).__name__}")
+        self.base = base
+        self.name = f"two-sided {base.name}"
+        self.unit = base.unit
+        self.expensive = base.expensive
+        self._next = self._weight = None
+        self._tmp: dict = {}
+
+    def prepare(self, system, device) -> None:
+        self.base.prepare(system, device)
+        self.device, self.dof = wp.get_device(device), system.dof
+
+    def set_next(self, q_next, weight) -> None:
+        """``q_next`` (P, dof) [rad] and ``weight`` (P,) of the next solve's P problems."""
+        import numpy as np
+
+        q = np.ascontiguousarray(q_next, dtype=np.float32).reshape(-1, self.dof)
+        w = np.ascontiguousarray(weight, dtype=np.float32).reshape(-1)
+        if w.shape[0] != q.shape[0] or not (np.all(np.isfinite(q)) and np.all(np.isfinite(w))):
+            raise ValueError(f"set_next: q_next (P, {self.dof}) and weight (P,) must be finite and agree in P, got "
+                             f"{q.shape} and {w.shape}")
+        if self._next is None or self._next.shape[0] != q.shape[0]:
+            self._next = wp.array(q, dtype=wp.float32, device=self.device)
+            self._weight = wp.array(w, dtype=wp.float32, device=self.device)
+        else:
+            self._next.assign(q)
+            self._weight.assign(w)
+
+    def __call__(self, q, q_start, rows_per_problem, with_grad, value, grad):
+        if self._next is None:
+            raise RuntimeError("TimeTermTwoSided: call set_next(q_next, weight) before solving")
+        self.base(q, q_start, rows_per_problem, with_grad, value, grad)
+        R = q.shape[0]
+        tmp = self._tmp.get(R)
+        if tmp is None:
+            tmp = self._tmp[R] = (wp.zeros(R, dtype=wp.float32, device=self.device),
+                                  wp.zeros((R, self.dof), dtype=wp.float32, device=self.device))
+        self.base(q, self._next, rows_per_problem, with_grad, tmp[0], tmp[1])
+        wp.launch(_add_weighted_kernel, dim=R, inputs=[tmp[0], tmp[1], self._weight, rows_per_problem,
+                                                       int(bool(with_grad))], outputs=[value, grad],
+                  device=self.device)
