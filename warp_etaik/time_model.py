@@ -401,7 +401,7 @@ class TimeModel(nn.Module):
 
         Args:
             path: Checkpoint file, or the name of a bundled model (``"ur5_iiwa-toppra"``, ``"ur5_iiwa-trajopt"``,
-                ``"dual_franka-toppra"``: ``assets/models/<name>.pt``).
+                ``"dual_franka-toppra"``, ``"dual_franka-ruckig"``: ``assets/models/<name>.pt``).
             system: If given, the checkpoint must have been made for this system
                 (see :meth:`check_system`).
             device: torch device to put the model on (default CPU).
