@@ -22,10 +22,10 @@ def test_two_sided_term_is_the_sum_of_both_moves(ur5_iiwa):
     two = TimeTermTwoSided(TimeTermClosedForm())
     for t in (base, two):
         t.prepare(ur5_iiwa, "cpu")
-    two.set_next(q_next, w)
+    two.set_anchors(q_start, q_next, w)
     arr = lambda a: wp.array(a, dtype=wp.float32, device="cpu")  # noqa: E731
     v, g = wp.zeros(P * S), wp.zeros((P * S, dof))
-    two(arr(q), arr(q_start), S, True, v, g)
+    two(arr(q), arr(q_next[::-1].copy()), S, True, v, g)  # (the problems' own starts are not anchors)
     v1, g1, v2, g2 = wp.zeros(P * S), wp.zeros((P * S, dof)), wp.zeros(P * S), wp.zeros((P * S, dof))
     base(arr(q), arr(q_start), S, True, v1, g1)
     base(arr(q), arr(q_next), S, True, v2, g2)
@@ -33,7 +33,7 @@ def test_two_sided_term_is_the_sum_of_both_moves(ur5_iiwa):
     np.testing.assert_allclose(v.numpy(), v1.numpy() + wr * v2.numpy(), rtol=1e-6)
     np.testing.assert_allclose(g.numpy(), g1.numpy() + wr[:, None] * g2.numpy(), rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match="agree in P"):
-        two.set_next(q_next, w[:2])
+        two.set_anchors(q_start, q_next, w[:2])
 
 
 def test_solve_sequence_lowers_the_chain_time_and_keeps_every_view(ur5_iiwa):

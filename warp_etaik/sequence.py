@@ -181,8 +181,9 @@ def solve_sequence(solver, targets, q_start, *, q_init=None, sweeps: int = 3, to
     Each view's configuration is re-solved with its own relative pose, the collision and limit costs, and the time
     of *both* its moves, in from the previous view and out to the next (:class:`~warp_etaik.TimeTermTwoSided`
     around the solver's time term). The views are updated in red-black order (every other view in one batched
-    solve, its neighbours held, then the others), so each half-sweep is one :meth:`Solver.solve` of about N/2
-    problems and exact block coordinate descent on the chain: a view's new configuration (the solve's best or one
+    solve, its neighbours held, then the others), so each half-sweep is one :meth:`Solver.solve` of about N
+    problems (each view once from its current configuration, once from the previous view's) and exact block
+    coordinate descent on the chain: a view's new configuration (the solve's best or one
     of its ``top_k`` distinct solutions) is kept only when it succeeds and lowers the chain's closed-form total
     (the edge cost of :func:`plan_sequence`, collision penalty included), so the total never rises.
 
@@ -235,10 +236,15 @@ def solve_sequence(solver, targets, q_start, *, q_init=None, sweeps: int = 3, to
                 continue
             prev = np.array([q0 if v == 0 else q[v - 1] for v in views])
             nxt = np.array([q[v + 1] if v + 1 < n else q[v] for v in views])
-            term.set_next(nxt, np.array([1.0 if v + 1 < n else 0.0 for v in views]))
-            res = two.solve(tg[views], prev, top_k=top_k, allow_start_in_collision=True)
+            m = len(views)
+            w = np.array([1.0 if v + 1 < n else 0.0 for v in views])
+            term.set_anchors(np.tile(prev, (2, 1)), np.tile(nxt, (2, 1)), np.tile(w, 2))
+            # each view twice in one batch: started at its current configuration (seed 0 descends from there, the
+            # distance tie-breaker holds it near) and at the previous view's (as the greedy chain explored)
+            res = two.solve(np.tile(tg[views], (2, 1)), np.concatenate([q[views], prev]), top_k=top_k,
+                            allow_start_in_collision=True)
             for i, v in enumerate(views):
-                cands = res.solutions[i][res.solutions_success[i]]
+                cands = np.concatenate([res.solutions[k][res.solutions_success[k]] for k in (i, i + m)])
                 if len(cands) == 0:
                     continue
                 a = edge_costs(system, prev[i:i + 1], cands, **kw)[0]

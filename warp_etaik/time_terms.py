@@ -106,15 +106,16 @@ def _add_weighted_kernel(
 
 
 class TimeTermTwoSided(TimeTerm):
-    """The time of both moves at a configuration of a chain: ``base(q_start -> q) + w base(q_next -> q)``.
+    """The time of both moves at a configuration of a chain: ``base(q_prev -> q) + w base(q_next -> q)``.
 
-    For :func:`warp_etaik.sequence.solve_sequence`: a view's configuration ``q`` is optimised for the move from the
-    previous view's configuration (the problem's start) and the move on to the next view's, ``q_next`` (P, dof)
-    [rad], weighted per problem by ``w`` (0 for the last view of a chain). The second move is timed from
-    ``q_next`` to ``q``: for rest-to-rest straight moves under symmetric limits (the closed form, TOPP-RA and the
-    models trained on them) the same time as ``q -> q_next``. Set the anchors with :meth:`set_next` before each
-    solve; the staged solve calls the term as written (``Solver(..., fused=False)``, the default for a custom
-    term).
+    For :func:`warp_etaik.sequence.solve_sequence`: a view's configuration ``q`` is optimised for the move in from
+    the previous view's configuration ``q_prev`` and the move on to the next view's, ``q_next`` (both (P, dof)
+    [rad], set with :meth:`set_anchors` before each solve), the second weighted per problem by ``w`` (0 for the
+    last view of a chain). The problem's own start is not an anchor: the solver passes the view's current
+    configuration there, its seed 0 and the point its distance tie-breaker pulls towards. The second move is
+    timed from ``q_next`` to ``q``: for rest-to-rest straight moves under symmetric limits (the closed form,
+    TOPP-RA and the models trained on them) the same time as ``q -> q_next``. The staged solve calls the term as
+    written (``Solver(..., fused=False)``, the default for a custom term).
     """
 
     def __init__(self, base: TimeTerm):
@@ -124,33 +125,36 @@ class TimeTermTwoSided(TimeTerm):
         self.name = f"two-sided {base.name}"
         self.unit = base.unit
         self.expensive = base.expensive
-        self._next = self._weight = None
+        self._prev = self._next = self._weight = None
         self._tmp: dict = {}
 
     def prepare(self, system, device) -> None:
         self.base.prepare(system, device)
         self.device, self.dof = wp.get_device(device), system.dof
 
-    def set_next(self, q_next, weight) -> None:
-        """``q_next`` (P, dof) [rad] and ``weight`` (P,) of the next solve's P problems."""
+    def set_anchors(self, q_prev, q_next, weight) -> None:
+        """``q_prev``, ``q_next`` (P, dof) [rad] and ``weight`` (P,) of the next solve's P problems."""
         import numpy as np
 
-        q = np.ascontiguousarray(q_next, dtype=np.float32).reshape(-1, self.dof)
+        a = np.ascontiguousarray(q_prev, dtype=np.float32).reshape(-1, self.dof)
+        b = np.ascontiguousarray(q_next, dtype=np.float32).reshape(-1, self.dof)
         w = np.ascontiguousarray(weight, dtype=np.float32).reshape(-1)
-        if w.shape[0] != q.shape[0] or not (np.all(np.isfinite(q)) and np.all(np.isfinite(w))):
-            raise ValueError(f"set_next: q_next (P, {self.dof}) and weight (P,) must be finite and agree in P, got "
-                             f"{q.shape} and {w.shape}")
-        if self._next is None or self._next.shape[0] != q.shape[0]:
-            self._next = wp.array(q, dtype=wp.float32, device=self.device)
-            self._weight = wp.array(w, dtype=wp.float32, device=self.device)
+        finite = all(np.all(np.isfinite(x)) for x in (a, b, w))
+        if not (a.shape == b.shape and w.shape[0] == a.shape[0]) or not finite:
+            raise ValueError(f"set_anchors: q_prev, q_next (P, {self.dof}) and weight (P,) must be finite and agree in "
+                             f"P, got {a.shape}, {b.shape} and {w.shape}")
+        if self._prev is None or self._prev.shape[0] != a.shape[0]:
+            dev = self.device
+            self._prev, self._next, self._weight = (wp.array(x, dtype=wp.float32, device=dev) for x in (a, b, w))
         else:
-            self._next.assign(q)
+            self._prev.assign(a)
+            self._next.assign(b)
             self._weight.assign(w)
 
     def __call__(self, q, q_start, rows_per_problem, with_grad, value, grad):
-        if self._next is None:
-            raise RuntimeError("TimeTermTwoSided: call set_next(q_next, weight) before solving")
-        self.base(q, q_start, rows_per_problem, with_grad, value, grad)
+        if self._prev is None:
+            raise RuntimeError("TimeTermTwoSided: call set_anchors(q_prev, q_next, weight) before solving")
+        self.base(q, self._prev, rows_per_problem, with_grad, value, grad)
         R = q.shape[0]
         tmp = self._tmp.get(R)
         if tmp is None:
