@@ -174,7 +174,7 @@ def _chain_total(system, q_start, q, **kw) -> tuple[np.ndarray, float]:
     return t, float(t.sum())
 
 
-def solve_sequence(solver, targets, q_start, *, q_init=None, sweeps: int = 3, top_k: int = 4,
+def solve_sequence(solver, targets, q_start, *, q_init=None, sweeps: int = 8, top_k: int = 4,
                    collision_penalty: float = 1000.0, step: float = 0.02) -> SequenceResult:
     """Sequence-level ETA-IK: the configurations of all N views of a chain optimised for its total execution time.
 
@@ -192,7 +192,8 @@ def solve_sequence(solver, targets, q_start, *, q_init=None, sweeps: int = 3, to
         targets: (N, 7) relative poses of the views, in visiting order.
         q_start: (dof,) the configuration before the first view [rad].
         q_init: (N, dof) the initial chain (default: each view solved greedily from the previous one).
-        sweeps: Most red-black sweeps (fewer when a sweep changes nothing).
+        sweeps: Most red-black sweeps (fewer when a sweep lowers nothing; on the default scan 8 reached 0.949 of
+            the greedy chain where 3 stopped at 0.955).
         top_k: Distinct solutions a re-solve offers per view.
         collision_penalty, step: Of the straight-move edge cost (:func:`edge_costs`).
 
