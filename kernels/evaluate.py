@@ -4,7 +4,7 @@
 import warp as wp
 
 from . import cost as kcost
-from .cost_block import BLOCK_MAX_BODIES, evaluate_block_kernel
+from . import cost_block
 from .fk import fk_kernel
 
 __all__ = ["launch_evaluate"]
@@ -34,11 +34,11 @@ def launch_evaluate(chain, sph, params, q, target, lower, upper, rows_per_proble
     cuda = wp.get_device(device).is_cuda
     B = kcost.cost_block_threads(rows, device) if block_threads is None else int(block_threads)
     if B > 0:
-        if chain.num_bodies <= BLOCK_MAX_BODIES:
+        if chain.num_bodies <= cost_block.BLOCK_MAX_BODIES:  # (read at call time: a test lowers it)
             # the CPU device runs one lane a block unless wp.config.enable_cpu_blocks: the pair tables for that
             lanes = B if cuda or wp.config.enable_cpu_blocks else 1
             split = lanes >= kcost.SPLIT_GROUPS_THREADS
-            wp.launch_tiled(evaluate_block_kernel, dim=[rows], block_dim=B,
+            wp.launch_tiled(cost_block.evaluate_block_kernel, dim=[rows], block_dim=B,
                             inputs=[chain, sph, sph.groups_split if split else sph.groups,
                                     sph.world_groups_split if split else sph.world_groups, params, q, lower, upper,
                                     target, rows_per_problem, W, float(cull), wg],
