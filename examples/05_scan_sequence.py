@@ -4,7 +4,7 @@ The Python form of ``warp-etaik scan --views 3 --num-seeds 16 --top-k 2 --compar
 view is solved from the configuration reached at the previous one, the candidates are chained by dynamic
 programming, and the executed scan is timed with TOPP-RA. Writes report.json and plots into a temporary folder.
 
-    python examples/scan_sequence.py
+    python examples/05_scan_sequence.py
 """
 
 import tempfile

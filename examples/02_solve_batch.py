@@ -3,7 +3,7 @@
 Each problem: a random collision-free start and the relative pose of another random collision-free
 configuration. Prints the success rate and the mean TOPP-RA time of the moves to the solutions.
 
-    python examples/solve_batch.py
+    python examples/02_solve_batch.py
 """
 
 import numpy as np

@@ -4,7 +4,7 @@ The target is the relative pose (tool TCP in the reference TCP frame) of a rando
 configuration; the solver looks for a configuration that reaches it from ``q_start`` with the shortest
 execution time, then the move is timed with TOPP-RA.
 
-    python examples/solve_one_view.py
+    python examples/01_solve_one_view.py
 """
 
 import numpy as np
