@@ -298,59 +298,6 @@ class EvalBuffers:
         self.time_grad = wp.zeros((rows, dof), dtype=wp.float32, device=device)
 
 
-#: Threads per row from which :func:`launch_evaluate` uses the split pair groups (with few threads a row the
-#: pieces' repeated bounding-sphere tests only add work).
-SPLIT_GROUPS_THREADS = 16
-
-
-COLLISION_THREADS = ((1024, 64), (4096, 16), (16384, 4))
-"""(most rows, threads a row) steps of :func:`collision_threads` on CUDA, in order; more rows take 1 thread."""
-
-
-def collision_threads(rows: int, device) -> int:
-    """Threads per row for :func:`collision_kernel`: 1 on the CPU; on CUDA by :data:`COLLISION_THREADS`: 64 up to
-    1,024 rows, 16 up to 4,096, 4 up to 16,384, then 1.
-
-    Measured on an H100 (``ur5_iiwa``, pair groups of at most 8), the collision-only evaluation [ms]:
-
-    ========  =====  =====  =====  =====  =====  =====
-    rows      1      2      4      16     32     64
-    ========  =====  =====  =====  =====  =====  =====
-    2,000     0.348  0.256  0.204  0.102  0.111  0.120
-    20,000    0.506  0.523  0.539  0.593  0.659  0.769
-    200,000   3.73   4.15   4.90   6.08   6.61   7.88
-    ========  =====  =====  =====  =====  =====  =====
-
-    The thresholds between the measured sizes (4,096 and 16,384 rows) are not measured. Up to 1,024 rows CUDA
-    takes the one-launch evaluation (:func:`cost_block_threads`) by default; where it does not, 64 threads made
-    the 20-seed solve (80 trial rows) 8% faster than 32.
-    """
-    if not wp.get_device(device).is_cuda:
-        return 1
-    return next((threads for most, threads in COLLISION_THREADS if rows <= most), 1)
-
-
-COST_BLOCK = 64
-"""Threads a row of the one-launch evaluation where :func:`cost_block_threads` picks it."""
-
-COST_BLOCK_MAX_ROWS = 1024
-"""Most rows for which :func:`cost_block_threads` picks the one-launch evaluation on CUDA."""
-
-
-def cost_block_threads(rows: int, device) -> int:
-    """Threads per row of ``cost_block.evaluate_block_kernel``, the one-launch evaluation (0: the four kernels):
-    0 on the CPU; on CUDA :data:`COST_BLOCK` up to :data:`COST_BLOCK_MAX_ROWS` rows, else 0.
-
-    Measured on an H100 (``ur5_iiwa``, 2026-12-22, ``tools/bench_kernels.py``): the one launch made the 20-seed
-    solves 4-26% faster (their evaluations have 20-320 rows) and the collision-only evaluation of 20 rows 33%
-    faster, but the 2,000-seed solves 30-76% slower and the 20,000-row evaluation twice as slow, where the
-    four kernels' many threads a row fill the card better.
-    """
-    if not wp.get_device(device).is_cuda or rows > COST_BLOCK_MAX_ROWS:
-        return 0
-    return COST_BLOCK
-
-
 @wp.kernel
 def add_time_kernel(
     q: wp.array2d(dtype=wp.float32),  # (R, dof) rows [rad]

@@ -17,6 +17,8 @@ variables start the two-loop recursion from ``(J^T J + sigma I)^-1`` instead of 
 
 import warp as wp
 
+from .policy import LANES
+
 wp.set_module_options({"enable_backward": False})  # hand-written gradients; no adjoint code to compile
 
 
@@ -182,8 +184,6 @@ def accept_row(
         cost[row] = best_c
 
 
-LANES = 16
-"""Problems with at most this many variables (the solver's 13-14 joints) keep a row's vectors in registers."""
 lane_vec = wp.types.vector(length=LANES, dtype=wp.float32)
 
 
@@ -481,29 +481,6 @@ def lbfgs_step_kernel(
              rho, count, head, alpha, d, q_trial)
 
 
-STEP_BLOCK = 32
-"""Threads of one row in :data:`lbfgs_step_block_kernel` (one warp; a row's LANES lanes, one per thread)."""
-
-
-STEP_BLOCK_ROWS = (1024, 4096)
-"""Rows (least, most) for which :func:`step_threads` picks :data:`STEP_BLOCK` threads a row on CUDA."""
-
-
-def step_threads(rows: int, dof: int, device) -> int:
-    """Threads per row of the L-BFGS step: 1 (:data:`lbfgs_step_kernel`, the row's vectors in one thread's registers)
-    or :data:`STEP_BLOCK` (:data:`lbfgs_step_block_kernel`, one warp per row; at most ``LANES`` variables).
-    1 on the CPU; on CUDA the block for rows within :data:`STEP_BLOCK_ROWS`.
-
-    Measured on an H100 (``ur5_iiwa``, 2026-12-22, ``tools/bench_kernels.py``, medians of 3 solves): one warp a
-    row made the 2,000-seed solves 1-6% faster; at 1 and 20 seeds it was within 3% either way (one 1-seed
-    solve 35% slower, among outliers), and at 20,000 seeds 4-22% slower.
-    """
-    lo, hi = STEP_BLOCK_ROWS
-    if not wp.get_device(device).is_cuda or dof > LANES or not lo <= rows <= hi:
-        return 1
-    return STEP_BLOCK
-
-
 @wp.func
 def tile_dot(a: wp.tile(dtype=wp.float32, shape=(LANES,)), b: wp.tile(dtype=wp.float32, shape=(LANES,))):
     """``a . b`` of two row tiles, the same value in every thread of the block."""
@@ -547,7 +524,7 @@ def lbfgs_step_block_kernel(
     q_trial: wp.array2d(dtype=wp.float32),  # (R * K, n) line-search points (read, then written)
 ):
     """:data:`lbfgs_step_kernel`'s steps, in the same order, with one block of threads per row
-    (``wp.launch_tiled(dim=[R], block_dim=STEP_BLOCK)``): a row's vectors are tiles of LANES lanes
+    (``wp.launch_tiled(dim=[R], block_dim=policy.STEP_BLOCK)``): a row's vectors are tiles of LANES lanes
     (zero-padded past n), spread over the block's threads, and every dot product is a tile reduction.
     A thread's chain of dependent instructions is a lane's instead of a whole row's. Every thread
     writes the same scalars (count, head, rho, alpha, cost), computed from values it read itself. With the

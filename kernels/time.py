@@ -46,6 +46,9 @@ from typing import Any
 import numpy as np
 import warp as wp
 
+from . import policy
+from .policy import TERM_LANES
+
 wp.set_module_options({"enable_backward": False})  # hand-written gradients; no adjoint code to compile
 
 __all__ = [
@@ -335,29 +338,6 @@ def distance_term(
     distance_row(q, r, q_start, r // seeds, vmax, amax, weight, temperature, eps, accumulate, value, grad)
 
 
-TERM_LANES = 16
-"""Joints a row may have for :data:`smooth_time_block_kernel` (tiles of this many lanes)."""
-
-TERM_BLOCK = 32
-"""Threads of one row in :data:`smooth_time_block_kernel` (one warp)."""
-
-
-TERM_BLOCK_MAX_ROWS = 16384
-"""Most rows for which :func:`cost_term_threads` picks :data:`TERM_BLOCK` threads a row on CUDA."""
-
-
-def cost_term_threads(rows: int, dof: int, device) -> int:
-    """Threads per row of the float32 smooth time: 1 (:data:`smooth_time`, the joints one after another in one
-    thread) or :data:`TERM_BLOCK` (:data:`smooth_time_block_kernel`, one lane a joint; at most ``TERM_LANES``
-    joints). 1 on the CPU; on CUDA the block up to :data:`TERM_BLOCK_MAX_ROWS` rows.
-
-    Measured on an H100 (``ur5_iiwa``, 2026-12-22, ``tools/bench_kernels.py``): one warp a row made the MLP
-    solves 10-15% faster at 1 and 20 seeds and 3% faster at 2,000 seeds, the closed form's 12-16% and 6%; at
-    20,000 seeds and more, rows enough to fill the card one thread a row, it was 1-2% slower.
-    """
-    if not wp.get_device(device).is_cuda or dof > TERM_LANES or rows > TERM_BLOCK_MAX_ROWS:
-        return 1
-    return TERM_BLOCK
 
 
 @wp.func
@@ -394,7 +374,7 @@ def smooth_time_block_kernel(
     grad: wp.array2d(dtype=wp.float32),  # (R, dof) d value / d q
 ):
     """:data:`smooth_time` (float32) with one block of threads a row (``wp.launch_tiled(dim=[R],
-    block_dim=TERM_BLOCK)``): the row's joints are the lanes of tiles (zero-padded past ``dof``, those lanes
+    block_dim=policy.TERM_BLOCK)``): the row's joints are the lanes of tiles (zero-padded past ``dof``, those lanes
     masked out of every maximum and sum), the three passes over the joints become lane-parallel maps and five
     tile reductions. Same formulas; the sums run in another order, so values agree to float32 rounding."""
     r, lane = wp.tid()
@@ -535,7 +515,7 @@ def launch_cost_term(
         raise ValueError(f"weight must be finite, got {weight}")
     device = device if device is not None else q.device
     inputs = [q, q_start, s, vmax, amax, dtype(weight), dtype(temperature), dtype(eps), int(bool(accumulate))]
-    threads = cost_term_threads(rows, dof, device) if term == "time" and dtype == wp.float32 else 1
+    threads = policy.cost_term_threads(rows, dof, device) if term == "time" and dtype == wp.float32 else 1
     if threads > 1 and dof <= TERM_LANES:
         wp.launch_tiled(smooth_time_block_kernel, dim=[rows], block_dim=threads, inputs=inputs, outputs=[value, grad],
                         device=device)

@@ -203,6 +203,7 @@ def test_block_step_matches_the_thread_step(n):
 def test_smooth_time_block_kernel_matches_float64(dof, accumulate, monkeypatch):
     """The smooth time with a block of 32 threads a row on CUDA (warp-wide tile reductions; accumulating, one
     thread adds the row's value) against the float64 one-thread kernel on the CPU."""
+    from warp_etaik.kernels import policy as kpolicy
     from warp_etaik.kernels import time as ktime
 
     rng = np.random.default_rng(dof)
@@ -215,7 +216,7 @@ def test_smooth_time_block_kernel_matches_float64(dof, accumulate, monkeypatch):
         value, grad = a(np.full(20, 0.25)), a(np.full((20, dof), 0.5))
         with monkeypatch.context() as m:
             if dev != "cpu":
-                m.setattr(ktime, "cost_term_threads", lambda rows, n, device: ktime.TERM_BLOCK)
+                m.setattr(kpolicy, "cost_term_threads", lambda rows, n, device: kpolicy.TERM_BLOCK)
             ktime.launch_cost_term(a(q), a(q_start), a(vel), a(acc), value, grad, seeds_per_problem=4, weight=2.0,
                                    accumulate=accumulate)
         out[dev] = value.numpy(), grad.numpy()

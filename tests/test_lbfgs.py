@@ -5,6 +5,7 @@ import pytest
 import warp as wp
 
 from warp_etaik.kernels import lbfgs as klbfgs
+from warp_etaik.kernels import policy as kpolicy
 
 
 def _two_loop(g, s, y, rho, count, head):
@@ -102,7 +103,7 @@ def _launch_step(kernel, R, inputs, outputs, dev="cpu", *, jac_trial=None, jac=N
     inputs = [*inputs, none if jac_trial is None else jac_trial, arm_split]
     outputs = [*outputs[:3], none if jac is None else jac, *outputs[3:]]
     if kernel is klbfgs.lbfgs_step_block_kernel:
-        wp.launch_tiled(kernel, dim=[R], block_dim=klbfgs.STEP_BLOCK, inputs=inputs, outputs=outputs, device=dev)
+        wp.launch_tiled(kernel, dim=[R], block_dim=kpolicy.STEP_BLOCK, inputs=inputs, outputs=outputs, device=dev)
     else:
         wp.launch(kernel, dim=R, inputs=inputs, outputs=outputs, device=dev)
 

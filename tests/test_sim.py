@@ -20,7 +20,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from warp_etaik import sim
+from warp_etaik import recording, sim
 from warp_etaik.transforms import pose_to_matrix
 
 TRACKING_BOUND = 0.02  # rad, see the module docstring
@@ -210,7 +210,7 @@ def _html_data(path: str) -> dict:
 
 
 def test_html_recording(ur5_iiwa, into_table, tmp_path):
-    (path,) = sim.write_recording(ur5_iiwa, into_table, str(tmp_path / "scan.html"))
+    (path,) = recording.write_recording(ur5_iiwa, into_table, str(tmp_path / "scan.html"))
     data = _html_data(path)
     n = len(into_table.record_t)
     assert len(data["t"]) == n == len(data["poses"]) and len(data["poses"][0]) == 7 * len(data["bodies"])
@@ -247,7 +247,7 @@ def test_html_player_legend_views_and_keepout(sphere_system, into_table, tmp_pat
     q_mid = 0.5 * (CLEAN_Q0 + CLEAN_Q1)
     traj = _with_holds([CLEAN_Q0, CLEAN_Q1, q_mid])
     r = sim.simulate(sphere_system, traj, check_contacts=False, record_every=0.05)
-    (path,) = sim.write_recording(sphere_system, r, str(tmp_path / "p.html"))
+    (path,) = recording.write_recording(sphere_system, r, str(tmp_path / "p.html"))
     text = open(path, encoding="utf-8").read()
     for element in ('id="legend"', 'id="view"', 'id="hint"', "drag to orbit, scroll to zoom", 'id="keepout"'):
         assert element in text, element
@@ -264,12 +264,12 @@ def test_html_player_legend_views_and_keepout(sphere_system, into_table, tmp_pat
     view, t = np.array(data["view"]), np.array(data["t"])
     assert np.all(np.diff(view) >= 0) and view[0] == 0 and view[-1] == 2
     np.testing.assert_array_equal(view, (t >= 0.6 - 1e-6).astype(int) + (t >= 1.4 - 1e-6))
-    (path,) = sim.write_recording(sphere_system, r, str(tmp_path / "given.html"), view_times=[0.1, 0.2, 0.3, 1.0])
+    (path,) = recording.write_recording(sphere_system, r, str(tmp_path / "given.html"), view_times=[0.1, 0.2, 0.3, 1.0])
     assert _html_data(path)["views"] == 4
     with pytest.raises(ValueError, match="view_times"):
-        sim.write_recording(sphere_system, r, str(tmp_path / "bad.html"), view_times=[1.0, 0.5])
+        recording.write_recording(sphere_system, r, str(tmp_path / "bad.html"), view_times=[1.0, 0.5])
     # no holds, no keep-out volume: no marker, no checkbox entry in the legend
-    data = _html_data(sim.write_recording(sphere_system, into_table, str(tmp_path / "none.html"))[0])
+    data = _html_data(recording.write_recording(sphere_system, into_table, str(tmp_path / "none.html"))[0])
     assert data["views"] == 0 and "keepout" not in dict(data["legend"])
 
 
@@ -277,10 +277,10 @@ def test_glb_and_default_recordings(ur5_iiwa, clean, tmp_path):
     import trimesh
 
     _, r = clean
-    (glb,) = sim.write_recording(ur5_iiwa, r, str(tmp_path / "snap.glb"))
+    (glb,) = recording.write_recording(ur5_iiwa, r, str(tmp_path / "snap.glb"))
     assert len(trimesh.load(glb).geometry) == len(r.shapes)
-    paths = sim.write_recording(ur5_iiwa, r, str(tmp_path / "both"))  # html, Newton recording (+ usdc)
+    paths = recording.write_recording(ur5_iiwa, r, str(tmp_path / "both"))  # html, Newton recording (+ usdc)
     assert paths[0].endswith(".html") and paths[1].endswith(".recording.json")
     assert all(os.path.isfile(p) for p in paths)
     with pytest.raises(ValueError, match="format"):
-        sim.write_recording(ur5_iiwa, r, str(tmp_path / "x.mp4"))
+        recording.write_recording(ur5_iiwa, r, str(tmp_path / "x.mp4"))

@@ -199,7 +199,9 @@ def test_block_step_kernel_solves_bit_identically(ur5_iiwa, monkeypatch, tiled_l
     q_target, q_start, target = _problems(ur5_iiwa, 3, seed=43)
     kw = dict(device="cpu", fused=False, objective="closed_form", num_seeds=8, lbfgs_iters=25)
     a = Solver(ur5_iiwa, **kw).solve(target, q_start)
-    monkeypatch.setattr(klbfgs, "step_threads", lambda rows, dof, device: klbfgs.STEP_BLOCK)
+    from warp_etaik.kernels import policy
+
+    monkeypatch.setattr(policy, "step_threads", lambda rows, dof, device: policy.STEP_BLOCK)
     b = Solver(ur5_iiwa, **kw).solve(target, q_start)
     assert tiled_launches.count(klbfgs.lbfgs_step_block_kernel) >= 25  # every iteration took the block kernel
     np.testing.assert_array_equal(a.q, b.q)
@@ -211,13 +213,13 @@ def test_one_block_cost_evaluation_solves_bit_identically(ur5_iiwa, monkeypatch,
     """Every cost evaluation of a solve (MPPI, L-BFGS, trials, polish) as one ``evaluate_block_kernel`` launch a
     batch (``cost_block_threads`` > 0, as it would be on a GPU; one lane a block on the CPU device) gives the same
     solve as the four kernels."""
-    from warp_etaik.kernels import cost as kcost
+    from warp_etaik.kernels import policy as kpolicy
     from warp_etaik.kernels.cost_block import evaluate_block_kernel
 
     q_target, q_start, target = _problems(ur5_iiwa, 3, seed=44)
     kw = dict(device="cpu", fused=False, objective="closed_form", num_seeds=8, lbfgs_iters=20)
     a = Solver(ur5_iiwa, **kw).solve(target, q_start)
-    monkeypatch.setattr(kcost, "cost_block_threads", lambda rows, device: 64)
+    monkeypatch.setattr(kpolicy, "cost_block_threads", lambda rows, device: 64)
     b = Solver(ur5_iiwa, **kw).solve(target, q_start)
     assert tiled_launches.count(evaluate_block_kernel) >= 20 + 4  # every evaluation took the block kernel
     np.testing.assert_array_equal(a.q, b.q)
@@ -231,26 +233,24 @@ def test_threads_per_row_policies_pick_the_block_kernels_on_cuda_only_where_meas
     more joints than a block's lanes, and fewer collision threads a row as the rows grow."""
     import types
 
-    from warp_etaik.kernels import cost as kcost
-    from warp_etaik.kernels import lbfgs as klbfgs
-    from warp_etaik.kernels import time as ktime
+    from warp_etaik.kernels import policy
 
     for rows in (1, 20, 320, 2000, 20000, 200000):
-        assert kcost.cost_block_threads(rows, "cpu") == 0
-        assert ktime.cost_term_threads(rows, 13, "cpu") == 1
-        assert klbfgs.step_threads(rows, 13, "cpu") == 1
-        assert kcost.collision_threads(rows, "cpu") == 1
+        assert policy.cost_block_threads(rows, "cpu") == 0
+        assert policy.cost_term_threads(rows, 13, "cpu") == 1
+        assert policy.step_threads(rows, 13, "cpu") == 1
+        assert policy.collision_threads(rows, "cpu") == 1
     cuda = types.SimpleNamespace(is_cuda=True)
-    monkeypatch.setattr(kcost.wp, "get_device", lambda device=None: cuda)  # the one warp module of all three
-    lo, hi = klbfgs.STEP_BLOCK_ROWS
-    assert [kcost.cost_block_threads(r, "cuda:0") for r in (1, 320, kcost.COST_BLOCK_MAX_ROWS,
-                                                             kcost.COST_BLOCK_MAX_ROWS + 1, 8000)] == [64, 64, 64, 0, 0]
-    assert [ktime.cost_term_threads(r, 13, "cuda:0") for r in (1, 4000, ktime.TERM_BLOCK_MAX_ROWS,
-                                                               ktime.TERM_BLOCK_MAX_ROWS + 1)] == [32, 32, 32, 1]
-    assert ktime.cost_term_threads(20, ktime.TERM_LANES + 1, "cuda:0") == 1
-    assert [klbfgs.step_threads(r, 13, "cuda:0") for r in (20, lo - 1, lo, 2000, hi, hi + 1)] == [1, 1, 32, 32, 32, 1]
-    assert klbfgs.step_threads(2000, klbfgs.LANES + 1, "cuda:0") == 1
-    assert [kcost.collision_threads(r, "cuda:0") for r in (20, 1024, 1025, 4096, 4097, 16384, 16385, 200000)] \
+    monkeypatch.setattr(policy.wp, "get_device", lambda device=None: cuda)  # (the policy module's warp)
+    lo, hi = policy.STEP_BLOCK_ROWS
+    most = policy.COST_BLOCK_MAX_ROWS
+    assert [policy.cost_block_threads(r, "cuda:0") for r in (1, 320, most, most + 1, 8000)] == [64, 64, 64, 0, 0]
+    assert [policy.cost_term_threads(r, 13, "cuda:0") for r in (1, 4000, policy.TERM_BLOCK_MAX_ROWS,
+                                                               policy.TERM_BLOCK_MAX_ROWS + 1)] == [32, 32, 32, 1]
+    assert policy.cost_term_threads(20, policy.TERM_LANES + 1, "cuda:0") == 1
+    assert [policy.step_threads(r, 13, "cuda:0") for r in (20, lo - 1, lo, 2000, hi, hi + 1)] == [1, 1, 32, 32, 32, 1]
+    assert policy.step_threads(2000, policy.LANES + 1, "cuda:0") == 1
+    assert [policy.collision_threads(r, "cuda:0") for r in (20, 1024, 1025, 4096, 4097, 16384, 16385, 200000)] \
         == [64, 64, 16, 16, 4, 4, 1, 1]
 
 

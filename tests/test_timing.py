@@ -16,6 +16,7 @@ from warp_etaik.timing import Limits, TimedTrajectory, execution_time, toppra_ti
 
 # imported by name: ruff's isort sees the package-dir mapped ``warp_etaik.kernels`` as third party
 ktime = importlib.import_module("warp_etaik.kernels.time")
+kpolicy = importlib.import_module("warp_etaik.kernels.policy")
 
 # Franka Panda (FACTS section 2)
 PANDA_LOWER = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
@@ -528,7 +529,7 @@ def test_smooth_time_block_kernel_matches_the_float64_kernel(dof, accumulate, mo
     q = np.repeat(q_start, seeds, 0) + rng.normal(scale=0.8, size=(problems * seeds, dof))
     q[0, :] = q_start[0]  # a zero move: every joint inside the smoothing
     v64, g64 = _cost_term(q, q_start, vel, acc, seeds=seeds, weight=2.5)
-    monkeypatch.setattr(ktime, "cost_term_threads", lambda rows, n, device: ktime.TERM_BLOCK)
+    monkeypatch.setattr(kpolicy, "cost_term_threads", lambda rows, n, device: kpolicy.TERM_BLOCK)
     a = lambda x: wp.array(np.ascontiguousarray(x), dtype=wp.float32, device=DEVICE)  # noqa: E731
     value, grad = a(np.full(q.shape[0], 0.25)), a(np.full(q.shape, 0.5))
     ktime.launch_cost_term(a(q), a(q_start), a(vel), a(acc), value, grad, term="time", seeds_per_problem=seeds,

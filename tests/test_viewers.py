@@ -40,7 +40,7 @@ def display(ur5_iiwa):
 def scan_dir(ur5_iiwa, move, tmp_path_factory):
     """A folder laid out as a scan writes its recordings (scan_<method> without extension)."""
     out = tmp_path_factory.mktemp("scan_out")
-    paths = sim.write_recording(ur5_iiwa, move, str(out / "scan_closed-form"))
+    paths = recording.write_recording(ur5_iiwa, move, str(out / "scan_closed-form"))
     (out / "report.json").write_text(json.dumps({"config": {"method": "closed-form"}}))
     return out, paths
 

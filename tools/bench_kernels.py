@@ -721,8 +721,8 @@ def make_pk_jac(ctx: Ctx, rows: int) -> Op:
               note=f"tool arm {r.name}, SerialChain.jacobian to {r.tcp_link}; floor: our counts")
 
 
-POLICIES = {"collision": ("cost", "collision_threads"), "step": ("lbfgs", "step_threads"),
-            "term": ("time", "cost_term_threads"), "block": ("cost", "cost_block_threads")}
+POLICIES = {"collision": ("policy", "collision_threads"), "step": ("policy", "step_threads"),
+            "term": ("policy", "cost_term_threads"), "block": ("policy", "cost_block_threads")}
 """Threads-per-row policies of ``warp_etaik.kernels``: name -> (module, function)."""
 
 
@@ -809,7 +809,7 @@ def make_evaluate(ctx: Ctx, rows: int, objective: str, collision_only: bool = Fa
     fl = evaluate_flops(s) + time_term_flops(objective, n, mlp_fl) + (2 * n + 2 if solver.time_term else 0)
     note = ("pose and limit weights 0: _evaluate still runs FK and the pose Jacobian" if collision_only
             else f"_evaluate: kinematic terms + time term {objective}" + (" (torch)" if objective == "mlp" else ""))
-    from warp_etaik.kernels.cost import collision_threads as default_threads
+    from warp_etaik.kernels.policy import collision_threads as default_threads
 
     note += (f"; one launch, a block of {cost_block} threads a row" if cost_block
              else f"; {collision_threads or default_threads(rows, ctx.device)} collision threads a row")

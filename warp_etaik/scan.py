@@ -317,7 +317,8 @@ def _run_method(system, name, solver, cfg, views, q0, report, out):
     write_json(os.path.join(out, "report.json"), report)
     phases.update(1)
     if cfg.simulate:
-        from .sim import simulate, write_recording
+        from .recording import write_recording
+        from .sim import simulate
 
         if cfg.log and not _kernels_cached("newton._src.solvers.featherstone"):
             phases.write("compiling the simulation kernels (first run only; a few minutes on a CPU, then cached)...")

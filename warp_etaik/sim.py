@@ -6,10 +6,9 @@ attachments as shapes on their links). :func:`simulate` drives the joints along 
 timed trajectory with joint PD drives plus gravity compensation (optionally the full
 computed-torque feed-forward; Featherstone, gravity on), then checks the *executed*
 motion: joint tracking error, relative TCP pose, Newton's collision pipeline and, as a
-cross-check, the library's own sphere model. :func:`write_recording` (implemented in
-:mod:`warp_etaik.recording`) writes what happened as a self-contained HTML player, a
-time-sampled USD stage and a replayable recording (through Newton's ``ViewerUSD`` and
-``ViewerFile``) or a GLB snapshot. See ``docs/simulation.md``.
+cross-check, the library's own sphere model. :func:`warp_etaik.recording.write_recording` writes what
+happened as a self-contained HTML player, a time-sampled USD stage and a replayable recording (through
+Newton's ``ViewerUSD`` and ``ViewerFile``) or a GLB snapshot. See ``docs/simulation.md``.
 
 Body mapping: URDFs are imported with ``collapse_fixed_joints=False``, so every URDF
 link is exactly one Newton body and joints and bodies are found by name. Collapsing
@@ -42,7 +41,6 @@ __all__ = [
     "contact_distances",
     "set_gains",
     "simulate",
-    "write_recording",
     "DEFAULT_DT",
     "DEFAULT_KE",
     "DEFAULT_KD",
@@ -177,7 +175,7 @@ class SimulationResult:
         record_t: (N_rec,) times of the recorded frames [s].
         body_poses: (N_rec, body_count, 7) Newton body poses at ``record_t``.
         body_labels: (body_count,) labels of the Newton bodies.
-        shapes: The scene's collision shapes (for :func:`write_recording`).
+        shapes: The scene's collision shapes (for :func:`warp_etaik.recording.write_recording`).
         tolerance: Penetration tolerance used [m].
         stats: Simulation settings and timings (``steps``, ``wall_time_s``,
             ``steps_per_second``, ``dt``, ``substeps``, ``ke``, ``kd``...).
@@ -993,18 +991,3 @@ def _newton_distances(scene: NewtonScene, q_full: np.ndarray, t: np.ndarray, tol
                 ev[1], ev[2] = d[j], t[i]
     order = sorted(events.items(), key=lambda kv: (kv[1][0], kv[1][1]))
     return dmin, pair, [CollisionEvent(a, b, float(e[0]), float(e[1]), float(e[2])) for (a, b), e in order], shapes
-
-
-# ---------------------------------------------------------------------- recordings
-def write_recording(system, result: SimulationResult, path: str, *, frame: int | None = None,
-                    view_times=None) -> list[str]:
-    """Write a recording of a simulated trajectory: see :func:`warp_etaik.recording.write_recording`
-    (``.html`` player, ``.usd``/``.usdc``/``.usda`` through Newton's ViewerUSD, ``.json`` Newton recording
-    through ViewerFile, ``.glb`` snapshot; no extension: html, Newton recording and usdc).
-
-    Returns:
-        The written file paths.
-    """
-    from .recording import write_recording as _write
-
-    return _write(system, result, path, frame=frame, view_times=view_times)

@@ -27,6 +27,7 @@ from .kernels import cost as kcost
 from .kernels import evaluate as keval
 from .kernels import lbfgs as klbfgs
 from .kernels import mppi as kmppi
+from .kernels import policy as kpolicy
 from .kernels import polish as kpolish
 from .kernels import select as ksel
 from .kernels.cost import EvalBuffers
@@ -524,7 +525,7 @@ class Solver:
                             int(accept), int(exact), int(direction), bufs.trial.jac, arm_split],
                     outputs=[bufs.q, bufs.main.cost, bufs.main.grad, bufs.main.jac, bufs.s_hist, bufs.y_hist,
                              bufs.rho, bufs.count, bufs.head, bufs.alpha, bufs.d, bufs.trial_q], device=self.device)
-        threads = klbfgs.step_threads(bufs.rows, self.system.dof, self.device)
+        threads = kpolicy.step_threads(bufs.rows, self.system.dof, self.device)
         if threads > 1 and self.system.dof <= klbfgs.LANES:
             wp.launch_tiled(klbfgs.lbfgs_step_block_kernel, dim=[bufs.rows], block_dim=threads, **args)
         else:
