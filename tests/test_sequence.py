@@ -53,3 +53,25 @@ def test_solve_sequence_lowers_the_chain_time_and_keeps_every_view(ur5_iiwa):
     assert np.all(ur5_iiwa.min_distance(res.q) >= 0.0) and np.all(ur5_iiwa.within_limits(res.q))
     with pytest.raises(ValueError, match="time term"):
         solve_sequence(Solver(ur5_iiwa, objective="none", num_seeds=4, device="cpu"), targets, q0)
+
+
+def test_table_with_candidates_keeps_and_extends_the_costs(dual_franka):
+    """Appending candidates to a cost table gives the costs a table built from scratch has, without recomputing
+    the ones it held."""
+    from warp_etaik.sequence import EdgeCostTable, edge_costs
+
+    q0 = dual_franka.sample_configurations(1, seed=1)[0]
+    layers = [dual_franka.sample_configurations(k, seed=10 + k) for k in (2, 3, 2)]
+    table = EdgeCostTable(dual_franka, q0, layers)
+    table.layers([0, 1, 2])
+    table.between(2, 0)
+    extra = {0: dual_franka.sample_configurations(1, seed=40), 2: dual_franka.sample_configurations(2, seed=41)}
+    grown = table.with_candidates(extra)
+    assert [len(c) for c in grown.candidates] == [3, 3, 4]
+    assert set(grown._between) == set(table._between) and set(grown._start) == set(table._start)
+    fresh = EdgeCostTable(dual_franka, q0, grown.candidates)
+    for (i, j), cost in grown._between.items():
+        np.testing.assert_array_equal(cost, fresh.between(i, j))
+    np.testing.assert_array_equal(grown.start(0), fresh.start(0))
+    np.testing.assert_array_equal(grown.between(0, 1)[:2], table.between(0, 1))  # the old rows kept as they were
+    np.testing.assert_allclose(grown.between(1, 2)[:, 2:], edge_costs(dual_franka, layers[1], extra[2]))

@@ -288,8 +288,8 @@ def _run_method(system, name, solver, cfg, views, q0, report, out):
     if cfg.reorder:
         plans["reordered"] = reorder_views(table)
     if cfg.joint and solver.time_term is not None:
-        plans["joint"], table, layers = _joint_plan(system, solver, views, q0, min(plans.values(), key=_total),
-                                                    layers, cfg.top_k)
+        plans["joint"], table = _joint_plan(solver, table, views, q0, min(plans.values(), key=_total), cfg.top_k)
+        layers = table.candidates
     phases.update(1)
     phases.set_description(f"{name}: time + plan")
     mr.greedy_total = plans["greedy"].total
@@ -340,21 +340,21 @@ def _total(plan) -> float:
     return plan.total
 
 
-def _joint_plan(system, solver, views, q0, best, layers, top_k):
+def _joint_plan(solver, table, views, q0, best, top_k):
     """Sequence-level ETA-IK (:func:`~warp_etaik.sequence.solve_sequence`) from the best plan's chain: every view
-    re-solved for both its moves; the new configurations join the candidate layers and the chain is planned again
-    over them in the best plan's order (so it is never worse). Returns ``(plan, table, layers)``."""
-    from .sequence import EdgeCostTable, plan_sequence, solve_sequence
+    re-solved for both its moves; the new configurations join the candidate layers (appended, so the other plans'
+    choices stay valid) and the chain is planned again over them in the best plan's order (so it is never worse).
+    Returns ``(plan, table)``; ``table.candidates`` are the new layers."""
+    from .sequence import plan_sequence, solve_sequence
 
     order = np.asarray(best.order)
+    layers = table.candidates
     chain = np.array([layers[v][c] for v, c in zip(order, best.choice, strict=True)])
     res = solve_sequence(solver, np.asarray(views)[order], q0, q_init=chain, top_k=top_k)
-    layers = [np.asarray(layer) for layer in layers]
-    for k, v in enumerate(order):
-        if res.success[k] and np.abs(layers[v] - res.q[k]).max(axis=1).min() > 1e-9:
-            layers[v] = np.concatenate([layers[v], res.q[k][None]])
-    table = EdgeCostTable(system, q0, layers)
-    return plan_sequence(table, order), table, layers
+    extra = {int(v): res.q[k][None] for k, v in enumerate(order)
+             if res.success[k] and np.abs(layers[v] - res.q[k]).max(axis=1).min() > 1e-9}
+    table = table.with_candidates(extra)
+    return plan_sequence(table, order), table
 
 
 def _kernels_cached(module: str) -> bool:

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ChainPlan", "EdgeCostTable", "SequenceResult", "best_chain", "chain_cost", "edge_costs", "plan_sequence",
-           "reorder_views", "solve_sequence", "straight_line_clear"]
+__all__ = ["ChainPlan", "EdgeCostTable", "SequenceResult", "best_chain", "chain_cost", "edge_costs", "pair_costs",
+           "plan_sequence", "reorder_views", "solve_sequence", "straight_line_clear"]
 
 
 @dataclass
@@ -42,17 +42,23 @@ def straight_line_clear(system, q0: np.ndarray, q1: np.ndarray, *, step: float =
     return ok
 
 
-def edge_costs(system, a: np.ndarray, b: np.ndarray, *, collision_penalty: float = 1000.0,
+def pair_costs(system, q0: np.ndarray, q1: np.ndarray, *, collision_penalty: float = 1000.0,
                check_collisions: bool = True, step: float = 0.02) -> np.ndarray:
-    """(len(a), len(b)) closed-form times [s] from each row of ``a`` to each row of ``b``."""
+    """(E,) closed-form times [s] of the straight moves ``q0[e] -> q1[e]``, plus ``collision_penalty`` for each
+    whose straight line collides (checked every ``step`` rad): the edge cost of a chain."""
     from .timing import execution_time
 
-    ia, ib = np.meshgrid(np.arange(len(a)), np.arange(len(b)), indexing="ij")
-    q0, q1 = a[ia.ravel()], b[ib.ravel()]
+    q0, q1 = np.atleast_2d(q0), np.atleast_2d(q1)
     t = execution_time(system, q0, q1, method="closed_form")
     if check_collisions:
         t = t + collision_penalty * ~straight_line_clear(system, q0, q1, step=step)
-    return t.reshape(len(a), len(b))
+    return t
+
+
+def edge_costs(system, a: np.ndarray, b: np.ndarray, **kw) -> np.ndarray:
+    """(len(a), len(b)) :func:`pair_costs` from each row of ``a`` to each row of ``b``."""
+    ia, ib = np.meshgrid(np.arange(len(a)), np.arange(len(b)), indexing="ij")
+    return pair_costs(system, a[ia.ravel()], b[ib.ravel()], **kw).reshape(len(a), len(b))
 
 
 def best_chain(start_cost: np.ndarray, costs: list[np.ndarray]) -> tuple[np.ndarray, float]:
@@ -96,6 +102,25 @@ class EdgeCostTable:
         if (i, j) not in self._between:
             self._between[i, j] = edge_costs(self.system, self.candidates[i], self.candidates[j], **self.kw)
         return self._between[i, j]
+
+    def with_candidates(self, extra: dict[int, np.ndarray]) -> EdgeCostTable:
+        """A table whose view ``v`` also has the candidates ``extra[v]`` (M_v, dof), appended after its own (so
+        every plan of this table indexes the same candidates there); the costs this table computed are kept and
+        only those of the new candidates are computed."""
+        extra = {v: np.asarray(c).reshape(-1, self.q_start.shape[0]) for v, c in extra.items() if len(c)}
+        new = EdgeCostTable(self.system, self.q_start,
+                            [np.concatenate([c, extra[v]]) if v in extra else c for v, c in enumerate(self.candidates)],
+                            **self.kw)
+        for v, cost in self._start.items():
+            new._start[v] = np.concatenate([cost, edge_costs(self.system, self.q_start[None], extra[v], **self.kw)[0]]
+                                           ) if v in extra else cost
+        for (i, j), cost in self._between.items():
+            if i in extra:  # rows from view i's new candidates to all of view j's
+                cost = np.concatenate([cost, edge_costs(self.system, extra[i], self.candidates[j], **self.kw)])
+            if j in extra:  # columns from all of view i's (old and new) to view j's new ones
+                cost = np.concatenate([cost, edge_costs(self.system, new.candidates[i], extra[j], **self.kw)], axis=1)
+            new._between[i, j] = cost
+        return new
 
     def layers(self, order) -> tuple[np.ndarray, list[np.ndarray]]:
         """Start costs and consecutive-layer costs along ``order``."""
@@ -169,8 +194,7 @@ class SequenceResult:
 
 
 def _chain_total(system, q_start, q, **kw) -> tuple[np.ndarray, float]:
-    prev = np.concatenate([q_start[None], q[:-1]])
-    t = np.array([edge_costs(system, prev[i:i + 1], q[i:i + 1], **kw)[0, 0] for i in range(len(q))])
+    t = pair_costs(system, np.concatenate([q_start[None], q[:-1]]), q, **kw)
     return t, float(t.sum())
 
 
@@ -248,13 +272,13 @@ def solve_sequence(solver, targets, q_start, *, q_init=None, sweeps: int = 8, to
                 cands = np.concatenate([res.solutions[k][res.solutions_success[k]] for k in (i, i + m)])
                 if len(cands) == 0:
                     continue
-                a = edge_costs(system, prev[i:i + 1], cands, **kw)[0]
-                b = edge_costs(system, cands, nxt[i:i + 1], **kw)[:, 0] if v + 1 < n else np.zeros(len(cands))
-                cur_a = edge_costs(system, prev[i:i + 1], q[v:v + 1], **kw)[0, 0]
-                cur_b = edge_costs(system, q[v:v + 1], nxt[i:i + 1], **kw)[0, 0] if v + 1 < n else 0.0
-                best = int(np.argmin(a + b))
-                if a[best] + b[best] < cur_a + cur_b - 1e-9 or not ok[v]:
-                    q[v] = cands[best]
+                opts = np.concatenate([q[v][None], cands])  # the current configuration first
+                c = pair_costs(system, np.repeat(prev[i:i + 1], len(opts), axis=0), opts, **kw)
+                if v + 1 < n:
+                    c = c + pair_costs(system, opts, np.repeat(nxt[i:i + 1], len(opts), axis=0), **kw)
+                best = 1 + int(np.argmin(c[1:]))
+                if c[best] < c[0] - 1e-9 or not ok[v]:
+                    q[v] = opts[best]
                     ok[v] = True
                     changed.add(int(v))
         times, total = _chain_total(system, q0, q, **kw)

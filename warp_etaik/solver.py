@@ -709,7 +709,9 @@ class Solver:
         pe, re = _pose_errors64(self.system, res.q, target, absolute)
         res.position_error, res.rotation_error = pe, re
         res.success = res.success & (pe <= self.position_tolerance) & (re <= self.rotation_tolerance)
-        if res.solutions is not None:
+        if res.solutions is not None and res.solutions.shape[1] == 1:  # (top_k=1: the solution is res.q)
+            res.solutions_success = res.solutions_success & res.success[:, None]
+        elif res.solutions is not None:
             P, k, dof = res.solutions.shape
             pk, rk = _pose_errors64(self.system, res.solutions.reshape(P * k, dof), np.repeat(target, k, axis=0),
                                     absolute)
