@@ -83,35 +83,25 @@ def mlp_rows_func(n_in: int, width: int, activation: str, *, rows: int, chunk: i
     TF32 = bool(tf32)
     act_f, act_d = ACTIVATIONS[activation]
 
-    @wp.func
-    def mm_input(a: wp.tile(dtype=WT, shape=(M, W)), col: int, src: wp.array2d(dtype=WT), row0: int,
-                 out: wp.tile(dtype=wp.float32, shape=(M, W))):
-        """out += a[:, col:col + KC] @ src[row0:row0 + KC, :] (a first-layer chunk)."""
-        b = wp.tile_load(src, shape=(KC, W), offset=(row0, 0), storage="shared")
-        if wp.static(TF32):
-            wp.tile_matmul(wp.tile_view(a, offset=(0, col), shape=(M, KC)), b, out, precision="tf32")
-        else:
-            wp.tile_matmul(wp.tile_view(a, offset=(0, col), shape=(M, KC)), b, out)
+    def chunk_product(K: int, N: int):
+        """The ``@wp.func`` ``out += a[:, col:col + K] @ src[row0:row0 + K, :N]``: one weight chunk (K, N), loaded
+        into shared memory, times the matching columns of ``a``."""
 
-    @wp.func
-    def mm_hidden(a: wp.tile(dtype=WT, shape=(M, W)), col: int, src: wp.array2d(dtype=WT), row0: int,
-                  out: wp.tile(dtype=wp.float32, shape=(M, W))):
-        """out += a[:, col:col + TK] @ src[row0:row0 + TK, :] (a hidden-layer chunk, forward or backward)."""
-        b = wp.tile_load(src, shape=(TK, W), offset=(row0, 0), storage="shared")
-        if wp.static(TF32):
-            wp.tile_matmul(wp.tile_view(a, offset=(0, col), shape=(M, TK)), b, out, precision="tf32")
-        else:
-            wp.tile_matmul(wp.tile_view(a, offset=(0, col), shape=(M, TK)), b, out)
+        # a name of its own per shape: functions of one qualified name and signature would replace each other
+        @wp.func(name=f"mlp_chunk_product_m{M}_w{W}_k{K}_n{N}_{WT.__name__}" + ("_tf32" if TF32 else ""))
+        def product(a: wp.tile(dtype=WT, shape=(M, W)), col: int, src: wp.array2d(dtype=WT), row0: int,
+                    out: wp.tile(dtype=wp.float32, shape=(M, N))):
+            b = wp.tile_load(src, shape=(K, N), offset=(row0, 0), storage="shared")
+            if wp.static(TF32):
+                wp.tile_matmul(wp.tile_view(a, offset=(0, col), shape=(M, K)), b, out, precision="tf32")
+            else:
+                wp.tile_matmul(wp.tile_view(a, offset=(0, col), shape=(M, K)), b, out)
 
-    @wp.func
-    def mm_grad_input(a: wp.tile(dtype=WT, shape=(M, W)), col: int, src: wp.array2d(dtype=WT),
-                      out: wp.tile(dtype=wp.float32, shape=(M, KIN))):
-        """out += a[:, col:col + TK] @ src[col:col + TK, :] (the input layer's gradient, src = W_0 (W, KIN))."""
-        b = wp.tile_load(src, shape=(TK, KIN), offset=(col, 0), storage="shared")
-        if wp.static(TF32):
-            wp.tile_matmul(wp.tile_view(a, offset=(0, col), shape=(M, TK)), b, out, precision="tf32")
-        else:
-            wp.tile_matmul(wp.tile_view(a, offset=(0, col), shape=(M, TK)), b, out)
+        return product
+
+    mm_input = chunk_product(KC, W)  # a first-layer chunk (src = W_0^T)
+    mm_hidden = chunk_product(TK, W)  # a hidden-layer chunk, forward or backward
+    mm_grad_input = chunk_product(TK, KIN)  # the input layer's gradient (src = W_0 (W, KIN), rows from col)
 
     @wp.func
     def mlp_rows(
@@ -172,7 +162,7 @@ def mlp_rows_func(n_in: int, width: int, activation: str, *, rows: int, chunk: i
                 acc = wp.tile_view(z, offset=(0, 0), shape=(M, KIN))
                 wp.tile_assign(acc, wp.tile_zeros(shape=(M, KIN), dtype=wp.float32))
                 for c in range(wp.static(NK)):
-                    mm_grad_input(a, c * TK, w0, acc)
+                    mm_grad_input(a, c * TK, w0, c * TK, acc)
                 wp.tile_store(dx, acc, offset=(r, 0))
 
     _FUNCS[key] = mlp_rows
