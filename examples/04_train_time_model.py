@@ -11,8 +11,8 @@ import sys
 import tempfile
 
 import warp_etaik as we
-from warp_etaik.dataset import build_dataset, load_dataset
-from warp_etaik.train import TrainConfig, signature_from_meta, train_model
+from warp_etaik.apps.dataset import build_dataset, load_dataset
+from warp_etaik.apps.train import TrainConfig, signature_from_meta, train_model
 
 out = sys.argv[1] if len(sys.argv) > 1 else tempfile.mkdtemp(prefix="etaik-model-")
 system = we.load_system("dual_franka")

@@ -9,7 +9,7 @@ programming, and the executed scan is timed with TOPP-RA. Writes report.json and
 
 import tempfile
 
-from warp_etaik.scan import ScanConfig, run_scan
+from warp_etaik.apps.scan import ScanConfig, run_scan
 
 with tempfile.TemporaryDirectory() as out:
     cfg = ScanConfig(views=3, compare=(), num_seeds=16, top_k=2, simulate=False, out=out, progress=False)

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from warp_etaik.transforms import rotation_log
+from warp_etaik._src.model.transforms import rotation_log
 
 
 def body_transforms(system, q):

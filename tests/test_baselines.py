@@ -4,7 +4,7 @@ import numpy as np
 
 
 def test_newton_relative_ik_reaches_targets(dual_franka):
-    from warp_etaik.baselines import NewtonRelativeIK
+    from warp_etaik.apps.baselines import NewtonRelativeIK
 
     q_target = dual_franka.sample_configurations(6, seed=31)
     q_start = dual_franka.sample_configurations(6, seed=32)
@@ -22,7 +22,7 @@ def test_relative_pose_jacobian_matches_finite_differences(dual_franka):
     from its motion subspaces, against central differences of the objective's residual (Newton's FK)."""
     import warp as wp
 
-    from warp_etaik.baselines import NewtonRelativeIK
+    from warp_etaik.apps.baselines import NewtonRelativeIK
 
     s = dual_franka
     ik = NewtonRelativeIK(s, num_seeds=1, iterations=1, problems=4, device="cpu")

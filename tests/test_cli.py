@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from warp_etaik.cli import build_parser, main
+from warp_etaik.apps.cli import build_parser, main
 
 
 def _subcommands():
@@ -49,7 +49,7 @@ def test_every_command_takes_the_same_output_flags(name):
 
 
 def test_output_flags_mean_the_same_everywhere():
-    from warp_etaik.console import show_bars, show_lines
+    from warp_etaik._src.core.console import show_bars, show_lines
 
     for name in ("scan", "dataset", "train", "evaluate"):
         p = _subcommands()[name]
@@ -79,7 +79,7 @@ def test_warp_is_quiet_unless_verbose(tmp_path):
     views.write_text('{"views": [[0, 0, 0.45, 1, 0, 0, 0]]}')
     argv = ["scan", "--system", "dual_franka", "--views-file", str(views), "--num-seeds", "4", "--top-k", "1",
             "--no-simulate", "--no-reorder", "--method", "distance", "--compare", "--device", "cpu", "--quiet"]
-    code = "import sys; from warp_etaik.cli import main; sys.exit(main(sys.argv[1:]))"
+    code = "import sys; from warp_etaik.apps.cli import main; sys.exit(main(sys.argv[1:]))"
     env = dict(os.environ, PYTHONWARNINGS="ignore")
     run = subprocess.run([sys.executable, "-c", code, *argv, "--out", str(tmp_path / "a")], capture_output=True,
                          text=True, env=env, timeout=900)

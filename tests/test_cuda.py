@@ -13,8 +13,8 @@ pytestmark = pytest.mark.skipif(not wp.is_cuda_available(), reason="needs a CUDA
 
 @pytest.fixture(scope="module")
 def model(ur5_iiwa):
-    from warp_etaik.scan import default_model_path
-    from warp_etaik.time_model import TimeModel
+    from warp_etaik._src.time.time_model import TimeModel
+    from warp_etaik.apps.scan import default_model_path
 
     return TimeModel.load(default_model_path("ur5_iiwa", labels=("toppra",)), system=ur5_iiwa, device="cuda:0")
 
@@ -34,7 +34,7 @@ def test_cost_evaluation_matches_the_cpu(system, rows, threads, block):
     the stages), against the CPU device's one thread a row, itself checked against float64 and finite
     differences elsewhere. Colliding rows beyond the limits, with branches in the body tree (``dual_franka``'s
     fingers)."""
-    from warp_etaik.costs import make_cost_params
+    from warp_etaik._src.model.cost_params import make_cost_params
     from warp_etaik.kernels import cost as kcost
     from warp_etaik.kernels import evaluate as keval
 
@@ -61,8 +61,8 @@ def test_cost_evaluation_matches_the_cpu(system, rows, threads, block):
 
 @pytest.mark.parametrize("backend", ["torch", "warp"])
 def test_overlapped_evaluation_matches_sequential(ur5_iiwa, model, backend):
-    from warp_etaik.costs import params_from_weights
-    from warp_etaik.solver import _Buffers
+    from warp_etaik._src.ik.costs import params_from_weights
+    from warp_etaik._src.ik.solver import _Buffers
 
     rows = 512
     q = ur5_iiwa.sample_configurations(rows, seed=3, collision_free=False).astype(np.float32)
@@ -115,7 +115,7 @@ def test_overlapped_solve_matches_sequential(ur5_iiwa, model, backend, line_sear
 def test_default_overlap_is_for_small_evaluations_only(ur5_iiwa, model):
     """overlap_time_term=None: the second stream for evaluations of at most OVERLAP_MAX_ROWS rows."""
     from warp_etaik import Solver
-    from warp_etaik.solver import OVERLAP_MAX_ROWS
+    from warp_etaik._src.ik.solver import OVERLAP_MAX_ROWS
 
     q = ur5_iiwa.sample_configurations(2, seed=5)
     target = ur5_iiwa.relative_pose(q[1:])
@@ -144,8 +144,8 @@ def test_tile_mlp_matches_torch_float64(precision, tol):
     with output rows past the batch holding a sentinel the kernel must not overwrite."""
     import torch
 
+    from warp_etaik._src.time.time_model import TimeModel
     from warp_etaik.kernels import mlp_tile
-    from warp_etaik.time_model import TimeModel
 
     torch.manual_seed(3)
     m = TimeModel(13, width=256, depth=4, activation="silu")

@@ -9,7 +9,7 @@ import shutil
 import numpy as np
 import pytest
 
-from warp_etaik.dataset import build_dataset, load_dataset, load_rank_set
+from warp_etaik.apps.dataset import build_dataset, load_dataset, load_rank_set
 
 QUIET = dict(progress=False)
 KW = dict(pairs=64, labels="closed_form", shard_size=32, rank_starts=4, rank_goals=3, **QUIET)
@@ -133,7 +133,7 @@ def test_the_pair_count_is_part_of_the_set(ur5_iiwa, small, tmp_path):
 def test_training_refuses_non_finite_data_and_writes_no_model(small, tmp_path):
     from dataclasses import replace
 
-    from warp_etaik.train import TrainConfig, add_train_arguments, run_train, train_model
+    from warp_etaik.apps.train import TrainConfig, add_train_arguments, run_train, train_model
 
     q0, q1, t, _ = load_dataset(small)
     cfg = TrainConfig(epochs=2, batch_size=16, width=8, depth=1)
@@ -163,14 +163,14 @@ def test_training_refuses_non_finite_data_and_writes_no_model(small, tmp_path):
 
 
 def test_train_counts_epochs_from_one_and_warns_on_a_poor_ranker(small, tmp_path, capsys):
-    from warp_etaik.train import add_train_arguments, ranking_warning, run_train
+    from warp_etaik.apps.train import add_train_arguments, ranking_warning, run_train
 
     parser = add_train_arguments(argparse.ArgumentParser())
     out = str(tmp_path / "m.pt")
     assert run_train(parser.parse_args(["--data", small, "--out", out, "--epochs", "3", "--batch-size", "16",
                                         "--width", "8", "--depth", "1", "--patience", "10", "--device", "cpu",
                                         "--quiet"])) == 0
-    from warp_etaik.time_model import TimeModel
+    from warp_etaik._src.time.time_model import TimeModel
 
     info = TimeModel.load(out).training_info
     text = capsys.readouterr().out
@@ -181,7 +181,7 @@ def test_train_counts_epochs_from_one_and_warns_on_a_poor_ranker(small, tmp_path
 
 
 def test_dataset_cli_announces_the_ranking_set(ur5_iiwa, tmp_path, capsys):
-    from warp_etaik.cli import main
+    from warp_etaik.apps.cli import main
 
     out = str(tmp_path / "cli")
     assert main(["dataset", "--system", "ur5_iiwa", "--pairs", "16", "--labels", "closed_form", "--shard-size", "16",

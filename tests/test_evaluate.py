@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from warp_etaik import load_system
-from warp_etaik.cli import main
-from warp_etaik.evaluate import EvalConfig, _load_models, resolve_config
-from warp_etaik.robot import assets_dir
-from warp_etaik.timing import Limits, execution_time
+from warp_etaik._src.model.robot import assets_dir
+from warp_etaik._src.time.timing import Limits, execution_time
+from warp_etaik.apps.cli import main
+from warp_etaik.apps.evaluate import EvalConfig, _load_models, resolve_config
 
 SMALL = ["--instances", "5", "--mppi-iters", "1", "--latency-queries", "1", "--device", "cpu", "--workers", "1",
          "--quiet"]
@@ -80,7 +80,7 @@ def test_instances_are_saved_and_consistent(run, systems):
     np.testing.assert_allclose(np.array(inst["target_absolute"]), np.stack([ref, tool], axis=1), atol=1e-9)
     if exp == "collision":
         # object-centric views: the sensor 0.45 m from the object centre, its +z axis looking at it
-        from warp_etaik.transforms import quat_to_matrix
+        from warp_etaik._src.model.transforms import quat_to_matrix
 
         v = np.array(inst["views"])
         np.testing.assert_allclose(np.linalg.norm(v[:, :3], axis=1), 0.45, atol=1e-9)
@@ -181,7 +181,7 @@ def test_collision_row_g_falls_back_without_a_collision_aware_model(tmp_path):
 def test_resume_keeps_finished_rows_and_reruns_the_rest(run, tmp_path, monkeypatch):
     """An interrupted run (rows missing, ``complete: false``) resumed with ``--resume``: the kept rows are
     not solved again and come back unchanged, the missing ones are run, and the result equals the full run."""
-    import warp_etaik.evaluate as ev
+    import warp_etaik.apps.evaluate as ev
 
     exp, _, out, report = run
     if exp == "ablation":
@@ -243,7 +243,7 @@ def test_resume_keeps_finished_rows_and_reruns_the_rest(run, tmp_path, monkeypat
 
 
 def test_large_seed_thresholds_pick_instance_counts():
-    from warp_etaik.evaluate import RowSpec, _n_for
+    from warp_etaik.apps.evaluate import RowSpec, _n_for
 
     cfg = resolve_config(EvalConfig(instances=500, seeds=(20, 2000, 200_000), large_seeds=(1000, 20_000),
                                     large_instances=(300, 30), device="cpu"))
@@ -254,7 +254,7 @@ def test_large_seed_thresholds_pick_instance_counts():
 
 
 def test_instances_do_not_depend_on_the_count(dual_franka):
-    from warp_etaik.evaluate import EvalConfig, make_instances, resolve_config
+    from warp_etaik.apps.evaluate import EvalConfig, make_instances, resolve_config
 
     a = make_instances(dual_franka, resolve_config(EvalConfig(instances=3, device="cpu")), print)
     b = make_instances(dual_franka, resolve_config(EvalConfig(instances=70, device="cpu")), print)
@@ -289,11 +289,11 @@ def test_unknown_experiment_and_unwritable_out(tmp_path, capsys):
 
 
 def test_model_takes_a_bundled_name_as_scan_does(tmp_path):
-    from warp_etaik.time_model import bundled_model_path
+    from warp_etaik._src.time.time_model import bundled_model_path
 
     cfg = resolve_config(EvalConfig(experiment="general", model="dual_franka-toppra", device="cpu"))
     assert cfg.model == "dual_franka-toppra"
-    from warp_etaik.evaluate import _model_path
+    from warp_etaik.apps.evaluate import _model_path
 
     assert _model_path("dual_franka-toppra") == bundled_model_path("dual_franka-toppra")
     with pytest.raises(ValueError, match="--model: no such file 'dual_franka-typo', nor a bundled model"):
@@ -301,7 +301,7 @@ def test_model_takes_a_bundled_name_as_scan_does(tmp_path):
 
 
 def test_row_descriptions_and_headline_say_which_row():
-    from warp_etaik.evaluate import RowResult, RowSpec, headline, row_specs
+    from warp_etaik.apps.evaluate import RowResult, RowSpec, headline, row_specs
 
     cfg = resolve_config(EvalConfig(experiment="general", seeds=(20,), newton_seeds=(1, 20), device="cpu"))
     newton = [s for s in row_specs(cfg, False) if s.kind == "newton"]
@@ -317,7 +317,7 @@ def test_row_descriptions_and_headline_say_which_row():
 
 
 def test_resume_mismatch_advice_names_the_original_command(run, tmp_path):
-    import warp_etaik.evaluate as ev
+    import warp_etaik.apps.evaluate as ev
 
     exp, _, out, report = run
     if exp != "general":

@@ -10,14 +10,14 @@ import os
 import numpy as np
 import pytest
 
-from warp_etaik.cli import main
-from warp_etaik.export import (
+from warp_etaik._src.time.export import (
     export_moves,
     joint_trajectories,
     write_joint_trajectory_csv,
     write_joint_trajectory_json,
 )
-from warp_etaik.timing import Limits, TimedTrajectory, execution_time
+from warp_etaik._src.time.timing import Limits, TimedTrajectory, execution_time
+from warp_etaik.apps.cli import main
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from warp_etaik import DualArmSystem, ObstacleBox, RobotModel
-from warp_etaik.transforms import pose_to_matrix
+from warp_etaik._src.model.transforms import pose_to_matrix
 
 # A turntable: j1 turns l1 about the vertical axis, j2 tilts l2 about y. The base sphere and l1's first sphere
 # sit on the j1 axis; l1's second sphere is 0.1 m off it, at the same height.

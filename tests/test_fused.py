@@ -8,8 +8,8 @@ import warp as wp
 
 from warp_etaik import Solver
 from warp_etaik._src.ik import fused as fused_module
-from warp_etaik.time_terms import TimeTermClosedForm
-from warp_etaik.timing import execution_time
+from warp_etaik._src.time.time_terms import TimeTermClosedForm
+from warp_etaik._src.time.timing import execution_time
 
 
 def _problems(system, n, seed):

@@ -8,8 +8,8 @@ import pytest
 import reference as ref
 
 from warp_etaik import DualArmSystem, RobotModel, UrdfError, load_system
-from warp_etaik.robot import bundled_robot_names
-from warp_etaik.transforms import matrix_to_pose, pose_to_matrix, quat_to_matrix
+from warp_etaik._src.model.robot import bundled_robot_names
+from warp_etaik._src.model.transforms import matrix_to_pose, pose_to_matrix, quat_to_matrix
 
 
 def _quat_close(a, b, tol):
@@ -203,7 +203,7 @@ def test_cost_gauss_newton_factor_matches_finite_differences(system, absolute, r
     central differences of the float64 residual."""
     import warp as wp
 
-    from warp_etaik.costs import make_cost_params
+    from warp_etaik._src.model.cost_params import make_cost_params
     from warp_etaik.kernels.cost import EvalBuffers
     from warp_etaik.kernels.evaluate import launch_evaluate
 
@@ -248,7 +248,7 @@ def test_broad_phase_and_split_pairs_match_exact_cost(system, threads):
 
     import warp as wp
 
-    from warp_etaik.costs import make_cost_params
+    from warp_etaik._src.model.cost_params import make_cost_params
     from warp_etaik.kernels.cost import EvalBuffers
     from warp_etaik.kernels.evaluate import launch_evaluate
 
@@ -285,7 +285,7 @@ def test_spread_threads_change_no_bit(system, absolute):
     items (the CPU default) or each item has its own thread (the CUDA default), or any count in between."""
     import warp as wp
 
-    from warp_etaik.costs import make_cost_params
+    from warp_etaik._src.model.cost_params import make_cost_params
     from warp_etaik.kernels.cost import EvalBuffers
     from warp_etaik.kernels.evaluate import launch_evaluate
 
@@ -316,7 +316,7 @@ def test_one_block_evaluation_matches_the_four_kernels(system, lanes, monkeypatc
     gradient."""
     import warp as wp
 
-    from warp_etaik.costs import make_cost_params
+    from warp_etaik._src.model.cost_params import make_cost_params
     from warp_etaik.kernels.cost import EvalBuffers
     from warp_etaik.kernels.evaluate import launch_evaluate
 
@@ -354,7 +354,7 @@ def test_one_block_evaluation_falls_back_for_large_trees(ur5_iiwa, monkeypatch, 
     """A body tree larger than the block kernel's shared tile takes the four kernels (same results)."""
     import warp as wp
 
-    from warp_etaik.costs import make_cost_params
+    from warp_etaik._src.model.cost_params import make_cost_params
     from warp_etaik.kernels import cost_block
     from warp_etaik.kernels.cost import EvalBuffers
     from warp_etaik.kernels.evaluate import launch_evaluate
@@ -626,7 +626,7 @@ def test_prismatic_joint_and_round_obstacles(tmp_path, rng):
     """An actuated prismatic joint on a tilted axis, and world spheres and capsules: FK of every body against
     ``newton.eval_fk``, and the value and gradient of the full cost (pose, limits, self and world collisions)
     against the float64 reference (the obstacles' numpy signed distances) and central differences."""
-    from warp_etaik.obstacles import ObstacleCapsule, ObstacleSphere
+    from warp_etaik._src.model.obstacles import ObstacleCapsule, ObstacleSphere
 
     urdf = str(_write(tmp_path / "slider.urdf", _PRISMATIC))
     spheres = {name: [[0.0, 0.0, 0.0, 0.07]] for name in ("l1", "l2", "l3", "tip")}
@@ -709,7 +709,7 @@ def test_rotation_helpers_match_scipy(rng):
     [qx, qy, qz, qw], the matrix, and the rotation vector, near the identity and near pi included."""
     from scipy.spatial.transform import Rotation
 
-    from warp_etaik.transforms import matrix_to_quat, rotation_log
+    from warp_etaik._src.model.transforms import matrix_to_quat, rotation_log
 
     axes = rng.normal(size=(64, 3))
     axes /= np.linalg.norm(axes, axis=1, keepdims=True)

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from warp_etaik import TimeModel, load_system
-from warp_etaik.scan import default_model_path
-from warp_etaik.timing import execution_time
+from warp_etaik._src.time.timing import execution_time
+from warp_etaik.apps.scan import default_model_path
 
 
 @pytest.mark.parametrize(("name", "labels", "enable"), [("ur5_iiwa", "toppra", ()), ("dual_franka", "toppra", ()),
@@ -44,8 +44,8 @@ def test_bundled_ruckig_model_fits_dual_franka(dual_franka):
     error) of ``execution_time(method="ruckig")`` on fresh uniform pairs and within 5 ms on short moves."""
     from scipy.stats import spearmanr
 
-    from warp_etaik.evaluate import _model_path
-    from warp_etaik.time_model import bundled_model_names, bundled_model_path
+    from warp_etaik._src.time.time_model import bundled_model_names, bundled_model_path
+    from warp_etaik.apps.evaluate import _model_path
 
     name = "dual_franka-ruckig"
     assert name in bundled_model_names()

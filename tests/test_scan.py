@@ -6,9 +6,9 @@ import os
 import numpy as np
 import pytest
 
-from warp_etaik.cli import main
-from warp_etaik.sequence import best_chain, chain_cost
-from warp_etaik.viewpoints import load_views, sphere_views
+from warp_etaik._src.ik.sequence import best_chain, chain_cost
+from warp_etaik.apps.cli import main
+from warp_etaik.apps.viewpoints import load_views, sphere_views
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +35,7 @@ def test_cli_scan_writes_complete_report(scan_run, ur5_iiwa):
         for rec in m["simulation"]["recording"]:
             assert (out / rec).stat().st_size > 1000
         # the reported per-move TOPPRA times are recomputable from the stored configurations
-        from warp_etaik.timing import execution_time
+        from warp_etaik._src.time.timing import execution_time
 
         qs = [np.array(report["q_start"])] + [np.array(v["q"]) for v in m["views"]]
         t = execution_time(ur5_iiwa, np.array(qs[:-1]), np.array(qs[1:]), method="toppra")
@@ -65,7 +65,7 @@ def test_sequence_dp_never_worse_than_greedy(rng):
 
 
 def test_sphere_views_look_at_the_object():
-    from warp_etaik.transforms import quat_to_matrix
+    from warp_etaik._src.model.transforms import quat_to_matrix
 
     v = sphere_views(10, standoff=0.5)
     assert v.shape == (10, 7)
@@ -122,7 +122,7 @@ def test_cli_bad_input(tmp_path, capsys):
 def test_scan_reports_an_unreachable_view_and_takes_the_systems_own_options(tmp_path):
     """A view no seed reaches is kept as a failed view (its best attempt), not a crash; without --enable the scan
     switches on the viewpoint sphere only where the system has one (dual_franka has none)."""
-    from warp_etaik.system import system_options
+    from warp_etaik._src.model.system import system_options
 
     assert system_options("ur5_iiwa") == ("viewpoint_sphere",) and system_options("dual_franka") == ()
     views = tmp_path / "views.json"
@@ -141,7 +141,7 @@ def test_scan_reports_an_unreachable_view_and_takes_the_systems_own_options(tmp_
 def test_reports_are_strict_json_written_atomically(tmp_path):
     """NaN (e.g. no tracking error without the simulation) is written as null; a write that fails half-way
     leaves the previous file as it was and no temporary file behind."""
-    from warp_etaik.files import atomic_write, write_json
+    from warp_etaik._src.core.files import atomic_write, write_json
 
     path = str(tmp_path / "report.json")
     write_json(path, {"nan": np.nan, "inf": -np.inf, "f32": np.float32(1.5), "arr": np.arange(2), "ok": np.bool_(1)})
@@ -194,8 +194,8 @@ def test_bad_inputs_leave_no_output_folder(tmp_path, capsys):
 
 
 def test_summary_table_without_simulation_and_view_times_by_view(capsys):
-    from warp_etaik.plots import times_by_view
-    from warp_etaik.scan import MethodResult, format_summary, summary_rows
+    from warp_etaik.apps.plots import times_by_view
+    from warp_etaik.apps.scan import MethodResult, format_summary, summary_rows
 
     a = MethodResult(name="eta-ik", toppra_total=6.0, solve_time=1.5, greedy_total=7.0, sequence_total=6.5,
                      reordered_total=6.2, executed="reordered", success=True)

@@ -5,9 +5,9 @@ import pytest
 import warp as wp
 
 from warp_etaik import Solver
-from warp_etaik.sequence import solve_sequence
-from warp_etaik.time_terms import TimeTermClosedForm, TimeTermTwoSided
-from warp_etaik.timing import execution_time
+from warp_etaik._src.ik.sequence import solve_sequence
+from warp_etaik._src.time.time_terms import TimeTermClosedForm, TimeTermTwoSided
+from warp_etaik._src.time.timing import execution_time
 
 
 def test_two_sided_term_is_the_sum_of_both_moves(ur5_iiwa):
@@ -58,7 +58,7 @@ def test_solve_sequence_lowers_the_chain_time_and_keeps_every_view(ur5_iiwa):
 def test_table_with_candidates_keeps_and_extends_the_costs(dual_franka):
     """Appending candidates to a cost table gives the costs a table built from scratch has, without recomputing
     the ones it held."""
-    from warp_etaik.sequence import EdgeCostTable, edge_costs
+    from warp_etaik._src.ik.sequence import EdgeCostTable, edge_costs
 
     q0 = dual_franka.sample_configurations(1, seed=1)[0]
     layers = [dual_franka.sample_configurations(k, seed=10 + k) for k in (2, 3, 2)]

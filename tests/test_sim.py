@@ -20,8 +20,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from warp_etaik import recording, sim
-from warp_etaik.transforms import pose_to_matrix
+from warp_etaik._src.model.transforms import pose_to_matrix
+from warp_etaik._src.sim import recording
+from warp_etaik._src.sim import simulate as sim
 
 TRACKING_BOUND = 0.02  # rad, see the module docstring
 RELATIVE_POSITION_BOUND = 0.02  # m
@@ -46,7 +47,7 @@ def iiwa_scene(ur5_iiwa):
 
 @pytest.fixture(scope="module")
 def clean(ur5_iiwa, iiwa_scene):
-    from warp_etaik.timing import execution_time
+    from warp_etaik._src.time.timing import execution_time
 
     _, trajs = execution_time(ur5_iiwa, CLEAN_Q0, CLEAN_Q1, method="toppra", return_trajectory=True)
     return trajs[0], sim.simulate(ur5_iiwa, trajs[0], scene=iiwa_scene)
@@ -155,7 +156,7 @@ def test_inertial_feedforward_removes_the_lag(ur5_iiwa, iiwa_scene):
     """Computed torque (M qdd_ref + C qd + g from Newton's inverse dynamics) on the move where PD with gravity
     compensation lags most (the iiwa shoulder while the elbow accelerates): a fraction of the error. Without
     gravity compensation the same feed-forward must not add g(q): the arms sag by about g(q) / ke."""
-    from warp_etaik.timing import execution_time
+    from warp_etaik._src.time.timing import execution_time
 
     q0, q1 = ur5_iiwa.sample_configurations(2, seed=0)
     _, (traj,) = execution_time(ur5_iiwa, q0, q1, method="toppra", return_trajectory=True)

@@ -4,7 +4,12 @@ import numpy as np
 import pytest
 
 from warp_etaik import Solver
-from warp_etaik.solver import AUTO_LINEAR_MIN_SEEDS, LINE_SEARCH_SCALES, LINE_SEARCH_SCALES_MANY_SEEDS, MANY_SEEDS
+from warp_etaik._src.ik.solver import (
+    AUTO_LINEAR_MIN_SEEDS,
+    LINE_SEARCH_SCALES,
+    LINE_SEARCH_SCALES_MANY_SEEDS,
+    MANY_SEEDS,
+)
 
 
 def _problems(system, n, seed):
@@ -128,7 +133,7 @@ def test_bad_input(dual_franka, solvers):
 
 def test_bad_options_are_rejected(dual_franka, solvers):
     from warp_etaik import CostJointLimits, CostPose, CostSphereCollision, Weights
-    from warp_etaik.time_terms import TimeTermClosedForm
+    from warp_etaik._src.time.time_terms import TimeTermClosedForm
 
     for kw, match in ((dict(line_search_scales=()), "line_search_scales"),
                       (dict(line_search_scales=(-1.0, 1.0)), "line_search_scales"),
@@ -259,7 +264,7 @@ def test_pose_gauss_newton_initial_matrix_converges_faster(ur5_iiwa, line_search
     """With the pose terms' Gauss-Newton matrix as L-BFGS's initial Hessian (the default) 30 iterations find
     markedly shorter closed-form times than plain L-BFGS, every problem still solved. "exact" takes the factor of
     the accepted trial, "values" (an expensive term) the one of the re-evaluated point."""
-    from warp_etaik.time_terms import TimeTermClosedForm
+    from warp_etaik._src.time.time_terms import TimeTermClosedForm
 
     class Expensive(TimeTermClosedForm):
         expensive = True
@@ -278,7 +283,7 @@ def test_pose_gauss_newton_initial_matrix_converges_faster(ur5_iiwa, line_search
 def test_model_line_searches_match_exact(ur5_iiwa):
     """An expensive time term seen by the line search through its values only ("values", the default)
     or through its first-order model ("linear") solves as well as exact evaluation at every trial."""
-    from warp_etaik.time_terms import TimeTermClosedForm
+    from warp_etaik._src.time.time_terms import TimeTermClosedForm
 
     class Expensive(TimeTermClosedForm):
         expensive = True
@@ -354,8 +359,8 @@ def _solver_cost_directional(system, objective, **kw):
     """The whole cost one L-BFGS iteration evaluates (pose, limits, collision, weights.time * time term and
     the distance tie-breaker) at 4 rows near a solution and far from the start: its gradient along 3 random
     unit directions per row, and the central difference of its value along them (float32 kernels, h = 1e-3)."""
-    from warp_etaik.costs import params_from_weights
-    from warp_etaik.solver import _Buffers
+    from warp_etaik._src.ik.costs import params_from_weights
+    from warp_etaik._src.ik.solver import _Buffers
 
     rng = np.random.default_rng(0)
     q_t = system.sample_configurations(1, seed=63)
@@ -466,7 +471,7 @@ def test_polish_step_is_the_damped_minimum_norm_step_of_a_finite_difference_jaco
     residual ``[p_rel - p_t, log(R_t^T R_rel)]`` (tests/reference.py), W = diag(v_max^2)."""
     from reference import central_difference, residual
 
-    from warp_etaik.transforms import pose_to_matrix
+    from warp_etaik._src.model.transforms import pose_to_matrix
 
     s = ur5_iiwa
     q = s.sample_configurations(5, seed=31)
@@ -493,7 +498,7 @@ def test_polish_never_raises_the_residual_and_converges_from_far_seeds(ur5_iiwa)
     rises (1e-9, factor 1: an undone step is tried again unchanged) fewer do (69%)."""
     from reference import residual
 
-    from warp_etaik.transforms import pose_to_matrix
+    from warp_etaik._src.model.transforms import pose_to_matrix
 
     s = ur5_iiwa
     q = s.sample_configurations(64, seed=41)
@@ -580,8 +585,8 @@ def test_weights_reach_the_cost_kernels(ur5_iiwa):
     import reference as ref
 
     from warp_etaik import CostJointLimits, CostPose, CostSphereCollision, Weights
-    from warp_etaik.costs import params_from_weights
-    from warp_etaik.transforms import pose_to_matrix
+    from warp_etaik._src.ik.costs import params_from_weights
+    from warp_etaik._src.model.transforms import pose_to_matrix
 
     w = Weights(pose=CostPose(weight_position=3.0, weight_orientation=2.0, delta_position=0.05, delta_orientation=0.1),
                 limits=CostJointLimits(weight=50.0, activation=0.01),
@@ -627,7 +632,7 @@ def test_success_is_certified_in_float64(ur5_iiwa):
     reference, itself checked against pinocchio), and the reported errors are those float64 errors."""
     from reference import relative_transform
 
-    from warp_etaik.transforms import pose_to_matrix, rotation_log
+    from warp_etaik._src.model.transforms import pose_to_matrix, rotation_log
 
     q_target, q_start, target = _problems(ur5_iiwa, 10, seed=91)
     solver = Solver(ur5_iiwa, objective="distance", num_seeds=16, device="cpu", position_tolerance=1e-7,

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from warp_etaik import spheres as sph
-from warp_etaik.urdf import MOVABLE_TYPES, UrdfGeometry, parse_urdf
+from warp_etaik._src.model import spheres as sph
+from warp_etaik._src.model.urdf import MOVABLE_TYPES, UrdfGeometry, parse_urdf
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ROBOTS = os.path.join(ROOT, "assets", "robots")

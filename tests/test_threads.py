@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from warp_etaik.cli import main
-from warp_etaik.threads import SMALL_BATCH_ROWS, check_threads, torch_threads, torch_threads_for
+from warp_etaik._src.core.threads import SMALL_BATCH_ROWS, check_threads, torch_threads, torch_threads_for
+from warp_etaik.apps.cli import main
 
 
 def test_small_batches_run_on_one_thread():

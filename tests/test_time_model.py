@@ -19,7 +19,9 @@ import pytest
 import torch
 import warp as wp
 
-from warp_etaik.dataset import (
+from warp_etaik._src.time.time_model import TimeModel, TimeTermMLP, system_signature
+from warp_etaik._src.time.timing import execution_time
+from warp_etaik.apps.dataset import (
     LABELERS,
     build_dataset,
     load_dataset,
@@ -27,9 +29,7 @@ from warp_etaik.dataset import (
     register_labeler,
     sample_pairs,
 )
-from warp_etaik.time_model import TimeModel, TimeTermMLP, system_signature
-from warp_etaik.timing import execution_time
-from warp_etaik.train import (
+from warp_etaik.apps.train import (
     TrainConfig,
     add_train_arguments,
     evaluate_predictors,
@@ -215,7 +215,8 @@ def test_kill_9_and_resume(ur5_iiwa, tmp_path):
         import dataclasses, os, time
         import warp as wp
         wp.config.quiet = True
-        from warp_etaik import dataset, load_system
+        from warp_etaik import load_system
+        from warp_etaik.apps import dataset
         real = dataset.LABELERS["closed_form"]
         def stall(system, q0, q1, workers):
             if sum(f.startswith("shard-") for f in os.listdir({out!r})) >= 3:
@@ -262,7 +263,7 @@ def test_resume_refuses_other_settings(ur5_iiwa, dual_franka, tmp_path):
                           **kwargs)
     with pytest.raises(ValueError, match="not a folder"):
         build_dataset(ur5_iiwa, os.path.join(out, "meta.json"), pairs=64, labels="closed_form", **QUIET)
-    from warp_etaik.dataset import _folder_lock, system_from_meta
+    from warp_etaik.apps.dataset import _folder_lock, system_from_meta
 
     with _folder_lock(out), pytest.raises(ValueError, match="another run is writing"):
         build_dataset(ur5_iiwa, out, pairs=64, labels="closed_form", shard_size=32, rank_starts=0, **QUIET)
@@ -300,7 +301,7 @@ def test_training_learns_to_rank(trained, cf_data, toppra_data):
     assert hist.shape[0] == 40 and info["finished"]
     assert info["best_val_loss"] < 0.25 * hist[0, 2]  # validation loss went well down
     q0, q1, t, _ = load_dataset(cf_data)
-    from warp_etaik.train import split_indices
+    from warp_etaik.apps.train import split_indices
 
     _, va = split_indices(len(t), 0.1, 0)
     m = evaluate_predictors(model, meta, q0[va], q1[va], t[va], rank_set=load_rank_set(cf_data))
@@ -419,7 +420,7 @@ def test_checkpoint_round_trip(trained, ur5_iiwa, tmp_path):
 
 def test_damaged_checkpoints_and_bad_inputs_are_refused(ur5_iiwa, tmp_path):
     from warp_etaik import Solver
-    from warp_etaik.devices import torch_device as _resolve_device
+    from warp_etaik._src.core.devices import torch_device as _resolve_device
 
     model = TimeModel.for_system(ur5_iiwa, width=16, depth=2)
     ckpt = model.checkpoint()
@@ -641,7 +642,7 @@ def test_predict_takes_reversed_and_strided_views(ur5_iiwa):
 @pytest.fixture
 def torch_default_two(monkeypatch):
     """torch on two threads, its default (as on a 2-core machine, whatever this one has); restored after."""
-    import warp_etaik.threads as th
+    import warp_etaik._src.core.threads as th
 
     before = torch.get_num_threads()
     monkeypatch.setattr(th, "_default", 2)
@@ -660,7 +661,7 @@ def _threads_seen(model):
 def test_mlp_term_runs_small_cpu_batches_on_one_thread_with_the_same_answer(ur5_iiwa, torch_default_two):
     """On torch's default count a small CPU call runs on one thread (restored after); a count a caller chose is
     kept; both give the same bits."""
-    from warp_etaik.threads import torch_threads
+    from warp_etaik._src.core.threads import torch_threads
 
     model = _random_model(ur5_iiwa)
     term = TimeTermMLP(model)
@@ -688,7 +689,7 @@ def test_mlp_term_runs_small_cpu_batches_on_one_thread_with_the_same_answer(ur5_
 
 
 def test_predict_gives_the_same_answer_on_any_thread_count(ur5_iiwa, torch_default_two):
-    from warp_etaik.threads import torch_threads
+    from warp_etaik._src.core.threads import torch_threads
 
     model = _random_model(ur5_iiwa)
     q = ur5_iiwa.sample_configurations(4096, seed=3, collision_free=False)
@@ -744,7 +745,7 @@ def test_solver_with_mlp_objective(ur5_iiwa, trained, line_search, backend):
 
 
 def test_local_pairs_are_near_the_start_and_deterministic(dual_franka):
-    from warp_etaik.dataset import sample_pairs
+    from warp_etaik.apps.dataset import sample_pairs
 
     q0, q1 = sample_pairs(dual_franka, 400, seed=3, shard=1, shard_size=400, local_fraction=0.5)
     a0, a1 = sample_pairs(dual_franka, 100, seed=3, shard=1, shard_size=400, local_fraction=0.5)
@@ -759,8 +760,8 @@ def test_local_pairs_are_near_the_start_and_deterministic(dual_franka):
 def test_residual_base_is_the_smoothed_closed_form(ur5_iiwa, tmp_path):
     """base='closed_form': torch formula == Warp smooth_time kernel, close to the exact closed form and
     TOPPRA; with a zero residual the model predicts exactly that; the base survives a checkpoint."""
+    from warp_etaik._src.time.time_model import smooth_closed_form_time
     from warp_etaik.kernels.time import launch_cost_term
-    from warp_etaik.time_model import smooth_closed_form_time
 
     sysm = ur5_iiwa
     q0 = sysm.sample_configurations(40, seed=61)

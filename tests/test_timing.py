@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 import warp as wp
 
-from warp_etaik import timing
-from warp_etaik.timing import Limits, TimedTrajectory, execution_time, toppra_time_along_path, toppra_times
+from warp_etaik._src.time import timing
+from warp_etaik._src.time.timing import Limits, TimedTrajectory, execution_time, toppra_time_along_path, toppra_times
 
 # imported by name: ruff's isort sees the package-dir mapped ``warp_etaik.kernels`` as third party
 ktime = importlib.import_module("warp_etaik.kernels.time")

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import warp as wp
 
+from warp_etaik._src.plan.trajopt import limit_ratios
+from warp_etaik._src.time.timing import Limits, execution_time, toppra_time_along_path
+from warp_etaik._src.time.topp import _solve, spline_path, toppra_splines
 from warp_etaik.kernels.toppra import toppra_kernel
-from warp_etaik.timing import Limits, execution_time, toppra_time_along_path
-from warp_etaik.topp import _solve, spline_path, toppra_splines
-from warp_etaik.trajopt import limit_ratios
 
 DEVICE = "cpu"
 

@@ -9,10 +9,10 @@ import pytest
 import reference as ref
 import warp as wp
 
-from warp_etaik import trajopt
-from warp_etaik.sequence import straight_line_clear
-from warp_etaik.timing import execution_time, toppra_time_along_path
-from warp_etaik.trajopt import TrajOptOptions, collision_aware_time, plan_collision_free
+from warp_etaik._src.ik.sequence import straight_line_clear
+from warp_etaik._src.plan import trajopt
+from warp_etaik._src.plan.trajopt import TrajOptOptions, collision_aware_time, plan_collision_free
+from warp_etaik._src.time.timing import execution_time, toppra_time_along_path
 
 ktraj = importlib.import_module("warp_etaik.kernels.trajopt")
 
@@ -256,7 +256,7 @@ def test_path_cost_assembly_matches_finite_differences(ur5_iiwa, pairs):
 
 
 def test_trajopt_labeler_is_registered(ur5_iiwa, pairs):
-    from warp_etaik.dataset import LABELERS, label_pairs
+    from warp_etaik.apps.dataset import LABELERS, label_pairs
 
     lab = LABELERS["trajopt"]
     assert lab.collision_aware and lab.options["num_seeds"] == 8
@@ -276,7 +276,7 @@ def test_trajopt_labeler_is_registered(ur5_iiwa, pairs):
 
 def test_execution_times_straight_and_collision_free(ur5_iiwa, pairs, plans):
     import warp_etaik as we
-    from warp_etaik.trajopt import execution_times_straight_and_collision_free
+    from warp_etaik._src.plan.trajopt import execution_times_straight_and_collision_free
 
     s, (q0, q1), (res, _) = ur5_iiwa, pairs, plans
     assert "execution_times_straight_and_collision_free" in we.__all__
@@ -333,7 +333,7 @@ def _brute_rank(tg, pg, use, keep_pair):
 
 
 def test_metrics_split_into_free_and_colliding_pairs(ur5_iiwa):
-    from warp_etaik.train import evaluate_predictors, format_metrics
+    from warp_etaik.apps.train import evaluate_predictors, format_metrics
 
     s = ur5_iiwa
     rng = np.random.default_rng(5)
@@ -382,8 +382,8 @@ def test_metrics_split_into_free_and_colliding_pairs(ur5_iiwa):
 
 @pytest.fixture(scope="module")
 def trajopt_data(ur5_iiwa, tmp_path_factory):
-    from warp_etaik.dataset import build_dataset
-    from warp_etaik.trajopt import register_trajopt_labeler
+    from warp_etaik._src.plan.trajopt import register_trajopt_labeler
+    from warp_etaik.apps.dataset import build_dataset
 
     register_trajopt_labeler("trajopt_test", num_seeds=4, iterations=50, device=DEVICE)
     out = str(tmp_path_factory.mktemp("trajopt_data"))
@@ -396,7 +396,7 @@ def test_trajopt_dataset_reports_straight_line_collisions(ur5_iiwa, trajopt_data
     import json
     import os
 
-    from warp_etaik.dataset import _print_summary, build_dataset, load_dataset, load_rank_set
+    from warp_etaik.apps.dataset import _print_summary, build_dataset, load_dataset, load_rank_set
 
     s, (folder, meta) = ur5_iiwa, trajopt_data
     q0, q1, t, _, cols = load_dataset(folder, columns=True, drop_failed=False)
@@ -437,9 +437,9 @@ def test_trajopt_dataset_reports_straight_line_collisions(ur5_iiwa, trajopt_data
 def test_train_reports_split_metrics(trajopt_data, capsys):
     import argparse
 
-    from warp_etaik.dataset import load_dataset
-    from warp_etaik.time_model import TimeModel
-    from warp_etaik.train import add_train_arguments, run_train
+    from warp_etaik._src.time.time_model import TimeModel
+    from warp_etaik.apps.dataset import load_dataset
+    from warp_etaik.apps.train import add_train_arguments, run_train
 
     folder, _ = trajopt_data
     out = folder + "-model.pt"

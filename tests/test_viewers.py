@@ -14,9 +14,10 @@ import sys
 import numpy as np
 import pytest
 
-from warp_etaik import recording, sim
-from warp_etaik.cli import main
-from warp_etaik.transforms import pose_to_matrix
+from warp_etaik._src.model.transforms import pose_to_matrix
+from warp_etaik._src.sim import recording
+from warp_etaik._src.sim import simulate as sim
+from warp_etaik.apps.cli import main
 
 sys.path.insert(0, os.path.dirname(__file__))
 from test_sim import CLEAN_Q0, CLEAN_Q1, quintic  # noqa: E402

@@ -374,8 +374,8 @@ class Ctx:
 
     def time_model(self):
         def make():
-            from warp_etaik.scan import default_model_path
-            from warp_etaik.time_model import TimeModel
+            from warp_etaik._src.time.time_model import TimeModel
+            from warp_etaik.apps.scan import default_model_path
 
             path = default_model_path(self.name, labels=("toppra",))  # the system has no obstacles
             if path is None:
@@ -386,7 +386,7 @@ class Ctx:
 
     def newton_scene(self):
         def make():
-            from warp_etaik.sim import build_newton_model
+            from warp_etaik._src.sim.simulate import build_newton_model
 
             return build_newton_model(self.system, device=self.device, gravity=False)
 
@@ -404,8 +404,8 @@ class Ctx:
         def make():
             import warp as wp
 
+            from warp_etaik._src.model.transforms import matrix_to_pose
             from warp_etaik.kernels.fk import Chain
-            from warp_etaik.transforms import matrix_to_pose
 
             r = self.system.tool
             c = Chain()
@@ -454,7 +454,7 @@ class Skip(Exception):
 
 def _tool_tcp_rel(X: np.ndarray, robot, offset: int = 0) -> np.ndarray:
     """(B, 3) position of the tool's tcp_link in the arm's root frame from (B, L, 7) world transforms."""
-    from warp_etaik.transforms import pose_to_matrix
+    from warp_etaik._src.model.transforms import pose_to_matrix
 
     root = pose_to_matrix(X[:, offset].astype(np.float64))
     link = pose_to_matrix(X[:, offset + robot.body_index(robot.tcp_link)].astype(np.float64))
@@ -519,7 +519,7 @@ def _newton_worlds_model(ctx: Ctx, worlds: int):
 
     import newton
 
-    from warp_etaik import sim
+    from warp_etaik._src.sim import simulate as sim
 
     def no_shapes(text):
         root = ET.fromstring(text)
@@ -541,7 +541,7 @@ def _newton_worlds_model(ctx: Ctx, worlds: int):
 
 def _newton_tcp_check(ctx: Ctx, body_q: np.ndarray, q: np.ndarray) -> float:
     """Largest tool-TCP position difference [m] between Newton's body poses (B, bodies, 7) and ours."""
-    from warp_etaik.transforms import pose_to_matrix
+    from warp_etaik._src.model.transforms import pose_to_matrix
 
     scene, s = ctx.newton_scene(), ctx.system
     b = scene.body_labels.index(f"tool/{s.tool.tcp_link}")
@@ -770,7 +770,7 @@ def _with_threads(fn, **threads: int | None):
 def _solver(ctx: Ctx, objective: str, seeds: int, mlp_backend: str | None = None, mlp_precision: str | None = None,
             **kw):
     from warp_etaik import Solver, TimeTermMLP
-    from warp_etaik.costs import CostSphereCollision, Weights
+    from warp_etaik._src.ik.costs import CostSphereCollision, Weights
 
     if objective == "pose-only":  # the bare problem newton.ik also solves: no time term, no collision cost
         return Solver(ctx.system, objective="none", num_seeds=seeds, device=ctx.device,
@@ -783,8 +783,8 @@ def _solver(ctx: Ctx, objective: str, seeds: int, mlp_backend: str | None = None
 
 def make_evaluate(ctx: Ctx, rows: int, objective: str, collision_only: bool = False,
                   collision_threads: int | None = None, cost_block: int | None = None) -> Op:
-    from warp_etaik.costs import CostJointLimits, CostPose, Weights, params_from_weights
-    from warp_etaik.solver import _Buffers
+    from warp_etaik._src.ik.costs import CostJointLimits, CostPose, Weights, params_from_weights
+    from warp_etaik._src.ik.solver import _Buffers
 
     s = ctx.system
     solver = _solver(ctx, objective, rows, mppi_iters=0)
@@ -822,7 +822,7 @@ def make_evaluate(ctx: Ctx, rows: int, objective: str, collision_only: bool = Fa
 def make_mlp(ctx: Ctx, rows: int, backend: str = "torch", precision: str = "auto") -> Op:
     import warp as wp
 
-    from warp_etaik.time_model import TimeTermMLP
+    from warp_etaik._src.time.time_model import TimeTermMLP
 
     s = ctx.system
     model = ctx.time_model()
@@ -871,7 +871,7 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
     import inspect
 
     from warp_etaik import Solver
-    from warp_etaik import solver as solver_module
+    from warp_etaik._src.ik import solver as solver_module
 
     options = set(inspect.signature(Solver).parameters)  # the Solver's options: its keywords or its config's
     import warp_etaik
@@ -977,7 +977,7 @@ def make_solve_batch(ctx: Ctx, rows: int, objective: str, solver_kw: dict | None
 def make_newton_ik(ctx: Ctx, rows: int) -> Op:
     import warp as wp
 
-    from warp_etaik.baselines import NewtonRelativeIK
+    from warp_etaik.apps.baselines import NewtonRelativeIK
 
     s = ctx.system
     ik = NewtonRelativeIK(s, num_seeds=rows, iterations=ctx.args.newton_ik_iters, problems=1, device=ctx.device)

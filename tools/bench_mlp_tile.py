@@ -87,7 +87,7 @@ def device_info(dev) -> dict:
 def make_model(spec: str, dof: int, width: int, depth: int, activation: str, seed: int):
     import torch
 
-    from warp_etaik.time_model import TimeModel
+    from warp_etaik._src.time.time_model import TimeModel
 
     if spec != "random":
         return TimeModel.load(spec)

@@ -58,13 +58,13 @@ def make_solver(system, objective, seeds, device, model, iters):
 
 def bench_system(name, args, rows):
     from warp_etaik import load_system
-    from warp_etaik.timing import toppra_times
+    from warp_etaik._src.time.timing import toppra_times
 
     system = load_system(name)
     model = None
     if "mlp" in args.objectives:
-        from warp_etaik.scan import default_model_path
-        from warp_etaik.time_model import TimeModel
+        from warp_etaik._src.time.time_model import TimeModel
+        from warp_etaik.apps.scan import default_model_path
 
         path = default_model_path(name, labels=("toppra",))  # the system has no obstacles
         model = TimeModel.load(path, system=system, device=args.device) if path else None

@@ -29,7 +29,7 @@ import time
 import numpy as np
 import warp as wp
 
-from warp_etaik import timing
+from warp_etaik._src.time import timing
 
 # imported by name: ruff's isort sees the package-dir mapped ``warp_etaik.kernels`` as third party
 ktime = importlib.import_module("warp_etaik.kernels.time")

@@ -26,8 +26,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 if ROOT not in sys.path:
     sys.path.insert(0, ROOT)
 
-from warp_etaik import spheres as sph  # noqa: E402
-from warp_etaik.urdf import MOVABLE_TYPES, UrdfRobot, parse_urdf  # noqa: E402
+from warp_etaik._src.model import spheres as sph  # noqa: E402
+from warp_etaik._src.model.urdf import MOVABLE_TYPES, UrdfRobot, parse_urdf  # noqa: E402
 
 ROBOTS_DIR = os.path.join(ROOT, "assets", "robots")
 DEFAULT_JERK = 500.0  # rad/s^3: the ETA-IK paper's dataset value

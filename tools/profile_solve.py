@@ -98,7 +98,7 @@ def main(argv=None) -> int:
     import warp as wp
 
     import warp_etaik as we
-    from warp_etaik.scan import default_model_path
+    from warp_etaik.apps.scan import default_model_path
 
     wp.init()
     dev = wp.get_device(a.device)

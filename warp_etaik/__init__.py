@@ -4,19 +4,19 @@ Poses are ``[x, y, z, qx, qy, qz, qw]``; joint vectors are reference-robot joint
 first, then tool-robot joints; SI units throughout.
 """
 
-from ._src.errors import EtaikError, InputError, InputTypeError
+from ._src.core.errors import EtaikError, InputError, InputTypeError
 from ._src.ik.config import LineSearch, Objective, Select, SolverConfig
-from .costs import CostJointLimits, CostPose, CostSphereCollision, Weights
-from .obstacles import ObstacleBox, ObstacleCapsule, ObstacleSphere
-from .robot import RobotModel
-from .solver import Solver, SolveResult
-from .system import Attachment, DualArmSystem, bundled_system_names, load_system
-from .time_model import TimeModel, TimeTermMLP
-from .time_terms import TimeTerm, TimeTermClosedForm, TimeTermDistance
-from .timing import Limits, TimedTrajectory, execution_time
-from .topp import toppra_splines
-from .trajopt import PlanResult, execution_times_straight_and_collision_free, plan_collision_free
-from .urdf import UrdfError
+from ._src.ik.costs import CostJointLimits, CostPose, CostSphereCollision, Weights
+from ._src.ik.solver import Solver, SolveResult
+from ._src.model.obstacles import ObstacleBox, ObstacleCapsule, ObstacleSphere
+from ._src.model.robot import RobotModel
+from ._src.model.system import Attachment, DualArmSystem, bundled_system_names, load_system, system_options
+from ._src.model.urdf import UrdfError
+from ._src.plan.trajopt import PlanResult, execution_times_straight_and_collision_free, plan_collision_free
+from ._src.time.time_model import TimeModel, TimeTermMLP
+from ._src.time.time_terms import TimeTerm, TimeTermClosedForm, TimeTermDistance
+from ._src.time.timing import Limits, TimedTrajectory, execution_time
+from ._src.time.topp import toppra_splines
 
 __version__ = "0.1.0"
 
@@ -55,4 +55,5 @@ __all__ = [
     "Weights",
     "bundled_system_names",
     "load_system",
+    "system_options",
 ]

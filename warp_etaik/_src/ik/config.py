@@ -16,11 +16,11 @@ from enum import StrEnum
 
 import numpy as np
 
-from ...costs import Weights
-from ...time_model import TimeModel, TimeTermMLP
-from ...time_terms import TimeTerm, TimeTermClosedForm, TimeTermDistance
-from ..checks import check_bool, check_int, check_real
-from ..errors import InputError, InputTypeError
+from ..core.checks import check_bool, check_int, check_real
+from ..core.errors import InputError, InputTypeError
+from ..time.time_model import TimeModel, TimeTermMLP
+from ..time.time_terms import TimeTerm, TimeTermClosedForm, TimeTermDistance
+from .costs import Weights
 
 __all__ = ["LineSearch", "Objective", "Select", "SolverConfig", "make_time_term"]
 

@@ -19,7 +19,6 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from ...costs import params_from_weights
 from ...kernels import cost as kcost
 from ...kernels import evaluate as keval
 from ...kernels import select as ksel
@@ -27,6 +26,7 @@ from ...kernels import solve as ksolve
 from ...kernels.mlp_block import padded_inputs
 from ...kernels.polish import POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_DAMPING_START, POLISH_MAX_STEP
 from ...kernels.time import DEFAULT_EPS, DEFAULT_TEMPERATURE
+from .costs import params_from_weights
 
 __all__ = ["FusedSolve", "Schedule", "fused_time_kind", "mlp_precision", "network_key", "schedule"]
 
@@ -48,8 +48,8 @@ PLAIN_BLOCKS_PER_SM = 4
 
 def fused_time_kind(time_term) -> int | None:
     """``kernels.solve.TIME_*`` of a time term the fused kernel computes itself, or None (a custom term)."""
-    from ...time_model import TimeTermMLP
-    from ...time_terms import TimeTermClosedForm, TimeTermDistance
+    from ..time.time_model import TimeTermMLP
+    from ..time.time_terms import TimeTermClosedForm, TimeTermDistance
 
     if time_term is None:
         return ksolve.TIME_NONE

@@ -30,12 +30,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .devices import torch_device
+from ..utils import torch_device
 
 if TYPE_CHECKING:
     import torch
 
-    from .time_model import TimeModel
+    from ..time import TimeModel
 
 __all__ = [
     "TrainConfig",
@@ -116,7 +116,7 @@ def signature_from_meta(meta: dict) -> dict:
 
 
 def _limits_from_meta(meta: dict):
-    from .timing import Limits
+    from ..time import Limits
 
     lim = meta["limits"]
     return Limits(lim["velocity"], lim["acceleration"], lim.get("jerk"))
@@ -250,7 +250,7 @@ def evaluate_predictors(model: TimeModel, meta: dict, q0, q1, t, *, rank_set=Non
         ``straight_free`` column where it has one, else random pairs of held-out rows
         (``ranking.kind`` says which).
     """
-    from .timing import execution_time
+    from ..time import execution_time
 
     lim = _limits_from_meta(meta)
     t = np.asarray(t, dtype=np.float64)
@@ -302,7 +302,7 @@ def _split_metrics(model, lim, q0, q1, t, preds, free, ranking, seed) -> dict:
 
 def _ranking_inputs(model, lim, q0, q1, t, rank_set, seed):
     """(label groups, predictions per predictor, kind, the rank set's extra columns) for the ranking metric."""
-    from .timing import execution_time
+    from ..time import execution_time
 
     if rank_set is not None:
         starts, goals, tg = rank_set[:3]
@@ -449,7 +449,7 @@ def train_model(q0, q1, t, *, signature: dict | None, config: TrainConfig, devic
     """
     import torch
 
-    from .time_model import TimeModel
+    from ..time import TimeModel
 
     dev = torch_device(device)
     q0, q1, t = np.asarray(q0), np.asarray(q1), np.asarray(t, dtype=np.float64)
@@ -525,7 +525,7 @@ def _record(st: _State, model, loss, vloss, opt, out, signature, training_info, 
 
 
 def _copy_model(model: TimeModel, state: dict) -> TimeModel:
-    from .time_model import TimeModel
+    from ..time import TimeModel
 
     m = TimeModel(model.dof, width=model.width, depth=model.depth, activation=model.activation,
                   signature=model.signature, base=model.base)
@@ -548,7 +548,7 @@ def _finish(model, st: _State, config, training_info, seconds, n_train, n_val) -
 
 
 def _save_state(path: str, ident: dict, st: _State, model, opt, sched, seconds: float) -> None:
-    from .time_model import atomic_torch_save
+    from ..time import atomic_torch_save
 
     atomic_torch_save({"identity": ident, "epoch": st.epoch, "best_val": st.best_val, "best_epoch": st.best_epoch,
                         "best_state": st.best_state, "bad_epochs": st.bad_epochs, "history": st.history,
@@ -647,7 +647,7 @@ def run_sweep(q0, q1, t, *, signature: dict | None, base: TrainConfig, trials: i
 
 def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the ``warp-etaik train`` options to ``parser``."""
-    from .console import add_output_arguments
+    from ..utils import add_output_arguments
 
     d = TrainConfig()
     parser.add_argument("--data", required=True, help="data-set folder (from `warp-etaik dataset`)")
@@ -689,7 +689,7 @@ def _finished_model(path: str, config: TrainConfig, info: dict) -> bool:
         ValueError: it holds a finished model of another data set or configuration (``--resume`` would
             otherwise train from scratch over it).
     """
-    from .time_model import TimeModel
+    from ..time import TimeModel
 
     if not os.path.isfile(path):
         return False
@@ -708,7 +708,7 @@ def _finished_model(path: str, config: TrainConfig, info: dict) -> bool:
 
 def run_train(args: argparse.Namespace) -> int:
     """Run ``warp-etaik train`` with parsed arguments; returns the exit code."""
-    from .console import set_threads
+    from ..utils import set_threads
     from .dataset import load_dataset, load_rank_set
 
     set_threads(args.threads)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .console import HelpFormatter, add_output_arguments
+from ..utils import HelpFormatter, add_output_arguments
 
 __all__ = ["build_parser", "main"]
 
@@ -69,7 +69,7 @@ def _add_scan(sub):
 
 
 def _run_scan(a):
-    from .console import show_bars, show_lines
+    from ..utils import show_bars, show_lines
     from .scan import ScanConfig, format_summary, run_scan
 
     cfg = ScanConfig(system=a.system, views=a.views, views_file=a.views_file, standoff=a.standoff,
@@ -109,7 +109,7 @@ def _add_view(sub):
 
 
 def _run_view(a):
-    from .recording import view
+    from ..sim import view
 
     if not a.speed > 0:
         raise ValueError(f"--speed must be > 0, got {a.speed}")
@@ -122,7 +122,7 @@ def _add_optional(sub, module: str, name: str, help_: str):
     import importlib
 
     try:
-        mod = importlib.import_module(f"warp_etaik.{module}")
+        mod = importlib.import_module(f"warp_etaik.apps.{module}")
     except ImportError:
         return
     p = sub.add_parser(name, help=help_, description=help_, formatter_class=HelpFormatter)
@@ -136,7 +136,7 @@ def _version() -> str:
     try:
         return metadata.version("warp-etaik")
     except metadata.PackageNotFoundError:  # run from a source tree that is not installed
-        from . import __version__
+        from .. import __version__
 
         return __version__
 
@@ -155,7 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from .console import quiet_warp
+    from ..utils import quiet_warp
 
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -42,7 +42,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .files import atomic_write, json_safe, write_json
+from ..utils import atomic_write, json_safe, write_json
 
 __all__ = ["EXPERIMENTS", "EvalConfig", "PAPER", "add_evaluate_arguments", "evaluate", "run_evaluate"]
 
@@ -241,7 +241,7 @@ def _device_name(device) -> str:
 def _model_path(name_or_path: str, flag: str = "--model") -> str:
     """The checkpoint file of ``--model`` / ``--collision-model``: a file, or a bundled model's name (as
     ``warp-etaik scan --model`` takes, e.g. ``ur5_iiwa-toppra``); ``ValueError`` naming the flag otherwise."""
-    from .time_model import bundled_model_names, bundled_model_path
+    from ..time import bundled_model_names, bundled_model_path
 
     if os.path.isfile(name_or_path):
         return name_or_path
@@ -254,7 +254,7 @@ def _model_path(name_or_path: str, flag: str = "--model") -> str:
 
 def resolve_config(cfg: EvalConfig) -> EvalConfig:
     """Fill experiment defaults and validate; raises ``ValueError`` with a clear message."""
-    from .devices import warp_device
+    from ..utils import warp_device
 
     if cfg.experiment not in EXPERIMENTS:
         raise ValueError(f"unknown experiment {cfg.experiment!r}; choose one of {', '.join(EXPERIMENTS)}")
@@ -304,7 +304,7 @@ def resolve_config(cfg: EvalConfig) -> EvalConfig:
     for name, p in (("--model", cfg.model), ("--collision-model", cfg.collision_model)):
         if p is not None:
             _model_path(p, name)
-    from .threads import check_threads
+    from ..utils import check_threads
 
     check_threads(cfg.threads)
     warp_device(cfg.device, what="--device")
@@ -363,8 +363,8 @@ def _viewpoint_instances(system, cfg: EvalConfig, q0: np.ndarray, log) -> dict:
     its centre, each with a random roll about the viewing axis) as relative targets; the reference
     configuration of a view is a pose-only IK solution from random seeds (independent of ``q0``).
     Views the pose-only solve cannot reach are dropped and more views drawn."""
-    from .solver import Solver
-    from .transforms import matrix_to_pose, pose_to_matrix
+    from .. import Solver
+    from ..utils import matrix_to_pose, pose_to_matrix
     from .viewpoints import sphere_views
 
     n = cfg.instances
@@ -453,7 +453,7 @@ def _short(s: int) -> str:
 
 def _check_rows(system, spec: RowSpec, q: np.ndarray, inst: dict, cfg: EvalConfig, n: int) -> dict:
     """Host-side float64 success check of a row's solutions against its own target."""
-    from .transforms import pose_to_matrix, rotation_log
+    from ..utils import pose_to_matrix, rotation_log
 
     def err(x, t):
         a, b = pose_to_matrix(x), pose_to_matrix(t)
@@ -494,7 +494,7 @@ def _step(bar, what: str):
 def _make_result(system, spec, q, inst, cfg, n, bar=None, **kw) -> RowResult:
     chk = _check_rows(system, spec, q, inst, cfg, n)
     q0 = inst["q0"][:n]
-    from .timing import toppra_times
+    from ..time import toppra_times
 
     _plan_steps(bar, 1)
     with _step(bar, f"TOPPRA times of {n} moves"):
@@ -513,9 +513,8 @@ def _n_for(spec: RowSpec, cfg: EvalConfig) -> int:
 
 
 def _run_eta(system, spec: RowSpec, inst: dict, cfg: EvalConfig, models: dict, log, bar=None) -> RowResult:
-    from .costs import Weights
-    from .solver import Solver
-    from .threads import torch_threads
+    from .. import Solver, Weights
+    from ..utils import torch_threads
 
     n = _n_for(spec, cfg)
     w = Weights().with_(time=cfg.distance_weight if spec.objective == "distance" else cfg.time_weight)
@@ -593,7 +592,7 @@ def _run_newton(system, spec: RowSpec, inst: dict, cfg: EvalConfig, log, bar=Non
 def _add_collision_free_times(system, row: RowResult, inst: dict, cfg: EvalConfig, bar=None) -> None:
     """Time every move of the row after collision-free trajectory generation: the straight line's
     TOPPRA time where it is free, the planner's detour where it collides (``inf`` where planning failed)."""
-    from .trajopt import execution_times_straight_and_collision_free
+    from ..plan import execution_times_straight_and_collision_free
 
     _plan_steps(bar, 1)
     with _step(bar, f"collision-free times of {row.n} moves"):
@@ -966,7 +965,7 @@ def _row_json(row: RowResult, paper: dict) -> dict:
 
 
 def _load_models(system, cfg: EvalConfig, specs_need: set, notes: list) -> tuple[dict, dict]:
-    from .time_model import TimeModel, bundled_model_path
+    from ..time import TimeModel, bundled_model_path
 
     models, info = {}, {}
 
@@ -1010,8 +1009,8 @@ def evaluate(cfg: EvalConfig) -> dict:
     Returns:
         The report (as written to ``results.json``, before JSON cleaning).
     """
+    from .. import load_system
     from .scan import check_output_dir
-    from .system import load_system
 
     cfg = resolve_config(cfg)
     out = check_output_dir(cfg.out)
@@ -1020,7 +1019,7 @@ def evaluate(cfg: EvalConfig) -> dict:
         raise ValueError(f"{json_path} holds the results of an earlier run; pass --resume to continue it, or choose "
                          "another --out (or delete the file) to start over")
     log = print if cfg.log else (lambda *a, **k: None)
-    from .console import progress_bar
+    from ..utils import progress_bar
     d = DEFAULTS[cfg.experiment]
     system = load_system(d["system"], enable=d["enable"])
     notes: list[str] = []
@@ -1087,7 +1086,7 @@ def evaluate(cfg: EvalConfig) -> dict:
 # ---------------------------------------------------------------------- CLI
 def add_evaluate_arguments(p) -> None:
     """Flags of ``warp-etaik evaluate``."""
-    from .console import add_output_arguments
+    from ..utils import add_output_arguments
 
     p.description = ("Reproduce the paper's evaluation tables (general: Table exp_3, ablation: exp_1, collision: "
                      "exp_2) on seeded random instances; writes results.md, results.json and plots.")
@@ -1142,7 +1141,7 @@ def add_evaluate_arguments(p) -> None:
 
 def run_evaluate(args) -> int:
     """``warp-etaik evaluate``: build an :class:`EvalConfig` from parsed flags and run it."""
-    from .console import show_bars, show_lines
+    from ..utils import show_bars, show_lines
 
     cfg = EvalConfig(experiment=args.experiment, instances=args.instances,
                      seeds=tuple(args.seeds) if args.seeds else None, lbfgs_iters=args.lbfgs_iters,

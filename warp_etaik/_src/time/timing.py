@@ -56,9 +56,9 @@ import warp as wp
 
 from warp_etaik.kernels import time as ktime
 from warp_etaik.kernels.time import DEFAULT_EPS, DEFAULT_TEMPERATURE, smooth_time_error_bound
-from warp_etaik.system import _check_magnitude
 
-from ._src.sampling import POSITION_LIMIT_TOLERANCE, sample_times
+from ..core.sampling import POSITION_LIMIT_TOLERANCE, sample_times
+from ..model.system import _check_magnitude
 
 __all__ = [
     "DEFAULT_EPS",

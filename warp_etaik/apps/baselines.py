@@ -14,7 +14,7 @@ import time
 import numpy as np
 import warp as wp
 
-from .kernels.pose import pose_error, right_jacobian_inv
+from ..kernels.pose import pose_error, right_jacobian_inv
 
 wp.set_module_options({"enable_backward": False})  # hand-written gradients; no adjoint code to compile
 
@@ -157,7 +157,7 @@ class NewtonRelativeIK:
                  joint_limit_weight: float = 10.0):
         import newton.ik as ik
 
-        from .sim import build_newton_model
+        from ..sim import build_newton_model
 
         self.system, self.device = system, wp.get_device(device)
         self.num_seeds, self.iterations, self.problems = int(num_seeds), int(iterations), int(problems)
@@ -208,7 +208,7 @@ class NewtonRelativeIK:
 
 def pose_errors(system, q, target) -> dict:
     """Position [m] and rotation [rad] error of the relative pose of ``q`` against ``target`` (P, 7)."""
-    from .transforms import pose_to_matrix, rotation_log
+    from ..utils import pose_to_matrix, rotation_log
 
     rel = pose_to_matrix(system.relative_pose(q))
     t = pose_to_matrix(np.asarray(target, dtype=np.float64))

@@ -19,6 +19,8 @@ import numbers
 
 import warp as wp
 
+from ...kernels.time import launch_cost_term
+
 __all__ = ["TimeTerm", "TimeTermClosedForm", "TimeTermDistance", "TimeTermTwoSided"]
 
 
@@ -64,8 +66,6 @@ class _KernelTimeTerm(TimeTerm):
         self._amax = wp.array(system.acceleration_limits.astype(np.float32), dtype=wp.float32, device=device)
 
     def __call__(self, q, q_start, rows_per_problem, with_grad, value, grad):
-        from .kernels.time import launch_cost_term
-
         launch_cost_term(q, q_start, self._vmax, self._amax, value, grad, term=self.kernel_term,
                          seeds_per_problem=rows_per_problem, weight=1.0, accumulate=False, **self.options)
 

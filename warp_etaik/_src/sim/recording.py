@@ -36,7 +36,8 @@ from importlib import resources
 
 import numpy as np
 
-from .sim import (
+from ..model.transforms import pose_to_matrix
+from .simulate import (
     _ARM_NAMES,
     _COLORS,
     _PLAYER_COLORS,
@@ -48,7 +49,6 @@ from .sim import (
     _add_obstacles,
     _ImportMaps,
 )
-from .transforms import pose_to_matrix
 
 __all__ = [
     "DisplayModel",
@@ -713,7 +713,7 @@ def _write_html(system, result: SimulationResult, path: str, views: np.ndarray) 
         dsph=np.round(result.min_distance_spheres[frames_i], 5).tolist(),
         dnew=None if dn is None else [_json_distance(x) for x in dn[frames_i]],
         pair=None if result.closest_shapes is None else result.closest_shapes[frames_i].tolist())
-    template = resources.files("warp_etaik").joinpath("player.html").read_text(encoding="utf-8")
+    template = resources.files("warp_etaik._src.sim").joinpath("player.html").read_text(encoding="utf-8")
     text = template.replace("__TITLE__", f"{system.name}: simulated trajectory").replace(
         "__DATA__", json.dumps(data, separators=(",", ":"), allow_nan=False))
     with open(path, "w", encoding="utf-8") as f:

@@ -26,9 +26,9 @@ import os
 
 import numpy as np
 
-from ._src.checks import check_real
-from ._src.sampling import POSITION_LIMIT_TOLERANCE, sample_times
-from .files import atomic_write, write_json
+from ..core.checks import check_real
+from ..core.files import atomic_write, write_json
+from ..core.sampling import POSITION_LIMIT_TOLERANCE, sample_times
 
 __all__ = [
     "DEFAULT_RATE_HZ",

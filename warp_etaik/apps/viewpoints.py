@@ -19,8 +19,7 @@ import os
 
 import numpy as np
 
-from ._src.checks import check_real
-from .transforms import look_at_pose, validate_poses
+from ..utils import check_real, look_at_pose, validate_poses
 
 __all__ = ["sphere_views", "load_views", "order_views_next_best"]
 
@@ -82,7 +81,7 @@ def sphere_views(n: int = 12, *, standoff: float = 0.45, cap_angle: float = math
     dirs = dirs[order_views_next_best(dirs)]
     views = np.array([look_at_pose(standoff * d, np.zeros(3), up=_up(d)) for d in dirs])
     if roll:
-        from .transforms import matrix_to_pose, pose_to_matrix
+        from ..utils import matrix_to_pose, pose_to_matrix
 
         rz = np.eye(4)
         rz[:2, :2] = [[math.cos(roll), -math.sin(roll)], [math.sin(roll), math.cos(roll)]]

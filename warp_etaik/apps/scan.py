@@ -26,7 +26,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from .files import write_json
+from ..utils import write_json
 
 __all__ = ["ScanConfig", "METHODS", "run_scan"]
 
@@ -150,7 +150,7 @@ def default_model_path(system_name: str, labels: tuple[str, ...] = ("trajopt", "
     The TOPPRA models fit the system without obstacles (``load_system(name)``); a collision-aware
     model fits the system with the obstacles it was trained with, so pass ``labels=("toppra",)``
     for an obstacle-free system."""
-    from .time_model import bundled_model_path
+    from ..time import bundled_model_path
 
     for label in labels:
         p = bundled_model_path(f"{system_name}-{label}")
@@ -161,7 +161,7 @@ def default_model_path(system_name: str, labels: tuple[str, ...] = ("trajopt", "
 
 def _load_time_model(system, cfg: ScanConfig):
     """The time model of ``eta-ik``: ``cfg.model`` (a path or a bundled model's name), else the bundled one."""
-    from .time_model import TimeModel
+    from ..time import TimeModel
 
     path = cfg.model if cfg.model is not None else default_model_path(system.name)
     if path is None:
@@ -171,7 +171,7 @@ def _load_time_model(system, cfg: ScanConfig):
 
 
 def _make_solver(system, method: str, cfg: ScanConfig, model=None):
-    from .solver import Solver
+    from .. import Solver
 
     objective, _ = METHODS[method]
     return Solver(system, objective=objective, time_model=model if objective == "mlp" else None,
@@ -216,7 +216,7 @@ def _dedupe(q: np.ndarray, thresh: float) -> np.ndarray:
 
 
 def _greedy_as_plan(table, greedy):
-    from .sequence import ChainPlan, chain_cost
+    from ..plan import ChainPlan, chain_cost
 
     layers = table.candidates
     idx = [int(np.argmin(np.abs(layers[v] - greedy[v]).max(axis=1))) for v in range(len(layers))]
@@ -230,8 +230,8 @@ def _execute(system, q0, plan, layers, views, dwell, device=None):
 
     Returns ``(trajectory of the whole scan with the dwells, per-move facts, total move time [s], the
     per-move trajectories)``."""
-    from .sequence import straight_line_clear
-    from .timing import TimedTrajectory, execution_time
+    from ..plan import straight_line_clear
+    from ..time import TimedTrajectory, execution_time
 
     qs = [q0] + [layers[v][c] for v, c in zip(plan.order, plan.choice, strict=True)]
     times, trajs = execution_time(system, np.array(qs[:-1]), np.array(qs[1:]), method="toppra",
@@ -241,7 +241,7 @@ def _execute(system, q0, plan, layers, views, dwell, device=None):
     planned = np.zeros(len(trajs), dtype=bool)
     blocked = np.nonzero(~clear)[0]
     if len(blocked):  # moves whose straight line collides get a collision-free trajectory
-        from .trajopt import plan_collision_free
+        from ..plan import plan_collision_free
 
         plans = plan_collision_free(system, np.array(qs[:-1])[blocked], np.array(qs[1:])[blocked], device=device)
         for k, pr in zip(blocked, plans, strict=True):
@@ -272,8 +272,8 @@ def _execute(system, q0, plan, layers, views, dwell, device=None):
 
 
 def _run_method(system, name, solver, cfg, views, q0, report, out):
-    from .console import progress_bar
-    from .sequence import EdgeCostTable, plan_sequence, reorder_views
+    from ..plan import EdgeCostTable, plan_sequence, reorder_views
+    from ..utils import progress_bar
 
     objective, select = METHODS[name]
     mr = MethodResult(name=name)
@@ -307,7 +307,7 @@ def _run_method(system, name, solver, cfg, views, q0, report, out):
     mr.views = moves
     mr.success = all(pv["success"] for pv in per_view)
     if cfg.export and name == cfg.method:
-        from .export import export_moves
+        from ..time import export_moves
 
         export_moves(cfg.export, system, move_trajs, rate_hz=cfg.export_rate,
                      moves=[dict(view=m["view"], planned=m["planned"]) for m in moves])
@@ -317,8 +317,7 @@ def _run_method(system, name, solver, cfg, views, q0, report, out):
     write_json(os.path.join(out, "report.json"), report)
     phases.update(1)
     if cfg.simulate:
-        from .recording import write_recording
-        from .sim import simulate
+        from ..sim import simulate, write_recording
 
         if cfg.log and not _kernels_cached("newton._src.solvers.featherstone"):
             phases.write("compiling the simulation kernels (first run only; a few minutes on a CPU, then cached)...")
@@ -345,7 +344,7 @@ def _joint_plan(solver, table, views, q0, best, top_k):
     re-solved for both its moves; the new configurations join the candidate layers (appended, so the other plans'
     choices stay valid) and the chain is planned again over them in the best plan's order (so it is never worse).
     Returns ``(plan, table)``; ``table.candidates`` are the new layers."""
-    from .sequence import plan_sequence, solve_sequence
+    from ..plan import plan_sequence, solve_sequence
 
     order = np.asarray(best.order)
     layers = table.candidates
@@ -451,10 +450,8 @@ def run_scan(cfg: ScanConfig) -> dict:
     Raises:
         ValueError: a bad input, naming it, or an output folder that holds a complete scan.
     """
-    from ._src.checks import check_int, check_real
-    from .devices import warp_device
-    from .system import load_system, system_options
-    from .threads import check_threads, torch_threads
+    from .. import load_system, system_options
+    from ..utils import check_int, check_real, check_threads, torch_threads, warp_device
     from .viewpoints import load_views, sphere_views
 
     for m in (cfg.method, *cfg.compare):

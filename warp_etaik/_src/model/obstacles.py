@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._src.checks import check_real
+from ..core.checks import check_real
 from .transforms import pose_to_matrix, validate_poses
 
 __all__ = ["Obstacle", "ObstacleBox", "ObstacleCapsule", "ObstacleSphere", "obstacle_from_dict"]

@@ -19,6 +19,13 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import warp as wp
 
+from ...kernels import cost as kcost
+from ...kernels import evaluate as keval
+from ...kernels import fk as kfk
+from ...kernels import pose as kpose
+from ...kernels.collision import Spheres
+from ...kernels.fk import Chain
+from .cost_params import make_cost_params
 from .obstacles import Obstacle, _box_size, _positive, obstacle_from_dict
 from .robot import RobotModel, assets_dir
 from .transforms import validate_poses
@@ -524,9 +531,6 @@ class DualArmSystem:
 
     def device_tables(self, device=None):
         """(Chain, Spheres, lower, upper) on ``device``, uploaded once and cached."""
-        from .kernels.collision import Spheres
-        from .kernels.fk import Chain
-
         dev = wp.get_device(device)
         key = str(dev)
         if key in self._device_tables:
@@ -638,8 +642,6 @@ class DualArmSystem:
 
     # ------------------------------------------------------------------ kinematics
     def _run_fk(self, q, device):
-        from .kernels import fk as kfk
-
         a = self.check_q(q)
         chain, _, _, _ = self.device_tables(device)
         dev = wp.get_device(device)
@@ -679,8 +681,6 @@ class DualArmSystem:
             ``(r, J)``: (B, 6) or (B, 12) residual [m, rad] and (B, 6|12, dof) Jacobian.
             Rows: position error (x - target) then rotation vector log(target^-1 x).
         """
-        from .kernels import pose as kpose
-
         a = self.check_q(q)
         tgt = self.check_target(target, a.shape[0], absolute=absolute)
         dev = wp.get_device(device)
@@ -743,9 +743,6 @@ class DualArmSystem:
         (position, orientation, limits, collision), ``position_error``, ``rotation_error``,
         ``min_distance`` (B,).
         """
-        from .costs import make_cost_params
-        from .kernels import cost as kcost
-        from .kernels import evaluate as keval
 
         a = self.check_q(q)
         tgt = self.check_target(target, a.shape[0], absolute=absolute)

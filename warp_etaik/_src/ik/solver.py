@@ -18,23 +18,23 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from ._src.checks import check_bool, check_int, check_real
-from ._src.errors import InputError, InputTypeError
-from ._src.ik.config import Objective, SolverConfig, make_time_term
-from ._src.ik.fused import FusedSolve, fused_time_kind
+from ...kernels import cost as kcost
+from ...kernels import evaluate as keval
+from ...kernels import lbfgs as klbfgs
+from ...kernels import mppi as kmppi
+from ...kernels import policy as kpolicy
+from ...kernels import polish as kpolish
+from ...kernels import select as ksel
+from ...kernels.cost import EvalBuffers
+from ...kernels.lbfgs import LANES
+from ...kernels.polish import POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_DAMPING_START, POLISH_MAX_STEP
+from ..core.checks import check_bool, check_int, check_real
+from ..core.errors import InputError, InputTypeError
+from ..model.system import DualArmSystem, as_numpy
+from ..model.transforms import pose_to_matrix, rotation_log
+from .config import Objective, SolverConfig, make_time_term
 from .costs import Weights, params_from_weights
-from .kernels import cost as kcost
-from .kernels import evaluate as keval
-from .kernels import lbfgs as klbfgs
-from .kernels import mppi as kmppi
-from .kernels import policy as kpolicy
-from .kernels import polish as kpolish
-from .kernels import select as ksel
-from .kernels.cost import EvalBuffers
-from .kernels.lbfgs import LANES
-from .kernels.polish import POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_DAMPING_START, POLISH_MAX_STEP
-from .system import DualArmSystem, as_numpy
-from .transforms import pose_to_matrix, rotation_log
+from .fused import FusedSolve, fused_time_kind
 
 __all__ = ["Solver", "SolveResult"]
 

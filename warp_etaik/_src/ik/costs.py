@@ -9,9 +9,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from ._src.checks import check_real
+from ..core.checks import check_real
+from ..model.cost_params import make_cost_params
 
-__all__ = ["CostPose", "CostJointLimits", "CostSphereCollision", "Weights", "make_cost_params"]
+__all__ = ["CostPose", "CostJointLimits", "CostSphereCollision", "Weights", "params_from_weights"]
 
 
 #: Largest weight or scale a cost accepts, and the smallest positive one: the solver works in float32 (largest
@@ -115,36 +116,6 @@ class Weights:
 
     def with_(self, **kw) -> Weights:
         return replace(self, **kw)
-
-
-def make_cost_params(
-    *,
-    w_position: float = 2000.0,
-    w_orientation: float = 2500.0,
-    delta_position: float = 2e-3,
-    delta_orientation: float = 5e-3,
-    w_limits: float = 5000.0,
-    limit_activation: float = 0.001,
-    w_collision: float = 5000.0,
-    margin: float = 0.01,
-    beta: float = 0.005,
-    mode: int = 0,
-):
-    """Build the ``CostParams`` Warp struct of ``kernels/cost.py``."""
-    from .kernels.cost import CostParams
-
-    p = CostParams()
-    p.w_position = float(w_position)
-    p.w_orientation = float(w_orientation)
-    p.delta_position = float(delta_position)
-    p.delta_orientation = float(delta_orientation)
-    p.w_limits = float(w_limits)
-    p.limit_activation = float(limit_activation)
-    p.w_collision = float(w_collision)
-    p.margin = float(margin)
-    p.beta = float(beta)
-    p.mode = int(mode)
-    return p
 
 
 def params_from_weights(weights: Weights, *, mode: int = 0, limit_activation: float | None = None,

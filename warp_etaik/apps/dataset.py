@@ -47,9 +47,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .files import atomic_write
-from .labels import LABELERS, Labeler, LabelResult, get_labeler, register_labeler
-from .labels import RESERVED_COLUMNS as _RESERVED
+from ..time import LABELERS, Labeler, LabelResult, get_labeler, register_labeler
+from ..time import RESERVED_COLUMNS as _RESERVED
+from ..utils import atomic_write
 
 __all__ = [
     "DATASET_FORMAT",
@@ -206,7 +206,7 @@ def _versions() -> dict:
         with contextlib.suppress(Exception):
             out[mod] = __import__(mod).__version__
     with contextlib.suppress(Exception):
-        from . import __version__
+        from .. import __version__
 
         out["warp_etaik"] = __version__
     return out
@@ -282,7 +282,7 @@ def _cross_check(system, q0, q1, t, n: int) -> dict | None:
     """Relative disagreement of the first ``n`` labels with the closed form."""
     if n <= 0 or len(t) == 0:
         return None
-    from .timing import execution_time
+    from ..time import execution_time
 
     k = min(n, len(t))
     ref = execution_time(system, q0[:k], q1[:k], method="closed_form")
@@ -555,7 +555,7 @@ def _build_rank_set(ctx: _Run, starts: int, goals: int) -> None:
     s, g = _rank_draw(ctx, starts, goals)
     bar = None
     if ctx.progress:
-        from .console import progress_bar
+        from ..utils import progress_bar
 
         bar = progress_bar(n, f"{ctx.labeler.name} ranking set", True, unit="pair", smoothing=0.1)
     try:
@@ -661,7 +661,7 @@ def _check_adopted(ctx: _Run) -> None:
 
 def _default_source(system) -> str:
     """How :func:`system_from_meta` loads ``system`` again: its bundled name, else its TOML file, else its name."""
-    from .system import bundled_system_names
+    from .. import bundled_system_names
 
     path = getattr(system, "source", None)
     if system.name in bundled_system_names() and (path is None or os.path.basename(path) == f"{system.name}.toml"):
@@ -856,7 +856,7 @@ def system_from_meta(meta: dict):
     Raises:
         ValueError: if it cannot be loaded or its fingerprint changed since the data set was made.
     """
-    from .system import load_system
+    from .. import load_system
 
     source = meta.get("system_source") or meta["system"]["name"]
     system = load_system(source, enable=tuple(meta.get("enable", ())))
@@ -877,7 +877,7 @@ def system_from_meta(meta: dict):
 
 def add_dataset_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the ``warp-etaik dataset`` options to ``parser``."""
-    from .console import add_output_arguments
+    from ..utils import add_output_arguments
 
     parser.add_argument("--system", required=True, help="bundled system name (dual_franka, ur5_iiwa) or TOML file")
     parser.add_argument("--pairs", type=int, required=True,
@@ -905,8 +905,8 @@ def add_dataset_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
 
 def run_dataset(args: argparse.Namespace) -> int:
     """Run ``warp-etaik dataset`` with parsed arguments; returns the exit code."""
-    from .console import show_bars, show_lines
-    from .system import load_system
+    from .. import load_system
+    from ..utils import show_bars, show_lines
 
     enable = list(args.enable or [])
     system = load_system(args.system, enable=tuple(enable))
@@ -954,6 +954,6 @@ def _print_summary(meta: dict, wall: float) -> None:
 
 
 # the collision-free planner's labels (``--labels trajopt``): the planner is a layer below, the data sets above it
-from .trajopt import register_trajopt_labeler  # noqa: E402
+from ..plan import register_trajopt_labeler  # noqa: E402
 
 register_trajopt_labeler()

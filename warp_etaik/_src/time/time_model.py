@@ -21,7 +21,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from . import threads as _threads
+from ...kernels import time_mlp as ktime_mlp
+from ...kernels.mlp_tile import TileMLP
+from ...kernels.time import launch_cost_term
+from ...kernels.time_mlp import mlp_features_kernel, mlp_output_kernel
+from ..core import threads as _threads
 from .time_terms import TimeTerm
 
 __all__ = [
@@ -391,7 +395,7 @@ class TimeModel(nn.Module):
         model.eval()
         if device is None:
             return model
-        from .devices import torch_device
+        from ..core.devices import torch_device
 
         return model.to(torch_device(device))
 
@@ -433,14 +437,14 @@ class TimeModel(nn.Module):
 
 def bundled_model_names() -> list[str]:
     """Names of the pretrained time models shipped in ``assets/models/`` (``"<system>-<labels>"``)."""
-    from .robot import assets_dir
+    from ..model.robot import assets_dir
 
     return sorted(f[:-3] for f in os.listdir(os.path.join(assets_dir(), "models")) if f.endswith(".pt"))
 
 
 def bundled_model_path(name: str) -> str | None:
     """The checkpoint file of the bundled model ``name`` (e.g. ``"ur5_iiwa-toppra"``), ``None`` if not shipped."""
-    from .robot import assets_dir
+    from ..model.robot import assets_dir
 
     path = os.path.join(assets_dir(), "models", f"{name}.pt")
     return path if os.path.isfile(path) else None
@@ -448,7 +452,7 @@ def bundled_model_path(name: str) -> str | None:
 
 def atomic_torch_save(obj, path: str) -> None:
     """``torch.save(obj)`` to ``path`` atomically (:func:`warp_etaik.files.atomic_write`)."""
-    from .files import atomic_write
+    from ..core.files import atomic_write
 
     atomic_write(path, lambda f: torch.save(obj, f))
 
@@ -600,8 +604,6 @@ class TimeTermMLP(TimeTerm):
                 self._w_out = arr(m.out.weight.reshape(-1))
                 self._b_out = float(m.out.bias.reshape(()))
         if self.backend == "tile":
-            from .kernels.mlp_tile import TileMLP
-
             self._tile = TileMLP(m, self._device, precision="fp32" if self.precision == "fp32" else "auto")
         self._act = _ACT_CODES[m.activation]
         self._scratch.clear()
@@ -626,8 +628,6 @@ class TimeTermMLP(TimeTerm):
         """Write the predicted time (R,) [s] and, if ``with_grad``, ``d time / d q`` (R, dof) [s/rad]."""
         import warp as wp
 
-        from .kernels.time import launch_cost_term
-        from .kernels.time_mlp import mlp_features_kernel
 
         if self._device is None:
             raise RuntimeError("TimeTermMLP.prepare(system, device) must be called first")
@@ -639,8 +639,6 @@ class TimeTermMLP(TimeTerm):
         if self.backend == "warp":
             self._dense_warp(q, buf, bool(with_grad), value, grad)
         elif self.backend == "tile":
-            from .kernels.time_mlp import mlp_output_kernel
-
             self._tile(buf["x"], buf["y"], buf["gx"], with_grad=bool(with_grad))
             wp.launch(mlp_output_kernel, dim=(rows, dof),
                       inputs=[q, buf["y"], buf["gx"], self._inv_span, self._t_lo, self._t_span, int(with_grad)],
@@ -654,7 +652,6 @@ class TimeTermMLP(TimeTerm):
     def _dense_torch(self, q, buf, with_grad: bool, value, grad) -> None:
         import warp as wp
 
-        from .kernels.time_mlp import mlp_output_kernel
 
         rows, dof = q.shape
         x = buf["x"]
@@ -678,21 +675,20 @@ class TimeTermMLP(TimeTerm):
     def _dense_warp(self, q, buf, with_grad: bool, value, grad) -> None:
         import warp as wp
 
-        from .kernels import time_mlp as k
 
         rows, dof = q.shape
         width, depth, act, dev = self.model.width, self.model.depth, self._act, self._device
-        blocks = (rows + 3) // 4  # k.ROWS rows per thread
+        blocks = (rows + 3) // 4  # ktime_mlp.ROWS rows per thread
         z, h = buf["z"], buf["h"]
         inp = buf["x"]
         for layer in range(depth):
             out = h[layer % 2]
-            wp.launch(k.dense_forward_kernel, dim=(blocks, width),
+            wp.launch(ktime_mlp.dense_forward_kernel, dim=(blocks, width),
                       inputs=[inp, self._wt[layer], self._b[layer], act, int(layer > 0)], outputs=[z[layer], out],
                       device=dev)
             inp = out
         g, u = buf["g"], buf["u"]
-        wp.launch(k.dense_head_kernel, dim=(rows, width),
+        wp.launch(ktime_mlp.dense_head_kernel, dim=(rows, width),
                   inputs=[inp, self._w_out, self._b_out, z[depth - 1], self._t_lo, self._t_span, act, int(with_grad)],
                   outputs=[value, u[0]], device=dev)
         if not with_grad:
@@ -700,11 +696,11 @@ class TimeTermMLP(TimeTerm):
         cur = 0
         for layer in range(depth - 1, 0, -1):  # residual layers, top down
             nxt = 1 - cur
-            wp.launch(k.dense_backward_kernel, dim=(blocks, width),
+            wp.launch(ktime_mlp.dense_backward_kernel, dim=(blocks, width),
                       inputs=[u[cur], g[cur], self._w[layer], self._w_out, z[layer - 1], act, int(layer == depth - 1)],
                       outputs=[g[nxt], u[nxt]], device=dev)
             cur = nxt
-        wp.launch(k.dense_input_grad_kernel, dim=(rows, dof),
+        wp.launch(ktime_mlp.dense_input_grad_kernel, dim=(rows, dof),
                   inputs=[q, u[cur], self._w[0], self._inv_span, self._t_span], outputs=[grad], device=dev)
 
 

@@ -46,7 +46,7 @@ def pair_costs(system, q0: np.ndarray, q1: np.ndarray, *, collision_penalty: flo
                check_collisions: bool = True, step: float = 0.02) -> np.ndarray:
     """(E,) closed-form times [s] of the straight moves ``q0[e] -> q1[e]``, plus ``collision_penalty`` for each
     whose straight line collides (checked every ``step`` rad): the edge cost of a chain."""
-    from .timing import execution_time
+    from ..time.timing import execution_time
 
     q0, q1 = np.atleast_2d(q0), np.atleast_2d(q1)
     t = execution_time(system, q0, q1, method="closed_form")
@@ -224,8 +224,8 @@ def solve_sequence(solver, targets, q_start, *, q_init=None, sweeps: int = 8, to
     Raises:
         ValueError: a solver without a time term, bad shapes.
     """
+    from ..time.time_terms import TimeTermTwoSided
     from .solver import Solver
-    from .time_terms import TimeTermTwoSided
 
     if solver.time_term is None:
         raise ValueError("solve_sequence needs a solver with a time term (objective 'distance', 'closed_form', "

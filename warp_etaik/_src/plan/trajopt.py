@@ -46,10 +46,16 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from .labels import register_labeler
-from .system import DualArmSystem, as_numpy
-from .timing import Limits, TimedTrajectory, execution_time, tightened_limits, toppra_time_along_path
-from .topp import toppra_splines
+from ...kernels import evaluate as keval
+from ...kernels import lbfgs as klbfgs
+from ...kernels import trajopt as ktraj
+from ...kernels.cost import EvalBuffers
+from ...kernels.lbfgs import GN_ROWS
+from ..model.cost_params import make_cost_params
+from ..model.system import DualArmSystem, as_numpy
+from ..time.labels import register_labeler
+from ..time.timing import Limits, TimedTrajectory, execution_time, tightened_limits, toppra_time_along_path
+from ..time.topp import toppra_splines
 
 __all__ = [
     "ExecutionTimes",
@@ -351,9 +357,6 @@ class _TrajOptBuffers:
 
     def __init__(self, system: DualArmSystem, pairs: int, seeds: int, num_waypoints: int, opts: TrajOptOptions,
                  device):
-        from .kernels.cost import EvalBuffers
-        from .kernels.lbfgs import GN_ROWS
-
         dof, W, K, m = system.dof, num_waypoints, len(opts.line_search_scales), opts.history
         R, V = pairs * seeds, num_waypoints * system.dof
         self.rows, self.seeds, self.points_per_row = R, seeds, (W + 1) * opts.substeps
@@ -385,16 +388,11 @@ class _TrajOpt:
     """Launch sequence of the batched optimisation (no host synchronisation inside the loop)."""
 
     def __init__(self, system: DualArmSystem, opts: TrajOptOptions, margin: float, device):
-        from .costs import make_cost_params
-
         self.system, self.opts, self.device = system, opts, device
         self.params = make_cost_params(w_position=0.0, w_orientation=0.0, w_limits=0.0,
                                        w_collision=opts.w_collision, margin=margin, beta=opts.beta)
 
     def _evaluate(self, b: _TrajOptBuffers, x, cost, grad, terms, min_dist, rows_per_pair: int, with_grad: bool):
-        from .kernels import evaluate as keval
-        from .kernels import trajopt as ktraj
-
         chain, sph, lower, upper = self.system.device_tables(self.device)
         rows, dof, S = x.shape[0], self.system.dof, self.opts.substeps
         n = rows * b.points_per_row
@@ -410,8 +408,6 @@ class _TrajOpt:
 
     def run(self, b: _TrajOptBuffers, iterations: int):
         """L-BFGS on ``b.x`` for a fixed number of iterations; leaves cost / min_dist of the final rows."""
-        from .kernels import lbfgs as klbfgs
-
         R, K = b.rows, len(self.opts.line_search_scales)
         b.count.zero_()
         b.head.zero_()
@@ -583,7 +579,7 @@ def _time_chunk(tasks: list) -> list:
 
 def _run_time_tasks(tasks: list, workers: int | None) -> list:
     """TOPP-RA jobs on a process pool (inline for one worker or few jobs), results in order."""
-    from .timing import _cpu_count, worker_pool
+    from ..time.timing import _cpu_count, worker_pool
 
     if not tasks:
         return []
@@ -943,7 +939,7 @@ def execution_times_straight_and_collision_free(system: DualArmSystem, q0, q1, *
     Raises:
         ValueError: bad shapes or batch sizes, bad option values (as :func:`plan_collision_free`).
     """
-    from .timing import toppra_times
+    from ..time.timing import toppra_times
 
     a, b = _as_pairs(system, q0, q1)
     plans = plan_collision_free(system, a, b, workers=workers, **plan_kw)

@@ -29,8 +29,8 @@ import math
 import numpy as np
 import warp as wp
 
-from ._src.sampling import sample_times
-from .kernels.toppra import toppra_kernel
+from ...kernels.toppra import toppra_kernel
+from ..core.sampling import sample_times
 from .timing import Limits, TimedTrajectory, chord_knots, distinct_waypoints, tightened_limits
 
 __all__ = ["SplinePath", "spline_path", "toppra_splines"]

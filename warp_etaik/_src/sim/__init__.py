@@ -1,0 +1,1 @@
+"""warp_etaik._src.sim."""

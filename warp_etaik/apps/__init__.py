@@ -1,0 +1,1 @@
+"""warp_etaik.apps."""
