@@ -11,7 +11,8 @@ import sys
 import tempfile
 
 import warp_etaik as we
-from warp_etaik.apps.dataset import build_dataset, load_dataset
+from warp_etaik.apps.dataset import build_dataset
+from warp_etaik.apps.dataset_files import load_dataset
 from warp_etaik.apps.train import TrainConfig, signature_from_meta, train_model
 
 out = sys.argv[1] if len(sys.argv) > 1 else tempfile.mkdtemp(prefix="etaik-model-")

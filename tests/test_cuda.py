@@ -61,8 +61,8 @@ def test_cost_evaluation_matches_the_cpu(system, rows, threads, block):
 
 @pytest.mark.parametrize("backend", ["torch", "warp"])
 def test_overlapped_evaluation_matches_sequential(ur5_iiwa, model, backend):
+    from warp_etaik._src.ik.buffers import _Buffers
     from warp_etaik._src.ik.costs import params_from_weights
-    from warp_etaik._src.ik.solver import _Buffers
 
     rows = 512
     q = ur5_iiwa.sample_configurations(rows, seed=3, collision_free=False).astype(np.float32)

@@ -9,7 +9,8 @@ import shutil
 import numpy as np
 import pytest
 
-from warp_etaik.apps.dataset import build_dataset, load_dataset, load_rank_set
+from warp_etaik.apps.dataset import build_dataset
+from warp_etaik.apps.dataset_files import load_dataset, load_rank_set
 
 QUIET = dict(progress=False)
 KW = dict(pairs=64, labels="closed_form", shard_size=32, rank_starts=4, rank_goals=3, **QUIET)
@@ -133,7 +134,8 @@ def test_the_pair_count_is_part_of_the_set(ur5_iiwa, small, tmp_path):
 def test_training_refuses_non_finite_data_and_writes_no_model(small, tmp_path):
     from dataclasses import replace
 
-    from warp_etaik.apps.train import TrainConfig, add_train_arguments, run_train, train_model
+    from warp_etaik.apps.train import TrainConfig, train_model
+    from warp_etaik.apps.train_cli import add_train_arguments, run_train
 
     q0, q1, t, _ = load_dataset(small)
     cfg = TrainConfig(epochs=2, batch_size=16, width=8, depth=1)
@@ -163,7 +165,8 @@ def test_training_refuses_non_finite_data_and_writes_no_model(small, tmp_path):
 
 
 def test_train_counts_epochs_from_one_and_warns_on_a_poor_ranker(small, tmp_path, capsys):
-    from warp_etaik.apps.train import add_train_arguments, ranking_warning, run_train
+    from warp_etaik.apps.time_metrics import ranking_warning
+    from warp_etaik.apps.train_cli import add_train_arguments, run_train
 
     parser = add_train_arguments(argparse.ArgumentParser())
     out = str(tmp_path / "m.pt")

@@ -9,9 +9,11 @@ import pytest
 
 from warp_etaik import load_system
 from warp_etaik._src.model.robot import assets_dir
-from warp_etaik._src.time.timing import Limits, execution_time
+from warp_etaik._src.time.limits import Limits
+from warp_etaik._src.time.timing import execution_time
 from warp_etaik.apps.cli import main
-from warp_etaik.apps.evaluate import EvalConfig, _load_models, resolve_config
+from warp_etaik.apps.evaluate import _load_models
+from warp_etaik.apps.experiments import EvalConfig, resolve_config
 
 SMALL = ["--instances", "5", "--mppi-iters", "1", "--latency-queries", "1", "--device", "cpu", "--workers", "1",
          "--quiet"]
@@ -243,7 +245,7 @@ def test_resume_keeps_finished_rows_and_reruns_the_rest(run, tmp_path, monkeypat
 
 
 def test_large_seed_thresholds_pick_instance_counts():
-    from warp_etaik.apps.evaluate import RowSpec, _n_for
+    from warp_etaik.apps.experiments import RowSpec, _n_for
 
     cfg = resolve_config(EvalConfig(instances=500, seeds=(20, 2000, 200_000), large_seeds=(1000, 20_000),
                                     large_instances=(300, 30), device="cpu"))
@@ -254,7 +256,7 @@ def test_large_seed_thresholds_pick_instance_counts():
 
 
 def test_instances_do_not_depend_on_the_count(dual_franka):
-    from warp_etaik.apps.evaluate import EvalConfig, make_instances, resolve_config
+    from warp_etaik.apps.experiments import EvalConfig, make_instances, resolve_config
 
     a = make_instances(dual_franka, resolve_config(EvalConfig(instances=3, device="cpu")), print)
     b = make_instances(dual_franka, resolve_config(EvalConfig(instances=70, device="cpu")), print)
@@ -293,7 +295,7 @@ def test_model_takes_a_bundled_name_as_scan_does(tmp_path):
 
     cfg = resolve_config(EvalConfig(experiment="general", model="dual_franka-toppra", device="cpu"))
     assert cfg.model == "dual_franka-toppra"
-    from warp_etaik.apps.evaluate import _model_path
+    from warp_etaik.apps.experiments import _model_path
 
     assert _model_path("dual_franka-toppra") == bundled_model_path("dual_franka-toppra")
     with pytest.raises(ValueError, match="--model: no such file 'dual_franka-typo', nor a bundled model"):
@@ -301,7 +303,8 @@ def test_model_takes_a_bundled_name_as_scan_does(tmp_path):
 
 
 def test_row_descriptions_and_headline_say_which_row():
-    from warp_etaik.apps.evaluate import RowResult, RowSpec, headline, row_specs
+    from warp_etaik.apps.experiments import RowResult, RowSpec, row_specs
+    from warp_etaik.apps.results import headline
 
     cfg = resolve_config(EvalConfig(experiment="general", seeds=(20,), newton_seeds=(1, 20), device="cpu"))
     newton = [s for s in row_specs(cfg, False) if s.kind == "newton"]

@@ -16,7 +16,9 @@ from warp_etaik._src.time.export import (
     write_joint_trajectory_csv,
     write_joint_trajectory_json,
 )
-from warp_etaik._src.time.timing import Limits, TimedTrajectory, execution_time
+from warp_etaik._src.time.limits import Limits
+from warp_etaik._src.time.timing import execution_time
+from warp_etaik._src.time.trajectory import TimedTrajectory
 from warp_etaik.apps.cli import main
 
 

@@ -110,7 +110,7 @@ def test_time_term_tile_backend_matches_torch_and_solves(ur5_iiwa):
     """TimeTermMLP(backend="tile") against the torch backend (value and d/dq, residual closed-form base), and a
     solve with it: a Warp graph (no torch), on the CPU device too."""
     from warp_etaik import Solver
-    from warp_etaik._src.time.time_model import TimeTermMLP
+    from warp_etaik._src.time.mlp_term import TimeTermMLP
 
     torch.manual_seed(3)
     model = TimeModel.for_system(ur5_iiwa, width=256, depth=5, base="closed_form")

@@ -45,7 +45,7 @@ def test_bundled_ruckig_model_fits_dual_franka(dual_franka):
     from scipy.stats import spearmanr
 
     from warp_etaik._src.time.time_model import bundled_model_names, bundled_model_path
-    from warp_etaik.apps.evaluate import _model_path
+    from warp_etaik.apps.experiments import _model_path
 
     name = "dual_franka-ruckig"
     assert name in bundled_model_names()

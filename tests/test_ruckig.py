@@ -7,8 +7,11 @@ import numpy as np
 import pytest
 import ruckig
 
-from warp_etaik._src.time.timing import Limits, _double_s_segments, _taus, execution_time, line_limits
-from warp_etaik.apps.dataset import LABELERS, build_dataset, label_pairs, load_dataset
+from warp_etaik._src.time.limits import Limits, line_limits
+from warp_etaik._src.time.profiles import _double_s_segments, _taus
+from warp_etaik._src.time.timing import execution_time
+from warp_etaik.apps.dataset import LABELERS, build_dataset, label_pairs
+from warp_etaik.apps.dataset_files import load_dataset
 
 # Franka Panda: position, velocity, acceleration and data-sheet jerk limits
 LOWER = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])

@@ -122,7 +122,7 @@ def test_cli_bad_input(tmp_path, capsys):
 def test_scan_reports_an_unreachable_view_and_takes_the_systems_own_options(tmp_path):
     """A view no seed reaches is kept as a failed view (its best attempt), not a crash; without --enable the scan
     switches on the viewpoint sphere only where the system has one (dual_franka has none)."""
-    from warp_etaik._src.model.system import system_options
+    from warp_etaik._src.model.system_files import system_options
 
     assert system_options("ur5_iiwa") == ("viewpoint_sphere",) and system_options("dual_franka") == ()
     views = tmp_path / "views.json"

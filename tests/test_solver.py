@@ -359,8 +359,8 @@ def _solver_cost_directional(system, objective, **kw):
     """The whole cost one L-BFGS iteration evaluates (pose, limits, collision, weights.time * time term and
     the distance tie-breaker) at 4 rows near a solution and far from the start: its gradient along 3 random
     unit directions per row, and the central difference of its value along them (float32 kernels, h = 1e-3)."""
+    from warp_etaik._src.ik.buffers import _Buffers
     from warp_etaik._src.ik.costs import params_from_weights
-    from warp_etaik._src.ik.solver import _Buffers
 
     rng = np.random.default_rng(0)
     q_t = system.sample_configurations(1, seed=63)

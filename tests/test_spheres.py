@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 import trimesh
 
+from warp_etaik._src.model import link_pairs as lp
+from warp_etaik._src.model import meshes as msh
 from warp_etaik._src.model import spheres as sph
 from warp_etaik._src.model.urdf import MOVABLE_TYPES, UrdfGeometry, parse_urdf
 
@@ -97,7 +99,7 @@ def test_primitive_fits_cover_the_exact_shape(geom):
     origin[:3, 3] = (0.1, -0.2, 0.3)
     placed = UrdfGeometry(geom.kind, geom.size, origin)
     spheres = sph.fit_geometry_spheres(placed, tolerance=0.01)
-    mesh = sph.geometry_to_mesh(placed, sections=64)
+    mesh = msh.geometry_to_mesh(placed, sections=64)
     assert _covered(spheres, _dense_surface(mesh)).all()
 
 
@@ -132,7 +134,7 @@ def test_bundled_data_matches_its_urdf(name):
 def test_bundled_spheres_cover_the_collision_geometry(name):
     data, robot = _bundled(name)
     for link, rows in data["spheres"].items():
-        meshes = [sph.geometry_to_mesh(g, sections=48) for g in robot.links[link]]
+        meshes = [msh.geometry_to_mesh(g, sections=48) for g in robot.links[link]]
         points = np.concatenate([_dense_surface(m, 5000) for m in meshes])
         assert _covered(np.asarray(rows), points).all(), link
 
@@ -157,12 +159,12 @@ def test_bundled_sphere_counts_and_limits():
 )
 def test_bundled_urdf_kinematics_at_zero(name, tip, xyz):
     _, robot = _bundled(name)
-    assert np.allclose(sph.link_poses(robot)[tip][:3, 3], xyz, atol=1e-9)
+    assert np.allclose(lp.link_poses(robot)[tip][:3, 3], xyz, atol=1e-9)
 
 
 def test_adjacent_pairs_of_the_panda():
     data, robot = _bundled("panda")
-    pairs = {tuple(p) for p in sph.adjacent_link_pairs(robot, {k: np.asarray(v) for k, v in data["spheres"].items()})}
+    pairs = {tuple(p) for p in lp.adjacent_link_pairs(robot, {k: np.asarray(v) for k, v in data["spheres"].items()})}
     assert pairs == {tuple(p) for p in data["ignore_pairs"]}
     assert ("panda_link6", "panda_link7") in pairs  # parent and child
     assert ("panda_link7", "panda_hand") in pairs and ("panda_hand", "panda_leftfinger") in pairs  # rigid group
@@ -171,15 +173,15 @@ def test_adjacent_pairs_of_the_panda():
     assert ("panda_link5", "panda_link7") in pairs  # overlap over much of the joint 6 / joint 7 range
     assert ("panda_link3", "panda_link6") not in pairs and ("panda_link0", "panda_hand") not in pairs
     for a, b in pairs:
-        assert sph._movable_joints_between(robot, a, b) <= 2
+        assert lp._movable_joints_between(robot, a, b) <= 2
 
 
 def test_overlap_fraction_is_one_for_a_parent_and_child_and_zero_far_apart():
     data, robot = _bundled("ur5")
     s = {k: np.asarray(v) for k, v in data["spheres"].items()}
-    assert sph.overlap_fraction(robot, "wrist_1_link", "wrist_2_link", s["wrist_1_link"], s["wrist_2_link"]) == 1.0
+    assert lp.overlap_fraction(robot, "wrist_1_link", "wrist_2_link", s["wrist_1_link"], s["wrist_2_link"]) == 1.0
     assert (
-        sph.overlap_fraction(robot, "base_link", "wrist_3_link", s["base_link"], s["wrist_3_link"], samples_per_joint=3)
+        lp.overlap_fraction(robot, "base_link", "wrist_3_link", s["base_link"], s["wrist_3_link"], samples_per_joint=3)
         < 0.5
     )
 
@@ -216,14 +218,14 @@ def test_fit_of_a_package_mesh_in_a_urdf(mesh_urdf):
     robot = parse_urdf(mesh_urdf)
     geom = robot.links["arm"][0]
     assert geom.kind == "mesh" and os.path.isfile(geom.mesh_path)
-    mesh = sph.geometry_to_mesh(geom)
+    mesh = msh.geometry_to_mesh(geom)
     assert np.allclose(mesh.extents, (0.03 * 2, 0.13, 0.13), atol=2e-3)  # z scaled by 2, then turned onto x
     assert np.allclose(mesh.bounds.mean(axis=0), (0.2, 0.0, 0.0), atol=1e-3)
     spheres, quality = sph.fit_robot_spheres(robot)
     assert set(spheres) == {"base", "arm"}
     assert quality["arm"]["coverage"] == 1.0 and quality["arm"]["num_spheres"] == len(spheres["arm"])
     assert _covered(spheres["arm"], _dense_surface(mesh)).all()
-    assert sph.adjacent_link_pairs(robot, spheres) == [("base", "arm")]
+    assert lp.adjacent_link_pairs(robot, spheres) == [("base", "arm")]
 
 
 def test_cli_writes_and_updates_a_robot_file(mesh_urdf, tmp_path):

@@ -10,7 +10,7 @@ import pytest
 
 from warp_etaik import DualArmSystem, load_system
 from warp_etaik._src.model.robot import RobotModel, assets_dir
-from warp_etaik._src.model.system import srdf_ignore_pairs, with_srdf
+from warp_etaik._src.model.srdf import srdf_ignore_pairs, with_srdf
 
 PANDA = os.path.join(assets_dir(), "robots", "panda")
 PANDA_URDF = os.path.join(PANDA, "panda.urdf")

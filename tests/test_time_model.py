@@ -19,27 +19,16 @@ import pytest
 import torch
 import warp as wp
 
-from warp_etaik._src.time.time_model import TimeModel, TimeTermMLP, system_signature
+from warp_etaik._src.time.mlp_term import TimeTermMLP
+from warp_etaik._src.time.signature import system_signature
+from warp_etaik._src.time.time_model import TimeModel
 from warp_etaik._src.time.timing import execution_time
-from warp_etaik.apps.dataset import (
-    LABELERS,
-    build_dataset,
-    load_dataset,
-    load_rank_set,
-    register_labeler,
-    sample_pairs,
-)
-from warp_etaik.apps.train import (
-    TrainConfig,
-    add_train_arguments,
-    evaluate_predictors,
-    format_metrics,
-    ranking_accuracy,
-    run_sweep,
-    run_train,
-    signature_from_meta,
-    train_model,
-)
+from warp_etaik.apps.dataset import LABELERS, build_dataset, register_labeler
+from warp_etaik.apps.dataset_files import load_dataset, load_rank_set
+from warp_etaik.apps.pair_sampling import sample_pairs
+from warp_etaik.apps.time_metrics import evaluate_predictors, format_metrics, ranking_accuracy
+from warp_etaik.apps.train import TrainConfig, run_sweep, signature_from_meta, train_model
+from warp_etaik.apps.train_cli import add_train_arguments, run_train
 
 QUIET = dict(progress=False)
 
@@ -263,7 +252,8 @@ def test_resume_refuses_other_settings(ur5_iiwa, dual_franka, tmp_path):
                           **kwargs)
     with pytest.raises(ValueError, match="not a folder"):
         build_dataset(ur5_iiwa, os.path.join(out, "meta.json"), pairs=64, labels="closed_form", **QUIET)
-    from warp_etaik.apps.dataset import _folder_lock, system_from_meta
+    from warp_etaik.apps.dataset import _folder_lock
+    from warp_etaik.apps.dataset_files import system_from_meta
 
     with _folder_lock(out), pytest.raises(ValueError, match="another run is writing"):
         build_dataset(ur5_iiwa, out, pairs=64, labels="closed_form", shard_size=32, rank_starts=0, **QUIET)
@@ -745,7 +735,7 @@ def test_solver_with_mlp_objective(ur5_iiwa, trained, line_search, backend):
 
 
 def test_local_pairs_are_near_the_start_and_deterministic(dual_franka):
-    from warp_etaik.apps.dataset import sample_pairs
+    from warp_etaik.apps.pair_sampling import sample_pairs
 
     q0, q1 = sample_pairs(dual_franka, 400, seed=3, shard=1, shard_size=400, local_fraction=0.5)
     a0, a1 = sample_pairs(dual_franka, 100, seed=3, shard=1, shard_size=400, local_fraction=0.5)

@@ -11,8 +11,12 @@ import numpy as np
 import pytest
 import warp as wp
 
-from warp_etaik._src.time import timing
-from warp_etaik._src.time.timing import Limits, TimedTrajectory, execution_time, toppra_time_along_path, toppra_times
+from warp_etaik._src.time.limits import Limits
+from warp_etaik._src.time.pool import toppra_times
+from warp_etaik._src.time.profiles import _double_s_segments
+from warp_etaik._src.time.timing import execution_time
+from warp_etaik._src.time.toppra_path import toppra_time_along_path
+from warp_etaik._src.time.trajectory import TimedTrajectory
 
 # imported by name: ruff's isort sees the package-dir mapped ``warp_etaik.kernels`` as third party
 ktime = importlib.import_module("warp_etaik.kernels.time")
@@ -168,7 +172,7 @@ def test_jerk_time_in_each_regime(regime):
     t_kernel = float(execution_time(lim, q0, q1, method="jerk", device=DEVICE)[0])
 
     # the profile has the structure of its regime
-    segs = timing._double_s_segments(1.0 / vel, 1.0 / acc, 1.0 / jerk)
+    segs = _double_s_segments(1.0 / vel, 1.0 / acc, 1.0 / jerk)
     durs = [s[0] for s in segs]
     cruise, plateau = durs[3] > 1e-9, durs[1] > 1e-9
     expected = {

@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 import warp as wp
 
-from warp_etaik._src.plan.trajopt import limit_ratios
-from warp_etaik._src.time.timing import Limits, execution_time, toppra_time_along_path
+from warp_etaik._src.plan.retime import limit_ratios
+from warp_etaik._src.time.limits import Limits
+from warp_etaik._src.time.timing import execution_time
 from warp_etaik._src.time.topp import _solve, spline_path, toppra_splines
+from warp_etaik._src.time.toppra_path import toppra_time_along_path
 from warp_etaik.kernels.toppra import toppra_kernel
 
 DEVICE = "cpu"

@@ -1,4 +1,4 @@
-"""Tests of warp_etaik.trajopt (collision-free planning) and kernels/trajopt.py (CPU)."""
+"""Tests of warp_etaik._src.plan (the collision-free planner) (collision-free planning) and kernels/trajopt.py (CPU)."""
 
 from __future__ import annotations
 
@@ -10,9 +10,11 @@ import reference as ref
 import warp as wp
 
 from warp_etaik._src.ik.sequence import straight_line_clear
-from warp_etaik._src.plan import trajopt
-from warp_etaik._src.plan.trajopt import TrajOptOptions, collision_aware_time, plan_collision_free
-from warp_etaik._src.time.timing import execution_time, toppra_time_along_path
+from warp_etaik._src.plan import optimise
+from warp_etaik._src.plan.options import TrajOptOptions
+from warp_etaik._src.plan.trajopt import collision_aware_time, plan_collision_free
+from warp_etaik._src.time.timing import execution_time
+from warp_etaik._src.time.toppra_path import toppra_time_along_path
 
 ktraj = importlib.import_module("warp_etaik.kernels.trajopt")
 
@@ -170,9 +172,9 @@ def test_path_cost_gradient_matches_finite_differences(ur5_iiwa, pairs):
     opts = TrajOptOptions(substeps=2, w_smooth=50.0)
     dev = wp.get_device(DEVICE)
     W, seeds = 4, 2
-    init = trajopt.initial_paths(s, q0[:1], q1[:1], seeds, W, seed=3)
-    bufs = trajopt._TrajOptBuffers(s, 1, seeds, W, opts, dev)
-    opt = trajopt._TrajOpt(s, opts, 0.02, dev)
+    init = optimise.initial_paths(s, q0[:1], q1[:1], seeds, W, seed=3)
+    bufs = optimise._TrajOptBuffers(s, 1, seeds, W, opts, dev)
+    opt = optimise._TrajOpt(s, opts, 0.02, dev)
     bufs.q0.assign(q0[:1].astype(np.float32))
     bufs.q1.assign(q1[:1].astype(np.float32))
 
@@ -199,7 +201,7 @@ def test_points_and_smoothness_of_the_straight_line(ur5_iiwa, pairs):
     s, (q0, q1) = ur5_iiwa, pairs
     W, S = 5, 3
     dev = wp.get_device(DEVICE)
-    x = trajopt.initial_paths(s, q0[:1], q1[:1], 1, W).reshape(1, -1)
+    x = optimise.initial_paths(s, q0[:1], q1[:1], 1, W).reshape(1, -1)
     xa = wp.array(x.astype(np.float32), dtype=wp.float32, device=dev)
     a = wp.array(q0[:1].astype(np.float32), dtype=wp.float32, device=dev)
     b = wp.array(q1[:1].astype(np.float32), dtype=wp.float32, device=dev)
@@ -228,7 +230,7 @@ def test_path_cost_assembly_matches_finite_differences(ur5_iiwa, pairs):
     W, S, R, w_smooth = 3, 2, 2, 7.0
     dof, P = s.dof, (W + 1) * S
     rng = np.random.default_rng(5)
-    x = trajopt.initial_paths(s, q0[:1], q1[:1], R, W, seed=1).reshape(R, -1) + rng.normal(0, 0.2, (R, W * dof))
+    x = optimise.initial_paths(s, q0[:1], q1[:1], R, W, seed=1).reshape(R, -1) + rng.normal(0, 0.2, (R, W * dof))
     a = rng.normal(size=(R, P, dof))
     metric = 1.0 / s.velocity_limits**2
 
@@ -333,7 +335,7 @@ def _brute_rank(tg, pg, use, keep_pair):
 
 
 def test_metrics_split_into_free_and_colliding_pairs(ur5_iiwa):
-    from warp_etaik.apps.train import evaluate_predictors, format_metrics
+    from warp_etaik.apps.time_metrics import evaluate_predictors, format_metrics
 
     s = ur5_iiwa
     rng = np.random.default_rng(5)
@@ -396,7 +398,9 @@ def test_trajopt_dataset_reports_straight_line_collisions(ur5_iiwa, trajopt_data
     import json
     import os
 
-    from warp_etaik.apps.dataset import _print_summary, build_dataset, load_dataset, load_rank_set
+    from warp_etaik.apps.dataset import build_dataset
+    from warp_etaik.apps.dataset_cli import _print_summary
+    from warp_etaik.apps.dataset_files import load_dataset, load_rank_set
 
     s, (folder, meta) = ur5_iiwa, trajopt_data
     q0, q1, t, _, cols = load_dataset(folder, columns=True, drop_failed=False)
@@ -438,8 +442,8 @@ def test_train_reports_split_metrics(trajopt_data, capsys):
     import argparse
 
     from warp_etaik._src.time.time_model import TimeModel
-    from warp_etaik.apps.dataset import load_dataset
-    from warp_etaik.apps.train import add_train_arguments, run_train
+    from warp_etaik.apps.dataset_files import load_dataset
+    from warp_etaik.apps.train_cli import add_train_arguments, run_train
 
     folder, _ = trajopt_data
     out = folder + "-model.pt"

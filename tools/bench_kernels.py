@@ -386,7 +386,7 @@ class Ctx:
 
     def newton_scene(self):
         def make():
-            from warp_etaik._src.sim.simulate import build_newton_model
+            from warp_etaik._src.sim.scene import build_newton_model
 
             return build_newton_model(self.system, device=self.device, gravity=False)
 
@@ -519,7 +519,7 @@ def _newton_worlds_model(ctx: Ctx, worlds: int):
 
     import newton
 
-    from warp_etaik._src.sim import simulate as sim
+    from warp_etaik._src.sim import scene as sim
 
     def no_shapes(text):
         root = ET.fromstring(text)
@@ -783,8 +783,8 @@ def _solver(ctx: Ctx, objective: str, seeds: int, mlp_backend: str | None = None
 
 def make_evaluate(ctx: Ctx, rows: int, objective: str, collision_only: bool = False,
                   collision_threads: int | None = None, cost_block: int | None = None) -> Op:
+    from warp_etaik._src.ik.buffers import _Buffers
     from warp_etaik._src.ik.costs import CostJointLimits, CostPose, Weights, params_from_weights
-    from warp_etaik._src.ik.solver import _Buffers
 
     s = ctx.system
     solver = _solver(ctx, objective, rows, mppi_iters=0)
@@ -822,7 +822,7 @@ def make_evaluate(ctx: Ctx, rows: int, objective: str, collision_only: bool = Fa
 def make_mlp(ctx: Ctx, rows: int, backend: str = "torch", precision: str = "auto") -> Op:
     import warp as wp
 
-    from warp_etaik._src.time.time_model import TimeTermMLP
+    from warp_etaik._src.time.mlp_term import TimeTermMLP
 
     s = ctx.system
     model = ctx.time_model()

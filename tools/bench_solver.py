@@ -58,7 +58,7 @@ def make_solver(system, objective, seeds, device, model, iters):
 
 def bench_system(name, args, rows):
     from warp_etaik import load_system
-    from warp_etaik._src.time.timing import toppra_times
+    from warp_etaik._src.time.pool import toppra_times
 
     system = load_system(name)
     model = None

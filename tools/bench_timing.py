@@ -29,7 +29,7 @@ import time
 import numpy as np
 import warp as wp
 
-from warp_etaik._src.time import timing
+from warp_etaik._src.time import limits, pool, timing, toppra_path
 
 # imported by name: ruff's isort sees the package-dir mapped ``warp_etaik.kernels`` as third party
 ktime = importlib.import_module("warp_etaik.kernels.time")
@@ -69,7 +69,7 @@ def _median_ms(fn, device, reps: int) -> float:
 
 def bench_kernels(rows_list, dof: int, device, reps: int) -> dict:
     """Median launch-to-sync time [ms] of each kernel at each row count."""
-    lim = timing.Limits(np.tile(PANDA_VEL, dof // 7), np.tile(PANDA_ACC, dof // 7), np.full(dof, PANDA_JERK))
+    lim = limits.Limits(np.tile(PANDA_VEL, dof // 7), np.tile(PANDA_ACC, dof // 7), np.full(dof, PANDA_JERK))
     f32 = lambda x: wp.array(np.ascontiguousarray(x), dtype=wp.float32, device=device)  # noqa: E731
     vel, acc, jerk = f32(lim.velocity), f32(lim.acceleration), f32(lim.jerk)
 
@@ -118,21 +118,21 @@ def bench_kernels(rows_list, dof: int, device, reps: int) -> dict:
 
 def bench_toppra(pairs: int, single_pairs: int, dof: int, gridpoints: int, workers: int | None) -> dict:
     """TOPP-RA inline per move, pool throughput and agreement with the closed form."""
-    lim = timing.Limits(np.tile(PANDA_VEL, dof // 7), np.tile(PANDA_ACC, dof // 7))
-    timing.toppra_times(*_pairs(2, dof, 2), lim, workers=1, gridpoints=gridpoints)  # import toppra once
+    lim = limits.Limits(np.tile(PANDA_VEL, dof // 7), np.tile(PANDA_ACC, dof // 7))
+    pool.toppra_times(*_pairs(2, dof, 2), lim, workers=1, gridpoints=gridpoints)  # import toppra once
     q0, q1 = _pairs(single_pairs, dof, 3)
     t0, c0 = time.perf_counter(), time.process_time()
-    single = timing.toppra_times(q0, q1, lim, workers=1, gridpoints=gridpoints)
+    single = pool.toppra_times(q0, q1, lim, workers=1, gridpoints=gridpoints)
     single_ms = (time.perf_counter() - t0) * 1e3 / single_pairs
     single_cpu_ms = (time.process_time() - c0) * 1e3 / single_pairs
     closed = timing.execution_time(lim, q0, q1, method="closed_form")
     rel = (single - closed) / closed
 
     q0, q1 = _pairs(pairs, dof, 4)
-    n_workers = workers or timing._cpu_count()
+    n_workers = workers or pool._cpu_count()
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    pooled = timing.toppra_times(q0, q1, lim, workers=n_workers, gridpoints=gridpoints)
+    pooled = pool.toppra_times(q0, q1, lim, workers=n_workers, gridpoints=gridpoints)
     pool_s = time.perf_counter() - t0
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     worker_cpu_s = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)  # 0 when workers == 1 (inline)
@@ -163,7 +163,7 @@ def main(argv=None) -> int:
     parser.add_argument("--reps", type=int, default=20, help="timed repetitions per kernel")
     parser.add_argument("--pairs", type=int, default=2000, help="moves for the pool labeller")
     parser.add_argument("--single-pairs", type=int, default=300, help="moves timed inline on one core")
-    parser.add_argument("--gridpoints", type=int, nargs="+", default=[timing.DEFAULT_GRIDPOINTS])
+    parser.add_argument("--gridpoints", type=int, nargs="+", default=[toppra_path.DEFAULT_GRIDPOINTS])
     parser.add_argument("--workers", type=int, default=None, help="pool size (default: every core)")
     parser.add_argument("--skip-toppra", action="store_true")
     parser.add_argument("--out", default=None, help="write the results as JSON here")

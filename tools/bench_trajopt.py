@@ -26,7 +26,8 @@ import numpy as np
 import warp as wp
 
 from warp_etaik import load_system
-from warp_etaik._src.plan.trajopt import TrajOptOptions, plan_collision_free
+from warp_etaik._src.plan.options import TrajOptOptions
+from warp_etaik._src.plan.trajopt import plan_collision_free
 
 
 def _version(name: str) -> str:

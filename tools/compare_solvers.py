@@ -58,8 +58,8 @@ def main(argv=None):
     import warp as wp
 
     from warp_etaik import Solver, TimeTermMLP, load_system
+    from warp_etaik._src.time.pool import toppra_times
     from warp_etaik._src.time.time_model import TimeModel
-    from warp_etaik._src.time.timing import toppra_times
     from warp_etaik.apps.scan import default_model_path
 
     wp.config.quiet = True

@@ -26,6 +26,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 if ROOT not in sys.path:
     sys.path.insert(0, ROOT)
 
+from warp_etaik._src.model import link_pairs  # noqa: E402
 from warp_etaik._src.model import spheres as sph  # noqa: E402
 from warp_etaik._src.model.urdf import MOVABLE_TYPES, UrdfRobot, parse_urdf  # noqa: E402
 
@@ -113,7 +114,7 @@ def build_data(args, urdf_path: str, out_path: str, defaults: dict, keep: bool) 
     spheres, quality = sph.fit_robot_spheres(
         robot, tolerance=args.tolerance, max_spheres_per_link=args.max_spheres_per_link
     )
-    pairs = sph.adjacent_link_pairs(robot, spheres)
+    pairs = link_pairs.adjacent_link_pairs(robot, spheres)
     data = {
         "name": args.name or existing.get("name") or robot.name,
         "urdf": os.path.relpath(os.path.abspath(urdf_path), os.path.dirname(os.path.abspath(out_path))),

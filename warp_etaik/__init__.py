@@ -7,16 +7,22 @@ first, then tool-robot joints; SI units throughout.
 from ._src.core.errors import EtaikError, InputError, InputTypeError
 from ._src.ik.config import LineSearch, Objective, Select, SolverConfig
 from ._src.ik.costs import CostJointLimits, CostPose, CostSphereCollision, Weights
-from ._src.ik.solver import Solver, SolveResult
+from ._src.ik.result import SolveResult
+from ._src.ik.solver import Solver
 from ._src.model.obstacles import ObstacleBox, ObstacleCapsule, ObstacleSphere
 from ._src.model.robot import RobotModel
-from ._src.model.system import Attachment, DualArmSystem, bundled_system_names, load_system, system_options
+from ._src.model.system import Attachment, DualArmSystem
+from ._src.model.system_files import bundled_system_names, load_system, system_options
 from ._src.model.urdf import UrdfError
-from ._src.plan.trajopt import PlanResult, execution_times_straight_and_collision_free, plan_collision_free
-from ._src.time.time_model import TimeModel, TimeTermMLP
+from ._src.plan.options import PlanResult
+from ._src.plan.trajopt import execution_times_straight_and_collision_free, plan_collision_free
+from ._src.time.limits import Limits
+from ._src.time.mlp_term import TimeTermMLP
+from ._src.time.time_model import TimeModel
 from ._src.time.time_terms import TimeTerm, TimeTermClosedForm, TimeTermDistance
-from ._src.time.timing import Limits, TimedTrajectory, execution_time
+from ._src.time.timing import execution_time
 from ._src.time.topp import toppra_splines
+from ._src.time.trajectory import TimedTrajectory
 
 __version__ = "0.1.0"
 

@@ -20,14 +20,13 @@ from ._src.ik.sequence import (
     solve_sequence,
     straight_line_clear,
 )
+from ._src.plan.options import PlanResult, TrajOptOptions
+from ._src.plan.paths import polyline_min_distance
 from ._src.plan.trajopt import (
     ExecutionTimes,
-    PlanResult,
-    TrajOptOptions,
     collision_aware_time,
     execution_times_straight_and_collision_free,
     plan_collision_free,
-    polyline_min_distance,
     register_trajopt_labeler,
 )
 

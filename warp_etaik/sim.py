@@ -17,20 +17,22 @@ from ._src.sim.recording import (
     write_recording,
     write_usd,
 )
-from ._src.sim.simulate import (
+from ._src.sim.scene import (
     DEFAULT_ARMATURE,
-    DEFAULT_DT,
     DEFAULT_GAP,
     DEFAULT_KD,
     DEFAULT_KE,
-    DEFAULT_TOLERANCE,
-    CollisionEvent,
     NewtonScene,
     SceneShape,
-    SimulationResult,
     build_newton_model,
-    contact_distances,
     set_gains,
+)
+from ._src.sim.simulate import (
+    DEFAULT_DT,
+    DEFAULT_TOLERANCE,
+    CollisionEvent,
+    SimulationResult,
+    contact_distances,
     simulate,
 )
 

@@ -16,17 +16,16 @@ from ._src.time.export import (
     write_joint_trajectory_json,
 )
 from ._src.time.labels import LABELERS, RESERVED_COLUMNS, Labeler, LabelResult, get_labeler, register_labeler
-from ._src.time.time_model import (
-    TimeModel,
-    TimeTermMLP,
-    atomic_torch_save,
-    bundled_model_names,
-    bundled_model_path,
-    system_signature,
-)
+from ._src.time.limits import Limits
+from ._src.time.mlp_term import TimeTermMLP
+from ._src.time.pool import toppra_times
+from ._src.time.signature import system_signature
+from ._src.time.time_model import TimeModel, atomic_torch_save, bundled_model_names, bundled_model_path
 from ._src.time.time_terms import TimeTerm, TimeTermClosedForm, TimeTermDistance, TimeTermTwoSided
-from ._src.time.timing import Limits, TimedTrajectory, execution_time, toppra_time_along_path, toppra_times
+from ._src.time.timing import execution_time
 from ._src.time.topp import SplinePath, spline_path, toppra_splines
+from ._src.time.toppra_path import toppra_time_along_path
+from ._src.time.trajectory import TimedTrajectory
 
 __all__ = [
     "DEFAULT_RATE_HZ",

@@ -148,8 +148,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     _add_scan(sub)
     _add_view(sub)
-    _add_optional(sub, "dataset", "dataset", "generate a start-goal execution-time dataset")
-    _add_optional(sub, "train", "train", "train the execution-time MLP")
+    _add_optional(sub, "dataset_cli", "dataset", "generate a start-goal execution-time dataset")
+    _add_optional(sub, "train_cli", "train", "train the execution-time MLP")
     _add_optional(sub, "evaluate", "evaluate", "reproduce the paper's evaluation tables (general, ablation, collision)")
     return parser
 

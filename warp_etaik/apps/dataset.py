@@ -31,10 +31,7 @@ Labels are pluggable: :data:`LABELERS` maps a name to a :class:`Labeler`, a call
 
 from __future__ import annotations
 
-import argparse
 import contextlib
-import hashlib
-import io
 import json
 import math
 import os
@@ -47,152 +44,40 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..plan import register_trajopt_labeler
 from ..time import LABELERS, Labeler, LabelResult, get_labeler, register_labeler
 from ..time import RESERVED_COLUMNS as _RESERVED
-from ..utils import atomic_write
+from .dataset_files import (
+    _FORMAT_VERSION,
+    _META,
+    _RANK,
+    DATASET_FORMAT,
+    _check_content,
+    _read_meta,
+    _read_npz,
+    _remove_stale_temps,
+    _shard_count,
+    _shard_path,
+    _write_json,
+    _write_npz,
+)
+from .pair_sampling import LOCAL_SCALE, _stream_seed, sample_pairs
 
 __all__ = [
-    "DATASET_FORMAT",
     "LABELERS",
     "LabelResult",
     "Labeler",
-    "add_dataset_arguments",
     "build_dataset",
-    "dataset_main",
     "label_pairs",
-    "load_dataset",
-    "load_rank_set",
     "register_labeler",
-    "run_dataset",
-    "sample_pairs",
-    "system_from_meta",
 ]
 
-DATASET_FORMAT = "warp_etaik.dataset"
-_FORMAT_VERSION = 2  # 2: per-file SHA-256 checksums in meta.json
-_META = "meta.json"
-_RANK = "rank.npz"
 _RANK_STREAM = 0xFFFFFFFF  # SeedSequence key of the rank set (shard indices never reach it)
 
 
 def label_pairs(labels: str | Labeler, system, q0, q1, *, workers: int | None = None) -> LabelResult:
     """Label pairs with a registered method: ``(n, dof), (n, dof) -> LabelResult`` (times in s)."""
     return get_labeler(labels)(system, q0, q1, workers=workers)
-
-
-# ---------------------------------------------------------------------------
-# sampling
-# ---------------------------------------------------------------------------
-
-
-def _stream_seed(seed: int, stream: int) -> int:
-    """A 64-bit seed for sample stream ``stream`` of ``seed`` (independent streams)."""
-    return int(np.random.SeedSequence([int(seed), int(stream)]).generate_state(1, dtype=np.uint64)[0])
-
-
-def sample_pairs(system, n: int, *, seed: int, shard: int, shard_size: int,
-                 local_fraction: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Collision-free start-goal pairs of shard ``shard`` (deterministic in ``seed, shard, shard_size``).
-
-    The shard's ``2 * shard_size`` configurations are drawn whatever ``n`` is, and the first
-    ``n`` pairs are kept, so a shorter last shard is a prefix of the full one.
-
-    Args:
-        system: A :class:`~warp_etaik.DualArmSystem`.
-        n: Pairs to return, ``0 <= n <= shard_size``.
-        seed: Data-set seed.
-        shard: Shard index (>= 0).
-        shard_size: Pairs of a full shard.
-        local_fraction: Fraction of the pairs whose goal lies near the start (see :func:`_localise_goals`).
-
-    Returns:
-        ``(q0, q1)``, each (n, dof) float64 [rad], exactly representable in float32.
-    """
-    if not 0 <= n <= shard_size:
-        raise ValueError(f"n must be in [0, shard_size={shard_size}], got {n}")
-    q = system.sample_configurations(2 * shard_size, seed=_stream_seed(seed, shard), collision_free=True)
-    q0, q1 = q[:shard_size], q[shard_size:].copy()
-    if local_fraction > 0:
-        _localise_goals(system, q0, q1, local_fraction, np.random.default_rng(np.random.SeedSequence([seed, shard, 2])))
-    q0 = q0.astype(np.float32).astype(np.float64)  # stored as float32: label exactly what is stored
-    q1 = q1.astype(np.float32).astype(np.float64)
-    return q0[:n], q1[:n]
-
-
-#: Range of the per-pair perturbation scale of local goals [rad] (log-uniform).
-LOCAL_SCALE = (0.02, 1.0)
-
-
-def _localise_goals(system, q0, q1, fraction: float, rng) -> None:
-    """Replace the goals of a ``fraction`` of the rows by collision-free goals near their start (in place).
-
-    An IK solver spends its time near the start configuration, where uniform random pairs (mean move
-    several radians) give a learned model almost no data; a local goal is ``q0 + sigma * N(0, 1)`` per
-    joint with ``sigma`` log-uniform in :data:`LOCAL_SCALE`, clipped to the limits, redrawn with half
-    the scale (up to 8 times) while in collision. Row ``i`` is local when ``frac(i * golden) < fraction``,
-    so the choice is the same for every prefix of the shard.
-    """
-    m = len(q0)
-    local = np.nonzero(np.mod(np.arange(m) * 0.6180339887498949, 1.0) < fraction)[0]
-    lo, hi = np.log(LOCAL_SCALE[0]), np.log(LOCAL_SCALE[1])
-    sigma = np.exp(rng.uniform(lo, hi, size=m))[local]
-    noise = rng.normal(size=(m, q0.shape[1]))[local]
-    todo = np.arange(len(local))
-    for _ in range(8):
-        cand = np.clip(q0[local[todo]] + sigma[todo, None] * noise[todo], system.lower, system.upper)
-        ok = system.min_distance(cand) >= 0.0
-        q1[local[todo[ok]]] = cand[ok]
-        todo = todo[~ok]
-        if len(todo) == 0:
-            break
-        sigma[todo] *= 0.5
-
-
-# ---------------------------------------------------------------------------
-# files
-# ---------------------------------------------------------------------------
-
-
-def _write_json(path: str, data: dict) -> None:
-    atomic_write(path, lambda f: f.write(json.dumps(data, indent=1, sort_keys=True) + "\n"), mode="w")
-
-
-def _write_npz(path: str, arrays: dict) -> str:
-    """Write ``arrays`` as an ``.npz`` file atomically; returns the SHA-256 of the bytes written."""
-    buf = io.BytesIO()
-    np.savez(buf, **arrays)
-    data = buf.getvalue()
-    atomic_write(path, lambda f: f.write(data))
-    return hashlib.sha256(data).hexdigest()
-
-
-def _shard_path(folder: str, index: int) -> str:
-    return os.path.join(folder, f"shard-{index:05d}.npz")
-
-
-def _shard_count(index: int, pairs: int, shard_size: int) -> int:
-    return max(0, min(shard_size, pairs - index * shard_size))
-
-
-def _remove_stale_temps(folder: str) -> None:
-    for name in os.listdir(folder):
-        if name.startswith(".") and name.endswith(".tmp"):
-            with contextlib.suppress(OSError):
-                os.unlink(os.path.join(folder, name))
-
-
-def _read_meta(folder: str) -> dict | None:
-    path = os.path.join(folder, _META)
-    if not os.path.exists(path):
-        return None
-    with open(path) as f:
-        try:
-            meta = json.load(f)
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{path}: not valid JSON ({e})") from None
-    if meta.get("format") != DATASET_FORMAT:
-        raise ValueError(f"{path}: not a warp_etaik data set (format {meta.get('format')!r})")
-    return meta
 
 
 # ---------------------------------------------------------------------------
@@ -361,71 +246,6 @@ class _Run:
     local_fraction: float = 0.0
     progress: bool = False  # progress bars
     log: Callable | None = None  # line printer for the steps (None: quiet)
-
-
-def _read_npz(path: str, *, dof: int | None) -> tuple[dict, str]:
-    """Every member of a shard or rank file, read in full (a zip CRC error anywhere raises), its joint arrays
-    (``q0``/``q1`` or ``starts``/``goals``) of ``dof`` joints and a shard's ``q0``/``q1`` of ``len(t)`` rows;
-    and the SHA-256 of the file's bytes."""
-    with open(path, "rb") as f:
-        raw = f.read()
-    with np.load(io.BytesIO(raw)) as z:
-        data = {k: z[k] for k in z.files}
-    if "t" not in data:
-        raise ValueError("it has no 't' array")
-    for k in ("q0", "q1", "starts", "goals"):
-        if k in data and dof is not None and data[k].shape[-1] != dof:
-            raise ValueError(f"{k} has {data[k].shape[-1]} joints, the data set {dof}")
-    for k in ("q0", "q1"):
-        if k in data and data[k].shape[:-1] != data["t"].shape:
-            raise ValueError(f"{k} has {data[k].shape[0]} rows, t {data['t'].shape[0]}")
-    return data, hashlib.sha256(raw).hexdigest()
-
-
-#: Slack of the joint-limit check on stored (float32) configurations [rad].
-_LIMIT_SLACK = 1e-5
-
-
-def _check_content(data: dict, meta: dict) -> None:
-    """Raise ``ValueError`` unless the configurations of a shard or rank file are finite and within the data
-    set's joint limits, and its times finite and non-negative (what a labeller may return)."""
-    lo = np.asarray(meta["limits"]["lower"], dtype=np.float64) - _LIMIT_SLACK
-    hi = np.asarray(meta["limits"]["upper"], dtype=np.float64) + _LIMIT_SLACK
-    for k in ("q0", "q1", "starts", "goals"):
-        if k not in data:
-            continue
-        q = np.asarray(data[k], dtype=np.float64).reshape(-1, lo.shape[0])
-        bad = ~np.all(np.isfinite(q) & (q >= lo) & (q <= hi), axis=1)
-        if bad.any():
-            raise ValueError(f"{int(bad.sum())} rows of {k} are not finite or outside the joint limits "
-                             f"(first at row {int(np.argmax(bad))})")
-    t = np.asarray(data["t"], dtype=np.float64).reshape(-1)
-    bad = ~(np.isfinite(t) & (t >= 0.0))
-    if bad.any():
-        raise ValueError(f"{int(bad.sum())} times t are not finite or negative (first at row {int(np.argmax(bad))}, "
-                         f"{t[np.argmax(bad)]})")
-
-
-def _load_checked(path: str, folder: str, meta: dict, sha256: str | None) -> dict:
-    """A shard or rank file for readers of a data set: it must be readable, match its checksum ``sha256``
-    from ``meta.json`` and pass :func:`_check_content`; anything else is a ValueError that names the file."""
-    redo = f"rerun the `warp-etaik dataset` command that built {folder} to regenerate it"
-    try:
-        data, digest = _read_npz(path, dof=int(meta["system"]["dof"]))
-    except Exception as e:  # noqa: BLE001 - zip, pickle and shape errors alike
-        raise ValueError(f"{path} is damaged ({type(e).__name__}: {e}); {redo}") from None
-    if sha256 is None:
-        raise ValueError(f"{path}: {_META} keeps no checksum for it (a data set written before checksums were "
-                         f"kept, or a file added by hand); rerun the `warp-etaik dataset` command that built {folder} "
-                         "to verify the files and record their checksums")
-    if digest != sha256:
-        raise ValueError(f"{path} does not match its checksum in {_META} (it was changed or replaced after it was "
-                         f"written); {redo}")
-    try:
-        _check_content(data, meta)
-    except ValueError as e:
-        raise ValueError(f"{path}: {e}; {redo}") from None
-    return data
 
 
 def _scan_shards(ctx: _Run) -> None:
@@ -769,191 +589,5 @@ def _run_shards(ctx: _Run, todo: list[int], progress: bool) -> None:
             bar.close()
 
 
-# ---------------------------------------------------------------------------
-# reading
-# ---------------------------------------------------------------------------
-
-
-def load_dataset(folder: str, *, columns: bool = False, allow_incomplete: bool = False, drop_failed: bool = True):
-    """Read a data set folder.
-
-    Args:
-        folder: Data-set folder written by :func:`build_dataset`.
-        columns: Also return the extra per-pair columns as a fifth item (dict of arrays).
-        allow_incomplete: Read an unfinished data set (only the shards written so far).
-        drop_failed: Leave out pairs whose label method failed (a ``plan_success`` column that is
-            False: no collision-free path was found, so the label is not a real execution time).
-
-    Returns:
-        ``(q0, q1, t, meta)``: (N, dof) float32 [rad], (N, dof) float32 [rad], (N,) float64 [s]
-        and the ``meta.json`` dict; with ``columns=True``, ``(q0, q1, t, meta, extra)``.
-
-    Raises:
-        ValueError: if the folder is not a data set, is incomplete (unless allowed), or a
-            shard is missing, has the wrong number of pairs, does not match its checksum in
-            ``meta.json`` (changed or replaced since it was written), or holds non-finite
-            values, configurations outside the joint limits or negative times. The message
-            names the file.
-    """
-    meta = _read_meta(folder)
-    if meta is None:
-        raise ValueError(f"{folder} is not a data set (no {_META}); build one with `warp-etaik dataset`")
-    if not meta.get("complete") and not allow_incomplete:
-        raise ValueError(f"{folder} is incomplete ({meta.get('pairs_done', 0)} of {meta['pairs']} pairs); "
-                         "resume it by rerunning the same `warp-etaik dataset` command")
-    if meta.get("complete") and sorted(meta["shards"]) != [f"{i:05d}" for i in range(int(meta["num_shards"]))]:
-        raise ValueError(f"{os.path.join(folder, _META)} lists the shards {sorted(meta['shards'])}, not the "
-                         f"{meta['num_shards']} of a complete set; rerun the `warp-etaik dataset` command")
-    parts: dict[str, list] = {}
-    for key in sorted(meta["shards"]):
-        path = _shard_path(folder, int(key))
-        z = _load_checked(path, folder, meta, meta["shards"][key].get("sha256"))
-        if int(z["t"].shape[0]) != int(meta["shards"][key]["count"]):
-            raise ValueError(f"{path} has {z['t'].shape[0]} pairs, meta.json says {meta['shards'][key]['count']}")
-        for name, v in z.items():
-            parts.setdefault(name, []).append(v)
-    if not parts:
-        dof = int(meta["system"]["dof"])
-        return np.zeros((0, dof), np.float32), np.zeros((0, dof), np.float32), np.zeros(0), meta
-    data = {k: np.concatenate(v) for k, v in parts.items()}
-    if drop_failed and "plan_success" in data:  # pairs the collision-free planner could not solve
-        keep = data["plan_success"].astype(bool)
-        data = {k: v[keep] for k, v in data.items()}
-    q0, q1, t = data.pop("q0"), data.pop("q1"), data.pop("t")
-    return (q0, q1, t, meta, data) if columns else (q0, q1, t, meta)
-
-
-def load_rank_set(folder: str, *, columns: bool = False):
-    """The held-out same-start groups of a data set, or ``None`` if it has none.
-
-    Args:
-        folder: Data-set folder.
-        columns: Also return the labeller's extra columns (e.g. ``straight_free``, ``plan_success``
-            of collision-free planner labels) as a fourth item, a dict of (S, G, ...) arrays (empty for
-            rank sets written before they were stored).
-
-    Returns:
-        ``(starts, goals, t)``: (S, dof) [rad], (S, G, dof) [rad], (S, G) [s]; with ``columns=True``
-        ``(starts, goals, t, extra)``.
-
-    Raises:
-        ValueError: as :func:`load_dataset` for the file ``rank.npz``.
-    """
-    path = os.path.join(folder, _RANK)
-    if not os.path.exists(path):
-        return None
-    meta = _read_meta(folder)
-    if meta is None:
-        raise ValueError(f"{folder} is not a data set (no {_META}); build one with `warp-etaik dataset`")
-    z = _load_checked(path, folder, meta, (meta.get("rank_set") or {}).get("sha256"))
-    out = z.pop("starts"), z.pop("goals"), z.pop("t")
-    return (*out, z) if columns else out
-
-
-def system_from_meta(meta: dict):
-    """Load the system a data set was made for and check that it is still the same.
-
-    Raises:
-        ValueError: if it cannot be loaded or its fingerprint changed since the data set was made.
-    """
-    from .. import load_system
-
-    source = meta.get("system_source") or meta["system"]["name"]
-    system = load_system(source, enable=tuple(meta.get("enable", ())))
-    fp, then = system.fingerprint(), meta["system"]
-    # Straight-line labels depend on kinematics and limits only; collision-aware labels also on the
-    # collision model (the system hash covers spheres and obstacles).
-    keys = ("dof", "reference", "tool") + (("hash",) if meta["labels"]["method"] == "trajopt" else ())
-    changed = [k for k in keys if fp.get(k) != then.get(k)]
-    if changed:
-        raise ValueError(f"system {source!r} changed since the data set was made (differs in {', '.join(changed)})")
-    return system
-
-
-# ---------------------------------------------------------------------------
-# command line
-# ---------------------------------------------------------------------------
-
-
-def add_dataset_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add the ``warp-etaik dataset`` options to ``parser``."""
-    from ..utils import add_output_arguments
-
-    parser.add_argument("--system", required=True, help="bundled system name (dual_franka, ur5_iiwa) or TOML file")
-    parser.add_argument("--pairs", type=int, required=True,
-                        help="number of start-goal pairs N; must match the count of a data set already in --out "
-                             "(see --grow)")
-    parser.add_argument("--labels", default="toppra", help=f"label method: {', '.join(sorted(LABELERS))}")
-    parser.add_argument("--out", required=True, help="data-set folder (created, or resumed if it exists)")
-    parser.add_argument("--grow", action="store_true",
-                        help="extend the data set in --out to a larger --pairs, keeping every pair it holds "
-                             "(without it, a --pairs other than the folder's count is refused)")
-    parser.add_argument("--seed", type=int, default=0, help="sampler seed")
-    parser.add_argument("--workers", type=int, default=None, help="label processes (default: all cores)")
-    parser.add_argument("--shard-size", type=int, default=10_000, help="pairs per shard file")
-    parser.add_argument("--enable", action="extend", nargs="*", default=None, metavar="OPT",
-                        help="optional obstacles/attachments of the system to switch on (default: none)")
-    parser.add_argument("--check-pairs", type=int, default=200, help="labels cross-checked against the closed form")
-    parser.add_argument("--rank-starts", type=int, default=200,
-                        help="held-out starts of the same-start ranking set (0: none)")
-    parser.add_argument("--rank-goals", type=int, default=8, help="goals per held-out start")
-    parser.add_argument("--local-fraction", type=float, default=0.5,
-                        help="fraction of pairs whose goal is near the start (0: uniform pairs only)")
-    add_output_arguments(parser)
-    return parser
-
-
-def run_dataset(args: argparse.Namespace) -> int:
-    """Run ``warp-etaik dataset`` with parsed arguments; returns the exit code."""
-    from .. import load_system
-    from ..utils import show_bars, show_lines
-
-    enable = list(args.enable or [])
-    system = load_system(args.system, enable=tuple(enable))
-    source = os.path.abspath(args.system) if os.path.isfile(args.system) else args.system
-    t0 = time.perf_counter()
-    meta = build_dataset(system, args.out, pairs=args.pairs, labels=args.labels, seed=args.seed,
-                         shard_size=args.shard_size, workers=args.workers, enable=enable, source=source,
-                         check_pairs=args.check_pairs, rank_starts=args.rank_starts, rank_goals=args.rank_goals,
-                         progress=show_bars(args), local_fraction=args.local_fraction,
-                         grow=getattr(args, "grow", False), log=print if show_lines(args) else None)
-    _print_summary(meta, time.perf_counter() - t0)
-    return 0
-
-
-dataset_main = run_dataset
-
-
-def _print_summary(meta: dict, wall: float) -> None:
-    sysm = meta["system"]
-    print(f"data set: {meta['pairs_done']} pairs, system {sysm['name']} ({sysm['dof']} DoF), labels "
-          f"{meta['labels']['method']}, seed {meta['seed']}, {len(meta['shards'])} shards; {wall:.1f} s this run")
-    thr = meta.get("throughput")
-    if thr:
-        print(f"throughput: {thr['pairs_per_s']:.1f} pairs/s (sampling {thr['sample_s']:.1f} s, "
-              f"labelling {thr['label_s']:.1f} s over {thr['pairs_timed']} pairs)")
-    chk = meta.get("cross_check")
-    if chk:
-        print(f"labels vs closed form on {chk['pairs']} pairs: mean relative difference {chk['mean_rel']:.2e}, "
-              f"max {chk['max_rel']:.2e}")
-    sl = meta.get("straight_line")
-    if sl:
-        dc, da = sl.get("mean_detour_colliding"), sl.get("mean_detour_all")
-        print(f"straight line collides for {100.0 * sl['colliding_fraction']:.1f}% of pairs ({sl['colliding']} of "
-              f"{sl['pairs']}); planner failed on {sl['failed']} (labelled with the straight-line time, "
-              f"plan_success False, left out by load_dataset)")
-        print("mean detour penalty (planned / straight-line time): "
-              f"{'-' if dc is None else f'{dc:.4f}'} over the {sl['planned_colliding']} planned colliding pairs, "
-              f"{'-' if da is None else f'{da:.4f}'} over all planned pairs")
-    rk = meta.get("rank_set")
-    if rk and meta.get("complete"):
-        print(f"ranking set: {rk['starts']} held-out starts x {rk['goals']} goals ({rk['file']})")
-    t = [s for s in meta["shards"].values()]
-    if not meta.get("complete"):
-        print(f"incomplete: {len(t)} of {meta['num_shards']} shards; rerun the same command to resume")
-
-
-# the collision-free planner's labels (``--labels trajopt``): the planner is a layer below, the data sets above it
-from ..plan import register_trajopt_labeler  # noqa: E402
-
+# the collision-free planner's labels (``--labels trajopt``), registered in the time layer's label registry
 register_trajopt_labeler()

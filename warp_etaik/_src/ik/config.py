@@ -18,7 +18,8 @@ import numpy as np
 
 from ..core.checks import check_bool, check_int, check_real
 from ..core.errors import InputError, InputTypeError
-from ..time.time_model import TimeModel, TimeTermMLP
+from ..time.mlp_term import TimeTermMLP
+from ..time.time_model import TimeModel
 from ..time.time_terms import TimeTerm, TimeTermClosedForm, TimeTermDistance
 from .costs import Weights
 

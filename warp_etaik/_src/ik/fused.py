@@ -48,7 +48,7 @@ PLAIN_BLOCKS_PER_SM = 4
 
 def fused_time_kind(time_term) -> int | None:
     """``kernels.solve.TIME_*`` of a time term the fused kernel computes itself, or None (a custom term)."""
-    from ..time.time_model import TimeTermMLP
+    from ..time.mlp_term import TimeTermMLP
     from ..time.time_terms import TimeTermClosedForm, TimeTermDistance
 
     if time_term is None:

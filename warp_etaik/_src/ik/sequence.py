@@ -291,7 +291,7 @@ def solve_sequence(solver, targets, q_start, *, q_init=None, sweeps: int = 8, to
 def _views_ok(system, solver, q, targets) -> np.ndarray:
     """(N,) each configuration reaches its view's target within the solver's tolerances (float64 FK), lies
     within the limits and is collision-free."""
-    from .solver import _pose_errors64
+    from .result import _pose_errors64
 
     pe, re = _pose_errors64(system, q, targets, False)
     return ((pe <= solver.position_tolerance) & (re <= solver.rotation_tolerance) & system.within_limits(q)

@@ -13,30 +13,27 @@ from __future__ import annotations
 import dataclasses
 import time
 import warnings
-from dataclasses import dataclass, field
 
 import numpy as np
 import warp as wp
 
 from ...kernels import cost as kcost
 from ...kernels import evaluate as keval
-from ...kernels import lbfgs as klbfgs
-from ...kernels import mppi as kmppi
-from ...kernels import policy as kpolicy
-from ...kernels import polish as kpolish
 from ...kernels import select as ksel
-from ...kernels.cost import EvalBuffers
 from ...kernels.lbfgs import LANES
-from ...kernels.polish import POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_DAMPING_START, POLISH_MAX_STEP
 from ..core.checks import check_bool, check_int, check_real
 from ..core.errors import InputError, InputTypeError
 from ..model.system import DualArmSystem, as_numpy
-from ..model.transforms import pose_to_matrix, rotation_log
+from .buffers import _Buffers
 from .config import Objective, SolverConfig, make_time_term
 from .costs import Weights, params_from_weights
 from .fused import FusedSolve, fused_time_kind
+from .result import MAX_ROWS, SolveResult, _pose_errors64
+from .staged import StagedSolve
 
-__all__ = ["Solver", "SolveResult"]
+__all__ = [
+    "Solver",
+]
 
 _SELECT = {"pose": 0, "cost": 1, "time": 2}
 #: ``overlap_time_term=None`` on CUDA: the second stream is used for evaluations of at most this many rows. On an
@@ -70,128 +67,7 @@ LBFGS_ITERS = 100
 LBFGS_ITERS_TIME = 35
 
 
-@dataclass
-class SolveResult:
-    """Result of :meth:`Solver.solve` for P problems.
-
-    Attributes:
-        q: (P, dof) selected configuration per problem [rad].
-        success: (P,) within tolerances (certified in float64), within limits and collision-free.
-        position_error: (P,) [m]; rotation_error: (P,) [rad] (both from float64 FK of ``q``); min_distance: (P,)
-            [m].
-        cost: (P,) total cost of the selected seed.
-        terms: per-term values of the selected seed, each (P,): ``position``,
-            ``orientation``, ``limits``, ``collision`` (weighted) and ``time`` (the raw
-            time-term value in its own unit, e.g. seconds).
-        seed_index: (P,) which seed won.
-        solutions: (P, k, dof) the best ``k`` distinct solutions (``top_k``, default 1), best first;
-            ``solutions_success`` (P, k) and ``solutions_metric`` (P, k) beside them
-            (rows past the distinct solutions found repeat the best one, with success False).
-        compute_time: wall-clock seconds of the solve (synchronised).
-        info: how the solve ran: ``num_seeds``, ``problems``, ``objective``, ``select`` (the one used),
-            ``absolute``, ``device``, ``graph`` (``"warp"``, ``"torch"`` or ``"eager"``),
-            ``time_line_search`` (the mode ``"auto"`` chose), ``overlap_time_term``,
-            ``lbfgs_iterations`` (those that ran), ``fused`` (the one-launch path ran) and, fused, ``schedule``
-            (how the seeds were split over blocks: the fields of :class:`warp_etaik._src.ik.fused.Schedule`).
-    """
-
-    q: np.ndarray
-    success: np.ndarray
-    position_error: np.ndarray
-    rotation_error: np.ndarray
-    min_distance: np.ndarray
-    cost: np.ndarray
-    terms: dict
-    seed_index: np.ndarray
-    solutions: np.ndarray | None = None  # (always set by Solver.solve)
-    solutions_success: np.ndarray | None = None
-    solutions_metric: np.ndarray | None = None
-    compute_time: float = 0.0
-    info: dict = field(default_factory=dict)
-
-
-#: Most rows (problems x seeds) of one solve: row indices travel as float32 in the gathered result.
-MAX_ROWS = (1 << 24) - 1
-
-
-class _Buffers:
-    """All device buffers of a solve with P problems x S seeds."""
-
-    def __init__(self, solver: Solver, problems: int):
-
-        dev, sysm, dof, S = solver.device, solver.system, solver.system.dof, solver.num_seeds
-        R = problems * S
-        K, N, m = len(solver.line_search_scales), solver.mppi_particles, solver.history
-        self.problems, self.rows = problems, R
-        self.target = wp.zeros((problems, 2), dtype=wp.transform, device=dev)
-        self.q_start = wp.zeros((problems, dof), dtype=wp.float32, device=dev)
-        self.q = wp.zeros((R, dof), dtype=wp.float32, device=dev)
-        gn = solver.pose_gauss_newton
-        self.main = EvalBuffers(R, sysm, dev, True, jacobian=gn)
-        self.line_search = solver.line_search_for(S)
-        self.trial_q = wp.zeros((R * K, dof), dtype=wp.float32, device=dev)
-        self.trial = EvalBuffers(R * K, sysm, dev, self.line_search == "exact", jacobian=gn)  # (see _lbfgs_step)
-        self.d = wp.zeros((R, dof), dtype=wp.float32, device=dev)
-        self.alpha = wp.zeros((R, m), dtype=wp.float32, device=dev)
-        self.s_hist = wp.zeros((R, m, dof), dtype=wp.float32, device=dev)
-        self.y_hist = wp.zeros((R, m, dof), dtype=wp.float32, device=dev)
-        self.rho = wp.zeros((R, m), dtype=wp.float32, device=dev)
-        self.count = wp.zeros(R, dtype=wp.int32, device=dev)
-        self.head = wp.zeros(R, dtype=wp.int32, device=dev)
-        if solver.mppi_iters > 0:
-            self.particles = wp.zeros((R * N, dof), dtype=wp.float32, device=dev)
-            self.part = EvalBuffers(R * N, sysm, dev, False)
-            self.sigma = wp.zeros((R, dof), dtype=wp.float32, device=dev)
-            rng = (sysm.upper - sysm.lower).astype(np.float32)
-            self.sigma0 = wp.array(np.tile(solver.mppi_sigma * rng, (R, 1)), dtype=wp.float32, device=dev)
-            self.best_q = wp.zeros((R, dof), dtype=wp.float32, device=dev)
-            self.best_cost = wp.zeros((R, dof), dtype=wp.float32, device=dev)
-        self.previous = None
-        if self.line_search != "exact":
-            from types import SimpleNamespace
-
-            z = lambda *shape: wp.zeros(shape, dtype=wp.float32, device=dev)  # noqa: E731
-            self.previous = SimpleNamespace(q=z(R, dof), grad=z(R, dof))
-            if self.line_search == "linear":  # what the guard restores
-                self.previous.cost, self.previous.time_value, self.previous.time_grad = z(R), z(R), z(R, dof)
-        self.snapshot = wp.zeros(problems, dtype=wp.float32, device=dev)  # early exit: best cost per problem
-        self.loop_state = wp.zeros(3, dtype=wp.int32, device=dev)  # windows left, improving problems, iterations
-        self.loop_cond = wp.zeros(1, dtype=wp.int32, device=dev)
-        self.iterations_run: int | None = solver.lbfgs_iters  # None: read loop_state[2]
-        self.overlapped = False  # some evaluation of the last solve ran its time term on the second stream
-        self.success = wp.zeros(R, dtype=wp.int32, device=dev)
-        self.metric = wp.zeros(R, dtype=wp.float32, device=dev)
-        self.best = wp.zeros(problems, dtype=wp.int32, device=dev)
-        self.seeds = wp.array(solver.seeds().astype(np.float32), dtype=wp.float32, device=dev)  # (S, dof)
-        self.chunk = max(1, int(np.ceil(np.sqrt(S))))  # selection: seeds per thread, then chunks per problem
-        self.chunk_best = wp.zeros((problems, (S + self.chunk - 1) // self.chunk), dtype=wp.int32, device=dev)
-        self.gathered = wp.zeros((problems, dof + ksel.Gathered.COLUMNS), dtype=wp.float32, device=dev)
-
-
-def _pose_errors64(system: DualArmSystem, q: np.ndarray, target: np.ndarray, absolute: bool):
-    """Position [m] and rotation [rad] errors of configurations ``q`` (B, dof) against ``target`` (B, 7) relative
-    or (B, 2, 7) absolute poses, from float64 FK (``RobotModel.body_transforms``): what success is certified on,
-    so a tolerance below float32 resolution is met in float64, not only in the kernels' float32."""
-    na = system.reference.dof
-    xr = system.reference.body_transforms(q[:, :na])[:, system.reference.tcp_body]
-    xt = system.tool.body_transforms(q[:, na:])[:, system.tool.tcp_body]
-    t = np.array(target, dtype=np.float64)
-    t[..., 3:] /= np.linalg.norm(t[..., 3:], axis=-1, keepdims=True)
-    T = pose_to_matrix(t)
-
-    def err(x, goal):
-        pe = np.linalg.norm(x[:, :3, 3] - goal[:, :3, 3], axis=1)
-        re = np.linalg.norm(rotation_log(np.swapaxes(goal[:, :3, :3], 1, 2) @ x[:, :3, :3]), axis=1)
-        return pe, re
-
-    if not absolute:
-        return err(np.linalg.inv(xr) @ xt, T)
-    pa, ra = err(xr, T[:, 0])
-    pb, rb = err(xt, T[:, 1])
-    return np.maximum(pa, pb), np.maximum(ra, rb)
-
-
-class Solver:
+class Solver(StagedSolve):
     """Execution-time-aware multi-seed IK for a :class:`DualArmSystem`.
 
     ``Solver(system, config, time_model=..., device=...)`` with a :class:`~warp_etaik.SolverConfig`, or
@@ -416,165 +292,6 @@ class Solver:
             self._seeds = np.concatenate(got)[:n]
         return self._seeds
 
-    # ------------------------------------------------------------------ evaluation
-    def _evaluate(self, q: wp.array, ev: EvalBuffers, bufs: _Buffers, rows_per_problem: int, with_grad: bool,
-                  params, cull: float | None = None, with_time: bool = True):
-        chain, sph, lower, upper = self.system.device_tables(self.device)
-        wg = int(with_grad)
-        with_time = self.time_term is not None and with_time
-
-        def kinematic():
-            keval.launch_evaluate(chain, sph, params, q, bufs.target, lower, upper, rows_per_problem, with_grad, ev,
-                                  cull=params.margin if cull is None else cull, device=self.device)
-
-        if with_time:
-            self._beside(q.shape[0], kinematic, lambda: self.time_term(q, bufs.q_start, rows_per_problem, with_grad,
-                                                                        ev.time_value, ev.time_grad))
-        else:
-            kinematic()
-        # the distance tie-breaker is exact everywhere, also where the time term is modelled
-        w_dist = float(self.weights.time) * self.distance_regularization
-        if with_time or w_dist > 0.0:
-            wp.launch(kcost.add_time_kernel, dim=ev.rows,
-                      inputs=[q, bufs.q_start, rows_per_problem, ev.time_value, ev.time_grad, self._vlim,
-                              float(self.weights.time) if with_time else 0.0, w_dist, wg],
-                      outputs=[ev.cost, ev.grad], device=self.device)
-
-    def _beside(self, rows: int, main, side) -> None:
-        """Run ``side`` (time-term work on ``rows`` rows) concurrently with ``main`` (Warp kernels) and join, or
-        one after the other.
-
-        With ``overlap_time_term`` the side work goes to a second stream that first waits for everything
-        queued so far (``wp.ScopedStream`` synchronises on entry); the current stream then waits for it
-        before anything later reads the side's outputs. Under a CUDA graph capture (Warp's or torch's) this
-        fork and join become two parallel branches of the graph.
-        """
-        if self._side_stream is None or self._in_window or rows > self._overlap_max_rows:
-            main()
-            side()
-            return
-        self._forked = True
-        current = wp.get_stream(self.device)
-        with wp.ScopedStream(self._side_stream):
-            side()
-        main()
-        current.wait_stream(self._side_stream)
-
-    # ------------------------------------------------------------------ stages
-    def _mppi(self, bufs: _Buffers, params):
-        _, _, lower, upper = self.system.device_tables(self.device)
-        S, N, R, dof = self.num_seeds, self.mppi_particles, bufs.rows, self.system.dof
-        wp.copy(bufs.sigma, bufs.sigma0)
-        bufs.best_cost.fill_(1.0e30)
-        wp.copy(bufs.best_q, bufs.q)
-        mean = bufs.q
-        for it in range(self.mppi_iters):
-            wp.launch(kmppi.mppi_sample_kernel, dim=(R * N, dof),
-                      inputs=[mean, bufs.sigma, lower, upper, N, S, self.seed * 7919 + it], outputs=[bufs.particles],
-                      device=self.device)
-            self._evaluate(bufs.particles, bufs.part, bufs, S * N, False, params)
-            wp.launch(kmppi.mppi_update_kernel, dim=(R, dof),
-                      inputs=[bufs.particles, bufs.part.cost, N, 0.2, 1e-3, 1.0],
-                      outputs=[mean, bufs.sigma, bufs.best_q, bufs.best_cost], device=self.device)
-        wp.copy(bufs.q, bufs.best_q)
-
-    def _lbfgs(self, bufs: _Buffers, params):
-        """``lbfgs_iters`` iterations; with ``early_exit``, windows of ``early_exit_every`` that stop once no
-        problem's best seed improves (``wp.capture_while``: a conditional node in a Warp graph, one flag read back
-        a window when eager); the full count inside a torch capture and when ``lbfgs_iters < 2 * early_exit_every``."""
-        S = self.num_seeds
-        bufs.count.zero_()
-        bufs.head.zero_()
-        self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
-        if bufs.line_search == "exact":  # the first direction; each iteration's acceptance computes the next
-            self._step_kernel(bufs, params, accept=False, direction=True)
-        n, w = self.lbfgs_iters, self.early_exit_every
-        if self.early_exit is None or self._full_count or n < 2 * w:
-            for _ in range(n):
-                self._lbfgs_step(bufs, params)
-            bufs.iterations_run = n
-            return
-        windows, head = n // w, n % w
-        for _ in range(head):
-            self._lbfgs_step(bufs, params)
-        P = bufs.problems
-        wp.launch(klbfgs.window_init_kernel, dim=P, inputs=[bufs.main.cost, S, windows, head],
-                  outputs=[bufs.snapshot, bufs.loop_state, bufs.loop_cond], device=self.device)
-
-        def window():
-            self._in_window = True  # no second stream inside a conditional graph node
-            try:
-                for _ in range(w):
-                    self._lbfgs_step(bufs, params)
-            finally:
-                self._in_window = False
-            wp.launch(klbfgs.window_progress_kernel, dim=P, inputs=[bufs.main.cost, S, self.early_exit],
-                      outputs=[bufs.snapshot, bufs.loop_state], device=self.device)
-            wp.launch(klbfgs.window_loop_kernel, dim=1, inputs=[w], outputs=[bufs.loop_state, bufs.loop_cond],
-                      device=self.device)
-
-        wp.capture_while(bufs.loop_cond, window)
-        bufs.iterations_run = None  # on the device: loop_state[2]
-
-    def _step_kernel(self, bufs: _Buffers, params, *, accept: bool, direction: bool):
-        """Acceptance of the last line search and/or the next direction with its trial points (one launch)."""
-        chain, _, lower, upper = self.system.device_tables(self.device)
-        exact = bufs.line_search == "exact"
-        arm_split = chain.num_ref_dof if params.mode != 0 else 0  # absolute: one Gauss-Newton block an arm
-        args = dict(inputs=[bufs.trial.cost, bufs.trial.grad, self._scales, lower, upper, 1e-4, self.max_step,
-                            int(accept), int(exact), int(direction), bufs.trial.jac, arm_split],
-                    outputs=[bufs.q, bufs.main.cost, bufs.main.grad, bufs.main.jac, bufs.s_hist, bufs.y_hist,
-                             bufs.rho, bufs.count, bufs.head, bufs.alpha, bufs.d, bufs.trial_q], device=self.device)
-        threads = kpolicy.step_threads(bufs.rows, self.system.dof, self.device)
-        if threads > 1 and self.system.dof <= klbfgs.LANES:
-            wp.launch_tiled(klbfgs.lbfgs_step_block_kernel, dim=[bufs.rows], block_dim=threads, **args)
-        else:
-            wp.launch(klbfgs.lbfgs_step_kernel, dim=bufs.rows, **args)
-
-    def _lbfgs_step(self, bufs: _Buffers, params):
-        """One L-BFGS iteration of every row: parallel line search along the current direction, acceptance,
-        history; with the exact line search the acceptance launch also computes the next direction."""
-        S, K, R = self.num_seeds, len(self.line_search_scales), bufs.rows
-        mode = bufs.line_search
-        prev = bufs.previous
-        if mode != "exact":
-            wp.copy(prev.q, bufs.q)
-            wp.copy(prev.grad, bufs.main.grad)
-        if mode == "linear":
-            for a, b in ((prev.cost, bufs.main.cost), (prev.time_value, bufs.main.time_value),
-                         (prev.time_grad, bufs.main.time_grad)):
-                wp.copy(a, b)
-        if mode != "exact":
-            self._step_kernel(bufs, params, accept=False, direction=True)
-        tr = bufs.trial
-        # the trials' gradients feed the next direction only in the exact mode; the others evaluate the accepted
-        # points again, gradient included, so their trials need values alone
-        trial_cost = lambda: self._evaluate(bufs.trial_q, tr, bufs, S * K, mode == "exact", params,  # noqa: E731
-                                            with_time=mode == "exact")
-        if mode == "values":  # the term's exact values at the trials, beside their kinematic cost
-            self._beside(R * K, trial_cost, lambda: self.time_term(bufs.trial_q, bufs.q_start, S * K, False,
-                                                                    tr.time_value, tr.time_grad))
-        else:
-            trial_cost()
-        if mode == "linear":  # first-order model of the time term around the current points
-            wp.launch(kcost.add_linearized_kernel, dim=R * K,
-                      inputs=[bufs.trial_q, bufs.q, bufs.main.time_value, bufs.main.time_grad,
-                              float(self.weights.time)], outputs=[tr.cost], device=self.device)
-        elif mode == "values":
-            wp.launch(kcost.add_value_kernel, dim=R * K, inputs=[tr.time_value, float(self.weights.time)],
-                      outputs=[tr.cost], device=self.device)
-        self._step_kernel(bufs, params, accept=True, direction=mode == "exact")
-        if mode != "exact":  # the exact cost and gradient at the accepted points
-            self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
-        if mode == "linear":  # undo steps that the model accepted but made the exact cost worse
-            wp.launch(klbfgs.guard_kernel, dim=R,
-                      inputs=[prev.q, prev.cost, prev.grad, prev.time_value, prev.time_grad],
-                      outputs=[bufs.q, bufs.main.cost, bufs.main.grad, bufs.main.time_value,
-                               bufs.main.time_grad, bufs.count], device=self.device)
-        if mode != "exact":  # curvature pair from exact gradients
-            wp.launch(klbfgs.history_kernel, dim=R, inputs=[prev.q, prev.grad, bufs.q, bufs.main.grad],
-                      outputs=[bufs.s_hist, bufs.y_hist, bufs.rho, bufs.count, bufs.head], device=self.device)
-
     def line_search_for(self, seeds: int) -> str:
         """The line-search mode (see ``time_line_search``) of problems with ``seeds`` seeds each (it depends on the
         problem's seeds, not on the batch, so that a problem's answer does not depend on the others)."""
@@ -585,15 +302,6 @@ class Solver:
         if self.device.is_cuda and seeds * len(self.line_search_scales) <= AUTO_EXACT_TRIAL_ROWS:
             return "exact"
         return "linear" if seeds >= AUTO_LINEAR_MIN_SEEDS else "values"
-
-    def _polish(self, bufs: _Buffers, mode: int):
-        if self.polish_iters <= 0:
-            return
-        chain, _, lower, upper = self.system.device_tables(self.device)
-        wp.launch(kpolish.polish_kernel, dim=bufs.rows,
-                  inputs=[chain, bufs.target, lower, upper, self._metric, self.num_seeds, mode, self.polish_iters,
-                          POLISH_DAMPING_START, POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_MAX_STEP],
-                  outputs=[bufs.main.X, bufs.d, bufs.q], device=self.device)  # bufs.d: scratch once L-BFGS is done
 
     def _start_distances(self, qs: np.ndarray) -> np.ndarray:
         """(P,) exact minimum distances [m] of the starts, on cached buffers (one small launch sequence)."""
@@ -753,100 +461,6 @@ class Solver:
             if not allowed:
                 raise InputError(msg + "; pass allow_start_in_collision=True to solve anyway")
             warnings.warn(msg + "; solving anyway", stacklevel=3)
-
-    def _core(self, bufs: _Buffers, mode: int, select: int) -> None:
-        """Every launch of a solve after the inputs are uploaded (no host synchronisation)."""
-        sysm, S = self.system, self.num_seeds
-        self._forked = False
-        wp.launch(ksel.seed_rows_kernel, dim=(bufs.rows, sysm.dof), inputs=[bufs.seeds, bufs.q_start,
-                  int(self.include_start)], outputs=[bufs.q], device=self.device)
-        if self.mppi_iters > 0:
-            self._mppi(bufs, params_from_weights(self.weights, mode=mode, limit_activation=0.05,
-                                                 margin=sysm.collision_margin))
-        params = params_from_weights(self.weights, mode=mode, margin=sysm.collision_margin)
-        self._lbfgs(bufs, params)
-        self._polish(bufs, mode)
-        self._evaluate(bufs.q, bufs.main, bufs, S, False, params, cull=1.0e9)  # exact min distances
-        ev = bufs.main
-        wp.launch(ksel.select_kernel, dim=bufs.chunk_best.shape,
-                  inputs=[ev.pos_err, ev.rot_err, ev.min_dist, ev.cost, ev.time_value, S, bufs.chunk,
-                          self.position_tolerance, self.rotation_tolerance, select],
-                  outputs=[bufs.success, bufs.metric, bufs.chunk_best], device=self.device)
-        wp.launch(ksel.select_finish_kernel, dim=bufs.problems, inputs=[bufs.metric, bufs.chunk_best],
-                  outputs=[bufs.best], device=self.device)
-        bufs.overlapped = self._forked  # a replayed graph keeps what its capture did
-        wp.launch(ksel.gather_best_kernel, dim=bufs.gathered.shape,
-                  inputs=[bufs.best, bufs.q, bufs.success, ev.pos_err, ev.rot_err, ev.min_dist, ev.cost, ev.terms,
-                          ev.time_value], outputs=[bufs.gathered], device=self.device)
-
-    def _run(self, bufs: _Buffers, mode: int, select: int) -> None:
-        """Run :meth:`_core` eagerly, or capture it once per (problems, mode, select) and replay the graph.
-
-        With the MLP time term the capture is made by torch (``torch.cuda.graph``, private
-        memory pool) with the Warp launches on the same stream; otherwise by Warp. If a
-        capture fails, the solver warns once and stays eager.
-        """
-        if not self.use_graph:
-            self._core(bufs, mode, select)
-            return
-        key = (bufs.problems, mode, select)
-        entry = self._graphs.get(key)
-        if entry is None:
-            # warm-up: loads modules, fills torch's allocator; a torch graph runs the full count (no conditional
-            # nodes), so its warm-up does too and the first call returns what the replays will
-            self._full_count = self._uses_torch()
-            try:
-                self._core(bufs, mode, select)
-            finally:
-                self._full_count = False
-            try:
-                entry = self._graphs[key] = self._capture(bufs, mode, select)
-            except Exception as e:  # noqa: BLE001 - any capture failure falls back to eager launches
-                self.use_graph = False
-                self.graph_mode = "eager"
-                warnings.warn(f"CUDA graph capture failed ({type(e).__name__}: {e}); solving without graphs",
-                              stacklevel=3)
-                return
-            return  # this call's results come from the warm-up run
-        kind, graph, stream = entry
-        if kind == "torch":
-            import torch
-
-            with torch.cuda.stream(stream):
-                graph.replay()
-        else:
-            wp.capture_launch(graph)
-
-    def _uses_torch(self) -> bool:
-        return self.time_term is not None and bool(getattr(self.time_term, "uses_torch", False))
-
-    def _capture(self, bufs: _Buffers, mode: int, select: int):
-        if self._uses_torch():
-            import torch
-
-            if not self.device.is_cuda:
-                raise RuntimeError("torch time terms are captured only on CUDA")
-            tstream = wp.stream_to_torch(wp.get_stream(self.device))
-            graph = torch.cuda.CUDAGraph()
-            self._full_count = True  # no wp.capture_while inside torch's capture: the full count runs
-            try:
-                with torch.cuda.graph(graph, stream=tstream, capture_error_mode="thread_local"):
-                    self._core(bufs, mode, select)
-            finally:
-                self._full_count = False
-            self.graph_mode = "torch"
-            return "torch", graph, tstream
-        with wp.ScopedCapture(device=self.device) as cap:
-            self._core(bufs, mode, select)
-        self.graph_mode = "warp"
-        return "warp", cap.graph, None
-
-    def _iterations_run(self, bufs: _Buffers) -> int:
-        """L-BFGS iterations of the last solve: fixed when the loop ran on the host (also in a replayed graph,
-        whose capture decided it), else counted on the device."""
-        if bufs.iterations_run is not None:
-            return int(bufs.iterations_run)
-        return int(bufs.loop_state.numpy()[2])
 
     def _collect(self, bufs: _Buffers, P: int, top_k: int, thresh: float) -> SolveResult:
         S, dof = self.num_seeds, self.system.dof

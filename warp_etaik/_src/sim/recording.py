@@ -37,18 +37,18 @@ from importlib import resources
 import numpy as np
 
 from ..model.transforms import pose_to_matrix
-from .simulate import (
+from .scene import (
     _ARM_NAMES,
     _COLORS,
     _PLAYER_COLORS,
     _WORLD,
     SceneShape,
-    SimulationResult,
     _add_arm,
     _add_attachments,
     _add_obstacles,
     _ImportMaps,
 )
+from .simulate import SimulationResult
 
 __all__ = [
     "DisplayModel",

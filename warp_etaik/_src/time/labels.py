@@ -100,7 +100,7 @@ def _label_toppra(system, q0, q1, workers):
     import toppra.constraint  # noqa: F401
     import toppra.interpolator  # noqa: F401
 
-    from .timing import toppra_times
+    from .pool import toppra_times
 
     return toppra_times(q0, q1, system, workers=workers)
 

@@ -31,7 +31,9 @@ import warp as wp
 
 from ...kernels.toppra import toppra_kernel
 from ..core.sampling import sample_times
-from .timing import Limits, TimedTrajectory, chord_knots, distinct_waypoints, tightened_limits
+from .limits import Limits, tightened_limits
+from .toppra_path import chord_knots, distinct_waypoints
+from .trajectory import TimedTrajectory
 
 __all__ = ["SplinePath", "spline_path", "toppra_splines"]
 

@@ -1,0 +1,59 @@
+"""The device buffers of one solve shape (P problems x S seeds): points, costs, line-search trials, L-BFGS history,
+MPPI particles, the early-exit state and the selection.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from ...kernels import select as ksel
+from ...kernels.cost import EvalBuffers
+from ..optim.lbfgs import LbfgsState
+
+
+class _Buffers:
+    """All device buffers of a solve with P problems x S seeds, sized by ``solver`` (a :class:`Solver`)."""
+
+    def __init__(self, solver, problems: int):
+
+        dev, sysm, dof, S = solver.device, solver.system, solver.system.dof, solver.num_seeds
+        R = problems * S
+        K, N, m = len(solver.line_search_scales), solver.mppi_particles, solver.history
+        self.problems, self.rows = problems, R
+        self.target = wp.zeros((problems, 2), dtype=wp.transform, device=dev)
+        self.q_start = wp.zeros((problems, dof), dtype=wp.float32, device=dev)
+        self.q = wp.zeros((R, dof), dtype=wp.float32, device=dev)
+        gn = solver.pose_gauss_newton
+        self.main = EvalBuffers(R, sysm, dev, True, jacobian=gn)
+        self.line_search = solver.line_search_for(S)
+        self.lbfgs = LbfgsState(R, dof, history=m, trials=K, device=dev)  # its trial_x: the line search's points
+        self.trial = EvalBuffers(R * K, sysm, dev, self.line_search == "exact", jacobian=gn)  # (see _lbfgs_step)
+        if solver.mppi_iters > 0:
+            self.particles = wp.zeros((R * N, dof), dtype=wp.float32, device=dev)
+            self.part = EvalBuffers(R * N, sysm, dev, False)
+            self.sigma = wp.zeros((R, dof), dtype=wp.float32, device=dev)
+            rng = (sysm.upper - sysm.lower).astype(np.float32)
+            self.sigma0 = wp.array(np.tile(solver.mppi_sigma * rng, (R, 1)), dtype=wp.float32, device=dev)
+            self.best_q = wp.zeros((R, dof), dtype=wp.float32, device=dev)
+            self.best_cost = wp.zeros((R, dof), dtype=wp.float32, device=dev)
+        self.previous = None
+        if self.line_search != "exact":
+            from types import SimpleNamespace
+
+            z = lambda *shape: wp.zeros(shape, dtype=wp.float32, device=dev)  # noqa: E731
+            self.previous = SimpleNamespace(q=z(R, dof), grad=z(R, dof))
+            if self.line_search == "linear":  # what the guard restores
+                self.previous.cost, self.previous.time_value, self.previous.time_grad = z(R), z(R), z(R, dof)
+        self.snapshot = wp.zeros(problems, dtype=wp.float32, device=dev)  # early exit: best cost per problem
+        self.loop_state = wp.zeros(3, dtype=wp.int32, device=dev)  # windows left, improving problems, iterations
+        self.loop_cond = wp.zeros(1, dtype=wp.int32, device=dev)
+        self.iterations_run: int | None = solver.lbfgs_iters  # None: read loop_state[2]
+        self.overlapped = False  # some evaluation of the last solve ran its time term on the second stream
+        self.success = wp.zeros(R, dtype=wp.int32, device=dev)
+        self.metric = wp.zeros(R, dtype=wp.float32, device=dev)
+        self.best = wp.zeros(problems, dtype=wp.int32, device=dev)
+        self.seeds = wp.array(solver.seeds().astype(np.float32), dtype=wp.float32, device=dev)  # (S, dof)
+        self.chunk = max(1, int(np.ceil(np.sqrt(S))))  # selection: seeds per thread, then chunks per problem
+        self.chunk_best = wp.zeros((problems, (S + self.chunk - 1) // self.chunk), dtype=wp.int32, device=dev)
+        self.gathered = wp.zeros((problems, dof + ksel.Gathered.COLUMNS), dtype=wp.float32, device=dev)

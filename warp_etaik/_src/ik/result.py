@@ -1,0 +1,79 @@
+"""What a solve returns (:class:`SolveResult`) and the float64 check of the poses it reached."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..model.system import DualArmSystem
+from ..model.transforms import pose_to_matrix, rotation_log
+
+__all__ = ["SolveResult"]
+
+
+@dataclass
+class SolveResult:
+    """Result of :meth:`Solver.solve` for P problems.
+
+    Attributes:
+        q: (P, dof) selected configuration per problem [rad].
+        success: (P,) within tolerances (certified in float64), within limits and collision-free.
+        position_error: (P,) [m]; rotation_error: (P,) [rad] (both from float64 FK of ``q``); min_distance: (P,)
+            [m].
+        cost: (P,) total cost of the selected seed.
+        terms: per-term values of the selected seed, each (P,): ``position``,
+            ``orientation``, ``limits``, ``collision`` (weighted) and ``time`` (the raw
+            time-term value in its own unit, e.g. seconds).
+        seed_index: (P,) which seed won.
+        solutions: (P, k, dof) the best ``k`` distinct solutions (``top_k``, default 1), best first;
+            ``solutions_success`` (P, k) and ``solutions_metric`` (P, k) beside them
+            (rows past the distinct solutions found repeat the best one, with success False).
+        compute_time: wall-clock seconds of the solve (synchronised).
+        info: how the solve ran: ``num_seeds``, ``problems``, ``objective``, ``select`` (the one used),
+            ``absolute``, ``device``, ``graph`` (``"warp"``, ``"torch"`` or ``"eager"``),
+            ``time_line_search`` (the mode ``"auto"`` chose), ``overlap_time_term``,
+            ``lbfgs_iterations`` (those that ran), ``fused`` (the one-launch path ran) and, fused, ``schedule``
+            (how the seeds were split over blocks: the fields of :class:`warp_etaik._src.ik.fused.Schedule`).
+    """
+
+    q: np.ndarray
+    success: np.ndarray
+    position_error: np.ndarray
+    rotation_error: np.ndarray
+    min_distance: np.ndarray
+    cost: np.ndarray
+    terms: dict
+    seed_index: np.ndarray
+    solutions: np.ndarray | None = None  # (always set by Solver.solve)
+    solutions_success: np.ndarray | None = None
+    solutions_metric: np.ndarray | None = None
+    compute_time: float = 0.0
+    info: dict = field(default_factory=dict)
+
+
+#: Most rows (problems x seeds) of one solve: row indices travel as float32 in the gathered result.
+MAX_ROWS = (1 << 24) - 1
+
+
+def _pose_errors64(system: DualArmSystem, q: np.ndarray, target: np.ndarray, absolute: bool):
+    """Position [m] and rotation [rad] errors of configurations ``q`` (B, dof) against ``target`` (B, 7) relative
+    or (B, 2, 7) absolute poses, from float64 FK (``RobotModel.body_transforms``): what success is certified on,
+    so a tolerance below float32 resolution is met in float64, not only in the kernels' float32."""
+    na = system.reference.dof
+    xr = system.reference.body_transforms(q[:, :na])[:, system.reference.tcp_body]
+    xt = system.tool.body_transforms(q[:, na:])[:, system.tool.tcp_body]
+    t = np.array(target, dtype=np.float64)
+    t[..., 3:] /= np.linalg.norm(t[..., 3:], axis=-1, keepdims=True)
+    T = pose_to_matrix(t)
+
+    def err(x, goal):
+        pe = np.linalg.norm(x[:, :3, 3] - goal[:, :3, 3], axis=1)
+        re = np.linalg.norm(rotation_log(np.swapaxes(goal[:, :3, :3], 1, 2) @ x[:, :3, :3]), axis=1)
+        return pe, re
+
+    if not absolute:
+        return err(np.linalg.inv(xr) @ xt, T)
+    pa, ra = err(xr, T[:, 0])
+    pb, rb = err(xt, T[:, 1])
+    return np.maximum(pa, pb), np.maximum(ra, rb)
