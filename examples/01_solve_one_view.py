@@ -10,7 +10,7 @@ execution time, then the move is timed with TOPP-RA.
 import numpy as np
 
 import warp_etaik as we
-from warp_etaik._src.time.timing import execution_time
+from warp_etaik.time import execution_time
 
 system = we.load_system("ur5_iiwa")
 q_start = system.sample_configurations(1, seed=0)

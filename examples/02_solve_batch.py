@@ -9,7 +9,7 @@ configuration. Prints the success rate and the mean TOPP-RA time of the moves to
 import numpy as np
 
 import warp_etaik as we
-from warp_etaik._src.time.timing import execution_time
+from warp_etaik.time import execution_time
 
 problems = 8
 system = we.load_system("dual_franka")

@@ -10,7 +10,7 @@ import json
 import os
 
 import warp_etaik as we
-from warp_etaik._src.model.robot import assets_dir
+from warp_etaik.model import assets_dir
 
 panda = os.path.join(assets_dir(), "robots", "panda")
 limits = json.load(open(os.path.join(panda, "panda.json")))  # velocity / acceleration / jerk of the data sheet

@@ -6,7 +6,8 @@ level or inside a function, relative or absolute, is an edge of the graph. The d
 
 ``kernels < core < model < time < optim < ik < plan < sim < face < apps``
 
-``face`` is the public face: ``warp_etaik/__init__.py`` and its facade modules (``warp_etaik/time.py``, ...).
+``face`` is the public face: ``warp_etaik/__init__.py`` and its facade modules (``time``, ``plan``, ``sim``, ``model``,
+``utils``).
 A module may import its own wing and the wings below it; an application (``warp_etaik.apps``) imports only the
 public face (the device code of ``warp_etaik.kernels`` included) and the other applications.
 """

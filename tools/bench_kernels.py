@@ -872,6 +872,7 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
 
     from warp_etaik import Solver
     from warp_etaik._src.ik import solver as solver_module
+    from warp_etaik.kernels import polish as kpolish
 
     options = set(inspect.signature(Solver).parameters)  # the Solver's options: its keywords or its config's
     import warp_etaik
@@ -881,7 +882,7 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
         options |= {f.name for f in dataclasses.fields(config)}
     kw = {} if iters is None else dict(lbfgs_iters=iters)
     if lm_only:
-        if not hasattr(solver_module, "POLISH_DAMPING_START"):
+        if not hasattr(kpolish, "POLISH_DAMPING_START"):
             raise Skip("this tree's pose polish is not Levenberg-Marquardt")
         kw.update(mppi_iters=0, lbfgs_iters=0, polish_iters=ctx.args.newton_ik_iters)
     if line_search is not None:

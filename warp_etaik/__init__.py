@@ -5,6 +5,7 @@ first, then tool-robot joints; SI units throughout.
 """
 
 from ._src.core.errors import EtaikError, InputError, InputTypeError
+from ._src.core.versions import __version__ as __version__
 from ._src.ik.config import LineSearch, Objective, Select, SolverConfig
 from ._src.ik.costs import CostJointLimits, CostPose, CostSphereCollision, Weights
 from ._src.ik.result import SolveResult
@@ -23,8 +24,6 @@ from ._src.time.time_terms import TimeTerm, TimeTermClosedForm, TimeTermDistance
 from ._src.time.timing import execution_time
 from ._src.time.topp import toppra_splines
 from ._src.time.trajectory import TimedTrajectory
-
-__version__ = "0.1.0"
 
 __all__ = [
     "EtaikError",

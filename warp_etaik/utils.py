@@ -1,5 +1,5 @@
 """Helpers that the applications and tools share: argument checks, atomic files, devices, torch's CPU threads,
-the commands' console output, and pose transforms.
+the commands' console output, versions, and pose transforms.
 
 Poses are ``[x, y, z, qx, qy, qz, qw]`` (metres, unit quaternions); matrices are ``(..., 4, 4)`` homogeneous.
 """
@@ -17,6 +17,7 @@ from ._src.core.console import (
 from ._src.core.devices import torch_device, warp_device
 from ._src.core.files import atomic_write, json_safe, write_json
 from ._src.core.threads import SMALL_BATCH_ROWS, check_threads, torch_threads, torch_threads_for
+from ._src.core.versions import distribution_versions, module_versions, package_version
 from ._src.model.transforms import (
     look_at_pose,
     matrix_to_pose,
@@ -36,10 +37,13 @@ __all__ = [
     "check_int",
     "check_real",
     "check_threads",
+    "distribution_versions",
     "json_safe",
     "look_at_pose",
     "matrix_to_pose",
     "matrix_to_quat",
+    "module_versions",
+    "package_version",
     "pose_to_matrix",
     "progress_bar",
     "quat_to_matrix",

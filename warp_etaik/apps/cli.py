@@ -1,6 +1,6 @@
 """The ``warp-etaik`` command line: scan, view, dataset, train, evaluate.
 
-Every subcommand takes ``--quiet``, ``--no-progress`` and ``--verbose`` (see :mod:`warp_etaik.console`);
+Every subcommand takes ``--quiet``, ``--no-progress`` and ``--verbose`` (see :mod:`warp_etaik.utils`);
 bad input prints one ``error:`` line and exits with status 2.
 """
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ..utils import HelpFormatter, add_output_arguments
+from ..utils import HelpFormatter, add_output_arguments, package_version
 
 __all__ = ["build_parser", "main"]
 
@@ -52,7 +52,7 @@ def _add_scan(sub):
                         "the flag alone: none)")
     p.add_argument("--device", help="Warp device, e.g. cpu or cuda:0 (default: Warp's default device)")
     p.add_argument("--threads", type=int, default=None,
-                   help="torch CPU threads for the MLP time model (default: warp_etaik.threads.torch_threads_for, one "
+                   help="torch CPU threads for the MLP time model (default: warp_etaik.utils.torch_threads_for, one "
                         "thread for batches of up to 65536 problems x seeds, as a scan's)")
     p.add_argument("--seed", type=int, default=d.seed, help="solver seed")
     p.add_argument("--out", default=d.out, help="output folder")
@@ -130,21 +130,10 @@ def _add_optional(sub, module: str, name: str, help_: str):
     p.set_defaults(func=getattr(mod, f"run_{name}"))
 
 
-def _version() -> str:
-    from importlib import metadata
-
-    try:
-        return metadata.version("warp-etaik")
-    except metadata.PackageNotFoundError:  # run from a source tree that is not installed
-        from .. import __version__
-
-        return __version__
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="warp-etaik", description="Execution-time-aware dual-arm IK on Warp",
                                      formatter_class=HelpFormatter)
-    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_scan(sub)
     _add_view(sub)

@@ -35,7 +35,6 @@ import contextlib
 import json
 import math
 import os
-import platform
 import sys
 import time
 import warnings
@@ -47,6 +46,7 @@ import numpy as np
 from ..plan import register_trajopt_labeler
 from ..time import LABELERS, Labeler, LabelResult, get_labeler, register_labeler
 from ..time import RESERVED_COLUMNS as _RESERVED
+from ..utils import module_versions
 from .dataset_files import (
     _FORMAT_VERSION,
     _META,
@@ -61,6 +61,7 @@ from .dataset_files import (
     _write_json,
     _write_npz,
 )
+from .label_checks import _cross_check, _straight_line_stats
 from .pair_sampling import LOCAL_SCALE, _stream_seed, sample_pairs
 
 __all__ = [
@@ -83,18 +84,6 @@ def label_pairs(labels: str | Labeler, system, q0, q1, *, workers: int | None = 
 # ---------------------------------------------------------------------------
 # meta data
 # ---------------------------------------------------------------------------
-
-
-def _versions() -> dict:
-    out = {"python": platform.python_version(), "numpy": np.__version__}
-    for mod in ("warp", "toppra", "ruckig", "torch", "scipy"):
-        with contextlib.suppress(Exception):
-            out[mod] = __import__(mod).__version__
-    with contextlib.suppress(Exception):
-        from .. import __version__
-
-        out["warp_etaik"] = __version__
-    return out
 
 
 def _limits(system) -> dict:
@@ -138,7 +127,7 @@ def _new_meta(system, labeler: Labeler, *, pairs: int, seed: int, shard_size: in
         "shard_size": int(shard_size),
         "num_shards": math.ceil(pairs / shard_size),
         "shards": {},
-        "versions": _versions(),
+        "versions": module_versions(("numpy", "warp", "toppra", "ruckig", "torch", "scipy")),
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "complete": False,
     }
@@ -157,22 +146,6 @@ def _check_resume(folder: str, old: dict, new: dict) -> None:
 # ---------------------------------------------------------------------------
 # building
 # ---------------------------------------------------------------------------
-
-
-def _relative_disagreement(t: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    return np.abs(t - ref) / np.maximum(np.abs(ref), 1e-9)
-
-
-def _cross_check(system, q0, q1, t, n: int) -> dict | None:
-    """Relative disagreement of the first ``n`` labels with the closed form."""
-    if n <= 0 or len(t) == 0:
-        return None
-    from ..time import execution_time
-
-    k = min(n, len(t))
-    ref = execution_time(system, q0[:k], q1[:k], method="closed_form")
-    rel = _relative_disagreement(t[:k], ref)
-    return {"pairs": int(k), "sum_rel": float(rel.sum()), "max_rel": float(rel.max())}
 
 
 def _label_in_batches(labeler: Labeler, system, q0, q1, workers: int, batch: int, bar) -> LabelResult:
@@ -207,28 +180,6 @@ def _build_shard(ctx: _Run, index: int, bar) -> dict:
     if stats is not None:
         info["straight_line"] = stats
     return info
-
-
-def _straight_line_stats(t: np.ndarray, extra: dict) -> dict | None:
-    """Straight-line collision counts and detour sums of one shard (labels with a ``straight_free`` column).
-
-    Collision-free planner labels (``--labels trajopt``) store per pair ``straight_free`` (the straight
-    line is collision-free), ``plan_success`` and ``straight_time`` (closed-form straight-line time [s]).
-    The detour penalty of a pair is its label / ``straight_time`` (pairs with ``straight_time > 0``
-    that were planned successfully). Returns ``None`` for labels without ``straight_free``.
-    """
-    if "straight_free" not in extra:
-        return None
-    t = np.asarray(t, dtype=np.float64)
-    free = np.asarray(extra["straight_free"]).astype(bool)
-    ok = np.asarray(extra.get("plan_success", np.ones(len(t), dtype=bool))).astype(bool)
-    st = np.asarray(extra.get("straight_time", np.full(len(t), np.nan)), dtype=np.float64)
-    pos = ok & np.isfinite(st) & (st > 0.0)
-    ratio = np.where(pos, t / np.where(pos, st, 1.0), 0.0)
-    planned = pos & ~free
-    return {"pairs": int(len(t)), "colliding": int((~free).sum()), "failed": int((~ok).sum()),
-            "detour_sum_colliding": float(ratio[planned].sum()), "detour_pairs_colliding": int(planned.sum()),
-            "detour_sum_all": float(ratio[pos].sum()), "detour_pairs_all": int(pos.sum())}
 
 
 @dataclass

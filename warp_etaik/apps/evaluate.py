@@ -41,7 +41,7 @@ from dataclasses import asdict
 
 import numpy as np
 
-from ..utils import atomic_write, json_safe, write_json
+from ..utils import atomic_write, distribution_versions, json_safe, write_json
 from .experiments import (
     DEFAULTS,
     EXPERIMENTS,
@@ -64,17 +64,9 @@ __all__ = [
 ]
 
 
-def _versions() -> dict:
-    from importlib import metadata
-
-    out = dict(python=platform.python_version())
-    for key, dist in (("warp", "warp-lang"), ("newton", "newton"), ("torch", "torch"), ("toppra", "toppra"),
-                      ("numpy", "numpy"), ("warp_etaik", "warp-etaik")):
-        try:
-            out[key] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            out[key] = None
-    return out
+#: The libraries whose versions a result records: key -> distribution.
+_DISTRIBUTIONS = dict(warp="warp-lang", newton="newton", torch="torch", toppra="toppra", numpy="numpy",
+                      warp_etaik="warp-etaik")
 
 
 def _device_name(device) -> str:
@@ -376,7 +368,7 @@ def evaluate(cfg: EvalConfig) -> dict:
     inst = make_instances(system, cfg, log)
     report = dict(
         complete=False, experiment=cfg.experiment, command=_command_line(cfg), date=time.strftime("%Y-%m-%d %H:%M:%S"),
-        device=_device_name(cfg.device), versions=_versions(),
+        device=_device_name(cfg.device), versions=distribution_versions(_DISTRIBUTIONS),
         settings=dict(asdict(cfg), enable=list(d["enable"]), system=system.name), system=system.fingerprint(),
         joint_names=system.joint_names, models=model_info, notes=notes, instances=inst, rows=[], headline={})
     md_path = os.path.join(out, "results.md")
@@ -471,7 +463,7 @@ def add_evaluate_arguments(p) -> None:
                    help="iterations of the collision-free planner (collision)")
     p.add_argument("--workers", type=int, help="TOPP-RA / planner processes (default: all cores)")
     p.add_argument("--threads", type=int, default=None,
-                   help="torch CPU threads for the MLP rows (default: warp_etaik.threads.torch_threads_for per solve, "
+                   help="torch CPU threads for the MLP rows (default: warp_etaik.utils.torch_threads_for per solve, "
                         "one thread for up to 65536 problems x seeds, else torch's default)")
     p.add_argument("--device", help="Warp device, e.g. cpu or cuda:0 (default: Warp's default device)")
     p.add_argument("--seed", type=int, default=EvalConfig.seed, help="seed of the instances and solvers")

@@ -104,7 +104,7 @@ class EvalConfig:
         resume: Keep the finished rows of an interrupted run in ``out`` (its ``results.json`` must
             have the same settings) and run only the rest.
         progress: Progress bars (one per row, on stderr); log: progress lines (one per finished row).
-        threads: torch CPU threads for the MLP rows (``None``: :func:`~warp_etaik.threads.torch_threads_for` of
+        threads: torch CPU threads for the MLP rows (``None``: :func:`~warp_etaik.utils.torch_threads_for` of
             each solve's problems x seeds).
     """
 

@@ -12,7 +12,7 @@ Per method (``eta-ik``, ``distance``, ``closed-form``, ``pose``):
 5. the best chain is timed exactly with TOPPRA, every move checked densely for
    collisions, and the whole scan simulated in Newton with joint PD control;
 6. with ``export``, the main method's moves are written for a controller (per move and
-   arm, ``trajectory_msgs/JointTrajectory``-shaped JSON and CSV; see :mod:`warp_etaik.export`).
+   arm, ``trajectory_msgs/JointTrajectory``-shaped JSON and CSV; see :mod:`warp_etaik.time`).
 """
 
 from __future__ import annotations
@@ -46,14 +46,14 @@ class ScanConfig:
     Attributes:
         system: Bundled system name or system file.
         views: Number of views on the sphere cap (ignored with ``views_file``).
-        views_file: JSON/CSV file of relative poses (see :mod:`warp_etaik.viewpoints`).
+        views_file: JSON/CSV file of relative poses (see :mod:`warp_etaik.apps.viewpoints`).
         standoff: Sensor distance from the object centre [m].
         cap_angle: Half-angle of the cap of views [deg].
         method: Main method; ``compare``: methods to compare against.
         num_seeds: Seeds per IK problem; ``top_k``: candidates kept per view and start.
         reorder: Also optimise the order of the views.
         joint: Also optimise the configurations of all views together for the chain's total time (sequence-level
-            ETA-IK, :func:`~warp_etaik.sequence.solve_sequence`, from the best of the other plans); not for
+            ETA-IK, :func:`~warp_etaik.plan.solve_sequence`, from the best of the other plans); not for
             methods without a time term.
         simulate: Validate the executed scan in Newton.
         model: Time-model checkpoint for ``eta-ik`` (default: the bundled one).
@@ -66,11 +66,11 @@ class ScanConfig:
         progress: Progress bars (on stderr); log: progress lines (such as the note that the first run
             compiles the simulation kernels).
         force: Replace a complete ``report.json`` in ``out`` (refused otherwise).
-        threads: torch CPU threads for the MLP time model (``None``: :func:`~warp_etaik.threads.torch_threads_for`
+        threads: torch CPU threads for the MLP time model (``None``: :func:`~warp_etaik.utils.torch_threads_for`
             of a solve's starts x seeds, one thread for a scan's batches).
         export: Folder for the main method's moves as a controller takes them (``None``: none):
             ``move_<k>_<arm>.json`` and ``.csv`` per move ``k`` and arm, and ``index.json``
-            (:func:`~warp_etaik.export.export_moves`).
+            (:func:`~warp_etaik.time.export_moves`).
         export_rate: Control rate of the exported moves [Hz].
     """
 
@@ -340,7 +340,7 @@ def _total(plan) -> float:
 
 
 def _joint_plan(solver, table, views, q0, best, top_k):
-    """Sequence-level ETA-IK (:func:`~warp_etaik.sequence.solve_sequence`) from the best plan's chain: every view
+    """Sequence-level ETA-IK (:func:`~warp_etaik.plan.solve_sequence`) from the best plan's chain: every view
     re-solved for both its moves; the new configurations join the candidate layers (appended, so the other plans'
     choices stay valid) and the chain is planned again over them in the best plan's order (so it is never worse).
     Returns ``(plan, table)``; ``table.candidates`` are the new layers."""

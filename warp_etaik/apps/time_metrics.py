@@ -97,7 +97,7 @@ def evaluate_predictors(model: TimeModel, meta: dict, q0, q1, t, *, rank_set=Non
         q0, q1: (N, dof) held-out starts and goals [rad].
         t: (N,) their label times [s].
         rank_set: ``(starts (S, dof), goals (S, G, dof), t (S, G))`` held-out same-start groups
-            (from :func:`~warp_etaik.dataset.load_rank_set`), optionally with a fourth item, the
+            (from :func:`~warp_etaik.apps.dataset_files.load_rank_set`), optionally with a fourth item, the
             dict of its extra columns (``load_rank_set(..., columns=True)``), or ``None`` to rank
             random pairs of held-out rows instead. Goals whose ``plan_success`` column is False
             (the planner found no path, so the label is no execution time) are left out.

@@ -1,6 +1,6 @@
 """Training, evaluation and hyper-parameter sweep of the execution-time model.
 
-``warp-etaik train --data DIR --out model.pt`` fits a :class:`~warp_etaik.time_model.TimeModel`
+``warp-etaik train --data DIR --out model.pt`` fits a :class:`~warp_etaik.time.TimeModel`
 to a data set written by ``warp-etaik dataset``: MSE on normalised targets, a seeded
 validation split, Adam with a cosine (or reduce-on-plateau) learning-rate schedule, early
 stopping, and the best model checkpointed atomically after every improvement. The
@@ -52,7 +52,7 @@ class TrainConfig:
         lr: Peak learning rate (Adam).
         width: Hidden width.
         depth: Hidden layers.
-        activation: Smooth activation name (see :class:`~warp_etaik.time_model.TimeModel`).
+        activation: Smooth activation name (see :class:`~warp_etaik.time.TimeModel`).
         weight_decay: AdamW weight decay.
         val_fraction: Fraction of the pairs held out for validation.
         patience: Stop after this many epochs without a better validation loss.
@@ -61,7 +61,7 @@ class TrainConfig:
         seed: Seed of the split, the initial weights and the batch order.
         base: ``"none"`` (the network predicts the time) or ``"closed_form"`` (it predicts the
             residual over the smoothed exact straight-line time; see
-            :class:`~warp_etaik.time_model.TimeModel`).
+            :class:`~warp_etaik.time.TimeModel`).
     """
 
     epochs: int = 100
@@ -98,7 +98,7 @@ class TrainConfig:
 
 
 def signature_from_meta(meta: dict) -> dict:
-    """The :func:`~warp_etaik.time_model.system_signature` of a data set's system, from its ``meta.json``."""
+    """The :func:`~warp_etaik.time.system_signature` of a data set's system, from its ``meta.json``."""
     sig = dict(meta["system"])
     lim = meta["limits"]
     sig.update(velocity=lim["velocity"], acceleration=lim["acceleration"], jerk=lim.get("jerk"))

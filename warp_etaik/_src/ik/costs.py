@@ -2,7 +2,7 @@
 
 ``f(q) = w_p * pose_position + w_o * pose_orientation + w_t * time_term
 + w_b * joint_limits + w_c * collision``. The kinematic terms run in one fused
-Warp kernel (``kernels/cost.py``); the time term is pluggable (``warp_etaik.time_terms``).
+Warp kernel (``kernels/cost.py``); the time term is pluggable (``warp_etaik.time``).
 """
 
 from __future__ import annotations

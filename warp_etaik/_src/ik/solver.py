@@ -89,7 +89,7 @@ class Solver(StagedSolve):
         lbfgs_iters: L-BFGS iterations (fixed count). ``None`` (default): :data:`LBFGS_ITERS_TIME` (35) for time
             objectives with ``pose_gauss_newton``, :data:`LBFGS_ITERS` (100) otherwise (by default the distance
             surrogate and pose only, which run plain L-BFGS).
-        weights: :class:`~warp_etaik.costs.Weights`; ``weights.time`` scales the time term.
+        weights: :class:`~warp_etaik.Weights`; ``weights.time`` scales the time term.
         position_tolerance: Success threshold [m].
         rotation_tolerance: Success threshold [rad].
         device: Warp device (``"cpu"``, ``"cuda:0"``); default: Warp's default device.

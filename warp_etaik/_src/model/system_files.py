@@ -17,7 +17,7 @@ from .system import Attachment, DualArmSystem
 from .transforms import validate_poses
 from .urdf import rpy_to_matrix
 
-__all__ = ["load_system", "bundled_system_names"]
+__all__ = ["bundled_system_names", "load_system", "system_options"]
 
 
 def bundled_system_names() -> list[str]:

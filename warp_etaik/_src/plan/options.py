@@ -39,7 +39,7 @@ class TrajOptOptions:
             :func:`estimated_time`); the fastest verified trajectory wins.
         gridpoints: TOPP-RA grid points (per segment for straight lines).
         timing: Who time-parameterises the spline candidates: ``"warp"`` (the batched TOPP-RA
-            kernel of :mod:`warp_etaik.topp`, one launch for all candidates) or ``"toppra"`` (the
+            kernel of :mod:`warp_etaik.time`, one launch for all candidates) or ``"toppra"`` (the
             ``toppra`` package on the process pool, the reference). Straight lines and the
             piecewise-linear fallback always use ``toppra``.
         spline_subdivisions: Grid steps per spline interval of the Warp TOPP-RA (at least

@@ -62,7 +62,7 @@ def polyline_min_distance(system: DualArmSystem, polylines, *, step: float = 0.0
     """Smallest signed distance along piecewise-linear joint paths, checked densely.
 
     Each segment is sampled at ``max(1, ceil(max_j |dq_j| / step)) + 1`` equally spaced
-    points, ends included (the sampling of :func:`warp_etaik.sequence.straight_line_clear`).
+    points, ends included (the sampling of :func:`warp_etaik.plan.straight_line_clear`).
 
     Args:
         system: The dual-arm system.

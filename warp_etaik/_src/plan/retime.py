@@ -46,7 +46,7 @@ def limit_ratios(tr: TimedTrajectory, velocity: np.ndarray, acceleration: np.nda
 def _time_task(task) -> tuple[TimedTrajectory | None, str]:
     """One TOPP-RA job ``(kind, nodes, velocity, acceleration, dt, gridpoints, tol)`` -> (trajectory, error).
 
-    ``"straight"`` is exactly :func:`~warp_etaik.timing.execution_time` (TOPP-RA) on the line. For a
+    ``"straight"`` is exactly :func:`~warp_etaik.time.execution_time` (TOPP-RA) on the line. For a
     path, where the samples exceed a limit by more than ``tol`` (TOPP-RA enforces its constraints
     on a grid only), TOPP-RA runs again with that limit divided by the overshoot (twice at most).
     """

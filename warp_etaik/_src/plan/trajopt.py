@@ -25,14 +25,14 @@ joint path, its time-optimal (TOPP-RA) trajectory and the duration, or a clear f
    velocity and acceleration limits (and jerk with ``jerk=True``). Nothing unverified is
    returned as a success.
 5. TOPP-RA of the spline candidates runs on Warp, all candidates of the batch in one launch
-   (:func:`warp_etaik.topp.toppra_splines`, ``options.timing="warp"``, the default); the straight
+   (:func:`warp_etaik.time.toppra_splines`, ``options.timing="warp"``, the default); the straight
    lines, the piecewise-linear fallback and ``options.timing="toppra"`` use the ``toppra`` package on
-   a process pool (``workers``), like :func:`warp_etaik.timing.toppra_times`.
+   a process pool (``workers``), like :func:`warp_etaik.time.toppra_times`.
 
 :func:`collision_aware_time` gives the durations only (``inf`` for failures);
 :func:`execution_times_straight_and_collision_free` gives, per start-goal row, the straight-line
 TOPP-RA time beside the collision-free one (the two columns of the paper's Table exp_2); and the
-data-set label method ``"trajopt"`` (registered by :mod:`warp_etaik.dataset` in :mod:`warp_etaik.labels`,
+data-set label method ``"trajopt"`` (registered by :mod:`warp_etaik.apps.dataset` in :mod:`warp_etaik.time`,
 see :func:`register_trajopt_labeler`) labels start-goal pairs with them.
 """
 
@@ -368,7 +368,7 @@ def register_trajopt_labeler(name: str = "trajopt", *, overwrite: bool = True, *
         **plan_kw: Keyword arguments of :func:`plan_collision_free` (recorded as the label options).
 
     Returns:
-        The registered :class:`~warp_etaik.labels.Labeler`.
+        The registered :class:`~warp_etaik.time.Labeler`.
     """
     kw = {k: v for k, v in plan_kw.items() if k not in ("workers", "stats")}
     options = {k: v for k, v in kw.items() if k not in ("device", "options")}

@@ -133,7 +133,7 @@ def build_newton_model(system, *, device="cpu", ke=DEFAULT_KE, kd=DEFAULT_KD, ar
     (``system.fixed_pairs`` with ``kept == 0``: their distance no joint changes) are filtered.
 
     Args:
-        system: A :class:`~warp_etaik.system.DualArmSystem`.
+        system: A :class:`~warp_etaik.DualArmSystem`.
         device: Warp device of the model.
         ke: Joint PD stiffness, scalar or (dof,) per system joint [N m/rad or N/m];
             frozen joints get the first value.

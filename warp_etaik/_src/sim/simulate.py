@@ -1,12 +1,12 @@
 """Newton validation of timed joint trajectories: PD tracking, contacts, recordings.
 
-A :class:`~warp_etaik.system.DualArmSystem` is rebuilt as a Newton model (both arms
+A :class:`~warp_etaik.DualArmSystem` is rebuilt as a Newton model (both arms
 from their URDF collision geometry, fixed bases, world obstacles as static shapes,
 attachments as shapes on their links). :func:`simulate` drives the joints along a
 timed trajectory with joint PD drives plus gravity compensation (optionally the full
 computed-torque feed-forward; Featherstone, gravity on), then checks the *executed*
 motion: joint tracking error, relative TCP pose, Newton's collision pipeline and, as a
-cross-check, the library's own sphere model. :func:`warp_etaik.recording.write_recording` writes what
+cross-check, the library's own sphere model. :func:`warp_etaik.sim.write_recording` writes what
 happened as a self-contained HTML player, a time-sampled USD stage and a replayable recording (through
 Newton's ``ViewerUSD`` and ``ViewerFile``) or a GLB snapshot. See ``docs/simulation.md``.
 
@@ -96,7 +96,7 @@ class SimulationResult:
         record_t: (N_rec,) times of the recorded frames [s].
         body_poses: (N_rec, body_count, 7) Newton body poses at ``record_t``.
         body_labels: (body_count,) labels of the Newton bodies.
-        shapes: The scene's collision shapes (for :func:`warp_etaik.recording.write_recording`).
+        shapes: The scene's collision shapes (for :func:`warp_etaik.sim.write_recording`).
         tolerance: Penetration tolerance used [m].
         stats: Simulation settings and timings (``steps``, ``wall_time_s``,
             ``steps_per_second``, ``dt``, ``substeps``, ``ke``, ``kd``...).
@@ -196,10 +196,10 @@ def simulate(system, trajectory, *, device="cpu", dt: float = DEFAULT_DT, subste
     model) and Newton's collision pipeline distances.
 
     Args:
-        system: A :class:`~warp_etaik.system.DualArmSystem`.
+        system: A :class:`~warp_etaik.DualArmSystem`.
         trajectory: Object with ``t (N,)`` [s], ``q (N, dof)`` [rad] and ``qd (N, dof)``
             [rad/s] (``qd`` optional: finite differences); e.g. a
-            :class:`~warp_etaik.timing.TimedTrajectory`.
+            :class:`~warp_etaik.time.TimedTrajectory`.
         device: Warp device.
         dt: Control period [s] (targets and gravity compensation updated).
         substeps: Physics steps per control period.

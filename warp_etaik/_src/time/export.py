@@ -1,7 +1,7 @@
 """Trajectories a controller takes: per arm, in the shape of ``trajectory_msgs/JointTrajectory``.
 
 :func:`joint_trajectories` (also :meth:`TimedTrajectory.to_joint_trajectory
-<warp_etaik.timing.TimedTrajectory.to_joint_trajectory>`) resamples a timed joint trajectory of a
+<warp_etaik.time.TimedTrajectory.to_joint_trajectory>`) resamples a timed joint trajectory of a
 system at a control rate and splits it per arm into dicts::
 
     {"joint_names": [...],                      # the arm's URDF joint names
@@ -59,7 +59,7 @@ def arm_groups(system) -> list[tuple[str, slice, list[str]]]:
     """The arms of a system: ``(arm name, slice of its joints in q, its joint names)`` each.
 
     A :class:`~warp_etaik.DualArmSystem` has ``"reference"`` and ``"tool"`` (the URDF joint names); any other
-    system-like object (such as :class:`~warp_etaik.timing.Limits`) is one arm, ``"arm"``, with the object's
+    system-like object (such as :class:`~warp_etaik.time.Limits`) is one arm, ``"arm"``, with the object's
     ``joint_names`` if it has them, else ``joint_0``, ``joint_1``, ...
     """
     arms = [(name, getattr(system, name, None)) for name in ("reference", "tool")]
@@ -84,7 +84,7 @@ def resample(traj, rate_hz: float = DEFAULT_RATE_HZ) -> tuple[np.ndarray, np.nda
     its own.
 
     Args:
-        traj: a :class:`~warp_etaik.timing.TimedTrajectory` (``t`` (N,) [s], ``q``, ``qd``, ``qdd`` (N, dof)).
+        traj: a :class:`~warp_etaik.time.TimedTrajectory` (``t`` (N,) [s], ``q``, ``qd``, ``qdd`` (N, dof)).
         rate_hz: sampling rate [Hz], positive.
 
     Returns:
@@ -153,7 +153,7 @@ def joint_trajectories(traj, system, *, rate_hz: float = DEFAULT_RATE_HZ,
     """A timed trajectory of ``system`` as one ``trajectory_msgs/JointTrajectory``-shaped dict per arm.
 
     Args:
-        traj: a :class:`~warp_etaik.timing.TimedTrajectory` of all the system's joints.
+        traj: a :class:`~warp_etaik.time.TimedTrajectory` of all the system's joints.
         system: the system it moves (see :func:`arm_groups`, :func:`check_limits`).
         rate_hz: control rate [Hz] of the points (:func:`resample`); the last point is at the end.
         tolerance: relative tolerance of the velocity and acceleration checks.
@@ -212,7 +212,7 @@ def export_moves(folder: str, system, trajs, *, rate_hz: float = DEFAULT_RATE_HZ
     Args:
         folder: output folder (created if missing).
         system: the system the trajectories move.
-        trajs: one :class:`~warp_etaik.timing.TimedTrajectory` per move.
+        trajs: one :class:`~warp_etaik.time.TimedTrajectory` per move.
         rate_hz: control rate [Hz].
         tolerance: relative tolerance of the velocity and acceleration checks.
         moves: optional JSON-able facts per move (such as the view it goes to), merged into its index entry.

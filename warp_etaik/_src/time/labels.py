@@ -2,7 +2,7 @@
 
 A label method times pairs of configurations (``q0 -> q1``, rest to rest) for the time model's training data. The
 built-in ones time the straight joint line (TOPP-RA, the exact trapezoid, the double-S, Ruckig); the collision-free
-planner registers ``"trajopt"`` (:func:`warp_etaik.trajopt.register_trajopt_labeler`). This module depends on
+planner registers ``"trajopt"`` (:func:`warp_etaik.plan.register_trajopt_labeler`). This module depends on
 nothing above the timing layer, so the planner can register itself without importing the data-set code.
 """
 

@@ -388,17 +388,17 @@ def bundled_model_path(name: str) -> str | None:
 
 
 def atomic_torch_save(obj, path: str) -> None:
-    """``torch.save(obj)`` to ``path`` atomically (:func:`warp_etaik.files.atomic_write`)."""
+    """``torch.save(obj)`` to ``path`` atomically (:func:`warp_etaik.utils.atomic_write`)."""
     from ..core.files import atomic_write
 
     atomic_write(path, lambda f: torch.save(obj, f))
 
 
 def cpu_threads_for(rows: int) -> int | None:
-    """torch CPU threads for an MLP pass of ``rows`` rows: :func:`warp_etaik.threads.torch_threads_for` (one
+    """torch CPU threads for an MLP pass of ``rows`` rows: :func:`warp_etaik.utils.torch_threads_for` (one
     thread for small batches) while torch runs on its default count, else ``None`` (keep the count: a caller
     chose it, such as ``--threads``, ``torch.set_num_threads`` or an enclosing
-    :func:`~warp_etaik.threads.torch_threads`)."""
+    :func:`~warp_etaik.utils.torch_threads`)."""
     if torch.get_num_threads() != _threads._torch_default():
         return None
     return _threads.torch_threads_for(rows)

@@ -108,7 +108,7 @@ def _add_weighted_kernel(
 class TimeTermTwoSided(TimeTerm):
     """The time of both moves at a configuration of a chain: ``base(q_prev -> q) + w base(q_next -> q)``.
 
-    For :func:`warp_etaik.sequence.solve_sequence`: a view's configuration ``q`` is optimised for the move in from
+    For :func:`warp_etaik.plan.solve_sequence`: a view's configuration ``q`` is optimised for the move in from
     the previous view's configuration ``q_prev`` and the move on to the next view's, ``q_next`` (both (P, dof)
     [rad], set with :meth:`set_anchors` before each solve), the second weighted per problem by ``w`` (0 for the
     last view of a chain). The problem's own start is not an anchor: the solver passes the view's current

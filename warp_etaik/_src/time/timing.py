@@ -33,9 +33,10 @@ the path coordinate, whose velocity, acceleration and jerk limits are the
 tightest joint's along the line (:func:`line_limits`). Its times are Ruckig's
 own wherever Ruckig phase-synchronises the joints, and equal ``"jerk"``'s.
 
-Also here: :func:`toppra_time_along_path` (time-parameterise any joint path),
-:func:`toppra_times` (process-pool batch labeller for data sets) and the small
-:class:`Limits` container for users without a robot system object.
+Beside it in this layer: ``toppra_path.py`` (:func:`toppra_time_along_path`, time-parameterise any joint
+path), ``pool.py`` (:func:`toppra_times`, the process-pool batch labeller for data sets), ``limits.py`` (the small
+:class:`Limits` container for users without a robot system object), ``trajectory.py``, ``profiles.py`` and
+``ruckig_move.py``.
 
 Any object with attributes ``dof`` (int), ``velocity_limits``,
 ``acceleration_limits`` and ``jerk_limits`` (array-likes of shape (dof,),
@@ -65,7 +66,6 @@ __all__ = [
     "execution_time",
     "smooth_time_error_bound",
 ]
-
 
 
 _METHODS = ("toppra", "closed_form", "jerk", "ruckig")
@@ -177,7 +177,7 @@ def execution_time(
 
     Raises:
         ValueError: on bad shapes, DoF mismatch, NaN, a joint value beyond
-            :data:`~warp_etaik.system.MAX_MAGNITUDE`, non-positive limits, unknown
+            :data:`~warp_etaik._src.model.system.MAX_MAGNITUDE`, non-positive limits, unknown
             ``method``, ``"jerk"`` or ``"ruckig"`` without jerk limits, non-positive ``dt``, or, for a
             ``system`` with position limits (``lower``, ``upper``: a
             :class:`~warp_etaik.DualArmSystem`), a start or goal more than

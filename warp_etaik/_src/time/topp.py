@@ -42,7 +42,8 @@ class SplinePath:
     """A cubic spline through joint waypoints, parameterised by chord time.
 
     Attributes:
-        nodes: (N, dof) waypoints [rad], consecutive repeats dropped (:func:`~warp_etaik.timing.distinct_waypoints`).
+        nodes: (N, dof) waypoints [rad], consecutive repeats dropped
+            (:func:`~warp_etaik._src.time.toppra_path.distinct_waypoints`).
         knots: (N,) path parameter at the waypoints [s] (cumulative chord time at full velocity).
         spline: The ``scipy.interpolate.CubicSpline`` (``None`` for a single waypoint or a bad spline).
         bad: scipy could not build the spline (waypoints that differ by round-off only).
@@ -151,9 +152,9 @@ def toppra_splines(
 
     Args:
         paths: Sequence of (N_k, dof) waypoint arrays [rad] (N_k >= 1; consecutive rows within
-            :data:`~warp_etaik.timing.WAYPOINT_TOLERANCE` are one waypoint; one waypoint gives a single
+            :data:`~warp_etaik._src.time.toppra_path.WAYPOINT_TOLERANCE` are one waypoint; one waypoint gives a single
             static sample).
-        limits: A :class:`~warp_etaik.timing.Limits` or a system (velocity [rad/s] and
+        limits: A :class:`~warp_etaik.time.Limits` or a system (velocity [rad/s] and
             acceleration [rad/s^2] limits of all dof joints).
         dt: Sampling period of the trajectories [s] (the end point is always included).
         gridpoints: Smallest number of grid points per path.

@@ -62,7 +62,7 @@ class TimedTrajectory:
 
         Returns:
             ``{arm: {"joint_names": [...], "points": [{"positions", "velocities", "accelerations",
-            "time_from_start"}, ...]}}`` ([rad], [rad/s], [rad/s^2], [s]); see :mod:`warp_etaik.export`.
+            "time_from_start"}, ...]}}`` ([rad], [rad/s], [rad/s^2], [s]); see :mod:`warp_etaik.time`.
 
         Raises:
             ValueError: for a bad ``rate_hz`` or ``tolerance``, or a sample beyond the system's position,
