@@ -72,8 +72,9 @@ def imports_of(name: str, source: str, is_package: bool, modules) -> set[str]:
 
 def import_graph() -> dict[str, set[str]]:
     modules = module_files()
-    return {m: imports_of(m, f.read_text(encoding="utf-8"), f.name == "__init__.py", modules)
-            for m, f in modules.items()}
+    return {
+        m: imports_of(m, f.read_text(encoding="utf-8"), f.name == "__init__.py", modules) for m, f in modules.items()
+    }
 
 
 def layer_of(module: str) -> str:
@@ -102,7 +103,7 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
         stack.append(m)
         for n in sorted(graph.get(m, ())):
             if state.get(n) == 1:
-                return stack[stack.index(n):] + [n]
+                return stack[stack.index(n) :] + [n]
             if n not in state and (c := visit(n)):
                 return c
         stack.pop()
@@ -176,8 +177,20 @@ def test_finds_upward_and_app_edges():
 
 
 def test_reads_every_kind_of_import():
-    modules = {f"{PACKAGE}{s}" for s in ("", "._src", "._src.ik", "._src.ik.solver", "._src.model",
-                                         "._src.model.system", "._src.core", "._src.core.files", ".time")}
+    modules = {
+        f"{PACKAGE}{s}"
+        for s in (
+            "",
+            "._src",
+            "._src.ik",
+            "._src.ik.solver",
+            "._src.model",
+            "._src.model.system",
+            "._src.core",
+            "._src.core.files",
+            ".time",
+        )
+    }
     src = (
         "from ..model.system import DualArmSystem\n"
         "def f():\n"

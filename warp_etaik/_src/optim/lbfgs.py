@@ -55,9 +55,27 @@ class LbfgsState:
         self.head.zero_()
 
 
-def step(state: LbfgsState, x, cost, grad, jac, trial_cost, trial_grad, trial_jac, scales, lower, upper, *,
-         max_step: float, accept: bool, exact: bool, direction: bool, arm_split: int = 0, threads: int = 1,
-         device=None) -> None:
+def step(
+    state: LbfgsState,
+    x,
+    cost,
+    grad,
+    jac,
+    trial_cost,
+    trial_grad,
+    trial_jac,
+    scales,
+    lower,
+    upper,
+    *,
+    max_step: float,
+    accept: bool,
+    exact: bool,
+    direction: bool,
+    arm_split: int = 0,
+    threads: int = 1,
+    device=None,
+) -> None:
     """One launch of the step kernel over all rows.
 
     Args:
@@ -78,10 +96,37 @@ def step(state: LbfgsState, x, cost, grad, jac, trial_cost, trial_grad, trial_ja
         threads: Threads a row: 1 (``lbfgs_step_kernel``) or a block (``lbfgs_step_block_kernel``, at most
             ``kernels.lbfgs.LANES`` variables; ``kernels.policy.step_threads`` chooses).
     """
-    args = dict(inputs=[trial_cost, trial_grad, scales, lower, upper, ARMIJO, max_step, int(accept), int(exact),
-                        int(direction), trial_jac, arm_split],
-                outputs=[x, cost, grad, jac, state.s_hist, state.y_hist, state.rho, state.count, state.head,
-                         state.alpha, state.d, state.trial_x], device=device)
+    args = dict(
+        inputs=[
+            trial_cost,
+            trial_grad,
+            scales,
+            lower,
+            upper,
+            ARMIJO,
+            max_step,
+            int(accept),
+            int(exact),
+            int(direction),
+            trial_jac,
+            arm_split,
+        ],
+        outputs=[
+            x,
+            cost,
+            grad,
+            jac,
+            state.s_hist,
+            state.y_hist,
+            state.rho,
+            state.count,
+            state.head,
+            state.alpha,
+            state.d,
+            state.trial_x,
+        ],
+        device=device,
+    )
     if threads > 1 and state.variables <= klbfgs.LANES:
         wp.launch_tiled(klbfgs.lbfgs_step_block_kernel, dim=[state.rows], block_dim=threads, **args)
     else:
@@ -91,12 +136,23 @@ def step(state: LbfgsState, x, cost, grad, jac, trial_cost, trial_grad, trial_ja
 def append_history(state: LbfgsState, x_prev, grad_prev, x, grad, *, device=None) -> None:
     """Append every row's curvature pair ``(x - x_prev, grad - grad_prev)`` from exact gradients (line searches
     whose trials carry values only)."""
-    wp.launch(klbfgs.history_kernel, dim=state.rows, inputs=[x_prev, grad_prev, x, grad],
-              outputs=[state.s_hist, state.y_hist, state.rho, state.count, state.head], device=device)
+    wp.launch(
+        klbfgs.history_kernel,
+        dim=state.rows,
+        inputs=[x_prev, grad_prev, x, grad],
+        outputs=[state.s_hist, state.y_hist, state.rho, state.count, state.head],
+        device=device,
+    )
 
 
-def minimize(state: LbfgsState, iterations: int, launch_step: Callable[..., None],
-             evaluate_trials: Callable[[], None], *, last_direction: bool = True) -> None:
+def minimize(
+    state: LbfgsState,
+    iterations: int,
+    launch_step: Callable[..., None],
+    evaluate_trials: Callable[[], None],
+    *,
+    last_direction: bool = True,
+) -> None:
     """``iterations`` iterations of the exact line search.
 
     ``launch_step(accept=..., direction=...)`` launches :func:`step` with the caller's arrays;
