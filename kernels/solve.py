@@ -5,10 +5,11 @@ network's weights); only the selection afterwards looks across seeds. So :func:`
 one ``wp.launch_tiled`` (launch dim ``[blocks]``, ``block_dim`` T): a block takes work items of G consecutive seed
 rows in turn and runs every stage for them, its threads sharing the work of each stage; block barriers separate
 the stages. The cost of a set of rows (:func:`evaluate` inside the factory) is staged in the block's scratch rows
-and evaluated by all its threads: FK (a thread per row and arm), the pose, limit and sphere items of each row,
-the sphere pairs (several threads a row, a body-pair broad phase), the subtree pass, and the time term (the
-distance surrogate, the smoothed closed form, or the time network's dense layers as tile products,
-:mod:`kernels.mlp_block`).
+and evaluated by all its threads: FK (each body's joint motion a thread, then the chain products a thread per row
+and arm), the pose, limit and sphere items of each row, the sphere pairs (several threads a row, a body-pair broad
+phase), the subtree pass, and the time term (the distance surrogate or the smoothed closed form with the row in
+registers, :mod:`kernels.solve_rows`, or the time network's dense layers as tile products, :mod:`kernels.mlp_block`).
+A seed's L-BFGS step is :mod:`kernels.solve_rows`' fixed-joint-count ``step_row`` (its vectors in registers).
 
 Row ``r`` is seed ``r % S`` of problem ``r // S``. Randomness (the MPPI noise) is keyed by the seed's index within
 its problem, so a problem's answer does not depend on the other problems of the batch, nor on G or the number of
@@ -32,13 +33,15 @@ import warp as wp
 
 from .collision import Spheres, collision_groups, subtree_joint_grad
 from .cost import CostParams, spread_row
-from .fk import Chain, arm_bodies, fk_bodies
-from .lbfgs import block_barrier, push_pair, step_row
+from .fk import Chain, arm_bodies, body_local, body_world
+from .lbfgs import block_barrier, push_pair
 from .mlp_block import mlp_rows_func
 from .mppi import particle_value, update_joint
 from .polish import polish_row
-from .time import distance_row, smooth_time_row
+from .solve_rows import row_funcs
+from .time import smooth_time_row
 from .time_mlp import feature_item, output_item
+from .timer import cycles, lap, nanoseconds
 
 wp.set_module_options({"enable_backward": False})  # hand-written gradients; no adjoint code to compile
 
@@ -157,8 +160,9 @@ class Scratch:
     (B E, dof), ``prob`` (B E,) int32 (each row's problem), ``X`` (B E, L) transforms, ``C`` (B E, S + L) sphere and
     body-bound centres, ``F``, ``M`` (B E, L) force and moment sums, ``cost``, ``grad``, ``jac``, ``terms``,
     ``pos_err``, ``rot_err``, ``min_dist`` (as :class:`kernels.cost.EvalBuffers`), the time term ``tv``, ``tg``, the
-    network's features ``x`` (B E, KIN), output ``y`` and input gradient ``dx`` (B E, KIN), and ``flag`` (B,) int32
-    (a block's count of seeds still running, for the early exit)."""
+    network's features ``x`` (B E, KIN), output ``y`` and input gradient ``dx`` (B E, KIN), ``flag`` (B,) int32
+    (a block's count of seeds still running, for the early exit), and ``prof`` (:data:`PROFILE_SLOTS`,) float64, the
+    stage clock of profiling builds (block 0's cycles a stage; unused otherwise)."""
 
     q: wp.array2d(dtype=wp.float32)
     prob: wp.array(dtype=wp.int32)
@@ -179,6 +183,17 @@ class Scratch:
     y: wp.array(dtype=wp.float32)
     dx: wp.array2d(dtype=wp.float32)
     flag: wp.array(dtype=wp.int32)
+    prof: wp.array(dtype=wp.float64)
+
+
+#: The stage clock's slots (``Scratch.prof`` of a profiling build): cycles of block 0 in each stage, summed over
+#: the stage's occurrences; ``evaluations`` and ``rows`` count the cost evaluations and their rows, ``iterations``
+#: the L-BFGS iterations, ``kernel_ns`` the kernel's duration in nanoseconds (the global timer).
+PROFILE_STAGES = ("fk", "spread", "collision", "subtree", "features", "mlp", "mlp_output", "mlp_base", "time_row",
+                  "add_time", "evaluations", "rows", "step", "lbfgs_other", "mppi_sample", "mppi_cost", "mppi_update",
+                  "seeding", "polish", "final", "kernel", "kernel_ns", "iterations", "mppi", "lbfgs")
+PROFILE_SLOTS = 32
+_P = {name: i for i, name in enumerate(PROFILE_STAGES)}
 
 
 @wp.struct
@@ -236,19 +251,25 @@ def mlp_struct(dtype):
     return Mlp
 
 
-def solve_kernel(*, mlp: tuple | None = None):
+def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
     """The fused kernel, with the time network compiled in when ``mlp`` is given (built once per key, then cached).
 
     Args:
+        dof: the system's joints (the per-row vectors of :func:`kernels.solve_rows.row_funcs` have this length).
         mlp: ``None`` (no network: the distance, closed-form and pose-only objectives), or ``(dof, width, activation,
             rows, chunk, dtype, tf32)``: the network's joints and hidden width, its activation, the rows M and weight
             chunk TK of :func:`kernels.mlp_block.mlp_rows_func`, the weight dtype and TF32 products.
+        profile: a profiling build: block 0 adds each stage's cycles to ``Scratch.prof`` (:data:`PROFILE_STAGES`).
 
     Returns:
         ``(kernel, Mlp)``: the kernel and the ``wp.struct`` it takes for the network (a struct with unused empty
         arrays when ``mlp`` is None).
     """
-    key = ("solve", mlp)
+    key = ("solve", int(dof), mlp, bool(profile))
+    PROFILE = bool(profile)
+    DOF = int(dof)
+    rows_f = row_funcs(DOF)
+    step_row = rows_f.step_row
     hit = _KERNELS.get(key)
     if hit is not None:
         return hit
@@ -264,7 +285,9 @@ def solve_kernel(*, mlp: tuple | None = None):
         mlp_rows = None
         DEPTH_ROWS = 1
         Mlp = mlp_struct(wp.float32)
-        name = "solve"
+        name = f"solve_d{DOF}"
+    if PROFILE:
+        name += "_profile"
 
     @wp.func(inline=False)  # one copy of the cost in the binary: its six call sites inlined take NVRTC minutes
     def evaluate(
@@ -294,11 +317,29 @@ def solve_kernel(*, mlp: tuple | None = None):
         nb = chain.num_bodies
         width = wp.max(ndof, wp.max(sph.body.shape[0], nb))
         wj = with_grad * sp.use_jac
-        for u in range(t, 2 * n, nt):  # FK: a thread a row and arm
-            i = u // 2
-            first, last = arm_bodies(chain, u - 2 * i)
-            fk_bodies(chain, sc.q, base + i, first, last, sc.X)
+        on = int(0)
+        last = wp.float64(0.0)
+        if wp.static(PROFILE):
+            on = int(base == 0 and t == 0)
+            last = cycles()
+            if on != 0:
+                sc.prof[wp.static(_P["evaluations"])] = sc.prof[wp.static(_P["evaluations"])] + wp.float64(1.0)
+                sc.prof[wp.static(_P["rows"])] = sc.prof[wp.static(_P["rows"])] + wp.float64(float(n))
+        for u in range(t, n * nb, nt):  # FK: every body's joint motion at once (a thread a row and body) ...
+            i = u // nb
+            sc.X[base + i, u - i * nb] = body_local(chain, sc.q, base + i, u - i * nb)
         block_barrier()
+        for u in range(t, 2 * n, nt):  # ... then each arm's chain of products, in place (a thread a row and arm)
+            i = u // 2
+            row = base + i
+            first, last_body = arm_bodies(chain, u - 2 * i)
+            prev = wp.transform_identity()
+            for b in range(first, last_body):
+                prev = body_world(chain, sc.X, row, first, b, prev, sc.X[row, b])
+                sc.X[row, b] = prev
+        block_barrier()
+        if wp.static(PROFILE):
+            last = lap(sc.prof, wp.static(_P["fk"]), last, on)
         for u in range(t, n * width, nt):  # the pose, limit, sphere and body items of every row
             i = u // width
             row = base + i
@@ -306,6 +347,8 @@ def solve_kernel(*, mlp: tuple | None = None):
                        u - i * width, width, with_grad, wj, sc.C, sc.F, sc.M, sc.cost, sc.grad, sc.jac, sc.terms,
                        sc.pos_err, sc.rot_err, sc.min_dist)
         block_barrier()
+        if wp.static(PROFILE):
+            last = lap(sc.prof, wp.static(_P["spread"]), last, on)
         lanes = wp.max(nt // wp.max(n, 1), 1)  # threads a row for the sphere pairs
         per_round = nt // lanes
         for i0 in range(0, n, per_round):
@@ -318,6 +361,8 @@ def solve_kernel(*, mlp: tuple | None = None):
                     wp.atomic_add(sc.terms, row, 3, c)
                 wp.atomic_min(sc.min_dist, row, d)
         block_barrier()
+        if wp.static(PROFILE):
+            last = lap(sc.prof, wp.static(_P["collision"]), last, on)
         for u in range(t, 2 * n, nt):  # the collision weight, and each arm's subtree sums on its joints
             i = u // 2
             arm = u - 2 * i
@@ -328,6 +373,9 @@ def solve_kernel(*, mlp: tuple | None = None):
                 sc.cost[row] = sc.cost[row] + wc
             if with_grad != 0 and params.w_collision > 0.0:
                 subtree_joint_grad(chain, sc.X, row, arm, params.w_collision, sc.F, sc.M, sc.grad)
+        if wp.static(PROFILE):
+            block_barrier()
+            last = lap(sc.prof, wp.static(_P["subtree"]), last, on)
         timed = int(0)
         if time_mode > 0 and sp.time_kind != TIME_NONE:
             timed = 1
@@ -341,13 +389,20 @@ def solve_kernel(*, mlp: tuple | None = None):
                     row = base + i
                     feature_item(sc.q, row, pr.q_start, sc.prob[row], u - i * ndof, net.lo, net.inv_span, sc.x)
                 block_barrier()
+                if wp.static(PROFILE):
+                    last = lap(sc.prof, wp.static(_P["features"]), last, on)
                 mlp_rows(sc.x, base, n, net.wf0, net.wfh, net.wbh, net.w0, net.bias, net.w_out, net.b_out, net.n_res,
                          tgrad, net.save, sbase, sc.y, sc.dx)
                 block_barrier()
+                if wp.static(PROFILE):
+                    last = lap(sc.prof, wp.static(_P["mlp"]), last, on)
                 for u in range(t, n * ndof, nt):
                     i = u // ndof
                     output_item(sc.q, base + i, u - i * ndof, sc.y, sc.dx, net.inv_span, net.t_lo, net.t_span, tgrad,
                                 sc.tv, sc.tg)
+                if wp.static(PROFILE):
+                    block_barrier()
+                    last = lap(sc.prof, wp.static(_P["mlp_output"]), last, on)
                 if sp.mlp_base != 0:
                     block_barrier()
                     for u in range(t, n, nt):
@@ -357,35 +412,25 @@ def solve_kernel(*, mlp: tuple | None = None):
             else:
                 for u in range(t, n, nt):
                     row = base + u
-                    if sp.time_kind == TIME_CLOSED_FORM:
-                        smooth_time_row(sc.q, row, pr.q_start, sc.prob[row], pr.vlim, pr.alim, 1.0, sp.temperature,
-                                        sp.eps, 0, sc.tv, sc.tg)
-                    else:
-                        distance_row(sc.q, row, pr.q_start, sc.prob[row], pr.vlim, pr.alim, 1.0, sp.temperature,
-                                     sp.eps, 0, sc.tv, sc.tg)
+                    rows_f.time_row(sc.q, row, pr.q_start, sc.prob[row], pr.vlim, pr.alim,
+                                    int(sp.time_kind == TIME_CLOSED_FORM), sp.temperature, sp.eps, sc.tv, sc.tg)
             block_barrier()
+            if wp.static(PROFILE):
+                if wp.static(HAS_MLP):
+                    last = lap(sc.prof, wp.static(_P["mlp_base"]), last, on)
+                else:
+                    last = lap(sc.prof, wp.static(_P["time_row"]), last, on)
         wt = float(0.0)
         if timed != 0:
             wt = sp.w_time
         if wt != 0.0 or sp.w_dist > 0.0:
             for u in range(t, n, nt):  # cost += w_t time + w_d distance (kernels.cost.add_time_kernel's order)
                 row = base + u
-                p = sc.prob[row]
-                c = float(0.0)
-                if wt != 0.0:
-                    c = wt * sc.tv[row]
-                for j in range(ndof):
-                    g = float(0.0)
-                    if wt != 0.0 and with_grad != 0:
-                        g = wt * sc.tg[row, j]
-                    if sp.w_dist != 0.0:
-                        v = (sc.q[row, j] - pr.q_start[p, j]) / pr.vlim[j]
-                        c += sp.w_dist * v * v
-                        g += 2.0 * sp.w_dist * v / pr.vlim[j]
-                    if with_grad != 0:
-                        sc.grad[row, j] = sc.grad[row, j] + g
-                sc.cost[row] = sc.cost[row] + c
+                rows_f.add_time_row(sc.q, row, pr.q_start, sc.prob[row], pr.vlim, wt, sp.w_dist, with_grad, sc.tv,
+                                    sc.tg, sc.cost, sc.grad)
         block_barrier()
+        if wp.static(PROFILE):
+            last = lap(sc.prof, wp.static(_P["add_time"]), last, on)
 
     @wp.func
     def stage_points(sp: SolveParams, st: SeedState, sc: Scratch, r0: int, gn: int, base: int, t: int, nt: int):
@@ -406,6 +451,10 @@ def solve_kernel(*, mlp: tuple | None = None):
         """The MPPI stage of a work item (``kernels.mppi``): the particles of its seeds in chunks of E rows."""
         ndof = st.q.shape[1]
         N = sp.particles
+        on = int(0)
+        last = wp.float64(0.0)
+        if wp.static(PROFILE):
+            on = int(base == 0 and t == 0)
         for u in range(t, gn * ndof, nt):
             g = u // ndof
             j = u - g * ndof
@@ -415,6 +464,8 @@ def solve_kernel(*, mlp: tuple | None = None):
             st.best_q[r, j] = st.q[r, j]
             st.best_cost[r, j] = 1.0e30
         block_barrier()
+        if wp.static(PROFILE):
+            last = cycles()
         total = gn * N
         for it in range(sp.mppi_iters):
             key = sp.mppi_key + it
@@ -433,18 +484,26 @@ def solve_kernel(*, mlp: tuple | None = None):
                     if j == 0:
                         sc.prob[base + i] = r // sp.seeds
                 block_barrier()
+                if wp.static(PROFILE):
+                    last = lap(sc.prof, wp.static(_P["mppi_sample"]), last, on)
                 evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, nc, 0, 1, params.margin,
                          sbase, t, nt)
+                if wp.static(PROFILE):
+                    last = cycles()
                 for u in range(t, nc, nt):
                     pidx = c0 + u
                     g = pidx // N
                     st.cost_p[(r0 + g) * N + pidx - g * N] = sc.cost[base + u]
                 block_barrier()
+                if wp.static(PROFILE):
+                    last = lap(sc.prof, wp.static(_P["mppi_cost"]), last, on)
             for u in range(t, gn * ndof, nt):
                 g = u // ndof
                 update_joint(st.particles, st.cost_p, r0 + g, u - g * ndof, N, sp.mppi_temperature, sp.mppi_sigma_min,
                              sp.mppi_sigma_max, st.mean, st.sigma, st.best_q, st.best_cost)
             block_barrier()
+            if wp.static(PROFILE):
+                last = lap(sc.prof, wp.static(_P["mppi_update"]), last, on)
         for u in range(t, gn * ndof, nt):
             g = u // ndof
             j = u - g * ndof
@@ -470,10 +529,14 @@ def solve_kernel(*, mlp: tuple | None = None):
     def lbfgs(chain: Chain, sph: Spheres, groups: wp.array(dtype=wp.vec4i), world_groups: wp.array(dtype=wp.vec4i),
               params: CostParams, sp: SolveParams, st: SeedState, sc: Scratch, net: Mlp, pr: Problems, r0: int,
               gn: int, base: int, sbase: int, t: int, nt: int):
-        """The L-BFGS stage of a work item (``kernels.lbfgs.step_row`` for each seed between evaluations)."""
+        """The L-BFGS stage of a work item (``kernels.solve_rows``' ``step_row`` for each seed between evaluations)."""
         ndof = st.q.shape[1]
         K = sp.trials
         timed = int(sp.time_kind != TIME_NONE)
+        on = int(0)
+        last = wp.float64(0.0)
+        if wp.static(PROFILE):
+            on = int(base == 0 and t == 0)
         stage_points(sp, st, sc, r0, gn, base, t, nt)
         evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn, 1, 2 * timed, params.margin,
                  sbase, t, nt)
@@ -500,6 +563,8 @@ def solve_kernel(*, mlp: tuple | None = None):
             if exact != 0:
                 evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn * K, 1, 2 * timed,
                          params.margin, sbase, t, nt)
+                if wp.static(PROFILE):
+                    last = cycles()
                 for g in range(t, gn, nt):
                     r = r0 + g
                     if st.active[r] != 0:
@@ -507,7 +572,11 @@ def solve_kernel(*, mlp: tuple | None = None):
                                  1, 1, 1, sc.jac, sp.use_jac, sp.arm_split, st.q, st.cost, st.grad, st.jac, st.s_hist,
                                  st.y_hist, st.rho, st.count, st.head, st.alpha, st.d, sc.q)
                 block_barrier()
+                if wp.static(PROFILE):
+                    last = lap(sc.prof, wp.static(_P["step"]), last, on)
             else:
+                if wp.static(PROFILE):
+                    last = cycles()
                 for g in range(t, gn, nt):
                     r = r0 + g
                     st.prev_cost[r] = st.cost[r]
@@ -520,9 +589,13 @@ def solve_kernel(*, mlp: tuple | None = None):
                              0, 1, sc.jac, sp.use_jac, sp.arm_split, st.q, st.cost, st.grad, st.jac, st.s_hist,
                              st.y_hist, st.rho, st.count, st.head, st.alpha, st.d, sc.q)
                 block_barrier()
+                if wp.static(PROFILE):
+                    last = lap(sc.prof, wp.static(_P["step"]), last, on)
                 values = int(sp.line_search == SEARCH_VALUES)
                 evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn * K, 0, values * timed,
                          params.margin, sbase, t, nt)
+                if wp.static(PROFILE):
+                    last = cycles()
                 for g in range(t, gn, nt):
                     r = r0 + g
                     if sp.line_search == SEARCH_LINEAR and timed != 0:  # the time term's first-order model
@@ -537,9 +610,13 @@ def solve_kernel(*, mlp: tuple | None = None):
                                  1, 0, 0, sc.jac, sp.use_jac, sp.arm_split, st.q, st.cost, st.grad, st.jac, st.s_hist,
                                  st.y_hist, st.rho, st.count, st.head, st.alpha, st.d, sc.q)
                 block_barrier()
+                if wp.static(PROFILE):
+                    last = lap(sc.prof, wp.static(_P["step"]), last, on)
                 stage_points(sp, st, sc, r0, gn, base, t, nt)  # the accepted points, evaluated exactly
                 evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn, 1, 2 * timed,
                          params.margin, sbase, t, nt)
+                if wp.static(PROFILE):
+                    last = cycles()
                 for g in range(t, gn, nt):
                     r = r0 + g
                     row = base + g
@@ -559,6 +636,8 @@ def solve_kernel(*, mlp: tuple | None = None):
                     for k in range(K):
                         sc.prob[base + g * K + k] = r // sp.seeds
                 block_barrier()
+                if wp.static(PROFILE):
+                    last = lap(sc.prof, wp.static(_P["lbfgs_other"]), last, on)
             ran = it + 1
             if sp.early_exit >= 0.0 and ran % sp.early_exit_every == 0 and ran < sp.lbfgs_iters:
                 if t == 0:
@@ -578,6 +657,9 @@ def solve_kernel(*, mlp: tuple | None = None):
                     break
         if t == 0:
             wp.atomic_max(st.iterations, 0, ran)
+        if wp.static(PROFILE):
+            if on != 0:
+                sc.prof[wp.static(_P["iterations"])] = sc.prof[wp.static(_P["iterations"])] + wp.float64(float(ran))
 
     @wp.kernel(enable_backward=False, module="unique", name=name)
     def solve(
@@ -601,6 +683,15 @@ def solve_kernel(*, mlp: tuple | None = None):
         ndof = st.q.shape[1]
         base = blk * sp.scratch_rows
         sbase = blk * wp.static(DEPTH_ROWS) * net.bias.shape[0]
+        on = int(0)
+        last = wp.float64(0.0)
+        start = wp.float64(0.0)
+        start_ns = wp.float64(0.0)
+        if wp.static(PROFILE):
+            on = int(blk == 0 and t == 0)
+            start = cycles()
+            start_ns = nanoseconds()
+            last = start
         for item in range(blk, sp.items, sp.blocks):
             r0 = item * sp.group
             gn = wp.min(sp.group, sp.rows - r0)
@@ -614,9 +705,15 @@ def solve_kernel(*, mlp: tuple | None = None):
                     v = pr.q_start[r // sp.seeds, j]
                 st.q[r, j] = v
             block_barrier()
+            if wp.static(PROFILE):
+                last = lap(sc.prof, wp.static(_P["seeding"]), last, on)
             if sp.mppi_iters > 0:
                 mppi(chain, sph, groups, world_groups, params_mppi, sp, st, sc, net, pr, r0, gn, base, sbase, t, nt)
+            if wp.static(PROFILE):
+                last = lap(sc.prof, wp.static(_P["mppi"]), last, on)
             lbfgs(chain, sph, groups, world_groups, params, sp, st, sc, net, pr, r0, gn, base, sbase, t, nt)
+            if wp.static(PROFILE):
+                last = lap(sc.prof, wp.static(_P["lbfgs"]), last, on)
             for g in range(t, gn, nt):  # the pose polish, a thread a seed
                 r = r0 + g
                 row = base + g
@@ -630,6 +727,8 @@ def solve_kernel(*, mlp: tuple | None = None):
                     for j in range(ndof):
                         st.q[r, j] = sc.q[row, j]
             block_barrier()
+            if wp.static(PROFILE):
+                last = lap(sc.prof, wp.static(_P["polish"]), last, on)
             timed = int(sp.time_kind != TIME_NONE)
             evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn, 0, timed, 1.0e9, sbase, t,
                      nt)
@@ -644,6 +743,12 @@ def solve_kernel(*, mlp: tuple | None = None):
                 for k in range(4):
                     st.terms[r, k] = sc.terms[row, k]
             block_barrier()
+            if wp.static(PROFILE):
+                last = lap(sc.prof, wp.static(_P["final"]), last, on)
+        if wp.static(PROFILE):
+            if on != 0:
+                sc.prof[wp.static(_P["kernel"])] = sc.prof[wp.static(_P["kernel"])] + (cycles() - start)
+                sc.prof[wp.static(_P["kernel_ns"])] = sc.prof[wp.static(_P["kernel_ns"])] + (nanoseconds() - start_ns)
 
     _KERNELS[key] = (solve, Mlp)
     return solve, Mlp

@@ -164,3 +164,21 @@ def test_custom_time_term_runs_the_staged_path(ur5_iiwa):
     assert solver.solve(target, q_start).success.all()
     with pytest.raises(ValueError, match="fused=True"):
         Solver(ur5_iiwa, objective=_Custom(), num_seeds=8, device="cpu", fused=True)
+
+
+def test_profiling_build_gives_the_same_answer(ur5_iiwa):
+    """The stage clock (``solve_kernel(profile=True)``, ``tools/profile_fused.py``) only reads clocks: the same
+    answer as the production build, and it counts the evaluations and L-BFGS iterations it ran."""
+    from warp_etaik.kernels import solve as ksolve
+
+    target, q_start = _problems(ur5_iiwa, 1, seed=21)
+    kw = dict(objective="closed_form", num_seeds=4, device="cpu", fused=True, lbfgs_iters=6, mppi_iters=1)
+    a = Solver(ur5_iiwa, **kw)
+    b = Solver(ur5_iiwa, **kw)
+    b._fused = fused_module.FusedSolve(b, fused_module.fused_time_kind(b.time_term), profile=True)
+    ra, rb = a.solve(target, q_start), b.solve(target, q_start)
+    np.testing.assert_array_equal(rb.q, ra.q)
+    prof = b._fused.buffers(1).scratch.prof.numpy()
+    names = ksolve.PROFILE_STAGES
+    assert prof[names.index("iterations")] == 6
+    assert prof[names.index("evaluations")] == 1 + 1 + 6 + 1  # MPPI, L-BFGS start, 6 iterations, final

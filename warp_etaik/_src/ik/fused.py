@@ -170,9 +170,13 @@ class _Net:
 
 
 class FusedSolve:
-    """The fused solve path of a :class:`warp_etaik.Solver` (built by the solver; see the module docstring)."""
+    """The fused solve path of a :class:`warp_etaik.Solver` (built by the solver; see the module docstring).
 
-    def __init__(self, solver, time_kind: int):
+    ``profile=True`` builds the kernel's profiling variant (block 0's cycles a stage in the scratch's ``prof``,
+    ``kernels.solve.PROFILE_STAGES``; ``tools/profile_fused.py``), which gives the same answers.
+    """
+
+    def __init__(self, solver, time_kind: int, *, profile: bool = False):
         self.solver = solver
         s, sysm, dev = solver, solver.system, solver.device
         self.device = dev
@@ -180,7 +184,9 @@ class FusedSolve:
         self.net = None
         if self.time_kind == ksolve.TIME_MLP:
             self.net = _Net(s.time_term, sysm, dev, mlp_precision(s.time_term, dev))
-        self.kernel, self.Mlp = ksolve.solve_kernel(mlp=self.net.key if self.net else None)
+        self.profile = bool(profile)
+        self.kernel, self.Mlp = ksolve.solve_kernel(dof=sysm.dof, mlp=self.net.key if self.net else None,
+                                                    profile=self.profile)
         self._buffers: dict[tuple, _FusedBuffers] = {}
         self.graphs: dict = {}
 
@@ -316,6 +322,7 @@ class _FusedBuffers:
         sc.tv, sc.tg = z(E), z(E, dof)
         sc.x, sc.y, sc.dx = (z(E, kin), z(E), z(E, kin)) if net else (z(1, 16), z(1), z(1, 16))
         sc.flag = z(sch.blocks, dtype=wp.int32)
+        sc.prof = z(ksolve.PROFILE_SLOTS, dtype=wp.float64)
 
         pr = self.problems_struct = ksolve.Problems()
         pr.target, pr.q_start = self.target, self.q_start

@@ -1,0 +1,131 @@
+"""Where the fused solve's time goes inside its one kernel: block 0's cycles in each stage.
+
+    python tools/profile_fused.py --device cuda:0 --objectives mlp closed_form --seeds 1 20 2000 --out DIR
+
+For each (objective, seeds) it builds the profiling variant of ``kernels/solve.py`` (``solve_kernel(profile=True)``:
+one thread of block 0 reads the SM's cycle counter after every block barrier and adds the cycles since the last
+reading to the stage's slot), runs one warm-up solve and one measured solve of ``ur5_iiwa`` (a fixed reachable
+problem), and prints per stage the microseconds of block 0 (cycles converted with the kernel's cycles per
+nanosecond of the GPU's global timer), per cost evaluation and per L-BFGS iteration. Block 0 is every block's
+pattern: blocks run the same stages on other seeds. The profiling build adds a clock read per stage; its total is
+printed beside the production kernel's, timed in the same run. On the CPU the clocks read 0 (the run checks that
+the profiling build gives the production build's answer).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+STAGE_ORDER = ("seeding", "mppi", "lbfgs", "polish", "final")
+EVAL_STAGES = ("fk", "spread", "collision", "subtree", "features", "mlp", "mlp_output", "mlp_base", "time_row",
+               "add_time")
+
+
+def _solver(system, objective: str, seeds: int, device, profile: bool):
+    from warp_etaik import Solver
+    from warp_etaik._src.ik.fused import FusedSolve, fused_time_kind
+
+    kw = dict(time_model=f"{system.name}-toppra") if objective == "mlp" else {}
+    s = Solver(system, objective=objective, num_seeds=seeds, fused=True, device=device, **kw)
+    if profile:
+        s._fused = FusedSolve(s, fused_time_kind(s.time_term), profile=True)
+    return s
+
+
+def _timed_solve(s, target, q_start, dev) -> tuple[float, object]:
+    import warp as wp
+
+    wp.synchronize_device(dev)
+    t0 = time.perf_counter()
+    res = s.solve(target, q_start)
+    wp.synchronize_device(dev)
+    return (time.perf_counter() - t0) * 1e3, res
+
+
+def profile_one(system, objective: str, seeds: int, dev, repeats: int) -> dict:
+    from warp_etaik.kernels import solve as ksolve
+
+    q_start = system.sample_configurations(1, seed=202)
+    target = system.relative_pose(system.sample_configurations(1, seed=101))
+    prod = _solver(system, objective, seeds, dev, profile=False)
+    _timed_solve(prod, target, q_start, dev)
+    prod_ms = sorted(_timed_solve(prod, target, q_start, dev)[0] for _ in range(repeats))[repeats // 2]
+    _, prod_res = _timed_solve(prod, target, q_start, dev)
+
+    s = _solver(system, objective, seeds, dev, profile=True)
+    _timed_solve(s, target, q_start, dev)  # builds the buffers and loads the module
+    bufs = s._fused.buffers(1)
+    bufs.scratch.prof.zero_()
+    prof_ms, res = _timed_solve(s, target, q_start, dev)
+    p = bufs.scratch.prof.numpy()
+    names = ksolve.PROFILE_STAGES
+    v = {n: float(p[i]) for i, n in enumerate(names)}
+    cyc_per_ns = v["kernel"] / v["kernel_ns"] if v["kernel_ns"] > 0 else 0.0
+    us = (lambda c: c / cyc_per_ns / 1e3) if cyc_per_ns > 0 else (lambda c: 0.0)
+    sch = bufs.schedule
+    evals, iters = max(v["evaluations"], 1.0), max(v["iterations"], 1.0)
+    stages = {n: us(v[n]) for n in STAGE_ORDER}
+    ev = {n: us(v[n]) for n in EVAL_STAGES}
+    same = bool(np.array_equal(np.asarray(res.q), np.asarray(prod_res.q)))
+    return dict(objective=objective, seeds=seeds, blocks=sch.blocks, group=sch.group, block_dim=sch.block_dim,
+                scratch_rows=sch.scratch_rows, production_ms=prod_ms, profile_ms=prof_ms,
+                kernel_us=us(v["kernel"]), clock_ghz=cyc_per_ns, evaluations=v["evaluations"], rows=v["rows"],
+                iterations=v["iterations"], stages_us=stages, evaluate_us=ev,
+                evaluate_us_per_call={n: ev[n] / evals for n in EVAL_STAGES},
+                step_us_per_iteration=us(v["step"]) / iters, lbfgs_other_us=us(v["lbfgs_other"]),
+                mppi_us={n: us(v[n]) for n in ("mppi_sample", "mppi_cost", "mppi_update")},
+                same_answer_as_production=same)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--device", default="cuda:0")
+    p.add_argument("--system", default="ur5_iiwa")
+    p.add_argument("--objectives", nargs="+", default=["mlp", "closed_form"])
+    p.add_argument("--seeds", nargs="+", type=int, default=[1, 20, 2000])
+    p.add_argument("--repeats", type=int, default=5, help="production solves timed (median)")
+    p.add_argument("--out", default=None, help="directory for profile_fused.json")
+    a = p.parse_args(argv)
+
+    import warp as wp
+
+    from warp_etaik import load_system
+
+    wp.config.quiet = True
+    dev = wp.get_device(a.device)
+    system = load_system(a.system)
+    rows = []
+    for obj in a.objectives:
+        for S in a.seeds:
+            r = profile_one(system, obj, S, dev, a.repeats)
+            rows.append(r)
+            print(json.dumps(r), flush=True)
+    if a.out:
+        os.makedirs(a.out, exist_ok=True)
+        with open(os.path.join(a.out, "profile_fused.json"), "w") as f:
+            json.dump(dict(device=dev.name, rows=rows), f, indent=1)
+    print(f"\n{dev.name}: block 0's microseconds a stage (kernel = the profiling build's kernel)")
+    cols = ["obj", "seeds", "blocks x dim", "solve ms", "kernel us", *STAGE_ORDER, "iters", "us/iter",
+            "step/iter", *[f"{n}/eval" for n in EVAL_STAGES]]
+    print(" | ".join(cols))
+    for r in rows:
+        it = max(r["iterations"], 1.0)
+        cells = [r["objective"], str(r["seeds"]), f"{r['blocks']}x{r['block_dim']}", f"{r['production_ms']:.2f}",
+                 f"{r['kernel_us']:.0f}", *[f"{r['stages_us'][n]:.0f}" for n in STAGE_ORDER],
+                 f"{r['iterations']:.0f}", f"{r['stages_us']['lbfgs'] / it:.1f}", f"{r['step_us_per_iteration']:.1f}",
+                 *[f"{r['evaluate_us_per_call'][n]:.1f}" for n in EVAL_STAGES]]
+        print(" | ".join(cells))
+    bad = [r for r in rows if not r["same_answer_as_production"]]
+    if bad:
+        print(f"WARNING: the profiling build changed the answer in {len(bad)} runs", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
