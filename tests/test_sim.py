@@ -210,14 +210,20 @@ def _html_data(path: str) -> dict:
 
 
 def test_html_recording(ur5_iiwa, into_table, tmp_path):
+    import base64
+
+    from warp_etaik.player import DEFAULT_MAX_FACES
+
     (path,) = recording.write_recording(ur5_iiwa, into_table, str(tmp_path / "scan.html"))
     data = _html_data(path)
     n = len(into_table.record_t)
-    assert len(data["t"]) == n == len(data["poses"]) and len(data["poses"][0]) == 7 * len(data["bodies"])
-    np.testing.assert_allclose(np.reshape(data["poses"], into_table.body_poses.shape), into_table.body_poses,
-                               atol=1e-4)
-    assert len(data["shapes"]) == len(into_table.shapes) and all(len(s["f"]) % 3 == 0 for s in data["shapes"])
-    assert data["meta"]["collided"] is True
+    poses = np.frombuffer(base64.b64decode(data["poses"]), dtype="<f4")
+    assert len(data["t"]) == n and poses.size == n * 7 * len(data["bodies"])
+    np.testing.assert_allclose(poses.reshape(into_table.body_poses.shape), into_table.body_poses, atol=1e-6)
+    others = {s.label for s in into_table.shapes if s.group not in ("reference", "tool")}
+    assert others <= {p["l"] for p in data["parts"]}  # attachments and obstacles by their collision shapes
+    assert all(0 < g["n"] <= DEFAULT_MAX_FACES for g in data["geoms"])
+    assert data["meta"]["collided"] is True and data["notes"] == []
     assert os.path.getsize(path) < 2_000_000
 
 
@@ -252,7 +258,7 @@ def test_html_player_legend_views_and_keepout(sphere_system, into_table, tmp_pat
     for element in ('id="legend"', 'id="view"', 'id="hint"', "drag to orbit, scroll to zoom", 'id="keepout"'):
         assert element in text, element
     data = _html_data(path)
-    groups = {s["l"]: s["g"] for s in data["shapes"]}
+    groups = {p["l"]: p["k"] for p in data["parts"]}
     assert groups["reference/viewpoint_sphere"] == "keepout" and groups["reference/object"] == "object"
     legend = dict(data["legend"])
     assert {"reference", "tool", "object", "keepout", "world", "hit"} <= set(legend)

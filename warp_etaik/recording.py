@@ -10,9 +10,9 @@ What :func:`~warp_etaik.sim.simulate` returns is written as
   installed), which :func:`load_recording` reads back and :func:`view`
   (``warp-etaik view OUT_DIR``) replays in Newton's browser viewer (viser) or its OpenGL
   window,
-* a **self-contained HTML player** (``.html``; ``player.html`` in this package is its
-  template): no Newton viewer writes a file a browser opens from disk,
-* a **GLB snapshot** of one frame (``.glb``, trimesh).
+* a **self-contained HTML player** (``.html``, :mod:`warp_etaik.player`): no Newton viewer writes a file a
+  browser opens from disk,
+* a **GLB snapshot** of one frame (``.glb``, trimesh; :mod:`warp_etaik.player`).
 
 The recordings draw a *display model*: the system rebuilt as in
 :func:`~warp_etaik.sim.build_newton_model`, but with each URDF's ``<visual>`` geometry (its
@@ -32,23 +32,19 @@ import os
 import sys
 import time
 from dataclasses import dataclass, field
-from importlib import resources
 
 import numpy as np
 
 from .sim import (
     _ARM_NAMES,
-    _COLORS,
     _PLAYER_COLORS,
     _WORLD,
-    SceneShape,
     SimulationResult,
     _add_arm,
     _add_attachments,
     _add_obstacles,
     _ImportMaps,
 )
-from .transforms import pose_to_matrix
 
 __all__ = [
     "DisplayModel",
@@ -523,21 +519,19 @@ def _frame_gap(t: np.ndarray) -> float:
 
 # ---------------------------------------------------------------------- all formats
 def write_recording(system, result: SimulationResult, path: str, *, frame: int | None = None,
-                    view_times=None) -> list[str]:
+                    view_times=None, package_map: dict[str, str] | None = None,
+                    max_faces: int | None = None) -> list[str]:
     """Write a recording a person can open without this library (and one Newton replays).
 
     Formats by extension:
 
-    * ``.html``: self-contained animated player (inline JavaScript + canvas, no
-      network): drag to orbit, wheel to zoom (a one-line hint says so), play/pause,
-      time slider; shows time, "view k / N", clearance and tracking error, a legend
-      of the colours (reference and tool robot, held object, other attachments,
-      obstacles, keep-out volumes), colours the closest pair red while penetrating.
-      Keep-out volumes (attachments with ``ignore_arm``, such as the viewpoint
-      sphere) are drawn see-through, so the object and gripper inside stay visible,
-      and a "keep-out volumes" checkbox hides them. It draws the collision shapes of
-      ``result.shapes`` (meshes as convex hulls of at most 160 faces). Everything it shows comes
-      from ``system`` and ``result`` (no other file is read). Open in any web browser.
+    * ``.html``: self-contained animated player (:func:`warp_etaik.player.write_html`; WebGL, a canvas 2D
+      fallback, no network): the robots' URDF ``<visual>`` geometry (mesh files decimated to ``max_faces``
+      triangles each), the attachments and obstacles; drag to orbit, wheel to zoom, play/pause, time slider;
+      shows time, "view k / N", clearance and tracking error, a legend of the colours (reference and tool
+      robot, held object, sensor, other attachments, obstacles, keep-out volumes), colours the closest pair
+      red while penetrating; keep-out volumes are see-through and a checkbox hides them; mesh files that are
+      missing are listed (their links drawn by their collision shapes). Open in any web browser.
     * ``.usd`` / ``.usdc`` / ``.usda``: USD stage written by Newton's ``ViewerUSD``
       (:func:`write_usd`; the URDF visuals, time-sampled); needs ``usd-core``. Open with
       usdview, Omniverse, Blender or Houdini.
@@ -557,6 +551,9 @@ def write_recording(system, result: SimulationResult, path: str, *, frame: int |
             ``arrive`` times), for the player's "view k / N" (k: the views reached so far). Default: the
             starts of the holds of the commanded trajectory (two or more identical samples in a row, as a
             scan's dwell at each view); no marker when it has none.
+        package_map: ``{package: folder}`` for ``package://`` mesh URIs of the URDF visuals.
+        max_faces: Triangle budget of each visual mesh in the HTML player (default
+            :data:`warp_etaik.player.DEFAULT_MAX_FACES`).
 
     Returns:
         The written file paths.
@@ -568,8 +565,9 @@ def write_recording(system, result: SimulationResult, path: str, *, frame: int |
     root, ext = os.path.splitext(str(path))
     ext = ext.lower()
     if ext == "":
-        display = build_display_model(system)
-        out = [write_recording(system, result, root + ".html", view_times=view_times)[0],
+        display = build_display_model(system, package_map=package_map)
+        out = [write_recording(system, result, root + ".html", view_times=view_times, package_map=package_map,
+                               max_faces=max_faces)[0],
                write_newton_recording(system, result, root + RECORDING_SUFFIX, display=display)]
         if _importable("pxr"):
             out.append(write_usd(system, result, root + ".usdc", display=display))
@@ -577,20 +575,25 @@ def write_recording(system, result: SimulationResult, path: str, *, frame: int |
     folder = os.path.dirname(os.path.abspath(str(path)))
     os.makedirs(folder, exist_ok=True)
     if ext in (".html", ".htm"):
-        _write_html(system, result, str(path), _view_times(result, view_times))
+        from . import player
+
+        player.write_html(system, result, str(path), player.view_times(result, view_times), package_map=package_map,
+                          max_faces=player.DEFAULT_MAX_FACES if max_faces is None else max_faces)
     elif ext in (".usd", ".usdc", ".usda"):
-        write_usd(system, result, str(path))
+        write_usd(system, result, str(path), display=build_display_model(system, package_map=package_map))
     elif ext in (".json", ".bin"):
-        write_newton_recording(system, result, str(path))
+        write_newton_recording(system, result, str(path), display=build_display_model(system, package_map=package_map))
     elif ext == ".glb":
-        _write_glb(result, str(path), frame)
+        from .player import write_glb
+
+        write_glb(result, str(path), frame)
     else:
         raise ValueError(f"write_recording: unknown format {ext!r} (use .html, .usd, .usdc, .usda, .json, .bin "
                          "or .glb)")
     return [str(path)]
 
 
-# ---------------------------------------------------------------------- HTML player and GLB snapshot
+# ---------------------------------------------------------------------- metadata
 def _metadata(system, result: SimulationResult) -> dict:
     d = result.min_distance_newton
     return dict(system=system.name, joints=list(system.joint_names), duration=float(result.t[-1] - result.t[0]),
@@ -600,149 +603,3 @@ def _metadata(system, result: SimulationResult) -> dict:
                 min_distance_spheres=float(np.min(result.min_distance_spheres)),
                 collisions=[e.__dict__ for e in result.collisions],
                 stats={k: v for k, v in result.stats.items() if isinstance(v, (int, float, str, bool, list))})
-
-
-def _frame_samples(result: SimulationResult) -> np.ndarray:
-    """Index of the trajectory sample nearest to each recorded frame."""
-    i = np.clip(np.searchsorted(result.t, result.record_t), 0, len(result.t) - 1)
-    j = np.clip(i - 1, 0, len(result.t) - 1)
-    closer = np.abs(result.t[j] - result.record_t) < np.abs(result.t[i] - result.record_t)
-    return np.where(closer, j, i)
-
-
-def _shape_trimesh(shape: SceneShape, *, max_faces: int | None = None):
-    """A trimesh of the shape in its body frame (meshes simplified to a convex hull when ``max_faces``)."""
-    import trimesh
-
-    s = shape.size
-    if shape.kind == "box":
-        m = trimesh.creation.box(extents=[2 * s[0], 2 * s[1], 2 * s[2]])
-    elif shape.kind == "sphere":
-        m = trimesh.creation.icosphere(subdivisions=1 if max_faces else 2, radius=s[0])
-    elif shape.kind == "capsule":
-        m = trimesh.creation.capsule(height=2 * s[1], radius=s[0], count=[10, 6] if max_faces else [24, 12])
-    elif shape.kind == "cylinder":
-        m = trimesh.creation.cylinder(radius=s[0], height=2 * s[1], sections=14 if max_faces else 32)
-    elif shape.kind == "mesh":
-        m = trimesh.Trimesh(shape.vertices, shape.faces, process=False)
-        if max_faces and len(m.faces) > max_faces:
-            m = _small_hull(m, max_faces)
-    else:  # plane: a 4 m square
-        m = trimesh.creation.box(extents=[4.0, 4.0, 1e-3])
-    m.apply_transform(pose_to_matrix(np.asarray(shape.pose)))
-    return m
-
-
-def _subdivided(mesh, max_edge: float):
-    """The mesh with every edge shorter than ``max_edge`` [m] (same surface, more triangles)."""
-    import trimesh
-
-    v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=max_edge)
-    return trimesh.Trimesh(v, f, process=False)
-
-
-def _small_hull(mesh, max_faces: int):
-    rng = np.random.default_rng(0)
-    v = mesh.vertices
-    n = len(v)
-    while True:
-        pts = v if n >= len(v) else v[rng.choice(len(v), n, replace=False)]
-        hull = mesh.__class__(pts).convex_hull
-        if len(hull.faces) <= max_faces or n < 16:
-            return hull
-        n = min(n, len(v)) // 2
-
-
-def _view_times(result: SimulationResult, view_times) -> np.ndarray:
-    """Times [s] the views are reached: ``view_times`` checked, or the starts of the commanded trajectory's holds."""
-    if view_times is not None:
-        v = np.asarray(view_times, dtype=np.float64).reshape(-1)
-        if not np.all(np.isfinite(v)) or np.any(np.diff(v) < 0):
-            raise ValueError(f"view_times: expected finite, non-decreasing arrival times [s], got {v.tolist()}")
-        return v
-    still = np.all(np.diff(result.q_target, axis=0) == 0.0, axis=1)  # sample i+1 repeats sample i
-    starts = np.nonzero(still & ~np.concatenate([[False], still[:-1]]))[0]
-    return result.t[starts]
-
-
-def _player_key(system, shape: SceneShape) -> str:
-    """The player's colour of a shape: its group, ``"object"`` for attachments at the reference TCP (the held
-    object), ``"keepout"`` for attachments that ignore their own arm (volumes around it, drawn see-through)."""
-    if shape.group != "attachment":
-        return shape.group
-    att = next((a for a in system.attachments if f"{a.arm}/{a.name}" == shape.label), None)
-    if att is not None and att.ignore_arm:
-        return "keepout"
-    if att is not None and att.arm == "reference" and att.link == "tcp":
-        return "object"
-    return "attachment"
-
-
-def _legend(system, keys: list[str], labels: list[str]) -> list[list[str]]:
-    """``[[colour key, text], ...]``: what each colour of the player shows, for the keys in use."""
-    names = {k: sorted({lab.split("/", 1)[-1] for kk, lab in zip(keys, labels, strict=True) if kk == k})
-             for k in set(keys)}
-    holds = ", holds the object" if "object" in names else ""
-    text = {"reference": f"reference robot ({system.reference.name}{holds})",
-            "tool": f"tool robot ({system.tool.name})",
-            "object": "held object: " + ", ".join(names.get("object", [])),
-            "attachment": "attachments: " + ", ".join(names.get("attachment", [])),
-            "keepout": "keep-out volume (see-through): " + ", ".join(names.get("keepout", [])),
-            "world": "obstacles: " + ", ".join(names.get("world", []))}
-    order = ("reference", "tool", "object", "attachment", "keepout", "world")
-    return [[k, text[k]] for k in order if k in names] + [["hit", "penetrating pair (while it penetrates)"]]
-
-
-def _write_html(system, result: SimulationResult, path: str, views: np.ndarray) -> None:
-    frames_i = _frame_samples(result)
-    shapes, keys = [], []
-    for s in result.shapes:
-        m = _shape_trimesh(s, max_faces=160)
-        if s.body < 0:  # split big static faces so the painter's depth sort stays right
-            m = _subdivided(m, max_edge=0.2)
-        keys.append(_player_key(system, s))
-        shapes.append(dict(b=s.body, i=s.index, g=keys[-1], l=s.label, v=np.round(m.vertices, 4).reshape(-1).tolist(),
-                           f=np.asarray(m.faces).reshape(-1).tolist()))
-    dn = result.min_distance_newton
-    reached = np.searchsorted(views, result.record_t + 1e-9, side="right")  # views reached by each frame
-    data = dict(
-        meta=_metadata(system, result), bodies=result.body_labels, t=np.round(result.record_t, 4).tolist(),
-        poses=np.round(result.body_poses, 4).reshape(len(result.record_t), -1).tolist(), shapes=shapes,
-        colors=_PLAYER_COLORS, legend=_legend(system, keys, [s.label for s in result.shapes]),
-        views=len(views), view=reached.tolist(), track=np.round(result.tracking_error[frames_i], 5).tolist(),
-        dsph=np.round(result.min_distance_spheres[frames_i], 5).tolist(),
-        dnew=None if dn is None else [_json_distance(x) for x in dn[frames_i]],
-        pair=None if result.closest_shapes is None else result.closest_shapes[frames_i].tolist())
-    template = resources.files("warp_etaik").joinpath("player.html").read_text(encoding="utf-8")
-    text = template.replace("__TITLE__", f"{system.name}: simulated trajectory").replace(
-        "__DATA__", json.dumps(data, separators=(",", ":"), allow_nan=False))
-    with open(path, "w", encoding="utf-8") as f:
-        f.write(text)
-
-
-def _json_distance(x: float):
-    """NaN (not checked) -> None, inf (nothing within the gap) -> 1e9, else rounded."""
-    return None if np.isnan(x) else 1e9 if np.isinf(x) else round(float(x), 5)
-
-
-def _write_glb(result: SimulationResult, path: str, frame: int | None) -> None:
-    import trimesh
-
-    if frame is None:
-        d = result.min_distance_newton
-        if d is not None and np.isfinite(d).any():
-            frame = int(np.argmin(np.abs(result.record_t - result.t[int(np.nanargmin(d))])))
-        else:
-            frame = len(result.record_t) - 1
-    if not 0 <= frame < len(result.record_t):
-        raise ValueError(f"frame must be in [0, {len(result.record_t)}), got {frame}")
-    scene = trimesh.Scene()
-    for k, s in enumerate(result.shapes):
-        m = _shape_trimesh(s)
-        if s.body >= 0:
-            m.apply_transform(pose_to_matrix(result.body_poses[frame, s.body]))
-        m.visual.face_colors = [int(255 * c) for c in _COLORS[s.group]] + [255]
-        scene.add_geometry(m, node_name=f"{k}_{s.label}")
-    scene.export(path, file_type="glb")
-
-

@@ -340,6 +340,9 @@ def _collision_urdf(path: str, package_map, keep_visuals: bool = False) -> str:
     root = ET.parse(path).getroot()
     folder = os.path.dirname(os.path.abspath(path))
     for link in root.findall("link"):
+        for vis in link.findall("visual") if keep_visuals else []:  # a visual mesh not on disk is not drawn
+            if not _mesh_on_disk(vis, path, package_map):
+                link.remove(vis)
         # the display model draws a link's visuals, else its collision shapes: never both (half the prims)
         drop = "visual" if not keep_visuals else "collision" if link.find("visual") is not None else None
         for el in link.findall(drop) if drop else []:
@@ -353,6 +356,19 @@ def _collision_urdf(path: str, package_map, keep_visuals: bool = False) -> str:
             elif not os.path.isabs(fn):
                 mesh.set("filename", os.path.join(folder, fn))
     return ET.tostring(root, encoding="unicode")
+
+
+def _mesh_on_disk(visual, urdf_path: str, package_map) -> bool:
+    """A ``<visual>`` without a mesh, or one whose mesh file resolves to a file."""
+    from .urdf import UrdfError, resolve_package_path
+
+    mesh = visual.find("geometry/mesh")
+    if mesh is None:
+        return True
+    try:
+        return os.path.isfile(resolve_package_path(mesh.get("filename", ""), urdf_path, package_map))
+    except UrdfError:
+        return False
 
 
 def _root_pose(robot, package_map) -> np.ndarray:
