@@ -178,7 +178,7 @@ def chromium() -> str | None:
     return None
 
 
-def headless(url: str, tmp_path, *, screenshot=None, dump_dom=False, extra=(), size=(1200, 800)) -> str:
+def headless(url: str, tmp_path, *, screenshot=None, dump_dom=False, extra=(), size=(1200, 800), budget_ms=5000) -> str:
     """Run headless Chromium on ``url`` (no network, a fresh profile): the DOM after the page's scripts ran, or a
     screenshot."""
     exe = chromium()
@@ -196,7 +196,7 @@ def headless(url: str, tmp_path, *, screenshot=None, dump_dom=False, extra=(), s
         "--hide-scrollbars",
         f"--user-data-dir={profile}",
         f"--window-size={size[0]},{size[1]}",
-        "--virtual-time-budget=5000",
+        f"--virtual-time-budget={budget_ms}",
         *extra,
     ]
     cmd += [f"--screenshot={screenshot}"] if screenshot else ["--dump-dom"] if dump_dom else []
@@ -229,12 +229,16 @@ needs_chromium = pytest.mark.skipif(
 @pytest.mark.parametrize("renderer", ["webgl", "canvas2d"])
 def test_player_in_headless_chromium_shows_the_robots_legend_and_view(page, tmp_path, renderer):
     pytest.importorskip("PIL")
-    extra = () if renderer == "webgl" else ("--disable-webgl", "--disable-3d-apis")
+    # software WebGL (SwiftShader) is what a headless Chromium without a GPU offers
+    extra = ("--enable-unsafe-swiftshader",) if renderer == "webgl" else ("--disable-webgl", "--disable-3d-apis")
     data = html_data(page)
     last = len(data["t"]) - 1
     url = f"file://{page}#f={last}"
     dom = headless(url, tmp_path, dump_dom=True, extra=extra)
-    assert f'data-renderer="{renderer}"' in dom and 'data-ready="1"' in dom, dom[:400]
+    assert 'data-ready="1"' in dom, dom[:400]
+    if renderer == "webgl" and 'data-renderer="canvas2d"' in dom:
+        pytest.skip("this headless Chromium offers no WebGL, not even SwiftShader's (the canvas 2D case runs)")
+    assert f'data-renderer="{renderer}"' in dom
     assert re.search(r'<span id="view">view 2 / 2</span>', dom)
     assert "reference robot (iiwa14, holds the object)" in dom and "tool robot (ur5, carries the sensor)" in dom
     shot = tmp_path / f"player_{renderer}.png"

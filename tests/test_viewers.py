@@ -1,15 +1,18 @@
 """Recordings through Newton's viewers: the USD from ViewerUSD read back with pxr, the ViewerFile recording
-replayed by Newton's reader, and ``warp-etaik view --check`` (CPU, headless).
-
-The browser path (viser in headless Chromium) is not tested here: it needs viser and a Chromium/playwright,
-which the test environment does not have; ``view`` without them must fail with one clear line.
+replayed by Newton's reader, ``warp-etaik view --check`` (CPU, headless), and ``warp-etaik view --viewer viser``
+serving the replay to headless Chromium (skipped without viser or Chromium); ``view`` without a viewer must fail
+with one clear line.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import socket
+import subprocess
 import sys
+import time
+import urllib.request
 
 import numpy as np
 import pytest
@@ -153,3 +156,64 @@ def test_view_without_viser_or_display_is_one_clear_line(scan_dir, monkeypatch, 
     assert "needs viser" in capsys.readouterr().err
     assert main(["view", str(out), "--method", "eta-ik", "--quiet"]) == 2
     assert "no recording of method 'eta-ik'" in capsys.readouterr().err
+
+
+def _hue_pixels(png, rgb, box=(0.25, 0.3, 0.75, 0.9)) -> int:
+    """Pixels of the screenshot's central box (fractions x0, y0, x1, y1) with the hue of ``rgb`` (a lit, shaded
+    surface of that colour), away from viser's panels and toasts at the edges."""
+    from matplotlib.colors import rgb_to_hsv
+    from PIL import Image
+
+    img = np.asarray(Image.open(png).convert("RGB"), dtype=np.float64) / 255.0
+    h, w, _ = img.shape
+    hsv = rgb_to_hsv(img[int(box[1] * h) : int(box[3] * h), int(box[0] * w) : int(box[2] * w)])
+    hue = rgb_to_hsv(np.asarray(rgb, dtype=np.float64))[0]
+    near = np.abs((hsv[..., 0] - hue + 0.5) % 1.0 - 0.5) < 0.05
+    return int(np.sum(near & (hsv[..., 1] > 0.15) & (hsv[..., 2] > 0.3)))
+
+
+def test_view_in_viser_serves_the_replay_to_a_browser(scan_dir, tmp_path):
+    """``warp-etaik view OUT_DIR --viewer viser`` serves Newton's viser viewer; headless Chromium (software WebGL)
+    draws both robots in their display-model colours."""
+    pytest.importorskip("viser")
+    pytest.importorskip("PIL")
+    from test_player import chromium, headless
+
+    from warp_etaik.sim import _COLORS
+
+    if chromium() is None:
+        pytest.skip("no Chromium found (apt-get install chromium, or set CHROMIUM to its executable)")
+    out, _ = scan_dir
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    cmd = [sys.executable, "-m", "warp_etaik.cli", "view", str(out), "--viewer", "viser", "--port", str(port)]
+    server = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        url = f"http://127.0.0.1:{port}/"
+        deadline = time.monotonic() + 180
+        while True:
+            if server.poll() is not None:
+                raise AssertionError(f"warp-etaik view exited with {server.returncode}: {server.stderr.read()[-2000:]}")
+            try:
+                with urllib.request.urlopen(url, timeout=5) as r:
+                    if r.status == 200:
+                        break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise AssertionError("the viser server did not answer within 180 s") from None
+                time.sleep(1.0)
+        shot = tmp_path / "viser.png"
+        headless(url, tmp_path, screenshot=shot, extra=("--enable-unsafe-swiftshader",), budget_ms=15000)
+    finally:
+        server.terminate()
+        try:
+            server.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            server.kill()
+    counts = {arm: _hue_pixels(shot, _COLORS[arm]) for arm in ("reference", "tool")}
+    assert counts["reference"] > 500 and counts["tool"] > 300, counts
+    if os.environ.get("WARP_ETAIK_SCREENSHOTS"):  # keep the screenshot to look at
+        import shutil
+
+        shutil.copy(shot, os.path.join(os.environ["WARP_ETAIK_SCREENSHOTS"], shot.name))
