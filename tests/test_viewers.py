@@ -17,7 +17,7 @@ import urllib.request
 import numpy as np
 import pytest
 
-from warp_etaik import recording, sim
+from warp_etaik import recording, replay, sim
 from warp_etaik.cli import main
 from warp_etaik.transforms import pose_to_matrix
 
@@ -147,8 +147,8 @@ def test_view_without_viser_or_display_is_one_clear_line(scan_dir, monkeypatch, 
     out, _ = scan_dir
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-    monkeypatch.setattr(recording, "_importable", lambda name: name == "pxr")
-    monkeypatch.setattr(recording.sys, "platform", "linux")
+    monkeypatch.setattr(replay, "_importable", lambda name: name == "pxr")
+    monkeypatch.setattr(replay.sys, "platform", "linux")
     assert main(["view", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("warp-etaik view: error: no viewer available: viser is not installed") and "\n" not in err
