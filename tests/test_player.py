@@ -168,6 +168,13 @@ def test_player_of_own_urdfs_draws_their_meshes_and_names_a_missing_one(own_cell
     # Newton's recording of the same display model draws what is on disk (no error for the missing file)
     rec = recording.load_recording(paths[1])
     assert rec.frame_count == len(result.record_t)
+    assert "reference/panda_hand" in rec.shape_labels  # by its collision shapes
+    if len(paths) > 2:  # the USD stage (usd-core installed): the same display model, read back with pxr
+        from pxr import Usd
+
+        stage = Usd.Stage.Open(paths[2])
+        labels = {p.GetCustomDataByKey("warp_etaik:label") for p in stage.Traverse()}
+        assert {"reference/panda_hand", "reference/panda_link3", "tool/panda_hand"} <= labels
 
 
 # ---------------------------------------------------------------------- in a browser
