@@ -19,7 +19,7 @@ from warp_etaik.transforms import pose_to_matrix
 from warp_etaik.visuals import decimate, part_mesh, urdf_visuals
 
 sys.path.insert(0, os.path.dirname(__file__))
-from test_sim import CLEAN_Q0, CLEAN_Q1, _with_holds  # noqa: E402
+from test_sim import CLEAN_Q0, CLEAN_Q1, _with_holds, quintic  # noqa: E402
 
 
 def html_data(path) -> dict:
@@ -268,6 +268,33 @@ def test_player_in_headless_chromium_shows_the_robots_legend_and_view(page, tmp_
     assert max(empty.values()) < 400 and counts["reference"] > 8 * max(empty["reference"], 1), (counts, empty)
     if os.environ.get("WARP_ETAIK_SCREENSHOTS"):  # keep the screenshot to look at
         shutil.copy(shot, os.path.join(os.environ["WARP_ETAIK_SCREENSHOTS"], shot.name))
+
+
+@needs_chromium
+def test_player_in_headless_chromium_draws_a_penetrating_pair_red(ur5_iiwa, tmp_path):
+    """The iiwa swings down through its own table: at a penetrating frame the page names the pair and draws the
+    iiwa link (all of its visuals) and the table in the "hit" colour."""
+    pytest.importorskip("PIL")
+    q1 = CLEAN_Q0.copy()
+    q1[1] = 2.0
+    result = sim.simulate(ur5_iiwa, quintic(CLEAN_Q0, q1, 1.0), record_every=0.1)
+    (path,) = recording.write_recording(ur5_iiwa, result, str(tmp_path / "hit.html"))
+    data = html_data(path)
+    tol = data["meta"]["tolerance"]
+    hits = [k for k, d in enumerate(data["dnew"]) if d is not None and d < -tol and data["pair"][k][0] >= 0]
+    assert hits, "the move penetrates the table"
+    k = hits[len(hits) // 2]
+    labels = sorted(data["shapes"][str(i)][1] for i in data["pair"][k])
+    url = f"file://{path}#f={k}"
+    dom = headless(url, tmp_path, dump_dom=True, extra=("--enable-unsafe-swiftshader",))
+    assert re.search(r'class="hit">PENETRATION ([^<]*)<', dom), dom[-1500:]
+    assert all(lab in re.search(r'class="hit">PENETRATION ([^<]*)<', dom).group(1) for lab in labels)
+    shot = tmp_path / "hit.png"
+    headless(url, tmp_path, screenshot=shot, extra=("--enable-unsafe-swiftshader",))
+    calm = tmp_path / "calm.png"
+    headless(f"file://{path}#f=0", tmp_path, screenshot=calm, extra=("--enable-unsafe-swiftshader",))
+    red, red_before = colour_pixels(shot, data["colors"]["hit"]), colour_pixels(calm, data["colors"]["hit"])
+    assert red > 1000 and red_before < 400, (red, red_before)  # the legend's swatch only, before the contact
 
 
 def test_player_page_is_self_contained(page):

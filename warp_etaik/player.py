@@ -12,7 +12,8 @@ file is missing, is drawn by its collision shapes, and the player lists the miss
 What the data block of the page holds (``const D = {...};``, base64 arrays little-endian): ``t`` the frame
 times, ``poses`` float32 (frames, bodies, 7), ``geoms`` (vertices uint16 over each mesh's box ``lo`` + ``sp``,
 triangles uint16 / uint32), ``parts`` (body, geometry, colour key, label, Newton shape index), ``legend``,
-``notes``, ``views`` / ``view`` (the views reached by each frame), clearances and tracking errors per frame.
+``notes``, ``views`` / ``view`` (the views reached by each frame), clearances and tracking errors per frame, the
+closest pair of collision shapes per frame (``pair``) and each collision shape's body and label (``shapes``).
 """
 
 from __future__ import annotations
@@ -92,6 +93,7 @@ def write_html(
         dsph=np.round(result.min_distance_spheres[frames_i], 5).tolist(),
         dnew=None if dn is None else [_json_distance(x) for x in dn[frames_i]],
         pair=None if result.closest_shapes is None else result.closest_shapes[frames_i].tolist(),
+        shapes={str(s.index): [s.body, s.label] for s in result.shapes},  # Newton shape -> body, label (for pair)
     )
     template = resources.files("warp_etaik").joinpath("player.html").read_text(encoding="utf-8")
     title = f"{system.name}: simulated trajectory".replace("&", "&amp;").replace("<", "&lt;")
