@@ -6,17 +6,13 @@ Needs ``newton`` (a dependency); importing this module imports it.
 """
 
 from ._src.sim.recording import (
-    RECORDING_SUFFIX,
     DisplayModel,
-    Recording,
     build_display_model,
-    find_recordings,
-    load_recording,
-    view,
     write_newton_recording,
     write_recording,
     write_usd,
 )
+from ._src.sim.replay import RECORDING_SUFFIX, Recording, find_recordings, load_recording, view
 from ._src.sim.scene import (
     DEFAULT_ARMATURE,
     DEFAULT_GAP,

@@ -538,3 +538,15 @@ def _newton_distances(scene: NewtonScene, q_full: np.ndarray, t: np.ndarray, tol
                 ev[1], ev[2] = d[j], t[i]
     order = sorted(events.items(), key=lambda kv: (kv[1][0], kv[1][1]))
     return dmin, pair, [CollisionEvent(a, b, float(e[0]), float(e[1]), float(e[2])) for (a, b), e in order], shapes
+
+
+# what a recording stores about the run (recording.py, player.py)
+def _metadata(system, result: SimulationResult) -> dict:
+    d = result.min_distance_newton
+    return dict(system=system.name, joints=list(system.joint_names), duration=float(result.t[-1] - result.t[0]),
+                max_tracking_error=result.max_tracking_error, collided=result.collided,
+                first_collision_time=result.first_collision_time, tolerance=result.tolerance,
+                min_distance_newton=None if d is None else float(np.nanmin(d)),
+                min_distance_spheres=float(np.min(result.min_distance_spheres)),
+                collisions=[e.__dict__ for e in result.collisions],
+                stats={k: v for k, v in result.stats.items() if isinstance(v, (int, float, str, bool, list))})
