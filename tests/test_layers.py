@@ -200,3 +200,16 @@ def test_reads_every_kind_of_import():
     )
     got = imports_of(f"{PACKAGE}._src.ik.solver", src, False, modules)
     assert got == {f"{PACKAGE}._src.model.system", f"{PACKAGE}._src.core.files", f"{PACKAGE}.time"}
+
+
+def test_no_package_hides_one_of_its_modules():
+    """A package's ``__init__`` imports no name that is also one of its modules' (``from .simulate import
+    simulate`` would make ``from warp_etaik._src.sim import simulate`` the function, not the module)."""
+    bad = []
+    for folder in SOURCES.values():
+        for init in sorted(folder.rglob("__init__.py")):
+            modules = {p.stem for p in init.parent.glob("*.py")} | {p.name for p in init.parent.iterdir() if p.is_dir()}
+            for node in ast.parse(init.read_text(encoding="utf-8")).body:
+                if isinstance(node, ast.ImportFrom) and node.module is not None:
+                    bad += [f"{init}: {a.asname or a.name}" for a in node.names if (a.asname or a.name) in modules]
+    assert not bad, bad
