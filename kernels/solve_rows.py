@@ -12,7 +12,7 @@ on the same values; the generic lanes past the joints only add zeros).
 
 import warp as wp
 
-from .lbfgs import GN_ROWS, SIGMA_FLOOR, gn_vec
+from .gauss_newton import GN_ROWS, SIGMA_FLOOR, gn_vec
 
 wp.set_module_options({"enable_backward": False})  # hand-written gradients; no adjoint code to compile
 

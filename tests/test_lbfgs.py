@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import warp as wp
 
+from warp_etaik.kernels import gauss_newton as kgn
 from warp_etaik.kernels import lbfgs as klbfgs
 from warp_etaik.kernels import policy as kpolicy
 
@@ -99,7 +100,7 @@ def _launch_step(kernel, R, inputs, outputs, dev="cpu", *, jac_trial=None, jac=N
     ``inputs`` and ``outputs`` without the Gauss-Newton arguments: ``jac_trial``, ``jac`` (default: none, plain
     L-BFGS) and ``arm_split`` are put in their places."""
     n = outputs[0].shape[1]
-    none = wp.zeros((0, klbfgs.GN_ROWS, n), dtype=wp.float32, device=dev)
+    none = wp.zeros((0, kgn.GN_ROWS, n), dtype=wp.float32, device=dev)
     inputs = [*inputs, none if jac_trial is None else jac_trial, arm_split]
     outputs = [*outputs[:3], none if jac is None else jac, *outputs[3:]]
     if kernel is klbfgs.lbfgs_step_block_kernel:
@@ -216,7 +217,7 @@ def _gn_reference_step(st, jac_trial, jac, scales, lower, upper, c1, max_step, s
             sigma = max(np.linalg.norm(g) / 0.1, 1e-12)
         else:
             sy = s[hd] @ y[hd]
-            sigma = max(sy - s[hd] @ G @ s[hd], klbfgs.SIGMA_FLOOR * sy) / (s[hd] @ s[hd])
+            sigma = max(sy - s[hd] @ G @ s[hd], kgn.SIGMA_FLOOR * sy) / (s[hd] @ s[hd])
         d = g.copy()
         alpha = np.zeros(m)
         for k in range(cnt):

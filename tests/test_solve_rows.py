@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import warp as wp
 
+from warp_etaik.kernels import gauss_newton as kgn
 from warp_etaik.kernels import lbfgs as klbfgs
 from warp_etaik.kernels import time as ktime
 from warp_etaik.kernels.solve_rows import row_funcs
@@ -106,11 +107,11 @@ def test_add_time_row_matches_the_formula(with_grad, w_dist):
 
 
 @wp.kernel
-def _chol(A: wp.array(dtype=wp.spatial_matrix), b: wp.array(dtype=klbfgs.gn_vec), x: wp.array(dtype=klbfgs.gn_vec),
-          x_ref: wp.array(dtype=klbfgs.gn_vec)):
+def _chol(A: wp.array(dtype=wp.spatial_matrix), b: wp.array(dtype=kgn.gn_vec), x: wp.array(dtype=kgn.gn_vec),
+          x_ref: wp.array(dtype=kgn.gn_vec)):
     i = wp.tid()
     x[i] = F.chol_solve6(A[i], b[i])
-    x_ref[i] = klbfgs.chol_solve(A[i], b[i], 6)
+    x_ref[i] = kgn.chol_solve(A[i], b[i], 6)
 
 
 def test_unrolled_cholesky_solves_the_system():
@@ -119,8 +120,8 @@ def test_unrolled_cholesky_solves_the_system():
     M = rng.normal(size=(n, 6, 6))
     A = (M @ M.transpose(0, 2, 1) + 6 * np.eye(6)).astype(np.float32)
     b = rng.normal(size=(n, 6)).astype(np.float32)
-    x, xr = wp.zeros(n, dtype=klbfgs.gn_vec, device="cpu"), wp.zeros(n, dtype=klbfgs.gn_vec, device="cpu")
-    wp.launch(_chol, dim=n, inputs=[_arr(A, wp.spatial_matrix), _arr(b, klbfgs.gn_vec)], outputs=[x, xr],
+    x, xr = wp.zeros(n, dtype=kgn.gn_vec, device="cpu"), wp.zeros(n, dtype=kgn.gn_vec, device="cpu")
+    wp.launch(_chol, dim=n, inputs=[_arr(A, wp.spatial_matrix), _arr(b, kgn.gn_vec)], outputs=[x, xr],
               device="cpu")
     np.testing.assert_array_equal(x.numpy(), xr.numpy())
     np.testing.assert_allclose(x.numpy(), np.linalg.solve(A.astype(np.float64), b[..., None])[..., 0], rtol=1e-4,

@@ -10,6 +10,7 @@ import warnings
 import warp as wp
 
 from ...kernels import cost as kcost
+from ...kernels import early_exit as kexit
 from ...kernels import evaluate as keval
 from ...kernels import lbfgs as klbfgs
 from ...kernels import mppi as kmppi
@@ -110,7 +111,7 @@ class StagedSolve:
         for _ in range(head):
             self._lbfgs_step(bufs, params)
         P = bufs.problems
-        wp.launch(klbfgs.window_init_kernel, dim=P, inputs=[bufs.main.cost, S, windows, head],
+        wp.launch(kexit.window_init_kernel, dim=P, inputs=[bufs.main.cost, S, windows, head],
                   outputs=[bufs.snapshot, bufs.loop_state, bufs.loop_cond], device=self.device)
 
         def window():
@@ -120,9 +121,9 @@ class StagedSolve:
                     self._lbfgs_step(bufs, params)
             finally:
                 self._in_window = False
-            wp.launch(klbfgs.window_progress_kernel, dim=P, inputs=[bufs.main.cost, S, self.early_exit],
+            wp.launch(kexit.window_progress_kernel, dim=P, inputs=[bufs.main.cost, S, self.early_exit],
                       outputs=[bufs.snapshot, bufs.loop_state], device=self.device)
-            wp.launch(klbfgs.window_loop_kernel, dim=1, inputs=[w], outputs=[bufs.loop_state, bufs.loop_cond],
+            wp.launch(kexit.window_loop_kernel, dim=1, inputs=[w], outputs=[bufs.loop_state, bufs.loop_cond],
                       device=self.device)
 
         wp.capture_while(bufs.loop_cond, window)

@@ -10,7 +10,7 @@ import warp as wp
 from ...kernels import evaluate as keval
 from ...kernels import trajopt as ktraj
 from ...kernels.cost import EvalBuffers
-from ...kernels.lbfgs import GN_ROWS
+from ...kernels.gauss_newton import GN_ROWS
 from ..model.cost_params import make_cost_params
 from ..model.system import DualArmSystem
 from ..optim import lbfgs
