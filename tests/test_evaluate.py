@@ -17,10 +17,11 @@ from warp_etaik.apps.experiments import EvalConfig, resolve_config
 
 SMALL = ["--instances", "5", "--mppi-iters", "1", "--latency-queries", "1", "--device", "cpu", "--workers", "1",
          "--quiet"]
+ORACLE = ["--oracle-seeds", "32", "--oracle-iters", "40", "--oracle-top-k", "4"]
 RUNS = {
-    "general": ["--seeds", "4", "16", "--iters", "20", "--newton-seeds", "1", "4", "--newton-iters", "16"],
-    "ablation": ["--seeds", "16", "--iters", "40"],
-    "collision": ["--seeds", "16", "--iters", "40", "--trajopt-seeds", "4", "--trajopt-iters", "30"],
+    "general": ["--seeds", "4", "16", "--iters", "20", "--newton-seeds", "1", "4", "--newton-iters", "16", *ORACLE],
+    "ablation": ["--seeds", "16", "--iters", "40", *ORACLE],
+    "collision": ["--seeds", "16", "--iters", "40", "--trajopt-seeds", "4", "--trajopt-iters", "30", *ORACLE],
 }
 ROWS = {
     "general": ["reference", "conventional", "newton-1", "newton-4", "eta-distance-4", "eta-closed_form-4",
@@ -67,6 +68,40 @@ def test_outputs_exist_and_are_complete(run):
     for key in ("device", "versions", "command", "date", "settings", "system"):
         assert report[key]
     assert report["settings"]["instances"] == 5
+
+
+def test_oracle_column_is_reported_and_recomputes(run):
+    """Every row has the oracle gap in its summary and in results.md; the numbers follow from the per-instance
+    times and the effective oracle (the cached one lowered by the rows that beat it)."""
+    exp, _, out, report = run
+    md = (out / "results.md").read_text()
+    assert ("Execution Time / oracle" if exp == "general" else "T / oracle") in md and "Oracle: per instance" in md
+    o = report["oracle"]
+    assert o["cache"] == str(out / "oracle.json") and (out / "oracle.json").is_file() and o["computed"] == 5
+    cached = np.array([np.nan if v is None else v for v in o["time"]])
+    eff = np.array([np.nan if v is None else v for v in o["time_effective"]])
+    assert np.isfinite(cached).mean() >= 0.6, "the 32-seed oracle solves most of these small instances"
+    expect = np.where(np.isfinite(cached), cached, np.inf)
+    for r in report["rows"]:  # the effective oracle by hand: the cached one, lowered by faster relative rows
+        t, ok = np.array(r["per_instance"]["exec_time_toppra"], dtype=float), np.array(r["per_instance"]["success"])
+        if not r["spec"]["absolute"]:
+            expect[: len(t)] = np.minimum(expect[: len(t)], np.where(ok.astype(bool), t, np.inf))
+    np.testing.assert_array_equal(eff, np.where(np.isfinite(expect), expect, np.nan))
+    lowered = 0
+    for r in report["rows"]:
+        per, s = r["per_instance"], r["summary"]
+        t, ok = np.array(per["exec_time_toppra"], dtype=float), np.array(per["success"], dtype=bool)
+        n = len(t)
+        if not r["spec"]["absolute"]:  # a relative row that solved an instance never beats its effective oracle
+            assert np.all(t[ok] >= eff[:n][ok] * (1 - 1e-12)), r["key"]
+        assert s["oracle_instances"] == int(np.isfinite(eff[:n]).sum())
+        ok &= np.isfinite(eff[:n])
+        ratio = t[ok] / eff[:n][ok]
+        if ok.any():
+            assert s["oracle_ratio_mean"] == pytest.approx(ratio.mean(), rel=1e-12)
+        assert s["oracle_within_1pct"] == pytest.approx(np.sum(ratio <= 1.01) / s["oracle_instances"], abs=1e-12)
+        lowered += s["oracle_lowered"]
+    assert lowered == o["lowered"] == sum(b is not None for b in o["lowered_by"])
 
 
 def test_instances_are_saved_and_consistent(run, systems):
@@ -190,7 +225,7 @@ def test_resume_keeps_finished_rows_and_reruns_the_rest(run, tmp_path, monkeypat
         pytest.skip("general (baseline rows) and collision (planner columns) cover the row kinds")
     cut = len(report["rows"]) - 2
     partial = dict(report, complete=False, rows=report["rows"][:cut])
-    for k in ("headline", "plots", "common_instances"):
+    for k in ("headline", "plots", "common_instances", "oracle"):
         partial.pop(k, None)
     (tmp_path / "results.json").write_text(json.dumps(partial))
 
@@ -274,6 +309,8 @@ def test_instances_do_not_depend_on_the_count(dual_franka):
     (["--experiment", "general", "--model", "/no/such/model.pt"], "no such file"),
     (["--experiment", "general", "--collision-model", "x.pt"], "applies to --experiment collision only"),
     (["--experiment", "general", "--device", "cuda:7"], "--device"),
+    (["--experiment", "general", "--oracle-seeds", "0"], "--oracle-seeds, --oracle-top-k and --oracle-instances"),
+    (["--experiment", "general", "--oracle-instances", "0"], "--oracle-seeds, --oracle-top-k and --oracle-instances"),
 ])
 def test_bad_arguments(argv, message, tmp_path, capsys):
     assert main(["evaluate", *argv, "--out", str(tmp_path / "o")]) == 2

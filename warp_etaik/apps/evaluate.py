@@ -23,6 +23,10 @@ within the joint limits and collision-free on the sphere model, checked on the h
 for every row alike. Means of times, distances and errors are over each row's successful
 instances; the headline ratios compare two rows on the instances both solved.
 
+The oracle column (``--oracle``, :mod:`.oracle` and :mod:`.oracle_gap`): per instance the best TOPPRA time of a
+large converged solve, cached in ``--oracle-cache`` (default ``<out>/oracle.json``); every row's mean ratio of its
+TOPPRA time to it and the fraction of instances within 1% of it.
+
 Outputs in ``--out``: ``results.md`` (tables shaped like the paper's, the paper's numbers beside
 ours), ``results.json`` (settings, the instances, every per-instance number including the
 solutions ``q``; rewritten after every row, ``"complete": false`` until the end),
@@ -45,6 +49,7 @@ from ..utils import atomic_write, distribution_versions, json_safe, write_json
 from .experiments import (
     DEFAULTS,
     EXPERIMENTS,
+    ORACLE_MODES,
     EvalConfig,
     RowResult,
     RowSpec,
@@ -224,7 +229,8 @@ def _add_collision_free_times(system, row: RowResult, inst: dict, cfg: EvalConfi
                      for p, c in zip(et.plans, et.straight_collides, strict=True)]
 
 
-_RESUME_IGNORED = ("out", "progress", "resume", "workers", "log", "threads")
+_RESUME_IGNORED = ("out", "progress", "resume", "workers", "log", "threads", "oracle", "oracle_seeds", "oracle_iters",
+                   "oracle_top_k", "oracle_cache", "oracle_instances")  # the oracle changes no row
 
 
 def _row_from_json(rj: dict, spec: RowSpec) -> RowResult:
@@ -381,6 +387,20 @@ def evaluate(cfg: EvalConfig) -> dict:
         write_json(json_path, report)
 
     write()  # the kept rows stay on disk whenever this run is interrupted too
+    oracle = None
+    if cfg.oracle != "off":
+        from .oracle import oracle_times
+
+        bar = progress_bar(0, "  oracle", cfg.progress, unit="solve")
+        try:
+            oracle = oracle_times(system, inst, cfg, log, bar)
+        finally:
+            bar.close()
+        report["oracle"] = dict(cache=oracle["cache"], settings=oracle["settings"], instances=oracle["instances"],
+                                computed=oracle["computed"],
+                                time=oracle["time"], q=oracle["q"], lbfgs_iterations=oracle["lbfgs_iterations"])
+        log(f"  oracle: {oracle['instances'] - oracle['computed']} instances from {oracle['cache']}, "
+            f"{oracle['computed']} solved; mean {_fmt(float(np.nanmean(oracle['time'])))} s")
     rows: dict[str, RowResult] = {}
     for spec in specs:
         t0 = time.perf_counter()
@@ -407,6 +427,10 @@ def evaluate(cfg: EvalConfig) -> dict:
             f"compute {_fmt(s['compute_ms_median'], '.1f')} ms  ({time.perf_counter() - t0:.1f} s)")
         write()
     report["common_instances"] = add_common_means(report, rows, cfg.instances)
+    if oracle is not None:
+        from .oracle_gap import add_oracle_gap
+
+        add_oracle_gap(report, rows, oracle)
     report["headline"] = headline(cfg, rows)
     report["plots"] = plot_results(report, rows, out)
     report["complete"] = True
@@ -467,6 +491,18 @@ def add_evaluate_arguments(p) -> None:
                         "one thread for up to 65536 problems x seeds, else torch's default)")
     p.add_argument("--device", help="Warp device, e.g. cpu or cuda:0 (default: Warp's default device)")
     p.add_argument("--seed", type=int, default=EvalConfig.seed, help="seed of the instances and solvers")
+    p.add_argument("--oracle", choices=ORACLE_MODES, default=EvalConfig.oracle,
+                   help="the oracle column: compute the instances its cache lacks, require all of them cached, or "
+                        "off (default: compute)")
+    p.add_argument("--no-oracle", dest="oracle", action="store_const", const="off", help="same as --oracle off")
+    p.add_argument("--oracle-seeds", type=int, default=EvalConfig.oracle_seeds, help="seeds of the oracle's solve")
+    p.add_argument("--oracle-iters", type=int, default=EvalConfig.oracle_iters,
+                   help="most L-BFGS iterations of the oracle's solve (it stops earlier once no seed improves)")
+    p.add_argument("--oracle-top-k", type=int, default=EvalConfig.oracle_top_k,
+                   help="distinct solutions of the oracle's solve re-timed by TOPP-RA")
+    p.add_argument("--oracle-cache", help="the oracle's cache file (default: <out>/oracle.json)")
+    p.add_argument("--oracle-instances", type=int,
+                   help="the oracle on the first N instances only; the rows' gaps are over those (default: all)")
     p.add_argument("--out", help="output folder (default: evaluate_out/<experiment>)")
     p.add_argument("--resume", action="store_true",
                    help="keep the finished rows of an interrupted run in --out (same settings) and run the rest")
@@ -488,7 +524,9 @@ def run_evaluate(args) -> int:
                      large_instances=tuple(args.large_instances),
                      trajopt_seeds=args.trajopt_seeds, trajopt_iters=args.trajopt_iters, workers=args.workers,
                      device=args.device, seed=args.seed, out=args.out, progress=show_bars(args),
-                     log=show_lines(args), resume=args.resume, threads=args.threads)
+                     log=show_lines(args), resume=args.resume, threads=args.threads, oracle=args.oracle,
+                     oracle_seeds=args.oracle_seeds, oracle_iters=args.oracle_iters, oracle_top_k=args.oracle_top_k,
+                     oracle_cache=args.oracle_cache, oracle_instances=args.oracle_instances)
     report = evaluate(cfg)
     out = report["settings"]["out"]
     print(f"\n{report['experiment']}: {len(report['rows'])} rows -> {out}/results.md, results.json")

@@ -14,6 +14,8 @@ __all__ = ["EXPERIMENTS", "EvalConfig", "PAPER"]
 
 
 EXPERIMENTS = ("general", "ablation", "collision")
+#: ``--oracle``: compute the instances the oracle cache lacks / require every instance in it / no oracle column.
+ORACLE_MODES = ("compute", "cached", "off")
 
 
 #: per-experiment defaults (full size)
@@ -106,6 +108,13 @@ class EvalConfig:
         progress: Progress bars (one per row, on stderr); log: progress lines (one per finished row).
         threads: torch CPU threads for the MLP rows (``None``: :func:`~warp_etaik.utils.torch_threads_for` of
             each solve's problems x seeds).
+        oracle: The oracle column (:mod:`warp_etaik.apps.oracle`): ``"compute"`` (solve the instances the cache
+            lacks and add them), ``"cached"`` (every instance must be in the cache, else an error) or ``"off"``.
+        oracle_seeds, oracle_iters, oracle_top_k: Seeds, most L-BFGS iterations (with early exit) and distinct
+            solutions re-timed by TOPP-RA of the oracle's solve.
+        oracle_cache: The oracle's cache file (default ``<out>/oracle.json``).
+        oracle_instances: The oracle on the first this many instances only (``None``: all); the gap of a row is then
+            over those.
     """
 
     experiment: str = "general"
@@ -136,6 +145,12 @@ class EvalConfig:
     resume: bool = False
     log: bool = True
     threads: int | None = None
+    oracle: str = "compute"
+    oracle_seeds: int = 200_000
+    oracle_iters: int = 1000
+    oracle_top_k: int = 32
+    oracle_cache: str | None = None
+    oracle_instances: int | None = None
 
 
 @dataclass
@@ -227,6 +242,12 @@ def resolve_config(cfg: EvalConfig) -> EvalConfig:
         raise ValueError(f"--large-seeds and --large-instances take the same number of positive integers, "
                          f"got {list(large_s)} and {list(large_n)}")
     new["large_seeds"], new["large_instances"] = large_s, large_n
+    if cfg.oracle not in ORACLE_MODES:
+        raise ValueError(f"--oracle must be one of {', '.join(ORACLE_MODES)}, got {cfg.oracle!r}")
+    if int(cfg.oracle_seeds) < 1 or int(cfg.oracle_iters) < 0 or int(cfg.oracle_top_k) < 1 or (
+            cfg.oracle_instances is not None and int(cfg.oracle_instances) < 1):
+        raise ValueError("--oracle-seeds, --oracle-top-k and --oracle-instances must be >= 1 and --oracle-iters >= 0")
+    new["oracle_cache"] = cfg.oracle_cache or os.path.join(new["out"], "oracle.json")
     if cfg.trajopt_seeds < 1 and cfg.experiment == "collision":
         raise ValueError("--trajopt-seeds must be >= 1")
     if cfg.workers is not None and int(cfg.workers) < 1:
@@ -261,6 +282,13 @@ def _command_line(cfg: EvalConfig) -> str:
                     ("--workers", cfg.workers)):
         if v is not None:
             parts.append(f"{flag} {v}")
+    if cfg.oracle == "off":
+        parts.append("--no-oracle")
+    else:
+        parts += [f"--oracle {cfg.oracle}", f"--oracle-seeds {cfg.oracle_seeds}", f"--oracle-iters {cfg.oracle_iters}",
+                  f"--oracle-top-k {cfg.oracle_top_k}", f"--oracle-cache {cfg.oracle_cache}"]
+        if cfg.oracle_instances is not None:
+            parts.append(f"--oracle-instances {cfg.oracle_instances}")
     parts += [f"--latency-queries {cfg.latency_queries}", f"--seed {cfg.seed}", f"--out {cfg.out}"]
     return " ".join(parts)
 

@@ -160,12 +160,26 @@ def markdown(report: dict) -> str:
               "median wall time of single-query solves (after a warm-up solve); batched: wall time of the batched "
               "solves divided by their problems. Joint distance: sum of squared joint differences to q0 [rad^2]; "
               "weighted: sum of (dq / v_max)^2 [s^2], the distance surrogate the solver minimises.", ""]
+    if "oracle" in report:
+        lines += [_oracle_paragraph(report), ""]
     notes = [f"{r['label']}: {r['spec']['note']}" for r in report["rows"] if r["spec"].get("note")]
     if notes:
         lines += ["Rows: " + "; ".join(notes) + ".", ""]
     if report.get("plots"):
         lines += ["Plots: " + ", ".join(f"`{p}`" for p in report["plots"]), ""]
     return "\n".join(lines)
+
+
+def _oracle_paragraph(report: dict) -> str:
+    o = report["oracle"]
+    st = o["settings"]
+    return (f"Oracle: per instance the best TOPPRA time among the {st['top_k']} best distinct successful solutions "
+            f"of an MLP-objective solve with {st['seeds']} seeds and up to {st['lbfgs_iters']} L-BFGS iterations "
+            f"(early exit), cached in `{o['cache']}`; lowered to a row's time where a row that solved the relative "
+            f"target was faster ({o.get('lowered', 0)} instances), so no ratio is below 1. "
+            f"{o.get('without_solution', 0)} instances have no oracle. T / oracle: mean ratio over the row's "
+            "successful instances; within 1%: the fraction of the instances with an oracle that the row solved "
+            "within 1% of it (failures count as not within).")
 
 
 def _table(report: dict) -> str:
@@ -191,6 +205,9 @@ def _table(report: dict) -> str:
 
         line("Execution Time (TOPPRA)", "[s]", "exec_time_mean", ".3f")
         line("Execution Time, common instances", "[s]", "exec_time_mean_common", ".3f")
+        if "oracle" in report:
+            line("Execution Time / oracle (mean)", "", "oracle_ratio_mean", ".3f")
+            line("Within 1% of the oracle", "[%]", "oracle_within_1pct", ".1f", 100.0)
         line("Joint Configuration Dist.", "[rad^2]", "joint_distance_mean", ".2f")
         line("Weighted joint dist.", "[s^2]", "weighted_distance_mean", ".3f")
         line("Computation Time (one query, median)", "[ms]", "compute_ms_median", ".1f", skip_ref=True)
@@ -207,8 +224,10 @@ def _table(report: dict) -> str:
                 "Paper columns are filled where our row has the paper's seed count."]
         return "\n".join(out)
     cf = exp == "collision"
+    orc = "oracle" in report
     head = ["method", "Exec. T. (TOPPRA) [s]"] + (["Exec. T. (collision-free) [s]", "plans ok [%]"] if cf else []) + [
-        "Exec. T. common [s]"] + (["Exec. T. common (collision-free) [s]"] if cf else []) + [
+        "Exec. T. common [s]"] + (["Exec. T. common (collision-free) [s]"] if cf else []) + (
+        ["T / oracle", "within 1% of oracle [%]"] if orc else []) + [
         "Error [mm]", "SR [%]", "joint dist. [rad^2]", "weighted dist. [s^2]", "compute [ms/query]", "n",
         "paper Exec. T. [s]"] + (["paper Exec. T. (TrajOpt) [s]"] if cf else []) + ["paper Error [mm]", "paper SR [%]"]
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -221,6 +240,9 @@ def _table(report: dict) -> str:
         vals.append(_fmt(s.get("exec_time_mean_common")))
         if cf:
             vals.append(_fmt(s.get("exec_time_cf_mean_common")))
+        if orc:
+            w = s.get("oracle_within_1pct")
+            vals += [_fmt(s.get("oracle_ratio_mean")), _fmt(None if w is None else 100 * w, ".0f")]
         vals += [_fmt(s["position_error_mean_mm"], ".2f"), "-" if ref else _fmt(100 * s["success_rate"], ".0f"),
                  _fmt(s["joint_distance_mean"], ".2f"), _fmt(s["weighted_distance_mean"], ".3f"),
                  "-" if ref else _fmt(s["compute_ms_median"], ".1f"), str(s["instances"]), _fmt(p.get("exec_time"))]
