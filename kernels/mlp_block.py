@@ -1,7 +1,7 @@
 """The time network's value and input gradient for rows staged by one block, inside a larger kernel.
 
 :func:`mlp_rows_func` builds a ``@wp.func`` that every thread of a block calls together (the tile operations are
-cooperative). It evaluates the dense layers of :class:`warp_etaik.time_model.TimeModel` for rows ``r0 .. r0 + n - 1``
+cooperative). It evaluates the dense layers of :class:`warp_etaik.TimeModel` for rows ``r0 .. r0 + n - 1``
 of a feature array, ``rows`` (M) at a time, with the products done by ``wp.tile_matmul`` (cuBLASDx tensor-core GEMMs
 on CUDA, a scalar GEMM on the CPU):
 
@@ -19,7 +19,7 @@ TK (a whole 256 x 256 layer in half precision on CUDA is one 128 KiB chunk). The
 Precision: the weights and ``a`` are ``dtype`` (``wp.float16`` or ``wp.float32``); products accumulate in float32.
 ``tf32=True`` (float32 only) asks cuBLASDx for TF32 inputs. Half inputs carry the same 10-bit mantissa as TF32.
 
-Weight layouts (float arrays on the device; :class:`warp_etaik.time_model.TimeModel` weights copied by the solver):
+Weight layouts (float arrays on the device; :class:`warp_etaik.TimeModel` weights copied by the solver):
 ``wf0`` (KIN, W): ``W_0^T`` zero-padded to KIN input rows; ``wfh`` (max(depth-1, 1) W, W): ``W_l^T``, l = 1 ..;
 ``wbh`` (max(depth-1, 1) W, W): ``W_l``, top layer first; ``w0`` (W, KIN): ``W_0`` zero-padded to KIN columns;
 ``bias`` (depth, W) and ``w_out`` (1, W) float32.

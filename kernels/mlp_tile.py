@@ -1,6 +1,6 @@
 """The time MLP's value and input gradient in one fused Warp tile kernel (``TimeTermMLP(backend="tile")``).
 
-:meth:`warp_etaik.time_model.TimeModel.network_with_input_grad` runs the dense layers of the time model and
+:meth:`warp_etaik.TimeModel.network_with_input_grad` runs the dense layers of the time model and
 their hand-written backward pass as ~28 small torch kernels (cuBLAS ``addmm`` + elementwise); at a few dozen
 rows that call is almost all launch latency. Here one ``wp.launch_tiled`` does all of it: each block of
 ``block_dim`` threads owns ``rows`` consecutive rows of the batch and runs, for them,
@@ -31,7 +31,7 @@ Layout (one block, ``M = rows``, ``W = width``, ``TK = chunk``; all tiles float3
   (bounds-checked ``tile_store``), so any batch size works; the input features are zero-padded to a multiple of
   TK (x columns, rows of ``W_0^T``) and ``W_0``'s columns to a multiple of 16 (NP) for the gradient product.
 
-Use :class:`TileMLP` (host side): it copies a :class:`~warp_etaik.time_model.TimeModel`'s weights into the
+Use :class:`TileMLP` (host side): it copies a :class:`~warp_etaik.TimeModel`'s weights into the
 layouts below and launches the kernel with no host synchronisation (CUDA-graph capturable).
 """
 
@@ -309,7 +309,7 @@ def mlp_tile_kernel(n_in: int, width: int, activation: str = "silu", *, rows: in
 
 
 class TileMLP:
-    """A :class:`~warp_etaik.time_model.TimeModel`'s dense layers as the fused tile kernel on a Warp device.
+    """A :class:`~warp_etaik.TimeModel`'s dense layers as the fused tile kernel on a Warp device.
 
     ``tm(x, y, dx)`` writes the network output ``y`` (B,) and ``dy/dx`` (B, n_in) of the normalised features
     ``x`` (B, n_in) (all float32 Warp arrays on ``device``), the same quantities as

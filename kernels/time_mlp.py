@@ -1,7 +1,7 @@
 """The Warp parts of the MLP time term: input features, output scaling and chain rule around the torch
 network, and the dense layers themselves for ``TimeTermMLP(backend="warp")``.
 
-The network of :class:`warp_etaik.time_model.TimeModel` sees the normalised positional encoding
+The network of :class:`warp_etaik.TimeModel` sees the normalised positional encoding
 ``x = 2 (enc(q0, q1) - lo) / span - 1`` with ``enc = [q0, cos q0, sin q0, q1, cos q1, sin q1]`` and
 predicts a normalised output ``y``. Its time is ``t = t_lo + (y + 1) t_span / 2`` (plus the smoothed
 closed form when the model is a residual one, added by :func:`kernels.time.smooth_time`). Doing the

@@ -1,7 +1,7 @@
 """TOPP-RA (time-optimal path parameterisation by reachability analysis) for many paths at once.
 
 One thread per path. A path is a grid ``s_0 < ... < s_{n-1}`` of its parameter with the path
-derivatives ``q'(s_i)``, ``q''(s_i)`` (any parameterisation; :mod:`warp_etaik.topp` uses cubic
+derivatives ``q'(s_i)``, ``q''(s_i)`` (any parameterisation; :mod:`warp_etaik._src.time.topp` uses cubic
 splines). The state is ``x = sd^2`` at every grid point, the control ``u = sdd`` is constant
 on each interval (``x_{i+1} = x_i + 2 delta_i u_i``), and the constraints are those of
 ``toppra`` 0.6 with ``JointVelocityConstraint`` and ``JointAccelerationConstraint`` in its

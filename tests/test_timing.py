@@ -1,4 +1,4 @@
-"""Tests of warp_etaik.timing and warp_etaik.kernels.time (CPU)."""
+"""Tests of warp_etaik._src.time.timing and warp_etaik.kernels.time (CPU)."""
 
 from __future__ import annotations
 

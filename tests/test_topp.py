@@ -1,4 +1,5 @@
-"""Batched TOPP-RA on Warp (warp_etaik.topp, kernels/toppra.py) against the toppra package and closed forms."""
+"""Batched TOPP-RA on Warp (warp_etaik._src.time.topp, kernels/toppra.py) against the toppra package and closed
+forms."""
 
 from __future__ import annotations
 

@@ -286,7 +286,7 @@ def test_execution_times_straight_and_collision_free(ur5_iiwa, pairs, plans):
     et = execution_times_straight_and_collision_free(s, q0[:3], q1[:3], **FAST)  # table, free, goal in collision
     # column 1: straight-line TOPP-RA whether or not the line collides (inline TOPP-RA as the reference)
     np.testing.assert_allclose(et.straight, execution_time(s, q0[:3], q1[:3], method="toppra"), rtol=1e-12)
-    # straight-line collision flags against the dense check of warp_etaik.sequence
+    # straight-line collision flags against the dense check of warp_etaik._src.ik.sequence
     clear = straight_line_clear(s, q0[:2], q1[:2], step=0.01)
     assert et.straight_collides.tolist() == [not clear[0], not clear[1], True] == [True, False, True]
     # column 2: the planner's detour where the line collides (same answer as planning the pair alone) ...

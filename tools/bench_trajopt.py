@@ -1,4 +1,4 @@
-"""Benchmark collision-free planning (``warp_etaik.trajopt.plan_collision_free``).
+"""Benchmark collision-free planning (``warp_etaik.plan_collision_free``).
 
 Plans ``--pairs`` uniform random collision-free start-goal pairs of a bundled system
 (the data-set distribution) ``--repeats`` times and prints the device, library versions,

@@ -2,7 +2,7 @@
 
 The **HTML player** (:func:`write_html`; ``player.html`` in this package is its template) is one file that any
 browser opens from disk: no network, no scripts from elsewhere. It draws each robot's ``<visual>`` geometry as its
-URDF gives it (mesh files with their origin and scale, boxes, cylinders, spheres; :mod:`warp_etaik.visuals`),
+URDF gives it (mesh files with their origin and scale, boxes, cylinders, spheres; :mod:`warp_etaik._src.sim.visuals`),
 meshes decimated to at most ``max_faces`` triangles each and their vertices quantised to 16 bits, posed at every
 recorded frame by the simulated link poses; attachments (held object, sensor, gripper) and obstacles are drawn
 from their collision shapes, which is the only geometry they have. A link with no visual, or whose visual mesh

@@ -7,12 +7,12 @@ What :func:`~warp_etaik.sim.simulate` returns is written as
   time code per recorded frame; ``.usd`` / ``.usdc`` / ``.usda``),
 * a **Newton recording** through ``newton.viewer.ViewerFile`` (``.json``: the display model
   and one state per recorded frame, plus the frame times; ``.bin`` where ``cbor2`` is
-  installed), which :func:`~warp_etaik.replay.load_recording` reads back and
-  :func:`~warp_etaik.replay.view` (``warp-etaik view OUT_DIR``) replays in Newton's browser
-  viewer (viser) or its OpenGL window (:mod:`warp_etaik.replay`; both re-exported here),
-* a **self-contained HTML player** (``.html``, :mod:`warp_etaik.player`): no Newton viewer writes a file a
+  installed), which :func:`~warp_etaik._src.sim.replay.load_recording` reads back and
+  :func:`~warp_etaik._src.sim.replay.view` (``warp-etaik view OUT_DIR``) replays in Newton's browser
+  viewer (viser) or its OpenGL window (:mod:`warp_etaik._src.sim.replay`; both re-exported here),
+* a **self-contained HTML player** (``.html``, :mod:`warp_etaik._src.sim.player`): no Newton viewer writes a file a
   browser opens from disk,
-* a **GLB snapshot** of one frame (``.glb``, trimesh; :mod:`warp_etaik.player`).
+* a **GLB snapshot** of one frame (``.glb``, trimesh; :mod:`warp_etaik._src.sim.player`).
 
 The recordings draw a *display model*: the system rebuilt as in
 :func:`~warp_etaik.sim.build_newton_model`, but with each URDF's ``<visual>`` geometry (its
@@ -103,7 +103,7 @@ def build_display_model(system, *, device="cpu", package_map: dict[str, str] | N
     coloured reference blue, tool orange, attachments green, obstacles grey, keep-out volumes see-through.
 
     Args:
-        system: A :class:`~warp_etaik.system.DualArmSystem`.
+        system: A :class:`~warp_etaik.DualArmSystem`.
         device: Warp device of the model.
         package_map: ``{package: folder}`` for ``package://`` mesh URIs.
 
@@ -285,7 +285,7 @@ def write_recording(system, result: SimulationResult, path: str, *, frame: int |
 
     Formats by extension:
 
-    * ``.html``: self-contained animated player (:func:`warp_etaik.player.write_html`; WebGL, a canvas 2D
+    * ``.html``: self-contained animated player (:func:`warp_etaik._src.sim.player.write_html`; WebGL, a canvas 2D
       fallback, no network): the robots' URDF ``<visual>`` geometry (mesh files decimated to ``max_faces``
       triangles each), the attachments and obstacles; drag to orbit, wheel to zoom, play/pause, time slider;
       shows time, "view k / N", clearance and tracking error, a legend of the colours (reference and tool
@@ -313,7 +313,7 @@ def write_recording(system, result: SimulationResult, path: str, *, frame: int |
             scan's dwell at each view); no marker when it has none.
         package_map: ``{package: folder}`` for ``package://`` mesh URIs of the URDF visuals.
         max_faces: Triangle budget of each visual mesh in the HTML player (default
-            :data:`warp_etaik.player.DEFAULT_MAX_FACES`).
+            :data:`warp_etaik._src.sim.player.DEFAULT_MAX_FACES`).
 
     Returns:
         The written file paths.

@@ -1,6 +1,6 @@
 """Reading a recording back and replaying it: Newton's ``ViewerFile`` reader, ``warp-etaik view``.
 
-:func:`load_recording` reads a Newton recording written by :func:`warp_etaik.recording.write_newton_recording`
+:func:`load_recording` reads a Newton recording written by :func:`warp_etaik._src.sim.recording.write_newton_recording`
 back with Newton's ``ViewerFile`` and checks it; :func:`find_recordings` lists a scan folder's recordings, and
 :func:`view` (``warp-etaik view OUT_DIR``) replays one in Newton's browser viewer (viser) or its OpenGL window,
 or with ``check`` only reads every one back. See ``docs/simulation.md``.

@@ -1,7 +1,8 @@
 """The ``<visual>`` geometry of a URDF as triangle meshes: what the HTML player draws of each robot.
 
 :func:`urdf_visuals` reads every link's ``<visual>`` elements (origin, box / cylinder / sphere / capsule or a mesh
-file with its scale), resolving ``package://`` and relative mesh paths as :func:`~warp_etaik.urdf.parse_urdf` does;
+file with its scale), resolving ``package://`` and relative mesh paths as
+:func:`~warp_etaik._src.model.urdf.parse_urdf` does;
 a mesh file that cannot be found is kept as a *missing* part instead of raising, so that a recording of a system
 whose visual meshes are not all on disk still draws the rest. :func:`part_mesh` turns one part into a
 ``trimesh.Trimesh`` in its link frame (``None`` for a missing or unreadable mesh file) and :func:`decimate`
