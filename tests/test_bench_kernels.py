@@ -51,6 +51,11 @@ def test_bench_kernels_cpu_tiny(tmp_path):
     assert {r["impl"] for r in batch} >= {"Solver.solve, objective=mlp, 2 problems",
                                           "Solver.solve, objective=mlp, 2 problems, staged"}
     assert all(r["problems"] == 2 and r["seeds"] == 4 and r["fused"] == ("staged" not in r["impl"]) for r in batch)
+    mlp_solves = [r for r in rows if r["item"] == "solve" and "objective=mlp" in r["impl"] and "median_ms" in r]
+    assert mlp_solves and all(r["mlp_precision"] == "fp32" for r in mlp_solves)  # the CPU's network is fp32
+    mlp_its = [r for r in rows if r["item"] == "iteration" and r["impl"].endswith("objective=mlp")]
+    assert mlp_its and all(r["mlp_precision"] == "fp32" for r in mlp_its)  # a FLOP fraction at that precision
+    assert all(abs(r["frac_precision"] - r["frac_fp32"]) <= 1e-12 * abs(r["frac_fp32"]) for r in mlp_its)
     it = [r for r in rows if r["item"] == "iteration"]
     assert it and all(r["flops_per_row"] > 0 and r["bytes_per_row"] > 0 for r in it)
     newton = [r for r in rows if r["impl"].startswith("newton.eval_fk") and r["mode"] == "eager"]

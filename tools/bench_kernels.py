@@ -12,7 +12,9 @@ and 7. a full ``Solver.solve``; beside them the peers on the same robot and batc
 (LM, analytic Jacobian, via ``NewtonRelativeIK``) and ``pytorch-kinematics`` FK and Jacobian
 (one arm: the tool robot's URDF; a dual-arm system has two URDFs). The card's ceilings
 (device copy bandwidth, fp32 matmul rate) are measured in the same run and the achieved fraction
-of both is printed for every row whose bytes and FLOPs are counted (``tools/bench_kernels_counts.py``).
+of both is printed for every row whose bytes and FLOPs are counted (``tools/bench_kernels_counts.py``); an
+L-BFGS iteration with the time network also gets the fraction of the matrix-product rate at the network's
+precision (fp16 for the fused solve on CUDA, tf32 for the staged torch network; ``PRECISION_RATES``).
 
 Usage:
     python tools/bench_kernels.py [--device cpu|cuda:0] [--systems ur5_iiwa dual_franka]
@@ -71,6 +73,11 @@ ITEMS = ("fk", "jacobian", "collision", "cost", "mlp", "solve", "batch")
 
 
 # ----------------------------------------------------------------------------- runner
+#: The ceiling a solve's FLOP fraction is also given of, by the time network's matrix-product precision (its FLOPs
+#: are nearly all of a solve's; bf16 runs at the fp16 tensor rate).
+PRECISION_RATES = {"fp32": "fp32_flops", "tf32": "tf32_flops", "fp16": "fp16_flops", "bf16": "fp16_flops"}
+
+
 class Runner:
     def __init__(self, args, info: dict, ceilings: dict):
         self.args, self.info, self.ceilings = args, info, ceilings
@@ -113,6 +120,9 @@ class Runner:
             fl = row["flops_per_row"] * row["rows"]
             row["gflops"] = fl / t * 1e-9
             row["frac_fp32"] = fl / t / c["fp32_flops"]
+            rate = c.get(PRECISION_RATES.get(row.get("mlp_precision"), ""))
+            if rate:
+                row["frac_precision"] = fl / t / rate
         if row.get("median_ms") is not None:
             row["mrows_per_s"] = row["rows"] / (row["median_ms"] * 1e-3) * 1e-6
         self.rows.append(row)
@@ -173,6 +183,7 @@ class Runner:
                       device=self.info["device"]["name"], mode=f"{hi['mode']}, difference of solves", median_ms=ms,
                       latency_ms=None, bytes_per_row=c["bytes_per_row"], flops_per_row=c["flops_per_row"],
                       fixed_bytes=c["fixed_bytes"],
+                      **({"mlp_precision": hi["mlp_precision"]} if hi.get("mlp_precision") else {}),
                       note=f"(solve at {L_hi} - solve at {L_lo} iterations) / {L_hi - L_lo}; "
                            f"{hi['line_search_trials']} line-search trials per row; floor: state that must move"))
 
@@ -242,7 +253,9 @@ def table(rows: list[dict], info: dict, ceilings: dict) -> str:
                        f"| - | - | {'skipped' if r.get('skipped') else 'error'}: {why[:160]} |")
             continue
         bw = "-" if r.get("gbytes_per_s") is None else f"{r['gbytes_per_s']:.1f} ({100 * r['frac_bandwidth']:.2g}%)"
-        fl = "-" if r.get("gflops") is None else f"{r['gflops']:.1f} ({100 * r['frac_fp32']:.2g}%)"
+        fl = "-" if r.get("gflops") is None else f"{r['gflops']:.1f} ({100 * r['frac_fp32']:.2g}%" + (
+            f", {100 * r['frac_precision']:.2g}% {r['mlp_precision']})"
+            if r.get("frac_precision") and r.get("mlp_precision") != "fp32" else ")")
         notes = []
         if r["item"] == "batch" and r.get("problems"):
             notes.append(f"{1e3 * r['problems'] / r['median_ms']:.0f} problems/s")

@@ -111,7 +111,7 @@ def measure_ceilings(dev, tdev: str) -> dict:
             x @ x
             ts.append(time.perf_counter() - t)
         fl = 2 * m ** 3 / min(ts)
-        return dict(copy_bytes_per_s=bw, fp32_flops=fl, tf32_flops=None,
+        return dict(copy_bytes_per_s=bw, fp32_flops=fl, tf32_flops=None, fp16_flops=None,
                     how=f"numpy copy of {4 * n >> 20} MiB (read + write), numpy {m}^3 float32 matmul (BLAS, all "
                         "cores); Warp's CPU kernels use one core")
     import torch
@@ -144,11 +144,14 @@ def measure_ceilings(dev, tdev: str) -> dict:
         tf32 = 2 * m ** 3 / timed(torch.matmul, 10, x, y)
     finally:
         torch.backends.cuda.matmul.allow_tf32 = old
-    del x, y
+    xh, yh = x.half(), y.half()
+    fp16 = 2 * m ** 3 / timed(torch.matmul, 10, xh, yh)
+    del x, y, xh, yh
     torch.cuda.empty_cache()
-    return dict(copy_bytes_per_s=bw, fp32_flops=fp32, tf32_flops=tf32,
-                how=f"torch device-to-device copy of 1 GiB (read + write), torch {m}^3 matmul fp32 (tf32 off) and "
-                    "tf32; fractions below are of the copy bandwidth and of the fp32 rate")
+    return dict(copy_bytes_per_s=bw, fp32_flops=fp32, tf32_flops=tf32, fp16_flops=fp16,
+                how=f"torch device-to-device copy of 1 GiB (read + write), torch {m}^3 matmul fp32 (tf32 off), "
+                    "tf32 and fp16; fractions below are of the copy bandwidth, of the fp32 rate and, for solves "
+                    "with the time network, of the rate at the network's precision")
 
 
 # ----------------------------------------------------------------------------- graph capture

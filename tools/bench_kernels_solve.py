@@ -28,6 +28,7 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
     import inspect
 
     from warp_etaik import Solver
+    from warp_etaik._src.ik import fused as fused_module
     from warp_etaik._src.ik import solver as solver_module
     from warp_etaik.kernels import polish as kpolish
 
@@ -92,7 +93,12 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
                                          mlp_fl, mlp_wb, mode)
         graph = (r.info or {}).get("graph", "eager")
         fused = ", fused" if (r.info or {}).get("fused") else ""
-        return dict(mode=("eager" if graph == "eager" else f"graph (Solver, {graph})") + fused,
+        extra = {}
+        if objective == "mlp":  # the network's matrix-product precision (the FLOP fraction is also of its rate)
+            term = solver.time_term
+            extra["mlp_precision"] = (fused_module.mlp_precision(term, solver.device) if fused
+                                      else term.precision_for(rows * len(solver.line_search_scales)))
+        return dict(**extra, mode=("eager" if graph == "eager" else f"graph (Solver, {graph})") + fused,
                     success=float(r.success[0]), pose_success=float(pose_ok),
                     position_error=float(r.position_error[0]), rotation_error=float(r.rotation_error[0]),
                     lbfgs_iters=solver.lbfgs_iters, mppi_iters=solver.mppi_iters,
