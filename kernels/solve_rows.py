@@ -169,37 +169,30 @@ def row_funcs(dof: int):
         c = float(0.0)
         if wt != 0.0:
             c = wt * tv[row]
+        gr = dvec()
+        tgv = dvec()
         if with_grad != 0:
             gr = load_row(grad, row)
-            tgv = dvec()
             if wt != 0.0:
                 tgv = load_row(tg, row)
-            if w_dist != 0.0:
-                qv = load_row(q, row)
-                q0 = load_row(q_start, p)
-                vv = load_vec(vlim)
-                for j in range(wp.static(D)):
-                    g = float(0.0)
-                    if wt != 0.0:
-                        g = wt * tgv[j]
-                    v = (qv[j] - q0[j]) / vv[j]
-                    c += w_dist * v * v
-                    g += 2.0 * w_dist * v / vv[j]
-                    gr[j] = gr[j] + g
-            else:
-                for j in range(wp.static(D)):
-                    g = float(0.0)
-                    if wt != 0.0:
-                        g = wt * tgv[j]
-                    gr[j] = gr[j] + g
-            store_row(gr, grad, row)
-        elif w_dist != 0.0:
+        qv = dvec()
+        q0 = dvec()
+        vv = dvec()
+        if w_dist != 0.0:
             qv = load_row(q, row)
             q0 = load_row(q_start, p)
             vv = load_vec(vlim)
-            for j in range(wp.static(D)):
+        for j in range(wp.static(D)):
+            g = float(0.0)
+            if wt != 0.0:
+                g = wt * tgv[j]
+            if w_dist != 0.0:
                 v = (qv[j] - q0[j]) / vv[j]
                 c += w_dist * v * v
+                g += 2.0 * w_dist * v / vv[j]
+            gr[j] = gr[j] + g
+        if with_grad != 0:
+            store_row(gr, grad, row)
         cost[row] = cost[row] + c
 
     @wp.func(name=f"solve_rows_chol_solve6_d{D}")

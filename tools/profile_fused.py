@@ -55,8 +55,9 @@ def profile_one(system, objective: str, seeds: int, dev, repeats: int) -> dict:
     target = system.relative_pose(system.sample_configurations(1, seed=101))
     prod = _solver(system, objective, seeds, dev, profile=False)
     _timed_solve(prod, target, q_start, dev)
-    prod_ms = sorted(_timed_solve(prod, target, q_start, dev)[0] for _ in range(repeats))[repeats // 2]
-    _, prod_res = _timed_solve(prod, target, q_start, dev)
+    runs = [_timed_solve(prod, target, q_start, dev) for _ in range(repeats)]
+    prod_ms = sorted(ms for ms, _ in runs)[repeats // 2]
+    prod_res = runs[-1][1]
 
     s = _solver(system, objective, seeds, dev, profile=True)
     _timed_solve(s, target, q_start, dev)  # builds the buffers and loads the module
