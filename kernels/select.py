@@ -81,23 +81,6 @@ def select_finish_kernel(
     best[p] = bi
 
 
-@wp.kernel
-def seed_rows_kernel(
-    seeds: wp.array2d(dtype=wp.float32),  # (S, dof) seeds of every problem
-    q_start: wp.array2d(dtype=wp.float32),  # (P, dof)
-    include_start: int,  # 1: seed 0 of problem p is q_start[p]
-    # outputs
-    q: wp.array2d(dtype=wp.float32),  # (P * S, dof)
-):
-    r, j = wp.tid()
-    S = seeds.shape[0]
-    s = r % S
-    if include_start != 0 and s == 0:
-        q[r, j] = q_start[r / S, j]
-    else:
-        q[r, j] = seeds[s, j]
-
-
 class Gathered:
     """Columns of :func:`gather_best_kernel`'s output after the ``dof`` joint values (host-side names)."""
 

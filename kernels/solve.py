@@ -17,7 +17,7 @@ blocks (which only schedule the same per-seed arithmetic).
 
 The stages, per work item (the host's :class:`warp_etaik._src.ik.fused.FusedSolve` allocates the arrays):
 
-1. seeding: seed ``s`` of every problem is row ``s`` of the Halton table, seed 0 the start when ``include_start``;
+1. seeding (``kernels.seeds``): the start, points near it, and the Halton table's samples;
 2. MPPI (``mppi_iters``): ``particles`` per seed around its mean (particle 0 is the mean), their costs (values,
    the time term's value), the exponentially weighted update of mean and spread, the best particle so far;
 3. L-BFGS (``lbfgs_iters``): the parallel line search over ``trials`` step scales, with the time term exact at
@@ -38,6 +38,7 @@ from .lbfgs import block_barrier, push_pair
 from .mlp_block import mlp_rows_func
 from .mppi import particle_value, update_joint
 from .polish import polish_row
+from .seeds import seed_value
 from .solve_rows import row_funcs
 from .solve_state import (
     _P,
@@ -517,11 +518,8 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                 g = u // ndof
                 j = u - g * ndof
                 r = r0 + g
-                s = r % sp.seeds
-                v = pr.seeds[s, j]
-                if sp.include_start != 0 and s == 0:
-                    v = pr.q_start[r // sp.seeds, j]
-                st.q[r, j] = v
+                st.q[r, j] = seed_value(pr.seeds, pr.q_start, pr.lower, pr.upper, r // sp.seeds, r % sp.seeds, j,
+                                        sp.include_start, sp.local_end)
             block_barrier()
             if wp.static(PROFILE):
                 last = lap(sc.prof, wp.static(_P["seeding"]), last, on)

@@ -28,7 +28,8 @@ class SolveParams:
             arm_split (its blocks in absolute mode), early_exit (< 0: off; else the relative decrease below which a
             seed stops after a window), early_exit_every (iterations a window).
         polish_iters, polish_damping_start, polish_damping, polish_damping_factor, polish_max_step.
-        include_start: seed 0 of every problem is its start.
+        include_start: seed 0 of every problem is its start. local_end: seeds include_start .. local_end - 1 start
+            near it (``kernels.seeds``).
         time_kind (TIME_*), w_time, w_dist (the distance tie-breaker's weight), temperature [s] and eps [rad] of the
             smoothed closed form.
         mlp_base: the time network predicts the residual over the smoothed closed form (with the model's limits).
@@ -61,6 +62,7 @@ class SolveParams:
     polish_damping_factor: float
     polish_max_step: float
     include_start: int
+    local_end: int
     time_kind: int
     w_time: float
     w_dist: float

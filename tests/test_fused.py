@@ -61,7 +61,7 @@ def test_fused_network_value_and_gradient_equal_torch_autograd(ur5_iiwa):
     solver.solve(target, q_start)
     state = solver._fused.buffers(2).state
     q, tv, tg = state.q.numpy(), state.tv.numpy(), state.tg.numpy()
-    np.testing.assert_allclose(q, np.tile(solver.seeds(), (2, 1)), atol=1e-6)
+    np.testing.assert_allclose(q, solver.initial_points(q_start), atol=1e-6)
     model = solver.time_term.model.double()
     a = torch.tensor(np.repeat(q_start, 8, axis=0), dtype=torch.float64)
     b = torch.tensor(q.astype(np.float64), requires_grad=True)

@@ -53,6 +53,11 @@ def test_fk_every_link_matches_newton(name, rng):
     robot = RobotModel.from_bundled(name, base_pose=base)
     system = DualArmSystem("single", robot, RobotModel.from_bundled(name, base_pose=[5, 5, 0, 0, 0, 0, 1]))
     _assert_fk_matches_newton(system, rng.uniform(robot.lower, robot.upper, size=(6, robot.dof)))
+    # the certification's TCP-only chain (frozen finger joints and fixed links folded) against every-body FK
+    q = rng.uniform(robot.lower, robot.upper, size=(6, robot.dof))
+    np.testing.assert_allclose(robot.tcp_transform(q), robot.body_transforms(q)[:, robot.tcp_body], atol=1e-13)
+    np.testing.assert_allclose(robot.tcp_transform(q[0]), robot.body_transforms(q[:1])[:, robot.tcp_body],
+                               atol=1e-13)
 
 
 def _hand_panda_tcp(q):
@@ -639,6 +644,8 @@ def test_prismatic_joint_and_round_obstacles(tmp_path, rng):
                                  length=0.3)]
     system = DualArmSystem("slider_pair", a, b, obstacles=obstacles)
     _assert_fk_matches_newton(system, rng.uniform(a.lower, a.upper, size=(6, a.dof)))
+    qa = rng.uniform(a.lower, a.upper, size=(6, a.dof))
+    np.testing.assert_allclose(a.tcp_transform(qa), a.body_transforms(qa)[:, a.tcp_body], atol=1e-13)
 
     q = rng.uniform(system.lower, system.upper, size=(200, system.dof))
     world = ref.pair_distances(system, q)[:, len(system._pairs):]
@@ -727,3 +734,6 @@ def test_rotation_helpers_match_scipy(rng):
     away = angles < np.pi - 1e-3  # at pi the sign of the axis is free
     np.testing.assert_allclose(phi[away], Rotation.from_matrix(R[away]).as_rotvec(), atol=1e-9)
     np.testing.assert_allclose(np.linalg.norm(phi, axis=1), angles, atol=1e-6)
+    from warp_etaik._src.model.transforms import rotation_angle
+
+    np.testing.assert_allclose(rotation_angle(R), angles, rtol=1e-12, atol=1e-15)  # what success is certified on

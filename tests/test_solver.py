@@ -77,6 +77,46 @@ def test_same_seed_same_answer(dual_franka):
     assert not np.array_equal(c.seeds(), Solver(dual_franka, num_seeds=16, seed=7).seeds())
 
 
+@pytest.mark.parametrize("fused", [False, True])
+@pytest.mark.parametrize("include_start", [True, False])
+def test_local_seeds_start_near_each_start_on_both_paths(ur5_iiwa, fused, include_start):
+    """The seeds' first points (no MPPI, L-BFGS or polish) from the device kernels: the start, then
+    ``round(0.5 (S - include_start))`` points within ``local_radius`` of each joint's range of their own start
+    (clamped to the limits, none equal to a Halton sample), then the Halton table's rows; the same for a
+    problem alone and in a batch."""
+    S, P = 12, 3
+    _, q_start, target = _problems(ur5_iiwa, P, seed=52)
+    q_start[1, 0] = ur5_iiwa.upper[0] - 1e-3  # a start at a limit (colliding, allowed): its local seeds clamped
+    solver = Solver(ur5_iiwa, objective="closed_form", num_seeds=S, mppi_iters=0, lbfgs_iters=0, polish_iters=0,
+                    include_start=include_start, fused=fused, device="cpu")
+    first = int(include_start)
+    n_local = int(np.floor(0.5 * (S - first) + 0.5))
+    assert solver.local_end == first + n_local
+    solver.solve(target, q_start, allow_start_in_collision=True)
+    bufs = solver._fused.buffers(P).state if fused else solver._buffers[P]
+    q = bufs.q.numpy().reshape(P, S, -1)
+    np.testing.assert_allclose(q.reshape(P * S, -1), solver.initial_points(q_start), atol=1e-6)
+    halton = solver.seeds()
+    box = 0.15 * (ur5_iiwa.upper - ur5_iiwa.lower) + 1e-5
+    for p in range(P):
+        if include_start:
+            np.testing.assert_allclose(q[p, 0], q_start[p], atol=1e-6)
+        loc = q[p, first:first + n_local]
+        assert np.all(np.abs(loc - q_start[p]) <= box) and ur5_iiwa.within_limits(loc, tol=1e-6).all()
+        assert np.abs(loc - q_start[p]).max() > 0.02 and len(np.unique(loc.round(6), axis=0)) == n_local
+        np.testing.assert_allclose(q[p, first + n_local:], halton[first + n_local:], atol=1e-6)
+    assert np.all(q[1, first:first + n_local, 0] <= ur5_iiwa.upper[0] + 1e-6)
+    alone = Solver(ur5_iiwa, solver.config, device="cpu")
+    alone.solve(target[1:2], q_start[1:2], allow_start_in_collision=True)
+    one = (alone._fused.buffers(1).state if fused else alone._buffers[1]).q.numpy()
+    np.testing.assert_array_equal(one, q[1])
+    assert Solver(ur5_iiwa, objective="none", num_seeds=S, device="cpu").local_end == 1  # pose-only: none
+    with pytest.raises(ValueError, match="local_seeds"):
+        Solver(ur5_iiwa, num_seeds=S, local_seeds=1.5, device="cpu")
+    with pytest.raises(ValueError, match="local_radius"):
+        Solver(ur5_iiwa, num_seeds=S, local_radius=0.0, device="cpu")
+
+
 def test_top_k_solutions_are_distinct_and_sorted(dual_franka, solvers):
     _, q_start, target = _problems(dual_franka, 3, seed=61)
     res = _solver(solvers, dual_franka, objective="distance", num_seeds=24).solve(target, q_start, top_k=4)

@@ -40,6 +40,8 @@ __all__ = ["EARLY_EXIT", "OracleCacheError", "oracle_settings", "oracle_times", 
 FORMAT, VERSION = "warp-etaik-oracle", 1
 #: Relative cost decrease per window below which the oracle's L-BFGS stops (``Solver(early_exit=...)``).
 EARLY_EXIT = 1e-7
+#: The oracle's seeds near each start (``Solver(local_seeds=..., local_radius=...)``), beside the Halton ones.
+LOCAL_SEEDS, LOCAL_RADIUS = 0.5, 0.15
 #: Joint-space distance [rad, max norm] beyond which two of the ``top_k`` solutions count as distinct.
 DISTINCT = 0.05
 #: Tolerance [-] of the instance check: a cache entry's ``q0`` and ``target`` against this run's.
@@ -83,6 +85,7 @@ def oracle_settings(system, cfg, model_path: str) -> dict:
                 model=os.path.basename(model_path), model_sha256=_sha256_file(model_path),
                 seeds=int(cfg.oracle_seeds), lbfgs_iters=int(cfg.oracle_iters), mppi_iters=int(cfg.mppi_iters),
                 early_exit=EARLY_EXIT, top_k=int(cfg.oracle_top_k), distinct_threshold=DISTINCT,
+                local_seeds=LOCAL_SEEDS, local_radius=LOCAL_RADIUS, graph=False,
                 time_weight=float(cfg.time_weight), position_tolerance=float(cfg.position_tolerance),
                 rotation_tolerance=float(cfg.rotation_tolerance), solver_seed=int(cfg.seed))
 
@@ -195,6 +198,8 @@ def oracle_times(system, inst: dict, cfg, log=print, bar=None) -> dict:
         model = TimeModel.load(model_path, system=system)
         solver = Solver(system, objective="mlp", time_model=model, num_seeds=int(cfg.oracle_seeds),
                         mppi_iters=cfg.mppi_iters, lbfgs_iters=int(cfg.oracle_iters), early_exit=EARLY_EXIT,
+                        use_graph=False,  # eager: the early exit stops the solve (a torch graph runs every iteration)
+                        local_seeds=LOCAL_SEEDS, local_radius=LOCAL_RADIUS,
                         weights=Weights().with_(time=cfg.time_weight), device=cfg.device, seed=cfg.seed,
                         include_start=True, position_tolerance=cfg.position_tolerance,
                         rotation_tolerance=cfg.rotation_tolerance)

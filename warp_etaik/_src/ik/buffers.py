@@ -53,7 +53,7 @@ class _Buffers:
         self.success = wp.zeros(R, dtype=wp.int32, device=dev)
         self.metric = wp.zeros(R, dtype=wp.float32, device=dev)
         self.best = wp.zeros(problems, dtype=wp.int32, device=dev)
-        self.seeds = wp.array(solver.seeds().astype(np.float32), dtype=wp.float32, device=dev)  # (S, dof)
+        self.seeds = wp.array(solver.seed_table(), dtype=wp.float32, device=dev)  # (S, dof), see kernels.seeds
         self.chunk = max(1, int(np.ceil(np.sqrt(S))))  # selection: seeds per thread, then chunks per problem
         self.chunk_best = wp.zeros((problems, (S + self.chunk - 1) // self.chunk), dtype=wp.int32, device=dev)
         self.gathered = wp.zeros((problems, dof + ksel.Gathered.COLUMNS), dtype=wp.float32, device=dev)

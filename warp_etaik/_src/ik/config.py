@@ -67,7 +67,9 @@ class SolverConfig:
         objective: an :class:`Objective` (or its string) or a :class:`~warp_etaik.TimeTerm`.
         num_seeds, mppi_iters, lbfgs_iters (``None``: the solver's default for the objective), weights
             (:class:`~warp_etaik.Weights` or ``None``), position_tolerance [m], rotation_tolerance [rad], seed,
-            include_start, mppi_particles, mppi_sigma (fraction of each joint range), line_search_scales (``None``
+            include_start, local_seeds (fraction of the seeds near the start; ``None``: the solver's default),
+            local_radius (fraction of each joint range), mppi_particles, mppi_sigma (fraction of each joint range),
+            line_search_scales (``None``
             or step scales > 0), history, max_step [rad], polish_iters, time_line_search (a :class:`LineSearch`),
             distance_regularization, use_graph, overlap_time_term, early_exit, early_exit_every,
             pose_gauss_newton, fused.
@@ -82,6 +84,8 @@ class SolverConfig:
     rotation_tolerance: float = 1e-2
     seed: int = 0
     include_start: bool = True
+    local_seeds: float | None = None
+    local_radius: float = 0.15
     mppi_particles: int = 16
     mppi_sigma: float = 0.05
     line_search_scales: tuple[float, ...] | None = None
@@ -113,6 +117,10 @@ class SolverConfig:
             check_int("lbfgs_iters", self.lbfgs_iters, 0)
         for name in ("position_tolerance", "rotation_tolerance", "mppi_sigma", "max_step"):
             check_real(name, getattr(self, name), positive=True)
+        check_real("local_radius", self.local_radius, positive=True, upper=1.0,
+                   what="a fraction of each joint range in (0, 1]")
+        if self.local_seeds is not None:
+            check_real("local_seeds", self.local_seeds, upper=1.0, what="None or a fraction in [0, 1]")
         check_real("distance_regularization", self.distance_regularization)
         if self.early_exit is not None:
             check_real("early_exit", self.early_exit, what="None or a finite number >= 0")

@@ -284,7 +284,7 @@ class _FusedBuffers:
         sp.polish_iters, sp.polish_damping_start = s.polish_iters, POLISH_DAMPING_START
         sp.polish_damping = POLISH_DAMPING
         sp.polish_damping_factor, sp.polish_max_step = POLISH_DAMPING_FACTOR, POLISH_MAX_STEP
-        sp.include_start = int(s.include_start)
+        sp.include_start, sp.local_end = int(s.include_start), int(s.local_end)
         sp.time_kind = fused.time_kind
         sp.w_time = float(s.weights.time)
         sp.w_dist = float(s.weights.time) * s.distance_regularization
@@ -326,7 +326,7 @@ class _FusedBuffers:
 
         pr = self.problems_struct = ksolve.Problems()
         pr.target, pr.q_start = self.target, self.q_start
-        pr.seeds = wp.array(s.seeds().astype(np.float32), dtype=wp.float32, device=dev)
+        pr.seeds = wp.array(s.seed_table(), dtype=wp.float32, device=dev)
         _, _, lower, upper = sysm.device_tables(dev)
         pr.lower, pr.upper = lower, upper
         f32 = lambda a: wp.array(np.asarray(a, dtype=np.float32), dtype=wp.float32, device=dev)  # noqa: E731

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..model.system import DualArmSystem
-from ..model.transforms import pose_to_matrix, rotation_log
+from ..model.transforms import pose_to_matrix, rotation_angle
 
 __all__ = ["SolveResult"]
 
@@ -58,22 +58,27 @@ MAX_ROWS = (1 << 24) - 1
 
 def _pose_errors64(system: DualArmSystem, q: np.ndarray, target: np.ndarray, absolute: bool):
     """Position [m] and rotation [rad] errors of configurations ``q`` (B, dof) against ``target`` (B, 7) relative
-    or (B, 2, 7) absolute poses, from float64 FK (``RobotModel.body_transforms``): what success is certified on,
+    or (B, 2, 7) absolute poses, from float64 FK (``RobotModel.tcp_transform``): what success is certified on,
     so a tolerance below float32 resolution is met in float64, not only in the kernels' float32."""
     na = system.reference.dof
-    xr = system.reference.body_transforms(q[:, :na])[:, system.reference.tcp_body]
-    xt = system.tool.body_transforms(q[:, na:])[:, system.tool.tcp_body]
+    xr = system.reference.tcp_transform(q[:, :na])
+    xt = system.tool.tcp_transform(q[:, na:])
     t = np.array(target, dtype=np.float64)
     t[..., 3:] /= np.linalg.norm(t[..., 3:], axis=-1, keepdims=True)
     T = pose_to_matrix(t)
 
     def err(x, goal):
         pe = np.linalg.norm(x[:, :3, 3] - goal[:, :3, 3], axis=1)
-        re = np.linalg.norm(rotation_log(np.swapaxes(goal[:, :3, :3], 1, 2) @ x[:, :3, :3]), axis=1)
+        re = rotation_angle(np.swapaxes(goal[:, :3, :3], 1, 2) @ x[:, :3, :3])
         return pe, re
 
-    if not absolute:
-        return err(np.linalg.inv(xr) @ xt, T)
+    if not absolute:  # the tool TCP in the reference TCP frame (rigid inverse: R^T, -R^T p)
+        rt = np.swapaxes(xr[:, :3, :3], 1, 2)
+        rel = np.empty_like(xt)
+        rel[:, :3, :3] = rt @ xt[:, :3, :3]
+        rel[:, :3, 3] = (rt @ (xt[:, :3, 3] - xr[:, :3, 3])[:, :, None])[:, :, 0]
+        rel[:, 3] = (0.0, 0.0, 0.0, 1.0)
+        return err(rel, T)
     pa, ra = err(xr, T[:, 0])
     pb, rb = err(xt, T[:, 1])
     return np.maximum(pa, pb), np.maximum(ra, rb)

@@ -11,6 +11,7 @@ sequence of kernel launches on preallocated buffers with no host synchronisation
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 import warnings
 
@@ -65,6 +66,8 @@ LBFGS_ITERS = 100
 #: iterations find motions as short as 100 plain ones (30 random ``ur5_iiwa`` problems, closed form and MLP:
 #: -1.6% and -2.3% TOPPRA time, 20 seeds).
 LBFGS_ITERS_TIME = 35
+#: ``local_seeds=None`` with a time term: the fraction of the seeds (after the start) drawn near the start.
+LOCAL_SEEDS = 0.5
 
 
 class Solver(StagedSolve):
@@ -95,6 +98,16 @@ class Solver(StagedSolve):
         device: Warp device (``"cpu"``, ``"cuda:0"``); default: Warp's default device.
         seed: Seed of the Halton sequence and the MPPI noise (same seed, same answer).
         include_start: Use the start configuration as seed 0 of every problem.
+        local_seeds: The fraction of the other seeds drawn near each problem's start (the seeds after the start,
+            ``round(local_seeds * (num_seeds - include_start))`` of them): the start plus a scrambled-Halton offset
+            in a box of ``local_radius`` of each joint's range on either side, clamped to the limits; the rest
+            are Halton samples of the whole joint box. The motions that execute fastest end near the start, and
+            the global samples keep the other branches of the solution set in reach. ``None`` (default):
+            :data:`LOCAL_SEEDS` (0.5) with a time term (distance, closed form, MLP, custom), 0 for pose-only
+            solves. Measured (40 random ``ur5_iiwa`` problems, MLP objective, 20 seeds, TOPPRA times of the
+            answers): 0.5 with radius 0.15 executes in 0.866 of the all-Halton seeds' time (95% of the problems
+            faster), 0.75 in 0.862; radius 0.05 / 0.10 / 0.20 / 0.30 at 0.5 gave 0.902 / 0.896 / 0.884 / 0.905.
+        local_radius: Half-width of the local seeds' box as a fraction of each joint's range (0, 1].
         mppi_particles: Particles per seed and MPPI iteration (particle 0 is the mean).
         mppi_sigma: Initial MPPI standard deviation as a fraction of each joint range.
         line_search_scales: Step scales tried in parallel by the line search (each a fraction of the L-BFGS step).
@@ -198,6 +211,7 @@ class Solver(StagedSolve):
         num_seeds, mppi_iters, lbfgs_iters, weights = c.num_seeds, c.mppi_iters, c.lbfgs_iters, c.weights
         position_tolerance, rotation_tolerance, seed = c.position_tolerance, c.rotation_tolerance, c.seed
         include_start, mppi_particles, mppi_sigma = c.include_start, c.mppi_particles, c.mppi_sigma
+        local_seeds, local_radius = c.local_seeds, c.local_radius
         line_search_scales, history, max_step, polish_iters = c.line_search_scales, c.history, c.max_step, \
             c.polish_iters
         time_line_search, distance_regularization = c.time_line_search.value, c.distance_regularization
@@ -215,6 +229,12 @@ class Solver(StagedSolve):
         self.position_tolerance, self.rotation_tolerance = float(position_tolerance), float(rotation_tolerance)
         self.seed = int(seed)
         self.include_start = bool(include_start)
+        if local_seeds is None:
+            local_seeds = LOCAL_SEEDS if self.time_term is not None else 0.0
+        first = int(self.include_start)
+        self.local_seeds, self.local_radius = float(local_seeds), float(local_radius)
+        #: seeds ``include_start .. local_end - 1`` of every problem start near it (``kernels.seeds``)
+        self.local_end = first + int(math.floor(self.local_seeds * (self.num_seeds - first) + 0.5))
         self.mppi_particles, self.mppi_sigma = int(mppi_particles), float(mppi_sigma)
         self.history, self.max_step, self.polish_iters = int(history), float(max_step), int(polish_iters)
         self._auto_line_search = time_line_search == "auto"
@@ -291,6 +311,34 @@ class Solver(StagedSolve):
                 raise RuntimeError(f"only {total} of {n} Halton seeds are collision-free for {sysm.name!r}")
             self._seeds = np.concatenate(got)[:n]
         return self._seeds
+
+    def seed_table(self) -> np.ndarray:
+        """(num_seeds, dof) float32, the table the kernels start the seeds from (``kernels.seeds``): the Halton
+        samples of :meth:`seeds`, with the local rows ``include_start .. local_end - 1`` replaced by their offsets
+        from the start [rad] (a second scrambled-Halton sequence of the same seed, mapped to
+        ``local_radius * (upper - lower) * (2 u - 1)``)."""
+        table = self.seeds().astype(np.float32)
+        first, end = int(self.include_start), self.local_end
+        if end > first:
+            from scipy.stats import qmc
+
+            sysm = self.system
+            u = qmc.Halton(d=sysm.dof, scramble=True, seed=self.seed + 1).random(end - first)
+            table[first:end] = (self.local_radius * (sysm.upper - sysm.lower) * (2.0 * u - 1.0)).astype(np.float32)
+        return table
+
+    def initial_points(self, q_start) -> np.ndarray:
+        """(P num_seeds, dof) float32: every seed's first point for the starts ``q_start`` (P, dof), computed on the
+        host as the kernels do (``kernels.seeds.seed_value``; before MPPI)."""
+        qs = np.asarray(q_start, dtype=np.float32).reshape(-1, self.system.dof)
+        table = self.seed_table()
+        out = np.tile(table, (qs.shape[0], 1, 1))
+        first, end = int(self.include_start), self.local_end
+        lo, hi = self.system.lower.astype(np.float32), self.system.upper.astype(np.float32)
+        out[:, first:end] = np.clip(qs[:, None] + table[first:end][None], lo, hi)
+        if first:
+            out[:, 0] = qs
+        return out.reshape(-1, self.system.dof)
 
     def line_search_for(self, seeds: int) -> str:
         """The line-search mode (see ``time_line_search``) of problems with ``seeds`` seeds each (it depends on the

@@ -16,6 +16,7 @@ from ...kernels import lbfgs as klbfgs
 from ...kernels import mppi as kmppi
 from ...kernels import policy as kpolicy
 from ...kernels import polish as kpolish
+from ...kernels import seeds as kseeds
 from ...kernels import select as ksel
 from ...kernels.cost import EvalBuffers
 from ...kernels.polish import POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_DAMPING_START, POLISH_MAX_STEP
@@ -195,8 +196,9 @@ class StagedSolve:
         """Every launch of a solve after the inputs are uploaded (no host synchronisation)."""
         sysm, S = self.system, self.num_seeds
         self._forked = False
-        wp.launch(ksel.seed_rows_kernel, dim=(bufs.rows, sysm.dof), inputs=[bufs.seeds, bufs.q_start,
-                  int(self.include_start)], outputs=[bufs.q], device=self.device)
+        _, _, lower, upper = sysm.device_tables(self.device)
+        wp.launch(kseeds.seed_rows_kernel, dim=(bufs.rows, sysm.dof), inputs=[bufs.seeds, bufs.q_start, lower, upper,
+                  int(self.include_start), int(self.local_end)], outputs=[bufs.q], device=self.device)
         if self.mppi_iters > 0:
             self._mppi(bufs, params_from_weights(self.weights, mode=mode, limit_activation=0.05,
                                                  margin=sysm.collision_margin))

@@ -16,6 +16,7 @@ import hashlib
 import json
 import os
 from dataclasses import dataclass, field
+from functools import cached_property
 from importlib import resources
 
 import numpy as np
@@ -314,6 +315,58 @@ class RobotModel:
             p = self.body_parent[i]
             out[:, i] = local if p < 0 else out[:, p] @ local
         return out
+
+    @cached_property
+    def _tcp_chain(self) -> tuple:
+        """The base-to-TCP chain for :meth:`tcp_transform`: per actuated joint j along it, the fixed transform
+        before it ``F`` (J, 4, 4) (fixed and frozen joints folded in), its joint index, the cross-product matrix
+        ``K`` (J, 3, 3) of a revolute axis and its square, a prismatic axis ``A`` (J, 3) (zero for revolute
+        joints), and the fixed tail after the last joint (4, 4)."""
+        chain, b = [], self.tcp_body
+        while b >= 0:
+            chain.append(b)
+            b = int(self.body_parent[b])
+        fixed, idx, ks, axes, acc = [], [], [], [], np.eye(4)
+        for i in reversed(chain):
+            acc = acc @ self.body_origin[i]
+            if self.body_type[i] == JOINT_FIXED:
+                continue
+            axis = np.asarray(self.body_axis[i], dtype=np.float64)
+            if self.body_dof[i] < 0:
+                acc = acc @ _joint_motion(self.body_type[i], axis, np.full(1, self.body_q0[i]))[0]
+                continue
+            revolute = self.body_type[i] != JOINT_PRISMATIC
+            k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]]) * revolute
+            fixed.append(acc)
+            idx.append(int(self.body_dof[i]))
+            ks.append(k)
+            axes.append(axis * (not revolute))
+            acc = np.eye(4)
+        K = np.array(ks).reshape(-1, 3, 3)
+        return np.array(fixed).reshape(-1, 4, 4), np.array(idx, dtype=np.int64), K, K @ K, \
+            np.array(axes).reshape(-1, 3), acc
+
+    def tcp_transform(self, q: np.ndarray) -> np.ndarray:
+        """Reference FK of the TCP alone in float64 numpy: (B, dof) -> (B, 4, 4) world transforms, equal to
+        ``body_transforms(q)[:, tcp_body]`` (only the joints between the base and the TCP, all joint motions in
+        one vectorised step, then their J products)."""
+        q = np.asarray(q, dtype=np.float64)
+        q = q[None] if q.ndim == 1 else q
+        if q.ndim != 2 or q.shape[1] != self.dof:
+            raise ValueError(f"robot {self.name!r}: q must be (B, {self.dof}), got {q.shape}")
+        F, idx, K, K2, A, tail = self._tcp_chain
+        val = q[:, idx][:, :, None, None]  # (B, J, 1, 1)
+        m = np.zeros((q.shape[0], len(idx), 4, 4))  # each joint's motion (a revolute K is zero for prismatic)
+        m[:, :, :3, :3] = np.eye(3) + np.sin(val) * K + (1.0 - np.cos(val)) * K2
+        m[:, :, :3, 3] = val[:, :, :, 0] * A
+        m[:, :, 3, 3] = 1.0
+        g = F @ m  # (B, J, 4, 4): the fixed transform before each joint times its motion
+        if not len(idx):
+            return np.broadcast_to(tail, (q.shape[0], 4, 4)).copy()
+        x = g[:, 0]
+        for j in range(1, len(idx)):
+            x = x @ g[:, j]
+        return x @ tail
 
     def fingerprint(self) -> dict:
         """What identifies this robot's kinematics and limits (for checkpoints and datasets)."""

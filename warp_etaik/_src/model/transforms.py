@@ -78,6 +78,15 @@ def matrix_to_pose(t: np.ndarray) -> np.ndarray:
     return np.concatenate([t[..., :3, 3], matrix_to_quat(t[..., :3, :3])], axis=-1)
 
 
+def rotation_angle(r: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotations -> (...,) rotation angles [rad] in [0, pi]: ``|rotation_log(r)|``, from
+    ``atan2(|vee(R - R^T)| / 2, (trace R - 1) / 2)`` (accurate at every angle, no per-rotation branches)."""
+    r = np.asarray(r, dtype=np.float64)
+    v = np.stack([r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], axis=-1)
+    c = 0.5 * (r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2] - 1.0)
+    return np.arctan2(0.5 * np.linalg.norm(v, axis=-1), c)
+
+
 def rotation_log(r: np.ndarray) -> np.ndarray:
     """(..., 3, 3) rotations -> (..., 3) rotation vectors (axis * angle, angle in [0, pi])."""
     q = matrix_to_quat(r)
