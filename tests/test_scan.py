@@ -199,9 +199,10 @@ def test_summary_table_without_simulation_and_view_times_by_view(capsys):
 
     a = MethodResult(name="eta-ik", toppra_total=6.0, solve_time=1.5, greedy_total=7.0, sequence_total=6.5,
                      reordered_total=6.2, executed="reordered", success=True)
-    b = MethodResult(name="distance", toppra_total=8.0, solve_time=0.5, greedy_total=9.0, sequence_total=8.5,
+    b = MethodResult(name="distance", toppra_total=8.0, solve_time=0.5, greedy_total=2009.25, sequence_total=8.5,
                      reordered_total=8.2, executed="sequence", success=True)
     rows = summary_rows({"eta-ik": a, "distance": b}, "eta-ik")
+    assert "| 9.250 + 2 colliding | 8.500 |" in format_summary(rows)  # the penalty is not shown as seconds
     assert [r["time_over_main"] for r in rows] == [1.0, pytest.approx(8.0 / 6.0)]
     table = format_summary(rows)
     assert "nan" not in table and "scan time / eta-ik's" in table and "IK solve [s]" in table

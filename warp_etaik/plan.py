@@ -8,6 +8,7 @@ view's configuration for the chain's total time (``solve_sequence``, sequence-le
 """
 
 from ._src.ik.sequence import (
+    COLLISION_PENALTY,
     ChainPlan,
     EdgeCostTable,
     SequenceResult,
@@ -31,6 +32,7 @@ from ._src.plan.trajopt import (
 )
 
 __all__ = [
+    "COLLISION_PENALTY",
     "ChainPlan",
     "EdgeCostTable",
     "ExecutionTimes",

@@ -554,6 +554,17 @@ def _num(v, fmt: str, scale: float = 1.0, suffix: str = "") -> str:
     return format(scale * float(v), fmt) + suffix
 
 
+def _plan_num(total) -> str:
+    """A plan's total [s]: the chain's time, with its moves whose straight line collides counted apart (each adds
+    the edge-cost penalty :data:`warp_etaik.plan.COLLISION_PENALTY` to ``total``)."""
+    from ..plan import COLLISION_PENALTY
+
+    if total is None or not math.isfinite(float(total)) or float(total) < COLLISION_PENALTY:
+        return _num(total, ".3f")
+    k = int(float(total) // COLLISION_PENALTY)
+    return f"{float(total) - k * COLLISION_PENALTY:.3f} + {k} colliding"
+
+
 def format_summary(rows: list[dict]) -> str:
     """The summary table printed at the end of a scan (the columns: :func:`summary_rows`, README.md)."""
     main = next((r["method"] for r in rows if r.get("main")), None)
@@ -564,8 +575,8 @@ def format_summary(rows: list[dict]) -> str:
             "sim collision")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        vals = (r["method"], _num(r["solve_time"], ".2f"), _num(r["greedy"], ".3f"), _num(r["sequence"], ".3f"),
-                _num(r["reordered"], ".3f"), _num(r.get("joint"), ".3f"), r["executed"], _num(r["toppra_total"], ".3f"),
+        vals = (r["method"], _num(r["solve_time"], ".2f"), _plan_num(r["greedy"]), _plan_num(r["sequence"]),
+                _plan_num(r["reordered"]), _plan_num(r.get("joint")), r["executed"], _num(r["toppra_total"], ".3f"),
                 _num(r["time_over_main"], ".3f", suffix="x"), "yes" if r["success"] else "NO",
                 str(r["straight_line_collisions"]), str(r["unplanned_collisions"]),
                 _num(r["max_tracking_error"], ".4f"), _num(r["max_reached_position_error"], ".2f", 1e3),

@@ -13,7 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ChainPlan", "EdgeCostTable", "SequenceResult", "best_chain", "chain_cost", "edge_costs", "pair_costs",
+#: Edge cost [s] added for a move whose straight line collides (:func:`pair_costs`).
+COLLISION_PENALTY = 1000.0
+
+__all__ = ["COLLISION_PENALTY", "ChainPlan", "EdgeCostTable", "SequenceResult", "best_chain", "chain_cost", "edge_costs", "pair_costs",
            "plan_sequence", "reorder_views", "solve_sequence", "straight_line_clear"]
 
 
@@ -42,7 +45,7 @@ def straight_line_clear(system, q0: np.ndarray, q1: np.ndarray, *, step: float =
     return ok
 
 
-def pair_costs(system, q0: np.ndarray, q1: np.ndarray, *, collision_penalty: float = 1000.0,
+def pair_costs(system, q0: np.ndarray, q1: np.ndarray, *, collision_penalty: float = COLLISION_PENALTY,
                check_collisions: bool = True, step: float = 0.02) -> np.ndarray:
     """(E,) closed-form times [s] of the straight moves ``q0[e] -> q1[e]``, plus ``collision_penalty`` for each
     whose straight line collides (checked every ``step`` rad): the edge cost of a chain."""
@@ -199,7 +202,7 @@ def _chain_total(system, q_start, q, **kw) -> tuple[np.ndarray, float]:
 
 
 def solve_sequence(solver, targets, q_start, *, q_init=None, sweeps: int = 8, top_k: int = 4,
-                   collision_penalty: float = 1000.0, step: float = 0.02) -> SequenceResult:
+                   collision_penalty: float = COLLISION_PENALTY, step: float = 0.02) -> SequenceResult:
     """Sequence-level ETA-IK: the configurations of all N views of a chain optimised for its total execution time.
 
     Each view's configuration is re-solved with its own relative pose, the collision and limit costs, and the time
