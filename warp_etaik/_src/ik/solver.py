@@ -104,9 +104,10 @@ class Solver(StagedSolve):
             are Halton samples of the whole joint box. The motions that execute fastest end near the start, and
             the global samples keep the other branches of the solution set in reach. ``None`` (default):
             :data:`LOCAL_SEEDS` (0.5) with a time term (distance, closed form, MLP, custom), 0 for pose-only
-            solves. Measured (40 random ``ur5_iiwa`` problems, MLP objective, 20 seeds, TOPPRA times of the
-            answers): 0.5 with radius 0.15 executes in 0.866 of the all-Halton seeds' time (95% of the problems
-            faster), 0.75 in 0.862; radius 0.05 / 0.10 / 0.20 / 0.30 at 0.5 gave 0.902 / 0.896 / 0.884 / 0.905.
+            solves. Measured (40 random ``ur5_iiwa`` problems, 20 seeds, TOPPRA times of the answers): 0.5 with
+            radius 0.15 executes in 0.874 of the all-Halton seeds' time with the MLP objective, 0.861 with the
+            closed form, 0.959 with the distance surrogate; in a sweep radius 0.05 / 0.10 / 0.20 / 0.30 gave
+            0.902 / 0.896 / 0.884 / 0.905 and 0.8 of the seeds 0.862 (BENCHMARKS.md, "Motion quality").
         local_radius: Half-width of the local seeds' box as a fraction of each joint's range (0, 1].
         mppi_particles: Particles per seed and MPPI iteration (particle 0 is the mean).
         mppi_sigma: Initial MPPI standard deviation as a fraction of each joint range.
