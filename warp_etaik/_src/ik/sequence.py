@@ -16,8 +16,8 @@ import numpy as np
 #: Edge cost [s] added for a move whose straight line collides (:func:`pair_costs`).
 COLLISION_PENALTY = 1000.0
 
-__all__ = ["COLLISION_PENALTY", "ChainPlan", "EdgeCostTable", "SequenceResult", "best_chain", "chain_cost", "edge_costs", "pair_costs",
-           "plan_sequence", "reorder_views", "solve_sequence", "straight_line_clear"]
+__all__ = ["COLLISION_PENALTY", "ChainPlan", "EdgeCostTable", "SequenceResult", "best_chain", "chain_cost",
+           "edge_costs", "pair_costs", "plan_sequence", "reorder_views", "solve_sequence", "straight_line_clear"]
 
 
 @dataclass
