@@ -355,14 +355,14 @@ class RobotModel:
         if q.ndim != 2 or q.shape[1] != self.dof:
             raise ValueError(f"robot {self.name!r}: q must be (B, {self.dof}), got {q.shape}")
         F, idx, K, K2, A, tail = self._tcp_chain
+        if not len(idx):
+            return np.broadcast_to(tail, (q.shape[0], 4, 4)).copy()
         val = q[:, idx][:, :, None, None]  # (B, J, 1, 1)
         m = np.zeros((q.shape[0], len(idx), 4, 4))  # each joint's motion (a revolute K is zero for prismatic)
         m[:, :, :3, :3] = np.eye(3) + np.sin(val) * K + (1.0 - np.cos(val)) * K2
         m[:, :, :3, 3] = val[:, :, :, 0] * A
         m[:, :, 3, 3] = 1.0
         g = F @ m  # (B, J, 4, 4): the fixed transform before each joint times its motion
-        if not len(idx):
-            return np.broadcast_to(tail, (q.shape[0], 4, 4)).copy()
         x = g[:, 0]
         for j in range(1, len(idx)):
             x = x @ g[:, j]
