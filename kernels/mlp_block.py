@@ -13,23 +13,41 @@ on CUDA, a scalar GEMM on the CPU):
 Shared memory holds, per block, the matrix operand ``a`` (M, W) in the weight dtype (the features, then each
 layer's input ``h``, then ``g * act'``), the hidden state ``h`` (M, W) and the accumulator ``z`` (M, W) in float32,
 and one weight chunk (TK, W) at a time: each product streams its weights from global memory (L2) in row chunks of
-TK (a whole 256 x 256 layer in half precision on CUDA is one 128 KiB chunk). The forward pass stores
+TK (a whole 256 x 256 layer in half precision on CUDA is one 132 KiB chunk with its padding). Every shared tile a
+product reads or writes has :data:`SMEM_PAD` spare elements at the end of each row (the products take views of
+the first columns): dense rows of 256 half-precision elements (512 bytes) all start in the same shared-memory bank,
+and the tensor cores' operand loads then serialise; on an H100 one 32 x 256 by 256 x 256 half-precision product
+took 22,500 cycles with dense rows and 5,300 with rows padded by 8 elements (``tools/bench_tile_matmul.py``). The
+forward pass stores
 ``act'(z_l)`` in a scratch array (``save``, depth x M rows a block, weight dtype) for the backward pass.
 
 Precision: the weights and ``a`` are ``dtype`` (``wp.float16`` or ``wp.float32``); products accumulate in float32.
 ``tf32=True`` (float32 only) asks cuBLASDx for TF32 inputs. Half inputs carry the same 10-bit mantissa as TF32.
 
-Weight layouts (float arrays on the device; :class:`warp_etaik.TimeModel` weights copied by the solver):
-``wf0`` (KIN, W): ``W_0^T`` zero-padded to KIN input rows; ``wfh`` (max(depth-1, 1) W, W): ``W_l^T``, l = 1 ..;
-``wbh`` (max(depth-1, 1) W, W): ``W_l``, top layer first; ``w0`` (W, KIN): ``W_0`` zero-padded to KIN columns;
-``bias`` (depth, W) and ``w_out`` (1, W) float32.
+Weight layouts (float arrays on the device; :class:`warp_etaik.TimeModel` weights copied by the solver; every
+product operand has :data:`SMEM_PAD` zero columns at the end of each row, :func:`pad_columns`, so a chunk loads
+into shared memory with its padding): ``wf0`` (KIN, W + PAD): ``W_0^T`` zero-padded to KIN input rows; ``wfh``
+(max(depth-1, 1) W, W + PAD): ``W_l^T``, l = 1 ..; ``wbh`` (max(depth-1, 1) W, W + PAD): ``W_l``, top layer first;
+``w0`` (W, KIN + PAD): ``W_0`` zero-padded to KIN columns; ``bias`` (depth, W) and ``w_out`` (1, W) float32.
 """
 
+import numpy as np
 import warp as wp
 
 from .mlp_tile import ACTIVATIONS
 
 wp.set_module_options({"enable_backward": False})  # hand-written gradients; no adjoint code to compile
+
+
+#: Spare elements at the end of every shared-memory row of the products' operands (16 bytes of half precision: the
+#: rows of a tensor-core operand load start in different banks).
+SMEM_PAD = 8
+
+
+def pad_columns(a: np.ndarray) -> np.ndarray:
+    """``a`` (rows, n) with :data:`SMEM_PAD` zero columns appended: a weight table in the kernel's layout."""
+    a = np.asarray(a)
+    return np.pad(a, ((0, 0), (0, SMEM_PAD)))
 
 
 def round_up(n: int, m: int) -> int:
@@ -81,17 +99,20 @@ def mlp_rows_func(n_in: int, width: int, activation: str, *, rows: int, chunk: i
     NK = W // TK
     WT = dtype
     TF32 = bool(tf32)
+    WPAD = W + SMEM_PAD  # a shared row's length
     act_f, act_d = ACTIVATIONS[activation]
 
     def chunk_product(K: int, N: int):
+        NPAD = N + SMEM_PAD
         """The ``@wp.func`` ``out += a[:, col:col + K] @ src[row0:row0 + K, :N]``: one weight chunk (K, N), loaded
-        into shared memory, times the matching columns of ``a``."""
+        into shared memory with its padding (``src`` has N + PAD columns), times the matching columns of ``a``."""
 
         # a name of its own per shape: functions of one qualified name and signature would replace each other
         @wp.func(name=f"mlp_chunk_product_m{M}_w{W}_k{K}_n{N}_{WT.__name__}" + ("_tf32" if TF32 else ""))
-        def product(a: wp.tile(dtype=WT, shape=(M, W)), col: int, src: wp.array2d(dtype=WT), row0: int,
+        def product(a: wp.tile(dtype=WT, shape=(M, WPAD)), col: int, src: wp.array2d(dtype=WT), row0: int,
                     out: wp.tile(dtype=wp.float32, shape=(M, N))):
-            b = wp.tile_load(src, shape=(K, N), offset=(row0, 0), storage="shared")
+            b = wp.tile_view(wp.tile_load(src, shape=(K, NPAD), offset=(row0, 0), storage="shared"),
+                             offset=(0, 0), shape=(K, N))
             if wp.static(TF32):
                 wp.tile_matmul(wp.tile_view(a, offset=(0, col), shape=(M, K)), b, out, precision="tf32")
             else:
@@ -108,10 +129,10 @@ def mlp_rows_func(n_in: int, width: int, activation: str, *, rows: int, chunk: i
         x: wp.array2d(dtype=wp.float32),  # (E, KIN) normalised features (columns past 6 dof read as zero)
         r0: int,
         n: int,
-        wf0: wp.array2d(dtype=WT),  # (KIN, W) W_0^T
-        wfh: wp.array2d(dtype=WT),  # (max(n_res, 1) W, W) W_l^T, l = 1 ..
-        wbh: wp.array2d(dtype=WT),  # (max(n_res, 1) W, W) W_l, top layer first
-        w0: wp.array2d(dtype=WT),  # (W, KIN) W_0
+        wf0: wp.array2d(dtype=WT),  # (KIN, W + PAD) W_0^T
+        wfh: wp.array2d(dtype=WT),  # (max(n_res, 1) W, W + PAD) W_l^T, l = 1 ..
+        wbh: wp.array2d(dtype=WT),  # (max(n_res, 1) W, W + PAD) W_l, top layer first
+        w0: wp.array2d(dtype=WT),  # (W, KIN + PAD) W_0
         bias: wp.array2d(dtype=wp.float32),  # (depth, W)
         w_out: wp.array2d(dtype=wp.float32),  # (1, W)
         b_out: float,
@@ -123,9 +144,14 @@ def mlp_rows_func(n_in: int, width: int, activation: str, *, rows: int, chunk: i
         y: wp.array(dtype=wp.float32),  # (E,) normalised network output
         dx: wp.array2d(dtype=wp.float32),  # (E, KIN) d y / d x (with_grad)
     ):
-        a = wp.tile_zeros(shape=(M, W), dtype=WT, storage="shared")
-        h = wp.tile_zeros(shape=(M, W), dtype=wp.float32, storage="shared")
-        z = wp.tile_zeros(shape=(M, W), dtype=wp.float32, storage="shared")
+        # the padded tiles and views of their first W columns; every view is taken of a padded tile itself (in Warp
+        # 1.20 a view of a view gets dense strides)
+        a_pad = wp.tile_zeros(shape=(M, WPAD), dtype=WT, storage="shared")
+        z_pad = wp.tile_zeros(shape=(M, WPAD), dtype=wp.float32, storage="shared")
+        a = wp.tile_view(a_pad, offset=(0, 0), shape=(M, W))
+        h = wp.tile_view(wp.tile_zeros(shape=(M, WPAD), dtype=wp.float32, storage="shared"), offset=(0, 0),
+                         shape=(M, W))
+        z = wp.tile_view(z_pad, offset=(0, 0), shape=(M, W))
         wrow = wp.tile_load(w_out, shape=(1, W), offset=(0, 0), storage="shared")
         for c0 in range(0, n, M):
             r = r0 + c0
@@ -135,10 +161,10 @@ def mlp_rows_func(n_in: int, width: int, activation: str, *, rows: int, chunk: i
                 wp.tile_assign(z, wp.tile_broadcast(brow, shape=(M, W)))
                 if layer == 0:
                     for c in range(wp.static(NK0)):
-                        mm_input(a, c * KC, wf0, c * KC, z)
+                        mm_input(a_pad, c * KC, wf0, c * KC, z)
                 else:
                     for c in range(wp.static(NK)):
-                        mm_hidden(a, c * TK, wfh, (layer - 1) * W + c * TK, z)
+                        mm_hidden(a_pad, c * TK, wfh, (layer - 1) * W + c * TK, z)
                 if with_grad != 0:
                     wp.tile_store(save, wp.tile_astype(wp.tile_map(wp.static(act_d), z), WT),
                                   offset=(sbase + layer * M, 0))
@@ -148,21 +174,20 @@ def mlp_rows_func(n_in: int, width: int, activation: str, *, rows: int, chunk: i
                     wp.tile_assign(h, wp.tile_map(wp.add, h, wp.tile_map(wp.static(act_f), z)))
                 wp.tile_assign(a, h)
             wob = wp.tile_broadcast(wrow, shape=(M, W))
-            wp.tile_assign(z, wp.tile_map(wp.mul, h, wob))
-            wp.tile_store(y, wp.tile_map(wp.add, wp.tile_sum(z, axis=1), b_out), offset=(r,))
+            wp.tile_store(y, wp.tile_map(wp.add, wp.tile_sum(wp.tile_map(wp.mul, h, wob), axis=1), b_out), offset=(r,))
             if with_grad != 0:
                 wp.tile_assign(h, wob)  # g = w_out
                 for i in range(n_res):
                     d = wp.tile_load(save, shape=(M, W), offset=(sbase + (n_res - i) * M, 0))
                     wp.tile_assign(a, wp.tile_map(wp.mul, h, wp.tile_astype(d, wp.float32)))
                     for c in range(wp.static(NK)):
-                        mm_hidden(a, c * TK, wbh, i * W + c * TK, h)
+                        mm_hidden(a_pad, c * TK, wbh, i * W + c * TK, h)
                 d0 = wp.tile_load(save, shape=(M, W), offset=(sbase, 0))
                 wp.tile_assign(a, wp.tile_map(wp.mul, h, wp.tile_astype(d0, wp.float32)))
-                acc = wp.tile_view(z, offset=(0, 0), shape=(M, KIN))
+                acc = wp.tile_view(z_pad, offset=(0, 0), shape=(M, KIN))
                 wp.tile_assign(acc, wp.tile_zeros(shape=(M, KIN), dtype=wp.float32))
                 for c in range(wp.static(NK)):
-                    mm_grad_input(a, c * TK, w0, c * TK, acc)
+                    mm_grad_input(a_pad, c * TK, w0, c * TK, acc)
                 wp.tile_store(dx, acc, offset=(r, 0))
 
     _FUNCS[key] = mlp_rows

@@ -23,7 +23,7 @@ from ...kernels import cost as kcost
 from ...kernels import evaluate as keval
 from ...kernels import select as ksel
 from ...kernels import solve as ksolve
-from ...kernels.mlp_block import padded_inputs
+from ...kernels.mlp_block import pad_columns, padded_inputs
 from ...kernels.polish import POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_DAMPING_START, POLISH_MAX_STEP
 from ...kernels.time import DEFAULT_EPS, DEFAULT_TEMPERATURE
 from .costs import params_from_weights
@@ -35,7 +35,8 @@ BLOCK_MLP = 256
 #: ... and without it.
 BLOCK_PLAIN = 128
 #: Rows (M) of the network's tile products, and the weight rows (TK) a shared-memory chunk holds for half (a whole
-#: 256-wide layer: 128 KiB) and for single precision (64 KiB); on the CPU (a 256 KiB tile arena) 64 rows.
+#: 256-wide layer: 132 KiB with its row padding) and for single precision (66 KiB); on the CPU (a 256 KiB tile
+#: arena) 64 rows.
 MLP_ROWS = 32
 MLP_CHUNK_HALF = 256
 MLP_CHUNK_SINGLE = 64
@@ -161,7 +162,7 @@ class _Net:
         np_dtype = np.float16 if self.dtype is wp.float16 else np.float32
         wt = lambda a: wp.array(np.ascontiguousarray(a, dtype=np_dtype), dtype=self.dtype, device=device)  # noqa: E731
         f32 = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=wp.float32, device=device)  # noqa: E731
-        self.wf0, self.wfh, self.wbh, self.w0 = wt(wf0), wt(wfh), wt(wbh), wt(w0)
+        self.wf0, self.wfh, self.wbh, self.w0 = (wt(pad_columns(a)) for a in (wf0, wfh, wbh, w0))
         self.bias, self.w_out = f32(bias), f32(w_out)
         self.lo, self.inv_span, self.vmax, self.amax = f32(lo), f32(inv_span), f32(vmax), f32(amax)
         self.n_res = depth - 1
