@@ -50,6 +50,17 @@ def pad_columns(a: np.ndarray) -> np.ndarray:
     return np.pad(a, ((0, 0), (0, SMEM_PAD)))
 
 
+def shared_bytes(rows: int, width: int, chunk: int, dtype) -> int:
+    """Bytes of shared memory the tiles of :func:`mlp_rows_func` take in one block on CUDA: the weight chunk
+    (TK, W + PAD) and the operand ``a`` (M, W + PAD) in ``dtype``, ``h`` and ``z`` (M, W + PAD) float32, the staged
+    features (M, W) float32 and the bias and output rows (W float32 each). For M = 32, TK = W = 256 in half
+    precision this is the 254,464 bytes a CUDA launch of the fused solve reports."""
+    M, W, TK = int(rows), int(width), int(chunk)
+    e = 2 if dtype is wp.float16 else 4
+    wpad = W + SMEM_PAD
+    return TK * wpad * e + M * wpad * e + 2 * M * wpad * 4 + M * W * 4 + 2 * W * 4
+
+
 def round_up(n: int, m: int) -> int:
     return (int(n) + int(m) - 1) // int(m) * int(m)
 

@@ -23,21 +23,24 @@ from ...kernels import cost as kcost
 from ...kernels import evaluate as keval
 from ...kernels import select as ksel
 from ...kernels import solve as ksolve
-from ...kernels.mlp_block import pad_columns, padded_inputs
+from ...kernels.mlp_block import pad_columns, padded_inputs, shared_bytes
 from ...kernels.polish import POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_DAMPING_START, POLISH_MAX_STEP
 from ...kernels.time import DEFAULT_EPS, DEFAULT_TEMPERATURE
+from ..core.errors import InputError
 from .costs import params_from_weights
 
-__all__ = ["FusedSolve", "Schedule", "fused_time_kind", "mlp_precision", "network_key", "schedule"]
+__all__ = ["FusedSolve", "Schedule", "fused_time_kind", "mlp_precision", "network_key", "schedule", "shared_limit"]
 
 #: Threads a block on CUDA: with the time network (its tile products and their shared memory, one block an SM) ...
 BLOCK_MLP = 256
 #: ... and without it.
 BLOCK_PLAIN = 128
-#: Rows (M) of the network's tile products, and the weight rows (TK) a shared-memory chunk holds for half (a whole
-#: 256-wide layer: 132 KiB with its row padding) and for single precision (66 KiB); on the CPU (a 256 KiB tile
-#: arena) 64 rows.
-MLP_ROWS = 32
+#: Rows (M) of the network's tile products (16: with 32 the tiles of a 256-wide network in half precision need
+#: 254,464 bytes of shared memory a block, more than an H100's 232,448), and the weight rows (TK) a shared-memory
+#: chunk holds at most for half (a whole 256-wide layer: 132 KiB with its row padding) and for single precision
+#: (66 KiB), fewer where the block's tiles would not fit the device (:func:`network_key`); on the CPU (a 256 KiB
+#: tile arena) 64 rows.
+MLP_ROWS = 16
 MLP_CHUNK_HALF = 256
 MLP_CHUNK_SINGLE = 64
 MLP_CHUNK_CPU = 64
@@ -104,10 +107,27 @@ def schedule(rows: int, *, trials: int, particles: int, linear: bool, mlp: bool,
     return Schedule(group, items, blocks, scratch, (BLOCK_MLP if mlp else BLOCK_PLAIN) if cuda else 1)
 
 
-def network_key(model, *, cuda: bool, precision: str) -> tuple:
+#: Shared memory a block may use on CUDA [bytes] (the opt-in maximum of the CUDA programming guide), by compute
+#: capability; other capabilities get :data:`SHARED_DEFAULT`.
+SHARED_LIMITS = {70: 98_304, 75: 65_536, 80: 166_912, 86: 101_376, 87: 166_912, 89: 101_376, 90: 232_448,
+                 100: 232_448, 103: 232_448, 120: 101_376}
+SHARED_DEFAULT = 101_376
+
+
+def shared_limit(device) -> int:
+    """The shared memory a block may use on ``device`` [bytes] (:data:`SHARED_LIMITS`)."""
+    return SHARED_LIMITS.get(int(getattr(wp.get_device(device), "arch", 0) or 0), SHARED_DEFAULT)
+
+
+def network_key(model, *, cuda: bool, precision: str, shared: int | None = None) -> tuple:
     """The ``mlp`` argument of :func:`kernels.solve.solve_kernel` for a :class:`~warp_etaik.TimeModel` on a CUDA
     device or the CPU at ``precision`` (:func:`mlp_precision`): its joints, width, activation, the tile rows, the
-    weight chunk, the weight dtype and TF32."""
+    weight chunk, the weight dtype and TF32. On CUDA the weight chunk is halved until the block's tiles
+    (``kernels.mlp_block.shared_bytes``) fit ``shared`` bytes (default: an sm_90 block's 232,448).
+
+    Raises:
+        InputError: even a 16-row chunk does not fit (use ``Solver(fused=False)`` on that device).
+    """
     dtype = wp.float16 if precision == "fp16" else wp.float32
     W = int(model.width)
     if cuda:
@@ -117,6 +137,14 @@ def network_key(model, *, cuda: bool, precision: str) -> tuple:
     chunk = min(chunk, W)
     while W % chunk:
         chunk //= 2
+    if cuda:
+        limit = SHARED_LIMITS[90] if shared is None else int(shared)
+        while chunk > 16 and W % (chunk // 2) == 0 and shared_bytes(MLP_ROWS, W, chunk, dtype) > limit:
+            chunk //= 2
+        need = shared_bytes(MLP_ROWS, W, chunk, dtype)
+        if need > limit:
+            raise InputError(f"the fused solve's network tiles (width {W}, {precision}) need {need} bytes of shared "
+                             f"memory a block, more than this device's {limit}: use Solver(fused=False)")
     return (int(model.dof), W, model.activation, MLP_ROWS, chunk, dtype, precision == "tf32")
 
 
@@ -133,7 +161,8 @@ class _Net:
         self.tf32 = precision == "tf32"
         W, depth, dof = int(model.width), int(model.depth), int(model.dof)
         kin = padded_inputs(6 * dof)
-        self.key = network_key(model, cuda=device.is_cuda, precision=precision)
+        self.key = network_key(model, cuda=device.is_cuda, precision=precision,
+                               shared=shared_limit(device) if device.is_cuda else None)
         self.depth = depth
         f = lambda t: t.detach().to("cpu", torch.float64).numpy()  # noqa: E731
         with torch.no_grad():
