@@ -13,7 +13,8 @@ configuration the success rate, the mean TOPPRA time of the moves to the returne
 value and the wall time of the batched solve, then each configuration's per-problem TOPPRA times against the
 first one's. ``--out DIR`` writes ``compare_solvers.json`` with the per-problem numbers and configurations.
 ``--no-toppra`` leaves the TOPPRA times out (a GPU machine's time is then only the solves), and
-``--rescore FILE`` computes them afterwards, on any machine, from such a file.
+``--rescore FILE`` computes them afterwards, on any machine, from such a file. ``--enable NAME ...`` switches on
+optional obstacles and attachments of the system (``load_system(enable=...)``), for problems among them.
 """
 
 from __future__ import annotations
@@ -45,6 +46,8 @@ def parse_config(text: str) -> tuple[str, dict]:
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--system", default="ur5_iiwa")
+    p.add_argument("--enable", nargs="+", default=[], metavar="NAME",
+                   help="optional obstacles / attachments of the system to switch on (e.g. viewpoint_sphere)")
     p.add_argument("--objective", default="mlp")
     p.add_argument("--seeds", type=int, default=2000)
     p.add_argument("--problems", type=int, default=8)
@@ -66,7 +69,7 @@ def main(argv=None):
     if a.rescore:
         with open(a.rescore) as f:
             out = json.load(f)
-        s = load_system(out["system"])
+        s = load_system(out["system"], enable=tuple(out.get("enable", ())))
         q_s = s.sample_configurations(out["problems"], seed=202)
         for row in out["rows"].values():
             row["toppra"] = toppra_times(q_s, np.array(row["q"]), s).tolist()
@@ -75,14 +78,15 @@ def main(argv=None):
             save(out, a.out)
         return
     configs = [parse_config(c) for c in a.configs]
-    s = load_system(a.system)
+    s = load_system(a.system, enable=tuple(a.enable))
     dev = str(wp.get_device(a.device))
     model = None
     if a.objective == "mlp":
         model = TimeModel.load(default_model_path(a.system, labels=("toppra",)), system=s, device=dev)
     q_s = s.sample_configurations(a.problems, seed=202)
     target = s.relative_pose(s.sample_configurations(a.problems, seed=101))
-    out = dict(device=dev, system=a.system, objective=a.objective, seeds=a.seeds, problems=a.problems, rows={})
+    out = dict(device=dev, system=a.system, enable=list(a.enable), objective=a.objective, seeds=a.seeds,
+               problems=a.problems, rows={})
     for name, kw in configs:
         mlp_kw = {k: kw.pop(k) for k in MLP_KEYS if k in kw}
         objective = TimeTermMLP(model, **mlp_kw) if model is not None else a.objective
