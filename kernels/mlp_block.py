@@ -114,9 +114,10 @@ def mlp_rows_func(n_in: int, width: int, activation: str, *, rows: int, chunk: i
     act_f, act_d = ACTIVATIONS[activation]
 
     def chunk_product(K: int, N: int):
-        NPAD = N + SMEM_PAD
         """The ``@wp.func`` ``out += a[:, col:col + K] @ src[row0:row0 + K, :N]``: one weight chunk (K, N), loaded
-        into shared memory with its padding (``src`` has N + PAD columns), times the matching columns of ``a``."""
+        into shared memory with its padding (``src`` has N + PAD columns), times the matching columns of ``a``
+        (the padded (M, W + PAD) tile)."""
+        NPAD = N + SMEM_PAD
 
         # a name of its own per shape: functions of one qualified name and signature would replace each other
         @wp.func(name=f"mlp_chunk_product_m{M}_w{W}_k{K}_n{N}_{WT.__name__}" + ("_tf32" if TF32 else ""))
