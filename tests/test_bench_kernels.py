@@ -115,3 +115,13 @@ def test_compile_times_cpu_tiny(tmp_path):
     rows = json.load(open(tmp_path / "compile_times.json"))["rows"]
     assert [r["module"] for r in rows] == ["fk", "mppi"] and all(r["cpu_s"] > 0 for r in rows)
     assert "| total |" in p.stdout
+
+
+def test_bench_tile_matmul_cpu_tiny(tmp_path):
+    """tools/bench_tile_matmul.py: the dense and the padded layouts multiply the same matrices (checked against a
+    float64 product), with a padding that is not a multiple of the width."""
+    _run_tool("bench_tile_matmul.py", "--device", "cpu", "--rows", "16", "--k", "32", "--n", "48", "--pads", "0", "5",
+              "--reps", "2", "--blocks", "1", "--out", str(tmp_path))
+    rows = json.load(open(tmp_path / "bench_tile_matmul.json"))["rows"]
+    assert [(r["rows"], r["k"], r["n"], r["pad"]) for r in rows] == [(16, 32, 48, 0), (16, 32, 48, 5)]
+    assert all(r["rel_err"] < 1e-3 for r in rows), rows
