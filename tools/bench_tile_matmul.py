@@ -20,19 +20,8 @@ import os
 import numpy as np
 import warp as wp
 
-_CYCLES = """
-#if defined(__CUDA_ARCH__)
-    __syncthreads();
-    return (double)clock64();
-#else
-    return 0.0;
-#endif
-"""
-
-
-@wp.func_native(_CYCLES)
-def _synced_cycles() -> wp.float64:
-    ...
+from warp_etaik.kernels.lbfgs import block_barrier
+from warp_etaik.kernels.timer import cycles
 
 
 def product_kernel(M: int, K: int, N: int, pad: int, dtype, tf32: bool, reps: int):
@@ -54,13 +43,15 @@ def product_kernel(M: int, K: int, N: int, pad: int, dtype, tf32: bool, reps: in
         a = wp.tile_view(a_full, offset=(0, 0), shape=(M, K))
         b = wp.tile_view(b_full, offset=(0, 0), shape=(K, N))
         z = wp.tile_view(z_full, offset=(0, 0), shape=(M, N))
-        t0 = _synced_cycles()
+        block_barrier()
+        t0 = cycles()
         for _r in range(reps):
             if wp.static(TF32):
                 wp.tile_matmul(a, b, z, precision="tf32")
             else:
                 wp.tile_matmul(a, b, z)
-        t1 = _synced_cycles()
+        block_barrier()
+        t1 = cycles()
         wp.tile_store(out_g, z)
         if t == 0:
             cyc[i] = (t1 - t0) / wp.float64(reps)

@@ -161,8 +161,7 @@ class _Net:
         self.tf32 = precision == "tf32"
         W, depth, dof = int(model.width), int(model.depth), int(model.dof)
         kin = padded_inputs(6 * dof)
-        self.key = network_key(model, cuda=device.is_cuda, precision=precision,
-                               shared=shared_limit(device) if device.is_cuda else None)
+        self.key = network_key(model, cuda=device.is_cuda, precision=precision, shared=shared_limit(device))
         self.depth = depth
         f = lambda t: t.detach().to("cpu", torch.float64).numpy()  # noqa: E731
         with torch.no_grad():
