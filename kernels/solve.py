@@ -123,6 +123,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
         n: int,  # rows staged: base .. base + n - 1
         with_grad: int,
         time_mode: int,  # 0: no time term, 1: its value, 2: value and gradient
+        w_dist: float,  # weight of the distance tie-breaker (sp.w_dist, or sp.w_dist_refine in the refinement)
         cull: float,  # broad-phase distance [m]
         sbase: int,  # the block's first row of net.save
         t: int,  # thread of the block
@@ -242,10 +243,10 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
         wt = float(0.0)
         if timed != 0:
             wt = sp.w_time
-        if wt != 0.0 or sp.w_dist > 0.0:
+        if wt != 0.0 or w_dist > 0.0:
             for u in range(t, n, nt):  # cost += w_t time + w_d distance (kernels.cost.add_time_kernel's order)
                 row = base + u
-                rows_f.add_time_row(sc.q, row, pr.q_start, sc.prob[row], pr.vlim, wt, sp.w_dist, with_grad, sc.tv,
+                rows_f.add_time_row(sc.q, row, pr.q_start, sc.prob[row], pr.vlim, wt, w_dist, with_grad, sc.tv,
                                     sc.tg, sc.cost, sc.grad)
         block_barrier()
         if wp.static(PROFILE):
@@ -305,8 +306,8 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                 block_barrier()
                 if wp.static(PROFILE):
                     last = lap(sc.prof, wp.static(_P["mppi_sample"]), last, on)
-                evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, nc, 0, 1, params.margin,
-                         sbase, t, nt)
+                evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, nc, 0, 1, sp.w_dist,
+                         params.margin, sbase, t, nt)
                 if wp.static(PROFILE):
                     last = cycles()
                 for u in range(t, nc, nt):
@@ -347,8 +348,11 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
     @wp.func
     def lbfgs(chain: Chain, sph: Spheres, groups: wp.array(dtype=wp.vec4i), world_groups: wp.array(dtype=wp.vec4i),
               params: CostParams, sp: SolveParams, st: SeedState, sc: Scratch, net: Mlp, pr: Problems, r0: int,
-              gn: int, base: int, sbase: int, t: int, nt: int):
-        """The L-BFGS stage of a work item (``kernels.solve_rows``' ``step_row`` for each seed between evaluations)."""
+              gn: int, base: int, sbase: int, t: int, nt: int, iters: int, w_dist: float, early_exit: float):
+        """The L-BFGS stage of a work item (``kernels.solve_rows``' ``step_row`` for each seed between evaluations):
+        at most ``iters`` iterations from a fresh history, the distance tie-breaker weighted ``w_dist``, each seed
+        stopping after a window in which its cost fell by no more than ``early_exit`` relative (< 0: never). Returns
+        the iterations run."""
         ndof = st.q.shape[1]
         K = sp.trials
         timed = int(sp.time_kind != TIME_NONE)
@@ -357,8 +361,8 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
         if wp.static(PROFILE):
             on = int(base == 0 and t == 0)
         stage_points(sp, st, sc, r0, gn, base, t, nt)
-        evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn, 1, 2 * timed, params.margin,
-                 sbase, t, nt)
+        evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn, 1, 2 * timed, w_dist,
+                 params.margin, sbase, t, nt)
         exact = int(sp.line_search == SEARCH_EXACT)
         for g in range(t, gn, nt):
             r = r0 + g
@@ -378,10 +382,10 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                          st.rho, st.count, st.head, st.alpha, st.d, sc.q)
         block_barrier()
         ran = int(0)
-        for it in range(sp.lbfgs_iters):
+        for it in range(iters):
             if exact != 0:
                 evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn * K, 1, 2 * timed,
-                         params.margin, sbase, t, nt)
+                         w_dist, params.margin, sbase, t, nt)
                 if wp.static(PROFILE):
                     last = cycles()
                 for g in range(t, gn, nt):
@@ -412,7 +416,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                     last = lap(sc.prof, wp.static(_P["step"]), last, on)
                 values = int(sp.line_search == SEARCH_VALUES)
                 evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn * K, 0, values * timed,
-                         params.margin, sbase, t, nt)
+                         w_dist, params.margin, sbase, t, nt)
                 if wp.static(PROFILE):
                     last = cycles()
                 for g in range(t, gn, nt):
@@ -433,7 +437,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                     last = lap(sc.prof, wp.static(_P["step"]), last, on)
                 stage_points(sp, st, sc, r0, gn, base, t, nt)  # the accepted points, evaluated exactly
                 evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn, 1, 2 * timed,
-                         params.margin, sbase, t, nt)
+                         w_dist, params.margin, sbase, t, nt)
                 if wp.static(PROFILE):
                     last = cycles()
                 for g in range(t, gn, nt):
@@ -458,7 +462,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                 if wp.static(PROFILE):
                     last = lap(sc.prof, wp.static(_P["lbfgs_other"]), last, on)
             ran = it + 1
-            if sp.early_exit >= 0.0 and ran % sp.early_exit_every == 0 and ran < sp.lbfgs_iters:
+            if early_exit >= 0.0 and ran % sp.early_exit_every == 0 and ran < iters:
                 if t == 0:
                     sc.flag[base // sp.scratch_rows] = 0
                 block_barrier()
@@ -466,7 +470,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                     r = r0 + g
                     if st.active[r] != 0:
                         c = st.cost[r]
-                        if st.snapshot[r] - c <= sp.early_exit * (1.0 + wp.abs(c)):
+                        if st.snapshot[r] - c <= early_exit * (1.0 + wp.abs(c)):
                             st.active[r] = 0
                         else:
                             wp.atomic_add(sc.flag, base // sp.scratch_rows, 1)
@@ -474,11 +478,29 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                 block_barrier()
                 if sc.flag[base // sp.scratch_rows] == 0:
                     break
-        if t == 0:
-            wp.atomic_max(st.iterations, 0, ran)
         if wp.static(PROFILE):
             if on != 0:
                 sc.prof[wp.static(_P["iterations"])] = sc.prof[wp.static(_P["iterations"])] + wp.float64(float(ran))
+        return ran
+
+    @wp.func
+    def polish(chain: Chain, sp: SolveParams, st: SeedState, sc: Scratch, pr: Problems, mode: int, r0: int, gn: int,
+               base: int, t: int, nt: int):
+        """The pose polish of a work item's seeds (``kernels.polish.polish_row``, a thread a seed)."""
+        ndof = st.q.shape[1]
+        for g in range(t, gn, nt):
+            r = r0 + g
+            row = base + g
+            for j in range(ndof):
+                sc.q[row, j] = st.q[r, j]
+            sc.prob[row] = r // sp.seeds
+            if sp.polish_iters > 0:
+                polish_row(chain, pr.target, pr.lower, pr.upper, pr.metric, row, r // sp.seeds, mode,
+                           sp.polish_iters, sp.polish_damping_start, sp.polish_damping, sp.polish_damping_factor,
+                           sp.polish_max_step, sc.X, sc.grad, sc.q)
+                for j in range(ndof):
+                    st.q[r, j] = sc.q[row, j]
+        block_barrier()
 
     @wp.kernel(enable_backward=False, module="unique", name=name)
     def solve(
@@ -527,27 +549,26 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                 mppi(chain, sph, groups, world_groups, params_mppi, sp, st, sc, net, pr, r0, gn, base, sbase, t, nt)
             if wp.static(PROFILE):
                 last = lap(sc.prof, wp.static(_P["mppi"]), last, on)
-            lbfgs(chain, sph, groups, world_groups, params, sp, st, sc, net, pr, r0, gn, base, sbase, t, nt)
+            ran = lbfgs(chain, sph, groups, world_groups, params, sp, st, sc, net, pr, r0, gn, base, sbase, t, nt,
+                        sp.lbfgs_iters, sp.w_dist, sp.early_exit)
+            if t == 0:
+                wp.atomic_max(st.iterations, 0, ran)
             if wp.static(PROFILE):
                 last = lap(sc.prof, wp.static(_P["lbfgs"]), last, on)
-            for g in range(t, gn, nt):  # the pose polish, a thread a seed
-                r = r0 + g
-                row = base + g
-                for j in range(ndof):
-                    sc.q[row, j] = st.q[r, j]
-                sc.prob[row] = r // sp.seeds
-                if sp.polish_iters > 0:
-                    polish_row(chain, pr.target, pr.lower, pr.upper, pr.metric, row, r // sp.seeds, mode,
-                               sp.polish_iters, sp.polish_damping_start, sp.polish_damping, sp.polish_damping_factor,
-                               sp.polish_max_step, sc.X, sc.grad, sc.q)
-                    for j in range(ndof):
-                        st.q[r, j] = sc.q[row, j]
-            block_barrier()
+            polish(chain, sp, st, sc, pr, mode, r0, gn, base, t, nt)
             if wp.static(PROFILE):
                 last = lap(sc.prof, wp.static(_P["polish"]), last, on)
+            w_final = sp.w_dist
+            if sp.refine_iters > 0:  # the refinement: L-BFGS again with the tie-breaker weighted w_dist_refine
+                lbfgs(chain, sph, groups, world_groups, params, sp, st, sc, net, pr, r0, gn, base, sbase, t, nt,
+                      sp.refine_iters, sp.w_dist_refine, -1.0)
+                polish(chain, sp, st, sc, pr, mode, r0, gn, base, t, nt)
+                w_final = sp.w_dist_refine
+                if wp.static(PROFILE):
+                    last = lap(sc.prof, wp.static(_P["refine"]), last, on)
             timed = int(sp.time_kind != TIME_NONE)
-            evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn, 0, timed, 1.0e9, sbase, t,
-                     nt)
+            evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn, 0, timed, w_final, 1.0e9,
+                     sbase, t, nt)
             for g in range(t, gn, nt):  # the final exact evaluation, for the selection
                 r = r0 + g
                 row = base + g

@@ -28,6 +28,8 @@ class SolveParams:
             arm_split (its blocks in absolute mode), early_exit (< 0: off; else the relative decrease below which a
             seed stops after a window), early_exit_every (iterations a window).
         polish_iters, polish_damping_start, polish_damping, polish_damping_factor, polish_max_step.
+        refine_iters: L-BFGS iterations of the refinement after the polish (0: none; a fixed count, then a second
+            polish), w_dist_refine: the tie-breaker's weight there.
         include_start: seed 0 of every problem is its start. local_end: seeds include_start .. local_end - 1 start
             near it (``kernels.seeds``).
         time_kind (TIME_*), w_time, w_dist (the distance tie-breaker's weight), temperature [s] and eps [rad] of the
@@ -61,6 +63,8 @@ class SolveParams:
     polish_damping: float
     polish_damping_factor: float
     polish_max_step: float
+    refine_iters: int
+    w_dist_refine: float
     include_start: int
     local_end: int
     time_kind: int
@@ -153,7 +157,7 @@ class Scratch:
 #: the L-BFGS iterations, ``kernel_ns`` the kernel's duration in nanoseconds (the global timer).
 PROFILE_STAGES = ("fk", "spread", "collision", "subtree", "features", "mlp", "mlp_output", "mlp_base", "time_row",
                   "add_time", "evaluations", "rows", "step", "lbfgs_other", "mppi_sample", "mppi_cost", "mppi_update",
-                  "seeding", "polish", "final", "kernel", "kernel_ns", "iterations", "mppi", "lbfgs")
+                  "seeding", "polish", "final", "kernel", "kernel_ns", "iterations", "mppi", "lbfgs", "refine")
 PROFILE_SLOTS = 32
 _P = {name: i for i, name in enumerate(PROFILE_STAGES)}
 

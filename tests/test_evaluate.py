@@ -17,7 +17,7 @@ from warp_etaik.apps.experiments import EvalConfig, resolve_config
 
 SMALL = ["--instances", "5", "--mppi-iters", "1", "--latency-queries", "1", "--device", "cpu", "--workers", "1",
          "--quiet"]
-ORACLE = ["--oracle-seeds", "32", "--oracle-iters", "40", "--oracle-top-k", "4"]
+ORACLE = ["--oracle-seeds", "32", "--oracle-iters", "40", "--oracle-refine-iters", "10", "--oracle-top-k", "4"]
 RUNS = {
     "general": ["--seeds", "4", "16", "--iters", "20", "--newton-seeds", "1", "4", "--newton-iters", "16", *ORACLE],
     "ablation": ["--seeds", "16", "--iters", "40", *ORACLE],

@@ -172,7 +172,8 @@ def test_profiling_build_gives_the_same_answer(ur5_iiwa):
     from warp_etaik.kernels import solve as ksolve
 
     target, q_start = _problems(ur5_iiwa, 1, seed=21)
-    kw = dict(objective="closed_form", num_seeds=4, device="cpu", fused=True, lbfgs_iters=6, mppi_iters=1)
+    kw = dict(objective="closed_form", num_seeds=4, device="cpu", fused=True, lbfgs_iters=6, mppi_iters=1,
+              refine_iters=3)
     a = Solver(ur5_iiwa, **kw)
     b = Solver(ur5_iiwa, **kw)
     b._fused = fused_module.FusedSolve(b, fused_module.fused_time_kind(b.time_term), profile=True)
@@ -180,8 +181,9 @@ def test_profiling_build_gives_the_same_answer(ur5_iiwa):
     np.testing.assert_array_equal(rb.q, ra.q)
     prof = b._fused.buffers(1).scratch.prof.numpy()
     names = ksolve.PROFILE_STAGES
-    assert prof[names.index("iterations")] == 6
-    assert prof[names.index("evaluations")] == 1 + 1 + 6 + 1  # MPPI, L-BFGS start, 6 iterations, final
+    assert prof[names.index("iterations")] == 6 + 3  # L-BFGS and the refinement
+    assert prof[names.index("evaluations")] == 1 + 1 + 6 + 1 + 3 + 1  # MPPI, L-BFGS start, 6 iterations, the
+    # refinement's start and 3 iterations, final
 
 
 def test_network_tiles_fit_the_device_shared_memory():

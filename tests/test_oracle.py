@@ -14,8 +14,8 @@ from warp_etaik.apps.oracle import OracleCacheError, oracle_times
 from warp_etaik.apps.oracle_gap import effective_oracle, gap_summary
 from warp_etaik.time import toppra_times
 
-TINY = dict(experiment="general", mppi_iters=1, oracle_seeds=32, oracle_iters=30, oracle_top_k=4, device="cpu",
-            workers=1, progress=False, log=False)
+TINY = dict(experiment="general", mppi_iters=1, oracle_seeds=32, oracle_iters=30, oracle_refine_iters=10,
+            oracle_top_k=4, device="cpu", workers=1, progress=False, log=False)
 
 
 def _cfg(tmp_path, **kw):
@@ -75,6 +75,7 @@ def test_cache_is_reused_not_recomputed(computed, dual_franka, monkeypatch):
 @pytest.mark.parametrize("change, cause", [
     (dict(oracle_seeds=33), r"other settings \(seeds\)"),
     (dict(oracle_iters=31), r"other settings \(lbfgs_iters\)"),
+    (dict(oracle_refine_iters=11), r"other settings \(refine_iters\)"),
     (dict(oracle_top_k=5), r"other settings \(top_k\)"),
     (dict(position_tolerance=2e-3), r"other settings \(position_tolerance\)"),
     (dict(seed=1), r"other settings \(solver_seed\)"),
@@ -195,7 +196,7 @@ def test_evaluate_prints_the_column_and_reuses_its_cache(tmp_path, capsys):
     argv = ["evaluate", "--experiment", "general", "--instances", "2", "--seeds", "4", "--iters", "10",
             "--objectives", "distance", "--newton-seeds", "--mppi-iters", "1", "--latency-queries", "1", "--device",
             "cpu", "--workers", "1", "--no-progress", "--oracle-seeds", "16", "--oracle-iters", "20",
-            "--oracle-top-k", "2", "--out", str(tmp_path)]
+            "--oracle-refine-iters", "5", "--oracle-top-k", "2", "--out", str(tmp_path)]
     assert main(argv) == 0
     printed = capsys.readouterr().out
     assert "oracle: 2 of 2 instances to solve" in printed

@@ -9,7 +9,9 @@ from warp_etaik._src.ik.solver import (
     LINE_SEARCH_SCALES,
     LINE_SEARCH_SCALES_MANY_SEEDS,
     MANY_SEEDS,
+    REFINE_ITERS,
 )
+from warp_etaik._src.time.timing import execution_time
 
 
 def _problems(system, n, seed):
@@ -379,7 +381,8 @@ def test_distance_regularization_is_the_weighted_distance(ur5_iiwa):
     """The tie-breaker adds exactly weights.time * eps * sum((q - q0) / v)^2 to the cost; the
     reported time term is unchanged; it is refused when negative and off for objective='distance'."""
     q_target, q_start, target = _problems(ur5_iiwa, 2, seed=47)
-    on = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=6, lbfgs_iters=5, mppi_iters=0)
+    on = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=6, lbfgs_iters=5, mppi_iters=0,
+                refine_iters=0)
     off = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=6, lbfgs_iters=5, mppi_iters=0,
                  distance_regularization=0.0)
     a, b = on.solve(target, q_start, select="pose"), off.solve(target, q_start, select="pose")
@@ -393,6 +396,40 @@ def test_distance_regularization_is_the_weighted_distance(ur5_iiwa):
     assert Solver(ur5_iiwa, device="cpu", objective="distance").distance_regularization == 0.0
     with pytest.raises(ValueError, match="distance_regularization"):
         Solver(ur5_iiwa, device="cpu", objective="closed_form", distance_regularization=-1.0)
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_refinement_releases_the_tie_breaker(ur5_iiwa, fused):
+    """The refinement runs by default for time objectives with the tie-breaker, weights it by refine_regularization
+    in the final cost, and ends at motions that TOPP-RA times faster than without it."""
+    q_target, q_start, target = _problems(ur5_iiwa, 6, seed=71)
+    kw = dict(device="cpu", objective="closed_form", num_seeds=8, fused=fused)
+    plain = Solver(ur5_iiwa, refine_iters=0, **kw)
+    refined = Solver(ur5_iiwa, **kw)
+    half = Solver(ur5_iiwa, refine_iters=5, refine_regularization=0.5, **kw)
+    assert refined.refine_iters == REFINE_ITERS and plain.refine_iters == 0
+    a, b, c = (s.solve(target, q_start) for s in (plain, refined, half))
+    assert a.success.all() and b.success.all() and c.success.all()
+    assert b.info["refine_iterations"] == REFINE_ITERS and a.info["refine_iterations"] == 0
+    ta, tb = (execution_time(ur5_iiwa, q_start, r.q) for r in (a, b))  # TOPP-RA
+    assert np.mean(tb / ta) < 0.98 and np.max(tb / ta) < 1.01
+    w = refined.weights.time  # the final cost: no tie-breaker after a refinement with regularization 0, half of it
+    for r, f in ((b, 0.0), (c, 0.5)):
+        d = (((r.q - q_start) / ur5_iiwa.velocity_limits) ** 2).sum(axis=1)
+        rest = r.cost - (r.terms["position"] + r.terms["orientation"] + r.terms["limits"] + r.terms["collision"]
+                         + w * r.terms["time"])
+        np.testing.assert_allclose(rest, f * w * d, rtol=1e-3, atol=1e-3)
+    # no refinement where there is nothing to release
+    for opts in (dict(objective="distance"), dict(objective="none"),
+                 dict(objective="closed_form", distance_regularization=0.0),
+                 dict(objective="closed_form", refine_regularization=1.0),
+                 dict(objective="closed_form", lbfgs_iters=0)):
+        assert Solver(ur5_iiwa, device="cpu", **opts).refine_iters == 0
+    for bad in (dict(refine_iters=-1), dict(refine_iters=2.5), dict(refine_regularization=1.5),
+                dict(refine_regularization=-0.1)):
+        name = next(iter(bad))
+        with pytest.raises(ValueError, match=name):
+            Solver(ur5_iiwa, device="cpu", objective="closed_form", **bad)
 
 
 def _solver_cost_directional(system, objective, **kw):

@@ -37,6 +37,8 @@ def _add_scan(sub):
                    help="methods to compare with the main one (the flag alone: none)")
     p.add_argument("--num-seeds", type=int, default=d.num_seeds, help="IK seeds per problem")
     p.add_argument("--top-k", type=int, default=d.top_k, help="candidates kept per view and start")
+    p.add_argument("--refine-iters", type=int, default=d.refine_iters,
+                   help="refinement iterations of the per-view solves (Solver(refine_iters=...); default 0)")
     p.add_argument("--no-reorder", action="store_true", help="keep the given view order (no 2-opt tour)")
     p.add_argument("--no-joint", action="store_true",
                    help="skip the sequence-level solve (all views' configurations optimised together for the "
@@ -74,7 +76,8 @@ def _run_scan(a):
 
     cfg = ScanConfig(system=a.system, views=a.views, views_file=a.views_file, standoff=a.standoff,
                      cap_angle=a.cap_angle, method=a.method, compare=tuple(a.compare), num_seeds=a.num_seeds,
-                     top_k=a.top_k, reorder=not a.no_reorder, joint=not a.no_joint, simulate=not a.no_simulate,
+                     top_k=a.top_k, refine_iters=a.refine_iters, reorder=not a.no_reorder, joint=not a.no_joint,
+                     simulate=not a.no_simulate,
                      model=a.model,
                      enable=None if a.enable is None else tuple(a.enable), device=a.device, seed=a.seed, out=a.out,
                      dwell=a.dwell, progress=show_bars(a), log=show_lines(a), force=a.force, threads=a.threads,

@@ -144,7 +144,9 @@ def _run_eta(system, spec: RowSpec, inst: dict, cfg: EvalConfig, models: dict, l
     w = Weights().with_(time=cfg.distance_weight if spec.objective == "distance" else cfg.time_weight)
     model = models.get(spec.model) if spec.model else None
     solver = Solver(system, objective=spec.objective, time_model=model, num_seeds=spec.seeds,
-                    mppi_iters=cfg.mppi_iters, lbfgs_iters=cfg.lbfgs_iters, weights=w, device=cfg.device,
+                    mppi_iters=cfg.mppi_iters, lbfgs_iters=cfg.lbfgs_iters,
+                    refine_iters=None if spec.objective == "distance" else cfg.refine_iters,  # (no tie-breaker)
+                    weights=w, device=cfg.device,
                     seed=cfg.seed, include_start=spec.include_start, position_tolerance=cfg.position_tolerance,
                     rotation_tolerance=cfg.rotation_tolerance)
     tgt = inst["target_absolute"] if spec.absolute else inst["target"]
@@ -229,8 +231,9 @@ def _add_collision_free_times(system, row: RowResult, inst: dict, cfg: EvalConfi
                      for p, c in zip(et.plans, et.straight_collides, strict=True)]
 
 
+#: settings that change no row (the oracle's among them)
 _RESUME_IGNORED = ("out", "progress", "resume", "workers", "log", "threads", "oracle", "oracle_seeds", "oracle_iters",
-                   "oracle_top_k", "oracle_cache", "oracle_instances")  # the oracle changes no row
+                   "oracle_refine_iters", "oracle_top_k", "oracle_cache", "oracle_instances")
 
 
 def _row_from_json(rj: dict, spec: RowSpec) -> RowResult:
@@ -453,7 +456,9 @@ def add_evaluate_arguments(p) -> None:
     p.add_argument("--seeds", type=int, nargs="+",
                    help="ETA-IK seed counts (default: general 20 2000 200000; ablation / collision one count, 4096)")
     p.add_argument("--iters", type=int, dest="lbfgs_iters",
-                   help="L-BFGS iterations (default: general 100, ablation / collision 120)")
+                   help="L-BFGS iterations (default: general the solver's own, ablation / collision 120)")
+    p.add_argument("--refine-iters", type=int, default=None,
+                   help="ETA-IK's refinement iterations without the distance tie-breaker (default: the solver's)")
     p.add_argument("--mppi-iters", type=int, default=EvalConfig.mppi_iters, help="MPPI iterations of ETA-IK")
     p.add_argument("--objectives", nargs="+", default=list(EvalConfig.objectives),
                    help="ETA-IK objectives of the general experiment")
@@ -498,6 +503,8 @@ def add_evaluate_arguments(p) -> None:
     p.add_argument("--oracle-seeds", type=int, default=EvalConfig.oracle_seeds, help="seeds of the oracle's solve")
     p.add_argument("--oracle-iters", type=int, default=EvalConfig.oracle_iters,
                    help="most L-BFGS iterations of the oracle's solve (it stops earlier once no seed improves)")
+    p.add_argument("--oracle-refine-iters", type=int, default=EvalConfig.oracle_refine_iters,
+                   help="refinement iterations (without the distance tie-breaker) of the oracle's solve")
     p.add_argument("--oracle-top-k", type=int, default=EvalConfig.oracle_top_k,
                    help="distinct solutions of the oracle's solve re-timed by TOPP-RA")
     p.add_argument("--oracle-cache", help="the oracle's cache file (default: <out>/oracle.json)")
@@ -515,6 +522,7 @@ def run_evaluate(args) -> int:
 
     cfg = EvalConfig(experiment=args.experiment, instances=args.instances,
                      seeds=tuple(args.seeds) if args.seeds else None, lbfgs_iters=args.lbfgs_iters,
+                     refine_iters=args.refine_iters,
                      mppi_iters=args.mppi_iters, objectives=tuple(args.objectives),
                      newton_seeds=tuple(args.newton_seeds), newton_iters=args.newton_iters,
                      distance_weight=args.distance_weight, time_weight=args.time_weight,
@@ -525,7 +533,8 @@ def run_evaluate(args) -> int:
                      trajopt_seeds=args.trajopt_seeds, trajopt_iters=args.trajopt_iters, workers=args.workers,
                      device=args.device, seed=args.seed, out=args.out, progress=show_bars(args),
                      log=show_lines(args), resume=args.resume, threads=args.threads, oracle=args.oracle,
-                     oracle_seeds=args.oracle_seeds, oracle_iters=args.oracle_iters, oracle_top_k=args.oracle_top_k,
+                     oracle_seeds=args.oracle_seeds, oracle_iters=args.oracle_iters,
+                     oracle_refine_iters=args.oracle_refine_iters, oracle_top_k=args.oracle_top_k,
                      oracle_cache=args.oracle_cache, oracle_instances=args.oracle_instances)
     report = evaluate(cfg)
     out = report["settings"]["out"]

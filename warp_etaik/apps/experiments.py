@@ -20,7 +20,9 @@ ORACLE_MODES = ("compute", "cached", "off")
 
 #: per-experiment defaults (full size)
 DEFAULTS = {
-    "general": dict(system="dual_franka", enable=(), instances=10_000, seeds=(20, 2000, 200_000), lbfgs_iters=100),
+    # general: each row's solver at its defaults (lbfgs_iters None: 35 L-BFGS + 35 refining iterations with a time
+    # term, 100 for the distance rows)
+    "general": dict(system="dual_franka", enable=(), instances=10_000, seeds=(20, 2000, 200_000), lbfgs_iters=None),
     "ablation": dict(system="ur5_iiwa", enable=("viewpoint_sphere",), instances=100, seeds=(4096,), lbfgs_iters=120),
     "collision": dict(system="ur5_iiwa", enable=("viewpoint_sphere",), instances=100, seeds=(4096,),
                       lbfgs_iters=120),
@@ -84,7 +86,10 @@ class EvalConfig:
         experiment: ``general``, ``ablation`` or ``collision``.
         instances: IK instances (default 10,000 / 100 / 100).
         seeds: ETA-IK seed counts (general: several; ablation and collision: one).
-        lbfgs_iters, mppi_iters: Solver iterations (default 100 / 120 / 120 L-BFGS, 4 MPPI).
+        lbfgs_iters, mppi_iters: Solver iterations (default: general the solver's own, 35 L-BFGS for time objectives
+            and 100 for the distance surrogate; ablation / collision 120, the paper's; 4 MPPI).
+        refine_iters: The refinement iterations of the ETA-IK rows with a time objective (``Solver(refine_iters=...)``;
+            ``None``: the solver's default; the distance rows have no tie-breaker to release and keep theirs, none).
         objectives: ETA-IK objectives of the ``general`` experiment.
         newton_seeds: Seed counts of the ``newton.ik`` rows (``general``; empty: no Newton rows).
         newton_iters: LM iterations of ``newton.ik``.
@@ -110,8 +115,9 @@ class EvalConfig:
             each solve's problems x seeds).
         oracle: The oracle column (:mod:`warp_etaik.apps.oracle`): ``"compute"`` (solve the instances the cache
             lacks and add them), ``"cached"`` (every instance must be in the cache, else an error) or ``"off"``.
-        oracle_seeds, oracle_iters, oracle_top_k: Seeds, most L-BFGS iterations (with early exit) and distinct
-            solutions re-timed by TOPP-RA of the oracle's solve.
+        oracle_seeds, oracle_iters, oracle_refine_iters, oracle_top_k: Seeds, most L-BFGS iterations (with early
+            exit), refinement iterations (without the distance tie-breaker) and distinct solutions re-timed by
+            TOPP-RA of the oracle's solve.
         oracle_cache: The oracle's cache file (default ``<out>/oracle.json``).
         oracle_instances: The oracle on the first this many instances only (``None``: all); the gap of a row is then
             over those.
@@ -121,6 +127,7 @@ class EvalConfig:
     instances: int | None = None
     seeds: tuple[int, ...] | None = None
     lbfgs_iters: int | None = None
+    refine_iters: int | None = None
     mppi_iters: int = 4
     objectives: tuple[str, ...] = ("distance", "closed_form", "mlp")
     newton_seeds: tuple[int, ...] = (1, 2000)
@@ -148,6 +155,7 @@ class EvalConfig:
     oracle: str = "compute"
     oracle_seeds: int = 200_000
     oracle_iters: int = 1000
+    oracle_refine_iters: int = 100
     oracle_top_k: int = 32
     oracle_cache: str | None = None
     oracle_instances: int | None = None
@@ -225,8 +233,9 @@ def resolve_config(cfg: EvalConfig) -> EvalConfig:
         raise ValueError(f"--seeds has repeated counts: {list(seeds)}")
     if cfg.experiment != "general" and len(seeds) != 1:
         raise ValueError(f"--seeds takes one seed count for --experiment {cfg.experiment}, got {list(seeds)}")
-    if new["lbfgs_iters"] < 0 or cfg.mppi_iters < 0 or cfg.newton_iters < 1:
-        raise ValueError("--iters and --mppi-iters must be >= 0 and --newton-iters >= 1")
+    if (new["lbfgs_iters"] is not None and new["lbfgs_iters"] < 0) or cfg.mppi_iters < 0 or cfg.newton_iters < 1 or (
+            cfg.refine_iters is not None and int(cfg.refine_iters) < 0):
+        raise ValueError("--iters, --refine-iters and --mppi-iters must be >= 0 and --newton-iters >= 1")
     if any(int(s) < 1 for s in cfg.newton_seeds):
         raise ValueError(f"--newton-seeds must be positive integers, got {list(cfg.newton_seeds)}")
     bad = [o for o in cfg.objectives if o not in ("distance", "closed_form", "mlp")]
@@ -244,9 +253,10 @@ def resolve_config(cfg: EvalConfig) -> EvalConfig:
     new["large_seeds"], new["large_instances"] = large_s, large_n
     if cfg.oracle not in ORACLE_MODES:
         raise ValueError(f"--oracle must be one of {', '.join(ORACLE_MODES)}, got {cfg.oracle!r}")
-    if int(cfg.oracle_seeds) < 1 or int(cfg.oracle_iters) < 0 or int(cfg.oracle_top_k) < 1 or (
-            cfg.oracle_instances is not None and int(cfg.oracle_instances) < 1):
-        raise ValueError("--oracle-seeds, --oracle-top-k and --oracle-instances must be >= 1 and --oracle-iters >= 0")
+    if int(cfg.oracle_seeds) < 1 or int(cfg.oracle_iters) < 0 or int(cfg.oracle_refine_iters) < 0 or int(
+            cfg.oracle_top_k) < 1 or (cfg.oracle_instances is not None and int(cfg.oracle_instances) < 1):
+        raise ValueError("--oracle-seeds, --oracle-top-k and --oracle-instances must be >= 1 and --oracle-iters, "
+                         "--oracle-refine-iters >= 0")
     new["oracle_cache"] = cfg.oracle_cache or os.path.join(new["out"], "oracle.json")
     if cfg.trajopt_seeds < 1 and cfg.experiment == "collision":
         raise ValueError("--trajopt-seeds must be >= 1")
@@ -272,7 +282,11 @@ def resolve_config(cfg: EvalConfig) -> EvalConfig:
 
 def _command_line(cfg: EvalConfig) -> str:
     parts = ["warp-etaik evaluate", f"--experiment {cfg.experiment}", f"--instances {cfg.instances}",
-             "--seeds " + " ".join(map(str, cfg.seeds)), f"--iters {cfg.lbfgs_iters}", f"--mppi-iters {cfg.mppi_iters}"]
+             "--seeds " + " ".join(map(str, cfg.seeds)), f"--mppi-iters {cfg.mppi_iters}"]
+    if cfg.lbfgs_iters is not None:
+        parts.insert(4, f"--iters {cfg.lbfgs_iters}")
+    if cfg.refine_iters is not None:
+        parts.append(f"--refine-iters {cfg.refine_iters}")
     if cfg.experiment == "general":
         parts += ["--objectives " + " ".join(cfg.objectives),
                   "--newton-seeds " + " ".join(map(str, cfg.newton_seeds)), f"--newton-iters {cfg.newton_iters}"]
@@ -286,6 +300,7 @@ def _command_line(cfg: EvalConfig) -> str:
         parts.append("--no-oracle")
     else:
         parts += [f"--oracle {cfg.oracle}", f"--oracle-seeds {cfg.oracle_seeds}", f"--oracle-iters {cfg.oracle_iters}",
+                  f"--oracle-refine-iters {cfg.oracle_refine_iters}",
                   f"--oracle-top-k {cfg.oracle_top_k}", f"--oracle-cache {cfg.oracle_cache}"]
         if cfg.oracle_instances is not None:
             parts.append(f"--oracle-instances {cfg.oracle_instances}")
@@ -334,7 +349,7 @@ def _viewpoint_instances(system, cfg: EvalConfig, q0: np.ndarray, log) -> dict:
     n = cfg.instances
     rng = np.random.default_rng([int(cfg.seed), 3])
     ref_solver = Solver(system, objective="none", num_seeds=64, mppi_iters=cfg.mppi_iters,
-                        lbfgs_iters=max(cfg.lbfgs_iters, 50), device=cfg.device, seed=cfg.seed + 17,
+                        lbfgs_iters=max(cfg.lbfgs_iters or 0, 50), device=cfg.device, seed=cfg.seed + 17,
                         include_start=False, position_tolerance=cfg.position_tolerance,
                         rotation_tolerance=cfg.rotation_tolerance)
     for k in (2, 4, 8):

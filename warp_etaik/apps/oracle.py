@@ -3,10 +3,11 @@
 For each instance the oracle solves the instance's relative target from its start ``q0`` with ``--oracle-seeds``
 seeds (default 200,000), the MLP objective with the system's TOPP-RA time model (``--model``, else the bundled one),
 up to ``--oracle-iters`` L-BFGS iterations with the solver's early exit (a window in which no seed lowers its
-cost by more than :data:`EARLY_EXIT` relative stops the solve), and keeps the best ``--oracle-top-k`` distinct
-solutions. Each of them that is a success by the evaluation's rules (within the tolerances of the target, within
-the joint limits, collision-free) is timed with TOPP-RA; the oracle is the smallest of these times, with its
-configuration.
+cost by more than :data:`EARLY_EXIT` relative stops the solve), then ``--oracle-refine-iters`` (default 100) of
+the refinement without the distance tie-breaker (``Solver(refine_iters=...)``), and keeps the best
+``--oracle-top-k`` distinct solutions. Each of them that is a success by the evaluation's rules (within the
+tolerances of the target, within the joint limits, collision-free) is timed with TOPP-RA; the oracle is the smallest
+of these times, with its configuration.
 
 The cache (``--oracle-cache``, default ``<out>/oracle.json``) is one JSON file::
 
@@ -85,7 +86,8 @@ def oracle_settings(system, cfg, model_path: str) -> dict:
                 model=os.path.basename(model_path), model_sha256=_sha256_file(model_path),
                 seeds=int(cfg.oracle_seeds), lbfgs_iters=int(cfg.oracle_iters), mppi_iters=int(cfg.mppi_iters),
                 early_exit=EARLY_EXIT, top_k=int(cfg.oracle_top_k), distinct_threshold=DISTINCT,
-                local_seeds=LOCAL_SEEDS, local_radius=LOCAL_RADIUS, graph=False,
+                local_seeds=LOCAL_SEEDS, local_radius=LOCAL_RADIUS,
+                refine_iters=int(cfg.oracle_refine_iters), refine_regularization=0.0, graph=False,
                 time_weight=float(cfg.time_weight), position_tolerance=float(cfg.position_tolerance),
                 rotation_tolerance=float(cfg.rotation_tolerance), solver_seed=int(cfg.seed))
 
@@ -194,12 +196,13 @@ def oracle_times(system, inst: dict, cfg, log=print, bar=None) -> dict:
         from ..utils import torch_threads
 
         log(f"  oracle: {len(missing)} of {n} instances to solve ({cfg.oracle_seeds} seeds, up to "
-            f"{cfg.oracle_iters} iterations) -> {path}")
+            f"{cfg.oracle_iters} iterations, then {cfg.oracle_refine_iters} refining) -> {path}")
         model = TimeModel.load(model_path, system=system)
         solver = Solver(system, objective="mlp", time_model=model, num_seeds=int(cfg.oracle_seeds),
                         mppi_iters=cfg.mppi_iters, lbfgs_iters=int(cfg.oracle_iters), early_exit=EARLY_EXIT,
                         use_graph=False,  # eager: the early exit stops the solve (a torch graph runs every iteration)
                         local_seeds=LOCAL_SEEDS, local_radius=LOCAL_RADIUS,
+                        refine_iters=int(cfg.oracle_refine_iters), refine_regularization=0.0,
                         weights=Weights().with_(time=cfg.time_weight), device=cfg.device, seed=cfg.seed,
                         include_start=True, position_tolerance=cfg.position_tolerance,
                         rotation_tolerance=cfg.rotation_tolerance)

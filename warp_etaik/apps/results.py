@@ -129,6 +129,14 @@ def _paper_for(experiment: str, key: str) -> dict:
     return PAPER[experiment].get(key, {})
 
 
+def _iterations(s: dict) -> str:
+    """The ETA-IK rows' iterations as the settings give them (``lbfgs_iters`` None: each solver's defaults)."""
+    main = "the solver's default L-BFGS (35 with a time term, 100 for the distance surrogate)" \
+        if s.get("lbfgs_iters") is None else f"{s['lbfgs_iters']} L-BFGS"
+    refine = s.get("refine_iters")
+    return main + (" with its default refinement" if refine is None else f", {refine} refining")
+
+
 def markdown(report: dict) -> str:
     exp = report["experiment"]
     s = report["settings"]
@@ -137,7 +145,7 @@ def markdown(report: dict) -> str:
              f"- date: {report['date']}; device: {report['device']}",
              "- versions: " + ", ".join(f"{k} {v}" for k, v in report["versions"].items()),
              f"- system: `{report['system']['name']}`" + (f" with {', '.join(s['enable'])}" if s["enable"] else ""),
-             f"- instances: {s['instances']} (seed {s['seed']}); ETA-IK: {s['lbfgs_iters']} L-BFGS + "
+             f"- instances: {s['instances']} (seed {s['seed']}); ETA-IK: {_iterations(s)} + "
              f"{s['mppi_iters']} MPPI iterations; weights: distance {s['distance_weight']}, time "
              f"{s['time_weight']}; success within {1e3 * s['position_tolerance']:g} mm / "
              f"{s['rotation_tolerance']:g} rad of the row's own target, within limits, collision-free",
@@ -174,9 +182,10 @@ def _oracle_paragraph(report: dict) -> str:
     o = report["oracle"]
     st = o["settings"]
     return (f"Oracle: per instance the best TOPPRA time among the {st['top_k']} best distinct successful solutions "
-            f"of an MLP-objective solve with {st['seeds']} seeds and up to {st['lbfgs_iters']} L-BFGS iterations "
-            f"(early exit), cached in `{o['cache']}`; lowered to a row's time where a row that solved the relative "
-            f"target was faster ({o.get('lowered', 0)} instances), so no ratio is below 1. "
+            f"of an MLP-objective solve with {st['seeds']} seeds, up to {st['lbfgs_iters']} L-BFGS iterations "
+            f"(early exit) and {st.get('refine_iters', 0)} refining ones without the distance tie-breaker, cached in "
+            f"`{o['cache']}`; lowered to a row's time where a row that solved the relative target was faster "
+            f"({o.get('lowered', 0)} instances), so no ratio is below 1. "
             f"{o.get('without_solution', 0)} instances have no oracle. T / oracle: mean ratio over the row's "
             "successful instances; within 1%: the fraction of the instances with an oracle that the row solved "
             "within 1% of it (failures count as not within).")

@@ -51,6 +51,10 @@ class ScanConfig:
         cap_angle: Half-angle of the cap of views [deg].
         method: Main method; ``compare``: methods to compare against.
         num_seeds: Seeds per IK problem; ``top_k``: candidates kept per view and start.
+        refine_iters: ``Solver(refine_iters=...)`` of the per-view solves. Default 0: the distance tie-breaker
+            stays on to the end. Measured on the default scan (CPU): with the solver's default refinement (35)
+            ETA-IK's greedy chain had 3 moves whose straight line collides instead of 1, the scan took 6.558 s
+            (one detour) instead of 6.269 s, and its solves 2.5 times as long.
         reorder: Also optimise the order of the views.
         joint: Also optimise the configurations of all views together for the chain's total time (sequence-level
             ETA-IK, :func:`~warp_etaik.plan.solve_sequence`, from the best of the other plans); not for
@@ -83,6 +87,7 @@ class ScanConfig:
     compare: tuple[str, ...] = ("distance",)
     num_seeds: int = 64
     top_k: int = 4
+    refine_iters: int = 0
     reorder: bool = True
     joint: bool = True
     simulate: bool = True
@@ -175,7 +180,7 @@ def _make_solver(system, method: str, cfg: ScanConfig, model=None):
 
     objective, _ = METHODS[method]
     return Solver(system, objective=objective, time_model=model if objective == "mlp" else None,
-                  num_seeds=cfg.num_seeds, device=cfg.device, seed=cfg.seed)
+                  num_seeds=cfg.num_seeds, refine_iters=cfg.refine_iters, device=cfg.device, seed=cfg.seed)
 
 
 # ---------------------------------------------------------------------- the per-method pipeline
@@ -464,6 +469,7 @@ def run_scan(cfg: ScanConfig) -> dict:
     check_real("dwell (--dwell)", cfg.dwell, what="a pause >= 0 [s]")
     for name in ("top_k", "num_seeds"):
         check_int(f"{name} (--{name.replace('_', '-')})", getattr(cfg, name), 1)
+    check_int("refine_iters (--refine-iters)", cfg.refine_iters, 0)
     check_threads(cfg.threads)
     if cfg.export:
         check_real("export_rate (--export-rate)", cfg.export_rate, positive=True, what="a control rate > 0 [Hz]")

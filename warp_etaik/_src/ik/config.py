@@ -69,10 +69,10 @@ class SolverConfig:
             (:class:`~warp_etaik.Weights` or ``None``), position_tolerance [m], rotation_tolerance [rad], seed,
             include_start, local_seeds (fraction of the seeds near the start; ``None``: the solver's default),
             local_radius (fraction of each joint range), mppi_particles, mppi_sigma (fraction of each joint range),
-            line_search_scales (``None``
-            or step scales > 0), history, max_step [rad], polish_iters, time_line_search (a :class:`LineSearch`),
-            distance_regularization, use_graph, overlap_time_term, early_exit, early_exit_every,
-            pose_gauss_newton, fused.
+            line_search_scales (``None`` or step scales > 0), history, max_step [rad], polish_iters,
+            time_line_search (a :class:`LineSearch`), distance_regularization, refine_iters (``None``: the solver's
+            default), refine_regularization (a fraction in [0, 1]), use_graph, overlap_time_term, early_exit,
+            early_exit_every, pose_gauss_newton, fused.
     """
 
     objective: object = Objective.DISTANCE
@@ -94,6 +94,8 @@ class SolverConfig:
     polish_iters: int = 4
     time_line_search: LineSearch = LineSearch.AUTO
     distance_regularization: float = 1.0
+    refine_iters: int | None = None
+    refine_regularization: float = 0.0
     use_graph: bool | None = None
     overlap_time_term: bool | None = None
     early_exit: float | None = None
@@ -113,8 +115,9 @@ class SolverConfig:
         for name, lo in (("num_seeds", 1), ("mppi_iters", 0), ("mppi_particles", 2), ("history", 1),
                          ("polish_iters", 0), ("seed", 0), ("early_exit_every", 1)):
             check_int(name, getattr(self, name), lo)
-        if self.lbfgs_iters is not None:
-            check_int("lbfgs_iters", self.lbfgs_iters, 0)
+        for name in ("lbfgs_iters", "refine_iters"):
+            if getattr(self, name) is not None:
+                check_int(name, getattr(self, name), 0)
         for name in ("position_tolerance", "rotation_tolerance", "mppi_sigma", "max_step"):
             check_real(name, getattr(self, name), positive=True)
         check_real("local_radius", self.local_radius, positive=True, upper=1.0,
@@ -122,6 +125,7 @@ class SolverConfig:
         if self.local_seeds is not None:
             check_real("local_seeds", self.local_seeds, upper=1.0, what="None or a fraction in [0, 1]")
         check_real("distance_regularization", self.distance_regularization)
+        check_real("refine_regularization", self.refine_regularization, upper=1.0, what="a fraction in [0, 1]")
         if self.early_exit is not None:
             check_real("early_exit", self.early_exit, what="None or a finite number >= 0")
         check_bool("include_start", self.include_start)

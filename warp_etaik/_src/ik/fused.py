@@ -317,6 +317,8 @@ class _FusedBuffers:
         sp.time_kind = fused.time_kind
         sp.w_time = float(s.weights.time)
         sp.w_dist = float(s.weights.time) * s.distance_regularization
+        sp.refine_iters = s.refine_iters
+        sp.w_dist_refine = float(s.weights.time) * s.distance_regularization * s.refine_regularization
         opts = getattr(s.time_term, "options", {}) or {}
         sp.temperature = float(opts.get("temperature", DEFAULT_TEMPERATURE))
         sp.eps = float(opts.get("eps", DEFAULT_EPS))

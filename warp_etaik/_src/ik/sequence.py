@@ -251,7 +251,9 @@ def solve_sequence(solver, targets, q_start, *, q_init=None, sweeps: int = 8, to
         if q.shape[0] != n:
             raise ValueError(f"q_init has {q.shape[0]} rows for {n} targets")
     term = TimeTermTwoSided(solver.time_term)
-    two = Solver(system, solver.config.replace(objective=term, fused=False, use_graph=False), device=solver.device)
+    # no refinement: the tie-breaker's anchor here is the view's current configuration, which it must hold
+    two = Solver(system, solver.config.replace(objective=term, fused=False, use_graph=False, refine_iters=0),
+                 device=solver.device)
     ok = _views_ok(system, solver, q, tg)
     times, total = _chain_total(system, q0, q, **kw)
     initial, changed, ran = total, set(), 0

@@ -68,6 +68,8 @@ LBFGS_ITERS = 100
 LBFGS_ITERS_TIME = 35
 #: ``local_seeds=None`` with a time term: the fraction of the seeds (after the start) drawn near the start.
 LOCAL_SEEDS = 0.5
+#: ``refine_iters=None`` with a time objective and the distance tie-breaker: L-BFGS iterations of the refinement.
+REFINE_ITERS = 35
 
 
 class Solver(StagedSolve):
@@ -138,6 +140,19 @@ class Solver(StagedSolve):
             the time does not depend on towards the start (the time of a straight move depends
             only on its slowest joints). 0 disables it; not used with ``objective="distance"``.
             Selection by ``"time"`` still uses the time term alone.
+        refine_iters: After the L-BFGS stage and the polish, run this many more L-BFGS iterations (a fixed count,
+            from a fresh history, then a second polish) with the distance tie-breaker weighted
+            ``refine_regularization`` times as much. The tie-breaker steers the first stage towards the start, but
+            it also pulls every answer away from the fastest motion of its branch (a seed started at the best
+            motion that a 200,000-seed solve found walks 5-8% slower with it on); the refinement releases it once
+            the branch is chosen. ``None`` (default): :data:`REFINE_ITERS` (35) for time objectives (closed form,
+            MLP, custom terms) with ``distance_regularization > 0``, ``refine_regularization < 1`` and
+            ``lbfgs_iters > 0``, else 0.
+            Measured (``dual_franka``, 24 instances, 20 seeds, MLP, CPU): 35 iterations execute in 0.940 of
+            the time without it, 70 in 0.929; the tie-breaker off from the start instead gives motions 0.6% longer
+            (BENCHMARKS.md, "Motion quality").
+        refine_regularization: The tie-breaker's weight in the refinement, a fraction of
+            ``distance_regularization`` in [0, 1] (default 0: the time term alone).
         early_exit: Stop L-BFGS early: the iterations run in windows of ``early_exit_every``, and
             the solve stops after a window in which no problem's best seed lowered its cost by more
             than ``early_exit * (1 + |cost|)`` (relative; ``lbfgs_iters`` stays the maximum). The check
@@ -216,6 +231,7 @@ class Solver(StagedSolve):
         line_search_scales, history, max_step, polish_iters = c.line_search_scales, c.history, c.max_step, \
             c.polish_iters
         time_line_search, distance_regularization = c.time_line_search.value, c.distance_regularization
+        refine_iters, refine_regularization = c.refine_iters, float(c.refine_regularization)
         use_graph, overlap_time_term, early_exit = c.use_graph, c.overlap_time_term, c.early_exit
         early_exit_every, pose_gauss_newton, fused = c.early_exit_every, c.pose_gauss_newton, c.fused
         self.system = system
@@ -259,6 +275,10 @@ class Solver(StagedSolve):
         if lbfgs_iters is None:
             lbfgs_iters = LBFGS_ITERS_TIME if self.pose_gauss_newton and time_objective else LBFGS_ITERS
         self.lbfgs_iters = int(lbfgs_iters)
+        if refine_iters is None:
+            refine_iters = REFINE_ITERS if reg > 0.0 and refine_regularization < 1.0 and self.lbfgs_iters > 0 else 0
+        self.refine_iters, self.refine_regularization = int(refine_iters), refine_regularization
+        self._refining = False  # building the refinement's launches (the staged path)
         if line_search_scales is None:
             many = self.pose_gauss_newton and time_objective and self.num_seeds >= MANY_SEEDS
             line_search_scales = LINE_SEARCH_SCALES_MANY_SEEDS if many else LINE_SEARCH_SCALES
@@ -436,7 +456,8 @@ class Solver(StagedSolve):
             res.info = dict(num_seeds=self.num_seeds, problems=P, objective=self.objective, select=select,
                             absolute=absolute, device=str(self.device), graph="warp" if self.use_graph else "eager",
                             time_line_search=self.line_search_for(self.num_seeds), overlap_time_term=False,
-                            lbfgs_iterations=int(fb.state.iterations.numpy()[0]), fused=True,
+                            lbfgs_iterations=int(fb.state.iterations.numpy()[0]),
+                            refine_iterations=self.refine_iters, fused=True,
                             schedule=dataclasses.asdict(fb.schedule))
             return res
         self._check_starts(self._start_distances(qs), allow_start_in_collision)
@@ -456,7 +477,8 @@ class Solver(StagedSolve):
         res.info = dict(num_seeds=S, problems=P, objective=self.objective, select=select, absolute=absolute,
                         device=str(self.device), graph=self.graph_mode, time_line_search=bufs.line_search,
                         overlap_time_term=bufs.overlapped,
-                        lbfgs_iterations=self._iterations_run(bufs), fused=False)
+                        lbfgs_iterations=self._iterations_run(bufs), refine_iterations=self.refine_iters,
+                        fused=False)
         return res
 
     def _certify(self, res: SolveResult, target: np.ndarray, absolute: bool) -> None:

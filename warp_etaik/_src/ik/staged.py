@@ -47,8 +47,10 @@ class StagedSolve:
                                                                         ev.time_value, ev.time_grad))
         else:
             kinematic()
-        # the distance tie-breaker is exact everywhere, also where the time term is modelled
-        w_dist = float(self.weights.time) * self.distance_regularization
+        # the distance tie-breaker is exact everywhere, also where the time term is modelled (in the refinement
+        # weighted by refine_regularization)
+        w_dist = float(self.weights.time) * self.distance_regularization * (
+            self.refine_regularization if self._refining else 1.0)
         if with_time or w_dist > 0.0:
             wp.launch(kcost.add_time_kernel, dim=ev.rows,
                       inputs=[q, bufs.q_start, rows_per_problem, ev.time_value, ev.time_grad, self._vlim,
@@ -93,15 +95,20 @@ class StagedSolve:
                       outputs=[mean, bufs.sigma, bufs.best_q, bufs.best_cost], device=self.device)
         wp.copy(bufs.q, bufs.best_q)
 
-    def _lbfgs(self, bufs: _Buffers, params):
-        """``lbfgs_iters`` iterations; with ``early_exit``, windows of ``early_exit_every`` that stop once no
-        problem's best seed improves (``wp.capture_while``: a conditional node in a Warp graph, one flag read back
-        a window when eager); the full count inside a torch capture and when ``lbfgs_iters < 2 * early_exit_every``."""
+    def _lbfgs(self, bufs: _Buffers, params, iters: int | None = None):
+        """``lbfgs_iters`` iterations from a fresh history; with ``early_exit``, windows of ``early_exit_every`` that
+        stop once no problem's best seed improves (``wp.capture_while``: a conditional node in a Warp graph, one flag
+        read back a window when eager); the full count inside a torch capture and when
+        ``lbfgs_iters < 2 * early_exit_every``. ``iters``: a fixed count instead (the refinement)."""
         S = self.num_seeds
         bufs.lbfgs.reset()
         self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
         if bufs.line_search == "exact":  # the first direction; each iteration's acceptance computes the next
             self._step_kernel(bufs, params, accept=False, direction=True)
+        if iters is not None:
+            for _ in range(iters):
+                self._lbfgs_step(bufs, params)
+            return
         n, w = self.lbfgs_iters, self.early_exit_every
         if self.early_exit is None or self._full_count or n < 2 * w:
             for _ in range(n):
@@ -205,7 +212,16 @@ class StagedSolve:
         params = params_from_weights(self.weights, mode=mode, margin=sysm.collision_margin)
         self._lbfgs(bufs, params)
         self._polish(bufs, mode)
-        self._evaluate(bufs.q, bufs.main, bufs, S, False, params, cull=1.0e9)  # exact min distances
+        if self.refine_iters > 0:  # the refinement: L-BFGS again, the tie-breaker weighted refine_regularization
+            self._refining = True
+            try:
+                self._lbfgs(bufs, params, iters=self.refine_iters)
+                self._polish(bufs, mode)
+                self._evaluate(bufs.q, bufs.main, bufs, S, False, params, cull=1.0e9)  # exact min distances
+            finally:
+                self._refining = False
+        else:
+            self._evaluate(bufs.q, bufs.main, bufs, S, False, params, cull=1.0e9)
         ev = bufs.main
         wp.launch(ksel.select_kernel, dim=bufs.chunk_best.shape,
                   inputs=[ev.pos_err, ev.rot_err, ev.min_dist, ev.cost, ev.time_value, S, bufs.chunk,
