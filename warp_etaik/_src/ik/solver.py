@@ -148,9 +148,10 @@ class Solver(StagedSolve):
             the branch is chosen. ``None`` (default): :data:`REFINE_ITERS` (35) for time objectives (closed form,
             MLP, custom terms) with ``distance_regularization > 0``, ``refine_regularization < 1`` and
             ``lbfgs_iters > 0``, else 0.
-            Measured (``dual_franka``, 24 instances, 20 seeds, MLP, CPU): 35 iterations execute in 0.940 of
-            the time without it, 70 in 0.929; the tie-breaker off from the start instead gives motions 0.6% longer
-            (BENCHMARKS.md, "Motion quality").
+            Measured against the oracle of ``general`` (H200, 24 instances, MLP): 20 seeds 1.092 -> 1.042 of the
+            oracle's time, 2,000 seeds 1.056 -> 1.006, for 1.4-1.7x the solve time; on the CPU (the same instances,
+            20 seeds) 35 iterations execute in 0.939 of the time without them, 70 in 0.927, and the tie-breaker off
+            from the start instead gives motions 0.6% longer (BENCHMARKS.md, "Motion quality").
         refine_regularization: The tie-breaker's weight in the refinement, a fraction of
             ``distance_regularization`` in [0, 1] (default 0: the time term alone).
         early_exit: Stop L-BFGS early: the iterations run in windows of ``early_exit_every``, and
