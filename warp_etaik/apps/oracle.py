@@ -2,8 +2,9 @@
 
 For each instance the oracle solves the instance's relative target from its start ``q0`` with ``--oracle-seeds``
 seeds (default 200,000), the MLP objective with the system's TOPP-RA time model (``--model``, else the bundled one),
-up to ``--oracle-iters`` L-BFGS iterations with the solver's early exit (a window in which no seed lowers its
-cost by more than :data:`EARLY_EXIT` relative stops the solve), then ``--oracle-refine-iters`` (default 100) of
+up to ``--oracle-iters`` L-BFGS iterations with the staged solve's early exit on every device (a window in which no
+instance's best seed lowers its cost by more than :data:`EARLY_EXIT` relative stops the solve; the fused solve's
+per-seed exit ran all 1,000 iterations on the CPU, 17 times as long, for the same times), then ``--oracle-refine-iters`` (default 100) of
 the refinement without the distance tie-breaker (``Solver(refine_iters=...)``), and keeps the best
 ``--oracle-top-k`` distinct solutions. Each of them that is a success by the evaluation's rules (within the
 tolerances of the target, within the joint limits, collision-free) is timed with TOPP-RA; the oracle is the smallest
@@ -201,6 +202,7 @@ def oracle_times(system, inst: dict, cfg, log=print, bar=None) -> dict:
         solver = Solver(system, objective="mlp", time_model=model, num_seeds=int(cfg.oracle_seeds),
                         mppi_iters=cfg.mppi_iters, lbfgs_iters=int(cfg.oracle_iters), early_exit=EARLY_EXIT,
                         use_graph=False,  # eager: the early exit stops the solve (a torch graph runs every iteration)
+                        fused=False,  # staged on every device: the solve stops once no instance's best seed improves
                         local_seeds=LOCAL_SEEDS, local_radius=LOCAL_RADIUS,
                         refine_iters=int(cfg.oracle_refine_iters), refine_regularization=0.0,
                         weights=Weights().with_(time=cfg.time_weight), device=cfg.device, seed=cfg.seed,
