@@ -4,11 +4,11 @@ For each instance the oracle solves the instance's relative target from its star
 seeds (default 200,000), the MLP objective with the system's TOPP-RA time model (``--model``, else the bundled one),
 up to ``--oracle-iters`` L-BFGS iterations with the staged solve's early exit on every device (a window in which no
 instance's best seed lowers its cost by more than :data:`EARLY_EXIT` relative stops the solve; the fused solve's
-per-seed exit ran all 1,000 iterations on the CPU, 17 times as long, for the same times), then ``--oracle-refine-iters`` (default 100) of
-the refinement without the distance tie-breaker (``Solver(refine_iters=...)``), and keeps the best
-``--oracle-top-k`` distinct solutions. Each of them that is a success by the evaluation's rules (within the
-tolerances of the target, within the joint limits, collision-free) is timed with TOPP-RA; the oracle is the smallest
-of these times, with its configuration.
+per-seed exit ran all 1,000 iterations on the CPU, 17 times as long, for the same times), then
+``--oracle-refine-iters`` (default 100) of the refinement without the distance tie-breaker
+(``Solver(refine_iters=...)``), and keeps the best ``--oracle-top-k`` distinct solutions. Each of them that is a
+success by the evaluation's rules (within the tolerances of the target, within the joint limits, collision-free) is
+timed with TOPP-RA; the oracle is the smallest of these times, with its configuration.
 
 The cache (``--oracle-cache``, default ``<out>/oracle.json``) is one JSON file::
 
