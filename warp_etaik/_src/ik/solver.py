@@ -143,13 +143,14 @@ class Solver(StagedSolve):
         refine_iters: After the L-BFGS stage and the polish, run this many more L-BFGS iterations (a fixed count,
             from a fresh history, then a second polish) with the distance tie-breaker weighted
             ``refine_regularization`` times as much. The tie-breaker steers the first stage towards the start, but
-            it also pulls every answer away from the fastest motion of its branch (a seed started at the best
-            motion that a 200,000-seed solve found walks 5-8% slower with it on); the refinement releases it once
-            the branch is chosen. ``None`` (default): :data:`REFINE_ITERS` (35) for time objectives (closed form,
-            MLP, custom terms) with ``distance_regularization > 0``, ``refine_regularization < 1`` and
-            ``lbfgs_iters > 0``, else 0.
-            Measured against the oracle of ``general`` (H200, 24 instances, MLP): 20 seeds 1.092 -> 1.042 of the
-            oracle's time, 2,000 seeds 1.056 -> 1.006, for 1.4-1.7x the solve time; on the CPU (the same instances,
+            it also pulls every answer away from the fastest motion of its branch (20 seeds started at the best
+            motion that a 200,000-seed solve found walked to one 8.4% slower with it on); the refinement releases
+            it once the branch is chosen. ``None`` (default): :data:`REFINE_ITERS` (35) for time objectives
+            (closed form, MLP, custom terms) with ``distance_regularization > 0``, ``refine_regularization < 1``
+            and ``lbfgs_iters > 0``, else 0.
+            Measured against the oracle of ``general`` (H200, 24 instances, MLP): at the defaults 1.042 of the
+            oracle's time at 20 seeds and 1.006 at 2,000, against 1.092 and 1.056 without the refinement (after 100
+            L-BFGS iterations), for 1.4-1.7x the solve time; on the CPU (the same instances,
             20 seeds) 35 iterations execute in 0.939 of the time without them, 70 in 0.927, and the tie-breaker off
             from the start instead gives motions 0.6% longer (BENCHMARKS.md, "Motion quality").
         refine_regularization: The tie-breaker's weight in the refinement, a fraction of
