@@ -212,16 +212,16 @@ class StagedSolve:
         params = params_from_weights(self.weights, mode=mode, margin=sysm.collision_margin)
         self._lbfgs(bufs, params)
         self._polish(bufs, mode)
-        if self.refine_iters > 0:  # the refinement: L-BFGS again, the tie-breaker weighted refine_regularization
-            self._refining = True
-            try:
+        # the refinement: L-BFGS again and the polish, the tie-breaker weighted refine_regularization (also in the
+        # final cost)
+        self._refining = self.refine_iters > 0
+        try:
+            if self._refining:
                 self._lbfgs(bufs, params, iters=self.refine_iters)
                 self._polish(bufs, mode)
-                self._evaluate(bufs.q, bufs.main, bufs, S, False, params, cull=1.0e9)  # exact min distances
-            finally:
-                self._refining = False
-        else:
-            self._evaluate(bufs.q, bufs.main, bufs, S, False, params, cull=1.0e9)
+            self._evaluate(bufs.q, bufs.main, bufs, S, False, params, cull=1.0e9)  # exact min distances
+        finally:
+            self._refining = False
         ev = bufs.main
         wp.launch(ksel.select_kernel, dim=bufs.chunk_best.shape,
                   inputs=[ev.pos_err, ev.rot_err, ev.min_dist, ev.cost, ev.time_value, S, bufs.chunk,
