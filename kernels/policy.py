@@ -9,7 +9,7 @@ import warp as wp
 
 __all__ = ["COLLISION_THREADS", "COST_BLOCK", "COST_BLOCK_MAX_ROWS", "LANES", "SPLIT_GROUPS_THREADS", "STEP_BLOCK",
            "STEP_BLOCK_ROWS", "TERM_BLOCK", "TERM_BLOCK_MAX_ROWS", "TERM_LANES", "collision_threads",
-           "cost_block_threads", "cost_term_threads", "step_threads"]
+           "cost_block_threads", "cost_term_threads", "step_threads", "subset_threads"]
 
 LANES = 16
 """Problems with at most this many variables (the solver's 13-14 joints) keep a row's vectors in registers."""
@@ -115,3 +115,12 @@ def cost_term_threads(rows: int, dof: int, device) -> int:
     if not wp.get_device(device).is_cuda or dof > TERM_LANES or rows > TERM_BLOCK_MAX_ROWS:
         return 1
     return TERM_BLOCK
+
+
+def subset_threads(seeds: int, device) -> int:
+    """Threads a problem of ``kernels.subset.top_distinct_kernel`` (picking the refinement's rows): 1 on the CPU;
+    on CUDA a multiple of 32 covering ``seeds`` rows, at most 256 (each thread sweeps its rows once a pick).
+    Not tuned: the pick is a small part of a solve (32 picks of 2,000 seeds sweep 8 rows a thread each)."""
+    if not wp.get_device(device).is_cuda:
+        return 1
+    return int(min(256, max(32, 32 * ((int(seeds) + 31) // 32))))

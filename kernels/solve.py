@@ -123,7 +123,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
         n: int,  # rows staged: base .. base + n - 1
         with_grad: int,
         time_mode: int,  # 0: no time term, 1: its value, 2: value and gradient
-        w_dist: float,  # weight of the distance tie-breaker (sp.w_dist, or sp.w_dist_refine in the refinement)
+        w_dist: float,  # weight of the distance tie-breaker (sp.w_dist, sp.w_dist_refine or sp.w_dist_final)
         cull: float,  # broad-phase distance [m]
         sbase: int,  # the block's first row of net.save
         t: int,  # thread of the block
@@ -536,39 +536,38 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
         for item in range(blk, sp.items, sp.blocks):
             r0 = item * sp.group
             gn = wp.min(sp.group, sp.rows - r0)
-            for u in range(t, gn * ndof, nt):  # seeding
-                g = u // ndof
-                j = u - g * ndof
-                r = r0 + g
-                st.q[r, j] = seed_value(pr.seeds, pr.q_start, pr.lower, pr.upper, r // sp.seeds, r % sp.seeds, j,
-                                        sp.include_start, sp.local_end)
-            block_barrier()
-            if wp.static(PROFILE):
-                last = lap(sc.prof, wp.static(_P["seeding"]), last, on)
-            if sp.mppi_iters > 0:
-                mppi(chain, sph, groups, world_groups, params_mppi, sp, st, sc, net, pr, r0, gn, base, sbase, t, nt)
-            if wp.static(PROFILE):
-                last = lap(sc.prof, wp.static(_P["mppi"]), last, on)
-            ran = lbfgs(chain, sph, groups, world_groups, params, sp, st, sc, net, pr, r0, gn, base, sbase, t, nt,
-                        sp.lbfgs_iters, sp.w_dist, sp.early_exit)
-            if t == 0:
-                wp.atomic_max(st.iterations, 0, ran)
-            if wp.static(PROFILE):
-                last = lap(sc.prof, wp.static(_P["lbfgs"]), last, on)
-            polish(chain, sp, st, sc, pr, mode, r0, gn, base, t, nt)
-            if wp.static(PROFILE):
-                last = lap(sc.prof, wp.static(_P["polish"]), last, on)
-            w_final = sp.w_dist
+            if sp.first_stage != 0:  # seeding, MPPI, L-BFGS and the polish
+                for u in range(t, gn * ndof, nt):  # seeding
+                    g = u // ndof
+                    j = u - g * ndof
+                    r = r0 + g
+                    st.q[r, j] = seed_value(pr.seeds, pr.q_start, pr.lower, pr.upper, r // sp.seeds, r % sp.seeds, j,
+                                            sp.include_start, sp.local_end)
+                block_barrier()
+                if wp.static(PROFILE):
+                    last = lap(sc.prof, wp.static(_P["seeding"]), last, on)
+                if sp.mppi_iters > 0:
+                    mppi(chain, sph, groups, world_groups, params_mppi, sp, st, sc, net, pr, r0, gn, base, sbase, t, nt)
+                if wp.static(PROFILE):
+                    last = lap(sc.prof, wp.static(_P["mppi"]), last, on)
+                ran = lbfgs(chain, sph, groups, world_groups, params, sp, st, sc, net, pr, r0, gn, base, sbase, t, nt,
+                            sp.lbfgs_iters, sp.w_dist, sp.early_exit)
+                if t == 0:
+                    wp.atomic_max(st.iterations, 0, ran)
+                if wp.static(PROFILE):
+                    last = lap(sc.prof, wp.static(_P["lbfgs"]), last, on)
+                polish(chain, sp, st, sc, pr, mode, r0, gn, base, t, nt)
+                if wp.static(PROFILE):
+                    last = lap(sc.prof, wp.static(_P["polish"]), last, on)
             if sp.refine_iters > 0:  # the refinement: L-BFGS again with the tie-breaker weighted w_dist_refine
                 lbfgs(chain, sph, groups, world_groups, params, sp, st, sc, net, pr, r0, gn, base, sbase, t, nt,
                       sp.refine_iters, sp.w_dist_refine, -1.0)
                 polish(chain, sp, st, sc, pr, mode, r0, gn, base, t, nt)
-                w_final = sp.w_dist_refine
                 if wp.static(PROFILE):
                     last = lap(sc.prof, wp.static(_P["refine"]), last, on)
             timed = int(sp.time_kind != TIME_NONE)
-            evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn, 0, timed, w_final, 1.0e9,
-                     sbase, t, nt)
+            evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn, 0, timed, sp.w_dist_final,
+                     1.0e9, sbase, t, nt)
             for g in range(t, gn, nt):  # the final exact evaluation, for the selection
                 r = r0 + g
                 row = base + g

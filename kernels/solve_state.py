@@ -28,8 +28,10 @@ class SolveParams:
             arm_split (its blocks in absolute mode), early_exit (< 0: off; else the relative decrease below which a
             seed stops after a window), early_exit_every (iterations a window).
         polish_iters, polish_damping_start, polish_damping, polish_damping_factor, polish_max_step.
-        refine_iters: L-BFGS iterations of the refinement after the polish (0: none; a fixed count, then a second
-            polish), w_dist_refine: the tie-breaker's weight there.
+        first_stage: 1: seeding, MPPI, L-BFGS and the polish; 0: none of them (the refinement of rows gathered
+            into ``st.q``). refine_iters: L-BFGS iterations of the refinement after the polish (0: none; a fixed
+            count, then a second polish), w_dist_refine: the tie-breaker's weight there, w_dist_final: in the final
+            evaluation.
         include_start: seed 0 of every problem is its start. local_end: seeds include_start .. local_end - 1 start
             near it (``kernels.seeds``).
         time_kind (TIME_*), w_time, w_dist (the distance tie-breaker's weight), temperature [s] and eps [rad] of the
@@ -63,8 +65,10 @@ class SolveParams:
     polish_damping: float
     polish_damping_factor: float
     polish_max_step: float
+    first_stage: int
     refine_iters: int
     w_dist_refine: float
+    w_dist_final: float
     include_start: int
     local_end: int
     time_kind: int

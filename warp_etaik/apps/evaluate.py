@@ -146,7 +146,7 @@ def _run_eta(system, spec: RowSpec, inst: dict, cfg: EvalConfig, models: dict, l
     solver = Solver(system, objective=spec.objective, time_model=model, num_seeds=spec.seeds,
                     mppi_iters=cfg.mppi_iters, lbfgs_iters=cfg.lbfgs_iters,
                     refine_iters=None if spec.objective == "distance" else cfg.refine_iters,  # (no tie-breaker)
-                    weights=w, device=cfg.device,
+                    refine_seeds=cfg.refine_seeds, weights=w, device=cfg.device,
                     seed=cfg.seed, include_start=spec.include_start, position_tolerance=cfg.position_tolerance,
                     rotation_tolerance=cfg.rotation_tolerance)
     tgt = inst["target_absolute"] if spec.absolute else inst["target"]
@@ -459,6 +459,9 @@ def add_evaluate_arguments(p) -> None:
                    help="L-BFGS iterations (default: general the solver's own, ablation / collision 120)")
     p.add_argument("--refine-iters", type=int, default=None,
                    help="ETA-IK's refinement iterations without the distance tie-breaker (default: the solver's)")
+    p.add_argument("--refine-seeds", type=int, default=None,
+                   help="rows a problem ETA-IK's refinement runs on, each problem's best distinct ones (default: the "
+                        "solver's, 32)")
     p.add_argument("--mppi-iters", type=int, default=EvalConfig.mppi_iters, help="MPPI iterations of ETA-IK")
     p.add_argument("--objectives", nargs="+", default=list(EvalConfig.objectives),
                    help="ETA-IK objectives of the general experiment")
@@ -522,7 +525,7 @@ def run_evaluate(args) -> int:
 
     cfg = EvalConfig(experiment=args.experiment, instances=args.instances,
                      seeds=tuple(args.seeds) if args.seeds else None, lbfgs_iters=args.lbfgs_iters,
-                     refine_iters=args.refine_iters,
+                     refine_iters=args.refine_iters, refine_seeds=args.refine_seeds,
                      mppi_iters=args.mppi_iters, objectives=tuple(args.objectives),
                      newton_seeds=tuple(args.newton_seeds), newton_iters=args.newton_iters,
                      distance_weight=args.distance_weight, time_weight=args.time_weight,

@@ -90,6 +90,7 @@ class EvalConfig:
             and 100 for the distance surrogate; ablation / collision 120, the paper's; 4 MPPI).
         refine_iters: The refinement iterations of the ETA-IK rows with a time objective (``Solver(refine_iters=...)``;
             ``None``: the solver's default; the distance rows have no tie-breaker to release and keep theirs, none).
+        refine_seeds: Rows a problem the refinement runs on (``Solver(refine_seeds=...)``; ``None``: the solver's).
         objectives: ETA-IK objectives of the ``general`` experiment.
         newton_seeds: Seed counts of the ``newton.ik`` rows (``general``; empty: no Newton rows).
         newton_iters: LM iterations of ``newton.ik``.
@@ -128,6 +129,7 @@ class EvalConfig:
     seeds: tuple[int, ...] | None = None
     lbfgs_iters: int | None = None
     refine_iters: int | None = None
+    refine_seeds: int | None = None
     mppi_iters: int = 4
     objectives: tuple[str, ...] = ("distance", "closed_form", "mlp")
     newton_seeds: tuple[int, ...] = (1, 2000)
@@ -234,8 +236,10 @@ def resolve_config(cfg: EvalConfig) -> EvalConfig:
     if cfg.experiment != "general" and len(seeds) != 1:
         raise ValueError(f"--seeds takes one seed count for --experiment {cfg.experiment}, got {list(seeds)}")
     if (new["lbfgs_iters"] is not None and new["lbfgs_iters"] < 0) or cfg.mppi_iters < 0 or cfg.newton_iters < 1 or (
-            cfg.refine_iters is not None and int(cfg.refine_iters) < 0):
-        raise ValueError("--iters, --refine-iters and --mppi-iters must be >= 0 and --newton-iters >= 1")
+            cfg.refine_iters is not None and int(cfg.refine_iters) < 0) or (
+            cfg.refine_seeds is not None and int(cfg.refine_seeds) < 1):
+        raise ValueError("--iters, --refine-iters and --mppi-iters must be >= 0, --newton-iters and --refine-seeds "
+                         ">= 1")
     if any(int(s) < 1 for s in cfg.newton_seeds):
         raise ValueError(f"--newton-seeds must be positive integers, got {list(cfg.newton_seeds)}")
     bad = [o for o in cfg.objectives if o not in ("distance", "closed_form", "mlp")]
@@ -287,6 +291,8 @@ def _command_line(cfg: EvalConfig) -> str:
         parts.insert(4, f"--iters {cfg.lbfgs_iters}")
     if cfg.refine_iters is not None:
         parts.append(f"--refine-iters {cfg.refine_iters}")
+    if cfg.refine_seeds is not None:
+        parts.append(f"--refine-seeds {cfg.refine_seeds}")
     if cfg.experiment == "general":
         parts += ["--objectives " + " ".join(cfg.objectives),
                   "--newton-seeds " + " ".join(map(str, cfg.newton_seeds)), f"--newton-iters {cfg.newton_iters}"]

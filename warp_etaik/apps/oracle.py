@@ -5,10 +5,10 @@ seeds (default 200,000), the MLP objective with the system's TOPP-RA time model 
 up to ``--oracle-iters`` L-BFGS iterations with the staged solve's early exit on every device (a window in which no
 instance's best seed lowers its cost by more than :data:`EARLY_EXIT` relative stops the solve; the fused solve's
 per-seed exit ran all 1,000 iterations on the CPU, 17 times as long, for the same times), then
-``--oracle-refine-iters`` (default 100) of the refinement without the distance tie-breaker
-(``Solver(refine_iters=...)``), and keeps the best ``--oracle-top-k`` distinct solutions. Each of them that is a
-success by the evaluation's rules (within the tolerances of the target, within the joint limits, collision-free) is
-timed with TOPP-RA; the oracle is the smallest of these times, with its configuration.
+``--oracle-refine-iters`` (default 100) of the refinement without the distance tie-breaker on every seed
+(``Solver(refine_iters=..., refine_seeds=...)``), and keeps the best ``--oracle-top-k`` distinct solutions. Each of
+them that is a success by the evaluation's rules (within the tolerances of the target, within the joint limits,
+collision-free) is timed with TOPP-RA; the oracle is the smallest of these times, with its configuration.
 
 The cache (``--oracle-cache``, default ``<out>/oracle.json``) is one JSON file::
 
@@ -205,6 +205,7 @@ def oracle_times(system, inst: dict, cfg, log=print, bar=None) -> dict:
                         fused=False,  # staged on every device: the solve stops once no instance's best seed improves
                         local_seeds=LOCAL_SEEDS, local_radius=LOCAL_RADIUS,
                         refine_iters=int(cfg.oracle_refine_iters), refine_regularization=0.0,
+                        refine_seeds=int(cfg.oracle_seeds),  # every seed refined, not only each instance's best
                         weights=Weights().with_(time=cfg.time_weight), device=cfg.device, seed=cfg.seed,
                         include_start=True, position_tolerance=cfg.position_tolerance,
                         rotation_tolerance=cfg.rotation_tolerance)

@@ -13,23 +13,32 @@ from ..optim.lbfgs import LbfgsState
 
 
 class _Buffers:
-    """All device buffers of a solve with P problems x S seeds, sized by ``solver`` (a :class:`Solver`)."""
+    """All device buffers of a solve with P problems x S seeds, sized by ``solver`` (a :class:`Solver`).
 
-    def __init__(self, solver, problems: int):
+    ``seeds`` and ``parent``: the buffers of the refinement's rows (``Solver(refine_seeds=...)``), S = ``seeds``
+    rows a problem, sharing the parent's targets and starts, without MPPI's; ``refine`` holds them (``None`` when
+    the refinement runs on every row), ``picked`` their rows in the parent and ``flag`` the picking's scratch.
+    """
 
-        dev, sysm, dof, S = solver.device, solver.system, solver.system.dof, solver.num_seeds
+    def __init__(self, solver, problems: int, *, seeds: int | None = None, parent: _Buffers | None = None):
+
+        dev, sysm, dof = solver.device, solver.system, solver.system.dof
+        S = solver.num_seeds if seeds is None else int(seeds)
         R = problems * S
         K, N, m = len(solver.line_search_scales), solver.mppi_particles, solver.history
-        self.problems, self.rows = problems, R
-        self.target = wp.zeros((problems, 2), dtype=wp.transform, device=dev)
-        self.q_start = wp.zeros((problems, dof), dtype=wp.float32, device=dev)
+        self.problems, self.rows, self.rows_per_problem = problems, R, S
+        if parent is None:
+            self.target = wp.zeros((problems, 2), dtype=wp.transform, device=dev)
+            self.q_start = wp.zeros((problems, dof), dtype=wp.float32, device=dev)
+        else:
+            self.target, self.q_start = parent.target, parent.q_start
         self.q = wp.zeros((R, dof), dtype=wp.float32, device=dev)
         gn = solver.pose_gauss_newton
         self.main = EvalBuffers(R, sysm, dev, True, jacobian=gn)
         self.line_search = solver.line_search_for(S)
         self.lbfgs = LbfgsState(R, dof, history=m, trials=K, device=dev)  # its trial_x: the line search's points
         self.trial = EvalBuffers(R * K, sysm, dev, self.line_search == "exact", jacobian=gn)  # (see _lbfgs_step)
-        if solver.mppi_iters > 0:
+        if solver.mppi_iters > 0 and parent is None:
             self.particles = wp.zeros((R * N, dof), dtype=wp.float32, device=dev)
             self.part = EvalBuffers(R * N, sysm, dev, False)
             self.sigma = wp.zeros((R, dof), dtype=wp.float32, device=dev)
@@ -53,7 +62,13 @@ class _Buffers:
         self.success = wp.zeros(R, dtype=wp.int32, device=dev)
         self.metric = wp.zeros(R, dtype=wp.float32, device=dev)
         self.best = wp.zeros(problems, dtype=wp.int32, device=dev)
-        self.seeds = wp.array(solver.seed_table(), dtype=wp.float32, device=dev)  # (S, dof), see kernels.seeds
+        self.seeds = (wp.array(solver.seed_table(), dtype=wp.float32, device=dev) if parent is None
+                      else parent.seeds)  # (num_seeds, dof), see kernels.seeds
         self.chunk = max(1, int(np.ceil(np.sqrt(S))))  # selection: seeds per thread, then chunks per problem
         self.chunk_best = wp.zeros((problems, (S + self.chunk - 1) // self.chunk), dtype=wp.int32, device=dev)
         self.gathered = wp.zeros((problems, dof + ksel.Gathered.COLUMNS), dtype=wp.float32, device=dev)
+        self.refine = None
+        if parent is None and solver.refine_subset:
+            self.refine = _Buffers(solver, problems, seeds=solver.refine_seeds, parent=self)
+            self.picked = wp.zeros(problems * solver.refine_seeds, dtype=wp.int32, device=dev)
+            self.flag = wp.zeros(R, dtype=wp.int32, device=dev)

@@ -23,7 +23,7 @@ from ..time.time_model import TimeModel
 from ..time.time_terms import TimeTerm, TimeTermClosedForm, TimeTermDistance
 from .costs import Weights
 
-__all__ = ["LineSearch", "Objective", "Select", "SolverConfig", "make_time_term"]
+__all__ = ["REFINE_DISTINCT", "LineSearch", "Objective", "Select", "SolverConfig", "make_time_term"]
 
 
 class Objective(StrEnum):
@@ -52,6 +52,9 @@ class LineSearch(StrEnum):
     LINEAR = "linear"  #: its first-order model around the current point
 
 
+#: [rad, max norm] the rows the refinement runs on (``Solver(refine_seeds=...)``) are at least this far apart
+REFINE_DISTINCT = 0.05
+
 def _enum(cls, name: str, v):
     try:
         return cls(v)
@@ -71,7 +74,8 @@ class SolverConfig:
             local_radius (fraction of each joint range), mppi_particles, mppi_sigma (fraction of each joint range),
             line_search_scales (``None`` or step scales > 0), history, max_step [rad], polish_iters,
             time_line_search (a :class:`LineSearch`), distance_regularization, refine_iters (``None``: the solver's
-            default), refine_regularization (a fraction in [0, 1]), use_graph, overlap_time_term, early_exit,
+            default), refine_regularization (a fraction in [0, 1]), refine_seeds (``None``: the solver's default;
+            else >= 1), use_graph, overlap_time_term, early_exit,
             early_exit_every, pose_gauss_newton, fused.
     """
 
@@ -96,6 +100,7 @@ class SolverConfig:
     distance_regularization: float = 1.0
     refine_iters: int | None = None
     refine_regularization: float = 0.0
+    refine_seeds: int | None = None
     use_graph: bool | None = None
     overlap_time_term: bool | None = None
     early_exit: float | None = None
@@ -115,9 +120,9 @@ class SolverConfig:
         for name, lo in (("num_seeds", 1), ("mppi_iters", 0), ("mppi_particles", 2), ("history", 1),
                          ("polish_iters", 0), ("seed", 0), ("early_exit_every", 1)):
             check_int(name, getattr(self, name), lo)
-        for name in ("lbfgs_iters", "refine_iters"):
+        for name, lo in (("lbfgs_iters", 0), ("refine_iters", 0), ("refine_seeds", 1)):
             if getattr(self, name) is not None:
-                check_int(name, getattr(self, name), 0)
+                check_int(name, getattr(self, name), lo)
         for name in ("position_tolerance", "rotation_tolerance", "mppi_sigma", "max_step"):
             check_real(name, getattr(self, name), positive=True)
         check_real("local_radius", self.local_radius, positive=True, upper=1.0,

@@ -3,7 +3,10 @@
 :class:`FusedSolve` owns what the kernel reads (the kinematic and sphere tables, the time network's weights in the
 kernel's layouts and precision) and, per problem count, the device buffers of a solve. A solve is five launches:
 the starts' exact minimum distances (checked after the solve), the fused kernel (seeding, MPPI, L-BFGS, polish,
-final evaluation), and the selection (``kernels/select.py``: seed metrics, best seed, one gathered row a problem).
+the refinement, final evaluation), and the selection (``kernels/select.py``: seed metrics, best seed, one gathered
+row a problem). When the refinement runs on each problem's best rows only (``Solver(refine_seeds=...)``), the
+fused kernel stops before it; the rows are picked and gathered (``kernels/subset.py``), the same kernel refines
+them as a smaller solve, and their results are scattered back: four launches more.
 On CUDA they are captured once per problem count and replayed as a Warp graph.
 
 How the seeds are split over the card (:func:`schedule`) changes only the order in which the same per-seed
@@ -21,12 +24,15 @@ import warp as wp
 
 from ...kernels import cost as kcost
 from ...kernels import evaluate as keval
+from ...kernels import policy as kpolicy
 from ...kernels import select as ksel
 from ...kernels import solve as ksolve
+from ...kernels import subset as ksub
 from ...kernels.mlp_block import pad_columns, padded_inputs, shared_bytes
 from ...kernels.polish import POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_DAMPING_START, POLISH_MAX_STEP
 from ...kernels.time import DEFAULT_EPS, DEFAULT_TEMPERATURE
 from ..core.errors import InputError
+from .config import REFINE_DISTINCT
 from .costs import params_from_weights
 
 __all__ = ["FusedSolve", "Schedule", "fused_time_kind", "mlp_precision", "network_key", "schedule", "shared_limit"]
@@ -219,8 +225,8 @@ class FusedSolve:
         self._buffers: dict[tuple, _FusedBuffers] = {}
         self.graphs: dict = {}
 
-    def line_search(self) -> int:
-        mode = self.solver.line_search_for(self.solver.num_seeds)
+    def line_search(self, seeds: int) -> int:
+        mode = self.solver.line_search_for(seeds)
         return {"exact": ksolve.SEARCH_EXACT, "values": ksolve.SEARCH_VALUES, "linear": ksolve.SEARCH_LINEAR}[mode]
 
     def buffers(self, problems: int) -> _FusedBuffers:
@@ -250,6 +256,24 @@ class FusedSolve:
                                 bufs.net_struct],
                         outputs=[st, bufs.scratch], device=dev)
         S = s.num_seeds
+        sub = bufs.refine
+        if sub is not None:  # the refinement of each problem's best distinct rows
+            P, k, dof = bufs.problems, sub.seeds, s.system.dof
+            wp.launch_tiled(ksub.top_distinct_kernel, dim=[P], block_dim=kpolicy.subset_threads(S, dev),
+                            inputs=[st.cost, st.q, S, k, REFINE_DISTINCT], outputs=[bufs.flag, bufs.picked],
+                            device=dev)
+            wp.launch(ksub.gather_rows_kernel, dim=(P * k, dof), inputs=[bufs.picked, st.q], outputs=[sub.state.q],
+                      device=dev)
+            sub.params.arm_split = sp.arm_split
+            wp.launch_tiled(self.kernel, dim=[sub.schedule.blocks], block_dim=sub.schedule.block_dim,
+                            inputs=[chain, sph, groups, world, params, params_mppi, int(mode), sub.params,
+                                    sub.problems_struct, sub.net_struct],
+                            outputs=[sub.state, sub.scratch], device=dev)
+            u = sub.state
+            wp.launch(ksub.scatter_rows_kernel, dim=P * k,
+                      inputs=[bufs.picked, u.q, u.pos_err, u.rot_err, u.min_dist, u.cost, u.time_value, u.terms],
+                      outputs=[st.q, st.pos_err, st.rot_err, st.min_dist, st.cost, st.time_value, st.terms],
+                      device=dev)
         wp.launch(ksel.select_kernel, dim=bufs.chunk_best.shape,
                   inputs=[st.pos_err, st.rot_err, st.min_dist, st.cost, st.time_value, S, bufs.chunk,
                           s.position_tolerance, s.rotation_tolerance, select],
@@ -286,25 +310,34 @@ def mlp_precision(term, device) -> str:
 
 
 class _FusedBuffers:
-    """Device buffers of a fused solve of ``problems`` problems (see ``kernels.solve``'s structs)."""
+    """Device buffers of a fused solve of ``problems`` problems (see ``kernels.solve``'s structs).
 
-    def __init__(self, fused: FusedSolve, problems: int):
+    ``parent``: the buffers of the refinement's rows (``Solver(refine_seeds=...)``), ``refine_seeds`` rows a
+    problem, the parent's targets and starts, the refinement alone; ``refine`` holds them (``None`` when the
+    refinement runs on every row in the one kernel), ``picked`` their rows in the parent, ``flag`` the picking's
+    scratch.
+    """
+
+    def __init__(self, fused: FusedSolve, problems: int, *, parent: _FusedBuffers | None = None):
         s, dev, sysm = fused.solver, fused.device, fused.solver.system
-        dof, S, K, N, m = sysm.dof, s.num_seeds, len(s.line_search_scales), s.mppi_particles, s.history
+        sub = parent is not None
+        S = s.refine_seeds if sub else s.num_seeds
+        dof, K, N, m = sysm.dof, len(s.line_search_scales), s.mppi_particles, s.history
+        mppi_iters = 0 if sub else s.mppi_iters
         R = problems * S
-        self.problems, self.rows = problems, R
-        search = fused.line_search()
+        self.problems, self.rows, self.seeds = problems, R, S
+        search = fused.line_search(S)
         linear = search == ksolve.SEARCH_LINEAR
         sch = self.schedule = schedule(R, trials=K, particles=N, linear=linear, mlp=fused.net is not None, device=dev)
         z = lambda *shape, dtype=wp.float32: wp.zeros(shape, dtype=dtype, device=dev)  # noqa: E731
         L, ns = len(sysm.body_names), sysm.num_spheres
-        self.target = z(problems, 2, dtype=wp.transform)
-        self.q_start = z(problems, dof)
+        self.target = parent.target if sub else z(problems, 2, dtype=wp.transform)
+        self.q_start = parent.q_start if sub else z(problems, dof)
 
         sp = self.params = ksolve.SolveParams()
         sp.seeds, sp.rows, sp.group, sp.items, sp.blocks = S, R, sch.group, sch.items, sch.blocks
         sp.scratch_rows, sp.trials, sp.particles = sch.scratch_rows, K, N
-        sp.mppi_iters, sp.mppi_key = s.mppi_iters, s.seed * 7919
+        sp.mppi_iters, sp.mppi_key = mppi_iters, s.seed * 7919
         sp.mppi_temperature, sp.mppi_sigma_min, sp.mppi_sigma_max = 0.2, 1e-3, 1.0
         sp.lbfgs_iters, sp.line_search, sp.c1, sp.max_step = s.lbfgs_iters, search, 1e-4, s.max_step
         sp.use_jac = int(s.pose_gauss_newton)
@@ -317,8 +350,11 @@ class _FusedBuffers:
         sp.time_kind = fused.time_kind
         sp.w_time = float(s.weights.time)
         sp.w_dist = float(s.weights.time) * s.distance_regularization
-        sp.refine_iters = s.refine_iters
         sp.w_dist_refine = float(s.weights.time) * s.distance_regularization * s.refine_regularization
+        split = s.refine_subset and not sub  # this kernel stops before the refinement, the rows' kernel runs it
+        sp.first_stage = int(not sub)
+        sp.refine_iters = 0 if split else s.refine_iters
+        sp.w_dist_final = sp.w_dist_refine if s.refine_iters > 0 else sp.w_dist
         opts = getattr(s.time_term, "options", {}) or {}
         sp.temperature = float(opts.get("temperature", DEFAULT_TEMPERATURE))
         sp.eps = float(opts.get("eps", DEFAULT_EPS))
@@ -333,7 +369,7 @@ class _FusedBuffers:
         nonexact = search != ksolve.SEARCH_EXACT
         Rp = R if nonexact else 1
         st.prev_q, st.prev_grad, st.prev_cost, st.prev_tv, st.prev_tg = z(Rp, dof), z(Rp, dof), z(Rp), z(Rp), z(Rp, dof)
-        Rm = R if s.mppi_iters > 0 else 1
+        Rm = R if mppi_iters > 0 else 1
         st.mean, st.sigma, st.best_q, st.best_cost = z(Rm, dof), z(Rm, dof), z(Rm, dof), z(Rm, dof)
         st.particles, st.cost_p = z(Rm * N, dof), z(Rm * N)
         st.snapshot, st.active = z(R), z(R, dtype=wp.int32)
@@ -394,3 +430,8 @@ class _FusedBuffers:
         self.chunk_best = z(problems, (S + self.chunk - 1) // self.chunk, dtype=wp.int32)
         self.gathered = z(problems, dof + ksel.Gathered.COLUMNS)
         self.q = st.q
+        self.refine = None
+        if split:
+            self.refine = _FusedBuffers(fused, problems, parent=self)
+            self.picked = z(problems * s.refine_seeds, dtype=wp.int32)
+            self.flag = z(R, dtype=wp.int32)

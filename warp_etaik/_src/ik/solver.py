@@ -70,6 +70,8 @@ LBFGS_ITERS_TIME = 35
 LOCAL_SEEDS = 0.5
 #: ``refine_iters=None`` with a time objective and the distance tie-breaker: L-BFGS iterations of the refinement.
 REFINE_ITERS = 35
+#: ``refine_seeds=None``: rows a problem the refinement runs on (each problem's best distinct solutions).
+REFINE_SEEDS = 32
 
 
 class Solver(StagedSolve):
@@ -155,6 +157,13 @@ class Solver(StagedSolve):
             from the start instead gives motions 0.6% longer (BENCHMARKS.md, "Motion quality").
         refine_regularization: The tie-breaker's weight in the refinement, a fraction of
             ``distance_regularization`` in [0, 1] (default 0: the time term alone).
+        refine_seeds: The refinement runs on each problem's ``refine_seeds`` best distinct solutions of the first
+            stage (lowest cost with the refinement's weights, at least ``REFINE_DISTINCT`` = 0.05 rad apart in max
+            norm, the best others where fewer are), gathered into a smaller solve; the other seeds keep their
+            first-stage solutions, and the selection sees all of them. ``None`` (default): :data:`REFINE_SEEDS`
+            (32); every seed when the problem has at most that many. Refining only the best is as good as refining
+            all (``dual_franka``, CPU, 200 seeds, against the oracle: 8 rows 1.0170, 32 rows 1.0146, all 1.0190)
+            and its cost no longer grows with the seeds.
         early_exit: Stop L-BFGS early: the iterations run in windows of ``early_exit_every``, and
             the solve stops after a window in which no problem's best seed lowered its cost by more
             than ``early_exit * (1 + |cost|)`` (relative; ``lbfgs_iters`` stays the maximum). The check
@@ -280,6 +289,9 @@ class Solver(StagedSolve):
         if refine_iters is None:
             refine_iters = REFINE_ITERS if reg > 0.0 and refine_regularization < 1.0 and self.lbfgs_iters > 0 else 0
         self.refine_iters, self.refine_regularization = int(refine_iters), refine_regularization
+        self.refine_seeds = min(self.num_seeds, REFINE_SEEDS if c.refine_seeds is None else int(c.refine_seeds))
+        #: the refinement runs on each problem's refine_seeds best rows, not on all of them
+        self.refine_subset = self.refine_iters > 0 and self.refine_seeds < self.num_seeds
         self._refining = False  # building the refinement's launches (the staged path)
         if line_search_scales is None:
             many = self.pose_gauss_newton and time_objective and self.num_seeds >= MANY_SEEDS

@@ -18,10 +18,12 @@ from ...kernels import policy as kpolicy
 from ...kernels import polish as kpolish
 from ...kernels import seeds as kseeds
 from ...kernels import select as ksel
+from ...kernels import subset as ksub
 from ...kernels.cost import EvalBuffers
 from ...kernels.polish import POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_DAMPING_START, POLISH_MAX_STEP
 from ..optim import lbfgs
 from .buffers import _Buffers
+from .config import REFINE_DISTINCT
 from .costs import params_from_weights
 
 __all__ = ["StagedSolve"]
@@ -100,7 +102,7 @@ class StagedSolve:
         stop once no problem's best seed improves (``wp.capture_while``: a conditional node in a Warp graph, one flag
         read back a window when eager); the full count inside a torch capture and when
         ``lbfgs_iters < 2 * early_exit_every``. ``iters``: a fixed count instead (the refinement)."""
-        S = self.num_seeds
+        S = bufs.rows_per_problem
         bufs.lbfgs.reset()
         self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
         if bufs.line_search == "exact":  # the first direction; each iteration's acceptance computes the next
@@ -150,7 +152,7 @@ class StagedSolve:
     def _lbfgs_step(self, bufs: _Buffers, params):
         """One L-BFGS iteration of every row: parallel line search along the current direction, acceptance,
         history; with the exact line search the acceptance launch also computes the next direction."""
-        S, K, R = self.num_seeds, len(self.line_search_scales), bufs.rows
+        S, K, R = bufs.rows_per_problem, len(self.line_search_scales), bufs.rows
         mode = bufs.line_search
         prev = bufs.previous
         if mode != "exact":
@@ -195,8 +197,9 @@ class StagedSolve:
             return
         chain, _, lower, upper = self.system.device_tables(self.device)
         wp.launch(kpolish.polish_kernel, dim=bufs.rows,
-                  inputs=[chain, bufs.target, lower, upper, self._metric, self.num_seeds, mode, self.polish_iters,
-                          POLISH_DAMPING_START, POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_MAX_STEP],
+                  inputs=[chain, bufs.target, lower, upper, self._metric, bufs.rows_per_problem, mode,
+                          self.polish_iters, POLISH_DAMPING_START, POLISH_DAMPING, POLISH_DAMPING_FACTOR,
+                          POLISH_MAX_STEP],
                   outputs=[bufs.main.X, bufs.lbfgs.d, bufs.q], device=self.device)  # scratch once L-BFGS is done
 
     def _core(self, bufs: _Buffers, mode: int, select: int) -> None:
@@ -213,13 +216,16 @@ class StagedSolve:
         self._lbfgs(bufs, params)
         self._polish(bufs, mode)
         # the refinement: L-BFGS again and the polish, the tie-breaker weighted refine_regularization (also in the
-        # final cost)
+        # final cost), on every row or on each problem's refine_seeds best distinct rows (bufs.refine)
         self._refining = self.refine_iters > 0
         try:
-            if self._refining:
+            sub = bufs.refine if self._refining else None
+            if self._refining and sub is None:
                 self._lbfgs(bufs, params, iters=self.refine_iters)
                 self._polish(bufs, mode)
             self._evaluate(bufs.q, bufs.main, bufs, S, False, params, cull=1.0e9)  # exact min distances
+            if sub is not None:
+                self._refine_subset(bufs, sub, params, mode)
         finally:
             self._refining = False
         ev = bufs.main
@@ -233,6 +239,25 @@ class StagedSolve:
         wp.launch(ksel.gather_best_kernel, dim=bufs.gathered.shape,
                   inputs=[bufs.best, bufs.q, bufs.success, ev.pos_err, ev.rot_err, ev.min_dist, ev.cost, ev.terms,
                           ev.time_value], outputs=[bufs.gathered], device=self.device)
+
+    def _refine_subset(self, bufs: _Buffers, sub: _Buffers, params, mode: int) -> None:
+        """The refinement of each problem's ``refine_seeds`` best distinct rows (by the cost of the evaluation just
+        made, ``REFINE_DISTINCT`` apart): gathered into ``sub``, refined and polished there, evaluated, and their
+        results scattered back to their rows, the other rows keeping the first stage's."""
+        P, S, k, dof = bufs.problems, bufs.rows_per_problem, sub.rows_per_problem, self.system.dof
+        wp.launch_tiled(ksub.top_distinct_kernel, dim=[P], block_dim=kpolicy.subset_threads(S, self.device),
+                        inputs=[bufs.main.cost, bufs.q, S, k, REFINE_DISTINCT], outputs=[bufs.flag, bufs.picked],
+                        device=self.device)
+        wp.launch(ksub.gather_rows_kernel, dim=(P * k, dof), inputs=[bufs.picked, bufs.q], outputs=[sub.q],
+                  device=self.device)
+        self._lbfgs(sub, params, iters=self.refine_iters)
+        self._polish(sub, mode)
+        ev, out = sub.main, bufs.main
+        self._evaluate(sub.q, ev, sub, k, False, params, cull=1.0e9)
+        wp.launch(ksub.scatter_rows_kernel, dim=P * k,
+                  inputs=[bufs.picked, sub.q, ev.pos_err, ev.rot_err, ev.min_dist, ev.cost, ev.time_value, ev.terms],
+                  outputs=[bufs.q, out.pos_err, out.rot_err, out.min_dist, out.cost, out.time_value, out.terms],
+                  device=self.device)
 
     def _run(self, bufs: _Buffers, mode: int, select: int) -> None:
         """Run :meth:`_core` eagerly, or capture it once per (problems, mode, select) and replay the graph.

@@ -1,0 +1,120 @@
+"""The refinement's rows: each problem's best distinct rows, gathered into a smaller solve and scattered back.
+
+``top_distinct_kernel`` picks, per problem, ``k`` rows greedily by cost, each more than ``threshold`` (max norm)
+from the rows picked before it; when fewer than ``k`` rows are that far apart, the best remaining rows fill the
+rest. ``gather_rows_kernel`` copies the picked rows' joints into the smaller solve, ``scatter_rows_kernel`` copies
+its results back to their rows.
+"""
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+FREE = wp.constant(0)  # not picked and farther than the threshold from every picked row
+NEAR = wp.constant(1)  # not picked, within the threshold of a picked row
+PICKED = wp.constant(2)
+_NONE = wp.constant(3.0e38)  # the key of a row that cannot be picked (a NaN cost counts as 1e38)
+
+
+@wp.kernel
+def top_distinct_kernel(
+    cost: wp.array(dtype=wp.float32),  # (R,) R = P seeds, rows of problem p are p * seeds .. p * seeds + seeds - 1
+    q: wp.array2d(dtype=wp.float32),  # (R, dof) [rad]
+    seeds: int,  # rows a problem
+    k: int,  # rows to pick a problem (k <= seeds)
+    threshold: float,  # [rad] max-norm distance a picked row keeps from the earlier ones
+    # outputs
+    flag: wp.array(dtype=wp.int32),  # (R,) scratch: FREE, NEAR or PICKED
+    picked: wp.array(dtype=wp.int32),  # (P k,) rows picked for problem p at p * k .. p * k + k - 1, best first
+):
+    """Launch ``wp.launch_tiled(dim=[P], block_dim=T)``: a block a problem, thread t owns its rows t, t + T, ...
+    (any T, one on the CPU). Ties go to the lower thread's row."""
+    p, t = wp.tid()
+    nt = wp.block_dim()
+    r0 = p * seeds
+    ndof = q.shape[1]
+    for s in range(t, seeds, nt):
+        flag[r0 + s] = FREE
+    for j in range(k):
+        b0 = float(_NONE)  # best free row of this thread
+        i0 = int(-1)
+        b1 = float(_NONE)  # best near row
+        i1 = int(-1)
+        for s in range(t, seeds, nt):
+            r = r0 + s
+            f = flag[r]
+            c = cost[r]
+            c = wp.where(c == c, wp.min(c, 1.0e38), 1.0e38)
+            if f == FREE and (i0 < 0 or c < b0):
+                b0 = c
+                i0 = r
+            elif f == NEAR and (i1 < 0 or c < b1):
+                b1 = c
+                i1 = r
+        any_free = wp.tile_extract(wp.tile_max(wp.tile(i0)), 0) >= 0
+        bk = b0  # this thread's candidate: its best free row, or its best near row when no thread has a free one
+        ik = i0
+        if not any_free:
+            bk = b1
+            ik = i1
+        lane = wp.tile_extract(wp.tile_argmin(wp.tile(bk)), 0)
+        row = wp.tile_extract(wp.tile(ik), lane)
+        if t == 0:
+            picked[p * k + j] = row
+        for s in range(t, seeds, nt):  # the rows this thread owns: picked, or near the picked one
+            r = r0 + s
+            if r == row:
+                flag[r] = PICKED
+            elif flag[r] == FREE:
+                far = int(0)
+                for d in range(ndof):
+                    if wp.abs(q[r, d] - q[row, d]) > threshold:
+                        far = 1
+                        break
+                if far == 0:
+                    flag[r] = NEAR
+
+
+@wp.kernel
+def gather_rows_kernel(
+    picked: wp.array(dtype=wp.int32),  # (M,) source rows
+    src: wp.array2d(dtype=wp.float32),  # (R, dof)
+    # outputs
+    dst: wp.array2d(dtype=wp.float32),  # (M, dof)
+):
+    """Launch dim (M, dof): ``dst[i] = src[picked[i]]``."""
+    i, j = wp.tid()
+    dst[i, j] = src[picked[i], j]
+
+
+@wp.kernel
+def scatter_rows_kernel(
+    picked: wp.array(dtype=wp.int32),  # (M,) destination rows (distinct)
+    q: wp.array2d(dtype=wp.float32),  # (M, dof) refined rows [rad]
+    pos_err: wp.array(dtype=wp.float32),  # (M,) their final evaluation
+    rot_err: wp.array(dtype=wp.float32),  # (M,)
+    min_dist: wp.array(dtype=wp.float32),  # (M,)
+    cost: wp.array(dtype=wp.float32),  # (M,)
+    time_value: wp.array(dtype=wp.float32),  # (M,)
+    terms: wp.array2d(dtype=wp.float32),  # (M, 4)
+    # outputs
+    q_out: wp.array2d(dtype=wp.float32),  # (R, dof)
+    pos_err_out: wp.array(dtype=wp.float32),  # (R,)
+    rot_err_out: wp.array(dtype=wp.float32),  # (R,)
+    min_dist_out: wp.array(dtype=wp.float32),  # (R,)
+    cost_out: wp.array(dtype=wp.float32),  # (R,)
+    time_value_out: wp.array(dtype=wp.float32),  # (R,)
+    terms_out: wp.array2d(dtype=wp.float32),  # (R, 4)
+):
+    """Launch dim M: row ``picked[i]`` of every output takes row i of its input."""
+    i = wp.tid()
+    r = picked[i]
+    for j in range(q.shape[1]):
+        q_out[r, j] = q[i, j]
+    pos_err_out[r] = pos_err[i]
+    rot_err_out[r] = rot_err[i]
+    min_dist_out[r] = min_dist[i]
+    cost_out[r] = cost[i]
+    time_value_out[r] = time_value[i]
+    for j in range(4):
+        terms_out[r, j] = terms[i, j]
