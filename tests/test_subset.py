@@ -101,6 +101,7 @@ def test_refine_seeds_refines_the_best_distinct_rows_only(ur5_iiwa, fused):
     qa, none = _rows(first, P)
     qb, picked = _rows(sub, P)
     assert none is None and picked.shape == (P * k,)
+    assert b.info["refine_seeds"] == k and a.info["refine_seeds"] == 0
     rest = np.setdiff1d(np.arange(P * S), picked)
     np.testing.assert_array_equal(qb[rest], qa[rest])
     moved = np.abs(qb[picked] - qa[picked]).max(axis=1)

@@ -33,7 +33,8 @@ class SolveResult:
         info: how the solve ran: ``num_seeds``, ``problems``, ``objective``, ``select`` (the one used),
             ``absolute``, ``device``, ``graph`` (``"warp"``, ``"torch"`` or ``"eager"``),
             ``time_line_search`` (the mode ``"auto"`` chose), ``overlap_time_term``,
-            ``lbfgs_iterations`` (those that ran), ``fused`` (the one-launch path ran) and, fused, ``schedule``
+            ``lbfgs_iterations`` (those that ran), ``refine_iterations`` and ``refine_seeds`` (the refinement's
+            iterations and rows a problem; 0 without it), ``fused`` (the one-launch path ran) and, fused, ``schedule``
             (how the seeds were split over blocks: the fields of :class:`warp_etaik._src.ik.fused.Schedule`).
     """
 

@@ -471,7 +471,7 @@ class Solver(StagedSolve):
                             absolute=absolute, device=str(self.device), graph="warp" if self.use_graph else "eager",
                             time_line_search=self.line_search_for(self.num_seeds), overlap_time_term=False,
                             lbfgs_iterations=int(fb.state.iterations.numpy()[0]),
-                            refine_iterations=self.refine_iters, fused=True,
+                            refine_iterations=self.refine_iters, refine_seeds=self._refined_rows(), fused=True,
                             schedule=dataclasses.asdict(fb.schedule))
             return res
         self._check_starts(self._start_distances(qs), allow_start_in_collision)
@@ -492,8 +492,12 @@ class Solver(StagedSolve):
                         device=str(self.device), graph=self.graph_mode, time_line_search=bufs.line_search,
                         overlap_time_term=bufs.overlapped,
                         lbfgs_iterations=self._iterations_run(bufs), refine_iterations=self.refine_iters,
-                        fused=False)
+                        refine_seeds=self._refined_rows(), fused=False)
         return res
+
+    def _refined_rows(self) -> int:
+        """Rows a problem the refinement ran on (``info["refine_seeds"]``; 0 without the refinement)."""
+        return self.refine_seeds if self.refine_iters > 0 else 0
 
     def _certify(self, res: SolveResult, target: np.ndarray, absolute: bool) -> None:
         """Success, position and rotation errors of the returned configurations (and of the top-k solutions) from
