@@ -6,7 +6,6 @@ import warp as wp
 
 from warp_etaik import Solver
 from warp_etaik._src.ik.config import REFINE_DISTINCT
-from warp_etaik._src.ik.solver import REFINE_SEEDS
 from warp_etaik.kernels import subset as ksub
 
 
@@ -131,13 +130,13 @@ def test_refine_seeds_fused_and_staged_agree_and_ignore_the_batch(dual_franka):
 
 
 def test_refine_seeds_defaults_and_bad_values(ur5_iiwa):
-    s = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=2 * REFINE_SEEDS)
-    assert s.refine_seeds == REFINE_SEEDS and s.refine_subset
-    s = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=REFINE_SEEDS)
-    assert s.refine_seeds == REFINE_SEEDS and not s.refine_subset  # every seed: one solve, nothing gathered
-    s = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=64, refine_seeds=500)
+    s = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=64)  # default: every seed
     assert s.refine_seeds == 64 and not s.refine_subset
-    s = Solver(ur5_iiwa, device="cpu", objective="distance", num_seeds=64)  # no refinement at all
+    s = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=64, refine_seeds=16)
+    assert s.refine_seeds == 16 and s.refine_subset
+    s = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=64, refine_seeds=500)
+    assert s.refine_seeds == 64 and not s.refine_subset  # every seed: one solve, nothing gathered
+    s = Solver(ur5_iiwa, device="cpu", objective="distance", num_seeds=64, refine_seeds=8)  # no refinement at all
     assert not s.refine_subset
     for bad in (0, -3, 2.5, "8"):
         with pytest.raises((ValueError, TypeError), match="refine_seeds"):

@@ -460,8 +460,8 @@ def add_evaluate_arguments(p) -> None:
     p.add_argument("--refine-iters", type=int, default=None,
                    help="ETA-IK's refinement iterations without the distance tie-breaker (default: the solver's)")
     p.add_argument("--refine-seeds", type=int, default=None,
-                   help="rows a problem ETA-IK's refinement runs on, each problem's best distinct ones (default: the "
-                        "solver's, 32)")
+                   help="rows a problem ETA-IK's refinement runs on, each problem's best distinct ones (default: "
+                        "every seed)")
     p.add_argument("--mppi-iters", type=int, default=EvalConfig.mppi_iters, help="MPPI iterations of ETA-IK")
     p.add_argument("--objectives", nargs="+", default=list(EvalConfig.objectives),
                    help="ETA-IK objectives of the general experiment")

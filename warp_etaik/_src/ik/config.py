@@ -74,9 +74,8 @@ class SolverConfig:
             local_radius (fraction of each joint range), mppi_particles, mppi_sigma (fraction of each joint range),
             line_search_scales (``None`` or step scales > 0), history, max_step [rad], polish_iters,
             time_line_search (a :class:`LineSearch`), distance_regularization, refine_iters (``None``: the solver's
-            default), refine_regularization (a fraction in [0, 1]), refine_seeds (``None``: the solver's default;
-            else >= 1), use_graph, overlap_time_term, early_exit,
-            early_exit_every, pose_gauss_newton, fused.
+            default), refine_regularization (a fraction in [0, 1]), refine_seeds (``None``: every seed; else >= 1),
+            use_graph, overlap_time_term, early_exit, early_exit_every, pose_gauss_newton, fused.
     """
 
     objective: object = Objective.DISTANCE

@@ -70,8 +70,6 @@ LBFGS_ITERS_TIME = 35
 LOCAL_SEEDS = 0.5
 #: ``refine_iters=None`` with a time objective and the distance tie-breaker: L-BFGS iterations of the refinement.
 REFINE_ITERS = 35
-#: ``refine_seeds=None``: rows a problem the refinement runs on (each problem's best distinct solutions).
-REFINE_SEEDS = 32
 
 
 class Solver(StagedSolve):
@@ -157,13 +155,15 @@ class Solver(StagedSolve):
             from the start instead gives motions 0.6% longer (BENCHMARKS.md, "Motion quality").
         refine_regularization: The tie-breaker's weight in the refinement, a fraction of
             ``distance_regularization`` in [0, 1] (default 0: the time term alone).
-        refine_seeds: The refinement runs on each problem's ``refine_seeds`` best distinct solutions of the first
-            stage (lowest cost with the refinement's weights, at least ``REFINE_DISTINCT`` = 0.05 rad apart in max
-            norm, the best others where fewer are), gathered into a smaller solve; the other seeds keep their
-            first-stage solutions, and the selection sees all of them. ``None`` (default): :data:`REFINE_SEEDS`
-            (32); every seed when the problem has at most that many. Refining only the best is as good as refining
-            all (``dual_franka``, CPU, 200 seeds, against the oracle: 8 rows 1.0170, 32 rows 1.0146, all 1.0190)
-            and its cost no longer grows with the seeds.
+        refine_seeds: Run the refinement on each problem's ``refine_seeds`` best distinct solutions of the first
+            stage only (lowest cost with the refinement's weights, at least ``REFINE_DISTINCT`` = 0.05 rad apart in
+            max norm, the best others where fewer are), gathered into a smaller solve; the other seeds keep their
+            first-stage solutions, and the selection sees all of them. ``None`` (default): every seed. Fewer rows
+            trade motion quality for speed at large seed counts. Measured on an H200 (``ur5_iiwa``, MLP, one
+            problem): 32 rows take the solve from 30.2 to 22.7 ms at 2,000 seeds and from 1,124 to 719 ms at
+            200,000; on ``general`` (``dual_franka``, 2,000 seeds, 24 instances) the motions are 1.013 of the
+            oracle's time with 32 rows, 1.011 with 128, 1.009 with 512 and 1.006 with all (BENCHMARKS.md, "The
+            refinement").
         early_exit: Stop L-BFGS early: the iterations run in windows of ``early_exit_every``, and
             the solve stops after a window in which no problem's best seed lowered its cost by more
             than ``early_exit * (1 + |cost|)`` (relative; ``lbfgs_iters`` stays the maximum). The check
@@ -289,7 +289,7 @@ class Solver(StagedSolve):
         if refine_iters is None:
             refine_iters = REFINE_ITERS if reg > 0.0 and refine_regularization < 1.0 and self.lbfgs_iters > 0 else 0
         self.refine_iters, self.refine_regularization = int(refine_iters), refine_regularization
-        self.refine_seeds = min(self.num_seeds, REFINE_SEEDS if c.refine_seeds is None else int(c.refine_seeds))
+        self.refine_seeds = self.num_seeds if c.refine_seeds is None else min(self.num_seeds, int(c.refine_seeds))
         #: the refinement runs on each problem's refine_seeds best rows, not on all of them
         self.refine_subset = self.refine_iters > 0 and self.refine_seeds < self.num_seeds
         self._refining = False  # building the refinement's launches (the staged path)
