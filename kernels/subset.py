@@ -8,6 +8,8 @@ its results back to their rows.
 
 import warp as wp
 
+from . import policy
+
 wp.set_module_options({"enable_backward": False})
 
 FREE = wp.constant(0)  # not picked and farther than the threshold from every picked row
@@ -118,3 +120,13 @@ def scatter_rows_kernel(
     time_value_out[r] = time_value[i]
     for j in range(4):
         terms_out[r, j] = terms[i, j]
+
+
+def pick_and_gather(cost, q, seeds: int, k: int, threshold: float, flag, picked, q_out, device) -> None:
+    """Launch :func:`top_distinct_kernel` (a block of ``policy.subset_threads`` a problem) and
+    :func:`gather_rows_kernel`: each problem's ``k`` best distinct rows of ``q (P seeds, dof)`` into
+    ``q_out (P k, dof)``, their source rows in ``picked (P k,)``; ``flag (P seeds,)`` is scratch."""
+    problems = q.shape[0] // seeds
+    wp.launch_tiled(top_distinct_kernel, dim=[problems], block_dim=policy.subset_threads(seeds, device),
+                    inputs=[cost, q, seeds, k, threshold], outputs=[flag, picked], device=device)
+    wp.launch(gather_rows_kernel, dim=(problems * k, q.shape[1]), inputs=[picked, q], outputs=[q_out], device=device)

@@ -16,7 +16,8 @@ class _Buffers:
     """All device buffers of a solve with P problems x S seeds, sized by ``solver`` (a :class:`Solver`).
 
     ``seeds`` and ``parent``: the buffers of the refinement's rows (``Solver(refine_seeds=...)``), S = ``seeds``
-    rows a problem, sharing the parent's targets and starts, without MPPI's; ``refine`` holds them (``None`` when
+    rows a problem, sharing the parent's targets and starts, without MPPI's, the early exit's and the selection's;
+    ``refine`` holds them (``None`` when
     the refinement runs on every row), ``picked`` their rows in the parent and ``flag`` the picking's scratch.
     """
 
@@ -54,6 +55,9 @@ class _Buffers:
             self.previous = SimpleNamespace(q=z(R, dof), grad=z(R, dof))
             if self.line_search == "linear":  # what the guard restores
                 self.previous.cost, self.previous.time_value, self.previous.time_grad = z(R), z(R), z(R, dof)
+        self.refine = None
+        if parent is not None:  # a fixed count of iterations, no seeding, no selection: the parent's
+            return
         self.snapshot = wp.zeros(problems, dtype=wp.float32, device=dev)  # early exit: best cost per problem
         self.loop_state = wp.zeros(3, dtype=wp.int32, device=dev)  # windows left, improving problems, iterations
         self.loop_cond = wp.zeros(1, dtype=wp.int32, device=dev)
@@ -62,13 +66,11 @@ class _Buffers:
         self.success = wp.zeros(R, dtype=wp.int32, device=dev)
         self.metric = wp.zeros(R, dtype=wp.float32, device=dev)
         self.best = wp.zeros(problems, dtype=wp.int32, device=dev)
-        self.seeds = (wp.array(solver.seed_table(), dtype=wp.float32, device=dev) if parent is None
-                      else parent.seeds)  # (num_seeds, dof), see kernels.seeds
+        self.seeds = wp.array(solver.seed_table(), dtype=wp.float32, device=dev)  # (S, dof), see kernels.seeds
         self.chunk = max(1, int(np.ceil(np.sqrt(S))))  # selection: seeds per thread, then chunks per problem
         self.chunk_best = wp.zeros((problems, (S + self.chunk - 1) // self.chunk), dtype=wp.int32, device=dev)
         self.gathered = wp.zeros((problems, dof + ksel.Gathered.COLUMNS), dtype=wp.float32, device=dev)
-        self.refine = None
-        if parent is None and solver.refine_subset:
+        if solver.refine_subset:
             self.refine = _Buffers(solver, problems, seeds=solver.refine_seeds, parent=self)
             self.picked = wp.zeros(problems * solver.refine_seeds, dtype=wp.int32, device=dev)
             self.flag = wp.zeros(R, dtype=wp.int32, device=dev)

@@ -24,7 +24,6 @@ import warp as wp
 
 from ...kernels import cost as kcost
 from ...kernels import evaluate as keval
-from ...kernels import policy as kpolicy
 from ...kernels import select as ksel
 from ...kernels import solve as ksolve
 from ...kernels import subset as ksub
@@ -258,12 +257,8 @@ class FusedSolve:
         S = s.num_seeds
         sub = bufs.refine
         if sub is not None:  # the refinement of each problem's best distinct rows
-            P, k, dof = bufs.problems, sub.seeds, s.system.dof
-            wp.launch_tiled(ksub.top_distinct_kernel, dim=[P], block_dim=kpolicy.subset_threads(S, dev),
-                            inputs=[st.cost, st.q, S, k, REFINE_DISTINCT], outputs=[bufs.flag, bufs.picked],
-                            device=dev)
-            wp.launch(ksub.gather_rows_kernel, dim=(P * k, dof), inputs=[bufs.picked, st.q], outputs=[sub.state.q],
-                      device=dev)
+            P, k = bufs.problems, sub.seeds
+            ksub.pick_and_gather(st.cost, st.q, S, k, REFINE_DISTINCT, bufs.flag, bufs.picked, sub.state.q, dev)
             sub.params.arm_split = sp.arm_split
             wp.launch_tiled(self.kernel, dim=[sub.schedule.blocks], block_dim=sub.schedule.block_dim,
                             inputs=[chain, sph, groups, world, params, params_mppi, int(mode), sub.params,
@@ -313,7 +308,8 @@ class _FusedBuffers:
     """Device buffers of a fused solve of ``problems`` problems (see ``kernels.solve``'s structs).
 
     ``parent``: the buffers of the refinement's rows (``Solver(refine_seeds=...)``), ``refine_seeds`` rows a
-    problem, the parent's targets and starts, the refinement alone; ``refine`` holds them (``None`` when the
+    problem, the parent's problem tables (targets, starts, seeds, limits), the refinement alone, without the start
+    check and the selection, which the parent runs; ``refine`` holds them (``None`` when the
     refinement runs on every row in the one kernel), ``picked`` their rows in the parent, ``flag`` the picking's
     scratch.
     """
@@ -391,16 +387,7 @@ class _FusedBuffers:
         sc.flag = z(sch.blocks, dtype=wp.int32)
         sc.prof = z(ksolve.PROFILE_SLOTS, dtype=wp.float64)
 
-        pr = self.problems_struct = ksolve.Problems()
-        pr.target, pr.q_start = self.target, self.q_start
-        pr.seeds = wp.array(s.seed_table(), dtype=wp.float32, device=dev)
-        _, _, lower, upper = sysm.device_tables(dev)
-        pr.lower, pr.upper = lower, upper
-        f32 = lambda a: wp.array(np.asarray(a, dtype=np.float32), dtype=wp.float32, device=dev)  # noqa: E731
-        pr.vlim, pr.alim = f32(sysm.velocity_limits), f32(sysm.acceleration_limits)
-        pr.sigma0 = f32(s.mppi_sigma * (sysm.upper - sysm.lower).astype(np.float32))  # (float32 product)
-        pr.scales = f32(s.line_search_scales)
-        pr.metric = f32(sysm.velocity_limits ** 2)
+        self.problems_struct = parent.problems_struct if sub else self._problems(fused)
 
         ns_ = self.net_struct = fused.Mlp()
         if net is not None:
@@ -418,7 +405,10 @@ class _FusedBuffers:
             e = wp.zeros(1, dtype=wp.float32, device=dev)
             ns_.lo = ns_.inv_span = ns_.vmax = ns_.amax = e
             ns_.save = e1
-
+        self.q = st.q
+        self.refine = None
+        if sub:  # the parent checks the starts and selects
+            return
         # the starts' exact minimum distances (checked after the solve)
         self.start_eval = kcost.EvalBuffers(problems, sysm, dev, False)
         self.start_target = wp.array(np.tile([0, 0, 0, 0, 0, 0, 1.0], (problems, 2, 1)).astype(np.float32),
@@ -429,9 +419,22 @@ class _FusedBuffers:
         self.chunk = max(1, int(np.ceil(np.sqrt(S))))
         self.chunk_best = z(problems, (S + self.chunk - 1) // self.chunk, dtype=wp.int32)
         self.gathered = z(problems, dof + ksel.Gathered.COLUMNS)
-        self.q = st.q
-        self.refine = None
         if split:
             self.refine = _FusedBuffers(fused, problems, parent=self)
             self.picked = z(problems * s.refine_seeds, dtype=wp.int32)
             self.flag = z(R, dtype=wp.int32)
+
+    def _problems(self, fused: FusedSolve):
+        """The kernel's ``Problems``: these buffers' targets and starts, the seed table and the system's tables."""
+        s, dev, sysm = fused.solver, fused.device, fused.solver.system
+        pr = ksolve.Problems()
+        pr.target, pr.q_start = self.target, self.q_start
+        pr.seeds = wp.array(s.seed_table(), dtype=wp.float32, device=dev)
+        _, _, lower, upper = sysm.device_tables(dev)
+        pr.lower, pr.upper = lower, upper
+        f32 = lambda a: wp.array(np.asarray(a, dtype=np.float32), dtype=wp.float32, device=dev)  # noqa: E731
+        pr.vlim, pr.alim = f32(sysm.velocity_limits), f32(sysm.acceleration_limits)
+        pr.sigma0 = f32(s.mppi_sigma * (sysm.upper - sysm.lower).astype(np.float32))  # (float32 product)
+        pr.scales = f32(s.line_search_scales)
+        pr.metric = f32(sysm.velocity_limits ** 2)
+        return pr

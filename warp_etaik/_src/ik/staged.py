@@ -244,12 +244,9 @@ class StagedSolve:
         """The refinement of each problem's ``refine_seeds`` best distinct rows (by the cost of the evaluation just
         made, ``REFINE_DISTINCT`` apart): gathered into ``sub``, refined and polished there, evaluated, and their
         results scattered back to their rows, the other rows keeping the first stage's."""
-        P, S, k, dof = bufs.problems, bufs.rows_per_problem, sub.rows_per_problem, self.system.dof
-        wp.launch_tiled(ksub.top_distinct_kernel, dim=[P], block_dim=kpolicy.subset_threads(S, self.device),
-                        inputs=[bufs.main.cost, bufs.q, S, k, REFINE_DISTINCT], outputs=[bufs.flag, bufs.picked],
-                        device=self.device)
-        wp.launch(ksub.gather_rows_kernel, dim=(P * k, dof), inputs=[bufs.picked, bufs.q], outputs=[sub.q],
-                  device=self.device)
+        P, k = bufs.problems, sub.rows_per_problem
+        ksub.pick_and_gather(bufs.main.cost, bufs.q, bufs.rows_per_problem, k, REFINE_DISTINCT, bufs.flag, bufs.picked,
+                             sub.q, self.device)
         self._lbfgs(sub, params, iters=self.refine_iters)
         self._polish(sub, mode)
         ev, out = sub.main, bufs.main
