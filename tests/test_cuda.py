@@ -222,3 +222,47 @@ def test_smooth_time_block_kernel_matches_float64(dof, accumulate, monkeypatch):
         out[dev] = value.numpy(), grad.numpy()
     np.testing.assert_allclose(out["cuda:0"][0], out["cpu"][0], rtol=2e-6, atol=1e-6)
     np.testing.assert_allclose(out["cuda:0"][1], out["cpu"][1], rtol=1e-4, atol=1e-5 * np.abs(out["cpu"][1]).max())
+
+
+def test_top_distinct_on_cuda_matches_the_greedy_reference():
+    """The pick's tile argmin over a block's threads (CUDA) gives the CPU's single-thread greedy pick, ties and NaN
+    included."""
+    from test_subset import _greedy
+
+    from warp_etaik.kernels import subset as ksub
+
+    rng = np.random.default_rng(5)
+    P, S, k, dof, threshold = 3, 2000, 32, 13, 0.05
+    q = rng.uniform(-0.2, 0.2, (P * S, dof)).astype(np.float32)
+    q[100:140] = q[99] + 0.001  # a cluster of near duplicates
+    cost = rng.uniform(0.0, 2.0, P * S).astype(np.float32)
+    cost[rng.choice(P * S, 50, replace=False)] = np.nan
+    cost[10:20] = cost[9]  # ties go to the lower row
+    flag = wp.zeros(P * S, dtype=wp.int32, device="cuda:0")
+    picked = wp.zeros(P * k, dtype=wp.int32, device="cuda:0")
+    out = wp.zeros((P * k, dof), dtype=wp.float32, device="cuda:0")
+    ksub.pick_and_gather(wp.array(cost, device="cuda:0"), wp.array(q, device="cuda:0"), S, k, threshold, flag, picked,
+                         out, "cuda:0")
+    got = picked.numpy().reshape(P, k)
+    for p in range(P):
+        exp = [p * S + i for i in _greedy(cost[p * S:(p + 1) * S], q[p * S:(p + 1) * S], k, threshold)]
+        assert got[p].tolist() == exp
+    np.testing.assert_array_equal(out.numpy(), q[got.ravel()])
+
+
+@pytest.mark.parametrize("warmup", [0, 4])
+def test_refine_seeds_on_cuda_fused_and_staged_agree(ur5_iiwa, warmup):
+    """The refinement of each problem's best rows (with and without the warm-up) on CUDA: the staged and the fused
+    path pick, refine and scatter alike (the same time terms within 0.5%), and every problem is solved."""
+    from warp_etaik import Solver
+
+    P, S = 4, 512
+    q_start = ur5_iiwa.sample_configurations(P, seed=95)
+    target = ur5_iiwa.relative_pose(ur5_iiwa.sample_configurations(P, seed=96))
+    kw = dict(device="cuda:0", objective="closed_form", num_seeds=S, refine_seeds=16, refine_warmup=warmup)
+    rs = Solver(ur5_iiwa, fused=False, **kw).solve(target, q_start)
+    rf = Solver(ur5_iiwa, fused=True, **kw).solve(target, q_start)
+    assert rs.success.all() and rf.success.all()
+    assert rs.info["refine_seeds"] == rf.info["refine_seeds"] == 16
+    assert rs.info["refine_warmup"] == rf.info["refine_warmup"] == warmup
+    assert abs(float(np.mean(rf.terms["time"])) / float(np.mean(rs.terms["time"])) - 1.0) < 5e-3

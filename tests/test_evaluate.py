@@ -227,6 +227,8 @@ def test_resume_keeps_finished_rows_and_reruns_the_rest(run, tmp_path, monkeypat
     partial = dict(report, complete=False, rows=report["rows"][:cut])
     for k in ("headline", "plots", "common_instances", "oracle"):
         partial.pop(k, None)
+    # a report written before a setting existed ran at its default and resumes
+    partial["settings"] = {k: v for k, v in partial["settings"].items() if k != "refine_warmup"}
     (tmp_path / "results.json").write_text(json.dumps(partial))
 
     def interrupt(*a, **k):
@@ -311,6 +313,12 @@ def test_instances_do_not_depend_on_the_count(dual_franka):
     (["--experiment", "general", "--device", "cuda:7"], "--device"),
     (["--experiment", "general", "--oracle-seeds", "0"], "--oracle-seeds, --oracle-top-k and --oracle-instances"),
     (["--experiment", "general", "--oracle-instances", "0"], "--oracle-seeds, --oracle-top-k and --oracle-instances"),
+    (["--experiment", "general", "--refine-warmup", "-1"], "--refine-warmup and --mppi-iters must be >= 0"),
+    (["--experiment", "general", "--refine-warmup", "5"], "--refine-warmup applies with --refine-seeds only"),
+    (["--experiment", "general", "--refine-seeds", "8", "--refine-warmup", "35"],
+     "--refine-warmup (35) must be less than the refinement's iterations (35"),
+    (["--experiment", "general", "--refine-seeds", "8", "--refine-iters", "4", "--refine-warmup", "6"],
+     "--refine-warmup (6) must be less than the refinement's iterations (4"),
 ])
 def test_bad_arguments(argv, message, tmp_path, capsys):
     assert main(["evaluate", *argv, "--out", str(tmp_path / "o")]) == 2

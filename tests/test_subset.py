@@ -114,11 +114,38 @@ def test_refine_seeds_refines_the_best_distinct_rows_only(ur5_iiwa, fused):
     assert (b.terms["time"] <= a.terms["time"] + 1e-3).all()
 
 
-def test_refine_seeds_fused_and_staged_agree_and_ignore_the_batch(dual_franka):
+@pytest.mark.parametrize("fused", [True, False])
+def test_refine_warmup_refines_every_row_before_the_pick(ur5_iiwa, fused):
+    """With refine_warmup = w every row runs the refinement's first w iterations and its polish: the rows that are not
+    picked end exactly where a solve that refines every row for w iterations ends, and the picked rows (distinct
+    there) move on from it."""
+    P, S, k, w = 2, 24, 5, 3
+    q_start = ur5_iiwa.sample_configurations(P, seed=83)
+    target = ur5_iiwa.relative_pose(ur5_iiwa.sample_configurations(P, seed=84))
+    kw = dict(device="cpu", objective="closed_form", num_seeds=S, lbfgs_iters=12, fused=fused)
+    every = Solver(ur5_iiwa, refine_iters=w, **kw)
+    warm = Solver(ur5_iiwa, refine_iters=8, refine_seeds=k, refine_warmup=w, **kw)
+    a, b = every.solve(target, q_start), warm.solve(target, q_start)
+    qa, _ = _rows(every, P)
+    qb, picked = _rows(warm, P)
+    assert b.info["refine_warmup"] == w and a.info["refine_warmup"] == 0
+    rest = np.setdiff1d(np.arange(P * S), picked)
+    np.testing.assert_array_equal(qb[rest], qa[rest])
+    assert (np.abs(qb[picked] - qa[picked]).max(axis=1) > 0).mean() >= 0.8
+    for p in range(P):
+        rows = picked[p * k:(p + 1) * k]
+        d = np.abs(qa[rows][:, None] - qa[rows][None]).max(axis=2) + np.eye(k) * 1e9
+        assert d.min() > REFINE_DISTINCT
+    assert b.success.all() and (b.terms["time"] <= a.terms["time"] + 1e-3).all()
+
+
+@pytest.mark.parametrize("warmup", [0, 2])
+def test_refine_seeds_fused_and_staged_agree_and_ignore_the_batch(dual_franka, warmup):
     P, S = 3, 40
     q_start = dual_franka.sample_configurations(P, seed=91)
     target = dual_franka.relative_pose(dual_franka.sample_configurations(P, seed=92))
-    kw = dict(device="cpu", objective="closed_form", num_seeds=S, lbfgs_iters=10, refine_iters=6, refine_seeds=6)
+    kw = dict(device="cpu", objective="closed_form", num_seeds=S, lbfgs_iters=10, refine_iters=6, refine_seeds=6,
+              refine_warmup=warmup)
     staged, fused = Solver(dual_franka, fused=False, **kw), Solver(dual_franka, fused=True, **kw)
     rs, rf = staged.solve(target, q_start), fused.solve(target, q_start)
     assert rs.success.all() and rf.success.all()
@@ -141,3 +168,13 @@ def test_refine_seeds_defaults_and_bad_values(ur5_iiwa):
     for bad in (0, -3, 2.5, "8"):
         with pytest.raises((ValueError, TypeError), match="refine_seeds"):
             Solver(ur5_iiwa, device="cpu", objective="closed_form", refine_seeds=bad)
+    s = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=64, refine_warmup=10)  # every seed refined
+    assert s.refine_warmup == 0
+    s = Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=64, refine_seeds=8, refine_warmup=10)
+    assert s.refine_warmup == 10 and s.refine_iters == 35
+    for bad in (-1, 1.5, "2"):
+        with pytest.raises((ValueError, TypeError), match="refine_warmup"):
+            Solver(ur5_iiwa, device="cpu", objective="closed_form", refine_seeds=8, refine_warmup=bad)
+    for bad in (35, 80):  # the picked rows would get no iterations of their own
+        with pytest.raises(ValueError, match=r"refine_warmup \(\d+\) must be less than refine_iters \(35\)"):
+            Solver(ur5_iiwa, device="cpu", objective="closed_form", num_seeds=64, refine_seeds=8, refine_warmup=bad)

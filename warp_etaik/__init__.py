@@ -9,7 +9,7 @@ from ._src.core.versions import __version__ as __version__
 from ._src.ik.config import LineSearch, Objective, Select, SolverConfig
 from ._src.ik.costs import CostJointLimits, CostPose, CostSphereCollision, Weights
 from ._src.ik.result import SolveResult
-from ._src.ik.solver import Solver
+from ._src.ik.solver import REFINE_ITERS, Solver
 from ._src.model.obstacles import ObstacleBox, ObstacleCapsule, ObstacleSphere
 from ._src.model.robot import RobotModel
 from ._src.model.system import Attachment, DualArmSystem
@@ -42,6 +42,7 @@ __all__ = [
     "ObstacleCapsule",
     "ObstacleSphere",
     "RobotModel",
+    "REFINE_ITERS",
     "SolveResult",
     "Solver",
     "TimeTerm",

@@ -146,7 +146,8 @@ def _run_eta(system, spec: RowSpec, inst: dict, cfg: EvalConfig, models: dict, l
     solver = Solver(system, objective=spec.objective, time_model=model, num_seeds=spec.seeds,
                     mppi_iters=cfg.mppi_iters, lbfgs_iters=cfg.lbfgs_iters,
                     refine_iters=None if spec.objective == "distance" else cfg.refine_iters,  # (no tie-breaker)
-                    refine_seeds=cfg.refine_seeds, weights=w, device=cfg.device,
+                    refine_seeds=cfg.refine_seeds, refine_warmup=cfg.refine_warmup if cfg.refine_seeds else 0,
+                    weights=w, device=cfg.device,
                     seed=cfg.seed, include_start=spec.include_start, position_tolerance=cfg.position_tolerance,
                     rotation_tolerance=cfg.rotation_tolerance)
     tgt = inst["target_absolute"] if spec.absolute else inst["target"]
@@ -234,6 +235,8 @@ def _add_collision_free_times(system, row: RowResult, inst: dict, cfg: EvalConfi
 #: settings that change no row (the oracle's among them)
 _RESUME_IGNORED = ("out", "progress", "resume", "workers", "log", "threads", "oracle", "oracle_seeds", "oracle_iters",
                    "oracle_refine_iters", "oracle_top_k", "oracle_cache", "oracle_instances")
+#: settings added after reports were written, at the value every earlier run had
+_SETTING_DEFAULTS = {"refine_warmup": 0}
 
 
 def _row_from_json(rj: dict, spec: RowSpec) -> RowResult:
@@ -273,8 +276,9 @@ def _resumed_rows(json_path: str, report: dict, specs: list) -> dict:
         raise ValueError(f"--resume: cannot read {json_path}: {e}") from None
     new = json_safe(report)
 
-    def settings(r):
-        return {k: v for k, v in r.get("settings", {}).items() if k not in _RESUME_IGNORED}
+    def settings(r):  # (a report from before a setting existed ran at its default)
+        s = {**_SETTING_DEFAULTS, **r.get("settings", {})}
+        return {k: v for k, v in s.items() if k not in _RESUME_IGNORED}
 
     for what, a, b in (("settings", settings(old), settings(new)), ("system", old.get("system"), new["system"]),
                        ("models", old.get("models"), new["models"]),
@@ -462,6 +466,9 @@ def add_evaluate_arguments(p) -> None:
     p.add_argument("--refine-seeds", type=int, default=None,
                    help="rows a problem ETA-IK's refinement runs on, each problem's best distinct ones (default: "
                         "every seed)")
+    p.add_argument("--refine-warmup", type=int, default=0,
+                   help="with --refine-seeds: the refinement's first iterations on every row, before the pick "
+                        "(default 0)")
     p.add_argument("--mppi-iters", type=int, default=EvalConfig.mppi_iters, help="MPPI iterations of ETA-IK")
     p.add_argument("--objectives", nargs="+", default=list(EvalConfig.objectives),
                    help="ETA-IK objectives of the general experiment")
@@ -525,7 +532,7 @@ def run_evaluate(args) -> int:
 
     cfg = EvalConfig(experiment=args.experiment, instances=args.instances,
                      seeds=tuple(args.seeds) if args.seeds else None, lbfgs_iters=args.lbfgs_iters,
-                     refine_iters=args.refine_iters, refine_seeds=args.refine_seeds,
+                     refine_iters=args.refine_iters, refine_seeds=args.refine_seeds, refine_warmup=args.refine_warmup,
                      mppi_iters=args.mppi_iters, objectives=tuple(args.objectives),
                      newton_seeds=tuple(args.newton_seeds), newton_iters=args.newton_iters,
                      distance_weight=args.distance_weight, time_weight=args.time_weight,

@@ -91,6 +91,8 @@ class EvalConfig:
         refine_iters: The refinement iterations of the ETA-IK rows with a time objective (``Solver(refine_iters=...)``;
             ``None``: the solver's default; the distance rows have no tie-breaker to release and keep theirs, none).
         refine_seeds: Rows a problem the refinement runs on (``Solver(refine_seeds=...)``; ``None``: the solver's).
+        refine_warmup: With ``refine_seeds``, the refinement's iterations on every row before the pick
+            (``Solver(refine_warmup=...)``; default 0).
         objectives: ETA-IK objectives of the ``general`` experiment.
         newton_seeds: Seed counts of the ``newton.ik`` rows (``general``; empty: no Newton rows).
         newton_iters: LM iterations of ``newton.ik``.
@@ -130,6 +132,7 @@ class EvalConfig:
     lbfgs_iters: int | None = None
     refine_iters: int | None = None
     refine_seeds: int | None = None
+    refine_warmup: int = 0
     mppi_iters: int = 4
     objectives: tuple[str, ...] = ("distance", "closed_form", "mlp")
     newton_seeds: tuple[int, ...] = (1, 2000)
@@ -237,9 +240,18 @@ def resolve_config(cfg: EvalConfig) -> EvalConfig:
         raise ValueError(f"--seeds takes one seed count for --experiment {cfg.experiment}, got {list(seeds)}")
     if (new["lbfgs_iters"] is not None and new["lbfgs_iters"] < 0) or cfg.mppi_iters < 0 or cfg.newton_iters < 1 or (
             cfg.refine_iters is not None and int(cfg.refine_iters) < 0) or (
-            cfg.refine_seeds is not None and int(cfg.refine_seeds) < 1):
-        raise ValueError("--iters, --refine-iters and --mppi-iters must be >= 0, --newton-iters and --refine-seeds "
-                         ">= 1")
+            cfg.refine_seeds is not None and int(cfg.refine_seeds) < 1) or int(cfg.refine_warmup) < 0:
+        raise ValueError("--iters, --refine-iters, --refine-warmup and --mppi-iters must be >= 0, --newton-iters and "
+                         "--refine-seeds >= 1")
+    if cfg.refine_warmup:
+        from .. import REFINE_ITERS
+
+        refine = REFINE_ITERS if cfg.refine_iters is None else int(cfg.refine_iters)
+        if cfg.refine_seeds is None:
+            raise ValueError("--refine-warmup applies with --refine-seeds only (without it every row is refined)")
+        if int(cfg.refine_warmup) >= refine:
+            raise ValueError(f"--refine-warmup ({cfg.refine_warmup}) must be less than the refinement's iterations "
+                             f"({refine}, --refine-iters)")
     if any(int(s) < 1 for s in cfg.newton_seeds):
         raise ValueError(f"--newton-seeds must be positive integers, got {list(cfg.newton_seeds)}")
     bad = [o for o in cfg.objectives if o not in ("distance", "closed_form", "mlp")]
@@ -293,6 +305,8 @@ def _command_line(cfg: EvalConfig) -> str:
         parts.append(f"--refine-iters {cfg.refine_iters}")
     if cfg.refine_seeds is not None:
         parts.append(f"--refine-seeds {cfg.refine_seeds}")
+    if cfg.refine_warmup:
+        parts.append(f"--refine-warmup {cfg.refine_warmup}")
     if cfg.experiment == "general":
         parts += ["--objectives " + " ".join(cfg.objectives),
                   "--newton-seeds " + " ".join(map(str, cfg.newton_seeds)), f"--newton-iters {cfg.newton_iters}"]

@@ -75,7 +75,7 @@ class SolverConfig:
             line_search_scales (``None`` or step scales > 0), history, max_step [rad], polish_iters,
             time_line_search (a :class:`LineSearch`), distance_regularization, refine_iters (``None``: the solver's
             default), refine_regularization (a fraction in [0, 1]), refine_seeds (``None``: every seed; else >= 1),
-            use_graph, overlap_time_term, early_exit, early_exit_every, pose_gauss_newton, fused.
+            refine_warmup (>= 0), use_graph, overlap_time_term, early_exit, early_exit_every, pose_gauss_newton, fused.
     """
 
     objective: object = Objective.DISTANCE
@@ -100,6 +100,7 @@ class SolverConfig:
     refine_iters: int | None = None
     refine_regularization: float = 0.0
     refine_seeds: int | None = None
+    refine_warmup: int = 0
     use_graph: bool | None = None
     overlap_time_term: bool | None = None
     early_exit: float | None = None
@@ -117,7 +118,7 @@ class SolverConfig:
             raise InputTypeError(f"objective must be one of {[m.value for m in Objective]} or a TimeTerm, "
                                  f"got {type(obj).__name__}")
         for name, lo in (("num_seeds", 1), ("mppi_iters", 0), ("mppi_particles", 2), ("history", 1),
-                         ("polish_iters", 0), ("seed", 0), ("early_exit_every", 1)):
+                         ("polish_iters", 0), ("seed", 0), ("early_exit_every", 1), ("refine_warmup", 0)):
             check_int(name, getattr(self, name), lo)
         for name, lo in (("lbfgs_iters", 0), ("refine_iters", 0), ("refine_seeds", 1)):
             if getattr(self, name) is not None:

@@ -347,9 +347,10 @@ class _FusedBuffers:
         sp.w_time = float(s.weights.time)
         sp.w_dist = float(s.weights.time) * s.distance_regularization
         sp.w_dist_refine = float(s.weights.time) * s.distance_regularization * s.refine_regularization
-        split = s.refine_subset and not sub  # this kernel stops before the refinement, the rows' kernel runs it
+        # with refine_seeds this kernel runs only the refinement's warm-up on every row, the rows' kernel the rest
+        split = s.refine_subset and not sub
         sp.first_stage = int(not sub)
-        sp.refine_iters = 0 if split else s.refine_iters
+        sp.refine_iters = s.refine_warmup if split else s.refine_iters - s.refine_warmup if sub else s.refine_iters
         sp.w_dist_final = sp.w_dist_refine if s.refine_iters > 0 else sp.w_dist
         opts = getattr(s.time_term, "options", {}) or {}
         sp.temperature = float(opts.get("temperature", DEFAULT_TEMPERATURE))

@@ -33,9 +33,10 @@ class SolveResult:
         info: how the solve ran: ``num_seeds``, ``problems``, ``objective``, ``select`` (the one used),
             ``absolute``, ``device``, ``graph`` (``"warp"``, ``"torch"`` or ``"eager"``),
             ``time_line_search`` (the mode ``"auto"`` chose), ``overlap_time_term``,
-            ``lbfgs_iterations`` (those that ran), ``refine_iterations`` and ``refine_seeds`` (the refinement's
-            iterations and rows a problem; 0 without it), ``fused`` (the one-launch path ran) and, fused, ``schedule``
-            (how the seeds were split over blocks: the fields of :class:`warp_etaik._src.ik.fused.Schedule`).
+            ``lbfgs_iterations`` (those that ran), ``refine_iterations``, ``refine_seeds`` and ``refine_warmup`` (the
+            refinement's iterations, rows a problem and iterations on every row before the pick; 0 without it),
+            ``fused`` (the one-launch path ran) and, fused, ``schedule`` (how the seeds were split over blocks: the
+            fields of :class:`warp_etaik._src.ik.fused.Schedule`).
     """
 
     q: np.ndarray

@@ -164,6 +164,16 @@ class Solver(StagedSolve):
             200,000; on ``general`` (``dual_franka``, 2,000 seeds, 24 instances) the motions are 1.013 of the
             oracle's time with 32 rows, 1.011 with 128, 1.009 with 512 and 1.006 with all (BENCHMARKS.md, "The
             refinement").
+        refine_warmup: With ``refine_seeds``, run the refinement's first ``refine_warmup`` iterations (and a polish)
+            on every row, then pick the rows by their cost there and run the other ``refine_iters - refine_warmup``
+            on them (from a fresh history). The first stage's cost ranks rows by where they stand, not where their
+            refinement ends; a few refining iterations on all rows make the ranking closer to the final one.
+            Default 0 (the pick right after the first stage); ignored without ``refine_seeds``, and less than
+            ``refine_iters``. Measured on an H200 (``general``, 2,000 seeds, 32 rows, 60 instances, oracle on 24;
+            MLP / closed form): 1.013 / 1.012 of the oracle's time without warm-up, 1.012 / 1.009 with 5
+            iterations, 1.008 / 1.008 with 10, 1.006 / 1.006 refining every row; ``ur5_iiwa`` with the MLP, one
+            problem: 23.9 / 26.2 / 26.4 ms against 31.0 ms at 2,000 seeds and 715 / 782 / 840 ms against 1,110 ms
+            at 200,000 (BENCHMARKS.md, "The refinement").
         early_exit: Stop L-BFGS early: the iterations run in windows of ``early_exit_every``, and
             the solve stops after a window in which no problem's best seed lowered its cost by more
             than ``early_exit * (1 + |cost|)`` (relative; ``lbfgs_iters`` stays the maximum). The check
@@ -292,6 +302,11 @@ class Solver(StagedSolve):
         self.refine_seeds = self.num_seeds if c.refine_seeds is None else min(self.num_seeds, int(c.refine_seeds))
         #: the refinement runs on each problem's refine_seeds best rows, not on all of them
         self.refine_subset = self.refine_iters > 0 and self.refine_seeds < self.num_seeds
+        #: the refinement's first iterations on every row, before the pick (0 unless refine_subset)
+        self.refine_warmup = int(c.refine_warmup) if self.refine_subset else 0
+        if self.refine_warmup >= max(self.refine_iters, 1):
+            raise InputError(f"refine_warmup ({self.refine_warmup}) must be less than refine_iters "
+                             f"({self.refine_iters}): the picked rows need iterations of their own")
         self._refining = False  # building the refinement's launches (the staged path)
         if line_search_scales is None:
             many = self.pose_gauss_newton and time_objective and self.num_seeds >= MANY_SEEDS
@@ -471,7 +486,8 @@ class Solver(StagedSolve):
                             absolute=absolute, device=str(self.device), graph="warp" if self.use_graph else "eager",
                             time_line_search=self.line_search_for(self.num_seeds), overlap_time_term=False,
                             lbfgs_iterations=int(fb.state.iterations.numpy()[0]),
-                            refine_iterations=self.refine_iters, refine_seeds=self._refined_rows(), fused=True,
+                            refine_iterations=self.refine_iters, refine_seeds=self._refined_rows(),
+                            refine_warmup=self.refine_warmup, fused=True,
                             schedule=dataclasses.asdict(fb.schedule))
             return res
         self._check_starts(self._start_distances(qs), allow_start_in_collision)
@@ -492,7 +508,7 @@ class Solver(StagedSolve):
                         device=str(self.device), graph=self.graph_mode, time_line_search=bufs.line_search,
                         overlap_time_term=bufs.overlapped,
                         lbfgs_iterations=self._iterations_run(bufs), refine_iterations=self.refine_iters,
-                        refine_seeds=self._refined_rows(), fused=False)
+                        refine_seeds=self._refined_rows(), refine_warmup=self.refine_warmup, fused=False)
         return res
 
     def _refined_rows(self) -> int:

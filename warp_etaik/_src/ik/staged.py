@@ -223,6 +223,9 @@ class StagedSolve:
             if self._refining and sub is None:
                 self._lbfgs(bufs, params, iters=self.refine_iters)
                 self._polish(bufs, mode)
+            if sub is not None and self.refine_warmup > 0:  # the warm-up on every row, then the pick
+                self._lbfgs(bufs, params, iters=self.refine_warmup)
+                self._polish(bufs, mode)
             self._evaluate(bufs.q, bufs.main, bufs, S, False, params, cull=1.0e9)  # exact min distances
             if sub is not None:
                 self._refine_subset(bufs, sub, params, mode)
@@ -242,12 +245,13 @@ class StagedSolve:
 
     def _refine_subset(self, bufs: _Buffers, sub: _Buffers, params, mode: int) -> None:
         """The refinement of each problem's ``refine_seeds`` best distinct rows (by the cost of the evaluation just
-        made, ``REFINE_DISTINCT`` apart): gathered into ``sub``, refined and polished there, evaluated, and their
-        results scattered back to their rows, the other rows keeping the first stage's."""
+        made, after the ``refine_warmup`` refining iterations on every row; ``REFINE_DISTINCT`` apart): gathered into
+        ``sub``, refined and polished there, evaluated, and their results scattered back to their rows, the other
+        rows keeping theirs."""
         P, k = bufs.problems, sub.rows_per_problem
         ksub.pick_and_gather(bufs.main.cost, bufs.q, bufs.rows_per_problem, k, REFINE_DISTINCT, bufs.flag, bufs.picked,
                              sub.q, self.device)
-        self._lbfgs(sub, params, iters=self.refine_iters)
+        self._lbfgs(sub, params, iters=self.refine_iters - self.refine_warmup)
         self._polish(sub, mode)
         ev, out = sub.main, bufs.main
         self._evaluate(sub.q, ev, sub, k, False, params, cull=1.0e9)
