@@ -347,10 +347,13 @@ class _FusedBuffers:
         sp.w_time = float(s.weights.time)
         sp.w_dist = float(s.weights.time) * s.distance_regularization
         sp.w_dist_refine = float(s.weights.time) * s.distance_regularization * s.refine_regularization
-        # with refine_seeds this kernel runs only the refinement's warm-up on every row, the rows' kernel the rest
-        split = s.refine_subset and not sub
         sp.first_stage = int(not sub)
-        sp.refine_iters = s.refine_warmup if split else s.refine_iters - s.refine_warmup if sub else s.refine_iters
+        if sub:  # the refinement of the picked rows, after the warm-up
+            sp.refine_iters = s.refine_iters - s.refine_warmup
+        elif s.refine_subset:  # every row: the first stage and the refinement's warm-up (0: none), then the pick
+            sp.refine_iters = s.refine_warmup
+        else:
+            sp.refine_iters = s.refine_iters
         sp.w_dist_final = sp.w_dist_refine if s.refine_iters > 0 else sp.w_dist
         opts = getattr(s.time_term, "options", {}) or {}
         sp.temperature = float(opts.get("temperature", DEFAULT_TEMPERATURE))
@@ -420,7 +423,7 @@ class _FusedBuffers:
         self.chunk = max(1, int(np.ceil(np.sqrt(S))))
         self.chunk_best = z(problems, (S + self.chunk - 1) // self.chunk, dtype=wp.int32)
         self.gathered = z(problems, dof + ksel.Gathered.COLUMNS)
-        if split:
+        if s.refine_subset and not sub:
             self.refine = _FusedBuffers(fused, problems, parent=self)
             self.picked = z(problems * s.refine_seeds, dtype=wp.int32)
             self.flag = z(R, dtype=wp.int32)
