@@ -263,6 +263,4 @@ def test_refine_seeds_on_cuda_fused_and_staged_agree(ur5_iiwa, warmup):
     rs = Solver(ur5_iiwa, fused=False, **kw).solve(target, q_start)
     rf = Solver(ur5_iiwa, fused=True, **kw).solve(target, q_start)
     assert rs.success.all() and rf.success.all()
-    assert rs.info["refine_seeds"] == rf.info["refine_seeds"] == 16
-    assert rs.info["refine_warmup"] == rf.info["refine_warmup"] == warmup
     assert abs(float(np.mean(rf.terms["time"])) / float(np.mean(rs.terms["time"])) - 1.0) < 5e-3

@@ -139,6 +139,33 @@ def test_refine_warmup_refines_every_row_before_the_pick(ur5_iiwa, fused):
     assert b.success.all() and (b.terms["time"] <= a.terms["time"] + 1e-3).all()
 
 
+def test_refine_warmup_leaves_the_picked_rows_the_other_iterations(ur5_iiwa, monkeypatch):
+    """The iterations each part of the refinement runs: W on every row, refine_iters - W on the picked rows (the
+    staged path's L-BFGS calls, the fused launches' parameters)."""
+    from warp_etaik._src.ik.staged import StagedSolve
+
+    P, S, k, w, total = 1, 24, 4, 3, 8
+    q_start = ur5_iiwa.sample_configurations(P, seed=85)
+    target = ur5_iiwa.relative_pose(ur5_iiwa.sample_configurations(P, seed=86))
+    kw = dict(device="cpu", objective="closed_form", num_seeds=S, lbfgs_iters=6, refine_iters=total, refine_seeds=k,
+              refine_warmup=w)
+    calls = []
+    orig = StagedSolve._lbfgs
+
+    def lbfgs(self, bufs, params, iters=None):
+        calls.append((bufs.rows_per_problem, iters))
+        return orig(self, bufs, params, iters=iters)
+
+    monkeypatch.setattr(StagedSolve, "_lbfgs", lbfgs)
+    Solver(ur5_iiwa, fused=False, **kw).solve(target, q_start)
+    assert calls == [(S, None), (S, w), (k, total - w)]  # the first stage, the warm-up, the picked rows
+    fused = Solver(ur5_iiwa, fused=True, **kw)
+    fused.solve(target, q_start)
+    b = fused._fused._buffers[P]
+    assert (b.params.refine_iters, b.refine.params.refine_iters) == (w, total - w)
+    assert (b.params.first_stage, b.refine.params.first_stage) == (1, 0)
+
+
 @pytest.mark.parametrize("warmup", [0, 2])
 def test_refine_seeds_fused_and_staged_agree_and_ignore_the_batch(dual_franka, warmup):
     P, S = 3, 40

@@ -146,7 +146,7 @@ def _run_eta(system, spec: RowSpec, inst: dict, cfg: EvalConfig, models: dict, l
     solver = Solver(system, objective=spec.objective, time_model=model, num_seeds=spec.seeds,
                     mppi_iters=cfg.mppi_iters, lbfgs_iters=cfg.lbfgs_iters,
                     refine_iters=None if spec.objective == "distance" else cfg.refine_iters,  # (no tie-breaker)
-                    refine_seeds=cfg.refine_seeds, refine_warmup=cfg.refine_warmup if cfg.refine_seeds else 0,
+                    refine_seeds=cfg.refine_seeds, refine_warmup=cfg.refine_warmup,
                     weights=w, device=cfg.device,
                     seed=cfg.seed, include_start=spec.include_start, position_tolerance=cfg.position_tolerance,
                     rotation_tolerance=cfg.rotation_tolerance)
