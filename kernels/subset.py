@@ -130,3 +130,12 @@ def pick_and_gather(cost, q, seeds: int, k: int, threshold: float, flag, picked,
     wp.launch_tiled(top_distinct_kernel, dim=[problems], block_dim=policy.subset_threads(seeds, device),
                     inputs=[cost, q, seeds, k, threshold], outputs=[flag, picked], device=device)
     wp.launch(gather_rows_kernel, dim=(problems * k, q.shape[1]), inputs=[picked, q], outputs=[q_out], device=device)
+
+
+def scatter_rows(picked, q, src, q_out, dst, device) -> None:
+    """Launch :func:`scatter_rows_kernel`: the refined rows ``q (M, dof)`` and their evaluation ``src`` back to rows
+    ``picked (M,)`` of ``q_out`` and ``dst``; ``src`` and ``dst`` have ``pos_err``, ``rot_err``, ``min_dist``,
+    ``cost``, ``time_value`` and ``terms`` (``kernels.cost.EvalBuffers`` or ``kernels.solve.SeedState``)."""
+    fields = ("pos_err", "rot_err", "min_dist", "cost", "time_value", "terms")
+    wp.launch(scatter_rows_kernel, dim=picked.shape[0], inputs=[picked, q, *(getattr(src, f) for f in fields)],
+              outputs=[q_out, *(getattr(dst, f) for f in fields)], device=device)

@@ -17,8 +17,8 @@ class _Buffers:
 
     ``seeds`` and ``parent``: the buffers of the refinement's rows (``Solver(refine_seeds=...)``), S = ``seeds``
     rows a problem, sharing the parent's targets and starts, without MPPI's, the early exit's and the selection's;
-    ``refine`` holds them (``None`` when
-    the refinement runs on every row), ``picked`` their rows in the parent and ``flag`` the picking's scratch.
+    ``refine`` holds them (``None`` when the refinement runs on every row), ``picked`` their rows in the parent and
+    ``flag`` the picking's scratch.
     """
 
     def __init__(self, solver, problems: int, *, seeds: int | None = None, parent: _Buffers | None = None):

@@ -257,18 +257,14 @@ class FusedSolve:
         S = s.num_seeds
         sub = bufs.refine
         if sub is not None:  # the refinement of each problem's best distinct rows
-            P, k = bufs.problems, sub.seeds
-            ksub.pick_and_gather(st.cost, st.q, S, k, REFINE_DISTINCT, bufs.flag, bufs.picked, sub.state.q, dev)
+            ksub.pick_and_gather(st.cost, st.q, S, sub.seeds, REFINE_DISTINCT, bufs.flag, bufs.picked, sub.state.q,
+                                 dev)
             sub.params.arm_split = sp.arm_split
             wp.launch_tiled(self.kernel, dim=[sub.schedule.blocks], block_dim=sub.schedule.block_dim,
                             inputs=[chain, sph, groups, world, params, params_mppi, int(mode), sub.params,
                                     sub.problems_struct, sub.net_struct],
                             outputs=[sub.state, sub.scratch], device=dev)
-            u = sub.state
-            wp.launch(ksub.scatter_rows_kernel, dim=P * k,
-                      inputs=[bufs.picked, u.q, u.pos_err, u.rot_err, u.min_dist, u.cost, u.time_value, u.terms],
-                      outputs=[st.q, st.pos_err, st.rot_err, st.min_dist, st.cost, st.time_value, st.terms],
-                      device=dev)
+            ksub.scatter_rows(bufs.picked, sub.state.q, sub.state, st.q, st, dev)
         wp.launch(ksel.select_kernel, dim=bufs.chunk_best.shape,
                   inputs=[st.pos_err, st.rot_err, st.min_dist, st.cost, st.time_value, S, bufs.chunk,
                           s.position_tolerance, s.rotation_tolerance, select],
@@ -423,7 +419,7 @@ class _FusedBuffers:
         self.chunk = max(1, int(np.ceil(np.sqrt(S))))
         self.chunk_best = z(problems, (S + self.chunk - 1) // self.chunk, dtype=wp.int32)
         self.gathered = z(problems, dof + ksel.Gathered.COLUMNS)
-        if s.refine_subset and not sub:
+        if s.refine_subset:
             self.refine = _FusedBuffers(fused, problems, parent=self)
             self.picked = z(problems * s.refine_seeds, dtype=wp.int32)
             self.flag = z(R, dtype=wp.int32)

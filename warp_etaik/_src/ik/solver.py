@@ -304,7 +304,7 @@ class Solver(StagedSolve):
         self.refine_subset = self.refine_iters > 0 and self.refine_seeds < self.num_seeds
         #: the refinement's first iterations on every row, before the pick (0 unless refine_subset)
         self.refine_warmup = int(c.refine_warmup) if self.refine_subset else 0
-        if self.refine_warmup >= max(self.refine_iters, 1):
+        if self.refine_warmup and self.refine_warmup >= self.refine_iters:
             raise InputError(f"refine_warmup ({self.refine_warmup}) must be less than refine_iters "
                              f"({self.refine_iters}): the picked rows need iterations of their own")
         self._refining = False  # building the refinement's launches (the staged path)

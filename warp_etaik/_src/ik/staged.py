@@ -248,17 +248,13 @@ class StagedSolve:
         made, after the ``refine_warmup`` refining iterations on every row; ``REFINE_DISTINCT`` apart): gathered into
         ``sub``, refined and polished there, evaluated, and their results scattered back to their rows, the other
         rows keeping theirs."""
-        P, k = bufs.problems, sub.rows_per_problem
+        k = sub.rows_per_problem
         ksub.pick_and_gather(bufs.main.cost, bufs.q, bufs.rows_per_problem, k, REFINE_DISTINCT, bufs.flag, bufs.picked,
                              sub.q, self.device)
         self._lbfgs(sub, params, iters=self.refine_iters - self.refine_warmup)
         self._polish(sub, mode)
-        ev, out = sub.main, bufs.main
-        self._evaluate(sub.q, ev, sub, k, False, params, cull=1.0e9)
-        wp.launch(ksub.scatter_rows_kernel, dim=P * k,
-                  inputs=[bufs.picked, sub.q, ev.pos_err, ev.rot_err, ev.min_dist, ev.cost, ev.time_value, ev.terms],
-                  outputs=[bufs.q, out.pos_err, out.rot_err, out.min_dist, out.cost, out.time_value, out.terms],
-                  device=self.device)
+        self._evaluate(sub.q, sub.main, sub, k, False, params, cull=1.0e9)
+        ksub.scatter_rows(bufs.picked, sub.q, sub.main, bufs.q, bufs.main, self.device)
 
     def _run(self, bufs: _Buffers, mode: int, select: int) -> None:
         """Run :meth:`_core` eagerly, or capture it once per (problems, mode, select) and replay the graph.
