@@ -15,7 +15,9 @@ Row ``r`` is seed ``r % S`` of problem ``r // S``. Randomness (the MPPI noise) i
 its problem, so a problem's answer does not depend on the other problems of the batch, nor on G or the number of
 blocks (which only schedule the same per-seed arithmetic).
 
-The stages, per work item (the host's :class:`warp_etaik._src.ik.fused.FusedSolve` allocates the arrays):
+The stages, per work item (``SolveParams.stages`` says which run: a solve that keeps only each problem's best rows
+after a few iterations, or refines only its best rows, is several launches of this kernel on gathered rows; the
+host's :class:`warp_etaik._src.ik.fused.FusedSolve` allocates the arrays):
 
 1. seeding (``kernels.seeds``): the start, points near it, and the Halton table's samples;
 2. MPPI (``mppi_iters``): ``particles`` per seed around its mean (particle 0 is the mean), their costs (values,
@@ -25,6 +27,7 @@ The stages, per work item (the host's :class:`warp_etaik._src.ik.fused.FusedSolv
    (``SEARCH_LINEAR``, a step whose exact cost rose undone); the two non-exact modes evaluate the accepted point
    again (value, gradient, Gauss-Newton factor) and push the curvature pair from exact gradients;
 4. the Levenberg-Marquardt pose polish (a thread a seed, ``kernels.polish.polish_row``);
+   then the refinement (``refine_iters`` more L-BFGS iterations and a second polish);
 5. the final exact evaluation (min distances without broad-phase culling, the time term's value), for the
    selection kernels.
 """
@@ -47,6 +50,11 @@ from .solve_state import (
     SEARCH_EXACT,
     SEARCH_LINEAR,
     SEARCH_VALUES,
+    STAGE_FINAL,
+    STAGE_LBFGS,
+    STAGE_POLISH,
+    STAGE_SEED,
+    STAGES_ALL,
     TIME_CLOSED_FORM,
     TIME_DISTANCE,
     TIME_MLP,
@@ -63,7 +71,8 @@ from .timer import cycles, lap, nanoseconds
 
 wp.set_module_options({"enable_backward": False})  # hand-written gradients; no adjoint code to compile
 
-__all__ = ["PROFILE_SLOTS", "PROFILE_STAGES", "SEARCH_EXACT", "SEARCH_LINEAR", "SEARCH_VALUES", "TIME_CLOSED_FORM",
+__all__ = ["PROFILE_SLOTS", "PROFILE_STAGES", "SEARCH_EXACT", "SEARCH_LINEAR", "SEARCH_VALUES", "STAGES_ALL",
+           "STAGE_FINAL", "STAGE_LBFGS", "STAGE_POLISH", "STAGE_SEED", "TIME_CLOSED_FORM",
            "TIME_DISTANCE", "TIME_MLP", "TIME_NONE", "Problems", "Scratch", "SeedState", "SolveParams", "mlp_struct",
            "solve_kernel"]
 
@@ -536,7 +545,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
         for item in range(blk, sp.items, sp.blocks):
             r0 = item * sp.group
             gn = wp.min(sp.group, sp.rows - r0)
-            if sp.first_stage != 0:  # seeding, MPPI, L-BFGS and the polish
+            if (sp.stages & STAGE_SEED) != 0:  # seeding and MPPI
                 for u in range(t, gn * ndof, nt):  # seeding
                     g = u // ndof
                     j = u - g * ndof
@@ -550,12 +559,14 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                     mppi(chain, sph, groups, world_groups, params_mppi, sp, st, sc, net, pr, r0, gn, base, sbase, t, nt)
                 if wp.static(PROFILE):
                     last = lap(sc.prof, wp.static(_P["mppi"]), last, on)
+            if (sp.stages & STAGE_LBFGS) != 0:  # the L-BFGS stage
                 ran = lbfgs(chain, sph, groups, world_groups, params, sp, st, sc, net, pr, r0, gn, base, sbase, t, nt,
                             sp.lbfgs_iters, sp.w_dist, sp.early_exit)
                 if t == 0:
                     wp.atomic_max(st.iterations, 0, ran)
                 if wp.static(PROFILE):
                     last = lap(sc.prof, wp.static(_P["lbfgs"]), last, on)
+            if (sp.stages & STAGE_POLISH) != 0:
                 polish(chain, sp, st, sc, pr, mode, r0, gn, base, t, nt)
                 if wp.static(PROFILE):
                     last = lap(sc.prof, wp.static(_P["polish"]), last, on)
@@ -565,22 +576,23 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                 polish(chain, sp, st, sc, pr, mode, r0, gn, base, t, nt)
                 if wp.static(PROFILE):
                     last = lap(sc.prof, wp.static(_P["refine"]), last, on)
-            timed = int(sp.time_kind != TIME_NONE)
-            evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn, 0, timed, sp.w_dist_final,
-                     1.0e9, sbase, t, nt)
-            for g in range(t, gn, nt):  # the final exact evaluation, for the selection
-                r = r0 + g
-                row = base + g
-                st.pos_err[r] = sc.pos_err[row]
-                st.rot_err[r] = sc.rot_err[row]
-                st.min_dist[r] = sc.min_dist[row]
-                st.cost[r] = sc.cost[row]
-                st.time_value[r] = float(timed) * sc.tv[row]
-                for k in range(4):
-                    st.terms[r, k] = sc.terms[row, k]
-            block_barrier()
-            if wp.static(PROFILE):
-                last = lap(sc.prof, wp.static(_P["final"]), last, on)
+            if (sp.stages & STAGE_FINAL) != 0:  # the final exact evaluation, for the selection
+                timed = int(sp.time_kind != TIME_NONE)
+                evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn, 0, timed,
+                         sp.w_dist_final, 1.0e9, sbase, t, nt)
+                for g in range(t, gn, nt):
+                    r = r0 + g
+                    row = base + g
+                    st.pos_err[r] = sc.pos_err[row]
+                    st.rot_err[r] = sc.rot_err[row]
+                    st.min_dist[r] = sc.min_dist[row]
+                    st.cost[r] = sc.cost[row]
+                    st.time_value[r] = float(timed) * sc.tv[row]
+                    for k in range(4):
+                        st.terms[r, k] = sc.terms[row, k]
+                block_barrier()
+                if wp.static(PROFILE):
+                    last = lap(sc.prof, wp.static(_P["final"]), last, on)
         if wp.static(PROFILE):
             if on != 0:
                 sc.prof[wp.static(_P["kernel"])] = sc.prof[wp.static(_P["kernel"])] + (cycles() - start)

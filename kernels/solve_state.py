@@ -10,6 +10,12 @@ TIME_DISTANCE = 1
 TIME_CLOSED_FORM = 2
 TIME_MLP = 3
 
+STAGE_SEED = 1  # seeding and MPPI
+STAGE_LBFGS = 2  # the L-BFGS stage
+STAGE_POLISH = 4  # its polish
+STAGE_FINAL = 8  # the final evaluation
+STAGES_ALL = 15
+
 SEARCH_EXACT = 0
 SEARCH_VALUES = 1
 SEARCH_LINEAR = 2
@@ -28,10 +34,11 @@ class SolveParams:
             arm_split (its blocks in absolute mode), early_exit (< 0: off; else the relative decrease below which a
             seed stops after a window), early_exit_every (iterations a window).
         polish_iters, polish_damping_start, polish_damping, polish_damping_factor, polish_max_step.
-        first_stage: 1: seeding, MPPI, L-BFGS and the polish; 0: none of them (the refinement of rows gathered
-            into ``st.q``). refine_iters: L-BFGS iterations of the refinement after the polish (0: none; a fixed
-            count, then a second polish), w_dist_refine: the tie-breaker's weight there, w_dist_final: in the final
-            evaluation.
+        stages: which stages run (a sum of ``STAGE_*``): seeding and MPPI, the L-BFGS stage (``lbfgs_iters``), its
+            polish, the final evaluation; the refinement of rows gathered into ``st.q`` runs none of the first three,
+            the rows before the pruning none but the first two. refine_iters: L-BFGS iterations of the refinement
+            after the polish (0: none; a fixed count, then a second polish), w_dist_refine: the tie-breaker's weight
+            there, w_dist_final: in the final evaluation.
         include_start: seed 0 of every problem is its start. local_end: seeds include_start .. local_end - 1 start
             near it (``kernels.seeds``).
         time_kind (TIME_*), w_time, w_dist (the distance tie-breaker's weight), temperature [s] and eps [rad] of the
@@ -65,7 +72,7 @@ class SolveParams:
     polish_damping: float
     polish_damping_factor: float
     polish_max_step: float
-    first_stage: int
+    stages: int
     refine_iters: int
     w_dist_refine: float
     w_dist_final: float

@@ -1,9 +1,11 @@
-"""The refinement's rows: each problem's best distinct rows, gathered into a smaller solve and scattered back.
+"""Rows of a smaller solve: the refinement's (each problem's best distinct rows, gathered and scattered back) and
+the pruning's (each problem's lowest-cost rows, ``Solver(prune_seeds=...)``).
 
 ``top_distinct_kernel`` picks, per problem, ``k`` rows greedily by cost, each more than ``threshold`` (max norm)
 from the rows picked before it; when fewer than ``k`` rows are that far apart, the best remaining rows fill the
-rest. ``gather_rows_kernel`` copies the picked rows' joints into the smaller solve, ``scatter_rows_kernel`` copies
-its results back to their rows.
+rest. ``lowest_rows_kernel`` keeps each problem's ``k`` rows of lowest cost (by bisection over the costs' order
+keys: 32 sweeps of the rows whatever ``k``). ``gather_rows_kernel`` copies the picked rows' joints into the smaller
+solve, ``scatter_rows_kernel`` copies its results back to their rows.
 """
 
 import warp as wp
@@ -77,6 +79,92 @@ def top_distinct_kernel(
                     flag[r] = NEAR
 
 
+@wp.func
+def cost_key(c: float):
+    """An int32 that orders like the float32 ``c`` (its bits, the negative ones' magnitude flipped), NaN last."""
+    b = wp.cast(c, wp.int32)
+    if b < 0:
+        b = b ^ 0x7FFFFFFF
+    if c != c:
+        b = 0x7FFFFFFF
+    return b
+
+
+@wp.kernel
+def lowest_rows_kernel(
+    cost: wp.array(dtype=wp.float32),  # (R,) R = P seeds, rows of problem p are p * seeds .. p * seeds + seeds - 1
+    seeds: int,  # rows a problem
+    k: int,  # rows to keep a problem (k <= seeds)
+    # outputs
+    picked: wp.array(dtype=wp.int32),  # (P k,) the kept rows of problem p at p * k .. p * k + k - 1, in row order
+):
+    """Launch ``wp.launch_tiled(dim=[P], block_dim=T)``: a block a problem keeps its ``k`` rows of lowest cost (NaN
+    last; of equal costs the lower rows), listed in row order. Thread t owns the contiguous rows
+    ``t c .. t c + c - 1`` (c = ceil(seeds / T)); the k-th smallest key (:func:`cost_key`) is found by bisection
+    over the keys (32 counting sweeps), then each thread writes its kept rows after those of the threads before it.
+    Any T (one on the CPU); the result does not depend on T."""
+    p, t = wp.tid()
+    nt = wp.block_dim()
+    r0 = p * seeds
+    c = (seeds + nt - 1) // nt
+    a = wp.min(t * c, seeds)
+    e = wp.min(a + c, seeds)
+    lo = int(0x7FFFFFFF)
+    hi = int(-0x7FFFFFFF - 1)
+    for s in range(a, e):
+        key = cost_key(cost[r0 + s])
+        lo = wp.min(lo, key)
+        hi = wp.max(hi, key)
+    # the smallest key v with count(key <= v) >= k lies in [lo, hi] (int64: no overflow of the midpoint)
+    lo64 = wp.int64(wp.tile_extract(wp.tile_min(wp.tile(lo)), 0))
+    hi64 = wp.int64(wp.tile_extract(wp.tile_max(wp.tile(hi)), 0))
+    while lo64 < hi64:
+        mid = lo64 + (hi64 - lo64) // wp.int64(2)
+        n = int(0)
+        for s in range(a, e):
+            if wp.int64(cost_key(cost[r0 + s])) <= mid:
+                n += 1
+        if wp.tile_extract(wp.tile_sum(wp.tile(n)), 0) >= k:
+            hi64 = mid
+        else:
+            lo64 = mid + wp.int64(1)
+    kth = int(hi64)
+    below = int(0)  # this thread's rows under the k-th key, and at it
+    at = int(0)
+    for s in range(a, e):
+        key = cost_key(cost[r0 + s])
+        if key < kth:
+            below += 1
+        elif key == kth:
+            at += 1
+    tb = wp.tile(below)
+    ta = wp.tile(at)
+    before_below = int(0)  # the same counts of the threads before this one
+    before_at = int(0)
+    total_below = int(0)
+    for u in range(nt):
+        x = wp.tile_extract(tb, u)
+        total_below += x
+        if u < t:
+            before_below += x
+            before_at += wp.tile_extract(ta, u)
+    need = k - total_below  # rows at the k-th key that are kept (the lowest ones)
+    out = p * k + before_below + wp.min(before_at, need)
+    seen = before_at
+    for s in range(a, e):
+        key = cost_key(cost[r0 + s])
+        keep = int(0)
+        if key < kth:
+            keep = 1
+        elif key == kth:
+            if seen < need:
+                keep = 1
+            seen += 1
+        if keep != 0:
+            picked[out] = r0 + s
+            out += 1
+
+
 @wp.kernel
 def gather_rows_kernel(
     picked: wp.array(dtype=wp.int32),  # (M,) source rows
@@ -129,6 +217,16 @@ def pick_and_gather(cost, q, seeds: int, k: int, threshold: float, flag, picked,
     problems = q.shape[0] // seeds
     wp.launch_tiled(top_distinct_kernel, dim=[problems], block_dim=policy.subset_threads(seeds, device),
                     inputs=[cost, q, seeds, k, threshold], outputs=[flag, picked], device=device)
+    wp.launch(gather_rows_kernel, dim=(problems * k, q.shape[1]), inputs=[picked, q], outputs=[q_out], device=device)
+
+
+def keep_lowest_and_gather(cost, q, seeds: int, k: int, picked, q_out, device) -> None:
+    """Launch :func:`lowest_rows_kernel` (a block of ``policy.subset_threads`` a problem) and
+    :func:`gather_rows_kernel`: each problem's ``k`` rows of lowest cost of ``q (P seeds, dof)``, in row order, into
+    ``q_out (P k, dof)``, their source rows in ``picked (P k,)``."""
+    problems = q.shape[0] // seeds
+    wp.launch_tiled(lowest_rows_kernel, dim=[problems], block_dim=policy.subset_threads(seeds, device),
+                    inputs=[cost, seeds, k], outputs=[picked], device=device)
     wp.launch(gather_rows_kernel, dim=(problems * k, q.shape[1]), inputs=[picked, q], outputs=[q_out], device=device)
 
 

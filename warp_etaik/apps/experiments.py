@@ -93,6 +93,8 @@ class EvalConfig:
         refine_seeds: Rows a problem the refinement runs on (``Solver(refine_seeds=...)``; ``None``: the solver's).
         refine_warmup: With ``refine_seeds``, the refinement's iterations on every row before the pick
             (``Solver(refine_warmup=...)``; default 0).
+        prune_seeds, prune_iters: ETA-IK rows of more seeds keep each instance's best ``prune_seeds`` after
+            ``prune_iters`` L-BFGS iterations (``Solver(prune_seeds=..., prune_iters=...)``; ``None``: no pruning).
         objectives: ETA-IK objectives of the ``general`` experiment.
         newton_seeds: Seed counts of the ``newton.ik`` rows (``general``; empty: no Newton rows).
         newton_iters: LM iterations of ``newton.ik``.
@@ -133,6 +135,8 @@ class EvalConfig:
     refine_iters: int | None = None
     refine_seeds: int | None = None
     refine_warmup: int = 0
+    prune_seeds: int | None = None
+    prune_iters: int = 5  # warp_etaik.PRUNE_ITERS
     mppi_iters: int = 4
     objectives: tuple[str, ...] = ("distance", "closed_form", "mlp")
     newton_seeds: tuple[int, ...] = (1, 2000)
@@ -252,6 +256,14 @@ def resolve_config(cfg: EvalConfig) -> EvalConfig:
         if int(cfg.refine_warmup) >= refine:
             raise ValueError(f"--refine-warmup ({cfg.refine_warmup}) must be less than the refinement's iterations "
                              f"({refine}, --refine-iters)")
+    if cfg.prune_seeds is not None:
+        # the L-BFGS iterations of the rows: --iters, else the solver's fewest default (35, for time objectives)
+        first = 35 if new["lbfgs_iters"] is None else int(new["lbfgs_iters"])
+        if int(cfg.prune_seeds) < 1 or int(cfg.prune_iters) < 0:
+            raise ValueError("--prune-seeds must be >= 1 and --prune-iters >= 0")
+        if int(cfg.prune_iters) >= first:
+            raise ValueError(f"--prune-iters ({cfg.prune_iters}) must be less than the L-BFGS iterations ({first}, "
+                             "--iters): the kept seeds need iterations of their own")
     if any(int(s) < 1 for s in cfg.newton_seeds):
         raise ValueError(f"--newton-seeds must be positive integers, got {list(cfg.newton_seeds)}")
     bad = [o for o in cfg.objectives if o not in ("distance", "closed_form", "mlp")]
@@ -307,6 +319,8 @@ def _command_line(cfg: EvalConfig) -> str:
         parts.append(f"--refine-seeds {cfg.refine_seeds}")
     if cfg.refine_warmup:
         parts.append(f"--refine-warmup {cfg.refine_warmup}")
+    if cfg.prune_seeds is not None:
+        parts.append(f"--prune-seeds {cfg.prune_seeds} --prune-iters {cfg.prune_iters}")
     if cfg.experiment == "general":
         parts += ["--objectives " + " ".join(cfg.objectives),
                   "--newton-seeds " + " ".join(map(str, cfg.newton_seeds)), f"--newton-iters {cfg.newton_iters}"]

@@ -19,27 +19,37 @@ class _Buffers:
     rows a problem, sharing the parent's targets and starts, without MPPI's, the early exit's and the selection's;
     ``refine`` holds them (``None`` when the refinement runs on every row), ``picked`` their rows in the parent and
     ``flag`` the picking's scratch.
+
+    ``kept``: the buffers of the rows the pruning keeps (``Solver(prune_seeds=...)``), ``prune_seeds`` rows a
+    problem: a whole solve of its own (the rest of the L-BFGS stage, the polish, the refinement, the selection)
+    without MPPI's buffers, sharing the targets and starts; ``pruned`` holds them (``None`` without the pruning),
+    ``kept_rows`` their rows in this solve. ``first_iters``: the L-BFGS stage's iterations on these rows.
     """
 
-    def __init__(self, solver, problems: int, *, seeds: int | None = None, parent: _Buffers | None = None):
+    def __init__(self, solver, problems: int, *, seeds: int | None = None, parent: _Buffers | None = None,
+                 kept: _Buffers | None = None):
 
         dev, sysm, dof = solver.device, solver.system, solver.system.dof
         S = solver.num_seeds if seeds is None else int(seeds)
+        share = parent if parent is not None else kept
         R = problems * S
         K, N, m = len(solver.line_search_scales), solver.mppi_particles, solver.history
         self.problems, self.rows, self.rows_per_problem = problems, R, S
-        if parent is None:
+        if share is None:
             self.target = wp.zeros((problems, 2), dtype=wp.transform, device=dev)
             self.q_start = wp.zeros((problems, dof), dtype=wp.float32, device=dev)
         else:
-            self.target, self.q_start = parent.target, parent.q_start
+            self.target, self.q_start = share.target, share.q_start
+        prune = solver.prune and kept is None and parent is None  # these rows are pruned after a few iterations
+        self.first_iters = solver.prune_iters if prune else solver.lbfgs_iters - (
+            solver.prune_iters if kept is not None else 0)
         self.q = wp.zeros((R, dof), dtype=wp.float32, device=dev)
         gn = solver.pose_gauss_newton
         self.main = EvalBuffers(R, sysm, dev, True, jacobian=gn)
         self.line_search = solver.line_search_for(S)
         self.lbfgs = LbfgsState(R, dof, history=m, trials=K, device=dev)  # its trial_x: the line search's points
         self.trial = EvalBuffers(R * K, sysm, dev, self.line_search == "exact", jacobian=gn)  # (see _lbfgs_step)
-        if solver.mppi_iters > 0 and parent is None:
+        if solver.mppi_iters > 0 and share is None:
             self.particles = wp.zeros((R * N, dof), dtype=wp.float32, device=dev)
             self.part = EvalBuffers(R * N, sysm, dev, False)
             self.sigma = wp.zeros((R, dof), dtype=wp.float32, device=dev)
@@ -55,18 +65,24 @@ class _Buffers:
             self.previous = SimpleNamespace(q=z(R, dof), grad=z(R, dof))
             if self.line_search == "linear":  # what the guard restores
                 self.previous.cost, self.previous.time_value, self.previous.time_grad = z(R), z(R), z(R, dof)
-        self.refine = None
+        self.refine = self.pruned = None
         if parent is not None:  # a fixed count of iterations, no seeding, no selection: the parent's
+            return
+        self.overlapped = False  # some evaluation of the last solve ran its time term on the second stream
+        if kept is None:
+            self.seeds = wp.array(solver.seed_table(), dtype=wp.float32, device=dev)  # (S, dof), see kernels.seeds
+        if prune:  # the kept rows finish the solve, and select
+            self.iterations_run = self.first_iters
+            self.pruned = _Buffers(solver, problems, seeds=solver.prune_seeds, kept=self)
+            self.kept_rows = wp.zeros(problems * solver.prune_seeds, dtype=wp.int32, device=dev)
             return
         self.snapshot = wp.zeros(problems, dtype=wp.float32, device=dev)  # early exit: best cost per problem
         self.loop_state = wp.zeros(3, dtype=wp.int32, device=dev)  # windows left, improving problems, iterations
         self.loop_cond = wp.zeros(1, dtype=wp.int32, device=dev)
-        self.iterations_run: int | None = solver.lbfgs_iters  # None: read loop_state[2]
-        self.overlapped = False  # some evaluation of the last solve ran its time term on the second stream
+        self.iterations_run: int | None = self.first_iters  # None: read loop_state[2]
         self.success = wp.zeros(R, dtype=wp.int32, device=dev)
         self.metric = wp.zeros(R, dtype=wp.float32, device=dev)
         self.best = wp.zeros(problems, dtype=wp.int32, device=dev)
-        self.seeds = wp.array(solver.seed_table(), dtype=wp.float32, device=dev)  # (S, dof), see kernels.seeds
         self.chunk = max(1, int(np.ceil(np.sqrt(S))))  # selection: seeds per thread, then chunks per problem
         self.chunk_best = wp.zeros((problems, (S + self.chunk - 1) // self.chunk), dtype=wp.int32, device=dev)
         self.gathered = wp.zeros((problems, dof + ksel.Gathered.COLUMNS), dtype=wp.float32, device=dev)

@@ -23,7 +23,7 @@ from ..time.time_model import TimeModel
 from ..time.time_terms import TimeTerm, TimeTermClosedForm, TimeTermDistance
 from .costs import Weights
 
-__all__ = ["REFINE_DISTINCT", "LineSearch", "Objective", "Select", "SolverConfig", "make_time_term"]
+__all__ = ["PRUNE_ITERS", "REFINE_DISTINCT", "LineSearch", "Objective", "Select", "SolverConfig", "make_time_term"]
 
 
 class Objective(StrEnum):
@@ -54,6 +54,9 @@ class LineSearch(StrEnum):
 
 #: [rad, max norm] the rows the refinement runs on (``Solver(refine_seeds=...)``) are at least this far apart
 REFINE_DISTINCT = 0.05
+#: L-BFGS iterations every seed runs before the pruning keeps each problem's best ``prune_seeds`` (the default of
+#: ``SolverConfig.prune_iters``)
+PRUNE_ITERS = 5
 
 def _enum(cls, name: str, v):
     try:
@@ -75,7 +78,8 @@ class SolverConfig:
             line_search_scales (``None`` or step scales > 0), history, max_step [rad], polish_iters,
             time_line_search (a :class:`LineSearch`), distance_regularization, refine_iters (``None``: the solver's
             default), refine_regularization (a fraction in [0, 1]), refine_seeds (``None``: every seed; else >= 1),
-            refine_warmup (>= 0), use_graph, overlap_time_term, early_exit, early_exit_every, pose_gauss_newton, fused.
+            refine_warmup (>= 0), prune_seeds (``None``: no pruning; else >= 1), prune_iters (>= 0), use_graph,
+            overlap_time_term, early_exit, early_exit_every, pose_gauss_newton, fused.
     """
 
     objective: object = Objective.DISTANCE
@@ -101,6 +105,8 @@ class SolverConfig:
     refine_regularization: float = 0.0
     refine_seeds: int | None = None
     refine_warmup: int = 0
+    prune_seeds: int | None = None
+    prune_iters: int = PRUNE_ITERS
     use_graph: bool | None = None
     overlap_time_term: bool | None = None
     early_exit: float | None = None
@@ -118,9 +124,10 @@ class SolverConfig:
             raise InputTypeError(f"objective must be one of {[m.value for m in Objective]} or a TimeTerm, "
                                  f"got {type(obj).__name__}")
         for name, lo in (("num_seeds", 1), ("mppi_iters", 0), ("mppi_particles", 2), ("history", 1),
-                         ("polish_iters", 0), ("seed", 0), ("early_exit_every", 1), ("refine_warmup", 0)):
+                         ("polish_iters", 0), ("seed", 0), ("early_exit_every", 1), ("refine_warmup", 0),
+                         ("prune_iters", 0)):
             check_int(name, getattr(self, name), lo)
-        for name, lo in (("lbfgs_iters", 0), ("refine_iters", 0), ("refine_seeds", 1)):
+        for name, lo in (("lbfgs_iters", 0), ("refine_iters", 0), ("refine_seeds", 1), ("prune_seeds", 1)):
             if getattr(self, name) is not None:
                 check_int(name, getattr(self, name), lo)
         for name in ("position_tolerance", "rotation_tolerance", "mppi_sigma", "max_step"):

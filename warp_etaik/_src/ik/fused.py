@@ -246,24 +246,35 @@ class FusedSolve:
         params = params_from_weights(s.weights, mode=mode, margin=s.system.collision_margin)
         params_mppi = params_from_weights(s.weights, mode=mode, limit_activation=0.05,
                                           margin=s.system.collision_margin)
-        sp = bufs.params
-        sp.arm_split = chain.num_ref_dof if mode != 0 else 0
-        st = bufs.state
-        st.iterations.zero_()
+        arm_split = chain.num_ref_dof if mode != 0 else 0
+        tables = (chain, sph, groups, world, params, params_mppi, int(mode))
+        self._kernel(bufs, tables, arm_split)
+        kept = bufs.pruned
+        if kept is not None:  # each problem's best prune_seeds rows finish the solve
+            ksub.keep_lowest_and_gather(bufs.state.cost, bufs.state.q, bufs.seeds, kept.seeds, bufs.kept_rows,
+                                        kept.state.q, dev)
+            self._kernel(kept, tables, arm_split)
+            bufs = kept
+        self._finish(bufs, tables, arm_split, select)
+
+    def _kernel(self, bufs: _FusedBuffers, tables: tuple, arm_split: int) -> None:
+        """One launch of the fused kernel on ``bufs`` (its stages: ``bufs.params.stages``)."""
+        bufs.params.arm_split = arm_split
+        bufs.state.iterations.zero_()
         wp.launch_tiled(self.kernel, dim=[bufs.schedule.blocks], block_dim=bufs.schedule.block_dim,
-                        inputs=[chain, sph, groups, world, params, params_mppi, int(mode), sp, bufs.problems_struct,
-                                bufs.net_struct],
-                        outputs=[st, bufs.scratch], device=dev)
-        S = s.num_seeds
+                        inputs=[*tables, bufs.params, bufs.problems_struct, bufs.net_struct],
+                        outputs=[bufs.state, bufs.scratch], device=self.device)
+
+    def _finish(self, bufs: _FusedBuffers, tables: tuple, arm_split: int, select: int) -> None:
+        """The refinement of each problem's best rows (``refine_seeds``) and the selection."""
+        s, dev = self.solver, self.device
+        st = bufs.state
+        S = bufs.seeds
         sub = bufs.refine
         if sub is not None:  # the refinement of each problem's best distinct rows
             ksub.pick_and_gather(st.cost, st.q, S, sub.seeds, REFINE_DISTINCT, bufs.flag, bufs.picked, sub.state.q,
                                  dev)
-            sub.params.arm_split = sp.arm_split
-            wp.launch_tiled(self.kernel, dim=[sub.schedule.blocks], block_dim=sub.schedule.block_dim,
-                            inputs=[chain, sph, groups, world, params, params_mppi, int(mode), sub.params,
-                                    sub.problems_struct, sub.net_struct],
-                            outputs=[sub.state, sub.scratch], device=dev)
+            self._kernel(sub, tables, arm_split)
             ksub.scatter_rows(bufs.picked, sub.state.q, sub.state, st.q, st, dev)
         wp.launch(ksel.select_kernel, dim=bufs.chunk_best.shape,
                   inputs=[st.pos_err, st.rot_err, st.min_dist, st.cost, st.time_value, S, bufs.chunk,
@@ -310,30 +321,35 @@ class _FusedBuffers:
     scratch.
     """
 
-    def __init__(self, fused: FusedSolve, problems: int, *, parent: _FusedBuffers | None = None):
+    def __init__(self, fused: FusedSolve, problems: int, *, parent: _FusedBuffers | None = None,
+                 kept: _FusedBuffers | None = None):
         s, dev, sysm = fused.solver, fused.device, fused.solver.system
         sub = parent is not None
-        S = s.refine_seeds if sub else s.num_seeds
+        share = parent if sub else kept
+        prune = s.prune and share is None  # these rows are pruned after the first prune_iters iterations
+        S = s.refine_seeds if sub else (s.prune_seeds if kept is not None else s.num_seeds)
         dof, K, N, m = sysm.dof, len(s.line_search_scales), s.mppi_particles, s.history
-        mppi_iters = 0 if sub else s.mppi_iters
+        mppi_iters = 0 if share is not None else s.mppi_iters
         R = problems * S
         self.problems, self.rows, self.seeds = problems, R, S
+        self.rows_per_problem = S
         search = fused.line_search(S)
         linear = search == ksolve.SEARCH_LINEAR
         sch = self.schedule = schedule(R, trials=K, particles=N, linear=linear, mlp=fused.net is not None, device=dev)
         z = lambda *shape, dtype=wp.float32: wp.zeros(shape, dtype=dtype, device=dev)  # noqa: E731
         L, ns = len(sysm.body_names), sysm.num_spheres
-        self.target = parent.target if sub else z(problems, 2, dtype=wp.transform)
-        self.q_start = parent.q_start if sub else z(problems, dof)
+        self.target = share.target if share is not None else z(problems, 2, dtype=wp.transform)
+        self.q_start = share.q_start if share is not None else z(problems, dof)
 
         sp = self.params = ksolve.SolveParams()
         sp.seeds, sp.rows, sp.group, sp.items, sp.blocks = S, R, sch.group, sch.items, sch.blocks
         sp.scratch_rows, sp.trials, sp.particles = sch.scratch_rows, K, N
         sp.mppi_iters, sp.mppi_key = mppi_iters, s.seed * 7919
         sp.mppi_temperature, sp.mppi_sigma_min, sp.mppi_sigma_max = 0.2, 1e-3, 1.0
-        sp.lbfgs_iters, sp.line_search, sp.c1, sp.max_step = s.lbfgs_iters, search, 1e-4, s.max_step
+        sp.lbfgs_iters = s.prune_iters if prune else s.lbfgs_iters - (s.prune_iters if kept is not None else 0)
+        sp.line_search, sp.c1, sp.max_step = search, 1e-4, s.max_step
         sp.use_jac = int(s.pose_gauss_newton)
-        sp.early_exit = -1.0 if s.early_exit is None else float(s.early_exit)
+        sp.early_exit = -1.0 if s.early_exit is None or prune else float(s.early_exit)
         sp.early_exit_every = s.early_exit_every
         sp.polish_iters, sp.polish_damping_start = s.polish_iters, POLISH_DAMPING_START
         sp.polish_damping = POLISH_DAMPING
@@ -343,8 +359,17 @@ class _FusedBuffers:
         sp.w_time = float(s.weights.time)
         sp.w_dist = float(s.weights.time) * s.distance_regularization
         sp.w_dist_refine = float(s.weights.time) * s.distance_regularization * s.refine_regularization
-        sp.first_stage = int(not sub)
         if sub:  # the refinement of the picked rows, after the warm-up
+            sp.stages = ksolve.STAGE_FINAL
+        elif prune:  # seeding, MPPI and the first iterations; the kept rows' launch does the rest
+            sp.stages = ksolve.STAGE_SEED | ksolve.STAGE_LBFGS
+        elif kept is not None:
+            sp.stages = ksolve.STAGE_LBFGS | ksolve.STAGE_POLISH | ksolve.STAGE_FINAL
+        else:
+            sp.stages = ksolve.STAGES_ALL
+        if prune:
+            sp.refine_iters = 0
+        elif sub:
             sp.refine_iters = s.refine_iters - s.refine_warmup
         elif s.refine_subset:  # every row: the first stage and the refinement's warm-up (0: none), then the pick
             sp.refine_iters = s.refine_warmup
@@ -387,7 +412,7 @@ class _FusedBuffers:
         sc.flag = z(sch.blocks, dtype=wp.int32)
         sc.prof = z(ksolve.PROFILE_SLOTS, dtype=wp.float64)
 
-        self.problems_struct = parent.problems_struct if sub else self._problems(fused)
+        self.problems_struct = share.problems_struct if share is not None else self._problems(fused)
 
         ns_ = self.net_struct = fused.Mlp()
         if net is not None:
@@ -406,14 +431,18 @@ class _FusedBuffers:
             ns_.lo = ns_.inv_span = ns_.vmax = ns_.amax = e
             ns_.save = e1
         self.q = st.q
-        self.refine = None
+        self.refine = self.pruned = None
         if sub:  # the parent checks the starts and selects
             return
-        # the starts' exact minimum distances (checked after the solve)
-        self.start_eval = kcost.EvalBuffers(problems, sysm, dev, False)
-        self.start_target = wp.array(np.tile([0, 0, 0, 0, 0, 0, 1.0], (problems, 2, 1)).astype(np.float32),
-                                     dtype=wp.transform, device=dev)
-        self.start_params = params_from_weights(s.weights, mode=0, margin=sysm.collision_margin)
+        if kept is None:  # the starts' exact minimum distances (checked after the solve)
+            self.start_eval = kcost.EvalBuffers(problems, sysm, dev, False)
+            self.start_target = wp.array(np.tile([0, 0, 0, 0, 0, 0, 1.0], (problems, 2, 1)).astype(np.float32),
+                                         dtype=wp.transform, device=dev)
+            self.start_params = params_from_weights(s.weights, mode=0, margin=sysm.collision_margin)
+        if prune:  # the kept rows finish the solve and select
+            self.pruned = _FusedBuffers(fused, problems, kept=self)
+            self.kept_rows = z(problems * s.prune_seeds, dtype=wp.int32)
+            return
         # selection
         self.success, self.metric, self.best = z(R, dtype=wp.int32), z(R), z(problems, dtype=wp.int32)
         self.chunk = max(1, int(np.ceil(np.sqrt(S))))

@@ -299,9 +299,17 @@ class Solver(StagedSolve):
         if refine_iters is None:
             refine_iters = REFINE_ITERS if reg > 0.0 and refine_regularization < 1.0 and self.lbfgs_iters > 0 else 0
         self.refine_iters, self.refine_regularization = int(refine_iters), refine_regularization
-        self.refine_seeds = self.num_seeds if c.refine_seeds is None else min(self.num_seeds, int(c.refine_seeds))
+        #: the seeds each problem keeps after the first prune_iters L-BFGS iterations (num_seeds: no pruning)
+        self.prune_seeds = self.num_seeds if c.prune_seeds is None else min(self.num_seeds, int(c.prune_seeds))
+        self.prune = self.prune_seeds < self.num_seeds
+        self.prune_iters = int(c.prune_iters) if self.prune else 0
+        if self.prune and self.prune_iters >= self.lbfgs_iters:
+            raise InputError(f"prune_iters ({self.prune_iters}) must be less than lbfgs_iters ({self.lbfgs_iters}): "
+                             "the kept seeds need iterations of their own")
+        finish = self.prune_seeds  # the rows a problem of the solve's end (the refinement, the selection)
+        self.refine_seeds = finish if c.refine_seeds is None else min(finish, int(c.refine_seeds))
         #: the refinement runs on each problem's refine_seeds best rows, not on all of them
-        self.refine_subset = self.refine_iters > 0 and self.refine_seeds < self.num_seeds
+        self.refine_subset = self.refine_iters > 0 and self.refine_seeds < finish
         #: the refinement's first iterations on every row, before the pick (0 unless refine_subset)
         self.refine_warmup = int(c.refine_warmup) if self.refine_subset else 0
         if self.refine_warmup and self.refine_warmup >= self.refine_iters:
@@ -479,16 +487,17 @@ class Solver(StagedSolve):
             fb.q_start.assign(qs.astype(np.float32))
             self._fused.run(fb, int(absolute), _SELECT[select])
             self._check_starts(fb.start_eval.min_dist.numpy().astype(np.float64), allow_start_in_collision)
-            res = self._collect(fb, P, top_k, distinct_threshold)
+            fin = fb.pruned if fb.pruned is not None else fb
+            res = self._collect(fin, P, top_k, distinct_threshold, kept=fb.kept_rows if fb.pruned is not None else None)
             self._certify(res, t64, absolute)
             res.compute_time = time.perf_counter() - t0
             res.info = dict(num_seeds=self.num_seeds, problems=P, objective=self.objective, select=select,
                             absolute=absolute, device=str(self.device), graph="warp" if self.use_graph else "eager",
-                            time_line_search=self.line_search_for(self.num_seeds), overlap_time_term=False,
-                            lbfgs_iterations=int(fb.state.iterations.numpy()[0]),
+                            time_line_search=self.line_search_for(fin.seeds), overlap_time_term=False,
+                            lbfgs_iterations=self.prune_iters + int(fin.state.iterations.numpy()[0]),
                             refine_iterations=self.refine_iters, refine_seeds=self._refined_rows(),
-                            refine_warmup=self.refine_warmup, fused=True,
-                            schedule=dataclasses.asdict(fb.schedule))
+                            refine_warmup=self.refine_warmup, prune_seeds=self.prune_seeds,
+                            prune_iters=self.prune_iters, fused=True, schedule=dataclasses.asdict(fb.schedule))
             return res
         self._check_starts(self._start_distances(qs), allow_start_in_collision)
 
@@ -500,15 +509,18 @@ class Solver(StagedSolve):
         bufs.target.assign(tgt)
         bufs.q_start.assign(qs.astype(np.float32))  # the seeds are written on the device (seed_rows_kernel)
         self._run(bufs, int(absolute), _SELECT[select])
-        res = self._collect(bufs, P, top_k, distinct_threshold)
+        fin = bufs.pruned if bufs.pruned is not None else bufs
+        res = self._collect(fin, P, top_k, distinct_threshold, kept=bufs.kept_rows if bufs.pruned is not None else None)
         self._certify(res, t64, absolute)
         wp.synchronize_device(self.device)
         res.compute_time = time.perf_counter() - t0
         res.info = dict(num_seeds=S, problems=P, objective=self.objective, select=select, absolute=absolute,
-                        device=str(self.device), graph=self.graph_mode, time_line_search=bufs.line_search,
+                        device=str(self.device), graph=self.graph_mode, time_line_search=fin.line_search,
                         overlap_time_term=bufs.overlapped,
-                        lbfgs_iterations=self._iterations_run(bufs), refine_iterations=self.refine_iters,
-                        refine_seeds=self._refined_rows(), refine_warmup=self.refine_warmup, fused=False)
+                        lbfgs_iterations=self.prune_iters + self._iterations_run(fin),
+                        refine_iterations=self.refine_iters, refine_seeds=self._refined_rows(),
+                        refine_warmup=self.refine_warmup, prune_seeds=self.prune_seeds, prune_iters=self.prune_iters,
+                        fused=False)
         return res
 
     def _refined_rows(self) -> int:
@@ -567,8 +579,10 @@ class Solver(StagedSolve):
                 raise InputError(msg + "; pass allow_start_in_collision=True to solve anyway")
             warnings.warn(msg + "; solving anyway", stacklevel=3)
 
-    def _collect(self, bufs: _Buffers, P: int, top_k: int, thresh: float) -> SolveResult:
-        S, dof = self.num_seeds, self.system.dof
+    def _collect(self, bufs: _Buffers, P: int, top_k: int, thresh: float, kept=None) -> SolveResult:
+        """The result from the buffers of the solve's end (S rows a problem); ``kept``: with the pruning, the
+        (P S,) rows of the whole solve these rows came from (``seed_index`` is the seed of the whole solve)."""
+        S, dof = bufs.rows_per_problem, self.system.dof
         G = ksel.Gathered
         g = bufs.gathered.numpy().astype(np.float64)  # one copy back: see gather_best_kernel
         col = lambda k: g[:, dof + k]  # noqa: E731
@@ -579,6 +593,8 @@ class Solver(StagedSolve):
         res = SolveResult(q=g[:, :dof].copy(), success=col(G.SUCCESS) > 0.5, position_error=col(G.POSITION_ERROR),
                           rotation_error=col(G.ROTATION_ERROR), min_distance=col(G.MIN_DISTANCE), cost=col(G.COST),
                           terms=terms, seed_index=best - np.arange(P) * S)
+        if kept is not None:
+            res.seed_index = kept.numpy()[best].astype(np.int64) - np.arange(P) * self.num_seeds
         if top_k > 1:
             q_all = bufs.q.numpy()
             metric = bufs.metric.numpy().reshape(P, S)

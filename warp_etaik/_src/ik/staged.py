@@ -98,10 +98,11 @@ class StagedSolve:
         wp.copy(bufs.q, bufs.best_q)
 
     def _lbfgs(self, bufs: _Buffers, params, iters: int | None = None):
-        """``lbfgs_iters`` iterations from a fresh history; with ``early_exit``, windows of ``early_exit_every`` that
-        stop once no problem's best seed improves (``wp.capture_while``: a conditional node in a Warp graph, one flag
-        read back a window when eager); the full count inside a torch capture and when
-        ``lbfgs_iters < 2 * early_exit_every``. ``iters``: a fixed count instead (the refinement)."""
+        """``bufs.first_iters`` iterations from a fresh history (``lbfgs_iters``, less those before the pruning);
+        with ``early_exit``, windows of ``early_exit_every`` that stop once no problem's best seed improves
+        (``wp.capture_while``: a conditional node in a Warp graph, one flag read back a window when eager); the full
+        count inside a torch capture and when ``lbfgs_iters < 2 * early_exit_every``. ``iters``: a fixed count
+        instead (the refinement, the iterations before the pruning)."""
         S = bufs.rows_per_problem
         bufs.lbfgs.reset()
         self._evaluate(bufs.q, bufs.main, bufs, S, True, params)
@@ -111,7 +112,7 @@ class StagedSolve:
             for _ in range(iters):
                 self._lbfgs_step(bufs, params)
             return
-        n, w = self.lbfgs_iters, self.early_exit_every
+        n, w = bufs.first_iters, self.early_exit_every
         if self.early_exit is None or self._full_count or n < 2 * w:
             for _ in range(n):
                 self._lbfgs_step(bufs, params)
@@ -203,8 +204,9 @@ class StagedSolve:
                   outputs=[bufs.main.X, bufs.lbfgs.d, bufs.q], device=self.device)  # scratch once L-BFGS is done
 
     def _core(self, bufs: _Buffers, mode: int, select: int) -> None:
-        """Every launch of a solve after the inputs are uploaded (no host synchronisation)."""
-        sysm, S = self.system, self.num_seeds
+        """Every launch of a solve after the inputs are uploaded (no host synchronisation); with the pruning, the
+        solve's end runs on the kept rows (``bufs.pruned``)."""
+        sysm = self.system
         self._forked = False
         _, _, lower, upper = sysm.device_tables(self.device)
         wp.launch(kseeds.seed_rows_kernel, dim=(bufs.rows, sysm.dof), inputs=[bufs.seeds, bufs.q_start, lower, upper,
@@ -213,6 +215,19 @@ class StagedSolve:
             self._mppi(bufs, params_from_weights(self.weights, mode=mode, limit_activation=0.05,
                                                  margin=sysm.collision_margin))
         params = params_from_weights(self.weights, mode=mode, margin=sysm.collision_margin)
+        if bufs.pruned is not None:  # the first iterations on every seed, then each problem's best prune_seeds
+            self._lbfgs(bufs, params, iters=self.prune_iters)
+            kept = bufs.pruned
+            ksub.keep_lowest_and_gather(bufs.main.cost, bufs.q, bufs.rows_per_problem, kept.rows_per_problem,
+                                        bufs.kept_rows, kept.q, self.device)
+            self._finish(kept, params, mode, select)
+            bufs.overlapped = self._forked
+            return
+        self._finish(bufs, params, mode, select)
+
+    def _finish(self, bufs: _Buffers, params, mode: int, select: int) -> None:
+        """From the L-BFGS stage on: L-BFGS, polish, the refinement, the final evaluation and the selection."""
+        S = bufs.rows_per_problem
         self._lbfgs(bufs, params)
         self._polish(bufs, mode)
         # the refinement: L-BFGS again and the polish, the tie-breaker weighted refine_regularization (also in the
