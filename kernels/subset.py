@@ -85,6 +85,8 @@ def cost_key(c: float):
     b = wp.cast(c, wp.int32)
     if b < 0:
         b = b ^ 0x7FFFFFFF
+    if c == 0.0:  # -0 and +0 tie
+        b = 0
     if c != c:
         b = 0x7FFFFFFF
     return b

@@ -6,6 +6,7 @@ import warp as wp
 
 from warp_etaik import Solver
 from warp_etaik._src.ik.config import REFINE_DISTINCT
+from warp_etaik.kernels import solve as ksolve
 from warp_etaik.kernels import subset as ksub
 
 
@@ -163,7 +164,7 @@ def test_refine_warmup_leaves_the_picked_rows_the_other_iterations(ur5_iiwa, mon
     fused.solve(target, q_start)
     b = fused._fused._buffers[P]
     assert (b.params.refine_iters, b.refine.params.refine_iters) == (w, total - w)
-    assert (b.params.first_stage, b.refine.params.first_stage) == (1, 0)
+    assert (b.params.stages, b.refine.params.stages) == (ksolve.STAGES_ALL, ksolve.STAGE_FINAL)
 
 
 @pytest.mark.parametrize("warmup", [0, 2])

@@ -256,11 +256,11 @@ def resolve_config(cfg: EvalConfig) -> EvalConfig:
         if int(cfg.refine_warmup) >= refine:
             raise ValueError(f"--refine-warmup ({cfg.refine_warmup}) must be less than the refinement's iterations "
                              f"({refine}, --refine-iters)")
+    if (cfg.prune_seeds is not None and int(cfg.prune_seeds) < 1) or int(cfg.prune_iters) < 0:
+        raise ValueError("--prune-seeds must be >= 1 and --prune-iters >= 0")
     if cfg.prune_seeds is not None:
         # the L-BFGS iterations of the rows: --iters, else the solver's fewest default (35, for time objectives)
         first = 35 if new["lbfgs_iters"] is None else int(new["lbfgs_iters"])
-        if int(cfg.prune_seeds) < 1 or int(cfg.prune_iters) < 0:
-            raise ValueError("--prune-seeds must be >= 1 and --prune-iters >= 0")
         if int(cfg.prune_iters) >= first:
             raise ValueError(f"--prune-iters ({cfg.prune_iters}) must be less than the L-BFGS iterations ({first}, "
                              "--iters): the kept seeds need iterations of their own")

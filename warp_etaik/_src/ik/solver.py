@@ -174,6 +174,17 @@ class Solver(StagedSolve):
             iterations, 1.008 / 1.008 with 10, 1.006 / 1.006 refining every row; ``ur5_iiwa`` with the MLP, one
             problem: 23.9 / 26.2 / 26.4 ms against 31.0 ms at 2,000 seeds and 715 / 782 / 840 ms against 1,110 ms
             at 200,000 (BENCHMARKS.md, "The refinement").
+        prune_seeds: Keep only each problem's ``prune_seeds`` best seeds after the first ``prune_iters`` L-BFGS
+            iterations: every seed runs the seeding, MPPI and those iterations; then the rows of lowest cost (ties to
+            the lower seed) run the rest of the solve (the other ``lbfgs_iters - prune_iters`` iterations from a
+            fresh history, the polish, the refinement, the selection) as a solve of ``prune_seeds`` seeds, with that
+            size's line search; ``refine_seeds`` is at most ``prune_seeds``. ``SolveResult.seed_index`` is the seed
+            of the whole solve. ``None`` (default), or not below ``num_seeds``: no pruning. A large solve spends
+            most of its time on seeds that end far from the best (of 200,000 seeds, 32 rows refined lose nothing
+            against every row, "refine_seeds" above); the pruning takes that time back from the L-BFGS stage.
+        prune_iters: With ``prune_seeds``, the L-BFGS iterations every seed runs before the pruning (default
+            :data:`~warp_etaik.PRUNE_ITERS`, 5; 0: right after MPPI, by the cost there); less than
+            ``lbfgs_iters``.
         early_exit: Stop L-BFGS early: the iterations run in windows of ``early_exit_every``, and
             the solve stops after a window in which no problem's best seed lowered its cost by more
             than ``early_exit * (1 + |cost|)`` (relative; ``lbfgs_iters`` stays the maximum). The check
