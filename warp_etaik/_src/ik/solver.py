@@ -179,9 +179,13 @@ class Solver(StagedSolve):
             the lower seed) run the rest of the solve (the other ``lbfgs_iters - prune_iters`` iterations from a
             fresh history, the polish, the refinement, the selection) as a solve of ``prune_seeds`` seeds, with that
             size's line search; ``refine_seeds`` is at most ``prune_seeds``. ``SolveResult.seed_index`` is the seed
-            of the whole solve. ``None`` (default), or not below ``num_seeds``: no pruning. A large solve spends
-            most of its time on seeds that end far from the best (of 200,000 seeds, 32 rows refined lose nothing
-            against every row, "refine_seeds" above); the pruning takes that time back from the L-BFGS stage.
+            of the whole solve. ``None`` (default), or not below ``num_seeds``: no pruning. A trade of motion
+            quality for speed: measured on an H200 (``ur5_iiwa``, MLP, one problem), 200,000 seeds take 346 ms
+            kept to 2,000 after 5 iterations (94 ms with ``mppi_iters=0``) against 1,125 ms, 20,000 seeds 61.5
+            against 148 ms; but on ``general`` (24 instances) the motions are 1.012 of the oracle's time against
+            1.001 at 200,000 seeds and 1.011 against 1.004 at 20,000, slower than 2,000 seeds alone (1.007): the
+            cost after a few iterations ranks seeds by how near the pose they are, not by how fast they end
+            (BENCHMARKS.md, "The pruning").
         prune_iters: With ``prune_seeds``, the L-BFGS iterations every seed runs before the pruning (default
             :data:`~warp_etaik.PRUNE_ITERS`, 5; 0: right after MPPI, by the cost there); less than
             ``lbfgs_iters``.
