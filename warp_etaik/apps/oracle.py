@@ -2,9 +2,10 @@
 
 For each instance the oracle solves the instance's relative target from its start ``q0`` with ``--oracle-seeds``
 seeds (default 200,000), the MLP objective with the system's TOPP-RA time model (``--model``, else the bundled one),
-up to ``--oracle-iters`` L-BFGS iterations with the staged solve's early exit on every device (a window in which no
-instance's best seed lowers its cost by more than :data:`EARLY_EXIT` relative stops the solve; the fused solve's
-per-seed exit ran all 1,000 iterations on the CPU, 17 times as long, for the same times), then
+:data:`MPPI_ITERS` MPPI iterations (whatever the rows' ``--mppi-iters``), up to ``--oracle-iters`` L-BFGS
+iterations with the staged solve's early exit on every device (a window in which no instance's best seed lowers its
+cost by more than :data:`EARLY_EXIT` relative stops the solve; the fused solve's per-seed exit ran all 1,000
+iterations on the CPU, 17 times as long, for the same times), then
 ``--oracle-refine-iters`` (default 100) of the refinement without the distance tie-breaker on every seed
 (``Solver(refine_iters=..., refine_seeds=...)``), and keeps the best ``--oracle-top-k`` distinct solutions. Each of
 them that is a success by the evaluation's rules (within the tolerances of the target, within the joint limits,
@@ -46,6 +47,8 @@ EARLY_EXIT = 1e-7
 LOCAL_SEEDS, LOCAL_RADIUS = 0.5, 0.15
 #: Joint-space distance [rad, max norm] beyond which two of the ``top_k`` solutions count as distinct.
 DISTINCT = 0.05
+#: The oracle's MPPI iterations (``Solver(mppi_iters=...)``), whatever ``--mppi-iters`` the rows run.
+MPPI_ITERS = 4
 #: Tolerance [-] of the instance check: a cache entry's ``q0`` and ``target`` against this run's.
 _SAME = 1e-9
 
@@ -85,7 +88,7 @@ def oracle_settings(system, cfg, model_path: str) -> dict:
     """Everything an oracle entry depends on besides its instance (stored in, and checked against, the cache)."""
     return dict(system=system.name, system_hash=system.fingerprint()["hash"], objective="mlp",
                 model=os.path.basename(model_path), model_sha256=_sha256_file(model_path),
-                seeds=int(cfg.oracle_seeds), lbfgs_iters=int(cfg.oracle_iters), mppi_iters=int(cfg.mppi_iters),
+                seeds=int(cfg.oracle_seeds), lbfgs_iters=int(cfg.oracle_iters), mppi_iters=MPPI_ITERS,
                 early_exit=EARLY_EXIT, top_k=int(cfg.oracle_top_k), distinct_threshold=DISTINCT,
                 local_seeds=LOCAL_SEEDS, local_radius=LOCAL_RADIUS,
                 refine_iters=int(cfg.oracle_refine_iters), refine_regularization=0.0, graph=False,
@@ -200,7 +203,7 @@ def oracle_times(system, inst: dict, cfg, log=print, bar=None) -> dict:
             f"{cfg.oracle_iters} iterations, then {cfg.oracle_refine_iters} refining) -> {path}")
         model = TimeModel.load(model_path, system=system)
         solver = Solver(system, objective="mlp", time_model=model, num_seeds=int(cfg.oracle_seeds),
-                        mppi_iters=cfg.mppi_iters, lbfgs_iters=int(cfg.oracle_iters), early_exit=EARLY_EXIT,
+                        mppi_iters=MPPI_ITERS, lbfgs_iters=int(cfg.oracle_iters), early_exit=EARLY_EXIT,
                         use_graph=False,  # eager: the early exit stops the solve (a torch graph runs every iteration)
                         fused=False,  # staged on every device: the solve stops once no instance's best seed improves
                         local_seeds=LOCAL_SEEDS, local_radius=LOCAL_RADIUS,
