@@ -70,6 +70,10 @@ def test_cache_is_reused_not_recomputed(computed, dual_franka, monkeypatch):
     assert part["instances"] == 2 and part["computed"] == 0 and np.isnan(part["time"][2])
     np.testing.assert_array_equal(part["time"][:2], o["time"][:2])
     assert (out / "oracle.json").read_bytes() == before
+    # the rows' MPPI iterations are not the oracle's: a run with other --mppi-iters reuses the cache
+    other = _cfg(out, mppi_iters=0, oracle="cached")
+    np.testing.assert_array_equal(oracle_times(dual_franka, inst, other, log=lambda *a: None)["time"], o["time"])
+    assert json.loads((out / "oracle.json").read_text())["settings"]["mppi_iters"] == oracle_mod.MPPI_ITERS
 
 
 @pytest.mark.parametrize("change, cause", [
