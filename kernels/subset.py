@@ -4,8 +4,8 @@ the pruning's (each problem's lowest-cost rows, ``Solver(prune_seeds=...)``).
 ``top_distinct_kernel`` picks, per problem, ``k`` rows greedily by cost, each more than ``threshold`` (max norm)
 from the rows picked before it; when fewer than ``k`` rows are that far apart, the best remaining rows fill the
 rest. ``lowest_rows_kernel`` keeps each problem's ``k`` rows of lowest cost (by bisection over the costs' order
-keys: 32 sweeps of the rows whatever ``k``). ``gather_rows_kernel`` copies the picked rows' joints into the smaller
-solve, ``scatter_rows_kernel`` copies its results back to their rows.
+keys: at most 35 sweeps of the rows whatever ``k``). ``gather_rows_kernel`` copies the picked rows' joints into the
+smaller solve, ``scatter_rows_kernel`` copies its results back to their rows.
 """
 
 import warp as wp
@@ -103,8 +103,8 @@ def lowest_rows_kernel(
     """Launch ``wp.launch_tiled(dim=[P], block_dim=T)``: a block a problem keeps its ``k`` rows of lowest cost (NaN
     last; of equal costs the lower rows), listed in row order. Thread t owns the contiguous rows
     ``t c .. t c + c - 1`` (c = ceil(seeds / T)); the k-th smallest key (:func:`cost_key`) is found by bisection
-    over the keys (32 counting sweeps), then each thread writes its kept rows after those of the threads before it.
-    Any T (one on the CPU); the result does not depend on T."""
+    over the keys (at most 32 counting sweeps, and three more), then each thread writes its kept rows after those of
+    the threads before it. Any T (one on the CPU); the result does not depend on T."""
     p, t = wp.tid()
     nt = wp.block_dim()
     r0 = p * seeds
@@ -145,11 +145,12 @@ def lowest_rows_kernel(
     before_at = int(0)
     total_below = int(0)
     for u in range(nt):
-        x = wp.tile_extract(tb, u)
+        x = wp.tile_extract(tb, u)  # (every thread extracts: no extract under a divergent branch)
+        y = wp.tile_extract(ta, u)
         total_below += x
         if u < t:
             before_below += x
-            before_at += wp.tile_extract(ta, u)
+            before_at += y
     need = k - total_below  # rows at the k-th key that are kept (the lowest ones)
     out = p * k + before_below + wp.min(before_at, need)
     seen = before_at

@@ -55,6 +55,23 @@ def test_lowest_rows_match_a_stable_sort(k):
     assert got[4 * k:5 * k].tolist() == list(range(4 * S, 4 * S + k))
 
 
+@pytest.mark.parametrize("threads", [2, 3, 32, 256])
+def test_lowest_rows_with_several_threads_a_block(threads, monkeypatch):
+    """The kernel's multi-thread path (contiguous chunks a thread, the block's prefix sums), which CUDA runs: the
+    CPU device runs blocks of several threads with ``wp.config.enable_cpu_blocks``."""
+    monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
+    rng = np.random.default_rng(threads)
+    P, S = 3, 1000
+    cost = np.round(rng.normal(0.0, 1.0, P * S), 1).astype(np.float32)  # many ties across the chunks
+    cost[rng.random(P * S) < 0.05] = np.nan
+    cost[7], cost[S + 3] = -0.0, np.inf
+    for k in (1, 77, 999, S):
+        picked = wp.zeros(P * k, dtype=wp.int32, device="cpu")
+        wp.launch_tiled(ksub.lowest_rows_kernel, dim=[P], block_dim=threads,
+                        inputs=[wp.array(cost, device="cpu"), S, k], outputs=[picked], device="cpu")
+        np.testing.assert_array_equal(picked.numpy(), _lowest(cost, S, k), err_msg=f"k={k}")
+
+
 def test_lowest_rows_random_sizes():
     """Many random shapes and value sets (with many ties: costs on a coarse grid) against the reference."""
     rng = np.random.default_rng(8)

@@ -258,7 +258,9 @@ def resolve_config(cfg: EvalConfig) -> EvalConfig:
                              f"({refine}, --refine-iters)")
     if (cfg.prune_seeds is not None and int(cfg.prune_seeds) < 1) or int(cfg.prune_iters) < 0:
         raise ValueError("--prune-seeds must be >= 1 and --prune-iters >= 0")
-    if cfg.prune_seeds is not None:
+    if cfg.prune_seeds is None:
+        new["prune_iters"] = EvalConfig.prune_iters  # (changes no row: kept at the default, as resumes compare it)
+    else:
         # the L-BFGS iterations of the rows: --iters, else the solver's fewest default (35, for time objectives)
         first = 35 if new["lbfgs_iters"] is None else int(new["lbfgs_iters"])
         if int(cfg.prune_iters) >= first:

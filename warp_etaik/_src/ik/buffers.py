@@ -20,18 +20,19 @@ class _Buffers:
     ``refine`` holds them (``None`` when the refinement runs on every row), ``picked`` their rows in the parent and
     ``flag`` the picking's scratch.
 
-    ``kept``: the buffers of the rows the pruning keeps (``Solver(prune_seeds=...)``), ``prune_seeds`` rows a
-    problem: a whole solve of its own (the rest of the L-BFGS stage, the polish, the refinement, the selection)
-    without MPPI's buffers, sharing the targets and starts; ``pruned`` holds them (``None`` without the pruning),
-    ``kept_rows`` their rows in this solve. ``first_iters``: the L-BFGS stage's iterations on these rows.
+    ``pruned_from``: these are the buffers of the rows the pruning (``Solver(prune_seeds=...)``) keeps of that
+    solve, ``prune_seeds`` rows a problem: a whole solve of its own (the rest of the L-BFGS stage, the polish, the
+    refinement, the selection) without MPPI's buffers, sharing the targets and starts; ``pruned`` holds them
+    (``None`` without the pruning), ``kept_rows`` their rows in this solve. ``first_iters``: the L-BFGS stage's
+    iterations on these rows.
     """
 
     def __init__(self, solver, problems: int, *, seeds: int | None = None, parent: _Buffers | None = None,
-                 kept: _Buffers | None = None):
+                 pruned_from: _Buffers | None = None):
 
         dev, sysm, dof = solver.device, solver.system, solver.system.dof
         S = solver.num_seeds if seeds is None else int(seeds)
-        share = parent if parent is not None else kept
+        share = parent if parent is not None else pruned_from
         R = problems * S
         K, N, m = len(solver.line_search_scales), solver.mppi_particles, solver.history
         self.problems, self.rows, self.rows_per_problem = problems, R, S
@@ -40,9 +41,9 @@ class _Buffers:
             self.q_start = wp.zeros((problems, dof), dtype=wp.float32, device=dev)
         else:
             self.target, self.q_start = share.target, share.q_start
-        prune = solver.prune and kept is None and parent is None  # these rows are pruned after a few iterations
+        prune = solver.prune and share is None  # these rows are pruned after a few iterations
         self.first_iters = solver.prune_iters if prune else solver.lbfgs_iters - (
-            solver.prune_iters if kept is not None else 0)
+            solver.prune_iters if pruned_from is not None else 0)
         self.q = wp.zeros((R, dof), dtype=wp.float32, device=dev)
         gn = solver.pose_gauss_newton
         self.main = EvalBuffers(R, sysm, dev, True, jacobian=gn)
@@ -69,11 +70,11 @@ class _Buffers:
         if parent is not None:  # a fixed count of iterations, no seeding, no selection: the parent's
             return
         self.overlapped = False  # some evaluation of the last solve ran its time term on the second stream
-        if kept is None:
+        if pruned_from is None:
             self.seeds = wp.array(solver.seed_table(), dtype=wp.float32, device=dev)  # (S, dof), see kernels.seeds
         if prune:  # the kept rows finish the solve, and select
             self.iterations_run = self.first_iters
-            self.pruned = _Buffers(solver, problems, seeds=solver.prune_seeds, kept=self)
+            self.pruned = _Buffers(solver, problems, seeds=solver.prune_seeds, pruned_from=self)
             self.kept_rows = wp.zeros(problems * solver.prune_seeds, dtype=wp.int32, device=dev)
             return
         self.snapshot = wp.zeros(problems, dtype=wp.float32, device=dev)  # early exit: best cost per problem

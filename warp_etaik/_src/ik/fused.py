@@ -6,7 +6,10 @@ the starts' exact minimum distances (checked after the solve), the fused kernel 
 the refinement, final evaluation), and the selection (``kernels/select.py``: seed metrics, best seed, one gathered
 row a problem). When the refinement runs on each problem's best rows only (``Solver(refine_seeds=...)``), the
 fused kernel stops before it; the rows are picked and gathered (``kernels/subset.py``), the same kernel refines
-them as a smaller solve, and their results are scattered back: four launches more.
+them as a smaller solve, and their results are scattered back: four launches more. With the pruning
+(``Solver(prune_seeds=...)``) the first launch stops after the first ``prune_iters`` L-BFGS iterations; each
+problem's lowest-cost rows are picked and gathered (``kernels/subset.py``, two launches) and a second launch of the
+same kernel runs the rest of the solve on them, which then refines and selects as above.
 On CUDA they are captured once per problem count and replayed as a Warp graph.
 
 How the seeds are split over the card (:func:`schedule`) changes only the order in which the same per-seed
@@ -318,16 +321,18 @@ class _FusedBuffers:
     problem, the parent's problem tables (targets, starts, seeds, limits), the refinement alone, without the start
     check and the selection, which the parent runs; ``refine`` holds them (``None`` when the
     refinement runs on every row in the one kernel), ``picked`` their rows in the parent, ``flag`` the picking's
-    scratch.
+    scratch. ``pruned_from``: the buffers of the rows the pruning (``Solver(prune_seeds=...)``) keeps of that solve,
+    ``prune_seeds`` rows a problem, which run the rest of the solve and select (the start check stays with that
+    solve); ``pruned`` holds them, ``kept_rows`` their rows there.
     """
 
     def __init__(self, fused: FusedSolve, problems: int, *, parent: _FusedBuffers | None = None,
-                 kept: _FusedBuffers | None = None):
+                 pruned_from: _FusedBuffers | None = None):
         s, dev, sysm = fused.solver, fused.device, fused.solver.system
         sub = parent is not None
-        share = parent if sub else kept
+        share = parent if sub else pruned_from
         prune = s.prune and share is None  # these rows are pruned after the first prune_iters iterations
-        S = s.refine_seeds if sub else (s.prune_seeds if kept is not None else s.num_seeds)
+        S = s.refine_seeds if sub else (s.prune_seeds if pruned_from is not None else s.num_seeds)
         dof, K, N, m = sysm.dof, len(s.line_search_scales), s.mppi_particles, s.history
         mppi_iters = 0 if share is not None else s.mppi_iters
         R = problems * S
@@ -346,7 +351,8 @@ class _FusedBuffers:
         sp.scratch_rows, sp.trials, sp.particles = sch.scratch_rows, K, N
         sp.mppi_iters, sp.mppi_key = mppi_iters, s.seed * 7919
         sp.mppi_temperature, sp.mppi_sigma_min, sp.mppi_sigma_max = 0.2, 1e-3, 1.0
-        sp.lbfgs_iters = s.prune_iters if prune else s.lbfgs_iters - (s.prune_iters if kept is not None else 0)
+        sp.lbfgs_iters = s.prune_iters if prune else s.lbfgs_iters - (
+            s.prune_iters if pruned_from is not None else 0)
         sp.line_search, sp.c1, sp.max_step = search, 1e-4, s.max_step
         sp.use_jac = int(s.pose_gauss_newton)
         sp.early_exit = -1.0 if s.early_exit is None or prune else float(s.early_exit)
@@ -363,7 +369,7 @@ class _FusedBuffers:
             sp.stages = ksolve.STAGE_FINAL
         elif prune:  # seeding, MPPI and the first iterations; the kept rows' launch does the rest
             sp.stages = ksolve.STAGE_SEED | ksolve.STAGE_LBFGS
-        elif kept is not None:
+        elif pruned_from is not None:
             sp.stages = ksolve.STAGE_LBFGS | ksolve.STAGE_POLISH | ksolve.STAGE_FINAL
         else:
             sp.stages = ksolve.STAGES_ALL
@@ -434,13 +440,13 @@ class _FusedBuffers:
         self.refine = self.pruned = None
         if sub:  # the parent checks the starts and selects
             return
-        if kept is None:  # the starts' exact minimum distances (checked after the solve)
+        if pruned_from is None:  # the starts' exact minimum distances (checked after the solve)
             self.start_eval = kcost.EvalBuffers(problems, sysm, dev, False)
             self.start_target = wp.array(np.tile([0, 0, 0, 0, 0, 0, 1.0], (problems, 2, 1)).astype(np.float32),
                                          dtype=wp.transform, device=dev)
             self.start_params = params_from_weights(s.weights, mode=0, margin=sysm.collision_margin)
         if prune:  # the kept rows finish the solve and select
-            self.pruned = _FusedBuffers(fused, problems, kept=self)
+            self.pruned = _FusedBuffers(fused, problems, pruned_from=self)
             self.kept_rows = z(problems * s.prune_seeds, dtype=wp.int32)
             return
         # selection

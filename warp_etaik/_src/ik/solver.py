@@ -178,8 +178,10 @@ class Solver(StagedSolve):
             iterations: every seed runs the seeding, MPPI and those iterations; then the rows of lowest cost (ties to
             the lower seed) run the rest of the solve (the other ``lbfgs_iters - prune_iters`` iterations from a
             fresh history, the polish, the refinement, the selection) as a solve of ``prune_seeds`` seeds, with that
-            size's line search; ``refine_seeds`` is at most ``prune_seeds``. ``SolveResult.seed_index`` is the seed
-            of the whole solve. ``None`` (default), or not below ``num_seeds``: no pruning. A trade of motion
+            size's line-search mode (``time_line_search``; ``info["time_line_search"]`` is the kept rows') and the
+            whole solve's step scales (``line_search_scales``); ``refine_seeds`` is at most ``prune_seeds``.
+            ``SolveResult.seed_index`` is the seed of the whole solve. ``None`` (default), or not below
+            ``num_seeds``: no pruning. A trade of motion
             quality for speed: measured on an H200 (``ur5_iiwa``, MLP, one problem), 200,000 seeds take 346 ms
             kept to 2,000 after 5 iterations (94 ms with ``mppi_iters=0``) against 1,125 ms, 20,000 seeds 61.5
             against 148 ms; but on ``general`` (24 instances) the motions are 1.012 of the oracle's time against
@@ -197,7 +199,8 @@ class Solver(StagedSolve):
             CPU) the host reads one flag back per window. ``None`` (default): always
             ``lbfgs_iters``. The full count also runs with a torch time term in a CUDA graph
             (torch's capture has no conditional nodes; its eager warm-up, the first solve of a
-            shape, runs the full count too) and when ``lbfgs_iters < 2 * early_exit_every``.
+            shape, runs the full count too) and when ``lbfgs_iters < 2 * early_exit_every`` (with ``prune_seeds``:
+            the kept rows' iterations, ``lbfgs_iters - prune_iters``; the iterations before the pruning always run).
             ``SolveResult.info["lbfgs_iterations"]`` says how many ran (the most any seed ran, fused). In the fused
             solve (``fused``) each seed stops on its own: after a window in which its cost fell by no more than
             ``early_exit * (1 + |cost|)``, so its answer does not depend on the batch; in the staged solve the
@@ -570,6 +573,8 @@ class Solver(StagedSolve):
         K, N, m = len(self.line_search_scales), self.mppi_particles, self.history
         floats = dof * (12 + 2 * m + 6 + N + K * 9) + 6 * dof * K + 4 * K + 32  # per row, both paths' largest
         need = 4 * R * floats + (64 << 20)
+        if self.prune:  # the kept rows' solve of its own (no MPPI buffers)
+            need += 4 * problems * self.prune_seeds * (floats - dof * N)
         dev = self.device
         if dev.is_cuda:
             free = int(dev.free_memory)

@@ -101,7 +101,7 @@ class StagedSolve:
         """``bufs.first_iters`` iterations from a fresh history (``lbfgs_iters``, less those before the pruning);
         with ``early_exit``, windows of ``early_exit_every`` that stop once no problem's best seed improves
         (``wp.capture_while``: a conditional node in a Warp graph, one flag read back a window when eager); the full
-        count inside a torch capture and when ``lbfgs_iters < 2 * early_exit_every``. ``iters``: a fixed count
+        count inside a torch capture and when ``bufs.first_iters < 2 * early_exit_every``. ``iters``: a fixed count
         instead (the refinement, the iterations before the pruning)."""
         S = bufs.rows_per_problem
         bufs.lbfgs.reset()
