@@ -42,8 +42,7 @@ class _Buffers:
         else:
             self.target, self.q_start = share.target, share.q_start
         prune = solver.prune and share is None  # these rows are pruned after a few iterations
-        self.first_iters = solver.prune_iters if prune else solver.lbfgs_iters - (
-            solver.prune_iters if pruned_from is not None else 0)
+        self.first_iters = solver.prune_iters if prune else solver.lbfgs_iters - solver.prune_iters  # (0: no pruning)
         self.q = wp.zeros((R, dof), dtype=wp.float32, device=dev)
         gn = solver.pose_gauss_newton
         self.main = EvalBuffers(R, sysm, dev, True, jacobian=gn)

@@ -351,8 +351,7 @@ class _FusedBuffers:
         sp.scratch_rows, sp.trials, sp.particles = sch.scratch_rows, K, N
         sp.mppi_iters, sp.mppi_key = mppi_iters, s.seed * 7919
         sp.mppi_temperature, sp.mppi_sigma_min, sp.mppi_sigma_max = 0.2, 1e-3, 1.0
-        sp.lbfgs_iters = s.prune_iters if prune else s.lbfgs_iters - (
-            s.prune_iters if pruned_from is not None else 0)
+        sp.lbfgs_iters = s.prune_iters if prune else s.lbfgs_iters - s.prune_iters  # (prune_iters 0: no pruning)
         sp.line_search, sp.c1, sp.max_step = search, 1e-4, s.max_step
         sp.use_jac = int(s.pose_gauss_newton)
         sp.early_exit = -1.0 if s.early_exit is None or prune else float(s.early_exit)

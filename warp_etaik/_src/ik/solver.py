@@ -505,8 +505,8 @@ class Solver(StagedSolve):
             fb.q_start.assign(qs.astype(np.float32))
             self._fused.run(fb, int(absolute), _SELECT[select])
             self._check_starts(fb.start_eval.min_dist.numpy().astype(np.float64), allow_start_in_collision)
-            fin = fb.pruned if fb.pruned is not None else fb
-            res = self._collect(fin, P, top_k, distinct_threshold, kept=fb.kept_rows if fb.pruned is not None else None)
+            fin = self._end(fb)
+            res = self._collect(fb, P, top_k, distinct_threshold)
             self._certify(res, t64, absolute)
             res.compute_time = time.perf_counter() - t0
             res.info = dict(num_seeds=self.num_seeds, problems=P, objective=self.objective, select=select,
@@ -527,8 +527,8 @@ class Solver(StagedSolve):
         bufs.target.assign(tgt)
         bufs.q_start.assign(qs.astype(np.float32))  # the seeds are written on the device (seed_rows_kernel)
         self._run(bufs, int(absolute), _SELECT[select])
-        fin = bufs.pruned if bufs.pruned is not None else bufs
-        res = self._collect(fin, P, top_k, distinct_threshold, kept=bufs.kept_rows if bufs.pruned is not None else None)
+        fin = self._end(bufs)
+        res = self._collect(bufs, P, top_k, distinct_threshold)
         self._certify(res, t64, absolute)
         wp.synchronize_device(self.device)
         res.compute_time = time.perf_counter() - t0
@@ -599,9 +599,15 @@ class Solver(StagedSolve):
                 raise InputError(msg + "; pass allow_start_in_collision=True to solve anyway")
             warnings.warn(msg + "; solving anyway", stacklevel=3)
 
-    def _collect(self, bufs: _Buffers, P: int, top_k: int, thresh: float, kept=None) -> SolveResult:
-        """The result from the buffers of the solve's end (S rows a problem); ``kept``: with the pruning, the
-        (P S,) rows of the whole solve these rows came from (``seed_index`` is the seed of the whole solve)."""
+    @staticmethod
+    def _end(bufs):
+        """The buffers of a solve's end (the refinement, the selection): the kept rows' with the pruning."""
+        return bufs if bufs.pruned is None else bufs.pruned
+
+    def _collect(self, top, P: int, top_k: int, thresh: float) -> SolveResult:
+        """The result of the solve on the buffers ``top`` (either path), read from those of its end (S rows a
+        problem); with the pruning ``seed_index`` maps back to the seed of the whole solve (``top.kept_rows``)."""
+        bufs = self._end(top)
         S, dof = bufs.rows_per_problem, self.system.dof
         G = ksel.Gathered
         g = bufs.gathered.numpy().astype(np.float64)  # one copy back: see gather_best_kernel
@@ -613,8 +619,8 @@ class Solver(StagedSolve):
         res = SolveResult(q=g[:, :dof].copy(), success=col(G.SUCCESS) > 0.5, position_error=col(G.POSITION_ERROR),
                           rotation_error=col(G.ROTATION_ERROR), min_distance=col(G.MIN_DISTANCE), cost=col(G.COST),
                           terms=terms, seed_index=best - np.arange(P) * S)
-        if kept is not None:
-            res.seed_index = kept.numpy()[best].astype(np.int64) - np.arange(P) * self.num_seeds
+        if bufs is not top:
+            res.seed_index = top.kept_rows.numpy()[best].astype(np.int64) - np.arange(P) * self.num_seeds
         if top_k > 1:
             q_all = bufs.q.numpy()
             metric = bufs.metric.numpy().reshape(P, S)
