@@ -1,11 +1,12 @@
 """Rows of a smaller solve: the refinement's (each problem's best distinct rows, gathered and scattered back) and
-the pruning's (each problem's lowest-cost rows, ``Solver(prune_seeds=...)``).
+the pruning's (each problem's lowest-cost rows beside a fixed spread of its seeds, ``Solver(prune_seeds=...)``).
 
 ``top_distinct_kernel`` picks, per problem, ``k`` rows greedily by cost, each more than ``threshold`` (max norm)
 from the rows picked before it; when fewer than ``k`` rows are that far apart, the best remaining rows fill the
-rest. ``lowest_rows_kernel`` keeps each problem's ``k`` rows of lowest cost (by bisection over the costs' order
-keys: at most 35 sweeps of the rows whatever ``k``). ``gather_rows_kernel`` copies the picked rows' joints into the
-smaller solve, ``scatter_rows_kernel`` copies its results back to their rows.
+rest. ``lowest_rows_kernel`` keeps each problem's ``k`` rows of lowest cost, the rows a mask forces counting as
+lowest (by bisection over the costs' order keys: at most 35 sweeps of the rows whatever ``k``).
+``gather_rows_kernel`` copies the picked rows' joints into the smaller solve, ``scatter_rows_kernel`` copies its
+results back to their rows.
 """
 
 import warp as wp
@@ -18,6 +19,7 @@ FREE = wp.constant(0)  # not picked and farther than the threshold from every pi
 NEAR = wp.constant(1)  # not picked, within the threshold of a picked row
 PICKED = wp.constant(2)
 _NONE = wp.constant(3.0e38)  # the key of a row that cannot be picked (a NaN cost counts as 1e38)
+FORCED_KEY = wp.constant(-0x7FFFFFFF - 1)  # the order key of a forced row: below every cost's (cost_key)
 
 
 @wp.kernel
@@ -92,17 +94,29 @@ def cost_key(c: float):
     return b
 
 
+@wp.func
+def row_key(cost: wp.array(dtype=wp.float32), forced: wp.array(dtype=wp.int32), r0: int, s: int):
+    """The order key of seed ``s`` of the problem whose rows start at ``r0``: :data:`FORCED_KEY` if the mask forces
+    it, else its cost's :func:`cost_key`."""
+    key = cost_key(cost[r0 + s])
+    if forced[s] != 0:
+        key = FORCED_KEY
+    return key
+
+
 @wp.kernel
 def lowest_rows_kernel(
     cost: wp.array(dtype=wp.float32),  # (R,) R = P seeds, rows of problem p are p * seeds .. p * seeds + seeds - 1
+    forced: wp.array(dtype=wp.int32),  # (seeds,) 1: every problem keeps this seed whatever its cost (at most k)
     seeds: int,  # rows a problem
     k: int,  # rows to keep a problem (k <= seeds)
     # outputs
     picked: wp.array(dtype=wp.int32),  # (P k,) the kept rows of problem p at p * k .. p * k + k - 1, in row order
 ):
     """Launch ``wp.launch_tiled(dim=[P], block_dim=T)``: a block a problem keeps its ``k`` rows of lowest cost (NaN
-    last; of equal costs the lower rows), listed in row order. Thread t owns the contiguous rows
-    ``t c .. t c + c - 1`` (c = ceil(seeds / T)); the k-th smallest key (:func:`cost_key`) is found by bisection
+    last; of equal costs the lower rows; the ``forced`` seeds first, whatever their cost), listed in row order.
+    Thread t owns the contiguous rows ``t c .. t c + c - 1`` (c = ceil(seeds / T)); the k-th smallest key
+    (:func:`row_key`) is found by bisection
     over the keys (at most 32 counting sweeps, and three more), then each thread writes its kept rows after those of
     the threads before it. Any T (one on the CPU); the result does not depend on T."""
     p, t = wp.tid()
@@ -114,7 +128,7 @@ def lowest_rows_kernel(
     lo = int(0x7FFFFFFF)
     hi = int(-0x7FFFFFFF - 1)
     for s in range(a, e):
-        key = cost_key(cost[r0 + s])
+        key = row_key(cost, forced, r0, s)
         lo = wp.min(lo, key)
         hi = wp.max(hi, key)
     # the smallest key v with count(key <= v) >= k lies in [lo, hi] (int64: no overflow of the midpoint)
@@ -124,7 +138,7 @@ def lowest_rows_kernel(
         mid = lo64 + (hi64 - lo64) // wp.int64(2)
         n = int(0)
         for s in range(a, e):
-            if wp.int64(cost_key(cost[r0 + s])) <= mid:
+            if wp.int64(row_key(cost, forced, r0, s)) <= mid:
                 n += 1
         if wp.tile_extract(wp.tile_sum(wp.tile(n)), 0) >= k:
             hi64 = mid
@@ -134,7 +148,7 @@ def lowest_rows_kernel(
     below = int(0)  # this thread's rows under the k-th key, and at it
     at = int(0)
     for s in range(a, e):
-        key = cost_key(cost[r0 + s])
+        key = row_key(cost, forced, r0, s)
         if key < kth:
             below += 1
         elif key == kth:
@@ -155,7 +169,7 @@ def lowest_rows_kernel(
     out = p * k + before_below + wp.min(before_at, need)
     seen = before_at
     for s in range(a, e):
-        key = cost_key(cost[r0 + s])
+        key = row_key(cost, forced, r0, s)
         keep = int(0)
         if key < kth:
             keep = 1
@@ -223,13 +237,13 @@ def pick_and_gather(cost, q, seeds: int, k: int, threshold: float, flag, picked,
     wp.launch(gather_rows_kernel, dim=(problems * k, q.shape[1]), inputs=[picked, q], outputs=[q_out], device=device)
 
 
-def keep_lowest_and_gather(cost, q, seeds: int, k: int, picked, q_out, device) -> None:
+def keep_lowest_and_gather(cost, q, forced, seeds: int, k: int, picked, q_out, device) -> None:
     """Launch :func:`lowest_rows_kernel` (a block of ``policy.subset_threads`` a problem) and
-    :func:`gather_rows_kernel`: each problem's ``k`` rows of lowest cost of ``q (P seeds, dof)``, in row order, into
-    ``q_out (P k, dof)``, their source rows in ``picked (P k,)``."""
+    :func:`gather_rows_kernel`: each problem's ``k`` rows of lowest cost of ``q (P seeds, dof)``, the seeds of the
+    mask ``forced (seeds,)`` first, in row order, into ``q_out (P k, dof)``, their source rows in ``picked (P k,)``."""
     problems = q.shape[0] // seeds
     wp.launch_tiled(lowest_rows_kernel, dim=[problems], block_dim=policy.subset_threads(seeds, device),
-                    inputs=[cost, seeds, k], outputs=[picked], device=device)
+                    inputs=[cost, forced, seeds, k], outputs=[picked], device=device)
     wp.launch(gather_rows_kernel, dim=(problems * k, q.shape[1]), inputs=[picked, q], outputs=[q_out], device=device)
 
 

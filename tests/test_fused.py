@@ -112,6 +112,27 @@ def test_schedule_does_not_change_answers(ur5_iiwa, monkeypatch):
     np.testing.assert_array_equal(b.q, a.q)
 
 
+def test_schedule_on_a_cuda_device(monkeypatch):
+    """The split of rows over a card of 132 SMs: without the network, items of seeds until every SM's 4 blocks have
+    one, blocks of 256 threads when no SM has more than one item, else 128; with it, one block of 256 an SM."""
+    class Card:
+        is_cuda, sm_count = True, 132
+
+    monkeypatch.setattr(fused_module.wp, "get_device", lambda device=None: Card())
+    plain = dict(trials=4, particles=16, linear=False, mlp=False, device="cuda:0")
+    for rows, group, items, blocks, threads in ((1, 1, 1, 1, 256), (20, 1, 20, 20, 256), (132, 1, 132, 132, 256),
+                                                (133, 1, 133, 133, 128), (528, 1, 528, 528, 128),
+                                                (2000, 4, 500, 500, 128), (200000, 16, 12500, 528, 128)):
+        sch = fused_module.schedule(rows, **plain)
+        assert (sch.group, sch.items, sch.blocks, sch.block_dim) == (group, items, blocks, threads), rows
+        assert sch.scratch_rows >= sch.group * 4
+    for rows in (20, 2000, 200000):
+        sch = fused_module.schedule(rows, **{**plain, "mlp": True})
+        assert sch.block_dim == fused_module.BLOCK_MLP and sch.blocks <= 132
+    monkeypatch.undo()
+    assert fused_module.schedule(20, **{**plain, "device": "cpu"}).block_dim == 1
+
+
 def test_fused_early_exit_stops_and_still_solves(ur5_iiwa):
     target, q_start = _problems(ur5_iiwa, 2, seed=29)
     kw = dict(objective="closed_form", num_seeds=8, device="cpu", fused=True, lbfgs_iters=60)

@@ -1,5 +1,6 @@
-"""The pruning of each problem's seeds after a few L-BFGS iterations (``Solver(prune_seeds=..., prune_iters=...)``,
-``kernels/subset.lowest_rows_kernel``, ``warp-etaik evaluate --prune-seeds/--prune-iters``)."""
+"""The pruning of each problem's seeds after a few L-BFGS iterations (``Solver(prune_seeds=..., prune_iters=...,
+prune_spread=...)``, ``kernels/subset.lowest_rows_kernel``, ``warp-etaik evaluate --prune-seeds/--prune-iters/
+--prune-spread``)."""
 
 import numpy as np
 import pytest
@@ -14,22 +15,30 @@ from warp_etaik.kernels import subset as ksub
 KW = dict(device="cpu", objective="closed_form")
 
 
-def _lowest(cost, seeds, k):
+def _lowest(cost, seeds, k, forced=None):
     """Reference pick: each problem's ``k`` rows of lowest cost (stable: of equal costs the lower row; NaN after
-    everything, +inf included), as absolute rows in row order."""
+    everything, +inf included), the ``forced`` seeds (a (seeds,) mask) before all of them, as absolute rows in row
+    order."""
+    forced = np.zeros(seeds, dtype=bool) if forced is None else np.asarray(forced, dtype=bool)
     out = []
     for p in range(len(cost) // seeds):
         c = cost[p * seeds:(p + 1) * seeds]
-        order = np.lexsort((np.arange(seeds), np.where(np.isnan(c), 0.0, c), np.isnan(c)))
+        order = np.lexsort((np.arange(seeds), np.where(np.isnan(c), 0.0, c), np.isnan(c), ~forced))
         out += sorted(p * seeds + int(i) for i in order[:k])
     return np.array(out, dtype=np.int64)
 
 
-def _pick(cost, seeds, k):
+def _mask(forced, seeds):
+    m = np.zeros(seeds, dtype=np.int32) if forced is None else np.asarray(forced, dtype=np.int32)
+    return wp.array(m, dtype=wp.int32, device="cpu")
+
+
+def _pick(cost, seeds, k, forced=None):
     cost = np.asarray(cost, dtype=np.float32)
     picked = wp.zeros(len(cost) // seeds * k, dtype=wp.int32, device="cpu")
     wp.launch_tiled(ksub.lowest_rows_kernel, dim=[len(cost) // seeds], block_dim=1,
-                    inputs=[wp.array(cost, device="cpu"), seeds, k], outputs=[picked], device="cpu")
+                    inputs=[wp.array(cost, device="cpu"), _mask(forced, seeds), seeds, k], outputs=[picked],
+                    device="cpu")
     return picked.numpy()
 
 
@@ -65,11 +74,15 @@ def test_lowest_rows_with_several_threads_a_block(threads, monkeypatch):
     cost = np.round(rng.normal(0.0, 1.0, P * S), 1).astype(np.float32)  # many ties across the chunks
     cost[rng.random(P * S) < 0.05] = np.nan
     cost[7], cost[S + 3] = -0.0, np.inf
+    forced = rng.random(S) < 0.02
+    forced[[0, S - 1]] = True
     for k in (1, 77, 999, S):
-        picked = wp.zeros(P * k, dtype=wp.int32, device="cpu")
-        wp.launch_tiled(ksub.lowest_rows_kernel, dim=[P], block_dim=threads,
-                        inputs=[wp.array(cost, device="cpu"), S, k], outputs=[picked], device="cpu")
-        np.testing.assert_array_equal(picked.numpy(), _lowest(cost, S, k), err_msg=f"k={k}")
+        for mask in (None, forced if k >= forced.sum() else None):
+            picked = wp.zeros(P * k, dtype=wp.int32, device="cpu")
+            wp.launch_tiled(ksub.lowest_rows_kernel, dim=[P], block_dim=threads,
+                            inputs=[wp.array(cost, device="cpu"), _mask(mask, S), S, k], outputs=[picked],
+                            device="cpu")
+            np.testing.assert_array_equal(picked.numpy(), _lowest(cost, S, k, mask), err_msg=f"k={k}")
 
 
 def test_lowest_rows_random_sizes():
@@ -81,6 +94,29 @@ def test_lowest_rows_random_sizes():
         cost = np.round(rng.normal(0.0, 2.0, P * S), int(rng.integers(0, 3))).astype(np.float32) + np.float32(0.0)
         cost[rng.random(P * S) < 0.1] = np.nan  # (+ 0.0: no -0.0, see test_lowest_rows_negative_zero_ties_zero)
         np.testing.assert_array_equal(_pick(cost, S, k), _lowest(cost, S, k), err_msg=f"P={P} S={S} k={k}")
+
+
+def test_forced_rows_are_kept_whatever_their_cost():
+    """The masked seeds are kept in every problem even with the highest, infinite or NaN costs (and -inf beside
+    them is no lower); the other rows are the lowest of the rest, in row order."""
+    rng = np.random.default_rng(10)
+    P, S = 4, 30
+    cost = rng.uniform(0.0, 1.0, P * S).astype(np.float32)
+    forced = np.zeros(S, dtype=bool)
+    forced[[0, 3, 17, 29]] = True
+    cost[3], cost[S + 17], cost[2 * S + 29] = np.nan, np.inf, 1e30
+    cost[3 * S + 5] = -np.inf  # a row below the forced ones' costs is still kept (k covers it)
+    for k in (4, 5, 11, S):
+        got = _pick(cost, S, k, forced)
+        np.testing.assert_array_equal(got, _lowest(cost, S, k, forced))
+        for p in range(P):
+            rows = got[p * k:(p + 1) * k] - p * S
+            assert set(np.nonzero(forced)[0]) <= set(rows.tolist())
+            assert (np.diff(rows) > 0).all()
+    assert (_pick(cost, S, 4, forced).reshape(P, 4) - np.arange(P)[:, None] * S == [0, 3, 17, 29]).all()
+    rand = rng.random(S) < 0.3  # random masks and sizes against the reference
+    for k in range(int(rand.sum()), S + 1, 3):
+        np.testing.assert_array_equal(_pick(cost, S, k, rand), _lowest(cost, S, k, rand), err_msg=f"k={k}")
 
 
 def test_lowest_rows_negative_zero_ties_zero():
@@ -96,8 +132,11 @@ def test_keep_lowest_and_gather_copies_the_kept_rows():
     q = rng.normal(size=(P * S, dof)).astype(np.float32)
     picked = wp.zeros(P * k, dtype=wp.int32, device="cpu")
     q_out = wp.zeros((P * k, dof), dtype=wp.float32, device="cpu")
-    ksub.keep_lowest_and_gather(wp.array(cost, device="cpu"), wp.array(q, device="cpu"), S, k, picked, q_out, "cpu")
-    exp = _lowest(cost, S, k)
+    forced = np.zeros(S, dtype=bool)
+    forced[[2, 11]] = True
+    ksub.keep_lowest_and_gather(wp.array(cost, device="cpu"), wp.array(q, device="cpu"), _mask(forced, S), S, k,
+                                picked, q_out, "cpu")
+    exp = _lowest(cost, S, k, forced)
     np.testing.assert_array_equal(picked.numpy(), exp)
     np.testing.assert_array_equal(q_out.numpy(), q[exp])
 
@@ -111,10 +150,11 @@ def _record_picks(monkeypatch):
     """The inputs and outputs of every ``keep_lowest_and_gather`` of the solves during the test."""
     calls, orig = [], ksub.keep_lowest_and_gather
 
-    def keep(cost, q, seeds, k, picked, q_out, device):
+    def keep(cost, q, forced, seeds, k, picked, q_out, device):
         c, qq = cost.numpy().copy(), q.numpy().copy()
-        orig(cost, q, seeds, k, picked, q_out, device)
-        calls.append(dict(cost=c, q=qq, seeds=seeds, k=k, picked=picked.numpy().copy(), q_out=q_out.numpy().copy()))
+        orig(cost, q, forced, seeds, k, picked, q_out, device)
+        calls.append(dict(cost=c, q=qq, forced=forced.numpy().astype(bool), seeds=seeds, k=k,
+                          picked=picked.numpy().copy(), q_out=q_out.numpy().copy()))
 
     monkeypatch.setattr(ksub, "keep_lowest_and_gather", keep)
     return calls
@@ -147,11 +187,14 @@ def test_pruning_keeps_each_problems_lowest_rows_after_k_iterations(ur5_iiwa, mo
     q_k, cost_k, _ = _parent(first, P)  # (its final evaluation is the L-BFGS cost: no tie-breaker change, no cull)
     c = calls[0]
     assert (c["seeds"], c["k"]) == (S, N)
+    forced = pruned.prune_forced()
+    np.testing.assert_array_equal(c["forced"], forced)
+    assert forced.sum() == N // 2  # (the default spread, 0.5)
     np.testing.assert_array_equal(c["q"], q_k)
     np.testing.assert_allclose(c["cost"], cost_k, rtol=1e-6)
-    exp = _lowest(c["cost"], S, N)
+    exp = _lowest(c["cost"], S, N, forced)
     np.testing.assert_array_equal(c["picked"], exp)
-    np.testing.assert_array_equal(_lowest(cost_k, S, N), exp)  # (no near tie decides the pick)
+    np.testing.assert_array_equal(_lowest(cost_k, S, N, forced), exp)  # (no near tie decides the pick)
     np.testing.assert_array_equal(c["q_out"], q_k[exp])
     q_parent, cost_parent, kept = _parent(pruned, P)
     np.testing.assert_array_equal(kept, exp)
@@ -327,6 +370,70 @@ def test_refine_seeds_is_clipped_to_the_kept_seeds(ur5_iiwa):
     assert s.refine_seeds == 3 and s.refine_subset and s.refine_warmup == 2
 
 
+def _first_seeds(solver_n, solver_s):
+    """The rows of ``solver_s``'s seed table that hold what ``solver_n`` (a solve of fewer seeds, the same system
+    and settings) starts from: its start, its local seeds and as many Halton seeds (the first ones of each)."""
+    n, S = solver_n.num_seeds, solver_s.num_seeds
+    a, b = solver_n.seed_table(), solver_s.seed_table()
+    first = int(solver_s.include_start)
+    n_local = solver_n.local_end - first
+    rows = list(range(first)) + list(range(first, first + n_local)) + list(
+        range(solver_s.local_end, solver_s.local_end + n - first - n_local))
+    assert len(rows) == n and max(rows) < S
+    np.testing.assert_array_equal(b[first:first + n_local], a[first:first + n_local])  # (the same local offsets)
+    return np.array(rows)
+
+
+def test_prune_forced_is_the_spread_of_a_smaller_solve(ur5_iiwa):
+    """The forced seeds are round(spread N) rows: the start, then local and Halton seeds in the proportion of a
+    solve of that many seeds, the first of each kind; the local ones are that solve's own local seeds."""
+    S, N = 200, 40
+    for spread, n in ((0.5, 20), (0.25, 10), (1.0, 40), (0.51, 20), (0.0, 0)):
+        s = Solver(ur5_iiwa, num_seeds=S, prune_seeds=N, prune_spread=spread, **KW)
+        forced = s.prune_forced()
+        assert forced.shape == (S,) and forced.dtype == bool and forced.sum() == n, spread
+        np.testing.assert_array_equal(s.prune_mask.numpy(), forced.astype(np.int32))
+        if n:
+            small = Solver(ur5_iiwa, num_seeds=n, **KW)
+            np.testing.assert_array_equal(np.nonzero(forced)[0], _first_seeds(small, s))
+            assert forced[0] and small.local_end - 1 == int(forced[1:s.local_end].sum())
+    plain = Solver(ur5_iiwa, num_seeds=S, **KW)  # no pruning: no forced seed
+    assert not plain.prune_forced().any()
+    pose = Solver(ur5_iiwa, num_seeds=S, prune_seeds=N, **{**KW, "objective": "none"})  # no local seeds
+    f = pose.prune_forced()
+    assert pose.local_end == 1 and f.sum() == 20 and f[:20].all()
+    few = Solver(ur5_iiwa, num_seeds=24, prune_seeds=20, prune_spread=1.0, local_seeds=0.1, **KW)
+    f = few.prune_forced()  # Halton seeds run out (21 after 3 local ones): the local seeds fill in
+    assert few.local_end == 3 and f.sum() == 20
+    assert f[:3].all() and f[3:].sum() == 17
+    nostart = Solver(ur5_iiwa, num_seeds=S, prune_seeds=N, include_start=False, **KW)
+    f = nostart.prune_forced()
+    assert f.sum() == 20 and f[:10].all() and not f[10:nostart.local_end].any()
+
+
+def test_the_spread_is_kept_and_changes_the_answers(ur5_iiwa, monkeypatch):
+    """With the default spread the forced seeds are among the kept rows of every problem whatever their cost; with
+    0 the pick is the lowest costs alone (another pick), and both answers reach the pose."""
+    P, S, N = 2, 40, 8
+    target, q_start = _problems(ur5_iiwa, P, seed=171)
+    calls = _record_picks(monkeypatch)
+    kw = dict(num_seeds=S, lbfgs_iters=8, refine_iters=0, prune_seeds=N, prune_iters=3, **KW)
+    a = Solver(ur5_iiwa, **kw).solve(target, q_start)
+    b = Solver(ur5_iiwa, prune_spread=0.0, **kw).solve(target, q_start)
+    (ca, cb) = calls
+    assert ca["forced"].sum() == N // 2 and not cb["forced"].any()
+    for p in range(P):
+        kept = set((ca["picked"][p * N:(p + 1) * N] - p * S).tolist())
+        assert set(np.nonzero(ca["forced"])[0].tolist()) <= kept
+    np.testing.assert_array_equal(cb["picked"], _lowest(cb["cost"], S, N))
+    assert (ca["picked"] != cb["picked"]).any()
+    for r in (a, b):
+        assert r.success.all()
+        rel = ur5_iiwa.relative_pose(r.q)
+        assert np.linalg.norm(rel[:, :3] - target[:, :3], axis=1).max() < 1e-3
+    assert warp_etaik.PRUNE_SPREAD == SolverConfig().prune_spread == 0.5
+
+
 def test_bad_prune_values(ur5_iiwa):
     for bad in (0, -2, 2.5, "8"):
         with pytest.raises((InputError, TypeError), match="prune_seeds"):
@@ -336,6 +443,11 @@ def test_bad_prune_values(ur5_iiwa):
     for bad in (-1, 1.5, "2"):
         with pytest.raises((InputError, TypeError), match="prune_iters"):
             SolverConfig(prune_iters=bad)
+    for bad in (-0.1, 1.5, float("nan"), float("inf"), "0.5"):
+        with pytest.raises((InputError, TypeError), match="prune_spread"):
+            SolverConfig(prune_spread=bad)
+        with pytest.raises((InputError, TypeError), match="prune_spread"):
+            Solver(ur5_iiwa, num_seeds=16, prune_seeds=4, prune_spread=bad, **KW)
     for iters in (8, 9, 40):  # the kept seeds would get no iterations of their own
         with pytest.raises(InputError, match=rf"prune_iters \({iters}\) must be less than lbfgs_iters \(8\)"):
             Solver(ur5_iiwa, num_seeds=16, lbfgs_iters=8, prune_seeds=4, prune_iters=iters, **KW)
@@ -358,7 +470,7 @@ def test_prune_iters_zero_picks_from_the_seeds_after_mppi(ur5_iiwa, monkeypatch,
     q0, c0, _ = _parent(first, P)
     np.testing.assert_array_equal(calls[0]["q"], q0)
     np.testing.assert_allclose(calls[0]["cost"], c0, rtol=1e-6)
-    np.testing.assert_array_equal(calls[0]["picked"], _lowest(c0, S, N))
+    np.testing.assert_array_equal(calls[0]["picked"], _lowest(c0, S, N, calls[0]["forced"]))
     assert (r.info["prune_iters"], r.info["lbfgs_iterations"]) == (0, 5)
 
 
@@ -390,10 +502,17 @@ def test_evaluate_prune_settings():
 
     assert EvalConfig().prune_iters == warp_etaik.PRUNE_ITERS and EvalConfig().prune_seeds is None
     assert _SETTING_DEFAULTS["prune_iters"] == warp_etaik.PRUNE_ITERS and _SETTING_DEFAULTS["prune_seeds"] is None
+    assert EvalConfig().prune_spread == warp_etaik.PRUNE_SPREAD and _SETTING_DEFAULTS["prune_spread"] == 0.0
     cfg = resolve_config(EvalConfig(device="cpu", prune_seeds=8, prune_iters=34))  # the fewest default 35: allowed
-    assert (cfg.prune_seeds, cfg.prune_iters) == (8, 34)
-    assert "--prune-seeds 8 --prune-iters 34" in _command_line(cfg)
-    assert "--prune" not in _command_line(resolve_config(EvalConfig(device="cpu")))
+    assert (cfg.prune_seeds, cfg.prune_iters, cfg.prune_spread) == (8, 34, 0.5)
+    assert "--prune-seeds 8 --prune-iters 34 --prune-spread 0.5" in _command_line(cfg)
+    cfg = resolve_config(EvalConfig(device="cpu", prune_seeds=8, prune_spread=0.0))
+    assert "--prune-seeds 8 --prune-iters 5 --prune-spread 0" in _command_line(cfg)
+    plain = resolve_config(EvalConfig(device="cpu", prune_spread=0.3))  # without pruning: the earlier reports' value
+    assert "--prune" not in _command_line(plain) and plain.prune_spread == 0.0
+    for bad in (-0.5, 1.01, float("nan")):
+        with pytest.raises(ValueError, match="--prune-spread must be a fraction in"):
+            resolve_config(EvalConfig(device="cpu", prune_seeds=8, prune_spread=bad))
 
 
 def test_evaluate_refuses_a_negative_prune_iters_alone():
@@ -404,8 +523,9 @@ def test_evaluate_refuses_a_negative_prune_iters_alone():
 
 
 def test_evaluate_resumes_a_report_without_the_prune_settings(tmp_path):
-    """A report written before --prune-seeds/--prune-iters existed ran without pruning: a run at the defaults
-    resumes it (its rows are kept), a run with pruning is refused, naming the setting."""
+    """A report written before --prune-seeds/--prune-iters/--prune-spread existed ran without pruning: a run at the
+    defaults resumes it (its rows are kept), a run with pruning is refused, naming the setting; a report of pruned
+    rows from before --prune-spread (the lowest costs alone) is resumed with --prune-spread 0 only."""
     import json
     from dataclasses import asdict
 
@@ -420,15 +540,27 @@ def test_evaluate_resumes_a_report_without_the_prune_settings(tmp_path):
     cfg, new = report()
     specs = row_specs(cfg, False)
     old = json.loads(json.dumps(new))
-    for key in ("prune_seeds", "prune_iters"):
+    for key in ("prune_seeds", "prune_iters", "prune_spread"):
         del old["settings"][key]
     old["rows"] = [dict(key=specs[0].key, spec=json.loads(json.dumps(asdict(specs[0]))))]
     path = tmp_path / "results.json"
     path.write_text(json.dumps(old))
     assert list(_resumed_rows(str(path), new, specs)) == [specs[0].key]
-    _, pruning = report(prune_seeds=2)
+    _, pruning = report(prune_seeds=2, prune_spread=0.0)
     with pytest.raises(ValueError, match=r"other settings \(prune_seeds\)"):
         _resumed_rows(str(path), pruning, specs)
+    _, pruning = report(prune_seeds=2)
+    with pytest.raises(ValueError, match=r"other settings \(prune_seeds, prune_spread\)"):
+        _resumed_rows(str(path), pruning, specs)
     _, other = report(prune_seeds=2, prune_iters=3)
-    with pytest.raises(ValueError, match=r"other settings \(prune_iters, prune_seeds\)"):
+    with pytest.raises(ValueError, match=r"other settings \(prune_iters, prune_seeds, prune_spread\)"):
         _resumed_rows(str(path), other, specs)
+    _, pruned = report(prune_seeds=2, prune_spread=0.0)
+    was = json.loads(json.dumps(pruned))
+    del was["settings"]["prune_spread"]  # a pruned report of before the spread
+    was["rows"] = old["rows"]
+    path.write_text(json.dumps(was))
+    assert list(_resumed_rows(str(path), pruned, specs)) == [specs[0].key]
+    _, spread = report(prune_seeds=2)
+    with pytest.raises(ValueError, match=r"other settings \(prune_spread\)"):
+        _resumed_rows(str(path), spread, specs)

@@ -6,7 +6,7 @@ first, then tool-robot joints; SI units throughout.
 
 from ._src.core.errors import EtaikError, InputError, InputTypeError
 from ._src.core.versions import __version__ as __version__
-from ._src.ik.config import PRUNE_ITERS, LineSearch, Objective, Select, SolverConfig
+from ._src.ik.config import PRUNE_ITERS, PRUNE_SPREAD, LineSearch, Objective, Select, SolverConfig
 from ._src.ik.costs import CostJointLimits, CostPose, CostSphereCollision, Weights
 from ._src.ik.result import SolveResult
 from ._src.ik.solver import REFINE_ITERS, Solver
@@ -43,6 +43,7 @@ __all__ = [
     "ObstacleSphere",
     "RobotModel",
     "PRUNE_ITERS",
+    "PRUNE_SPREAD",
     "REFINE_ITERS",
     "SolveResult",
     "Solver",

@@ -147,7 +147,7 @@ def _run_eta(system, spec: RowSpec, inst: dict, cfg: EvalConfig, models: dict, l
                     mppi_iters=cfg.mppi_iters, lbfgs_iters=cfg.lbfgs_iters,
                     refine_iters=None if spec.objective == "distance" else cfg.refine_iters,  # (no tie-breaker)
                     refine_seeds=cfg.refine_seeds, refine_warmup=cfg.refine_warmup, prune_seeds=cfg.prune_seeds,
-                    prune_iters=cfg.prune_iters,
+                    prune_iters=cfg.prune_iters, prune_spread=cfg.prune_spread,
                     weights=w, device=cfg.device,
                     seed=cfg.seed, include_start=spec.include_start, position_tolerance=cfg.position_tolerance,
                     rotation_tolerance=cfg.rotation_tolerance)
@@ -237,7 +237,7 @@ def _add_collision_free_times(system, row: RowResult, inst: dict, cfg: EvalConfi
 _RESUME_IGNORED = ("out", "progress", "resume", "workers", "log", "threads", "oracle", "oracle_seeds", "oracle_iters",
                    "oracle_refine_iters", "oracle_top_k", "oracle_cache", "oracle_instances")
 #: settings added after reports were written, at the value every earlier run had
-_SETTING_DEFAULTS = {"refine_warmup": 0, "prune_seeds": None, "prune_iters": 5}
+_SETTING_DEFAULTS = {"refine_warmup": 0, "prune_seeds": None, "prune_iters": 5, "prune_spread": 0.0}
 
 
 def _row_from_json(rj: dict, spec: RowSpec) -> RowResult:
@@ -475,6 +475,9 @@ def add_evaluate_arguments(p) -> None:
                         "iterations (default: no pruning)")
     p.add_argument("--prune-iters", type=int, default=EvalConfig.prune_iters,
                    help="with --prune-seeds: the L-BFGS iterations every seed runs before the pruning (default 5)")
+    p.add_argument("--prune-spread", type=float, default=EvalConfig.prune_spread,
+                   help="with --prune-seeds: the fraction of the kept seeds that are a fixed spread of the seeds, "
+                        "kept whatever their cost (default 0.5; 0: the lowest costs alone)")
     p.add_argument("--mppi-iters", type=int, default=EvalConfig.mppi_iters, help="MPPI iterations of ETA-IK")
     p.add_argument("--objectives", nargs="+", default=list(EvalConfig.objectives),
                    help="ETA-IK objectives of the general experiment")
@@ -539,7 +542,7 @@ def run_evaluate(args) -> int:
     cfg = EvalConfig(experiment=args.experiment, instances=args.instances,
                      seeds=tuple(args.seeds) if args.seeds else None, lbfgs_iters=args.lbfgs_iters,
                      refine_iters=args.refine_iters, refine_seeds=args.refine_seeds, refine_warmup=args.refine_warmup,
-                     prune_seeds=args.prune_seeds, prune_iters=args.prune_iters,
+                     prune_seeds=args.prune_seeds, prune_iters=args.prune_iters, prune_spread=args.prune_spread,
                      mppi_iters=args.mppi_iters, objectives=tuple(args.objectives),
                      newton_seeds=tuple(args.newton_seeds), newton_iters=args.newton_iters,
                      distance_weight=args.distance_weight, time_weight=args.time_weight,

@@ -93,8 +93,10 @@ class EvalConfig:
         refine_seeds: Rows a problem the refinement runs on (``Solver(refine_seeds=...)``; ``None``: the solver's).
         refine_warmup: With ``refine_seeds``, the refinement's iterations on every row before the pick
             (``Solver(refine_warmup=...)``; default 0).
-        prune_seeds, prune_iters: ETA-IK rows of more seeds keep each instance's best ``prune_seeds`` after
-            ``prune_iters`` L-BFGS iterations (``Solver(prune_seeds=..., prune_iters=...)``; ``None``: no pruning).
+        prune_seeds, prune_iters, prune_spread: ETA-IK rows of more seeds keep each instance's best
+            ``prune_seeds`` after ``prune_iters`` L-BFGS iterations, a fraction ``prune_spread`` of them a fixed
+            spread of the seeds (``Solver(prune_seeds=..., prune_iters=..., prune_spread=...)``; ``None``: no
+            pruning).
         objectives: ETA-IK objectives of the ``general`` experiment.
         newton_seeds: Seed counts of the ``newton.ik`` rows (``general``; empty: no Newton rows).
         newton_iters: LM iterations of ``newton.ik``.
@@ -137,6 +139,7 @@ class EvalConfig:
     refine_warmup: int = 0
     prune_seeds: int | None = None
     prune_iters: int = 5  # warp_etaik.PRUNE_ITERS
+    prune_spread: float = 0.5  # warp_etaik.PRUNE_SPREAD
     mppi_iters: int = 4
     objectives: tuple[str, ...] = ("distance", "closed_form", "mlp")
     newton_seeds: tuple[int, ...] = (1, 2000)
@@ -258,8 +261,13 @@ def resolve_config(cfg: EvalConfig) -> EvalConfig:
                              f"({refine}, --refine-iters)")
     if (cfg.prune_seeds is not None and int(cfg.prune_seeds) < 1) or int(cfg.prune_iters) < 0:
         raise ValueError("--prune-seeds must be >= 1 and --prune-iters >= 0")
+    spread = float(cfg.prune_spread)
+    if not (0.0 <= spread <= 1.0):  # (NaN too)
+        raise ValueError(f"--prune-spread must be a fraction in [0, 1], got {cfg.prune_spread}")
     if cfg.prune_seeds is None:
-        new["prune_iters"] = EvalConfig.prune_iters  # (changes no row: kept at the default, as resumes compare it)
+        # (change no row: kept at the values reports written before these settings have, as resumes compare them)
+        new["prune_iters"] = EvalConfig.prune_iters
+        new["prune_spread"] = 0.0
     else:
         # the L-BFGS iterations of the rows: --iters, else the solver's fewest default (35, for time objectives)
         first = 35 if new["lbfgs_iters"] is None else int(new["lbfgs_iters"])
@@ -322,7 +330,8 @@ def _command_line(cfg: EvalConfig) -> str:
     if cfg.refine_warmup:
         parts.append(f"--refine-warmup {cfg.refine_warmup}")
     if cfg.prune_seeds is not None:
-        parts.append(f"--prune-seeds {cfg.prune_seeds} --prune-iters {cfg.prune_iters}")
+        parts.append(f"--prune-seeds {cfg.prune_seeds} --prune-iters {cfg.prune_iters} "
+                     f"--prune-spread {cfg.prune_spread:g}")
     if cfg.experiment == "general":
         parts += ["--objectives " + " ".join(cfg.objectives),
                   "--newton-seeds " + " ".join(map(str, cfg.newton_seeds)), f"--newton-iters {cfg.newton_iters}"]

@@ -23,7 +23,8 @@ from ..time.time_model import TimeModel
 from ..time.time_terms import TimeTerm, TimeTermClosedForm, TimeTermDistance
 from .costs import Weights
 
-__all__ = ["PRUNE_ITERS", "REFINE_DISTINCT", "LineSearch", "Objective", "Select", "SolverConfig", "make_time_term"]
+__all__ = ["PRUNE_ITERS", "PRUNE_SPREAD", "REFINE_DISTINCT", "LineSearch", "Objective", "Select", "SolverConfig",
+           "make_time_term"]
 
 
 class Objective(StrEnum):
@@ -57,6 +58,10 @@ REFINE_DISTINCT = 0.05
 #: L-BFGS iterations every seed runs before the pruning keeps each problem's best ``prune_seeds`` (the default of
 #: ``SolverConfig.prune_iters``)
 PRUNE_ITERS = 5
+#: The fraction of the rows the pruning keeps that are a fixed spread of each problem's seeds (the start, the first
+#: local seeds and the first Halton seeds, as a solve of that many seeds would start them) whatever their cost (the
+#: default of ``SolverConfig.prune_spread``; the rest are the lowest-cost rows)
+PRUNE_SPREAD = 0.5
 
 def _enum(cls, name: str, v):
     try:
@@ -78,8 +83,9 @@ class SolverConfig:
             line_search_scales (``None`` or step scales > 0), history, max_step [rad], polish_iters,
             time_line_search (a :class:`LineSearch`), distance_regularization, refine_iters (``None``: the solver's
             default), refine_regularization (a fraction in [0, 1]), refine_seeds (``None``: every seed; else >= 1),
-            refine_warmup (>= 0), prune_seeds (``None``: no pruning; else >= 1), prune_iters (>= 0), use_graph,
-            overlap_time_term, early_exit, early_exit_every, pose_gauss_newton, fused.
+            refine_warmup (>= 0), prune_seeds (``None``: no pruning; else >= 1), prune_iters (>= 0), prune_spread
+            (a fraction in [0, 1]), use_graph, overlap_time_term, early_exit, early_exit_every, pose_gauss_newton,
+            fused.
     """
 
     objective: object = Objective.DISTANCE
@@ -107,6 +113,7 @@ class SolverConfig:
     refine_warmup: int = 0
     prune_seeds: int | None = None
     prune_iters: int = PRUNE_ITERS
+    prune_spread: float = PRUNE_SPREAD
     use_graph: bool | None = None
     overlap_time_term: bool | None = None
     early_exit: float | None = None
@@ -138,6 +145,7 @@ class SolverConfig:
             check_real("local_seeds", self.local_seeds, upper=1.0, what="None or a fraction in [0, 1]")
         check_real("distance_regularization", self.distance_regularization)
         check_real("refine_regularization", self.refine_regularization, upper=1.0, what="a fraction in [0, 1]")
+        check_real("prune_spread", self.prune_spread, upper=1.0, what="a fraction in [0, 1]")
         if self.early_exit is not None:
             check_real("early_exit", self.early_exit, what="None or a finite number >= 0")
         check_bool("include_start", self.include_start)

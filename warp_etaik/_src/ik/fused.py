@@ -41,8 +41,11 @@ __all__ = ["FusedSolve", "Schedule", "fused_time_kind", "mlp_precision", "networ
 
 #: Threads a block on CUDA: with the time network (its tile products and their shared memory, one block an SM) ...
 BLOCK_MLP = 256
-#: ... and without it.
+#: ... and without it: 128 threads when several blocks share an SM, 256 when every block has an SM of its own (at
+#: most one work item an SM: few seeds), where the per-row items (sphere centres, sphere pairs) are spread over
+#: twice the threads (256 threads of at most 255 registers each fit an SM's 65,536).
 BLOCK_PLAIN = 128
+BLOCK_PLAIN_FEW = 256
 #: Rows (M) of the network's tile products (16: with 32 the tiles of a 256-wide network in half precision need
 #: 254,464 bytes of shared memory a block, more than an H100's 232,448), and the weight rows (TK) a shared-memory
 #: chunk holds at most for half (a whole 256-wide layer: 132 KiB with its row padding) and for single precision
@@ -92,7 +95,8 @@ def schedule(rows: int, *, trials: int, particles: int, linear: bool, mlp: bool,
     With the network, a work item's trials (or, with the linear line search, its accepted points) fill one tile
     product of :data:`MLP_ROWS` rows at most, and on CUDA the items are made smaller until every SM has one
     (few seeds: one seed an SM); one block an SM runs (its shared memory), taking items in turn. Without the
-    network the items are smaller and several blocks share an SM. The CPU runs one block over all items.
+    network the items are smaller and several blocks share an SM, or, when there are no more items than SMs, each
+    block of :data:`BLOCK_PLAIN_FEW` threads has one to itself. The CPU runs one block over all items.
     """
     dev = wp.get_device(device)
     cuda = dev.is_cuda
@@ -112,7 +116,13 @@ def schedule(rows: int, *, trials: int, particles: int, linear: bool, mlp: bool,
         scratch = max(MLP_ROWS, -(-stage // MLP_ROWS) * MLP_ROWS)
     else:
         scratch = max(stage, min(group * particles, PLAIN_STAGE_ROWS))
-    return Schedule(group, items, blocks, scratch, (BLOCK_MLP if mlp else BLOCK_PLAIN) if cuda else 1)
+    if not cuda:
+        threads = 1
+    elif mlp:
+        threads = BLOCK_MLP
+    else:
+        threads = BLOCK_PLAIN_FEW if items <= sms else BLOCK_PLAIN
+    return Schedule(group, items, blocks, scratch, threads)
 
 
 #: Shared memory a block may use on CUDA [bytes] (the opt-in maximum of the CUDA programming guide), by compute
@@ -254,8 +264,8 @@ class FusedSolve:
         self._kernel(bufs, tables, arm_split)
         kept = bufs.pruned
         if kept is not None:  # each problem's best prune_seeds rows finish the solve
-            ksub.keep_lowest_and_gather(bufs.state.cost, bufs.state.q, bufs.seeds, kept.seeds, bufs.kept_rows,
-                                        kept.state.q, dev)
+            ksub.keep_lowest_and_gather(bufs.state.cost, bufs.state.q, s.prune_mask, bufs.seeds, kept.seeds,
+                                        bufs.kept_rows, kept.state.q, dev)
             self._kernel(kept, tables, arm_split)
             bufs = kept
         self._finish(bufs, tables, arm_split, select)

@@ -175,22 +175,29 @@ class Solver(StagedSolve):
             problem: 23.9 / 26.2 / 26.4 ms against 31.0 ms at 2,000 seeds and 715 / 782 / 840 ms against 1,110 ms
             at 200,000 (BENCHMARKS.md, "The refinement").
         prune_seeds: Keep only each problem's ``prune_seeds`` best seeds after the first ``prune_iters`` L-BFGS
-            iterations: every seed runs the seeding, MPPI and those iterations; then the rows of lowest cost (ties to
-            the lower seed) run the rest of the solve (the other ``lbfgs_iters - prune_iters`` iterations from a
-            fresh history, the polish, the refinement, the selection) as a solve of ``prune_seeds`` seeds, with that
-            size's line-search mode (``time_line_search``; ``info["time_line_search"]`` is the kept rows') and the
-            whole solve's step scales (``line_search_scales``); ``refine_seeds`` is at most ``prune_seeds``.
-            ``SolveResult.seed_index`` is the seed of the whole solve. ``None`` (default), or not below
-            ``num_seeds``: no pruning. A trade of motion
-            quality for speed: measured on an H200 (``ur5_iiwa``, MLP, one problem), 200,000 seeds take 346 ms
-            kept to 2,000 after 5 iterations (94 ms with ``mppi_iters=0``) against 1,125 ms, 20,000 seeds 61.5
-            against 148 ms; but on ``general`` (24 instances) the motions are 1.012 of the oracle's time against
-            1.001 at 200,000 seeds and 1.011 against 1.004 at 20,000, slower than 2,000 seeds alone (1.007): the
-            cost after a few iterations ranks seeds by how near the pose they are, not by how fast they end
-            (BENCHMARKS.md, "The pruning").
+            iterations: every seed runs the seeding, MPPI and those iterations; then a fixed spread of the seeds
+            (``prune_spread``) and the other rows of lowest cost (ties to the lower seed) run the rest of the solve (the
+            other ``lbfgs_iters - prune_iters`` iterations from a fresh history, the polish, the refinement, the
+            selection) as a solve of ``prune_seeds`` seeds, with that size's line-search mode (``time_line_search``;
+            ``info["time_line_search"]`` is the kept rows') and the whole solve's step scales (``line_search_scales``);
+            ``refine_seeds`` is at most ``prune_seeds``. ``SolveResult.seed_index`` is the seed of the whole solve.
+            ``None`` (default), or not below ``num_seeds``: no pruning. A trade of motion quality for speed: measured on
+            an H200 (``ur5_iiwa``, MLP, one problem), 200,000 seeds take 346 ms kept to 2,000 after 5 iterations (94 ms
+            with ``mppi_iters=0``) against 1,125 ms, 20,000 seeds 61.5 against 148 ms; but on ``general`` (24 instances)
+            the motions are 1.012 of the oracle's time against 1.001 at 200,000 seeds and 1.011 against 1.004 at 20,000,
+            slower than 2,000 seeds alone (1.007): the cost after a few iterations ranks seeds by how near the pose they
+            are, not by how fast they end (BENCHMARKS.md, "The pruning").
         prune_iters: With ``prune_seeds``, the L-BFGS iterations every seed runs before the pruning (default
             :data:`~warp_etaik.PRUNE_ITERS`, 5; 0: right after MPPI, by the cost there); less than
             ``lbfgs_iters``.
+        prune_spread: With ``prune_seeds``, the fraction of the kept rows that are kept whatever their cost: the
+            first ``round(prune_spread * prune_seeds)`` seeds of a solve of that many seeds (the start, the first
+            local seeds and the first Halton seeds, split as ``local_seeds`` splits a solve;
+            :meth:`prune_forced`), so that the kept rows still cover the joint space where the cost after a few
+            iterations only ranks by how near the pose a seed is. Default :data:`~warp_etaik.PRUNE_SPREAD`, 0.5;
+            0: the rows of lowest cost alone. Measured on the CPU (``dual_franka``, closed form, 20,000 seeds kept
+            to 2,000): 1.0049 of the unpruned solve's TOPPRA time with 0.5 against 1.0080 by the cost alone
+            (2,000 seeds without the pruning: 1.0090; BENCHMARKS.md, "The pruning").
         early_exit: Stop L-BFGS early: the iterations run in windows of ``early_exit_every``, and
             the solve stops after a window in which no problem's best seed lowered its cost by more
             than ``early_exit * (1 + |cost|)`` (relative; ``lbfgs_iters`` stays the maximum). The check
@@ -324,6 +331,9 @@ class Solver(StagedSolve):
         if self.prune and self.prune_iters >= self.lbfgs_iters:
             raise InputError(f"prune_iters ({self.prune_iters}) must be less than lbfgs_iters ({self.lbfgs_iters}): "
                              "the kept seeds need iterations of their own")
+        self.prune_spread = float(c.prune_spread)
+        #: (num_seeds,) int32 on the device: 1 for the seeds the pruning keeps whatever their cost (prune_forced)
+        self.prune_mask = wp.array(self.prune_forced().astype(np.int32), dtype=wp.int32, device=self.device)
         finish = self.prune_seeds  # the rows a problem of the solve's end (the refinement, the selection)
         self.refine_seeds = finish if c.refine_seeds is None else min(finish, int(c.refine_seeds))
         #: the refinement runs on each problem's refine_seeds best rows, not on all of them
@@ -387,6 +397,28 @@ class Solver(StagedSolve):
                 raise RuntimeError(f"only {total} of {n} Halton seeds are collision-free for {sysm.name!r}")
             self._seeds = np.concatenate(got)[:n]
         return self._seeds
+
+    def prune_forced(self) -> np.ndarray:
+        """(num_seeds,) bool: the seeds the pruning keeps whatever their cost (``prune_spread``): of ``n =
+        round(prune_spread * prune_seeds)`` rows, the start (``include_start``), then local and Halton seeds split
+        as a solve of ``n`` seeds splits them (``local_seeds``), each the first of its kind (when one kind runs
+        out, the other fills in). All False without the pruning."""
+        S = self.num_seeds
+        out = np.zeros(S, dtype=bool)
+        if not self.prune:
+            return out
+        n = min(int(math.floor(self.prune_spread * self.prune_seeds + 0.5)), self.prune_seeds)
+        first = int(self.include_start) if n > 0 else 0
+        out[:first] = True
+        rest = n - first
+        local_have, global_have = self.local_end - int(self.include_start), S - self.local_end
+        n_local = min(int(math.floor(self.local_seeds * rest + 0.5)), local_have)
+        n_global = min(rest - n_local, global_have)
+        n_local = min(rest - n_global, local_have)
+        start = int(self.include_start)
+        out[start:start + n_local] = True
+        out[self.local_end:self.local_end + n_global] = True
+        return out
 
     def seed_table(self) -> np.ndarray:
         """(num_seeds, dof) float32, the table the kernels start the seeds from (``kernels.seeds``): the Halton
