@@ -218,8 +218,8 @@ class StagedSolve:
         if bufs.pruned is not None:  # the first iterations on every seed, then each problem's best prune_seeds
             self._lbfgs(bufs, params, iters=self.prune_iters)
             kept = bufs.pruned
-            ksub.keep_lowest_and_gather(bufs.main.cost, bufs.q, self.prune_mask, bufs.rows_per_problem, kept.rows_per_problem,
-                                        bufs.kept_rows, kept.q, self.device)
+            ksub.keep_lowest_and_gather(bufs.main.cost, bufs.q, self.prune_mask, bufs.rows_per_problem,
+                                        kept.rows_per_problem, bufs.kept_rows, kept.q, self.device)
             self._finish(kept, params, mode, select)
             bufs.overlapped = self._forked
             return
