@@ -113,18 +113,18 @@ def test_schedule_does_not_change_answers(ur5_iiwa, monkeypatch):
 
 
 def test_schedule_on_a_cuda_device(monkeypatch):
-    """The split of rows over a card of 132 SMs: without the network, items of seeds until every SM's 4 blocks have
-    one, blocks of 256 threads when no SM has more than one item, else 128; with it, one block of 256 an SM."""
+    """The split of rows over a card of 132 SMs: without the network, items of up to 16 seeds (64 staged rows of 4
+    trials), smaller only until every SM has one, on at most 2 blocks of 128 threads an SM; with it, one block of
+    256 an SM."""
     class Card:
         is_cuda, sm_count = True, 132
 
     monkeypatch.setattr(fused_module.wp, "get_device", lambda device=None: Card())
     plain = dict(trials=4, particles=16, linear=False, mlp=False, device="cuda:0")
-    for rows, group, items, blocks, threads in ((1, 1, 1, 1, 256), (20, 1, 20, 20, 256), (132, 1, 132, 132, 256),
-                                                (133, 1, 133, 133, 128), (528, 1, 528, 528, 128),
-                                                (2000, 4, 500, 500, 128), (200000, 16, 12500, 528, 128)):
+    for rows, group, items, blocks in ((1, 1, 1, 1), (20, 1, 20, 20), (132, 1, 132, 132), (133, 2, 67, 67),
+                                       (528, 4, 132, 132), (2000, 16, 125, 125), (200000, 16, 12500, 264)):
         sch = fused_module.schedule(rows, **plain)
-        assert (sch.group, sch.items, sch.blocks, sch.block_dim) == (group, items, blocks, threads), rows
+        assert (sch.group, sch.items, sch.blocks, sch.block_dim) == (group, items, blocks, 128), rows
         assert sch.scratch_rows >= sch.group * 4
     for rows in (20, 2000, 200000):
         sch = fused_module.schedule(rows, **{**plain, "mlp": True})

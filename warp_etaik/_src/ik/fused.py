@@ -41,11 +41,10 @@ __all__ = ["FusedSolve", "Schedule", "fused_time_kind", "mlp_precision", "networ
 
 #: Threads a block on CUDA: with the time network (its tile products and their shared memory, one block an SM) ...
 BLOCK_MLP = 256
-#: ... and without it: 128 threads when several blocks share an SM, 256 when every block has an SM of its own (at
-#: most one work item an SM: few seeds), where the per-row items (sphere centres, sphere pairs) are spread over
-#: twice the threads (256 threads of at most 255 registers each fit an SM's 65,536).
+#: ... and without it, whatever the seeds: blocks of 256 threads, where each block has an SM of its own (20 or 32
+#: seeds) and its per-row items spread over twice the threads, took 1.22x the time of 128 (closed form, 20 and 32
+#: seeds of `ur5_iiwa`, H100; BENCHMARKS.md, "Fused solve").
 BLOCK_PLAIN = 128
-BLOCK_PLAIN_FEW = 256
 #: Rows (M) of the network's tile products (16: with 32 the tiles of a 256-wide network in half precision need
 #: 254,464 bytes of shared memory a block, more than an H100's 232,448), and the weight rows (TK) a shared-memory
 #: chunk holds at most for half (a whole 256-wide layer: 132 KiB with its row padding) and for single precision
@@ -57,8 +56,13 @@ MLP_CHUNK_SINGLE = 64
 MLP_CHUNK_CPU = 64
 #: Rows a block stages at once without the network (MPPI particles are evaluated in chunks of at most this many).
 PLAIN_STAGE_ROWS = 64
-#: Blocks an SM takes without the network (scratch in global memory; a guess for the launch size, not a limit).
-PLAIN_BLOCKS_PER_SM = 4
+#: Blocks an SM takes without the network, each taking work items in turn. The items are made as large as
+#: ``PLAIN_STAGE_ROWS`` allows before they are made fewer than the SMs: a block's seeds share its per-block chains
+#: (a seed's step, its time term, the FK chain products run a thread a row, in parallel over the item's rows).
+#: Measured (closed form, `ur5_iiwa`, one problem, H100; BENCHMARKS.md, "Fused solve"): 2,000 seeds in 25.1 ms with
+#: items of 16 seeds on 125 blocks against 41.2 ms with 4 seeds on 500 (the earlier rule: items small enough for 4
+#: blocks an SM) and 78-147 ms with 2 or 1; 20,000 seeds in 164 ms on 2 blocks an SM against 175 on 4 and 183 on 1.
+PLAIN_BLOCKS_PER_SM = 2
 
 
 def fused_time_kind(time_term) -> int | None:
@@ -95,8 +99,8 @@ def schedule(rows: int, *, trials: int, particles: int, linear: bool, mlp: bool,
     With the network, a work item's trials (or, with the linear line search, its accepted points) fill one tile
     product of :data:`MLP_ROWS` rows at most, and on CUDA the items are made smaller until every SM has one
     (few seeds: one seed an SM); one block an SM runs (its shared memory), taking items in turn. Without the
-    network the items are smaller and several blocks share an SM, or, when there are no more items than SMs, each
-    block of :data:`BLOCK_PLAIN_FEW` threads has one to itself. The CPU runs one block over all items.
+    network the items are as large (up to :data:`PLAIN_STAGE_ROWS` staged rows) and made smaller only until every
+    SM has one, and :data:`PLAIN_BLOCKS_PER_SM` blocks share an SM. The CPU runs one block over all items.
     """
     dev = wp.get_device(device)
     cuda = dev.is_cuda
@@ -107,7 +111,7 @@ def schedule(rows: int, *, trials: int, particles: int, linear: bool, mlp: bool,
     else:
         g_max = max(1, PLAIN_STAGE_ROWS // trials)
         slots = sms * PLAIN_BLOCKS_PER_SM
-    group = min(g_max, max(1, math.ceil(rows / slots))) if cuda else g_max
+    group = min(g_max, max(1, math.ceil(rows / sms))) if cuda else g_max
     group = max(1, min(group, rows))
     items = math.ceil(rows / group)
     blocks = min(items, slots) if cuda else 1
@@ -116,13 +120,7 @@ def schedule(rows: int, *, trials: int, particles: int, linear: bool, mlp: bool,
         scratch = max(MLP_ROWS, -(-stage // MLP_ROWS) * MLP_ROWS)
     else:
         scratch = max(stage, min(group * particles, PLAIN_STAGE_ROWS))
-    if not cuda:
-        threads = 1
-    elif mlp:
-        threads = BLOCK_MLP
-    else:
-        threads = BLOCK_PLAIN_FEW if items <= sms else BLOCK_PLAIN
-    return Schedule(group, items, blocks, scratch, threads)
+    return Schedule(group, items, blocks, scratch, (BLOCK_MLP if mlp else BLOCK_PLAIN) if cuda else 1)
 
 
 #: Shared memory a block may use on CUDA [bytes] (the opt-in maximum of the CUDA programming guide), by compute
