@@ -183,21 +183,23 @@ class Solver(StagedSolve):
             ``refine_seeds`` is at most ``prune_seeds``. ``SolveResult.seed_index`` is the seed of the whole solve.
             ``None`` (default), or not below ``num_seeds``: no pruning. A trade of motion quality for speed: measured on
             an H200 (``ur5_iiwa``, MLP, one problem), 200,000 seeds take 346 ms kept to 2,000 after 5 iterations (94 ms
-            with ``mppi_iters=0``) against 1,125 ms, 20,000 seeds 61.5 against 148 ms; but on ``general`` (24 instances)
-            the motions are 1.012 of the oracle's time against 1.001 at 200,000 seeds and 1.011 against 1.004 at 20,000,
-            slower than 2,000 seeds alone (1.007): the cost after a few iterations ranks seeds by how near the pose they
-            are, not by how fast they end (BENCHMARKS.md, "The pruning").
+            with ``mppi_iters=0``) against 1,125 ms, 20,000 seeds 61.5 against 148 ms; on ``general`` (24 instances,
+            H100) the motions are 1.008 of the oracle's time at 200,000 seeds kept to 2,000 against 1.001 unpruned, and
+            1.008 at 20,000 against 1.004, no faster than 2,000 seeds alone (1.007): the cost after a few iterations
+            ranks seeds by how near the pose they are, not by how fast they end (BENCHMARKS.md, "The pruning").
         prune_iters: With ``prune_seeds``, the L-BFGS iterations every seed runs before the pruning (default
             :data:`~warp_etaik.PRUNE_ITERS`, 5; 0: right after MPPI, by the cost there); less than
             ``lbfgs_iters``.
-        prune_spread: With ``prune_seeds``, the fraction of the kept rows that are kept whatever their cost: the
-            first ``round(prune_spread * prune_seeds)`` seeds of a solve of that many seeds (the start, the first
-            local seeds and the first Halton seeds, split as ``local_seeds`` splits a solve;
-            :meth:`prune_forced`), so that the kept rows still cover the joint space where the cost after a few
-            iterations only ranks by how near the pose a seed is. Default :data:`~warp_etaik.PRUNE_SPREAD`, 0.5;
-            0: the rows of lowest cost alone. Measured on the CPU (``dual_franka``, closed form, 20,000 seeds kept
-            to 2,000): 1.0049 of the unpruned solve's TOPPRA time with 0.5 against 1.0080 by the cost alone
-            (2,000 seeds without the pruning: 1.0090; BENCHMARKS.md, "The pruning").
+        prune_spread: With ``prune_seeds``, the fraction of the kept rows that are kept whatever their cost: the first
+            ``round(prune_spread * prune_seeds)`` seeds of a solve of that many seeds (the start, the first local seeds
+            and the first Halton seeds, split as ``local_seeds`` splits a solve; :meth:`prune_forced`), so that the kept
+            rows still cover the joint space where the cost after a few iterations only ranks by how near the pose a
+            seed is. Default :data:`~warp_etaik.PRUNE_SPREAD`, 0.5; 0: the rows of lowest cost alone. Measured on
+            ``general`` (MLP, 24 instances; H100, the cost alone on an H200): 1.008 of the oracle's time at 200,000
+            seeds kept to 2,000 and at 20,000 kept to 2,000, against 1.012 and 1.011 by the cost alone; on the CPU
+            (``dual_franka``, closed form, 16 problems, 20,000 seeds kept to 2,000) 1.0036 of the unpruned solve's
+            TOPPRA time against 1.0063 by the cost alone and 1.0067 for 2,000 seeds without the pruning (BENCHMARKS.md,
+            "The pruning").
         early_exit: Stop L-BFGS early: the iterations run in windows of ``early_exit_every``, and
             the solve stops after a window in which no problem's best seed lowered its cost by more
             than ``early_exit * (1 + |cost|)`` (relative; ``lbfgs_iters`` stays the maximum). The check
