@@ -113,9 +113,9 @@ def test_schedule_does_not_change_answers(ur5_iiwa, monkeypatch):
 
 
 def test_schedule_on_a_cuda_device(monkeypatch):
-    """The split of rows over a card of 132 SMs: without the network, items of up to 16 seeds (64 staged rows of 4
-    trials), smaller only until every SM has one, on at most 2 blocks of 128 threads an SM; with it, one block of
-    256 an SM."""
+    """The split of rows over a card of 132 SMs: without the network, items of ceil(rows / 132) seeds up to 16 (64
+    staged rows of 4 trials), at most one item an SM until they are full, on at most 2 blocks of 128 threads an
+    SM; with it, one block of 256 an SM."""
     class Card:
         is_cuda, sm_count = True, 132
 

@@ -315,16 +315,18 @@ def test_pruned_fused_and_staged_agree_and_ignore_the_batch(dual_franka, refine_
         np.testing.assert_array_equal(two.seed_index[::-1], batch.seed_index)
 
 
-@pytest.mark.parametrize("fused", [True, False])
-def test_a_start_that_solves_is_kept_and_chosen(ur5_iiwa, fused):
+@pytest.mark.parametrize("fused, spread", [(True, 0.0), (False, 0.0), (True, 0.5)])
+def test_a_start_that_solves_is_kept_and_chosen(ur5_iiwa, fused, spread):
     """With include_start, a problem whose start already reaches the target (no motion) keeps seed 0 and
-    returns it, at any position in the batch (seed_index 0, not its row in the kept or the whole rows)."""
+    returns it, at any position in the batch (seed_index 0, not its row in the kept or the whole rows); by its
+    cost alone (spread 0) or forced (the spread's first seed)."""
     P, S, N = 3, 24, 5
     target, q_start = _problems(ur5_iiwa, P, seed=141)
     target[1] = ur5_iiwa.relative_pose(q_start[1:2])[0]
     target[2] = ur5_iiwa.relative_pose(q_start[2:3])[0]
     s = Solver(ur5_iiwa, num_seeds=S, lbfgs_iters=8, refine_iters=4, prune_seeds=N, prune_iters=3,
-               include_start=True, fused=fused, **KW)
+               prune_spread=spread, include_start=True, fused=fused, **KW)
+    assert s.prune_forced()[0] == (spread > 0)
     r = s.solve(target, q_start)
     _, _, kept = _parent(s, P)
     assert kept[N] == S and kept[2 * N] == 2 * S  # the starts' rows are kept (their cost is the lowest)
@@ -341,6 +343,7 @@ def test_info_defaults_and_no_pruning_when_keeping_every_seed(ur5_iiwa):
     assert not plain.prune and plain.prune_seeds == S and plain.prune_iters == 0
     a = plain.solve(target, q_start)
     assert (a.info["prune_seeds"], a.info["prune_iters"], a.info["lbfgs_iterations"]) == (S, 0, 6)
+    assert a.info["prune_spread"] == 0.0 and plain.prune_spread == 0.0
     for n in (S, S + 1, 1000):  # every seed kept: no pruning, the same solve bit for bit
         s = Solver(ur5_iiwa, prune_seeds=n, prune_iters=3, **kw)
         assert not s.prune and s.prune_seeds == S and s.prune_iters == 0
@@ -371,8 +374,9 @@ def test_refine_seeds_is_clipped_to_the_kept_seeds(ur5_iiwa):
 
 
 def _first_seeds(solver_n, solver_s):
-    """The rows of ``solver_s``'s seed table that hold what ``solver_n`` (a solve of fewer seeds, the same system
-    and settings) starts from: its start, its local seeds and as many Halton seeds (the first ones of each)."""
+    """The rows of ``solver_s``'s seed table that a spread of ``solver_n.num_seeds`` forces: its start, its first
+    local seeds (the same offsets as ``solver_n``'s, checked) and its first Halton seeds, as many of each as
+    ``solver_n`` (a solve of that many seeds, the same settings) has."""
     n, S = solver_n.num_seeds, solver_s.num_seeds
     a, b = solver_n.seed_table(), solver_s.seed_table()
     first = int(solver_s.include_start)
@@ -385,10 +389,11 @@ def _first_seeds(solver_n, solver_s):
 
 
 def test_prune_forced_is_the_spread_of_a_smaller_solve(ur5_iiwa):
-    """The forced seeds are round(spread N) rows: the start, then local and Halton seeds in the proportion of a
-    solve of that many seeds, the first of each kind; the local ones are that solve's own local seeds."""
+    """The forced seeds are spread N rows (rounded half up, at most N - 1 below a spread of 1): the start, then local
+    and Halton seeds as many as a solve of that many seeds has, the first of each kind; the local ones are that
+    solve's own local seeds."""
     S, N = 200, 40
-    for spread, n in ((0.5, 20), (0.25, 10), (1.0, 40), (0.51, 20), (0.0, 0)):
+    for spread, n in ((0.5, 20), (0.25, 10), (1.0, 40), (0.51, 20), (0.0, 0), (0.99, 39), (0.9999, 39)):
         s = Solver(ur5_iiwa, num_seeds=S, prune_seeds=N, prune_spread=spread, **KW)
         forced = s.prune_forced()
         assert forced.shape == (S,) and forced.dtype == bool and forced.sum() == n, spread
@@ -403,9 +408,12 @@ def test_prune_forced_is_the_spread_of_a_smaller_solve(ur5_iiwa):
     f = pose.prune_forced()
     assert pose.local_end == 1 and f.sum() == 20 and f[:20].all()
     few = Solver(ur5_iiwa, num_seeds=24, prune_seeds=20, prune_spread=1.0, local_seeds=0.1, **KW)
-    f = few.prune_forced()  # Halton seeds run out (21 after 3 local ones): the local seeds fill in
+    f = few.prune_forced()  # the start, both local seeds (a 20-seed solve has 2), 17 of the 21 Halton ones
     assert few.local_end == 3 and f.sum() == 20
-    assert f[:3].all() and f[3:].sum() == 17
+    assert f[:20].all() and not f[20:].any()
+    for kept, n in ((1, 0), (2, 1), (3, 2), (5, 3), (6, 3)):  # small N: halves up, one row at least by its cost
+        f = Solver(ur5_iiwa, num_seeds=S, prune_seeds=kept, **KW).prune_forced()
+        assert f.sum() == n and (n == 0 or f[0]), kept
     nostart = Solver(ur5_iiwa, num_seeds=S, prune_seeds=N, include_start=False, **KW)
     f = nostart.prune_forced()
     assert f.sum() == 20 and f[:10].all() and not f[10:nostart.local_end].any()
@@ -413,7 +421,7 @@ def test_prune_forced_is_the_spread_of_a_smaller_solve(ur5_iiwa):
 
 def test_the_spread_is_kept_and_changes_the_answers(ur5_iiwa, monkeypatch):
     """With the default spread the forced seeds are among the kept rows of every problem whatever their cost; with
-    0 the pick is the lowest costs alone (another pick), and both answers reach the pose."""
+    0 the pick is the lowest costs alone (another pick), both solves reach the pose, and info says the spread."""
     P, S, N = 2, 40, 8
     target, q_start = _problems(ur5_iiwa, P, seed=171)
     calls = _record_picks(monkeypatch)
@@ -427,6 +435,7 @@ def test_the_spread_is_kept_and_changes_the_answers(ur5_iiwa, monkeypatch):
         assert set(np.nonzero(ca["forced"])[0].tolist()) <= kept
     np.testing.assert_array_equal(cb["picked"], _lowest(cb["cost"], S, N))
     assert (ca["picked"] != cb["picked"]).any()
+    assert (a.info["prune_spread"], b.info["prune_spread"]) == (0.5, 0.0)
     for r in (a, b):
         assert r.success.all()
         rel = ur5_iiwa.relative_pose(r.q)

@@ -58,9 +58,9 @@ REFINE_DISTINCT = 0.05
 #: L-BFGS iterations every seed runs before the pruning keeps each problem's best ``prune_seeds`` (the default of
 #: ``SolverConfig.prune_iters``)
 PRUNE_ITERS = 5
-#: The fraction of the rows the pruning keeps that are a fixed spread of each problem's seeds (the start, the first
-#: local seeds and the first Halton seeds, as a solve of that many seeds would start them) whatever their cost (the
-#: default of ``SolverConfig.prune_spread``; the rest are the lowest-cost rows)
+#: The fraction of the rows the pruning keeps that are a fixed spread of each problem's seeds (the start and the
+#: solve's first local and first Halton seeds, as many of each as a solve of that many seeds has) whatever their
+#: cost (the default of ``SolverConfig.prune_spread``; the rest are the lowest-cost rows)
 PRUNE_SPREAD = 0.5
 
 def _enum(cls, name: str, v):

@@ -42,8 +42,8 @@ __all__ = ["FusedSolve", "Schedule", "fused_time_kind", "mlp_precision", "networ
 #: Threads a block on CUDA: with the time network (its tile products and their shared memory, one block an SM) ...
 BLOCK_MLP = 256
 #: ... and without it, whatever the seeds: blocks of 256 threads, where each block has an SM of its own (20 or 32
-#: seeds) and its per-row items spread over twice the threads, took 1.22x the time of 128 (closed form, 20 and 32
-#: seeds of `ur5_iiwa`, H100; BENCHMARKS.md, "Fused solve").
+#: seeds) and its per-row items spread over twice the threads, took 1.22x and 1.25x the time of 128 (closed form,
+#: 20 and 32 seeds of `ur5_iiwa`, H100; BENCHMARKS.md, "Fused solve").
 BLOCK_PLAIN = 128
 #: Rows (M) of the network's tile products (16: with 32 the tiles of a 256-wide network in half precision need
 #: 254,464 bytes of shared memory a block, more than an H100's 232,448), and the weight rows (TK) a shared-memory
@@ -56,12 +56,13 @@ MLP_CHUNK_SINGLE = 64
 MLP_CHUNK_CPU = 64
 #: Rows a block stages at once without the network (MPPI particles are evaluated in chunks of at most this many).
 PLAIN_STAGE_ROWS = 64
-#: Blocks an SM takes without the network, each taking work items in turn. The items are made as large as
-#: ``PLAIN_STAGE_ROWS`` allows before they are made fewer than the SMs: a block's seeds share its per-block chains
-#: (a seed's step, its time term, the FK chain products run a thread a row, in parallel over the item's rows).
-#: Measured (closed form, `ur5_iiwa`, one problem, H100; BENCHMARKS.md, "Fused solve"): 2,000 seeds in 25.1 ms with
-#: items of 16 seeds on 125 blocks against 41.2 ms with 4 seeds on 500 (the earlier rule: items small enough for 4
-#: blocks an SM) and 78-147 ms with 2 or 1; 20,000 seeds in 164 ms on 2 blocks an SM against 175 on 4 and 183 on 1.
+#: Blocks an SM takes without the network, each taking work items in turn. An item holds ``ceil(rows / SMs)``
+#: seeds (at most what ``PLAIN_STAGE_ROWS`` staged rows hold): at most one item an SM until the items are full. A
+#: block's seeds share its per-block chains (a seed's step, its time term, the FK chain products run a thread a row,
+#: in parallel over the item's rows). Measured (closed form, `ur5_iiwa`, one problem, H100; BENCHMARKS.md, "Fused
+#: solve"): 2,000 seeds in 25.1 ms with items of 16 seeds on 125 blocks against 41.2 ms with 4 seeds on 500 (the
+#: earlier rule: items small enough for 4 blocks an SM) and 78-144 ms with 2 or 1; 20,000 seeds (items of 32) in 164
+#: ms on 2 blocks an SM against 175 on 4 and 183 on 1. Sizes between 132 and 2,000 rows were not timed.
 PLAIN_BLOCKS_PER_SM = 2
 
 
@@ -99,8 +100,9 @@ def schedule(rows: int, *, trials: int, particles: int, linear: bool, mlp: bool,
     With the network, a work item's trials (or, with the linear line search, its accepted points) fill one tile
     product of :data:`MLP_ROWS` rows at most, and on CUDA the items are made smaller until every SM has one
     (few seeds: one seed an SM); one block an SM runs (its shared memory), taking items in turn. Without the
-    network the items are as large (up to :data:`PLAIN_STAGE_ROWS` staged rows) and made smaller only until every
-    SM has one, and :data:`PLAIN_BLOCKS_PER_SM` blocks share an SM. The CPU runs one block over all items.
+    network an item holds ``ceil(rows / SMs)`` seeds, at most what :data:`PLAIN_STAGE_ROWS` staged rows hold (at
+    most one item an SM until the items are full), and :data:`PLAIN_BLOCKS_PER_SM` blocks share an SM. The CPU
+    runs one block over all items.
     """
     dev = wp.get_device(device)
     cuda = dev.is_cuda

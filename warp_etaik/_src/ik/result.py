@@ -35,9 +35,10 @@ class SolveResult:
             ``time_line_search`` (the mode ``"auto"`` chose), ``overlap_time_term``,
             ``lbfgs_iterations`` (those that ran), ``refine_iterations``, ``refine_seeds`` and ``refine_warmup`` (the
             refinement's iterations, rows a problem and iterations on every row before the pick; 0 without it),
-            ``prune_seeds`` and ``prune_iters`` (the seeds a problem kept after the pruning's iterations;
-            ``num_seeds`` and 0 without it), ``fused`` (the one-launch path ran) and, fused, ``schedule`` (how the
-            seeds were split over blocks: the fields of :class:`warp_etaik._src.ik.fused.Schedule`).
+            ``prune_seeds``, ``prune_iters`` and ``prune_spread`` (the seeds a problem kept after the pruning's
+            iterations, and the fraction of them kept whatever their cost; ``num_seeds``, 0 and 0 without it),
+            ``fused`` (the one-launch path ran) and, fused, ``schedule`` (how the seeds were split over blocks: the
+            fields of :class:`warp_etaik._src.ik.fused.Schedule`).
     """
 
     q: np.ndarray

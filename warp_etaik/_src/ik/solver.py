@@ -183,23 +183,25 @@ class Solver(StagedSolve):
             ``refine_seeds`` is at most ``prune_seeds``. ``SolveResult.seed_index`` is the seed of the whole solve.
             ``None`` (default), or not below ``num_seeds``: no pruning. A trade of motion quality for speed: measured on
             an H200 (``ur5_iiwa``, MLP, one problem), 200,000 seeds take 346 ms kept to 2,000 after 5 iterations (94 ms
-            with ``mppi_iters=0``) against 1,125 ms, 20,000 seeds 61.5 against 148 ms; on ``general`` (24 instances,
-            H100) the motions are 1.008 of the oracle's time at 200,000 seeds kept to 2,000 against 1.001 unpruned, and
-            1.008 at 20,000 against 1.004, no faster than 2,000 seeds alone (1.007): the cost after a few iterations
-            ranks seeds by how near the pose they are, not by how fast they end (BENCHMARKS.md, "The pruning").
+            with ``mppi_iters=0``) against 1,125 ms, 20,000 seeds 61.5 against 148 ms; on ``general`` (24 instances) the
+            motions are 1.008 of the oracle's time at 200,000 seeds kept to 2,000 (H100) against 1.001 unpruned (H200),
+            and 1.008 at 20,000 against 1.004, no faster than 2,000 seeds alone (1.007, H200): the cost after a few
+            iterations ranks seeds by how near the pose they are, not by how fast they end (BENCHMARKS.md, "The
+            pruning").
         prune_iters: With ``prune_seeds``, the L-BFGS iterations every seed runs before the pruning (default
             :data:`~warp_etaik.PRUNE_ITERS`, 5; 0: right after MPPI, by the cost there); less than
             ``lbfgs_iters``.
-        prune_spread: With ``prune_seeds``, the fraction of the kept rows that are kept whatever their cost: the first
-            ``round(prune_spread * prune_seeds)`` seeds of a solve of that many seeds (the start, the first local seeds
-            and the first Halton seeds, split as ``local_seeds`` splits a solve; :meth:`prune_forced`), so that the kept
-            rows still cover the joint space where the cost after a few iterations only ranks by how near the pose a
-            seed is. Default :data:`~warp_etaik.PRUNE_SPREAD`, 0.5; 0: the rows of lowest cost alone. Measured on
-            ``general`` (MLP, 24 instances; H100, the cost alone on an H200): 1.008 of the oracle's time at 200,000
-            seeds kept to 2,000 and at 20,000 kept to 2,000, against 1.012 and 1.011 by the cost alone; on the CPU
-            (``dual_franka``, closed form, 16 problems, 20,000 seeds kept to 2,000) 1.0036 of the unpruned solve's
-            TOPPRA time against 1.0063 by the cost alone and 1.0067 for 2,000 seeds without the pruning (BENCHMARKS.md,
-            "The pruning").
+        prune_spread: With ``prune_seeds``, the fraction of the kept rows that are kept whatever their cost
+            (:meth:`prune_forced`): ``prune_spread * prune_seeds`` of them, rounded half up (at most ``prune_seeds - 1``
+            below 1), are the start and this solve's first local and first Halton seeds, as many of each as a solve of
+            that many seeds has (``local_seeds``), so that the kept rows still cover the joint space where the cost
+            after a few iterations only ranks by how near the pose a seed is. Default :data:`~warp_etaik.PRUNE_SPREAD`,
+            0.5; 0: the rows of lowest cost alone. Measured on ``general`` (MLP, 24 instances): 1.008 of the oracle's
+            time at 200,000 seeds kept to 2,000 and at 20,000 kept to 2,000 (H100), against 1.012 and 1.011 by the cost
+            alone (H200); on the CPU (``dual_franka``, closed form, 16 problems) 20,000 seeds kept to 2,000: 1.0036 of
+            the unpruned solve's TOPPRA time against 1.0063 by the cost alone and 1.0067 for 2,000 seeds without the
+            pruning, but 2,000 kept to 200: 1.0065 against 1.0049 and 1.0042, within the spread of 16 problems
+            (BENCHMARKS.md, "The pruning").
         early_exit: Stop L-BFGS early: the iterations run in windows of ``early_exit_every``, and
             the solve stops after a window in which no problem's best seed lowered its cost by more
             than ``early_exit * (1 + |cost|)`` (relative; ``lbfgs_iters`` stays the maximum). The check
@@ -333,7 +335,7 @@ class Solver(StagedSolve):
         if self.prune and self.prune_iters >= self.lbfgs_iters:
             raise InputError(f"prune_iters ({self.prune_iters}) must be less than lbfgs_iters ({self.lbfgs_iters}): "
                              "the kept seeds need iterations of their own")
-        self.prune_spread = float(c.prune_spread)
+        self.prune_spread = float(c.prune_spread) if self.prune else 0.0
         #: (num_seeds,) int32 on the device: 1 for the seeds the pruning keeps whatever their cost (prune_forced)
         self.prune_mask = wp.array(self.prune_forced().astype(np.int32), dtype=wp.int32, device=self.device)
         finish = self.prune_seeds  # the rows a problem of the solve's end (the refinement, the selection)
@@ -401,24 +403,25 @@ class Solver(StagedSolve):
         return self._seeds
 
     def prune_forced(self) -> np.ndarray:
-        """(num_seeds,) bool: the seeds the pruning keeps whatever their cost (``prune_spread``): of ``n =
-        round(prune_spread * prune_seeds)`` rows, the start (``include_start``), then local and Halton seeds split
-        as a solve of ``n`` seeds splits them (``local_seeds``), each the first of its kind (when one kind runs
-        out, the other fills in). All False without the pruning."""
+        """(num_seeds,) bool: the seeds the pruning keeps whatever their cost (``prune_spread``): ``n`` rows,
+        ``prune_spread * prune_seeds`` rounded half up and, below a spread of 1, at most ``prune_seeds - 1`` (so
+        that the cost picks at least one row): the start (``include_start``), then this solve's first local seeds
+        and its first Halton seeds, as many of each as a solve of ``n`` seeds has (``local_seeds``; the local
+        ones are that solve's own, the Halton ones a contiguous run of the same sequence). All False without the
+        pruning."""
         S = self.num_seeds
         out = np.zeros(S, dtype=bool)
         if not self.prune:
             return out
-        n = min(int(math.floor(self.prune_spread * self.prune_seeds + 0.5)), self.prune_seeds)
+        N = self.prune_seeds
+        n = min(int(math.floor(self.prune_spread * N + 0.5)), N if self.prune_spread >= 1.0 else N - 1)
         first = int(self.include_start) if n > 0 else 0
         out[:first] = True
         rest = n - first
-        local_have, global_have = self.local_end - int(self.include_start), S - self.local_end
-        n_local = min(int(math.floor(self.local_seeds * rest + 0.5)), local_have)
-        n_global = min(rest - n_local, global_have)
-        n_local = min(rest - n_global, local_have)
-        start = int(self.include_start)
-        out[start:start + n_local] = True
+        n_local = int(math.floor(self.local_seeds * rest + 0.5))  # (local_end - first rounds the same way, S > n)
+        n_global = rest - n_local
+        assert n_local <= self.local_end - first and n_global <= S - self.local_end
+        out[first:first + n_local] = True
         out[self.local_end:self.local_end + n_global] = True
         return out
 
@@ -549,7 +552,8 @@ class Solver(StagedSolve):
                             lbfgs_iterations=self.prune_iters + int(fin.state.iterations.numpy()[0]),
                             refine_iterations=self.refine_iters, refine_seeds=self._refined_rows(),
                             refine_warmup=self.refine_warmup, prune_seeds=self.prune_seeds,
-                            prune_iters=self.prune_iters, fused=True, schedule=dataclasses.asdict(fb.schedule))
+                            prune_iters=self.prune_iters, prune_spread=self.prune_spread, fused=True,
+                            schedule=dataclasses.asdict(fb.schedule))
             return res
         self._check_starts(self._start_distances(qs), allow_start_in_collision)
 
@@ -572,6 +576,7 @@ class Solver(StagedSolve):
                         lbfgs_iterations=self.prune_iters + self._iterations_run(fin),
                         refine_iterations=self.refine_iters, refine_seeds=self._refined_rows(),
                         refine_warmup=self.refine_warmup, prune_seeds=self.prune_seeds, prune_iters=self.prune_iters,
+                        prune_spread=self.prune_spread,
                         fused=False)
         return res
 
