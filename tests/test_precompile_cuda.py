@@ -104,3 +104,35 @@ def test_precompile_cuda_cache_layout(tmp_path):
         names = tar.getnames()
     assert f"{wp.config.version}/{plain['id']}/{plain['id']}.sm90.cubin" in names
 
+
+
+FUSED = textwrap.dedent('''
+    from warp_etaik import Solver, load_system
+
+    s = load_system("ur5_iiwa")
+    Solver(s, objective="closed_form", num_seeds=4, fused=True, device="cpu")
+    Solver(s, objective="mlp", time_model="ur5_iiwa-toppra", num_seeds=4, fused=True, device="cpu")
+''')
+
+
+def test_precompile_names_the_fused_kernels_cuda_variants(tmp_path):
+    """Building a fused solver on the CPU names the kernel it launches on CUDA: the closed form's at 128 threads a
+    block and the network's half-precision variant (another module than the CPU's float32 one) at 256, not the
+    CPU's one-thread blocks (``--check``: nothing is compiled)."""
+    from warp_etaik import Solver, load_system
+    from warp_etaik._src.ik import fused
+    from warp_etaik.kernels import solve as ksolve
+
+    (tmp_path / "script.py").write_text(FUSED)
+    p = _run(tmp_path, "--check")
+    lines = [line for line in p.stderr.splitlines() if line.startswith("[precompile]")]
+    found = {(line.split()[2], int(line.split("block_dim=")[1].split()[0])) for line in lines}
+    plain = ksolve.solve_kernel(dof=13)[0].module
+    assert (plain.get_module_identifier(block_dim=fused.BLOCK_PLAIN), 128) in found, lines
+    mlp = [ident for ident, bd in found if "_mlp_" in ident]
+    assert len(mlp) == 1 and "float16" in mlp[0] and (mlp[0], fused.BLOCK_MLP) in found, lines
+    cpu = Solver(load_system("ur5_iiwa"), objective="mlp", time_model="ur5_iiwa-toppra", num_seeds=4, fused=True,
+                 device="cpu")
+    assert "float32" in cpu._fused.kernel.module.name and cpu._fused.kernel.module.name not in mlp[0]
+    (kernel, bd), = cpu._fused.cuda_kernels()
+    assert bd == 256 and kernel.module.get_module_identifier(block_dim=256) == mlp[0]

@@ -10,7 +10,10 @@ A fresh GPU machine compiles every module on first use: Warp's own kernels about
 with every item, objective and block variant at 20 rows) and, each time a Warp module is loaded for the CPU,
 compiles the same module for ``sm_<arch>`` with NVRTC, at the block size the same launch has on CUDA, into
 ``<cache>/<warp version>/<module id>/``: where Warp looks for it on a GPU machine run with
-``WARP_CACHE_PATH=<cache>``. There the loads print ``(cached)`` instead of ``(compiled)``. A module whose hash
+``WARP_CACHE_PATH=<cache>``. There the loads print ``(cached)`` instead of ``(compiled)``. The fused solve's
+kernel (``Solver(fused=True)``) runs with one thread a block on the CPU and, with the time network, in another
+precision on CUDA: each fused solver the script builds also compiles the variant it launches on CUDA
+(``FusedSolve.cuda_kernels``: 128 threads a block, 256 and half precision with the network). A module whose hash
 differs on the GPU (another Warp or Newton version, other sources, another block size) is compiled there as
 usual, so a stale cache costs only its carry (``--pack``: about 1 MB of xz for 17 MB of cubins).
 
@@ -137,6 +140,20 @@ class CudaPrecompiler:
             return out
 
         context.Module.load = load
+        # the project's fused solve launches its kernel with one thread a block on the CPU and with its own block
+        # size (and, with the time network, another precision) on CUDA: compile those variants when it is built
+        from warp_etaik._src.ik import fused
+
+        self._fused_init = fused.FusedSolve.__init__
+        init_orig = self._fused_init
+
+        def fused_init(solve, *args, **kwargs):
+            init_orig(solve, *args, **kwargs)
+            if solve.device.is_cpu:
+                for kernel, bd in solve.cuda_kernels():
+                    hook._after_cpu_load(kernel.module, int(bd))
+
+        fused.FusedSolve.__init__ = fused_init
         context.launch = warp.launch = scoped(self._orig["launch"])
         context.launch_tiled = warp.launch_tiled = scoped(self._orig["launch_tiled"])
         return self
@@ -145,7 +162,10 @@ class CudaPrecompiler:
         import warp
         from warp._src import context
 
+        from warp_etaik._src.ik import fused
+
         o = self._orig
+        fused.FusedSolve.__init__ = self._fused_init
         context.Module.load, context.launch, context.launch_tiled = o["load"], o["launch"], o["launch_tiled"]
         warp.launch, warp.launch_tiled = o["wp_launch"], o["wp_launch_tiled"]
         return False

@@ -237,6 +237,18 @@ class FusedSolve:
         self._buffers: dict[tuple, _FusedBuffers] = {}
         self.graphs: dict = {}
 
+    def cuda_kernels(self) -> list[tuple]:
+        """``[(kernel, block_dim)]``: the fused kernel as this solve launches it on a CUDA device (the network's
+        variant at :func:`mlp_precision`'s CUDA precision, sized for an sm_90 block's shared memory), whatever
+        the solver's own device: what ``tools/precompile_cuda.py`` compiles ahead of a GPU run from the CPU."""
+        s = self.solver
+        if self.net is None:
+            kernel, _ = ksolve.solve_kernel(dof=s.system.dof, profile=self.profile)
+            return [(kernel, BLOCK_PLAIN)]
+        key = network_key(self.net.model, cuda=True, precision=mlp_precision(s.time_term, None, cuda=True))
+        kernel, _ = ksolve.solve_kernel(dof=s.system.dof, mlp=key, profile=self.profile)
+        return [(kernel, BLOCK_MLP)]
+
     def line_search(self, seeds: int) -> int:
         mode = self.solver.line_search_for(seeds)
         return {"exact": ksolve.SEARCH_EXACT, "values": ksolve.SEARCH_VALUES, "linear": ksolve.SEARCH_LINEAR}[mode]
@@ -315,10 +327,11 @@ class FusedSolve:
         wp.capture_launch(graph)
 
 
-def mlp_precision(term, device) -> str:
+def mlp_precision(term, device, *, cuda: bool | None = None) -> str:
     """The fused network's precision: ``"fp32"`` on the CPU; on CUDA ``"fp16"`` (half inputs, float32 accumulation)
-    for the term's ``"auto"``, else its ``"fp32"``, ``"tf32"`` (``"bf16"`` is computed in half precision)."""
-    if not device.is_cuda:
+    for the term's ``"auto"``, else its ``"fp32"``, ``"tf32"`` (``"bf16"`` is computed in half precision).
+    ``cuda`` overrides the device's kind (``device`` may then be None)."""
+    if not (device.is_cuda if cuda is None else cuda):
         return "fp32"
     p = getattr(term, "precision", "auto")
     return {"auto": "fp16", "bf16": "fp16", "fp16": "fp16"}.get(p, p)
