@@ -250,6 +250,33 @@ def test_top_distinct_on_cuda_matches_the_greedy_reference():
     np.testing.assert_array_equal(out.numpy(), q[got.ravel()])
 
 
+def test_lowest_rows_on_cuda_match_the_reference():
+    """The pruning's pick on CUDA (a block of ``policy.subset_threads`` a problem, the block's prefix sums), with and
+    without forced seeds, ties, NaN and infinities, against the stable-sort reference of the CPU tests."""
+    from test_prune import _lowest
+
+    from warp_etaik.kernels import subset as ksub
+
+    rng = np.random.default_rng(6)
+    P, S, dof = 3, 20000, 13
+    cost = np.round(rng.normal(0.0, 1.0, P * S), 2).astype(np.float32)  # many ties
+    cost[rng.random(P * S) < 0.01] = np.nan
+    cost[5], cost[S + 7] = np.inf, -np.inf
+    q = rng.normal(size=(P * S, dof)).astype(np.float32)
+    forced = rng.random(S) < 0.05
+    forced[[0, S - 1]] = True
+    for k in (1, 2000, int(forced.sum()) + 1):
+        for mask in (None, forced if k >= forced.sum() else None):
+            m = np.zeros(S, dtype=np.int32) if mask is None else mask.astype(np.int32)
+            picked = wp.zeros(P * k, dtype=wp.int32, device="cuda:0")
+            out = wp.zeros((P * k, dof), dtype=wp.float32, device="cuda:0")
+            ksub.keep_lowest_and_gather(wp.array(cost, device="cuda:0"), wp.array(q, device="cuda:0"),
+                                        wp.array(m, device="cuda:0"), S, k, picked, out, "cuda:0")
+            exp = _lowest(cost, S, k, mask)
+            np.testing.assert_array_equal(picked.numpy(), exp, err_msg=f"k={k}")
+            np.testing.assert_array_equal(out.numpy(), q[exp])
+
+
 @pytest.mark.parametrize("warmup", [0, 4])
 def test_refine_seeds_on_cuda_fused_and_staged_agree(ur5_iiwa, warmup):
     """The refinement of each problem's best rows (with and without the warm-up) on CUDA: the staged and the fused
