@@ -336,8 +336,10 @@ class Solver(StagedSolve):
             raise InputError(f"prune_iters ({self.prune_iters}) must be less than lbfgs_iters ({self.lbfgs_iters}): "
                              "the kept seeds need iterations of their own")
         self.prune_spread = float(c.prune_spread) if self.prune else 0.0
-        #: (num_seeds,) int32 on the device: 1 for the seeds the pruning keeps whatever their cost (prune_forced)
-        self.prune_mask = wp.array(self.prune_forced().astype(np.int32), dtype=wp.int32, device=self.device)
+        #: (num_seeds,) int32 on the device: 1 for the seeds the pruning keeps whatever their cost (prune_forced);
+        #: None without the pruning
+        self.prune_mask = wp.array(self.prune_forced().astype(np.int32), dtype=wp.int32,
+                                   device=self.device) if self.prune else None
         finish = self.prune_seeds  # the rows a problem of the solve's end (the refinement, the selection)
         self.refine_seeds = finish if c.refine_seeds is None else min(finish, int(c.refine_seeds))
         #: the refinement runs on each problem's refine_seeds best rows, not on all of them
