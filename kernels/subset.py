@@ -116,9 +116,9 @@ def lowest_rows_kernel(
     """Launch ``wp.launch_tiled(dim=[P], block_dim=T)``: a block a problem keeps its ``k`` rows of lowest cost (NaN
     last; of equal costs the lower rows; the ``forced`` seeds first, whatever their cost), listed in row order.
     Thread t owns the contiguous rows ``t c .. t c + c - 1`` (c = ceil(seeds / T)); the k-th smallest key
-    (:func:`row_key`) is found by bisection
-    over the keys (at most 32 counting sweeps, and three more), then each thread writes its kept rows after those of
-    the threads before it. Any T (one on the CPU); the result does not depend on T."""
+    (:func:`row_key`) is found by bisection over the keys (at most 32 counting sweeps, and three more), then each
+    thread writes its kept rows after those of the threads before it. Any T (one on the CPU); the result does not
+    depend on T."""
     p, t = wp.tid()
     nt = wp.block_dim()
     r0 = p * seeds

@@ -96,7 +96,7 @@ def make_solve(ctx: Ctx, rows: int, objective: str, iters: int | None, use_graph
         extra = {}
         if objective == "mlp":  # the network's matrix-product precision (the FLOP fraction is also of its rate)
             term = solver.time_term
-            extra["mlp_precision"] = (fused_module.mlp_precision(term, solver.device) if fused
+            extra["mlp_precision"] = (fused_module.mlp_precision(term, cuda=solver.device.is_cuda) if fused
                                       else term.precision_for(rows * len(solver.line_search_scales)))
         return dict(**extra, mode=("eager" if graph == "eager" else f"graph (Solver, {graph})") + fused,
                     success=float(r.success[0]), pose_success=float(pose_ok),

@@ -230,7 +230,7 @@ class FusedSolve:
         self.time_kind = int(time_kind)
         self.net = None
         if self.time_kind == ksolve.TIME_MLP:
-            self.net = _Net(s.time_term, sysm, dev, mlp_precision(s.time_term, dev))
+            self.net = _Net(s.time_term, sysm, dev, mlp_precision(s.time_term, cuda=dev.is_cuda))
         self.profile = bool(profile)
         self.kernel, self.Mlp = ksolve.solve_kernel(dof=sysm.dof, mlp=self.net.key if self.net else None,
                                                     profile=self.profile)
@@ -245,7 +245,7 @@ class FusedSolve:
         if self.net is None:
             kernel, _ = ksolve.solve_kernel(dof=s.system.dof, profile=self.profile)
             return [(kernel, BLOCK_PLAIN)]
-        key = network_key(self.net.model, cuda=True, precision=mlp_precision(s.time_term, None, cuda=True))
+        key = network_key(self.net.model, cuda=True, precision=mlp_precision(s.time_term, cuda=True))
         kernel, _ = ksolve.solve_kernel(dof=s.system.dof, mlp=key, profile=self.profile)
         return [(kernel, BLOCK_MLP)]
 
@@ -327,11 +327,11 @@ class FusedSolve:
         wp.capture_launch(graph)
 
 
-def mlp_precision(term, device, *, cuda: bool | None = None) -> str:
-    """The fused network's precision: ``"fp32"`` on the CPU; on CUDA ``"fp16"`` (half inputs, float32 accumulation)
-    for the term's ``"auto"``, else its ``"fp32"``, ``"tf32"`` (``"bf16"`` is computed in half precision).
-    ``cuda`` overrides the device's kind (``device`` may then be None)."""
-    if not (device.is_cuda if cuda is None else cuda):
+def mlp_precision(term, *, cuda: bool) -> str:
+    """The fused network's precision: ``"fp32"`` on the CPU (``cuda`` False); on CUDA ``"fp16"`` (half inputs,
+    float32 accumulation) for the term's ``"auto"``, else its ``"fp32"``, ``"tf32"`` (``"bf16"`` is computed in half
+    precision)."""
+    if not cuda:
         return "fp32"
     p = getattr(term, "precision", "auto")
     return {"auto": "fp16", "bf16": "fp16", "fp16": "fp16"}.get(p, p)
