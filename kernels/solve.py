@@ -11,6 +11,11 @@ phase), the subtree pass, and the time term (the distance surrogate or the smoot
 registers, :mod:`kernels.solve_rows`, or the time network's dense layers as tile products, :mod:`kernels.mlp_block`).
 A seed's L-BFGS step is :mod:`kernels.solve_rows`' fixed-joint-count ``step_row`` (its vectors in registers).
 
+The cost is inlined where it is called, and called in three places (MPPI, the L-BFGS loop, the final evaluation):
+the L-BFGS stage and the refinement are one loop over two passes, and one L-BFGS iteration evaluates its trials and
+points at one call site. As a call (``__noinline__``) the cost took about 4 KB of struct arguments a call through
+the stack, and the kernel an 18.6 KB stack frame; inlined at ten call sites it compiled for minutes.
+
 Row ``r`` is seed ``r % S`` of problem ``r // S``. Randomness (the MPPI noise) is keyed by the seed's index within
 its problem, so a problem's answer does not depend on the other problems of the batch, nor on G or the number of
 blocks (which only schedule the same per-seed arithmetic).
@@ -117,7 +122,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
     if PROFILE:
         name += "_profile"
 
-    @wp.func(inline=False)  # one copy of the cost in the binary: its six call sites inlined take NVRTC minutes
+    @wp.func(inline=True)  # three call sites (MPPI, L-BFGS, final): a call would copy its ~4 KB of struct arguments
     def evaluate(
         chain: Chain,
         sph: Spheres,
@@ -361,132 +366,134 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
         """The L-BFGS stage of a work item (``kernels.solve_rows``' ``step_row`` for each seed between evaluations):
         at most ``iters`` iterations from a fresh history, the distance tie-breaker weighted ``w_dist``, each seed
         stopping after a window in which its cost fell by no more than ``early_exit`` relative (< 0: never). Returns
-        the iterations run."""
+        the iterations run.
+
+        One call site of the cost: iteration ``it = -1`` evaluates the start points; each iteration then evaluates
+        the line search's trials (part 0) and, in the non-exact modes, the accepted points again (part 1)."""
         ndof = st.q.shape[1]
         K = sp.trials
         timed = int(sp.time_kind != TIME_NONE)
+        exact = int(sp.line_search == SEARCH_EXACT)
+        values = int(sp.line_search == SEARCH_VALUES)
         on = int(0)
         last = wp.float64(0.0)
         if wp.static(PROFILE):
             on = int(base == 0 and t == 0)
-        stage_points(sp, st, sc, r0, gn, base, t, nt)
-        evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn, 1, 2 * timed, w_dist,
-                 params.margin, sbase, t, nt)
-        exact = int(sp.line_search == SEARCH_EXACT)
-        for g in range(t, gn, nt):
-            r = r0 + g
-            take_evaluation(sp, st, sc, r, base + g, sp.use_jac)
-            st.count[r] = 0
-            st.head[r] = 0
-            st.active[r] = 1
-            st.snapshot[r] = st.cost[r]
-        block_barrier()
-        for g in range(t, gn, nt):  # the trials' problems (the exact mode's first direction, too)
-            r = r0 + g
-            for k in range(K):
-                sc.prob[base + g * K + k] = r // sp.seeds
-            if exact != 0:
-                step_row(r, base + g * K, sc.cost, sc.grad, pr.scales, pr.lower, pr.upper, sp.c1, sp.max_step, 0, 0, 1,
-                         sc.jac, sp.use_jac, sp.arm_split, st.q, st.cost, st.grad, st.jac, st.s_hist, st.y_hist,
-                         st.rho, st.count, st.head, st.alpha, st.d, sc.q)
-        block_barrier()
         ran = int(0)
-        for it in range(iters):
-            if exact != 0:
-                evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn * K, 1, 2 * timed,
-                         w_dist, params.margin, sbase, t, nt)
-                if wp.static(PROFILE):
-                    last = cycles()
-                for g in range(t, gn, nt):
-                    r = r0 + g
-                    if st.active[r] != 0:
-                        step_row(r, base + g * K, sc.cost, sc.grad, pr.scales, pr.lower, pr.upper, sp.c1, sp.max_step,
-                                 1, 1, 1, sc.jac, sp.use_jac, sp.arm_split, st.q, st.cost, st.grad, st.jac, st.s_hist,
-                                 st.y_hist, st.rho, st.count, st.head, st.alpha, st.d, sc.q)
-                block_barrier()
-                if wp.static(PROFILE):
-                    last = lap(sc.prof, wp.static(_P["step"]), last, on)
-            else:
-                if wp.static(PROFILE):
-                    last = cycles()
-                for g in range(t, gn, nt):
-                    r = r0 + g
-                    st.prev_cost[r] = st.cost[r]
-                    st.prev_tv[r] = st.tv[r]
-                    for j in range(ndof):
-                        st.prev_q[r, j] = st.q[r, j]
-                        st.prev_grad[r, j] = st.grad[r, j]
-                        st.prev_tg[r, j] = st.tg[r, j]
-                    step_row(r, base + g * K, sc.cost, sc.grad, pr.scales, pr.lower, pr.upper, sp.c1, sp.max_step, 0,
-                             0, 1, sc.jac, sp.use_jac, sp.arm_split, st.q, st.cost, st.grad, st.jac, st.s_hist,
-                             st.y_hist, st.rho, st.count, st.head, st.alpha, st.d, sc.q)
-                block_barrier()
-                if wp.static(PROFILE):
-                    last = lap(sc.prof, wp.static(_P["step"]), last, on)
-                values = int(sp.line_search == SEARCH_VALUES)
-                evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn * K, 0, values * timed,
-                         w_dist, params.margin, sbase, t, nt)
-                if wp.static(PROFILE):
-                    last = cycles()
-                for g in range(t, gn, nt):
-                    r = r0 + g
-                    if sp.line_search == SEARCH_LINEAR and timed != 0:  # the time term's first-order model
-                        for k in range(K):
-                            tr = base + g * K + k
-                            lin = st.tv[r]
+        for it in range(-1, iters):
+            part = int(0)
+            if it < 0:
+                part = 1
+            while part < 2:  # (a while loop: never unrolled, so the cost below is compiled once)
+                n = gn
+                wg = int(1)
+                tm = 2 * timed
+                if part == 0:  # the trials of the line search (sc.q holds the exact mode's from the last step)
+                    n = gn * K
+                    if exact == 0:
+                        if wp.static(PROFILE):
+                            last = cycles()
+                        for g in range(t, gn, nt):
+                            r = r0 + g
+                            st.prev_cost[r] = st.cost[r]
+                            st.prev_tv[r] = st.tv[r]
                             for j in range(ndof):
-                                lin += st.tg[r, j] * (sc.q[tr, j] - st.q[r, j])
-                            sc.cost[tr] = sc.cost[tr] + sp.w_time * lin
-                    if st.active[r] != 0:
-                        step_row(r, base + g * K, sc.cost, sc.grad, pr.scales, pr.lower, pr.upper, sp.c1, sp.max_step,
-                                 1, 0, 0, sc.jac, sp.use_jac, sp.arm_split, st.q, st.cost, st.grad, st.jac, st.s_hist,
-                                 st.y_hist, st.rho, st.count, st.head, st.alpha, st.d, sc.q)
-                block_barrier()
-                if wp.static(PROFILE):
-                    last = lap(sc.prof, wp.static(_P["step"]), last, on)
-                stage_points(sp, st, sc, r0, gn, base, t, nt)  # the accepted points, evaluated exactly
-                evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn, 1, 2 * timed,
-                         w_dist, params.margin, sbase, t, nt)
+                                st.prev_q[r, j] = st.q[r, j]
+                                st.prev_grad[r, j] = st.grad[r, j]
+                                st.prev_tg[r, j] = st.tg[r, j]
+                            step_row(r, base + g * K, sc.cost, sc.grad, pr.scales, pr.lower, pr.upper, sp.c1,
+                                     sp.max_step, 0, 0, 1, sc.jac, sp.use_jac, sp.arm_split, st.q, st.cost, st.grad,
+                                     st.jac, st.s_hist, st.y_hist, st.rho, st.count, st.head, st.alpha, st.d, sc.q)
+                        block_barrier()
+                        if wp.static(PROFILE):
+                            last = lap(sc.prof, wp.static(_P["step"]), last, on)
+                        wg = 0
+                        tm = values * timed
+                else:  # the points: the start, or the accepted ones evaluated exactly
+                    stage_points(sp, st, sc, r0, gn, base, t, nt)
+                evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, n, wg, tm, w_dist,
+                         params.margin, sbase, t, nt)
                 if wp.static(PROFILE):
                     last = cycles()
-                for g in range(t, gn, nt):
-                    r = r0 + g
-                    row = base + g
-                    if sp.line_search == SEARCH_LINEAR and sc.cost[row] > st.prev_cost[r]:
-                        # the model accepted a step whose exact cost rose: undo it, drop the history
-                        st.cost[r] = st.prev_cost[r]
-                        st.tv[r] = st.prev_tv[r]
-                        for j in range(ndof):
-                            st.q[r, j] = st.prev_q[r, j]
-                            st.grad[r, j] = st.prev_grad[r, j]
-                            st.tg[r, j] = st.prev_tg[r, j]
+                if part == 0:  # the step: the exact mode's next trials, or the other modes' accepted points
+                    for g in range(t, gn, nt):
+                        r = r0 + g
+                        if exact == 0 and sp.line_search == SEARCH_LINEAR and timed != 0:
+                            for k in range(K):  # the time term's first-order model
+                                tr = base + g * K + k
+                                lin = st.tv[r]
+                                for j in range(ndof):
+                                    lin += st.tg[r, j] * (sc.q[tr, j] - st.q[r, j])
+                                sc.cost[tr] = sc.cost[tr] + sp.w_time * lin
+                        if st.active[r] != 0:
+                            step_row(r, base + g * K, sc.cost, sc.grad, pr.scales, pr.lower, pr.upper, sp.c1,
+                                     sp.max_step, 1, exact, exact, sc.jac, sp.use_jac, sp.arm_split, st.q, st.cost,
+                                     st.grad, st.jac, st.s_hist, st.y_hist, st.rho, st.count, st.head, st.alpha, st.d,
+                                     sc.q)
+                    block_barrier()
+                    if wp.static(PROFILE):
+                        last = lap(sc.prof, wp.static(_P["step"]), last, on)
+                    if exact != 0:
+                        part = 1  # the exact mode's iteration ends here
+                elif it < 0:  # the start: a fresh history
+                    for g in range(t, gn, nt):
+                        r = r0 + g
+                        take_evaluation(sp, st, sc, r, base + g, sp.use_jac)
                         st.count[r] = 0
-                    else:
-                        take_evaluation(sp, st, sc, r, row, sp.use_jac)
-                        push_pair(st.q, st.grad, r, st.prev_q, st.prev_grad, r, r, st.s_hist, st.y_hist, st.rho,
-                                  st.count, st.head)
-                    for k in range(K):
-                        sc.prob[base + g * K + k] = r // sp.seeds
-                block_barrier()
-                if wp.static(PROFILE):
-                    last = lap(sc.prof, wp.static(_P["lbfgs_other"]), last, on)
-            ran = it + 1
-            if early_exit >= 0.0 and ran % sp.early_exit_every == 0 and ran < iters:
-                if t == 0:
-                    sc.flag[base // sp.scratch_rows] = 0
-                block_barrier()
-                for g in range(t, gn, nt):
-                    r = r0 + g
-                    if st.active[r] != 0:
-                        c = st.cost[r]
-                        if st.snapshot[r] - c <= early_exit * (1.0 + wp.abs(c)):
-                            st.active[r] = 0
+                        st.head[r] = 0
+                        st.active[r] = 1
+                        st.snapshot[r] = st.cost[r]
+                    block_barrier()
+                    for g in range(t, gn, nt):  # the trials' problems (the exact mode's first direction, too)
+                        r = r0 + g
+                        for k in range(K):
+                            sc.prob[base + g * K + k] = r // sp.seeds
+                        if exact != 0:
+                            step_row(r, base + g * K, sc.cost, sc.grad, pr.scales, pr.lower, pr.upper, sp.c1,
+                                     sp.max_step, 0, 0, 1, sc.jac, sp.use_jac, sp.arm_split, st.q, st.cost, st.grad,
+                                     st.jac, st.s_hist, st.y_hist, st.rho, st.count, st.head, st.alpha, st.d, sc.q)
+                    block_barrier()
+                else:
+                    for g in range(t, gn, nt):
+                        r = r0 + g
+                        row = base + g
+                        if sp.line_search == SEARCH_LINEAR and sc.cost[row] > st.prev_cost[r]:
+                            # the model accepted a step whose exact cost rose: undo it, drop the history
+                            st.cost[r] = st.prev_cost[r]
+                            st.tv[r] = st.prev_tv[r]
+                            for j in range(ndof):
+                                st.q[r, j] = st.prev_q[r, j]
+                                st.grad[r, j] = st.prev_grad[r, j]
+                                st.tg[r, j] = st.prev_tg[r, j]
+                            st.count[r] = 0
                         else:
-                            wp.atomic_add(sc.flag, base // sp.scratch_rows, 1)
-                        st.snapshot[r] = c
-                block_barrier()
-                if sc.flag[base // sp.scratch_rows] == 0:
-                    break
+                            take_evaluation(sp, st, sc, r, row, sp.use_jac)
+                            push_pair(st.q, st.grad, r, st.prev_q, st.prev_grad, r, r, st.s_hist, st.y_hist, st.rho,
+                                      st.count, st.head)
+                        for k in range(K):
+                            sc.prob[base + g * K + k] = r // sp.seeds
+                    block_barrier()
+                    if wp.static(PROFILE):
+                        last = lap(sc.prof, wp.static(_P["lbfgs_other"]), last, on)
+                part += 1
+            if it >= 0:
+                ran = it + 1
+                if early_exit >= 0.0 and ran % sp.early_exit_every == 0 and ran < iters:
+                    if t == 0:
+                        sc.flag[base // sp.scratch_rows] = 0
+                    block_barrier()
+                    for g in range(t, gn, nt):
+                        r = r0 + g
+                        if st.active[r] != 0:
+                            c = st.cost[r]
+                            if st.snapshot[r] - c <= early_exit * (1.0 + wp.abs(c)):
+                                st.active[r] = 0
+                            else:
+                                wp.atomic_add(sc.flag, base // sp.scratch_rows, 1)
+                            st.snapshot[r] = c
+                    block_barrier()
+                    if sc.flag[base // sp.scratch_rows] == 0:
+                        break
         if wp.static(PROFILE):
             if on != 0:
                 sc.prof[wp.static(_P["iterations"])] = sc.prof[wp.static(_P["iterations"])] + wp.float64(float(ran))
@@ -559,23 +566,35 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                     mppi(chain, sph, groups, world_groups, params_mppi, sp, st, sc, net, pr, r0, gn, base, sbase, t, nt)
                 if wp.static(PROFILE):
                     last = lap(sc.prof, wp.static(_P["mppi"]), last, on)
-            if (sp.stages & STAGE_LBFGS) != 0:  # the L-BFGS stage
-                ran = lbfgs(chain, sph, groups, world_groups, params, sp, st, sc, net, pr, r0, gn, base, sbase, t, nt,
-                            sp.lbfgs_iters, sp.w_dist, sp.early_exit)
-                if t == 0:
-                    wp.atomic_max(st.iterations, 0, ran)
-                if wp.static(PROFILE):
-                    last = lap(sc.prof, wp.static(_P["lbfgs"]), last, on)
-            if (sp.stages & STAGE_POLISH) != 0:
-                polish(chain, sp, st, sc, pr, mode, r0, gn, base, t, nt)
-                if wp.static(PROFILE):
-                    last = lap(sc.prof, wp.static(_P["polish"]), last, on)
-            if sp.refine_iters > 0:  # the refinement: L-BFGS again with the tie-breaker weighted w_dist_refine
-                lbfgs(chain, sph, groups, world_groups, params, sp, st, sc, net, pr, r0, gn, base, sbase, t, nt,
-                      sp.refine_iters, sp.w_dist_refine, -1.0)
-                polish(chain, sp, st, sc, pr, mode, r0, gn, base, t, nt)
-                if wp.static(PROFILE):
-                    last = lap(sc.prof, wp.static(_P["refine"]), last, on)
+            ps = int(0)
+            while ps < 2:  # the L-BFGS stage and its polish, then the refinement (L-BFGS again) and a second polish
+                iters = sp.lbfgs_iters
+                w_dist = sp.w_dist
+                early_exit = sp.early_exit
+                runs = int((sp.stages & STAGE_LBFGS) != 0)
+                polishes = int((sp.stages & STAGE_POLISH) != 0)
+                if ps == 1:  # the tie-breaker weighted w_dist_refine, a fixed count
+                    iters = sp.refine_iters
+                    w_dist = sp.w_dist_refine
+                    early_exit = -1.0
+                    runs = int(sp.refine_iters > 0)
+                    polishes = runs
+                if runs != 0:
+                    ran = lbfgs(chain, sph, groups, world_groups, params, sp, st, sc, net, pr, r0, gn, base, sbase, t,
+                                nt, iters, w_dist, early_exit)
+                    if ps == 0:
+                        if t == 0:
+                            wp.atomic_max(st.iterations, 0, ran)
+                        if wp.static(PROFILE):
+                            last = lap(sc.prof, wp.static(_P["lbfgs"]), last, on)
+                if polishes != 0:
+                    polish(chain, sp, st, sc, pr, mode, r0, gn, base, t, nt)
+                    if wp.static(PROFILE):
+                        if ps == 0:
+                            last = lap(sc.prof, wp.static(_P["polish"]), last, on)
+                        else:
+                            last = lap(sc.prof, wp.static(_P["refine"]), last, on)
+                ps += 1
             if (sp.stages & STAGE_FINAL) != 0:  # the final exact evaluation, for the selection
                 timed = int(sp.time_kind != TIME_NONE)
                 evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn, 0, timed,

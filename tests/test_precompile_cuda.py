@@ -136,3 +136,24 @@ def test_precompile_names_the_fused_kernels_cuda_variants(tmp_path):
     assert "float32" in cpu._fused.kernel.module.name and cpu._fused.kernel.module.name not in mlp[0]
     (kernel, bd), = cpu._fused.cuda_kernels()
     assert bd == 256 and kernel.module.get_module_identifier(block_dim=256) == mlp[0]
+
+
+FUSED_SOLVE = textwrap.dedent('''
+    from warp_etaik import Solver, load_system
+
+    s = load_system("ur5_iiwa")
+    solver = Solver(s, objective="closed_form", num_seeds=2, mppi_iters=0, lbfgs_iters=1, refine_iters=0,
+                    fused=True, device="cpu")
+    solver.solve(s.relative_pose(s.sample_configurations(1, seed=1)), s.sample_configurations(1, seed=2))
+''')
+
+
+def test_precompile_skips_the_fused_kernels_cpu_build(tmp_path):
+    """A fused solve on the CPU launches its kernel with one thread a block: that build is not named for sm_90 (CUDA
+    launches the 128-thread one), while the staged kernels the solve also launches (its start check) are."""
+    (tmp_path / "script.py").write_text(FUSED_SOLVE)
+    p = _run(tmp_path, "--check")
+    lines = [line for line in p.stderr.splitlines() if line.startswith("[precompile]")]
+    solve = [line for line in lines if " wp_solve_d13_" in line]
+    assert solve and all("block_dim=128" in line for line in solve), lines
+    assert any("kernels.cost" in line for line in lines), lines

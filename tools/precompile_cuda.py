@@ -13,7 +13,8 @@ compiles the same module for ``sm_<arch>`` with NVRTC, at the block size the sam
 ``WARP_CACHE_PATH=<cache>``. There the loads print ``(cached)`` instead of ``(compiled)``. The fused solve's
 kernel (``Solver(fused=True)``) runs with one thread a block on the CPU and, with the time network, in another
 precision on CUDA: each fused solver the script builds also compiles the variant it launches on CUDA
-(``FusedSolve.cuda_kernels``: 128 threads a block, 256 and half precision with the network). A module whose hash
+(``FusedSolve.cuda_kernels``: 128 threads a block, 256 and half precision with the network), and not
+the one-thread build the CPU runs, which CUDA never loads. A module whose hash
 differs on the GPU (another Warp or Newton version, other sources, another block size) is compiled there as
 usual, so a stale cache costs only its carry (``--pack``: about 1 MB of xz for 17 MB of cubins).
 
@@ -46,6 +47,13 @@ DEFAULT_RUN = ["tools/bench_kernels.py", "--device", "cpu", "--items", "fk", "ja
                "--collision-threads", "64"]
 
 
+def _fused_solve_module(module) -> bool:
+    """Whether ``module`` holds one of the fused solve's kernels (``kernels.solve.solve_kernel``'s cache)."""
+    from warp_etaik.kernels import solve as ksolve
+
+    return any(kernel.module is module for kernel, _ in ksolve._KERNELS.values())
+
+
 class CudaPrecompiler:
     """While active, every CPU load of a Warp module also compiles it for ``sm_<arch>`` (a context manager).
 
@@ -73,6 +81,8 @@ class CudaPrecompiler:
         return ident, mdir, os.path.join(mdir, binary), os.path.join(mdir, module._get_meta_name(block_dim=block_dim))
 
     def _after_cpu_load(self, module, bd: int) -> None:
+        if bd == 1 and _fused_solve_module(module):
+            return  # the CPU's one-thread launch of the fused solve: CUDA runs it as cuda_kernels() names (below)
         key = (module.get_module_identifier(block_dim=bd), bd)  # (every launch loads; the paths only once a key)
         if key in self._seen:
             return

@@ -1,0 +1,69 @@
+# ruff: noqa: E501 (SAMPLE is ptxas output as printed)
+"""tools/kernel_resources.py: the fused kernel's registers, stack frame and spills from ``ptxas -v``.
+
+The parser is checked on ptxas's own output format (a fixed sample with known numbers); the end-to-end check
+builds the closed-form fused kernel for sm_90 and asserts what the inlined cost is for: the kernel calls no cost
+function (only the step and the polish remain device functions) and its stack frame stays far below the 18.6 KB
+that a called cost needed. Skipped without Warp's sm_90 NVRTC or a ``ptxas``.
+"""
+
+import os
+import shutil
+import sys
+
+import pytest
+import warp as wp
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "tools"))
+
+import kernel_resources as kr  # noqa: E402
+
+SAMPLE = """ptxas info    : 194 bytes gmem
+ptxas info    : Compiling entry function 'solve_d13_5d1c19a3_cuda_kernel_forward' for 'sm_90'
+ptxas info    : Function properties for solve_d13_5d1c19a3_cuda_kernel_forward
+    18592 bytes stack frame, 23340 bytes spill stores, 3412 bytes spill loads
+ptxas info    : Used 255 registers, used 1 barriers, 18592 bytes cumulative stack size, 512 bytes smem
+ptxas info    : Compile time = 33297.445 ms
+ptxas info    : Function properties for _ZN63_INTERNAL_00000000_32_wp_solve_d13_019e6c8c_2f1dd20_cu_027d0ebd12polish_row_0E14Chain_f3c96043N2wp7array_tINS1_11transform_tIfEEEE
+    0 bytes stack frame, 120 bytes spill stores, 108 bytes spill loads
+ptxas info    : Function properties for _ZN63_INTERNAL_00000000_32_wp_solve_d13_019e6c8c_2f1dd20_cu_027d0ebd25solve_rows_step_row_d13_0EiiN2wp7array_tIfEE
+    0 bytes stack frame, 76 bytes spill stores, 88 bytes spill loads
+"""
+
+
+def test_parse_ptxas_reads_entry_and_device_functions():
+    funcs = kr.parse_ptxas(SAMPLE)
+    assert [kr.short_name(f["name"]) for f in funcs] == [
+        "solve_d13_5d1c19a3_cuda_kernel_forward", "polish_row_0", "solve_rows_step_row_d13_0"]
+    entry, polish, step = funcs
+    assert entry["entry"] and not polish["entry"] and not step["entry"]
+    assert (entry["registers"], entry["stack_bytes"], entry["spill_store_bytes"], entry["spill_load_bytes"]) == (
+        255, 18592, 23340, 3412)
+    assert polish["registers"] is None
+    assert (polish["stack_bytes"], polish["spill_store_bytes"], polish["spill_load_bytes"]) == (0, 120, 108)
+    assert (step["spill_store_bytes"], step["spill_load_bytes"]) == (76, 88)
+
+
+def test_short_name_of_unmangled_and_mangled_names():
+    assert kr.short_name("plain_kernel") == "plain_kernel"
+    assert kr.short_name("_ZN3foo7bar_bazEv") == "bar_baz"
+
+
+wp.init()
+_NVRTC_90 = 90 in getattr(wp._src.context.runtime, "nvrtc_supported_archs", set())
+_PTXAS = shutil.which("ptxas")
+
+
+@pytest.mark.skipif(not (_NVRTC_90 and _PTXAS), reason="needs Warp's sm_90 NVRTC and the CUDA toolkit's ptxas")
+def test_fused_kernel_calls_no_cost_function():
+    rows = kr.kernel_resources("ur5_iiwa", "closed_form", 90, _PTXAS)
+    assert len(rows) == 1 and rows[0]["block_dim"] == 128
+    funcs = rows[0]["functions"]
+    entries = [f for f in funcs if f["entry"]]
+    assert len(entries) == 1
+    called = sorted(kr.short_name(f["name"]) for f in funcs if not f["entry"])
+    assert not [n for n in called if "evaluate" in n], called  # the cost is inlined at its call sites
+    assert any("step_row" in n for n in called) and any("polish_row" in n for n in called), called
+    assert entries[0]["registers"] <= 255
+    assert entries[0]["stack_bytes"] < 8192, entries[0]  # a called cost: 18.6 KB (struct arguments on the stack)
