@@ -79,9 +79,23 @@ wp.set_module_options({"enable_backward": False})  # hand-written gradients; no 
 __all__ = ["PROFILE_SLOTS", "PROFILE_STAGES", "SEARCH_EXACT", "SEARCH_LINEAR", "SEARCH_VALUES", "STAGES_ALL",
            "STAGE_FINAL", "STAGE_LBFGS", "STAGE_POLISH", "STAGE_SEED", "TIME_CLOSED_FORM",
            "TIME_DISTANCE", "TIME_MLP", "TIME_NONE", "Problems", "Scratch", "SeedState", "SolveParams", "mlp_struct",
-           "solve_kernel"]
+           "solve_kernel", "spread_item"]
 
 _KERNELS: dict = {}
+
+
+@wp.func
+def spread_item(u: int, n: int, width: int, interleave: int):
+    """Item ``u`` of the cost's per-row items (``n`` rows of ``width`` items, ``kernels.cost.spread_row``) as
+    ``(row, item)``: row-major (a row's items on consecutive threads), or with ``interleave`` item-major (item k of
+    every row before item k + 1), which puts each row's pose items (k < dof) on threads of their own when the n dof
+    of them fit the block's threads; otherwise, with a row's pose items on consecutive threads, the threads whose
+    items wrap onto the next row do two of them in turn."""
+    if interleave != 0:
+        k = u // n
+        return u - k * n, k
+    i = u // width
+    return i, u - i * width
 
 
 def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
@@ -174,12 +188,13 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
         block_barrier()
         if wp.static(PROFILE):
             last = lap(sc.prof, wp.static(_P["fk"]), last, on)
+        interleave = int(n * ndof <= nt)  # few rows: item k of every row first, so no thread has two pose items
         for u in range(t, n * width, nt):  # the pose, limit, sphere and body items of every row
-            i = u // width
+            i, k = spread_item(u, n, width, interleave)
             row = base + i
-            spread_row(chain, sph, params, sc.q, pr.lower, pr.upper, sc.X, pr.target, sc.prob[row], width, row,
-                       u - i * width, width, with_grad, wj, sc.C, sc.F, sc.M, sc.cost, sc.grad, sc.jac, sc.terms,
-                       sc.pos_err, sc.rot_err, sc.min_dist)
+            spread_row(chain, sph, params, sc.q, pr.lower, pr.upper, sc.X, pr.target, sc.prob[row], width, row, k,
+                       width, with_grad, wj, sc.C, sc.F, sc.M, sc.cost, sc.grad, sc.jac, sc.terms, sc.pos_err,
+                       sc.rot_err, sc.min_dist)
         block_barrier()
         if wp.static(PROFILE):
             last = lap(sc.prof, wp.static(_P["spread"]), last, on)

@@ -10,6 +10,7 @@ from warp_etaik import Solver
 from warp_etaik._src.ik import fused as fused_module
 from warp_etaik._src.time.time_terms import TimeTermClosedForm
 from warp_etaik._src.time.timing import execution_time
+from warp_etaik.kernels import solve as ksolve
 
 
 def _problems(system, n, seed):
@@ -190,7 +191,6 @@ def test_custom_time_term_runs_the_staged_path(ur5_iiwa):
 def test_profiling_build_gives_the_same_answer(ur5_iiwa):
     """The stage clock (``solve_kernel(profile=True)``, ``tools/profile_fused.py``) only reads clocks: the same
     answer as the production build, and it counts the evaluations and L-BFGS iterations it ran."""
-    from warp_etaik.kernels import solve as ksolve
 
     target, q_start = _problems(ur5_iiwa, 1, seed=21)
     kw = dict(objective="closed_form", num_seeds=4, device="cpu", fused=True, lbfgs_iters=6, mppi_iters=1,
@@ -230,3 +230,31 @@ def test_network_tiles_fit_the_device_shared_memory():
     with pytest.raises(InputError, match="fused=False"):
         fused_module.network_key(model, cuda=True, precision="fp16", shared=40_000)
     assert fused_module.network_key(model, cuda=False, precision="fp32")[4] == fused_module.MLP_CHUNK_CPU
+
+
+@wp.kernel
+def _spread_items_kernel(n: int, width: int, interleave: int, rows: wp.array(dtype=wp.int32),
+                         items: wp.array(dtype=wp.int32)):
+    u = wp.tid()
+    i, k = ksolve.spread_item(u, n, width, interleave)
+    rows[u] = i
+    items[u] = k
+
+
+@pytest.mark.parametrize("n,interleave", [(4, 1), (4, 0), (7, 1), (64, 0), (1, 1)])
+def test_spread_items_cover_every_row_and_item_once(n, interleave):
+    """Both mappings of the cost's per-row items onto threads visit each (row, item) exactly once; interleaved, with
+    the block's 128 threads and 13 joints, every pose item (item < 13) is in the first round of 128 (a thread does
+    at most one), which the row-major order of 4 rows of 68 items is not."""
+    width, dof, nt = 68, 13, 128
+    rows = wp.zeros(n * width, dtype=wp.int32)
+    items = wp.zeros(n * width, dtype=wp.int32)
+    wp.launch(_spread_items_kernel, dim=n * width, inputs=[n, width, interleave, rows, items], device="cpu")
+    r, k = rows.numpy(), items.numpy()
+    pairs = set(zip(r.tolist(), k.tolist(), strict=True))
+    assert len(pairs) == n * width and pairs == {(i, j) for i in range(n) for j in range(width)}
+    first_round = np.arange(n * width) < nt
+    if interleave and n * dof <= nt:
+        assert np.all(first_round[k < dof])
+    if not interleave and n == 4:
+        assert not np.all(first_round[k < dof])  # rows 2 and 3's pose items wrap into the second round
