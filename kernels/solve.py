@@ -70,7 +70,7 @@ from .solve_state import (
     SolveParams,
     mlp_struct,
 )
-from .time import smooth_time_row
+from .time_lanes import smooth_time_lanes
 from .time_mlp import feature_item, output_item
 from .timer import cycles, lap, nanoseconds
 
@@ -254,15 +254,16 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                     last = lap(sc.prof, wp.static(_P["mlp_output"]), last, on)
                 if sp.mlp_base != 0:
                     block_barrier()
-                    for u in range(t, n, nt):
-                        row = base + u
-                        smooth_time_row(sc.q, row, pr.q_start, sc.prob[row], net.vmax, net.amax, 1.0, sp.temperature,
-                                        sp.eps, 1, sc.tv, sc.tg)
+                    smooth_time_lanes(sc.q, base, n, pr.q_start, sc.prob, net.vmax, net.amax, 1.0, sp.temperature,
+                                      sp.eps, 1, sc.tw, sc.tr, t, nt, sc.tv, sc.tg)
+            elif sp.time_kind == TIME_CLOSED_FORM:  # the joints over the block's threads
+                smooth_time_lanes(sc.q, base, n, pr.q_start, sc.prob, pr.vlim, pr.alim, 1.0, sp.temperature, sp.eps,
+                                  0, sc.tw, sc.tr, t, nt, sc.tv, sc.tg)
             else:
                 for u in range(t, n, nt):
                     row = base + u
-                    rows_f.time_row(sc.q, row, pr.q_start, sc.prob[row], pr.vlim, pr.alim,
-                                    int(sp.time_kind == TIME_CLOSED_FORM), sp.temperature, sp.eps, sc.tv, sc.tg)
+                    rows_f.time_row(sc.q, row, pr.q_start, sc.prob[row], pr.vlim, pr.alim, 0, sp.temperature, sp.eps,
+                                    sc.tv, sc.tg)
             block_barrier()
             if wp.static(PROFILE):
                 if wp.static(HAS_MLP):

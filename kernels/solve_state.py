@@ -136,7 +136,8 @@ class Scratch:
     """Rows staged for evaluation, E a block (block b owns rows ``b E .. b E + E - 1``; float32 unless said): ``q``
     (B E, dof), ``prob`` (B E,) int32 (each row's problem), ``X`` (B E, L) transforms, ``C`` (B E, S + L) sphere and
     body-bound centres, ``F``, ``M`` (B E, L) force and moment sums, ``cost``, ``grad``, ``jac``, ``terms``,
-    ``pos_err``, ``rot_err``, ``min_dist`` (as :class:`kernels.cost.EvalBuffers`), the time term ``tv``, ``tg``, the
+    ``pos_err``, ``rot_err``, ``min_dist`` (as :class:`kernels.cost.EvalBuffers`), the time term ``tv``, ``tg`` and
+    its scratch ``tw`` (B E, 2, dof), ``tr`` (B E, 5) (:func:`kernels.time_lanes.smooth_time_lanes`), the
     network's features ``x`` (B E, KIN), output ``y`` and input gradient ``dx`` (B E, KIN), ``flag`` (B,) int32
     (a block's count of seeds still running, for the early exit), and ``prof`` (:data:`PROFILE_SLOTS`,) float64, the
     stage clock of profiling builds (block 0's cycles a stage; unused otherwise)."""
@@ -156,6 +157,8 @@ class Scratch:
     min_dist: wp.array(dtype=wp.float32)
     tv: wp.array(dtype=wp.float32)
     tg: wp.array2d(dtype=wp.float32)
+    tw: wp.array3d(dtype=wp.float32)
+    tr: wp.array2d(dtype=wp.float32)
     x: wp.array2d(dtype=wp.float32)
     y: wp.array(dtype=wp.float32)
     dx: wp.array2d(dtype=wp.float32)

@@ -436,6 +436,7 @@ class _FusedBuffers:
         sc.jac = z(E if s.pose_gauss_newton else 1, 6, dof)
         sc.terms, sc.pos_err, sc.rot_err, sc.min_dist = z(E, 4), z(E), z(E), z(E)
         sc.tv, sc.tg = z(E), z(E, dof)
+        sc.tw, sc.tr = z(E, 2, dof), z(E, 5)
         sc.x, sc.y, sc.dx = (z(E, kin), z(E), z(E, kin)) if net else (z(1, 16), z(1), z(1, 16))
         sc.flag = z(sch.blocks, dtype=wp.int32)
         sc.prof = z(ksolve.PROFILE_SLOTS, dtype=wp.float64)
