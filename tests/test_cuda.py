@@ -291,3 +291,22 @@ def test_refine_seeds_on_cuda_fused_and_staged_agree(ur5_iiwa, warmup):
     rf = Solver(ur5_iiwa, fused=True, **kw).solve(target, q_start)
     assert rs.success.all() and rf.success.all()
     assert abs(float(np.mean(rf.terms["time"])) / float(np.mean(rs.terms["time"])) - 1.0) < 5e-3
+
+
+@pytest.mark.parametrize("rows_a_block, block_dim", [(4, 128), (16, 128), (64, 256), (1, 32)])
+def test_time_lanes_on_cuda_match_one_thread_a_row(rows_a_block, block_dim):
+    """The closed-form time with a row's joints over the block's threads (``kernels/time_lanes.py``, as the fused
+    solve runs it) against the one-thread-a-row kernel on the same device (the same operations; the compiler may
+    fuse a multiply-add differently in the two kernels, hence a float32 tolerance)."""
+    import os
+    import sys
+
+    sys.path.insert(0, os.path.dirname(__file__))
+    from test_time_lanes import case, run_both
+
+    for weight, accumulate in ((1.0, 0), (0.7, 1)):
+        q, q_start, vmax, amax = case(rows=200, dof=13, seeds=20)
+        (rv, rg), (v, g) = run_both(q, q_start, vmax, amax, 20, weight, accumulate, "cuda:0", block_dim,
+                                    rows_a_block)
+        np.testing.assert_allclose(v, rv, rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(g, rg, rtol=1e-5, atol=1e-6)
