@@ -7,14 +7,17 @@ rows in turn and runs every stage for them, its threads sharing the work of each
 the stages. The cost of a set of rows (:func:`evaluate` inside the factory) is staged in the block's scratch rows
 and evaluated by all its threads: FK (each body's joint motion a thread, then the chain products a thread per row
 and arm), the pose, limit and sphere items of each row, the sphere pairs (several threads a row, a body-pair broad
-phase), the subtree pass, and the time term (the distance surrogate or the smoothed closed form with the row in
-registers, :mod:`kernels.solve_rows`, or the time network's dense layers as tile products, :mod:`kernels.mlp_block`).
+phase), the subtree pass, and the time term (the distance surrogate with the row in registers,
+:mod:`kernels.solve_rows`; the smoothed closed form with the row's joints over the threads, :mod:`kernels.time_lanes`;
+or the time network's dense layers as tile products, :mod:`kernels.mlp_block`).
 A seed's L-BFGS step is :mod:`kernels.solve_rows`' fixed-joint-count ``step_row`` (its vectors in registers).
 
 The cost is inlined where it is called, and called in three places (MPPI, the L-BFGS loop, the final evaluation):
 the L-BFGS stage and the refinement are one loop over two passes, and one L-BFGS iteration evaluates its trials and
 points at one call site. As a call (``__noinline__``) the cost took about 4 KB of struct arguments a call through
-the stack, and the kernel an 18.6 KB stack frame; inlined at ten call sites it compiled for minutes.
+the stack, and the kernel an 18.6 KB stack frame (sm_90, ``tools/kernel_resources.py``); inlined at ten call sites
+it compiled for minutes. With few rows the per-row items go item-major (:func:`spread_item`), and the smoothed
+closed-form time spreads a row's joints over the threads (:mod:`kernels.time_lanes`).
 
 Row ``r`` is seed ``r % S`` of problem ``r // S``. Randomness (the MPPI noise) is keyed by the seed's index within
 its problem, so a problem's answer does not depend on the other problems of the batch, nor on G or the number of
