@@ -1,12 +1,12 @@
 """The smoothed closed-form time of a block's rows with each row's joints over the block's threads.
 
 :func:`kernels.time.smooth_time_row` (and the fused kernel's fixed-joint-count copy in :mod:`kernels.solve_rows`)
-runs a row's three passes over its joints on one thread: 13 joints take about 40 exponentials, 13 square roots and
-30 divisions in one dependent chain (10 us of a 20-seed fused solve's 34 us an L-BFGS iteration on an H200,
-``tools/profile_fused.py``). :func:`smooth_time_lanes` computes the same values in five barrier-separated steps, a
-thread per row and joint for the per-joint work (the displacements, the exponentials, the gradient) and a thread per
-row for what joins the joints (the maxima and the two sums, in the joints' order): the same operations on the same
-values as the one-thread version, so the same results.
+runs a row's three passes over its joints on one thread: four exponentials, five square roots and nine divisions a
+joint in one chain (10 us of every cost evaluation of a 20-seed fused solve on an H200, ``tools/profile_fused.py``).
+:func:`smooth_time_lanes` computes the same values in five barrier-separated steps, a thread per row and joint for
+the per-joint work (the displacements, the exponentials, the gradient) and a thread per row for what joins the
+joints (the maxima and the two sums, in the joints' order): the same operations on the same values as the one-thread
+version, so the same results.
 
 Block scratch: ``tw`` (rows, 2, dof) holds each joint's ``d / v_max`` and ``d / a_max``, then its two
 exponentials; ``tr`` (rows, 5) each row's ``mu``, ``ms``, ``c``, and the gradient's two coefficients.

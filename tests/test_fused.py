@@ -1,6 +1,8 @@
 """The fused solve (``kernels/solve.py``, ``warp_etaik/_src/ik/fused.py``) on the CPU device, against the staged
 solve, torch autograd of the time network, and itself under other batches and schedules."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -258,3 +260,30 @@ def test_spread_items_cover_every_row_and_item_once(n, interleave):
         assert np.all(first_round[k < dof])
     if not interleave and n == 4:
         assert not np.all(first_round[k < dof])  # rows 2 and 3's pose items wrap into the second round
+
+
+@pytest.mark.parametrize("threads", [16, 64])
+def test_fused_kernel_with_several_threads_a_block(ur5_iiwa, threads, monkeypatch):
+    """The fused kernel as CUDA runs it, many threads a block sharing each stage between barriers, on the CPU
+    (``wp.config.enable_cpu_blocks`` runs a block's threads as fibers): one seed an item, so the cost's items go
+    item-major at 64 threads (4 trial rows of 13 joints) and row-major at 16, and the closed-form time spreads its
+    joints over the threads. Against one thread a block: the same seeds win and the points agree to float32
+    rounding (the sphere pairs' force sums are added in another order with more threads a row)."""
+    target, q_start = _problems(ur5_iiwa, 2, seed=31)
+    kw = dict(objective="closed_form", num_seeds=4, device="cpu", fused=True, lbfgs_iters=8, refine_iters=4,
+              mppi_iters=2)
+    one = Solver(ur5_iiwa, **kw).solve(target, q_start)
+    schedule = fused_module.schedule
+
+    def threaded(rows, **k):
+        return dataclasses.replace(schedule(rows, **k), block_dim=threads)
+
+    monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
+    monkeypatch.setattr(fused_module, "schedule", threaded)
+    monkeypatch.setattr(fused_module, "PLAIN_STAGE_ROWS", 4)  # one seed an item (4 line-search trials)
+    many = Solver(ur5_iiwa, **kw).solve(target, q_start)
+    assert many.info["schedule"]["block_dim"] == threads and many.info["schedule"]["group"] == 1
+    np.testing.assert_array_equal(many.seed_index, one.seed_index)
+    np.testing.assert_array_equal(many.success, one.success)
+    np.testing.assert_allclose(many.q, one.q, atol=1e-4)
+    np.testing.assert_allclose(many.cost, one.cost, rtol=1e-4)

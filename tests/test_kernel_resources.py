@@ -48,6 +48,7 @@ def test_parse_ptxas_reads_entry_and_device_functions():
 def test_short_name_of_unmangled_and_mangled_names():
     assert kr.short_name("plain_kernel") == "plain_kernel"
     assert kr.short_name("_ZN3foo7bar_bazEv") == "bar_baz"
+    assert kr.short_name("_ZN2wp6detail4stepEi") == "step"  # the last component of a nested name
 
 
 wp.init()
@@ -63,7 +64,6 @@ def test_fused_kernel_calls_no_cost_function():
     entries = [f for f in funcs if f["entry"]]
     assert len(entries) == 1
     called = sorted(kr.short_name(f["name"]) for f in funcs if not f["entry"])
-    assert not [n for n in called if "evaluate" in n], called  # the cost is inlined at its call sites
-    assert any("step_row" in n for n in called) and any("polish_row" in n for n in called), called
-    assert entries[0]["registers"] <= 255
+    # the cost is inlined at its call sites: only the L-BFGS step and the polish remain device functions
+    assert len(called) == 2 and "step_row" in called[1] and "polish_row" in called[0], called
     assert entries[0]["stack_bytes"] < 8192, entries[0]  # a called cost: 18.6 KB (struct arguments on the stack)

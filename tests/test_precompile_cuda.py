@@ -115,27 +115,48 @@ FUSED = textwrap.dedent('''
 ''')
 
 
-def test_precompile_names_the_fused_kernels_cuda_variants(tmp_path):
-    """Building a fused solver on the CPU names the kernel it launches on CUDA: the closed form's at 128 threads a
-    block and the network's half-precision variant (another module than the CPU's float32 one) at 256, not the
-    CPU's one-thread blocks (``--check``: nothing is compiled)."""
+IDENTIFIERS = textwrap.dedent('''
+    import json
+
+    import warp as wp
+
     from warp_etaik import Solver, load_system
     from warp_etaik._src.ik import fused
     from warp_etaik.kernels import solve as ksolve
+
+    wp.config.quiet = True
+    plain = ksolve.solve_kernel(dof=13)[0].module
+    cpu = Solver(load_system("ur5_iiwa"), objective="mlp", time_model="ur5_iiwa-toppra", num_seeds=4, fused=True,
+                 device="cpu")
+    (kernel, bd), = cpu._fused.cuda_kernels()
+    print(json.dumps(dict(plain=plain.get_module_identifier(block_dim=fused.BLOCK_PLAIN),
+                          mlp_cpu=cpu._fused.kernel.module.name,
+                          mlp_cuda=kernel.module.get_module_identifier(block_dim=bd), mlp_block=bd)))
+''')
+
+
+def test_precompile_names_the_fused_kernels_cuda_variants(tmp_path):
+    """Building a fused solver on the CPU names the kernel it launches on CUDA: the closed form's at 128 threads a
+    block and the network's half-precision variant (another module than the CPU's float32 one) at 256, not the
+    CPU's one-thread blocks (``--check``: nothing is compiled). The expected names come from a fresh process, as
+    on a GPU machine (a test session's earlier kernels can change a module's identifier in this one)."""
+    from warp_etaik._src.ik import fused
 
     (tmp_path / "script.py").write_text(FUSED)
     p = _run(tmp_path, "--check")
     lines = [line for line in p.stderr.splitlines() if line.startswith("[precompile]")]
     found = {(line.split()[2], int(line.split("block_dim=")[1].split()[0])) for line in lines}
-    plain = ksolve.solve_kernel(dof=13)[0].module
-    assert (plain.get_module_identifier(block_dim=fused.BLOCK_PLAIN), 128) in found, lines
+    (tmp_path / "ids.py").write_text(IDENTIFIERS)
+    env = dict(os.environ, WARP_CACHE_PATH=str(tmp_path / "cpu_cache"))
+    q = subprocess.run([sys.executable, str(tmp_path / "ids.py")], capture_output=True, text=True, env=env,
+                       timeout=600)
+    assert q.returncode == 0, q.stderr[-2000:]
+    ids = json.loads(q.stdout.strip().splitlines()[-1])
+    assert (ids["plain"], fused.BLOCK_PLAIN) in found, lines
     mlp = [ident for ident, bd in found if "_mlp_" in ident]
     assert len(mlp) == 1 and "float16" in mlp[0] and (mlp[0], fused.BLOCK_MLP) in found, lines
-    cpu = Solver(load_system("ur5_iiwa"), objective="mlp", time_model="ur5_iiwa-toppra", num_seeds=4, fused=True,
-                 device="cpu")
-    assert "float32" in cpu._fused.kernel.module.name and cpu._fused.kernel.module.name not in mlp[0]
-    (kernel, bd), = cpu._fused.cuda_kernels()
-    assert bd == 256 and kernel.module.get_module_identifier(block_dim=256) == mlp[0]
+    assert "float32" in ids["mlp_cpu"] and ids["mlp_cpu"] not in mlp[0]
+    assert ids["mlp_block"] == 256 and ids["mlp_cuda"] == mlp[0]
 
 
 FUSED_SOLVE = textwrap.dedent('''

@@ -1,6 +1,7 @@
 """kernels/time_lanes.py: the smoothed closed-form time with a row's joints over a block's threads equals the
 one-thread-a-row version (``kernels.time.smooth_time``, itself checked against finite differences and the exact
-closed form in tests/test_time.py), bit for bit on the CPU; on CUDA (tests/test_cuda.py) with many threads."""
+closed form in tests/test_time.py), bit for bit on the CPU with one or several threads a block; on CUDA
+(tests/test_cuda.py) with many threads."""
 
 import numpy as np
 import pytest
@@ -56,10 +57,14 @@ def run_both(q, q_start, vmax, amax, seeds, weight, accumulate, device, block_di
 
 
 @pytest.mark.parametrize("weight, accumulate", [(1.0, 0), (0.7, 1)])
-@pytest.mark.parametrize("rows_a_block", [1, 5, 16])
-def test_lanes_equal_one_thread_a_row_on_the_cpu(weight, accumulate, rows_a_block):
+@pytest.mark.parametrize("rows_a_block, threads", [(1, 1), (5, 1), (16, 1), (4, 8), (16, 32), (3, 64)])
+def test_lanes_equal_one_thread_a_row_on_the_cpu(weight, accumulate, rows_a_block, threads, monkeypatch):
+    """With one thread a block, and with several (``wp.config.enable_cpu_blocks``: the CPU runs a block's threads
+    as fibers, so a missing barrier between the steps would let a thread read another's unwritten scratch)."""
+    if threads > 1:
+        monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
     q, q_start, vmax, amax = case(rows=16, dof=13, seeds=4)
-    (rv, rg), (v, g) = run_both(q, q_start, vmax, amax, 4, weight, accumulate, "cpu", 1, rows_a_block)
+    (rv, rg), (v, g) = run_both(q, q_start, vmax, amax, 4, weight, accumulate, "cpu", threads, rows_a_block)
     np.testing.assert_array_equal(v, rv)
     np.testing.assert_array_equal(g, rg)
     assert np.all(np.isfinite(v)) and np.all(np.isfinite(g))

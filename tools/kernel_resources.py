@@ -54,11 +54,12 @@ def parse_ptxas(text: str) -> list[dict]:
 
 
 def short_name(mangled: str) -> str:
-    """A device function's own name from its Itanium mangling (``_ZN<len><namespace><len><name>E...``)."""
+    """A device function's own name from its Itanium mangling (``_ZN<len><name>...<len><name>E...``: the last
+    component of the nested name)."""
     if not mangled.startswith("_ZN"):
         return mangled
     pos, parts = 3, []
-    while pos < len(mangled) and mangled[pos].isdigit() and len(parts) < 2:
+    while pos < len(mangled) and mangled[pos].isdigit():
         m = re.match(r"\d+", mangled[pos:])
         n = int(m.group(0))
         pos += len(m.group(0))

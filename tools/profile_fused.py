@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-STAGE_ORDER = ("seeding", "mppi", "lbfgs", "polish", "final")
+STAGE_ORDER = ("seeding", "mppi", "lbfgs", "polish", "refine", "final")
 EVAL_STAGES = ("fk", "spread", "collision", "subtree", "features", "mlp", "mlp_output", "mlp_base", "time_row",
                "add_time")
 
@@ -46,6 +46,13 @@ def _timed_solve(s, target, q_start, dev) -> tuple[float, object]:
     res = s.solve(target, q_start)
     wp.synchronize_device(dev)
     return (time.perf_counter() - t0) * 1e3, res
+
+
+def lbfgs_per_iteration(stages: dict, iterations: float) -> float:
+    """Microseconds an L-BFGS iteration: the L-BFGS stage and the refinement over the iterations of both (the
+    kernel counts both passes' iterations; the refinement's lap also holds its polish, taken as long as the first)."""
+    refine = stages["refine"] - stages["polish"] if stages["refine"] > 0.0 else 0.0
+    return (stages["lbfgs"] + refine) / max(iterations, 1.0)
 
 
 def profile_one(system, objective: str, seeds: int, dev, repeats: int) -> dict:
@@ -80,6 +87,7 @@ def profile_one(system, objective: str, seeds: int, dev, repeats: int) -> dict:
                 iterations=v["iterations"], stages_us=stages, evaluate_us=ev,
                 evaluate_us_per_call={n: ev[n] / evals for n in EVAL_STAGES},
                 step_us_per_iteration=us(v["step"]) / iters, lbfgs_other_us=us(v["lbfgs_other"]),
+                lbfgs_us_per_iteration=lbfgs_per_iteration(stages, iters),
                 mppi_us={n: us(v[n]) for n in ("mppi_sample", "mppi_cost", "mppi_update")},
                 same_answer_as_production=same)
 
@@ -116,10 +124,9 @@ def main(argv=None) -> int:
             "step/iter", *[f"{n}/eval" for n in EVAL_STAGES]]
     print(" | ".join(cols))
     for r in rows:
-        it = max(r["iterations"], 1.0)
         cells = [r["objective"], str(r["seeds"]), f"{r['blocks']}x{r['block_dim']}", f"{r['production_ms']:.2f}",
                  f"{r['kernel_us']:.0f}", *[f"{r['stages_us'][n]:.0f}" for n in STAGE_ORDER],
-                 f"{r['iterations']:.0f}", f"{r['stages_us']['lbfgs'] / it:.1f}", f"{r['step_us_per_iteration']:.1f}",
+                 f"{r['iterations']:.0f}", f"{r['lbfgs_us_per_iteration']:.1f}", f"{r['step_us_per_iteration']:.1f}",
                  *[f"{r['evaluate_us_per_call'][n]:.1f}" for n in EVAL_STAGES]]
         print(" | ".join(cells))
     bad = [r for r in rows if not r["same_answer_as_production"]]

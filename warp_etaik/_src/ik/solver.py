@@ -250,9 +250,9 @@ class Solver(StagedSolve):
             over a thousand. ``None`` (default): fused on the CPU device for the built-in objectives (``"none"``,
             ``"distance"``, ``"closed_form"``, ``"mlp"``) on systems of at most 16 joints (there it is 3-8 times
             faster than the staged path), staged on CUDA. There, without the network, the fused solve of one
-            problem is 9-24% faster at 20-32 seeds and level at 2,000 (H100/H200), but 1.7-2.5x slower from
-            20,000 seeds or in batches (a block an item against the staged launches' thread a row), and with the
-            network slower at every size (its tile products); the default does not switch by size, since a
+            problem is 9-24% faster at 20-32 seeds (H200) and level at 2,000 with the closed form, but 1.7-2.5x
+            slower from 20,000 seeds or in batches (a block an item against the staged launches' thread a row),
+            and with the network slower at every size (its tile products); the default does not switch by size, since a
             problem's answer must not depend on its batch (BENCHMARKS.md, "Fused solve"). ``fused=True`` is the
             faster choice for single problems of 20-32 seeds without the network. A custom
             :class:`TimeTerm` (or a subclass of a built-in one) always
