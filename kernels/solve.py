@@ -364,6 +364,22 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
         block_barrier()
 
     @wp.func
+    def copy_point(cost: wp.array(dtype=wp.float32), tv: wp.array(dtype=wp.float32),
+                   q: wp.array2d(dtype=wp.float32), grad: wp.array2d(dtype=wp.float32),
+                   tg: wp.array2d(dtype=wp.float32), r: int,
+                   # outputs
+                   cost_to: wp.array(dtype=wp.float32), tv_to: wp.array(dtype=wp.float32),
+                   q_to: wp.array2d(dtype=wp.float32), grad_to: wp.array2d(dtype=wp.float32),
+                   tg_to: wp.array2d(dtype=wp.float32)):
+        """Seed r's point, cost, gradient and time term into another copy (the ``prev_*`` ones, or back)."""
+        cost_to[r] = cost[r]
+        tv_to[r] = tv[r]
+        for j in range(q.shape[1]):
+            q_to[r, j] = q[r, j]
+            grad_to[r, j] = grad[r, j]
+            tg_to[r, j] = tg[r, j]
+
+    @wp.func
     def take_evaluation(sp: SolveParams, st: SeedState, sc: Scratch, r: int, row: int, with_jac: int):
         """The seed state at row r from the evaluation in scratch row ``row``: cost, gradient, the time term and,
         with ``with_jac``, the Gauss-Newton factor."""
@@ -414,12 +430,8 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                             last = cycles()
                         for g in range(t, gn, nt):
                             r = r0 + g
-                            st.prev_cost[r] = st.cost[r]
-                            st.prev_tv[r] = st.tv[r]
-                            for j in range(ndof):
-                                st.prev_q[r, j] = st.q[r, j]
-                                st.prev_grad[r, j] = st.grad[r, j]
-                                st.prev_tg[r, j] = st.tg[r, j]
+                            copy_point(st.cost, st.tv, st.q, st.grad, st.tg, r, st.prev_cost, st.prev_tv,
+                                       st.prev_q, st.prev_grad, st.prev_tg)
                             step_row(r, base + g * K, sc.cost, sc.grad, pr.scales, pr.lower, pr.upper, sp.c1,
                                      sp.max_step, 0, 0, 1, sc.jac, sp.use_jac, sp.arm_split, st.q, st.cost, st.grad,
                                      st.jac, st.s_hist, st.y_hist, st.rho, st.count, st.head, st.alpha, st.d, sc.q)
@@ -478,12 +490,8 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                         row = base + g
                         if sp.line_search == SEARCH_LINEAR and sc.cost[row] > st.prev_cost[r]:
                             # the model accepted a step whose exact cost rose: undo it, drop the history
-                            st.cost[r] = st.prev_cost[r]
-                            st.tv[r] = st.prev_tv[r]
-                            for j in range(ndof):
-                                st.q[r, j] = st.prev_q[r, j]
-                                st.grad[r, j] = st.prev_grad[r, j]
-                                st.tg[r, j] = st.prev_tg[r, j]
+                            copy_point(st.prev_cost, st.prev_tv, st.prev_q, st.prev_grad, st.prev_tg, r, st.cost,
+                                       st.tv, st.q, st.grad, st.tg)
                             st.count[r] = 0
                         else:
                             take_evaluation(sp, st, sc, r, row, sp.use_jac)
