@@ -8,8 +8,8 @@ the stages. The cost of a set of rows (:func:`evaluate` inside the factory) is s
 and evaluated by all its threads: FK (each body's joint motion a thread, then the chain products a thread per row
 and arm), the pose, limit and sphere items of each row, the sphere pairs (several threads a row, a body-pair broad
 phase), the subtree pass, and the time term (the distance surrogate with the row in registers,
-:mod:`kernels.solve_rows`; the smoothed closed form with the row's joints over the threads, :mod:`kernels.time_lanes`;
-or the time network's dense layers as tile products, :mod:`kernels.mlp_block`).
+:mod:`kernels.solve_rows`' ``distance_row``; the smoothed closed form with the row's joints over the threads,
+:mod:`kernels.time_lanes`; or the time network's dense layers as tile products, :mod:`kernels.mlp_block`).
 A seed's L-BFGS step is :mod:`kernels.solve_rows`' fixed-joint-count ``step_row`` (its vectors in registers).
 
 The cost is inlined where it is called, and called in three places (MPPI, the L-BFGS loop, the final evaluation):
@@ -265,8 +265,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
             else:
                 for u in range(t, n, nt):
                     row = base + u
-                    rows_f.time_row(sc.q, row, pr.q_start, sc.prob[row], pr.vlim, pr.alim, 0, sp.temperature, sp.eps,
-                                    sc.tv, sc.tg)
+                    rows_f.distance_row(sc.q, row, pr.q_start, sc.prob[row], pr.vlim, sc.tv, sc.tg)
             block_barrier()
             if wp.static(PROFILE):
                 if wp.static(HAS_MLP):
@@ -449,7 +448,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                 if part == 0:  # the step: the exact mode's next trials, or the other modes' accepted points
                     for g in range(t, gn, nt):
                         r = r0 + g
-                        if exact == 0 and sp.line_search == SEARCH_LINEAR and timed != 0:
+                        if sp.line_search == SEARCH_LINEAR and timed != 0:
                             for k in range(K):  # the time term's first-order model
                                 tr = base + g * K + k
                                 lin = st.tv[r]

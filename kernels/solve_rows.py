@@ -2,7 +2,7 @@
 
 In the fused kernel (``kernels/solve.py``) a row's time term, its addition to the cost and a seed's L-BFGS step each
 run on one thread while the block waits at the next barrier, so their length is the latency of the solve. The
-generic versions (``kernels.time.smooth_time_row``, ``kernels.lbfgs.step_row``) loop over the joints with bounds
+generic versions (``kernels.time.distance_row``, ``kernels.lbfgs.step_row``) loop over the joints with bounds
 read at run time: every iteration waits for its loads (about 70 cycles an L1 hit on an H200, measured with
 ``tools/profile_fused.py``'s clock). :func:`row_funcs` builds the same arithmetic, in the same order, for a fixed
 joint count: the loops unroll, a row's loads are issued together, and the vectors (the point, the gradient, the
@@ -21,7 +21,7 @@ _FUNCS: dict = {}
 
 def row_funcs(dof: int):
     """The per-row functions for ``dof`` joints (built once per joint count): a namespace with ``load_row``,
-    ``store_row``, ``time_row`` (the smoothed closed-form or distance time term and its gradient),
+    ``store_row``, ``distance_row`` (the distance time term and its gradient),
     ``add_time_row`` (the weighted time term and the distance regulariser added to a row's cost and gradient) and
     ``step_row`` (``kernels.lbfgs.step_row`` for ``dof`` variables)."""
     key = int(dof)
@@ -88,43 +88,6 @@ def row_funcs(dof: int):
                 out[j] = v[j]
         return out
 
-    @wp.func(name=f"solve_rows_smooth_time_d{D}")
-    def smooth_time(q: dvec, q0: dvec, vmax: dvec, amax: dvec, temperature: float, eps: float):
-        """``kernels.time.smooth_time_row`` (weight 1) of a point ``q`` against its start ``q0``: (value, gradient)."""
-        inv_t = 1.0 / temperature
-        eps2 = eps * eps
-        dl = q - q0
-        dd = dvec()
-        mx = float(0.0)
-        mya = float(0.0)
-        for k in range(wp.static(D)):
-            dd[k] = wp.sqrt(dl[k] * dl[k] + eps2)
-            mx = wp.max(mx, dd[k] / vmax[k])
-            mya = wp.max(mya, dd[k] / amax[k])
-        ms = wp.sqrt(mya)
-        mu = wp.max(mx, ms)
-        c = wp.exp((ms - mu) * inv_t)
-        su = float(0.0)
-        ss = float(0.0)
-        for k in range(wp.static(D)):
-            ey = wp.exp((wp.sqrt(dd[k] / amax[k]) - ms) * inv_t)
-            su = su + wp.exp((dd[k] / vmax[k] - mu) * inv_t) + ey * c
-            ss = ss + ey
-        big_u = mu + temperature * wp.log(su)
-        big_s = ms + temperature * wp.log(ss)
-        ratio = big_s / big_u
-        t_s = big_u + big_s * ratio
-        weight = float(1.0)
-        coef_x = weight * (1.0 - ratio * ratio) / su
-        coef_y = weight * ((1.0 - ratio * ratio) * c / su + 2.0 * ratio / ss)
-        g = dvec()
-        for k in range(wp.static(D)):
-            y = wp.sqrt(dd[k] / amax[k])
-            ex = wp.exp((dd[k] / vmax[k] - mu) * inv_t)
-            ey = wp.exp((y - ms) * inv_t)
-            g[k] = (coef_x * ex / vmax[k] + coef_y * ey * 0.5 / (amax[k] * y)) * dl[k] / dd[k]
-        return weight * t_s, g
-
     @wp.func(name=f"solve_rows_distance_time_d{D}")
     def distance_time(q: dvec, q0: dvec, vmax: dvec):
         """``kernels.time.distance_row`` (weight 1): (value, gradient)."""
@@ -138,23 +101,14 @@ def row_funcs(dof: int):
             g[k] = weight * 2.0 * w * dl
         return weight * acc, g
 
-    @wp.func(name=f"solve_rows_time_row_d{D}")
-    def time_row(q: wp.array2d(dtype=wp.float32), row: int, q_start: wp.array2d(dtype=wp.float32), p: int,
-                 vmax: wp.array(dtype=wp.float32), amax: wp.array(dtype=wp.float32), closed_form: int,
-                 temperature: float, eps: float,
-                 # outputs
-                 tv: wp.array(dtype=wp.float32), tg: wp.array2d(dtype=wp.float32)):
-        """The time term of ``row`` against problem ``p``'s start: the smoothed closed form (``closed_form``) or the
-        velocity-normalised distance, into ``tv[row]``, ``tg[row]``."""
-        qv = load_row(q, row)
-        q0 = load_row(q_start, p)
-        vv = load_vec(vmax)
-        value = float(0.0)
-        g = dvec()
-        if closed_form != 0:
-            value, g = smooth_time(qv, q0, vv, load_vec(amax), temperature, eps)
-        else:
-            value, g = distance_time(qv, q0, vv)
+    @wp.func(name=f"solve_rows_distance_row_d{D}")
+    def distance_row(q: wp.array2d(dtype=wp.float32), row: int, q_start: wp.array2d(dtype=wp.float32), p: int,
+                     vmax: wp.array(dtype=wp.float32),
+                     # outputs
+                     tv: wp.array(dtype=wp.float32), tg: wp.array2d(dtype=wp.float32)):
+        """The velocity-normalised distance time term of ``row`` against problem ``p``'s start, into ``tv[row]``,
+        ``tg[row]`` (the smoothed closed form runs with the joints over threads, :mod:`kernels.time_lanes`)."""
+        value, g = distance_time(load_row(q, row), load_row(q_start, p), load_vec(vmax))
         tv[row] = value
         store_row(g, tg, row)
 
@@ -390,7 +344,7 @@ def row_funcs(dof: int):
 
     ns = Funcs()
     ns.dvec, ns.load_row, ns.store_row = dvec, load_row, store_row
-    ns.time_row, ns.add_time_row, ns.step_row = time_row, add_time_row, step_row
+    ns.distance_row, ns.add_time_row, ns.step_row = distance_row, add_time_row, step_row
     ns.chol_solve6 = chol_solve6
     _FUNCS[key] = ns
     return ns

@@ -1,7 +1,6 @@
 """``kernels/solve_rows.py``: the fused solve's fixed-joint-count row functions give the generic functions' results
-(``kernels.time``'s smooth closed form and distance rows, ``kernels.cost``'s time addition, ``kernels.lbfgs``'s
-L-BFGS step and Cholesky solve) on random inputs, on the CPU device; and the closed form's gradient matches
-finite differences in float64 of the same formula."""
+(``kernels.time``'s distance row, ``kernels.cost``'s time addition, ``kernels.lbfgs``'s L-BFGS step and Cholesky
+solve) on random inputs, on the CPU device. (The fused solve's closed form: tests/test_time_lanes.py.)"""
 
 import numpy as np
 import pytest
@@ -17,25 +16,21 @@ F = row_funcs(D)
 
 
 @wp.kernel
-def _time_rows(q: wp.array2d(dtype=wp.float32), q_start: wp.array2d(dtype=wp.float32),
-               vmax: wp.array(dtype=wp.float32), amax: wp.array(dtype=wp.float32), closed_form: int,
-               tv: wp.array(dtype=wp.float32), tg: wp.array2d(dtype=wp.float32),
-               tv_ref: wp.array(dtype=wp.float32), tg_ref: wp.array2d(dtype=wp.float32)):
+def _distance_rows(q: wp.array2d(dtype=wp.float32), q_start: wp.array2d(dtype=wp.float32),
+                   vmax: wp.array(dtype=wp.float32), amax: wp.array(dtype=wp.float32),
+                   tv: wp.array(dtype=wp.float32), tg: wp.array2d(dtype=wp.float32),
+                   tv_ref: wp.array(dtype=wp.float32), tg_ref: wp.array2d(dtype=wp.float32)):
     r = wp.tid()
-    F.time_row(q, r, q_start, r, vmax, amax, closed_form, 0.02, 1e-3, tv, tg)
-    if closed_form != 0:
-        ktime.smooth_time_row(q, r, q_start, r, vmax, amax, 1.0, 0.02, 1e-3, 0, tv_ref, tg_ref)
-    else:
-        ktime.distance_row(q, r, q_start, r, vmax, amax, 1.0, 0.02, 1e-3, 0, tv_ref, tg_ref)
+    F.distance_row(q, r, q_start, r, vmax, tv, tg)
+    ktime.distance_row(q, r, q_start, r, vmax, amax, 1.0, 0.02, 1e-3, 0, tv_ref, tg_ref)
 
 
 def _arr(a, dtype=wp.float32):
     return wp.array(np.ascontiguousarray(a), dtype=dtype, device="cpu")
 
 
-@pytest.mark.parametrize("closed_form", [1, 0])
-def test_time_row_equals_the_generic_rows(closed_form):
-    rng = np.random.default_rng(closed_form)
+def test_distance_row_equals_the_generic_row():
+    rng = np.random.default_rng(0)
     R = 32
     q = _arr(rng.uniform(-2, 2, (R, D)).astype(np.float32))
     q0 = _arr(rng.uniform(-2, 2, (R, D)).astype(np.float32))
@@ -43,41 +38,10 @@ def test_time_row_equals_the_generic_rows(closed_form):
     amax = _arr(rng.uniform(5, 15, D).astype(np.float32))
     out = [wp.zeros(R, device="cpu"), wp.zeros((R, D), device="cpu"), wp.zeros(R, device="cpu"),
            wp.zeros((R, D), device="cpu")]
-    wp.launch(_time_rows, dim=R, inputs=[q, q0, vmax, amax, closed_form], outputs=out, device="cpu")
+    wp.launch(_distance_rows, dim=R, inputs=[q, q0, vmax, amax], outputs=out, device="cpu")
     np.testing.assert_allclose(out[0].numpy(), out[2].numpy(), rtol=1e-6)
     np.testing.assert_allclose(out[1].numpy(), out[3].numpy(), rtol=1e-5, atol=1e-7)
     assert np.all(out[0].numpy() > 0)
-
-
-def test_closed_form_gradient_matches_finite_differences():
-    """The row's gradient against central differences of the float64 generic row (an independent evaluation of
-    the same smoothed formula)."""
-    rng = np.random.default_rng(7)
-    R = 4
-    q = rng.uniform(-2, 2, (R, D))
-    q0 = rng.uniform(-2, 2, (R, D))
-    vmax, amax = rng.uniform(1, 3, D), rng.uniform(5, 15, D)
-    tv, tg = wp.zeros(R, device="cpu"), wp.zeros((R, D), device="cpu")
-    wp.launch(_time_rows, dim=R, inputs=[_arr(q.astype(np.float32)), _arr(q0.astype(np.float32)),
-                                         _arr(vmax.astype(np.float32)), _arr(amax.astype(np.float32)), 1],
-              outputs=[tv, tg, wp.zeros(R, device="cpu"), wp.zeros((R, D), device="cpu")], device="cpu")
-
-    def value(qq):
-        v64 = wp.zeros(R, dtype=wp.float64, device="cpu")
-        g64 = wp.zeros((R, D), dtype=wp.float64, device="cpu")
-        wp.launch(ktime.smooth_time, dim=R, inputs=[_arr(qq, wp.float64), _arr(q0, wp.float64), 1,
-                                                    _arr(vmax, wp.float64), _arr(amax, wp.float64), wp.float64(1.0),
-                                                    wp.float64(0.02), wp.float64(1e-3), 0],
-                  outputs=[v64, g64], device="cpu")
-        return v64.numpy()
-
-    h = 1e-6
-    fd = np.zeros((R, D))
-    for j in range(D):
-        e = np.zeros(D)
-        e[j] = h
-        fd[:, j] = (value(q + e) - value(q - e)) / (2 * h)
-    np.testing.assert_allclose(tg.numpy(), fd, rtol=2e-3, atol=1e-4)
 
 
 @wp.kernel

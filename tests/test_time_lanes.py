@@ -68,3 +68,31 @@ def test_lanes_equal_one_thread_a_row_on_the_cpu(weight, accumulate, rows_a_bloc
     np.testing.assert_array_equal(v, rv)
     np.testing.assert_array_equal(g, rg)
     assert np.all(np.isfinite(v)) and np.all(np.isfinite(g))
+
+
+def test_lanes_gradient_matches_finite_differences(monkeypatch):
+    """The gradient (8 threads a block) against central differences of the float64 one-thread row (an independent
+    evaluation of the same smoothed formula)."""
+    monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
+    q, q_start, vmax, amax = case(rows=4, dof=13, seeds=1, seed=7)
+    _, (v, g) = run_both(q, q_start, vmax, amax, 1, 1.0, 0, "cpu", 8, 2)
+    q64, q0_64 = q.astype(np.float64), q_start.astype(np.float64)
+
+    def value(qq):
+        v64 = wp.zeros(len(qq), dtype=wp.float64, device="cpu")
+        g64 = wp.zeros(qq.shape, dtype=wp.float64, device="cpu")
+        f64 = [wp.array(a, dtype=wp.float64, device="cpu") for a in (qq, q0_64, vmax.astype(np.float64),
+                                                                      amax.astype(np.float64))]
+        wp.launch(ktime.smooth_time, dim=len(qq), inputs=[f64[0], f64[1], 1, f64[2], f64[3], wp.float64(1.0),
+                                                         wp.float64(0.05), wp.float64(0.01), 0],
+                  outputs=[v64, g64], device="cpu")
+        return v64.numpy()
+
+    h = 1e-6
+    fd = np.zeros_like(q64)
+    for j in range(q.shape[1]):
+        e = np.zeros(q.shape[1])
+        e[j] = h
+        fd[:, j] = (value(q64 + e) - value(q64 - e)) / (2 * h)
+    np.testing.assert_allclose(v, value(q64), rtol=1e-5)
+    np.testing.assert_allclose(g, fd, rtol=2e-3, atol=1e-4)
