@@ -244,7 +244,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                 if wp.static(PROFILE):
                     last = lap(sc.prof, wp.static(_P["features"]), last, on)
                 mlp_rows(sc.x, base, n, net.wf0, net.wfh, net.wbh, net.w0, net.bias, net.w_out, net.b_out, net.n_res,
-                         tgrad, net.save, sbase, sc.y, sc.dx)
+                         tgrad, net.save, sbase, t, nt, sc.y, sc.dx)
                 block_barrier()
                 if wp.static(PROFILE):
                     last = lap(sc.prof, wp.static(_P["mlp"]), last, on)

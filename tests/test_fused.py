@@ -211,7 +211,7 @@ def test_profiling_build_gives_the_same_answer(ur5_iiwa):
 
 def test_network_tiles_fit_the_device_shared_memory():
     """The block's shared tiles (``kernels.mlp_block.shared_bytes``): 254,464 bytes for 32 rows of a 256-wide half
-    network with a whole layer a chunk, as a CUDA launch reports (more than an sm_90 block may use, so the solve
+    network with two chunks of half a layer, as a CUDA launch reports (more than an sm_90 block may use, so the solve
     takes 16 rows); on a device with less shared memory the weight chunk shrinks until the tiles fit, and a device
     too small for any chunk gets an error naming the fix."""
     from types import SimpleNamespace
@@ -219,15 +219,15 @@ def test_network_tiles_fit_the_device_shared_memory():
     from warp_etaik._src.core.errors import InputError
     from warp_etaik.kernels.mlp_block import shared_bytes
 
-    assert shared_bytes(32, 256, 256, wp.float16) == 254_464
+    assert shared_bytes(32, 256, 128, wp.float16) == 254_464
     model = SimpleNamespace(dof=13, width=256, activation="silu")
     key = fused_module.network_key(model, cuda=True, precision="fp16")
     rows, chunk = key[3], key[4]
-    assert (rows, chunk) == (16, 256)
+    assert (rows, chunk) == (16, 128)
     assert shared_bytes(rows, 256, chunk, wp.float16) <= fused_module.SHARED_LIMITS[90]
     small = fused_module.SHARED_LIMITS[89]
     chunk89 = fused_module.network_key(model, cuda=True, precision="fp16", shared=small)[4]
-    assert chunk89 < 256 and 256 % chunk89 == 0
+    assert chunk89 < 128 and 256 % chunk89 == 0
     assert shared_bytes(rows, 256, chunk89, wp.float16) <= small < shared_bytes(rows, 256, 2 * chunk89, wp.float16)
     with pytest.raises(InputError, match="fused=False"):
         fused_module.network_key(model, cuda=True, precision="fp16", shared=40_000)

@@ -30,7 +30,7 @@ from ...kernels import evaluate as keval
 from ...kernels import select as ksel
 from ...kernels import solve as ksolve
 from ...kernels import subset as ksub
-from ...kernels.mlp_block import pad_columns, padded_inputs, shared_bytes
+from ...kernels.mlp_block import input_weights, pad_columns, padded_inputs, shared_bytes
 from ...kernels.polish import POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_DAMPING_START, POLISH_MAX_STEP
 from ...kernels.time import DEFAULT_EPS, DEFAULT_TEMPERATURE
 from ..core.errors import InputError
@@ -46,13 +46,13 @@ BLOCK_MLP = 256
 #: 20 and 32 seeds of `ur5_iiwa`, H100; BENCHMARKS.md, "Fused solve").
 BLOCK_PLAIN = 128
 #: Rows (M) of the network's tile products (16: with 32 the tiles of a 256-wide network in half precision need
-#: 254,464 bytes of shared memory a block, more than an H100's 232,448), and the weight rows (TK) a shared-memory
-#: chunk holds at most for half (a whole 256-wide layer: 132 KiB with its row padding) and for single precision
-#: (66 KiB), fewer where the block's tiles would not fit the device (:func:`network_key`); on the CPU (a 256 KiB
-#: tile arena) 64 rows.
+#: 254,464 bytes of shared memory a block, more than an H100's 232,448), and the weight rows (TK) a chunk of the
+#: weight stream holds (the block's buffer holds two: one multiplied while the next is copied) at most for half
+#: precision (half a 256-wide layer: 66 KiB with its row padding) and for single precision (33 KiB), fewer where
+#: the block's tiles would not fit the device (:func:`network_key`); on the CPU (a 256 KiB tile arena) 64 rows.
 MLP_ROWS = 16
-MLP_CHUNK_HALF = 256
-MLP_CHUNK_SINGLE = 64
+MLP_CHUNK_HALF = 128
+MLP_CHUNK_SINGLE = 32
 MLP_CHUNK_CPU = 64
 #: Rows a block stages at once without the network (MPPI particles are evaluated in chunks of at most this many).
 PLAIN_STAGE_ROWS = 64
@@ -208,7 +208,8 @@ class _Net:
         np_dtype = np.float16 if self.dtype is wp.float16 else np.float32
         wt = lambda a: wp.array(np.ascontiguousarray(a, dtype=np_dtype), dtype=self.dtype, device=device)  # noqa: E731
         f32 = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=wp.float32, device=device)  # noqa: E731
-        self.wf0, self.wfh, self.wbh, self.w0 = (wt(pad_columns(a)) for a in (wf0, wfh, wbh, w0))
+        self.wf0, self.wfh, self.wbh = (wt(pad_columns(a)) for a in (wf0, wfh, wbh))
+        self.w0 = wt(input_weights(w0, W))
         self.bias, self.w_out = f32(bias), f32(w_out)
         self.lo, self.inv_span, self.vmax, self.amax = f32(lo), f32(inv_span), f32(vmax), f32(amax)
         self.n_res = depth - 1

@@ -1,0 +1,163 @@
+"""``kernels/mlp_block.py``: the time network of the fused solve, for the rows a block stages.
+
+- Values and input gradients against a float64 numpy evaluation of the same half-precision weights (the CPU's
+  scalar GEMM), over two passes of M rows with a partial last one, and a value-only call.
+- The CUDA build, generated for sm_90 without a GPU: its cuBLASDx products must take the padded tiles' leading
+  dimensions. A product whose operand is a padded view passed through a ``@wp.func`` parameter annotated with the
+  view's shape gets the annotation's dense strides in the generated GEMM, multiplying rows past the first in the
+  wrong places on CUDA only (the CPU's GEMM follows the argument's own layout), so only the generated code shows it.
+"""
+
+import numpy as np
+import pytest
+import warp as wp
+
+from warp_etaik.kernels.lbfgs import block_barrier
+from warp_etaik.kernels.mlp_block import SMEM_PAD, input_weights, mlp_rows_func, pad_columns, padded_inputs
+
+DOF, W, DEPTH, M = 13, 96, 3, 16  # a small network of the bundled models' form (78 features, silu)
+N_IN = 6 * DOF
+KIN = padded_inputs(N_IN)
+ROWS = 21  # two passes of M rows, the second partial
+
+_KERNELS: dict = {}
+
+
+def network_kernel(chunk: int, dtype):
+    key = (chunk, dtype)
+    if key in _KERNELS:
+        return _KERNELS[key]
+    WT = dtype
+    fn = mlp_rows_func(N_IN, W, "silu", rows=M, chunk=chunk, dtype=WT)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def network(x: wp.array2d(dtype=wp.float32), n: int, wf0: wp.array2d(dtype=WT), wfh: wp.array2d(dtype=WT),
+                wbh: wp.array2d(dtype=WT), w0: wp.array2d(dtype=WT), bias: wp.array2d(dtype=wp.float32),
+                w_out: wp.array2d(dtype=wp.float32), b_out: float, n_res: int, with_grad: int,
+                save: wp.array2d(dtype=WT),
+                # outputs
+                y: wp.array(dtype=wp.float32), dx: wp.array2d(dtype=wp.float32)):
+        _i, t = wp.tid()
+        fn(x, 0, n, wf0, wfh, wbh, w0, bias, w_out, b_out, n_res, with_grad, save, 0, t, wp.block_dim(), y, dx)
+        block_barrier()
+
+    _KERNELS[key] = network
+    return network
+
+
+def case(seed=3):
+    rng = np.random.default_rng(seed)
+    half = lambda a: a.astype(np.float16).astype(np.float64)  # noqa: E731
+    w0 = half(rng.normal(size=(W, N_IN)) / np.sqrt(N_IN))
+    wh = [half(rng.normal(size=(W, W)) / np.sqrt(W)) for _ in range(DEPTH - 1)]
+    b = rng.normal(size=(DEPTH, W)) * 0.1
+    w_out = rng.normal(size=W) / np.sqrt(W)
+    x = np.zeros((2 * M, KIN))
+    x[:ROWS, :N_IN] = rng.uniform(-1.0, 1.0, size=(ROWS, N_IN))
+    return x, w0, wh, b, w_out, 0.3
+
+
+def reference(x, w0, wh, b, w_out, b_out):
+    """y (R,) and dy/dx (R, N_IN) in float64."""
+    sig = lambda z: 1.0 / (1.0 + np.exp(-z))  # noqa: E731
+    zs = [x[:, :N_IN] @ w0.T + b[0]]
+    h = zs[0] * sig(zs[0])
+    for i, w in enumerate(wh):
+        zs.append(h @ w.T + b[i + 1])
+        h = h + zs[-1] * sig(zs[-1])
+    d = [sig(z) * (1.0 + z * (1.0 - sig(z))) for z in zs]
+    g = np.tile(w_out, (len(x), 1))
+    for i in range(len(wh), 0, -1):
+        g = g + (g * d[i]) @ wh[i - 1]
+    return h @ w_out + b_out, (g * d[0]) @ w0
+
+
+def run(chunk, with_grad, dtype=wp.float16, device="cpu"):
+    x, w0, wh, b, w_out, b_out = case()
+    np_dt = np.float16 if dtype is wp.float16 else np.float32
+    wt = lambda a: wp.array(np.ascontiguousarray(a, dtype=np_dt), dtype=dtype, device=device)  # noqa: E731
+    f32 = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=wp.float32, device=device)  # noqa
+    wf0 = np.zeros((KIN, W))
+    wf0[:N_IN] = w0.T
+    w0p = np.zeros((W, KIN))
+    w0p[:, :N_IN] = w0
+    y = wp.full(2 * M, -9.0, dtype=wp.float32, device=device)
+    dx = wp.full((2 * M, KIN), -9.0, dtype=wp.float32, device=device)
+    inputs = [f32(x), ROWS, wt(pad_columns(wf0)), wt(pad_columns(np.concatenate([w.T for w in wh]))),
+              wt(pad_columns(np.concatenate(wh[::-1]))), wt(input_weights(w0p, W)), f32(b),
+              f32(w_out.reshape(1, W)), b_out, DEPTH - 1, with_grad,
+              wp.zeros((DEPTH * M, W + SMEM_PAD), dtype=dtype, device=device)]
+    wp.launch_tiled(network_kernel(chunk, dtype), dim=[1], inputs=inputs, outputs=[y, dx], block_dim=64,
+                    device=device)
+    return x, y.numpy()[:ROWS], dx.numpy()[:ROWS], reference(x[:ROWS], w0, wh, b, w_out, b_out)
+
+
+@pytest.mark.parametrize("chunk", [16, 32])
+def test_values_and_gradients_match_float64(chunk):
+    """Chunks of 16 and 32 weight rows: the first layer in 5 or 3 products (KIN = 80), the stream alternating
+    halves of the buffer across the passes."""
+    _, y, dx, (ry, rdx) = run(chunk, with_grad=1)
+    np.testing.assert_allclose(y, ry, rtol=0, atol=2e-3 * np.abs(ry).max())
+    np.testing.assert_allclose(dx[:, :N_IN], rdx, rtol=0, atol=2e-3 * np.abs(rdx).max())
+    np.testing.assert_array_equal(dx[:, N_IN:], 0.0)  # the padded features' gradients
+
+
+def test_value_only_call_gives_the_same_values_and_no_gradient():
+    _, y1, _, _ = run(32, with_grad=1)
+    _, y0, dx0, _ = run(32, with_grad=0)
+    np.testing.assert_array_equal(y0, y1)
+    np.testing.assert_array_equal(dx0, -9.0)
+
+
+wp.init()
+_NVRTC_90 = 90 in getattr(wp._src.context.runtime, "nvrtc_supported_archs", set())
+_MATHDX = bool(wp._src.context.runtime.core.wp_is_mathdx_enabled())
+
+
+class _Stop(Exception):
+    pass
+
+
+@pytest.mark.skipif(not (_NVRTC_90 and _MATHDX), reason="needs Warp's sm_90 NVRTC and MathDx")
+def test_cuda_products_take_the_padded_leading_dimensions(monkeypatch, tmp_path):
+    """The generated sm_90 code of the network at the fused solve's CUDA tiling (16 rows, 128-row chunks, half
+    precision, 256 threads): every cuBLASDx GEMM reads ``a``, the weight chunk and writes the accumulator with
+    rows of W + PAD elements, the padded tiles' row length."""
+    import warp._src.build as build
+
+    seen = []
+    real = build.build_lto_dot
+
+    def record(M_, N_, K_, adt, bdt, cdt, alay, blay, clay, arch, threads, builder, lda=None, ldb=None, ldc=None,
+               **kw):
+        seen.append(dict(mnk=(M_, N_, K_), layouts=(alay, blay, clay), ld=(lda, ldb, ldc), arch=arch))
+        return real(M_, N_, K_, adt, bdt, cdt, alay, blay, clay, arch, threads, builder, lda=lda, ldb=ldb, ldc=ldc,
+                    **kw)
+
+    def stop(*a, **k):
+        raise _Stop()
+
+    monkeypatch.setattr(build, "build_lto_dot", record)
+    monkeypatch.setattr(build, "build_cuda", stop)  # the code is generated; NVRTC is not needed
+    width = 256
+    fn = mlp_rows_func(N_IN, width, "silu", rows=M, chunk=128, dtype=wp.float16)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def network_cuda(x: wp.array2d(dtype=wp.float32), wf0: wp.array2d(dtype=wp.float16),
+                     wfh: wp.array2d(dtype=wp.float16), wbh: wp.array2d(dtype=wp.float16),
+                     w0: wp.array2d(dtype=wp.float16), bias: wp.array2d(dtype=wp.float32),
+                     w_out: wp.array2d(dtype=wp.float32), save: wp.array2d(dtype=wp.float16),
+                     y: wp.array(dtype=wp.float32), dx: wp.array2d(dtype=wp.float32)):
+        _i, t = wp.tid()
+        fn(x, 0, 5, wf0, wfh, wbh, w0, bias, w_out, 0.0, 3, 1, save, 0, t, wp.block_dim(), y, dx)
+
+    m = network_cuda.module
+    m.get_module_identifier(block_dim=256)
+    name = m._get_compile_output_name(None, output_arch=90, use_ptx=True, block_dim=256)
+    with pytest.raises(_Stop):
+        m._compile(None, str(tmp_path), name, output_arch=90, use_ptx=True, options=m.resolved_options[256])
+    pad = width + SMEM_PAD
+    shapes = {s["mnk"] for s in seen}
+    assert shapes == {(M, width, KIN), (M, width, 128), (M, KIN, 128)}, shapes
+    for s in seen:
+        assert s["layouts"] == ("rowmajor", "rowmajor", "rowmajor") and s["ld"] == (pad, pad, pad), s
