@@ -8,10 +8,11 @@ only when it needs it:
 :func:`bulk_copy_func` (``bulk_copy``) copies whole rows, contiguous in both places (the destination's rows as long as
 the source's), into one half of a two-half buffer, completing on that half's barrier. On sm_90 and later one thread
 issues a single bulk copy (``cp.async.bulk``, the tensor memory accelerator: the SM's load/store units stay free and
-no registers are held) and :func:`bulk_wait` waits on the half's ``mbarrier`` (a phase a use); on older CUDA
-devices every thread copies its 16-byte pieces (``cp.async.cg``) and the wait is for its copy groups; on the CPU
-the copy is done on return and the wait does nothing. :func:`bulk_init` sets the two barriers up; a block barrier
-must follow it.
+no registers are held) and :func:`bulk_wait` waits on the half's ``mbarrier`` (a phase a use); on sm_80 to sm_89
+every thread copies its 16-byte pieces (``cp.async.cg``) and the wait is for its copy groups; on older devices and
+on the CPU the copy is done on return by every thread's share and the wait does nothing (a block barrier after the
+wait then makes it visible). :func:`bulk_init` sets the two barriers up (a block barrier must follow it) and
+:func:`bulk_release` invalidates them when the stream is done.
 
 Every thread of the block calls these functions together, with its thread index ``t`` of ``nt``. A block barrier
 must separate the last reads of a half from the copy that overwrites it.
@@ -34,6 +35,16 @@ _BULK_INIT = r"""
 #endif
 """
 
+_BULK_RELEASE = r"""
+#if defined(__CUDA_ARCH__) && (__CUDA_ARCH__ >= 900)
+    if (t == 0) {
+        const unsigned int b = (unsigned int)__cvta_generic_to_shared(bars.data.ptr);
+        asm volatile("mbarrier.inval.shared::cta.b64 [%0];\n" :: "r"(b) : "memory");
+        asm volatile("mbarrier.inval.shared::cta.b64 [%0];\n" :: "r"(b + 8) : "memory");
+    }
+#endif
+"""
+
 _BULK_COPY = r"""
     const long long row_bytes = (long long)src.strides[0];
     const char* g = reinterpret_cast<const char*>(src.data) + (long long)row0 * row_bytes;
@@ -49,7 +60,7 @@ _BULK_COPY = r"""
         asm volatile("cp.async.bulk.shared::cluster.global.mbarrier::complete_tx::bytes [%0], [%1], %2, [%3];\n"
                      :: "r"(sa), "l"(g), "r"(n), "r"(b) : "memory");
     }
-#elif defined(__CUDA_ARCH__)
+#elif defined(__CUDA_ARCH__) && (__CUDA_ARCH__ >= 800)
     for (long long i = 16 * (long long)t; i < bytes; i += 16 * (long long)nt) {
         const unsigned int sa = (unsigned int)__cvta_generic_to_shared(s + i);
         asm volatile("cp.async.cg.shared.global [%0], [%1], 16;\n" :: "r"(sa), "l"(g + i) : "memory");
@@ -69,7 +80,7 @@ _BULK_WAIT = r"""
     asm volatile("{\n\t.reg .pred P1;\n\tLAB_WAIT:\n\t"
                  "mbarrier.try_wait.parity.shared::cta.b64 P1, [%0], %1;\n\t"
                  "@P1 bra DONE;\n\tbra LAB_WAIT;\n\tDONE:\n\t}\n" :: "r"(b), "r"(p) : "memory");
-#elif defined(__CUDA_ARCH__)
+#elif defined(__CUDA_ARCH__) && (__CUDA_ARCH__ >= 800)
     if (newer != 0)
         asm volatile("cp.async.wait_group 1;\n" ::: "memory");
     else
@@ -85,12 +96,19 @@ def bulk_init(bars: wp.tile(dtype=wp.int64, shape=(2,)), t: int):
     ...
 
 
+@wp.func_native(_BULK_RELEASE)
+def bulk_release(bars: wp.tile(dtype=wp.int64, shape=(2,)), t: int):
+    """Invalidate the two barriers (sm_90 and later; nothing elsewhere) once every wait on them is done, so that
+    their memory may hold other tiles (or barriers set up again) after them. A block barrier must precede it."""
+    ...
+
+
 @wp.func_native(_BULK_WAIT)
 def bulk_wait(bars: wp.tile(dtype=wp.int64, shape=(2,)), half: int, phase: int, newer: int):
     """Wait until the copy into ``half`` has landed: its ``phase``-th completion's parity (``phase`` = uses of the
-    half so far, mod 2) on sm_90 and later; elsewhere on CUDA this thread's copy groups but the newest one (where
-    ``newer``: a later copy was started since) or all of them. Nothing on the CPU. The data is then visible to
-    every thread that waited (on older devices after a block barrier)."""
+    half so far, mod 2) on sm_90 and later; on sm_80 to sm_89 this thread's copy groups but the newest one (where
+    ``newer``: a later copy was started since) or all of them; nothing on older devices and the CPU. The data is
+    then visible to every thread that waited (below sm_90 after a block barrier)."""
     ...
 
 

@@ -12,11 +12,13 @@ on CUDA, a scalar GEMM on the CPU):
 
 Shared memory holds, per block, the matrix operand ``a`` (M, W) in the weight dtype (the features, then each
 layer's input ``h``, then ``g * act'``), the hidden state ``h`` (M, W) and the accumulator ``z`` (M, W) in float32,
-and a weight buffer of two chunks (2 TK, W) in the weight dtype. A 256 x 256 layer in half precision (128 KiB)
+and a weight buffer of two chunks (2 TK, R) in the weight dtype (every shared row R = max(W, KIN) + PAD elements
+long, below). A 256 x 256 layer in half precision (128 KiB)
 and the next one do not fit a block beside the other tiles, so the weights stream from global memory (L2) in row
 chunks of TK, every product of a call in one stream (the input layer, the hidden layers forward, the hidden layers
 backward, the input layer's gradient): while the block multiplies by the chunk in one half of the buffer, the copies
-of the next chunk into the other half are in flight (``kernels.async_copy``: ``cp.async`` on CUDA), so each
+of the next chunk into the other half are in flight (``kernels.async_copy``: one bulk copy a chunk on sm_90,
+``cp.async`` on sm_80 to sm_89), so each
 product waits only for what its multiplication did not cover. Every shared tile a product reads or writes has
 :data:`SMEM_PAD` spare elements at the end of each row (the products take views of the first columns): dense rows of
 256 half-precision elements (512 bytes) all start in the same shared-memory bank, and the tensor cores' operand
@@ -28,17 +30,17 @@ Precision: the weights and ``a`` are ``dtype`` (``wp.float16`` or ``wp.float32``
 ``tf32=True`` (float32 only) asks cuBLASDx for TF32 inputs. Half inputs carry the same 10-bit mantissa as TF32.
 
 Weight layouts (float arrays on the device; :class:`warp_etaik.TimeModel` weights copied by the solver): every
-weight table has rows of W + PAD elements, the shared buffer's rows, so that a chunk is one contiguous run of bytes
-in both places (:func:`pad_columns` appends the PAD zero columns): ``wf0`` (KIN, W + PAD): ``W_0^T`` zero-padded to
-KIN input rows; ``wfh`` (max(depth-1, 1) W, W + PAD): ``W_l^T``, l = 1 ..; ``wbh`` (max(depth-1, 1) W, W + PAD):
-``W_l``, top layer first; ``w0`` (W, W + PAD): ``W_0``, zero past its KIN columns (:func:`input_weights`); ``bias``
+weight table has rows of R = max(W, KIN) + PAD elements (:func:`row_length`), the shared tiles' rows, so that a
+chunk is one contiguous run of bytes in both places (:func:`weight_table` appends the zero columns): ``wf0``
+(KIN, R): ``W_0^T`` zero-padded to KIN input rows; ``wfh`` (max(depth-1, 1) W, R): ``W_l^T``, l = 1 ..; ``wbh``
+(max(depth-1, 1) W, R): ``W_l``, top layer first; ``w0`` (W, R): ``W_0``, zero past its KIN columns; ``bias``
 (depth, W) and ``w_out`` (1, W) float32.
 """
 
 import numpy as np
 import warp as wp
 
-from .async_copy import bulk_copy_func, bulk_init, bulk_wait
+from .async_copy import bulk_copy_func, bulk_init, bulk_release, bulk_wait
 from .lbfgs import block_barrier
 from .mlp_tile import ACTIVATIONS
 
@@ -50,28 +52,28 @@ wp.set_module_options({"enable_backward": False})  # hand-written gradients; no 
 SMEM_PAD = 8
 
 
-def pad_columns(a: np.ndarray) -> np.ndarray:
-    """``a`` (rows, n) with :data:`SMEM_PAD` zero columns appended: a weight table in the kernel's layout."""
+def row_length(n_in: int, width: int) -> int:
+    """R: the elements of every shared row of the network's tiles and of every weight table's rows, the wider of
+    the hidden width W and the padded inputs KIN, plus :data:`SMEM_PAD`."""
+    return max(int(width), padded_inputs(n_in)) + SMEM_PAD
+
+
+def weight_table(a: np.ndarray, n_in: int, width: int) -> np.ndarray:
+    """``a`` (rows, n) with zero columns up to :func:`row_length`: a weight table in the kernel's layout."""
     a = np.asarray(a)
-    return np.pad(a, ((0, 0), (0, SMEM_PAD)))
+    return np.pad(a, ((0, 0), (0, row_length(n_in, width) - a.shape[1])))
 
 
-def input_weights(w0: np.ndarray, width: int) -> np.ndarray:
-    """``W_0`` (W, KIN) in the kernel's layout: zero columns up to W + :data:`SMEM_PAD` (the rows of the other
-    weight tables and of the shared buffer its chunks are copied into)."""
-    w0 = np.asarray(w0)
-    return np.pad(w0, ((0, 0), (0, int(width) + SMEM_PAD - w0.shape[1])))
-
-
-def shared_bytes(rows: int, width: int, chunk: int, dtype) -> int:
+def shared_bytes(rows: int, width: int, chunk: int, dtype, n_in: int = 78) -> int:
     """Bytes of shared memory the tiles of :func:`mlp_rows_func` take in one block on CUDA: the two-chunk weight
-    buffer (2 TK, W + PAD) and the operand ``a`` (M, W + PAD) in ``dtype``, ``h`` and ``z`` (M, W + PAD) float32, the
-    staged features (M, W) float32 and the bias and output rows (W float32 each). For M = 32, TK = 128, W = 256 in
-    half precision this is the 254,464 bytes a CUDA launch of the fused solve reports."""
+    buffer (2 TK, R) and the operand ``a`` (M, R) in ``dtype``, ``h`` and ``z`` (M, R) float32 (R =
+    :func:`row_length`), the staged features (M, max(W, KIN)) float32, the bias and output rows (W float32 each), the
+    copy barriers and a block barrier's flag (16 bytes each). For M = 16, TK = 128, W = 256 and 78 inputs in half
+    precision this is 195,872 bytes (what Warp's code generation totals for the function), for M = 32 254,496."""
     M, W, TK = int(rows), int(width), int(chunk)
     e = 2 if dtype is wp.float16 else 4
-    wpad = W + SMEM_PAD
-    return 2 * TK * wpad * e + M * wpad * e + 2 * M * wpad * 4 + M * W * 4 + 2 * W * 4
+    R = row_length(n_in, W)
+    return 2 * TK * R * e + M * R * e + 2 * M * R * 4 + M * (R - SMEM_PAD) * 4 + 2 * W * 4 + 32
 
 
 def round_up(n: int, m: int) -> int:
@@ -117,9 +119,9 @@ def mlp_rows_func(n_in: int, width: int, activation: str, *, rows: int, chunk: i
         raise ValueError(f"width ({width}) must be a multiple of chunk ({chunk})")
     if tf32 and dtype is not wp.float32:
         raise ValueError("tf32 products need float32 weights")
-    if padded_inputs(n_in) > width:
-        raise ValueError(f"width ({width}) must be at least the padded inputs ({padded_inputs(n_in)}): the input "
-                         "layer's weight chunks share the hidden layers' buffer rows")
+    if row_length(n_in, width) * (2 if dtype is wp.float16 else 4) % 16 != 0:
+        raise ValueError(f"rows of {row_length(n_in, width)} elements (width {width}, {n_in} inputs) must be whole "
+                         "16-byte pieces (the weight rows are copied in them)")
     M, W, TK = int(rows), int(width), int(chunk)
     KIN = padded_inputs(n_in)
     KC = input_chunk(KIN, TK)
@@ -127,7 +129,8 @@ def mlp_rows_func(n_in: int, width: int, activation: str, *, rows: int, chunk: i
     NK = W // TK
     WT = dtype
     TF32 = bool(tf32)
-    WPAD = W + SMEM_PAD  # a shared row's length
+    WPAD = row_length(n_in, W)  # a shared row's length, R
+    AX = WPAD - SMEM_PAD  # the columns of a the features fill: max(W, KIN)
     TK2 = 2 * TK  # rows of the two-chunk weight buffer
     act_f, act_d = ACTIVATIONS[activation]
 
@@ -135,8 +138,8 @@ def mlp_rows_func(n_in: int, width: int, activation: str, *, rows: int, chunk: i
 
     def chunk_product(K: int, N: int):
         """The ``@wp.func`` ``out[:, :N] += a[:, col:col + K] @ buf[brow:brow + K, :N]``: the weight chunk in rows
-        ``brow ..`` of the two-chunk buffer ``buf`` (2 TK, W + PAD) times the matching columns of ``a``, into the
-        first N columns of ``out``; ``a`` and ``out`` are the padded (M, W + PAD) tiles themselves.
+        ``brow ..`` of the two-chunk buffer ``buf`` (2 TK, R) times the matching columns of ``a``, into the
+        first N columns of ``out``; ``a`` and ``out`` are the padded (M, R) tiles themselves.
 
         Every operand is a view taken here of a tile parameter. On CUDA the product's cuBLASDx code is built from
         the operands' types, whose strides a tile parameter takes from its annotation: a padded view passed in as a
@@ -217,10 +220,10 @@ def mlp_rows_func(n_in: int, width: int, activation: str, *, rows: int, chunk: i
         x: wp.array2d(dtype=wp.float32),  # (E, KIN) normalised features (columns past 6 dof read as zero)
         r0: int,
         n: int,
-        wf0: wp.array2d(dtype=WT),  # (KIN, W + PAD) W_0^T
-        wfh: wp.array2d(dtype=WT),  # (max(n_res, 1) W, W + PAD) W_l^T, l = 1 ..
-        wbh: wp.array2d(dtype=WT),  # (max(n_res, 1) W, W + PAD) W_l, top layer first
-        w0: wp.array2d(dtype=WT),  # (W, W + PAD) W_0, zero past KIN columns
+        wf0: wp.array2d(dtype=WT),  # (KIN, R) W_0^T
+        wfh: wp.array2d(dtype=WT),  # (max(n_res, 1) W, R) W_l^T, l = 1 ..
+        wbh: wp.array2d(dtype=WT),  # (max(n_res, 1) W, R) W_l, top layer first
+        w0: wp.array2d(dtype=WT),  # (W, R) W_0, zero past KIN columns
         bias: wp.array2d(dtype=wp.float32),  # (depth, W)
         w_out: wp.array2d(dtype=wp.float32),  # (1, W)
         b_out: float,
@@ -236,7 +239,7 @@ def mlp_rows_func(n_in: int, width: int, activation: str, *, rows: int, chunk: i
     ):
         # the weight stream: chunk g + 1 is copied into one half of buf while chunk g in the other is multiplied
         buf = wp.tile_empty(shape=(TK2, WPAD), dtype=WT, storage="shared")
-        bars = wp.tile_zeros(shape=2, dtype=wp.int64, storage="shared")  # the halves' copy barriers
+        bars = wp.tile_empty(shape=2, dtype=wp.int64, storage="shared")  # the halves' copy barriers
         bulk_init(bars, t)
         block_barrier()
         per_pass = wp.static(NK0) + n_res * wp.static(NK)
@@ -257,7 +260,8 @@ def mlp_rows_func(n_in: int, width: int, activation: str, *, rows: int, chunk: i
         wrow = wp.tile_load(w_out, shape=(1, W), offset=(0, 0), storage="shared")
         for c0 in range(0, n, M):
             r = r0 + c0
-            wp.tile_assign(a, wp.tile_load(x, shape=(M, W), offset=(r, 0)))  # zero past KIN (bounds check)
+            xr = wp.tile_load(x, shape=(M, AX), offset=(r, 0))  # zero past KIN (bounds check)
+            wp.tile_assign(wp.tile_view(a_pad, offset=(0, 0), shape=(M, AX)), xr)
             for layer in range(n_res + 1):
                 brow = wp.tile_load(bias, shape=(1, W), offset=(layer, 0), storage="shared")
                 wp.tile_assign(z, wp.tile_broadcast(brow, shape=(M, W)))
@@ -303,7 +307,8 @@ def mlp_rows_func(n_in: int, width: int, activation: str, *, rows: int, chunk: i
                     block_barrier()
                     g += 1
                 wp.tile_store(dx, acc, offset=(r, 0))
-        block_barrier()  # the block is done with its tiles (the next call's reuse their memory)
+        block_barrier()  # the block is done with its tiles (the next call's reuse their memory) ...
+        bulk_release(bars, t)  # ... and with the copy barriers (every wait on them is behind the barrier)
 
     _FUNCS[key] = mlp_rows
     return mlp_rows

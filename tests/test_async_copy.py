@@ -1,10 +1,11 @@
 """``kernels.async_copy``: whole rows copied into one half of a shared buffer in the background, in the
 double-buffered stream the network's products use (``kernels.mlp_block``): chunk g + 1 is started into one half
 while chunk g, waited for on its half's barrier, is read from the other (on sm_90 one bulk copy a chunk and an
-``mbarrier`` a half, a phase a use). Each chunk read back must be exactly its source rows: a missing wait, a wrong
-phase or a missing barrier shows as another chunk's rows or as the poison the buffer starts with. On the CPU with
-one thread a block and with several (``wp.config.enable_cpu_blocks``: the threads run as fibers, each copying its
-share), and on CUDA where a GPU is present."""
+``mbarrier`` a half, a phase a use). Each chunk read back must be exactly its source rows, whole. On the CPU with
+one thread a block and with several (``wp.config.enable_cpu_blocks``: each thread copies its share, so a wrong
+share shows), and on CUDA where a GPU is present, where a missing wait, a wrong phase or a missing barrier shows as
+another chunk's rows or as the poison the buffer starts with. The snippets' PTX is assembled for sm_75, sm_80 and
+sm_90 without a GPU (the three branches of each: plain copies, ``cp.async``, bulk copies)."""
 
 import numpy as np
 import pytest
@@ -75,3 +76,22 @@ def test_streamed_chunks_arrive_whole_and_in_their_half(device, threads, dtype, 
     for g in range(CHUNKS):
         half = (g % 2) * TK
         np.testing.assert_array_equal(s[g, half:half + TK], src_np[3 + g * TK:3 + (g + 1) * TK], err_msg=f"chunk {g}")
+
+
+try:  # Warp internals: without them the offline build is skipped, not the module
+    _ARCHS = set(getattr(wp._src.context.runtime, "nvrtc_supported_archs", set()))
+except AttributeError:
+    _ARCHS = set()
+
+
+@pytest.mark.parametrize("arch", [75, 80, 90])
+def test_copies_assemble_for_each_branch(arch, tmp_path):
+    """NVRTC builds the stream kernel to a cubin for ``arch`` (ptxas checks the inline PTX of its branch)."""
+    if arch not in _ARCHS:
+        pytest.skip(f"Warp's NVRTC does not build sm_{arch}")
+    k = bulk_stream_kernel(wp.float16)
+    m = k.module
+    m.get_module_identifier(block_dim=64)
+    name = m._get_compile_output_name(None, output_arch=arch, use_ptx=False, block_dim=64)
+    m._compile(None, str(tmp_path), name, output_arch=arch, use_ptx=False, options=m.resolved_options[64])
+    assert (tmp_path / name).stat().st_size > 0

@@ -210,16 +210,16 @@ def test_profiling_build_gives_the_same_answer(ur5_iiwa):
 
 
 def test_network_tiles_fit_the_device_shared_memory():
-    """The block's shared tiles (``kernels.mlp_block.shared_bytes``): 254,464 bytes for 32 rows of a 256-wide half
-    network with two chunks of half a layer, as a CUDA launch reports (more than an sm_90 block may use, so the solve
-    takes 16 rows); on a device with less shared memory the weight chunk shrinks until the tiles fit, and a device
-    too small for any chunk gets an error naming the fix."""
+    """The block's shared tiles (``kernels.mlp_block.shared_bytes``): 254,496 bytes for 32 rows of a 256-wide half
+    network with two chunks of half a layer (more than an sm_90 block may use, so the solve takes 16 rows); on a
+    device with less shared memory the weight chunk shrinks until the tiles fit, and a device too small for any chunk
+    gets an error naming the fix, as does a width whose padded rows are not whole 16-byte pieces."""
     from types import SimpleNamespace
 
     from warp_etaik._src.core.errors import InputError
     from warp_etaik.kernels.mlp_block import shared_bytes
 
-    assert shared_bytes(32, 256, 128, wp.float16) == 254_464
+    assert shared_bytes(32, 256, 128, wp.float16) == 254_496
     model = SimpleNamespace(dof=13, width=256, activation="silu")
     key = fused_module.network_key(model, cuda=True, precision="fp16")
     rows, chunk = key[3], key[4]
@@ -232,6 +232,8 @@ def test_network_tiles_fit_the_device_shared_memory():
     with pytest.raises(InputError, match="fused=False"):
         fused_module.network_key(model, cuda=True, precision="fp16", shared=40_000)
     assert fused_module.network_key(model, cuda=False, precision="fp32")[4] == fused_module.MLP_CHUNK_CPU
+    with pytest.raises(InputError, match="16-byte pieces"):
+        fused_module.network_key(SimpleNamespace(dof=13, width=250, activation="silu"), cuda=True, precision="fp16")
 
 
 @wp.kernel
@@ -287,3 +289,17 @@ def test_fused_kernel_with_several_threads_a_block(ur5_iiwa, threads, monkeypatc
     np.testing.assert_array_equal(many.success, one.success)
     np.testing.assert_allclose(many.q, one.q, atol=1e-4)
     np.testing.assert_allclose(many.cost, one.cost, rtol=1e-4)
+
+
+def test_network_width_the_fused_kernel_cannot_copy_takes_the_staged_path(ur5_iiwa):
+    """A network whose padded rows are not whole 16-byte pieces (width 98 in float32 on the CPU): the default takes
+    the staged path, ``fused=True`` says why it cannot run."""
+    from warp_etaik import Solver, TimeTermMLP
+    from warp_etaik._src.core.errors import InputError
+    from warp_etaik._src.time.time_model import TimeModel
+
+    model = TimeModel(13, width=98, depth=2, activation="silu")
+    s = Solver(ur5_iiwa, objective=TimeTermMLP(model), num_seeds=4, device="cpu")
+    assert s._fused is None
+    with pytest.raises(InputError, match="16-byte pieces"):
+        Solver(ur5_iiwa, objective=TimeTermMLP(model), num_seeds=4, device="cpu", fused=True)

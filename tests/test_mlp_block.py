@@ -13,7 +13,7 @@ import pytest
 import warp as wp
 
 from warp_etaik.kernels.lbfgs import block_barrier
-from warp_etaik.kernels.mlp_block import SMEM_PAD, input_weights, mlp_rows_func, pad_columns, padded_inputs
+from warp_etaik.kernels.mlp_block import SMEM_PAD, mlp_rows_func, padded_inputs, row_length, weight_table
 
 DOF, W, DEPTH, M = 13, 96, 3, 16  # a small network of the bundled models' form (78 features, silu)
 N_IN = 6 * DOF
@@ -23,12 +23,12 @@ ROWS = 21  # two passes of M rows, the second partial
 _KERNELS: dict = {}
 
 
-def network_kernel(chunk: int, dtype):
-    key = (chunk, dtype)
+def network_kernel(chunk: int, dtype, width: int = W):
+    key = (chunk, dtype, width)
     if key in _KERNELS:
         return _KERNELS[key]
     WT = dtype
-    fn = mlp_rows_func(N_IN, W, "silu", rows=M, chunk=chunk, dtype=WT)
+    fn = mlp_rows_func(N_IN, width, "silu", rows=M, chunk=chunk, dtype=WT)
 
     @wp.kernel(enable_backward=False, module="unique")
     def network(x: wp.array2d(dtype=wp.float32), n: int, wf0: wp.array2d(dtype=WT), wfh: wp.array2d(dtype=WT),
@@ -45,7 +45,8 @@ def network_kernel(chunk: int, dtype):
     return network
 
 
-def case(seed=3):
+def case(seed=3, width=W):
+    W = width
     rng = np.random.default_rng(seed)
     half = lambda a: a.astype(np.float16).astype(np.float64)  # noqa: E731
     w0 = half(rng.normal(size=(W, N_IN)) / np.sqrt(N_IN))
@@ -72,8 +73,9 @@ def reference(x, w0, wh, b, w_out, b_out):
     return h @ w_out + b_out, (g * d[0]) @ w0
 
 
-def run(chunk, with_grad, dtype=wp.float16, device="cpu"):
-    x, w0, wh, b, w_out, b_out = case()
+def run(chunk, with_grad, dtype=wp.float16, device="cpu", threads=64, width=W):
+    W = width
+    x, w0, wh, b, w_out, b_out = case(width=width)
     np_dt = np.float16 if dtype is wp.float16 else np.float32
     wt = lambda a: wp.array(np.ascontiguousarray(a, dtype=np_dt), dtype=dtype, device=device)  # noqa: E731
     f32 = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=wp.float32, device=device)  # noqa
@@ -83,35 +85,52 @@ def run(chunk, with_grad, dtype=wp.float16, device="cpu"):
     w0p[:, :N_IN] = w0
     y = wp.full(2 * M, -9.0, dtype=wp.float32, device=device)
     dx = wp.full((2 * M, KIN), -9.0, dtype=wp.float32, device=device)
-    inputs = [f32(x), ROWS, wt(pad_columns(wf0)), wt(pad_columns(np.concatenate([w.T for w in wh]))),
-              wt(pad_columns(np.concatenate(wh[::-1]))), wt(input_weights(w0p, W)), f32(b),
+    tab = lambda a: wt(weight_table(a, N_IN, W))  # noqa: E731
+    inputs = [f32(x), ROWS, tab(wf0), tab(np.concatenate([w.T for w in wh])), tab(np.concatenate(wh[::-1])),
+              tab(w0p), f32(b),
               f32(w_out.reshape(1, W)), b_out, DEPTH - 1, with_grad,
-              wp.zeros((DEPTH * M, W + SMEM_PAD), dtype=dtype, device=device)]
-    wp.launch_tiled(network_kernel(chunk, dtype), dim=[1], inputs=inputs, outputs=[y, dx], block_dim=64,
+              wp.zeros((DEPTH * M, W), dtype=dtype, device=device)]
+    wp.launch_tiled(network_kernel(chunk, dtype, width), dim=[1], inputs=inputs, outputs=[y, dx], block_dim=threads,
                     device=device)
     return x, y.numpy()[:ROWS], dx.numpy()[:ROWS], reference(x[:ROWS], w0, wh, b, w_out, b_out)
 
 
-@pytest.mark.parametrize("chunk", [16, 32])
-def test_values_and_gradients_match_float64(chunk):
-    """Chunks of 16 and 32 weight rows: the first layer in 5 or 3 products (KIN = 80), the stream alternating
-    halves of the buffer across the passes."""
-    _, y, dx, (ry, rdx) = run(chunk, with_grad=1)
+def configurations():
+    out = [("cpu", 1), ("cpu", 16)]
+    if wp.is_cuda_available():
+        out += [("cuda:0", 64), ("cuda:0", 256)]
+    return out
+
+
+@pytest.mark.parametrize("device, threads", configurations())
+@pytest.mark.parametrize("chunk, width", [(16, 96), (96, 96), (32, 64)])
+def test_values_and_gradients_match_float64(chunk, width, device, threads, monkeypatch):
+    """Chunks of 16 weight rows (the first layer in 5 products, a pass of 35 chunks: the second pass starts in the
+    other half of the buffer) and of 96 (one product a layer, 6 chunks a pass), and a network narrower than its
+    padded inputs (width 64, 80: the tiles' rows are the inputs' length); on the CPU with one thread a block
+    and with 16 (``wp.config.enable_cpu_blocks``: each thread copies its share of a chunk and takes its part of the
+    tile operations), and on CUDA (the bulk copies and their barriers' phases) where a GPU is present."""
+    if device == "cpu" and threads > 1:
+        monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
+    _, y, dx, (ry, rdx) = run(chunk, with_grad=1, device=device, threads=threads, width=width)
     np.testing.assert_allclose(y, ry, rtol=0, atol=2e-3 * np.abs(ry).max())
     np.testing.assert_allclose(dx[:, :N_IN], rdx, rtol=0, atol=2e-3 * np.abs(rdx).max())
     np.testing.assert_array_equal(dx[:, N_IN:], 0.0)  # the padded features' gradients
 
 
 def test_value_only_call_gives_the_same_values_and_no_gradient():
-    _, y1, _, _ = run(32, with_grad=1)
-    _, y0, dx0, _ = run(32, with_grad=0)
+    _, y1, _, _ = run(96, with_grad=1)
+    _, y0, dx0, _ = run(96, with_grad=0)
     np.testing.assert_array_equal(y0, y1)
     np.testing.assert_array_equal(dx0, -9.0)
 
 
 wp.init()
-_NVRTC_90 = 90 in getattr(wp._src.context.runtime, "nvrtc_supported_archs", set())
-_MATHDX = bool(wp._src.context.runtime.core.wp_is_mathdx_enabled())
+try:  # Warp internals: without them the generated-code check is skipped, not the module
+    _NVRTC_90 = 90 in getattr(wp._src.context.runtime, "nvrtc_supported_archs", set())
+    _MATHDX = bool(wp._src.context.runtime.core.wp_is_mathdx_enabled())
+except AttributeError:
+    _NVRTC_90 = _MATHDX = False
 
 
 class _Stop(Exception):
@@ -156,7 +175,8 @@ def test_cuda_products_take_the_padded_leading_dimensions(monkeypatch, tmp_path)
     name = m._get_compile_output_name(None, output_arch=90, use_ptx=True, block_dim=256)
     with pytest.raises(_Stop):
         m._compile(None, str(tmp_path), name, output_arch=90, use_ptx=True, options=m.resolved_options[256])
-    pad = width + SMEM_PAD
+    pad = row_length(N_IN, width)
+    assert pad == width + SMEM_PAD
     shapes = {s["mnk"] for s in seen}
     assert shapes == {(M, width, KIN), (M, width, 128), (M, KIN, 128)}, shapes
     for s in seen:

@@ -28,7 +28,7 @@ import warp as wp
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from warp_etaik.kernels.lbfgs import block_barrier  # noqa: E402
-from warp_etaik.kernels.mlp_block import SMEM_PAD, input_chunk, input_weights, mlp_rows_func, pad_columns, padded_inputs  # noqa: E402
+from warp_etaik.kernels.mlp_block import input_chunk, mlp_rows_func, padded_inputs, weight_table  # noqa: E402
 from warp_etaik.kernels.timer import cycles, nanoseconds  # noqa: E402
 
 DOF, WIDTH, DEPTH, M = 13, 256, 4, 16
@@ -88,15 +88,15 @@ def measure(device, rows: int, chunk: int, blocks: int, *, reps: int, block_dim:
     wf0[:n_in] = w0.T
     w0p = np.zeros((W, kin))
     w0p[:, :n_in] = w0
-    wt = lambda a: wp.array(np.ascontiguousarray(pad_columns(a), dtype=np.float16), dtype=WT, device=device)  # noqa
+    wt = lambda a: wp.array(np.ascontiguousarray(weight_table(a, n_in, W), dtype=np.float16), dtype=WT,  # noqa
+                            device=device)
     f32 = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=wp.float32, device=device)  # noqa
     fn = mlp_rows_func(n_in, W, "silu", rows=M, chunk=chunk, dtype=WT)
     save_rows = DEPTH * M
     k = bench_kernel(fn, reps, with_grad, save_rows, WT)
-    w0k = wp.array(input_weights(w0p, W).astype(np.float16), dtype=WT, device=device)
     args = [f32(x), stride, rows, wt(wf0), wt(np.concatenate([w.T for w in wh])),
-            wt(np.concatenate([w for w in reversed(wh)])), w0k, f32(b), f32(w_out.reshape(1, W)), b_out,
-            DEPTH - 1, wp.zeros((blocks * save_rows, W + SMEM_PAD), dtype=WT, device=device)]
+            wt(np.concatenate([w for w in reversed(wh)])), wt(w0p), f32(b), f32(w_out.reshape(1, W)), b_out,
+            DEPTH - 1, wp.zeros((blocks * save_rows, W), dtype=WT, device=device)]
     y = wp.zeros(blocks * stride, dtype=wp.float32, device=device)
     dx = wp.zeros((blocks * stride, kin), dtype=wp.float32, device=device)
     cyc = wp.zeros((blocks, 2), dtype=wp.float64, device=device)

@@ -30,7 +30,7 @@ from ...kernels import evaluate as keval
 from ...kernels import select as ksel
 from ...kernels import solve as ksolve
 from ...kernels import subset as ksub
-from ...kernels.mlp_block import input_weights, pad_columns, padded_inputs, shared_bytes
+from ...kernels.mlp_block import padded_inputs, row_length, shared_bytes, weight_table
 from ...kernels.polish import POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_DAMPING_START, POLISH_MAX_STEP
 from ...kernels.time import DEFAULT_EPS, DEFAULT_TEMPERATURE
 from ..core.errors import InputError
@@ -46,7 +46,7 @@ BLOCK_MLP = 256
 #: 20 and 32 seeds of `ur5_iiwa`, H100; BENCHMARKS.md, "Fused solve").
 BLOCK_PLAIN = 128
 #: Rows (M) of the network's tile products (16: with 32 the tiles of a 256-wide network in half precision need
-#: 254,464 bytes of shared memory a block, more than an H100's 232,448), and the weight rows (TK) a chunk of the
+#: 254,496 bytes of shared memory a block, more than an H100's 232,448), and the weight rows (TK) a chunk of the
 #: weight stream holds (the block's buffer holds two: one multiplied while the next is copied) at most for half
 #: precision (half a 256-wide layer: 66 KiB with its row padding) and for single precision (33 KiB), fewer where
 #: the block's tiles would not fit the device (:func:`network_key`); on the CPU (a 256 KiB tile arena) 64 rows.
@@ -148,6 +148,11 @@ def network_key(model, *, cuda: bool, precision: str, shared: int | None = None)
     """
     dtype = wp.float16 if precision == "fp16" else wp.float32
     W = int(model.width)
+    n_in = 6 * int(model.dof)
+    R = row_length(n_in, W)
+    if R * (2 if dtype is wp.float16 else 4) % 16 != 0:
+        raise InputError(f"the fused solve's network needs rows of whole 16-byte pieces: width {W} with {n_in} inputs "
+                         f"gives rows of {R} elements in {precision}: use Solver(fused=False)")
     if cuda:
         chunk = MLP_CHUNK_HALF if dtype is wp.float16 else MLP_CHUNK_SINGLE
     else:
@@ -157,9 +162,9 @@ def network_key(model, *, cuda: bool, precision: str, shared: int | None = None)
         chunk //= 2
     if cuda:
         limit = SHARED_LIMITS[90] if shared is None else int(shared)
-        while chunk > 16 and W % (chunk // 2) == 0 and shared_bytes(MLP_ROWS, W, chunk, dtype) > limit:
+        while chunk > 16 and W % (chunk // 2) == 0 and shared_bytes(MLP_ROWS, W, chunk, dtype, n_in) > limit:
             chunk //= 2
-        need = shared_bytes(MLP_ROWS, W, chunk, dtype)
+        need = shared_bytes(MLP_ROWS, W, chunk, dtype, n_in)
         if need > limit:
             raise InputError(f"the fused solve's network tiles (width {W}, {precision}) need {need} bytes of shared "
                              f"memory a block, more than this device's {limit}: use Solver(fused=False)")
@@ -208,8 +213,7 @@ class _Net:
         np_dtype = np.float16 if self.dtype is wp.float16 else np.float32
         wt = lambda a: wp.array(np.ascontiguousarray(a, dtype=np_dtype), dtype=self.dtype, device=device)  # noqa: E731
         f32 = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=wp.float32, device=device)  # noqa: E731
-        self.wf0, self.wfh, self.wbh = (wt(pad_columns(a)) for a in (wf0, wfh, wbh))
-        self.w0 = wt(input_weights(w0, W))
+        self.wf0, self.wfh, self.wbh, self.w0 = (wt(weight_table(a, 6 * dof, W)) for a in (wf0, wfh, wbh, w0))
         self.bias, self.w_out = f32(bias), f32(w_out)
         self.lo, self.inv_span, self.vmax, self.amax = f32(lo), f32(inv_span), f32(vmax), f32(amax)
         self.n_res = depth - 1

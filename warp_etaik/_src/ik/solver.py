@@ -249,12 +249,12 @@ class Solver(StagedSolve):
             the CPU). A solve is then eight launches (the starts' check, the solve, the selection) instead of
             over a thousand. ``None`` (default): fused on the CPU device for the built-in objectives (``"none"``,
             ``"distance"``, ``"closed_form"``, ``"mlp"``) on systems of at most 16 joints (there it is 3-8 times
-            faster than the staged path), staged on CUDA. There, without the network, the fused solve of one
-            problem is 9-24% faster at 20-32 seeds (H200) and level at 2,000 with the closed form, but 1.7-2.5x
-            slower from 20,000 seeds or in batches (a block an item against the staged launches' thread a row),
-            and with the network slower at every size (its tile products); the default does not switch by size, since a
-            problem's answer must not depend on its batch (BENCHMARKS.md, "Fused solve"). ``fused=True`` is the
-            faster choice for single problems of 20-32 seeds without the network. A custom
+            faster than the staged path), staged on CUDA. There the fused solve of one problem is 9-24% faster
+            at 20-32 seeds without the network and level to 14% faster with it (H200), level at 2,000 with the
+            closed form and 1.3x slower there with the network, and 1.7-3.4x slower from 20,000 seeds or in
+            batches (a block an item against the staged launches' thread a row); the default does not switch by
+            size, since a problem's answer must not depend on its batch (BENCHMARKS.md, "Fused solve").
+            ``fused=True`` is the faster choice for single problems of 20-32 seeds. A custom
             :class:`TimeTerm` (or a subclass of a built-in one) always
             runs the staged path, one launch per stage, which calls the term as written. ``True``: fused, or a
             ``ValueError`` where it cannot be; ``False``: staged.
@@ -380,7 +380,12 @@ class Solver(StagedSolve):
         if fused or (fused is None and not self.device.is_cuda):
             kind = fused_time_kind(self.time_term)
             if kind is not None and system.dof <= LANES:
-                self._fused = FusedSolve(self, kind)
+                try:
+                    self._fused = FusedSolve(self, kind)
+                except InputError:
+                    if fused:
+                        raise
+                    self._fused = None  # the default takes the staged path where the fused one cannot run
             elif fused:
                 raise InputError("fused=True needs a built-in objective ('none', 'distance', 'closed_form', 'mlp') "
                                  f"and at most {LANES} joints; got {self.objective!r} with {system.dof} joints")
