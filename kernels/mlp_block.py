@@ -58,13 +58,19 @@ def row_length(n_in: int, width: int) -> int:
     return max(int(width), padded_inputs(n_in)) + SMEM_PAD
 
 
+def rows_copyable(n_in: int, width: int, dtype) -> bool:
+    """Whether the rows of :func:`row_length` elements of ``dtype`` are whole 16-byte pieces (the weight stream
+    copies them in such pieces)."""
+    return row_length(n_in, width) * (2 if dtype is wp.float16 else 4) % 16 == 0
+
+
 def weight_table(a: np.ndarray, n_in: int, width: int) -> np.ndarray:
     """``a`` (rows, n) with zero columns up to :func:`row_length`: a weight table in the kernel's layout."""
     a = np.asarray(a)
     return np.pad(a, ((0, 0), (0, row_length(n_in, width) - a.shape[1])))
 
 
-def shared_bytes(rows: int, width: int, chunk: int, dtype, n_in: int = 78) -> int:
+def shared_bytes(rows: int, width: int, chunk: int, dtype, *, n_in: int) -> int:
     """Bytes of shared memory the tiles of :func:`mlp_rows_func` take in one block on CUDA: the two-chunk weight
     buffer (2 TK, R) and the operand ``a`` (M, R) in ``dtype``, ``h`` and ``z`` (M, R) float32 (R =
     :func:`row_length`), the staged features (M, max(W, KIN)) float32, the bias and output rows (W float32 each), the
@@ -119,7 +125,7 @@ def mlp_rows_func(n_in: int, width: int, activation: str, *, rows: int, chunk: i
         raise ValueError(f"width ({width}) must be a multiple of chunk ({chunk})")
     if tf32 and dtype is not wp.float32:
         raise ValueError("tf32 products need float32 weights")
-    if row_length(n_in, width) * (2 if dtype is wp.float16 else 4) % 16 != 0:
+    if not rows_copyable(n_in, width, dtype):
         raise ValueError(f"rows of {row_length(n_in, width)} elements (width {width}, {n_in} inputs) must be whole "
                          "16-byte pieces (the weight rows are copied in them)")
     M, W, TK = int(rows), int(width), int(chunk)
@@ -147,7 +153,7 @@ def mlp_rows_func(n_in: int, width: int, activation: str, *, rows: int, chunk: i
         in the wrong places), while the CPU's GEMM follows the argument's own layout."""
 
         # a name of its own per shape: functions of one qualified name and signature would replace each other
-        @wp.func(name=f"mlp_chunk_product_m{M}_w{W}_k{K}_n{N}_t{TK}_{WT.__name__}" + ("_tf32" if TF32 else ""))
+        @wp.func(name=f"mlp_chunk_product_m{M}_r{WPAD}_k{K}_n{N}_t{TK}_{WT.__name__}" + ("_tf32" if TF32 else ""))
         def product(a: wp.tile(dtype=WT, shape=(M, WPAD)), col: int, buf: wp.tile(dtype=WT, shape=(TK2, WPAD)),
                     brow: int, out: wp.tile(dtype=wp.float32, shape=(M, WPAD))):
             b = wp.tile_view(buf, offset=(brow, 0), shape=(K, N))

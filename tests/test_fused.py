@@ -219,16 +219,17 @@ def test_network_tiles_fit_the_device_shared_memory():
     from warp_etaik._src.core.errors import InputError
     from warp_etaik.kernels.mlp_block import shared_bytes
 
-    assert shared_bytes(32, 256, 128, wp.float16) == 254_496
+    assert shared_bytes(32, 256, 128, wp.float16, n_in=78) == 254_496
     model = SimpleNamespace(dof=13, width=256, activation="silu")
     key = fused_module.network_key(model, cuda=True, precision="fp16")
     rows, chunk = key[3], key[4]
     assert (rows, chunk) == (16, 128)
-    assert shared_bytes(rows, 256, chunk, wp.float16) <= fused_module.SHARED_LIMITS[90]
+    assert shared_bytes(rows, 256, chunk, wp.float16, n_in=78) <= fused_module.SHARED_LIMITS[90]
     small = fused_module.SHARED_LIMITS[89]
     chunk89 = fused_module.network_key(model, cuda=True, precision="fp16", shared=small)[4]
     assert chunk89 < 128 and 256 % chunk89 == 0
-    assert shared_bytes(rows, 256, chunk89, wp.float16) <= small < shared_bytes(rows, 256, 2 * chunk89, wp.float16)
+    assert (shared_bytes(rows, 256, chunk89, wp.float16, n_in=78) <= small
+            < shared_bytes(rows, 256, 2 * chunk89, wp.float16, n_in=78))
     with pytest.raises(InputError, match="fused=False"):
         fused_module.network_key(model, cuda=True, precision="fp16", shared=40_000)
     assert fused_module.network_key(model, cuda=False, precision="fp32")[4] == fused_module.MLP_CHUNK_CPU

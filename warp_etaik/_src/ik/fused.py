@@ -30,7 +30,7 @@ from ...kernels import evaluate as keval
 from ...kernels import select as ksel
 from ...kernels import solve as ksolve
 from ...kernels import subset as ksub
-from ...kernels.mlp_block import padded_inputs, row_length, shared_bytes, weight_table
+from ...kernels.mlp_block import padded_inputs, row_length, rows_copyable, shared_bytes, weight_table
 from ...kernels.polish import POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_DAMPING_START, POLISH_MAX_STEP
 from ...kernels.time import DEFAULT_EPS, DEFAULT_TEMPERATURE
 from ..core.errors import InputError
@@ -149,10 +149,9 @@ def network_key(model, *, cuda: bool, precision: str, shared: int | None = None)
     dtype = wp.float16 if precision == "fp16" else wp.float32
     W = int(model.width)
     n_in = 6 * int(model.dof)
-    R = row_length(n_in, W)
-    if R * (2 if dtype is wp.float16 else 4) % 16 != 0:
+    if not rows_copyable(n_in, W, dtype):
         raise InputError(f"the fused solve's network needs rows of whole 16-byte pieces: width {W} with {n_in} inputs "
-                         f"gives rows of {R} elements in {precision}: use Solver(fused=False)")
+                         f"gives rows of {row_length(n_in, W)} elements in {precision}: use Solver(fused=False)")
     if cuda:
         chunk = MLP_CHUNK_HALF if dtype is wp.float16 else MLP_CHUNK_SINGLE
     else:
@@ -162,9 +161,9 @@ def network_key(model, *, cuda: bool, precision: str, shared: int | None = None)
         chunk //= 2
     if cuda:
         limit = SHARED_LIMITS[90] if shared is None else int(shared)
-        while chunk > 16 and W % (chunk // 2) == 0 and shared_bytes(MLP_ROWS, W, chunk, dtype, n_in) > limit:
+        while chunk > 16 and W % (chunk // 2) == 0 and shared_bytes(MLP_ROWS, W, chunk, dtype, n_in=n_in) > limit:
             chunk //= 2
-        need = shared_bytes(MLP_ROWS, W, chunk, dtype, n_in)
+        need = shared_bytes(MLP_ROWS, W, chunk, dtype, n_in=n_in)
         if need > limit:
             raise InputError(f"the fused solve's network tiles (width {W}, {precision}) need {need} bytes of shared "
                              f"memory a block, more than this device's {limit}: use Solver(fused=False)")
