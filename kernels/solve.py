@@ -42,6 +42,7 @@ host's :class:`warp_etaik._src.ik.fused.FusedSolve` allocates the arrays):
 
 import warp as wp
 
+from .block_rows import rows_view_func, tile_address_transform, tile_address_vec3
 from .collision import Spheres, collision_groups, subtree_joint_grad
 from .cost import CostParams, spread_row
 from .fk import Chain, arm_bodies, body_local, body_world
@@ -101,7 +102,11 @@ def spread_item(u: int, n: int, width: int, interleave: int):
     return i, u - i * width
 
 
-def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
+#: The four shared tiles' addresses a kernel passes its cost (``X``, ``C``, ``F``, ``M``; 0: the global scratch).
+_addresses = wp.types.vector(length=4, dtype=wp.uint64)
+
+
+def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, local: tuple | None = None):
     """The fused kernel, with the time network compiled in when ``mlp`` is given (built once per key, then cached).
 
     Args:
@@ -110,12 +115,15 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
             rows, chunk, dtype, tf32)``: the network's joints and hidden width, its activation, the rows M and weight
             chunk TK of :func:`kernels.mlp_block.mlp_rows_func`, the weight dtype and TF32 products.
         profile: a profiling build: block 0 adds each stage's cycles to ``Scratch.prof`` (:data:`PROFILE_STAGES`).
+        local: ``None`` (the cost's transforms, centres and sums in the global scratch), or ``(rows, bodies,
+            spheres)``: shared tiles of that many rows for them (``kernels.block_rows``), used by every evaluation of
+            at most ``rows`` rows; ``bodies`` and ``spheres`` are the system's (the scratch's columns).
 
     Returns:
         ``(kernel, Mlp)``: the kernel and the ``wp.struct`` it takes for the network (a struct with unused empty
         arrays when ``mlp`` is None).
     """
-    key = ("solve", int(dof), mlp, bool(profile))
+    key = ("solve", int(dof), mlp, bool(profile), None if local is None else tuple(int(v) for v in local))
     PROFILE = bool(profile)
     DOF = int(dof)
     rows_f = row_funcs(DOF)
@@ -136,8 +144,14 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
         DEPTH_ROWS = 1
         Mlp = mlp_struct(wp.float32)
         name = f"solve_d{DOF}"
+    LR, LB, LS = (0, 1, 1) if local is None else (int(v) for v in local)
+    LC = LS + LB  # C's columns: the sphere centres, then the body bounds
+    if LR > 0:
+        name += f"_l{LR}"
     if PROFILE:
         name += "_profile"
+    view_x = rows_view_func(wp.transform)
+    view_v = rows_view_func(wp.vec3)
 
     @wp.func(inline=True)  # three call sites (MPPI, L-BFGS, final): a call would copy its ~4 KB of struct arguments
     def evaluate(
@@ -157,6 +171,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
         w_dist: float,  # weight of the distance tie-breaker (sp.w_dist, sp.w_dist_refine or sp.w_dist_final)
         cull: float,  # broad-phase distance [m]
         sbase: int,  # the block's first row of net.save
+        loc: _addresses,  # the block's shared tiles for X, C, F, M (0: the global scratch)
         t: int,  # thread of the block
         nt: int,  # threads of the block
     ):
@@ -168,6 +183,10 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
         nb = chain.num_bodies
         width = wp.max(ndof, wp.max(sph.body.shape[0], nb))
         wj = with_grad * sp.use_jac
+        X = view_x(sc.X, loc[0], wp.static(LR), base, n)  # the block's shared rows where they hold the call's
+        C = view_v(sc.C, loc[1], wp.static(LR), base, n)
+        F = view_v(sc.F, loc[2], wp.static(LR), base, n)
+        M = view_v(sc.M, loc[3], wp.static(LR), base, n)
         on = int(0)
         last = wp.float64(0.0)
         if wp.static(PROFILE):
@@ -178,7 +197,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                 sc.prof[wp.static(_P["rows"])] = sc.prof[wp.static(_P["rows"])] + wp.float64(float(n))
         for u in range(t, n * nb, nt):  # FK: every body's joint motion at once (a thread a row and body) ...
             i = u // nb
-            sc.X[base + i, u - i * nb] = body_local(chain, sc.q, base + i, u - i * nb)
+            X[base + i, u - i * nb] = body_local(chain, sc.q, base + i, u - i * nb)
         block_barrier()
         for u in range(t, 2 * n, nt):  # ... then each arm's chain of products, in place (a thread a row and arm)
             i = u // 2
@@ -186,8 +205,8 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
             first, last_body = arm_bodies(chain, u - 2 * i)
             prev = wp.transform_identity()
             for b in range(first, last_body):
-                prev = body_world(chain, sc.X, row, first, b, prev, sc.X[row, b])
-                sc.X[row, b] = prev
+                prev = body_world(chain, X, row, first, b, prev, X[row, b])
+                X[row, b] = prev
         block_barrier()
         if wp.static(PROFILE):
             last = lap(sc.prof, wp.static(_P["fk"]), last, on)
@@ -195,8 +214,8 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
         for u in range(t, n * width, nt):  # the pose, limit, sphere and body items of every row
             i, k = spread_item(u, n, width, interleave)
             row = base + i
-            spread_row(chain, sph, params, sc.q, pr.lower, pr.upper, sc.X, pr.target, sc.prob[row], width, row, k,
-                       width, with_grad, wj, sc.C, sc.F, sc.M, sc.cost, sc.grad, sc.jac, sc.terms, sc.pos_err,
+            spread_row(chain, sph, params, sc.q, pr.lower, pr.upper, X, pr.target, sc.prob[row], width, row, k,
+                       width, with_grad, wj, C, F, M, sc.cost, sc.grad, sc.jac, sc.terms, sc.pos_err,
                        sc.rot_err, sc.min_dist)
         block_barrier()
         if wp.static(PROFILE):
@@ -207,8 +226,8 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
             i = i0 + t // lanes
             if t < per_round * lanes and i < n:
                 row = base + i
-                c, d = collision_groups(sph, groups, world_groups, sc.C, row, t - (t // lanes) * lanes, lanes,
-                                        params.margin, params.beta, cull, with_grad, sc.F, sc.M)
+                c, d = collision_groups(sph, groups, world_groups, C, row, t - (t // lanes) * lanes, lanes,
+                                        params.margin, params.beta, cull, with_grad, F, M)
                 if c > 0.0:
                     wp.atomic_add(sc.terms, row, 3, c)
                 wp.atomic_min(sc.min_dist, row, d)
@@ -224,7 +243,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                 sc.terms[row, 3] = wc
                 sc.cost[row] = sc.cost[row] + wc
             if with_grad != 0 and params.w_collision > 0.0:
-                subtree_joint_grad(chain, sc.X, row, arm, params.w_collision, sc.F, sc.M, sc.grad)
+                subtree_joint_grad(chain, X, row, arm, params.w_collision, F, M, sc.grad)
         if wp.static(PROFILE):
             block_barrier()
             last = lap(sc.prof, wp.static(_P["subtree"]), last, on)
@@ -299,7 +318,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
     @wp.func
     def mppi(chain: Chain, sph: Spheres, groups: wp.array(dtype=wp.vec4i), world_groups: wp.array(dtype=wp.vec4i),
              params: CostParams, sp: SolveParams, st: SeedState, sc: Scratch, net: Mlp, pr: Problems, r0: int,
-             gn: int, base: int, sbase: int, t: int, nt: int):
+             gn: int, base: int, sbase: int, loc: _addresses, t: int, nt: int):
         """The MPPI stage of a work item (``kernels.mppi``): the particles of its seeds in chunks of E rows."""
         ndof = st.q.shape[1]
         N = sp.particles
@@ -339,7 +358,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                 if wp.static(PROFILE):
                     last = lap(sc.prof, wp.static(_P["mppi_sample"]), last, on)
                 evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, nc, 0, 1, sp.w_dist,
-                         params.margin, sbase, t, nt)
+                         params.margin, sbase, loc, t, nt)
                 if wp.static(PROFILE):
                     last = cycles()
                 for u in range(t, nc, nt):
@@ -396,7 +415,8 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
     @wp.func
     def lbfgs(chain: Chain, sph: Spheres, groups: wp.array(dtype=wp.vec4i), world_groups: wp.array(dtype=wp.vec4i),
               params: CostParams, sp: SolveParams, st: SeedState, sc: Scratch, net: Mlp, pr: Problems, r0: int,
-              gn: int, base: int, sbase: int, t: int, nt: int, iters: int, w_dist: float, early_exit: float):
+              gn: int, base: int, sbase: int, loc: _addresses, t: int, nt: int, iters: int, w_dist: float,
+              early_exit: float):
         """The L-BFGS stage of a work item (``kernels.solve_rows``' ``step_row`` for each seed between evaluations):
         at most ``iters`` iterations from a fresh history, the distance tie-breaker weighted ``w_dist``, each seed
         stopping after a window in which its cost fell by no more than ``early_exit`` relative (< 0: never). Returns
@@ -442,7 +462,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                 else:  # the points: the start, or the accepted ones evaluated exactly
                     stage_points(sp, st, sc, r0, gn, base, t, nt)
                 evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, n, wg, tm, w_dist,
-                         params.margin, sbase, t, nt)
+                         params.margin, sbase, loc, t, nt)
                 if wp.static(PROFILE):
                     last = cycles()
                 if part == 0:  # the step: the exact mode's next trials, or the other modes' accepted points
@@ -527,9 +547,10 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
 
     @wp.func
     def polish(chain: Chain, sp: SolveParams, st: SeedState, sc: Scratch, pr: Problems, mode: int, r0: int, gn: int,
-               base: int, t: int, nt: int):
+               base: int, loc: _addresses, t: int, nt: int):
         """The pose polish of a work item's seeds (``kernels.polish.polish_row``, a thread a seed)."""
         ndof = st.q.shape[1]
+        X = view_x(sc.X, loc[0], wp.static(LR), base, gn)
         for g in range(t, gn, nt):
             r = r0 + g
             row = base + g
@@ -539,7 +560,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
             if sp.polish_iters > 0:
                 polish_row(chain, pr.target, pr.lower, pr.upper, pr.metric, row, r // sp.seeds, mode,
                            sp.polish_iters, sp.polish_damping_start, sp.polish_damping, sp.polish_damping_factor,
-                           sp.polish_max_step, sc.X, sc.grad, sc.q)
+                           sp.polish_max_step, X, sc.grad, sc.q)
                 for j in range(ndof):
                     st.q[r, j] = sc.q[row, j]
         block_barrier()
@@ -575,6 +596,14 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
             start = cycles()
             start_ns = nanoseconds()
             last = start
+        loc = _addresses()
+        if wp.static(LR > 0):  # the block's rows of X, C, F and M in shared memory (kernels.block_rows)
+            tx = wp.tile_empty(shape=(LR, LB), dtype=wp.transform, storage="shared")
+            tc = wp.tile_empty(shape=(LR, LC), dtype=wp.vec3, storage="shared")
+            tf = wp.tile_empty(shape=(LR, LB), dtype=wp.vec3, storage="shared")
+            tmo = wp.tile_empty(shape=(LR, LB), dtype=wp.vec3, storage="shared")
+            loc = _addresses(tile_address_transform(tx), tile_address_vec3(tc), tile_address_vec3(tf),
+                             tile_address_vec3(tmo))
         for item in range(blk, sp.items, sp.blocks):
             r0 = item * sp.group
             gn = wp.min(sp.group, sp.rows - r0)
@@ -589,7 +618,8 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                 if wp.static(PROFILE):
                     last = lap(sc.prof, wp.static(_P["seeding"]), last, on)
                 if sp.mppi_iters > 0:
-                    mppi(chain, sph, groups, world_groups, params_mppi, sp, st, sc, net, pr, r0, gn, base, sbase, t, nt)
+                    mppi(chain, sph, groups, world_groups, params_mppi, sp, st, sc, net, pr, r0, gn, base, sbase,
+                         loc, t, nt)
                 if wp.static(PROFILE):
                     last = lap(sc.prof, wp.static(_P["mppi"]), last, on)
             ps = int(0)
@@ -606,15 +636,15 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
                     runs = int(sp.refine_iters > 0)
                     polishes = runs
                 if runs != 0:
-                    ran = lbfgs(chain, sph, groups, world_groups, params, sp, st, sc, net, pr, r0, gn, base, sbase, t,
-                                nt, iters, w_dist, early_exit)
+                    ran = lbfgs(chain, sph, groups, world_groups, params, sp, st, sc, net, pr, r0, gn, base, sbase, loc,
+                                t, nt, iters, w_dist, early_exit)
                     if ps == 0:
                         if t == 0:
                             wp.atomic_max(st.iterations, 0, ran)
                         if wp.static(PROFILE):
                             last = lap(sc.prof, wp.static(_P["lbfgs"]), last, on)
                 if polishes != 0:
-                    polish(chain, sp, st, sc, pr, mode, r0, gn, base, t, nt)
+                    polish(chain, sp, st, sc, pr, mode, r0, gn, base, loc, t, nt)
                     if wp.static(PROFILE):
                         if ps == 0:
                             last = lap(sc.prof, wp.static(_P["polish"]), last, on)
@@ -624,7 +654,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False):
             if (sp.stages & STAGE_FINAL) != 0:  # the final exact evaluation, for the selection
                 timed = int(sp.time_kind != TIME_NONE)
                 evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, gn, 0, timed,
-                         sp.w_dist_final, 1.0e9, sbase, t, nt)
+                         sp.w_dist_final, 1.0e9, sbase, loc, t, nt)
                 for g in range(t, gn, nt):
                     r = r0 + g
                     row = base + g

@@ -125,8 +125,9 @@ IDENTIFIERS = textwrap.dedent('''
     from warp_etaik.kernels import solve as ksolve
 
     wp.config.quiet = True
-    plain = ksolve.solve_kernel(dof=13)[0].module
-    cpu = Solver(load_system("ur5_iiwa"), objective="mlp", time_model="ur5_iiwa-toppra", num_seeds=4, fused=True,
+    system = load_system("ur5_iiwa")
+    plain = ksolve.solve_kernel(dof=13, local=fused.local_rows(system, None, cuda=True))[0].module
+    cpu = Solver(system, objective="mlp", time_model="ur5_iiwa-toppra", num_seeds=4, fused=True,
                  device="cpu")
     (kernel, bd), = cpu._fused.cuda_kernels()
     print(json.dumps(dict(plain=plain.get_module_identifier(block_dim=fused.BLOCK_PLAIN),

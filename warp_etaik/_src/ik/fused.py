@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from ...kernels import block_rows
 from ...kernels import cost as kcost
 from ...kernels import evaluate as keval
 from ...kernels import select as ksel
@@ -37,7 +38,8 @@ from ..core.errors import InputError
 from .config import REFINE_DISTINCT
 from .costs import params_from_weights
 
-__all__ = ["FusedSolve", "Schedule", "fused_time_kind", "mlp_precision", "network_key", "schedule", "shared_limit"]
+__all__ = ["FusedSolve", "Schedule", "fused_time_kind", "local_rows", "mlp_precision", "network_key", "schedule",
+           "shared_limit"]
 
 #: Threads a block on CUDA: with the time network (its tile products and their shared memory, one block an SM) ...
 BLOCK_MLP = 256
@@ -56,6 +58,10 @@ MLP_CHUNK_SINGLE = 32
 MLP_CHUNK_CPU = 64
 #: Rows a block stages at once without the network (MPPI particles are evaluated in chunks of at most this many).
 PLAIN_STAGE_ROWS = 64
+#: Rows of a block's cost transforms, centres and sums kept in shared memory (``kernels.block_rows``;
+#: evaluations of more rows use the global scratch): without the network 32 (65 KB a block for `ur5_iiwa`, two
+#: blocks an SM), with it :data:`MLP_ROWS` where they fit beside the network's tiles (:func:`local_rows`).
+PLAIN_LOCAL_ROWS = 32
 #: Blocks an SM takes without the network, each taking work items in turn. An item holds ``ceil(rows / SMs)``
 #: seeds (at most what ``PLAIN_STAGE_ROWS`` staged rows hold): at most one item an SM until the items are full. A
 #: block's seeds share its per-block chains (a seed's step, its time term, the FK chain products run a thread a row,
@@ -170,6 +176,33 @@ def network_key(model, *, cuda: bool, precision: str, shared: int | None = None)
     return (int(model.dof), W, model.activation, MLP_ROWS, chunk, dtype, precision == "tf32")
 
 
+def local_rows(system, net_key: tuple | None, *, cuda: bool, shared: int | None = None) -> tuple | None:
+    """The ``local`` argument of :func:`kernels.solve.solve_kernel` for ``system``: ``(rows, bodies, spheres)``,
+    the rows of :data:`PLAIN_LOCAL_ROWS` (or, with the network of ``net_key``, :data:`MLP_ROWS`, halved until they
+    fit the ``shared`` bytes a CUDA block may use beside the network's tiles, default an sm_90 block's), or None
+    where no row fits."""
+    bodies, spheres = len(system.body_names), int(system.num_spheres)
+    per_row = block_rows.row_bytes(bodies, spheres)
+    if net_key is None:
+        rows = PLAIN_LOCAL_ROWS
+        spare = (SHARED_LIMITS[90] if shared is None else int(shared)) if cuda else CPU_SHARED
+    else:
+        _, W, _, M, chunk, dtype, _ = net_key
+        rows = MLP_ROWS
+        spare = (SHARED_LIMITS[90] if shared is None else int(shared)) if cuda else CPU_SHARED
+        spare -= shared_bytes(M, W, chunk, dtype, n_in=6 * int(net_key[0])) + LOCAL_SLACK
+    while rows > 0 and rows * per_row > spare:
+        rows //= 2
+    return (rows, bodies, spheres) if rows > 0 else None
+
+
+#: Bytes of a CUDA block's shared memory besides the network's tiles and the cost's rows that :func:`local_rows`
+#: leaves (the kernel's other tiles: the block barrier's flags).
+LOCAL_SLACK = 512
+#: The shared tiles' arena of Warp's CPU device [bytes].
+CPU_SHARED = 256 * 1024
+
+
 class _Net:
     """The time network's tables in the kernel's layouts (``kernels.mlp_block``), on the device."""
 
@@ -236,8 +269,10 @@ class FusedSolve:
         if self.time_kind == ksolve.TIME_MLP:
             self.net = _Net(s.time_term, sysm, dev, mlp_precision(s.time_term, cuda=dev.is_cuda))
         self.profile = bool(profile)
+        self.local = local_rows(sysm, self.net.key if self.net else None, cuda=dev.is_cuda,
+                                shared=shared_limit(dev) if dev.is_cuda else None)
         self.kernel, self.Mlp = ksolve.solve_kernel(dof=sysm.dof, mlp=self.net.key if self.net else None,
-                                                    profile=self.profile)
+                                                    profile=self.profile, local=self.local)
         self._buffers: dict[tuple, _FusedBuffers] = {}
         self.graphs: dict = {}
 
@@ -247,10 +282,12 @@ class FusedSolve:
         the solver's own device: what ``tools/precompile_cuda.py`` compiles ahead of a GPU run from the CPU."""
         s = self.solver
         if self.net is None:
-            kernel, _ = ksolve.solve_kernel(dof=s.system.dof, profile=self.profile)
+            kernel, _ = ksolve.solve_kernel(dof=s.system.dof, profile=self.profile,
+                                            local=local_rows(s.system, None, cuda=True))
             return [(kernel, BLOCK_PLAIN)]
         key = network_key(self.net.model, cuda=True, precision=mlp_precision(s.time_term, cuda=True))
-        kernel, _ = ksolve.solve_kernel(dof=s.system.dof, mlp=key, profile=self.profile)
+        kernel, _ = ksolve.solve_kernel(dof=s.system.dof, mlp=key, profile=self.profile,
+                                        local=local_rows(s.system, key, cuda=True))
         return [(kernel, BLOCK_MLP)]
 
     def line_search(self, seeds: int) -> int:

@@ -1,0 +1,66 @@
+"""A block's scratch rows in shared memory, seen as the arrays the cost's functions take.
+
+The fused solve's cost (``kernels.solve``'s ``evaluate``) writes each staged row's body transforms ``X``, its sphere
+and body-bound centres ``C`` and the force and moment sums ``F``, ``M``, and reads them back in dependent chains:
+each arm's chain of products reads the transform its predecessor wrote, each pair group reads its spheres' centres,
+the subtree pass walks the bodies backwards through the sums the pair groups added atomically. In global memory
+every such read waits for a round trip to L2 (an atomic leaves no copy in the SM's L1, and the chains are too
+short to hide it). A block that holds its rows in shared memory waits tens of cycles instead.
+
+The kernel allocates a shared tile of ``rows`` (RS) rows for each array at its start and takes the tiles'
+addresses (:func:`tile_address_transform`, :func:`tile_address_vec3`); :func:`rows_view_func` then gives, for a
+call staging rows ``base .. base + n - 1``, an array over the tile whose row ``base + i`` is the tile's row ``i``
+(its pointer ``base`` rows before the tile), so that the cost's functions index it by the same rows as the global
+scratch. A call that stages more rows than the tile holds gets the global array itself. Only where the values live
+changes, not the arithmetic: on the CPU (whose tiles sit in a static arena) the answers are bit for bit those of
+the global arrays.
+"""
+
+import warp as wp
+
+_TILE_ADDRESS = "return (uint64_t)(tile.data.ptr);"
+
+_FUNCS: dict = {}
+
+
+@wp.func_native(_TILE_ADDRESS)
+def tile_address_transform(tile: wp.tile(dtype=wp.transform, shape=(1, 1))) -> wp.uint64:  # any shape: a template
+    """The address of a shared tile of transforms."""
+    ...
+
+
+@wp.func_native(_TILE_ADDRESS)
+def tile_address_vec3(tile: wp.tile(dtype=wp.vec3, shape=(1, 1))) -> wp.uint64:  # any shape: a template
+    """The address of a shared tile of 3-vectors."""
+    ...
+
+
+def rows_view_func(dtype):
+    """``rows_view(arr, tile, rows, base, n)``: for a call staging rows ``base .. base + n - 1`` of the global
+    scratch ``arr`` (R, C) of ``dtype``, an array over the shared tile at address ``tile`` (``rows`` rows of C) whose
+    rows ``base .. base + rows - 1`` are the tile's, where ``n <= rows`` and ``tile`` is not 0; else ``arr`` itself
+    (built once per dtype)."""
+    key = ("view", dtype)
+    fn = _FUNCS.get(key)
+    if fn is not None:
+        return fn
+    DT = dtype
+    SIZE = wp.types.type_size_in_bytes(DT)
+
+    @wp.func(name=f"rows_view_{DT.__name__}")
+    def rows_view(arr: wp.array2d(dtype=DT), tile: wp.uint64, rows: int, base: int, n: int):
+        if tile != wp.uint64(0) and n <= rows:
+            cols = arr.shape[1]
+            start = tile - wp.uint64(base) * wp.uint64(cols * wp.static(SIZE))  # row `base` at the tile's start
+            return wp.array(ptr=start, shape=(base + rows, cols), dtype=DT)
+        return arr
+
+    fn = _FUNCS[key] = rows_view
+    return fn
+
+
+def row_bytes(bodies: int, spheres: int) -> int:
+    """Bytes of shared memory a row takes: a transform a body (``X``), a centre a sphere and a body bound (``C``),
+    and a force and a moment a body (``F``, ``M``)."""
+    f = 4
+    return bodies * 7 * f + (spheres + bodies) * 3 * f + 2 * bodies * 3 * f
