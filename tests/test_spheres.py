@@ -228,6 +228,24 @@ def test_fit_of_a_package_mesh_in_a_urdf(mesh_urdf):
     assert lp.adjacent_link_pairs(robot, spheres) == [("base", "arm")]
 
 
+def test_urdf_without_spheres_is_fitted_into_an_empty_cache(mesh_urdf, tmp_path):
+    """``RobotModel.from_urdf`` of a URDF with no sphere file and an empty cache fits its links' spheres, skips the
+    adjacent link pairs the fit finds, and writes both to the cache, which the next load reads."""
+    from warp_etaik._src.model.robot import RobotModel
+
+    cache = tmp_path / "cache"
+    kw = dict(tcp_link="arm", acceleration=[4.0], jerk=[40.0], sphere_cache=str(cache))
+    robot = RobotModel.from_urdf(mesh_urdf, **kw)
+    files = list(cache.glob("*.json"))
+    assert len(files) == 1
+    data = json.loads(files[0].read_text())
+    assert set(data["spheres"]) == {"base", "arm"} and data["ignore_pairs"] == [["base", "arm"]]
+    again = RobotModel.from_urdf(mesh_urdf, **kw)
+    np.testing.assert_array_equal(again.spheres, robot.spheres)
+    assert len(robot.spheres) == len(data["spheres"]["base"]) + len(data["spheres"]["arm"])
+    assert len(robot.ignore_pairs) == 1
+
+
 def test_cli_writes_and_updates_a_robot_file(mesh_urdf, tmp_path):
     sys.path.insert(0, os.path.join(ROOT, "tools"))
     try:

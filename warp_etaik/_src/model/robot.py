@@ -427,6 +427,7 @@ def _joint_motion(jtype: int, axis: np.ndarray, val: np.ndarray) -> np.ndarray:
 
 def _fitted_spheres(urdf: UrdfRobot, urdf_path: str, cache: str | None):
     """Fit spheres to every link's collision geometry; cached by URDF content hash."""
+    from . import link_pairs
     from . import spheres as spheres_mod
 
     with open(urdf_path, "rb") as f:
@@ -441,7 +442,7 @@ def _fitted_spheres(urdf: UrdfRobot, urdf_path: str, cache: str | None):
         return data["spheres"], [tuple(p) for p in data["ignore_pairs"]]
     fitted, _quality = spheres_mod.fit_robot_spheres(urdf)
     spheres = {k: np.asarray(v).tolist() for k, v in fitted.items()}
-    ignore = [list(p) for p in spheres_mod.adjacent_link_pairs(urdf, fitted)]
+    ignore = [list(p) for p in link_pairs.adjacent_link_pairs(urdf, fitted)]
     os.makedirs(cache, exist_ok=True)
     tmp = f"{path}.{os.getpid()}.tmp"
     with open(tmp, "w") as f:

@@ -18,7 +18,7 @@ link's collision geometry. This module builds those sets.
   farthest vertex of its triangles. A ball holds a triangle exactly when it holds
   the triangle's three vertices (balls are convex), so the union covers the whole
   mesh surface, not just the samples.
-* :func:`adjacent_link_pairs` lists the link pairs self-collision checking skips.
+* ``link_pairs.adjacent_link_pairs`` lists the link pairs self-collision checking skips.
 
 Everything is deterministic: no random numbers are drawn except the fixed-seed
 surface samples of :func:`fit_quality`; volumes are estimated on a regular grid
