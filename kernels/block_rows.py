@@ -1,4 +1,4 @@
-"""A block's scratch rows in shared memory, seen as the arrays the cost's functions take.
+"""A block's scratch rows in shared memory, seen as the arrays the cost's and the L-BFGS step's functions take.
 
 The fused solve's cost (``kernels.solve``'s ``evaluate``) writes each staged row's body transforms ``X``, its sphere
 and body-bound centres ``C`` and the force and moment sums ``F``, ``M``, and reads them back in dependent chains:
@@ -14,6 +14,10 @@ call staging rows ``base .. base + n - 1``, an array over the tile whose row ``b
 scratch. A call that stages more rows than the tile holds gets the global array itself. Only where the values live
 changes, not the arithmetic: on the CPU (whose tiles sit in a static arena) the answers are bit for bit those of
 the global arrays.
+
+The same views hold a work item's L-BFGS history (``s``, ``y``, ``rho``, ``alpha`` of each seed, read back at every
+step's two-loop recursion, one pair after another) in shared tiles of as many seeds as the item has, for the
+duration of a stage (each stage starts from a fresh history).
 """
 
 import warp as wp
@@ -35,28 +39,52 @@ def tile_address_vec3(tile: wp.tile(dtype=wp.vec3, shape=(1, 1))) -> wp.uint64: 
     ...
 
 
-def rows_view_func(dtype):
+@wp.func_native(_TILE_ADDRESS)
+def tile_address_float(tile: wp.tile(dtype=wp.float32, shape=(1, 1))) -> wp.uint64:  # any shape: a template
+    """The address of a shared tile of float32."""
+    ...
+
+
+def rows_view_func(dtype, ndim: int = 2):
     """``rows_view(arr, tile, rows, base, n)``: for a call staging rows ``base .. base + n - 1`` of the global
-    scratch ``arr`` (R, C) of ``dtype``, an array over the shared tile at address ``tile`` (``rows`` rows of C) whose
-    rows ``base .. base + rows - 1`` are the tile's, where ``n <= rows`` and ``tile`` is not 0; else ``arr`` itself
-    (built once per dtype)."""
-    key = ("view", dtype)
+    scratch ``arr`` of ``dtype`` and ``ndim`` dimensions (2: (R, C); 3: (R, A, C)), an array over the shared tile at
+    address ``tile`` (``rows`` rows of the same shape) whose rows ``base .. base + rows - 1`` are the tile's, where
+    ``n <= rows`` and ``tile`` is not 0; else ``arr`` itself (built once per dtype and ndim)."""
+    key = ("view", dtype, int(ndim))
     fn = _FUNCS.get(key)
     if fn is not None:
         return fn
     DT = dtype
     SIZE = wp.types.type_size_in_bytes(DT)
 
-    @wp.func(name=f"rows_view_{DT.__name__}")
-    def rows_view(arr: wp.array2d(dtype=DT), tile: wp.uint64, rows: int, base: int, n: int):
-        if tile != wp.uint64(0) and n <= rows:
-            cols = arr.shape[1]
-            start = tile - wp.uint64(base) * wp.uint64(cols * wp.static(SIZE))  # row `base` at the tile's start
-            return wp.array(ptr=start, shape=(base + rows, cols), dtype=DT)
-        return arr
+    if ndim == 2:
+        @wp.func(name=f"rows_view_{DT.__name__}")
+        def rows_view(arr: wp.array2d(dtype=DT), tile: wp.uint64, rows: int, base: int, n: int):
+            if tile != wp.uint64(0) and n <= rows:
+                cols = arr.shape[1]
+                start = tile - wp.uint64(base) * wp.uint64(cols * wp.static(SIZE))  # row `base` at the tile's start
+                return wp.array(ptr=start, shape=(base + rows, cols), dtype=DT)
+            return arr
+    elif ndim == 3:
+        @wp.func(name=f"rows_view3_{DT.__name__}")
+        def rows_view(arr: wp.array3d(dtype=DT), tile: wp.uint64, rows: int, base: int, n: int):
+            if tile != wp.uint64(0) and n <= rows:
+                a1 = arr.shape[1]
+                a2 = arr.shape[2]
+                start = tile - wp.uint64(base) * wp.uint64(a1 * a2 * wp.static(SIZE))
+                return wp.array(ptr=start, shape=(base + rows, a1, a2), dtype=DT)
+            return arr
+    else:
+        raise ValueError(f"ndim must be 2 or 3, got {ndim}")
 
     fn = _FUNCS[key] = rows_view
     return fn
+
+
+def history_bytes(history: int, dof: int) -> int:
+    """Bytes of shared memory a seed's L-BFGS history takes: ``history`` pairs of ``dof`` floats (``s``, ``y``) and
+    their ``rho`` and ``alpha``."""
+    return 2 * int(history) * (int(dof) + 1) * 4
 
 
 def row_bytes(bodies: int, spheres: int) -> int:

@@ -42,7 +42,7 @@ host's :class:`warp_etaik._src.ik.fused.FusedSolve` allocates the arrays):
 
 import warp as wp
 
-from .block_rows import rows_view_func, tile_address_transform, tile_address_vec3
+from .block_rows import rows_view_func, tile_address_float, tile_address_transform, tile_address_vec3
 from .collision import Spheres, collision_groups, subtree_joint_grad
 from .cost import CostParams, spread_row
 from .fk import Chain, arm_bodies, body_local, body_world
@@ -102,8 +102,9 @@ def spread_item(u: int, n: int, width: int, interleave: int):
     return i, u - i * width
 
 
-#: The four shared tiles' addresses a kernel passes its cost (``X``, ``C``, ``F``, ``M``; 0: the global scratch).
-_addresses = wp.types.vector(length=4, dtype=wp.uint64)
+#: The shared tiles' addresses a kernel passes its stages (the cost's ``X``, ``C``, ``F``, ``M``, the L-BFGS
+#: history's ``s``, ``y``, ``rho``, ``alpha``; 0: the global arrays).
+_addresses = wp.types.vector(length=8, dtype=wp.uint64)
 
 
 def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, local: tuple | None = None):
@@ -115,9 +116,11 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
             rows, chunk, dtype, tf32)``: the network's joints and hidden width, its activation, the rows M and weight
             chunk TK of :func:`kernels.mlp_block.mlp_rows_func`, the weight dtype and TF32 products.
         profile: a profiling build: block 0 adds each stage's cycles to ``Scratch.prof`` (:data:`PROFILE_STAGES`).
-        local: ``None`` (the cost's transforms, centres and sums in the global scratch), or ``(rows, bodies,
-            spheres)``: shared tiles of that many rows for them (``kernels.block_rows``), used by every evaluation of
-            at most ``rows`` rows; ``bodies`` and ``spheres`` are the system's (the scratch's columns).
+        local: ``None`` (the cost's transforms, centres and sums and the L-BFGS history in global memory), or
+            ``(rows, bodies, spheres, seeds, history)``: shared tiles (``kernels.block_rows``) of ``rows`` rows for the
+            former, used by every evaluation of at most ``rows`` rows (``bodies`` and ``spheres`` the system's: the
+            scratch's columns), and of ``seeds`` seeds' ``history`` pairs for the latter, used by every work item of
+            at most ``seeds`` seeds (0: none).
 
     Returns:
         ``(kernel, Mlp)``: the kernel and the ``wp.struct`` it takes for the network (a struct with unused empty
@@ -144,14 +147,19 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
         DEPTH_ROWS = 1
         Mlp = mlp_struct(wp.float32)
         name = f"solve_d{DOF}"
-    LR, LB, LS = (0, 1, 1) if local is None else (int(v) for v in local)
+    LR, LB, LS, HS, HM = (0, 1, 1, 0, 1) if local is None else (int(v) for v in local)
     LC = LS + LB  # C's columns: the sphere centres, then the body bounds
+    HW = HM * DOF  # a seed's s (or y) pairs in a tile row
     if LR > 0:
         name += f"_l{LR}"
+    if HS > 0:
+        name += f"_h{HS}x{HM}"
     if PROFILE:
         name += "_profile"
     view_x = rows_view_func(wp.transform)
     view_v = rows_view_func(wp.vec3)
+    view_f = rows_view_func(wp.float32)
+    view_f3 = rows_view_func(wp.float32, 3)
 
     @wp.func(inline=True)  # three call sites (MPPI, L-BFGS, final): a call would copy its ~4 KB of struct arguments
     def evaluate(
@@ -426,6 +434,11 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
         the line search's trials (part 0) and, in the non-exact modes, the accepted points again (part 1)."""
         ndof = st.q.shape[1]
         K = sp.trials
+        # the item's history in the block's shared tiles where they hold its seeds (a fresh history every call)
+        s_hist = view_f3(st.s_hist, loc[4], wp.static(HS), r0, gn)
+        y_hist = view_f3(st.y_hist, loc[5], wp.static(HS), r0, gn)
+        rho = view_f(st.rho, loc[6], wp.static(HS), r0, gn)
+        alpha = view_f(st.alpha, loc[7], wp.static(HS), r0, gn)
         timed = int(sp.time_kind != TIME_NONE)
         exact = int(sp.line_search == SEARCH_EXACT)
         values = int(sp.line_search == SEARCH_VALUES)
@@ -453,7 +466,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                                        st.prev_q, st.prev_grad, st.prev_tg)
                             step_row(r, base + g * K, sc.cost, sc.grad, pr.scales, pr.lower, pr.upper, sp.c1,
                                      sp.max_step, 0, 0, 1, sc.jac, sp.use_jac, sp.arm_split, st.q, st.cost, st.grad,
-                                     st.jac, st.s_hist, st.y_hist, st.rho, st.count, st.head, st.alpha, st.d, sc.q)
+                                     st.jac, s_hist, y_hist, rho, st.count, st.head, alpha, st.d, sc.q)
                         block_barrier()
                         if wp.static(PROFILE):
                             last = lap(sc.prof, wp.static(_P["step"]), last, on)
@@ -478,7 +491,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                         if st.active[r] != 0:
                             step_row(r, base + g * K, sc.cost, sc.grad, pr.scales, pr.lower, pr.upper, sp.c1,
                                      sp.max_step, 1, exact, exact, sc.jac, sp.use_jac, sp.arm_split, st.q, st.cost,
-                                     st.grad, st.jac, st.s_hist, st.y_hist, st.rho, st.count, st.head, st.alpha, st.d,
+                                     st.grad, st.jac, s_hist, y_hist, rho, st.count, st.head, alpha, st.d,
                                      sc.q)
                     block_barrier()
                     if wp.static(PROFILE):
@@ -501,7 +514,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                         if exact != 0:
                             step_row(r, base + g * K, sc.cost, sc.grad, pr.scales, pr.lower, pr.upper, sp.c1,
                                      sp.max_step, 0, 0, 1, sc.jac, sp.use_jac, sp.arm_split, st.q, st.cost, st.grad,
-                                     st.jac, st.s_hist, st.y_hist, st.rho, st.count, st.head, st.alpha, st.d, sc.q)
+                                     st.jac, s_hist, y_hist, rho, st.count, st.head, alpha, st.d, sc.q)
                     block_barrier()
                 else:
                     for g in range(t, gn, nt):
@@ -514,7 +527,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                             st.count[r] = 0
                         else:
                             take_evaluation(sp, st, sc, r, row, sp.use_jac)
-                            push_pair(st.q, st.grad, r, st.prev_q, st.prev_grad, r, r, st.s_hist, st.y_hist, st.rho,
+                            push_pair(st.q, st.grad, r, st.prev_q, st.prev_grad, r, r, s_hist, y_hist, rho,
                                       st.count, st.head)
                         for k in range(K):
                             sc.prob[base + g * K + k] = r // sp.seeds
@@ -602,8 +615,19 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
             tc = wp.tile_empty(shape=(LR, LC), dtype=wp.vec3, storage="shared")
             tf = wp.tile_empty(shape=(LR, LB), dtype=wp.vec3, storage="shared")
             tmo = wp.tile_empty(shape=(LR, LB), dtype=wp.vec3, storage="shared")
-            loc = _addresses(tile_address_transform(tx), tile_address_vec3(tc), tile_address_vec3(tf),
-                             tile_address_vec3(tmo))
+            loc[0] = tile_address_transform(tx)
+            loc[1] = tile_address_vec3(tc)
+            loc[2] = tile_address_vec3(tf)
+            loc[3] = tile_address_vec3(tmo)
+        if wp.static(HS > 0):  # the work item's L-BFGS history in shared memory
+            ts = wp.tile_empty(shape=(HS, HW), dtype=wp.float32, storage="shared")
+            ty = wp.tile_empty(shape=(HS, HW), dtype=wp.float32, storage="shared")
+            trho = wp.tile_empty(shape=(HS, HM), dtype=wp.float32, storage="shared")
+            talpha = wp.tile_empty(shape=(HS, HM), dtype=wp.float32, storage="shared")
+            loc[4] = tile_address_float(ts)
+            loc[5] = tile_address_float(ty)
+            loc[6] = tile_address_float(trho)
+            loc[7] = tile_address_float(talpha)
         for item in range(blk, sp.items, sp.blocks):
             r0 = item * sp.group
             gn = wp.min(sp.group, sp.rows - r0)

@@ -10,7 +10,7 @@ import warp as wp
 
 from warp_etaik import Solver
 from warp_etaik._src.ik import fused as fused_module
-from warp_etaik.kernels.block_rows import row_bytes, rows_view_func, tile_address_vec3
+from warp_etaik.kernels.block_rows import history_bytes, row_bytes, rows_view_func, tile_address_vec3
 from warp_etaik.kernels.mlp_block import shared_bytes
 
 _view = rows_view_func(wp.vec3)
@@ -65,8 +65,8 @@ def _problems(system, n, seed):
 @pytest.mark.parametrize("threads", [1, 64])
 def test_shared_rows_do_not_change_the_answers(ur5_iiwa, threads, monkeypatch):
     """Every evaluation of the solve in the block's shared rows (one seed an item: 4 trial rows, MPPI in chunks of
-    4) against the same solve on the global scratch, with one thread a block and with 64 sharing each stage: the
-    same answers, bit for bit (only where the values live differs)."""
+    4) and every item's L-BFGS history in shared memory, against the same solve in global memory, with one thread a
+    block and with 64 sharing each stage: the same answers, bit for bit (only where the values live differs)."""
     target, q_start = _problems(ur5_iiwa, 2, seed=41)
     kw = dict(objective="closed_form", num_seeds=4, device="cpu", fused=True, lbfgs_iters=6, refine_iters=3,
               mppi_iters=2)
@@ -80,7 +80,7 @@ def test_shared_rows_do_not_change_the_answers(ur5_iiwa, threads, monkeypatch):
     monkeypatch.setattr(fused_module, "schedule", threaded)
     monkeypatch.setattr(fused_module, "PLAIN_STAGE_ROWS", 4)
     shared = Solver(ur5_iiwa, **kw)
-    assert shared._fused.local == (fused_module.PLAIN_LOCAL_ROWS, 19, 68)
+    assert shared._fused.local == (fused_module.PLAIN_LOCAL_ROWS, 19, 68, 1, 6)  # an item's one history of 6
     a = shared.solve(target, q_start)
     assert a.info["schedule"]["scratch_rows"] <= fused_module.PLAIN_LOCAL_ROWS
     monkeypatch.setattr(fused_module, "local_rows", lambda *args, **k: None)
@@ -93,20 +93,24 @@ def test_shared_rows_do_not_change_the_answers(ur5_iiwa, threads, monkeypatch):
 
 
 def test_shared_rows_fit_beside_the_network():
-    """``local_rows``: 32 rows without the network; with the 256-wide half-precision network on an sm_90 block, 16
-    rows (32,512 bytes for `ur5_iiwa`'s 19 bodies and 68 spheres) beside its 195,872 bytes, fewer on a device with
-    less shared memory, none where no row fits."""
-    system = SimpleNamespace(body_names=[f"b{i}" for i in range(19)], num_spheres=68)
+    """``local_rows``: 32 rows and 16 seeds' histories (a work item's with 4 trials) without the network; with the
+    256-wide half-precision network on an sm_90 block, 16 rows (32,512 bytes for `ur5_iiwa`'s 19 bodies and 68
+    spheres) and 4 seeds' histories (2,688 bytes) beside its 195,872 bytes; fewer on a device with less shared
+    memory, none where nothing fits."""
+    system = SimpleNamespace(body_names=[f"b{i}" for i in range(19)], num_spheres=68, dof=13)
     assert row_bytes(19, 68) == 19 * 28 + 87 * 12 + 2 * 19 * 12 == 2_032
-    assert fused_module.local_rows(system, None, cuda=True) == (32, 19, 68)
+    assert history_bytes(6, 13) == 2 * 6 * 13 * 4 + 2 * 6 * 4 == 672
+    assert fused_module.local_rows(system, None, cuda=True) == (32, 19, 68, 16, 6)
+    assert fused_module.local_rows(system, None, cuda=True, trials=2, history=4)[3:] == (32, 4)
     model = SimpleNamespace(dof=13, width=256, activation="silu")
     key = fused_module.network_key(model, cuda=True, precision="fp16")
-    rows, bodies, spheres = fused_module.local_rows(system, key, cuda=True)
-    assert (rows, bodies, spheres) == (16, 19, 68)
+    rows, bodies, spheres, seeds, m = fused_module.local_rows(system, key, cuda=True)
+    assert (rows, bodies, spheres, seeds, m) == (16, 19, 68, 4, 6)
     net = shared_bytes(key[3], 256, key[4], wp.float16, n_in=78)
-    assert net + rows * 2_032 + fused_module.LOCAL_SLACK <= fused_module.SHARED_LIMITS[90]
-    tight = net + fused_module.LOCAL_SLACK + 5 * 2_032
-    assert fused_module.local_rows(system, key, cuda=True, shared=tight)[0] == 4
-    assert fused_module.local_rows(system, key, cuda=True, shared=net + 1_000) is None
+    assert net + rows * 2_032 + seeds * 672 + fused_module.LOCAL_SLACK <= fused_module.SHARED_LIMITS[90]
+    tight = net + fused_module.LOCAL_SLACK + 4 * 2_032 + 672
+    assert fused_module.local_rows(system, key, cuda=True, shared=tight)[::3] == (4, 1)
+    assert fused_module.local_rows(system, key, cuda=True, shared=net + 1_200)[::3] == (0, 1)
+    assert fused_module.local_rows(system, key, cuda=True, shared=net + 600) is None
     cpu_key = fused_module.network_key(model, cuda=False, precision="fp32")
     assert fused_module.local_rows(system, cpu_key, cuda=False)[0] == fused_module.MLP_ROWS

@@ -60,7 +60,8 @@ MLP_CHUNK_CPU = 64
 PLAIN_STAGE_ROWS = 64
 #: Rows of a block's cost transforms, centres and sums kept in shared memory (``kernels.block_rows``;
 #: evaluations of more rows use the global scratch): without the network 32 (65 KB a block for `ur5_iiwa`, two
-#: blocks an SM), with it :data:`MLP_ROWS` where they fit beside the network's tiles (:func:`local_rows`).
+#: blocks an SM), with it :data:`MLP_ROWS` where they fit beside the network's tiles; then the work item's L-BFGS
+#: histories where they fit (:func:`local_rows`).
 PLAIN_LOCAL_ROWS = 32
 #: Blocks an SM takes without the network, each taking work items in turn. An item holds ``ceil(rows / SMs)``
 #: seeds (at most what ``PLAIN_STAGE_ROWS`` staged rows hold): at most one item an SM until the items are full. A
@@ -176,24 +177,34 @@ def network_key(model, *, cuda: bool, precision: str, shared: int | None = None)
     return (int(model.dof), W, model.activation, MLP_ROWS, chunk, dtype, precision == "tf32")
 
 
-def local_rows(system, net_key: tuple | None, *, cuda: bool, shared: int | None = None) -> tuple | None:
-    """The ``local`` argument of :func:`kernels.solve.solve_kernel` for ``system``: ``(rows, bodies, spheres)``,
-    the rows of :data:`PLAIN_LOCAL_ROWS` (or, with the network of ``net_key``, :data:`MLP_ROWS`, halved until they
-    fit the ``shared`` bytes a CUDA block may use beside the network's tiles, default an sm_90 block's), or None
-    where no row fits."""
-    bodies, spheres = len(system.body_names), int(system.num_spheres)
+def local_rows(system, net_key: tuple | None, *, cuda: bool, shared: int | None = None, history: int = 6,
+               trials: int = 4) -> tuple | None:
+    """The ``local`` argument of :func:`kernels.solve.solve_kernel` for ``system``: ``(rows, bodies, spheres, seeds,
+    history)``. ``rows``: the cost's rows in shared memory, :data:`PLAIN_LOCAL_ROWS` (with the network of ``net_key``,
+    :data:`MLP_ROWS`), halved until they fit the ``shared`` bytes a CUDA block may use (default an sm_90 block's)
+    beside the network's tiles; ``seeds``: the L-BFGS histories of ``history`` pairs in shared memory, as many as
+    a work item holds with ``trials`` line-search trials (:func:`schedule`'s largest item), halved until they fit
+    beside the rows (0: none). None where neither fits."""
+    bodies, spheres, dof = len(system.body_names), int(system.num_spheres), int(system.dof)
     per_row = block_rows.row_bytes(bodies, spheres)
+    per_seed = block_rows.history_bytes(history, dof)
+    spare = (SHARED_LIMITS[90] if shared is None else int(shared)) if cuda else CPU_SHARED
     if net_key is None:
         rows = PLAIN_LOCAL_ROWS
-        spare = (SHARED_LIMITS[90] if shared is None else int(shared)) if cuda else CPU_SHARED
+        seeds = max(1, PLAIN_STAGE_ROWS // max(int(trials), 1))
     else:
         _, W, _, M, chunk, dtype, _ = net_key
         rows = MLP_ROWS
-        spare = (SHARED_LIMITS[90] if shared is None else int(shared)) if cuda else CPU_SHARED
+        seeds = max(1, MLP_ROWS // max(int(trials), 1))
         spare -= shared_bytes(M, W, chunk, dtype, n_in=6 * int(net_key[0])) + LOCAL_SLACK
     while rows > 0 and rows * per_row > spare:
         rows //= 2
-    return (rows, bodies, spheres) if rows > 0 else None
+    spare -= rows * per_row
+    while seeds > 0 and seeds * per_seed > spare:
+        seeds //= 2
+    if rows == 0 and seeds == 0:
+        return None
+    return (rows, bodies, spheres, seeds, int(history))
 
 
 #: Bytes of a CUDA block's shared memory besides the network's tiles and the cost's rows that :func:`local_rows`
@@ -270,7 +281,8 @@ class FusedSolve:
             self.net = _Net(s.time_term, sysm, dev, mlp_precision(s.time_term, cuda=dev.is_cuda))
         self.profile = bool(profile)
         self.local = local_rows(sysm, self.net.key if self.net else None, cuda=dev.is_cuda,
-                                shared=shared_limit(dev) if dev.is_cuda else None)
+                                shared=shared_limit(dev) if dev.is_cuda else None, history=s.history,
+                                trials=len(s.line_search_scales))
         self.kernel, self.Mlp = ksolve.solve_kernel(dof=sysm.dof, mlp=self.net.key if self.net else None,
                                                     profile=self.profile, local=self.local)
         self._buffers: dict[tuple, _FusedBuffers] = {}
@@ -283,11 +295,13 @@ class FusedSolve:
         s = self.solver
         if self.net is None:
             kernel, _ = ksolve.solve_kernel(dof=s.system.dof, profile=self.profile,
-                                            local=local_rows(s.system, None, cuda=True))
+                                            local=local_rows(s.system, None, cuda=True, history=s.history,
+                                                             trials=len(s.line_search_scales)))
             return [(kernel, BLOCK_PLAIN)]
         key = network_key(self.net.model, cuda=True, precision=mlp_precision(s.time_term, cuda=True))
         kernel, _ = ksolve.solve_kernel(dof=s.system.dof, mlp=key, profile=self.profile,
-                                        local=local_rows(s.system, key, cuda=True))
+                                        local=local_rows(s.system, key, cuda=True, history=s.history,
+                                                         trials=len(s.line_search_scales)))
         return [(kernel, BLOCK_MLP)]
 
     def line_search(self, seeds: int) -> int:
