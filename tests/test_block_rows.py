@@ -114,3 +114,42 @@ def test_shared_rows_fit_beside_the_network():
     assert fused_module.local_rows(system, key, cuda=True, shared=net + 600) is None
     cpu_key = fused_module.network_key(model, cuda=False, precision="fp32")
     assert fused_module.local_rows(system, cpu_key, cuda=False)[0] == fused_module.MLP_ROWS
+
+
+wp.init()
+try:  # Warp internals: without them the generated-code check is skipped, not the module
+    _NVRTC_90 = 90 in getattr(wp._src.context.runtime, "nvrtc_supported_archs", set())
+    _MATHDX = bool(wp._src.context.runtime.core.wp_is_mathdx_enabled())
+except AttributeError:
+    _NVRTC_90 = _MATHDX = False
+
+
+class _Stop(Exception):
+    pass
+
+
+@pytest.mark.skipif(not (_NVRTC_90 and _MATHDX), reason="needs Warp's sm_90 NVRTC and MathDx")
+def test_cuda_kernel_shared_memory_is_what_local_rows_counts(ur5_iiwa, monkeypatch, tmp_path):
+    """The sm_90 code of the fused MLP kernel as CUDA launches it (generated on the CPU, NVRTC not run): Warp's own
+    total of the block's shared memory is the network's tiles, the cost's rows and the histories that
+    ``local_rows`` counts (231,072 bytes for `ur5_iiwa`), within what an sm_90 block may use."""
+    import warp._src.build as build
+
+    def stop(*a, **k):
+        raise _Stop()
+
+    monkeypatch.setattr(build, "build_cuda", stop)
+    solver = Solver(ur5_iiwa, objective="mlp", time_model="ur5_iiwa-toppra", num_seeds=20, device="cpu",
+                    fused=True)
+    (kernel, block_dim), = solver._fused.cuda_kernels()
+    m = kernel.module
+    m.get_module_identifier(block_dim=block_dim)
+    name = m._get_compile_output_name(None, output_arch=90, use_ptx=True, block_dim=block_dim)
+    with pytest.raises(_Stop):
+        m._compile(None, str(tmp_path), name, output_arch=90, use_ptx=True, options=m.resolved_options[block_dim])
+    key = fused_module.network_key(solver.time_term.model, cuda=True, precision="fp16")
+    rows, bodies, spheres, seeds, history = fused_module.local_rows(ur5_iiwa, key, cuda=True)
+    want = (shared_bytes(key[3], key[1], key[4], wp.float16, n_in=78) + rows * row_bytes(bodies, spheres)
+            + seeds * history_bytes(history, ur5_iiwa.dof))
+    assert (rows, seeds) == (16, 4) and want == 231_072
+    assert kernel.adj.get_total_required_shared() == want <= fused_module.SHARED_LIMITS[90]
