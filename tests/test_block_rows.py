@@ -7,6 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import warp as wp
+from sm90_code import generate_sm90, needs_sm90_code
 
 from warp_etaik import Solver
 from warp_etaik._src.ik import fused as fused_module
@@ -116,37 +117,15 @@ def test_shared_rows_fit_beside_the_network():
     assert fused_module.local_rows(system, cpu_key, cuda=False)[0] == fused_module.MLP_ROWS
 
 
-wp.init()
-try:  # Warp internals: without them the generated-code check is skipped, not the module
-    _NVRTC_90 = 90 in getattr(wp._src.context.runtime, "nvrtc_supported_archs", set())
-    _MATHDX = bool(wp._src.context.runtime.core.wp_is_mathdx_enabled())
-except AttributeError:
-    _NVRTC_90 = _MATHDX = False
-
-
-class _Stop(Exception):
-    pass
-
-
-@pytest.mark.skipif(not (_NVRTC_90 and _MATHDX), reason="needs Warp's sm_90 NVRTC and MathDx")
+@needs_sm90_code
 def test_cuda_kernel_shared_memory_is_what_local_rows_counts(ur5_iiwa, monkeypatch, tmp_path):
     """The sm_90 code of the fused MLP kernel as CUDA launches it (generated on the CPU, NVRTC not run): Warp's own
     total of the block's shared memory is the network's tiles, the cost's rows and the histories that
     ``local_rows`` counts (231,072 bytes for `ur5_iiwa`), within what an sm_90 block may use."""
-    import warp._src.build as build
-
-    def stop(*a, **k):
-        raise _Stop()
-
-    monkeypatch.setattr(build, "build_cuda", stop)
     solver = Solver(ur5_iiwa, objective="mlp", time_model="ur5_iiwa-toppra", num_seeds=20, device="cpu",
                     fused=True)
     (kernel, block_dim), = solver._fused.cuda_kernels()
-    m = kernel.module
-    m.get_module_identifier(block_dim=block_dim)
-    name = m._get_compile_output_name(None, output_arch=90, use_ptx=True, block_dim=block_dim)
-    with pytest.raises(_Stop):
-        m._compile(None, str(tmp_path), name, output_arch=90, use_ptx=True, options=m.resolved_options[block_dim])
+    generate_sm90(kernel.module, block_dim, tmp_path, monkeypatch)
     key = fused_module.network_key(solver.time_term.model, cuda=True, precision="fp16")
     rows, bodies, spheres, seeds, history = fused_module.local_rows(ur5_iiwa, key, cuda=True)
     want = (shared_bytes(key[3], key[1], key[4], wp.float16, n_in=78) + rows * row_bytes(bodies, spheres)

@@ -11,6 +11,7 @@
 import numpy as np
 import pytest
 import warp as wp
+from sm90_code import generate_sm90, needs_sm90_code
 
 from warp_etaik.kernels.lbfgs import block_barrier
 from warp_etaik.kernels.mlp_block import SMEM_PAD, mlp_rows_func, padded_inputs, row_length, weight_table
@@ -125,19 +126,7 @@ def test_value_only_call_gives_the_same_values_and_no_gradient():
     np.testing.assert_array_equal(dx0, -9.0)
 
 
-wp.init()
-try:  # Warp internals: without them the generated-code check is skipped, not the module
-    _NVRTC_90 = 90 in getattr(wp._src.context.runtime, "nvrtc_supported_archs", set())
-    _MATHDX = bool(wp._src.context.runtime.core.wp_is_mathdx_enabled())
-except AttributeError:
-    _NVRTC_90 = _MATHDX = False
-
-
-class _Stop(Exception):
-    pass
-
-
-@pytest.mark.skipif(not (_NVRTC_90 and _MATHDX), reason="needs Warp's sm_90 NVRTC and MathDx")
+@needs_sm90_code
 def test_cuda_products_take_the_padded_leading_dimensions(monkeypatch, tmp_path):
     """The generated sm_90 code of the network at the fused solve's CUDA tiling (16 rows, 128-row chunks, half
     precision, 256 threads): every cuBLASDx GEMM reads ``a``, the weight chunk and writes the accumulator with
@@ -153,11 +142,7 @@ def test_cuda_products_take_the_padded_leading_dimensions(monkeypatch, tmp_path)
         return real(M_, N_, K_, adt, bdt, cdt, alay, blay, clay, arch, threads, builder, lda=lda, ldb=ldb, ldc=ldc,
                     **kw)
 
-    def stop(*a, **k):
-        raise _Stop()
-
     monkeypatch.setattr(build, "build_lto_dot", record)
-    monkeypatch.setattr(build, "build_cuda", stop)  # the code is generated; NVRTC is not needed
     width = 256
     fn = mlp_rows_func(N_IN, width, "silu", rows=M, chunk=128, dtype=wp.float16)
 
@@ -170,11 +155,7 @@ def test_cuda_products_take_the_padded_leading_dimensions(monkeypatch, tmp_path)
         _i, t = wp.tid()
         fn(x, 0, 5, wf0, wfh, wbh, w0, bias, w_out, 0.0, 3, 1, save, 0, t, wp.block_dim(), y, dx)
 
-    m = network_cuda.module
-    m.get_module_identifier(block_dim=256)
-    name = m._get_compile_output_name(None, output_arch=90, use_ptx=True, block_dim=256)
-    with pytest.raises(_Stop):
-        m._compile(None, str(tmp_path), name, output_arch=90, use_ptx=True, options=m.resolved_options[256])
+    generate_sm90(network_cuda.module, 256, tmp_path, monkeypatch)  # the code is generated; NVRTC is not needed
     pad = row_length(N_IN, width)
     assert pad == width + SMEM_PAD
     shapes = {s["mnk"] for s in seen}
