@@ -81,14 +81,21 @@ def rows_view_func(dtype, ndim: int = 2):
     return fn
 
 
-def history_bytes(history: int, dof: int) -> int:
-    """Bytes of shared memory a seed's L-BFGS history takes: ``history`` pairs of ``dof`` floats (``s``, ``y``) and
-    their ``rho`` and ``alpha``."""
-    return 2 * int(history) * (int(dof) + 1) * 4
+def _tile_bytes(n: int) -> int:
+    """Bytes a shared tile of ``n`` bytes takes (Warp aligns every tile to 16 bytes)."""
+    return (int(n) + 15) // 16 * 16
 
 
-def row_bytes(bodies: int, spheres: int) -> int:
-    """Bytes of shared memory a row takes: a transform a body (``X``), a centre a sphere and a body bound (``C``),
-    and a force and a moment a body (``F``, ``M``)."""
+def history_bytes(seeds: int, history: int, dof: int) -> int:
+    """Bytes of shared memory the L-BFGS histories of ``seeds`` seeds take: ``history`` pairs of ``dof`` floats a
+    seed (``s``, ``y``) and their ``rho`` and ``alpha``, a tile each."""
     f = 4
-    return bodies * 7 * f + (spheres + bodies) * 3 * f + 2 * bodies * 3 * f
+    return 2 * _tile_bytes(seeds * history * dof * f) + 2 * _tile_bytes(seeds * history * f)
+
+
+def row_bytes(rows: int, bodies: int, spheres: int) -> int:
+    """Bytes of shared memory ``rows`` rows of the cost take: a transform a body (``X``), a centre a sphere and a body
+    bound (``C``), and a force and a moment a body (``F``, ``M``), a tile each."""
+    f = 4
+    return (_tile_bytes(rows * bodies * 7 * f) + _tile_bytes(rows * (spheres + bodies) * 3 * f)
+            + 2 * _tile_bytes(rows * bodies * 3 * f))

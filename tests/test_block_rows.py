@@ -96,39 +96,45 @@ def test_shared_rows_do_not_change_the_answers(ur5_iiwa, threads, monkeypatch):
 def test_shared_rows_fit_beside_the_network():
     """``local_rows``: 32 rows and 16 seeds' histories (a work item's with 4 trials) without the network; with the
     256-wide half-precision network on an sm_90 block, 16 rows (32,512 bytes for `ur5_iiwa`'s 19 bodies and 68
-    spheres) and 4 seeds' histories (2,688 bytes) beside its 195,872 bytes; fewer on a device with less shared
-    memory, none where nothing fits."""
+    spheres) and one seed's history (704 bytes: four tiles of 16-byte multiples) beside its 195,872 bytes and the
+    kernel's static shared memory; fewer on a device with less shared memory, none where nothing fits."""
     system = SimpleNamespace(body_names=[f"b{i}" for i in range(19)], num_spheres=68, dof=13)
-    assert row_bytes(19, 68) == 19 * 28 + 87 * 12 + 2 * 19 * 12 == 2_032
-    assert history_bytes(6, 13) == 2 * 6 * 13 * 4 + 2 * 6 * 4 == 672
+    assert row_bytes(1, 19, 68) == 544 + 1_056 + 2 * 240  # 532, 1,044 and 228 bytes rounded up to 16
+    assert row_bytes(16, 19, 68) == 16 * (19 * 28 + 87 * 12 + 2 * 19 * 12) == 32_512
+    assert history_bytes(4, 6, 13) == 2 * 4 * 6 * 13 * 4 + 2 * 4 * 6 * 4 == 2_688
+    assert history_bytes(1, 6, 13) == 2 * 320 + 2 * 32 == 704  # 312 and 24 bytes, each tile rounded up to 16
     assert fused_module.local_rows(system, None, cuda=True) == (32, 19, 68, 16, 6)
     assert fused_module.local_rows(system, None, cuda=True, trials=2, history=4)[3:] == (32, 4)
     model = SimpleNamespace(dof=13, width=256, activation="silu")
     key = fused_module.network_key(model, cuda=True, precision="fp16")
     rows, bodies, spheres, seeds, m = fused_module.local_rows(system, key, cuda=True)
-    assert (rows, bodies, spheres, seeds, m) == (16, 19, 68, 4, 6)
+    assert (rows, bodies, spheres, seeds, m) == (16, 19, 68, 1, 6)
     net = shared_bytes(key[3], 256, key[4], wp.float16, n_in=78)
-    assert net + rows * 2_032 + seeds * 672 + fused_module.LOCAL_SLACK <= fused_module.SHARED_LIMITS[90]
-    tight = net + fused_module.LOCAL_SLACK + 4 * 2_032 + 672
+    static = fused_module.static_shared(fused_module.BLOCK_MLP)
+    assert static >= 2_144  # what the sm_90 cubin of the network's kernel declares
+    assert net + row_bytes(16, 19, 68) + history_bytes(1, 6, 13) + static <= fused_module.SHARED_LIMITS[90]
+    tight = net + static + row_bytes(4, 19, 68) + history_bytes(1, 6, 13)
     assert fused_module.local_rows(system, key, cuda=True, shared=tight)[::3] == (4, 1)
-    assert fused_module.local_rows(system, key, cuda=True, shared=net + 1_200)[::3] == (0, 1)
-    assert fused_module.local_rows(system, key, cuda=True, shared=net + 600) is None
+    assert fused_module.local_rows(system, key, cuda=True, shared=net + static + 800)[::3] == (0, 1)
+    assert fused_module.local_rows(system, key, cuda=True, shared=net + static + 600) is None
     cpu_key = fused_module.network_key(model, cuda=False, precision="fp32")
-    assert fused_module.local_rows(system, cpu_key, cuda=False)[0] == fused_module.MLP_ROWS
+    assert fused_module.local_rows(system, cpu_key, cuda=False)[::3] == (fused_module.MLP_ROWS, 4)
 
 
 @needs_sm90_code
 def test_cuda_kernel_shared_memory_is_what_local_rows_counts(ur5_iiwa, monkeypatch, tmp_path):
     """The sm_90 code of the fused MLP kernel as CUDA launches it (generated on the CPU, NVRTC not run): Warp's own
-    total of the block's shared memory is the network's tiles, the cost's rows and the histories that
-    ``local_rows`` counts (231,072 bytes for `ur5_iiwa`), within what an sm_90 block may use."""
+    total of the block's dynamic shared memory is the network's tiles, the cost's rows and the history that
+    ``local_rows`` counts (229,088 bytes for `ur5_iiwa`), and with the kernel's static shared memory within what an
+    sm_90 block may use."""
     solver = Solver(ur5_iiwa, objective="mlp", time_model="ur5_iiwa-toppra", num_seeds=20, device="cpu",
                     fused=True)
     (kernel, block_dim), = solver._fused.cuda_kernels()
     generate_sm90(kernel.module, block_dim, tmp_path, monkeypatch)
     key = fused_module.network_key(solver.time_term.model, cuda=True, precision="fp16")
     rows, bodies, spheres, seeds, history = fused_module.local_rows(ur5_iiwa, key, cuda=True)
-    want = (shared_bytes(key[3], key[1], key[4], wp.float16, n_in=78) + rows * row_bytes(bodies, spheres)
-            + seeds * history_bytes(history, ur5_iiwa.dof))
-    assert (rows, seeds) == (16, 4) and want == 231_072
-    assert kernel.adj.get_total_required_shared() == want <= fused_module.SHARED_LIMITS[90]
+    want = (shared_bytes(key[3], key[1], key[4], wp.float16, n_in=78) + row_bytes(rows, bodies, spheres)
+            + history_bytes(seeds, history, ur5_iiwa.dof))
+    assert (rows, seeds) == (16, 1) and want == 229_088
+    assert kernel.adj.get_total_required_shared() == want
+    assert want + fused_module.static_shared(block_dim) <= fused_module.SHARED_LIMITS[90]

@@ -182,34 +182,41 @@ def local_rows(system, net_key: tuple | None, *, cuda: bool, shared: int | None 
     """The ``local`` argument of :func:`kernels.solve.solve_kernel` for ``system``: ``(rows, bodies, spheres, seeds,
     history)``. ``rows``: the cost's rows in shared memory, :data:`PLAIN_LOCAL_ROWS` (with the network of ``net_key``,
     :data:`MLP_ROWS`), halved until they fit the ``shared`` bytes a CUDA block may use (default an sm_90 block's)
-    beside the network's tiles; ``seeds``: the L-BFGS histories of ``history`` pairs in shared memory, as many as
-    a work item holds with ``trials`` line-search trials (:func:`schedule`'s largest item), halved until they fit
-    beside the rows (0: none). None where neither fits."""
+    beside the network's tiles and the kernel's static shared memory (:func:`static_shared`); ``seeds``: the L-BFGS
+    histories of ``history`` pairs in shared memory, as many as a work item holds with ``trials`` line-search trials
+    (:func:`schedule`'s largest item), halved until they fit beside the rows (0: none). None where neither fits."""
     bodies, spheres, dof = len(system.body_names), int(system.num_spheres), int(system.dof)
-    per_row = block_rows.row_bytes(bodies, spheres)
-    per_seed = block_rows.history_bytes(history, dof)
     spare = (SHARED_LIMITS[90] if shared is None else int(shared)) if cuda else CPU_SHARED
     if net_key is None:
         rows = PLAIN_LOCAL_ROWS
         seeds = max(1, PLAIN_STAGE_ROWS // max(int(trials), 1))
+        if cuda:
+            spare -= static_shared(BLOCK_PLAIN)
     else:
         _, W, _, M, chunk, dtype, _ = net_key
         rows = MLP_ROWS
         seeds = max(1, MLP_ROWS // max(int(trials), 1))
-        spare -= shared_bytes(M, W, chunk, dtype, n_in=6 * int(net_key[0])) + LOCAL_SLACK
-    while rows > 0 and rows * per_row > spare:
+        spare -= shared_bytes(M, W, chunk, dtype, n_in=6 * int(net_key[0]))
+        if cuda:
+            spare -= static_shared(BLOCK_MLP)
+    while rows > 0 and block_rows.row_bytes(rows, bodies, spheres) > spare:
         rows //= 2
-    spare -= rows * per_row
-    while seeds > 0 and seeds * per_seed > spare:
+    spare -= block_rows.row_bytes(rows, bodies, spheres)
+    while seeds > 0 and block_rows.history_bytes(seeds, history, dof) > spare:
         seeds //= 2
     if rows == 0 and seeds == 0:
         return None
     return (rows, bodies, spheres, seeds, int(history))
 
 
-#: Bytes of a CUDA block's shared memory besides the network's tiles and the cost's rows that :func:`local_rows`
-#: leaves (the kernel's other tiles: the block barrier's flags).
-LOCAL_SLACK = 512
+def static_shared(block_dim: int) -> int:
+    """Bytes of a CUDA block's shared memory the fused kernel declares statically (beside its tiles' dynamic shared
+    memory), with room to spare: Warp's per-thread tile offsets (4 bytes a thread) and its reductions' scratch. The
+    sm_90 cubins of the kernel hold 1,536 bytes at 128 threads and 2,144 at 256 (the network's), whatever the
+    tiles; this allows ``4 * block_dim + 2,048``."""
+    return 4 * int(block_dim) + 2_048
+
+
 #: The shared tiles' arena of Warp's CPU device [bytes].
 CPU_SHARED = 256 * 1024
 
