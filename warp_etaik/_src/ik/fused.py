@@ -428,6 +428,10 @@ class _FusedBuffers:
         sch = self.schedule = schedule(R, trials=K, particles=N, linear=linear, mlp=fused.net is not None, device=dev)
         z = lambda *shape, dtype=wp.float32: wp.zeros(shape, dtype=dtype, device=dev)  # noqa: E731
         L, ns = len(sysm.body_names), sysm.num_spheres
+        if fused.local is not None and (fused.local[1:3] != (L, ns) or fused.local[4] != m):
+            # the kernel's shared tiles are views of these arrays' rows: their columns must agree
+            raise RuntimeError(f"the fused kernel's shared tiles {fused.local} do not match the scratch's {L} bodies, "
+                               f"{ns} spheres and history {m}")
         self.target = share.target if share is not None else z(problems, 2, dtype=wp.transform)
         self.q_start = share.q_start if share is not None else z(problems, dof)
 
