@@ -125,3 +125,18 @@ def test_bench_tile_matmul_cpu_tiny(tmp_path):
     rows = json.load(open(tmp_path / "bench_tile_matmul.json"))["rows"]
     assert [(r["rows"], r["k"], r["n"], r["pad"]) for r in rows] == [(16, 32, 48, 0), (16, 32, 48, 5)]
     assert all(r["rel_err"] < 1e-3 for r in rows), rows
+
+
+def test_bench_block_rows_cpu_tiny(tmp_path):
+    """tools/bench_block_rows.py: the fused solve with its rows and histories in shared memory, with the rows only
+    and on global memory, on the same problems: the three kernels (their shared tiles as built) give the same
+    answers bit for bit on the CPU."""
+    p = _run_tool("bench_block_rows.py", "--device", "cpu", "--objectives", "closed_form", "--seeds", "4",
+                  "--repeats", "1", "--out", str(tmp_path), timeout=900)
+    rows = json.load(open(tmp_path / "bench_block_rows.json"))["rows"]
+    assert [r["variant"] for r in rows] == ["full", "rows", "global"]
+    full, part, glob = rows
+    assert full["local"][3] > 0 and part["local"][3] == 0 and part["local"][0] == full["local"][0] > 0
+    assert glob["local"] is None
+    assert full["answers"] == part["answers"] == glob["answers"] and len(full["answers"]) == 3
+    assert "| closed_form | 4 |" in p.stdout and "| True |" in p.stdout
