@@ -186,19 +186,17 @@ def local_rows(system, net_key: tuple | None, *, cuda: bool, shared: int | None 
     histories of ``history`` pairs in shared memory, as many as a work item holds with ``trials`` line-search trials
     (:func:`schedule`'s largest item), halved until they fit beside the rows (0: none). None where neither fits."""
     bodies, spheres, dof = len(system.body_names), int(system.num_spheres), int(system.dof)
-    spare = (SHARED_LIMITS[90] if shared is None else int(shared)) if cuda else CPU_SHARED
     if net_key is None:
-        rows = PLAIN_LOCAL_ROWS
-        seeds = max(1, PLAIN_STAGE_ROWS // max(int(trials), 1))
-        if cuda:
-            spare -= static_shared(BLOCK_PLAIN)
+        rows, staged, block_dim, network = PLAIN_LOCAL_ROWS, PLAIN_STAGE_ROWS, BLOCK_PLAIN, 0
     else:
         _, W, _, M, chunk, dtype, _ = net_key
-        rows = MLP_ROWS
-        seeds = max(1, MLP_ROWS // max(int(trials), 1))
-        spare -= shared_bytes(M, W, chunk, dtype, n_in=6 * int(net_key[0]))
-        if cuda:
-            spare -= static_shared(BLOCK_MLP)
+        rows, staged, block_dim = MLP_ROWS, MLP_ROWS, BLOCK_MLP
+        network = shared_bytes(M, W, chunk, dtype, n_in=6 * int(net_key[0]))
+    seeds = max(1, staged // max(int(trials), 1))
+    if cuda:
+        spare = (SHARED_LIMITS[90] if shared is None else int(shared)) - static_shared(block_dim) - network
+    else:
+        spare = CPU_SHARED - network
     while rows > 0 and block_rows.row_bytes(rows, bodies, spheres) > spare:
         rows //= 2
     spare -= block_rows.row_bytes(rows, bodies, spheres)
@@ -287,13 +285,18 @@ class FusedSolve:
         if self.time_kind == ksolve.TIME_MLP:
             self.net = _Net(s.time_term, sysm, dev, mlp_precision(s.time_term, cuda=dev.is_cuda))
         self.profile = bool(profile)
-        self.local = local_rows(sysm, self.net.key if self.net else None, cuda=dev.is_cuda,
-                                shared=shared_limit(dev) if dev.is_cuda else None, history=s.history,
-                                trials=len(s.line_search_scales))
+        self.local = self._local_rows(self.net.key if self.net else None, cuda=dev.is_cuda,
+                                      shared=shared_limit(dev) if dev.is_cuda else None)
         self.kernel, self.Mlp = ksolve.solve_kernel(dof=sysm.dof, mlp=self.net.key if self.net else None,
                                                     profile=self.profile, local=self.local)
         self._buffers: dict[tuple, _FusedBuffers] = {}
         self.graphs: dict = {}
+
+    def _local_rows(self, net_key: tuple | None, *, cuda: bool, shared: int | None = None) -> tuple | None:
+        """:func:`local_rows` for this solver's system, history and line-search trials."""
+        s = self.solver
+        return local_rows(s.system, net_key, cuda=cuda, shared=shared, history=s.history,
+                          trials=len(s.line_search_scales))
 
     def cuda_kernels(self) -> list[tuple]:
         """``[(kernel, block_dim)]``: the fused kernel as this solve launches it on a CUDA device (the network's
@@ -302,13 +305,11 @@ class FusedSolve:
         s = self.solver
         if self.net is None:
             kernel, _ = ksolve.solve_kernel(dof=s.system.dof, profile=self.profile,
-                                            local=local_rows(s.system, None, cuda=True, history=s.history,
-                                                             trials=len(s.line_search_scales)))
+                                            local=self._local_rows(None, cuda=True))
             return [(kernel, BLOCK_PLAIN)]
         key = network_key(self.net.model, cuda=True, precision=mlp_precision(s.time_term, cuda=True))
         kernel, _ = ksolve.solve_kernel(dof=s.system.dof, mlp=key, profile=self.profile,
-                                        local=local_rows(s.system, key, cuda=True, history=s.history,
-                                                         trials=len(s.line_search_scales)))
+                                        local=self._local_rows(key, cuda=True))
         return [(kernel, BLOCK_MLP)]
 
     def line_search(self, seeds: int) -> int:
