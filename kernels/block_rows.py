@@ -8,7 +8,7 @@ every such read waits for a round trip to L2 (an atomic leaves no copy in the SM
 short to hide it). A block that holds its rows in shared memory waits tens of cycles instead.
 
 The kernel allocates a shared tile of ``rows`` (RS) rows for each array at its start and takes the tiles'
-addresses (:func:`tile_address_transform`, :func:`tile_address_vec3`); :func:`rows_view_func` then gives, for a
+addresses (:func:`tile_address_transform`, ``_vec3``, ``_float``); :func:`rows_view_func` then gives, for a
 call staging rows ``base .. base + n - 1``, an array over the tile whose row ``base + i`` is the tile's row ``i``
 (its pointer ``base`` rows before the tile), so that the cost's functions index it by the same rows as the global
 scratch. A call that stages more rows than the tile holds gets the global array itself. Only where the values live
