@@ -90,21 +90,22 @@ _BULK_WAIT = r"""
 
 
 @wp.func_native(_BULK_INIT)
-def bulk_init(bars: wp.tile(dtype=wp.int64, shape=(2,)), t: int):
+def bulk_init(bars: wp.tile(dtype=wp.int64, shape=(2,), storage="shared"), t: int):
     """Set up the two halves' barriers in ``bars`` (2,) int64 shared (sm_90 and later; nothing elsewhere). All
     threads call it; a block barrier must follow before the first :func:`bulk_copy_func` copy."""
     ...
 
 
 @wp.func_native(_BULK_RELEASE)
-def bulk_release(bars: wp.tile(dtype=wp.int64, shape=(2,)), t: int):
+def bulk_release(bars: wp.tile(dtype=wp.int64, shape=(2,), storage="shared"), t: int):
     """Invalidate the two barriers (sm_90 and later; nothing elsewhere) once every wait on them is done, so that
     their memory may hold other tiles (or barriers set up again) after them. A block barrier must precede it."""
     ...
 
 
 @wp.func_native(_BULK_WAIT)
-def bulk_wait(bars: wp.tile(dtype=wp.int64, shape=(2,)), half: int, phase: int, newer: int):
+def bulk_wait(bars: wp.tile(dtype=wp.int64, shape=(2,), storage="shared"), half: int, phase: int,
+              newer: int):
     """Wait until the copy into ``half`` has landed: its ``phase``-th completion's parity (``phase`` = uses of the
     half so far, mod 2) on sm_90 and later; on sm_80 to sm_89 this thread's copy groups but the newest one (where
     ``newer``: a later copy was started since) or all of them; nothing on older devices and the CPU. The data is
@@ -129,9 +130,9 @@ def bulk_copy_func(dtype):
         src: wp.array2d(dtype=DT),  # (rows_src, C) contiguous rows of C elements (C * element bytes % 16 == 0)
         row0: int,  # first source row
         rows: int,  # rows to copy
-        dst: wp.tile(dtype=DT, shape=(1, 1)),  # shared tile with rows of C elements (any shape: a template)
+        dst: wp.tile(dtype=DT, shape=(1, 1), storage="shared"),  # rows of C elements (any shape: a template)
         dst_row0: int,  # first destination row
-        bars: wp.tile(dtype=wp.int64, shape=(2,)),  # the halves' barriers (bulk_init)
+        bars: wp.tile(dtype=wp.int64, shape=(2,), storage="shared"),  # the halves' barriers
         half: int,  # the barrier the copy completes on
         t: int,  # this thread's index in the block
         nt: int,  # the block's threads

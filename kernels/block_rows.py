@@ -28,19 +28,19 @@ _FUNCS: dict = {}
 
 
 @wp.func_native(_TILE_ADDRESS)
-def tile_address_transform(tile: wp.tile(dtype=wp.transform, shape=(1, 1))) -> wp.uint64:  # any shape: a template
+def tile_address_transform(tile: wp.tile(dtype=wp.transform, shape=(1, 1), storage="shared")) -> wp.uint64:  # any shape
     """The address of a shared tile of transforms."""
     ...
 
 
 @wp.func_native(_TILE_ADDRESS)
-def tile_address_vec3(tile: wp.tile(dtype=wp.vec3, shape=(1, 1))) -> wp.uint64:  # any shape: a template
+def tile_address_vec3(tile: wp.tile(dtype=wp.vec3, shape=(1, 1), storage="shared")) -> wp.uint64:  # any shape
     """The address of a shared tile of 3-vectors."""
     ...
 
 
 @wp.func_native(_TILE_ADDRESS)
-def tile_address_float(tile: wp.tile(dtype=wp.float32, shape=(1, 1))) -> wp.uint64:  # any shape: a template
+def tile_address_float(tile: wp.tile(dtype=wp.float32, shape=(1, 1), storage="shared")) -> wp.uint64:  # any shape
     """The address of a shared tile of float32."""
     ...
 

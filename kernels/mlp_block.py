@@ -154,8 +154,9 @@ def mlp_rows_func(n_in: int, width: int, activation: str, *, rows: int, chunk: i
 
         # a name of its own per shape: functions of one qualified name and signature would replace each other
         @wp.func(name=f"mlp_chunk_product_m{M}_r{WPAD}_k{K}_n{N}_t{TK}_{WT.__name__}" + ("_tf32" if TF32 else ""))
-        def product(a: wp.tile(dtype=WT, shape=(M, WPAD)), col: int, buf: wp.tile(dtype=WT, shape=(TK2, WPAD)),
-                    brow: int, out: wp.tile(dtype=wp.float32, shape=(M, WPAD))):
+        def product(a: wp.tile(dtype=WT, shape=(M, WPAD), storage="shared"), col: int,
+                    buf: wp.tile(dtype=WT, shape=(TK2, WPAD), storage="shared"), brow: int,
+                    out: wp.tile(dtype=wp.float32, shape=(M, WPAD), storage="shared")):
             b = wp.tile_view(buf, offset=(brow, 0), shape=(K, N))
             o = wp.tile_view(out, offset=(0, 0), shape=(M, N))
             if wp.static(TF32):
@@ -178,8 +179,8 @@ def mlp_rows_func(n_in: int, width: int, activation: str, *, rows: int, chunk: i
         wfh: wp.array2d(dtype=WT),
         wbh: wp.array2d(dtype=WT),
         w0: wp.array2d(dtype=WT),
-        buf: wp.tile(dtype=WT, shape=(TK2, WPAD)),
-        bars: wp.tile(dtype=wp.int64, shape=(2,)),
+        buf: wp.tile(dtype=WT, shape=(TK2, WPAD), storage="shared"),
+        bars: wp.tile(dtype=wp.int64, shape=(2,), storage="shared"),
         t: int,
         nt: int,
     ):
@@ -207,8 +208,8 @@ def mlp_rows_func(n_in: int, width: int, activation: str, *, rows: int, chunk: i
         wfh: wp.array2d(dtype=WT),
         wbh: wp.array2d(dtype=WT),
         w0: wp.array2d(dtype=WT),
-        buf: wp.tile(dtype=WT, shape=(TK2, WPAD)),
-        bars: wp.tile(dtype=wp.int64, shape=(2,)),
+        buf: wp.tile(dtype=WT, shape=(TK2, WPAD), storage="shared"),
+        bars: wp.tile(dtype=wp.int64, shape=(2,), storage="shared"),
         t: int,
         nt: int,
     ):

@@ -151,30 +151,38 @@ def row_funcs(dof: int):
 
     @wp.func(name=f"solve_rows_chol_solve6_d{D}")
     def chol_solve6(A: wp.spatial_matrix, b: gn_vec):
-        """``kernels.lbfgs.chol_solve`` for n = 6, unrolled."""
+        """``kernels.lbfgs.chol_solve`` for n = 6, unrolled. (Every loop runs over all six indices with the triangle
+        as a condition on the unrolled indices, not ``range(wp.static(j))``: a static expression of a loop variable
+        is resolved only when a module is compiled, which would change this function's hash, and with it the cache
+        name of every kernel that calls it, once any module of the process has been compiled.)"""
         L = wp.spatial_matrix()
         for j in range(wp.static(GN_ROWS)):
             sj = A[j, j]
-            for k in range(wp.static(j)):
-                sj -= L[j, k] * L[j, k]
+            for k in range(wp.static(GN_ROWS)):
+                if k < j:
+                    sj -= L[j, k] * L[j, k]
             L[j, j] = wp.sqrt(wp.max(sj, 1.0e-30))
-            for i in range(wp.static(j + 1), wp.static(GN_ROWS)):
-                t = A[i, j]
-                for k in range(wp.static(j)):
-                    t -= L[i, k] * L[j, k]
-                L[i, j] = t / L[j, j]
+            for i in range(wp.static(GN_ROWS)):
+                if i > j:
+                    t = A[i, j]
+                    for k in range(wp.static(GN_ROWS)):
+                        if k < j:
+                            t -= L[i, k] * L[j, k]
+                    L[i, j] = t / L[j, j]
         y = gn_vec()
         for i in range(wp.static(GN_ROWS)):
             t = b[i]
-            for k in range(wp.static(i)):
-                t -= L[i, k] * y[k]
+            for k in range(wp.static(GN_ROWS)):
+                if k < i:
+                    t -= L[i, k] * y[k]
             y[i] = t / L[i, i]
         x = gn_vec()
         for ii in range(wp.static(GN_ROWS)):
-            i = wp.static(GN_ROWS - 1 - ii)
+            i = wp.static(GN_ROWS - 1) - ii
             t = y[i]
-            for k in range(wp.static(i + 1), wp.static(GN_ROWS)):
-                t -= L[k, i] * x[k]
+            for k in range(wp.static(GN_ROWS)):
+                if k > i:
+                    t -= L[k, i] * x[k]
             x[i] = t / L[i, i]
         return x
 
@@ -188,10 +196,11 @@ def row_funcs(dof: int):
             ji = between(jac_row(J, i), first, last)
             u[i] = wp.dot(ji, vb)
             A[i, i] = wp.dot(ji, ji) + sigma
-            for k in range(wp.static(i)):
-                a = wp.dot(ji, between(jac_row(J, k), first, last))
-                A[i, k] = a
-                A[k, i] = a
+            for k in range(wp.static(GN_ROWS)):
+                if k < i:  # (not range(wp.static(i)): see chol_solve6)
+                    a = wp.dot(ji, between(jac_row(J, k), first, last))
+                    A[i, k] = a
+                    A[k, i] = a
         x = chol_solve6(A, u)
         for i in range(wp.static(GN_ROWS)):
             vb = vb - x[i] * between(jac_row(J, i), first, last)
