@@ -81,12 +81,12 @@ def test_shared_rows_do_not_change_the_answers(ur5_iiwa, threads, monkeypatch):
     monkeypatch.setattr(fused_module, "schedule", threaded)
     monkeypatch.setattr(fused_module, "PLAIN_STAGE_ROWS", 4)
     shared = Solver(ur5_iiwa, **kw)
+    shared._fused = fused_module.FusedSolve(shared, fused_module.fused_time_kind(shared.time_term), shared_rows=True)
     assert shared._fused.local == (fused_module.PLAIN_LOCAL_ROWS, 19, 68, 1, 6)  # an item's one history of 6
     a = shared.solve(target, q_start)
     assert a.info["schedule"]["scratch_rows"] <= fused_module.PLAIN_LOCAL_ROWS
-    monkeypatch.setattr(fused_module, "local_rows", lambda *args, **k: None)
     plain = Solver(ur5_iiwa, **kw)
-    assert plain._fused.local is None
+    assert plain._fused.local is None  # the default: the global scratch
     b = plain.solve(target, q_start)
     np.testing.assert_array_equal(a.q, b.q)
     np.testing.assert_array_equal(a.cost, b.cost)
@@ -129,6 +129,7 @@ def test_cuda_kernel_shared_memory_is_what_local_rows_counts(ur5_iiwa, monkeypat
     sm_90 block may use."""
     solver = Solver(ur5_iiwa, objective="mlp", time_model="ur5_iiwa-toppra", num_seeds=20, device="cpu",
                     fused=True)
+    solver._fused = fused_module.FusedSolve(solver, fused_module.fused_time_kind(solver.time_term), shared_rows=True)
     (kernel, block_dim), = solver._fused.cuda_kernels()
     generate_sm90(kernel.module, block_dim, tmp_path, monkeypatch)
     key = fused_module.network_key(solver.time_term.model, cuda=True, precision="fp16")

@@ -304,3 +304,20 @@ def test_network_width_the_fused_kernel_cannot_copy_takes_the_staged_path(ur5_ii
     assert s._fused is None
     with pytest.raises(InputError, match="16-byte pieces"):
         Solver(ur5_iiwa, objective=TimeTermMLP(model), num_seeds=4, device="cpu", fused=True)
+
+
+def test_fused_network_on_cuda_refuses_a_warp_older_than_it_was_seen_to_work_with(ur5_iiwa, monkeypatch):
+    """With Warp 1.19.0 the fused network kernel faulted on CUDA: on a CUDA device an older Warp gets an error naming
+    the version and the staged path, before any table is uploaded; the CPU is unaffected (its build runs there)."""
+    from types import SimpleNamespace
+
+    from warp_etaik._src.core.errors import InputError
+
+    term = Solver(ur5_iiwa, num_seeds=4, device="cpu", **_mlp(ur5_iiwa)).time_term
+    monkeypatch.setattr(fused_module, "warp_version", lambda: (1, 19, 0))
+    with pytest.raises(InputError, match=r"needs Warp 1\.20\.1 or newer.*fused=False"):
+        fused_module._Net(term, ur5_iiwa, SimpleNamespace(is_cuda=True), "fp16")
+    net = fused_module._Net(term, ur5_iiwa, wp.get_device("cpu"), "fp32")
+    assert net.width == term.model.width
+    monkeypatch.undo()
+    assert fused_module.warp_version() >= (1, 19) and len(fused_module.warp_version()) == 3

@@ -126,7 +126,7 @@ IDENTIFIERS = textwrap.dedent('''
 
     wp.config.quiet = True
     system = load_system("ur5_iiwa")
-    plain = ksolve.solve_kernel(dof=13, local=fused.local_rows(system, None, cuda=True))[0].module
+    plain = ksolve.solve_kernel(dof=13)[0].module  # the default: no shared rows
     cpu = Solver(system, objective="mlp", time_model="ur5_iiwa-toppra", num_seeds=4, fused=True,
                  device="cpu")
     (kernel, bd), = cpu._fused.cuda_kernels()
@@ -140,7 +140,7 @@ def test_precompile_names_the_fused_kernels_cuda_variants(tmp_path):
     """Building a fused solver on the CPU names the kernel it launches on CUDA: the closed form's at 128 threads a
     block and the network's half-precision variant (another module than the CPU's float32 one) at 256, not the
     CPU's one-thread blocks (``--check``: nothing is compiled). The expected names come from a fresh process, as
-    on a GPU machine (a test session's earlier kernels can change a module's identifier in this one)."""
+    on a GPU machine."""
     from warp_etaik._src.ik import fused
 
     (tmp_path / "script.py").write_text(FUSED)

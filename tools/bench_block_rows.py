@@ -2,14 +2,14 @@
 
     python tools/bench_block_rows.py --device cuda:0 --objectives closed_form mlp --seeds 20 2000 --out DIR
 
-``kernels/block_rows.py`` keeps the cost's transforms, centres and force sums of a block's rows and each work
-item's L-BFGS history in shared tiles (``warp_etaik._src.ik.fused.local_rows`` sizes them). For each (objective,
-seeds) this builds three fused solvers of ``ur5_iiwa`` (or ``--system``) in one process: ``full`` (the rows and the
-histories in shared memory, the default), ``rows`` (the histories in global memory) and ``global`` (neither: the
-kernel's views all take the global arrays), and times ``Solver.solve`` of the same reachable problems, one at a
-time (wall time around the call, synchronised; medians after two warm-up solves). The answers should agree: bit for
-bit on the CPU, and on CUDA the seed chosen and its time to float32 rounding (the force sums' atomic additions run in
-another order). Prints a table last and writes ``bench_block_rows.json``.
+``kernels/block_rows.py`` keeps the cost's transforms, centres and force sums of a block's rows and each work item's
+L-BFGS history in shared tiles (``FusedSolve(shared_rows=True)``; ``warp_etaik._src.ik.fused.local_rows`` sizes
+them). For each (objective, seeds) this builds three fused solvers of ``ur5_iiwa`` (or ``--system``) in one process:
+``full`` (the rows and the histories in shared memory), ``rows`` (the histories in global memory) and ``global``
+(neither: the kernel's views all take the global arrays; the default), and times ``Solver.solve`` of the same
+reachable problems, one at a time (wall time around the call, synchronised; medians after two warm-up solves). The
+answers should agree: bit for bit on the CPU, and on CUDA the seed chosen and its time to float32 rounding (the
+force sums' atomic additions run in another order). Prints a table last and writes ``bench_block_rows.json``.
 """
 
 from __future__ import annotations
@@ -24,16 +24,12 @@ import numpy as np
 VARIANTS = ("full", "rows", "global")
 
 
-def _local_rows(variant: str, base):
-    """``fused.local_rows`` for ``variant``: the default, without the histories, or none."""
-    if variant == "full":
-        return base
-    if variant == "rows":
-        def rows_only(*args, **kw):
-            local = base(*args, **kw)
-            return None if local is None or local[0] == 0 else local[:3] + (0, local[4])
-        return rows_only
-    return lambda *args, **kw: None
+def _rows_only(base):
+    """``fused.local_rows`` without the histories."""
+    def rows_only(*args, **kw):
+        local = base(*args, **kw)
+        return None if local is None or local[0] == 0 else local[:3] + (0, local[4])
+    return rows_only
 
 
 def main(argv=None) -> int:
@@ -63,9 +59,11 @@ def main(argv=None) -> int:
             kw = dict(time_model=f"{system.name}-toppra") if objective == "mlp" else {}
             for seeds in args.seeds:
                 for variant in VARIANTS:
-                    fused.local_rows = _local_rows(variant, base)
+                    fused.local_rows = _rows_only(base) if variant == "rows" else base
                     solver = Solver(system, objective=objective, num_seeds=seeds, fused=True, device=args.device,
                                     **kw)
+                    solver._fused = fused.FusedSolve(solver, fused.fused_time_kind(solver.time_term),
+                                                     shared_rows=variant != "global")
                     times, answers = [], []
                     for i in range(n):
                         wp.synchronize_device(args.device)

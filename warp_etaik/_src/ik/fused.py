@@ -20,6 +20,7 @@ keyed by each seed's index within its problem).
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,11 +59,15 @@ MLP_CHUNK_SINGLE = 32
 MLP_CHUNK_CPU = 64
 #: Rows a block stages at once without the network (MPPI particles are evaluated in chunks of at most this many).
 PLAIN_STAGE_ROWS = 64
-#: Rows of a block's cost transforms, centres and sums kept in shared memory (``kernels.block_rows``;
-#: evaluations of more rows use the global scratch): without the network 32 (65 KB a block for `ur5_iiwa`, two
-#: blocks an SM), with it :data:`MLP_ROWS` where they fit beside the network's tiles; then the work item's L-BFGS
-#: histories where they fit (:func:`local_rows`).
+#: With ``FusedSolve(shared_rows=True)``: rows of a block's cost transforms, centres and sums kept in shared memory
+#: (``kernels.block_rows``; evaluations of more rows use the global scratch): without the network 32 (65 KB a block
+#: for `ur5_iiwa`, two blocks an SM), with it :data:`MLP_ROWS` where they fit beside the network's tiles; then the
+#: work item's L-BFGS histories where they fit (:func:`local_rows`).
 PLAIN_LOCAL_ROWS = 32
+#: The oldest Warp whose CUDA build of the fused network kernel has been seen to give the staged solve's answers
+#: (an H200; BENCHMARKS.md, "Fused solve"). With Warp 1.19.0 the kernel faulted on an H100 (an illegal memory
+#: access), so the network's fused path refuses older versions on CUDA.
+CUDA_NETWORK_MIN_WARP = (1, 20, 1)
 #: Blocks an SM takes without the network, each taking work items in turn. An item holds ``ceil(rows / SMs)``
 #: seeds (at most what ``PLAIN_STAGE_ROWS`` staged rows hold): at most one item an SM until the items are full. A
 #: block's seeds share its per-block chains (a seed's step, its time term, the FK chain products run a thread a row,
@@ -219,12 +224,22 @@ def static_shared(block_dim: int) -> int:
 CPU_SHARED = 256 * 1024
 
 
+def warp_version() -> tuple[int, ...]:
+    """The installed Warp's version as integers (``(1, 20, 1)``)."""
+    return tuple(int(p) for p in re.findall(r"\d+", wp.config.version)[:3])
+
+
 class _Net:
     """The time network's tables in the kernel's layouts (``kernels.mlp_block``), on the device."""
 
     def __init__(self, term, system, device, precision: str):
         import torch
 
+        if device.is_cuda and warp_version() < CUDA_NETWORK_MIN_WARP:
+            need = ".".join(map(str, CUDA_NETWORK_MIN_WARP))
+            raise InputError(f"the fused solve's time network on CUDA needs Warp {need} or newer (this is "
+                             f"{wp.config.version}; with 1.19.0 its kernel faulted with an illegal memory access): "
+                             "use Solver(fused=False), the default on CUDA, or upgrade warp-lang")
         model = term.model
         model.check_system(system)
         self.model = model
@@ -274,9 +289,13 @@ class FusedSolve:
 
     ``profile=True`` builds the kernel's profiling variant (block 0's cycles a stage in the scratch's ``prof``,
     ``kernels.solve.PROFILE_STAGES``; ``tools/profile_fused.py``), which gives the same answers.
+    ``shared_rows=True`` keeps a block's cost rows and its work items' L-BFGS histories in shared tiles
+    (``kernels.block_rows``, sized by :func:`local_rows`): the same answers (bit for bit on the CPU), but no faster
+    (closed form, `ur5_iiwa`, H100: 1.5% slower at 20 seeds, 6% at 2,000; the CPU level; BENCHMARKS.md, "Fused
+    solve"), so off; ``tools/bench_block_rows.py`` times both.
     """
 
-    def __init__(self, solver, time_kind: int, *, profile: bool = False):
+    def __init__(self, solver, time_kind: int, *, profile: bool = False, shared_rows: bool = False):
         self.solver = solver
         s, sysm, dev = solver, solver.system, solver.device
         self.device = dev
@@ -285,6 +304,7 @@ class FusedSolve:
         if self.time_kind == ksolve.TIME_MLP:
             self.net = _Net(s.time_term, sysm, dev, mlp_precision(s.time_term, cuda=dev.is_cuda))
         self.profile = bool(profile)
+        self.shared_rows = bool(shared_rows)
         self.local = self._local_rows(self.net.key if self.net else None, cuda=dev.is_cuda,
                                       shared=shared_limit(dev) if dev.is_cuda else None)
         self.kernel, self.Mlp = ksolve.solve_kernel(dof=sysm.dof, mlp=self.net.key if self.net else None,
@@ -293,7 +313,10 @@ class FusedSolve:
         self.graphs: dict = {}
 
     def _local_rows(self, net_key: tuple | None, *, cuda: bool, shared: int | None = None) -> tuple | None:
-        """:func:`local_rows` for this solver's system, history and line-search trials."""
+        """:func:`local_rows` for this solver's system, history and line-search trials (None without
+        ``shared_rows``)."""
+        if not self.shared_rows:
+            return None
         s = self.solver
         return local_rows(s.system, net_key, cuda=cuda, shared=shared, history=s.history,
                           trials=len(s.line_search_scales))
