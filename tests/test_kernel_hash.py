@@ -10,6 +10,7 @@ test's builds would resolve the functions first) for both systems' fused kernels
 build: every function's hash before and after Warp's code generation (``ModuleBuilder``, no compiler) is the same.
 """
 
+import json
 import os
 import subprocess
 import sys
@@ -51,8 +52,6 @@ def test_fused_kernel_hashes_do_not_change_when_their_functions_are_built():
     out = subprocess.run([sys.executable, "-c", SCRIPT], cwd=ROOT, env=env, capture_output=True, text=True,
                          timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
-    import json
-
     line = [ln for ln in out.stdout.splitlines() if ln.startswith("RESULT")][-1]
     changed = json.loads(line[len("RESULT"):])
     assert len(changed) == 6, changed  # three solvers, their CUDA kernel and their CPU kernel
