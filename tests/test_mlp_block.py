@@ -158,7 +158,10 @@ def test_cuda_products_take_the_padded_leading_dimensions(monkeypatch, tmp_path)
     generate_sm90(network_cuda.module, 256, tmp_path, monkeypatch)  # the code is generated; NVRTC is not needed
     pad = row_length(N_IN, width)
     assert pad == width + SMEM_PAD
-    shapes = {s["mnk"] for s in seen}
-    assert shapes == {(M, width, KIN), (M, width, 128), (M, KIN, 128)}, shapes
+    # the forward products (row-major operands); Warp 1.19 also builds their adjoints (a column-major operand),
+    # which a kernel without a backward pass never calls
+    forward = [s for s in seen if s["layouts"] == ("rowmajor", "rowmajor", "rowmajor")]
+    shapes = {s["mnk"] for s in forward}
+    assert shapes == {(M, width, KIN), (M, width, 128), (M, KIN, 128)}, seen
     for s in seen:
-        assert s["layouts"] == ("rowmajor", "rowmajor", "rowmajor") and s["ld"] == (pad, pad, pad), s
+        assert s["ld"] == (pad, pad, pad), s
