@@ -142,8 +142,8 @@ def _restore(
         q[row, j] = q_prev[row, j]
 
 
-@wp.func(inline=False)
-def polish_row(
+@wp.func  # inlined at its one call site: as a call it took the chain and eight arrays by value through the fused
+def polish_row(  # kernel's stack, 888 of its 2,224-byte frame a thread (sm_90, tools/kernel_resources.py)
     chain: Chain,
     target: wp.array2d(dtype=wp.transform),  # (P, 2)
     lower: wp.array(dtype=wp.float32),  # (dof,)

@@ -64,6 +64,6 @@ def test_fused_kernel_calls_no_cost_function():
     entries = [f for f in funcs if f["entry"]]
     assert len(entries) == 1
     called = sorted(kr.short_name(f["name"]) for f in funcs if not f["entry"])
-    # the cost is inlined at its call sites: only the L-BFGS step and the polish remain device functions
-    assert len(called) == 2 and "step_row" in called[1] and "polish_row" in called[0], called
+    # the cost and the polish are inlined at their call sites: only the L-BFGS step remains a device function
+    assert len(called) == 1 and "step_row" in called[0], called
     assert entries[0]["stack_bytes"] < 8192, entries[0]  # a called cost: 18.6 KB (struct arguments on the stack)
