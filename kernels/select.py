@@ -92,7 +92,10 @@ class Gathered:
     TERMS = 5  # four: position, orientation, limits, collision (weighted)
     TIME = 9
     ROW = 10
-    COLUMNS = 11  # columns after the joints
+    METRIC = 11  # the selection's metric of the best row
+    START_MIN_DISTANCE = 12  # the problem's start configuration's exact minimum distance [m]
+    ITERATIONS = 13  # iterations[iteration] (the solve's L-BFGS iterations where the device counted them)
+    COLUMNS = 14  # columns after the joints
 
 
 @wp.kernel
@@ -106,10 +109,15 @@ def gather_best_kernel(
     cost: wp.array(dtype=wp.float32),  # (R,)
     terms: wp.array2d(dtype=wp.float32),  # (R, 4)
     time_value: wp.array(dtype=wp.float32),  # (R,)
+    metric: wp.array(dtype=wp.float32),  # (R,)
+    start_min_dist: wp.array(dtype=wp.float32),  # (P,)
+    iterations: wp.array(dtype=wp.int32),  # (I,) a counter of the device's
+    iteration: int,  # which of its entries (< I)
     # outputs
-    out: wp.array2d(dtype=wp.float32),  # (P, dof + 11): q, success, pos, rot, dist, cost, 4 terms, time, row
+    out: wp.array2d(dtype=wp.float32),  # (P, dof + Gathered.COLUMNS)
 ):
-    """Everything the host reads about each problem's best seed, in one array (one copy back)."""
+    """Everything the host reads of a solve, in one array (one copy back): each problem's best seed (its joints
+    and the columns of :class:`Gathered`), its start's minimum distance and the iteration counter."""
     p, j = wp.tid()
     r = best[p]
     n = q.shape[1]
@@ -129,7 +137,11 @@ def gather_best_kernel(
         out[p, j] = terms[r, j - n - 5]
     elif j == n + 9:
         out[p, j] = time_value[r]
-    else:
+    elif j == n + 10:
         out[p, j] = float(r)
-
-
+    elif j == n + 11:
+        out[p, j] = metric[r]
+    elif j == n + 12:
+        out[p, j] = start_min_dist[p]
+    else:
+        out[p, j] = float(iterations[iteration])

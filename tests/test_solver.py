@@ -751,3 +751,34 @@ def test_sizes_are_checked_before_allocating(ur5_iiwa, monkeypatch):
     monkeypatch.setattr(os, "sysconf", lambda name: 1024 if name == "SC_AVPHYS_PAGES" else 4096)  # 4 MiB free
     with pytest.raises(ValueError, match=r"GiB of buffers on cpu, which has 0.0 GiB free"):
         Solver(ur5_iiwa, num_seeds=100_000, device="cpu")
+
+
+@pytest.mark.parametrize("fused", [False, True])
+def test_a_solve_reads_the_device_once(ur5_iiwa, solvers, fused, monkeypatch):
+    """Both paths check the starts among the solve's launches and read everything back in one gathered array: a
+    second solve of the same shape converts no device array to numpy (the host mirrors are made once), its start
+    check is the numpy reference's smallest pair distance of each start, and its metric and iteration count are the
+    selection's."""
+    import warp as wp
+    from reference import pair_distances
+
+    from warp_etaik._src.ik.solver import ksel
+
+    solver = _solver(solvers, ur5_iiwa, objective="closed_form", num_seeds=4, lbfgs_iters=3, refine_iters=2,
+                     mppi_iters=1, fused=fused)
+    _, q_start, target = _problems(ur5_iiwa, 3, seed=5)
+    solver.solve(target, q_start, allow_start_in_collision=True)
+    calls = []
+    real = wp.array.numpy
+    monkeypatch.setattr(wp.array, "numpy", lambda self: calls.append(self.shape) or real(self))
+    res = solver.solve(target, q_start, allow_start_in_collision=True)
+    assert calls == []
+    monkeypatch.setattr(wp.array, "numpy", real)
+    bufs = solver._end((solver._fused._buffers if fused else solver._buffers)[3])
+    g = bufs.gathered.numpy().astype(np.float64)
+    G, dof = ksel.Gathered, ur5_iiwa.dof
+    np.testing.assert_allclose(g[:, dof + G.START_MIN_DISTANCE], pair_distances(ur5_iiwa, q_start).min(axis=1),
+                               atol=2e-5)
+    best = np.rint(g[:, dof + G.ROW]).astype(int)
+    np.testing.assert_array_equal(res.solutions_metric[:, 0], bufs.metric.numpy()[best])
+    assert res.info["lbfgs_iterations"] == 3

@@ -9,7 +9,9 @@ import warp as wp
 
 from ...kernels import select as ksel
 from ...kernels.cost import EvalBuffers
+from ...kernels.evaluate import launch_evaluate
 from ..optim.lbfgs import LbfgsState
+from .costs import params_from_weights
 
 
 class _Buffers:
@@ -71,6 +73,9 @@ class _Buffers:
         self.overlapped = False  # some evaluation of the last solve ran its time term on the second stream
         if pruned_from is None:
             self.seeds = wp.array(solver.seed_table(), dtype=wp.float32, device=dev)  # (S, dof), see kernels.seeds
+            self.start_eval, self.start_target = start_check_buffers(problems, sysm, dev)
+        else:  # the solve's start check, read by the kept rows' selection
+            self.start_eval = pruned_from.start_eval
         if prune:  # the kept rows finish the solve, and select
             self.iterations_run = self.first_iters
             self.pruned = _Buffers(solver, problems, seeds=solver.prune_seeds, pruned_from=self)
@@ -90,3 +95,54 @@ class _Buffers:
             self.refine = _Buffers(solver, problems, seeds=solver.refine_seeds, parent=self)
             self.picked = wp.zeros(problems * solver.refine_seeds, dtype=wp.int32, device=dev)
             self.flag = wp.zeros(R, dtype=wp.int32, device=dev)
+
+
+def start_check_buffers(problems: int, system, device) -> tuple[EvalBuffers, wp.array]:
+    """The buffers of a solve's start check (the starts' exact minimum distances, evaluated among the solve's
+    launches and read back with its results): P rows of cost outputs and their (P, 2) identity targets."""
+    ident = np.tile(np.array([0, 0, 0, 0, 0, 0, 1.0], dtype=np.float32), (problems, 2, 1))
+    return EvalBuffers(problems, system, device, False), wp.array(ident, dtype=wp.transform, device=device)
+
+
+def launch_start_check(system, weights, q_start: wp.array, start_eval: EvalBuffers, start_target: wp.array,
+                       device) -> None:
+    """Evaluate the starts' exact minimum distances into ``start_eval.min_dist`` (the cost kernels without a
+    broad phase); among a solve's launches, no host synchronisation."""
+    chain, sph, lower, upper = system.device_tables(device)
+    params = params_from_weights(weights, mode=0, margin=system.collision_margin)
+    launch_evaluate(chain, sph, params, q_start, start_target, lower, upper, 1, False, start_eval, cull=1.0e9,
+                    device=device)
+
+
+class HostIO:
+    """The host's side of a solve's transfers: its inputs (targets, starts) written into their device buffers and
+    its one readback (the gathered results, ``kernels.select.gather_best_kernel``).
+
+    On CUDA through pinned host mirrors allocated once: the inputs are written into them and copied asynchronously
+    on the device's stream before the launches, the results copied back after them, then the stream synchronised
+    once; nothing is allocated a solve. On the CPU device the buffers' own memory is written and read.
+    """
+
+    def __init__(self, target: wp.array, q_start: wp.array, gathered: wp.array):
+        self.device = gathered.device
+        self._device = (target, q_start, gathered)
+        if self.device.is_cuda:
+            self._host = tuple(wp.empty(a.shape, dtype=a.dtype, device="cpu", pinned=True) for a in self._device)
+        else:
+            self._host = self._device
+        self._views = tuple(a.numpy() for a in self._host)  # (P, 2, 7), (P, dof), (P, dof + Gathered.COLUMNS)
+
+    def upload(self, target: np.ndarray, q_start: np.ndarray) -> None:
+        """Write (P, 2, 7) targets and (P, dof) starts (converted to float32) for the next launches."""
+        self._views[0][...] = target
+        self._views[1][...] = q_start
+        if self.device.is_cuda:
+            wp.copy(self._device[0], self._host[0])
+            wp.copy(self._device[1], self._host[1])
+
+    def download(self) -> np.ndarray:
+        """The gathered results of the launches before it, (P, dof + Gathered.COLUMNS) float64 (a copy)."""
+        if self.device.is_cuda:
+            wp.copy(self._host[2], self._device[2])
+            wp.synchronize_stream(wp.get_stream(self.device))
+        return self._views[2].astype(np.float64)

@@ -21,14 +21,12 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import warp as wp
 
 from ...kernels import block_rows
-from ...kernels import cost as kcost
-from ...kernels import evaluate as keval
 from ...kernels import select as ksel
 from ...kernels import solve as ksolve
 from ...kernels import subset as ksub
@@ -36,6 +34,7 @@ from ...kernels.mlp_block import padded_inputs, row_length, rows_copyable, share
 from ...kernels.polish import POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_DAMPING_START, POLISH_MAX_STEP
 from ...kernels.time import DEFAULT_EPS, DEFAULT_TEMPERATURE
 from ..core.errors import InputError
+from .buffers import launch_start_check, start_check_buffers
 from .config import REFINE_DISTINCT
 from .costs import params_from_weights
 
@@ -352,8 +351,7 @@ class FusedSolve:
         split = dev.is_cuda
         groups = sph.groups_split if split else sph.groups
         world = sph.world_groups_split if split else sph.world_groups
-        keval.launch_evaluate(chain, sph, bufs.start_params, bufs.q_start, bufs.start_target, lower, upper, 1, False,
-                              bufs.start_eval, cull=1.0e9, device=dev)
+        launch_start_check(s.system, s.weights, bufs.q_start, bufs.start_eval, bufs.start_target, dev)
         params = params_from_weights(s.weights, mode=mode, margin=s.system.collision_margin)
         params_mppi = params_from_weights(s.weights, mode=mode, limit_activation=0.05,
                                           margin=s.system.collision_margin)
@@ -395,7 +393,8 @@ class FusedSolve:
                   outputs=[bufs.best], device=dev)
         wp.launch(ksel.gather_best_kernel, dim=bufs.gathered.shape,
                   inputs=[bufs.best, st.q, bufs.success, st.pos_err, st.rot_err, st.min_dist, st.cost, st.terms,
-                          st.time_value], outputs=[bufs.gathered], device=dev)
+                          st.time_value, bufs.metric, bufs.start_eval.min_dist, st.iterations, 0],
+                  outputs=[bufs.gathered], device=dev)
 
     def run(self, bufs: _FusedBuffers, mode: int, select: int) -> None:
         """:meth:`launch`, captured once per (problems, mode, select) on CUDA and replayed."""
@@ -450,6 +449,7 @@ class _FusedBuffers:
         search = fused.line_search(S)
         linear = search == ksolve.SEARCH_LINEAR
         sch = self.schedule = schedule(R, trials=K, particles=N, linear=linear, mlp=fused.net is not None, device=dev)
+        self.schedule_info = asdict(sch)  # (SolveResult.info['schedule'])
         z = lambda *shape, dtype=wp.float32: wp.zeros(shape, dtype=dtype, device=dev)  # noqa: E731
         L, ns = len(sysm.body_names), sysm.num_spheres
         if fused.local is not None and (fused.local[1:3] != (L, ns) or fused.local[4] != m):
@@ -554,10 +554,9 @@ class _FusedBuffers:
         if sub:  # the parent checks the starts and selects
             return
         if pruned_from is None:  # the starts' exact minimum distances (checked after the solve)
-            self.start_eval = kcost.EvalBuffers(problems, sysm, dev, False)
-            self.start_target = wp.array(np.tile([0, 0, 0, 0, 0, 0, 1.0], (problems, 2, 1)).astype(np.float32),
-                                         dtype=wp.transform, device=dev)
-            self.start_params = params_from_weights(s.weights, mode=0, margin=sysm.collision_margin)
+            self.start_eval, self.start_target = start_check_buffers(problems, sysm, dev)
+        else:  # read by the kept rows' selection
+            self.start_eval = pruned_from.start_eval
         if prune:  # the kept rows finish the solve and select
             self.pruned = _FusedBuffers(fused, problems, pruned_from=self)
             self.kept_rows = z(problems * s.prune_seeds, dtype=wp.int32)

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..model.system import DualArmSystem
-from ..model.transforms import pose_to_matrix, rotation_angle
+from ..model.transforms import quat_to_matrix, rotation_angle
 
 __all__ = ["SolveResult"]
 
@@ -67,22 +67,16 @@ def _pose_errors64(system: DualArmSystem, q: np.ndarray, target: np.ndarray, abs
     na = system.reference.dof
     xr = system.reference.tcp_transform(q[:, :na])
     xt = system.tool.tcp_transform(q[:, na:])
-    t = np.array(target, dtype=np.float64)
-    t[..., 3:] /= np.linalg.norm(t[..., 3:], axis=-1, keepdims=True)
-    T = pose_to_matrix(t)
+    t = np.asarray(target, dtype=np.float64)
+    goal_p, goal_r = t[..., :3], quat_to_matrix(t[..., 3:])  # (normalised)
 
-    def err(x, goal):
-        pe = np.linalg.norm(x[:, :3, 3] - goal[:, :3, 3], axis=1)
-        re = rotation_angle(np.swapaxes(goal[:, :3, :3], 1, 2) @ x[:, :3, :3])
-        return pe, re
+    def err(r, p, gr, gp):
+        return np.linalg.norm(p - gp, axis=-1), rotation_angle(np.swapaxes(gr, -1, -2) @ r)
 
     if not absolute:  # the tool TCP in the reference TCP frame (rigid inverse: R^T, -R^T p)
         rt = np.swapaxes(xr[:, :3, :3], 1, 2)
-        rel = np.empty_like(xt)
-        rel[:, :3, :3] = rt @ xt[:, :3, :3]
-        rel[:, :3, 3] = (rt @ (xt[:, :3, 3] - xr[:, :3, 3])[:, :, None])[:, :, 0]
-        rel[:, 3] = (0.0, 0.0, 0.0, 1.0)
-        return err(rel, T)
-    pa, ra = err(xr, T[:, 0])
-    pb, rb = err(xt, T[:, 1])
+        p = (rt @ (xt[:, :3, 3] - xr[:, :3, 3])[:, :, None])[:, :, 0]
+        return err(rt @ xt[:, :3, :3], p, goal_r, goal_p)
+    pa, ra = err(xr[:, :3, :3], xr[:, :3, 3], goal_r[:, 0], goal_p[:, 0])
+    pb, rb = err(xt[:, :3, :3], xt[:, :3, 3], goal_r[:, 1], goal_p[:, 1])
     return np.maximum(pa, pb), np.maximum(ra, rb)

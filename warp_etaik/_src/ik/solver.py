@@ -10,7 +10,6 @@ sequence of kernel launches on preallocated buffers with no host synchronisation
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 import warnings
@@ -18,16 +17,14 @@ import warnings
 import numpy as np
 import warp as wp
 
-from ...kernels import cost as kcost
-from ...kernels import evaluate as keval
 from ...kernels import select as ksel
 from ...kernels.lbfgs import LANES
 from ..core.checks import check_bool, check_int, check_real
 from ..core.errors import InputError, InputTypeError
 from ..model.system import DualArmSystem, as_numpy
-from .buffers import _Buffers
+from .buffers import HostIO, _Buffers
 from .config import Objective, SolverConfig, make_time_term
-from .costs import Weights, params_from_weights
+from .costs import Weights
 from .fused import FusedSolve, fused_time_kind
 from .result import MAX_ROWS, SolveResult, _pose_errors64
 from .staged import StagedSolve
@@ -373,7 +370,6 @@ class Solver(StagedSolve):
         self._metric = wp.array((system.velocity_limits ** 2).astype(np.float32), dtype=wp.float32,
                                 device=self.device)
         self._buffers: dict[int, _Buffers] = {}
-        self._start_cache: dict = {}
         self._seeds: np.ndarray | None = None
         self._check_size(1)
         self._fused = None
@@ -474,24 +470,6 @@ class Solver(StagedSolve):
             return "exact"
         return "linear" if seeds >= AUTO_LINEAR_MIN_SEEDS else "values"
 
-    def _start_distances(self, qs: np.ndarray) -> np.ndarray:
-        """(P,) exact minimum distances [m] of the starts, on cached buffers (one small launch sequence)."""
-        P = qs.shape[0]
-        cache = self._start_cache.get(P)
-        if cache is None:
-            cache = self._start_cache[P] = (
-                kcost.EvalBuffers(P, self.system, self.device, False),
-                wp.zeros((P, self.system.dof), dtype=wp.float32, device=self.device),
-                wp.array(np.tile([0, 0, 0, 0, 0, 0, 1.0], (P, 2, 1)).astype(np.float32), dtype=wp.transform,
-                         device=self.device))
-        ev, q, target = cache
-        q.assign(qs.astype(np.float32))
-        chain, sph, lower, upper = self.system.device_tables(self.device)
-        params = params_from_weights(self.weights, mode=0, margin=self.system.collision_margin)
-        keval.launch_evaluate(chain, sph, params, q, target, lower, upper, 1, False, ev, cull=1.0e9,
-                              device=self.device)
-        return ev.min_dist.numpy().astype(np.float64)
-
     # ------------------------------------------------------------------ public
     def solve(self, target, q_start, *, select: str = "time", absolute: bool = False, top_k: int = 1,
               allow_start_in_collision: bool = False, distinct_threshold: float = 0.1) -> SolveResult:
@@ -534,7 +512,7 @@ class Solver(StagedSolve):
         t64 = np.repeat(t64, P, axis=0) if t64.shape[0] == 1 and P > 1 else t64
         if tgt.shape[0] != P:
             raise InputError(f"target has {tgt.shape[0]} problems but q_start has {P}")
-        out = ~sysm.within_limits(qs, tol=1e-5)
+        out = np.any((qs < sysm.lower - 1e-5) | (qs > sysm.upper + 1e-5), axis=1)
         if np.any(out):
             i = int(np.nonzero(out)[0][0])
             bad = np.nonzero((qs[i] < sysm.lower - 1e-5) | (qs[i] > sysm.upper + 1e-5))[0]
@@ -544,46 +522,44 @@ class Solver(StagedSolve):
         top_k = int(top_k)
         check_bool("allow_start_in_collision", allow_start_in_collision)
         check_real("distinct_threshold", distinct_threshold, what="a finite number >= 0 [rad]")
-        if self._fused is not None:  # the starts are checked after the launches (one readback)
-            if P not in self._fused._buffers:
-                self._check_size(P)
-            fb = self._fused.buffers(P)
-            fb.target.assign(tgt)
-            fb.q_start.assign(qs.astype(np.float32))
-            self._fused.run(fb, int(absolute), _SELECT[select])
-            self._check_starts(fb.start_eval.min_dist.numpy().astype(np.float64), allow_start_in_collision)
-            fin = self._end(fb)
-            res = self._collect(fb, P, top_k, distinct_threshold)
-            self._certify(res, t64, absolute)
+        fused = self._fused
+        cache = fused._buffers if fused is not None else self._buffers
+        bufs = cache.get(P)
+        if bufs is None:
+            self._check_size(P)
+            bufs = fused.buffers(P) if fused is not None else cache.setdefault(P, _Buffers(self, P))
+        io = getattr(bufs, "io", None)
+        if io is None:  # (made with the buffers' first solve)
+            io = bufs.io = HostIO(bufs.target, bufs.q_start, self._end(bufs).gathered)
+        io.upload(tgt, qs)  # the starts are checked with the results (one readback after the launches)
+        if fused is not None:
+            fused.run(bufs, int(absolute), _SELECT[select])
+        else:  # the seeds are written on the device (seed_rows_kernel)
+            self._run(bufs, int(absolute), _SELECT[select])
+        g = io.download()
+        G = ksel.Gathered
+        self._check_starts(g[:, sysm.dof + G.START_MIN_DISTANCE], allow_start_in_collision)
+        fin = self._end(bufs)
+        res = self._collect(bufs, g, P, top_k, distinct_threshold)
+        self._certify(res, t64, absolute)
+        counted = g[0, sysm.dof + G.ITERATIONS]
+        if fused is not None:
             res.compute_time = time.perf_counter() - t0
             res.info = dict(num_seeds=self.num_seeds, problems=P, objective=self.objective, select=select,
                             absolute=absolute, device=str(self.device), graph="warp" if self.use_graph else "eager",
                             time_line_search=self.line_search_for(fin.seeds), overlap_time_term=False,
-                            lbfgs_iterations=self.prune_iters + int(fin.state.iterations.numpy()[0]),
+                            lbfgs_iterations=self.prune_iters + int(round(counted)),
                             refine_iterations=self.refine_iters, refine_seeds=self._refined_rows(),
                             refine_warmup=self.refine_warmup, prune_seeds=self.prune_seeds,
                             prune_iters=self.prune_iters, prune_spread=self.prune_spread, fused=True,
-                            schedule=dataclasses.asdict(fb.schedule))
+                            schedule=dict(bufs.schedule_info))
             return res
-        self._check_starts(self._start_distances(qs), allow_start_in_collision)
-
-        bufs = self._buffers.get(P)
-        if bufs is None:
-            self._check_size(P)
-            bufs = self._buffers[P] = _Buffers(self, P)
-        S = self.num_seeds
-        bufs.target.assign(tgt)
-        bufs.q_start.assign(qs.astype(np.float32))  # the seeds are written on the device (seed_rows_kernel)
-        self._run(bufs, int(absolute), _SELECT[select])
-        fin = self._end(bufs)
-        res = self._collect(bufs, P, top_k, distinct_threshold)
-        self._certify(res, t64, absolute)
         wp.synchronize_device(self.device)
         res.compute_time = time.perf_counter() - t0
-        res.info = dict(num_seeds=S, problems=P, objective=self.objective, select=select, absolute=absolute,
-                        device=str(self.device), graph=self.graph_mode, time_line_search=fin.line_search,
-                        overlap_time_term=bufs.overlapped,
-                        lbfgs_iterations=self.prune_iters + self._iterations_run(fin),
+        res.info = dict(num_seeds=self.num_seeds, problems=P, objective=self.objective, select=select,
+                        absolute=absolute, device=str(self.device), graph=self.graph_mode,
+                        time_line_search=fin.line_search, overlap_time_term=bufs.overlapped,
+                        lbfgs_iterations=self.prune_iters + self._iterations_run(fin, counted),
                         refine_iterations=self.refine_iters, refine_seeds=self._refined_rows(),
                         refine_warmup=self.refine_warmup, prune_seeds=self.prune_seeds, prune_iters=self.prune_iters,
                         prune_spread=self.prune_spread,
@@ -653,13 +629,13 @@ class Solver(StagedSolve):
         """The buffers of a solve's end (the refinement, the selection): the kept rows' with the pruning."""
         return bufs if bufs.pruned is None else bufs.pruned
 
-    def _collect(self, top, P: int, top_k: int, thresh: float) -> SolveResult:
-        """The result of the solve on the buffers ``top`` (either path), read from those of its end (S rows a
-        problem); with the pruning ``seed_index`` maps back to the seed of the whole solve (``top.kept_rows``)."""
+    def _collect(self, top, g: np.ndarray, P: int, top_k: int, thresh: float) -> SolveResult:
+        """The result of the solve on the buffers ``top`` (either path) from ``g``, the gathered results of those
+        of its end (S rows a problem; ``kernels.select.gather_best_kernel``); with the pruning ``seed_index`` maps
+        back to the seed of the whole solve (``top.kept_rows``)."""
         bufs = self._end(top)
         S, dof = bufs.rows_per_problem, self.system.dof
         G = ksel.Gathered
-        g = bufs.gathered.numpy().astype(np.float64)  # one copy back: see gather_best_kernel
         col = lambda k: g[:, dof + k]  # noqa: E731
         best = np.rint(col(G.ROW)).astype(np.int64)
         names = ("position", "orientation", "limits", "collision")
@@ -693,5 +669,5 @@ class Solver(StagedSolve):
             res.solutions, res.solutions_success, res.solutions_metric = sols, ssucc, smet
         else:  # the selected solution is the one best solution
             res.solutions, res.solutions_success = res.q[:, None].copy(), res.success[:, None].copy()
-            res.solutions_metric = bufs.metric.numpy().astype(np.float64)[best][:, None]
+            res.solutions_metric = col(G.METRIC)[:, None]
         return res

@@ -22,7 +22,7 @@ from ...kernels import subset as ksub
 from ...kernels.cost import EvalBuffers
 from ...kernels.polish import POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_DAMPING_START, POLISH_MAX_STEP
 from ..optim import lbfgs
-from .buffers import _Buffers
+from .buffers import _Buffers, launch_start_check
 from .config import REFINE_DISTINCT
 from .costs import params_from_weights
 
@@ -209,6 +209,7 @@ class StagedSolve:
         sysm = self.system
         self._forked = False
         _, _, lower, upper = sysm.device_tables(self.device)
+        launch_start_check(sysm, self.weights, bufs.q_start, bufs.start_eval, bufs.start_target, self.device)
         wp.launch(kseeds.seed_rows_kernel, dim=(bufs.rows, sysm.dof), inputs=[bufs.seeds, bufs.q_start, lower, upper,
                   int(self.include_start), int(self.local_end)], outputs=[bufs.q], device=self.device)
         if self.mppi_iters > 0:
@@ -256,7 +257,8 @@ class StagedSolve:
         bufs.overlapped = self._forked  # a replayed graph keeps what its capture did
         wp.launch(ksel.gather_best_kernel, dim=bufs.gathered.shape,
                   inputs=[bufs.best, bufs.q, bufs.success, ev.pos_err, ev.rot_err, ev.min_dist, ev.cost, ev.terms,
-                          ev.time_value], outputs=[bufs.gathered], device=self.device)
+                          ev.time_value, bufs.metric, bufs.start_eval.min_dist, bufs.loop_state, 2],
+                  outputs=[bufs.gathered], device=self.device)
 
     def _refine_subset(self, bufs: _Buffers, sub: _Buffers, params, mode: int) -> None:
         """The refinement of each problem's ``refine_seeds`` best distinct rows (by the cost of the evaluation just
@@ -333,9 +335,10 @@ class StagedSolve:
         self.graph_mode = "warp"
         return "warp", cap.graph, None
 
-    def _iterations_run(self, bufs: _Buffers) -> int:
+    @staticmethod
+    def _iterations_run(bufs: _Buffers, counted: float) -> int:
         """L-BFGS iterations of the last solve: fixed when the loop ran on the host (also in a replayed graph,
-        whose capture decided it), else counted on the device."""
+        whose capture decided it), else ``counted`` on the device (``loop_state[2]``, gathered)."""
         if bufs.iterations_run is not None:
             return int(bufs.iterations_run)
-        return int(bufs.loop_state.numpy()[2])
+        return int(round(counted))
