@@ -45,6 +45,29 @@ def test_parse_ptxas_reads_entry_and_device_functions():
     assert (step["spill_store_bytes"], step["spill_load_bytes"]) == (76, 88)
 
 
+SASS = """\t//## File "/site/warp/native/array.h", line 1208 inlined at "/repo/kernels/pose.py", line 73
+\t//## File "/repo/kernels/pose.py", line 73 inlined at "/repo/kernels/cost.py", line 128
+\t//## File "/repo/kernels/cost.py", line 128 inlined at "/repo/kernels/solve.py", line 664
+\t//## File "/repo/kernels/solve.py", line 664
+        /*331d0*/                   ULDC UR18, c[0x0][0x85c] ;
+.L_x_2996:
+        /*331e0*/                   LDL R30, [R1+0x338]                (*"SpillRefill"*);
+        /*331f0*/               @!P0 STL [R1+0x2d4], R10               (*"SpillRefill"*);
+\t//## File "/repo/kernels/solve.py", line 646
+        /*33200*/                   STL.64 [R1+0x10], R12 ;
+        /*33210*/                   FFMA R3, R4, R5, R6 ;
+"""
+
+
+def test_local_memory_lines_follow_the_inlining_chain():
+    """nvdisasm -gi output (the format of its line info, shortened paths): each instruction counts under the
+    innermost and the outermost Python frame of the line info before it; header frames are skipped, predicated and
+    wide local stores count, and those marked as spills and refills are counted apart."""
+    lm = kr.local_memory_lines(SASS)
+    assert lm["inner"] == {"pose.py:73": [1, 1, 2, 3], "solve.py:646": [0, 1, 0, 2]}
+    assert lm["outer"] == {"solve.py:664": [1, 1, 2, 3], "solve.py:646": [0, 1, 0, 2]}
+
+
 def test_short_name_of_unmangled_and_mangled_names():
     assert kr.short_name("plain_kernel") == "plain_kernel"
     assert kr.short_name("_ZN3foo7bar_bazEv") == "bar_baz"
