@@ -782,3 +782,21 @@ def test_a_solve_reads_the_device_once(ur5_iiwa, solvers, fused, monkeypatch):
     best = np.rint(g[:, dof + G.ROW]).astype(int)
     np.testing.assert_array_equal(res.solutions_metric[:, 0], bufs.metric.numpy()[best])
     assert res.info["lbfgs_iterations"] == 3
+
+
+@pytest.mark.parametrize("fused", [False, True])
+def test_solves_through_host_mirrors_are_the_same(ur5_iiwa, solvers, fused):
+    """The transfers CUDA makes (host mirrors, copies in and out) give the same solve as the CPU device's in-place
+    buffers, bit for bit, on both paths."""
+    from warp_etaik._src.ik.buffers import HostIO
+
+    solver = _solver(solvers, ur5_iiwa, objective="closed_form", num_seeds=4, lbfgs_iters=3, refine_iters=2,
+                     mppi_iters=1, fused=fused)
+    _, q_start, target = _problems(ur5_iiwa, 2, seed=9)
+    a = solver.solve(target, q_start, allow_start_in_collision=True)
+    bufs = (solver._fused._buffers if fused else solver._buffers)[2]
+    bufs.io = HostIO(bufs.target, bufs.q_start, solver._end(bufs).gathered, mirrored=True)
+    b = solver.solve(target, q_start, allow_start_in_collision=True)
+    for k in ("q", "cost", "position_error", "min_distance", "seed_index", "solutions_metric"):
+        np.testing.assert_array_equal(getattr(a, k), getattr(b, k), err_msg=k)
+    assert a.info["lbfgs_iterations"] == b.info["lbfgs_iterations"]

@@ -123,11 +123,14 @@ class HostIO:
     once; nothing is allocated a solve. On the CPU device the buffers' own memory is written and read.
     """
 
-    def __init__(self, target: wp.array, q_start: wp.array, gathered: wp.array):
+    def __init__(self, target: wp.array, q_start: wp.array, gathered: wp.array, *, mirrored: bool | None = None):
+        """``mirrored``: copy through host mirrors (default: on CUDA; pinned there)."""
         self.device = gathered.device
+        self.mirrored = self.device.is_cuda if mirrored is None else bool(mirrored)
         self._device = (target, q_start, gathered)
-        if self.device.is_cuda:
-            self._host = tuple(wp.empty(a.shape, dtype=a.dtype, device="cpu", pinned=True) for a in self._device)
+        if self.mirrored:
+            pinned = self.device.is_cuda
+            self._host = tuple(wp.empty(a.shape, dtype=a.dtype, device="cpu", pinned=pinned) for a in self._device)
         else:
             self._host = self._device
         self._views = tuple(a.numpy() for a in self._host)  # (P, 2, 7), (P, dof), (P, dof + Gathered.COLUMNS)
@@ -136,13 +139,14 @@ class HostIO:
         """Write (P, 2, 7) targets and (P, dof) starts (converted to float32) for the next launches."""
         self._views[0][...] = target
         self._views[1][...] = q_start
-        if self.device.is_cuda:
+        if self.mirrored:
             wp.copy(self._device[0], self._host[0])
             wp.copy(self._device[1], self._host[1])
 
     def download(self) -> np.ndarray:
         """The gathered results of the launches before it, (P, dof + Gathered.COLUMNS) float64 (a copy)."""
-        if self.device.is_cuda:
+        if self.mirrored:
             wp.copy(self._host[2], self._device[2])
-            wp.synchronize_stream(wp.get_stream(self.device))
+            if self.device.is_cuda:
+                wp.synchronize_stream(wp.get_stream(self.device))
         return self._views[2].astype(np.float64)
