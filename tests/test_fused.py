@@ -292,6 +292,40 @@ def test_fused_kernel_with_several_threads_a_block(ur5_iiwa, threads, monkeypatc
     np.testing.assert_allclose(many.cost, one.cost, rtol=1e-4)
 
 
+@pytest.mark.parametrize("objective", ["closed_form", "mlp"])
+def test_fused_kernel_split_as_on_a_card(ur5_iiwa, objective, monkeypatch):
+    """The schedule a 132-SM card gets (20 seeds of 2 problems: an item of one seed a block, 40 blocks, each with its
+    own scratch and, with the network, its own rows of saved activations) and its threads a block (128, 256 with the
+    network; ``wp.config.enable_cpu_blocks`` runs them as fibers): the same seeds win as one block of one thread
+    over every item, and the points agree to float32 rounding."""
+    class Card:
+        is_cuda, sm_count = True, 132
+
+    target, q_start = _problems(ur5_iiwa, 2, seed=37)
+    kw = dict(num_seeds=20, device="cpu", fused=True, lbfgs_iters=3, refine_iters=2, mppi_iters=1)
+    kw.update(_mlp(ur5_iiwa) if objective == "mlp" else dict(objective=objective))
+    one = Solver(ur5_iiwa, **kw).solve(target, q_start, allow_start_in_collision=True, top_k=2)
+    schedule = fused_module.schedule
+
+    def on_a_card(rows, **k):
+        with monkeypatch.context() as m:
+            m.setattr(fused_module.wp, "get_device", lambda device=None: Card())
+            return schedule(rows, **k)
+
+    monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
+    monkeypatch.setattr(fused_module, "schedule", on_a_card)
+    card = Solver(ur5_iiwa, **kw).solve(target, q_start, allow_start_in_collision=True, top_k=2)
+    sch = card.info["schedule"]
+    threads = fused_module.BLOCK_MLP if objective == "mlp" else fused_module.BLOCK_PLAIN
+    assert (sch["group"], sch["blocks"], sch["block_dim"]) == (1, 40, threads)
+    assert one.info["schedule"]["blocks"] == 1
+    np.testing.assert_array_equal(card.seed_index, one.seed_index)
+    np.testing.assert_array_equal(card.success, one.success)
+    np.testing.assert_allclose(card.q, one.q, atol=1e-4)
+    np.testing.assert_allclose(card.solutions, one.solutions, atol=1e-4)
+    np.testing.assert_allclose(card.cost, one.cost, rtol=1e-4)
+
+
 def test_network_width_the_fused_kernel_cannot_copy_takes_the_staged_path(ur5_iiwa):
     """A network whose padded rows are not whole 16-byte pieces (width 98 in float32 on the CPU): the default takes
     the staged path, ``fused=True`` says why it cannot run."""
