@@ -58,37 +58,30 @@ class Spheres:
 
 @wp.func
 def obstacle_sdf(kind: int, xform: wp.transform, size: wp.vec3, p_world: wp.vec3):
-    """Signed distance of a world point to an obstacle and its world-frame gradient."""
+    """Signed distance of a world point to an obstacle and its world-frame gradient.
+
+    Both shapes are evaluated and the obstacle's is selected (``wp.where``, no branches): a sphere is a capsule of
+    half length 0 (the same arithmetic, bit for bit), and a box's inside and outside distances are both formed.
+    Branches here diverged across a warp's lanes (each lane its own obstacle) and their joins spilled the values
+    live across them to local memory (``tools/kernel_resources.py --sass``)."""
     p = wp.transform_point(wp.transform_inverse(xform), p_world)
-    d = float(0.0)
-    g = wp.vec3(0.0, 0.0, 1.0)
-    if kind == OBSTACLE_SPHERE:
-        n = wp.length(p)
-        d = n - size[0]
-        if n > 1.0e-9:
-            g = p / n
-    elif kind == OBSTACLE_CAPSULE:
-        z = wp.clamp(p[2], -size[1], size[1])
-        v = p - wp.vec3(0.0, 0.0, z)
-        n = wp.length(v)
-        d = n - size[0]
-        if n > 1.0e-9:
-            g = v / n
-    else:
-        q = wp.vec3(wp.abs(p[0]) - size[0], wp.abs(p[1]) - size[1], wp.abs(p[2]) - size[2])
-        qmax = wp.max(q[0], wp.max(q[1], q[2]))
-        if qmax > 0.0:
-            o = wp.vec3(wp.max(q[0], 0.0), wp.max(q[1], 0.0), wp.max(q[2], 0.0))
-            d = wp.length(o)
-            g = wp.cw_mul(o / d, wp.vec3(wp.sign(p[0]), wp.sign(p[1]), wp.sign(p[2])))
-        else:
-            d = qmax
-            if q[0] >= q[1] and q[0] >= q[2]:
-                g = wp.vec3(wp.sign(p[0]), 0.0, 0.0)
-            elif q[1] >= q[2]:
-                g = wp.vec3(0.0, wp.sign(p[1]), 0.0)
-            else:
-                g = wp.vec3(0.0, 0.0, wp.sign(p[2]))
+    hz = wp.where(kind == OBSTACLE_CAPSULE, size[1], 0.0)  # a sphere: the segment is its centre
+    v = p - wp.vec3(0.0, 0.0, wp.clamp(p[2], -hz, hz))
+    n = wp.length(v)
+    round_d = n - size[0]
+    round_g = wp.where(n > 1.0e-9, v / wp.where(n > 1.0e-9, n, 1.0), wp.vec3(0.0, 0.0, 1.0))
+    q = wp.vec3(wp.abs(p[0]) - size[0], wp.abs(p[1]) - size[1], wp.abs(p[2]) - size[2])
+    qmax = wp.max(q[0], wp.max(q[1], q[2]))
+    sg = wp.vec3(wp.sign(p[0]), wp.sign(p[1]), wp.sign(p[2]))
+    o = wp.vec3(wp.max(q[0], 0.0), wp.max(q[1], 0.0), wp.max(q[2], 0.0))
+    out_d = wp.length(o)
+    out_g = wp.cw_mul(o / wp.where(qmax > 0.0, out_d, 1.0), sg)
+    on_x = q[0] >= q[1] and q[0] >= q[2]
+    in_g = wp.where(on_x, wp.vec3(sg[0], 0.0, 0.0),
+                    wp.where(q[1] >= q[2], wp.vec3(0.0, sg[1], 0.0), wp.vec3(0.0, 0.0, sg[2])))
+    box = kind != OBSTACLE_SPHERE and kind != OBSTACLE_CAPSULE
+    d = wp.where(box, wp.where(qmax > 0.0, out_d, qmax), round_d)
+    g = wp.where(box, wp.where(qmax > 0.0, out_g, in_g), round_g)
     return d, wp.transform_vector(xform, g)
 
 
@@ -114,6 +107,9 @@ any of its distances is used, so a thread waits for two memory round trips per b
 _block_i = wp.types.vector(length=PAIR_BLOCK, dtype=wp.int32)
 _block_f = wp.types.vector(length=PAIR_BLOCK, dtype=wp.float32)
 _block_c = wp.types.matrix(shape=(PAIR_BLOCK, 3), dtype=wp.float32)
+PAD_RADIUS = wp.constant(-2.0e9)
+"""The second radius of a block's padding pairs (past its group's end): their distance is about 2e9 m, above the
+1e9 that a block's minimum starts from, so they add no cost, no gradient and no minimum."""
 
 
 @wp.func
@@ -135,40 +131,39 @@ def self_pair_block(
     ``fa_in``, ``ma_in``, ``mb_in`` plus the pairs' gradient force and moments ``c x g``."""
     ii = _block_i()
     jj = _block_i()
-    for u in range(wp.static(PAIR_BLOCK)):
-        if k0 + u < k1:
-            pr = sph.pairs[k0 + u]
-            ii[u] = pr[0]
-            jj[u] = pr[1]
+    for u in range(wp.static(PAIR_BLOCK)):  # past the block's end its last pair is read again (and not counted)
+        pr = sph.pairs[wp.min(k0 + u, k1 - 1)]
+        ii[u] = pr[0]
+        jj[u] = pr[1]
     ca = _block_c()
     cb = _block_c()
     ra = _block_f()
     rb = _block_f()
     for u in range(wp.static(PAIR_BLOCK)):
-        if k0 + u < k1:
-            ca[u] = C[row, ii[u]]
-            cb[u] = C[row, jj[u]]
-            ra[u] = sph.radius[ii[u]]
-            rb[u] = sph.radius[jj[u]]
+        ca[u] = C[row, ii[u]]
+        cb[u] = C[row, jj[u]]
+        ra[u] = sph.radius[ii[u]]
+        rb[u] = wp.where(k0 + u < k1, sph.radius[jj[u]], PAD_RADIUS)
     cost = cost_in
     dmin = float(1.0e9)
     fa = fa_in
     ma = ma_in
     mb = mb_in
-    for u in range(wp.static(PAIR_BLOCK)):
-        if k0 + u < k1:
-            dv = wp.vec3(ca[u, 0] - cb[u, 0], ca[u, 1] - cb[u, 1], ca[u, 2] - cb[u, 2])
-            n = wp.length(dv)
-            d = n - ra[u] - rb[u]
-            dmin = wp.min(dmin, d)
-            h, slope = hinge(margin - d, beta)
-            if h > 0.0:
-                cost += h
-                if with_grad != 0 and n > 1.0e-9:
-                    g = dv * (slope / n)
-                    fa = fa - g
-                    ma = ma - wp.cross(wp.vec3(ca[u, 0], ca[u, 1], ca[u, 2]), g)
-                    mb = mb + wp.cross(wp.vec3(cb[u, 0], cb[u, 1], cb[u, 2]), g)
+    grad = with_grad != 0
+    for u in range(wp.static(PAIR_BLOCK)):  # no branches (a padding pair is 2e9 m apart; a pair out of the margin
+        # adds a zero cost and a zero force): their joins spilled the sums carried along the pairs
+        dv = wp.vec3(ca[u, 0] - cb[u, 0], ca[u, 1] - cb[u, 1], ca[u, 2] - cb[u, 2])
+        n = wp.length(dv)
+        d = n - ra[u] - rb[u]
+        dmin = wp.min(dmin, d)
+        h, slope = hinge(margin - d, beta)
+        cost += h
+        if grad:
+            pulls = h > 0.0 and n > 1.0e-9
+            g = wp.where(pulls, dv * (slope / wp.where(pulls, n, 1.0)), wp.vec3(0.0))
+            fa = fa - g
+            ma = ma - wp.cross(wp.vec3(ca[u, 0], ca[u, 1], ca[u, 2]), g)
+            mb = mb + wp.cross(wp.vec3(cb[u, 0], cb[u, 1], cb[u, 2]), g)
     return cost, dmin, fa, ma, mb
 
 

@@ -129,22 +129,14 @@ def row_funcs(dof: int):
             gr = load_row(grad, row)
             if wt != 0.0:
                 tgv = load_row(tg, row)
-        qv = dvec()
-        q0 = dvec()
-        vv = dvec()
-        if w_dist != 0.0:
-            qv = load_row(q, row)
-            q0 = load_row(q_start, p)
-            vv = load_vec(vlim)
-        for j in range(wp.static(D)):
-            g = float(0.0)
-            if wt != 0.0:
-                g = wt * tgv[j]
-            if w_dist != 0.0:
-                v = (qv[j] - q0[j]) / vv[j]
-                c += w_dist * v * v
-                g += 2.0 * w_dist * v / vv[j]
-            gr[j] = gr[j] + g
+        qv = load_row(q, row)
+        q0 = load_row(q_start, p)
+        vv = load_vec(vlim)
+        for j in range(wp.static(D)):  # no branches in the loop (a zero weight adds exact zeros): their joins
+            # spilled the sums in the fused kernel (tools/kernel_resources.py --sass)
+            v = (qv[j] - q0[j]) / vv[j]
+            c += w_dist * v * v
+            gr[j] = gr[j] + (wt * tgv[j] + 2.0 * w_dist * v / vv[j])
         if with_grad != 0:
             store_row(gr, grad, row)
         cost[row] = cost[row] + c
