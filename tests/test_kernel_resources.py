@@ -90,3 +90,6 @@ def test_fused_kernel_calls_no_cost_function():
     # the cost and the polish are inlined at their call sites: only the L-BFGS step remains a device function
     assert len(called) == 1 and "step_row" in called[0], called
     assert entries[0]["stack_bytes"] < 8192, entries[0]  # a called cost: 18.6 KB (struct arguments on the stack)
+    # the sphere pairs', obstacles' and tie-breaker's branches spilled their sums at every join: 1,336 bytes with
+    # them, 544 with selects (ptxas 13.0)
+    assert entries[0]["stack_bytes"] <= 1024, entries[0]
