@@ -73,9 +73,9 @@ class _Buffers:
         self.overlapped = False  # some evaluation of the last solve ran its time term on the second stream
         if pruned_from is None:
             self.seeds = wp.array(solver.seed_table(), dtype=wp.float32, device=dev)  # (S, dof), see kernels.seeds
-            self.start_eval, self.start_target = start_check_buffers(problems, sysm, dev)
+            self.start_check = StartCheck(problems, sysm, solver.weights, dev)
         else:  # the solve's start check, read by the kept rows' selection
-            self.start_eval = pruned_from.start_eval
+            self.start_check = pruned_from.start_check
         if prune:  # the kept rows finish the solve, and select
             self.iterations_run = self.first_iters
             self.pruned = _Buffers(solver, problems, seeds=solver.prune_seeds, pruned_from=self)
@@ -97,21 +97,23 @@ class _Buffers:
             self.flag = wp.zeros(R, dtype=wp.int32, device=dev)
 
 
-def start_check_buffers(problems: int, system, device) -> tuple[EvalBuffers, wp.array]:
-    """The buffers of a solve's start check (the starts' exact minimum distances, evaluated among the solve's
-    launches and read back with its results): P rows of cost outputs and their (P, 2) identity targets."""
-    ident = np.tile(np.array([0, 0, 0, 0, 0, 0, 1.0], dtype=np.float32), (problems, 2, 1))
-    return EvalBuffers(problems, system, device, False), wp.array(ident, dtype=wp.transform, device=device)
+class StartCheck:
+    """A solve's start check: the starts' exact minimum distances (the cost kernels without a broad phase), evaluated
+    among the solve's launches and read back with its results. ``min_dist`` (P,) [m] after :meth:`launch`."""
 
+    def __init__(self, problems: int, system, weights, device):
+        self.system, self.device = system, device
+        self.eval = EvalBuffers(problems, system, device, False)
+        ident = np.tile(np.array([0, 0, 0, 0, 0, 0, 1.0], dtype=np.float32), (problems, 2, 1))
+        self.target = wp.array(ident, dtype=wp.transform, device=device)  # (P, 2) identity: no pose term
+        self.params = params_from_weights(weights, mode=0, margin=system.collision_margin)
+        self.min_dist = self.eval.min_dist
 
-def launch_start_check(system, weights, q_start: wp.array, start_eval: EvalBuffers, start_target: wp.array,
-                       device) -> None:
-    """Evaluate the starts' exact minimum distances into ``start_eval.min_dist`` (the cost kernels without a
-    broad phase); among a solve's launches, no host synchronisation."""
-    chain, sph, lower, upper = system.device_tables(device)
-    params = params_from_weights(weights, mode=0, margin=system.collision_margin)
-    launch_evaluate(chain, sph, params, q_start, start_target, lower, upper, 1, False, start_eval, cull=1.0e9,
-                    device=device)
+    def launch(self, q_start: wp.array) -> None:
+        """Evaluate the (P, dof) starts; no host synchronisation."""
+        chain, sph, lower, upper = self.system.device_tables(self.device)
+        launch_evaluate(chain, sph, self.params, q_start, self.target, lower, upper, 1, False, self.eval, cull=1.0e9,
+                        device=self.device)
 
 
 class HostIO:

@@ -34,7 +34,7 @@ from ...kernels.mlp_block import padded_inputs, row_length, rows_copyable, share
 from ...kernels.polish import POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_DAMPING_START, POLISH_MAX_STEP
 from ...kernels.time import DEFAULT_EPS, DEFAULT_TEMPERATURE
 from ..core.errors import InputError
-from .buffers import launch_start_check, start_check_buffers
+from .buffers import StartCheck
 from .config import REFINE_DISTINCT
 from .costs import params_from_weights
 
@@ -351,7 +351,7 @@ class FusedSolve:
         split = dev.is_cuda
         groups = sph.groups_split if split else sph.groups
         world = sph.world_groups_split if split else sph.world_groups
-        launch_start_check(s.system, s.weights, bufs.q_start, bufs.start_eval, bufs.start_target, dev)
+        bufs.start_check.launch(bufs.q_start)
         params = params_from_weights(s.weights, mode=mode, margin=s.system.collision_margin)
         params_mppi = params_from_weights(s.weights, mode=mode, limit_activation=0.05,
                                           margin=s.system.collision_margin)
@@ -393,7 +393,7 @@ class FusedSolve:
                   outputs=[bufs.best], device=dev)
         wp.launch(ksel.gather_best_kernel, dim=bufs.gathered.shape,
                   inputs=[bufs.best, st.q, bufs.success, st.pos_err, st.rot_err, st.min_dist, st.cost, st.terms,
-                          st.time_value, bufs.metric, bufs.start_eval.min_dist, st.iterations, 0],
+                          st.time_value, bufs.metric, bufs.start_check.min_dist, st.iterations, 0],
                   outputs=[bufs.gathered], device=dev)
 
     def run(self, bufs: _FusedBuffers, mode: int, select: int) -> None:
@@ -554,9 +554,9 @@ class _FusedBuffers:
         if sub:  # the parent checks the starts and selects
             return
         if pruned_from is None:  # the starts' exact minimum distances (checked after the solve)
-            self.start_eval, self.start_target = start_check_buffers(problems, sysm, dev)
+            self.start_check = StartCheck(problems, sysm, s.weights, dev)
         else:  # read by the kept rows' selection
-            self.start_eval = pruned_from.start_eval
+            self.start_check = pruned_from.start_check
         if prune:  # the kept rows finish the solve and select
             self.pruned = _FusedBuffers(fused, problems, pruned_from=self)
             self.kept_rows = z(problems * s.prune_seeds, dtype=wp.int32)

@@ -22,7 +22,7 @@ from ...kernels import subset as ksub
 from ...kernels.cost import EvalBuffers
 from ...kernels.polish import POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_DAMPING_START, POLISH_MAX_STEP
 from ..optim import lbfgs
-from .buffers import _Buffers, launch_start_check
+from .buffers import _Buffers
 from .config import REFINE_DISTINCT
 from .costs import params_from_weights
 
@@ -209,7 +209,7 @@ class StagedSolve:
         sysm = self.system
         self._forked = False
         _, _, lower, upper = sysm.device_tables(self.device)
-        launch_start_check(sysm, self.weights, bufs.q_start, bufs.start_eval, bufs.start_target, self.device)
+        bufs.start_check.launch(bufs.q_start)
         wp.launch(kseeds.seed_rows_kernel, dim=(bufs.rows, sysm.dof), inputs=[bufs.seeds, bufs.q_start, lower, upper,
                   int(self.include_start), int(self.local_end)], outputs=[bufs.q], device=self.device)
         if self.mppi_iters > 0:
@@ -257,7 +257,7 @@ class StagedSolve:
         bufs.overlapped = self._forked  # a replayed graph keeps what its capture did
         wp.launch(ksel.gather_best_kernel, dim=bufs.gathered.shape,
                   inputs=[bufs.best, bufs.q, bufs.success, ev.pos_err, ev.rot_err, ev.min_dist, ev.cost, ev.terms,
-                          ev.time_value, bufs.metric, bufs.start_eval.min_dist, bufs.loop_state, 2],
+                          ev.time_value, bufs.metric, bufs.start_check.min_dist, bufs.loop_state, 2],
                   outputs=[bufs.gathered], device=self.device)
 
     def _refine_subset(self, bufs: _Buffers, sub: _Buffers, params, mode: int) -> None:
