@@ -9,7 +9,8 @@ problem), and prints per stage the microseconds of block 0 (cycles converted wit
 nanosecond of the GPU's global timer), per cost evaluation and per L-BFGS iteration. Block 0 is every block's
 pattern: blocks run the same stages on other seeds. The profiling build adds a clock read per stage; its total is
 printed beside the production kernel's, timed in the same run. On the CPU the clocks read 0 (the run checks that
-the profiling build gives the production build's answer).
+the profiling build gives the production build's answer). ``--block-dims 64 128`` repeats the objectives without the
+network at each number of threads a block (``fused.BLOCK_PLAIN``, set before the solvers are built).
 """
 
 from __future__ import annotations
@@ -99,22 +100,31 @@ def main(argv=None) -> int:
     p.add_argument("--objectives", nargs="+", default=["mlp", "closed_form"])
     p.add_argument("--seeds", nargs="+", type=int, default=[1, 20, 2000])
     p.add_argument("--repeats", type=int, default=5, help="production solves timed (median)")
+    p.add_argument("--block-dims", nargs="+", type=int, default=None,
+                   help="threads a block without the network (fused.BLOCK_PLAIN; default: the library's)")
     p.add_argument("--out", default=None, help="directory for profile_fused.json")
     a = p.parse_args(argv)
 
     import warp as wp
 
     from warp_etaik import load_system
+    from warp_etaik._src.ik import fused
 
     wp.config.quiet = True
     dev = wp.get_device(a.device)
     system = load_system(a.system)
+    default_block = fused.BLOCK_PLAIN
     rows = []
     for obj in a.objectives:
-        for S in a.seeds:
-            r = profile_one(system, obj, S, dev, a.repeats)
-            rows.append(r)
-            print(json.dumps(r), flush=True)
+        for block in (a.block_dims or [default_block]) if obj != "mlp" else [default_block]:
+            fused.BLOCK_PLAIN = block
+            try:
+                for S in a.seeds:
+                    r = profile_one(system, obj, S, dev, a.repeats)
+                    rows.append(r)
+                    print(json.dumps(r), flush=True)
+            finally:
+                fused.BLOCK_PLAIN = default_block
     if a.out:
         os.makedirs(a.out, exist_ok=True)
         with open(os.path.join(a.out, "profile_fused.json"), "w") as f:
