@@ -10,7 +10,8 @@ and arm), the pose, limit and sphere items of each row, the sphere pairs (severa
 phase), the subtree pass, and the time term (the distance surrogate with the row in registers,
 :mod:`kernels.solve_rows`' ``distance_row``; the smoothed closed form with the row's joints over the threads,
 :mod:`kernels.time_lanes`; or the time network's dense layers as tile products, :mod:`kernels.mlp_block`).
-A seed's L-BFGS step is :mod:`kernels.solve_rows`' fixed-joint-count ``step_row`` (its vectors in registers).
+A seed's L-BFGS step is :mod:`kernels.step_lanes`' ``step``, its joints over a half warp's lanes on CUDA (one thread
+on the CPU), its vectors in registers.
 
 The cost is inlined where it is called, and called in three places (MPPI, the L-BFGS loop, the final evaluation):
 the L-BFGS stage and the refinement are one loop over two passes, and one L-BFGS iteration evaluates its trials and
@@ -74,6 +75,7 @@ from .solve_state import (
     SolveParams,
     mlp_struct,
 )
+from .step_lanes import step_funcs
 from .time_lanes import smooth_time_lanes
 from .time_mlp import feature_item, output_item
 from .timer import cycles, lap, nanoseconds
@@ -107,7 +109,8 @@ def spread_item(u: int, n: int, width: int, interleave: int):
 _addresses = wp.types.vector(length=8, dtype=wp.uint64)
 
 
-def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, local: tuple | None = None):
+def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, local: tuple | None = None,
+                 lanes: int = 1):
     """The fused kernel, with the time network compiled in when ``mlp`` is given (built once per key, then cached).
 
     Args:
@@ -121,16 +124,21 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
             former, used by every evaluation of at most ``rows`` rows (``bodies`` and ``spheres`` the system's: the
             scratch's columns), and of ``seeds`` seeds' ``history`` pairs for the latter, used by every work item of
             at most ``seeds`` seeds (0: none).
+        lanes: threads a seed's L-BFGS step takes (:func:`kernels.step_lanes.step_funcs`): 1 on the CPU (a block is
+            one thread there), ``step_lanes.CUDA_LANES`` on CUDA; the block's threads must be a multiple of it.
 
     Returns:
         ``(kernel, Mlp)``: the kernel and the ``wp.struct`` it takes for the network (a struct with unused empty
         arrays when ``mlp`` is None).
     """
-    key = ("solve", int(dof), mlp, bool(profile), None if local is None else tuple(int(v) for v in local))
+    key = ("solve", int(dof), mlp, bool(profile), None if local is None else tuple(int(v) for v in local),
+           int(lanes))
     PROFILE = bool(profile)
     DOF = int(dof)
     rows_f = row_funcs(DOF)
-    step_row = rows_f.step_row
+    step_f = step_funcs(DOF, lanes)
+    lane_step = step_f.step
+    LN = int(lanes)  # a seed's step: threads u = g * LN + lane of the block's loop over its seeds' lanes
     hit = _KERNELS.get(key)
     if hit is not None:
         return hit
@@ -147,6 +155,8 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
         DEPTH_ROWS = 1
         Mlp = mlp_struct(wp.float32)
         name = f"solve_d{DOF}"
+    if LN > 1:
+        name += f"_s{LN}"
     LR, LB, LS, HS, HM = (0, 1, 1, 0, 1) if local is None else (int(v) for v in local)
     LC = LS + LB  # C's columns: the sphere centres, then the body bounds
     HW = HM * DOF  # a seed's s (or y) pairs in a tile row
@@ -425,7 +435,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
               params: CostParams, sp: SolveParams, st: SeedState, sc: Scratch, net: Mlp, pr: Problems, r0: int,
               gn: int, base: int, sbase: int, loc: _addresses, t: int, nt: int, iters: int, w_dist: float,
               early_exit: float):
-        """The L-BFGS stage of a work item (``kernels.solve_rows``' ``step_row`` for each seed between evaluations):
+        """The L-BFGS stage of a work item (``kernels.step_lanes``' step for each seed between evaluations):
         at most ``iters`` iterations from a fresh history, the distance tie-breaker weighted ``w_dist``, each seed
         stopping after a window in which its cost fell by no more than ``early_exit`` relative (< 0: never). Returns
         the iterations run.
@@ -460,11 +470,14 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                     if exact == 0:
                         if wp.static(PROFILE):
                             last = cycles()
-                        for g in range(t, gn, nt):
+                        for u in range(t, gn * wp.static(LN), nt):  # a seed's lanes on consecutive threads
+                            g = u // wp.static(LN)
+                            lane = u - g * wp.static(LN)
                             r = r0 + g
-                            copy_point(st.cost, st.tv, st.q, st.grad, st.tg, r, st.prev_cost, st.prev_tv,
-                                       st.prev_q, st.prev_grad, st.prev_tg)
-                            step_row(r, base + g * K, sc.cost, sc.grad, pr.scales, pr.lower, pr.upper, sp.c1,
+                            if lane == 0:
+                                copy_point(st.cost, st.tv, st.q, st.grad, st.tg, r, st.prev_cost, st.prev_tv,
+                                           st.prev_q, st.prev_grad, st.prev_tg)
+                            lane_step(lane, r, base + g * K, sc.cost, sc.grad, pr.scales, pr.lower, pr.upper, sp.c1,
                                      sp.max_step, 0, 0, 1, sc.jac, sp.use_jac, sp.arm_split, st.q, st.cost, st.grad,
                                      st.jac, s_hist, y_hist, rho, st.count, st.head, alpha, st.d, sc.q)
                         block_barrier()
@@ -479,17 +492,22 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                 if wp.static(PROFILE):
                     last = cycles()
                 if part == 0:  # the step: the exact mode's next trials, or the other modes' accepted points
-                    for g in range(t, gn, nt):
+                    if sp.line_search == SEARCH_LINEAR and timed != 0:
+                        for u in range(t, gn * K, nt):  # the time term's first-order model at each trial
+                            g = u // K
+                            r = r0 + g
+                            tr = base + u
+                            lin = st.tv[r]
+                            for j in range(ndof):
+                                lin += st.tg[r, j] * (sc.q[tr, j] - st.q[r, j])
+                            sc.cost[tr] = sc.cost[tr] + sp.w_time * lin
+                        block_barrier()
+                    for u in range(t, gn * wp.static(LN), nt):
+                        g = u // wp.static(LN)
+                        lane = u - g * wp.static(LN)
                         r = r0 + g
-                        if sp.line_search == SEARCH_LINEAR and timed != 0:
-                            for k in range(K):  # the time term's first-order model
-                                tr = base + g * K + k
-                                lin = st.tv[r]
-                                for j in range(ndof):
-                                    lin += st.tg[r, j] * (sc.q[tr, j] - st.q[r, j])
-                                sc.cost[tr] = sc.cost[tr] + sp.w_time * lin
                         if st.active[r] != 0:
-                            step_row(r, base + g * K, sc.cost, sc.grad, pr.scales, pr.lower, pr.upper, sp.c1,
+                            lane_step(lane, r, base + g * K, sc.cost, sc.grad, pr.scales, pr.lower, pr.upper, sp.c1,
                                      sp.max_step, 1, exact, exact, sc.jac, sp.use_jac, sp.arm_split, st.q, st.cost,
                                      st.grad, st.jac, s_hist, y_hist, rho, st.count, st.head, alpha, st.d,
                                      sc.q)
@@ -507,14 +525,17 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                         st.active[r] = 1
                         st.snapshot[r] = st.cost[r]
                     block_barrier()
-                    for g in range(t, gn, nt):  # the trials' problems (the exact mode's first direction, too)
+                    for g in range(t, gn, nt):  # the trials' problems
                         r = r0 + g
                         for k in range(K):
                             sc.prob[base + g * K + k] = r // sp.seeds
-                        if exact != 0:
-                            step_row(r, base + g * K, sc.cost, sc.grad, pr.scales, pr.lower, pr.upper, sp.c1,
-                                     sp.max_step, 0, 0, 1, sc.jac, sp.use_jac, sp.arm_split, st.q, st.cost, st.grad,
-                                     st.jac, s_hist, y_hist, rho, st.count, st.head, alpha, st.d, sc.q)
+                    if exact != 0:  # the exact mode's first direction
+                        for u in range(t, gn * wp.static(LN), nt):
+                            g = u // wp.static(LN)
+                            lane = u - g * wp.static(LN)
+                            lane_step(lane, r0 + g, base + g * K, sc.cost, sc.grad, pr.scales, pr.lower, pr.upper,
+                                     sp.c1, sp.max_step, 0, 0, 1, sc.jac, sp.use_jac, sp.arm_split, st.q, st.cost,
+                                     st.grad, st.jac, s_hist, y_hist, rho, st.count, st.head, alpha, st.d, sc.q)
                     block_barrier()
                 else:
                     for g in range(t, gn, nt):

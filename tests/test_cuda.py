@@ -198,6 +198,25 @@ def test_block_step_matches_the_thread_step(n):
         np.testing.assert_allclose(got[1][k], got[0][k], rtol=1e-4, atol=1e-6, err_msg=k)
 
 
+@pytest.mark.parametrize("use_jac,arm_split", [(1, 0), (1, 6), (0, 0)])
+def test_half_warp_step_matches_the_one_lane_step(use_jac, arm_split):
+    """The fused solve's L-BFGS step with a seed's joints over a half warp (``kernels/step_lanes.py``, shuffle sums)
+    against the one-lane step on the same device: five rows (the last half warp's partner idle), iterations that push
+    and drop pairs; the same acceptances and history slots, the vectors up to the order of the float32 sums."""
+    from test_step_lanes import OUTPUTS, run_steps
+
+    from warp_etaik.kernels.step_lanes import CUDA_LANES
+
+    one = run_steps(1, "cuda:0", use_jac=use_jac, arm_split=arm_split, rows=5)
+    lanes = run_steps(CUDA_LANES, "cuda:0", use_jac=use_jac, arm_split=arm_split, rows=5)
+    assert one["count"].max() > 1
+    for k in ("count", "head"):
+        np.testing.assert_array_equal(lanes[k], one[k], err_msg=k)
+    for k in OUTPUTS:
+        if k not in ("count", "head"):
+            np.testing.assert_allclose(lanes[k], one[k], rtol=1e-4, atol=1e-6, err_msg=k)
+
+
 @pytest.mark.parametrize("dof", [13, 14])
 @pytest.mark.parametrize("accumulate", [False, True])
 def test_smooth_time_block_kernel_matches_float64(dof, accumulate, monkeypatch):

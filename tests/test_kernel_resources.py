@@ -3,7 +3,7 @@
 
 The parser is checked on ptxas's own output format (a fixed sample with known numbers); the end-to-end check
 builds the closed-form fused kernel for sm_90 and asserts what the inlined cost is for: the kernel calls no cost
-function (only the step and the polish remain device functions) and its stack frame stays far below the 18.6 KB
+function (only the L-BFGS step remains a device function) and its stack frame stays far below the 18.6 KB
 that a called cost needed. Skipped without Warp's sm_90 NVRTC or a ``ptxas``.
 """
 
@@ -88,8 +88,8 @@ def test_fused_kernel_calls_no_cost_function():
     assert len(entries) == 1
     called = sorted(kr.short_name(f["name"]) for f in funcs if not f["entry"])
     # the cost and the polish are inlined at their call sites: only the L-BFGS step remains a device function
-    assert len(called) == 1 and "step_row" in called[0], called
+    assert len(called) == 1 and "step_lanes_step" in called[0], called
     assert entries[0]["stack_bytes"] < 8192, entries[0]  # a called cost: 18.6 KB (struct arguments on the stack)
     # the sphere pairs', obstacles' and tie-breaker's branches spilled their sums at every join: 1,336 bytes with
-    # them, 544 with selects (ptxas 13.0)
-    assert entries[0]["stack_bytes"] <= 1024, entries[0]
+    # them, 544 with selects; 112 with the step's joints over a half warp instead of 13-wide vectors (ptxas 13.0)
+    assert entries[0]["stack_bytes"] <= 256, entries[0]

@@ -29,6 +29,7 @@ import warp as wp
 from ...kernels import block_rows
 from ...kernels import select as ksel
 from ...kernels import solve as ksolve
+from ...kernels import step_lanes as kstep
 from ...kernels import subset as ksub
 from ...kernels.mlp_block import padded_inputs, row_length, rows_copyable, shared_bytes, weight_table
 from ...kernels.polish import POLISH_DAMPING, POLISH_DAMPING_FACTOR, POLISH_DAMPING_START, POLISH_MAX_STEP
@@ -39,7 +40,7 @@ from .config import REFINE_DISTINCT
 from .costs import params_from_weights
 
 __all__ = ["FusedSolve", "Schedule", "fused_time_kind", "local_rows", "mlp_precision", "network_key", "schedule",
-           "shared_limit"]
+           "shared_limit", "step_lanes"]
 
 #: Threads a block on CUDA: with the time network (its tile products and their shared memory, one block an SM) ...
 BLOCK_MLP = 256
@@ -75,6 +76,12 @@ CUDA_NETWORK_MIN_WARP = (1, 20, 1)
 #: earlier rule: items small enough for 4 blocks an SM) and 78-144 ms with 2 or 1; 20,000 seeds (items of 32) in 164
 #: ms on 2 blocks an SM against 175 on 4 and 183 on 1. Sizes between 132 and 2,000 rows were not timed.
 PLAIN_BLOCKS_PER_SM = 2
+
+
+def step_lanes(dof: int, *, cuda: bool) -> int:
+    """Threads a seed's L-BFGS step takes in the fused kernel (``kernels.step_lanes``): a half warp on CUDA for at
+    most 16 joints, else (and on the CPU, whose blocks are one thread) one."""
+    return kstep.CUDA_LANES if cuda and dof <= kstep.CUDA_LANES else 1
 
 
 def fused_time_kind(time_term) -> int | None:
@@ -307,7 +314,8 @@ class FusedSolve:
         self.local = self._local_rows(self.net.key if self.net else None, cuda=dev.is_cuda,
                                       shared=shared_limit(dev) if dev.is_cuda else None)
         self.kernel, self.Mlp = ksolve.solve_kernel(dof=sysm.dof, mlp=self.net.key if self.net else None,
-                                                    profile=self.profile, local=self.local)
+                                                    profile=self.profile, local=self.local,
+                                                    lanes=step_lanes(sysm.dof, cuda=dev.is_cuda))
         self._buffers: dict[tuple, _FusedBuffers] = {}
         self.graphs: dict = {}
 
@@ -327,11 +335,13 @@ class FusedSolve:
         s = self.solver
         if self.net is None:
             kernel, _ = ksolve.solve_kernel(dof=s.system.dof, profile=self.profile,
-                                            local=self._local_rows(None, cuda=True))
+                                            local=self._local_rows(None, cuda=True),
+                                            lanes=step_lanes(s.system.dof, cuda=True))
             return [(kernel, BLOCK_PLAIN)]
         key = network_key(self.net.model, cuda=True, precision=mlp_precision(s.time_term, cuda=True))
         kernel, _ = ksolve.solve_kernel(dof=s.system.dof, mlp=key, profile=self.profile,
-                                        local=self._local_rows(key, cuda=True))
+                                        local=self._local_rows(key, cuda=True),
+                                        lanes=step_lanes(s.system.dof, cuda=True))
         return [(kernel, BLOCK_MLP)]
 
     def line_search(self, seeds: int) -> int:
