@@ -7,7 +7,8 @@ condition; if none does, the row keeps its point and drops its history.
 
 ``lbfgs_step_kernel`` has two implementations of the same steps, in the same arithmetic order (the
 tests check them bit for bit): for at most ``LANES`` variables (the solver's joints) the kernel
-keeps a row's vectors in registers; for more (trajectory optimisation) ``accept_row`` and
+keeps a row's vectors in registers (:func:`step_row`: the fused kernel's step of
+:mod:`kernels.step_lanes` on one lane); for more (trajectory optimisation) ``accept_row`` and
 ``direction_row`` walk the variables in global memory.
 
 Given the pose terms' Gauss-Newton factor of each point (``jac``), the step kernels for at most ``LANES``
@@ -19,8 +20,11 @@ import warp as wp
 
 from .gauss_newton import GN_ROWS, gn_apply, gn_sigma, lane_vec, load_lanes, store_lanes
 from .policy import LANES
+from .step_lanes import step_funcs
 
 wp.set_module_options({"enable_backward": False})  # hand-written gradients; no adjoint code to compile
+
+_ONE_LANE = step_funcs(LANES, 1)  # a row's step with its vectors in registers, up to LANES variables
 
 
 @wp.func
@@ -185,7 +189,7 @@ def accept_row(
         cost[row] = best_c
 
 
-@wp.func(inline=False)
+@wp.func
 def step_row(
     row: int,  # the point's row in q, cost, grad, jac and the history
     trial0: int,  # its first line-search point in q_trial, cost_trial, grad_trial, jac_trial (K consecutive)
@@ -218,89 +222,11 @@ def step_row(
 ):
     """One row's end of an L-BFGS iteration and the start of the next (see :data:`lbfgs_step_kernel`), with the
     row's point, gradient and direction in registers (at most LANES variables): every history pair is read once
-    per loop, all its lanes at once. The row's K line-search points are ``trial0 .. trial0 + K - 1``."""
-    m = rho.shape[1]
-    qv = load_lanes(q[row])
-    gv = load_lanes(grad[row])
-    if accept != 0:
-        k_count = scales.shape[0]
-        c0 = cost[row]
-        best = int(-1)
-        best_c = c0
-        for k in range(k_count):
-            t = trial0 + k
-            ct = cost_trial[t]
-            if ct <= c0 + c1 * wp.dot(gv, load_lanes(q_trial[t]) - qv) and ct < best_c:
-                best = t
-                best_c = ct
-        if best < 0:
-            count[row] = 0
-        else:
-            qb = load_lanes(q_trial[best])
-            gb = load_lanes(grad_trial[best])
-            if update_history != 0:
-                sv = qb - qv
-                yv = gb - gv
-                sy = wp.dot(sv, yv)
-                if sy > 1.0e-10:
-                    h = (head[row] + 1) % m
-                    store_lanes(sv, s_hist[row, h])
-                    store_lanes(yv, y_hist[row, h])
-                    rho[row, h] = 1.0 / sy
-                    head[row] = h
-                    count[row] = wp.min(count[row] + 1, m)
-            qv = qb
-            gv = gb
-            store_lanes(qv, q[row])
-            store_lanes(gv, grad[row])
-            cost[row] = best_c
-            if use_jac != 0 and update_history != 0:
-                for i in range(wp.static(GN_ROWS)):
-                    store_lanes(load_lanes(jac_trial[best, i]), jac[row, i])
-    if direction != 0:
-        n = count[row]
-        hd = head[row]
-        dv = gv
-        for k in range(n):
-            i = (hd - k + m) % m
-            a = rho[row, i] * wp.dot(load_lanes(s_hist[row, i]), dv)
-            alpha[row, i] = a
-            dv = dv - a * load_lanes(y_hist[row, i])
-        if use_jac != 0:
-            sigma = gn_sigma(jac[row], load_lanes(s_hist[row, hd]), load_lanes(y_hist[row, hd]), gv, n, q.shape[1],
-                             arm_split)
-            dv = gn_apply(jac[row], sigma, dv, q.shape[1], arm_split)
-        else:
-            gamma = float(1.0)
-            if n > 0:
-                yh = load_lanes(y_hist[row, hd])
-                gamma = wp.dot(load_lanes(s_hist[row, hd]), yh) / wp.max(wp.dot(yh, yh), 1.0e-20)
-            else:
-                gamma = 0.1 / wp.max(wp.sqrt(wp.dot(gv, gv)), 1.0e-12)
-            dv = dv * gamma
-        for kk in range(n):
-            i = (hd - (n - 1 - kk) + m) % m
-            b = rho[row, i] * wp.dot(load_lanes(y_hist[row, i]), dv)
-            dv = dv + (alpha[row, i] - b) * load_lanes(s_hist[row, i])
-        dv = -dv
-        if wp.dot(dv, gv) >= 0.0:
-            dv = -(0.1 / wp.max(wp.sqrt(wp.dot(gv, gv)), 1.0e-12)) * gv
-        dmax = float(0.0)
-        for j in range(wp.static(LANES)):
-            dmax = wp.max(dmax, wp.abs(dv[j]))
-        if dmax > max_step:
-            dv = dv * (max_step / dmax)
-        store_lanes(dv, d[row])
-        lo = load_lanes(lower)
-        hi = load_lanes(upper)
-        k_count = scales.shape[0]
-        for k in range(k_count):
-            qt = qv + scales[k] * dv
-            for j in range(wp.static(LANES)):
-                qt[j] = wp.clamp(qt[j], lo[j], hi[j])
-            store_lanes(qt, q_trial[trial0 + k])
-
-
+    per loop, all its lanes at once. The row's K line-search points are ``trial0 .. trial0 + K - 1``. It is the
+    fused kernel's step (:mod:`kernels.step_lanes`) on one lane for LANES variables, the lanes past ``n`` zeros."""
+    _ONE_LANE.step(0, row, trial0, cost_trial, grad_trial, scales, lower, upper, c1, max_step, accept, update_history,
+                   direction, jac_trial, use_jac, arm_split, q, cost, grad, jac, s_hist, y_hist, rho, count, head,
+                   alpha, d, q_trial)
 
 
 @wp.kernel

@@ -138,6 +138,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
     rows_f = row_funcs(DOF)
     step_f = step_funcs(DOF, lanes)
     lane_step = step_f.step
+    add_time = step_f.add_time
     # A seed's step: threads u = g * LN + lane of the block's loop over its seeds' lanes. A work item of more seeds
     # than the block has LN-lane groups takes their steps in passes (without the network from 2,000 seeds: items of
     # 16 seeds on 128 threads; 32 from 20,000), whose latency adds: the closed form at 20,000 seeds took 173 ms
@@ -318,10 +319,11 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
         if timed != 0:
             wt = sp.w_time
         if wt != 0.0 or w_dist > 0.0:
-            for u in range(t, n, nt):  # cost += w_t time + w_d distance (kernels.cost.add_time_kernel's order)
-                row = base + u
-                rows_f.add_time_row(sc.q, row, pr.q_start, sc.prob[row], pr.vlim, wt, w_dist, with_grad, sc.tv,
-                                    sc.tg, sc.cost, sc.grad)
+            for u in range(t, n * wp.static(LN), nt):  # cost += w_t time + w_d distance, a row's joints over lanes
+                i = u // wp.static(LN)
+                row = base + i
+                add_time(u - i * wp.static(LN), sc.q, row, pr.q_start, sc.prob[row], pr.vlim, wt, w_dist, with_grad,
+                         sc.tv, sc.tg, sc.cost, sc.grad)
         block_barrier()
         if wp.static(PROFILE):
             last = lap(sc.prof, wp.static(_P["add_time"]), last, on)

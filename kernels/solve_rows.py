@@ -1,13 +1,12 @@
 """The fused solve's per-row functions with the joint count compiled in: a row's vectors in registers.
 
-In the fused kernel (``kernels/solve.py``) a row's time term and its addition to the cost each run on one thread
-while the block waits at the next barrier, so their length is the latency of the solve. The generic versions
-(``kernels.time.distance_row``, ``kernels.cost.add_time_kernel``'s) loop over the joints with bounds read at run time:
-every iteration waits for its loads (about 70 cycles an L1 hit on an H200, measured with ``tools/profile_fused.py``'s
-clock). :func:`row_funcs` builds the same arithmetic, in the same order, for a fixed joint count: the loops unroll, a
-row's loads are issued together, and the row stays in registers. The results equal the generic functions' (the same
-operations on the same values). (A seed's L-BFGS step, the same way with its joints over lanes:
-:mod:`kernels.step_lanes`.)
+In the fused kernel (``kernels/solve.py``) a row's distance time term runs on one thread while the block waits at
+the next barrier, so its length is the latency of the solve. The generic version (``kernels.time.distance_row``)
+loops over the joints with bounds read at run time: every iteration waits for its loads (about 70 cycles an L1 hit
+on an H200, measured with ``tools/profile_fused.py``'s clock). :func:`row_funcs` builds the same arithmetic, in the
+same order, for a fixed joint count: the loops unroll, a row's loads are issued together, and the row stays in
+registers. The results equal the generic function's (the same operations on the same values). (A seed's L-BFGS
+step and a row's time addition to its cost, with the joints over lanes: :mod:`kernels.step_lanes`.)
 """
 
 import warp as wp
@@ -19,8 +18,7 @@ _FUNCS: dict = {}
 
 def row_funcs(dof: int):
     """The per-row functions for ``dof`` joints (built once per joint count): a namespace with ``load_row``,
-    ``store_row``, ``distance_row`` (the distance time term and its gradient),
-    and ``add_time_row`` (the weighted time term and the distance regulariser added to a row's cost and gradient)."""
+    ``store_row`` and ``distance_row`` (the distance time term and its gradient)."""
     key = int(dof)
     hit = _FUNCS.get(key)
     if hit is not None:
@@ -72,40 +70,11 @@ def row_funcs(dof: int):
         tv[row] = value
         store_row(g, tg, row)
 
-    @wp.func(name=f"solve_rows_add_time_row_d{D}")
-    def add_time_row(q: wp.array2d(dtype=wp.float32), row: int, q_start: wp.array2d(dtype=wp.float32), p: int,
-                     vlim: wp.array(dtype=wp.float32), wt: float, w_dist: float, with_grad: int,
-                     tv: wp.array(dtype=wp.float32), tg: wp.array2d(dtype=wp.float32),
-                     # outputs
-                     cost: wp.array(dtype=wp.float32), grad: wp.array2d(dtype=wp.float32)):
-        """``cost[row] += wt tv[row] + w_dist |(q - q_start) / vlim|^2`` and the gradient's (``with_grad``), in the
-        order of ``kernels.cost.add_time_kernel``."""
-        c = float(0.0)
-        if wt != 0.0:
-            c = wt * tv[row]
-        gr = dvec()
-        tgv = dvec()
-        if with_grad != 0:
-            gr = load_row(grad, row)
-            if wt != 0.0:
-                tgv = load_row(tg, row)
-        qv = load_row(q, row)
-        q0 = load_row(q_start, p)
-        vv = load_vec(vlim)
-        for j in range(wp.static(D)):  # no branches in the loop (a zero weight adds exact zeros): their joins
-            # spilled the sums in the fused kernel (tools/kernel_resources.py --sass)
-            v = (qv[j] - q0[j]) / vv[j]
-            c += w_dist * v * v
-            gr[j] = gr[j] + (wt * tgv[j] + 2.0 * w_dist * v / vv[j])
-        if with_grad != 0:
-            store_row(gr, grad, row)
-        cost[row] = cost[row] + c
-
     class Funcs:
         pass
 
     ns = Funcs()
     ns.dvec, ns.load_row, ns.store_row = dvec, load_row, store_row
-    ns.distance_row, ns.add_time_row = distance_row, add_time_row
+    ns.distance_row = distance_row
     _FUNCS[key] = ns
     return ns

@@ -12,15 +12,20 @@ same two values on both lanes of a pair (in either order, which float addition d
 with the same bits and all lanes take the same branches and compute the same scalars; each lane stores the scalars
 (``rho``, ``alpha``, ``head``, ``count``, ``cost``) alike, and reads back only what it stored itself.
 
-On the CPU the fused kernel runs a block as one thread: ``lanes = 1`` (``W = dof``), no shuffle is compiled, and the
-step is the one-thread step of ``kernels.lbfgs.step_row`` (the same operations in the same order, so the same
-bits; ``tests/test_step_lanes.py``). On CUDA (:data:`CUDA_LANES`) a dot product's 16 partial products are summed
+On the CPU the fused kernel runs a block as one thread: ``lanes = 1`` (``W = dof``) and no shuffle is compiled. With
+one lane and ``dof = LANES`` the step is ``kernels.lbfgs.step_row``, the staged path's one-thread step for any number
+of variables up to LANES: the loads and stores stop at the arrays' columns, and the lanes past them hold zeros, which
+add nothing to the sums (the fused kernel's fixed joint count and the padded step give the same bits;
+``tests/test_step_lanes.py``). On CUDA (:data:`CUDA_LANES`) a dot product's 16 partial products are summed
 pairwise instead of in the joints' order, which moves the step's values within float32 rounding
 (``tests/test_cuda.py`` checks them against the one-lane step). Joints past ``dof`` in the last lanes hold zeros and
 are never stored.
 
 The Gauss-Newton start (``docs/design.md``, "L-BFGS with a Gauss-Newton initial matrix"): the two-loop recursion
 starts from ``(J^T J + sigma I)^-1`` (``kernels.gauss_newton``), one block per arm in absolute mode.
+
+The time term's addition to a row's cost and gradient (``add_time``: the weighted time and the distance
+regulariser) runs the same way: a lane's joints on each lane, the row's sum over the lanes, added by lane 0.
 """
 
 import warp as wp
@@ -82,8 +87,8 @@ def step_funcs(dof: int, lanes: int):
     """The fused kernel's L-BFGS step for ``dof`` joints over ``lanes`` threads (1, or :data:`CUDA_LANES` for at
     most 16 joints), built once per pair: a namespace with ``step`` (``step(lane, ...)``: ``kernels.lbfgs.step_row``'s
     arguments after the lane index ``0 <= lane < lanes``, called by the ``lanes`` threads of a seed together, the
-    lanes a half warp's aligned threads on CUDA), ``chol_solve6`` and the vector type ``wvec`` (a lane's W
-    joints)."""
+    lanes a half warp's aligned threads on CUDA), ``add_time`` (a row's time term and distance regulariser added
+    to its cost, called the same way), ``chol_solve6`` and the vector type ``wvec`` (a lane's W joints)."""
     D, L = int(dof), int(lanes)
     key = (D, L)
     hit = _FUNCS.get(key)
@@ -112,11 +117,11 @@ def step_funcs(dof: int, lanes: int):
 
     @wp.func(name=f"step_lanes_load_{tag}")
     def load(a: wp.array2d(dtype=wp.float32), r: int, lane: int):
-        """The lane's joints of row ``r`` of ``a`` (zeros past the row's D)."""
+        """The lane's joints of row ``r`` of ``a`` (zeros past D and past the array's columns)."""
         v = wvec()
         for w in range(wp.static(W)):
             j = lane * wp.static(W) + w
-            if j < wp.static(D):
+            if j < wp.static(D) and j < a.shape[1]:
                 v[w] = a[r, j]
         return v
 
@@ -125,7 +130,7 @@ def step_funcs(dof: int, lanes: int):
         v = wvec()
         for w in range(wp.static(W)):
             j = lane * wp.static(W) + w
-            if j < wp.static(D):
+            if j < wp.static(D) and j < a.shape[0]:
                 v[w] = a[j]
         return v
 
@@ -134,7 +139,7 @@ def step_funcs(dof: int, lanes: int):
         v = wvec()
         for w in range(wp.static(W)):
             j = lane * wp.static(W) + w
-            if j < wp.static(D):
+            if j < wp.static(D) and j < a.shape[2]:
                 v[w] = a[r, i, j]
         return v
 
@@ -142,14 +147,14 @@ def step_funcs(dof: int, lanes: int):
     def store(v: wvec, a: wp.array2d(dtype=wp.float32), r: int, lane: int):
         for w in range(wp.static(W)):
             j = lane * wp.static(W) + w
-            if j < wp.static(D):
+            if j < wp.static(D) and j < a.shape[1]:
                 a[r, j] = v[w]
 
     @wp.func(name=f"step_lanes_store_pair_{tag}")
     def store_pair(v: wvec, a: wp.array3d(dtype=wp.float32), r: int, i: int, lane: int):
         for w in range(wp.static(W)):
             j = lane * wp.static(W) + w
-            if j < wp.static(D):
+            if j < wp.static(D) and j < a.shape[2]:
                 a[r, i, j] = v[w]
 
     @wp.func(name=f"step_lanes_load_jac_{tag}")
@@ -158,7 +163,7 @@ def step_funcs(dof: int, lanes: int):
         for i in range(wp.static(GN_ROWS)):
             for w in range(wp.static(W)):
                 j = lane * wp.static(W) + w
-                if j < wp.static(D):
+                if j < wp.static(D) and j < jac.shape[2]:
                     J[i, w] = jac[r, i, j]
         return J
 
@@ -387,10 +392,63 @@ def step_funcs(dof: int, lanes: int):
                     qt[w] = wp.clamp(qt[w], lo[w], hi[w])
                 store(qt, q_trial, trial0 + k, lane)
 
+    @wp.func(name=f"step_lanes_load_vec_or_{tag}")
+    def load_vec_or(a: wp.array(dtype=wp.float32), lane: int, pad: float):
+        """The lane's joints of ``a``, ``pad`` past D (a divisor's padding)."""
+        v = wvec()
+        for w in range(wp.static(W)):
+            j = lane * wp.static(W) + w
+            v[w] = pad
+            if j < wp.static(D) and j < a.shape[0]:
+                v[w] = a[j]
+        return v
+
+    @wp.func(name=f"step_lanes_add_time_{tag}")
+    def add_time(
+        lane: int,  # this thread's lane of the row, 0 .. lanes - 1
+        q: wp.array2d(dtype=wp.float32),  # (R, D) rows [rad]
+        row: int,
+        q_start: wp.array2d(dtype=wp.float32),  # (P, D) problem starts [rad]
+        p: int,  # the row's problem
+        vlim: wp.array(dtype=wp.float32),  # (D,) joint speed limits [rad/s]
+        wt: float,  # the time term's weight
+        w_dist: float,  # the distance regulariser's weight
+        with_grad: int,
+        tv: wp.array(dtype=wp.float32),  # (R,) the time term's values [s]
+        tg: wp.array2d(dtype=wp.float32),  # (R, D) and gradients
+        # outputs
+        cost: wp.array(dtype=wp.float32),  # (R,)
+        grad: wp.array2d(dtype=wp.float32),  # (R, D)
+    ):
+        """``cost[row] += wt tv[row] + w_dist |(q - q_start) / vlim|^2`` and the gradient's (``with_grad``), a lane's
+        joints on each lane; lane 0 adds the row's sum (with one lane: ``kernels.cost.add_time_kernel``'s order)."""
+        c = float(0.0)
+        if wt != 0.0 and lane == 0:
+            c = wt * tv[row]
+        gr = wvec()
+        tgv = wvec()
+        if with_grad != 0:
+            gr = load(grad, row, lane)
+            if wt != 0.0:
+                tgv = load(tg, row, lane)
+        qv = load(q, row, lane)
+        q0 = load(q_start, p, lane)
+        vv = load_vec_or(vlim, lane, 1.0)
+        for w in range(wp.static(W)):  # no branches in the loop (a zero weight adds exact zeros): their joins
+            # spilled the sums in the fused kernel (tools/kernel_resources.py --sass)
+            v = (qv[w] - q0[w]) / vv[w]
+            c += w_dist * v * v
+            gr[w] = gr[w] + (wt * tgv[w] + 2.0 * w_dist * v / vv[w])
+        c = lsum(c)
+        if with_grad != 0:
+            store(gr, grad, row, lane)
+        if lane == 0:
+            cost[row] = cost[row] + c
+
     class Funcs:
         pass
 
     ns = Funcs()
-    ns.lanes, ns.wvec, ns.step, ns.chol_solve6 = L, wvec, step, chol_solve6
+    ns.lanes, ns.wvec, ns.step, ns.add_time, ns.chol_solve6 = L, wvec, step, add_time, chol_solve6
     _FUNCS[key] = ns
     return ns

@@ -217,6 +217,22 @@ def test_half_warp_step_matches_the_one_lane_step(use_jac, arm_split):
             np.testing.assert_allclose(lanes[k], one[k], rtol=1e-4, atol=1e-6, err_msg=k)
 
 
+@pytest.mark.parametrize("with_grad,w_dist", [(1, 0.3), (0, 0.3), (1, 0.0)])
+def test_half_warp_time_addition_matches_the_one_lane_one(with_grad, w_dist):
+    """The fused solve's time addition with a row's joints over a half warp against the one-lane version on the same
+    device (the row's sum in another order: float32 rounding); lane 0 alone adds it (an added twice would be off by
+    the whole sum)."""
+    from test_step_lanes import add_time_case, run_add_time
+
+    from warp_etaik.kernels.step_lanes import CUDA_LANES
+
+    case = add_time_case(rows=5)
+    ref = run_add_time(1, "cuda:0", case, 2.5, w_dist, with_grad)
+    got = run_add_time(CUDA_LANES, "cuda:0", case, 2.5, w_dist, with_grad)
+    np.testing.assert_allclose(got[0], ref[0], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(got[1], ref[1], rtol=1e-6, atol=1e-6)
+
+
 @pytest.mark.parametrize("dof", [13, 14])
 @pytest.mark.parametrize("accumulate", [False, True])
 def test_smooth_time_block_kernel_matches_float64(dof, accumulate, monkeypatch):

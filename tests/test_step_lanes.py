@@ -1,9 +1,11 @@
-"""``kernels/step_lanes.py``: the fused solve's L-BFGS step with a seed's joints over lanes.
+"""``kernels/step_lanes.py``: the fused solve's L-BFGS step and time addition with a row's joints over lanes.
 
-On the CPU (one lane) the step is ``kernels.lbfgs.step_row``'s, bit for bit, over iterations of acceptance, history
-and direction from random states, with the Gauss-Newton start (one block and two) and without; its unrolled Cholesky
-solve is the generic one's and solves the system. The 16-lane step on CUDA against the one-lane step on the same
-device: ``tests/test_cuda.py`` (it uses :func:`run_steps`).
+On the CPU (one lane) the step for a fixed joint count is the padded 16-variable step of ``kernels.lbfgs.step_row``,
+bit for bit, over iterations of acceptance, history and direction from random states, with the Gauss-Newton start
+(one block and two) and without; its unrolled Cholesky solve is the generic one's and solves the system; the time
+addition is its formula in float64. The 16-lane
+functions on CUDA against the one-lane ones on the same device: ``tests/test_cuda.py`` (it uses :func:`run_steps`
+and :func:`run_add_time`).
 """
 
 import numpy as np
@@ -105,8 +107,10 @@ def run_steps(lanes: int | None, device: str, *, use_jac: int, arm_split: int, r
 
 @pytest.mark.parametrize("use_jac,arm_split", [(1, 0), (1, 6), (0, 0)])
 def test_one_lane_step_is_the_generic_step_bit_for_bit(use_jac, arm_split):
-    """The CPU's one-lane step against ``kernels.lbfgs.step_row``: the same points, costs, histories, directions and
-    trial points, bit for bit, after iterations in which pairs were pushed and, in some rows, dropped."""
+    """The CPU's one-lane step for the system's 13 joints against ``kernels.lbfgs.step_row`` (the same step for up
+    to 16 variables, its lanes past the arrays' columns zero): the same points, costs, histories, directions and
+    trial points, bit for bit, after iterations in which pairs were pushed and, in some rows, dropped. (The
+    arithmetic against numpy: tests/test_lbfgs.py.)"""
     lane = run_steps(1, "cpu", use_jac=use_jac, arm_split=arm_split)
     generic = run_steps(None, "cpu", use_jac=use_jac, arm_split=arm_split)
     assert generic["count"].max() > 1  # pairs were pushed: the two-loop recursion ran
@@ -134,6 +138,60 @@ def test_unrolled_cholesky_solves_the_system():
     np.testing.assert_array_equal(x.numpy(), xr.numpy())
     np.testing.assert_allclose(x.numpy(), np.linalg.solve(A.astype(np.float64), b[..., None])[..., 0], rtol=1e-4,
                                atol=1e-5)
+
+
+def _add_time_kernel(lanes: int):
+    key = ("add_time", lanes)
+    if key in _KERNELS:
+        return _KERNELS[key]
+    add_time = step_funcs(D, lanes).add_time
+    LN = lanes
+
+    @wp.kernel(module="unique")
+    def k(q: wp.array2d(dtype=wp.float32), q_start: wp.array2d(dtype=wp.float32), vlim: wp.array(dtype=wp.float32),
+          wt: float, w_dist: float, with_grad: int, tv: wp.array(dtype=wp.float32), tg: wp.array2d(dtype=wp.float32),
+          cost: wp.array(dtype=wp.float32), grad: wp.array2d(dtype=wp.float32)):
+        u = wp.tid()
+        r = u // wp.static(LN)
+        add_time(u - r * wp.static(LN), q, r, q_start, r, vlim, wt, w_dist, with_grad, tv, tg, cost, grad)
+
+    _KERNELS[key] = k
+    return k
+
+
+def add_time_case(seed: int = 11, rows: int = 8):
+    """Random rows, starts, limits, time values and gradients, and the cost and gradient they are added to."""
+    rng = np.random.default_rng(seed)
+    return dict(q=rng.uniform(-2, 2, (rows, D)), q0=rng.uniform(-2, 2, (rows, D)), vlim=rng.uniform(1, 3, D),
+                tv=rng.uniform(0, 2, rows), tg=rng.normal(size=(rows, D)), c0=rng.normal(size=rows),
+                g0=rng.normal(size=(rows, D)))
+
+
+def run_add_time(lanes: int, device: str, case: dict, wt: float, w_dist: float, with_grad: int):
+    """The ``lanes``-lane time addition of ``case`` (:func:`add_time_case`): the cost and gradient as numpy."""
+    def arr(a):
+        return wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=wp.float32, device=device)
+
+    rows = case["q"].shape[0]
+    cost, grad = arr(case["c0"]), arr(case["g0"])
+    wp.launch(_add_time_kernel(lanes), dim=rows * lanes, inputs=[arr(case["q"]), arr(case["q0"]), arr(case["vlim"]),
+                                                                 wt, w_dist, with_grad, arr(case["tv"]),
+                                                                 arr(case["tg"])],
+              outputs=[cost, grad], block_dim=32, device=device)
+    return cost.numpy(), grad.numpy()
+
+
+@pytest.mark.parametrize("with_grad,w_dist", [(1, 0.3), (1, 0.0), (0, 0.3)])
+def test_add_time_matches_the_formula(with_grad, w_dist):
+    """``cost += wt tv + w_dist |(q - q0) / vlim|^2`` and, with the gradient, ``grad += wt tg + 2 w_dist (q - q0) /
+    vlim^2``, against float64 numpy (one lane, the CPU)."""
+    case, wt = add_time_case(), 2.5
+    cost, grad = run_add_time(1, "cpu", case, wt, w_dist, with_grad)
+    f = {k: np.asarray(v, np.float32).astype(np.float64) for k, v in case.items()}
+    v = (f["q"] - f["q0"]) / f["vlim"]
+    np.testing.assert_allclose(cost, f["c0"] + wt * f["tv"] + w_dist * (v * v).sum(axis=1), rtol=1e-5, atol=1e-5)
+    want = f["g0"] + wt * f["tg"] + 2 * w_dist * v / f["vlim"] if with_grad else f["g0"]
+    np.testing.assert_allclose(grad, want, rtol=1e-5, atol=1e-5)
 
 
 def test_lanes_are_one_or_a_half_warp_holding_every_joint():
