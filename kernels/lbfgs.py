@@ -189,44 +189,13 @@ def accept_row(
         cost[row] = best_c
 
 
-@wp.func
-def step_row(
-    row: int,  # the point's row in q, cost, grad, jac and the history
-    trial0: int,  # its first line-search point in q_trial, cost_trial, grad_trial, jac_trial (K consecutive)
-    cost_trial: wp.array(dtype=wp.float32),  # (T,) costs of the last line-search points
-    grad_trial: wp.array2d(dtype=wp.float32),  # (T, n) their gradients
-    scales: wp.array(dtype=wp.float32),  # (K,) line-search step scales
-    lower: wp.array(dtype=wp.float32),  # (n,) variable bounds
-    upper: wp.array(dtype=wp.float32),  # (n,)
-    c1: float,  # Armijo constant
-    max_step: float,  # largest step component
-    accept: int,  # 1: first accept the last line search's best trial
-    update_history: int,  # 1: the acceptance pushes the curvature pair (exact trial gradients)
-    direction: int,  # 1: then the next direction and its line-search points
-    jac_trial: wp.array3d(dtype=wp.float32),  # (T, 6, n) the trials' Gauss-Newton factors (read with use_jac)
-    use_jac: int,  # 1: the Gauss-Newton initial matrix from jac (and accepted trials' jac_trial copied there)
-    arm_split: int,  # Gauss-Newton blocks: variables before / from this index (absolute mode), 0: one block
-    # outputs
-    q: wp.array2d(dtype=wp.float32),  # (R, n) current points, n <= LANES
-    cost: wp.array(dtype=wp.float32),  # (R,)
-    grad: wp.array2d(dtype=wp.float32),  # (R, n)
-    jac: wp.array3d(dtype=wp.float32),  # (R, 6, n) the points' Gauss-Newton factors (with use_jac)
-    s_hist: wp.array3d(dtype=wp.float32),  # (R, m, n)
-    y_hist: wp.array3d(dtype=wp.float32),  # (R, m, n)
-    rho: wp.array2d(dtype=wp.float32),  # (R, m)
-    count: wp.array(dtype=wp.int32),  # (R,)
-    head: wp.array(dtype=wp.int32),  # (R,) slot of the newest pair
-    alpha: wp.array2d(dtype=wp.float32),  # (R, m) scratch
-    d: wp.array2d(dtype=wp.float32),  # (R, n) direction
-    q_trial: wp.array2d(dtype=wp.float32),  # (T, n) line-search points (read, then written)
-):
-    """One row's end of an L-BFGS iteration and the start of the next (see :data:`lbfgs_step_kernel`), with the
-    row's point, gradient and direction in registers (at most LANES variables): every history pair is read once
-    per loop, all its lanes at once. The row's K line-search points are ``trial0 .. trial0 + K - 1``. It is the
-    fused kernel's step (:mod:`kernels.step_lanes`) on one lane for LANES variables, the lanes past ``n`` zeros."""
-    _ONE_LANE.step(0, row, trial0, cost_trial, grad_trial, scales, lower, upper, c1, max_step, accept, update_history,
-                   direction, jac_trial, use_jac, arm_split, q, cost, grad, jac, s_hist, y_hist, rho, count, head,
-                   alpha, d, q_trial)
+#: ``step_row(0, row, trial0, cost_trial, grad_trial, scales, lower, upper, c1, max_step, accept, update_history,
+#: direction, jac_trial, use_jac, arm_split, q, cost, grad, jac, s_hist, y_hist, rho, count, head, alpha, d, q_trial)``:
+#: one row's end of an L-BFGS iteration and the start of the next (see :data:`lbfgs_step_kernel`), with the row's point,
+#: gradient and direction in registers (at most LANES variables, the lanes past ``n`` zeros): every history pair is
+#: read once per loop, all its lanes at once; the row's K line-search points are ``trial0 .. trial0 + K - 1``. It is
+#: the fused kernel's step (:mod:`kernels.step_lanes`) on one lane (the first argument) for LANES variables.
+step_row = _ONE_LANE.step
 
 
 @wp.kernel
@@ -275,7 +244,7 @@ def lbfgs_step_kernel(
                           q_trial)
         return
     # the same steps in the same order with the row's vectors in registers (step_row)
-    step_row(row, row * scales.shape[0], cost_trial, grad_trial, scales, lower, upper, c1, max_step, accept,
+    step_row(0, row, row * scales.shape[0], cost_trial, grad_trial, scales, lower, upper, c1, max_step, accept,
              update_history, direction, jac_trial, int(jac.shape[0] > 0), arm_split, q, cost, grad, jac, s_hist, y_hist,
              rho, count, head, alpha, d, q_trial)
 

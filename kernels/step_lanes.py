@@ -85,10 +85,11 @@ _FUNCS: dict = {}
 
 def step_funcs(dof: int, lanes: int):
     """The fused kernel's L-BFGS step for ``dof`` joints over ``lanes`` threads (1, or :data:`CUDA_LANES` for at
-    most 16 joints), built once per pair: a namespace with ``step`` (``step(lane, ...)``: ``kernels.lbfgs.step_row``'s
-    arguments after the lane index ``0 <= lane < lanes``, called by the ``lanes`` threads of a seed together, the
-    lanes a half warp's aligned threads on CUDA), ``add_time`` (a row's time term and distance regulariser added
-    to its cost, called the same way), ``chol_solve6`` and the vector type ``wvec`` (a lane's W joints)."""
+    most 16 joints), built once per pair: a namespace with ``step`` (``step(lane, row, trial0, ...)``, the lane index
+    ``0 <= lane < lanes`` first, called by the ``lanes`` threads of a seed together, the lanes a half warp's aligned
+    threads on CUDA; with one lane for LANES variables it is ``kernels.lbfgs.step_row``), ``add_time`` (a row's time
+    term and distance regulariser added to its cost, called the same way), ``chol_solve6`` and the vector type
+    ``wvec`` (a lane's W joints)."""
     D, L = int(dof), int(lanes)
     key = (D, L)
     hit = _FUNCS.get(key)
@@ -300,8 +301,11 @@ def step_funcs(dof: int, lanes: int):
         d: wp.array2d(dtype=wp.float32),  # (R, D) direction
         q_trial: wp.array2d(dtype=wp.float32),  # (T, D) line-search points (read, then written)
     ):
-        """One seed's end of an L-BFGS iteration and the start of the next (``kernels.lbfgs.step_row``: the same
-        arguments after ``lane``, the same arithmetic), this lane's joints in registers."""
+        """One seed's end of an L-BFGS iteration and the start of the next, this lane's joints in registers: with
+        ``accept``, the lowest-cost trial ``trial0 .. trial0 + K - 1`` that satisfies Armijo's condition is taken
+        (and, with ``update_history``, its curvature pair pushed if ``s . y > 0``), or, if none does, the point is
+        kept and the history dropped; with ``direction``, the two-loop direction (from the Gauss-Newton initial
+        matrix with ``use_jac``), capped at ``max_step``, and its K clamped trial points."""
         m = rho.shape[1]
         qv = load(q, row, lane)
         gv = load(grad, row, lane)

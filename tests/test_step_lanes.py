@@ -65,7 +65,7 @@ def _generic_kernel(cost_trial: wp.array(dtype=wp.float32), grad_trial: wp.array
                     alpha: wp.array2d(dtype=wp.float32), d: wp.array2d(dtype=wp.float32),
                     q_trial: wp.array2d(dtype=wp.float32)):
     row = wp.tid()
-    klbfgs.step_row(row, row * scales.shape[0], cost_trial, grad_trial, scales, lower, upper, 1e-4, 0.5, accept,
+    klbfgs.step_row(0, row, row * scales.shape[0], cost_trial, grad_trial, scales, lower, upper, 1e-4, 0.5, accept,
                     update_history, direction, jac_trial, use_jac, arm_split, q, cost, grad, jac, s_hist, y_hist, rho,
                     count, head, alpha, d, q_trial)
 
