@@ -126,7 +126,7 @@ IDENTIFIERS = textwrap.dedent('''
 
     wp.config.quiet = True
     system = load_system("ur5_iiwa")
-    plain = ksolve.solve_kernel(dof=13)[0].module  # the default: no shared rows
+    plain = ksolve.solve_kernel(dof=13, lanes=fused.step_lanes(13, cuda=True))[0].module  # CUDA's: no shared rows
     cpu = Solver(system, objective="mlp", time_model="ur5_iiwa-toppra", num_seeds=4, fused=True,
                  device="cpu")
     (kernel, bd), = cpu._fused.cuda_kernels()
