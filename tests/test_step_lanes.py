@@ -208,3 +208,19 @@ def test_the_fused_solve_takes_a_half_warp_on_cuda_and_one_lane_on_the_cpu():
     assert step_lanes(13, cuda=True) == CUDA_LANES and step_lanes(14, cuda=True) == CUDA_LANES
     assert step_lanes(13, cuda=False) == 1 and step_lanes(20, cuda=True) == 1
     assert BLOCK_PLAIN % CUDA_LANES == 0 and BLOCK_MLP % CUDA_LANES == 0  # a seed's lanes within one block
+
+
+def test_a_block_of_threads_that_splits_a_half_warp_is_refused(monkeypatch):
+    """A seed's lanes are an aligned half warp: a CUDA block of a thread count that is not whole warps is refused
+    when the solve is scheduled, not run with lanes split across warps."""
+    from warp_etaik._src.ik import fused
+
+    class Card:
+        is_cuda, sm_count = True, 132
+
+    monkeypatch.setattr(fused.wp, "get_device", lambda device=None: Card())
+    monkeypatch.setattr(fused, "BLOCK_PLAIN", 48)
+    with pytest.raises(ValueError, match="multiple of 32"):
+        fused.schedule(20, trials=4, particles=16, linear=False, mlp=False, device="cuda:0")
+    monkeypatch.setattr(fused, "BLOCK_PLAIN", 64)
+    assert fused.schedule(20, trials=4, particles=16, linear=False, mlp=False, device="cuda:0").block_dim == 64

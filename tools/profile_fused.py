@@ -104,6 +104,8 @@ def main(argv=None) -> int:
                    help="threads a block without the network (fused.BLOCK_PLAIN; default: the library's)")
     p.add_argument("--out", default=None, help="directory for profile_fused.json")
     a = p.parse_args(argv)
+    if any(b <= 0 or b % 32 for b in a.block_dims or []):
+        p.error(f"--block-dims must be positive multiples of 32 (whole warps), got {a.block_dims}")
 
     import warp as wp
 

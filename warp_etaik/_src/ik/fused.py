@@ -140,7 +140,10 @@ def schedule(rows: int, *, trials: int, particles: int, linear: bool, mlp: bool,
         scratch = max(MLP_ROWS, -(-stage // MLP_ROWS) * MLP_ROWS)
     else:
         scratch = max(stage, min(group * particles, PLAIN_STAGE_ROWS))
-    return Schedule(group, items, blocks, scratch, (BLOCK_MLP if mlp else BLOCK_PLAIN) if cuda else 1)
+    block_dim = (BLOCK_MLP if mlp else BLOCK_PLAIN) if cuda else 1
+    if cuda and block_dim % 32:  # a seed's step lanes are an aligned half warp (kernels.step_lanes)
+        raise ValueError(f"the fused kernel's threads a block must be a multiple of 32 on CUDA, got {block_dim}")
+    return Schedule(group, items, blocks, scratch, block_dim)
 
 
 #: Shared memory a block may use on CUDA [bytes] (the opt-in maximum of the CUDA programming guide), by compute
