@@ -127,10 +127,12 @@ def step_funcs(dof: int, lanes: int):
         return v
 
     @wp.func(name=f"step_lanes_load_vec_{tag}")
-    def load_vec(a: wp.array(dtype=wp.float32), lane: int):
+    def load_vec(a: wp.array(dtype=wp.float32), lane: int, pad: float):
+        """The lane's joints of ``a``, ``pad`` past D and past its length (1 for a divisor's padding)."""
         v = wvec()
         for w in range(wp.static(W)):
             j = lane * wp.static(W) + w
+            v[w] = pad
             if j < wp.static(D) and j < a.shape[0]:
                 v[w] = a[j]
         return v
@@ -387,25 +389,14 @@ def step_funcs(dof: int, lanes: int):
             if dmax > max_step:
                 dv = dv * (max_step / dmax)
             store(dv, d, row, lane)
-            lo = load_vec(lower, lane)
-            hi = load_vec(upper, lane)
+            lo = load_vec(lower, lane, 0.0)
+            hi = load_vec(upper, lane, 0.0)
             k_count = scales.shape[0]
             for k in range(k_count):
                 qt = qv + scales[k] * dv
                 for w in range(wp.static(W)):
                     qt[w] = wp.clamp(qt[w], lo[w], hi[w])
                 store(qt, q_trial, trial0 + k, lane)
-
-    @wp.func(name=f"step_lanes_load_vec_or_{tag}")
-    def load_vec_or(a: wp.array(dtype=wp.float32), lane: int, pad: float):
-        """The lane's joints of ``a``, ``pad`` past D (a divisor's padding)."""
-        v = wvec()
-        for w in range(wp.static(W)):
-            j = lane * wp.static(W) + w
-            v[w] = pad
-            if j < wp.static(D) and j < a.shape[0]:
-                v[w] = a[j]
-        return v
 
     @wp.func(name=f"step_lanes_add_time_{tag}")
     def add_time(
@@ -437,7 +428,7 @@ def step_funcs(dof: int, lanes: int):
                 tgv = load(tg, row, lane)
         qv = load(q, row, lane)
         q0 = load(q_start, p, lane)
-        vv = load_vec_or(vlim, lane, 1.0)
+        vv = load_vec(vlim, lane, 1.0)
         for w in range(wp.static(W)):  # no branches in the loop (a zero weight adds exact zeros): their joins
             # spilled the sums in the fused kernel (tools/kernel_resources.py --sass)
             v = (qv[w] - q0[w]) / vv[w]
