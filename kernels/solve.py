@@ -35,7 +35,7 @@ host's :class:`warp_etaik._src.ik.fused.FusedSolve` allocates the arrays):
    the trials (``SEARCH_EXACT``, value and gradient), by value only (``SEARCH_VALUES``) or by its first-order model
    (``SEARCH_LINEAR``, a step whose exact cost rose undone); the two non-exact modes evaluate the accepted point
    again (value, gradient, Gauss-Newton factor) and push the curvature pair from exact gradients;
-4. the Levenberg-Marquardt pose polish (a thread a seed, ``kernels.polish.polish_row``);
+4. the Levenberg-Marquardt pose polish (``kernels.polish``, a seed's joints over its lanes as the step's);
    then the refinement (``refine_iters`` more L-BFGS iterations and a second polish);
 5. the final exact evaluation (min distances without broad-phase culling, the time term's value), for the
    selection kernels.
@@ -50,7 +50,7 @@ from .fk import Chain, arm_bodies, body_local, body_world
 from .lbfgs import block_barrier, push_pair
 from .mlp_block import mlp_rows_func
 from .mppi import particle_value, update_joint
-from .polish import polish_row
+from .polish import polish_funcs
 from .seeds import seed_value
 from .solve_rows import row_funcs
 from .solve_state import (
@@ -138,6 +138,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
     rows_f = row_funcs(DOF)
     step_f = step_funcs(DOF, lanes)
     lane_step = step_f.step
+    polish_row = polish_funcs(lanes).polish_row
     add_time = step_f.add_time
     # A seed's step: threads u = g * LN + lane of the block's loop over its seeds' lanes. A work item of more seeds
     # than the block has LN-lane groups takes their steps in passes (without the network from 2,000 seeds: items of
@@ -589,20 +590,23 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
     @wp.func
     def polish(chain: Chain, sp: SolveParams, st: SeedState, sc: Scratch, pr: Problems, mode: int, r0: int, gn: int,
                base: int, loc: _addresses, t: int, nt: int):
-        """The pose polish of a work item's seeds (``kernels.polish.polish_row``, a thread a seed)."""
+        """The pose polish of a work item's seeds (``kernels.polish``, a seed's joints over its lanes)."""
         ndof = st.q.shape[1]
         X = view_x(sc.X, loc[0], wp.static(LR), base, gn)
-        for g in range(t, gn, nt):
+        for u in range(t, gn * wp.static(LN), nt):
+            g = u // wp.static(LN)
+            lane = u - g * wp.static(LN)
             r = r0 + g
             row = base + g
-            for j in range(ndof):
+            for j in range(lane, ndof, wp.static(LN)):
                 sc.q[row, j] = st.q[r, j]
-            sc.prob[row] = r // sp.seeds
+            if lane == 0:
+                sc.prob[row] = r // sp.seeds
             if sp.polish_iters > 0:
-                polish_row(chain, pr.target, pr.lower, pr.upper, pr.metric, row, r // sp.seeds, mode,
+                polish_row(lane, chain, pr.target, pr.lower, pr.upper, pr.metric, row, r // sp.seeds, mode,
                            sp.polish_iters, sp.polish_damping_start, sp.polish_damping, sp.polish_damping_factor,
                            sp.polish_max_step, X, sc.grad, sc.q)
-                for j in range(ndof):
+                for j in range(lane, ndof, wp.static(LN)):
                     st.q[r, j] = sc.q[row, j]
         block_barrier()
 

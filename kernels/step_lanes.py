@@ -7,10 +7,11 @@ the two-loop recursion's 2m dot products and updates over the history, the Gauss
 ``tools/profile_fused.py``). :func:`step_funcs` builds the step for ``dof`` joints over ``lanes`` consecutive threads:
 lane ``l`` holds joints ``l W .. l W + W - 1`` (``W = ceil(dof / lanes)``) of the point, the gradient, the
 direction, the history pairs and the factor's rows in registers, and a dot product is each lane's partial sum
-summed over the lanes by a butterfly of warp shuffles (:func:`lane_sum16`). Each level of the butterfly adds the
-same two values on both lanes of a pair (in either order, which float addition does not see), so every lane ends
-with the same bits and all lanes take the same branches and compute the same scalars; each lane stores the scalars
-(``rho``, ``alpha``, ``head``, ``count``, ``cost``) alike, and reads back only what it stored itself.
+summed over the lanes by a butterfly of warp shuffles (:func:`kernels.lanes.lane_sum16`). Each level of the
+butterfly adds the same two values on both lanes of a pair (in either order, which float addition does not see), so
+every lane ends with the same bits and all lanes take the same branches and compute the same scalars; each lane
+stores the scalars (``rho``, ``alpha``, ``head``, ``count``, ``cost``) alike, and reads back only what it stored
+itself.
 
 On the CPU the fused kernel runs a block as one thread: ``lanes = 1`` (``W = dof``) and no shuffle is compiled. With
 one lane and ``dof = LANES`` the step is ``kernels.lbfgs.step_row``, the staged path's one-thread step for any number
@@ -31,54 +32,9 @@ regulariser) runs the same way: a lane's joints on each lane, the row's sum over
 import warp as wp
 
 from .gauss_newton import GN_ROWS, SIGMA_FLOOR, gn_vec
+from .lanes import CUDA_LANES, lane_max16, lane_sum16
 
 wp.set_module_options({"enable_backward": False})  # hand-written gradients; no adjoint code to compile
-
-#: Lanes a seed's step takes on CUDA: a half warp (the joints of both bundled systems, 13 and 14, one a lane).
-CUDA_LANES = 16
-
-_LANE_SUM16 = """
-#if defined(__CUDA_ARCH__)
-    const unsigned int mask = 0xffffu << (threadIdx.x & 16u);
-    float s = x;
-    s += __shfl_xor_sync(mask, s, 8, 16);
-    s += __shfl_xor_sync(mask, s, 4, 16);
-    s += __shfl_xor_sync(mask, s, 2, 16);
-    s += __shfl_xor_sync(mask, s, 1, 16);
-    return s;
-#else
-    return x;
-#endif
-"""
-
-_LANE_MAX16 = """
-#if defined(__CUDA_ARCH__)
-    const unsigned int mask = 0xffffu << (threadIdx.x & 16u);
-    float s = x;
-    s = fmaxf(s, __shfl_xor_sync(mask, s, 8, 16));
-    s = fmaxf(s, __shfl_xor_sync(mask, s, 4, 16));
-    s = fmaxf(s, __shfl_xor_sync(mask, s, 2, 16));
-    s = fmaxf(s, __shfl_xor_sync(mask, s, 1, 16));
-    return s;
-#else
-    return x;
-#endif
-"""
-
-
-@wp.func_native(_LANE_SUM16)
-def lane_sum16(x: float) -> float:
-    """The sum of ``x`` over the 16 threads of this thread's half warp, the same bits on each (CUDA; all 16 must
-    call it together). On the CPU ``x`` itself: a CPU block is one thread, whose lanes are 1."""
-    ...
-
-
-@wp.func_native(_LANE_MAX16)
-def lane_max16(x: float) -> float:
-    """The largest ``x`` over the 16 threads of this thread's half warp (CUDA; all 16 call it together); the CPU:
-    ``x``."""
-    ...
-
 
 _FUNCS: dict = {}
 

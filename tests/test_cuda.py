@@ -217,6 +217,36 @@ def test_half_warp_step_matches_the_one_lane_step(use_jac, arm_split):
             np.testing.assert_allclose(lanes[k], one[k], rtol=1e-4, atol=1e-6, err_msg=k)
 
 
+@pytest.mark.parametrize("absolute", [False, True])
+def test_half_warp_polish_matches_the_one_lane_polish(ur5_iiwa, absolute):
+    """The pose polish with a seed's joints over a half warp (``kernels.polish.polish_funcs``: the normal matrix
+    summed by shuffles, the joint motions over the lanes, half-warp barriers between a lane's writes and the others'
+    reads) against the one-thread polish on the same device, five rows each (the last half warp's partner idle):
+    four iterations from seeds 1-2 cm and a few degrees from their targets, and one from seeds far from theirs, two
+    on a joint limit (locked joints), give the same steps up to float32 rounding. (Four iterations from far away
+    amplify the sums' rounding to 2e-4 rad in relative mode and, through kept and undone steps, 6e-3 rad in the
+    absolute mode's 7-joint reference arm, on an H100.)"""
+    from test_solver import _polish
+
+    from warp_etaik.kernels.lanes import CUDA_LANES
+
+    s = ur5_iiwa
+
+    def targets(qt):
+        return np.stack(s.fk(qt), axis=1) if absolute else s.relative_pose(qt)
+
+    near = np.clip(s.sample_configurations(5, seed=31), s.lower + 0.3, s.upper - 0.3)
+    far = s.sample_configurations(5, seed=51)
+    far[:2, 0] = s.upper[0]
+    cases = ((near, targets(near + np.random.default_rng(2).normal(0.0, 0.02, near.shape)), 4, 1e-5),
+             (far, targets(s.sample_configurations(5, seed=52)), 1, 1e-4))
+    for q, target, iterations, atol in cases:
+        one = _polish(s, q, target, iterations, 0.1, 1e-3, absolute=absolute, device="cuda:0")
+        lanes = _polish(s, q, target, iterations, 0.1, 1e-3, absolute=absolute, lanes=CUDA_LANES, device="cuda:0")
+        assert np.abs(one - q).max() > 0.005
+        np.testing.assert_allclose(lanes, one, rtol=0, atol=atol)
+
+
 @pytest.mark.parametrize("with_grad,w_dist", [(1, 0.3), (0, 0.3), (1, 0.0)])
 def test_half_warp_time_addition_matches_the_one_lane_one(with_grad, w_dist):
     """The fused solve's time addition with a row's joints over a half warp against the one-lane version on the same

@@ -497,21 +497,74 @@ def test_early_exit_stops_on_the_device_and_counts_its_iterations(ur5_iiwa):
         Solver(ur5_iiwa, early_exit=1e-3, early_exit_every=0)
 
 
-def _polish(s, q, target, iters, damping_start, damping, factor=10.0, max_step=1.0, absolute=False):
-    """``polish_kernel`` on (B, dof) rows, one problem each -> (B, dof) float64."""
+_POLISH_LANES: dict = {}
+
+
+def _polish_lanes_kernel(lanes: int):
+    """A launch of ``rows * lanes`` threads: thread ``u`` is lane ``u % lanes`` of row ``u // lanes`` of
+    ``kernels.polish.polish_funcs(lanes)``'s polish (``polish_kernel``'s arguments)."""
+    import warp as wp
+
+    from warp_etaik.kernels.fk import Chain
+    from warp_etaik.kernels.polish import polish_funcs
+
+    if lanes in _POLISH_LANES:
+        return _POLISH_LANES[lanes]
+    polish_row = polish_funcs(lanes).polish_row
+    LN = lanes
+
+    @wp.kernel(module="unique")
+    def k(chain: Chain, target: wp.array2d(dtype=wp.transform), lower: wp.array(dtype=wp.float32),
+          upper: wp.array(dtype=wp.float32), metric: wp.array(dtype=wp.float32), rows_per_problem: int, mode: int,
+          iterations: int, damping_start: float, damping: float, damping_factor: float, max_step: float,
+          X: wp.array2d(dtype=wp.transform), q_prev: wp.array2d(dtype=wp.float32), q: wp.array2d(dtype=wp.float32)):
+        u = wp.tid()
+        row = u // wp.static(LN)
+        polish_row(u - row * wp.static(LN), chain, target, lower, upper, metric, row, row // rows_per_problem, mode,
+                   iterations, damping_start, damping, damping_factor, max_step, X, q_prev, q)
+
+    _POLISH_LANES[lanes] = k
+    return k
+
+
+def _polish(s, q, target, iters, damping_start, damping, factor=10.0, max_step=1.0, absolute=False, *,
+            lanes: int | None = None, device: str = "cpu"):
+    """``polish_kernel`` (or, with ``lanes``, the polish over that many lanes a row) on (B, dof) rows, one problem
+    each -> (B, dof) float64."""
     import warp as wp
 
     from warp_etaik.kernels import polish as kpolish
 
-    chain, _, lower, upper = s.device_tables("cpu")
-    metric = wp.array((s.velocity_limits ** 2).astype(np.float32), dtype=wp.float32, device="cpu")
-    qw = wp.array(q.astype(np.float32), dtype=wp.float32, device="cpu")
+    chain, _, lower, upper = s.device_tables(device)
+    metric = wp.array((s.velocity_limits ** 2).astype(np.float32), dtype=wp.float32, device=device)
+    qw = wp.array(q.astype(np.float32), dtype=wp.float32, device=device)
     tw = s.check_target(target, len(q), absolute=absolute)  # (P, 2, 7) either way
-    tw = wp.array(tw.astype(np.float32), dtype=wp.transform, device="cpu")
-    X = wp.zeros((len(q), chain.num_bodies), dtype=wp.transform, device="cpu")
-    wp.launch(kpolish.polish_kernel, dim=len(q), inputs=[chain, tw, lower, upper, metric, 1, int(absolute), iters,
-              damping_start, damping, factor, max_step], outputs=[X, wp.zeros_like(qw), qw], device="cpu")
+    tw = wp.array(tw.astype(np.float32), dtype=wp.transform, device=device)
+    X = wp.zeros((len(q), chain.num_bodies), dtype=wp.transform, device=device)
+    kernel, dim = (kpolish.polish_kernel, len(q)) if lanes is None else (_polish_lanes_kernel(lanes), len(q) * lanes)
+    wp.launch(kernel, dim=dim, inputs=[chain, tw, lower, upper, metric, 1, int(absolute), iters, damping_start,
+              damping, factor, max_step], outputs=[X, wp.zeros_like(qw), qw], device=device)
     return qw.numpy().astype(np.float64)
+
+
+def test_one_lane_polish_is_the_polish_kernel_bit_for_bit(ur5_iiwa):
+    """The polish that the fused kernel runs over a seed's lanes, with one lane (the CPU's), is ``polish_kernel``'s
+    one-thread polish: the same bits in relative and absolute mode, from seeds far from their targets and on a
+    limit (steps undone, joints locked); any lane count but 1 and the CUDA lanes is refused."""
+    from warp_etaik.kernels.polish import polish_funcs
+
+    s = ur5_iiwa
+    q = s.sample_configurations(8, seed=51)
+    q[:2, 0] = s.upper[0]
+    for absolute in (False, True):
+        qt = s.sample_configurations(8, seed=52)
+        target = np.stack(s.fk(qt), axis=1) if absolute else s.relative_pose(qt)
+        ref = _polish(s, q, target, 6, 0.1, 1e-3, absolute=absolute)
+        got = _polish(s, q, target, 6, 0.1, 1e-3, absolute=absolute, lanes=1)
+        assert np.abs(ref - q).max() > 0.01
+        np.testing.assert_array_equal(got, ref)
+    with pytest.raises(ValueError, match="lanes"):
+        polish_funcs(8)
 
 
 @pytest.mark.parametrize("absolute", [False, True])
