@@ -725,6 +725,8 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                 if wp.static(PROFILE):
                     last = lap(sc.prof, wp.static(_P["final"]), last, on)
         if wp.static(PROFILE):
+            if t == 0:  # the slowest block's cycles (each block's own clock)
+                wp.atomic_max(sc.prof, wp.static(_P["slowest"]), cycles() - start)
             if on != 0:
                 sc.prof[wp.static(_P["kernel"])] = sc.prof[wp.static(_P["kernel"])] + (cycles() - start)
                 sc.prof[wp.static(_P["kernel_ns"])] = sc.prof[wp.static(_P["kernel_ns"])] + (nanoseconds() - start_ns)

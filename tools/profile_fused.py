@@ -2,15 +2,17 @@
 
     python tools/profile_fused.py --device cuda:0 --objectives mlp closed_form --seeds 1 20 2000 --out DIR
 
-For each (objective, seeds) it builds the profiling variant of ``kernels/solve.py`` (``solve_kernel(profile=True)``:
-one thread of block 0 reads the SM's cycle counter after every block barrier and adds the cycles since the last
-reading to the stage's slot), runs one warm-up solve and one measured solve of ``ur5_iiwa`` (a fixed reachable
-problem), and prints per stage the microseconds of block 0 (cycles converted with the kernel's cycles per
-nanosecond of the GPU's global timer), per cost evaluation and per L-BFGS iteration. Block 0 is every block's
-pattern: blocks run the same stages on other seeds. The profiling build adds a clock read per stage; its total is
-printed beside the production kernel's, timed in the same run. On the CPU the clocks read 0 (the run checks that
-the profiling build gives the production build's answer). ``--block-dims 64 128`` repeats the objectives without the
-network at each number of threads a block (``fused.BLOCK_PLAIN``, set before the solvers are built).
+For each (objective, seeds) it builds the profiling variant of ``kernels/solve.py`` (``solve_kernel(profile=True)``: one
+thread of block 0 reads the SM's cycle counter after every block barrier and adds the cycles since the last reading to
+the stage's slot), runs one warm-up solve and one measured solve of ``ur5_iiwa`` (a fixed reachable problem), and prints
+per stage the microseconds of block 0 (cycles converted with the kernel's cycles per nanosecond of the GPU's global
+timer), per cost evaluation and per L-BFGS iteration, and the cycles of the block that ran longest (blocks run the same
+stages on other seeds, whose sphere pairs and early exits differ). The profiling build adds a clock read per stage; its
+total is printed beside the production kernel's, timed in the same run, and beside the GPU time of the production
+solve's launches (its CUDA graph replayed between timing events: the solve's wall time less it is the host's side). On
+the CPU the clocks read 0 (the run checks that the profiling build gives the production build's answer). ``--block-dims
+64 128`` repeats the objectives without the network at each number of threads a block (``fused.BLOCK_PLAIN``, set before
+the solvers are built).
 """
 
 from __future__ import annotations
@@ -49,6 +51,25 @@ def _timed_solve(s, target, q_start, dev) -> tuple[float, object]:
     return (time.perf_counter() - t0) * 1e3, res
 
 
+def graph_ms(s, dev, repeats: int) -> float | None:
+    """GPU milliseconds of a solve's launches: its captured graph (the last solve's inputs) replayed between two
+    timing events, median of ``repeats``; ``None`` off CUDA or without one graph. The solve's wall time less this is
+    the host's side (checks, transfers, the float64 check, the result) and the launch latency."""
+    import warp as wp
+
+    graphs = list(s._fused.graphs.values()) if dev.is_cuda else []
+    if len(graphs) != 1:
+        return None
+    times = []
+    for _ in range(repeats):
+        start, end = wp.Event(dev, enable_timing=True), wp.Event(dev, enable_timing=True)
+        wp.record_event(start)
+        wp.capture_launch(graphs[0])
+        wp.record_event(end)
+        times.append(wp.get_event_elapsed_time(start, end))
+    return sorted(times)[repeats // 2]
+
+
 def lbfgs_per_iteration(stages: dict, iterations: float) -> float:
     """Microseconds an L-BFGS iteration: the L-BFGS stage and the refinement over the iterations of both (the
     kernel counts both passes' iterations; the refinement's lap also holds its polish, taken as long as the first)."""
@@ -66,6 +87,7 @@ def profile_one(system, objective: str, seeds: int, dev, repeats: int) -> dict:
     runs = [_timed_solve(prod, target, q_start, dev) for _ in range(repeats)]
     prod_ms = sorted(ms for ms, _ in runs)[repeats // 2]
     prod_res = runs[-1][1]
+    gpu_ms = graph_ms(prod, dev, repeats)
 
     s = _solver(system, objective, seeds, dev, profile=True)
     _timed_solve(s, target, q_start, dev)  # builds the buffers and loads the module
@@ -83,8 +105,9 @@ def profile_one(system, objective: str, seeds: int, dev, repeats: int) -> dict:
     ev = {n: us(v[n]) for n in EVAL_STAGES}
     same = bool(np.array_equal(np.asarray(res.q), np.asarray(prod_res.q)))
     return dict(objective=objective, seeds=seeds, blocks=sch.blocks, group=sch.group, block_dim=sch.block_dim,
-                scratch_rows=sch.scratch_rows, production_ms=prod_ms, profile_ms=prof_ms,
-                kernel_us=us(v["kernel"]), clock_ghz=cyc_per_ns, evaluations=v["evaluations"], rows=v["rows"],
+                scratch_rows=sch.scratch_rows, production_ms=prod_ms, graph_ms=gpu_ms, profile_ms=prof_ms,
+                kernel_us=us(v["kernel"]), slowest_block_us=us(v["slowest"]), clock_ghz=cyc_per_ns,
+                evaluations=v["evaluations"], rows=v["rows"],
                 iterations=v["iterations"], stages_us=stages, evaluate_us=ev,
                 evaluate_us_per_call={n: ev[n] / evals for n in EVAL_STAGES},
                 step_us_per_iteration=us(v["step"]) / iters, lbfgs_other_us=us(v["lbfgs_other"]),
@@ -132,12 +155,13 @@ def main(argv=None) -> int:
         with open(os.path.join(a.out, "profile_fused.json"), "w") as f:
             json.dump(dict(device=dev.name, rows=rows), f, indent=1)
     print(f"\n{dev.name}: block 0's microseconds a stage (kernel = the profiling build's kernel)")
-    cols = ["obj", "seeds", "blocks x dim", "solve ms", "kernel us", *STAGE_ORDER, "iters", "us/iter",
-            "step/iter", *[f"{n}/eval" for n in EVAL_STAGES]]
+    cols = ["obj", "seeds", "blocks x dim", "solve ms", "graph ms", "kernel us", "slowest block us", *STAGE_ORDER,
+            "iters", "us/iter", "step/iter", *[f"{n}/eval" for n in EVAL_STAGES]]
     print(" | ".join(cols))
     for r in rows:
         cells = [r["objective"], str(r["seeds"]), f"{r['blocks']}x{r['block_dim']}", f"{r['production_ms']:.2f}",
-                 f"{r['kernel_us']:.0f}", *[f"{r['stages_us'][n]:.0f}" for n in STAGE_ORDER],
+                 "-" if r["graph_ms"] is None else f"{r['graph_ms']:.2f}", f"{r['kernel_us']:.0f}",
+                 f"{r['slowest_block_us']:.0f}", *[f"{r['stages_us'][n]:.0f}" for n in STAGE_ORDER],
                  f"{r['iterations']:.0f}", f"{r['lbfgs_us_per_iteration']:.1f}", f"{r['step_us_per_iteration']:.1f}",
                  *[f"{r['evaluate_us_per_call'][n]:.1f}" for n in EVAL_STAGES]]
         print(" | ".join(cells))
