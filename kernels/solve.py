@@ -141,10 +141,11 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
     polish_row = polish_funcs(lanes).polish_row
     add_time = step_f.add_time
     # A seed's step: threads u = g * LN + lane of the block's loop over its seeds' lanes. A work item of more seeds
-    # than the block has LN-lane groups takes their steps in passes (without the network from 2,000 seeds: items of
-    # 16 seeds on 128 threads; 32 from 20,000), whose latency adds: the closed form at 20,000 seeds took 167 ms
-    # against 151 with a thread a seed (H100; BENCHMARKS.md, "Fused solve"). Choosing the lanes by the item's size
-    # would make a problem's float32 rounding depend on the other problems of its batch (the item size does).
+    # than the block has LN-lane groups takes their steps in passes (without the network, 256 threads a block: the
+    # items of 32 seeds from 20,000 seeds take two), whose latency adds: with 128 threads a block (four passes) the
+    # closed form at 20,000 seeds took 167 ms against 151 with a thread a seed (H100). Choosing the lanes by the
+    # item's size would make a problem's float32 rounding depend on the other problems of its batch (the item size
+    # does).
     LN = int(lanes)
     hit = _KERNELS.get(key)
     if hit is not None:

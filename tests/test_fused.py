@@ -117,7 +117,7 @@ def test_schedule_does_not_change_answers(ur5_iiwa, monkeypatch):
 
 def test_schedule_on_a_cuda_device(monkeypatch):
     """The split of rows over a card of 132 SMs: without the network, items of ceil(rows / 132) seeds up to 16 (64
-    staged rows of 4 trials), at most one item an SM until they are full, on at most 2 blocks of 128 threads an
+    staged rows of 4 trials), at most one item an SM until they are full, on at most 2 blocks of 256 threads an
     SM; with it, one block of 256 an SM."""
     class Card:
         is_cuda, sm_count = True, 132
@@ -127,7 +127,7 @@ def test_schedule_on_a_cuda_device(monkeypatch):
     for rows, group, items, blocks in ((1, 1, 1, 1), (20, 1, 20, 20), (132, 1, 132, 132), (133, 2, 67, 67),
                                        (528, 4, 132, 132), (2000, 16, 125, 125), (200000, 16, 12500, 264)):
         sch = fused_module.schedule(rows, **plain)
-        assert (sch.group, sch.items, sch.blocks, sch.block_dim) == (group, items, blocks, 128), rows
+        assert (sch.group, sch.items, sch.blocks, sch.block_dim) == (group, items, blocks, 256), rows
         assert sch.scratch_rows >= sch.group * 4
     for rows in (20, 2000, 200000):
         sch = fused_module.schedule(rows, **{**plain, "mlp": True})

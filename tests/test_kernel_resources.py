@@ -82,7 +82,7 @@ _PTXAS = shutil.which("ptxas")
 @pytest.mark.skipif(not (_NVRTC_90 and _PTXAS), reason="needs Warp's sm_90 NVRTC and the CUDA toolkit's ptxas")
 def test_fused_kernel_calls_no_cost_function():
     rows = kr.kernel_resources("ur5_iiwa", "closed_form", 90, _PTXAS)
-    assert len(rows) == 1 and rows[0]["block_dim"] == 128
+    assert len(rows) == 1 and rows[0]["block_dim"] == 256
     funcs = rows[0]["functions"]
     entries = [f for f in funcs if f["entry"]]
     assert len(entries) == 1

@@ -137,7 +137,7 @@ IDENTIFIERS = textwrap.dedent('''
 
 
 def test_precompile_names_the_fused_kernels_cuda_variants(tmp_path):
-    """Building a fused solver on the CPU names the kernel it launches on CUDA: the closed form's at 128 threads a
+    """Building a fused solver on the CPU names the kernel it launches on CUDA: the closed form's at 256 threads a
     block and the network's half-precision variant (another module than the CPU's float32 one) at 256, not the
     CPU's one-thread blocks (``--check``: nothing is compiled). The expected names come from a fresh process, as
     on a GPU machine."""
@@ -172,10 +172,12 @@ FUSED_SOLVE = textwrap.dedent('''
 
 def test_precompile_skips_the_fused_kernels_cpu_build(tmp_path):
     """A fused solve on the CPU launches its kernel with one thread a block: that build is not named for sm_90 (CUDA
-    launches the 128-thread one), while the staged kernels the solve also launches (its start check) are."""
+    launches the 256-thread one), while the staged kernels the solve also launches (its start check) are."""
+    from warp_etaik._src.ik import fused
+
     (tmp_path / "script.py").write_text(FUSED_SOLVE)
     p = _run(tmp_path, "--check")
     lines = [line for line in p.stderr.splitlines() if line.startswith("[precompile]")]
     solve = [line for line in lines if " wp_solve_d13_" in line]
-    assert solve and all("block_dim=128" in line for line in solve), lines
+    assert solve and all(f"block_dim={fused.BLOCK_PLAIN}" in line for line in solve), lines
     assert any("kernels.cost" in line for line in lines), lines

@@ -13,7 +13,7 @@ compiles the same module for ``sm_<arch>`` with NVRTC, at the block size the sam
 ``WARP_CACHE_PATH=<cache>``. There the loads print ``(cached)`` instead of ``(compiled)``. The fused solve's
 kernel (``Solver(fused=True)``) runs with one thread a block on the CPU and, with the time network, in another
 precision on CUDA: each fused solver the script builds also compiles the variant it launches on CUDA
-(``FusedSolve.cuda_kernels``: 128 threads a block, 256 and half precision with the network), and not
+(``FusedSolve.cuda_kernels``: 256 threads a block, with the network in half precision), and not
 the one-thread build the CPU runs, which CUDA never loads. A module whose hash
 differs on the GPU (another Warp or Newton version, other sources, another block size) is compiled there as
 usual, so a stale cache costs only its carry (``--pack``: about 1 MB of xz for 17 MB of cubins).

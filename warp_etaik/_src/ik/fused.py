@@ -44,10 +44,11 @@ __all__ = ["FusedSolve", "Schedule", "fused_time_kind", "local_rows", "mlp_preci
 
 #: Threads a block on CUDA: with the time network (its tile products and their shared memory, one block an SM) ...
 BLOCK_MLP = 256
-#: ... and without it, whatever the seeds: blocks of 256 threads, where each block has an SM of its own (20 or 32
-#: seeds) and its per-row items spread over twice the threads, took 1.22x and 1.25x the time of 128 (closed form,
-#: 20 and 32 seeds of `ur5_iiwa`, H100; BENCHMARKS.md, "Fused solve").
-BLOCK_PLAIN = 128
+#: ... and without it, whatever the seeds: 256, the most that launch with the kernel's 255 registers a thread (512
+#: do not launch). Against 128 (closed form, `ur5_iiwa`, one problem, H200; BENCHMARKS.md, "Fused solve") the
+#: per-row items (the sphere pairs, the pose items, MPPI's particles) spread over twice the threads: 1 seed 3.99
+#: against 4.37 ms, 32 seeds 4.53 against 5.28, 2,000 12.65 against 18.47, 20,000 112.6 against 174.7.
+BLOCK_PLAIN = 256
 #: Rows (M) of the network's tile products (16: with 32 the tiles of a 256-wide network in half precision need
 #: 254,496 bytes of shared memory a block, more than an H100's 232,448), and the weight rows (TK) a chunk of the
 #: weight stream holds (the block's buffer holds two: one multiplied while the next is copied) at most for half
@@ -74,7 +75,8 @@ CUDA_NETWORK_MIN_WARP = (1, 20, 1)
 #: in parallel over the item's rows). Measured (closed form, `ur5_iiwa`, one problem, H100; BENCHMARKS.md, "Fused
 #: solve"): 2,000 seeds in 25.1 ms with items of 16 seeds on 125 blocks against 41.2 ms with 4 seeds on 500 (the
 #: earlier rule: items small enough for 4 blocks an SM) and 78-144 ms with 2 or 1; 20,000 seeds (items of 32) in 164
-#: ms on 2 blocks an SM against 175 on 4 and 183 on 1. Sizes between 132 and 2,000 rows were not timed.
+#: ms on 2 blocks an SM against 175 on 4 and 183 on 1 (blocks of 128 threads; one block of 256 fits an SM, so with
+#: them 2 blocks an SM run as two waves). Sizes between 132 and 2,000 rows were not timed.
 PLAIN_BLOCKS_PER_SM = 2
 
 
