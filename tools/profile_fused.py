@@ -12,7 +12,8 @@ total is printed beside the production kernel's, timed in the same run, and besi
 solve's launches (its CUDA graph replayed between timing events: the solve's wall time less it is the host's side). On
 the CPU the clocks read 0 (the run checks that the profiling build gives the production build's answer). ``--block-dims
 64 128`` repeats the objectives without the network at each number of threads a block (``fused.BLOCK_PLAIN``, set before
-the solvers are built).
+the solvers are built), ``--stage-rows 64 128`` at each number of rows a block stages (``fused.PLAIN_STAGE_ROWS``: the
+largest work item).
 """
 
 from __future__ import annotations
@@ -125,10 +126,15 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=5, help="production solves timed (median)")
     p.add_argument("--block-dims", nargs="+", type=int, default=None,
                    help="threads a block without the network (fused.BLOCK_PLAIN; default: the library's)")
+    p.add_argument("--stage-rows", nargs="+", type=int, default=None,
+                   help="rows a block stages at once without the network (fused.PLAIN_STAGE_ROWS: a work item's "
+                        "seeds times its trials at most; default: the library's)")
     p.add_argument("--out", default=None, help="directory for profile_fused.json")
     a = p.parse_args(argv)
     if any(b <= 0 or b % 32 for b in a.block_dims or []):
         p.error(f"--block-dims must be positive multiples of 32 (whole warps), got {a.block_dims}")
+    if any(n <= 0 for n in a.stage_rows or []):
+        p.error(f"--stage-rows must be positive, got {a.stage_rows}")
 
     import warp as wp
 
@@ -138,28 +144,31 @@ def main(argv=None) -> int:
     wp.config.quiet = True
     dev = wp.get_device(a.device)
     system = load_system(a.system)
-    default_block = fused.BLOCK_PLAIN
+    default_block, default_stage = fused.BLOCK_PLAIN, fused.PLAIN_STAGE_ROWS
     rows = []
     for obj in a.objectives:
-        for block in (a.block_dims or [default_block]) if obj != "mlp" else [default_block]:
-            fused.BLOCK_PLAIN = block
-            try:
-                for S in a.seeds:
-                    r = profile_one(system, obj, S, dev, a.repeats)
-                    rows.append(r)
-                    print(json.dumps(r), flush=True)
-            finally:
-                fused.BLOCK_PLAIN = default_block
+        plain = obj != "mlp"
+        for block in (a.block_dims or [default_block]) if plain else [default_block]:
+            for stage in (a.stage_rows or [default_stage]) if plain else [default_stage]:
+                fused.BLOCK_PLAIN, fused.PLAIN_STAGE_ROWS = block, stage
+                try:
+                    for S in a.seeds:
+                        r = dict(profile_one(system, obj, S, dev, a.repeats), stage_rows=stage)
+                        rows.append(r)
+                        print(json.dumps(r), flush=True)
+                finally:
+                    fused.BLOCK_PLAIN, fused.PLAIN_STAGE_ROWS = default_block, default_stage
     if a.out:
         os.makedirs(a.out, exist_ok=True)
         with open(os.path.join(a.out, "profile_fused.json"), "w") as f:
             json.dump(dict(device=dev.name, rows=rows), f, indent=1)
     print(f"\n{dev.name}: block 0's microseconds a stage (kernel = the profiling build's kernel)")
-    cols = ["obj", "seeds", "blocks x dim", "solve ms", "graph ms", "kernel us", "slowest block us", *STAGE_ORDER,
-            "iters", "us/iter", "step/iter", *[f"{n}/eval" for n in EVAL_STAGES]]
+    cols = ["obj", "seeds", "blocks x dim, seeds an item", "solve ms", "graph ms", "kernel us", "slowest block us",
+            *STAGE_ORDER, "iters", "us/iter", "step/iter", *[f"{n}/eval" for n in EVAL_STAGES]]
     print(" | ".join(cols))
     for r in rows:
-        cells = [r["objective"], str(r["seeds"]), f"{r['blocks']}x{r['block_dim']}", f"{r['production_ms']:.2f}",
+        cells = [r["objective"], str(r["seeds"]), f"{r['blocks']}x{r['block_dim']} g{r['group']}",
+                 f"{r['production_ms']:.2f}",
                  "-" if r["graph_ms"] is None else f"{r['graph_ms']:.2f}", f"{r['kernel_us']:.0f}",
                  f"{r['slowest_block_us']:.0f}", *[f"{r['stages_us'][n]:.0f}" for n in STAGE_ORDER],
                  f"{r['iterations']:.0f}", f"{r['lbfgs_us_per_iteration']:.1f}", f"{r['step_us_per_iteration']:.1f}",
