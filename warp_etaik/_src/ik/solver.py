@@ -246,12 +246,12 @@ class Solver(StagedSolve):
             the CPU). A solve is then eight launches (the starts' check, the solve, the selection) instead of
             over a thousand. ``None`` (default): fused on the CPU device for the built-in objectives (``"none"``,
             ``"distance"``, ``"closed_form"``, ``"mlp"``) on systems of at most 16 joints (there it is 3-8 times
-            faster than the staged path), staged on CUDA. There the fused solve of one problem is 9-24% faster
-            at 20-32 seeds without the network and level to 14% faster with it (H200), level at 2,000 with the
-            closed form and 1.3x slower there with the network, and 1.7-3.4x slower from 20,000 seeds or in
-            batches (a block an item against the staged launches' thread a row); the default does not switch by
-            size, since a problem's answer must not depend on its batch (BENCHMARKS.md, "Fused solve").
-            ``fused=True`` is the faster choice for single problems of 20-32 seeds. A custom
+            faster than the staged path), staged on CUDA. There the fused solve of one problem is 28-41% faster
+            from 1 to 2,000 seeds without the network and 7-13% faster at 20-32 seeds with it (H100), 1.1x
+            slower at 2,000 seeds with the network, and 1.3-2.3x slower from 20,000 seeds or in batches (a
+            block an item against the staged launches' thread a row); the default does not switch by size, since
+            a problem's answer must not depend on its batch (BENCHMARKS.md, "Fused solve"). ``fused=True`` is
+            the faster choice for single problems up to 2,000 seeds without the network, 20-32 with it. A custom
             :class:`TimeTerm` (or a subclass of a built-in one) always
             runs the staged path, one launch per stage, which calls the term as written. ``True``: fused, or a
             ``ValueError`` where it cannot be; ``False``: staged.
