@@ -547,24 +547,18 @@ def _polish(s, q, target, iters, damping_start, damping, factor=10.0, max_step=1
     return qw.numpy().astype(np.float64)
 
 
-def test_one_lane_polish_is_the_polish_kernel_bit_for_bit(ur5_iiwa):
-    """The polish that the fused kernel runs over a seed's lanes, with one lane (the CPU's), is ``polish_kernel``'s
-    one-thread polish: the same bits in relative and absolute mode, from seeds far from their targets and on a
-    limit (steps undone, joints locked); any lane count but 1 and the CUDA lanes is refused."""
-    from warp_etaik.kernels.polish import polish_funcs
+def test_polish_lanes_are_one_or_a_half_warp():
+    """The polish is built for one lane (the CPU's fused kernel and the staged ``polish_kernel``: the same function,
+    which the tests below check against finite differences and the limits) or a half warp (CUDA's fused kernel,
+    ``tests/test_cuda.py``); any other lane count is refused."""
+    from warp_etaik.kernels import polish as kpolish
+    from warp_etaik.kernels.lanes import CUDA_LANES
 
-    s = ur5_iiwa
-    q = s.sample_configurations(8, seed=51)
-    q[:2, 0] = s.upper[0]
-    for absolute in (False, True):
-        qt = s.sample_configurations(8, seed=52)
-        target = np.stack(s.fk(qt), axis=1) if absolute else s.relative_pose(qt)
-        ref = _polish(s, q, target, 6, 0.1, 1e-3, absolute=absolute)
-        got = _polish(s, q, target, 6, 0.1, 1e-3, absolute=absolute, lanes=1)
-        assert np.abs(ref - q).max() > 0.01
-        np.testing.assert_array_equal(got, ref)
-    with pytest.raises(ValueError, match="lanes"):
-        polish_funcs(8)
+    assert kpolish.polish_funcs(1).polish_row is kpolish.polish_row
+    assert kpolish.polish_funcs(CUDA_LANES).lanes == CUDA_LANES
+    for bad in (0, 2, 8, 32):
+        with pytest.raises(ValueError, match="lanes"):
+            kpolish.polish_funcs(bad)
 
 
 @pytest.mark.parametrize("absolute", [False, True])
