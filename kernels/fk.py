@@ -120,18 +120,6 @@ def fk_bodies(
 
 
 @wp.func
-def fk_row(
-    chain: Chain,
-    q: wp.array2d(dtype=wp.float32),  # (R, dof)
-    row: int,
-    # outputs
-    X: wp.array2d(dtype=wp.transform),  # (R, L) world transforms
-):
-    """World transforms of every body of one row (both arms, one thread)."""
-    fk_bodies(chain, q, row, 0, chain.num_bodies, X)
-
-
-@wp.func
 def joint_motion_world(chain: Chain, X: wp.array2d(dtype=wp.transform), row: int, j: int, point: wp.vec3):
     """Linear velocity of world ``point`` and angular velocity per unit speed of actuated joint j.
 

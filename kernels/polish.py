@@ -98,8 +98,8 @@ def polish_funcs(lanes: int):
         # outputs
         X: wp.array2d(dtype=wp.transform),  # (R, L) world transforms
     ):
-        """``kernels.fk.fk_row`` over the lanes: every body's joint motion (a body a lane), then each arm's chain of
-        products (arm k on lane k; both on one lane)."""
+        """The row's world transforms of every body over the lanes: every body's joint motion (a body a lane), then
+        each arm's chain of products (``kernels.fk.body_world``; arm k on lane k, both on one lane)."""
         sync()  # the lanes' joints are written, the last reads of X done
         for b in range(lane, chain.num_bodies, wp.static(L)):
             X[row, b] = body_local(chain, q, row, b)
