@@ -78,7 +78,7 @@ from .solve_state import (
 from .step_lanes import step_funcs
 from .time_lanes import smooth_time_lanes
 from .time_mlp import feature_item, output_item
-from .timer import cycles, lap, nanoseconds
+from .timer import cycles, lap, nanoseconds, tally
 
 wp.set_module_options({"enable_backward": False})  # hand-written gradients; no adjoint code to compile
 
@@ -118,7 +118,8 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
         mlp: ``None`` (no network: the distance, closed-form and pose-only objectives), or ``(dof, width, activation,
             rows, chunk, dtype, tf32)``: the network's joints and hidden width, its activation, the rows M and weight
             chunk TK of :func:`kernels.mlp_block.mlp_rows_func`, the weight dtype and TF32 products.
-        profile: a profiling build: block 0 adds each stage's cycles to ``Scratch.prof`` (:data:`PROFILE_STAGES`).
+        profile: a profiling build: each block's thread 0 adds each stage's cycles to its slots of ``Scratch.prof``
+            (block ``b``'s stage ``k`` at ``b * PROFILE_SLOTS + k``, :data:`PROFILE_STAGES`).
         local: ``None`` (the cost's transforms, centres and sums and the L-BFGS history in global memory), or
             ``(rows, bodies, spheres, seeds, history)``: shared tiles (``kernels.block_rows``) of ``rows`` rows for the
             former, used by every evaluation of at most ``rows`` rows (``bodies`` and ``spheres`` the system's: the
@@ -214,13 +215,14 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
         F = view_v(sc.F, loc[2], wp.static(LR), base, n)
         M = view_v(sc.M, loc[3], wp.static(LR), base, n)
         on = int(0)
+        pb = int(0)  # the block's first profile slot
         last = wp.float64(0.0)
         if wp.static(PROFILE):
-            on = int(base == 0 and t == 0)
+            on = int(t == 0)  # every block's thread 0, into the block's slots
+            pb = (base // sp.scratch_rows) * wp.static(PROFILE_SLOTS)
             last = cycles()
-            if on != 0:
-                sc.prof[wp.static(_P["evaluations"])] = sc.prof[wp.static(_P["evaluations"])] + wp.float64(1.0)
-                sc.prof[wp.static(_P["rows"])] = sc.prof[wp.static(_P["rows"])] + wp.float64(float(n))
+            tally(sc.prof, pb + wp.static(_P["evaluations"]), wp.float64(1.0), on)
+            tally(sc.prof, pb + wp.static(_P["rows"]), wp.float64(float(n)), on)
         for u in range(t, n * nb, nt):  # FK: every body's joint motion at once (a thread a row and body) ...
             i = u // nb
             X[base + i, u - i * nb] = body_local(chain, sc.q, base + i, u - i * nb)
@@ -235,7 +237,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                 X[row, b] = prev
         block_barrier()
         if wp.static(PROFILE):
-            last = lap(sc.prof, wp.static(_P["fk"]), last, on)
+            last = lap(sc.prof, pb + wp.static(_P["fk"]), last, on)
         interleave = int(n * ndof <= nt)  # few rows: item k of every row first, so no thread has two pose items
         for u in range(t, n * width, nt):  # the pose, limit, sphere and body items of every row
             i, k = spread_item(u, n, width, interleave)
@@ -245,7 +247,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                        sc.rot_err, sc.min_dist)
         block_barrier()
         if wp.static(PROFILE):
-            last = lap(sc.prof, wp.static(_P["spread"]), last, on)
+            last = lap(sc.prof, pb + wp.static(_P["spread"]), last, on)
         lanes = wp.max(nt // wp.max(n, 1), 1)  # threads a row for the sphere pairs
         per_round = nt // lanes
         for i0 in range(0, n, per_round):
@@ -259,7 +261,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                 wp.atomic_min(sc.min_dist, row, d)
         block_barrier()
         if wp.static(PROFILE):
-            last = lap(sc.prof, wp.static(_P["collision"]), last, on)
+            last = lap(sc.prof, pb + wp.static(_P["collision"]), last, on)
         for u in range(t, 2 * n, nt):  # the collision weight, and each arm's subtree sums on its joints
             i = u // 2
             arm = u - 2 * i
@@ -272,7 +274,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                 subtree_joint_grad(chain, X, row, arm, params.w_collision, F, M, sc.grad)
         if wp.static(PROFILE):
             block_barrier()
-            last = lap(sc.prof, wp.static(_P["subtree"]), last, on)
+            last = lap(sc.prof, pb + wp.static(_P["subtree"]), last, on)
         timed = int(0)
         if time_mode > 0 and sp.time_kind != TIME_NONE:
             timed = 1
@@ -287,19 +289,19 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                     feature_item(sc.q, row, pr.q_start, sc.prob[row], u - i * ndof, net.lo, net.inv_span, sc.x)
                 block_barrier()
                 if wp.static(PROFILE):
-                    last = lap(sc.prof, wp.static(_P["features"]), last, on)
+                    last = lap(sc.prof, pb + wp.static(_P["features"]), last, on)
                 mlp_rows(sc.x, base, n, net.wf0, net.wfh, net.wbh, net.w0, net.bias, net.w_out, net.b_out, net.n_res,
                          tgrad, net.save, sbase, t, nt, sc.y, sc.dx)
                 block_barrier()
                 if wp.static(PROFILE):
-                    last = lap(sc.prof, wp.static(_P["mlp"]), last, on)
+                    last = lap(sc.prof, pb + wp.static(_P["mlp"]), last, on)
                 for u in range(t, n * ndof, nt):
                     i = u // ndof
                     output_item(sc.q, base + i, u - i * ndof, sc.y, sc.dx, net.inv_span, net.t_lo, net.t_span, tgrad,
                                 sc.tv, sc.tg)
                 if wp.static(PROFILE):
                     block_barrier()
-                    last = lap(sc.prof, wp.static(_P["mlp_output"]), last, on)
+                    last = lap(sc.prof, pb + wp.static(_P["mlp_output"]), last, on)
                 if sp.mlp_base != 0:
                     block_barrier()
                     smooth_time_lanes(sc.q, base, n, pr.q_start, sc.prob, net.vmax, net.amax, 1.0, sp.temperature,
@@ -314,9 +316,9 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
             block_barrier()
             if wp.static(PROFILE):
                 if wp.static(HAS_MLP):
-                    last = lap(sc.prof, wp.static(_P["mlp_base"]), last, on)
+                    last = lap(sc.prof, pb + wp.static(_P["mlp_base"]), last, on)
                 else:
-                    last = lap(sc.prof, wp.static(_P["time_row"]), last, on)
+                    last = lap(sc.prof, pb + wp.static(_P["time_row"]), last, on)
         wt = float(0.0)
         if timed != 0:
             wt = sp.w_time
@@ -328,7 +330,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                          sc.tv, sc.tg, sc.cost, sc.grad)
         block_barrier()
         if wp.static(PROFILE):
-            last = lap(sc.prof, wp.static(_P["add_time"]), last, on)
+            last = lap(sc.prof, pb + wp.static(_P["add_time"]), last, on)
 
     @wp.func
     def stage_points(sp: SolveParams, st: SeedState, sc: Scratch, r0: int, gn: int, base: int, t: int, nt: int):
@@ -350,9 +352,11 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
         ndof = st.q.shape[1]
         N = sp.particles
         on = int(0)
+        pb = int(0)  # the block's first profile slot
         last = wp.float64(0.0)
         if wp.static(PROFILE):
-            on = int(base == 0 and t == 0)
+            on = int(t == 0)  # every block's thread 0, into the block's slots
+            pb = (base // sp.scratch_rows) * wp.static(PROFILE_SLOTS)
         for u in range(t, gn * ndof, nt):
             g = u // ndof
             j = u - g * ndof
@@ -383,7 +387,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                         sc.prob[base + i] = r // sp.seeds
                 block_barrier()
                 if wp.static(PROFILE):
-                    last = lap(sc.prof, wp.static(_P["mppi_sample"]), last, on)
+                    last = lap(sc.prof, pb + wp.static(_P["mppi_sample"]), last, on)
                 evaluate(chain, sph, groups, world_groups, params, sp, sc, net, pr, base, nc, 0, 1, sp.w_dist,
                          params.margin, sbase, loc, t, nt)
                 if wp.static(PROFILE):
@@ -394,14 +398,14 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                     st.cost_p[(r0 + g) * N + pidx - g * N] = sc.cost[base + u]
                 block_barrier()
                 if wp.static(PROFILE):
-                    last = lap(sc.prof, wp.static(_P["mppi_cost"]), last, on)
+                    last = lap(sc.prof, pb + wp.static(_P["mppi_cost"]), last, on)
             for u in range(t, gn * ndof, nt):
                 g = u // ndof
                 update_joint(st.particles, st.cost_p, r0 + g, u - g * ndof, N, sp.mppi_temperature, sp.mppi_sigma_min,
                              sp.mppi_sigma_max, st.mean, st.sigma, st.best_q, st.best_cost)
             block_barrier()
             if wp.static(PROFILE):
-                last = lap(sc.prof, wp.static(_P["mppi_update"]), last, on)
+                last = lap(sc.prof, pb + wp.static(_P["mppi_update"]), last, on)
         for u in range(t, gn * ndof, nt):
             g = u // ndof
             j = u - g * ndof
@@ -462,9 +466,11 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
         exact = int(sp.line_search == SEARCH_EXACT)
         values = int(sp.line_search == SEARCH_VALUES)
         on = int(0)
+        pb = int(0)  # the block's first profile slot
         last = wp.float64(0.0)
         if wp.static(PROFILE):
-            on = int(base == 0 and t == 0)
+            on = int(t == 0)  # every block's thread 0, into the block's slots
+            pb = (base // sp.scratch_rows) * wp.static(PROFILE_SLOTS)
         ran = int(0)
         for it in range(-1, iters):
             part = int(0)
@@ -491,7 +497,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                                      st.jac, s_hist, y_hist, rho, st.count, st.head, alpha, st.d, sc.q)
                         block_barrier()
                         if wp.static(PROFILE):
-                            last = lap(sc.prof, wp.static(_P["step"]), last, on)
+                            last = lap(sc.prof, pb + wp.static(_P["step"]), last, on)
                         wg = 0
                         tm = values * timed
                 else:  # the points: the start, or the accepted ones evaluated exactly
@@ -522,7 +528,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                                      sc.q)
                     block_barrier()
                     if wp.static(PROFILE):
-                        last = lap(sc.prof, wp.static(_P["step"]), last, on)
+                        last = lap(sc.prof, pb + wp.static(_P["step"]), last, on)
                     if exact != 0:
                         part = 1  # the exact mode's iteration ends here
                 elif it < 0:  # the start: a fresh history
@@ -563,7 +569,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                             sc.prob[base + g * K + k] = r // sp.seeds
                     block_barrier()
                     if wp.static(PROFILE):
-                        last = lap(sc.prof, wp.static(_P["lbfgs_other"]), last, on)
+                        last = lap(sc.prof, pb + wp.static(_P["lbfgs_other"]), last, on)
                 part += 1
             if it >= 0:
                 ran = it + 1
@@ -584,8 +590,7 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                     if sc.flag[base // sp.scratch_rows] == 0:
                         break
         if wp.static(PROFILE):
-            if on != 0:
-                sc.prof[wp.static(_P["iterations"])] = sc.prof[wp.static(_P["iterations"])] + wp.float64(float(ran))
+            tally(sc.prof, pb + wp.static(_P["iterations"]), wp.float64(float(ran)), on)
         return ran
 
     @wp.func
@@ -634,11 +639,13 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
         base = blk * sp.scratch_rows
         sbase = blk * wp.static(DEPTH_ROWS) * net.bias.shape[0]
         on = int(0)
+        pb = int(0)  # the block's first profile slot
         last = wp.float64(0.0)
         start = wp.float64(0.0)
         start_ns = wp.float64(0.0)
         if wp.static(PROFILE):
-            on = int(blk == 0 and t == 0)
+            on = int(t == 0)  # every block's thread 0, into the block's slots
+            pb = blk * wp.static(PROFILE_SLOTS)
             start = cycles()
             start_ns = nanoseconds()
             last = start
@@ -673,12 +680,12 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                                             sp.include_start, sp.local_end)
                 block_barrier()
                 if wp.static(PROFILE):
-                    last = lap(sc.prof, wp.static(_P["seeding"]), last, on)
+                    last = lap(sc.prof, pb + wp.static(_P["seeding"]), last, on)
                 if sp.mppi_iters > 0:
                     mppi(chain, sph, groups, world_groups, params_mppi, sp, st, sc, net, pr, r0, gn, base, sbase,
                          loc, t, nt)
                 if wp.static(PROFILE):
-                    last = lap(sc.prof, wp.static(_P["mppi"]), last, on)
+                    last = lap(sc.prof, pb + wp.static(_P["mppi"]), last, on)
             ps = int(0)
             while ps < 2:  # the L-BFGS stage and its polish, then the refinement (L-BFGS again) and a second polish
                 iters = sp.lbfgs_iters
@@ -699,14 +706,14 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                         if t == 0:
                             wp.atomic_max(st.iterations, 0, ran)
                         if wp.static(PROFILE):
-                            last = lap(sc.prof, wp.static(_P["lbfgs"]), last, on)
+                            last = lap(sc.prof, pb + wp.static(_P["lbfgs"]), last, on)
                 if polishes != 0:
                     polish(chain, sp, st, sc, pr, mode, r0, gn, base, loc, t, nt)
                     if wp.static(PROFILE):
                         if ps == 0:
-                            last = lap(sc.prof, wp.static(_P["polish"]), last, on)
+                            last = lap(sc.prof, pb + wp.static(_P["polish"]), last, on)
                         else:
-                            last = lap(sc.prof, wp.static(_P["refine"]), last, on)
+                            last = lap(sc.prof, pb + wp.static(_P["refine"]), last, on)
                 ps += 1
             if (sp.stages & STAGE_FINAL) != 0:  # the final exact evaluation, for the selection
                 timed = int(sp.time_kind != TIME_NONE)
@@ -724,13 +731,10 @@ def solve_kernel(*, dof: int, mlp: tuple | None = None, profile: bool = False, l
                         st.terms[r, k] = sc.terms[row, k]
                 block_barrier()
                 if wp.static(PROFILE):
-                    last = lap(sc.prof, wp.static(_P["final"]), last, on)
+                    last = lap(sc.prof, pb + wp.static(_P["final"]), last, on)
         if wp.static(PROFILE):
-            if t == 0:  # the slowest block's cycles (each block's own clock)
-                wp.atomic_max(sc.prof, wp.static(_P["slowest"]), cycles() - start)
-            if on != 0:
-                sc.prof[wp.static(_P["kernel"])] = sc.prof[wp.static(_P["kernel"])] + (cycles() - start)
-                sc.prof[wp.static(_P["kernel_ns"])] = sc.prof[wp.static(_P["kernel_ns"])] + (nanoseconds() - start_ns)
+            tally(sc.prof, pb + wp.static(_P["kernel"]), cycles() - start, on)
+            tally(sc.prof, pb + wp.static(_P["kernel_ns"]), nanoseconds() - start_ns, on)
 
     _KERNELS[key] = (solve, Mlp)
     return solve, Mlp

@@ -166,14 +166,13 @@ class Scratch:
     prof: wp.array(dtype=wp.float64)
 
 
-#: The stage clock's slots (``Scratch.prof`` of a profiling build): cycles of block 0 in each stage, summed over
-#: the stage's occurrences; ``evaluations`` and ``rows`` count the cost evaluations and their rows, ``iterations``
-#: the L-BFGS iterations, ``kernel_ns`` the kernel's duration in nanoseconds (the global timer); ``slowest`` the
-#: cycles of the block that ran longest (every block's own clock: the kernel lasts at least as long).
+#: The stage clock's slots (``Scratch.prof`` of a profiling build, PROFILE_SLOTS a block): a block's cycles in each
+#: stage, summed over the stage's occurrences; ``evaluations`` and ``rows`` count its cost evaluations and their
+#: rows, ``iterations`` its L-BFGS iterations, ``kernel`` its cycles, ``kernel_ns`` its duration in nanoseconds (the
+#: global timer).
 PROFILE_STAGES = ("fk", "spread", "collision", "subtree", "features", "mlp", "mlp_output", "mlp_base", "time_row",
                   "add_time", "evaluations", "rows", "step", "lbfgs_other", "mppi_sample", "mppi_cost", "mppi_update",
-                  "seeding", "polish", "final", "kernel", "kernel_ns", "iterations", "mppi", "lbfgs", "refine",
-                  "slowest")
+                  "seeding", "polish", "final", "kernel", "kernel_ns", "iterations", "mppi", "lbfgs", "refine")
 PROFILE_SLOTS = 32
 _P = {name: i for i, name in enumerate(PROFILE_STAGES)}
 

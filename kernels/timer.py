@@ -46,3 +46,10 @@ def lap(prof: wp.array(dtype=wp.float64), slot: int, last: wp.float64, on: int) 
     now = cycles()
     prof[slot] = prof[slot] + (now - last)
     return now
+
+
+@wp.func
+def tally(prof: wp.array(dtype=wp.float64), slot: int, value: wp.float64, on: int):
+    """Add ``value`` to ``prof[slot]`` where ``on`` (a count, or cycles measured elsewhere)."""
+    if on != 0:
+        prof[slot] = prof[slot] + value

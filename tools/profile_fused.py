@@ -1,19 +1,19 @@
-"""Where the fused solve's time goes inside its one kernel: block 0's cycles in each stage.
+"""Where the fused solve's time goes inside its one kernel: each block's cycles in each stage.
 
     python tools/profile_fused.py --device cuda:0 --objectives mlp closed_form --seeds 1 20 2000 --out DIR
 
-For each (objective, seeds) it builds the profiling variant of ``kernels/solve.py`` (``solve_kernel(profile=True)``: one
-thread of block 0 reads the SM's cycle counter after every block barrier and adds the cycles since the last reading to
-the stage's slot), runs one warm-up solve and one measured solve of ``ur5_iiwa`` (a fixed reachable problem), and prints
-per stage the microseconds of block 0 (cycles converted with the kernel's cycles per nanosecond of the GPU's global
-timer), per cost evaluation and per L-BFGS iteration, and the cycles of the block that ran longest (blocks run the same
-stages on other seeds, whose sphere pairs and early exits differ). The profiling build adds a clock read per stage; its
-total is printed beside the production kernel's, timed in the same run, and beside the GPU time of the production
-solve's launches (its CUDA graph replayed between timing events: the solve's wall time less it is the host's side). On
-the CPU the clocks read 0 (the run checks that the profiling build gives the production build's answer). ``--block-dims
-64 128`` repeats the objectives without the network at each number of threads a block (``fused.BLOCK_PLAIN``, set before
-the solvers are built), ``--stage-rows 64 128`` at each number of rows a block stages (``fused.PLAIN_STAGE_ROWS``: the
-largest work item).
+For each (objective, seeds) it builds the profiling variant of ``kernels/solve.py`` (``solve_kernel(profile=True)``:
+thread 0 of every block reads the SM's cycle counter after every block barrier and adds the cycles since the last
+reading to its block's slot of the stage), runs one warm-up solve and one measured solve of ``ur5_iiwa`` (a fixed
+reachable problem), and prints per stage the microseconds (cycles converted with the cycles per nanosecond of the GPU's
+global timer), per cost evaluation and per L-BFGS iteration, of block 0 and of the block that ran longest (blocks run
+the same stages on other seeds, whose sphere pairs differ), and the median block's time. The profiling build adds a
+clock read per stage; the production solve is timed in the same run, and so is the GPU time of its launches (its CUDA
+graph replayed between timing events: the solve's wall time less it is the host's side). On the CPU the clocks read 0
+(the run checks that the profiling build gives the production build's answer). ``--block-dims 64 128`` repeats the
+objectives without the network at each number of threads a block (``fused.BLOCK_PLAIN``, set before the solvers are
+built), ``--stage-rows 64 128`` at each number of rows a block stages (``fused.PLAIN_STAGE_ROWS``: the largest work
+item).
 """
 
 from __future__ import annotations
@@ -95,26 +95,35 @@ def profile_one(system, objective: str, seeds: int, dev, repeats: int) -> dict:
     bufs = s._fused.buffers(1)
     bufs.scratch.prof.zero_()
     prof_ms, res = _timed_solve(s, target, q_start, dev)
-    p = bufs.scratch.prof.numpy()
     names = ksolve.PROFILE_STAGES
-    v = {n: float(p[i]) for i, n in enumerate(names)}
-    cyc_per_ns = v["kernel"] / v["kernel_ns"] if v["kernel_ns"] > 0 else 0.0
+    p = bufs.scratch.prof.numpy().reshape(-1, ksolve.PROFILE_SLOTS)  # (blocks, slots)
+    kernel = p[:, names.index("kernel")]
+    k0, ns0 = float(p[0, names.index("kernel")]), float(p[0, names.index("kernel_ns")])
+    cyc_per_ns = k0 / ns0 if ns0 > 0 else 0.0
     us = (lambda c: c / cyc_per_ns / 1e3) if cyc_per_ns > 0 else (lambda c: 0.0)
     sch = bufs.schedule
-    evals, iters = max(v["evaluations"], 1.0), max(v["iterations"], 1.0)
-    stages = {n: us(v[n]) for n in STAGE_ORDER}
-    ev = {n: us(v[n]) for n in EVAL_STAGES}
+    slow = int(np.argmax(kernel))
     same = bool(np.array_equal(np.asarray(res.q), np.asarray(prod_res.q)))
     return dict(objective=objective, seeds=seeds, blocks=sch.blocks, group=sch.group, block_dim=sch.block_dim,
                 scratch_rows=sch.scratch_rows, production_ms=prod_ms, graph_ms=gpu_ms, profile_ms=prof_ms,
-                kernel_us=us(v["kernel"]), slowest_block_us=us(v["slowest"]), clock_ghz=cyc_per_ns,
-                evaluations=v["evaluations"], rows=v["rows"],
-                iterations=v["iterations"], stages_us=stages, evaluate_us=ev,
-                evaluate_us_per_call={n: ev[n] / evals for n in EVAL_STAGES},
+                clock_ghz=cyc_per_ns, **block_stages(p[0], us), slowest_block=slow,
+                slowest_block_us=us(float(kernel[slow])), median_block_us=us(float(np.median(kernel))),
+                slowest=block_stages(p[slow], us), same_answer_as_production=same)
+
+
+def block_stages(v: np.ndarray, us) -> dict:
+    """One block's slots (``kernels.solve.PROFILE_STAGES``) as microseconds a stage, an evaluation and an iteration."""
+    from warp_etaik.kernels import solve as ksolve
+
+    v = {n: float(v[i]) for i, n in enumerate(ksolve.PROFILE_STAGES)}
+    evals, iters = max(v["evaluations"], 1.0), max(v["iterations"], 1.0)
+    stages = {n: us(v[n]) for n in STAGE_ORDER}
+    ev = {n: us(v[n]) for n in EVAL_STAGES}
+    return dict(kernel_us=us(v["kernel"]), evaluations=v["evaluations"], rows=v["rows"], iterations=v["iterations"],
+                stages_us=stages, evaluate_us=ev, evaluate_us_per_call={n: ev[n] / evals for n in EVAL_STAGES},
                 step_us_per_iteration=us(v["step"]) / iters, lbfgs_other_us=us(v["lbfgs_other"]),
                 lbfgs_us_per_iteration=lbfgs_per_iteration(stages, iters),
-                mppi_us={n: us(v[n]) for n in ("mppi_sample", "mppi_cost", "mppi_update")},
-                same_answer_as_production=same)
+                mppi_us={n: us(v[n]) for n in ("mppi_sample", "mppi_cost", "mppi_update")})
 
 
 def main(argv=None) -> int:
@@ -162,18 +171,19 @@ def main(argv=None) -> int:
         os.makedirs(a.out, exist_ok=True)
         with open(os.path.join(a.out, "profile_fused.json"), "w") as f:
             json.dump(dict(device=dev.name, rows=rows), f, indent=1)
-    print(f"\n{dev.name}: block 0's microseconds a stage (kernel = the profiling build's kernel)")
-    cols = ["obj", "seeds", "blocks x dim, seeds an item", "solve ms", "graph ms", "kernel us", "slowest block us",
-            *STAGE_ORDER, "iters", "us/iter", "step/iter", *[f"{n}/eval" for n in EVAL_STAGES]]
+    print(f"\n{dev.name}: microseconds a stage of block 0 and of the slowest block (the profiling build's kernel)")
+    cols = ["obj", "seeds", "blocks x dim, seeds an item", "solve ms", "graph ms", "median block us", "block",
+            "kernel us", *STAGE_ORDER, "iters", "us/iter", "step/iter", *[f"{n}/eval" for n in EVAL_STAGES]]
     print(" | ".join(cols))
     for r in rows:
-        cells = [r["objective"], str(r["seeds"]), f"{r['blocks']}x{r['block_dim']} g{r['group']}",
-                 f"{r['production_ms']:.2f}",
-                 "-" if r["graph_ms"] is None else f"{r['graph_ms']:.2f}", f"{r['kernel_us']:.0f}",
-                 f"{r['slowest_block_us']:.0f}", *[f"{r['stages_us'][n]:.0f}" for n in STAGE_ORDER],
-                 f"{r['iterations']:.0f}", f"{r['lbfgs_us_per_iteration']:.1f}", f"{r['step_us_per_iteration']:.1f}",
-                 *[f"{r['evaluate_us_per_call'][n]:.1f}" for n in EVAL_STAGES]]
-        print(" | ".join(cells))
+        for block, b in ((0, r), (r["slowest_block"], r["slowest"])):
+            cells = [r["objective"], str(r["seeds"]), f"{r['blocks']}x{r['block_dim']} g{r['group']}",
+                     f"{r['production_ms']:.2f}", "-" if r["graph_ms"] is None else f"{r['graph_ms']:.2f}",
+                     f"{r['median_block_us']:.0f}", str(block), f"{b['kernel_us']:.0f}",
+                     *[f"{b['stages_us'][n]:.0f}" for n in STAGE_ORDER], f"{b['iterations']:.0f}",
+                     f"{b['lbfgs_us_per_iteration']:.1f}", f"{b['step_us_per_iteration']:.1f}",
+                     *[f"{b['evaluate_us_per_call'][n]:.1f}" for n in EVAL_STAGES]]
+            print(" | ".join(cells))
     bad = [r for r in rows if not r["same_answer_as_production"]]
     if bad:
         print(f"WARNING: the profiling build changed the answer in {len(bad)} runs", file=sys.stderr)

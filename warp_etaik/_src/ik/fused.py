@@ -298,7 +298,7 @@ class _Net:
 class FusedSolve:
     """The fused solve path of a :class:`warp_etaik.Solver` (built by the solver; see the module docstring).
 
-    ``profile=True`` builds the kernel's profiling variant (block 0's cycles a stage in the scratch's ``prof``,
+    ``profile=True`` builds the kernel's profiling variant (each block's cycles a stage in the scratch's ``prof``,
     ``kernels.solve.PROFILE_STAGES``; ``tools/profile_fused.py``), which gives the same answers.
     ``shared_rows=True`` keeps a block's cost rows and its work items' L-BFGS histories in shared tiles
     (``kernels.block_rows``, sized by :func:`local_rows`): the same answers (bit for bit on the CPU), but no faster
@@ -544,7 +544,7 @@ class _FusedBuffers:
         sc.tw, sc.tr = z(E, 2, dof), z(E, 5)
         sc.x, sc.y, sc.dx = (z(E, kin), z(E), z(E, kin)) if net else (z(1, 16), z(1), z(1, 16))
         sc.flag = z(sch.blocks, dtype=wp.int32)
-        sc.prof = z(ksolve.PROFILE_SLOTS, dtype=wp.float64)
+        sc.prof = z(ksolve.PROFILE_SLOTS * (sch.blocks if fused.profile else 1), dtype=wp.float64)  # a block's slots
 
         self.problems_struct = share.problems_struct if share is not None else self._problems(fused)
 
