@@ -9,6 +9,8 @@ registers. The results equal the generic function's (the same operations on the 
 step and a row's time addition to its cost, with the joints over lanes: :mod:`kernels.step_lanes`.)
 """
 
+import types
+
 import warp as wp
 
 wp.set_module_options({"enable_backward": False})  # hand-written gradients; no adjoint code to compile
@@ -70,11 +72,6 @@ def row_funcs(dof: int):
         tv[row] = value
         store_row(g, tg, row)
 
-    class Funcs:
-        pass
-
-    ns = Funcs()
-    ns.dvec, ns.load_row, ns.store_row = dvec, load_row, store_row
-    ns.distance_row = distance_row
+    ns = types.SimpleNamespace(dvec=dvec, load_row=load_row, store_row=store_row, distance_row=distance_row)
     _FUNCS[key] = ns
     return ns

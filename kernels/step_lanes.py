@@ -29,6 +29,8 @@ The time term's addition to a row's cost and gradient (``add_time``: the weighte
 regulariser) runs the same way: a lane's joints on each lane, the row's sum over the lanes, added by lane 0.
 """
 
+import types
+
 import warp as wp
 
 from .gauss_newton import GN_ROWS, SIGMA_FLOOR, gn_vec
@@ -396,10 +398,6 @@ def step_funcs(dof: int, lanes: int):
         if lane == 0:
             cost[row] = cost[row] + c
 
-    class Funcs:
-        pass
-
-    ns = Funcs()
-    ns.lanes, ns.wvec, ns.step, ns.add_time, ns.chol_solve6 = L, wvec, step, add_time, chol_solve6
+    ns = types.SimpleNamespace(lanes=L, wvec=wvec, step=step, add_time=add_time, chol_solve6=chol_solve6)
     _FUNCS[key] = ns
     return ns

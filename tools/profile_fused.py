@@ -98,8 +98,8 @@ def profile_one(system, objective: str, seeds: int, dev, repeats: int) -> dict:
     names = ksolve.PROFILE_STAGES
     p = bufs.scratch.prof.numpy().reshape(-1, ksolve.PROFILE_SLOTS)  # (blocks, slots)
     kernel = p[:, names.index("kernel")]
-    k0, ns0 = float(p[0, names.index("kernel")]), float(p[0, names.index("kernel_ns")])
-    cyc_per_ns = k0 / ns0 if ns0 > 0 else 0.0
+    ns0 = float(p[0, names.index("kernel_ns")])  # block 0's clock rate converts every block's cycles
+    cyc_per_ns = float(kernel[0]) / ns0 if ns0 > 0 else 0.0
     us = (lambda c: c / cyc_per_ns / 1e3) if cyc_per_ns > 0 else (lambda c: 0.0)
     sch = bufs.schedule
     slow = int(np.argmax(kernel))
